@@ -1,0 +1,1 @@
+"""The ``tlsnoise`` command line: thin wrappers over the library."""

@@ -1,0 +1,56 @@
+"""The project's own error type.
+
+Every problem caused by the user's input (a malformed file, an impossible option, data that cannot
+support an estimate) raises :class:`TlsnoiseError`.  The message names the file, the line or field and
+what was expected, so the CLI can print it on one line and exit with code 2.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class TlsnoiseError(ValueError):
+    """An input or usage problem that the user can fix.
+
+    Parameters
+    ----------
+    message
+        What is wrong and what was expected.
+    path
+        The file concerned, if any.
+    line
+        1-based line number in a text file, if known.
+    field
+        Name of the field, column or option concerned, if any.
+    """
+
+    def __init__(
+        self,
+        message: str,
+        *,
+        path: str | Path | None = None,
+        line: int | None = None,
+        field: str | None = None,
+    ) -> None:
+        # one line: the CLI prints errors on a single line
+        self.message = " ".join(str(message).split())
+        self.path = None if path is None else str(path)
+        self.line = line
+        self.field = field
+        super().__init__(self._format())
+
+    def _format(self) -> str:
+        where = []
+        if self.path is not None:
+            where.append(self.path)
+        if self.line is not None:
+            where.append(f"line {self.line}")
+        if self.field is not None:
+            where.append(f"field '{self.field}'")
+        prefix = ", ".join(where)
+        return f"{prefix}: {self.message}" if prefix else self.message
+
+
+class TlsnoiseWarning(UserWarning):
+    """Something the user should know about, which does not stop the computation."""

@@ -1,0 +1,134 @@
+"""LAS/LAZ reader through laspy (optional extra ``tlsnoise[las]``).
+
+LAS has no grid.  Points are put in scan order by ``gps_time`` and split into scanning lines where
+the horizontal angle jumps, where the vertical angle jumps back (the mirror starts a new line) or where
+the time between two points is much longer than usual (a panel-only export).  Within a line the row is
+the vertical angle in units of the vertical step, so time runs with the row index and gaps stay gaps.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from ..errors import TlsnoiseError
+from ..geometry.polar import cartesian_to_polar, wrap_angle
+from ..scan import Scan, ScanMeta
+
+__all__ = ["read_las", "split_lines"]
+
+
+def _import_laspy() -> Any:
+    try:
+        import laspy
+    except ImportError:  # pragma: no cover - depends on the environment
+        raise TlsnoiseError(
+            "reading LAS/LAZ needs laspy: pip install 'tlsnoise[las]'", field="format"
+        ) from None
+    return laspy
+
+
+def split_lines(
+    t: ArrayLike,
+    phi: ArrayLike,
+    lam: ArrayLike,
+    lam_tol: float | None = None,
+    gap_factor: float = 3.0,
+) -> np.ndarray:
+    """Line number of each point of a time-ordered point stream.
+
+    A new line starts where ``|wrap(d lam)| > lam_tol`` (default half the vertical step), where the
+    vertical angle jumps by more than 5 steps against the scanning direction, or where the time step
+    exceeds ``gap_factor`` times the median time step.
+    """
+    t, phi, lam = (np.asarray(a, float) for a in (t, phi, lam))
+    if t.size < 2:
+        return np.zeros(t.size, np.int64)
+    dphi = np.diff(phi)
+    step = float(np.median(np.abs(dphi)))
+    direction = np.sign(np.median(dphi)) or 1.0
+    tol = 0.5 * step if lam_tol is None else float(lam_tol)
+    dt = np.diff(t)
+    dt_med = float(np.median(dt))
+    brk = np.abs(wrap_angle(np.diff(lam))) > tol
+    brk |= (dphi * direction) < -5 * step
+    if dt_med > 0:
+        brk |= dt > gap_factor * dt_med
+    return np.concatenate([[0], np.cumsum(brk)])
+
+
+def read_las(path: str | Path, origin: ArrayLike = (0.0, 0.0, 0.0), lam_tol: float | None = None) -> list[Scan]:
+    """Read a LAS/LAZ file as one scan of lines.
+
+    Parameters
+    ----------
+    path
+        LAS or LAZ file with a ``gps_time`` dimension.
+    origin
+        Scanner position in the file's coordinates (points are taken relative to it).
+    lam_tol
+        Horizontal-angle jump [rad] that starts a new line (default: half the vertical step).
+    """
+    laspy = _import_laspy()
+    path = str(path)
+    try:
+        las = laspy.read(path)
+    except FileNotFoundError:
+        raise TlsnoiseError("no such file", path=path) from None
+    except Exception as exc:
+        raise TlsnoiseError(f"not a readable LAS/LAZ file ({exc})", path=path) from None
+    names = set(las.point_format.dimension_names)
+    if "gps_time" not in names:
+        raise TlsnoiseError(
+            f"no gps_time dimension (point format {las.point_format.id}); expected time-stamped "
+            "points to recover the scan order",
+            path=path,
+            field="gps_time",
+        )
+    xyz = np.stack([np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)], axis=-1) - np.asarray(
+        origin, float
+    )
+    t = np.asarray(las.gps_time, float)
+    if xyz.shape[0] < 2:
+        raise TlsnoiseError(f"only {xyz.shape[0]} point(s); expected a scan", path=path)
+    if not (np.isfinite(xyz).all() and np.isfinite(t).all()):
+        raise TlsnoiseError("non-finite coordinates or gps_time", path=path, field="gps_time")
+    order = np.argsort(t, kind="stable")
+    xyz, t = xyz[order], t[order]
+    inten = np.asarray(las.intensity, float)[order] if "intensity" in names else np.full(t.size, np.nan)
+    r, phi, lam = cartesian_to_polar(xyz)
+    line = split_lines(t, phi, lam, lam_tol)
+    step = float(np.median(np.abs(np.diff(phi)[np.diff(line) == 0]))) if np.any(np.diff(line) == 0) else 0.0
+    if not step > 0:
+        raise TlsnoiseError("cannot find a vertical angular step between points of a line", path=path)
+    direction = np.sign(np.median(np.diff(phi)[np.diff(line) == 0])) or 1.0
+    key = direction * phi
+    row = np.rint((key - key.min()) / step).astype(np.int64)
+    n_cols = int(line[-1]) + 1
+    n_rows = int(row.max()) + 1
+    flat = line * n_rows + row
+    keep = np.ones(flat.size, bool)
+    _, first = np.unique(flat, return_index=True)
+    keep[:] = False
+    keep[first] = True
+    meta = ScanMeta(source=path, format="las", structured=False)
+    meta.notes.append(
+        f"LAS has no grid: {n_cols} lines from gps_time order and angle jumps; rows from the vertical "
+        f"angle (step {np.degrees(step):.6f} deg)"
+    )
+    dup = int((~keep).sum())
+    if dup:
+        meta.notes.append(f"{dup} points fell on an occupied cell and were dropped")
+    g_xyz = np.zeros((n_cols * n_rows, 3))
+    g_valid = np.zeros(n_cols * n_rows, bool)
+    g_int = np.full(n_cols * n_rows, np.nan)
+    g_ts = np.full(n_cols * n_rows, np.nan)
+    g_xyz[flat[keep]] = xyz[keep]
+    g_valid[flat[keep]] = True
+    g_int[flat[keep]] = inten[keep]
+    g_ts[flat[keep]] = t[keep]
+    meta.time_stamps = g_ts.reshape(n_cols, n_rows)
+    return [Scan(g_xyz.reshape(n_cols, n_rows, 3), g_valid.reshape(n_cols, n_rows), g_int.reshape(n_cols, n_rows), None, meta)]

@@ -1,0 +1,412 @@
+"""PTX reader and writer (Leica / Z+F ASCII point grids), SPEC section 1.
+
+Per scan a 10-line header: number of columns, number of rows, scanner position (3 values), scanner
+axes X, Y, Z (3 lines of 3), and a 4x4 transform (4 lines of 4, translation in the last line).  Then
+``columns x rows`` point lines ``x y z intensity [r g b]``, column after column; ``0 0 0`` means no
+return.  Several scans may follow each other in one file.
+
+The full read parses each scan's point block in one call of NumPy's C tokenizer
+(:func:`numpy.loadtxt`); only when that fails is the block walked line by line to name the offending
+line.  :func:`iter_ptx_columns` streams blocks of whole columns with bounded memory.
+"""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import BinaryIO
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import TlsnoiseError
+from ..scan import Scan, ScanMeta
+from .atomic import atomic_write
+
+__all__ = ["PtxHeader", "iter_ptx_columns", "read_ptx", "write_ptx"]
+
+_BLOCK = 1 << 24  # bytes read at a time by the streaming reader
+
+
+@dataclass
+class PtxHeader:
+    """The 10-line header of one PTX scan."""
+
+    n_cols: int
+    n_rows: int
+    position: NDArray[np.float64]
+    axes: NDArray[np.float64]
+    transform: NDArray[np.float64]  # column-vector convention (translation in last column)
+    line: int  # 1-based line number of the first header line
+    swapped: bool = False
+
+
+class _LineReader:
+    """Reads whole lines from a binary file in large blocks, counting line numbers."""
+
+    def __init__(self, fh: BinaryIO, path: str, block: int = _BLOCK) -> None:
+        self.fh = fh
+        self.path = path
+        self.block = block
+        self.buf = b""
+        self.eof = False
+        self.line_no = 0  # lines consumed so far
+
+    def readline(self) -> bytes | None:
+        """One line without its end, or None at end of file."""
+        while True:
+            i = self.buf.find(b"\n")
+            if i >= 0:
+                line, self.buf = self.buf[:i], self.buf[i + 1 :]
+                self.line_no += 1
+                return line.rstrip(b"\r")
+            if self.eof:
+                if self.buf:
+                    line, self.buf = self.buf, b""
+                    self.line_no += 1
+                    return line.rstrip(b"\r")
+                return None
+            data = self.fh.read(self.block)
+            if not data:
+                self.eof = True
+            self.buf += data
+
+    def read_lines(self, k: int) -> tuple[bytes, int]:
+        """Up to ``k`` whole lines as one bytes object, and how many lines it holds."""
+        chunks = [self.buf]
+        count = self.buf.count(b"\n")
+        while count < k and not self.eof:
+            data = self.fh.read(max(self.block, 1))
+            if not data:
+                self.eof = True
+                break
+            chunks.append(data)
+            count += data.count(b"\n")
+        buf = b"".join(chunks)
+        if count >= k:
+            nl = np.flatnonzero(np.frombuffer(buf, dtype=np.uint8) == 10)
+            cut = int(nl[k - 1]) + 1
+            out, self.buf = buf[:cut], buf[cut:]
+            got = k
+        else:
+            out, self.buf = buf, b""
+            got = count + (1 if out and not out.endswith(b"\n") else 0)
+        self.line_no += got
+        return out, got
+
+    def skip_blank(self) -> bool:
+        """Skip blank lines; True if a non-blank line follows."""
+        while True:
+            i = self.buf.find(b"\n")
+            if i < 0 and not self.eof:
+                data = self.fh.read(self.block)
+                if not data:
+                    self.eof = True
+                self.buf += data
+                continue
+            head = self.buf if i < 0 else self.buf[:i]
+            if head.strip():
+                return True
+            if i < 0:
+                self.buf = b""
+                return False
+            self.buf = self.buf[i + 1 :]
+            self.line_no += 1
+
+
+def _numbers(line: bytes | None, count: int, what: str, path: str, line_no: int) -> list[float]:
+    if line is None:
+        raise TlsnoiseError(
+            f"file ends inside a PTX header; expected {what}", path=path, line=line_no + 1
+        )
+    parts = line.split()
+    if len(parts) != count:
+        raise TlsnoiseError(
+            f"expected {what} ({count} number{'s' if count > 1 else ''}), found {len(parts)} fields",
+            path=path,
+            line=line_no,
+        )
+    try:
+        vals = [float(p) for p in parts]
+    except ValueError:
+        raise TlsnoiseError(
+            f"expected {what}, found non-numeric text {line.decode(errors='replace')!r}",
+            path=path,
+            line=line_no,
+        ) from None
+    if not all(np.isfinite(vals)):
+        raise TlsnoiseError(f"expected finite numbers for {what}", path=path, line=line_no)
+    return vals
+
+
+def _read_header(lr: _LineReader) -> PtxHeader:
+    path = lr.path
+    first = lr.line_no + 1
+    dims = []
+    for what in ("the number of columns", "the number of rows"):
+        line = lr.readline()
+        ln = lr.line_no
+        (v,) = _numbers(line, 1, what, path, ln)
+        if v != int(v) or v < 1:
+            raise TlsnoiseError(f"expected {what} as a positive integer, got {v}", path=path, line=ln)
+        dims.append(int(v))
+    pos = np.array(_numbers(lr.readline(), 3, "the scanner position", path, lr.line_no))
+    axes = np.array(
+        [_numbers(lr.readline(), 3, f"scanner axis {a}", path, lr.line_no) for a in "XYZ"]
+    )
+    rows = [_numbers(lr.readline(), 4, "a row of the 4x4 transform", path, lr.line_no) for _ in range(4)]
+    m = np.array(rows)
+    return PtxHeader(dims[0], dims[1], pos, axes, m.T.copy(), first)
+
+
+def _diagnose(block: bytes, first_line: int, path: str, n_expected: int) -> TlsnoiseError:
+    """Walk a point block line by line and describe the first problem."""
+    ncols = None
+    count = 0
+    for i, raw in enumerate(block.splitlines()):
+        ln = first_line + i
+        parts = raw.split()
+        if not parts:
+            return TlsnoiseError(
+                "blank line inside the point block; expected a point line 'x y z intensity [r g b]'",
+                path=path,
+                line=ln,
+            )
+        if len(parts) not in (4, 7):
+            return TlsnoiseError(
+                f"expected 4 or 7 values (x y z intensity [r g b]), found {len(parts)}",
+                path=path,
+                line=ln,
+            )
+        if ncols is None:
+            ncols = len(parts)
+        elif len(parts) != ncols:
+            return TlsnoiseError(
+                f"expected {ncols} values like the first point line, found {len(parts)}",
+                path=path,
+                line=ln,
+            )
+        for j, p in enumerate(parts):
+            try:
+                v = float(p)
+            except ValueError:
+                return TlsnoiseError(
+                    f"value {j + 1} is not a number: {p.decode(errors='replace')!r}",
+                    path=path,
+                    line=ln,
+                )
+            if not np.isfinite(v):
+                return TlsnoiseError(
+                    f"value {j + 1} is not finite ({p.decode(errors='replace')}); "
+                    "expected a finite coordinate or intensity",
+                    path=path,
+                    line=ln,
+                )
+        count += 1
+    return TlsnoiseError(
+        f"expected {n_expected} point lines, found {count}", path=path, line=first_line + count
+    )
+
+
+def _parse_block(block: bytes, n_expected: int, first_line: int, path: str) -> NDArray[np.float64]:
+    try:
+        pts = np.loadtxt(io.BytesIO(block), dtype=float, ndmin=2, comments=None)
+    except ValueError:
+        raise _diagnose(block, first_line, path, n_expected) from None
+    if pts.shape[0] != n_expected or pts.shape[1] not in (4, 7) or not np.isfinite(pts).all():
+        raise _diagnose(block, first_line, path, n_expected)
+    return pts
+
+
+def _detect_swap(xyz: NDArray[np.float64], n_cols: int, n_rows: int) -> bool:
+    """True if the grid is continuous across columns only when the header's two counts are swapped.
+
+    In the right layout, cell ``(j, i)`` and ``(j + 1, i)`` are horizontal neighbours, one angular step
+    apart; in the swapped layout they are a fraction of a column apart.  ``xyz`` holds the first
+    points of the scan in file order (whole columns of both layouts are used, at least two of each).
+    """
+    n = xyz.shape[0]
+    if n_cols == n_rows:
+        return False
+    m_decl = (n // n_rows) * n_rows
+    m_swap = (n // n_cols) * n_cols
+    if m_decl < 2 * n_rows or m_swap < 2 * n_cols:
+        return False
+    as_declared = _neighbour_angle(xyz[:m_decl], m_decl // n_rows, n_rows)
+    swapped = _neighbour_angle(xyz[:m_swap], m_swap // n_cols, n_cols)
+    return swapped < 0.5 * as_declared
+
+
+def _neighbour_angle(xyz: NDArray[np.float64], nc: int, nr: int) -> float:
+    """Median angle between horizontally neighbouring valid cells of an ``nc x nr`` layout."""
+    g = xyz.reshape(nc, nr, 3)
+    norm = np.linalg.norm(g, axis=-1)
+    ok = norm > 0
+    u = np.divide(g, norm[..., None], out=np.zeros_like(g), where=ok[..., None])
+    pair = ok[1:] & ok[:-1]
+    if not pair.any():
+        return np.inf
+    cosang = np.clip(np.sum(u[1:] * u[:-1], axis=-1)[pair], -1.0, 1.0)
+    return float(np.median(np.arccos(cosang)))
+
+
+def _grid(
+    pts: NDArray[np.float64], hdr: PtxHeader, path: str, index: int
+) -> Scan:
+    n_cols, n_rows = hdr.n_cols, hdr.n_rows
+    xyz = pts[:, :3].reshape(n_cols, n_rows, 3)
+    valid = ~np.all(xyz == 0.0, axis=-1)
+    inten = pts[:, 3].reshape(n_cols, n_rows)
+    rgb = None
+    if pts.shape[1] == 7:
+        c = pts[:, 4:7]
+        if np.any((c < 0) | (c > 255) | (c != np.round(c))):
+            raise TlsnoiseError(
+                "colour values must be integers in 0..255", path=path, line=hdr.line + 10
+            )
+        rgb = c.astype(np.uint8).reshape(n_cols, n_rows, 3)
+    meta = ScanMeta(
+        source=path,
+        format="ptx",
+        index=index,
+        scanner_position=hdr.position,
+        scanner_axes=hdr.axes,
+        transform=hdr.transform,
+    )
+    if hdr.swapped:
+        meta.notes.append(
+            f"scan {index}: the first two header lines (line {hdr.line}) were swapped "
+            f"(angular continuity says {n_cols} columns x {n_rows} rows)"
+        )
+    return Scan(xyz.copy(), valid, inten.copy(), rgb, meta)
+
+
+def _scans(fh: BinaryIO, path: str, chunk: int | None) -> Iterator[tuple[int, int, Scan]]:
+    """Yield ``(scan_index, first_column, block)`` for every scan of a PTX stream."""
+    lr = _LineReader(fh, path)
+    index = 0
+    while lr.skip_blank():
+        hdr = _read_header(lr)
+        total = hdr.n_cols * hdr.n_rows
+        step = total if chunk is None else max(1, chunk) * hdr.n_rows
+        done = 0
+        col0 = 0
+        while done < total:
+            want = min(step, total - done)
+            line0 = lr.line_no + 1
+            block, got = lr.read_lines(want)
+            if got < want:
+                raise TlsnoiseError(
+                    f"file ends after {done + got} of {total} point lines of scan {index} "
+                    f"({hdr.n_cols} columns x {hdr.n_rows} rows, header at line {hdr.line})",
+                    path=path,
+                    line=line0 + got,
+                )
+            pts = _parse_block(block, want, line0, path)
+            if done == 0:
+                hdr.swapped = _detect_swap(pts[:, :3], hdr.n_cols, hdr.n_rows)
+                if hdr.swapped:
+                    hdr.n_cols, hdr.n_rows = hdr.n_rows, hdr.n_cols
+                    if want % hdr.n_rows:
+                        raise TlsnoiseError(
+                            "swapped PTX header: read this file with the full reader "
+                            "(the streaming block is not a whole number of columns)",
+                            path=path,
+                            line=hdr.line,
+                        )
+            ncol_block = want // hdr.n_rows
+            sub = PtxHeader(
+                ncol_block, hdr.n_rows, hdr.position, hdr.axes, hdr.transform, hdr.line, hdr.swapped
+            )
+            yield index, col0, _grid(pts, sub, path, index)
+            done += want
+            col0 += ncol_block
+        index += 1
+    if index == 0:
+        raise TlsnoiseError("empty file; expected a PTX header (columns, rows, ...)", path=path, line=1)
+
+
+def read_ptx(path: str | Path) -> list[Scan]:
+    """Read every scan of a PTX file.
+
+    Parameters
+    ----------
+    path
+        The PTX file (opened read-only).
+
+    Returns
+    -------
+    list of Scan
+        One :class:`~tlsnoise.scan.Scan` per header, in file order.
+
+    Raises
+    ------
+    TlsnoiseError
+        With the file and line number for a malformed header, a wrong number of point lines, a
+        non-numeric or non-finite value, or an empty file.
+    """
+    path = str(path)
+    try:
+        with open(path, "rb") as fh:
+            return [s for _, _, s in _scans(fh, path, None)]
+    except OSError as exc:
+        raise TlsnoiseError(f"cannot read: {exc.strerror}", path=path) from None
+
+
+def iter_ptx_columns(path: str | Path, chunk: int = 256) -> Iterator[tuple[int, int, Scan]]:
+    """Stream a PTX file in blocks of ``chunk`` whole columns.
+
+    Yields ``(scan_index, first_column, block)`` where ``block`` is a :class:`Scan` holding columns
+    ``first_column .. first_column + block.n_cols - 1`` of scan ``scan_index``.  Memory is bounded by
+    the block size (plus one read buffer of 16 MiB).
+    """
+    if chunk < 1:
+        raise TlsnoiseError(f"chunk must be >= 1, got {chunk}", field="chunk")
+    path = str(path)
+    try:
+        fh = open(path, "rb")  # noqa: SIM115 - closed in finally of the generator
+    except OSError as exc:
+        raise TlsnoiseError(f"cannot read: {exc.strerror}", path=path) from None
+    with fh:
+        yield from _scans(fh, path, chunk)
+
+
+def _format_header(scan: Scan) -> str:
+    m = scan.meta
+    lines = [str(scan.n_cols), str(scan.n_rows)]
+    lines.append(" ".join(f"{v:.10g}" for v in m.scanner_position))
+    lines.extend(" ".join(f"{v:.10g}" for v in row) for row in m.scanner_axes)
+    lines.extend(" ".join(f"{v:.10g}" for v in row) for row in m.transform.T)
+    return "\n".join(lines) + "\n"
+
+
+def write_ptx(
+    path: str | Path, scans: Scan | list[Scan], precision: int = 6, chunk_points: int = 200_000
+) -> None:
+    """Write one or several scans to a PTX file, atomically.
+
+    Invalid cells are written as ``0 0 0 intensity``.  Coordinates and intensity are written with
+    ``precision`` decimals (6 = micrometres); colours when the scan has them.
+    """
+    if isinstance(scans, Scan):
+        scans = [scans]
+    p = int(precision)
+    with atomic_write(path, "w", encoding="ascii", newline="\n") as fh:
+        for scan in scans:
+            fh.write(_format_header(scan))
+            xyz = np.where(scan.valid[..., None], scan.xyz, 0.0).reshape(-1, 3)
+            inten = np.nan_to_num(scan.intensity.reshape(-1), nan=0.0)
+            cols = [xyz, inten[:, None]]
+            fmt = f"%.{p}f %.{p}f %.{p}f %.{p}f"
+            if scan.rgb is not None:
+                cols.append(scan.rgb.reshape(-1, 3).astype(float))
+                fmt += " %d %d %d"
+            table = np.hstack(cols)
+            # -0.000000 and 0.000000 must read back alike; write positive zeros.
+            table = np.where(np.round(table, p) == 0.0, 0.0, table)
+            line = fmt + "\n"
+            for s in range(0, table.shape[0], chunk_points):
+                part = table[s : s + chunk_points]
+                fh.write((line * part.shape[0]) % tuple(part.ravel()))

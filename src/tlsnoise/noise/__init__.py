@@ -1,0 +1,1 @@
+"""Noise characterisation of residual series (SPEC section 4)."""

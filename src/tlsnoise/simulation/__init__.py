@@ -1,0 +1,16 @@
+"""Simulation: exact noise generators and the digital twin of the panel experiment (SPEC section 6)."""
+
+from .generators import davies_harte, fgn, mixed_noise, powerlaw_noise
+from .panel import ChannelNoise, PanelScenario, SimulatedScan, simulate_panel, write_simulation
+
+__all__ = [
+    "ChannelNoise",
+    "PanelScenario",
+    "SimulatedScan",
+    "davies_harte",
+    "fgn",
+    "mixed_noise",
+    "powerlaw_noise",
+    "simulate_panel",
+    "write_simulation",
+]

@@ -1,0 +1,269 @@
+"""Digital twin of the panel experiment (SPEC section 6).
+
+A rectangular planar panel of ``width x height`` [m] whose centre lies at ``distance`` [m] on the
+scanner's x axis (horizontal line of sight, ``lam = 0``, ``phi = pi/2``), tilted by ``yaw`` about the
+vertical axis and ``pitch`` about the horizontal axis.  The scanner samples a regular grid of
+``lam`` (one column = one vertical scanning line) and ``phi`` (one row = one time step) with the
+angular step ``2 pi * 14 / f_laser``.  Noise is generated in time order over whole lines per channel:
+``s_c (sqrt(R_c) FN_c + sqrt(1 - R_c) WN_c)``, FN exact fGn (Davies-Harte) or power law, with an
+optional correlation between the FN parts of phi and lam.  An optional overexposed disc in the middle
+of the panel produces range outliers, as in the paper's experiment.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .._version import __version__
+from ..errors import TlsnoiseError
+from ..geometry.polar import polar_to_cartesian
+from ..io.atomic import atomic_write, write_json
+from ..io.ptx import write_ptx
+from ..presets import angular_step, get_preset
+from ..scan import Scan, ScanMeta
+from .generators import fgn, mixed_noise, powerlaw_noise
+
+__all__ = ["ChannelNoise", "PanelScenario", "SimulatedScan", "simulate_panel", "write_simulation"]
+
+CHANNELS = ("r", "phi", "lam")
+
+
+@dataclass
+class ChannelNoise:
+    """Noise of one observation channel: ``sigma (sqrt(R) FN + sqrt(1 - R) WN)``.
+
+    ``sigma`` in metres (range) or radians (angles); FN is fGn with Hurst ``H`` unless ``d`` is given
+    (power law ``(1 - B)^(-d)``).
+    """
+
+    sigma: float
+    R: float = 0.0
+    H: float = 0.95
+    d: float | None = None
+
+    def validate(self, name: str) -> None:
+        if not (self.sigma >= 0 and math.isfinite(self.sigma)):
+            raise TlsnoiseError(f"sigma must be a finite number >= 0, got {self.sigma}", field=f"{name}.sigma")
+        if not 0.0 <= self.R <= 1.0:
+            raise TlsnoiseError(f"R must lie in [0, 1], got {self.R}", field=f"{name}.R")
+        if self.d is None and not 0.0 < self.H < 1.0:
+            raise TlsnoiseError(f"H must lie in (0, 1), got {self.H}", field=f"{name}.H")
+        if self.d is not None and not self.d > -0.5:
+            raise TlsnoiseError(f"d must be > -0.5, got {self.d}", field=f"{name}.d")
+
+
+def _default_noise() -> dict[str, ChannelNoise]:
+    arcsec = math.pi / 180 / 3600
+    return {
+        "r": ChannelNoise(0.3e-3, 0.5, 0.95),
+        "phi": ChannelNoise(2.0 * arcsec, 0.6, 0.95),
+        "lam": ChannelNoise(2.0 * arcsec, 0.55, 0.95),
+    }
+
+
+@dataclass
+class PanelScenario:
+    """Everything that defines a simulated scan.  Angles in radians, lengths in metres."""
+
+    preset: str | None = "SH"
+    f_laser_hz: float | None = None
+    mirror_rev_per_s: float = 14.0
+    width: float = 0.5
+    height: float = 0.5
+    distance: float = 5.0
+    yaw: float = 0.0
+    pitch: float = 0.0
+    noise: dict[str, ChannelNoise] = field(default_factory=_default_noise)
+    rho_phi_lam: float = 0.0
+    outlier_radius: float = 0.0
+    outlier_offset: tuple[float, float] = (0.005, 0.03)
+    margin_cells: int = 2
+    seed: int = 0
+
+    def resolved_f_laser(self) -> float:
+        if self.f_laser_hz is not None:
+            return float(self.f_laser_hz)
+        if self.preset is None:
+            raise TlsnoiseError("give a preset or f_laser_hz", field="preset")
+        return get_preset(self.preset).f_laser_hz
+
+    def validate(self) -> None:
+        for k in ("width", "height", "distance"):
+            v = getattr(self, k)
+            if not (v > 0 and math.isfinite(v)):
+                raise TlsnoiseError(f"must be a positive length in metres, got {v}", field=k)
+        for k in ("yaw", "pitch"):
+            v = getattr(self, k)
+            if not abs(v) < math.radians(80):
+                raise TlsnoiseError(f"tilt must be within +-80 degrees, got {math.degrees(v):.1f}", field=k)
+        if not -1.0 <= self.rho_phi_lam <= 1.0:
+            raise TlsnoiseError(f"must lie in [-1, 1], got {self.rho_phi_lam}", field="rho_phi_lam")
+        if set(self.noise) != set(CHANNELS):
+            raise TlsnoiseError(f"noise must name the channels {CHANNELS}", field="noise")
+        for c, nz in self.noise.items():
+            nz.validate(c)
+        ph, la = self.noise["phi"], self.noise["lam"]
+        if self.rho_phi_lam != 0.0 and (ph.H, ph.d) != (la.H, la.d):
+            raise TlsnoiseError(
+                "correlated phi/lam flicker parts need the same FN model (H or d) in both channels",
+                field="rho_phi_lam",
+            )
+        if self.outlier_radius < 0:
+            raise TlsnoiseError("must be >= 0", field="outlier_radius")
+        lo, hi = self.outlier_offset
+        if not 0 < lo <= hi:
+            raise TlsnoiseError("expected 0 < low <= high [m]", field="outlier_offset")
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["f_laser_hz"] = self.resolved_f_laser()
+        return d
+
+
+@dataclass
+class SimulatedScan:
+    """A simulated scan with its truth."""
+
+    scan: Scan
+    truth: dict[str, Any]
+    polar_true: dict[str, NDArray[np.float64]]
+    polar_noisy: dict[str, NDArray[np.float64]]
+    noise: dict[str, NDArray[np.float64]]
+    outlier: NDArray[np.bool_]
+
+
+def _rotation(yaw: float, pitch: float) -> NDArray[np.float64]:
+    cy, sy, cp, sp = math.cos(yaw), math.sin(yaw), math.cos(pitch), math.sin(pitch)
+    rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
+    ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
+    return rz @ ry
+
+
+def simulate_panel(sc: PanelScenario) -> SimulatedScan:
+    """Simulate one scan of the panel (see module docstring)."""
+    sc.validate()
+    f_laser = sc.resolved_f_laser()
+    step = angular_step(f_laser, sc.mirror_rev_per_s)
+    rot = _rotation(sc.yaw, sc.pitch)
+    n_vec = rot @ np.array([1.0, 0.0, 0.0])
+    e_u = rot @ np.array([0.0, 1.0, 0.0])
+    e_v = rot @ np.array([0.0, 0.0, 1.0])
+    centre = np.array([sc.distance, 0.0, 0.0])
+    d = float(n_vec @ centre)
+
+    corners = np.array(
+        [centre + a * sc.width / 2 * e_u + b * sc.height / 2 * e_v for a in (-1, 1) for b in (-1, 1)]
+    )
+    lam_c = np.arctan2(corners[:, 1], corners[:, 0])
+    phi_c = np.arctan2(np.hypot(corners[:, 0], corners[:, 1]), corners[:, 2])
+    m = sc.margin_cells
+    lam0 = (math.floor(lam_c.min() / step) - m) * step
+    phi0 = (math.floor(phi_c.min() / step) - m) * step
+    n_cols = math.ceil((lam_c.max() - lam0) / step) + m + 1
+    n_rows = math.ceil((phi_c.max() - phi0) / step) + m + 1
+    lam_grid = lam0 + step * np.arange(n_cols)
+    phi_grid = phi0 + step * np.arange(n_rows)
+    lam_t, phi_t = np.meshgrid(lam_grid, phi_grid, indexing="ij")  # (n_cols, n_rows)
+
+    u = polar_to_cartesian(1.0, phi_t, lam_t)
+    cosang = u @ n_vec
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r_t = np.where(cosang > 0, d / cosang, np.inf)
+    p = u * np.where(np.isfinite(r_t), r_t, 0.0)[..., None]
+    a = (p - centre) @ e_u
+    b = (p - centre) @ e_v
+    inside = np.isfinite(r_t) & (np.abs(a) <= sc.width / 2) & (np.abs(b) <= sc.height / 2)
+    r_t = np.where(inside, r_t, sc.distance)
+
+    rng = np.random.default_rng(sc.seed)
+    noise: dict[str, NDArray[np.float64]] = {}
+    nz = sc.noise
+    fn_phi = fn_lam = None
+    if sc.rho_phi_lam != 0.0 and (nz["phi"].R > 0 or nz["lam"].R > 0):
+        ph = nz["phi"]
+        gen = (lambda: fgn(ph.H, n_rows, n_cols, rng)) if ph.d is None else (
+            lambda: powerlaw_noise(ph.d, n_rows, n_cols, rng)
+        )
+        f1, f2 = gen(), gen()
+        rho = sc.rho_phi_lam
+        fn_phi, fn_lam = f1, rho * f1 + math.sqrt(1.0 - rho * rho) * f2
+    for c, fn in (("r", None), ("phi", fn_phi), ("lam", fn_lam)):
+        ch = nz[c]
+        noise[c] = mixed_noise(ch.sigma, ch.R, n_rows, n_cols, rng, H=ch.H, d=ch.d, fn=fn)
+
+    outlier = np.zeros_like(inside)
+    if sc.outlier_radius > 0:
+        outlier = inside & (a * a + b * b <= sc.outlier_radius**2)
+        k = int(outlier.sum())
+        lo, hi = sc.outlier_offset
+        off = rng.uniform(lo, hi, k) * rng.choice([-1.0, 1.0], k)
+        noise["r"] = noise["r"].copy()
+        noise["r"][outlier] += off
+
+    r = r_t + noise["r"]
+    phi = phi_t + noise["phi"]
+    lam = lam_t + noise["lam"]
+    xyz = polar_to_cartesian(r, phi, lam)
+    xyz[~inside] = 0.0
+    intensity = np.where(inside, 0.43, 0.5)
+    intensity[outlier] = 1.0
+    meta = ScanMeta(
+        source="simulated", format="simulated", f_laser_hz=f_laser, preset=sc.preset
+    )
+    scan = Scan(xyz, inside, intensity, None, meta)
+    truth = {
+        "schema": "tlsnoise.truth/1",
+        "tlsnoise_version": __version__,
+        "scenario": sc.to_dict(),
+        "plane": {"normal": n_vec.tolist(), "d": d},
+        "panel_axes": {"u": e_u.tolist(), "v": e_v.tolist(), "centre": centre.tolist()},
+        "grid": {
+            "n_cols": int(n_cols),
+            "n_rows": int(n_rows),
+            "step_rad": step,
+            "lam0": float(lam0),
+            "phi0": float(phi0),
+        },
+        "n_valid": int(inside.sum()),
+        "n_outliers": int(outlier.sum()),
+        "f_laser_hz": f_laser,
+        "units": "metres, radians, seconds",
+    }
+    return SimulatedScan(
+        scan,
+        truth,
+        {"r": r_t, "phi": phi_t, "lam": lam_t},
+        {"r": r, "phi": phi, "lam": lam},
+        noise,
+        outlier,
+    )
+
+
+def write_simulation(sim: SimulatedScan, out: str | Path, precision: int = 6) -> dict[str, Path]:
+    """Write ``<out>.ptx``, ``<out>.npz`` (noise-free and noisy polar observations, noise, masks) and
+    ``<out>.truth.json``; returns their paths.  ``out`` may end in ``.ptx``."""
+    out = Path(out)
+    base = out.with_suffix("") if out.suffix.lower() == ".ptx" else out
+    paths = {
+        "ptx": base.with_name(base.name + ".ptx"),
+        "npz": base.with_name(base.name + ".npz"),
+        "truth": base.with_name(base.name + ".truth.json"),
+    }
+    write_ptx(paths["ptx"], sim.scan, precision=precision)
+    arrays = {f"{k}_true": v for k, v in sim.polar_true.items()}
+    arrays.update({k: v for k, v in sim.polar_noisy.items()})
+    arrays.update({f"noise_{k}": v for k, v in sim.noise.items()})
+    arrays["valid"] = sim.scan.valid
+    arrays["outlier"] = sim.outlier
+    with atomic_write(paths["npz"], "wb") as fh:
+        np.savez(fh, **arrays)
+    truth = dict(sim.truth)
+    truth["files"] = {k: p.name for k, p in paths.items()}
+    write_json(paths["truth"], truth)
+    return paths

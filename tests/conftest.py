@@ -1,0 +1,50 @@
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = Path(os.environ.get("TLSNOISE_SHARED", ROOT.parent / "shared"))
+DATA = SHARED / "data"
+REFERENCE = SHARED / "reference"
+
+
+def shared_file(name: str) -> Path:
+    """A file of ../shared/data, or skip with the reason."""
+    p = DATA / name
+    if not p.is_file():
+        pytest.skip(f"{p} is absent (the shared data folder ships beside the repository in CI only)")
+    return p
+
+
+def reference_dir() -> Path:
+    if not (REFERENCE / "reference.json").is_file():
+        pytest.skip(f"{REFERENCE} is absent (shared reference values ship beside the repository)")
+    return REFERENCE
+
+
+def tlsnoise_exe() -> list[str]:
+    exe = Path(sys.executable).with_name("tlsnoise")
+    if not exe.exists():
+        pytest.skip("the tlsnoise entry point is not installed next to this Python")
+    return [str(exe)]
+
+
+def run_cli(*args: str, cwd: Path | None = None, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [*tlsnoise_exe(), *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        timeout=timeout,
+    )
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(12345)

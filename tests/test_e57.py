@@ -1,0 +1,77 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import shared_file
+from tlsnoise.errors import TlsnoiseError
+from tlsnoise.io import read_scans
+
+pye57 = pytest.importorskip("pye57")
+
+
+def test_pump_grid():
+    (scan,) = read_scans(shared_file("pumpAVisualReferenceImage.e57"))
+    assert scan.shape == (345, 1074)  # (columns = lines, rows)
+    assert scan.n_valid == 155_201
+    assert scan.meta.structured
+    assert scan.rgb is not None
+    # columns are vertical scanning lines: the horizontal angle is constant along a column and the
+    # vertical angle changes monotonically with the row index
+    lam_spread = np.nanstd(np.unwrap(np.where(scan.valid, scan.lam, 0.0), axis=1)
+                           * np.where(scan.valid, 1.0, np.nan), axis=1)
+    v_step, h_step = scan.angular_steps()
+    phi_span = np.nanmax(scan.phi, axis=1) - np.nanmin(scan.phi, axis=1)
+    assert np.nanmax(lam_spread / phi_span) < 0.05
+    # and the lines are ordered in azimuth, one horizontal step apart
+    dlam = np.diff(np.unwrap(np.nanmedian(scan.lam, axis=1)))
+    assert np.all(dlam * np.sign(np.median(dlam)) > 0)
+    assert np.median(np.abs(dlam)) == pytest.approx(h_step, rel=0.05)
+    dphi = np.diff(scan.phi, axis=1)
+    dphi = dphi[np.isfinite(dphi)]
+    frac_decreasing = np.mean(dphi < 0)
+    assert frac_decreasing > 0.99  # row index grows with elevation: phi (from zenith) decreases
+    assert np.degrees(v_step) == pytest.approx(0.0675, abs=0.001)
+    assert np.degrees(h_step) == pytest.approx(0.25, abs=0.01)
+    r = scan.r[scan.valid]
+    assert r.min() == pytest.approx(1.98, abs=0.01) and r.max() == pytest.approx(5.43, abs=0.01)
+
+
+def test_pump_points_match_pye57():
+    path = shared_file("pumpAVisualReferenceImage.e57")
+    (scan,) = read_scans(path)
+    raw = pye57.E57(str(path)).read_scan_raw(0)
+    col, row = raw["columnIndex"].astype(int), raw["rowIndex"].astype(int)
+    np.testing.assert_array_equal(scan.xyz[col, row, 0], raw["cartesianX"])
+    np.testing.assert_array_equal(scan.xyz[col, row, 2], raw["cartesianZ"])
+
+
+def test_tiny_spherical():
+    path = shared_file("tiny_spherical.e57")
+    (scan,) = read_scans(path)
+    raw = pye57.E57(str(path)).read_scan_raw(0)
+    assert scan.n_cols * scan.n_rows == 360
+    valid = raw["sphericalInvalidState"] == 0
+    assert scan.n_valid == int(valid.sum())
+    assert not scan.meta.structured and "lost" in scan.meta.notes[0]
+    np.testing.assert_allclose(scan.r[0][valid], raw["sphericalRange"][valid], rtol=1e-12)
+    # elevation from the horizontal plane -> phi from the zenith
+    el, az = raw["sphericalElevation"][valid], raw["sphericalAzimuth"][valid]
+    expect = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=-1)
+    np.testing.assert_allclose(scan.xyz[0][valid], expect, atol=1e-12)
+    front = el < np.pi / 2
+    np.testing.assert_allclose(scan.phi[0][valid][front], np.pi / 2 - el[front], atol=1e-12)
+
+
+def test_require_grid_error():
+    from tlsnoise.io.e57 import read_e57
+
+    with pytest.raises(TlsnoiseError, match="no structured grid"):
+        read_e57(shared_file("tiny_spherical.e57"), require_grid=True)
+
+
+def test_not_an_e57(tmp_path):
+    p = tmp_path / "x.e57"
+    p.write_bytes(b"this is not an e57 file at all" * 10)
+    with pytest.raises(TlsnoiseError, match="not a readable E57"):
+        read_scans(p)
