@@ -16,8 +16,18 @@ def test_info_json_on_real_e57():
 
 
 def test_simulate_then_info(tmp_path):
-    res = run_cli("simulate", "--out", str(tmp_path / "s"), "--preset", "H", "--seed", "3",
-                  "--outlier-radius", "0.05", "--json")
+    res = run_cli(
+        "simulate",
+        "--out",
+        str(tmp_path / "s"),
+        "--preset",
+        "H",
+        "--seed",
+        "3",
+        "--outlier-radius",
+        "0.05",
+        "--json",
+    )
     assert res.returncode == 0, res.stderr
     truth = json.loads(res.stdout)
     assert (tmp_path / "s.ptx").is_file() and (tmp_path / "s.truth.json").is_file()

@@ -18,8 +18,10 @@ def test_pump_grid():
     assert scan.rgb is not None
     # columns are vertical scanning lines: the horizontal angle is constant along a column and the
     # vertical angle changes monotonically with the row index
-    lam_spread = np.nanstd(np.unwrap(np.where(scan.valid, scan.lam, 0.0), axis=1)
-                           * np.where(scan.valid, 1.0, np.nan), axis=1)
+    lam_spread = np.nanstd(
+        np.unwrap(np.where(scan.valid, scan.lam, 0.0), axis=1) * np.where(scan.valid, 1.0, np.nan),
+        axis=1,
+    )
     v_step, h_step = scan.angular_steps()
     phi_span = np.nanmax(scan.phi, axis=1) - np.nanmin(scan.phi, axis=1)
     assert np.nanmax(lam_spread / phi_span) < 0.05

@@ -34,7 +34,7 @@ def write_las(path, scan, point_format=1, shuffle=True):
 def test_las_lines_from_gps_time(tmp_path):
     sim = small_sim()
     p = tmp_path / "s.las"
-    col, row = write_las(p, sim.scan)
+    col, _row = write_las(p, sim.scan)
     (scan,) = read_scans(p)
     used = np.unique(col)
     assert scan.n_cols == used.size
@@ -70,8 +70,14 @@ def test_text_round_trip(tmp_path):
 
 def test_npz_polar(tmp_path):
     p = tmp_path / "s.npz"
-    np.savez(p, line=[0, 0, 1], row=[0, 1, 0], r=[5.0, 5.0, 5.0], phi=[1.5, 1.5003, 1.5],
-             lam=[0.0, 0.0, 3e-4])
+    np.savez(
+        p,
+        line=[0, 0, 1],
+        row=[0, 1, 0],
+        r=[5.0, 5.0, 5.0],
+        phi=[1.5, 1.5003, 1.5],
+        lam=[0.0, 0.0, 3e-4],
+    )
     (scan,) = read_scans(p)
     assert scan.shape == (2, 2) and scan.n_valid == 3
     np.testing.assert_allclose(scan.r[scan.valid], 5.0)
@@ -99,5 +105,12 @@ def test_text_errors(tmp_path, text, match):
 
 def test_channel_noise_validation():
     with pytest.raises(TlsnoiseError, match="R must lie"):
-        simulate_panel(PanelScenario(noise={
-            "r": ChannelNoise(1e-4, 1.5), "phi": ChannelNoise(1e-5), "lam": ChannelNoise(1e-5)}))
+        simulate_panel(
+            PanelScenario(
+                noise={
+                    "r": ChannelNoise(1e-4, 1.5),
+                    "phi": ChannelNoise(1e-5),
+                    "lam": ChannelNoise(1e-5),
+                }
+            )
+        )

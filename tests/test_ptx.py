@@ -120,8 +120,18 @@ def write_lines(tmp_path, lines: list[str], name: str = "bad.ptx"):
 
 
 def header(cols: int, rows: int) -> list[str]:
-    return [str(cols), str(rows), "0 0 0", "1 0 0", "0 1 0", "0 0 1",
-            "1 0 0 0", "0 1 0 0", "0 0 1 0", "0 0 0 1"]
+    return [
+        str(cols),
+        str(rows),
+        "0 0 0",
+        "1 0 0",
+        "0 1 0",
+        "0 0 1",
+        "1 0 0 0",
+        "0 1 0 0",
+        "0 0 1 0",
+        "0 0 0 1",
+    ]
 
 
 POINTS = ["5 0.1 0.2 0.5", "5 0.1 0.3 0.5", "5 0.2 0.2 0.5", "5 0.2 0.3 0.5"]
@@ -135,9 +145,9 @@ POINTS = ["5 0.1 0.2 0.5", "5 0.1 0.3 0.5", "5 0.2 0.2 0.5", "5 0.2 0.3 0.5"]
         (header(2, 2) + POINTS[:2] + ["5 0.2 nan 0.5", POINTS[3]], 13, "not finite"),
         (header(2, 2) + POINTS[:2] + ["5 0.2 inf 0.5", POINTS[3]], 13, "not finite"),
         (header(2, 2) + POINTS[:2] + ["5 0.2 0.5", POINTS[3]], 13, "expected 4 or 7 values"),
-        (["2", "x"] + header(2, 2)[2:] + POINTS, 2, "number of rows"),
-        (["2", "2", "0 0"] + header(2, 2)[3:] + POINTS, 3, "scanner position"),
-        (["2", "2.5"] + header(2, 2)[2:] + POINTS, 2, "positive integer"),
+        (["2", "x", *header(2, 2)[2:], *POINTS], 2, "number of rows"),
+        (["2", "2", "0 0", *header(2, 2)[3:], *POINTS], 3, "scanner position"),
+        (["2", "2.5", *header(2, 2)[2:], *POINTS], 2, "positive integer"),
         (header(2, 2)[:7], 8, "ends inside a PTX header"),
     ],
 )
@@ -164,7 +174,7 @@ def test_empty_and_blank(tmp_path):
 def test_unknown_extension(tmp_path):
     p = tmp_path / "scan.foo"
     p.write_text("1 2 3")
-    with pytest.raises(TlsnoiseError, match="unknown file extension '.foo'"):
+    with pytest.raises(TlsnoiseError, match=r"unknown file extension '\.foo'"):
         read_scans(p)
 
 

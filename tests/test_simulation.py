@@ -101,8 +101,7 @@ def test_written_scan_reads_back(tmp_path):
 def sample_acvf(x: np.ndarray, maxlag: int) -> np.ndarray:
     """Per-series acvf about the known zero mean, lags 0..maxlag, shape (n_series, maxlag+1)."""
     n = x.shape[-1]
-    return np.stack([np.sum(x[:, : n - k] * x[:, k:], axis=1) / (n - k) for k in range(maxlag + 1)],
-                    axis=1)
+    return np.stack([np.sum(x[:, : n - k] * x[:, k:], axis=1) / (n - k) for k in range(maxlag + 1)], axis=1)
 
 
 @pytest.mark.parametrize("H", [0.3, 0.7, 0.95])
@@ -133,7 +132,11 @@ def test_flicker_filter_variance():
 
 
 def test_correlated_fn_parts():
-    nz = {"r": ChannelNoise(0.0), "phi": ChannelNoise(1e-5, 1.0, 0.8), "lam": ChannelNoise(1e-5, 1.0, 0.8)}
+    nz = {
+        "r": ChannelNoise(0.0),
+        "phi": ChannelNoise(1e-5, 1.0, 0.8),
+        "lam": ChannelNoise(1e-5, 1.0, 0.8),
+    }
     sim = simulate_panel(PanelScenario(preset="SH", noise=nz, rho_phi_lam=0.7, seed=3))
     a, b = sim.noise["phi"].ravel(), sim.noise["lam"].ravel()
     assert np.corrcoef(a, b)[0, 1] == pytest.approx(0.7, abs=0.03)
@@ -143,8 +146,11 @@ def test_invalid_scenarios():
     with pytest.raises(TlsnoiseError, match="distance"):
         simulate_panel(PanelScenario(distance=-1))
     with pytest.raises(TlsnoiseError, match="same FN model"):
-        nz = {"r": ChannelNoise(0.0), "phi": ChannelNoise(1e-5, 0.5, 0.8),
-              "lam": ChannelNoise(1e-5, 0.5, 0.9)}
+        nz = {
+            "r": ChannelNoise(0.0),
+            "phi": ChannelNoise(1e-5, 0.5, 0.8),
+            "lam": ChannelNoise(1e-5, 0.5, 0.9),
+        }
         simulate_panel(PanelScenario(noise=nz, rho_phi_lam=0.5))
     with pytest.raises(TlsnoiseError, match="unknown preset"):
         simulate_panel(PanelScenario(preset="XX"))

@@ -100,9 +100,7 @@ def _ensure_loaded() -> None:
         _load_file(Path(extra).read_text(), extra)
 
 
-def register_preset(
-    key: str, f_laser_hz: float, mirror_rev_per_s: float = 14.0, name: str = ""
-) -> Preset:
+def register_preset(key: str, f_laser_hz: float, mirror_rev_per_s: float = 14.0, name: str = "") -> Preset:
     """Add (or replace) a preset and return it."""
     if not (f_laser_hz > 0 and math.isfinite(f_laser_hz)):
         raise TlsnoiseError(f"f_laser_hz must be a positive number, got {f_laser_hz}", field=key)

@@ -21,9 +21,7 @@ def polar_to_cartesian(r: ArrayLike, phi: ArrayLike, lam: ArrayLike) -> NDArray[
     -------
     ndarray, shape ``(..., 3)``
     """
-    r, phi, lam = np.broadcast_arrays(
-        np.asarray(r, float), np.asarray(phi, float), np.asarray(lam, float)
-    )
+    r, phi, lam = np.broadcast_arrays(np.asarray(r, float), np.asarray(phi, float), np.asarray(lam, float))
     sp = np.sin(phi)
     return np.stack([r * sp * np.cos(lam), r * sp * np.sin(lam), r * np.cos(phi)], axis=-1)
 
@@ -50,9 +48,7 @@ def wrap_angle(a: ArrayLike) -> NDArray[np.float64]:
 
 def polar_jacobian(r: ArrayLike, phi: ArrayLike, lam: ArrayLike) -> NDArray[np.float64]:
     """Jacobian ``dP / d(r, phi, lam)`` of Eq. (2), shape ``(..., 3, 3)`` (rows x, y, z)."""
-    r, phi, lam = np.broadcast_arrays(
-        np.asarray(r, float), np.asarray(phi, float), np.asarray(lam, float)
-    )
+    r, phi, lam = np.broadcast_arrays(np.asarray(r, float), np.asarray(phi, float), np.asarray(lam, float))
     sp, cp, sl, cl = np.sin(phi), np.cos(phi), np.sin(lam), np.cos(lam)
     j = np.empty((*r.shape, 3, 3))
     j[..., 0, 0] = sp * cl

@@ -12,7 +12,7 @@ from typing import IO, Any
 
 import numpy as np
 
-__all__ = ["atomic_write", "write_json", "json_default"]
+__all__ = ["atomic_write", "json_default", "write_json"]
 
 
 @contextlib.contextmanager

@@ -25,9 +25,7 @@ def _import_pye57() -> Any:
     try:
         import pye57
     except ImportError:  # pragma: no cover - depends on the environment
-        raise TlsnoiseError(
-            "reading E57 needs pye57: pip install 'tlsnoise[e57]'", field="format"
-        ) from None
+        raise TlsnoiseError("reading E57 needs pye57: pip install 'tlsnoise[e57]'", field="format") from None
     return pye57
 
 

@@ -60,7 +60,9 @@ def split_lines(
     return np.concatenate([[0], np.cumsum(brk)])
 
 
-def read_las(path: str | Path, origin: ArrayLike = (0.0, 0.0, 0.0), lam_tol: float | None = None) -> list[Scan]:
+def read_las(
+    path: str | Path, origin: ArrayLike = (0.0, 0.0, 0.0), lam_tol: float | None = None
+) -> list[Scan]:
     """Read a LAS/LAZ file as one scan of lines.
 
     Parameters
@@ -99,7 +101,7 @@ def read_las(path: str | Path, origin: ArrayLike = (0.0, 0.0, 0.0), lam_tol: flo
     order = np.argsort(t, kind="stable")
     xyz, t = xyz[order], t[order]
     inten = np.asarray(las.intensity, float)[order] if "intensity" in names else np.full(t.size, np.nan)
-    r, phi, lam = cartesian_to_polar(xyz)
+    _r, phi, lam = cartesian_to_polar(xyz)
     line = split_lines(t, phi, lam, lam_tol)
     step = float(np.median(np.abs(np.diff(phi)[np.diff(line) == 0]))) if np.any(np.diff(line) == 0) else 0.0
     if not step > 0:
@@ -131,4 +133,12 @@ def read_las(path: str | Path, origin: ArrayLike = (0.0, 0.0, 0.0), lam_tol: flo
     g_int[flat[keep]] = inten[keep]
     g_ts[flat[keep]] = t[keep]
     meta.time_stamps = g_ts.reshape(n_cols, n_rows)
-    return [Scan(g_xyz.reshape(n_cols, n_rows, 3), g_valid.reshape(n_cols, n_rows), g_int.reshape(n_cols, n_rows), None, meta)]
+    return [
+        Scan(
+            g_xyz.reshape(n_cols, n_rows, 3),
+            g_valid.reshape(n_cols, n_rows),
+            g_int.reshape(n_cols, n_rows),
+            None,
+            meta,
+        )
+    ]

@@ -118,9 +118,7 @@ class _LineReader:
 
 def _numbers(line: bytes | None, count: int, what: str, path: str, line_no: int) -> list[float]:
     if line is None:
-        raise TlsnoiseError(
-            f"file ends inside a PTX header; expected {what}", path=path, line=line_no + 1
-        )
+        raise TlsnoiseError(f"file ends inside a PTX header; expected {what}", path=path, line=line_no + 1)
     parts = line.split()
     if len(parts) != count:
         raise TlsnoiseError(
@@ -153,9 +151,7 @@ def _read_header(lr: _LineReader) -> PtxHeader:
             raise TlsnoiseError(f"expected {what} as a positive integer, got {v}", path=path, line=ln)
         dims.append(int(v))
     pos = np.array(_numbers(lr.readline(), 3, "the scanner position", path, lr.line_no))
-    axes = np.array(
-        [_numbers(lr.readline(), 3, f"scanner axis {a}", path, lr.line_no) for a in "XYZ"]
-    )
+    axes = np.array([_numbers(lr.readline(), 3, f"scanner axis {a}", path, lr.line_no) for a in "XYZ"])
     rows = [_numbers(lr.readline(), 4, "a row of the 4x4 transform", path, lr.line_no) for _ in range(4)]
     m = np.array(rows)
     return PtxHeader(dims[0], dims[1], pos, axes, m.T.copy(), first)
@@ -252,9 +248,7 @@ def _neighbour_angle(xyz: NDArray[np.float64], nc: int, nr: int) -> float:
     return float(np.median(np.arccos(cosang)))
 
 
-def _grid(
-    pts: NDArray[np.float64], hdr: PtxHeader, path: str, index: int
-) -> Scan:
+def _grid(pts: NDArray[np.float64], hdr: PtxHeader, path: str, index: int) -> Scan:
     n_cols, n_rows = hdr.n_cols, hdr.n_rows
     xyz = pts[:, :3].reshape(n_cols, n_rows, 3)
     valid = ~np.all(xyz == 0.0, axis=-1)
@@ -263,9 +257,7 @@ def _grid(
     if pts.shape[1] == 7:
         c = pts[:, 4:7]
         if np.any((c < 0) | (c > 255) | (c != np.round(c))):
-            raise TlsnoiseError(
-                "colour values must be integers in 0..255", path=path, line=hdr.line + 10
-            )
+            raise TlsnoiseError("colour values must be integers in 0..255", path=path, line=hdr.line + 10)
         rgb = c.astype(np.uint8).reshape(n_cols, n_rows, 3)
     meta = ScanMeta(
         source=path,
@@ -366,7 +358,7 @@ def iter_ptx_columns(path: str | Path, chunk: int = 256) -> Iterator[tuple[int, 
         raise TlsnoiseError(f"chunk must be >= 1, got {chunk}", field="chunk")
     path = str(path)
     try:
-        fh = open(path, "rb")  # noqa: SIM115 - closed in finally of the generator
+        fh = open(path, "rb")
     except OSError as exc:
         raise TlsnoiseError(f"cannot read: {exc.strerror}", path=path) from None
     with fh:

@@ -106,8 +106,7 @@ def read_text(path: str | Path) -> list[Scan]:
     names = [h.strip().lower() for h in (header.split(",") if delim else header.split())]
     if all(_is_number(h) for h in names):
         raise TlsnoiseError(
-            "the first line holds numbers; expected a header naming the columns "
-            "(e.g. 'line,row,x,y,z')",
+            "the first line holds numbers; expected a header naming the columns (e.g. 'line,row,x,y,z')",
             path=path,
             line=hdr_i + 1,
         )
@@ -129,9 +128,7 @@ def read_text(path: str | Path) -> list[Scan]:
     bad = ~np.isfinite(data)
     if bad.any():
         rec, c = np.argwhere(bad)[0]
-        raise TlsnoiseError(
-            f"non-finite value in record {rec + 1}", path=path, field=names[c]
-        )
+        raise TlsnoiseError(f"non-finite value in record {rec + 1}", path=path, field=names[c])
     return [scan_from_columns({k: data[:, i] for i, k in enumerate(names)}, path, "text")]
 
 

@@ -16,9 +16,7 @@ from ..noise.acvf import fgn_acvf, hosking_acvf, williams_filter
 __all__ = ["davies_harte", "fgn", "mixed_noise", "powerlaw_noise"]
 
 
-def davies_harte(
-    acvf: NDArray[np.float64], size: int, rng: np.random.Generator
-) -> NDArray[np.float64]:
+def davies_harte(acvf: NDArray[np.float64], size: int, rng: np.random.Generator) -> NDArray[np.float64]:
     """``size`` exact Gaussian series of length ``n``, shape ``(size, n)``.
 
     ``acvf`` holds the autocovariance at lags ``0 .. n`` (``n + 1`` values; lag ``n`` closes the

@@ -49,7 +49,9 @@ class ChannelNoise:
 
     def validate(self, name: str) -> None:
         if not (self.sigma >= 0 and math.isfinite(self.sigma)):
-            raise TlsnoiseError(f"sigma must be a finite number >= 0, got {self.sigma}", field=f"{name}.sigma")
+            raise TlsnoiseError(
+                f"sigma must be a finite number >= 0, got {self.sigma}", field=f"{name}.sigma"
+            )
         if not 0.0 <= self.R <= 1.0:
             raise TlsnoiseError(f"R must lie in [0, 1], got {self.R}", field=f"{name}.R")
         if self.d is None and not 0.0 < self.H < 1.0:
@@ -187,8 +189,10 @@ def simulate_panel(sc: PanelScenario) -> SimulatedScan:
     fn_phi = fn_lam = None
     if sc.rho_phi_lam != 0.0 and (nz["phi"].R > 0 or nz["lam"].R > 0):
         ph = nz["phi"]
-        gen = (lambda: fgn(ph.H, n_rows, n_cols, rng)) if ph.d is None else (
-            lambda: powerlaw_noise(ph.d, n_rows, n_cols, rng)
+        gen = (
+            (lambda: fgn(ph.H, n_rows, n_cols, rng))
+            if ph.d is None
+            else (lambda: powerlaw_noise(ph.d, n_rows, n_cols, rng))
         )
         f1, f2 = gen(), gen()
         rho = sc.rho_phi_lam
@@ -213,9 +217,7 @@ def simulate_panel(sc: PanelScenario) -> SimulatedScan:
     xyz[~inside] = 0.0
     intensity = np.where(inside, 0.43, 0.5)
     intensity[outlier] = 1.0
-    meta = ScanMeta(
-        source="simulated", format="simulated", f_laser_hz=f_laser, preset=sc.preset
-    )
+    meta = ScanMeta(source="simulated", format="simulated", f_laser_hz=f_laser, preset=sc.preset)
     scan = Scan(xyz, inside, intensity, None, meta)
     truth = {
         "schema": "tlsnoise.truth/1",

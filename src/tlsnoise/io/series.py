@@ -1,0 +1,97 @@
+"""Residual series a user already has: text/CSV (one column per channel) or ``.npy``.
+
+Text: an optional header line names the columns (for example ``r,phi,lam``); comma, semicolon, tab or
+space separated; ``#`` starts a comment.  Without a header the columns are called ``c1, c2, ...``
+(``r, phi, lam`` when there are exactly three).  ``.npy``: a 1-D array (one channel) or a 2-D array
+with one column per channel.  Values in the file's own units; NaN or non-numeric values are errors.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import TlsnoiseError
+
+__all__ = ["read_series"]
+
+
+def _default_names(k: int) -> list[str]:
+    return ["r", "phi", "lam"] if k == 3 else [f"c{i + 1}" for i in range(k)]
+
+
+def read_series(path: str | Path) -> dict[str, NDArray[np.float64]]:
+    """Read named series from a text/CSV or ``.npy`` file (see module docstring)."""
+    p = Path(path)
+    if not p.is_file():
+        raise TlsnoiseError("no such file", path=p)
+    if p.suffix.lower() == ".npy":
+        try:
+            a = np.load(p, allow_pickle=False)
+        except (OSError, ValueError) as exc:
+            raise TlsnoiseError(f"not a readable .npy file ({exc})", path=p) from None
+        if a.dtype.kind not in "fiu" or a.ndim not in (1, 2):
+            raise TlsnoiseError(f"expected a 1-D or 2-D numeric array, got {a.dtype} {a.shape}", path=p)
+        a = np.asarray(a, float)
+        if a.ndim == 1:
+            a = a[:, None]
+        names = _default_names(a.shape[1])
+        return _check(dict(zip(names, a.T, strict=True)), p, None)
+    text = p.read_text(encoding="utf-8", errors="replace")
+    lines = [(i + 1, ln) for i, ln in enumerate(text.splitlines())]
+    lines = [(i, ln.split("#", 1)[0].strip()) for i, ln in lines]
+    lines = [(i, ln) for i, ln in lines if ln]
+    if not lines:
+        raise TlsnoiseError("empty file; expected one column per channel", path=p, line=1)
+    sep = re.compile(r"[,;\t ]+")
+    first_no, first = lines[0]
+    toks = [t for t in sep.split(first) if t]
+    header = None
+    try:
+        [float(t) for t in toks]
+    except ValueError:
+        header = [t.strip() for t in toks]
+        lines = lines[1:]
+    if not lines:
+        raise TlsnoiseError("no data after the header", path=p, line=first_no + 1)
+    k = len(header) if header else len(toks)
+    rows = []
+    for ln_no, ln in lines:
+        t = [x for x in sep.split(ln) if x]
+        if len(t) != k:
+            raise TlsnoiseError(f"expected {k} values, found {len(t)}", path=p, line=ln_no)
+        try:
+            rows.append([float(x) for x in t])
+        except ValueError:
+            bad = next(x for x in t if not _is_float(x))
+            raise TlsnoiseError(f"not a number: {bad!r}", path=p, line=ln_no) from None
+    a = np.array(rows, float)
+    names = header or _default_names(k)
+    if len(set(names)) != len(names):
+        raise TlsnoiseError(f"duplicate column names in the header {names}", path=p, line=first_no)
+    return _check(dict(zip(names, a.T, strict=True)), p, [n for n, _ in lines])
+
+
+def _is_float(s: str) -> bool:
+    try:
+        float(s)
+    except ValueError:
+        return False
+    return True
+
+
+def _check(cols: dict[str, NDArray[np.float64]], p: Path, line_nos: list[int] | None):
+    for name, v in cols.items():
+        bad = np.flatnonzero(~np.isfinite(v))
+        if bad.size:
+            where = {"line": line_nos[bad[0]]} if line_nos else {}
+            raise TlsnoiseError(
+                f"non-finite value (NaN or inf) at sample {bad[0] + 1}; expected finite residuals",
+                path=p,
+                field=name,
+                **where,
+            )
+    return {k: np.ascontiguousarray(v) for k, v in cols.items()}

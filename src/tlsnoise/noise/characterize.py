@@ -1,0 +1,152 @@
+"""Noise characterisation of residual series per channel: every estimator of SPEC section 4 at once.
+
+:func:`characterize` takes named channels (``r``, ``phi``, ``lam`` or any names), each a batch of
+series (scan lines), and returns the paper's Butterworth separation, the one-component Whittle fits,
+the joint white + flicker fits, the AIC/BIC model choice and, when both ``phi`` and ``lam`` are present,
+the cross-correlation r_c.  :meth:`Characterization.channel_json` gives the JSON object documented for
+``tlsnoise series``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from .butterworth import PaperResult, paper_separation
+from .crosscorr import CrossResult, cross_correlation
+from .estimators import ModelComparison, compare_models
+from .estimators._base import flag_names
+
+__all__ = ["Characterization", "characterize"]
+
+
+def _f(v: Any) -> float | None:
+    v = float(v)
+    return v if np.isfinite(v) else None
+
+
+@dataclass(frozen=True)
+class ChannelResult:
+    paper: PaperResult
+    models: ModelComparison
+
+
+@dataclass(frozen=True)
+class Characterization:
+    """Per channel: the paper's method and all Whittle fits; the phi/lam cross-correlation."""
+
+    channels: dict[str, ChannelResult]
+    cross: dict[str, CrossResult]
+    f_laser: float | None
+
+    def channel_json(self, name: str, i: int) -> dict[str, Any]:
+        """The per-channel JSON object of series ``i`` (see ``tlsnoise series --json``)."""
+        ch = self.channels[name]
+        fits = ch.models.fits
+        j_f, j_p = fits["wn+fgn"], fits["wn+powerlaw"]
+        w_f, w_p = fits["fgn"], fits["powerlaw"]
+        return {
+            "n": int(ch.paper.n[i]),
+            "paper": ch.paper.row(i),
+            "joint_wn_fgn": {
+                "H": _f(j_f["H"][i]),
+                "H_se": _f(j_f.se["H"][i]),
+                "R_fn_tot": _f(100 * j_f["R"][i]),
+                "R_se": _f(100 * j_f.se["R"][i]),
+                "R_model": _f(100 * j_f["R_model"][i]),
+                "R_model_se": _f(100 * j_f.se["R_model"][i]),
+                "sigma2_wn": _f(j_f["sigma2_wn"][i]),
+                "sigma2_wn_se": _f(j_f.se["sigma2_wn"][i]),
+                "sigma2_fn": _f(j_f["sigma2_fn"][i]),
+                "sigma2_fn_se": _f(j_f.se["sigma2_fn"][i]),
+                "aic": _f(j_f.aic[i]),
+                "bic": _f(j_f.bic[i]),
+                "flags": flag_names(int(j_f.flags[i])),
+            },
+            "joint_wn_powerlaw": {
+                "d": _f(j_p["d"][i]),
+                "d_se": _f(j_p.se["d"][i]),
+                "alpha": _f(j_p["alpha"][i]),
+                "R_fn_tot": _f(100 * j_p["R"][i]),
+                "R_se": _f(100 * j_p.se["R"][i]),
+                "sigma2_wn": _f(j_p["sigma2_wn"][i]),
+                "sigma2_fn": _f(j_p["sigma2_fn"][i]),
+                "aic": _f(j_p.aic[i]),
+                "bic": _f(j_p.bic[i]),
+                "flags": flag_names(int(j_p.flags[i])),
+            },
+            "whittle_fgn": {
+                "H": _f(w_f["H"][i]),
+                "H_se": _f(w_f.se["H"][i]),
+                "sigma2": _f(w_f["sigma2"][i]),
+                "aic": _f(w_f.aic[i]),
+                "bic": _f(w_f.bic[i]),
+                "flags": flag_names(int(w_f.flags[i])),
+            },
+            "whittle_powerlaw": {
+                "d": _f(w_p["d"][i]),
+                "alpha": _f(w_p["alpha"][i]),
+                "d_se": _f(w_p.se["d"][i]),
+                "aic": _f(w_p.aic[i]),
+                "bic": _f(w_p.bic[i]),
+                "flags": flag_names(int(w_p.flags[i])),
+            },
+            "white": {
+                "sigma2": _f(fits["wn"]["sigma2"][i]),
+                "aic": _f(fits["wn"].aic[i]),
+                "bic": _f(fits["wn"].bic[i]),
+            },
+            "best_model": str(ch.models.best_bic[i]),
+            "best_model_aic": str(ch.models.best_aic[i]),
+        }
+
+    def cross_json(self, i: int) -> dict[str, Any]:
+        return {k: v.row(i) for k, v in self.cross.items()}
+
+    def to_json(self, i: int = 0) -> dict[str, Any]:
+        """``{"channels": {NAME: ...}, "cross": {"phi,lam": ...}}`` for series ``i``."""
+        out: dict[str, Any] = {"channels": {c: self.channel_json(c, i) for c in self.channels}}
+        if self.cross:
+            out["cross"] = self.cross_json(i)
+        return out
+
+
+def characterize(
+    series: Mapping[str, ArrayLike | Sequence[ArrayLike]],
+    f_laser: float | None = None,
+    *,
+    paper_method: str = "time",
+    zero_phase: bool = False,
+    debiased: bool = False,
+    max_lag: int = 50,
+) -> Characterization:
+    """Characterise the noise of every channel.
+
+    Parameters
+    ----------
+    series
+        ``{channel: series}``; each value is one series, an ``(n_series, n)`` array or a list of
+        series (all channels with the same number of series, pairwise of equal length for r_c).
+    f_laser
+        Laser measuring frequency [Hz] (cut-offs in Hz).
+    paper_method, zero_phase
+        Options of :func:`~tlsnoise.noise.butterworth.paper_separation`.
+    debiased
+        Debiased Whittle likelihood for the fGn-based fits.
+    max_lag
+        Largest lag of the r_c fit (``min(max_lag, n // 4)``).
+    """
+    chans = {}
+    for name, x in series.items():
+        chans[name] = ChannelResult(
+            paper_separation(x, f_laser, method=paper_method, zero_phase=zero_phase),
+            compare_models(x, debiased=debiased),
+        )
+    cross = {}
+    if "phi" in series and "lam" in series:
+        cross["phi,lam"] = cross_correlation(series["phi"], series["lam"], max_lag=max_lag)
+    return Characterization(chans, cross, f_laser)

@@ -1,0 +1,145 @@
+"""Cross-correlation of the two angle residual series and its AR(1) coefficient r_c (Eq. 5).
+
+``c(tau) = (1/n) sum_t v_phi(t) v_lam(t + tau)`` for ``tau = 0 .. L`` (``L = min(50, n // 4)``),
+``rho(tau) = c(tau) / c(0)`` and ``r_c = argmin_{r in [0, 1]} sum_tau (rho(tau) - r^tau)^2``
+(Kermarrec & Hartmann 2021, Eq. 5, fitting an AR(1) to the cross-covariance function).  Also
+``sigma_phi_lam^2 = c(0)`` and the lag-0 correlation coefficient.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..errors import TlsnoiseError
+from .estimators._base import Flag, flag_names
+from .estimators.whittle_fgn import golden_section
+
+__all__ = ["CrossResult", "cross_correlation", "cross_covariance"]
+
+
+def cross_covariance(a: ArrayLike, b: ArrayLike, max_lag: int) -> NDArray[np.float64]:
+    """``c(tau) = (1/n) sum_{t=0}^{n-1-tau} a_t b_{t+tau}``, ``tau = 0..max_lag``, along the last axis.
+
+    The series are used as given (centre them first).  Computed by FFT with zero padding.
+    """
+    a = np.atleast_2d(np.asarray(a, float))
+    b = np.atleast_2d(np.asarray(b, float))
+    n = a.shape[-1]
+    nfft = 1 << int(np.ceil(np.log2(2 * n)))
+    fa = np.fft.rfft(a, nfft, axis=-1)
+    fb = np.fft.rfft(b, nfft, axis=-1)
+    c = np.fft.irfft(np.conj(fa) * fb, nfft, axis=-1)[:, : max_lag + 1]
+    return c / n
+
+
+@dataclass(frozen=True)
+class CrossResult:
+    """r_c, sigma_phi_lam^2 = c(0) and the lag-0 correlation, one entry per pair of series."""
+
+    n: NDArray[np.int64]
+    r_c: NDArray[np.float64]
+    sigma2: NDArray[np.float64]
+    corr0: NDArray[np.float64]
+    max_lag: NDArray[np.int64]
+    flags: NDArray[np.int64]
+
+    def row(self, i: int) -> dict:
+        def f(v: float) -> float | None:
+            return float(v) if np.isfinite(v) else None
+
+        return {
+            "n": int(self.n[i]),
+            "r_c": f(self.r_c[i]),
+            "sigma2": f(self.sigma2[i]),
+            "corr0": f(self.corr0[i]),
+            "max_lag": int(self.max_lag[i]),
+            "flags": flag_names(int(self.flags[i])),
+        }
+
+
+def _fit_r(rho: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``argmin_{r in [0,1]} sum_tau (rho_tau - r^tau)^2`` for each row (grid + golden section)."""
+    L = rho.shape[-1] - 1
+    tau = np.arange(L + 1)
+    grid = np.linspace(0.0, 1.0, 201)
+    sse = ((rho[:, None, :] - grid[None, :, None] ** tau) ** 2).sum(-1)
+    j = np.argmin(sse, axis=1)
+    lo = grid[np.maximum(j - 1, 0)]
+    hi = grid[np.minimum(j + 1, grid.size - 1)]
+
+    def f(r):
+        return ((rho - r[:, None] ** tau) ** 2).sum(-1)
+
+    r = golden_section(f, lo, hi, iters=50)
+    # the bracket edges themselves (r = 0 or 1 exactly) are candidates too
+    for edge in (0.0, 1.0):
+        e = np.full_like(r, edge)
+        r = np.where(f(e) <= f(r), e, r)
+    return r
+
+
+def cross_correlation(
+    v_phi: ArrayLike | Sequence[ArrayLike],
+    v_lam: ArrayLike | Sequence[ArrayLike],
+    max_lag: int = 50,
+    negligible: float = 1e-10,
+) -> CrossResult:
+    """r_c of each pair of series (Eq. 5); pairs may come as arrays or lists of unequal lengths.
+
+    Undefined (NaN and the ``undefined`` flag) when ``|c(0)|`` is below ``negligible`` times
+    ``sqrt(c_phi(0) c_lam(0))``.
+    """
+    a_list = _as_list(v_phi)
+    b_list = _as_list(v_lam)
+    if len(a_list) != len(b_list):
+        raise TlsnoiseError("phi and lam need the same number of series", field="series")
+    total = len(a_list)
+    out = {k: np.full(total, np.nan) for k in ("r", "s2", "c0")}
+    nn = np.zeros(total, np.int64)
+    lags = np.zeros(total, np.int64)
+    flags = np.zeros(total, np.int64)
+    lengths = np.array([a.size for a in a_list])
+    for i, (a, b) in enumerate(zip(a_list, b_list, strict=True)):
+        if a.size != b.size:
+            raise TlsnoiseError(f"pair {i}: phi has {a.size} samples, lam {b.size}", field="series")
+    for n in np.unique(lengths):
+        idx = np.flatnonzero(lengths == n)
+        A = np.stack([a_list[i] for i in idx])
+        Bm = np.stack([b_list[i] for i in idx])
+        if not (np.isfinite(A).all() and np.isfinite(Bm).all()):
+            raise TlsnoiseError("non-finite value in a phi/lam series", field="series")
+        A = A - A.mean(-1, keepdims=True)
+        Bm = Bm - Bm.mean(-1, keepdims=True)
+        L = int(min(max_lag, n // 4))
+        nn[idx] = n
+        lags[idx] = L
+        if n < 2:
+            flags[idx] |= int(Flag.UNDEFINED)
+            continue
+        c = cross_covariance(A, Bm, L)
+        va = (A * A).mean(-1)
+        vb = (Bm * Bm).mean(-1)
+        scale = np.sqrt(va * vb)
+        c0 = c[:, 0]
+        ok = (scale > 0) & (np.abs(c0) > negligible * scale)
+        corr = np.where(scale > 0, c0 / np.where(scale > 0, scale, 1.0), np.nan)
+        out["s2"][idx] = c0
+        out["c0"][idx] = corr
+        flags[idx[~ok]] |= int(Flag.UNDEFINED)
+        if ok.any() and L >= 1:
+            rho = c[ok] / c0[ok, None]
+            out["r"][idx[ok]] = _fit_r(rho)
+    return CrossResult(nn, out["r"], out["s2"], out["c0"], lags, flags)
+
+
+def _as_list(x: ArrayLike | Sequence[ArrayLike]) -> list[NDArray[np.float64]]:
+    if isinstance(x, np.ndarray):
+        a = np.atleast_2d(np.asarray(x, float))
+        return list(a)
+    if isinstance(x, (list, tuple)) and x and np.ndim(x[0]) == 0:
+        return [np.asarray(x, float)]
+    return [np.asarray(s, float).ravel() for s in x]

@@ -1,0 +1,23 @@
+"""Whittle estimators (one module each) sharing :class:`WhittleFit`."""
+
+from ._base import Flag, WhittleFit, flag_names
+from .compare import MODELS, ModelComparison, compare_models
+from .joint import fit_wn_fgn, fit_wn_powerlaw
+from .white import fit_white
+from .whittle_fgn import fit_whittle_fgn
+from .whittle_powerlaw import fit_whittle_powerlaw, powerlaw_slope
+
+__all__ = [
+    "MODELS",
+    "Flag",
+    "ModelComparison",
+    "WhittleFit",
+    "compare_models",
+    "fit_white",
+    "fit_whittle_fgn",
+    "fit_whittle_powerlaw",
+    "fit_wn_fgn",
+    "fit_wn_powerlaw",
+    "flag_names",
+    "powerlaw_slope",
+]

@@ -1,0 +1,52 @@
+"""Model comparison by AIC and BIC among WN, fGn, power law, WN + fGn and WN + power law."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ._base import WhittleFit
+from .joint import fit_wn_fgn, fit_wn_powerlaw
+from .white import fit_white
+from .whittle_fgn import fit_whittle_fgn
+from .whittle_powerlaw import fit_whittle_powerlaw
+
+__all__ = ["MODELS", "ModelComparison", "compare_models"]
+
+MODELS = ("wn", "fgn", "powerlaw", "wn+fgn", "wn+powerlaw")
+
+
+@dataclass(frozen=True)
+class ModelComparison:
+    """All five fits, and per series the model with the smallest BIC (and AIC)."""
+
+    fits: dict[str, WhittleFit]
+
+    def _best(self, crit: str) -> NDArray[np.str_]:
+        vals = np.stack([getattr(self.fits[m], crit) for m in MODELS], axis=1)
+        vals = np.where(np.isfinite(vals), vals, np.inf)
+        return np.array(MODELS)[np.argmin(vals, axis=1)]
+
+    @property
+    def best_bic(self) -> NDArray[np.str_]:
+        return self._best("bic")
+
+    @property
+    def best_aic(self) -> NDArray[np.str_]:
+        return self._best("aic")
+
+
+def compare_models(x: ArrayLike | Sequence[ArrayLike], debiased: bool = False) -> ModelComparison:
+    """Fit the five models of SPEC section 4 to each series."""
+    return ModelComparison(
+        {
+            "wn": fit_white(x),
+            "fgn": fit_whittle_fgn(x, debiased=debiased),
+            "powerlaw": fit_whittle_powerlaw(x),
+            "wn+fgn": fit_wn_fgn(x, debiased=debiased),
+            "wn+powerlaw": fit_wn_powerlaw(x),
+        }
+    )

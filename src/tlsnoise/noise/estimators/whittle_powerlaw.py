@@ -1,0 +1,58 @@
+"""Whittle estimator of power-law noise ``S(w) = sigma^2/(2 pi) |2 sin(w/2)|^(-2d)`` (Hosking 1981).
+
+The spectral slope is ``alpha = 2 d``; flicker noise is ``d = 1/2`` and ``H = (alpha + 1)/2``
+(Kermarrec & Hartmann 2021, Sec. 2.2.3).  With the variance profiled out the objective is convex in
+``d``, so :func:`powerlaw_slope` (used by the paper's Butterworth method) runs plain Newton steps.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ._base import WhittleFit
+from ._common import run_grouped
+from ._engine import fit_coloured_group, powerlaw_shape
+
+__all__ = ["fit_whittle_powerlaw", "powerlaw_slope"]
+
+
+def fit_whittle_powerlaw(
+    x: ArrayLike | Sequence[ArrayLike], *, bounds: tuple[float, float] = (-0.49, 1.49)
+) -> WhittleFit:
+    """Fit power-law noise with exponent ``d`` to each series; ``alpha = 2 d`` is added."""
+    shape = powerlaw_shape(bounds)
+    fit = run_grouped(x, lambda a, I: fit_coloured_group(a, I, shape, mixture=False))
+    fit.estimates["alpha"] = 2.0 * fit.estimates["d"]
+    fit.se["alpha"] = 2.0 * fit.se["d"]
+    return fit
+
+
+def powerlaw_slope(
+    I: NDArray[np.float64],
+    w: NDArray[np.float64],
+    d0: NDArray[np.float64] | None = None,
+    iters: int = 50,
+    tol: float = 1e-10,
+) -> NDArray[np.float64]:
+    """Whittle power-law exponent ``d`` of periodograms ``I`` (``(k, m)``), unbounded Newton.
+
+    The profile objective ``l(d) = m log mean(I e^{2 d L}) - 2 d sum L``, ``L = log|2 sin(w/2)|``,
+    has ``l'' = 4 m Var_u(L) >= 0`` (variance of ``L`` under weights ``u = I e^{2dL}``): convex.
+    """
+    L = np.log(np.abs(2.0 * np.sin(w / 2.0)))
+    Lc = L - L.mean()
+    d = np.zeros(I.shape[0]) if d0 is None else np.asarray(d0, float).copy()
+    for _ in range(iters):
+        u = I * np.exp(2.0 * d[:, None] * Lc)
+        su = u.sum(axis=-1)
+        mL = (u * Lc).sum(axis=-1) / su
+        vL = (u * Lc * Lc).sum(axis=-1) / su - mL * mL
+        step = -mL / (2.0 * np.maximum(vL, 1e-300))  # l'/l'' with l' = 2m mL, l'' = 4m vL
+        step = np.clip(step, -1.0, 1.0)
+        d = d + step
+        if np.max(np.abs(step)) < tol:
+            break
+    return d

@@ -1,0 +1,116 @@
+"""The paper's Butterworth separation (Eq. 4) and the r_c cross-correlation (Eq. 5)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import signal
+
+from tlsnoise.noise.butterworth import butter1, filter1, paper_separation
+from tlsnoise.noise.crosscorr import cross_correlation, cross_covariance
+from tlsnoise.noise.estimators import Flag
+from tlsnoise.simulation import fgn, powerlaw_noise
+
+
+@pytest.mark.parametrize("fc", [0.004, 0.05, 0.25, 0.49])
+def test_butter1_and_filters_equal_scipy(fc, rng):
+    b, a = signal.butter(1, fc / 0.5)
+    k, a1 = butter1(fc)
+    np.testing.assert_allclose([k, k], b, rtol=1e-13)
+    np.testing.assert_allclose([1.0, a1], a, rtol=1e-13, atol=1e-15)
+    x = rng.standard_normal((3, 257))
+    np.testing.assert_allclose(filter1(x, fc), signal.lfilter(b, a, x), atol=1e-12)
+    np.testing.assert_allclose(filter1(x, fc, zero_phase=True), signal.filtfilt(b, a, x), atol=1e-11)
+
+
+def test_per_series_cutoffs(rng):
+    x = rng.standard_normal((2, 100))
+    y = filter1(x, [0.05, 0.3])
+    for i, fc in enumerate([0.05, 0.3]):
+        b, a = signal.butter(1, 2 * fc)
+        np.testing.assert_allclose(y[i], signal.lfilter(b, a, x[i]), atol=1e-12)
+
+
+def mixture(R, H, n, B, seed):
+    rng = np.random.default_rng(seed)
+    return np.sqrt(R) * fgn(H, n, B, rng) + np.sqrt(1 - R) * rng.standard_normal((B, n))
+
+
+@pytest.mark.parametrize(("R", "expected"), [(0.4, 61.0), (0.7, 80.0)])
+def test_reproduces_known_bias_of_the_paper_method(R, expected):
+    """SPEC section 4: on WN + fGn(H = 0.95) with a true FN share of 40 % (70 %) the paper's method
+    returns about 61 % (80 %)."""
+    res = paper_separation(mixture(R, 0.95, 1000, 200, int(R * 10)), 273_438)
+    assert np.all(res.flags == 0)
+    np.testing.assert_allclose(res.alpha_final, 1.0, atol=1e-4)
+    se = res.R_fn_tot.std() / np.sqrt(200)
+    assert abs(res.R_fn_tot.mean() - expected) <= max(4 * se, 2.0)
+    np.testing.assert_allclose(res.fc_hz, res.fc_cycles_per_sample * 273_438)
+    np.testing.assert_allclose(res.fc_rad_per_sample, 2 * np.pi * res.fc_cycles_per_sample)
+
+
+def test_cutoff_definition_is_what_it_says():
+    """At the reported cut-off, the low-passed series has slope 1 and holds R % of the variance."""
+    from tlsnoise.noise.estimators import fit_whittle_powerlaw
+
+    x = mixture(0.5, 0.9, 800, 3, 4)
+    res = paper_separation(x)
+    y = filter1(x - x.mean(1, keepdims=True), res.fc_cycles_per_sample)
+    slope = fit_whittle_powerlaw(y, bounds=(-2, 3))["alpha"]
+    np.testing.assert_allclose(slope, 1.0, atol=1e-4)
+    np.testing.assert_allclose(res.R_fn_tot, 100 * y.var(1) / x.var(1), rtol=1e-5)
+
+
+def test_frequency_fast_path_agrees_with_time_domain():
+    x = mixture(0.6, 0.95, 1000, 200, 8)
+    t = paper_separation(x)
+    f = paper_separation(x, method="frequency")
+    dfc = np.abs(f.fc_cycles_per_sample / t.fc_cycles_per_sample - 1)
+    dR = np.abs(f.R_fn_tot - t.R_fn_tot)
+    # SPEC: fc within 2 %, R within 0.5 points (the causal filter's start-up transient is the rest)
+    assert np.quantile(dfc, 0.95) < 0.02 and np.quantile(dR, 0.95) < 0.5
+    assert dfc.max() < 0.05 and dR.max() < 1.0
+
+
+def test_flags_at_both_ends(rng):
+    steep = powerlaw_noise(0.7, 1000, 3, rng)  # slope 1.4 > 1 already
+    res = paper_separation(steep)
+    assert np.all(res.R_fn_tot == 100) and np.all(res.flags & Flag.RAW_ABOVE_TARGET)
+    white = rng.standard_normal((3, 1000))
+    res = paper_separation(white, target=3.5)  # a first-order filter cannot reach slope 3.5
+    assert np.all(res.R_fn_tot == 0) and np.all(res.flags & Flag.TARGET_NOT_REACHED)
+    res = paper_separation(np.ones((2, 200)))
+    assert np.all(res.flags & Flag.CONSTANT) and np.all(np.isnan(res.R_fn_tot))
+    assert paper_separation(rng.standard_normal(64)).flags[0] & Flag.SHORT
+
+
+# --------------------------------------------------------------------------- r_c, Eq. (5)
+def test_cross_covariance_by_definition(rng):
+    a, b = rng.standard_normal((2, 40))
+    c = cross_covariance(a, b, 5)[0]
+    expect = [np.sum(a[: 40 - t] * b[t:]) / 40 for t in range(6)]
+    np.testing.assert_allclose(c, expect, atol=1e-13)
+
+
+def test_r_c_recovers_ar1_cross_structure():
+    # lam_t = r lam_{t-1} + e_t and phi_t = e_t give rho(tau) = r^tau exactly
+    rng = np.random.default_rng(3)
+    r_true = 0.6
+    e = rng.standard_normal((200, 1000))
+    lam = signal.lfilter([1.0], [1.0, -r_true], e, axis=-1)
+    res = cross_correlation(e, lam)
+    assert abs(np.median(res.r_c) - r_true) < 0.02
+    assert np.all(res.max_lag == 50)
+    np.testing.assert_allclose(res.corr0, [np.corrcoef(e[i], lam[i])[0, 1] for i in range(200)], rtol=1e-10)
+    ec, lc = e - e.mean(1, keepdims=True), lam - lam.mean(1, keepdims=True)
+    np.testing.assert_allclose(res.sigma2, (ec * lc).mean(1), rtol=1e-10)
+
+
+def test_r_c_undefined_and_bounds(rng):
+    a = rng.standard_normal((2, 200))
+    res = cross_correlation(a, np.zeros((2, 200)))
+    assert np.all(np.isnan(res.r_c)) and np.all(res.flags & Flag.UNDEFINED)
+    res = cross_correlation(a, a)  # identical series: rho(tau) is their autocorrelation, ~ 0
+    assert np.all((res.r_c >= 0) & (res.r_c <= 1))
+    short = cross_correlation(a[:, :40], a[:, :40])
+    assert np.all(short.max_lag == 10)  # L = min(50, n // 4)
