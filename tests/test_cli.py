@@ -44,8 +44,13 @@ def test_demo(tmp_path):
     res = run_cli("demo", "--out", str(tmp_path / "demo"))
     assert res.returncode == 0, res.stderr
     assert "tlsnoise demo" in res.stdout
-    summary = json.loads((tmp_path / "demo" / "summary.json").read_text())
-    assert summary["scan"]["likely_preset"] == "SH"
+    result = json.loads((tmp_path / "demo" / "result.json").read_text())
+    assert result["scan"]["likely_preset"] == "SH"
+    assert result["plane"]["n_outliers"] >= result["truth"]["n_outliers"] * 0.95
+    assert len(result["lines"]) == result["series"]["n_segments"] > 100
+    for c in ("r", "phi", "lam"):
+        assert 0 < result["summary"][c]["R_fn_tot"]["mean"] < 100
+    assert "paper R_FN/tot" in res.stdout
 
 
 @pytest.mark.parametrize(

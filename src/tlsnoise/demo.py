@@ -11,9 +11,10 @@ import time
 from pathlib import Path
 from typing import Any
 
+from .analysis import analyze_scan
 from .io import read_scan, write_json
-from .scan import summarize
 from .simulation import PanelScenario, simulate_panel, write_simulation
+from .units import ARCSEC
 
 
 def demo_scenario() -> PanelScenario:
@@ -21,28 +22,60 @@ def demo_scenario() -> PanelScenario:
     return PanelScenario(preset="SH", outlier_radius=0.05, rho_phi_lam=0.4, seed=2021)
 
 
+def _pct(v: Any) -> str:
+    return "-" if v is None else f"{v:5.1f} %"
+
+
 def run_demo(out: str | Path) -> dict[str, Any]:
     """Simulate the default scenario into ``out`` and run the pipeline on it; returns a summary."""
     t0 = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    sim = simulate_panel(demo_scenario())
+    sc = demo_scenario()
+    sim = simulate_panel(sc)
     paths = write_simulation(sim, out / "demo_scan")
     scan = read_scan(paths["ptx"])
-    info = summarize(scan)
-    summary: dict[str, Any] = {
-        "scan": info,
-        "truth": sim.truth,
-        "files": {k: str(v) for k, v in paths.items()},
-    }
-    summary["runtime_s"] = time.perf_counter() - t0
-    write_json(out / "summary.json", summary)
+    res = analyze_scan(scan, f_laser=sim.truth["f_laser_hz"], seed=sc.seed)
+    result = res.to_dict()
+    result["truth"] = sim.truth
+    write_json(out / "result.json", result)
+    s = result["summary"]
+    p = result["plane"]
+    t = sim.truth
     lines = [
-        f"tlsnoise demo: simulated {info['n_cols']} scanning lines x {info['n_rows']} rows "
-        f"({info['n_valid']} points, {sim.truth['n_outliers']} in the overexposed disc), "
-        f"preset {info['likely_preset']}",
-        f"  scan written to {paths['ptx']}",
-        f"  summary written to {out / 'summary.json'}",
+        f"tlsnoise demo: simulated {t['grid']['n_cols']} scanning lines, {t['n_valid']} points "
+        f"({t['n_outliers']} in the overexposed disc), preset SH (f_laser {t['f_laser_hz']:.0f} Hz)",
+        f"  plane: {p['n_points']} inliers, {p['n_outliers']} outliers removed by LMedS, sigma0 = {p['sigma0']:.3f}",
+        f"  residual series: {result['series']['n_segments']} lines, median length "
+        f"{result['series']['length_median']:.0f}",
+        "",
+        "          true R   paper R_FN/tot   joint R (grid)   joint R (model)   H (joint)   fc [kHz]",
     ]
-    summary["text"] = "\n".join(lines)
+    for c in ("r", "phi", "lam"):
+        R_true = sc.noise[c].R
+        cs = s[c]
+        fc = cs["fc_hz"]["mean"]
+        lines.append(
+            f"  {c:<5}  {100 * R_true:5.1f} %  {_pct(cs['R_fn_tot']['mean'])}          "
+            f"{_pct(cs['R_joint']['mean'])}          {_pct(cs['R_model_joint']['mean'])}           "
+            f"{cs['H']['mean']:.3f}      {'-' if fc is None else f'{fc / 1e3:.1f}'}"
+        )
+    if "r_c" in s:
+        lines.append(
+            f"  r_c (phi, lam): {s['r_c']['mean']:.3f}   lag-0 correlation {s['corr0_phi_lam']['mean']:.3f}"
+        )
+    for w in result["identifiability"]["warnings"]:
+        lines.append(f"  warning: {w}")
+    lines += [
+        "",
+        "  joint R (grid): flicker share of the spectrum over the observed frequencies (SPEC R);",
+        "  joint R (model): share of the model variance, comparable with the simulated R.  The paper's",
+        "  R_FN/tot is biased up (SPEC section 4).  Facing the scanner, the angle residuals carry the",
+        f'  range noise (see the warnings); simulated angle noise {sc.noise["phi"].sigma / ARCSEC:.1f}".',
+        f"  files: {paths['ptx']}, {out / 'result.json'}",
+    ]
+    summary = {"result": str(out / "result.json"), "files": {k: str(v) for k, v in paths.items()}}
+    summary["runtime_s"] = time.perf_counter() - t0
+    summary["text"] = "\n".join(lines + [f"  runtime: {summary['runtime_s']:.1f} s"])
+    summary["summary"] = s
     return summary

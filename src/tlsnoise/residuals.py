@@ -1,13 +1,34 @@
-"""Residual series per scanning line (SPEC section 3)."""
+"""Polar residuals and residual series per scanning line (SPEC sections 2 and 3).
+
+Residuals in polar coordinates: with polar observations the Gauss-Helmert model gives
+``v_r, v_phi, v_lam`` directly; with Cartesian observations they are back-transformed by the
+corrected Eq. (3) of Kermarrec & Hartmann (2021), see :func:`cartesian_to_polar_residuals`.
+
+Per line: the inlier residuals of each channel in time order.  Gap policy ``split`` (default):
+contiguous runs of at least ``min_length`` samples, each analysed on its own; ``concat``: all inliers
+of the line joined in time order.  Each series is centred (or linearly detrended).
+"""
 
 from __future__ import annotations
+
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .errors import TlsnoiseError
+from .geometry.polar import cartesian_to_polar, wrap_angle
 
-__all__ = ["detrend"]
+__all__ = [
+    "CHANNELS",
+    "LineSegment",
+    "LineSeries",
+    "cartesian_to_polar_residuals",
+    "detrend",
+    "line_series",
+]
+
+CHANNELS = ("r", "phi", "lam")
 
 
 def detrend(x: ArrayLike, kind: str = "constant", name: str | None = None) -> NDArray[np.float64]:
@@ -24,3 +45,136 @@ def detrend(x: ArrayLike, kind: str = "constant", name: str | None = None) -> ND
         slope = (xc * t).sum(axis=-1, keepdims=True) / (t * t).sum()
         return xc - slope * t
     raise TlsnoiseError(f"detrend must be 'constant' or 'linear', got {kind!r}", field="detrend")
+
+
+def cartesian_to_polar_residuals(xyz: ArrayLike, v: ArrayLike) -> NDArray[np.float64]:
+    """Polar residuals from Cartesian points and residuals, corrected Eq. (3) (SPEC section 2).
+
+    ``v_lam = wrap(atan2(y + v_y, x + v_x) - atan2(y, x))``,
+    ``v_phi = atan2(|(x+v_x, y+v_y)|, z + v_z) - atan2(|(x, y)|, z)``, ``v_r = |P + v| - |P|``.
+    Returns ``(..., 3)`` as ``(v_r, v_phi, v_lam)``.
+    """
+    p = np.asarray(xyz, float)
+    q = p + np.asarray(v, float)
+    r0, phi0, lam0 = cartesian_to_polar(p)
+    r1, phi1, lam1 = cartesian_to_polar(q)
+    return np.stack([r1 - r0, phi1 - phi0, wrap_angle(lam1 - lam0)], axis=-1)
+
+
+@dataclass(frozen=True)
+class LineSegment:
+    """One residual series: a run of inliers of one scanning line."""
+
+    column: int
+    segment: int
+    row_start: int
+    row_stop: int  # exclusive
+    rows: NDArray[np.int64]
+    values: dict[str, NDArray[np.float64]]
+
+    @property
+    def n(self) -> int:
+        return int(self.rows.size)
+
+
+@dataclass(frozen=True)
+class LineSeries:
+    """All residual series of a scan, with what was skipped."""
+
+    segments: list[LineSegment]
+    policy: str
+    min_length: int
+    detrend: str
+    n_lines: int
+    skipped: dict[str, int] = field(default_factory=dict)
+
+    def channel(self, name: str) -> list[NDArray[np.float64]]:
+        """The series of one channel, in segment order."""
+        return [s.values[name] for s in self.segments]
+
+    @property
+    def lengths(self) -> NDArray[np.int64]:
+        return np.array([s.n for s in self.segments], np.int64)
+
+    @property
+    def columns(self) -> NDArray[np.int64]:
+        return np.array([s.column for s in self.segments], np.int64)
+
+    def summary(self) -> dict:
+        lens = self.lengths
+        return {
+            "policy": self.policy,
+            "min_length": self.min_length,
+            "detrend": self.detrend,
+            "n_lines": self.n_lines,
+            "n_lines_used": int(np.unique(self.columns).size) if lens.size else 0,
+            "n_segments": int(lens.size),
+            "length_min": int(lens.min()) if lens.size else 0,
+            "length_median": float(np.median(lens)) if lens.size else 0.0,
+            "length_max": int(lens.max()) if lens.size else 0,
+            "skipped": dict(self.skipped),
+        }
+
+
+def _runs(mask: NDArray[np.bool_]) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+    """``(column, start, stop)`` of every run of True along the rows of a 2-D mask."""
+    m = np.pad(mask.astype(np.int8), ((0, 0), (1, 1)))
+    d = np.diff(m, axis=1)
+    sc, sr = np.nonzero(d == 1)
+    _, er = np.nonzero(d == -1)
+    return sc, sr, er
+
+
+def line_series(
+    residuals: dict[str, NDArray[np.float64]],
+    inliers: NDArray[np.bool_],
+    policy: str = "split",
+    min_length: int = 128,
+    detrend_kind: str = "constant",
+) -> LineSeries:
+    """Residual series per line from residual grids ``{channel: (n_cols, n_rows)}`` and the inlier mask.
+
+    Parameters
+    ----------
+    residuals
+        Grids of residuals per channel (values outside ``inliers`` are ignored).
+    inliers
+        ``(n_cols, n_rows)`` cells that take part.
+    policy
+        ``"split"``: contiguous runs, each of at least ``min_length`` samples; ``"concat"``: all
+        inliers of the line joined (gaps then hide in the series; the time index is not uniform).
+    min_length
+        Shortest series kept; shorter runs and lines are skipped and counted.
+    detrend_kind
+        ``"constant"`` (centre) or ``"linear"``.
+    """
+    if policy not in ("split", "concat"):
+        raise TlsnoiseError(f"gap policy must be 'split' or 'concat', got {policy!r}", field="gaps")
+    if min_length < 8:
+        raise TlsnoiseError(f"min_length must be >= 8, got {min_length}", field="min_length")
+    inliers = np.asarray(inliers, bool)
+    n_lines = int(inliers.any(axis=1).sum())
+    segs: list[LineSegment] = []
+    skipped = {"lines_without_inliers": int(inliers.shape[0] - n_lines), "short_runs": 0, "short_lines": 0}
+    if policy == "split":
+        cols, starts, stops = _runs(inliers)
+        long = (stops - starts) >= min_length
+        skipped["short_runs"] = int((~long).sum())
+        used_cols = set(cols[long].tolist())
+        skipped["short_lines"] = len(set(cols.tolist()) - used_cols)
+        seg_no: dict[int, int] = {}
+        for c, a, b in zip(cols[long], starts[long], stops[long], strict=True):
+            k = seg_no.get(int(c), 0)
+            seg_no[int(c)] = k + 1
+            vals = {ch: detrend(g[c, a:b], detrend_kind, ch) for ch, g in residuals.items()}
+            segs.append(LineSegment(int(c), k, int(a), int(b), np.arange(a, b), vals))
+    else:
+        counts = inliers.sum(axis=1)
+        for c in np.flatnonzero(counts > 0):
+            if counts[c] < min_length:
+                skipped["short_lines"] += 1
+                continue
+            rows = np.flatnonzero(inliers[c])
+            vals = {ch: detrend(g[c, rows], detrend_kind, ch) for ch, g in residuals.items()}
+            segs.append(LineSegment(int(c), 0, int(rows[0]), int(rows[-1]) + 1, rows, vals))
+    return LineSeries(segs, policy, int(min_length), detrend_kind, n_lines, skipped)

@@ -44,75 +44,89 @@ class PtxHeader:
 
 
 class _LineReader:
-    """Reads whole lines from a binary file in large blocks, counting line numbers."""
+    """Reads whole lines from a binary file in large blocks, counting line numbers.
+
+    The unread data is ``buf[pos:]``; consuming a line moves ``pos`` instead of copying the buffer.
+    """
 
     def __init__(self, fh: BinaryIO, path: str, block: int = _BLOCK) -> None:
         self.fh = fh
         self.path = path
         self.block = block
         self.buf = b""
+        self.pos = 0
         self.eof = False
         self.line_no = 0  # lines consumed so far
+
+    def _more(self) -> bool:
+        """Append one block to the unread data; False at end of file."""
+        if self.eof:
+            return False
+        data = self.fh.read(self.block)
+        if not data:
+            self.eof = True
+            return False
+        self.buf = self.buf[self.pos :] + data
+        self.pos = 0
+        return True
 
     def readline(self) -> bytes | None:
         """One line without its end, or None at end of file."""
         while True:
-            i = self.buf.find(b"\n")
+            i = self.buf.find(b"\n", self.pos)
             if i >= 0:
-                line, self.buf = self.buf[:i], self.buf[i + 1 :]
+                line = self.buf[self.pos : i]
+                self.pos = i + 1
                 self.line_no += 1
                 return line.rstrip(b"\r")
-            if self.eof:
-                if self.buf:
-                    line, self.buf = self.buf, b""
+            if not self._more():
+                if self.pos < len(self.buf):
+                    line = self.buf[self.pos :]
+                    self.buf, self.pos = b"", 0
                     self.line_no += 1
                     return line.rstrip(b"\r")
                 return None
-            data = self.fh.read(self.block)
-            if not data:
-                self.eof = True
-            self.buf += data
 
     def read_lines(self, k: int) -> tuple[bytes, int]:
         """Up to ``k`` whole lines as one bytes object, and how many lines it holds."""
-        chunks = [self.buf]
-        count = self.buf.count(b"\n")
-        while count < k and not self.eof:
-            data = self.fh.read(max(self.block, 1))
+        head = self.buf[self.pos :]
+        chunks = [head]
+        counts = [head.count(b"\n")]
+        total = counts[0]
+        while total < k and not self.eof:
+            data = self.fh.read(self.block)
             if not data:
                 self.eof = True
                 break
             chunks.append(data)
-            count += data.count(b"\n")
-        buf = b"".join(chunks)
-        if count >= k:
-            nl = np.flatnonzero(np.frombuffer(buf, dtype=np.uint8) == 10)
-            cut = int(nl[k - 1]) + 1
-            out, self.buf = buf[:cut], buf[cut:]
+            counts.append(data.count(b"\n"))
+            total += counts[-1]
+        if total >= k:
+            # the k-th line end lies in the last chunk: index only that one
+            before = total - counts[-1]
+            last = np.frombuffer(chunks[-1], dtype=np.uint8)
+            cut_last = int(np.flatnonzero(last == 10)[k - before - 1]) + 1
+            out = b"".join([*chunks[:-1], chunks[-1][:cut_last]])
+            self.buf, self.pos = chunks[-1], cut_last
             got = k
         else:
-            out, self.buf = buf, b""
-            got = count + (1 if out and not out.endswith(b"\n") else 0)
+            out = b"".join(chunks)
+            self.buf, self.pos = b"", 0
+            got = total + (1 if out and not out.endswith(b"\n") else 0)
         self.line_no += got
         return out, got
 
     def skip_blank(self) -> bool:
         """Skip blank lines; True if a non-blank line follows."""
         while True:
-            i = self.buf.find(b"\n")
-            if i < 0 and not self.eof:
-                data = self.fh.read(self.block)
-                if not data:
-                    self.eof = True
-                self.buf += data
-                continue
-            head = self.buf if i < 0 else self.buf[:i]
-            if head.strip():
-                return True
+            i = self.buf.find(b"\n", self.pos)
             if i < 0:
-                self.buf = b""
-                return False
-            self.buf = self.buf[i + 1 :]
+                if self._more():
+                    continue
+                return bool(self.buf[self.pos :].strip())
+            if self.buf[self.pos : i].strip():
+                return True
+            self.pos = i + 1
             self.line_no += 1
 
 
@@ -223,9 +237,10 @@ def _detect_swap(xyz: NDArray[np.float64], n_cols: int, n_rows: int) -> bool:
     apart; in the swapped layout they are a fraction of a column apart.  ``xyz`` holds the first
     points of the scan in file order (whole columns of both layouts are used, at least two of each).
     """
-    n = xyz.shape[0]
     if n_cols == n_rows:
         return False
+    xyz = xyz[: 8 * max(n_cols, n_rows)]  # a few whole columns of either layout decide it
+    n = xyz.shape[0]
     m_decl = (n // n_rows) * n_rows
     m_swap = (n // n_cols) * n_cols
     if m_decl < 2 * n_rows or m_swap < 2 * n_cols:

@@ -1,0 +1,203 @@
+"""The per-scan pipeline: plane, residual series per line, noise characterisation, aggregation.
+
+``scan -> region -> LMedS -> Gauss-Helmert -> polar residuals -> series per line (r, phi, lam) ->
+paper's method + joint estimators per line and channel -> r_c per line -> aggregation``.
+The per-line work is one batched call per channel (:func:`tlsnoise.noise.characterize.characterize`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy import stats
+
+from ._version import __version__
+from .errors import TlsnoiseError
+from .geometry.roi import Region
+from .noise.characterize import Characterization, characterize
+from .residuals import CHANNELS, LineSeries
+from .scan import Scan, summarize
+from .target import PlaneAnalysis, PolarPrior, extract_plane
+
+__all__ = ["AnalysisResult", "aggregate", "analyze_scan"]
+
+
+def aggregate(values: np.ndarray, weights: np.ndarray | None = None) -> dict[str, Any]:
+    """Per-scan statistics of per-line values: mean (the paper's figure), median, std,
+    length-weighted mean, the 95 % confidence interval of the mean (Student t) and the central 95 %
+    of the lines; NaN values (undefined estimates) are left out and counted."""
+    v = np.asarray(values, float)
+    ok = np.isfinite(v)
+    k = int(ok.sum())
+    out: dict[str, Any] = {"n": k, "n_undefined": int(v.size - k)}
+    if k == 0:
+        return {
+            **out,
+            "mean": None,
+            "median": None,
+            "std": None,
+            "weighted_mean": None,
+            "ci95": [None, None],
+            "range95": [None, None],
+        }
+    x = v[ok]
+    mean = float(x.mean())
+    std = float(x.std(ddof=1)) if k > 1 else 0.0
+    half = float(stats.t.ppf(0.975, k - 1) * std / np.sqrt(k)) if k > 1 else float("nan")
+    wm = mean
+    if weights is not None:
+        w = np.asarray(weights, float)[ok]
+        wm = float(np.sum(w * x) / np.sum(w))
+    return {
+        **out,
+        "mean": mean,
+        "median": float(np.median(x)),
+        "std": std,
+        "weighted_mean": wm,
+        "ci95": [mean - half, mean + half],
+        "range95": [float(np.quantile(x, 0.025)), float(np.quantile(x, 0.975))],
+    }
+
+
+@dataclass(frozen=True)
+class AnalysisResult:
+    """Everything ``analyze`` computes for one scan."""
+
+    scan_info: dict[str, Any]
+    plane: PlaneAnalysis
+    series: LineSeries
+    noise: Characterization
+    f_laser: float | None
+    options: dict[str, Any]
+
+    def lines(self) -> list[dict[str, Any]]:
+        out = []
+        for i, seg in enumerate(self.series.segments):
+            row = {
+                "column": seg.column,
+                "segment": seg.segment,
+                "row_start": seg.row_start,
+                "row_stop": seg.row_stop,
+                "n": seg.n,
+                "channels": {c: self.noise.channel_json(c, i) for c in CHANNELS},
+            }
+            cross = self.noise.cross_json(i).get("phi,lam", {})
+            row["r_c"] = cross.get("r_c")
+            row["cross"] = cross
+            out.append(row)
+        return out
+
+    def summary(self) -> dict[str, Any]:
+        lens = self.series.lengths
+        out: dict[str, Any] = {}
+        for c in CHANNELS:
+            ch = self.noise.channels[c]
+            jf = ch.models.fits["wn+fgn"]
+            jp = ch.models.fits["wn+powerlaw"]
+            out[c] = {
+                "R_fn_tot": aggregate(ch.paper.R_fn_tot, lens),
+                "fc_hz": aggregate(ch.paper.fc_hz, lens),
+                "fc_cycles_per_sample": aggregate(ch.paper.fc_cycles_per_sample, lens),
+                "H": aggregate(jf["H"], lens),
+                "R_joint": aggregate(100 * jf["R"], lens),
+                "R_model_joint": aggregate(100 * jf["R_model"], lens),
+                "R_joint_powerlaw": aggregate(100 * jp["R"], lens),
+                "d_joint_powerlaw": aggregate(jp["d"], lens),
+                "sigma": aggregate(np.sqrt(jf["sigma2_wn"] + jf["sigma2_fn"]), lens),
+                "best_model_counts": {
+                    m: int(np.sum(ch.models.best_bic == m))
+                    for m in ("wn", "fgn", "powerlaw", "wn+fgn", "wn+powerlaw")
+                },
+            }
+        cr = self.noise.cross.get("phi,lam")
+        if cr is not None:
+            out["r_c"] = aggregate(cr.r_c, lens)
+            out["sigma2_phi_lam"] = aggregate(cr.sigma2, lens)
+            out["corr0_phi_lam"] = aggregate(cr.corr0, lens)
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        f = self.plane.fit
+        return {
+            "schema": "tlsnoise.result/1",
+            "tlsnoise_version": __version__,
+            "options": self.options,
+            "scan": self.scan_info,
+            "plane": {
+                "normal": f.normal.tolist(),
+                "d": f.d,
+                "sigma0": f.sigma0,
+                "sigma0_2": f.sigma0_2,
+                "cov": f.cov_aposteriori.tolist(),
+                "cov_apriori": f.cov_apriori.tolist(),
+                "n_points": self.plane.n_points,
+                "n_outliers": self.plane.n_outliers,
+                "n_roi": int(self.plane.roi.sum()),
+                "iterations": f.iterations,
+                "converged": f.converged,
+                "observations": self.plane.observations,
+                "prior": self.plane.prior.to_dict(),
+            },
+            "identifiability": self.plane.identifiability.to_dict(),
+            "series": self.series.summary(),
+            "lines": self.lines(),
+            "summary": self.summary(),
+        }
+
+
+def analyze_scan(
+    scan: Scan,
+    *,
+    region: Region | None = None,
+    prior: PolarPrior | None = None,
+    f_laser: float | None = None,
+    gaps: str = "split",
+    min_length: int = 128,
+    detrend: str = "constant",
+    observations: str = "polar",
+    seed: int = 0,
+    paper_method: str = "time",
+    zero_phase: bool = False,
+    debiased: bool = False,
+    progress: Callable[[str], None] | None = None,
+) -> AnalysisResult:
+    """Run the pipeline on one scan (see module docstring); every option is documented in the CLI."""
+    say = progress or (lambda _msg: None)
+    f_laser = f_laser if f_laser is not None else scan.meta.f_laser_hz
+    say("plane")
+    plane = extract_plane(scan, region, prior, observations=observations, seed=seed)
+    say("series")
+    series = plane.series(gaps, min_length, detrend)
+    if not series.segments:
+        sk = series.skipped
+        raise TlsnoiseError(
+            f"no residual series of at least {min_length} samples (lines with inliers: {series.n_lines}, "
+            f"short runs: {sk.get('short_runs', 0)}, short lines: {sk.get('short_lines', 0)}); "
+            "lower --min-length, use --gaps concat or enlarge the region",
+            field="min_length",
+        )
+    say("noise")
+    noise = characterize(
+        {c: series.channel(c) for c in CHANNELS},
+        f_laser,
+        paper_method=paper_method,
+        zero_phase=zero_phase,
+        debiased=debiased,
+    )
+    info = summarize(scan)
+    info["f_laser_hz"] = f_laser
+    options = {
+        "region": (region or Region()).to_dict(),
+        "gaps": gaps,
+        "min_length": min_length,
+        "detrend": detrend,
+        "observations": observations,
+        "seed": seed,
+        "paper_method": paper_method,
+        "zero_phase": zero_phase,
+        "debiased": debiased,
+    }
+    return AnalysisResult(info, plane, series, noise, f_laser, options)

@@ -1,0 +1,190 @@
+"""Gauss-Helmert plane fit (SPEC section 2; Neitzel 2010; Lenzmann & Lenzmann 2004).
+
+Parameters ``x = (n, d)`` with ``n^T n = 1``; one condition per point (Eq. 1 of Kermarrec & Hartmann
+2021) ``g_i = n^T P(l_i) - d = 0`` where ``l_i`` are polar ``(r, phi, lam)`` observations (Eq. 2) or
+Cartesian ones.  Rigorous iteration: at the current adjusted observations ``l~ = l + v``
+
+    A_i = [P(l~_i)^T, -1],  B_i = n^T dP/dl(l~_i),  w_i = g_i(l~_i, x) - B_i v_i,  M = B Q B^T
+    [A^T M^-1 A  C^T] [dx]   [-A^T M^-1 w]
+    [C           0  ] [k ] = [1 - n^T n  ],   C = [2 n^T, 0]
+    v = -Q B^T M^-1 (A dx + w);  x += dx
+
+until ``|dx| < tol`` (relative) or ``max_iter`` iterations, starting from orthogonal regression.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..errors import TlsnoiseError
+from .covariance import ObservationCovariance, PointCovariance
+from .polar import polar_jacobian, polar_to_cartesian
+
+__all__ = ["PlaneFit", "fit_plane_ghm", "orthogonal_regression"]
+
+
+@dataclass(frozen=True)
+class PlaneFit:
+    """Result of a Gauss-Helmert plane fit.
+
+    Attributes
+    ----------
+    normal, d
+        Unit normal (pointing away from the scanner, ``d >= 0``) and distance of the plane.
+    residuals
+        ``(m, 3)`` residuals of the observations, in their own kind (polar: ``v_r, v_phi, v_lam``).
+    kind
+        ``"polar"`` or ``"cartesian"``.
+    sigma0_2
+        A posteriori variance factor ``v^T Q^-1 v / (m - 3)``.
+    redundancy
+        ``m - 3``.
+    cov_apriori, cov_aposteriori
+        ``4 x 4`` covariance of ``(n, d)`` (top-left block of the inverse bordered normal matrix; rank 3
+        because of ``n^T n = 1``), and ``sigma0_2`` times it.
+    iterations, converged
+        Iterations used and whether ``|dx|`` fell below the tolerance.
+    """
+
+    normal: NDArray[np.float64]
+    d: float
+    residuals: NDArray[np.float64]
+    kind: str
+    sigma0_2: float
+    redundancy: int
+    cov_apriori: NDArray[np.float64]
+    cov_aposteriori: NDArray[np.float64]
+    iterations: int
+    converged: bool
+
+    @property
+    def sigma0(self) -> float:
+        return float(np.sqrt(self.sigma0_2))
+
+    @property
+    def params(self) -> NDArray[np.float64]:
+        return np.concatenate([self.normal, [self.d]])
+
+    def distance_sd(self, cov: str = "apriori") -> float:
+        """Standard deviation of ``d``."""
+        c = self.cov_apriori if cov == "apriori" else self.cov_aposteriori
+        return float(np.sqrt(c[3, 3]))
+
+
+def orthogonal_regression(points: ArrayLike) -> tuple[NDArray[np.float64], float]:
+    """Total-least-squares plane: the eigenvector of the smallest eigenvalue of the centred scatter.
+
+    Returns ``(n, d)`` with ``d >= 0``.
+    """
+    p = np.asarray(points, float)
+    if p.shape[0] < 3:
+        raise TlsnoiseError(f"a plane needs at least 3 points, got {p.shape[0]}", field="points")
+    c = p.mean(axis=0)
+    q = p - c
+    evals, evecs = np.linalg.eigh(q.T @ q)
+    if evals[1] <= 1e-12 * max(evals[2], 1e-300):
+        raise TlsnoiseError("the points are (nearly) collinear: no plane is defined", field="points")
+    n = evecs[:, 0]
+    d = float(n @ c)
+    if d < 0:
+        n, d = -n, -d
+    return n, d
+
+
+def _model(kind: str, l: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+    if kind == "polar":
+        return polar_to_cartesian(l[:, 0], l[:, 1], l[:, 2]), polar_jacobian(l[:, 0], l[:, 1], l[:, 2])
+    return l, None
+
+
+def fit_plane_ghm(
+    observations: ArrayLike,
+    Q: ArrayLike | ObservationCovariance,
+    kind: str = "polar",
+    x0: tuple[ArrayLike, float] | None = None,
+    tol: float = 1e-12,
+    max_iter: int = 50,
+) -> PlaneFit:
+    """Fit a plane by the Gauss-Helmert model.
+
+    Parameters
+    ----------
+    observations
+        ``(m, 3)``: polar ``(r, phi, lam)`` [m, rad] or Cartesian ``(x, y, z)`` [m].
+    Q
+        Cofactor (a priori covariance) of the observations: ``(3,)`` / ``(m, 3)`` variances,
+        ``(3, 3)`` / ``(m, 3, 3)`` blocks, or any :class:`~tlsnoise.geometry.covariance.ObservationCovariance`
+        (for example a fully populated model per scanning line).
+    kind
+        ``"polar"`` or ``"cartesian"``.
+    x0
+        Start ``(n, d)``; default: orthogonal regression of the Cartesian points.
+    tol, max_iter
+        Stop when ``max |dx| < tol * max(1, |x|)`` or after ``max_iter`` iterations.
+    """
+    if kind not in ("polar", "cartesian"):
+        raise TlsnoiseError(f"kind must be 'polar' or 'cartesian', got {kind!r}", field="kind")
+    l = np.asarray(observations, float)
+    if l.ndim != 2 or l.shape[1] != 3:
+        raise TlsnoiseError(f"observations must have shape (m, 3), got {l.shape}", field="observations")
+    m = l.shape[0]
+    if m < 4:
+        raise TlsnoiseError(f"a plane fit needs at least 4 points, got {m}", field="observations")
+    if not np.isfinite(l).all():
+        raise TlsnoiseError("non-finite observations", field="observations")
+    cov = Q if hasattr(Q, "solve_M") else PointCovariance(Q, m)
+    P0, _ = _model(kind, l)
+    if x0 is None:
+        n, d = orthogonal_regression(P0)
+    else:
+        n, d = np.asarray(x0[0], float).copy(), float(x0[1])
+    v = np.zeros_like(l)
+    converged = False
+    K = np.zeros((5, 5))
+    it = 0
+    for it in range(1, max_iter + 1):  # noqa: B007 - reported
+        lt = l + v
+        P, J = _model(kind, lt)
+        A = np.hstack([P, -np.ones((m, 1))])
+        B = np.einsum("k,mkj->mj", n, J) if J is not None else np.broadcast_to(n, (m, 3)).copy()
+        w = P @ n - d - np.einsum("mj,mj->m", B, v)
+        MiA = cov.solve_M(B, A)
+        Miw = cov.solve_M(B, w)
+        K[:4, :4] = A.T @ MiA
+        K[4, :3] = K[:3, 4] = 2.0 * n
+        K[4, 3] = K[3, 4] = 0.0
+        K[4, 4] = 0.0
+        rhs = np.concatenate([-(A.T @ Miw), [1.0 - n @ n]])
+        try:
+            sol = np.linalg.solve(K, rhs)
+        except np.linalg.LinAlgError:
+            raise TlsnoiseError("singular normal equations: the points do not define a plane") from None
+        dx = sol[:4]
+        k = cov.solve_M(B, A @ dx + w)
+        v = -cov.qbt(B, k)
+        n = n + dx[:3]
+        d = d + dx[3]
+        if np.max(np.abs(dx)) < tol * max(1.0, abs(d)):
+            converged = True
+            break
+    Kinv = np.linalg.inv(K)
+    cov_x = Kinv[:4, :4]
+    if d < 0:
+        n, d = -n, -d
+    red = m - 3
+    s02 = cov.quad_inv(v) / red
+    return PlaneFit(
+        normal=n,
+        d=float(d),
+        residuals=v,
+        kind=kind,
+        sigma0_2=float(s02),
+        redundancy=red,
+        cov_apriori=cov_x,
+        cov_aposteriori=s02 * cov_x,
+        iterations=it,
+        converged=converged,
+    )

@@ -1,0 +1,101 @@
+"""Least median of squares plane (Rousseeuw 1984) for outlier rejection (SPEC section 2).
+
+Draw ``K`` random minimal subsets of 3 points, take the plane through each, keep the plane that
+minimises the median of the squared orthogonal residuals, with
+``K = ceil(log(1 - P) / log(1 - (1 - eps)^3))`` (``P = 0.999``, outlier share ``eps = 0.5``).
+Robust scale ``s0 = 1.4826 (1 + 5 / (m - 3)) sqrt(med)``; inliers ``|e_i| <= 2.5 s0``.
+Seeded and deterministic.  LMedS breaks down above 50 % outliers: when fewer than half of the points
+lie on the best plane, :func:`lmeds_plane` raises and asks for a tighter region.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..errors import TlsnoiseError
+
+__all__ = ["LMedSResult", "lmeds_plane", "n_subsets"]
+
+
+def n_subsets(eps: float = 0.5, P: float = 0.999, p: int = 3) -> int:
+    """Number of random minimal subsets so that one is outlier-free with probability ``P``."""
+    if not (0.0 < eps < 1.0 and 0.0 < P < 1.0):
+        raise TlsnoiseError("need 0 < eps < 1 and 0 < P < 1", field="eps")
+    return math.ceil(math.log(1.0 - P) / math.log(1.0 - (1.0 - eps) ** p))
+
+
+@dataclass(frozen=True)
+class LMedSResult:
+    """The LMedS plane, its robust scale and the inlier mask."""
+
+    normal: NDArray[np.float64]
+    d: float
+    median_sq: float
+    s0: float
+    inliers: NDArray[np.bool_]
+    n_subsets: int
+    seed: int
+
+    @property
+    def n_outliers(self) -> int:
+        return int((~self.inliers).sum())
+
+
+def lmeds_plane(
+    points: ArrayLike,
+    eps: float = 0.5,
+    P: float = 0.999,
+    cut: float = 2.5,
+    seed: int = 0,
+    max_median_points: int = 200_000,
+) -> LMedSResult:
+    """LMedS plane through ``points`` ``(m, 3)`` and its inliers.
+
+    The median for each candidate plane is taken over all points, or over a fixed seeded subsample of
+    ``max_median_points`` when there are more (the final inlier test always uses every point).
+    """
+    p = np.asarray(points, float)
+    m = p.shape[0]
+    if m < 4:
+        raise TlsnoiseError(f"LMedS needs at least 4 points, got {m}", field="points")
+    rng = np.random.default_rng(seed)
+    K = n_subsets(eps, P)
+    sample = p if m <= max_median_points else p[rng.choice(m, max_median_points, replace=False)]
+    best = (np.inf, None, 0.0)
+    # draw more triples than K so that degenerate ones (collinear) can be skipped deterministically
+    triples = rng.integers(0, m, size=(4 * K, 3))
+    used = 0
+    for t in triples:
+        if used == K:
+            break
+        a, b, c = p[t]
+        nrm = np.cross(b - a, c - a)
+        ln = np.linalg.norm(nrm)
+        if ln <= 1e-12 * max(np.linalg.norm(b - a) * np.linalg.norm(c - a), 1e-300):
+            continue
+        used += 1
+        nrm = nrm / ln
+        d = float(nrm @ a)
+        med = float(np.median((sample @ nrm - d) ** 2))
+        if med < best[0]:
+            best = (med, nrm, d)
+    med, nrm, d = best
+    if nrm is None:
+        raise TlsnoiseError("all random triples were collinear: the points do not span a plane")
+    if d < 0:
+        nrm, d = -nrm, -d
+    s0 = 1.4826 * (1.0 + 5.0 / (m - 3)) * math.sqrt(med)
+    e = p @ nrm - d
+    inl = np.abs(e) <= cut * s0
+    share = inl.mean()
+    if share < 0.5:
+        raise TlsnoiseError(
+            f"only {100 * share:.0f} % of the points lie on the best plane: LMedS breaks down above "
+            "50 % outliers; choose a tighter region of interest (--cols/--rows, --lam/--phi or --box)",
+            field="region",
+        )
+    return LMedSResult(nrm, d, med, s0, inl, used, seed)

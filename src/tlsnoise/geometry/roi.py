@@ -1,0 +1,150 @@
+"""Regions of interest on a scan grid: column/row windows, angle windows, an xyz box, or the largest
+plane found automatically (SPEC section 2)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import TlsnoiseError
+from ..scan import Scan
+from .polar import wrap_angle
+
+__all__ = ["Region", "largest_plane_mask", "region_mask"]
+
+Interval = tuple[float, float]
+
+
+@dataclass(frozen=True)
+class Region:
+    """A region of interest; every given criterion must hold.  Angles in radians, lengths in metres.
+
+    Attributes
+    ----------
+    cols, rows
+        Half-open index windows ``[start, stop)`` of columns (lines) and rows.
+    lam, phi
+        Angle windows ``[lo, hi]``; ``lam`` may wrap through +-pi (``lo > hi``).
+    box
+        ``((xmin, xmax), (ymin, ymax), (zmin, zmax))`` in the scanner frame.
+    auto_plane
+        Keep only the points near the largest plane (RANSAC, threshold ``auto_threshold`` [m]).
+    """
+
+    cols: tuple[int, int] | None = None
+    rows: tuple[int, int] | None = None
+    lam: Interval | None = None
+    phi: Interval | None = None
+    box: tuple[Interval, Interval, Interval] | None = None
+    auto_plane: bool = False
+    auto_threshold: float = 0.005
+
+    def is_empty(self) -> bool:
+        return (
+            all(v is None for v in (self.cols, self.rows, self.lam, self.phi, self.box))
+            and not self.auto_plane
+        )
+
+    def to_dict(self) -> dict:
+        return {
+            "cols": self.cols,
+            "rows": self.rows,
+            "lam_rad": self.lam,
+            "phi_rad": self.phi,
+            "box_m": self.box,
+            "auto_plane": self.auto_plane,
+            "auto_threshold_m": self.auto_threshold,
+        }
+
+
+def region_mask(scan: Scan, region: Region | None = None, seed: int = 0) -> NDArray[np.bool_]:
+    """Cells of ``scan`` that are valid and inside ``region``, shape ``(n_cols, n_rows)``."""
+    mask = scan.valid.copy()
+    if region is None or region.is_empty():
+        return mask
+    if region.cols is not None:
+        a, b = region.cols
+        if not (0 <= a < b):
+            raise TlsnoiseError(
+                f"column window must satisfy 0 <= start < stop, got {region.cols}", field="cols"
+            )
+        keep = np.zeros(scan.n_cols, bool)
+        keep[a:b] = True
+        mask &= keep[:, None]
+    if region.rows is not None:
+        a, b = region.rows
+        if not (0 <= a < b):
+            raise TlsnoiseError(f"row window must satisfy 0 <= start < stop, got {region.rows}", field="rows")
+        keep = np.zeros(scan.n_rows, bool)
+        keep[a:b] = True
+        mask &= keep[None, :]
+    with np.errstate(invalid="ignore"):
+        if region.phi is not None:
+            lo, hi = region.phi
+            mask &= (scan.phi >= lo) & (scan.phi <= hi)
+        if region.lam is not None:
+            lo, hi = region.lam
+            lam = scan.lam
+            if lo <= hi:
+                mask &= (lam >= lo) & (lam <= hi)
+            else:  # window through +-pi
+                mask &= (lam >= lo) | (lam <= hi)
+            del lam
+        if region.box is not None:
+            for axis, (lo, hi) in enumerate(region.box):
+                if not lo < hi:
+                    raise TlsnoiseError(f"box limits must satisfy min < max, got {(lo, hi)}", field="box")
+                c = scan.xyz[..., axis]
+                mask &= (c >= lo) & (c <= hi)
+    if region.auto_plane:
+        mask &= largest_plane_mask(scan, mask, region.auto_threshold, seed)
+    if not mask.any():
+        raise TlsnoiseError("the region of interest holds no valid point", field="region")
+    return mask
+
+
+def largest_plane_mask(
+    scan: Scan, within: NDArray[np.bool_], threshold: float = 0.005, seed: int = 0, trials: int = 500
+) -> NDArray[np.bool_]:
+    """Cells within ``threshold`` of the plane supported by most points (seeded RANSAC)."""
+    col, row = np.nonzero(within)
+    if col.size < 3:
+        raise TlsnoiseError("fewer than 3 points to look for a plane in", field="region")
+    p = scan.xyz[col, row]
+    rng = np.random.default_rng(seed)
+    sub = p if p.shape[0] <= 50_000 else p[rng.choice(p.shape[0], 50_000, replace=False)]
+    best = (-1, None, 0.0)
+    for _ in range(trials):
+        a, b, c = sub[rng.integers(0, sub.shape[0], 3)]
+        nrm = np.cross(b - a, c - a)
+        ln = np.linalg.norm(nrm)
+        if ln < 1e-12:
+            continue
+        nrm = nrm / ln
+        d = nrm @ a
+        cnt = int(np.count_nonzero(np.abs(sub @ nrm - d) <= threshold))
+        if cnt > best[0]:
+            best = (cnt, nrm, d)
+    _, nrm, d = best
+    if nrm is None:
+        raise TlsnoiseError("no plane found in the region", field="region")
+    out = np.zeros(scan.shape, bool)
+    out[col, row] = np.abs(p @ nrm - d) <= threshold
+    return out
+
+
+def degrees_interval(v: tuple[float, float] | None) -> Interval | None:
+    """Convert an angle window in degrees (CLI edge) to radians, wrapping lam to (-pi, pi]."""
+    if v is None:
+        return None
+    return (math.radians(v[0]), math.radians(v[1]))
+
+
+def wrap_interval(v: Interval | None) -> Interval | None:
+    if v is None:
+        return None
+    lo, hi = wrap_angle(np.array(v))
+    return (float(lo), float(hi))

@@ -1,0 +1,113 @@
+"""What the residuals can contain: shares of each noise source per residual channel (SPEC section 2).
+
+With one condition per point, every residual of point ``i`` is a multiple of the same misclosure:
+``v_c,i = -(s_c^2 B_c,i / M_i) w_i`` with ``M_i = sum_s B_s,i^2 s_s^2``, and source ``s`` contributes
+the share ``B_s,i^2 s_s^2 / M_i`` of ``var(w_i)``.  Over a set of points the share of source ``s`` in the
+variance of residual channel ``c`` is
+
+    share(c, s) = sum_i k_c,i^2 B_s,i^2 s_s^2 / sum_i k_c,i^2 M_i,   k_c,i = s_c^2 B_c,i / M_i.
+
+For a panel facing the scanner ``B_phi ~ r cos(phi)`` and ``B_lam ~ -r sin(phi) sin(lam)`` are small,
+so the angle residual series mostly carry the range noise, rescaled by geometry; a tilted target
+raises the angle shares.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["Identifiability", "identifiability"]
+
+SOURCES = ("r", "phi", "lam")
+
+
+@dataclass(frozen=True)
+class Identifiability:
+    """Shares of the noise sources, for the scan and per line.
+
+    Attributes
+    ----------
+    misclosure
+        ``{source: share of var(w)}`` pooled over the scan.
+    channels
+        ``{channel: {source: share}}`` pooled over the scan.
+    per_line
+        ``{channel: {source: (n_lines,) shares}}`` for the lines in ``columns``.
+    columns
+        Column index of each entry of ``per_line``.
+    warnings
+        Human-readable warnings (angle channels that mostly carry range noise).
+    """
+
+    misclosure: dict[str, float]
+    channels: dict[str, dict[str, float]]
+    per_line: dict[str, dict[str, NDArray[np.float64]]]
+    columns: NDArray[np.int64]
+    warnings: list[str] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        return {
+            "misclosure": self.misclosure,
+            **{c: dict(v) for c, v in self.channels.items()},
+            "warnings": list(self.warnings),
+        }
+
+
+def identifiability(
+    B: NDArray[np.float64],
+    variances: NDArray[np.float64],
+    columns: NDArray[np.int64] | None = None,
+    warn_below: float = 0.5,
+) -> Identifiability:
+    """Shares of each source in each residual channel.
+
+    Parameters
+    ----------
+    B
+        ``(m, 3)`` condition Jacobian ``n^T dP/d(r, phi, lam)`` at the points.
+    variances
+        ``(m, 3)`` prior variances of ``(r, phi, lam)``.
+    columns
+        Line (column) of each point, for the per-line shares.
+    warn_below
+        Warn when an angle channel's own source explains less than this share of it.
+    """
+    B = np.asarray(B, float)
+    s2 = np.asarray(variances, float)
+    contrib = B * B * s2  # (m, 3): B_s^2 s_s^2
+    M = contrib.sum(axis=1)
+    mis = contrib.sum(axis=0) / M.sum()
+    k2 = (s2 * B / M[:, None]) ** 2  # (m, 3): k_c^2
+    num = np.einsum("mc,ms->mcs", k2, contrib)  # (m, c, s)
+    den = k2 * M[:, None]  # (m, c)
+    chans = {}
+    for ci, c in enumerate(SOURCES):
+        tot = den[:, ci].sum()
+        chans[c] = {
+            s: float(num[:, ci, si].sum() / tot) if tot > 0 else float("nan") for si, s in enumerate(SOURCES)
+        }
+    per_line: dict[str, dict[str, NDArray[np.float64]]] = {c: {} for c in SOURCES}
+    cols = np.zeros(0, np.int64)
+    if columns is not None:
+        cols, inv = np.unique(np.asarray(columns), return_inverse=True)
+        for ci, c in enumerate(SOURCES):
+            tot = np.bincount(inv, den[:, ci], minlength=cols.size)
+            for si, s in enumerate(SOURCES):
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    per_line[c][s] = np.bincount(inv, num[:, ci, si], minlength=cols.size) / tot
+    warnings = []
+    for c in ("phi", "lam"):
+        own = chans[c][c]
+        if own < warn_below:
+            warnings.append(
+                f"the {c} residuals carry mostly other noise: the {c} encoder explains only "
+                f"{100 * own:.2g} % of their variance (range: {100 * chans[c]['r']:.3g} %); "
+                f"their noise estimates describe the range noise rescaled by geometry. "
+                "A tilted target raises the angle share."
+            )
+    return Identifiability(
+        {s: float(v) for s, v in zip(SOURCES, mis, strict=True)}, chans, per_line, cols, warnings
+    )

@@ -1,0 +1,47 @@
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from tlsnoise.analysis import aggregate, analyze_scan
+from tlsnoise.io.atomic import dumps
+from tlsnoise.simulation import ChannelNoise, PanelScenario, simulate_panel
+from tlsnoise.target import PolarPrior
+from tlsnoise.units import ARCSEC
+
+
+def test_aggregate():
+    a = aggregate(np.array([1.0, 2.0, 3.0, np.nan]), np.array([1, 1, 2, 5]))
+    assert a["n"] == 3 and a["n_undefined"] == 1
+    assert a["mean"] == 2.0 and a["median"] == 2.0 and a["std"] == 1.0
+    assert a["weighted_mean"] == pytest.approx(9 / 4)
+    half = 4.302652729911275 / math.sqrt(3)  # t_{0.975, 2}
+    assert a["ci95"] == pytest.approx([2 - half, 2 + half])
+    assert aggregate(np.array([np.nan]))["mean"] is None
+
+
+def test_analyze_simulated_scan_end_to_end():
+    nz = {
+        "r": ChannelNoise(0.3e-3, 0.6, 0.95),
+        "phi": ChannelNoise(2 * ARCSEC),
+        "lam": ChannelNoise(2 * ARCSEC),
+    }
+    sc = PanelScenario(preset="H", width=0.6, height=0.6, noise=nz, outlier_radius=0.05, seed=12)
+    sim = simulate_panel(sc)
+    res = analyze_scan(sim.scan, prior=PolarPrior(0.3e-3), seed=1)
+    d = json.loads(dumps(res.to_dict()))
+    assert {"scan", "plane", "identifiability", "lines", "summary"} <= set(d)
+    assert d["plane"]["n_outliers"] >= 0.95 * sim.truth["n_outliers"]
+    n_true = np.array(sim.truth["plane"]["normal"])
+    assert abs(np.dot(d["plane"]["normal"], n_true)) > 1 - 1e-6
+    assert d["identifiability"]["r"]["r"] > 0.99
+    line = d["lines"][0]
+    assert set(line["channels"]) == {"r", "phi", "lam"} and "r_c" in line
+    assert d["summary"]["r"]["R_fn_tot"]["n"] == len(d["lines"])
+    assert res.f_laser == pytest.approx(136719)
+    assert d["summary"]["r"]["fc_hz"]["mean"] == pytest.approx(
+        d["summary"]["r"]["fc_cycles_per_sample"]["mean"] * 136719, rel=1e-9
+    )
