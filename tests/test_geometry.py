@@ -41,7 +41,9 @@ def test_isotropic_cartesian_ghm_is_orthogonal_regression(rng):
     sim = simulate_panel(PanelScenario(preset="H", noise=WHITE, yaw=0.4, pitch=-0.2, seed=3))
     pts = sim.scan.points()
     n0, d0 = orthogonal_regression(pts)
-    fit = fit_plane_ghm(pts, [1e-6, 1e-6, 1e-6], kind="cartesian", x0=(n0 + [1e-3, -2e-3, 1e-3], d0 + 1e-3))
+    fit = fit_plane_ghm(
+        pts, [1e-6, 1e-6, 1e-6], kind="cartesian", x0=(n0 + np.array([1e-3, -2e-3, 1e-3]), d0 + 1e-3)
+    )
     assert fit.converged
     np.testing.assert_allclose(fit.normal, n0, atol=1e-10)
     assert abs(fit.d - d0) < 1e-10
@@ -114,7 +116,7 @@ def test_lmeds_breakdown_is_an_error():
     bad = np.zeros(s.shape, bool)
     bad[: 2 * s.n_cols // 3] = True
     s.xyz[bad & s.valid] = clutter[bad & s.valid]
-    with pytest.raises(TlsnoiseError, match="LMedS breaks down.*tighter region"):
+    with pytest.raises(TlsnoiseError, match=r"LMedS breaks down.*tighter region"):
         extract_plane(s, prior=PRIOR)
     fine = extract_plane(s, Region(cols=(2 * s.n_cols // 3, s.n_cols)), prior=PRIOR)
     assert fine.n_points > 0.97 * s.valid[2 * s.n_cols // 3 :].sum()

@@ -105,6 +105,10 @@ def table_paper(B: int) -> list[str]:
     return rows
 
 
+def _row(name: str, R: np.ndarray, H: np.ndarray) -> str:
+    return f"| {name} | {R.mean():.4f} | {R.std(ddof=1):.4f} | {H.mean():.4f} | {H.std(ddof=1):.4f} |"
+
+
 def table_exact() -> list[str]:
     from scipy.linalg import cho_factor, cho_solve, toeplitz
     from scipy.optimize import minimize
@@ -138,8 +142,8 @@ def table_exact() -> list[str]:
     return [
         "| estimator (same 60 series) | mean R | sd R | mean H | sd H |",
         "|---|---|---|---|---|",
-        f"| exact Gaussian ML (mean by GLS) | {est[:, 0].mean():.4f} | {est[:, 0].std(ddof=1):.4f} | {est[:, 1].mean():.4f} | {est[:, 1].std(ddof=1):.4f} |",
-        f"| joint Whittle (tlsnoise) | {w['R_model'].mean():.4f} | {w['R_model'].std(ddof=1):.4f} | {w['H'].mean():.4f} | {w['H'].std(ddof=1):.4f} |",
+        _row("exact Gaussian ML (mean by GLS)", est[:, 0], est[:, 1]),
+        _row("joint Whittle (tlsnoise)", w["R_model"], w["H"]),
     ]
 
 

@@ -45,7 +45,8 @@ def run_demo(out: str | Path) -> dict[str, Any]:
     lines = [
         f"tlsnoise demo: simulated {t['grid']['n_cols']} scanning lines, {t['n_valid']} points "
         f"({t['n_outliers']} in the overexposed disc), preset SH (f_laser {t['f_laser_hz']:.0f} Hz)",
-        f"  plane: {p['n_points']} inliers, {p['n_outliers']} outliers removed by LMedS, sigma0 = {p['sigma0']:.3f}",
+        f"  plane: {p['n_points']} inliers, {p['n_outliers']} outliers removed by LMedS, "
+        f"sigma0 = {p['sigma0']:.3f}",
         f"  residual series: {result['series']['n_segments']} lines, median length "
         f"{result['series']['length_median']:.0f}",
         "",
@@ -76,6 +77,6 @@ def run_demo(out: str | Path) -> dict[str, Any]:
     ]
     summary = {"result": str(out / "result.json"), "files": {k: str(v) for k, v in paths.items()}}
     summary["runtime_s"] = time.perf_counter() - t0
-    summary["text"] = "\n".join(lines + [f"  runtime: {summary['runtime_s']:.1f} s"])
+    summary["text"] = "\n".join([*lines, f"  runtime: {summary['runtime_s']:.1f} s"])
     summary["summary"] = s
     return summary
