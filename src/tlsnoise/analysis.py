@@ -119,6 +119,42 @@ class AnalysisResult:
             out["corr0_phi_lam"] = aggregate(cr.corr0, lens)
         return out
 
+    def plot_data(self, n_examples: int = 3, max_samples: int = 1000) -> dict[str, Any]:
+        """Compact data the figures are drawn from (so that ``tlsnoise report`` needs only result.json)."""
+        from .noise.crosscorr import mean_cross_correlation
+        from .noise.spectra import binned_periodogram
+
+        spectra = {}
+        for c in CHANNELS:
+            w, I, cnt = binned_periodogram(self.series.channel(c))
+            spectra[c] = {
+                "w_rad_per_sample": w.tolist(),
+                "mean_periodogram": I.tolist(),
+                "count": cnt.tolist(),
+            }
+        lags, rho = mean_cross_correlation(self.series.channel("phi"), self.series.channel("lam"))
+        examples = []
+        for seg in self.series.segments[:n_examples]:
+            examples.append(
+                {
+                    "column": seg.column,
+                    "segment": seg.segment,
+                    "rows": seg.rows[:max_samples].tolist(),
+                    **{c: seg.values[c][:max_samples].tolist() for c in CHANNELS},
+                }
+            )
+        ident = self.plane.identifiability
+        per_line = {
+            "columns": ident.columns.tolist(),
+            **{c: {s: v.tolist() for s, v in ident.per_line[c].items()} for c in CHANNELS},
+        }
+        return {
+            "spectra": spectra,
+            "cross_correlation": {"lags": lags.tolist(), "rho_mean": rho.tolist()},
+            "examples": examples,
+            "identifiability_per_line": per_line,
+        }
+
     def to_dict(self) -> dict[str, Any]:
         f = self.plane.fit
         return {
@@ -145,6 +181,7 @@ class AnalysisResult:
             "series": self.series.summary(),
             "lines": self.lines(),
             "summary": self.summary(),
+            "plots": self.plot_data(),
         }
 
 

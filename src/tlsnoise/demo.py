@@ -7,12 +7,14 @@ overexposed disc of 5 cm radius in the middle, range noise 0.3 mm (50 % flicker)
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 from typing import Any
 
 from .analysis import analyze_scan
 from .io import read_scan, write_json
+from .outputs import check_out_dir, write_outputs
 from .simulation import PanelScenario, simulate_panel, write_simulation
 from .units import ARCSEC
 
@@ -26,19 +28,20 @@ def _pct(v: Any) -> str:
     return "-" if v is None else f"{v:5.1f} %"
 
 
-def run_demo(out: str | Path) -> dict[str, Any]:
-    """Simulate the default scenario into ``out`` and run the pipeline on it; returns a summary."""
+def run_demo(out: str | Path, command: list[str] | None = None) -> dict[str, Any]:
+    """Simulate the default scenario into ``out/scan`` and run ``analyze`` on it into ``out``."""
     t0 = time.perf_counter()
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    check_out_dir(out, force=False, inputs=[])
     sc = demo_scenario()
     sim = simulate_panel(sc)
-    paths = write_simulation(sim, out / "demo_scan")
+    paths = write_simulation(sim, out / "scan" / "demo_scan")
     scan = read_scan(paths["ptx"])
     res = analyze_scan(scan, f_laser=sim.truth["f_laser_hz"], seed=sc.seed)
-    result = res.to_dict()
+    outs = write_outputs(res, out, str(paths["ptx"]), command or ["tlsnoise", "demo", "--out", str(out)])
+    result = json.loads(outs["result"].read_text())
     result["truth"] = sim.truth
-    write_json(out / "result.json", result)
+    write_json(outs["result"], result)
     s = result["summary"]
     p = result["plane"]
     t = sim.truth
@@ -73,9 +76,15 @@ def run_demo(out: str | Path) -> dict[str, Any]:
         "  joint R (model): share of the model variance, comparable with the simulated R.  The paper's",
         "  R_FN/tot is biased up (SPEC section 4).  Facing the scanner, the angle residuals carry the",
         f'  range noise (see the warnings); simulated angle noise {sc.noise["phi"].sigma / ARCSEC:.1f}".',
-        f"  files: {paths['ptx']}, {out / 'result.json'}",
+        f"  scan: {paths['ptx']} (truth: {paths['truth']})",
+        f"  report: {outs.get('report')}  (open it in a browser)",
+        f"  result: {outs['result']}, model: {outs['model']}, lines: {outs['lines']}",
     ]
-    summary = {"result": str(out / "result.json"), "files": {k: str(v) for k, v in paths.items()}}
+    summary = {
+        "result": str(outs["result"]),
+        "report": str(outs.get("report")),
+        "files": {k: str(v) for k, v in {**paths, **outs}.items()},
+    }
     summary["runtime_s"] = time.perf_counter() - t0
     summary["text"] = "\n".join([*lines, f"  runtime: {summary['runtime_s']:.1f} s"])
     summary["summary"] = s

@@ -150,7 +150,7 @@ def _demo(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise TlsnoiseError("exists and is not a folder", path=out)
-    summary = run_demo(out)
+    summary = run_demo(out, args.argv)
     if args.json:
         _print_json(summary)
     else:
@@ -241,3 +241,259 @@ def _series(args: argparse.Namespace) -> int:
 
 COMMANDS["series"] = (_series_args, _series)
 HELP["series"] = "characterise residual series you already have (one column per channel)"
+
+
+# ------------------------------------------------------------------------------------ analyze
+def _pair(text: str, name: str, cast=float) -> tuple:
+    try:
+        a, b = text.split(":")
+        return (cast(a), cast(b))
+    except ValueError:
+        raise TlsnoiseError(f"expected LOW:HIGH, got {text!r}", field=name) from None
+
+
+def _box(text: str) -> tuple:
+    parts = text.split(",")
+    if len(parts) != 3:
+        raise TlsnoiseError(f"expected XMIN:XMAX,YMIN:YMAX,ZMIN:ZMAX, got {text!r}", field="box")
+    return tuple(_pair(p, "box") for p in parts)
+
+
+def add_analysis_options(p: argparse.ArgumentParser) -> None:
+    """Options shared by analyze, adjust and deform."""
+    r = p.add_argument_group("region of interest (all given criteria must hold)")
+    r.add_argument("--scan-index", type=int, default=0, help="scan number in a multi-scan file")
+    r.add_argument("--cols", help="column window START:STOP (0-based, stop excluded)")
+    r.add_argument("--rows", help="row window START:STOP")
+    r.add_argument("--lam", help="horizontal-angle window LO:HI [deg]")
+    r.add_argument("--phi", help="vertical-angle window LO:HI [deg, from the zenith]")
+    r.add_argument("--box", help="xyz box XMIN:XMAX,YMIN:YMAX,ZMIN:ZMAX [m, scanner frame]")
+    r.add_argument("--auto-plane", action="store_true", help="keep only the largest plane (RANSAC)")
+    r.add_argument("--auto-threshold", type=float, default=5.0, help="RANSAC distance threshold [mm]")
+    s = p.add_argument_group("instrument and prior model")
+    g = s.add_mutually_exclusive_group()
+    g.add_argument("--preset", help="resolution preset (EH, UH, SH, H) giving f_laser")
+    g.add_argument("--f-laser", type=float, help="laser measuring frequency [Hz]")
+    s.add_argument("--sigma-range", type=float, default=0.3, help="prior range sd a [mm] (default 0.3)")
+    s.add_argument("--sigma-range-ppm", type=float, default=0.0, help="prior range sd b [ppm of r]")
+    s.add_argument("--sigma-angle", type=float, default=2.0, help="prior angle sd [arcsec] (default 2)")
+    s.add_argument("--sigma-phi", type=float, help="prior vertical-angle sd [arcsec]")
+    s.add_argument("--sigma-lam", type=float, help="prior horizontal-angle sd [arcsec]")
+    s.add_argument(
+        "--observations",
+        choices=["polar", "cartesian"],
+        default="polar",
+        help="fit polar (default) or Cartesian observations",
+    )
+    a = p.add_argument_group("series and estimators")
+    a.add_argument("--gaps", choices=["split", "concat"], default="split", help="gap policy (default split)")
+    a.add_argument("--min-length", type=int, default=128, help="shortest series (default 128)")
+    a.add_argument("--detrend", choices=["constant", "linear"], default="constant")
+    a.add_argument("--seed", type=int, default=0, help="seed of LMedS (default 0)")
+    a.add_argument(
+        "--paper-method",
+        choices=["time", "frequency"],
+        default="time",
+        help="Butterworth search on the series (default) or on the periodogram",
+    )
+    a.add_argument("--zero-phase", action="store_true", help="zero-phase Butterworth filter")
+    a.add_argument("--debiased", action="store_true", help="debiased Whittle for the fGn fits")
+
+
+def analysis_kwargs(args: argparse.Namespace) -> dict[str, Any]:
+    from ..geometry.roi import Region
+    from ..presets import resolve_f_laser
+    from ..target import PolarPrior
+
+    region = Region(
+        cols=_pair(args.cols, "cols", int) if args.cols else None,
+        rows=_pair(args.rows, "rows", int) if args.rows else None,
+        lam=tuple(v * DEG for v in _pair(args.lam, "lam")) if args.lam else None,
+        phi=tuple(v * DEG for v in _pair(args.phi, "phi")) if args.phi else None,
+        box=_box(args.box) if args.box else None,
+        auto_plane=args.auto_plane,
+        auto_threshold=args.auto_threshold * MM,
+    )
+    s_phi = args.sigma_angle if args.sigma_phi is None else args.sigma_phi
+    s_lam = args.sigma_angle if args.sigma_lam is None else args.sigma_lam
+    prior = PolarPrior(args.sigma_range * MM, args.sigma_range_ppm * 1e-6, s_phi * ARCSEC, s_lam * ARCSEC)
+    return {
+        "region": region,
+        "prior": prior,
+        "f_laser": resolve_f_laser(args.preset, args.f_laser),
+        "gaps": args.gaps,
+        "min_length": args.min_length,
+        "detrend": args.detrend,
+        "observations": args.observations,
+        "seed": args.seed,
+        "paper_method": args.paper_method,
+        "zero_phase": args.zero_phase,
+        "debiased": args.debiased,
+    }
+
+
+class Progress:
+    """A one-line progress bar on stderr, only on a terminal and unless --quiet."""
+
+    STAGES = ("read", "plane", "series", "noise", "write")
+
+    def __init__(self, quiet: bool) -> None:
+        self.on = (not quiet) and sys.stderr.isatty()
+        self.i = 0
+
+    def __call__(self, stage: str) -> None:
+        if not self.on:
+            return
+        self.i = self.STAGES.index(stage) + 1 if stage in self.STAGES else self.i + 1
+        k = len(self.STAGES)
+        bar = "#" * (20 * self.i // k)
+        sys.stderr.write(f"\r[{bar:<20}] {self.i}/{k} {stage:<8}")
+        sys.stderr.flush()
+
+    def done(self) -> None:
+        if self.on:
+            sys.stderr.write("\r" + " " * 40 + "\r")
+            sys.stderr.flush()
+
+
+def _analyze_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scan", help="PTX, E57, LAS/LAZ, CSV/TXT or NPZ scan of a planar target")
+    p.add_argument("--out", required=True, help="output folder")
+    add_analysis_options(p)
+    p.add_argument("--force", action="store_true", help="write into a folder holding other files")
+    p.add_argument("--no-report", action="store_true", help="skip figures and report.html")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true", help="print result.json to stdout too")
+
+
+def _analyze(args: argparse.Namespace) -> int:
+    from ..analysis import analyze_scan
+    from ..io import read_scan
+    from ..outputs import check_out_dir, write_outputs
+
+    kw = analysis_kwargs(args)
+    out = check_out_dir(args.out, args.force, [args.scan])
+    prog = Progress(args.quiet)
+    prog("read")
+    scan = read_scan(args.scan, args.scan_index)
+    res = analyze_scan(scan, progress=prog, **kw)
+    prog("write")
+    paths = write_outputs(res, out, str(args.scan), args.argv, figures=not args.no_report)
+    prog.done()
+    if args.json:
+        sys.stdout.write(paths["result"].read_text())
+        return 0
+    doc = res.summary()
+    print(
+        f"{args.scan}: {res.plane.n_points} points on the plane, {res.plane.n_outliers} outliers, "
+        f"{len(res.series.segments)} residual series"
+    )
+    print(f"  {'channel':8} {'R_FN/tot (paper)':>17} {'fc [Hz]':>10} {'joint R':>9} {'H':>6}")
+    for c in ("r", "phi", "lam"):
+        cs = doc[c]
+        print(
+            f"  {c:8} {_fmt(cs['R_fn_tot']['mean'], '.1f'):>15} % {_fmt(cs['fc_hz']['mean'], '.4g'):>10} "
+            f"{_fmt(cs['R_joint']['mean'], '.1f'):>7} % {_fmt(cs['H']['mean'], '.3f'):>6}"
+        )
+    if "r_c" in doc:
+        print(f"  r_c (phi, lam) = {_fmt(doc['r_c']['mean'], '.3f')}")
+    for w in res.plane.identifiability.warnings:
+        print(f"  warning: {w}")
+    for k, v in paths.items():
+        print(f"  {k}: {v}")
+    return 0
+
+
+def _report_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("dir", help="a folder written by tlsnoise analyze (or its result.json)")
+
+
+def _report(args: argparse.Namespace) -> int:
+    from ..model import validate_model
+    from ..outputs import load_result
+    from ..report import write_report
+
+    doc = load_result(args.dir)
+    folder = Path(args.dir) if Path(args.dir).is_dir() else Path(args.dir).parent
+    model = doc.get("model")
+    if model is not None:
+        validate_model(model, str(folder / "result.json"))
+    p = write_report(doc, folder, model)
+    print(f"report: {p}")
+    return 0
+
+
+def _calibrate_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "inputs",
+        nargs="+",
+        help="result.json files (or folders) at different f_laser; with --predict: one calibration file",
+    )
+    p.add_argument("--out", help="calibration file to write (default calibration.json)")
+    p.add_argument("--predict", help="preset key or frequency [Hz] to predict the model at")
+    p.add_argument("--json", action="store_true", help="print JSON")
+
+
+def _calibrate(args: argparse.Namespace) -> int:
+    import json as _json
+
+    from ..calibration import calibrate, predict
+    from ..io.atomic import write_json
+    from ..outputs import load_result
+    from ..presets import get_preset
+
+    if args.predict:
+        if len(args.inputs) != 1:
+            raise TlsnoiseError("--predict takes exactly one calibration file", field="predict")
+        try:
+            cal = _json.loads(Path(args.inputs[0]).read_text())
+        except (OSError, ValueError) as exc:
+            raise TlsnoiseError(f"not a readable calibration file ({exc})", path=args.inputs[0]) from None
+        try:
+            f = float(args.predict)
+        except ValueError:
+            f = get_preset(args.predict).f_laser_hz
+        pr = predict(cal, f)
+        if args.json:
+            _print_json(pr)
+            return 0
+        print(f"prediction at f_laser = {f:.0f} Hz" + (" (extrapolated)" if pr["extrapolated"] else ""))
+        for c, q in pr["channels"].items():
+            print(
+                f"  {c:4} fc = {_fmt(q.get('fc_hz'), '.4g')} Hz   "
+                f"R_FN/tot = {_fmt(q.get('R_fn_tot'), '.1f')} %   "
+                f"joint R = {_fmt(q.get('R_joint'), '.1f')} %   H = {_fmt(q.get('H'), '.3f')}"
+            )
+        print(f"  r_c = {_fmt(pr['r_c'], '.3f')}")
+        return 0
+    docs = [load_result(p) for p in args.inputs]
+    cal = calibrate(docs, [str(p) for p in args.inputs])
+    out = Path(args.out or "calibration.json")
+    write_json(out, cal)
+    from ..report.figures import calibration_figure
+
+    fig = calibration_figure(cal, out.with_suffix(""))
+    if args.json:
+        _print_json(cal)
+        return 0
+    print(f"calibration from {len(docs)} settings written to {out} (figure {fig['png']})")
+    for c in ("phi", "lam", "r"):
+        ln = cal["channels"][c]["fc_hz"]
+        print(
+            f"  {c:4} fc [Hz] = {_fmt(ln['intercept'], '.4g')} + {_fmt(ln['slope'], '.4g')} * f_laser"
+            f"  (R^2 {_fmt(ln['r2'], '.3f')})"
+        )
+    ln = cal["r_c"]
+    print(
+        f"  r_c = {_fmt(ln['intercept'], '.4g')} + {_fmt(ln['slope'], '.4g')} * f_laser "
+        f"(R^2 {_fmt(ln['r2'], '.3f')})"
+    )
+    return 0
+
+
+COMMANDS["analyze"] = (_analyze_args, _analyze)
+HELP["analyze"] = "scan -> plane -> residual series per line -> noise model, figures and report"
+COMMANDS["report"] = (_report_args, _report)
+HELP["report"] = "regenerate figures and report.html from a result.json"
+COMMANDS["calibrate"] = (_calibrate_args, _calibrate)
+HELP["calibrate"] = "straight lines of fc, R_FN/tot and r_c against f_laser; predict a setting"

@@ -18,7 +18,7 @@ from ..errors import TlsnoiseError
 from .estimators._base import Flag, flag_names
 from .estimators.whittle_fgn import golden_section
 
-__all__ = ["CrossResult", "cross_correlation", "cross_covariance"]
+__all__ = ["CrossResult", "cross_correlation", "cross_covariance", "mean_cross_correlation"]
 
 
 def cross_covariance(a: ArrayLike, b: ArrayLike, max_lag: int) -> NDArray[np.float64]:
@@ -143,3 +143,29 @@ def _as_list(x: ArrayLike | Sequence[ArrayLike]) -> list[NDArray[np.float64]]:
     if isinstance(x, (list, tuple)) and x and np.ndim(x[0]) == 0:
         return [np.asarray(x, float)]
     return [np.asarray(s, float).ravel() for s in x]
+
+
+def mean_cross_correlation(
+    v_phi: Sequence[ArrayLike], v_lam: Sequence[ArrayLike], max_lag: int = 50
+) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """Length-weighted mean of ``rho(tau) = c(tau) / c(0)`` over pairs of series (for plots).
+
+    Pairs whose ``c(0)`` is zero are left out; lags ``0 .. min(max_lag, shortest n // 4)``.
+    """
+    a_list = _as_list(v_phi)
+    b_list = _as_list(v_lam)
+    L = int(min(max_lag, min(a.size for a in a_list) // 4))
+    lengths = np.array([a.size for a in a_list])
+    acc = np.zeros(L + 1)
+    wsum = 0.0
+    for n in np.unique(lengths):
+        idx = np.flatnonzero(lengths == n)
+        A = np.stack([a_list[i] for i in idx])
+        B = np.stack([b_list[i] for i in idx])
+        A = A - A.mean(-1, keepdims=True)
+        B = B - B.mean(-1, keepdims=True)
+        c = cross_covariance(A, B, L)
+        ok = np.abs(c[:, 0]) > 0
+        acc += n * (c[ok] / c[ok, :1]).sum(axis=0)
+        wsum += n * ok.sum()
+    return np.arange(L + 1), acc / wsum if wsum > 0 else np.full(L + 1, np.nan)

@@ -15,6 +15,7 @@ from scipy.special import gammaln, psi, zeta
 from .acvf import fgn_acvf, fgn_acvf_dH
 
 __all__ = [
+    "binned_periodogram",
     "expected_periodogram",
     "fgn_log_sd_and_dH",
     "fgn_sd",
@@ -212,3 +213,30 @@ def fgn_expected_periodogram(
     if not deriv:
         return ib, None
     return ib, expected_periodogram(fgn_acvf_dH(H, lags))
+
+
+def binned_periodogram(
+    series: list[NDArray[np.float64]], n_bins: int = 40
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
+    """Mean periodogram of many series of any lengths on log-spaced frequency bins (for plots).
+
+    Returns bin centres [rad/sample] (geometric mean of the frequencies in the bin), the mean of the
+    ordinates in each bin and their count; empty bins are dropped.
+    """
+    lengths = np.array([s.size for s in series])
+    w_min = TWO_PI / lengths.max()
+    edges = np.geomspace(w_min * 0.999, np.pi * 1.001, n_bins + 1)
+    s_I = np.zeros(n_bins)
+    s_lw = np.zeros(n_bins)
+    cnt = np.zeros(n_bins, np.int64)
+    for n in np.unique(lengths):
+        if n < 4:
+            continue
+        X = np.stack([s for s in series if s.size == n])
+        w, I = periodogram(X)
+        b = np.clip(np.searchsorted(edges, w) - 1, 0, n_bins - 1)
+        s_I += np.bincount(b, I.sum(axis=0), minlength=n_bins)
+        s_lw += np.bincount(b, np.log(w) * X.shape[0], minlength=n_bins)
+        cnt += np.bincount(b, minlength=n_bins) * X.shape[0]
+    ok = cnt > 0
+    return np.exp(s_lw[ok] / cnt[ok]), s_I[ok] / cnt[ok], cnt[ok]

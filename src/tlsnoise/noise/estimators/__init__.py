@@ -2,7 +2,7 @@
 
 from ._base import Flag, WhittleFit, flag_names
 from .compare import MODELS, ModelComparison, compare_models
-from .joint import fit_wn_fgn, fit_wn_powerlaw
+from .joint import fit_pooled, fit_wn_fgn, fit_wn_powerlaw
 from .white import fit_white
 from .whittle_fgn import fit_whittle_fgn
 from .whittle_powerlaw import fit_whittle_powerlaw, powerlaw_slope
@@ -13,6 +13,7 @@ __all__ = [
     "ModelComparison",
     "WhittleFit",
     "compare_models",
+    "fit_pooled",
     "fit_white",
     "fit_whittle_fgn",
     "fit_whittle_powerlaw",

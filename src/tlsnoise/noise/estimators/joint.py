@@ -19,13 +19,24 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numpy as np
 from numpy.typing import ArrayLike
 
+from ...errors import TlsnoiseError
+from ..spectra import fourier_frequencies, periodogram
 from ._base import WhittleFit
 from ._common import run_grouped
-from ._engine import fgn_shape, fit_coloured_group, powerlaw_shape
+from ._engine import (
+    MIN_LENGTH,
+    _finish,
+    _grid_start,
+    _lm,
+    fgn_shape,
+    fit_coloured_group,
+    powerlaw_shape,
+)
 
-__all__ = ["fit_wn_fgn", "fit_wn_powerlaw"]
+__all__ = ["fit_pooled", "fit_wn_fgn", "fit_wn_powerlaw"]
 
 
 def fit_wn_fgn(
@@ -47,4 +58,66 @@ def fit_wn_powerlaw(
     fit = run_grouped(x, lambda a, I: fit_coloured_group(a, I, shape, mixture=True))
     fit.estimates["alpha"] = 2.0 * fit.estimates["d"]
     fit.se["alpha"] = 2.0 * fit.se["d"]
+    return fit
+
+
+def fit_pooled(
+    series: Sequence[ArrayLike],
+    model: str = "wn+fgn",
+    bounds: tuple[float, float] | None = None,
+) -> WhittleFit:
+    """One joint fit with parameters shared by all series (for example all lines of a scan).
+
+    The Whittle objective is summed over the Fourier frequencies of every series,
+    ``sum_j sum_k [log S(w_jk) + I_jk / S(w_jk)]`` with one ``(sigma^2, rho, H or d)``: the per-scan
+    estimate used for the stochastic model file, far less affected by the short-line bias than an
+    average of per-line estimates.  Returns a :class:`WhittleFit` with a single entry whose ``n`` is
+    the total number of samples.
+    """
+    if model not in ("wn+fgn", "wn+powerlaw"):
+        raise TlsnoiseError(f"pooled model must be 'wn+fgn' or 'wn+powerlaw', got {model!r}", field="model")
+    if model == "wn+fgn":
+        shape = fgn_shape(bounds or (0.5, 0.99))
+    else:
+        shape = powerlaw_shape(bounds or (0.0, 1.49))
+    ws, Is = [], []
+    n_total = 0
+    for x in series:
+        a = np.asarray(x, float).ravel()
+        if a.size < 8:
+            continue
+        _, I = periodogram(a - a.mean())
+        ws.append(fourier_frequencies(a.size))
+        Is.append(I)
+        n_total += a.size
+    if not ws:
+        raise TlsnoiseError("no series of at least 8 samples to pool", field="series")
+    w = np.concatenate(ws)
+    I = np.concatenate(Is)[None, :]
+    if not np.sum(I) > 0:
+        raise TlsnoiseError("the pooled series have no variance", field="series")
+    r0, p0 = _grid_start(I, w, 0, shape, True)
+    r1, p1, it, conv = _lm(I, w, 0, shape, True, r0, p0, 1e-10, 300)
+    flags = np.zeros(1, np.int64)
+    if not conv[0]:
+        from ._base import Flag
+
+        flags |= int(Flag.NOT_CONVERGED)
+    est, se, nll = _finish(I, w, 0, shape, True, r1, p1, np.ones(1, bool), flags)
+    fit = WhittleFit(
+        model,
+        shape.param,
+        np.array([n_total]),
+        np.array([w.size]),
+        est,
+        se,
+        nll,
+        3,
+        flags,
+        it,
+        {"pooled_series": len(ws), "bounds": [shape.lo, shape.hi], "min_length_hint": MIN_LENGTH},
+    )
+    if shape.param == "d":
+        fit.estimates["alpha"] = 2.0 * fit.estimates["d"]
+        fit.se["alpha"] = 2.0 * fit.se["d"]
     return fit

@@ -1,0 +1,167 @@
+"""The stochastic model file (SPEC section 5): versioned JSON, written by ``analyze``, read by ``vcm``,
+``adjust`` and ``deform``.
+
+Schema ``tlsnoise.model/1``::
+
+    {"schema": "tlsnoise.model/1",
+     "units": "metres, radians, seconds",
+     "f_laser_hz": float | null, "preset": str | null,
+     "source": {"file": str, "tlsnoise_version": str, "command": [..], "estimator": str},
+     "channels": {"r" | "phi" | "lam": {
+         "sigma": float,          # standard deviation of the channel's noise [m or rad]
+         "R": float,              # flicker share of the model variance, 0..1
+         "H": float | null,       # Hurst exponent of the fGn part (fn_model "fgn")
+         "d": float | null,       # exponent of the power-law part (fn_model "powerlaw")
+         "fn_model": "fgn" | "powerlaw",
+         "fc_hz": float | null, "fc_cycles_per_sample": float | null,   # paper's cut-off (mean)
+         "R_fn_tot_paper": float | null,                               # paper's R_FN/tot [%] (mean)
+         "n_lines": int, "se": {"sigma": .., "R": .., "H": ..}}},
+     "cross": {"sigma2_phi_lam": float, "r_c": float} | null}
+
+The per-channel ``sigma, R, H`` come from one joint white + fGn Whittle fit pooled over all lines of the
+scan (:func:`tlsnoise.noise.estimators.fit_pooled`); ``sigma2_phi_lam`` and ``r_c`` are the
+length-weighted means over the lines.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+from ._version import __version__
+from .errors import TlsnoiseError
+
+__all__ = ["SCHEMA", "load_model", "validate_model"]
+
+SCHEMA = "tlsnoise.model/1"
+CHANNELS = ("r", "phi", "lam")
+
+
+def _num(
+    doc: dict,
+    key: str,
+    where: str,
+    path: str | None,
+    lo: float | None = None,
+    hi: float | None = None,
+    optional: bool = False,
+) -> float | None:
+    v = doc.get(key)
+    if v is None and optional:
+        return None
+    if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
+        raise TlsnoiseError(f"expected a finite number, got {v!r}", path=path, field=f"{where}.{key}")
+    if lo is not None and v < lo:
+        raise TlsnoiseError(f"must be >= {lo}, got {v}", path=path, field=f"{where}.{key}")
+    if hi is not None and v > hi:
+        raise TlsnoiseError(f"must be <= {hi}, got {v}", path=path, field=f"{where}.{key}")
+    return float(v)
+
+
+def validate_model(doc: Any, path: str | None = None) -> dict[str, Any]:
+    """Check a model document against schema ``tlsnoise.model/1``; returns it or raises."""
+    if not isinstance(doc, dict):
+        raise TlsnoiseError("expected a JSON object", path=path)
+    if doc.get("schema") != SCHEMA:
+        raise TlsnoiseError(
+            f"expected schema {SCHEMA!r}, found {doc.get('schema')!r}", path=path, field="schema"
+        )
+    chans = doc.get("channels")
+    if not isinstance(chans, dict) or not chans:
+        raise TlsnoiseError("expected an object of channels", path=path, field="channels")
+    for c, ch in chans.items():
+        if c not in CHANNELS:
+            raise TlsnoiseError(f"unknown channel {c!r} (expected r, phi, lam)", path=path, field="channels")
+        if not isinstance(ch, dict):
+            raise TlsnoiseError("expected an object", path=path, field=f"channels.{c}")
+        where = f"channels.{c}"
+        sig = _num(ch, "sigma", where, path)
+        if sig <= 0:
+            raise TlsnoiseError(
+                f"the standard deviation must be positive, got {sig}", path=path, field=f"{where}.sigma"
+            )
+        _num(ch, "R", where, path, 0.0, 1.0)
+        fm = ch.get("fn_model", "fgn")
+        if fm not in ("fgn", "powerlaw"):
+            raise TlsnoiseError(
+                f"expected 'fgn' or 'powerlaw', got {fm!r}", path=path, field=f"{where}.fn_model"
+            )
+        if fm == "fgn":
+            _num(ch, "H", where, path, 0.0, 1.0)
+        else:
+            _num(ch, "d", where, path, -0.5, 1.5)
+    cross = doc.get("cross")
+    if cross is not None:
+        if not isinstance(cross, dict):
+            raise TlsnoiseError("expected an object or null", path=path, field="cross")
+        _num(cross, "sigma2_phi_lam", "cross", path)
+        _num(cross, "r_c", "cross", path, 0.0, 1.0)
+    _num(doc, "f_laser_hz", "model", path, 0.0, optional=True)
+    return doc
+
+
+def load_model(path: str | Path) -> dict[str, Any]:
+    """Read and validate a model file."""
+    p = Path(path)
+    try:
+        doc = json.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise TlsnoiseError("no such file", path=p) from None
+    except json.JSONDecodeError as exc:
+        raise TlsnoiseError(f"not valid JSON ({exc.msg})", path=p, line=exc.lineno) from None
+    except UnicodeDecodeError:
+        raise TlsnoiseError("not a text file", path=p) from None
+    return validate_model(doc, str(p))
+
+
+def build_model(result: Any, source_file: str = "", command: list[str] | None = None) -> dict[str, Any]:
+    """The model document of an :class:`~tlsnoise.analysis.AnalysisResult`."""
+    from .noise.estimators import fit_pooled
+
+    summ = result.summary()
+    chans = {}
+    for c in CHANNELS:
+        series = result.series.channel(c)
+        pf = fit_pooled(series, "wn+fgn")
+        var = float(pf["sigma2_wn"][0] + pf["sigma2_fn"][0])
+        se_var = math.hypot(float(pf.se["sigma2_wn"][0]), float(pf.se["sigma2_fn"][0]))
+        chans[c] = {
+            "sigma": math.sqrt(var),
+            "R": float(pf["R_model"][0]),
+            "H": float(pf["H"][0]),
+            "d": None,
+            "fn_model": "fgn",
+            "fc_hz": summ[c]["fc_hz"]["mean"],
+            "fc_cycles_per_sample": summ[c]["fc_cycles_per_sample"]["mean"],
+            "R_fn_tot_paper": summ[c]["R_fn_tot"]["mean"],
+            "n_lines": len(series),
+            "se": {
+                "sigma": se_var / (2 * math.sqrt(var)) if var > 0 else None,
+                "R": float(pf.se["R_model"][0]),
+                "H": float(pf.se["H"][0]),
+            },
+            "flags": pf.flag_names(0),
+        }
+    cross = None
+    if "r_c" in summ and summ["r_c"]["weighted_mean"] is not None:
+        cross = {
+            "sigma2_phi_lam": summ["sigma2_phi_lam"]["weighted_mean"],
+            "r_c": summ["r_c"]["weighted_mean"],
+            "corr0": summ["corr0_phi_lam"]["weighted_mean"],
+        }
+    return {
+        "schema": SCHEMA,
+        "units": "metres, radians, seconds",
+        "f_laser_hz": result.f_laser,
+        "preset": result.scan_info.get("likely_preset"),
+        "source": {
+            "file": source_file,
+            "tlsnoise_version": __version__,
+            "command": command or [],
+            "estimator": "joint white + fGn Whittle, pooled over lines",
+        },
+        "channels": chans,
+        "cross": cross,
+    }

@@ -1,0 +1,151 @@
+"""Writing the outputs of ``analyze`` into a folder, atomically (each file: temporary name, then rename).
+
+``result.json``, ``model.json``, ``lines.csv``, ``figures/`` (PNG and SVG) and ``report.html``.
+A folder that holds anything else is refused unless ``force`` (so a typo cannot clobber user data).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from pathlib import Path
+from typing import Any
+
+from .errors import TlsnoiseError
+from .io.atomic import atomic_write, write_json
+from .model import build_model
+
+__all__ = ["KNOWN_OUTPUTS", "check_out_dir", "lines_csv", "load_result", "write_outputs"]
+
+KNOWN_OUTPUTS = {"result.json", "model.json", "lines.csv", "report.html", "figures", "scan"}
+
+
+def check_out_dir(out: str | Path, force: bool = False, inputs: list[str | Path] = ()) -> Path:
+    """Create ``out`` or accept it if it holds only previous tlsnoise outputs (or ``force``)."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise TlsnoiseError("exists and is not a folder", path=out, field="out")
+    for i in inputs:
+        ip = Path(i).resolve()
+        if out.resolve() == ip or out.resolve() in ip.parents:
+            if ip.name in KNOWN_OUTPUTS:
+                raise TlsnoiseError("the output folder would overwrite the input file", path=ip, field="out")
+    if out.is_dir() and not force:
+        other = sorted(
+            p.name for p in out.iterdir() if p.name not in KNOWN_OUTPUTS and not p.name.startswith(".")
+        )
+        if other:
+            raise TlsnoiseError(
+                f"holds files that are not tlsnoise outputs ({', '.join(other[:3])}"
+                f"{', ...' if len(other) > 3 else ''}); choose another --out or add --force",
+                path=out,
+                field="out",
+            )
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+LINE_FIELDS = [
+    "column",
+    "segment",
+    "row_start",
+    "row_stop",
+    "n",
+    "channel",
+    "R_fn_tot",
+    "fc_cycles_per_sample",
+    "fc_hz",
+    "alpha_raw",
+    "paper_flags",
+    "R_joint",
+    "R_joint_se",
+    "R_model",
+    "H",
+    "H_se",
+    "sigma2_wn",
+    "sigma2_fn",
+    "joint_flags",
+    "d_powerlaw",
+    "R_powerlaw",
+    "best_model",
+    "r_c",
+    "corr0",
+]
+
+
+def lines_csv(doc: dict[str, Any]) -> str:
+    """One row per line/segment and channel."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(LINE_FIELDS)
+    for ln in doc["lines"]:
+        for c, ch in ln["channels"].items():
+            p, j, q = ch["paper"], ch["joint_wn_fgn"], ch["joint_wn_powerlaw"]
+            cross = ln.get("cross", {})
+            w.writerow(
+                [
+                    ln["column"],
+                    ln["segment"],
+                    ln["row_start"],
+                    ln["row_stop"],
+                    ln["n"],
+                    c,
+                    p["R_fn_tot"],
+                    p["fc_cycles_per_sample"],
+                    p["fc_hz"],
+                    p["alpha_raw"],
+                    ";".join(p["flags"]),
+                    j["R_fn_tot"],
+                    j["R_se"],
+                    j["R_model"],
+                    j["H"],
+                    j["H_se"],
+                    j["sigma2_wn"],
+                    j["sigma2_fn"],
+                    ";".join(j["flags"]),
+                    q["d"],
+                    q["R_fn_tot"],
+                    ch["best_model"],
+                    cross.get("r_c"),
+                    cross.get("corr0"),
+                ]
+            )
+    return buf.getvalue().replace(",None", ",")
+
+
+def write_outputs(
+    result: Any, out: str | Path, source: str, command: list[str], figures: bool = True
+) -> dict[str, Path]:
+    """Write every output of an :class:`~tlsnoise.analysis.AnalysisResult` into ``out``."""
+    from .report import write_report
+
+    out = Path(out)
+    doc = result.to_dict()
+    doc["options"]["command"] = list(command)
+    model = build_model(result, source, command)
+    paths = {"result": out / "result.json", "model": out / "model.json", "lines": out / "lines.csv"}
+    write_json(paths["model"], model)
+    with atomic_write(paths["lines"], "w", encoding="utf-8", newline="") as fh:
+        fh.write(lines_csv(doc))
+    doc["model"] = model
+    write_json(paths["result"], doc)
+    if figures:
+        paths["report"] = write_report(json.loads(paths["result"].read_text()), out, model)
+    return paths
+
+
+def load_result(path: str | Path) -> dict[str, Any]:
+    """Read a ``result.json`` (or the folder holding one) and check its schema."""
+    p = Path(path)
+    if p.is_dir():
+        p = p / "result.json"
+    try:
+        doc = json.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise TlsnoiseError("no such file (expected a result.json of tlsnoise analyze)", path=p) from None
+    except json.JSONDecodeError as exc:
+        raise TlsnoiseError(f"not valid JSON ({exc.msg})", path=p, line=exc.lineno) from None
+    if not isinstance(doc, dict) or doc.get("schema") != "tlsnoise.result/1":
+        raise TlsnoiseError("expected schema 'tlsnoise.result/1'", path=p, field="schema")
+    return doc

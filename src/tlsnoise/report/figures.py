@@ -1,0 +1,194 @@
+"""Figures of an analysis, drawn from the ``result.json`` document (no maths here beyond plotting).
+
+Units are converted at this edge: range residuals in mm, angle residuals in arcseconds.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from ..io.atomic import atomic_write
+
+__all__ = ["FIGURES", "make_figures"]
+
+CHANNELS = ("r", "phi", "lam")
+LABEL = {"r": "range r", "phi": "vertical angle phi", "lam": "horizontal angle lam"}
+EDGE_UNIT = {
+    "r": ("mm", 1e3),
+    "phi": ("arcsec", 180 / math.pi * 3600),
+    "lam": ("arcsec", 180 / math.pi * 3600),
+}
+
+FIGURES = {
+    "psd": "Power spectral density of the residuals (log-log, rad/sample)",
+    "series": "Residual series of the first lines",
+    "along_scan": "R_FN/tot and cut-off frequency along the scan",
+    "identifiability": "Share of each noise source in each residual channel",
+    "crosscov": "Normalised phi/lam cross-covariance and its AR(1) fit",
+}
+
+
+def _save(fig: Figure, out: Path, name: str) -> dict[str, str]:
+    paths = {}
+    for ext in ("png", "svg"):
+        p = out / f"{name}.{ext}"
+        with atomic_write(p, "wb") as fh:
+            fig.savefig(
+                fh,
+                format=ext,
+                dpi=110,
+                bbox_inches="tight",
+                metadata={"Date": None} if ext == "svg" else None,
+            )
+        paths[ext] = str(p)
+    return paths
+
+
+def _psd(doc: dict[str, Any]) -> Figure:
+    fig = Figure(figsize=(12, 3.8))
+    axes = fig.subplots(1, 3)
+    for ax, c in zip(axes, CHANNELS, strict=True):
+        sp = doc["plots"]["spectra"][c]
+        w = np.asarray(sp["w_rad_per_sample"])
+        I = np.asarray(sp["mean_periodogram"])
+        ok = (w > 0) & (I > 0)
+        lw, lI = np.log10(w[ok]), np.log10(I[ok])
+        ax.plot(lw, lI, "o-", ms=3, color="0.2", label="mean periodogram")
+        if lw.size >= 4:
+            hi = lI[-max(2, lI.size // 5) :].mean()
+            ax.plot(lw, np.full_like(lw, hi), "r--", lw=1, label="slope 0 (WN)")
+            lo = lI[: max(2, lI.size // 5)].mean()
+            x0 = lw[: max(2, lw.size // 5)].mean()
+            ax.plot(lw, lo - (lw - x0), "b--", lw=1, label="slope -1 (FN)")
+        fc = doc["summary"][c]["fc_cycles_per_sample"]["mean"]
+        if fc:
+            ax.axvline(math.log10(2 * math.pi * fc), color="g", lw=1, label="corner (mean fc)")
+        ax.set_title(f"{LABEL[c]}: R_FN/tot {_fmt(doc['summary'][c]['R_fn_tot']['mean'])} %")
+        ax.set_xlabel("log10 frequency [rad/sample]")
+        ax.set_ylabel("log10 psd [unit^2 / (rad/sample)]")
+        ax.legend(fontsize=7)
+    return fig
+
+
+def _fmt(v: float | None, spec: str = ".1f") -> str:
+    return "-" if v is None else format(v, spec)
+
+
+def _series(doc: dict[str, Any]) -> Figure:
+    ex = doc["plots"]["examples"]
+    fig = Figure(figsize=(12, 7))
+    axes = fig.subplots(3, 1, sharex=True)
+    for ax, c in zip(axes, CHANNELS, strict=True):
+        unit, k = EDGE_UNIT[c]
+        for e in ex:
+            ax.plot(e["rows"], np.asarray(e[c]) * k, lw=0.6, label=f"line {e['column']}")
+        ax.set_ylabel(f"v_{c} [{unit}]")
+        ax.legend(fontsize=7, loc="upper right")
+    axes[-1].set_xlabel("row (time index within the line)")
+    return fig
+
+
+def _along(doc: dict[str, Any]) -> Figure:
+    lines = doc["lines"]
+    col = np.array([ln["column"] for ln in lines], float)
+    fig = Figure(figsize=(12, 6))
+    ax1, ax2 = fig.subplots(2, 1, sharex=True)
+    for c in CHANNELS:
+        R = np.array([_nan(ln["channels"][c]["paper"]["R_fn_tot"]) for ln in lines])
+        ax1.plot(col, R, ".", ms=3, label=f"{c}: paper R_FN/tot")
+        Rj = np.array([_nan(ln["channels"][c]["joint_wn_fgn"]["R_fn_tot"]) for ln in lines])
+        ax1.plot(col, Rj, "x", ms=3, label=f"{c}: joint WN+fGn R")
+        fc = np.array([_nan(ln["channels"][c]["paper"]["fc_hz"]) for ln in lines])
+        if np.isfinite(fc).any():
+            ax2.plot(col, fc / 1e3, ".", ms=3, label=c)
+            ax2.set_ylabel("cut-off fc [kHz]")
+        else:
+            fcs = np.array([_nan(ln["channels"][c]["paper"]["fc_cycles_per_sample"]) for ln in lines])
+            ax2.plot(col, fcs, ".", ms=3, label=c)
+            ax2.set_ylabel("cut-off fc [cycles/sample]")
+    ax1.set_ylabel("flicker share [%]")
+    ax1.legend(fontsize=7, ncol=3)
+    ax2.legend(fontsize=7)
+    ax2.set_xlabel("column (scanning line)")
+    return fig
+
+
+def _nan(v: float | None) -> float:
+    return np.nan if v is None else float(v)
+
+
+def _ident(doc: dict[str, Any]) -> Figure:
+    idf = doc["identifiability"]
+    fig = Figure(figsize=(8, 4))
+    ax = fig.subplots()
+    x = np.arange(3)
+    for i, s in enumerate(CHANNELS):
+        vals = [max(idf[c][s], 1e-12) for c in CHANNELS]
+        ax.bar(x + (i - 1) * 0.27, vals, width=0.27, label=f"source: {s}")
+    ax.set_yscale("log")
+    ax.set_ylim(1e-8, 2)
+    ax.set_xticks(x, [f"residual {c}" for c in CHANNELS])
+    ax.set_ylabel("share of the channel's variance")
+    ax.legend(fontsize=8)
+    return fig
+
+
+def _cross(doc: dict[str, Any]) -> Figure:
+    cc = doc["plots"]["cross_correlation"]
+    tau = np.asarray(cc["lags"], float)
+    rho = np.array([_nan(v) for v in cc["rho_mean"]])
+    fig = Figure(figsize=(7, 4))
+    ax = fig.subplots()
+    ax.plot(tau, rho, "o", ms=3, color="0.2", label="mean rho(tau) over lines")
+    rc = doc["summary"].get("r_c", {}).get("mean")
+    if rc is not None:
+        ax.plot(tau, rc**tau, "r-", label=f"AR(1): r_c^tau, r_c = {rc:.3f}")
+    ax.set_xlabel("lag tau [samples]")
+    ax.set_ylabel("c(tau) / c(0)")
+    ax.legend(fontsize=8)
+    return fig
+
+
+def make_figures(doc: dict[str, Any], out: str | Path) -> dict[str, dict[str, str]]:
+    """Draw every figure of ``FIGURES`` into ``out`` (PNG and SVG); returns their paths."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    makers = {
+        "psd": _psd,
+        "series": _series,
+        "along_scan": _along,
+        "identifiability": _ident,
+        "crosscov": _cross,
+    }
+    return {name: _save(make(doc), out, name) for name, make in makers.items()}
+
+
+def calibration_figure(cal: dict[str, Any], base: str | Path) -> dict[str, str]:
+    """The paper's Fig. 5 right: cut-off [kHz] (left axis) and r_c (right axis) against f_laser."""
+    st = cal["settings"]
+    f = np.array([s["f_laser_hz"] for s in st], float)
+    fig = Figure(figsize=(7, 4.5))
+    ax = fig.subplots()
+    xs = np.linspace(0, f.max() * 1.05, 50)
+    for c, mk in (("phi", "o"), ("lam", "s")):
+        y = np.array([_nan(s[c]["fc_hz"]) for s in st])
+        ax.plot(f / 1e3, y / 1e3, mk, color="k", label=f"fc {c}")
+        ln = cal["channels"][c]["fc_hz"]
+        if ln["slope"] is not None:
+            ax.plot(xs / 1e3, (ln["intercept"] + ln["slope"] * xs) / 1e3, "k-", lw=0.8)
+    ax.set_xlabel("laser measuring frequency [kHz]")
+    ax.set_ylabel("Butterworth cut-off [kHz]")
+    ax2 = ax.twinx()
+    rc = np.array([_nan(s["r_c"]) for s in st])
+    ax2.plot(f / 1e3, rc, "^", color="r", label="r_c")
+    if cal["r_c"]["slope"] is not None:
+        ax2.plot(xs / 1e3, cal["r_c"]["intercept"] + cal["r_c"]["slope"] * xs, "r-", lw=0.8)
+    ax2.set_ylabel("r_c", color="r")
+    ax.legend(loc="upper left", fontsize=8)
+    base = Path(base)
+    return _save(fig, base.parent, base.name)

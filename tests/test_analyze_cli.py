@@ -1,0 +1,275 @@
+"""tlsnoise analyze / report / calibrate end to end, and the HTML report in headless Chromium."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import run_cli, shared_file
+from tlsnoise.simulation import ChannelNoise, PanelScenario, simulate_panel, write_simulation
+from tlsnoise.units import ARCSEC
+
+RESULT_KEYS = {"scan", "plane", "identifiability", "lines", "summary", "model"}
+PLANE_KEYS = {"normal", "d", "sigma0", "cov", "n_points", "n_outliers"}
+SUMMARY_KEYS = {"R_fn_tot", "fc_hz", "fc_cycles_per_sample", "H", "R_joint"}
+STAT_KEYS = {"mean", "median", "std", "ci95"}
+
+
+def simulate(tmp: Path, name: str, **kw) -> tuple[Path, dict]:
+    sim = simulate_panel(PanelScenario(**kw))
+    paths = write_simulation(sim, tmp / name)
+    return paths["ptx"], sim.truth
+
+
+@pytest.fixture(scope="module")
+def analyzed(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("an")
+    nz = {
+        "r": ChannelNoise(0.3e-3, 0.8, 0.9),
+        "phi": ChannelNoise(2 * ARCSEC, 0.5),
+        "lam": ChannelNoise(2 * ARCSEC, 0.5),
+    }
+    ptx, truth = simulate(
+        tmp,
+        "strong",
+        preset="SH",
+        width=0.3,
+        height=0.8,
+        noise=nz,
+        outlier_radius=0.04,
+        rho_phi_lam=0.5,
+        seed=3,
+    )
+    out = tmp / "out"
+    res = run_cli("analyze", str(ptx), "--out", str(out), "--preset", "SH", "--seed", "2", "--quiet")
+    assert res.returncode == 0, res.stderr
+    return out, truth, res
+
+
+def test_result_has_every_field(analyzed):
+    out, truth, res = analyzed
+    d = json.loads((out / "result.json").read_text())
+    assert RESULT_KEYS <= set(d)
+    assert PLANE_KEYS <= set(d["plane"])
+    assert np.array(d["plane"]["cov"]).shape == (4, 4)
+    for c in ("r", "phi", "lam"):
+        assert set(d["identifiability"][c]) >= {"r", "phi", "lam"}
+        assert SUMMARY_KEYS <= set(d["summary"][c])
+        assert STAT_KEYS <= set(d["summary"][c]["R_fn_tot"])
+    assert "r_c" in d["summary"]
+    line = d["lines"][0]
+    assert {"column", "segment", "n", "channels", "r_c"} <= set(line)
+    assert {
+        "paper",
+        "joint_wn_fgn",
+        "joint_wn_powerlaw",
+        "whittle_fgn",
+        "whittle_powerlaw",
+        "best_model",
+    } <= set(line["channels"]["phi"])
+    assert d["options"]["command"][:2] == ["tlsnoise", "analyze"]
+    for f in ("model.json", "lines.csv", "report.html"):
+        assert (out / f).is_file()
+    for f in ("psd", "series", "along_scan", "identifiability", "crosscov"):
+        assert (out / "figures" / f"{f}.png").stat().st_size > 1000
+        assert (out / "figures" / f"{f}.svg").is_file()
+    rows = (out / "lines.csv").read_text().splitlines()
+    assert len(rows) == 1 + 3 * len(d["lines"])
+
+
+def test_plane_and_identifiability_match_truth(analyzed):
+    out, truth, _ = analyzed
+    d = json.loads((out / "result.json").read_text())
+    assert np.dot(d["plane"]["normal"], truth["plane"]["normal"]) > 1 - 1e-6
+    assert abs(d["plane"]["d"] - truth["plane"]["d"]) < 1e-4
+    assert d["plane"]["n_outliers"] >= 0.95 * truth["n_outliers"]
+    assert d["identifiability"]["r"]["r"] > 0.99  # a panel facing the scanner
+
+
+def test_strong_flicker_share_recovered_in_the_model(analyzed):
+    out, _, _ = analyzed
+    m = json.loads((out / "model.json").read_text())
+    assert m["schema"] == "tlsnoise.model/1"
+    r = m["channels"]["r"]
+    assert abs(r["R"] - 0.8) <= 3 * r["se"]["R"], r
+    assert abs(r["H"] - 0.9) <= 3 * r["se"]["H"] + 0.01, r
+    assert r["sigma"] == pytest.approx(0.3e-3, rel=0.15)
+
+
+def test_white_noise_only(tmp_path):
+    nz = {c: ChannelNoise(s) for c, s in (("r", 0.3e-3), ("phi", 2 * ARCSEC), ("lam", 2 * ARCSEC))}
+    ptx, _ = simulate(tmp_path, "white", preset="SH", width=0.2, height=0.6, noise=nz, seed=4)
+    res = run_cli(
+        "analyze",
+        str(ptx),
+        "--out",
+        str(tmp_path / "o"),
+        "--preset",
+        "SH",
+        "--json",
+        "--quiet",
+        "--no-report",
+    )
+    assert res.returncode == 0, res.stderr
+    d = json.loads(res.stdout)
+    assert d["summary"]["r"]["R_joint"]["median"] < 5.0
+    flags = [f for ln in d["lines"] for f in ln["channels"]["r"]["joint_wn_fgn"]["flags"]]
+    assert "R_at_zero" in flags  # white noise: the fits say the flicker share sits at 0
+    paper = d["summary"]["r"]["R_fn_tot"]
+    assert paper["mean"] is not None and paper["mean"] < 60  # reported, biased, with its spread
+    assert not (tmp_path / "o" / "report.html").exists()
+
+
+def test_report_regenerates_from_result(analyzed, tmp_path):
+    out, _, _ = analyzed
+    copy = tmp_path / "copy"
+    shutil.copytree(out, copy)
+    (copy / "report.html").unlink()
+    shutil.rmtree(copy / "figures")
+    res = run_cli("report", str(copy))
+    assert res.returncode == 0, res.stderr
+    assert (copy / "report.html").is_file() and (copy / "figures" / "psd.png").is_file()
+    a = re.sub(r"base64,[^']+", "", (out / "report.html").read_text())
+    b = re.sub(r"base64,[^']+", "", (copy / "report.html").read_text())
+    assert a == b
+
+
+def test_out_folder_protection(tmp_path, analyzed):
+    out, _, _ = analyzed
+    d = tmp_path / "mine"
+    d.mkdir()
+    (d / "thesis.docx").write_text("precious")
+    ptx = next(out.parent.glob("strong.ptx"))
+    res = run_cli("analyze", str(ptx), "--out", str(d), "--quiet")
+    assert res.returncode == 2 and "--force" in res.stderr
+    assert (d / "thesis.docx").read_text() == "precious" and not (d / "result.json").exists()
+
+
+def test_real_floor_plane_report(tmp_path):
+    path = shared_file("pumpAVisualReferenceImage.e57")
+    res = run_cli(
+        "analyze",
+        str(path),
+        "--out",
+        str(tmp_path / "floor"),
+        "--cols",
+        "0:128",
+        "--box=-10:10,-10:10,-1.95:-1.75",
+        "--sigma-range",
+        "1",
+        "--quiet",
+    )
+    assert res.returncode == 0, res.stderr
+    d = json.loads((tmp_path / "floor" / "result.json").read_text())
+    assert abs(d["plane"]["normal"][2]) > 0.999
+    assert len(d["lines"]) >= 40
+    html = (tmp_path / "floor" / "report.html").read_text()
+    assert html.count("data:image/png;base64,") == 5
+
+
+def chromium() -> str:
+    for name in ("chromium", "chromium-browser", "google-chrome"):
+        p = shutil.which(name)
+        if p:
+            return p
+    pytest.skip("headless Chromium is not installed (Debian package 'chromium'; .ci/run installs it)")
+
+
+def run_chromium(*args: str) -> subprocess.CompletedProcess:
+    flags = [
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-background-networking",
+        "--no-first-run",
+        "--disable-component-update",
+        "--disable-sync",
+    ]
+    return subprocess.run([chromium(), *flags, *args], capture_output=True, text=True, timeout=120)
+
+
+def test_report_in_headless_chromium(analyzed, tmp_path):
+    out, _, _ = analyzed
+    d = json.loads((out / "result.json").read_text())
+    page = (out / "report.html").read_text()
+    probe = page.replace(
+        "</body>",
+        "<script>window.addEventListener('load', () => { const imgs = [...document.images];"
+        "document.body.setAttribute('data-images', imgs.length);"
+        "document.body.setAttribute('data-broken', imgs.filter(i => !(i.complete && i.naturalWidth > 0)).length);"
+        "});</script></body>",
+    )
+    p = tmp_path / "probe.html"
+    p.write_text(probe)
+    res = run_chromium(
+        f"--user-data-dir={tmp_path / 'prof'}", "--virtual-time-budget=10000", "--dump-dom", p.as_uri()
+    )
+    dom = res.stdout
+    assert 'data-images="5"' in dom and 'data-broken="0"' in dom, res.stderr[-2000:]
+    # the results table shows the numbers of result.json
+    table = re.search(r'<table class="results">(.*?)</table>', dom, re.S).group(1)
+    cells = {m[0]: m for m in re.findall(r"<tr><td>(\w+)</td><td>([^<]*)</td><td>([^<]*)</td>", table)}
+    for c in ("phi", "lam", "r"):
+        s = d["summary"][c]
+        assert float(cells[c][1]) == pytest.approx(s["R_fn_tot"]["mean"], abs=0.051)
+        assert float(cells[c][2]) == pytest.approx(s["fc_hz"]["mean"], rel=1e-3)
+    assert "tlsnoise analyze" in dom and d["tlsnoise_version"] in dom
+    shot = tmp_path / "shot.png"
+    res = run_chromium(
+        f"--user-data-dir={tmp_path / 'prof2'}",
+        "--window-size=1280,2000",
+        f"--screenshot={shot}",
+        (out / "report.html").as_uri(),
+    )
+    assert shot.stat().st_size > 50_000
+
+
+def test_calibrate_recovers_linear_cutoff(tmp_path):
+    """Same noise at every setting: fc in cycles/sample is constant, so fc [Hz] is linear in f_laser."""
+    from tlsnoise.analysis import analyze_scan
+    from tlsnoise.io import read_scan
+    from tlsnoise.outputs import write_outputs
+
+    nz = {
+        "r": ChannelNoise(0.3e-3, 0.6, 0.95),
+        "phi": ChannelNoise(2 * ARCSEC, 0.5),
+        "lam": ChannelNoise(2 * ARCSEC, 0.5),
+    }
+    outs, fcs = [], []
+    for i, preset in enumerate(("UH", "SH", "H")):
+        ptx, _ = simulate(tmp_path, preset, preset=preset, width=0.06, height=0.6, noise=nz, seed=10 + i)
+        res = analyze_scan(read_scan(ptx), f_laser=None, seed=1, **{})
+        assert res.f_laser is None
+        from tlsnoise.presets import get_preset
+
+        res = analyze_scan(read_scan(ptx), f_laser=get_preset(preset).f_laser_hz, seed=1)
+        o = tmp_path / f"out_{preset}"
+        o.mkdir()
+        write_outputs(res, o, str(ptx), ["test"], figures=False)
+        outs.append(str(o))
+        fcs.append(np.asarray(res.noise.channels["r"].paper.fc_cycles_per_sample))
+    cal_path = tmp_path / "cal.json"
+    r = run_cli("calibrate", *outs, "--out", str(cal_path))
+    assert r.returncode == 0, r.stderr
+    cal = json.loads(cal_path.read_text())
+    line = cal["channels"]["r"]["fc_hz"]
+    pooled = np.concatenate(fcs)
+    # slope = the common cut-off in cycles/sample, intercept ~ 0, a straight line
+    assert line["slope"] == pytest.approx(pooled.mean(), abs=4 * pooled.std() / math.sqrt(min(map(len, fcs))))
+    assert abs(line["intercept"]) < 4 * line["intercept_se"] + 1.0
+    assert line["r2"] > 0.99
+    assert (tmp_path / "cal.png").is_file()
+    p = run_cli("calibrate", "--predict", "EH", str(cal_path), "--json")
+    assert p.returncode == 0, p.stderr
+    pr = json.loads(p.stdout)
+    assert pr["extrapolated"] is True
+    assert pr["channels"]["r"]["fc_hz"] == pytest.approx(line["intercept"] + line["slope"] * 1093752)
+    bad = run_cli("calibrate", outs[0], "--out", str(tmp_path / "x.json"))
+    assert bad.returncode == 2 and "at least two" in bad.stderr
