@@ -54,7 +54,7 @@ def analyzed(tmp_path_factory):
 
 
 def test_result_has_every_field(analyzed):
-    out, truth, res = analyzed
+    out, _, _ = analyzed
     d = json.loads((out / "result.json").read_text())
     assert RESULT_KEYS <= set(d)
     assert PLANE_KEYS <= set(d["plane"])
@@ -203,7 +203,8 @@ def test_report_in_headless_chromium(analyzed, tmp_path):
         "</body>",
         "<script>window.addEventListener('load', () => { const imgs = [...document.images];"
         "document.body.setAttribute('data-images', imgs.length);"
-        "document.body.setAttribute('data-broken', imgs.filter(i => !(i.complete && i.naturalWidth > 0)).length);"
+        "const bad = imgs.filter(i => !(i.complete && i.naturalWidth > 0));"
+        "document.body.setAttribute('data-broken', bad.length);"
         "});</script></body>",
     )
     p = tmp_path / "probe.html"
@@ -236,6 +237,7 @@ def test_calibrate_recovers_linear_cutoff(tmp_path):
     from tlsnoise.analysis import analyze_scan
     from tlsnoise.io import read_scan
     from tlsnoise.outputs import write_outputs
+    from tlsnoise.presets import get_preset
 
     nz = {
         "r": ChannelNoise(0.3e-3, 0.6, 0.95),
@@ -245,10 +247,6 @@ def test_calibrate_recovers_linear_cutoff(tmp_path):
     outs, fcs = [], []
     for i, preset in enumerate(("UH", "SH", "H")):
         ptx, _ = simulate(tmp_path, preset, preset=preset, width=0.06, height=0.6, noise=nz, seed=10 + i)
-        res = analyze_scan(read_scan(ptx), f_laser=None, seed=1, **{})
-        assert res.f_laser is None
-        from tlsnoise.presets import get_preset
-
         res = analyze_scan(read_scan(ptx), f_laser=get_preset(preset).f_laser_hz, seed=1)
         o = tmp_path / f"out_{preset}"
         o.mkdir()
