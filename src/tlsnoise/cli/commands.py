@@ -497,3 +497,161 @@ COMMANDS["report"] = (_report_args, _report)
 HELP["report"] = "regenerate figures and report.html from a result.json"
 COMMANDS["calibrate"] = (_calibrate_args, _calibrate)
 HELP["calibrate"] = "straight lines of fc, R_FN/tot and r_c against f_laser; predict a setting"
+
+
+# ------------------------------------------------------------------------- vcm, adjust, deform
+DENSE_EXPORT_MAX = 6000  # rows of the largest dense matrix `tlsnoise vcm` writes
+
+
+def _load_stochastic_model(path: str, shrink: float | None = None) -> Any:
+    from ..covariance.models import StochasticModel
+    from ..model import load_model
+
+    m = StochasticModel.from_dict(load_model(path))
+    if shrink is not None:
+        m = m.shrink_cross(shrink)
+    return m
+
+
+def _vcm_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("model", help="model.json written by tlsnoise analyze")
+    p.add_argument("--n", type=int, required=True, help="observations per channel (points of one line)")
+    p.add_argument("--out", required=True, help="output file: .npz or .mat")
+    p.add_argument("--channels", default="r,phi,lam", help="channels, comma separated (default r,phi,lam)")
+    p.add_argument(
+        "--ordering",
+        choices=["channel", "point"],
+        default="channel",
+        help="rows by channel (all r, then phi, ...) or by point (r, phi, lam of each point)",
+    )
+    p.add_argument("--shrink-cross", type=float, default=None, help="scale the phi/lam cross block (0..1)")
+    p.add_argument("--structured", action="store_true", help="write first columns even when dense would fit")
+
+
+def _vcm(args: argparse.Namespace) -> int:
+    import numpy as np
+    from scipy.io import savemat
+
+    from ..io.atomic import atomic_write
+
+    if args.n < 1:
+        raise TlsnoiseError(f"--n must be >= 1, got {args.n}", field="n")
+    chans = tuple(c.strip() for c in args.channels.split(",") if c.strip())
+    m = _load_stochastic_model(args.model, args.shrink_cross)
+    out = Path(args.out)
+    if out.suffix.lower() not in (".npz", ".mat"):
+        raise TlsnoiseError("expected an output file ending in .npz or .mat", path=out, field="out")
+    size = len(chans) * args.n
+    dense = size <= DENSE_EXPORT_MAX and not args.structured
+    if dense:
+        m.check_spd(args.n, chans)
+        data = {"covariance": m.dense(args.n, chans, args.ordering)}
+    else:
+        data = {"first_columns": m.blocks(args.n, chans)}
+    data["channels"] = np.array(chans)
+    data["ordering"] = np.array(args.ordering if dense else "blocks (k, k, n): first columns")
+    with atomic_write(out, "wb") as fh:
+        if out.suffix.lower() == ".npz":
+            np.savez(fh, **data)
+        else:
+            savemat(fh, data)
+    kind = (
+        f"dense {size} x {size}"
+        if dense
+        else f"structured: (k, k, n) = ({len(chans)}, {len(chans)}, {args.n}) first columns"
+    )
+    print(f"{out}: {kind} covariance of channels {', '.join(chans)}")
+    return 0
+
+
+def _adjust_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scan", help="scan of the target")
+    p.add_argument("--model", required=True, help="model.json (tlsnoise analyze)")
+    add_analysis_options(p)
+    p.add_argument("--json", action="store_true", help="print JSON")
+
+
+def _adjust(args: argparse.Namespace) -> int:
+    from ..adjustment import weighted_plane_fit
+    from ..io import read_scan
+
+    kw = analysis_kwargs(args)
+    model = _load_stochastic_model(args.model)
+    scan = read_scan(args.scan, args.scan_index)
+    res = weighted_plane_fit(scan, model, kw["region"], seed=kw["seed"])
+    d = res.to_dict()
+    if args.json:
+        _print_json(d)
+        return 0
+    print(f"{args.scan}: {d['n_points']} points on {d['n_lines']} lines")
+    for name in ("full", "diagonal"):
+        f = d[name]
+        print(
+            f"  {name:8} VCM: normal ({', '.join(f'{v:.7f}' for v in f['normal'])}), d = {f['d']:.6f} m, "
+            f"sd(d) = {1e3 * f['sd_d']:.4f} mm"
+        )
+    r = d["precision_ratio"]
+    print(
+        f"  sd(full) / sd(diagonal): distance {r['d']:.2f}, tilt {r['tilt']:.2f} "
+        "(how much the diagonal model overstates the precision)"
+    )
+    return 0
+
+
+def _deform_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("epoch1", help="scan of the first epoch")
+    p.add_argument("epoch2", help="scan of the second epoch")
+    p.add_argument("--model", help="model.json for both epochs (default: estimate one from each epoch)")
+    p.add_argument("--alpha", type=float, default=0.05, help="significance level (default 0.05)")
+    add_analysis_options(p)
+    p.add_argument("--json", action="store_true", help="print JSON")
+
+
+def _deform(args: argparse.Namespace) -> int:
+    from ..analysis import analyze_scan
+    from ..covariance.models import StochasticModel
+    from ..deformation import compare_epochs
+    from ..io import read_scan
+    from ..model import build_model
+
+    kw = analysis_kwargs(args)
+    scans = [read_scan(args.epoch1, args.scan_index), read_scan(args.epoch2, args.scan_index)]
+    if args.model:
+        models = _load_stochastic_model(args.model)
+    else:
+        models = [
+            StochasticModel.from_dict(build_model(analyze_scan(s, **kw), path))
+            for s, path in zip(scans, (args.epoch1, args.epoch2), strict=True)
+        ]
+    res = compare_epochs(scans[0], scans[1], models, kw["region"], alpha=args.alpha, seed=kw["seed"])
+    d = res.to_dict()
+    if args.json:
+        _print_json(d)
+        return 0
+    off = d["normal_offset"]
+    print(
+        f"offset along the normal: {1e3 * off['value']:+.4f} mm "
+        f"(sd {1e3 * off['sd']:.4f} mm with the full VCM, "
+        f"{1e3 * d['normal_offset_diagonal']['sd']:.4f} mm with the diagonal one)"
+    )
+    for name, label in (("full", "fully populated VCM"), ("diagonal", "diagonal VCM")):
+        t = d[name]
+        verdict = "the target MOVED (H0 rejected)" if t["reject"] else "no significant movement (H0 accepted)"
+        print(
+            f"  {label:20}: {verdict}: T = {t['T']:.3f} {'>' if t['reject'] else '<='} k = {t['k']:.3f} "
+            f"(chi2, {t['df']} dof, alpha {t['alpha']}), p = {t['p']:.3g}"
+        )
+    if d["full"]["reject"] != d["diagonal"]["reject"]:
+        print(
+            "  The two models disagree: trust the fully populated one; the diagonal model ignores the "
+            "correlation of the noise and overstates the precision."
+        )
+    return 0
+
+
+COMMANDS["vcm"] = (_vcm_args, _vcm)
+HELP["vcm"] = "export the covariance matrix of a model (dense below a size limit, else first columns)"
+COMMANDS["adjust"] = (_adjust_args, _adjust)
+HELP["adjust"] = "plane fit with the fully populated VCM next to the diagonal one"
+COMMANDS["deform"] = (_deform_args, _deform)
+HELP["deform"] = "did the target move between two epochs? congruence test, full vs diagonal VCM"

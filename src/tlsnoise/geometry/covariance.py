@@ -5,7 +5,7 @@ given the condition Jacobian ``B`` (one row of three partial derivatives per poi
 
 - ``solve_M(B, y)``: ``M^-1 y`` with ``M = B Q B^T`` (one condition per point);
 - ``qbt(B, k)``: ``Q B^T k``, the residuals ``v = -Q B^T k``;
-- ``quad_inv(v)``: ``v^T Q^-1 v``.
+(``v^T Q^-1 v`` follows as ``k^T (A dx + w)``, so no inverse of ``Q`` is ever needed.)
 
 :class:`PointCovariance` holds one 3x3 block per point (uncorrelated points: ``M`` is diagonal).
 A fully populated model per scanning line (a later issue) implements the same three methods.
@@ -29,8 +29,6 @@ class ObservationCovariance(Protocol):
     def solve_M(self, B: NDArray[np.float64], y: NDArray[np.float64]) -> NDArray[np.float64]: ...
 
     def qbt(self, B: NDArray[np.float64], k: NDArray[np.float64]) -> NDArray[np.float64]: ...
-
-    def quad_inv(self, v: NDArray[np.float64]) -> float: ...
 
 
 class PointCovariance:

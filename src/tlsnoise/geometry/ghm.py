@@ -163,7 +163,8 @@ def fit_plane_ghm(
         except np.linalg.LinAlgError:
             raise TlsnoiseError("singular normal equations: the points do not define a plane") from None
         dx = sol[:4]
-        k = cov.solve_M(B, A @ dx + w)
+        Adxw = A @ dx + w
+        k = cov.solve_M(B, Adxw)
         v = -cov.qbt(B, k)
         n = n + dx[:3]
         d = d + dx[3]
@@ -175,7 +176,8 @@ def fit_plane_ghm(
     if d < 0:
         n, d = -n, -d
     red = m - 3
-    s02 = cov.quad_inv(v) / red
+    # v^T Q^-1 v = k^T B Q B^T k = k^T M k = k^T (A dx + w): no inverse of Q needed
+    s02 = float(k @ Adxw) / red
     return PlaneFit(
         normal=n,
         d=float(d),

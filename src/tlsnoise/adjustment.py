@@ -1,0 +1,97 @@
+"""Weighted adjustment with the fully populated covariance per line (SPEC section 5).
+
+The plane is fitted twice on the same inliers: with the fully populated ``Q`` of the stochastic model
+(lines independent, :class:`~tlsnoise.covariance.observation.LineBlockCovariance`) and with its
+diagonal (the same variances, no correlation).  The ratio of their parameter standard deviations says
+how much the diagonal model overstates the precision.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .covariance.models import StochasticModel
+from .covariance.observation import LineBlockCovariance
+from .geometry.ghm import PlaneFit, fit_plane_ghm
+from .geometry.roi import Region
+from .scan import Scan
+from .target import PlaneAnalysis, PolarPrior, extract_plane
+
+__all__ = ["WeightedFit", "fit_with_model", "precision_ratio", "weighted_plane_fit"]
+
+
+def precision_ratio(full: NDArray[np.float64], diag: NDArray[np.float64]) -> dict[str, float]:
+    """``sd_full / sd_diag`` of the distance ``d`` and of the tilt of the normal.
+
+    The tilt standard deviation is ``sqrt(trace Sigma_nn)`` (the normal's covariance has rank 2).
+    """
+    return {
+        "d": float(np.sqrt(full[3, 3] / diag[3, 3])),
+        "tilt": float(np.sqrt(np.trace(full[:3, :3]) / np.trace(diag[:3, :3]))),
+    }
+
+
+@dataclass(frozen=True)
+class WeightedFit:
+    """Full-VCM and diagonal-VCM fits of the same inliers."""
+
+    full: PlaneFit
+    diagonal: PlaneFit
+    plane: PlaneAnalysis
+    centroid: NDArray[np.float64]
+
+    @property
+    def ratio(self) -> dict[str, float]:
+        return precision_ratio(self.full.cov_apriori, self.diagonal.cov_apriori)
+
+    def to_dict(self) -> dict:
+        def fit(f: PlaneFit) -> dict:
+            return {
+                "normal": f.normal.tolist(),
+                "d": f.d,
+                "cov": f.cov_apriori.tolist(),
+                "sd_d": float(np.sqrt(f.cov_apriori[3, 3])),
+                "sigma0": f.sigma0,
+                "iterations": f.iterations,
+                "converged": f.converged,
+            }
+
+        return {
+            "full": fit(self.full),
+            "diagonal": fit(self.diagonal),
+            "precision_ratio": self.ratio,
+            "n_points": self.plane.n_points,
+            "n_lines": int(np.unique(np.nonzero(self.plane.inliers)[0]).size),
+            "centroid": self.centroid.tolist(),
+        }
+
+
+def fit_with_model(plane: PlaneAnalysis, scan: Scan, model: StochasticModel) -> tuple[PlaneFit, PlaneFit]:
+    """Full and diagonal fits of the inliers of ``plane`` with the covariance of ``model``."""
+    cols, rows = np.nonzero(plane.inliers)
+    obs = np.stack([scan.r[cols, rows], scan.phi[cols, rows], scan.lam[cols, rows]], axis=1)
+    x0 = (plane.fit.normal, plane.fit.d)
+    var = np.array([model.channels[c].sigma ** 2 for c in ("r", "phi", "lam")])
+    diag = fit_plane_ghm(obs, var, "polar", x0=x0)
+    full = fit_plane_ghm(obs, LineBlockCovariance(model, cols, rows), "polar", x0=x0)
+    return full, diag
+
+
+def weighted_plane_fit(
+    scan: Scan,
+    model: StochasticModel,
+    region: Region | None = None,
+    seed: int = 0,
+    reject_outliers: bool = True,
+) -> WeightedFit:
+    """Region -> LMedS -> full and diagonal Gauss-Helmert fits with the model's covariance."""
+    prior = PolarPrior(
+        model.channels["r"].sigma, 0.0, model.channels["phi"].sigma, model.channels["lam"].sigma
+    )
+    plane = extract_plane(scan, region, prior, seed=seed, reject_outliers=reject_outliers)
+    full, diag = fit_with_model(plane, scan, model)
+    centroid = scan.xyz[plane.inliers].mean(axis=0)
+    return WeightedFit(full, diag, plane, centroid)

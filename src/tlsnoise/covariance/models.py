@@ -1,0 +1,199 @@
+"""Covariance models of the three observation channels (SPEC section 5; Kermarrec & Hartmann 2021,
+Eq. 5-7, with the corrections of SPEC).
+
+Per channel ``c`` (corrected Eq. 7):
+
+    C_c(tau) = s_c^2 [ R_c 0.5 (|tau+1|^2H - 2|tau|^2H + |tau-1|^2H) + (1 - R_c) delta(tau) ],  H < 1
+
+(H above ``H_max`` = 0.99 is clipped with a warning), or with the flicker part replaced by the Hosking
+power law (``d < 1/2``, scaled to unit variance) or the non-stationary flicker of Williams (2003),
+``s^2 U U^T`` with ``U`` lower-triangular Toeplitz of ``h_0 = 1, h_k = h_{k-1} (d + k - 1)/k`` (dense
+only; scaled so that its mean variance is 1).  Cross block (Eq. 5): ``C_phi_lam(tau) =
+sigma_phi_lam^2 r_c^|tau|``.  The full angle VCM (Eq. 6) is ``[[S_phi, S_phi_lam], [S_phi_lam, S_lam]]``;
+with the range channel the 3 x 3 block matrix ``Sigma_(r, phi, lam)`` (range uncorrelated with the
+angles unless given).
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import TlsnoiseError, TlsnoiseWarning
+from ..noise.acvf import fgn_acvf, hosking_acvf, williams_filter
+from .linalg import BlockToeplitz
+
+__all__ = ["ChannelModel", "StochasticModel", "channel_first_column", "cross_first_column"]
+
+CHANNELS = ("r", "phi", "lam")
+H_MAX = 0.99
+
+
+def channel_first_column(
+    sigma: float,
+    R: float,
+    n: int,
+    H: float | None = None,
+    d: float | None = None,
+    fn_model: str = "fgn",
+    H_max: float = H_MAX,
+) -> NDArray[np.float64]:
+    """First column of a channel's covariance block (stationary models)."""
+    if not (sigma > 0 and 0.0 <= R <= 1.0):
+        raise TlsnoiseError(f"need sigma > 0 and 0 <= R <= 1, got sigma={sigma}, R={R}", field="model")
+    tau = np.arange(n)
+    if fn_model == "fgn":
+        if H is None or not 0.0 < H < 1.0 + 1e-12:
+            raise TlsnoiseError(f"fGn needs 0 < H < 1, got {H}", field="H")
+        if H > H_max:
+            warnings.warn(
+                f"H = {H:.4f} clipped to H_max = {H_max} (H = 1 gives a singular flicker block)",
+                TlsnoiseWarning,
+                stacklevel=2,
+            )
+            H = H_max
+        fn = fgn_acvf(H, tau)
+    elif fn_model == "powerlaw":
+        if d is None or not -0.5 < d < 0.5:
+            raise TlsnoiseError(f"the stationary power law needs -0.5 < d < 0.5, got {d}", field="d")
+        g = hosking_acvf(d, n)
+        fn = g / g[0]
+    else:
+        raise TlsnoiseError(
+            f"fn_model must be 'fgn' or 'powerlaw' (Toeplitz), got {fn_model!r}", field="fn_model"
+        )
+    c = sigma * sigma * R * fn
+    c[0] += sigma * sigma * (1.0 - R)
+    return c
+
+
+def williams_covariance(sigma: float, R: float, d: float, n: int) -> NDArray[np.float64]:
+    """Dense non-stationary flicker + white covariance ``s^2 [R U U^T / mean diag + (1 - R) I]``."""
+    h = williams_filter(d, n)
+    from scipy.linalg import toeplitz
+
+    U = np.tril(toeplitz(h))
+    F = U @ U.T
+    F /= np.mean(np.diag(F))
+    return sigma * sigma * (R * F + (1.0 - R) * np.eye(n))
+
+
+def cross_first_column(sigma2: float, r_c: float, n: int) -> NDArray[np.float64]:
+    """``sigma_phi_lam^2 r_c^|tau|`` (Eq. 5)."""
+    if not 0.0 <= r_c <= 1.0:
+        raise TlsnoiseError(f"r_c must lie in [0, 1], got {r_c}", field="r_c")
+    return sigma2 * r_c ** np.arange(n, dtype=float)
+
+
+@dataclass(frozen=True)
+class ChannelModel:
+    sigma: float
+    R: float = 0.0
+    H: float | None = 0.95
+    d: float | None = None
+    fn_model: str = "fgn"
+
+    def first_column(self, n: int) -> NDArray[np.float64]:
+        return channel_first_column(self.sigma, self.R, n, self.H, self.d, self.fn_model)
+
+
+@dataclass(frozen=True)
+class StochasticModel:
+    """The three channels and the phi/lam cross term; build blocks, dense matrices or operators."""
+
+    channels: dict[str, ChannelModel]
+    sigma2_phi_lam: float = 0.0
+    r_c: float = 0.0
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def from_dict(cls, doc: dict[str, Any]) -> StochasticModel:
+        """From a validated ``model.json`` document (:func:`tlsnoise.model.load_model`)."""
+        chans = {}
+        for c, ch in doc["channels"].items():
+            chans[c] = ChannelModel(
+                float(ch["sigma"]), float(ch["R"]), ch.get("H"), ch.get("d"), ch.get("fn_model", "fgn")
+            )
+        cross = doc.get("cross") or {}
+        return cls(
+            chans,
+            float(cross.get("sigma2_phi_lam") or 0.0),
+            float(cross.get("r_c") or 0.0),
+            {k: doc.get(k) for k in ("f_laser_hz", "preset", "source")},
+        )
+
+    def diagonal(self) -> StochasticModel:
+        """The same variances without any correlation (the usual diagonal model)."""
+        return StochasticModel(
+            {c: ChannelModel(m.sigma, 0.0, 0.5, None, "fgn") for c, m in self.channels.items()},
+            0.0,
+            0.0,
+            self.meta,
+        )
+
+    def shrink_cross(self, factor: float) -> StochasticModel:
+        """Scale the phi/lam cross block by ``factor`` in [0, 1] (to restore positive definiteness)."""
+        if not 0.0 <= factor <= 1.0:
+            raise TlsnoiseError(f"shrink factor must lie in [0, 1], got {factor}", field="shrink")
+        return replace(self, sigma2_phi_lam=self.sigma2_phi_lam * factor)
+
+    def blocks(self, n: int, channels: tuple[str, ...] = CHANNELS) -> NDArray[np.float64]:
+        """``(k, k, n)`` first columns of the blocks of ``channels`` (missing channels: error)."""
+        k = len(channels)
+        out = np.zeros((k, k, n))
+        for i, c in enumerate(channels):
+            if c not in self.channels:
+                raise TlsnoiseError(f"the model has no channel {c!r}", field="channels")
+            out[i, i] = self.channels[c].first_column(n)
+        if "phi" in channels and "lam" in channels and self.sigma2_phi_lam != 0.0:
+            i, j = channels.index("phi"), channels.index("lam")
+            out[i, j] = out[j, i] = cross_first_column(self.sigma2_phi_lam, self.r_c, n)
+        return out
+
+    def operator(self, n: int, channels: tuple[str, ...] = CHANNELS) -> BlockToeplitz:
+        return BlockToeplitz(self.blocks(n, channels))
+
+    def dense(
+        self, n: int, channels: tuple[str, ...] = CHANNELS, ordering: str = "channel"
+    ) -> NDArray[np.float64]:
+        """The full matrix, ordered by channel (all r, then all phi, ...) or by point (r, phi, lam of
+        each point in turn)."""
+        S = self.operator(n, channels).dense()
+        if ordering == "channel":
+            return S
+        if ordering == "point":
+            k = len(channels)
+            perm = (np.arange(n)[:, None] + n * np.arange(k)[None, :]).ravel()
+            return S[np.ix_(perm, perm)]
+        raise TlsnoiseError(f"ordering must be 'channel' or 'point', got {ordering!r}", field="ordering")
+
+    def check_spd(self, n: int, channels: tuple[str, ...] = CHANNELS) -> None:
+        """Raise with advice when the block matrix of size ``n`` per channel is not positive definite."""
+        op = self.operator(n, channels)
+        if op.size <= 6000:
+            lam = op.min_eigenvalue_bound()
+            ok = lam > 0
+        else:  # spectral check of the block-circulant approximation
+            _, inv = op._preconditioner()
+            ok = np.all(np.linalg.eigvalsh(np.linalg.inv(inv)) > 0)
+            lam = float("nan")
+        if not ok:
+            raise TlsnoiseError(
+                f"the covariance matrix is not positive definite (smallest eigenvalue {lam:.3g}); "
+                "the phi/lam cross block is too strong for the channel blocks: "
+                "shrink it (shrink_cross / --shrink-cross)",
+                field="cross",
+            )
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "channels": {
+                c: {"sigma": m.sigma, "R": m.R, "H": m.H, "d": m.d, "fn_model": m.fn_model}
+                for c, m in self.channels.items()
+            },
+            "cross": {"sigma2_phi_lam": self.sigma2_phi_lam, "r_c": self.r_c},
+        }
