@@ -89,10 +89,14 @@ class EpochComparison:
 
 def _check_same_target(p1: np.ndarray, p2: np.ndarray, n: np.ndarray) -> None:
     """Both epochs must cover the same part of the target: each centroid inside the other's footprint."""
-    a = np.linalg.svd(np.eye(3) - np.outer(n, n))[0][:, :2]
+    proj = np.eye(3) - np.outer(n, n)
     for p, q, i in ((p1, p2, 1), (p2, p1, 2)):
-        uv = p @ a
-        cq = q.mean(axis=0) @ a
+        # the footprint's own principal axes in the plane, so that its bounding box is tight
+        c = p.mean(axis=0)
+        inplane = (p - c) @ proj
+        axes = np.linalg.svd(inplane, full_matrices=False)[2][:2].T
+        uv = inplane @ axes
+        cq = ((q.mean(axis=0) - c) @ proj) @ axes
         lo, hi = uv.min(axis=0), uv.max(axis=0)
         if np.any(cq < lo) or np.any(cq > hi):
             raise TlsnoiseError(
