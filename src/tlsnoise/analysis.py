@@ -62,6 +62,25 @@ def aggregate(values: np.ndarray, weights: np.ndarray | None = None) -> dict[str
     }
 
 
+def _flag_counts(ch: Any) -> dict[str, dict[str, int]]:
+    """How many lines carry each flag, per estimator (flags reach result.json, the CLI and the report)."""
+    from .noise.estimators._base import flag_names
+
+    out: dict[str, dict[str, int]] = {}
+    sources = {
+        "paper": ch.paper.flags,
+        "joint_wn_fgn": ch.models.fits["wn+fgn"].flags,
+        "joint_wn_powerlaw": ch.models.fits["wn+powerlaw"].flags,
+    }
+    for name, flags in sources.items():
+        counts: dict[str, int] = {}
+        for f in np.unique(flags):
+            for nm in flag_names(int(f)):
+                counts[nm] = counts.get(nm, 0) + int(np.sum(flags == f))
+        out[name] = counts
+    return out
+
+
 @dataclass(frozen=True)
 class AnalysisResult:
     """Everything ``analyze`` computes for one scan."""
@@ -107,6 +126,7 @@ class AnalysisResult:
                 "R_joint_powerlaw": aggregate(100 * jp["R"], lens),
                 "d_joint_powerlaw": aggregate(jp["d"], lens),
                 "sigma": aggregate(np.sqrt(jf["sigma2_wn"] + jf["sigma2_fn"]), lens),
+                "flag_counts": _flag_counts(ch),
                 "best_model_counts": {
                     m: int(np.sum(ch.models.best_bic == m))
                     for m in ("wn", "fgn", "powerlaw", "wn+fgn", "wn+powerlaw")
@@ -203,6 +223,13 @@ def analyze_scan(
 ) -> AnalysisResult:
     """Run the pipeline on one scan (see module docstring); every option is documented in the CLI."""
     say = progress or (lambda _msg: None)
+    if scan.meta.line_structure == "lost":
+        raise TlsnoiseError(
+            "the file has no scan-line structure (no rowIndex/columnIndex grid); the noise analysis needs "
+            "the points of each line in time order: export a structured scan (PTX, structured E57)",
+            path=scan.meta.source,
+            field="rowIndex",
+        )
     f_laser = f_laser if f_laser is not None else scan.meta.f_laser_hz
     say("plane")
     plane = extract_plane(scan, region, prior, observations=observations, seed=seed)

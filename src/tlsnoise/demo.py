@@ -33,6 +33,7 @@ def run_demo(out: str | Path, command: list[str] | None = None) -> dict[str, Any
     t0 = time.perf_counter()
     out = Path(out)
     check_out_dir(out, force=False, inputs=[])
+    out.mkdir(parents=True, exist_ok=True)
     sc = demo_scenario()
     sim = simulate_panel(sc)
     paths = write_simulation(sim, out / "scan" / "demo_scan")

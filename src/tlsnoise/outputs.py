@@ -22,7 +22,9 @@ KNOWN_OUTPUTS = {"result.json", "model.json", "lines.csv", "report.html", "figur
 
 
 def check_out_dir(out: str | Path, force: bool = False, inputs: list[str | Path] = ()) -> Path:
-    """Create ``out`` or accept it if it holds only previous tlsnoise outputs (or ``force``)."""
+    """Accept ``out`` if it does not exist yet or holds only previous tlsnoise outputs (or ``force``).
+
+    Nothing is created here: the folder appears only when results are written."""
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise TlsnoiseError("exists and is not a folder", path=out, field="out")
@@ -42,7 +44,6 @@ def check_out_dir(out: str | Path, force: bool = False, inputs: list[str | Path]
                 path=out,
                 field="out",
             )
-    out.mkdir(parents=True, exist_ok=True)
     return out
 
 
@@ -121,6 +122,7 @@ def write_outputs(
     from .report import write_report
 
     out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
     doc = result.to_dict()
     doc["options"]["command"] = list(command)
     model = build_model(result, source, command)

@@ -40,7 +40,10 @@ class ScanMeta:
     f_laser_hz, preset
         Laser measuring frequency and preset key, when known.
     structured
-        False when the file had no scan-line structure and the reader had to invent one.
+        False when the file had no grid and the reader had to build one.
+    line_structure
+        ``"file"`` (scan lines from the file's grid), ``"reconstructed"`` (from time stamps and angle
+        jumps, LAS) or ``"lost"`` (no way to know the lines: points kept in file order).
     notes
         Human-readable remarks from the reader (e.g. swapped header lines detected).
     time_stamps
@@ -56,6 +59,7 @@ class ScanMeta:
     f_laser_hz: float | None = None
     preset: str | None = None
     structured: bool = True
+    line_structure: str = "file"
     notes: list[str] = field(default_factory=list)
     time_stamps: NDArray[np.float64] | None = None
 
@@ -70,6 +74,7 @@ class ScanMeta:
             "f_laser_hz": self.f_laser_hz,
             "preset": self.preset,
             "structured": self.structured,
+            "line_structure": self.line_structure,
             "notes": list(self.notes),
         }
 
@@ -230,6 +235,7 @@ def summarize(scan: Scan) -> dict[str, Any]:
         "n_cells": scan.n_cols * scan.n_rows,
         "n_valid": scan.n_valid,
         "structured": scan.meta.structured,
+        "line_structure": scan.meta.line_structure,
         "vertical_step_rad": v_step,
         "horizontal_step_rad": h_step,
         "range_min_m": float(r.min()) if r.size else None,

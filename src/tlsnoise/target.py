@@ -141,6 +141,8 @@ def extract_plane(
     roi = region_mask(scan, region, seed)
     cols, rows = np.nonzero(roi)
     pts = scan.xyz[cols, rows]
+    if pts.shape[0] == 0:
+        raise TlsnoiseError("the scan holds no valid point (every cell is a no-return)", field="region")
     if pts.shape[0] < 10:
         raise TlsnoiseError(
             f"the region holds only {pts.shape[0]} points; a plane fit needs at least 10", field="region"

@@ -188,6 +188,8 @@ def _series_args(p: argparse.ArgumentParser) -> None:
 
 
 def _series(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from ..io.series import read_series
     from ..noise.characterize import characterize
     from ..presets import resolve_f_laser
@@ -195,6 +197,15 @@ def _series(args: argparse.Namespace) -> int:
 
     cols = read_series(args.file)
     f_laser = resolve_f_laser(args.preset, args.f_laser)
+    for k, v in cols.items():
+        if v.size < 8:
+            raise TlsnoiseError(
+                f"only {v.size} samples; expected a series of at least 8", path=args.file, field=k
+            )
+        if not np.ptp(v) > 0:
+            raise TlsnoiseError(
+                "the series is constant (no variance): nothing to estimate", path=args.file, field=k
+            )
     series = {k: detrend(v, args.detrend, name=k) for k, v in cols.items()}
     res = characterize(series, f_laser, zero_phase=args.zero_phase, debiased=args.debiased)
     out = res.to_json(0)
@@ -397,6 +408,12 @@ def _analyze(args: argparse.Namespace) -> int:
         )
     if "r_c" in doc:
         print(f"  r_c (phi, lam) = {_fmt(doc['r_c']['mean'], '.3f')}")
+    n_lines = len(res.series.segments)
+    for c in ("r", "phi", "lam"):
+        for est, counts in doc[c]["flag_counts"].items():
+            if counts:
+                txt = ", ".join(f"{k} in {v} of {n_lines} lines" for k, v in sorted(counts.items()))
+                print(f"  flags {c} {est}: {txt}")
     for w in res.plane.identifiability.warnings:
         print(f"  warning: {w}")
     for k, v in paths.items():

@@ -8,6 +8,7 @@ radians), calls one library function and prints.  User errors (:class:`TlsnoiseE
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import traceback
 from collections.abc import Sequence
@@ -44,6 +45,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_USAGE
     args.argv = ["tlsnoise", *argv]
     _, run = commands.COMMANDS[args.command]
+
+    def _terminate(signum: int, _frame: object) -> None:
+        # turn SIGTERM into an exception so that atomic writes remove their temporary files
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    signal.signal(signal.SIGTERM, _terminate)
     try:
         return int(run(args) or 0)
     except TlsnoiseError as exc:

@@ -172,22 +172,33 @@ class StochasticModel:
         raise TlsnoiseError(f"ordering must be 'channel' or 'point', got {ordering!r}", field="ordering")
 
     def check_spd(self, n: int, channels: tuple[str, ...] = CHANNELS) -> None:
-        """Raise with advice when the block matrix of size ``n`` per channel is not positive definite."""
+        """Raise with advice when the block matrix of size ``n`` per channel is not positive definite.
+
+        The check is scale-free: the matrix is normalised to unit diagonal first (the channels differ by
+        many orders of magnitude: metres against radians), then Cholesky-factorised; above 6,000 rows the
+        block-circulant approximation is checked frequency by frequency instead.
+        """
         op = self.operator(n, channels)
         if op.size <= 6000:
-            lam = op.min_eigenvalue_bound()
-            ok = lam > 0
-        else:  # spectral check of the block-circulant approximation
+            S = op.dense()
+            dg = np.sqrt(np.diag(S))
+            C = S / np.outer(dg, dg)
+            try:
+                np.linalg.cholesky(C)
+                return
+            except np.linalg.LinAlgError:
+                lam = float(np.linalg.eigvalsh(C)[0])
+        else:
             _, inv = op._preconditioner()
-            ok = np.all(np.linalg.eigvalsh(np.linalg.inv(inv)) > 0)
+            if np.all(np.linalg.eigvalsh(np.linalg.inv(inv)) > 0):
+                return
             lam = float("nan")
-        if not ok:
-            raise TlsnoiseError(
-                f"the covariance matrix is not positive definite (smallest eigenvalue {lam:.3g}); "
-                "the phi/lam cross block is too strong for the channel blocks: "
-                "shrink it (shrink_cross / --shrink-cross)",
-                field="cross",
-            )
+        raise TlsnoiseError(
+            f"the covariance matrix is not positive definite (smallest eigenvalue of the correlation matrix "
+            f"{lam:.3g}); the phi/lam cross block is too strong for the channel blocks: "
+            "shrink it (shrink_cross / --shrink-cross)",
+            field="cross",
+        )
 
     def to_dict(self) -> dict[str, Any]:
         return {

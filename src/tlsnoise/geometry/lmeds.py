@@ -4,7 +4,13 @@ Draw ``K`` random minimal subsets of 3 points, take the plane through each, keep
 minimises the median of the squared orthogonal residuals, with
 ``K = ceil(log(1 - P) / log(1 - (1 - eps)^3))`` (``P = 0.999``, outlier share ``eps = 0.5``).
 Robust scale ``s0 = 1.4826 (1 + 5 / (m - 3)) sqrt(med)``; inliers ``|e_i| <= 2.5 s0``.
-Seeded and deterministic.  LMedS breaks down above 50 % outliers: when fewer than half of the points
+Seeded and deterministic.
+
+The plane through three points is imprecise, so a cut at ``2.5 s0`` around it would remove more of
+one tail of the noise than of the other and bias the plane fitted afterwards.  As recommended by
+Rousseeuw & Leroy (1987, Sec. 5.1), the LMedS inliers are refined by reweighted least squares:
+orthogonal regression on the inliers, then the same ``2.5 s0`` cut around that plane, until the inlier
+set is stable (at most 10 rounds).  LMedS breaks down above 50 % outliers: when fewer than half of the points
 lie on the best plane, :func:`lmeds_plane` raises and asks for a tighter region.
 """
 
@@ -86,11 +92,25 @@ def lmeds_plane(
     med, nrm, d = best
     if nrm is None:
         raise TlsnoiseError("all random triples were collinear: the points do not span a plane")
-    if d < 0:
-        nrm, d = -nrm, -d
     s0 = 1.4826 * (1.0 + 5.0 / (m - 3)) * math.sqrt(med)
     e = p @ nrm - d
     inl = np.abs(e) <= cut * s0
+    for _ in range(10):  # reweighted least squares around a precise plane
+        if inl.sum() < 4:
+            break
+        q = p[inl]
+        c = q.mean(axis=0)
+        _, v = np.linalg.eigh((q - c).T @ (q - c))
+        n1 = v[:, 0]
+        d1 = float(n1 @ c)
+        e1 = p @ n1 - d1
+        new = np.abs(e1) <= cut * s0  # the robust scale of LMedS, the cut now centred on a precise plane
+        nrm, d, e = n1, d1, e1
+        if np.array_equal(new, inl):
+            break
+        inl = new
+    if d < 0:
+        nrm, d = -nrm, -d
     share = inl.mean()
     if share < 0.5:
         raise TlsnoiseError(

@@ -138,6 +138,7 @@ def _read_one(e: Any, i: int, path: str, require_grid: bool) -> Scan:
         n_rows, n_cols = n, 1
         flat = np.arange(n)
         meta.structured = False
+        meta.line_structure = "lost"
         meta.notes.append(
             f"scan {i}: no rowIndex/columnIndex in the file; the scan-line structure is lost and the "
             f"{n} points are kept in file order as one line"

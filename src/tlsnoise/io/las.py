@@ -116,7 +116,7 @@ def read_las(
     _, first = np.unique(flat, return_index=True)
     keep[:] = False
     keep[first] = True
-    meta = ScanMeta(source=path, format="las", structured=False)
+    meta = ScanMeta(source=path, format="las", structured=False, line_structure="reconstructed")
     meta.notes.append(
         f"LAS has no grid: {n_cols} lines from gps_time order and angle jumps; rows from the vertical "
         f"angle (step {np.degrees(step):.6f} deg)"

@@ -151,7 +151,7 @@ def paper_separation(
     target: float = 1.0,
     zero_phase: bool = False,
     method: str = "time",
-    tol: float = 1e-6,
+    tol: float = 2e-5,
     max_iter: int = 60,
 ) -> PaperResult:
     """R_FN/tot and the Butterworth cut-off of each series (Eq. 4; SPEC section 4).

@@ -132,6 +132,17 @@ def render_html(doc: dict[str, Any], figures: dict[str, dict[str, str]], model: 
         "<p>Means over the lines (the paper's figure); medians, standard deviations, length-weighted "
         "means and 95 % intervals are in <code>result.json</code>.</p>"
     )
+    flag_rows = []
+    for c in ("phi", "lam", "r"):
+        for est, counts in s[c].get("flag_counts", {}).items():
+            for k, v in sorted(counts.items()):
+                flag_rows.append([c, html.escape(est), html.escape(k), str(v)])
+    if flag_rows:
+        parts.append(
+            "<h3>Flags</h3><p>Estimates that sit at a bound, did not converge or come from too few "
+            "samples are flagged per line; how many lines carry each flag:</p>"
+        )
+        parts.append(_table(["channel", "estimator", "flag", "lines"], flag_rows, "flags"))
     idf = doc["identifiability"]
     parts.append("<h2>Identifiability</h2>")
     parts.append(

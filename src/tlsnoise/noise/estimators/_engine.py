@@ -230,7 +230,7 @@ def fit_coloured_group(
     I: NDArray[np.float64],
     shape: Shape,
     mixture: bool,
-    tol: float = 1e-9,
+    tol: float = 1e-7,
     max_iter: int = 200,
 ) -> WhittleFit:
     """Fit ``sigma^2 [(1-rho) U + rho g_p]`` (``mixture``) or ``sigma^2 g_p`` to one length group."""
