@@ -176,7 +176,7 @@ def test_vcm_not_positive_definite(tmp_path, model_file):
         run_cli("vcm", str(p), "--n", "20", "--out", str(out)), "not positive definite", "--shrink-cross"
     )
     assert not out.exists()
-    ok = run_cli("vcm", str(p), "--n", "20", "--out", str(out), "--shrink-cross", "0.05")
+    ok = run_cli("vcm", str(p), "--n", "20", "--out", str(out), "--shrink-cross", "0.01")
     assert ok.returncode == 0, ok.stderr
 
 

@@ -28,6 +28,7 @@ from .atomic import atomic_write
 __all__ = ["PtxHeader", "iter_ptx_columns", "read_ptx", "write_ptx"]
 
 _BLOCK = 1 << 24  # bytes read at a time by the streaming reader
+MAX_COORD = 1e7  # metres: anything larger is a corrupt file, not a scan
 
 
 @dataclass
@@ -227,6 +228,14 @@ def _parse_block(block: bytes, n_expected: int, first_line: int, path: str) -> N
         raise _diagnose(block, first_line, path, n_expected) from None
     if pts.shape[0] != n_expected or pts.shape[1] not in (4, 7) or not np.isfinite(pts).all():
         raise _diagnose(block, first_line, path, n_expected)
+    big = np.abs(pts[:, :3]) > MAX_COORD
+    if big.any():
+        i, j = np.argwhere(big)[0]
+        raise TlsnoiseError(
+            f"coordinate {j + 1} is {pts[i, j]:.3g} m; expected |x|, |y|, |z| <= {MAX_COORD:.0e} m",
+            path=path,
+            line=first_line + int(i),
+        )
     return pts
 
 

@@ -50,6 +50,9 @@ def scan_from_columns(cols: dict[str, NDArray[np.float64]], path: str, fmt: str)
                 path=path,
             )
         xyz = polar_to_cartesian(cols["r"], phi, lam)
+    if np.abs(xyz).max(initial=0.0) > 1e7:
+        bad = int(np.argwhere(np.abs(xyz) > 1e7)[0][0])
+        raise TlsnoiseError(f"coordinates of record {bad + 1} exceed 1e7 m", path=path)
     for k in ("line", "row"):
         v = cols[k]
         if np.any(v != np.round(v)):
