@@ -219,9 +219,17 @@ def analyze_scan(
     paper_method: str = "time",
     zero_phase: bool = False,
     debiased: bool = False,
+    executor: str = "serial",
+    scheduler: str | None = None,
+    chunk_lines: int = 256,
     progress: Callable[[str], None] | None = None,
 ) -> AnalysisResult:
-    """Run the pipeline on one scan (see module docstring); every option is documented in the CLI."""
+    """Run the pipeline on one scan (see module docstring); every option is documented in the CLI.
+
+    ``executor`` (``serial``, ``processes``, ``dask``; ``scheduler`` for an existing Dask cluster)
+    runs the per-line noise characterisation in chunks of ``chunk_lines`` lines; the numbers are the
+    same whichever executor.
+    """
     say = progress or (lambda _msg: None)
     if scan.meta.line_structure == "lost":
         raise TlsnoiseError(
@@ -244,9 +252,12 @@ def analyze_scan(
             field="min_length",
         )
     say("noise")
-    noise = characterize(
-        {c: series.channel(c) for c in CHANNELS},
+    noise = characterize_lines(
+        series,
         f_laser,
+        executor,
+        scheduler,
+        chunk_lines,
         paper_method=paper_method,
         zero_phase=zero_phase,
         debiased=debiased,
@@ -263,5 +274,37 @@ def analyze_scan(
         "paper_method": paper_method,
         "zero_phase": zero_phase,
         "debiased": debiased,
+        "executor": executor,
     }
     return AnalysisResult(info, plane, series, noise, f_laser, options)
+
+
+def _characterize_chunk(
+    args: tuple[dict[str, list[np.ndarray]], float | None, dict[str, Any]],
+) -> Characterization:
+    series, f_laser, kw = args
+    return characterize(series, f_laser, **kw)
+
+
+def characterize_lines(
+    series: LineSeries,
+    f_laser: float | None,
+    executor: str = "serial",
+    scheduler: str | None = None,
+    chunk_lines: int = 256,
+    **kw: Any,
+) -> Characterization:
+    """Noise characterisation of every line, serially (one batch) or in chunks on an executor."""
+    from .executors import concat_results, run_chunks
+
+    data = {c: series.channel(c) for c in CHANNELS}
+    n = len(series.segments)
+    if executor == "serial":
+        return characterize(data, f_laser, **kw)
+    if chunk_lines < 1:
+        raise TlsnoiseError(f"chunk_lines must be >= 1, got {chunk_lines}", field="chunk_lines")
+    chunks = [
+        ({c: v[a : a + chunk_lines] for c, v in data.items()}, f_laser, kw) for a in range(0, n, chunk_lines)
+    ]
+    parts = run_chunks(_characterize_chunk, chunks, executor, scheduler)
+    return concat_results(parts)

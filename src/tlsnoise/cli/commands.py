@@ -309,6 +309,15 @@ def add_analysis_options(p: argparse.ArgumentParser) -> None:
     )
     a.add_argument("--zero-phase", action="store_true", help="zero-phase Butterworth filter")
     a.add_argument("--debiased", action="store_true", help="debiased Whittle for the fGn fits")
+    x = p.add_argument_group("execution")
+    x.add_argument(
+        "--executor",
+        choices=["serial", "processes", "dask"],
+        default="serial",
+        help="where the per-line analysis runs (default serial: one batched process)",
+    )
+    x.add_argument("--scheduler", help="address of a running Dask scheduler (with --executor dask)")
+    x.add_argument("--chunk-lines", type=int, default=256, help="lines per task for processes/dask")
 
 
 def analysis_kwargs(args: argparse.Namespace) -> dict[str, Any]:
@@ -340,6 +349,9 @@ def analysis_kwargs(args: argparse.Namespace) -> dict[str, Any]:
         "paper_method": args.paper_method,
         "zero_phase": args.zero_phase,
         "debiased": args.debiased,
+        "executor": args.executor,
+        "scheduler": args.scheduler,
+        "chunk_lines": args.chunk_lines,
     }
 
 

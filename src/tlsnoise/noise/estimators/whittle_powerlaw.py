@@ -45,14 +45,16 @@ def powerlaw_slope(
     L = np.log(np.abs(2.0 * np.sin(w / 2.0)))
     Lc = L - L.mean()
     d = np.zeros(I.shape[0]) if d0 is None else np.asarray(d0, float).copy()
+    active = np.arange(I.shape[0])
+    # each series stops on its own tolerance, so its result does not depend on the rest of the batch
     for _ in range(iters):
-        u = I * np.exp(2.0 * d[:, None] * Lc)
+        if active.size == 0:
+            break
+        u = I[active] * np.exp(2.0 * d[active, None] * Lc)
         su = u.sum(axis=-1)
         mL = (u * Lc).sum(axis=-1) / su
         vL = (u * Lc * Lc).sum(axis=-1) / su - mL * mL
-        step = -mL / (2.0 * np.maximum(vL, 1e-300))  # l'/l'' with l' = 2m mL, l'' = 4m vL
-        step = np.clip(step, -1.0, 1.0)
-        d = d + step
-        if np.max(np.abs(step)) < tol:
-            break
+        step = np.clip(-mL / (2.0 * np.maximum(vL, 1e-300)), -1.0, 1.0)  # l'/l'' = 2m mL / 4m vL
+        d[active] += step
+        active = active[np.abs(step) >= tol]
     return d

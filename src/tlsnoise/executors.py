@@ -1,0 +1,84 @@
+"""Executors for the per-line analysis: serial, local processes, or a Dask cluster (SPEC section 7).
+
+The noise characterisation of a line is a pure function of that line's residual series, and every
+estimator works per series inside a batch (no coupling between series), so the lines can be cut into
+chunks and characterised anywhere: the numbers are the same whichever executor runs them.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import fields, is_dataclass
+from typing import Any
+
+import numpy as np
+
+from .errors import TlsnoiseError
+
+__all__ = ["EXECUTORS", "concat_results", "run_chunks"]
+
+EXECUTORS = ("serial", "processes", "dask")
+
+
+def run_chunks(
+    fn: Callable[[Any], Any],
+    chunks: Sequence[Any],
+    executor: str = "serial",
+    scheduler: str | None = None,
+    workers: int | None = None,
+) -> list[Any]:
+    """``[fn(c) for c in chunks]`` on the chosen executor, results in chunk order.
+
+    Parameters
+    ----------
+    executor
+        ``"serial"``, ``"processes"`` (a local process pool) or ``"dask"`` (``dask.distributed``: the
+        scheduler at ``scheduler``, e.g. ``tcp://host:8786``, or a new ``LocalCluster`` on loopback).
+    workers
+        Processes or Dask workers to start (default: the number of CPUs).
+    """
+    if executor == "serial":
+        return [fn(c) for c in chunks]
+    n = workers or os.cpu_count() or 1
+    if executor == "processes":
+        with ProcessPoolExecutor(max_workers=min(n, max(1, len(chunks)))) as pool:
+            return list(pool.map(fn, chunks))
+    if executor == "dask":
+        try:
+            from distributed import Client, LocalCluster
+        except ImportError:  # pragma: no cover - depends on the environment
+            raise TlsnoiseError(
+                "the dask executor needs: pip install 'tlsnoise[dask]'", field="executor"
+            ) from None
+        if scheduler:
+            with Client(scheduler) as client:
+                return client.gather(client.map(fn, list(chunks), pure=False))
+        with (
+            LocalCluster(
+                n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+            ) as cluster,
+            Client(cluster) as client,
+        ):
+            return client.gather(client.map(fn, list(chunks), pure=False))
+    raise TlsnoiseError(f"executor must be one of {EXECUTORS}, got {executor!r}", field="executor")
+
+
+def concat_results(parts: Sequence[Any]) -> Any:
+    """Concatenate per-chunk results (dataclasses of per-series arrays, dicts of them) along series."""
+    first = parts[0]
+    if isinstance(first, np.ndarray):
+        return np.concatenate(parts, axis=0) if first.ndim else first
+    if isinstance(first, dict):
+        return {k: concat_results([p[k] for p in parts]) for k in first}
+    if is_dataclass(first):
+        vals = {}
+        for f in fields(first):
+            v = getattr(first, f.name)
+            if isinstance(v, (np.ndarray, dict)) or is_dataclass(v):
+                vals[f.name] = concat_results([getattr(p, f.name) for p in parts])
+            else:
+                vals[f.name] = v
+        return type(first)(**vals)
+    return first

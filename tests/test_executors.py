@@ -1,0 +1,95 @@
+"""The per-line analysis gives the same numbers serially, in local processes and on a Dask cluster."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from conftest import run_cli
+from tlsnoise.analysis import analyze_scan
+from tlsnoise.errors import TlsnoiseError
+from tlsnoise.simulation import PanelScenario, simulate_panel, write_simulation
+
+
+def flat(d, out, pre=""):
+    if isinstance(d, dict):
+        for k, v in d.items():
+            flat(v, out, f"{pre}/{k}")
+    elif isinstance(d, list):
+        for i, v in enumerate(d):
+            flat(v, out, f"{pre}/{i}")
+    elif isinstance(d, (int, float)) and not isinstance(d, bool):
+        out[pre] = float(d)
+    return out
+
+
+def max_difference(a: dict, b: dict) -> float:
+    fa, fb = flat(a, {}), flat(b, {})
+    assert set(fa) == set(fb)
+    diffs = [abs(fa[k] - fb[k]) for k in fa if np.isfinite(fa[k]) or np.isfinite(fb[k])]
+    return max(diffs)
+
+
+@pytest.fixture(scope="module")
+def scan():
+    return simulate_panel(
+        PanelScenario(preset="SH", width=0.25, height=0.35, outlier_radius=0.03, seed=8)
+    ).scan
+
+
+def test_processes_equal_serial(scan):
+    a = analyze_scan(scan, f_laser=273438).to_dict()
+    b = analyze_scan(scan, f_laser=273438, executor="processes", chunk_lines=37).to_dict()
+    a["options"].pop("executor"), b["options"].pop("executor")
+    assert max_difference(a, b) <= 1e-12
+
+
+def test_dask_local_cluster_equals_serial(scan, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    with (
+        distributed.LocalCluster(
+            n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+        ) as cluster,
+        distributed.Client(cluster),
+    ):
+        address = cluster.scheduler_address
+        assert address.startswith("tcp://127.0.0.1:")
+        a = analyze_scan(scan, f_laser=273438).to_dict()
+        b = analyze_scan(scan, f_laser=273438, executor="dask", scheduler=address, chunk_lines=40).to_dict()
+        a["options"].pop("executor"), b["options"].pop("executor")
+        assert max_difference(a, b) <= 1e-12
+        # and through the command line, against the same running cluster
+        p = write_simulation(
+            simulate_panel(PanelScenario(preset="SH", width=0.2, height=0.3, seed=9)), tmp_path / "s"
+        )["ptx"]
+        r1 = run_cli(
+            "analyze", str(p), "--out", str(tmp_path / "serial"), "--quiet", "--no-report", "--preset", "SH"
+        )
+        r2 = run_cli(
+            "analyze",
+            str(p),
+            "--out",
+            str(tmp_path / "dask"),
+            "--quiet",
+            "--no-report",
+            "--preset",
+            "SH",
+            "--executor",
+            "dask",
+            "--scheduler",
+            address,
+            "--chunk-lines",
+            "30",
+        )
+        assert r1.returncode == 0 and r2.returncode == 0, r2.stderr
+    d1 = json.loads((tmp_path / "serial" / "result.json").read_text())
+    d2 = json.loads((tmp_path / "dask" / "result.json").read_text())
+    assert d1["lines"] == d2["lines"] and d1["summary"] == d2["summary"]
+    assert d2["options"]["executor"] == "dask"
+
+
+def test_unknown_executor(scan):
+    with pytest.raises(TlsnoiseError, match="executor must be one of"):
+        analyze_scan(scan, executor="gpu-cloud", f_laser=273438)
