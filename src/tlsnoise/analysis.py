@@ -301,6 +301,7 @@ def characterize_lines(
     n = len(series.segments)
     if executor == "serial":
         return characterize(data, f_laser, **kw)
+    kw.setdefault("threads", 1)  # one thread per worker: the workers are the parallelism
     if chunk_lines < 1:
         raise TlsnoiseError(f"chunk_lines must be >= 1, got {chunk_lines}", field="chunk_lines")
     chunks = [

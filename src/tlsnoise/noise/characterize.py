@@ -9,7 +9,9 @@ the cross-correlation r_c.  :meth:`Characterization.channel_json` gives the JSON
 
 from __future__ import annotations
 
+import os
 from collections.abc import Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -123,6 +125,7 @@ def characterize(
     zero_phase: bool = False,
     debiased: bool = False,
     max_lag: int = 50,
+    threads: int | None = None,
 ) -> Characterization:
     """Characterise the noise of every channel.
 
@@ -139,13 +142,24 @@ def characterize(
         Debiased Whittle likelihood for the fGn-based fits.
     max_lag
         Largest lag of the r_c fit (``min(max_lag, n // 4)``).
+    threads
+        Channels characterised at once (default: the number of CPUs); results do not depend on it.
     """
-    chans = {}
-    for name, x in series.items():
-        chans[name] = ChannelResult(
+    def one(x: ArrayLike | Sequence[ArrayLike]) -> ChannelResult:
+        return ChannelResult(
             paper_separation(x, f_laser, method=paper_method, zero_phase=zero_phase),
             compare_models(x, debiased=debiased),
         )
+
+    # channels are independent: NumPy releases the GIL in its array loops, so threads use the cores
+    names = list(series)
+    workers = max(1, min(len(names), threads if threads is not None else (os.cpu_count() or 1)))
+    if workers == 1:
+        results = [one(series[n]) for n in names]
+    else:
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            results = list(pool.map(one, [series[n] for n in names]))
+    chans = dict(zip(names, results, strict=True))
     cross = {}
     if "phi" in series and "lam" in series:
         cross["phi,lam"] = cross_correlation(series["phi"], series["lam"], max_lag=max_lag)
