@@ -25,7 +25,6 @@ length-weighted means over the lines.
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import Any
@@ -104,16 +103,9 @@ def validate_model(doc: Any, path: str | None = None) -> dict[str, Any]:
 
 def load_model(path: str | Path) -> dict[str, Any]:
     """Read and validate a model file."""
-    p = Path(path)
-    try:
-        doc = json.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise TlsnoiseError("no such file", path=p) from None
-    except json.JSONDecodeError as exc:
-        raise TlsnoiseError(f"not valid JSON ({exc.msg})", path=p, line=exc.lineno) from None
-    except UnicodeDecodeError:
-        raise TlsnoiseError("not a text file", path=p) from None
-    return validate_model(doc, str(p))
+    from .io.atomic import read_json
+
+    return validate_model(read_json(path, "a tlsnoise model file"), str(path))
 
 
 def build_model(result: Any, source_file: str = "", command: list[str] | None = None) -> dict[str, Any]:

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import TlsnoiseError
-from .io.atomic import atomic_write, write_json
+from .io.atomic import atomic_write, read_json, write_json
 from .model import build_model
 
 __all__ = ["KNOWN_OUTPUTS", "check_out_dir", "lines_csv", "load_result", "write_outputs"]
@@ -142,12 +142,7 @@ def load_result(path: str | Path) -> dict[str, Any]:
     p = Path(path)
     if p.is_dir():
         p = p / "result.json"
-    try:
-        doc = json.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise TlsnoiseError("no such file (expected a result.json of tlsnoise analyze)", path=p) from None
-    except json.JSONDecodeError as exc:
-        raise TlsnoiseError(f"not valid JSON ({exc.msg})", path=p, line=exc.lineno) from None
+    doc = read_json(p, "a result.json of tlsnoise analyze")
     if not isinstance(doc, dict) or doc.get("schema") != "tlsnoise.result/1":
         raise TlsnoiseError("expected schema 'tlsnoise.result/1'", path=p, field="schema")
     return doc

@@ -464,8 +464,6 @@ def _calibrate_args(p: argparse.ArgumentParser) -> None:
 
 
 def _calibrate(args: argparse.Namespace) -> int:
-    import json as _json
-
     from ..calibration import calibrate, predict
     from ..io.atomic import write_json
     from ..outputs import load_result
@@ -474,10 +472,9 @@ def _calibrate(args: argparse.Namespace) -> int:
     if args.predict:
         if len(args.inputs) != 1:
             raise TlsnoiseError("--predict takes exactly one calibration file", field="predict")
-        try:
-            cal = _json.loads(Path(args.inputs[0]).read_text())
-        except (OSError, ValueError) as exc:
-            raise TlsnoiseError(f"not a readable calibration file ({exc})", path=args.inputs[0]) from None
+        from ..io.atomic import read_json
+
+        cal = read_json(args.inputs[0], "a calibration file of tlsnoise calibrate")
         try:
             f = float(args.predict)
         except ValueError:

@@ -76,3 +76,21 @@ def write_json(path: str | Path, obj: Any) -> None:
     with atomic_write(path, "w", encoding="utf-8") as fh:
         fh.write(dumps(obj))
         fh.write("\n")
+
+
+def read_json(path: str | Path, what: str = "a JSON file") -> Any:
+    """Parse a JSON file; a missing, non-text or malformed file is a :class:`TlsnoiseError` naming
+    the file (and the line for a syntax error)."""
+    from ..errors import TlsnoiseError
+
+    p = Path(path)
+    try:
+        return json.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise TlsnoiseError(f"no such file (expected {what})", path=p) from None
+    except IsADirectoryError:
+        raise TlsnoiseError(f"is a folder (expected {what})", path=p) from None
+    except json.JSONDecodeError as exc:
+        raise TlsnoiseError(f"not valid JSON ({exc.msg})", path=p, line=exc.lineno) from None
+    except UnicodeDecodeError:
+        raise TlsnoiseError(f"not a text file (expected {what})", path=p) from None

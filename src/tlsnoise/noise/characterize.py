@@ -145,6 +145,7 @@ def characterize(
     threads
         Channels characterised at once (default: the number of CPUs); results do not depend on it.
     """
+
     def one(x: ArrayLike | Sequence[ArrayLike]) -> ChannelResult:
         return ChannelResult(
             paper_separation(x, f_laser, method=paper_method, zero_phase=zero_phase),

@@ -35,6 +35,7 @@ from ._engine import (
     fit_coloured_group,
     powerlaw_shape,
 )
+from .whittle_powerlaw import with_alpha
 
 __all__ = ["fit_pooled", "fit_wn_fgn", "fit_wn_powerlaw"]
 
@@ -55,10 +56,7 @@ def fit_wn_powerlaw(
 ) -> WhittleFit:
     """Joint Whittle fit of white noise + power-law noise to each series; ``alpha = 2 d`` added."""
     shape = powerlaw_shape(bounds)
-    fit = run_grouped(x, lambda a, I: fit_coloured_group(a, I, shape, mixture=True))
-    fit.estimates["alpha"] = 2.0 * fit.estimates["d"]
-    fit.se["alpha"] = 2.0 * fit.se["d"]
-    return fit
+    return with_alpha(run_grouped(x, lambda a, I: fit_coloured_group(a, I, shape, mixture=True)))
 
 
 def fit_pooled(
@@ -117,7 +115,4 @@ def fit_pooled(
         it,
         {"pooled_series": len(ws), "bounds": [shape.lo, shape.hi], "min_length_hint": MIN_LENGTH},
     )
-    if shape.param == "d":
-        fit.estimates["alpha"] = 2.0 * fit.estimates["d"]
-        fit.se["alpha"] = 2.0 * fit.se["d"]
-    return fit
+    return with_alpha(fit) if shape.param == "d" else fit

@@ -24,7 +24,11 @@ def fit_whittle_powerlaw(
 ) -> WhittleFit:
     """Fit power-law noise with exponent ``d`` to each series; ``alpha = 2 d`` is added."""
     shape = powerlaw_shape(bounds)
-    fit = run_grouped(x, lambda a, I: fit_coloured_group(a, I, shape, mixture=False))
+    return with_alpha(run_grouped(x, lambda a, I: fit_coloured_group(a, I, shape, mixture=False)))
+
+
+def with_alpha(fit: WhittleFit) -> WhittleFit:
+    """Add the spectral slope ``alpha = 2 d`` (and its standard error) to a power-law fit."""
     fit.estimates["alpha"] = 2.0 * fit.estimates["d"]
     fit.se["alpha"] = 2.0 * fit.se["d"]
     return fit
