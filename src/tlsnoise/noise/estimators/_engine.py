@@ -266,15 +266,21 @@ def fit_coloured_group(
     )
 
 
-def _grid_start(I, w, n, shape, mixture):
+def _grid_start(I, w, n, shape, mixture, max_elements: int = 20_000_000):
     P = shape.grid
     G, _ = shape.values(w, n, P[:, None])  # (n_p, m)
     rhos = np.linspace(0.0, 1.0, 21) if mixture else np.array([1.0])
-    s = (1.0 - rhos)[:, None, None] * U + rhos[:, None, None] * G[None]  # (n_r, n_p, m)
-    s = s.reshape(-1, G.shape[-1])
     m = G.shape[-1]
-    Q = I @ (1.0 / s).T  # (B, K)
-    L = m * np.log(Q / m) + np.log(s).sum(axis=-1)[None, :]
+    K = rhos.size * P.size
+    L = np.empty((I.shape[0], K))
+    # objective at every grid point for all series: one matrix product per block of grid points,
+    # blocks small enough that the (points x frequencies) table stays bounded (pooled fits are long)
+    per = max(1, max_elements // max(m, 1))
+    for k0 in range(0, K, per):
+        ks = np.arange(k0, min(K, k0 + per))
+        ir, ip = np.divmod(ks, P.size)
+        s = (1.0 - rhos[ir])[:, None] * U + rhos[ir][:, None] * G[ip]
+        L[:, ks] = m * np.log((I @ (1.0 / s).T) / m) + np.log(s).sum(axis=-1)[None, :]
     if mixture:
         # at rho = 0 the shape parameter is free; start from the best p at the next rho instead
         npar = P.size
