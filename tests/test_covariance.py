@@ -67,12 +67,12 @@ def test_toeplitz_algebra_against_dense(rng):
     c = channel_first_column(1.3, 0.7, n, H=0.93)
     T = toeplitz(c)
     b = rng.standard_normal(n)
-    np.testing.assert_allclose(toeplitz_matvec(c, b), T @ b, rtol=1e-10, atol=1e-12)
+    # agreement with dense NumPy to 1e-10 relative (to the largest entry)
+    Tb = T @ b
+    assert np.max(np.abs(toeplitz_matvec(c, b) - Tb)) <= 1e-10 * np.max(np.abs(Tb))
     ref = np.linalg.solve(T, b)
     for method in ("levinson", "dense", "auto"):
-        np.testing.assert_allclose(
-            toeplitz_solve(c, b, method), ref, rtol=1e-9, atol=1e-10 * np.abs(ref).max()
-        )
+        assert np.max(np.abs(toeplitz_solve(c, b, method) - ref)) <= 1e-10 * np.max(np.abs(ref))
     ld = np.linalg.slogdet(T)[1]
     assert toeplitz_logdet(c, "durbin") == pytest.approx(ld, rel=1e-10)
     assert toeplitz_logdet(c, "dense") == pytest.approx(ld, rel=1e-10)
