@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..errors import TlsnoiseError
-from .estimators._base import Flag, flag_names
+from .estimators._base import Flag, finite_or_none, flag_names
 from .estimators._engine import MIN_LENGTH, as_groups
 from .estimators.whittle_powerlaw import powerlaw_slope
 from .spectra import fourier_frequencies
@@ -115,9 +115,7 @@ class PaperResult:
     options: dict
 
     def row(self, i: int) -> dict:
-        def f(v: float) -> float | None:
-            return float(v) if np.isfinite(v) else None
-
+        f = finite_or_none
         return {
             "n": int(self.n[i]),
             "R_fn_tot": f(self.R_fn_tot[i]),

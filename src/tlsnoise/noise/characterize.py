@@ -15,20 +15,17 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
 from numpy.typing import ArrayLike
 
 from .butterworth import PaperResult, paper_separation
 from .crosscorr import CrossResult, cross_correlation
 from .estimators import ModelComparison, compare_models
-from .estimators._base import flag_names
+from .estimators._base import finite_or_none, flag_names
 
 __all__ = ["Characterization", "characterize"]
 
 
-def _f(v: Any) -> float | None:
-    v = float(v)
-    return v if np.isfinite(v) else None
+_f = finite_or_none
 
 
 @dataclass(frozen=True)

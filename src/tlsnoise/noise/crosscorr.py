@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..errors import TlsnoiseError
-from .estimators._base import Flag, flag_names
+from .estimators._base import Flag, finite_or_none, flag_names
 from .estimators.whittle_fgn import golden_section
 
 __all__ = ["CrossResult", "cross_correlation", "cross_covariance", "mean_cross_correlation"]
@@ -48,9 +48,7 @@ class CrossResult:
     flags: NDArray[np.int64]
 
     def row(self, i: int) -> dict:
-        def f(v: float) -> float | None:
-            return float(v) if np.isfinite(v) else None
-
+        f = finite_or_none
         return {
             "n": int(self.n[i]),
             "r_c": f(self.r_c[i]),

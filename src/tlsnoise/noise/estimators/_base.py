@@ -10,7 +10,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["Flag", "WhittleFit", "flag_names"]
+__all__ = ["Flag", "WhittleFit", "finite_or_none", "flag_names"]
+
+
+def finite_or_none(v: Any) -> float | None:
+    """A float for JSON, or None where the estimate is undefined (NaN, inf)."""
+    v = float(v)
+    return v if np.isfinite(v) else None
 
 
 class Flag(enum.IntFlag):
