@@ -226,16 +226,20 @@ def _parse_block(block: bytes, n_expected: int, first_line: int, path: str) -> N
         pts = np.loadtxt(io.BytesIO(block), dtype=float, ndmin=2, comments=None)
     except ValueError:
         raise _diagnose(block, first_line, path, n_expected) from None
-    if pts.shape[0] != n_expected or pts.shape[1] not in (4, 7) or not np.isfinite(pts).all():
+    if pts.shape[0] != n_expected or pts.shape[1] not in (4, 7):
         raise _diagnose(block, first_line, path, n_expected)
-    big = np.abs(pts[:, :3]) > MAX_COORD
-    if big.any():
-        i, j = np.argwhere(big)[0]
+    # one pass over the coordinates finds NaN, inf and absurd values alike (NaN fails the comparison)
+    if not np.max(np.abs(pts[:, :3])) <= MAX_COORD:
+        if not np.isfinite(pts[:, :3]).all():
+            raise _diagnose(block, first_line, path, n_expected)
+        i, j = np.argwhere(np.abs(pts[:, :3]) > MAX_COORD)[0]
         raise TlsnoiseError(
             f"coordinate {j + 1} is {pts[i, j]:.3g} m; expected |x|, |y|, |z| <= {MAX_COORD:.0e} m",
             path=path,
             line=first_line + int(i),
         )
+    if not np.isfinite(pts[:, 3:]).all():
+        raise _diagnose(block, first_line, path, n_expected)
     return pts
 
 
@@ -296,7 +300,7 @@ def _grid(pts: NDArray[np.float64], hdr: PtxHeader, path: str, index: int) -> Sc
             f"scan {index}: the first two header lines (line {hdr.line}) were swapped "
             f"(angular continuity says {n_cols} columns x {n_rows} rows)"
         )
-    return Scan(xyz.copy(), valid, inten.copy(), rgb, meta)
+    return Scan(xyz, valid, inten, rgb, meta)  # views of the parsed block: no copy
 
 
 def _scans(fh: BinaryIO, path: str, chunk: int | None) -> Iterator[tuple[int, int, Scan]]:
