@@ -114,3 +114,26 @@ def test_r_c_undefined_and_bounds(rng):
     assert np.all((res.r_c >= 0) & (res.r_c <= 1))
     short = cross_correlation(a[:, :40], a[:, :40])
     assert np.all(short.max_lag == 10)  # L = min(50, n // 4)
+
+
+def test_ragged_batch_equals_per_length_groups():
+    """Series of many lengths are searched in one padded pass; the numbers equal the per-length path."""
+    from tlsnoise.noise.butterworth import _paper_group
+
+    rng = np.random.default_rng(11)
+    lengths = rng.integers(100, 400, 40)
+    series = [
+        np.sqrt(0.6) * fgn(0.95, int(n), 1, rng)[0] + np.sqrt(0.4) * rng.standard_normal(int(n))
+        for n in lengths
+    ]
+    series.append(np.ones(150))  # constant
+    res = paper_separation(series)
+    for i, s in enumerate(series):
+        one = _paper_group(s[None, :], 1.0, False, "time", 2e-5, 60)
+        for a, b in (
+            (res.R_fn_tot[i], one["R"][0]),
+            (res.fc_cycles_per_sample[i], one["fc"][0]),
+            (res.alpha_final[i], one["afin"][0]),
+        ):
+            assert (np.isnan(a) and np.isnan(b)) or a == b
+        assert res.flags[i] == one["flags"][0]

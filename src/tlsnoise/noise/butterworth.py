@@ -174,10 +174,13 @@ def paper_separation(
     total, groups = as_groups(x)
     keys = ("n", "R", "fc", "araw", "afin", "flags", "it")
     out = {k: np.full(total, np.nan) for k in keys}
-    for idx, arr in groups:
-        res = _paper_group(arr, target, zero_phase, method, tol, max_iter)
-        for k in keys:
-            out[k][idx] = res[k]
+    if method == "time" and not zero_phase and len(groups) > 1:
+        out = _paper_ragged(groups, total, target, tol, max_iter)
+    else:
+        for idx, arr in groups:
+            res = _paper_group(arr, target, zero_phase, method, tol, max_iter)
+            for k in keys:
+                out[k][idx] = res[k]
     fc = out["fc"]
     return PaperResult(
         n=out["n"].astype(np.int64),
@@ -191,6 +194,92 @@ def paper_separation(
         iterations=out["it"].astype(np.int64),
         options={"target": target, "zero_phase": zero_phase, "method": method, "f_laser": f_laser},
     )
+
+
+def _paper_ragged(groups, total, target, tol, max_iter):
+    """The causal time-domain search for series of many lengths at once.
+
+    A causal filter's output up to sample ``t`` depends only on the input up to ``t``, so all series are
+    filtered together, zero-padded to the longest; the periodogram and the slope are then taken per
+    length group on each series' own samples.  Every series keeps its own bracket and stops on its own
+    tolerance, so the numbers equal those of :func:`_paper_group` on each length group alone.
+    """
+    n_max = max(arr.shape[1] for _, arr in groups)
+    X = np.zeros((total, n_max))
+    n = np.zeros(total, np.int64)
+    for idx, arr in groups:
+        X[idx, : arr.shape[1]] = arr - arr.mean(axis=-1, keepdims=True)
+        n[idx] = arr.shape[1]
+    res = {k: np.full(total, np.nan) for k in ("R", "fc", "araw", "afin")}
+    res["n"] = n.astype(float)
+    res["it"] = np.zeros(total)
+    flags = np.where(n < MIN_LENGTH, int(Flag.SHORT), 0).astype(np.int64)
+    var_x = np.empty(total)
+    order = [(idx, int(arr.shape[1]), fourier_frequencies(int(arr.shape[1]))) for idx, arr in groups]
+    for idx, m, _ in order:
+        var_x[idx] = X[idx, :m].var(axis=-1)
+    ok = var_x > 0
+    flags[~ok] |= int(Flag.CONSTANT)
+    usable = ok & (n >= 5)  # at least 2 Fourier frequencies
+
+    def slopes(Y: np.ndarray, rows: np.ndarray, d0: np.ndarray) -> np.ndarray:
+        """Whittle slope of each row of ``Y`` (series ``rows``) on its own length."""
+        out = np.empty(rows.size)
+        for idx, m, w in order:
+            sel = np.flatnonzero(np.isin(rows, idx))
+            if sel.size:
+                f = np.fft.rfft(Y[sel, :m], axis=-1)[:, 1 : w.size + 1]
+                out[sel] = 2.0 * powerlaw_slope(f.real**2 + f.imag**2, w, d0[sel])
+        return out
+
+    rows = np.flatnonzero(usable)
+    araw = slopes(X[rows], rows, np.zeros(rows.size))
+    res["araw"][rows] = araw
+    above = rows[araw >= target]
+    res["R"][above] = 100.0
+    res["fc"][above] = 0.5
+    res["afin"][above] = res["araw"][above]
+    flags[above] |= int(Flag.RAW_ABOVE_TARGET)
+    todo = rows[araw < target]
+    if todo.size:
+        lo = 2.0 / n[todo]
+        y = _causal(X[todo], *butter1(lo))
+        a_lo = slopes(y, todo, res["araw"][todo] / 2)
+        never = a_lo < target
+        nv = todo[never]
+        res["R"][nv] = 0.0
+        res["fc"][nv] = lo[never]
+        res["afin"][nv] = a_lo[never]
+        flags[nv] |= int(Flag.TARGET_NOT_REACHED)
+        todo = todo[~never]
+    if todo.size:
+        llo = np.log(2.0 / n[todo])
+        lhi = np.full(todo.size, np.log(0.5 * (1.0 - 1e-9)))
+        d0 = np.full(todo.size, target / 2)
+        it = np.zeros(todo.size)
+        active = np.flatnonzero(lhi - llo > tol)
+        while active.size and it.max() < max_iter:
+            mid = 0.5 * (llo[active] + lhi[active])
+            y = _causal(X[todo[active], : n[todo[active]].max()], *butter1(np.exp(mid)))
+            a_mid = slopes(y, todo[active], d0[active])
+            d0[active] = a_mid / 2
+            up = a_mid >= target
+            llo[active] = np.where(up, mid, llo[active])
+            lhi[active] = np.where(up, lhi[active], mid)
+            it[active] += 1
+            active = active[(lhi[active] - llo[active] > tol) & (it[active] < max_iter)]
+        fc = np.exp(0.5 * (llo + lhi))
+        y = _causal(X[todo], *butter1(fc))
+        res["afin"][todo] = slopes(y, todo, d0)
+        for idx, m, _ in order:
+            sel = np.flatnonzero(np.isin(todo, idx))
+            if sel.size:
+                res["R"][todo[sel]] = 100.0 * y[sel, :m].var(axis=-1) / var_x[todo[sel]]
+        res["fc"][todo] = fc
+        res["it"][todo] = it
+        flags[todo[lhi - llo > tol]] |= int(Flag.NOT_CONVERGED)
+    res["flags"] = flags
+    return res
 
 
 def _paper_group(x, target, zero_phase, method, tol, max_iter):
