@@ -196,6 +196,57 @@ def paper_separation(
     )
 
 
+def _search(res, flags, rows, n, target, tol, max_iter, measure):
+    """The cut-off search of Eq. (4) for the series ``rows`` (indices into ``res`` and ``flags``).
+
+    ``res["araw"]`` holds the raw slopes; ``measure(fc, rows, d0)`` returns the Whittle slope and
+    R_FN/tot of the low-passed series.  R = 100 when the raw slope is already at the target, R = 0 when
+    even the lowest cut-off ``2/n`` leaves it below; otherwise bisection on ``log fc`` in
+    ``[2/n, 0.5)``, every series on its own bracket and its own tolerance (so its numbers do not depend
+    on the rest of the batch).
+    """
+    araw = res["araw"][rows]
+    above = rows[araw >= target]
+    res["R"][above] = 100.0
+    res["fc"][above] = 0.5
+    res["afin"][above] = res["araw"][above]
+    flags[above] |= int(Flag.RAW_ABOVE_TARGET)
+    todo = rows[araw < target]
+    if todo.size:
+        lo = 2.0 / n[todo]
+        a_lo, _ = measure(lo, todo, res["araw"][todo] / 2)
+        never = a_lo < target
+        nv = todo[never]
+        res["R"][nv] = 0.0
+        res["fc"][nv] = lo[never]
+        res["afin"][nv] = a_lo[never]
+        flags[nv] |= int(Flag.TARGET_NOT_REACHED)
+        todo = todo[~never]
+    if not todo.size:
+        return
+    llo = np.log(2.0 / n[todo])
+    lhi = np.full(todo.size, np.log(0.5 * (1.0 - 1e-9)))
+    d0 = np.full(todo.size, target / 2)
+    it = np.zeros(todo.size)
+    active = np.flatnonzero(lhi - llo > tol)
+    while active.size:
+        mid = 0.5 * (llo[active] + lhi[active])
+        a_mid, _ = measure(np.exp(mid), todo[active], d0[active])
+        d0[active] = a_mid / 2
+        up = a_mid >= target  # slope still steep enough: the cut-off can rise
+        llo[active] = np.where(up, mid, llo[active])
+        lhi[active] = np.where(up, lhi[active], mid)
+        it[active] += 1
+        active = active[(lhi[active] - llo[active] > tol) & (it[active] < max_iter)]
+    fc = np.exp(0.5 * (llo + lhi))
+    a_fin, R = measure(fc, todo, d0)
+    res["fc"][todo] = fc
+    res["R"][todo] = R
+    res["afin"][todo] = a_fin
+    res["it"][todo] = it
+    flags[todo[lhi - llo > tol]] |= int(Flag.NOT_CONVERGED)
+
+
 def _paper_ragged(groups, total, target, tol, max_iter):
     """The causal time-domain search for series of many lengths at once.
 
@@ -222,62 +273,25 @@ def _paper_ragged(groups, total, target, tol, max_iter):
     flags[~ok] |= int(Flag.CONSTANT)
     usable = ok & (n >= 5)  # at least 2 Fourier frequencies
 
-    def slopes(Y: np.ndarray, rows: np.ndarray, d0: np.ndarray) -> np.ndarray:
-        """Whittle slope of each row of ``Y`` (series ``rows``) on its own length."""
-        out = np.empty(rows.size)
+    def measure(fc: np.ndarray, rows: np.ndarray, d0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Filter the series ``rows`` together (padded; ``fc=None``: unfiltered), then slope and R
+        per length group."""
+        Y = X[rows, : n[rows].max()]
+        if fc is not None:
+            Y = _causal(Y, *butter1(fc))
+        alpha = np.empty(rows.size)
+        R = np.empty(rows.size)
         for idx, m, w in order:
             sel = np.flatnonzero(np.isin(rows, idx))
             if sel.size:
                 f = np.fft.rfft(Y[sel, :m], axis=-1)[:, 1 : w.size + 1]
-                out[sel] = 2.0 * powerlaw_slope(f.real**2 + f.imag**2, w, d0[sel])
-        return out
+                alpha[sel] = 2.0 * powerlaw_slope(f.real**2 + f.imag**2, w, d0[sel])
+                R[sel] = 100.0 * Y[sel, :m].var(axis=-1) / var_x[rows[sel]]
+        return alpha, R
 
     rows = np.flatnonzero(usable)
-    araw = slopes(X[rows], rows, np.zeros(rows.size))
-    res["araw"][rows] = araw
-    above = rows[araw >= target]
-    res["R"][above] = 100.0
-    res["fc"][above] = 0.5
-    res["afin"][above] = res["araw"][above]
-    flags[above] |= int(Flag.RAW_ABOVE_TARGET)
-    todo = rows[araw < target]
-    if todo.size:
-        lo = 2.0 / n[todo]
-        y = _causal(X[todo], *butter1(lo))
-        a_lo = slopes(y, todo, res["araw"][todo] / 2)
-        never = a_lo < target
-        nv = todo[never]
-        res["R"][nv] = 0.0
-        res["fc"][nv] = lo[never]
-        res["afin"][nv] = a_lo[never]
-        flags[nv] |= int(Flag.TARGET_NOT_REACHED)
-        todo = todo[~never]
-    if todo.size:
-        llo = np.log(2.0 / n[todo])
-        lhi = np.full(todo.size, np.log(0.5 * (1.0 - 1e-9)))
-        d0 = np.full(todo.size, target / 2)
-        it = np.zeros(todo.size)
-        active = np.flatnonzero(lhi - llo > tol)
-        while active.size and it.max() < max_iter:
-            mid = 0.5 * (llo[active] + lhi[active])
-            y = _causal(X[todo[active], : n[todo[active]].max()], *butter1(np.exp(mid)))
-            a_mid = slopes(y, todo[active], d0[active])
-            d0[active] = a_mid / 2
-            up = a_mid >= target
-            llo[active] = np.where(up, mid, llo[active])
-            lhi[active] = np.where(up, lhi[active], mid)
-            it[active] += 1
-            active = active[(lhi[active] - llo[active] > tol) & (it[active] < max_iter)]
-        fc = np.exp(0.5 * (llo + lhi))
-        y = _causal(X[todo], *butter1(fc))
-        res["afin"][todo] = slopes(y, todo, d0)
-        for idx, m, _ in order:
-            sel = np.flatnonzero(np.isin(todo, idx))
-            if sel.size:
-                res["R"][todo[sel]] = 100.0 * y[sel, :m].var(axis=-1) / var_x[todo[sel]]
-        res["fc"][todo] = fc
-        res["it"][todo] = it
-        flags[todo[lhi - llo > tol]] |= int(Flag.NOT_CONVERGED)
+    res["araw"][rows], _ = measure(None, rows, np.zeros(rows.size))
+    _search(res, flags, rows, n, target, tol, max_iter, measure)
     res["flags"] = flags
     return res
 
@@ -320,42 +334,6 @@ def _paper_group(x, target, zero_phase, method, tol, max_iter):
         R = 100.0 * (weight[1:] * G * I_all[sel, 1:]).sum(-1) / (weight[1:] * I_all[sel, 1:]).sum(-1)
         return a, R
 
-    lo = np.full(B, 2.0 / n)
-    hi = np.full(B, 0.5 * (1.0 - 1e-9))
-    above = ok & (araw >= target)
-    res["R"][above] = 100.0
-    res["fc"][above] = 0.5
-    res["afin"][above] = araw[above]
-    flags[above] |= int(Flag.RAW_ABOVE_TARGET)
-    todo = np.flatnonzero(ok & ~above)
-    if todo.size:
-        a_lo, _R_lo = slope_and_R(lo[todo], todo, araw[todo] / 2)
-        never = a_lo < target
-        nv = todo[never]
-        res["R"][nv] = 0.0
-        res["fc"][nv] = lo[nv]
-        res["afin"][nv] = a_lo[never]
-        flags[nv] |= int(Flag.TARGET_NOT_REACHED)
-        todo = todo[~never]
-    if todo.size:
-        llo, lhi = np.log(lo[todo]), np.log(hi[todo])
-        d0 = np.full(todo.size, target / 2)
-        it = 0
-        while it < max_iter and np.max(lhi - llo) > tol:
-            it += 1
-            mid = 0.5 * (llo + lhi)
-            a_mid, _ = slope_and_R(np.exp(mid), todo, d0)
-            d0 = a_mid / 2
-            up = a_mid >= target  # slope still steep enough: the cut-off can rise
-            llo = np.where(up, mid, llo)
-            lhi = np.where(up, lhi, mid)
-        fc = np.exp(0.5 * (llo + lhi))
-        a_fin, R = slope_and_R(fc, todo, d0)
-        res["fc"][todo] = fc
-        res["R"][todo] = R
-        res["afin"][todo] = a_fin
-        res["it"][todo] = it
-        if np.max(lhi - llo) > tol:
-            flags[todo] |= int(Flag.NOT_CONVERGED)
+    _search(res, flags, np.flatnonzero(ok), np.full(B, n), target, tol, max_iter, slope_and_R)
     res["flags"] = flags
     return res
