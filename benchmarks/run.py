@@ -341,8 +341,10 @@ def bench_10m() -> None:
     say("")
     say("| run | wall [s] | peak RSS [MB] | target |")
     say("|---|---|---|---|")
-    say(f"| tlsnoise analyze (exit {r.returncode}; address space capped at 12 GiB, 900 s) | {wall:.0f} | {rss:.0f} "
-        "| <= 90 s, <= 2048 MB |")
+    say(
+        f"| tlsnoise analyze (exit {r.returncode}; address space capped at 12 GiB, 900 s) | {wall:.0f} | {rss:.0f} "
+        "| <= 90 s, <= 2048 MB |"
+    )
     if not ok:
         say("")
         say("Error: " + (r.stderr.strip().splitlines() or ["?"])[0])

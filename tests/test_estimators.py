@@ -181,6 +181,36 @@ def test_batched_equals_single_and_unequal_lengths():
     assert mixed.flags[3] & Flag.SHORT
 
 
+def test_ragged_batches_are_bit_identical_to_single_fits():
+    """Series of many lengths share zero-padded batches (bucket widths set by each series' own length):
+    every estimate equals the fit of that series alone, bit for bit, and the padding is invisible."""
+    from tlsnoise.noise.estimators._engine import bucket_width
+
+    assert [bucket_width(m) for m in (10, 16, 17, 63, 64, 65, 499, 1584)] == [
+        10,
+        16,
+        24,
+        64,
+        64,
+        72,
+        512,
+        1664,
+    ]
+    rng = np.random.default_rng(5)
+    lengths = rng.integers(128, 900, 24)
+    series = [mixture(0.5, 0.85, int(n), 1, int(k))[0] for k, n in enumerate(lengths)]
+    comp = compare_models(series)
+    half = compare_models(series[::2])
+    for name in ("fgn", "powerlaw", "wn+fgn", "wn+powerlaw"):
+        for i in (0, 1, 7):
+            one = compare_models([series[i]]).fits[name]
+            for k, v in one.estimates.items():
+                assert v[0] == comp.fits[name].estimates[k][i], (name, k, i)
+                assert one.se[k][0] == comp.fits[name].se[k][i] or np.isnan(one.se[k][0])
+        for k, v in half.fits[name].estimates.items():
+            np.testing.assert_array_equal(v, comp.fits[name].estimates[k][::2])
+
+
 def test_constant_and_bad_series():
     from tlsnoise.errors import TlsnoiseError
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from scipy import signal
 
+from tlsnoise.errors import TlsnoiseError
 from tlsnoise.noise.butterworth import butter1, filter1, paper_separation
 from tlsnoise.noise.crosscorr import cross_correlation, cross_covariance
 from tlsnoise.noise.estimators import Flag
@@ -129,7 +130,7 @@ def test_ragged_batch_equals_per_length_groups():
     series.append(np.ones(150))  # constant
     res = paper_separation(series)
     for i, s in enumerate(series):
-        one = _paper_group(s[None, :], 1.0, False, "time", 2e-5, 60)
+        one = _paper_group(s[None, :], 1.0, False, "time", 2e-5, 60, "illinois")
         for a, b in (
             (res.R_fn_tot[i], one["R"][0]),
             (res.fc_cycles_per_sample[i], one["fc"][0]),
@@ -137,3 +138,17 @@ def test_ragged_batch_equals_per_length_groups():
         ):
             assert (np.isnan(a) and np.isnan(b)) or a == b
         assert res.flags[i] == one["flags"][0]
+
+
+def test_illinois_and_bisection_find_the_same_cut_off():
+    """Both root finders stop on a bracket of width tol in log fc: their cut-offs agree to tol."""
+    rng = np.random.default_rng(12)
+    x = np.sqrt(0.6) * fgn(0.95, 600, 30, rng) + np.sqrt(0.4) * rng.standard_normal((30, 600))
+    a = paper_separation(x)
+    b = paper_separation(x, root="bisection")
+    assert np.array_equal(a.flags, b.flags)
+    assert np.max(np.abs(np.log(a.fc_cycles_per_sample / b.fc_cycles_per_sample))) <= 2e-5
+    assert np.max(np.abs(a.R_fn_tot - b.R_fn_tot)) < 0.01
+    assert a.iterations.mean() < 0.5 * b.iterations.mean()
+    with pytest.raises(TlsnoiseError, match="root"):
+        paper_separation(x, root="newton")

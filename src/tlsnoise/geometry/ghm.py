@@ -100,6 +100,86 @@ def _model(kind: str, l: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDAr
     return l, None
 
 
+def condition_rows(kind: str, l: NDArray[np.float64], n: NDArray[np.float64]) -> tuple[NDArray, NDArray]:
+    """Points ``P(l)`` and condition rows ``B = n^T dP/dl`` ``(m, 3)``, without the ``(m, 3, 3)`` Jacobians.
+
+    Polar (Eq. 2): ``B_r = n . (s_phi c_lam, s_phi s_lam, c_phi)``,
+    ``B_phi = r (n_x c_phi c_lam + n_y c_phi s_lam - n_z s_phi)``,
+    ``B_lam = r s_phi (n_y c_lam - n_x s_lam)``; Cartesian: ``B = n``.
+    """
+    if kind == "cartesian":
+        return l, np.broadcast_to(n, l.shape)
+    r, phi, lam = l[:, 0], l[:, 1], l[:, 2]
+    sp, cp, sl, cl = np.sin(phi), np.cos(phi), np.sin(lam), np.cos(lam)
+    ux, uy = sp * cl, sp * sl
+    P = np.stack([r * ux, r * uy, r * cp], axis=1)
+    B = np.empty_like(l)
+    B[:, 0] = n[0] * ux + n[1] * uy + n[2] * cp
+    B[:, 1] = r * (n[0] * cp * cl + n[1] * cp * sl - n[2] * sp)
+    B[:, 2] = r * sp * (n[1] * cl - n[0] * sl)
+    return P, B
+
+
+def _fit_independent(l, var, kind, n, d, tol, max_iter, chunk):
+    """The Gauss-Helmert iteration for independent points with diagonal cofactors, in blocks of points.
+
+    ``M`` is diagonal, so the normal equations are sums over points: each iteration accumulates
+    ``A^T M^-1 A`` and ``A^T M^-1 w`` block by block, then updates the residuals block by block.
+    Memory: the observations, their residuals and one block of temporaries.
+    """
+    m = l.shape[0]
+    v = np.zeros_like(l)
+    K = np.zeros((5, 5))
+    converged = False
+    it = 0
+    s02_num = 0.0
+
+    def blocks():
+        for a in range(0, m, chunk):
+            b = min(m, a + chunk)
+            q = var if var.ndim == 1 else var[a:b]
+            yield a, b, q
+
+    def linearise(a, b, q, n, d):
+        lt = l[a:b] + v[a:b]
+        P, B = condition_rows(kind, lt, n)
+        w = P @ n - d - np.einsum("mj,mj->m", B, v[a:b])
+        M = np.einsum("mj,mj->m", B * B, np.broadcast_to(q, B.shape))
+        return P, B, w, M
+
+    for it in range(1, max_iter + 1):  # noqa: B007 - reported
+        N = np.zeros((4, 4))
+        u = np.zeros(4)
+        for a, b, q in blocks():
+            P, B, w, M = linearise(a, b, q, n, d)
+            A = np.hstack([P, -np.ones((b - a, 1))])
+            MiA = A / M[:, None]
+            N += A.T @ MiA
+            u += MiA.T @ w
+        K[:4, :4] = N
+        K[4, :3] = K[:3, 4] = 2.0 * n
+        K[4, 3] = K[3, 4] = K[4, 4] = 0.0
+        rhs = np.concatenate([-u, [1.0 - n @ n]])
+        try:
+            sol = np.linalg.solve(K, rhs)
+        except np.linalg.LinAlgError:
+            raise TlsnoiseError("singular normal equations: the points do not define a plane") from None
+        dx = sol[:4]
+        s02_num = 0.0
+        for a, b, q in blocks():
+            P, B, w, M = linearise(a, b, q, n, d)
+            Adxw = P @ dx[:3] - dx[3] + w
+            k = Adxw / M
+            v[a:b] = -np.broadcast_to(q, B.shape) * B * k[:, None]
+            s02_num += float(k @ Adxw)
+        n = n + dx[:3]
+        d = d + dx[3]
+        if np.max(np.abs(dx)) < tol * max(1.0, abs(d)):
+            converged = True
+            break
+    return n, d, v, K, s02_num, it, converged
+
+
 def fit_plane_ghm(
     observations: ArrayLike,
     Q: ArrayLike | ObservationCovariance,
@@ -107,6 +187,7 @@ def fit_plane_ghm(
     x0: tuple[ArrayLike, float] | None = None,
     tol: float = 1e-12,
     max_iter: int = 50,
+    chunk: int = 1 << 18,
 ) -> PlaneFit:
     """Fit a plane by the Gauss-Helmert model.
 
@@ -124,6 +205,10 @@ def fit_plane_ghm(
         Start ``(n, d)``; default: orthogonal regression of the Cartesian points.
     tol, max_iter
         Stop when ``max |dx| < tol * max(1, |x|)`` or after ``max_iter`` iterations.
+    chunk
+        Points per block when the points are independent with diagonal cofactors (``(3,)`` or
+        ``(m, 3)`` variances): the normal equations are then accumulated block by block, and no
+        ``(m, 3, 3)`` array is formed.
     """
     if kind not in ("polar", "cartesian"):
         raise TlsnoiseError(f"kind must be 'polar' or 'cartesian', got {kind!r}", field="kind")
@@ -136,11 +221,14 @@ def fit_plane_ghm(
     if not np.isfinite(l).all():
         raise TlsnoiseError("non-finite observations", field="observations")
     cov = Q if hasattr(Q, "solve_M") else PointCovariance(Q, m)
-    P0, _ = _model(kind, l)
     if x0 is None:
-        n, d = orthogonal_regression(P0)
+        n, d = orthogonal_regression(condition_rows(kind, l, np.zeros(3))[0])
     else:
         n, d = np.asarray(x0[0], float).copy(), float(x0[1])
+    if isinstance(cov, PointCovariance) and cov.diag is not None:
+        var = np.asarray(Q, float) if not hasattr(Q, "solve_M") else cov.variances()
+        n, d, v, K, s02_num, it, converged = _fit_independent(l, var, kind, n, d, tol, max_iter, chunk)
+        return _result(n, d, v, K, s02_num, m, kind, it, converged)
     v = np.zeros_like(l)
     converged = False
     K = np.zeros((5, 5))
@@ -171,13 +259,16 @@ def fit_plane_ghm(
         if np.max(np.abs(dx)) < tol * max(1.0, abs(d)):
             converged = True
             break
-    Kinv = np.linalg.inv(K)
-    cov_x = Kinv[:4, :4]
+    return _result(n, d, v, K, float(k @ Adxw), m, kind, it, converged)
+
+
+def _result(n, d, v, K, s02_num, m, kind, it, converged) -> PlaneFit:
+    cov_x = np.linalg.inv(K)[:4, :4]
     if d < 0:
         n, d = -n, -d
     red = m - 3
     # v^T Q^-1 v = k^T B Q B^T k = k^T M k = k^T (A dx + w): no inverse of Q needed
-    s02 = float(k @ Adxw) / red
+    s02 = s02_num / red
     return PlaneFit(
         normal=n,
         d=float(d),

@@ -26,8 +26,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..errors import TlsnoiseError
 from .estimators._base import Flag, finite_or_none, flag_names
-from .estimators._engine import MIN_LENGTH, as_groups
-from .estimators.whittle_powerlaw import powerlaw_slope
+from .estimators._engine import MIN_LENGTH, as_groups, bucket_width
+from .estimators.whittle_powerlaw import centred_log_frequencies, powerlaw_slope
 from .spectra import fourier_frequencies
 
 __all__ = ["PaperResult", "butter1", "filter1", "paper_separation"]
@@ -73,16 +73,26 @@ def _zi(k: NDArray[np.float64], a1: NDArray[np.float64]) -> NDArray[np.float64]:
 
 
 def _causal(x, k, a1, zi=None):
-    """Direct form II transposed, like scipy: ``y_t = b0 x_t + z``, ``z = b1 x_t - a1 y_t``."""
+    """Direct form II transposed, like scipy: ``y_t = b0 x_t + z``, ``z = b1 x_t - a1 y_t``.
+
+    Runs over time with all series at once, on a time-major copy (contiguous per time step) and
+    in-place ufuncs: the same operations in the same order as the textbook loop.
+    """
     n = x.shape[-1]
-    y = np.empty_like(x)
-    z = np.zeros(x.shape[0]) if zi is None else np.asarray(zi, float).copy()
+    xT = np.ascontiguousarray(np.asarray(x, float).T)
+    yT = np.empty_like(xT)
+    k = np.ascontiguousarray(np.broadcast_to(k, (x.shape[0],)), float)
+    a1 = np.ascontiguousarray(np.broadcast_to(a1, (x.shape[0],)), float)
+    z = np.zeros(x.shape[0]) if zi is None else np.array(zi, float)
+    kx = np.empty(x.shape[0])
+    tmp = np.empty(x.shape[0])
     for t in range(n):
-        xt = x[:, t]
-        yt = k * xt + z
-        z = k * xt - a1 * yt
-        y[:, t] = yt
-    return y
+        np.multiply(k, xT[t], out=kx)
+        yt = yT[t]
+        np.add(kx, z, out=yt)
+        np.multiply(a1, yt, out=tmp)
+        np.subtract(kx, tmp, out=z)
+    return np.ascontiguousarray(yT.T)
 
 
 @dataclass(frozen=True)
@@ -128,11 +138,21 @@ class PaperResult:
         }
 
 
-def _slope_time(x, fc, zero_phase, w, d0):
+def _padded(I: NDArray[np.float64], width: int) -> NDArray[np.float64]:
+    out = np.zeros((I.shape[0], width))
+    out[:, : I.shape[1]] = I
+    return out
+
+
+def _slope(I: NDArray[np.float64], Lc: NDArray[np.float64], d0) -> NDArray[np.float64]:
+    """Spectral slope ``alpha = 2 d`` of periodograms zero-padded to the width of ``Lc``."""
+    return 2.0 * powerlaw_slope(_padded(I, Lc.shape[-1]), None, d0, Lc=Lc)
+
+
+def _slope_time(x, fc, zero_phase, w, Lc, d0):
     y = filter1(x, fc, zero_phase)
     f = np.fft.rfft(y, axis=-1)[:, 1 : w.size + 1]
-    I = f.real**2 + f.imag**2
-    return 2.0 * powerlaw_slope(I, w, d0), y
+    return _slope(f.real**2 + f.imag**2, Lc, d0), y
 
 
 def _gain2(w: NDArray[np.float64], fc: NDArray[np.float64], zero_phase: bool) -> NDArray[np.float64]:
@@ -151,6 +171,7 @@ def paper_separation(
     method: str = "time",
     tol: float = 2e-5,
     max_iter: int = 60,
+    root: str = "illinois",
 ) -> PaperResult:
     """R_FN/tot and the Butterworth cut-off of each series (Eq. 4; SPEC section 4).
 
@@ -167,18 +188,24 @@ def paper_separation(
     method
         ``"time"`` (filter the series, the paper's way) or ``"frequency"`` (filter the periodogram).
     tol
-        Relative tolerance on ``fc``.
+        Relative tolerance on ``fc`` (width of the final bracket in ``log fc``).
+    root
+        How the trial cut-offs are placed in the bracket: ``"illinois"`` (regula falsi, Illinois
+        variant; default) or ``"bisection"`` (the paper's wording); both stop on the same bracket
+        width, so they agree to ``tol``.
     """
+    if root not in ("illinois", "bisection"):
+        raise TlsnoiseError(f"root must be 'illinois' or 'bisection', got {root!r}", field="root")
     if method not in ("time", "frequency"):
         raise TlsnoiseError(f"method must be 'time' or 'frequency', got {method!r}", field="method")
     total, groups = as_groups(x)
     keys = ("n", "R", "fc", "araw", "afin", "flags", "it")
     out = {k: np.full(total, np.nan) for k in keys}
     if method == "time" and not zero_phase and len(groups) > 1:
-        out = _paper_ragged(groups, total, target, tol, max_iter)
+        out = _paper_ragged(groups, total, target, tol, max_iter, root)
     else:
         for idx, arr in groups:
-            res = _paper_group(arr, target, zero_phase, method, tol, max_iter)
+            res = _paper_group(arr, target, zero_phase, method, tol, max_iter, root)
             for k in keys:
                 out[k][idx] = res[k]
     fc = out["fc"]
@@ -192,18 +219,26 @@ def paper_separation(
         alpha_final=out["afin"],
         flags=out["flags"].astype(np.int64),
         iterations=out["it"].astype(np.int64),
-        options={"target": target, "zero_phase": zero_phase, "method": method, "f_laser": f_laser},
+        options={
+            "target": target,
+            "zero_phase": zero_phase,
+            "method": method,
+            "f_laser": f_laser,
+            "root": root,
+        },
     )
 
 
-def _search(res, flags, rows, n, target, tol, max_iter, measure):
+def _search(res, flags, rows, n, target, tol, max_iter, measure, root="illinois"):
     """The cut-off search of Eq. (4) for the series ``rows`` (indices into ``res`` and ``flags``).
 
     ``res["araw"]`` holds the raw slopes; ``measure(fc, rows, d0)`` returns the Whittle slope and
     R_FN/tot of the low-passed series.  R = 100 when the raw slope is already at the target, R = 0 when
     even the lowest cut-off ``2/n`` leaves it below; otherwise bisection on ``log fc`` in
     ``[2/n, 0.5)``, every series on its own bracket and its own tolerance (so its numbers do not depend
-    on the rest of the batch).
+    on the rest of the batch).  ``root="illinois"`` (default) places the trial cut-offs by the Illinois
+    variant of regula falsi inside the same bracket (about 7 filter passes instead of 18 for the same
+    stopping rule, bracket width <= ``tol`` in ``log fc``); ``"bisection"`` halves the bracket.
     """
     araw = res["araw"][rows]
     above = rows[araw >= target]
@@ -226,16 +261,35 @@ def _search(res, flags, rows, n, target, tol, max_iter, measure):
         return
     llo = np.log(2.0 / n[todo])
     lhi = np.full(todo.size, np.log(0.5 * (1.0 - 1e-9)))
+    # bracket values of g = alpha - target: at the lowest cut-off (measured above) and at the top,
+    # where the filter passes the series unchanged (the raw slope)
+    g_lo = a_lo[~never] - target
+    g_hi = res["araw"][todo] - target
+    side = np.zeros(todo.size, np.int8)  # which end moved last (+1 low, -1 high)
     d0 = np.full(todo.size, target / 2)
     it = np.zeros(todo.size)
     active = np.flatnonzero(lhi - llo > tol)
     while active.size:
-        mid = 0.5 * (llo[active] + lhi[active])
+        a, b = llo[active], lhi[active]
+        if root == "bisection":
+            mid = 0.5 * (a + b)
+        else:
+            # Illinois regula falsi on the bracket; a step that would land within tol/2 of an end is
+            # pushed tol/2 inside, so the bracket closes on both sides of the root
+            fa, fb = g_lo[active], g_hi[active]
+            mid = (a * fb - b * fa) / (fb - fa)
+            bad = ~np.isfinite(mid) | (mid <= a) | (mid >= b)
+            mid = np.where(bad, 0.5 * (a + b), mid)
+            mid = np.clip(mid, a + 0.5 * tol, b - 0.5 * tol)
         a_mid, _ = measure(np.exp(mid), todo[active], d0[active])
         d0[active] = a_mid / 2
         up = a_mid >= target  # slope still steep enough: the cut-off can rise
-        llo[active] = np.where(up, mid, llo[active])
-        lhi[active] = np.where(up, lhi[active], mid)
+        g = a_mid - target
+        llo[active] = np.where(up, mid, a)
+        lhi[active] = np.where(up, b, mid)
+        g_lo[active] = np.where(up, g, g_lo[active] * np.where(side[active] == -1, 0.5, 1.0))
+        g_hi[active] = np.where(up, g_hi[active] * np.where(side[active] == 1, 0.5, 1.0), g)
+        side[active] = np.where(up, 1, -1)
         it[active] += 1
         active = active[(lhi[active] - llo[active] > tol) & (it[active] < max_iter)]
     fc = np.exp(0.5 * (llo + lhi))
@@ -247,13 +301,15 @@ def _search(res, flags, rows, n, target, tol, max_iter, measure):
     flags[todo[lhi - llo > tol]] |= int(Flag.NOT_CONVERGED)
 
 
-def _paper_ragged(groups, total, target, tol, max_iter):
+def _paper_ragged(groups, total, target, tol, max_iter, root):
     """The causal time-domain search for series of many lengths at once.
 
     A causal filter's output up to sample ``t`` depends only on the input up to ``t``, so all series are
-    filtered together, zero-padded to the longest; the periodogram and the slope are then taken per
-    length group on each series' own samples.  Every series keeps its own bracket and stops on its own
-    tolerance, so the numbers equal those of :func:`_paper_group` on each length group alone.
+    filtered together, zero-padded to the longest; the periodogram is then taken per length on each
+    series' own samples, and the slopes per width bucket
+    (:func:`~tlsnoise.noise.estimators._engine.bucket_width`: periodograms zero-padded to a width set
+    by the series' own length).  Every series keeps its own bracket and stops on its own tolerance, so
+    the numbers equal those of :func:`_paper_group` on each length group alone, bit for bit.
     """
     n_max = max(arr.shape[1] for _, arr in groups)
     X = np.zeros((total, n_max))
@@ -266,37 +322,51 @@ def _paper_ragged(groups, total, target, tol, max_iter):
     res["it"] = np.zeros(total)
     flags = np.where(n < MIN_LENGTH, int(Flag.SHORT), 0).astype(np.int64)
     var_x = np.empty(total)
-    order = [(idx, int(arr.shape[1]), fourier_frequencies(int(arr.shape[1]))) for idx, arr in groups]
-    for idx, m, _ in order:
-        var_x[idx] = X[idx, :m].var(axis=-1)
+    for idx, arr in groups:
+        var_x[idx] = X[idx, : arr.shape[1]].var(axis=-1)
     ok = var_x > 0
     flags[~ok] |= int(Flag.CONSTANT)
     usable = ok & (n >= 5)  # at least 2 Fourier frequencies
+    nf = (n - 1) // 2
+    width = np.array([bucket_width(k) for k in nf])
+    Lc_of = {
+        int(k): centred_log_frequencies(fourier_frequencies(int(k)), bucket_width((k - 1) // 2))
+        for k in np.unique(n)
+    }
 
     def measure(fc: np.ndarray, rows: np.ndarray, d0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Filter the series ``rows`` together (padded; ``fc=None``: unfiltered), then slope and R
-        per length group."""
+        """Filter the series ``rows`` together (padded; ``fc=None``: unfiltered), then the
+        periodograms per length, and slope per width bucket."""
         Y = X[rows, : n[rows].max()]
         if fc is not None:
             Y = _causal(Y, *butter1(fc))
         alpha = np.empty(rows.size)
         R = np.empty(rows.size)
-        for idx, m, w in order:
-            sel = np.flatnonzero(np.isin(rows, idx))
-            if sel.size:
-                f = np.fft.rfft(Y[sel, :m], axis=-1)[:, 1 : w.size + 1]
-                alpha[sel] = 2.0 * powerlaw_slope(f.real**2 + f.imag**2, w, d0[sel])
-                R[sel] = 100.0 * Y[sel, :m].var(axis=-1) / var_x[rows[sel]]
+        wr, nr = width[rows], n[rows]
+        for wd in np.unique(wr):
+            sel = np.flatnonzero(wr == wd)
+            Ip = np.zeros((sel.size, wd))
+            Lc = np.empty((sel.size, wd))
+            lens, inv = np.unique(nr[sel], return_inverse=True)
+            for j, m in enumerate(lens):
+                loc = np.flatnonzero(inv == j)
+                s = sel[loc]
+                Ym = Y[s, :m]
+                f = np.fft.rfft(Ym, axis=-1)[:, 1 : (m - 1) // 2 + 1]
+                Ip[loc, : f.shape[1]] = f.real**2 + f.imag**2
+                Lc[loc] = Lc_of[int(m)]
+                R[s] = 100.0 * Ym.var(axis=-1) / var_x[rows[s]]
+            alpha[sel] = 2.0 * powerlaw_slope(Ip, None, d0[sel], Lc=Lc)
         return alpha, R
 
     rows = np.flatnonzero(usable)
     res["araw"][rows], _ = measure(None, rows, np.zeros(rows.size))
-    _search(res, flags, rows, n, target, tol, max_iter, measure)
+    _search(res, flags, rows, n, target, tol, max_iter, measure, root)
     res["flags"] = flags
     return res
 
 
-def _paper_group(x, target, zero_phase, method, tol, max_iter):
+def _paper_group(x, target, zero_phase, method, tol, max_iter, root):
     B, n = x.shape
     flags = np.zeros(B, np.int64)
     if n < MIN_LENGTH:
@@ -315,7 +385,8 @@ def _paper_group(x, target, zero_phase, method, tol, max_iter):
     f_all = np.fft.rfft(xc, axis=-1)
     I_all = f_all.real**2 + f_all.imag**2  # k = 0 .. n//2
     I = I_all[:, 1 : w.size + 1]
-    araw = 2.0 * powerlaw_slope(I, w)
+    Lc = centred_log_frequencies(w, bucket_width(w.size))
+    araw = _slope(I, Lc, np.zeros(B))
     res["araw"] = araw
     # full-circle weights for Parseval (k and n-k, Nyquist once)
     k_all = np.arange(I_all.shape[1])
@@ -325,15 +396,15 @@ def _paper_group(x, target, zero_phase, method, tol, max_iter):
 
     def slope_and_R(fc, sel, d0):
         if method == "time":
-            a, y = _slope_time(xc[sel], fc, zero_phase, w, d0)
+            a, y = _slope_time(xc[sel], fc, zero_phase, w, Lc, d0)
             R = 100.0 * y.var(axis=-1) / var_x[sel]
             return a, R
         g2 = _gain2(w, fc, zero_phase)
-        a = 2.0 * powerlaw_slope(g2 * I[sel], w, d0)
+        a = _slope(g2 * I[sel], Lc, d0)
         G = _gain2(wk_all[1:], fc, zero_phase)
         R = 100.0 * (weight[1:] * G * I_all[sel, 1:]).sum(-1) / (weight[1:] * I_all[sel, 1:]).sum(-1)
         return a, R
 
-    _search(res, flags, np.flatnonzero(ok), np.full(B, n), target, tol, max_iter, slope_and_R)
+    _search(res, flags, np.flatnonzero(ok), np.full(B, n), target, tol, max_iter, slope_and_R, root)
     res["flags"] = flags
     return res

@@ -17,6 +17,7 @@ from .acvf import fgn_acvf, fgn_acvf_dH
 __all__ = [
     "binned_periodogram",
     "expected_periodogram",
+    "fgn_basis",
     "fgn_log_sd_and_dH",
     "fgn_sd",
     "fourier_frequencies",
@@ -104,35 +105,57 @@ def _log_c(H: NDArray[np.float64]) -> NDArray[np.float64]:
     return gammaln(2.0 * H + 1.0) + np.log(np.sin(np.pi * H)) - np.log(TWO_PI)
 
 
+def fgn_basis(w: NDArray[np.float64], K: int = 3) -> dict[str, NDArray[np.float64]]:
+    """The H-independent parts of the fast fGn density at frequencies ``w`` (any shape).
+
+    ``cw = 2 (1 - cos w)`` and ``logs = [log w, log(2 pi j + w), log(2 pi j - w), j = 1..K]`` stacked on a
+    leading axis; batched fits compute them once and evaluate many ``H`` (see :func:`_fgn_b_em`).
+    """
+    w = np.asarray(w, float)
+    logs = [np.log(w)]
+    for j in range(1, K + 1):
+        for sgn in (1.0, -1.0):
+            logs.append(np.log(TWO_PI * j + sgn * w))
+    return {"cw": 2.0 * (1.0 - np.cos(w)), "logs": np.stack(logs)}
+
+
 def _fgn_b_em(
-    w: NDArray[np.float64], H: NDArray[np.float64], deriv: bool = False, K: int = 3
+    w: NDArray[np.float64],
+    H: NDArray[np.float64],
+    deriv: bool = False,
+    K: int = 3,
+    basis: dict[str, NDArray[np.float64]] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
     """``B = sum_j |w + 2 pi j|^(-2H-1)`` by ``K`` terms each side plus an Euler-Maclaurin tail.
 
     The tail ``sum_{j > K} f(j)`` with ``f(x) = (2 pi x +- w)^d``, ``d = -2H-1``, is
     ``int_K^inf f - f(K)/2 - f'(K)/12 + f'''(K)/720``.  Relative error < 1e-5 for H in (0, 1)
     (tested against the zeta form); like Paxson (1997), but accurate for small H as well.
-    Returns ``B`` and, if ``deriv``, ``dB/dH``.
+    Returns ``B`` and, if ``deriv``, ``dB/dH``.  ``basis``: :func:`fgn_basis` of ``w`` (computed
+    when not given).
     """
+    logs = (basis if basis is not None else fgn_basis(w, K))["logs"]
     d = -2.0 * H - 1.0
-    lw = np.log(w)
+    lw = logs[0]
     t = np.exp(d * lw)
     B = t
     dB = -2.0 * lw * t if deriv else None
+    last = {}
     for j in range(1, K + 1):
-        for sgn in (1.0, -1.0):
-            la = np.log(TWO_PI * j + sgn * w)
+        for i, sgn in enumerate((1.0, -1.0)):
+            la = logs[2 * j - 1 + i]
             t = np.exp(d * la)
             B = B + t
             if deriv:
                 dB = dB - 2.0 * la * t
+            if j == K:
+                last[sgn] = (la, t)
     c1 = TWO_PI / 12.0
     c3 = TWO_PI**3 / 720.0
+    p = d * (d - 1.0) * (d - 2.0)
     for sgn in (1.0, -1.0):
         a = TWO_PI * K + sgn * w
-        la = np.log(a)
-        ad = np.exp(d * la)  # a^d
-        p = d * (d - 1.0) * (d - 2.0)
+        la, ad = last[sgn]  # log a and a^d, as in the K-th term
         B = B + (ad * a) / (4.0 * np.pi * H) - ad / 2.0 - c1 * d * ad / a + c3 * p * ad / a**3
         if deriv:
             dp = -2.0 * ((d - 1.0) * (d - 2.0) + d * (d - 2.0) + d * (d - 1.0))
@@ -176,15 +199,18 @@ def fgn_sd(w: ArrayLike, H: ArrayLike, sigma2: ArrayLike = 1.0, method: str = "f
     return np.asarray(sigma2, float) * np.exp(_log_c(H)) * 2.0 * (1.0 - np.cos(w)) * B
 
 
-def fgn_log_sd_and_dH(w: ArrayLike, H: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def fgn_log_sd_and_dH(
+    w: ArrayLike, H: ArrayLike, basis: dict[str, NDArray[np.float64]] | None = None
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Unit-variance fGn density ``g_H(w)`` and ``d log g_H / dH`` (fast form).
 
-    ``d log c_H / dH = 2 psi(2H+1) + pi cot(pi H)``.
+    ``d log c_H / dH = 2 psi(2H+1) + pi cot(pi H)``; ``basis``: :func:`fgn_basis` of ``w``.
     """
     w = np.asarray(w, float)
     H = np.asarray(H, float)
-    B, dB = _fgn_b_em(w, H, deriv=True)
-    g = np.exp(_log_c(H)) * 2.0 * (1.0 - np.cos(w)) * B
+    basis = basis if basis is not None else fgn_basis(w)
+    B, dB = _fgn_b_em(w, H, deriv=True, basis=basis)
+    g = np.exp(_log_c(H)) * basis["cw"] * B
     dlog = 2.0 * psi(2.0 * H + 1.0) + np.pi / np.tan(np.pi * H) + dB / B
     return g, dlog
 

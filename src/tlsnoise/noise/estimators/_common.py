@@ -9,7 +9,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..spectra import periodogram
 from ._base import WhittleFit
-from ._engine import as_groups, merge
+from ._engine import Spectra, as_groups, merge, spectra_groups
 
 
 def run_grouped(
@@ -23,3 +23,11 @@ def run_grouped(
         _, I = periodogram(arr)
         out.append((idx, fit(arr, I)))
     return merge(out, total)
+
+
+def run_spectra(
+    x: ArrayLike | Sequence[ArrayLike], fit: Callable[[Spectra], WhittleFit], exact: bool = False
+) -> WhittleFit:
+    """Apply ``fit(spectra)`` to the batches of :func:`~._engine.spectra_groups` and merge."""
+    total, groups = spectra_groups(x, exact)
+    return merge([(idx, fit(S)) for idx, S in groups], total)

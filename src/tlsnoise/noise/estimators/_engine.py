@@ -17,13 +17,19 @@ Whittle Fisher information ``F = sum_k D_k D_k^T``, ``D = d log S / d(log sigma^
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ...errors import TlsnoiseError
-from ..spectra import fgn_expected_periodogram, fgn_log_sd_and_dH, fourier_frequencies
+from ..spectra import (
+    fgn_basis,
+    fgn_expected_periodogram,
+    fgn_log_sd_and_dH,
+    fourier_frequencies,
+    periodogram,
+)
 from ._base import Flag, WhittleFit
 
 U = 1.0 / (2.0 * np.pi)  # white-noise shape: unit variance per rad/sample
@@ -41,28 +47,35 @@ class Shape:
     hi: float
     grid: NDArray[np.float64]
     fn: Callable[
-        [NDArray[np.float64], int, NDArray[np.float64]],
+        [NDArray[np.float64], int, NDArray[np.float64], dict],
         tuple[NDArray[np.float64], NDArray[np.float64]],
     ]
 
     def values(
-        self, w: NDArray[np.float64], n: int, p: NDArray[np.float64]
+        self, w: NDArray[np.float64], n: int, p: NDArray[np.float64], cache: dict | None = None
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """``g_p(w)`` and ``d log g_p / dp`` for parameters ``p`` of shape ``(k, 1)``."""
-        return self.fn(w, n, p)
+        """``g_p(w)`` and ``d log g_p / dp`` for parameters ``p`` of shape ``(k, 1)``.
+
+        ``cache``: a dict that belongs to ``w``, where the parameter-free parts are kept between calls.
+        """
+        return self.fn(w, n, p, {} if cache is None else cache)
 
 
-def _fgn_fast(w: NDArray[np.float64], n: int, p: NDArray[np.float64]):
-    return fgn_log_sd_and_dH(w, p)
+def _fgn_fast(w: NDArray[np.float64], n: int, p: NDArray[np.float64], cache: dict):
+    if "fgn" not in cache:
+        cache["fgn"] = fgn_basis(w)
+    return fgn_log_sd_and_dH(w, p, cache["fgn"])
 
 
-def _fgn_debiased(w: NDArray[np.float64], n: int, p: NDArray[np.float64]):
+def _fgn_debiased(w: NDArray[np.float64], n: int, p: NDArray[np.float64], cache: dict):
     ib, dib = fgn_expected_periodogram(n, p, deriv=True)
     return ib, dib / ib
 
 
-def _powerlaw(w: NDArray[np.float64], n: int, p: NDArray[np.float64]):
-    lg = np.log(np.abs(2.0 * np.sin(w / 2.0)))
+def _powerlaw(w: NDArray[np.float64], n: int, p: NDArray[np.float64], cache: dict):
+    if "powerlaw" not in cache:
+        cache["powerlaw"] = {"lg": np.log(np.abs(2.0 * np.sin(w / 2.0)))}
+    lg = cache["powerlaw"]["lg"]
     g = U * np.exp(-2.0 * p * lg)
     return g, np.broadcast_to(-2.0 * lg, g.shape)
 
@@ -199,28 +212,163 @@ def fit_white_group(x: NDArray[np.float64], I: NDArray[np.float64]) -> WhittleFi
     )
 
 
+# --------------------------------------------------------------------------- batches of spectra
+def bucket_width(m: int) -> int:
+    """Padded number of Fourier frequencies for a series with ``m`` of them.
+
+    ``m`` rounded up to a multiple of ``2^(floor(log2 m) - 3)`` (at least 8; ``m <= 16`` unchanged):
+    series of different lengths share a batch with at most 1/8 of padding, and the width depends only
+    on the series' own length, so its numbers never depend on the rest of the batch.
+    """
+    m = int(m)
+    if m <= 16:
+        return m
+    step = 1 << max(3, m.bit_length() - 4)
+    return -(-m // step) * step
+
+
+@dataclass(frozen=True)
+class Spectra:
+    """Periodograms of a batch of series, each at its own Fourier frequencies.
+
+    ``I`` is ``(B, M)``; a series with ``m < M`` frequencies is zero-padded (``mask`` 0 there, padded
+    ``w`` = pi/2, any valid frequency).  ``w`` is ``(M,)`` when all series share their frequencies and
+    ``mask`` is ``None`` when none is padded.  Sums over frequencies are always taken over the full
+    width ``M``, so the representation does not change a single bit of the results.  ``w_ref`` holds
+    the frequencies of the start-grid table (the series' own for equal lengths, ``2 pi k / (2M + 1)``
+    for a padded bucket).
+    """
+
+    n: NDArray[np.int64]
+    m: NDArray[np.float64]
+    I: NDArray[np.float64]
+    w: NDArray[np.float64]
+    mask: NDArray[np.float64] | None
+    scale: NDArray[np.float64]
+    w_ref: NDArray[np.float64]
+    n_shared: int = 0  # the common length (0 if lengths differ): the debiased shape needs it
+    cache: dict = field(default_factory=dict, compare=False, repr=False)  # parameter-free parts at w
+
+    def take(self, idx: NDArray[np.int64]) -> Spectra:
+        if self.w.ndim == 1:
+            cache = self.cache  # shared frequencies: the cache holds for any subset
+        else:
+            cache = {k: {a: v[..., idx, :] for a, v in d.items()} for k, d in self.cache.items()}
+        return Spectra(
+            self.n[idx],
+            self.m[idx],
+            self.I[idx],
+            self.w if self.w.ndim == 1 else self.w[idx],
+            None if self.mask is None else self.mask[idx],
+            self.scale[idx],
+            self.w_ref,
+            self.n_shared,
+            cache,
+        )
+
+    def masked(self, a: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``a`` with padded frequencies set to zero (last axis)."""
+        if self.mask is None:
+            return a
+        return a * (self.mask if a.ndim == 2 else self.mask[:, None, :])
+
+    def fsum(self, a: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Sum over the valid frequencies (last axis)."""
+        return self.masked(a).sum(axis=-1)
+
+
+def shared_spectra(x: NDArray[np.float64], I: NDArray[np.float64]) -> Spectra:
+    """:class:`Spectra` of an ``(B, n)`` batch of equal-length series and their periodograms."""
+    B, n = x.shape
+    w = fourier_frequencies(n)
+    scale = np.max(np.abs(x), axis=-1) if n else np.zeros(B)
+    return Spectra(np.full(B, n), np.full(B, float(w.size)), I, w, None, scale, w, n)
+
+
+def pack_spectra(parts: list[tuple[NDArray[np.float64], NDArray[np.float64]]], width: int) -> Spectra:
+    """One padded :class:`Spectra` of ``width`` frequencies from ``[(series (k, n), I (k, m)), ...]``."""
+    B = sum(x.shape[0] for x, _ in parts)
+    ns = np.concatenate([np.full(x.shape[0], x.shape[1]) for x, _ in parts]).astype(np.int64)
+    if np.all(ns == ns[0]) and parts[0][1].shape[1] == width:
+        x = np.concatenate([x for x, _ in parts])
+        I = np.concatenate([i for _, i in parts])
+        sp = shared_spectra(x, I)
+        return Spectra(sp.n, sp.m, sp.I, sp.w, None, sp.scale, fourier_frequencies(2 * width + 1), 0)
+    I = np.zeros((B, width))
+    w = np.full((B, width), np.pi / 2)
+    mask = np.zeros((B, width))
+    m = np.empty(B)
+    scale = np.empty(B)
+    r = 0
+    for x, Ix in parts:
+        k, mk = Ix.shape
+        I[r : r + k, :mk] = Ix
+        w[r : r + k, :mk] = fourier_frequencies(x.shape[1])
+        mask[r : r + k, :mk] = 1.0
+        m[r : r + k] = mk
+        scale[r : r + k] = np.max(np.abs(x), axis=-1) if x.shape[1] else 0.0
+        r += k
+    return Spectra(ns, m, I, w, mask, scale, fourier_frequencies(2 * width + 1), 0)
+
+
+def spectra_groups(
+    x: ArrayLike | Sequence[ArrayLike], exact: bool = False
+) -> tuple[int, list[tuple[NDArray[np.int64], Spectra]]]:
+    """Periodograms of all series, batched: ``(n_series, [(indices, Spectra), ...])``.
+
+    ``exact``: one batch per length (needed by shapes that depend on ``n``); otherwise one padded batch
+    per :func:`bucket_width`, so that series of many lengths (residual runs of a real scan) are fitted
+    in a few large batches.
+    """
+    total, groups = as_groups(x)
+    out: list[tuple[NDArray[np.int64], Spectra]] = []
+    by_width: dict[int, list[tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]]] = {}
+    for idx, arr in groups:
+        _, I = periodogram(arr)
+        if exact:
+            out.append((idx, shared_spectra(arr, I)))
+        else:
+            by_width.setdefault(bucket_width(I.shape[1]), []).append((idx, arr, I))
+    for width, parts in sorted(by_width.items()):
+        idx = np.concatenate([p[0] for p in parts])
+        out.append((idx, pack_spectra([(a, i) for _, a, i in parts], width)))
+    return total, out
+
+
+def spectra_flags(S: Spectra) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+    """SHORT and CONSTANT flags of a batch; returns ``(flags, usable)``."""
+    flags = np.where(S.n < MIN_LENGTH, int(Flag.SHORT), 0).astype(np.int64)
+    tot = S.I.sum(axis=-1)
+    const = (S.m < 2) | ~(tot > (1e-28 * np.maximum(S.scale, 1e-300) ** 2) * S.n)
+    flags[const] |= int(Flag.CONSTANT)
+    return flags, ~const
+
+
 # --------------------------------------------------------------------------- coloured models
-def _evaluate(I, w, n, shape, rho, p):
-    g, dl = shape.values(w, n, p[:, None])
+def _values(S: Spectra, shape: Shape, p: NDArray[np.float64]):
+    return shape.values(S.w, S.n_shared, p[:, None], S.cache)
+
+
+def _evaluate(S: Spectra, shape: Shape, rho, p):
+    g, dl = _values(S, shape, p)
     s = (1.0 - rho)[:, None] * U + rho[:, None] * g
-    m = I.shape[-1]
-    q = I / s
-    sig2 = q.mean(axis=-1)
-    nll = m * np.log(sig2) + np.log(s).sum(axis=-1) + m
+    q = S.I / s
+    sig2 = q.sum(axis=-1) / S.m
+    nll = S.m * np.log(sig2) + S.fsum(np.log(s)) + S.m
     return nll, sig2, g, dl, s, q
 
 
-def _scores(I, g, dl, s, q, sig2, rho, mixture):
+def _scores(S: Spectra, g, dl, s, q, sig2, rho, mixture):
     """Gradient of the profile objective and reduced Fisher information for (rho, p)."""
-    r = 1.0 - q / sig2[:, None]
+    r = S.masked(1.0 - q / sig2[:, None])
     d_p = rho[:, None] * g * dl / s
     if mixture:
         d_r = (g - U) / s
-        D = np.stack([d_r, d_p], axis=1)  # (B, 2, m)
+        D = np.stack([d_r, d_p], axis=1)  # (B, 2, M)
     else:
         D = d_p[:, None, :]
     grad = np.einsum("bkm,bm->bk", D, r)
-    Dc = D - D.mean(axis=-1, keepdims=True)
+    Dc = S.masked(D - (S.fsum(D) / S.m[:, None])[:, :, None])
     F = np.einsum("bkm,blm->bkl", Dc, Dc)
     return grad, F, D
 
@@ -233,11 +381,16 @@ def fit_coloured_group(
     tol: float = 1e-7,
     max_iter: int = 200,
 ) -> WhittleFit:
-    """Fit ``sigma^2 [(1-rho) U + rho g_p]`` (``mixture``) or ``sigma^2 g_p`` to one length group."""
-    B, n = x.shape
-    m = I.shape[-1]
-    w = fourier_frequencies(n)
-    flags, ok = base_flags(x, I)
+    """Fit ``sigma^2 [(1-rho) U + rho g_p]`` (``mixture``) or ``sigma^2 g_p`` to equal-length series."""
+    return fit_coloured(shared_spectra(x, I), shape, mixture, tol, max_iter)
+
+
+def fit_coloured(
+    S: Spectra, shape: Shape, mixture: bool, tol: float = 1e-7, max_iter: int = 200
+) -> WhittleFit:
+    """Fit ``sigma^2 [(1-rho) U + rho g_p]`` (``mixture``) or ``sigma^2 g_p`` to a batch of spectra."""
+    B = S.I.shape[0]
+    flags, ok = spectra_flags(S)
     model = ("wn+" if mixture else "") + ("fgn" if shape.param == "H" else "powerlaw")
     nanv = np.full(B, np.nan)
     rho = np.where(ok, 1.0, np.nan)
@@ -245,17 +398,17 @@ def fit_coloured_group(
     iters = np.zeros(B, np.int64)
     idx_ok = np.flatnonzero(ok)
     if idx_ok.size:
-        Iu = I[idx_ok]
-        r0, p0 = _grid_start(Iu, w, n, shape, mixture)
-        r1, p1, it, conv = _lm(Iu, w, n, shape, mixture, r0, p0, tol, max_iter)
+        Su = S.take(idx_ok)
+        r0, p0 = _grid_start(Su, shape, mixture)
+        r1, p1, it, conv = _lm(Su, shape, mixture, r0, p0, tol, max_iter)
         rho[idx_ok], p[idx_ok], iters[idx_ok] = r1, p1, it
         flags[idx_ok[~conv]] |= int(Flag.NOT_CONVERGED)
-    est, se, nll = _finish(I, w, n, shape, mixture, rho, p, ok, flags)
+    est, se, nll = _finish(S, shape, mixture, rho, p, ok, flags)
     return WhittleFit(
         model,
         shape.param,
-        np.full(B, n),
-        np.full(B, m),
+        S.n.copy(),
+        S.m.astype(np.int64),
         est,
         se,
         nll,
@@ -266,21 +419,32 @@ def fit_coloured_group(
     )
 
 
-def _grid_start(I, w, n, shape, mixture, max_elements: int = 20_000_000):
+def _grid_start(S: Spectra, shape: Shape, mixture: bool, max_elements: int = 20_000_000):
+    """Best point of the start grid for every series.
+
+    The table of shapes is evaluated once per batch at ``S.w_ref``: exactly the series' frequencies
+    for equal lengths, the frequencies of length ``2M + 1`` for a padded bucket (at most 1/8 apart
+    from each series' own; the start only has to fall into the right basin, the refinement uses the
+    exact frequencies).  ``sum_k log s_k`` over each series' ``m`` frequencies comes from a
+    cumulative sum of the table.
+    """
     P = shape.grid
-    G, _ = shape.values(w, n, P[:, None])  # (n_p, m)
+    G, _ = shape.values(S.w_ref, S.n_shared, P[:, None])  # (n_p, M)
     rhos = np.linspace(0.0, 1.0, 21) if mixture else np.array([1.0])
-    m = G.shape[-1]
+    M = G.shape[-1]
     K = rhos.size * P.size
-    L = np.empty((I.shape[0], K))
+    B = S.I.shape[0]
+    L = np.empty((B, K))
+    mi = S.m.astype(np.int64) - 1
     # objective at every grid point for all series: one matrix product per block of grid points,
     # blocks small enough that the (points x frequencies) table stays bounded (pooled fits are long)
-    per = max(1, max_elements // max(m, 1))
+    per = max(1, max_elements // max(M, 1))
     for k0 in range(0, K, per):
         ks = np.arange(k0, min(K, k0 + per))
         ir, ip = np.divmod(ks, P.size)
         s = (1.0 - rhos[ir])[:, None] * U + rhos[ir][:, None] * G[ip]
-        L[:, ks] = m * np.log((I @ (1.0 / s).T) / m) + np.log(s).sum(axis=-1)[None, :]
+        cum = np.cumsum(np.log(s), axis=-1)
+        L[:, ks] = S.m[:, None] * np.log((S.I @ (1.0 / s).T) / S.m[:, None]) + cum[:, mi].T
     if mixture:
         # at rho = 0 the shape parameter is free; start from the best p at the next rho instead
         npar = P.size
@@ -292,11 +456,11 @@ def _grid_start(I, w, n, shape, mixture, max_elements: int = 20_000_000):
             ir[at0] = 1
         return rhos[ir], P[ip]
     best = np.argmin(L, axis=1)
-    return np.ones(I.shape[0]), P[best]
+    return np.ones(B), P[best]
 
 
-def _lm(I, w, n, shape, mixture, rho, p, tol, max_iter):
-    B = I.shape[0]
+def _lm(S: Spectra, shape: Shape, mixture: bool, rho, p, tol, max_iter):
+    B = S.I.shape[0]
     k = 2 if mixture else 1
     lo = np.array([0.0, shape.lo])[-k:]
     hi = np.array([1.0, shape.hi])[-k:]
@@ -308,12 +472,13 @@ def _lm(I, w, n, shape, mixture, rho, p, tol, max_iter):
     def unpack(th):
         return (th[:, 0], th[:, 1]) if mixture else (np.ones(th.shape[0]), th[:, 0])
 
-    nll, sig2, g, dl, s, q = _evaluate(I, w, n, shape, *unpack(theta))
-    grad, F, _ = _scores(I, g, dl, s, q, sig2, unpack(theta)[0], mixture)
+    nll, sig2, g, dl, s, q = _evaluate(S, shape, *unpack(theta))
+    grad, F, _ = _scores(S, g, dl, s, q, sig2, unpack(theta)[0], mixture)
     for _ in range(max_iter):
         a = np.flatnonzero(~done)
         if a.size == 0:
             break
+        Sa = S if a.size == B else S.take(a)
         iters[a] += 1
         th = theta[a]
         gr = grad[a].copy()
@@ -331,7 +496,7 @@ def _lm(I, w, n, shape, mixture, rho, p, tol, max_iter):
         ] * np.eye(k)
         step = -np.linalg.solve(A, gr[:, :, None])[:, :, 0]
         new = np.clip(th + step, lo, hi)
-        nll_n, sig2_n, g_n, dl_n, s_n, q_n = _evaluate(I[a], w, n, shape, *unpack(new))
+        nll_n, sig2_n, g_n, dl_n, s_n, q_n = _evaluate(Sa, shape, *unpack(new))
         acc = nll_n <= nll[a] + 1e-13 * np.abs(nll[a])
         moved = np.max(np.abs(new - th), axis=1)
         gain = nll[a] - nll_n
@@ -342,7 +507,7 @@ def _lm(I, w, n, shape, mixture, rho, p, tol, max_iter):
             theta[ai] = new[acc]
             nll[ai] = nll_n[acc]
             gr_n, F_n, _ = _scores(
-                I[ai],
+                Sa.take(np.flatnonzero(acc)),
                 g_n[acc],
                 dl_n[acc],
                 s_n[acc],
@@ -359,9 +524,8 @@ def _lm(I, w, n, shape, mixture, rho, p, tol, max_iter):
     return r1.copy(), p1.copy(), iters, done
 
 
-def _finish(I, w, n, shape, mixture, rho, p, ok, flags):
-    B = I.shape[0]
-    m = I.shape[-1]
+def _finish(S: Spectra, shape: Shape, mixture: bool, rho, p, ok, flags):
+    B = S.I.shape[0]
     names = ["sigma2", "rho", shape.param, "sigma2_wn", "sigma2_fn", "R"]
     if shape.param == "H":
         names.append("R_model")
@@ -371,22 +535,24 @@ def _finish(I, w, n, shape, mixture, rho, p, ok, flags):
     a = np.flatnonzero(ok)
     if a.size == 0:
         return est, se, nll
+    Sa = S.take(a)
+    m = Sa.m
     r, pp = rho[a], p[a]
-    nl, sig2, g, dl, s, _q = _evaluate(I[a], w, n, shape, r, pp)
+    nl, sig2, g, dl, s, _q = _evaluate(Sa, shape, r, pp)
     nll[a] = nl
     d_p = r[:, None] * g * dl / s
     cols = [np.ones_like(s)]
     if mixture:
         cols.append((g - U) / s)
     cols.append(d_p)
-    D = np.stack(cols, axis=1)  # (b, k, m) for phi = (log sigma2, [rho], p)
+    D = Sa.masked(np.stack(cols, axis=1))  # (b, k, M) for phi = (log sigma2, [rho], p)
     F = np.einsum("bkm,blm->bkl", D, D)
     ev = np.linalg.eigvalsh(F)
     singular = ev[:, 0] <= 1e-12 * ev[:, -1]
     cov = np.linalg.pinv(F, hermitian=True)
-    Gs = g.sum(axis=-1)
-    Gd = (g * dl).sum(axis=-1)
-    Ss = s.sum(axis=-1)
+    Gs = Sa.fsum(g)
+    Gd = Sa.fsum(g * dl)
+    Ss = Sa.fsum(s)
     R = r * Gs / Ss
     zero = np.zeros_like(sig2)
     if mixture:
@@ -441,7 +607,10 @@ def profile_objective(
     I: NDArray[np.float64], n: int, shape: Shape, rho: ArrayLike, p: ArrayLike
 ) -> NDArray[np.float64]:
     """The profile Whittle objective ``l(rho, p)`` for every series at the given parameters."""
+    I = np.atleast_2d(np.asarray(I, float))
+    B = I.shape[0]
     w = fourier_frequencies(n)
-    rho = np.broadcast_to(np.asarray(rho, float), (I.shape[0],))
-    p = np.broadcast_to(np.asarray(p, float), (I.shape[0],))
-    return _evaluate(I, w, n, shape, rho, p)[0]
+    S = Spectra(np.full(B, n), np.full(B, float(w.size)), I, w, None, np.ones(B), w, n)
+    rho = np.broadcast_to(np.asarray(rho, float), (B,))
+    p = np.broadcast_to(np.asarray(p, float), (B,))
+    return _evaluate(S, shape, rho, p)[0]

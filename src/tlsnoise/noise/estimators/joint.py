@@ -25,14 +25,15 @@ from numpy.typing import ArrayLike
 from ...errors import TlsnoiseError
 from ..spectra import fourier_frequencies, periodogram
 from ._base import WhittleFit
-from ._common import run_grouped
+from ._common import run_spectra
 from ._engine import (
     MIN_LENGTH,
+    Spectra,
     _finish,
     _grid_start,
     _lm,
     fgn_shape,
-    fit_coloured_group,
+    fit_coloured,
     powerlaw_shape,
 )
 from .whittle_powerlaw import with_alpha
@@ -48,7 +49,7 @@ def fit_wn_fgn(
 ) -> WhittleFit:
     """Joint Whittle fit of white noise + fGn to each series (debiased Whittle as an option)."""
     shape = fgn_shape(bounds, debiased)
-    return run_grouped(x, lambda a, I: fit_coloured_group(a, I, shape, mixture=True))
+    return run_spectra(x, lambda S: fit_coloured(S, shape, mixture=True), exact=debiased)
 
 
 def fit_wn_powerlaw(
@@ -56,7 +57,7 @@ def fit_wn_powerlaw(
 ) -> WhittleFit:
     """Joint Whittle fit of white noise + power-law noise to each series; ``alpha = 2 d`` added."""
     shape = powerlaw_shape(bounds)
-    return with_alpha(run_grouped(x, lambda a, I: fit_coloured_group(a, I, shape, mixture=True)))
+    return with_alpha(run_spectra(x, lambda S: fit_coloured(S, shape, mixture=True)))
 
 
 def fit_pooled(
@@ -94,14 +95,15 @@ def fit_pooled(
     I = np.concatenate(Is)[None, :]
     if not np.sum(I) > 0:
         raise TlsnoiseError("the pooled series have no variance", field="series")
-    r0, p0 = _grid_start(I, w, 0, shape, True)
-    r1, p1, it, conv = _lm(I, w, 0, shape, True, r0, p0, 1e-10, 300)
+    S = Spectra(np.array([n_total]), np.array([float(w.size)]), I, w, None, np.ones(1), w, 0)
+    r0, p0 = _grid_start(S, shape, True)
+    r1, p1, it, conv = _lm(S, shape, True, r0, p0, 1e-10, 300)
     flags = np.zeros(1, np.int64)
     if not conv[0]:
         from ._base import Flag
 
         flags |= int(Flag.NOT_CONVERGED)
-    est, se, nll = _finish(I, w, 0, shape, True, r1, p1, np.ones(1, bool), flags)
+    est, se, nll = _finish(S, shape, True, r1, p1, np.ones(1, bool), flags)
     fit = WhittleFit(
         model,
         shape.param,

@@ -19,8 +19,8 @@ from numpy.typing import ArrayLike, NDArray
 from ...errors import TlsnoiseError
 from ..spectra import fgn_log_sd_and_dH, fourier_frequencies
 from ._base import Flag, WhittleFit
-from ._common import run_grouped
-from ._engine import base_flags, fgn_shape, fit_coloured_group
+from ._common import run_grouped, run_spectra
+from ._engine import base_flags, fgn_shape, fit_coloured
 
 __all__ = ["fit_whittle_fgn", "golden_section"]
 
@@ -53,7 +53,7 @@ def fit_whittle_fgn(
     """
     if objective == "whittle":
         shape = fgn_shape(bounds, debiased)
-        return run_grouped(x, lambda a, I: fit_coloured_group(a, I, shape, mixture=False))
+        return run_spectra(x, lambda S: fit_coloured(S, shape, mixture=False), exact=debiased)
     if objective == "longmemo":
         if debiased:
             raise TlsnoiseError("the longmemo objective has no debiased form", field="objective")

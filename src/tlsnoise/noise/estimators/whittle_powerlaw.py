@@ -13,10 +13,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ._base import WhittleFit
-from ._common import run_grouped
-from ._engine import fit_coloured_group, powerlaw_shape
+from ._common import run_spectra
+from ._engine import fit_coloured, powerlaw_shape
 
-__all__ = ["fit_whittle_powerlaw", "powerlaw_slope"]
+__all__ = ["centred_log_frequencies", "fit_whittle_powerlaw", "powerlaw_slope"]
 
 
 def fit_whittle_powerlaw(
@@ -24,7 +24,7 @@ def fit_whittle_powerlaw(
 ) -> WhittleFit:
     """Fit power-law noise with exponent ``d`` to each series; ``alpha = 2 d`` is added."""
     shape = powerlaw_shape(bounds)
-    return with_alpha(run_grouped(x, lambda a, I: fit_coloured_group(a, I, shape, mixture=False)))
+    return with_alpha(run_spectra(x, lambda S: fit_coloured(S, shape, mixture=False)))
 
 
 def with_alpha(fit: WhittleFit) -> WhittleFit:
@@ -40,25 +40,40 @@ def powerlaw_slope(
     d0: NDArray[np.float64] | None = None,
     iters: int = 50,
     tol: float = 1e-10,
+    *,
+    Lc: NDArray[np.float64] | None = None,
 ) -> NDArray[np.float64]:
     """Whittle power-law exponent ``d`` of periodograms ``I`` (``(k, m)``), unbounded Newton.
 
     The profile objective ``l(d) = m log mean(I e^{2 d L}) - 2 d sum L``, ``L = log|2 sin(w/2)|``,
     has ``l'' = 4 m Var_u(L) >= 0`` (variance of ``L`` under weights ``u = I e^{2dL}``): convex.
+    ``Lc`` (``(M,)`` or ``(k, M)``, instead of ``w``) gives the centred ``L`` directly: series of
+    different lengths are then passed zero-padded to a common width, with ``Lc = 0`` and ``I = 0`` on
+    the padding (see :func:`centred_log_frequencies`).
     """
-    L = np.log(np.abs(2.0 * np.sin(w / 2.0)))
-    Lc = L - L.mean()
+    if Lc is None:
+        Lc = centred_log_frequencies(w)
     d = np.zeros(I.shape[0]) if d0 is None else np.asarray(d0, float).copy()
     active = np.arange(I.shape[0])
     # each series stops on its own tolerance, so its result does not depend on the rest of the batch
     for _ in range(iters):
         if active.size == 0:
             break
-        u = I[active] * np.exp(2.0 * d[active, None] * Lc)
+        La = Lc if Lc.ndim == 1 else Lc[active]
+        u = I[active] * np.exp(2.0 * d[active, None] * La)
         su = u.sum(axis=-1)
-        mL = (u * Lc).sum(axis=-1) / su
-        vL = (u * Lc * Lc).sum(axis=-1) / su - mL * mL
+        uL = u * La
+        mL = uL.sum(axis=-1) / su
+        vL = (uL * La).sum(axis=-1) / su - mL * mL
         step = np.clip(-mL / (2.0 * np.maximum(vL, 1e-300)), -1.0, 1.0)  # l'/l'' = 2m mL / 4m vL
         d[active] += step
         active = active[np.abs(step) >= tol]
     return d
+
+
+def centred_log_frequencies(w: NDArray[np.float64], width: int | None = None) -> NDArray[np.float64]:
+    """``L - mean(L)``, ``L = log|2 sin(w/2)|``, zero-padded to ``width`` (default: no padding)."""
+    L = np.log(np.abs(2.0 * np.sin(w / 2.0)))
+    Lc = np.zeros(w.size if width is None else width)
+    Lc[: w.size] = L - L.sum() / max(w.size, 1)
+    return Lc
