@@ -93,3 +93,26 @@ def test_dask_local_cluster_equals_serial(scan, tmp_path):
 def test_unknown_executor(scan):
     with pytest.raises(TlsnoiseError, match="executor must be one of"):
         analyze_scan(scan, executor="gpu-cloud", f_laser=273438)
+
+
+def test_chunks_and_auto_executor(scan):
+    from tlsnoise.analysis import characterize_lines, line_chunks, resolve_executor
+
+    lengths = np.array([300, 200, 500, 100, 900, 50])
+    assert line_chunks(lengths, None, 600) == [(0, 2), (2, 4), (4, 5), (5, 6)]
+    assert line_chunks(lengths, None, 10) == [(i, i + 1) for i in range(6)]  # a long series is a chunk
+    assert line_chunks(lengths, 4, 1) == [(0, 4), (4, 6)]
+    with pytest.raises(TlsnoiseError, match="chunk_lines"):
+        line_chunks(lengths, 0, 1)
+    assert resolve_executor("auto", 1000) == "serial"
+    assert resolve_executor("dask", 1000) == "dask"
+    # chunks by samples, serially: the same numbers as one batch, bit for bit
+    series = analyze_scan(scan, f_laser=273438).series
+    one = characterize_lines(series, 273438, "serial", chunk_samples=10**9)
+    many = characterize_lines(series, 273438, "serial", chunk_samples=3000)
+    for c in ("r", "phi", "lam"):
+        for m in ("wn+fgn", "wn+powerlaw", "fgn"):
+            for k, v in one.channels[c].models.fits[m].estimates.items():
+                np.testing.assert_array_equal(v, many.channels[c].models.fits[m].estimates[k])
+        np.testing.assert_array_equal(one.channels[c].paper.R_fn_tot, many.channels[c].paper.R_fn_tot)
+    np.testing.assert_array_equal(one.cross["phi,lam"].r_c, many.cross["phi,lam"].r_c)

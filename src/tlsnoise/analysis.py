@@ -7,8 +7,10 @@ The per-line work is one batched call per channel (:func:`tlsnoise.noise.charact
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -16,13 +18,13 @@ from scipy import stats
 
 from ._version import __version__
 from .errors import TlsnoiseError
-from .geometry.roi import Region
+from .geometry.roi import Region, region_mask
 from .noise.characterize import Characterization, characterize
 from .residuals import CHANNELS, LineSeries
-from .scan import Scan, summarize
-from .target import PlaneAnalysis, PolarPrior, extract_plane
+from .scan import Scan, ScanMeta, summarize
+from .target import PlaneAnalysis, Points, PolarPrior, fit_points
 
-__all__ = ["AnalysisResult", "aggregate", "analyze_scan"]
+__all__ = ["AnalysisResult", "aggregate", "analyze_file", "analyze_points", "analyze_scan"]
 
 
 def aggregate(values: np.ndarray, weights: np.ndarray | None = None) -> dict[str, Any]:
@@ -191,7 +193,7 @@ class AnalysisResult:
                 "cov_apriori": f.cov_apriori.tolist(),
                 "n_points": self.plane.n_points,
                 "n_outliers": self.plane.n_outliers,
-                "n_roi": int(self.plane.roi.sum()),
+                "n_roi": self.plane.n_roi,
                 "iterations": f.iterations,
                 "converged": f.converged,
                 "observations": self.plane.observations,
@@ -209,6 +211,63 @@ def analyze_scan(
     scan: Scan,
     *,
     region: Region | None = None,
+    seed: int = 0,
+    progress: Callable[[str], None] | None = None,
+    **kw: Any,
+) -> AnalysisResult:
+    """Run the pipeline on one scan in memory (see the module docstring and :func:`analyze_points`)."""
+    if scan.meta.line_structure == "lost":
+        raise TlsnoiseError(
+            "the file has no scan-line structure (no rowIndex/columnIndex grid); the noise analysis needs "
+            "the points of each line in time order: export a structured scan (PTX, structured E57)",
+            path=scan.meta.source,
+            field="rowIndex",
+        )
+    (progress or (lambda _m: None))("plane")
+    roi = region_mask(scan, region, seed)
+    points = Points.from_mask(scan, roi)
+    return analyze_points(
+        points, summarize(scan), scan.meta, region=region, seed=seed, progress=progress, roi=roi, **kw
+    )
+
+
+def analyze_file(
+    path: str | Path,
+    scan_index: int = 0,
+    *,
+    region: Region | None = None,
+    stream: bool | None = None,
+    progress: Callable[[str], None] | None = None,
+    **kw: Any,
+) -> AnalysisResult:
+    """Read a scan file and run the pipeline.
+
+    A PTX file is streamed in blocks of columns (only the region's points are kept, see
+    :mod:`tlsnoise.stream`) unless ``stream=False`` or the region is the automatic largest plane;
+    other formats are read whole.  The numbers are the same either way.
+    """
+    from .io import check_file, detect_format, read_scan
+
+    say = progress or (lambda _m: None)
+    say("read")
+    check_file(path)
+    auto = region is not None and region.auto_plane
+    if stream is None:
+        stream = detect_format(path) == "ptx" and not auto
+    if stream:
+        from .stream import stream_points
+
+        points, info, meta = stream_points(path, scan_index, region)
+        return analyze_points(points, info, meta, region=region, progress=progress, **kw)
+    return analyze_scan(read_scan(path, scan_index), region=region, progress=progress, **kw)
+
+
+def analyze_points(
+    points: Points,
+    info: dict[str, Any],
+    meta: ScanMeta,
+    *,
+    region: Region | None = None,
     prior: PolarPrior | None = None,
     f_laser: float | None = None,
     gaps: str = "split",
@@ -219,28 +278,25 @@ def analyze_scan(
     paper_method: str = "time",
     zero_phase: bool = False,
     debiased: bool = False,
-    executor: str = "serial",
+    executor: str = "auto",
     scheduler: str | None = None,
-    chunk_lines: int = 256,
+    chunk_lines: int | None = None,
     progress: Callable[[str], None] | None = None,
+    roi: np.ndarray | None = None,
 ) -> AnalysisResult:
-    """Run the pipeline on one scan (see module docstring); every option is documented in the CLI.
+    """The pipeline from the region's points on: plane, series, noise, aggregation.
 
-    ``executor`` (``serial``, ``processes``, ``dask``; ``scheduler`` for an existing Dask cluster)
-    runs the per-line noise characterisation in chunks of ``chunk_lines`` lines; the numbers are the
-    same whichever executor.
+    ``info`` and ``meta`` are the scan's summary (:func:`tlsnoise.scan.summarize`) and metadata; every
+    option is documented in the CLI.  ``executor`` (``auto``, ``serial``, ``processes``, ``dask``;
+    ``scheduler`` for an existing Dask cluster) runs the per-line noise characterisation in chunks of
+    ``chunk_lines`` lines (default: about a million samples per chunk; ``serial`` too, so that memory
+    stays bounded on large scans); the numbers are the same whichever executor and chunk size.
     """
     say = progress or (lambda _msg: None)
-    if scan.meta.line_structure == "lost":
-        raise TlsnoiseError(
-            "the file has no scan-line structure (no rowIndex/columnIndex grid); the noise analysis needs "
-            "the points of each line in time order: export a structured scan (PTX, structured E57)",
-            path=scan.meta.source,
-            field="rowIndex",
-        )
-    f_laser = f_laser if f_laser is not None else scan.meta.f_laser_hz
+    f_laser = f_laser if f_laser is not None else meta.f_laser_hz
     say("plane")
-    plane = extract_plane(scan, region, prior, observations=observations, seed=seed)
+    plane = fit_points(points, prior, observations, seed=seed, roi=roi)
+    del points
     say("series")
     series = plane.series(gaps, min_length, detrend)
     if not series.segments:
@@ -262,7 +318,7 @@ def analyze_scan(
         zero_phase=zero_phase,
         debiased=debiased,
     )
-    info = summarize(scan)
+    info = dict(info)
     info["f_laser_hz"] = f_laser
     options = {
         "region": (region or Region()).to_dict(),
@@ -274,7 +330,7 @@ def analyze_scan(
         "paper_method": paper_method,
         "zero_phase": zero_phase,
         "debiased": debiased,
-        "executor": executor,
+        "executor": resolve_executor(executor, int(series.lengths.sum())),
     }
     return AnalysisResult(info, plane, series, noise, f_laser, options)
 
@@ -286,26 +342,68 @@ def _characterize_chunk(
     return characterize(series, f_laser, **kw)
 
 
+def line_chunks(lengths: np.ndarray, chunk_lines: int | None, chunk_samples: int) -> list[tuple[int, int]]:
+    """``(start, stop)`` of consecutive chunks of series: ``chunk_lines`` series each when given, else
+    as many series as fill about ``chunk_samples`` samples (batches large enough to amortise the
+    per-batch work, small enough to bound memory)."""
+    n = int(lengths.size)
+    if chunk_lines is not None:
+        if chunk_lines < 1:
+            raise TlsnoiseError(f"chunk_lines must be >= 1, got {chunk_lines}", field="chunk_lines")
+        return [(a, min(n, a + chunk_lines)) for a in range(0, n, chunk_lines)]
+    if chunk_samples < 1:
+        raise TlsnoiseError(f"chunk_samples must be >= 1, got {chunk_samples}", field="chunk_samples")
+    out = []
+    a = 0
+    cum = np.cumsum(lengths)
+    while a < n:
+        base = cum[a - 1] if a else 0
+        b = int(np.searchsorted(cum, base + chunk_samples, side="right"))
+        b = max(b, a + 1)
+        out.append((a, min(b, n)))
+        a = b
+    return out
+
+
+AUTO_PROCESSES_SAMPLES = 2_000_000
+
+
+def resolve_executor(executor: str, n_samples: int) -> str:
+    """``"auto"``: local processes when there are several CPUs and more than
+    :data:`AUTO_PROCESSES_SAMPLES` samples (where a pool pays off), else serial."""
+    from .executors import EXECUTORS
+
+    if executor not in EXECUTORS:
+        raise TlsnoiseError(f"executor must be one of {EXECUTORS}, got {executor!r}", field="executor")
+    if executor != "auto":
+        return executor
+    cpus = os.cpu_count() or 1
+    return "processes" if cpus > 1 and n_samples > AUTO_PROCESSES_SAMPLES else "serial"
+
+
 def characterize_lines(
     series: LineSeries,
     f_laser: float | None,
-    executor: str = "serial",
+    executor: str = "auto",
     scheduler: str | None = None,
-    chunk_lines: int = 256,
+    chunk_lines: int | None = None,
+    chunk_samples: int = 1_000_000,
     **kw: Any,
 ) -> Characterization:
-    """Noise characterisation of every line, serially (one batch) or in chunks on an executor."""
+    """Noise characterisation of every line, in chunks (:func:`line_chunks`), on an executor.
+
+    The numbers do not depend on the executor or the chunks (every estimator treats each series on
+    its own; see :func:`tlsnoise.noise.estimators._engine.bucket_width`).
+    """
     from .executors import concat_results, run_chunks
 
     data = {c: series.channel(c) for c in CHANNELS}
-    n = len(series.segments)
-    if executor == "serial":
+    executor = resolve_executor(executor, int(series.lengths.sum()))
+    if executor != "serial":
+        kw.setdefault("threads", 1)  # one thread per worker: the workers are the parallelism
+    bounds = line_chunks(series.lengths, chunk_lines, chunk_samples)
+    if len(bounds) == 1:
         return characterize(data, f_laser, **kw)
-    kw.setdefault("threads", 1)  # one thread per worker: the workers are the parallelism
-    if chunk_lines < 1:
-        raise TlsnoiseError(f"chunk_lines must be >= 1, got {chunk_lines}", field="chunk_lines")
-    chunks = [
-        ({c: v[a : a + chunk_lines] for c, v in data.items()}, f_laser, kw) for a in range(0, n, chunk_lines)
-    ]
+    chunks = [({c: v[a:b] for c, v in data.items()}, f_laser, kw) for a, b in bounds]
     parts = run_chunks(_characterize_chunk, chunks, executor, scheduler)
     return concat_results(parts)

@@ -19,7 +19,7 @@ from .errors import TlsnoiseError
 
 __all__ = ["EXECUTORS", "concat_results", "run_chunks"]
 
-EXECUTORS = ("serial", "processes", "dask")
+EXECUTORS = ("auto", "serial", "processes", "dask")
 
 
 def run_chunks(

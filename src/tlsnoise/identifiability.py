@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["Identifiability", "identifiability"]
+__all__ = ["Identifiability", "ShareSums", "identifiability"]
 
 SOURCES = ("r", "phi", "lam")
 
@@ -61,6 +61,7 @@ def identifiability(
     variances: NDArray[np.float64],
     columns: NDArray[np.int64] | None = None,
     warn_below: float = 0.5,
+    chunk: int = 1 << 18,
 ) -> Identifiability:
     """Shares of each source in each residual channel.
 
@@ -76,28 +77,75 @@ def identifiability(
         Warn when an angle channel's own source explains less than this share of it.
     """
     B = np.asarray(B, float)
-    s2 = np.asarray(variances, float)
-    contrib = B * B * s2  # (m, 3): B_s^2 s_s^2
-    M = contrib.sum(axis=1)
-    mis = contrib.sum(axis=0) / M.sum()
-    k2 = (s2 * B / M[:, None]) ** 2  # (m, 3): k_c^2
-    num = np.einsum("mc,ms->mcs", k2, contrib)  # (m, c, s)
-    den = k2 * M[:, None]  # (m, c)
-    chans = {}
-    for ci, c in enumerate(SOURCES):
-        tot = den[:, ci].sum()
-        chans[c] = {
-            s: float(num[:, ci, si].sum() / tot) if tot > 0 else float("nan") for si, s in enumerate(SOURCES)
-        }
-    per_line: dict[str, dict[str, NDArray[np.float64]]] = {c: {} for c in SOURCES}
-    cols = np.zeros(0, np.int64)
-    if columns is not None:
-        cols, inv = np.unique(np.asarray(columns), return_inverse=True)
+    s2 = np.broadcast_to(np.asarray(variances, float), B.shape)
+    cols = None if columns is None else np.asarray(columns)
+    acc = ShareSums()
+    for a in range(0, B.shape[0], chunk):
+        acc.add(B[a : a + chunk], s2[a : a + chunk], None if cols is None else cols[a : a + chunk])
+    return acc.result(per_line=columns is not None, warn_below=warn_below)
+
+
+class ShareSums:
+    """Running sums of :func:`identifiability`, fed block by block (no ``(m, 3, 3)`` table is formed).
+
+    ``add(B, variances, columns)`` for each block of points, then :meth:`result`.
+    """
+
+    def __init__(self) -> None:
+        self.mis = np.zeros(3)
+        self.M_sum = 0.0
+        self.num = np.zeros((3, 3))  # (channel, source)
+        self.den = np.zeros(3)
+        self.line_den = np.zeros((0, 3))  # indexed by column number
+        self.line_num = np.zeros((0, 3, 3))
+        self.seen = np.zeros(0, bool)
+
+    def add(self, B: NDArray[np.float64], s2: NDArray[np.float64], columns: NDArray | None) -> None:
+        s2 = np.broadcast_to(s2, B.shape)
+        contrib = B * B * s2  # (m, 3): B_s^2 s_s^2
+        M = contrib.sum(axis=1)
+        self.mis += contrib.sum(axis=0)
+        self.M_sum += float(M.sum())
+        k2 = (s2 * B / M[:, None]) ** 2  # (m, 3): k_c^2
+        den = k2 * M[:, None]  # (m, c)
+        self.den += den.sum(axis=0)
+        self.num += k2.T @ contrib  # sum_i k_c,i^2 B_s,i^2 s_s^2
+        if columns is None or len(columns) == 0:
+            return
+        cols = np.asarray(columns, np.int64)
+        size = int(cols.max()) + 1
+        if size > self.seen.size:
+            grow = size - self.seen.size
+            self.line_den = np.concatenate([self.line_den, np.zeros((grow, 3))])
+            self.line_num = np.concatenate([self.line_num, np.zeros((grow, 3, 3))])
+            self.seen = np.concatenate([self.seen, np.zeros(grow, bool)])
+        self.seen[:size] |= np.bincount(cols, minlength=size) > 0
+        for ci in range(3):
+            self.line_den[:size, ci] += np.bincount(cols, den[:, ci], minlength=size)
+            for si in range(3):
+                self.line_num[:size, ci, si] += np.bincount(cols, k2[:, ci] * contrib[:, si], minlength=size)
+
+    def result(self, per_line: bool = True, warn_below: float = 0.5) -> Identifiability:
+        mis = self.mis / self.M_sum
+        chans = {}
         for ci, c in enumerate(SOURCES):
-            tot = np.bincount(inv, den[:, ci], minlength=cols.size)
-            for si, s in enumerate(SOURCES):
-                with np.errstate(invalid="ignore", divide="ignore"):
-                    per_line[c][s] = np.bincount(inv, num[:, ci, si], minlength=cols.size) / tot
+            tot = self.den[ci]
+            chans[c] = {
+                s: float(self.num[ci, si] / tot) if tot > 0 else float("nan") for si, s in enumerate(SOURCES)
+            }
+        per: dict[str, dict[str, NDArray[np.float64]]] = {c: {} for c in SOURCES}
+        cols = np.flatnonzero(self.seen).astype(np.int64) if per_line else np.zeros(0, np.int64)
+        if per_line:
+            den = self.line_den[cols]
+            num = self.line_num[cols]
+            for ci, c in enumerate(SOURCES):
+                for si, s in enumerate(SOURCES):
+                    with np.errstate(invalid="ignore", divide="ignore"):
+                        per[c][s] = num[:, ci, si] / den[:, ci]
+        return _finish(mis, chans, per, cols, warn_below)
+
+
+def _finish(mis, chans, per_line, cols, warn_below) -> Identifiability:
     warnings = []
     for c in ("phi", "lam"):
         own = chans[c][c]

@@ -115,6 +115,9 @@ def lines_csv(doc: dict[str, Any]) -> str:
     return buf.getvalue().replace(",None", ",")
 
 
+INDENT_MAX_LINES = 2000  # result.json of more lines is written on one line (same content)
+
+
 def write_outputs(
     result: Any, out: str | Path, source: str, command: list[str], figures: bool = True
 ) -> dict[str, Path]:
@@ -131,7 +134,8 @@ def write_outputs(
     with atomic_write(paths["lines"], "w", encoding="utf-8", newline="") as fh:
         fh.write(lines_csv(doc))
     doc["model"] = model
-    write_json(paths["result"], doc)
+    # indented for reading, except for large scans, where the indenting encoder would dominate the run
+    write_json(paths["result"], doc, 2 if len(doc["lines"]) <= INDENT_MAX_LINES else None)
     if figures:
         paths["report"] = write_report(json.loads(paths["result"].read_text()), out, model)
     return paths

@@ -26,6 +26,7 @@ __all__ = [
     "cartesian_to_polar_residuals",
     "detrend",
     "line_series",
+    "line_series_points",
 ]
 
 CHANNELS = ("r", "phi", "lam")
@@ -116,15 +117,6 @@ class LineSeries:
         }
 
 
-def _runs(mask: NDArray[np.bool_]) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
-    """``(column, start, stop)`` of every run of True along the rows of a 2-D mask."""
-    m = np.pad(mask.astype(np.int8), ((0, 0), (1, 1)))
-    d = np.diff(m, axis=1)
-    sc, sr = np.nonzero(d == 1)
-    _, er = np.nonzero(d == -1)
-    return sc, sr, er
-
-
 def line_series(
     residuals: dict[str, NDArray[np.float64]],
     inliers: NDArray[np.bool_],
@@ -140,6 +132,34 @@ def line_series(
         Grids of residuals per channel (values outside ``inliers`` are ignored).
     inliers
         ``(n_cols, n_rows)`` cells that take part.
+    policy, min_length, detrend_kind
+        See :func:`line_series_points`.
+    """
+    inliers = np.asarray(inliers, bool)
+    cols, rows = np.nonzero(inliers)
+    values = {ch: g[cols, rows] for ch, g in residuals.items()}
+    return line_series_points(cols, rows, values, inliers.shape[0], policy, min_length, detrend_kind)
+
+
+def line_series_points(
+    cols: NDArray[np.integer],
+    rows: NDArray[np.integer],
+    values: dict[str, NDArray[np.float64]],
+    n_cols: int,
+    policy: str = "split",
+    min_length: int = 128,
+    detrend_kind: str = "constant",
+) -> LineSeries:
+    """Residual series per line from compact inliers: grid cells sorted by column, then row.
+
+    Parameters
+    ----------
+    cols, rows
+        Grid cell of each inlier, in line-major (time) order.
+    values
+        ``{channel: (m,) residuals}`` of the inliers.
+    n_cols
+        Number of lines of the scan (for the count of lines without inliers).
     policy
         ``"split"``: contiguous runs, each of at least ``min_length`` samples; ``"concat"``: all
         inliers of the line joined (gaps then hide in the series; the time index is not uniform).
@@ -152,29 +172,40 @@ def line_series(
         raise TlsnoiseError(f"gap policy must be 'split' or 'concat', got {policy!r}", field="gaps")
     if min_length < 8:
         raise TlsnoiseError(f"min_length must be >= 8, got {min_length}", field="min_length")
-    inliers = np.asarray(inliers, bool)
-    n_lines = int(inliers.any(axis=1).sum())
+    cols = np.asarray(cols, np.int64)
+    rows = np.asarray(rows, np.int64)
+    m = cols.size
+    if m > 1 and np.any((np.diff(cols) < 0) | ((np.diff(cols) == 0) & (np.diff(rows) <= 0))):
+        raise TlsnoiseError("inliers must be sorted by column, then row", field="rows")
+    new_line = np.flatnonzero(np.diff(cols) != 0) + 1
+    line_start = np.concatenate([[0], new_line]) if m else np.zeros(0, np.int64)
+    line_stop = np.concatenate([new_line, [m]]) if m else np.zeros(0, np.int64)
+    n_lines = int(line_start.size)
     segs: list[LineSegment] = []
-    skipped = {"lines_without_inliers": int(inliers.shape[0] - n_lines), "short_runs": 0, "short_lines": 0}
+    skipped = {"lines_without_inliers": int(n_cols - n_lines), "short_runs": 0, "short_lines": 0}
     if policy == "split":
-        cols, starts, stops = _runs(inliers)
+        brk = np.flatnonzero((np.diff(cols) != 0) | (np.diff(rows) != 1)) + 1
+        starts = np.concatenate([[0], brk]) if m else np.zeros(0, np.int64)
+        stops = np.concatenate([brk, [m]]) if m else np.zeros(0, np.int64)
         long = (stops - starts) >= min_length
         skipped["short_runs"] = int((~long).sum())
-        used_cols = set(cols[long].tolist())
-        skipped["short_lines"] = len(set(cols.tolist()) - used_cols)
+        used = np.unique(cols[starts[long]])
+        skipped["short_lines"] = n_lines - int(used.size)
         seg_no: dict[int, int] = {}
-        for c, a, b in zip(cols[long], starts[long], stops[long], strict=True):
-            k = seg_no.get(int(c), 0)
-            seg_no[int(c)] = k + 1
-            vals = {ch: detrend(g[c, a:b], detrend_kind, ch) for ch, g in residuals.items()}
-            segs.append(LineSegment(int(c), k, int(a), int(b), np.arange(a, b), vals))
+        for a, b in zip(starts[long].tolist(), stops[long].tolist(), strict=True):
+            c = int(cols[a])
+            k = seg_no.get(c, 0)
+            seg_no[c] = k + 1
+            vals = {ch: detrend(v[a:b], detrend_kind, ch) for ch, v in values.items()}
+            r0, r1 = int(rows[a]), int(rows[b - 1]) + 1
+            segs.append(LineSegment(c, k, r0, r1, np.arange(r0, r1), vals))
     else:
-        counts = inliers.sum(axis=1)
-        for c in np.flatnonzero(counts > 0):
-            if counts[c] < min_length:
+        for a, b in zip(line_start.tolist(), line_stop.tolist(), strict=True):
+            if b - a < min_length:
                 skipped["short_lines"] += 1
                 continue
-            rows = np.flatnonzero(inliers[c])
-            vals = {ch: detrend(g[c, rows], detrend_kind, ch) for ch, g in residuals.items()}
-            segs.append(LineSegment(int(c), 0, int(rows[0]), int(rows[-1]) + 1, rows, vals))
+            vals = {ch: detrend(v[a:b], detrend_kind, ch) for ch, v in values.items()}
+            segs.append(
+                LineSegment(int(cols[a]), 0, int(rows[a]), int(rows[b - 1]) + 1, rows[a:b].copy(), vals)
+            )
     return LineSeries(segs, policy, int(min_length), detrend_kind, n_lines, skipped)

@@ -204,45 +204,59 @@ class Scan:
 
 def summarize(scan: Scan) -> dict[str, Any]:
     """What ``tlsnoise info`` prints: format, grid, valid points, steps, ranges, likely preset, time."""
-    from .presets import guess_preset
-
     v_step, h_step = scan.angular_steps()
     r = scan.r[scan.valid]
+    rng = (float(r.min()), float(r.max())) if r.size else (None, None)
+    return summary_dict(scan.meta, scan.n_cols, scan.n_rows, scan.n_valid, v_step, h_step, rng)
+
+
+def summary_dict(
+    meta: ScanMeta,
+    n_cols: int,
+    n_rows: int,
+    n_valid: int,
+    v_step: float,
+    h_step: float,
+    range_min_max: tuple[float | None, float | None],
+) -> dict[str, Any]:
+    """The summary of :func:`summarize` from its ingredients (a streamed file has no grid in memory)."""
+    from .presets import guess_preset
+
     preset = None
-    f_laser = scan.meta.f_laser_hz
-    if scan.meta.preset:
-        preset = scan.meta.preset
+    f_laser = meta.f_laser_hz
+    if meta.preset:
+        preset = meta.preset
     else:
         g = guess_preset(v_step)
         if g is not None:
             preset = g.key
             f_laser = f_laser or g.f_laser_hz
-    ts = scan.meta.time_stamps
+    ts = meta.time_stamps
     if ts is not None and np.isfinite(ts).any():
         time_span = float(np.nanmax(ts) - np.nanmin(ts))
         time_source = "time stamps"
     elif f_laser:
-        time_span = (scan.n_rows - 1) / f_laser
+        time_span = (n_rows - 1) / f_laser
         time_source = "rows / f_laser (per line)"
     else:
         time_span, time_source = None, None
     return {
-        "source": scan.meta.source,
-        "format": scan.meta.format,
-        "index": scan.meta.index,
-        "n_cols": scan.n_cols,
-        "n_rows": scan.n_rows,
-        "n_cells": scan.n_cols * scan.n_rows,
-        "n_valid": scan.n_valid,
-        "structured": scan.meta.structured,
-        "line_structure": scan.meta.line_structure,
+        "source": meta.source,
+        "format": meta.format,
+        "index": meta.index,
+        "n_cols": n_cols,
+        "n_rows": n_rows,
+        "n_cells": n_cols * n_rows,
+        "n_valid": n_valid,
+        "structured": meta.structured,
+        "line_structure": meta.line_structure,
         "vertical_step_rad": v_step,
         "horizontal_step_rad": h_step,
-        "range_min_m": float(r.min()) if r.size else None,
-        "range_max_m": float(r.max()) if r.size else None,
+        "range_min_m": range_min_max[0],
+        "range_max_m": range_min_max[1],
         "likely_preset": preset,
         "f_laser_hz": f_laser,
         "time_span_s": time_span,
         "time_source": time_source,
-        "notes": list(scan.meta.notes),
+        "notes": list(meta.notes),
     }

@@ -12,16 +12,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .errors import TlsnoiseError
-from .geometry.ghm import PlaneFit, fit_plane_ghm
+from .geometry.ghm import PlaneFit, condition_rows, fit_plane_ghm
 from .geometry.lmeds import LMedSResult, lmeds_plane
 from .geometry.polar import cartesian_to_polar, polar_jacobian
 from .geometry.roi import Region, region_mask
-from .identifiability import Identifiability, identifiability
-from .residuals import CHANNELS, LineSeries, cartesian_to_polar_residuals, line_series
+from .identifiability import Identifiability, ShareSums
+from .residuals import CHANNELS, LineSeries, cartesian_to_polar_residuals, line_series_points
 from .scan import Scan
 from .units import ARCSEC
 
-__all__ = ["PlaneAnalysis", "PolarPrior", "extract_plane"]
+__all__ = ["PlaneAnalysis", "Points", "PolarPrior", "extract_plane", "fit_points"]
 
 
 @dataclass(frozen=True)
@@ -56,47 +56,104 @@ class PolarPrior:
 
 
 @dataclass(frozen=True)
-class PlaneAnalysis:
-    """Everything from region to residual grids.
+class Points:
+    """The points of a region of interest, compact: grid cell and coordinates, in line-major order.
 
     Attributes
     ----------
-    roi
-        ``(n_cols, n_rows)`` cells inside the region.
-    inliers
-        ``(n_cols, n_rows)`` cells kept by LMedS.
+    shape
+        ``(n_cols, n_rows)`` of the scan grid.
+    cols, rows
+        Grid cell of each point (sorted by column, then row: the time order of each line).
+    xyz
+        ``(m, 3)`` coordinates [m] in the scanner frame.
+    """
+
+    shape: tuple[int, int]
+    cols: NDArray[np.int32]
+    rows: NDArray[np.int32]
+    xyz: NDArray[np.float64]
+
+    @classmethod
+    def from_mask(cls, scan: Scan, mask: NDArray[np.bool_]) -> Points:
+        cols, rows = np.nonzero(mask)
+        return cls(scan.shape, cols.astype(np.int32), rows.astype(np.int32), scan.xyz[cols, rows])
+
+    @property
+    def size(self) -> int:
+        return int(self.cols.size)
+
+
+@dataclass(frozen=True)
+class PlaneAnalysis:
+    """Everything from region to residuals, kept compact (one entry per inlier).
+
+    Attributes
+    ----------
+    shape
+        ``(n_cols, n_rows)`` of the scan grid.
+    cols, rows
+        Grid cells of the inliers (LMedS kept them), in line-major order.
+    n_roi
+        Points in the region of interest.
     lmeds
-        The LMedS result (``None`` if outlier rejection was off).
+        The LMedS result (``None`` if outlier rejection was off; its per-point mask refers to the
+        region's points).
     fit
         The Gauss-Helmert fit on the inliers.
-    residuals
-        ``{"r", "phi", "lam"}``: ``(n_cols, n_rows)`` polar residual grids (NaN outside the inliers).
+    polar_residuals
+        ``(m, 3)`` polar residuals ``v_r, v_phi, v_lam`` of the inliers.
     identifiability
         Shares of the noise sources per residual channel.
     prior, observations
         The prior model and the kind of observations used.
+    roi
+        ``(n_cols, n_rows)`` cells inside the region when the analysis started from a grid
+        (``None`` for a streamed file).
     """
 
-    roi: NDArray[np.bool_]
-    inliers: NDArray[np.bool_]
+    shape: tuple[int, int]
+    cols: NDArray[np.int32]
+    rows: NDArray[np.int32]
+    n_roi: int
     lmeds: LMedSResult | None
     fit: PlaneFit
-    residuals: dict[str, NDArray[np.float64]]
+    polar_residuals: NDArray[np.float64]
     identifiability: Identifiability
     prior: PolarPrior
     observations: str
+    roi: NDArray[np.bool_] | None = None
+
+    @property
+    def inliers(self) -> NDArray[np.bool_]:
+        """``(n_cols, n_rows)`` cells kept by LMedS (built on request)."""
+        g = np.zeros(self.shape, bool)
+        g[self.cols, self.rows] = True
+        return g
+
+    @property
+    def residuals(self) -> dict[str, NDArray[np.float64]]:
+        """``{"r", "phi", "lam"}``: ``(n_cols, n_rows)`` residual grids, NaN outside the inliers
+        (built on request)."""
+        grids = {}
+        for i, c in enumerate(CHANNELS):
+            g = np.full(self.shape, np.nan)
+            g[self.cols, self.rows] = self.polar_residuals[:, i]
+            grids[c] = g
+        return grids
 
     def series(self, policy: str = "split", min_length: int = 128, detrend: str = "constant") -> LineSeries:
         """Residual series per line (SPEC section 3)."""
-        return line_series(self.residuals, self.inliers, policy, min_length, detrend)
+        values = {c: self.polar_residuals[:, i] for i, c in enumerate(CHANNELS)}
+        return line_series_points(self.cols, self.rows, values, self.shape[0], policy, min_length, detrend)
 
     @property
     def n_points(self) -> int:
-        return int(self.inliers.sum())
+        return int(self.cols.size)
 
     @property
     def n_outliers(self) -> int:
-        return int(self.roi.sum() - self.inliers.sum())
+        return int(self.n_roi - self.cols.size)
 
 
 def extract_plane(
@@ -117,6 +174,39 @@ def extract_plane(
         The scan (scanner frame).
     region
         Region of interest (default: every valid cell).
+    prior, observations, outlier_share, reject_outliers, seed, max_scale_ratio
+        See :func:`fit_points`.
+    """
+    roi = region_mask(scan, region, seed)
+    return fit_points(
+        Points.from_mask(scan, roi),
+        prior,
+        observations,
+        outlier_share,
+        reject_outliers,
+        seed,
+        max_scale_ratio,
+        roi=roi,
+    )
+
+
+def fit_points(
+    points: Points,
+    prior: PolarPrior | None = None,
+    observations: str = "polar",
+    outlier_share: float = 0.5,
+    reject_outliers: bool = True,
+    seed: int = 0,
+    max_scale_ratio: float = 20.0,
+    roi: NDArray[np.bool_] | None = None,
+    chunk: int = 1 << 18,
+) -> PlaneAnalysis:
+    """LMedS -> Gauss-Helmert plane -> polar residuals -> identifiability, on the points of a region.
+
+    Parameters
+    ----------
+    points
+        The region's points (:class:`Points`).
     prior
         Prior standard deviations of the polar observations.
     observations
@@ -127,34 +217,40 @@ def extract_plane(
     reject_outliers
         Run LMedS (default) or fit every point of the region.
     seed
-        Seed of LMedS (and of the automatic plane detection).
+        Seed of LMedS.
     max_scale_ratio
         LMedS breakdown check: when its robust scale ``s0`` exceeds this many times the prior
-        orthogonal standard deviation of the points, no plane holds half of them (LMedS has fitted a
-        slab through clutter) and an error asks for a tighter region.
+        orthogonal standard deviation of the points (median over at most 200,000 of them), no plane
+        holds half of them (LMedS has fitted a slab through clutter) and an error asks for a tighter
+        region.
+    roi
+        The region's grid mask, kept in the result when given.
+    chunk
+        Points per block in the plane fit and the identifiability sums (memory stays bounded by the
+        compact arrays; no ``(m, 3, 3)`` table is formed for polar observations).
     """
     prior = prior or PolarPrior()
     if observations not in ("polar", "cartesian"):
         raise TlsnoiseError(
             f"observations must be 'polar' or 'cartesian', got {observations!r}", field="observations"
         )
-    roi = region_mask(scan, region, seed)
-    cols, rows = np.nonzero(roi)
-    pts = scan.xyz[cols, rows]
-    if pts.shape[0] == 0:
+    pts = points.xyz
+    m0 = pts.shape[0]
+    if m0 == 0:
         raise TlsnoiseError("the scan holds no valid point (every cell is a no-return)", field="region")
-    if pts.shape[0] < 10:
+    if m0 < 10:
         raise TlsnoiseError(
-            f"the region holds only {pts.shape[0]} points; a plane fit needs at least 10", field="region"
+            f"the region holds only {m0} points; a plane fit needs at least 10", field="region"
         )
     lm = None
-    keep = np.ones(pts.shape[0], bool)
     x0 = None
+    cols, rows = points.cols, points.rows
     if reject_outliers:
         lm = lmeds_plane(pts, eps=outlier_share, seed=seed)
-        r0, p0, l0 = cartesian_to_polar(pts)
-        B0 = np.einsum("k,mkj->mj", lm.normal, polar_jacobian(r0, p0, l0))
-        prior_sd = float(np.median(np.sqrt(np.sum(B0 * B0 * prior.variances(r0), axis=1))))
+        sub = pts[:: max(1, m0 // 200_000)]
+        l0 = np.stack(cartesian_to_polar(sub), axis=1)
+        _, B0 = condition_rows("polar", l0, lm.normal)
+        prior_sd = float(np.median(np.sqrt(np.sum(B0 * B0 * prior.variances(l0[:, 0]), axis=1))))
         if lm.s0 > max_scale_ratio * prior_sd:
             raise TlsnoiseError(
                 f"LMedS breaks down: the best plane is {1000 * lm.s0:.3g} mm thick (robust scale), "
@@ -165,27 +261,27 @@ def extract_plane(
             )
         keep = lm.inliers
         x0 = (lm.normal, lm.d)
-    cols, rows, pts = cols[keep], rows[keep], pts[keep]
-    inliers = np.zeros(scan.shape, bool)
-    inliers[cols, rows] = True
-    r, phi, lam = cartesian_to_polar(pts)
-    var = prior.variances(r)
-    J = polar_jacobian(r, phi, lam)
+        cols, rows, pts = cols[keep], rows[keep], pts[keep]
+    l = np.stack(cartesian_to_polar(pts), axis=1)
+    # constant prior (range_b = 0): one (3,) block for every point instead of an (m, 3) table
+    var = prior.variances(l[:, 0]) if prior.range_b else prior.variances(l[:1, 0])[0]
     if observations == "polar":
-        fit = fit_plane_ghm(np.stack([r, phi, lam], axis=1), var, "polar", x0=x0)
+        del pts
+        fit = fit_plane_ghm(l, var, "polar", x0=x0, chunk=chunk)
         vpol = fit.residuals
-        lt = np.stack([r, phi, lam], axis=1) + vpol
-        Jt = polar_jacobian(lt[:, 0], lt[:, 1], lt[:, 2])
+        adjusted = l  # identifiability at l + v, block by block below
     else:
-        Qc = np.einsum("mij,mj,mkj->mik", J, var, J)
+        vb = np.broadcast_to(var, l.shape)
+        J = polar_jacobian(l[:, 0], l[:, 1], l[:, 2])
+        Qc = np.einsum("mij,mj,mkj->mik", J, vb, J)
         fit = fit_plane_ghm(pts, Qc, "cartesian", x0=x0)
         vpol = cartesian_to_polar_residuals(pts, fit.residuals)
-        Jt = J
-    grids = {}
-    for i, c in enumerate(CHANNELS):
-        g = np.full(scan.shape, np.nan)
-        g[cols, rows] = vpol[:, i]
-        grids[c] = g
-    B = np.einsum("k,mkj->mj", fit.normal, Jt)
-    ident = identifiability(B, var, cols)
-    return PlaneAnalysis(roi, inliers, lm, fit, grids, ident, prior, observations)
+        adjusted = None
+    acc = ShareSums()
+    for a in range(0, l.shape[0], chunk):
+        b = min(l.shape[0], a + chunk)
+        lt = l[a:b] + vpol[a:b] if adjusted is not None else l[a:b]
+        _, B = condition_rows("polar", lt, fit.normal)
+        acc.add(B, var if var.ndim == 1 else var[a:b], cols[a:b])
+    ident = acc.result()
+    return PlaneAnalysis(points.shape, cols, rows, m0, lm, fit, vpol, ident, prior, observations, roi)

@@ -312,12 +312,16 @@ def add_analysis_options(p: argparse.ArgumentParser) -> None:
     x = p.add_argument_group("execution")
     x.add_argument(
         "--executor",
-        choices=["serial", "processes", "dask"],
-        default="serial",
-        help="where the per-line analysis runs (default serial: one batched process)",
+        choices=["auto", "serial", "processes", "dask"],
+        default="auto",
+        help="where the per-line analysis runs (default auto: processes above 2 M samples, else serial)",
     )
     x.add_argument("--scheduler", help="address of a running Dask scheduler (with --executor dask)")
-    x.add_argument("--chunk-lines", type=int, default=256, help="lines per task for processes/dask")
+    x.add_argument(
+        "--chunk-lines",
+        type=int,
+        help="lines per task (default: about a million samples per task)",
+    )
 
 
 def analysis_kwargs(args: argparse.Namespace) -> dict[str, Any]:
@@ -390,16 +394,13 @@ def _analyze_args(p: argparse.ArgumentParser) -> None:
 
 
 def _analyze(args: argparse.Namespace) -> int:
-    from ..analysis import analyze_scan
-    from ..io import read_scan
+    from ..analysis import analyze_file
     from ..outputs import check_out_dir, write_outputs
 
     kw = analysis_kwargs(args)
     out = check_out_dir(args.out, args.force, [args.scan])
     prog = Progress(args.quiet)
-    prog("read")
-    scan = read_scan(args.scan, args.scan_index)
-    res = analyze_scan(scan, progress=prog, **kw)
+    res = analyze_file(args.scan, args.scan_index, progress=prog, **kw)
     prog("write")
     paths = write_outputs(res, out, str(args.scan), args.argv, figures=not args.no_report)
     prog.done()

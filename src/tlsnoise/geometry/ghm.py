@@ -112,10 +112,13 @@ def condition_rows(kind: str, l: NDArray[np.float64], n: NDArray[np.float64]) ->
     r, phi, lam = l[:, 0], l[:, 1], l[:, 2]
     sp, cp, sl, cl = np.sin(phi), np.cos(phi), np.sin(lam), np.cos(lam)
     ux, uy = sp * cl, sp * sl
-    P = np.stack([r * ux, r * uy, r * cp], axis=1)
+    P = np.empty_like(l)
+    np.multiply(r, ux, out=P[:, 0])
+    np.multiply(r, uy, out=P[:, 1])
+    np.multiply(r, cp, out=P[:, 2])
     B = np.empty_like(l)
     B[:, 0] = n[0] * ux + n[1] * uy + n[2] * cp
-    B[:, 1] = r * (n[0] * cp * cl + n[1] * cp * sl - n[2] * sp)
+    B[:, 1] = r * (cp * (n[0] * cl + n[1] * sl) - n[2] * sp)
     B[:, 2] = r * sp * (n[1] * cl - n[0] * sl)
     return P, B
 

@@ -98,9 +98,8 @@ def lmeds_plane(
     for _ in range(10):  # reweighted least squares around a precise plane
         if inl.sum() < 4:
             break
-        q = p[inl]
-        c = q.mean(axis=0)
-        _, v = np.linalg.eigh((q - c).T @ (q - c))
+        c, S = _centred_scatter(p, inl)
+        _, v = np.linalg.eigh(S)
         n1 = v[:, 0]
         d1 = float(n1 @ c)
         e1 = p @ n1 - d1
@@ -119,3 +118,25 @@ def lmeds_plane(
             field="region",
         )
     return LMedSResult(nrm, d, med, s0, inl, used, seed)
+
+
+def _centred_scatter(
+    p: NDArray[np.float64], keep: NDArray[np.bool_], chunk: int = 1 << 18
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Centroid and centred scatter matrix of ``p[keep]``, in one pass of blocks (no copy of the points).
+
+    Sums are taken about a provisional centre (the first point kept), ``S = sum q q^T - K e e^T`` with
+    ``q = p - c0``, ``e = mean(q)``: the cancellation is harmless at the extent of a scanned target.
+    """
+    c0 = p[int(np.argmax(keep))]
+    k = 0.0
+    s1 = np.zeros(3)
+    S = np.zeros((3, 3))
+    for a in range(0, p.shape[0], chunk):
+        wgt = keep[a : a + chunk].astype(float)
+        q = p[a : a + chunk] - c0
+        k += wgt.sum()
+        s1 += wgt @ q
+        S += (q * wgt[:, None]).T @ q
+    e = s1 / k
+    return c0 + e, S - k * np.outer(e, e)

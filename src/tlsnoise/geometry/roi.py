@@ -13,7 +13,7 @@ from ..errors import TlsnoiseError
 from ..scan import Scan
 from .polar import wrap_angle
 
-__all__ = ["Region", "largest_plane_mask", "region_mask"]
+__all__ = ["Region", "criteria_mask", "largest_plane_mask", "region_mask"]
 
 Interval = tuple[float, float]
 
@@ -62,6 +62,17 @@ class Region:
 
 def region_mask(scan: Scan, region: Region | None = None, seed: int = 0) -> NDArray[np.bool_]:
     """Cells of ``scan`` that are valid and inside ``region``, shape ``(n_cols, n_rows)``."""
+    mask = criteria_mask(scan, region)
+    if region is not None and region.auto_plane:
+        mask &= largest_plane_mask(scan, mask, region.auto_threshold, seed)
+    if not mask.any():
+        raise TlsnoiseError("the region of interest holds no valid point", field="region")
+    return mask
+
+
+def criteria_mask(scan: Scan, region: Region | None = None, col0: int = 0) -> NDArray[np.bool_]:
+    """Valid cells that meet the windows and the box of ``region`` (not the automatic plane), for a
+    scan or a block of columns starting at column ``col0`` (as streamed); may be empty."""
     mask = scan.valid.copy()
     if region is None or region.is_empty():
         return mask
@@ -71,9 +82,8 @@ def region_mask(scan: Scan, region: Region | None = None, seed: int = 0) -> NDAr
             raise TlsnoiseError(
                 f"column window must satisfy 0 <= start < stop, got {region.cols}", field="cols"
             )
-        keep = np.zeros(scan.n_cols, bool)
-        keep[a:b] = True
-        mask &= keep[:, None]
+        c = np.arange(col0, col0 + scan.n_cols)
+        mask &= ((c >= a) & (c < b))[:, None]
     if region.rows is not None:
         a, b = region.rows
         if not (0 <= a < b):
@@ -99,10 +109,6 @@ def region_mask(scan: Scan, region: Region | None = None, seed: int = 0) -> NDAr
                     raise TlsnoiseError(f"box limits must satisfy min < max, got {(lo, hi)}", field="box")
                 c = scan.xyz[..., axis]
                 mask &= (c >= lo) & (c <= hi)
-    if region.auto_plane:
-        mask &= largest_plane_mask(scan, mask, region.auto_threshold, seed)
-    if not mask.any():
-        raise TlsnoiseError("the region of interest holds no valid point", field="region")
     return mask
 
 

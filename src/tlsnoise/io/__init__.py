@@ -12,6 +12,7 @@ from .ptx import iter_ptx_columns, read_ptx, write_ptx
 __all__ = [
     "FORMATS",
     "atomic_write",
+    "check_file",
     "detect_format",
     "iter_ptx_columns",
     "read_scan",
@@ -42,16 +43,22 @@ def detect_format(path: str | Path) -> str:
         raise TlsnoiseError(f"unknown file extension '{ext}' (known: {known})", path=path) from None
 
 
-def read_scans(path: str | Path, format: str | None = None) -> list[Scan]:
-    """Read every scan of a file (PTX, E57, LAS/LAZ, text/CSV, NPZ)."""
+def check_file(path: str | Path) -> None:
+    """A clear error for a missing path, a folder or an empty file."""
     path = Path(path)
-    fmt = format or detect_format(path)
     if not path.exists():
         raise TlsnoiseError("no such file", path=path)
     if path.is_dir():
         raise TlsnoiseError("is a folder; expected a scan file", path=path)
     if path.stat().st_size == 0:
         raise TlsnoiseError("empty file", path=path)
+
+
+def read_scans(path: str | Path, format: str | None = None) -> list[Scan]:
+    """Read every scan of a file (PTX, E57, LAS/LAZ, text/CSV, NPZ)."""
+    path = Path(path)
+    fmt = format or detect_format(path)
+    check_file(path)
     if fmt == "ptx":
         return read_ptx(path)
     if fmt == "e57":

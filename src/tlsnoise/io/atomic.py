@@ -66,15 +66,16 @@ def _clean(obj: Any) -> Any:
     return obj
 
 
-def dumps(obj: Any) -> str:
-    """Strict, deterministic JSON (sorted keys, NaN/inf as null)."""
-    return json.dumps(_clean(obj), indent=2, sort_keys=True, default=json_default, allow_nan=False)
+def dumps(obj: Any, indent: int | None = 2) -> str:
+    """Strict, deterministic JSON (sorted keys, NaN/inf as null); ``indent=None``: one line, written
+    by the C encoder of the standard library (many times faster on large documents)."""
+    return json.dumps(_clean(obj), indent=indent, sort_keys=True, default=json_default, allow_nan=False)
 
 
-def write_json(path: str | Path, obj: Any) -> None:
+def write_json(path: str | Path, obj: Any, indent: int | None = 2) -> None:
     """Write ``obj`` as strict JSON, atomically."""
     with atomic_write(path, "w", encoding="utf-8") as fh:
-        fh.write(dumps(obj))
+        fh.write(dumps(obj, indent))
         fh.write("\n")
 
 

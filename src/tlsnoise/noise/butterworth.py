@@ -73,26 +73,28 @@ def _zi(k: NDArray[np.float64], a1: NDArray[np.float64]) -> NDArray[np.float64]:
 
 
 def _causal(x, k, a1, zi=None):
-    """Direct form II transposed, like scipy: ``y_t = b0 x_t + z``, ``z = b1 x_t - a1 y_t``.
-
-    Runs over time with all series at once, on a time-major copy (contiguous per time step) and
-    in-place ufuncs: the same operations in the same order as the textbook loop.
-    """
-    n = x.shape[-1]
+    """Direct form II transposed, like scipy: ``y_t = b0 x_t + z``, ``z = b1 x_t - a1 y_t`` (last axis)."""
     xT = np.ascontiguousarray(np.asarray(x, float).T)
+    return np.ascontiguousarray(_causal_tm(xT, k, a1, zi).T)
+
+
+def _causal_tm(xT, k, a1, zi=None):
+    """:func:`_causal` on time-major data ``(n, k)``: all series advance one time step per ufunc call,
+    in place on contiguous rows; the same operations in the same order as the textbook loop."""
+    n, b = xT.shape
     yT = np.empty_like(xT)
-    k = np.ascontiguousarray(np.broadcast_to(k, (x.shape[0],)), float)
-    a1 = np.ascontiguousarray(np.broadcast_to(a1, (x.shape[0],)), float)
-    z = np.zeros(x.shape[0]) if zi is None else np.array(zi, float)
-    kx = np.empty(x.shape[0])
-    tmp = np.empty(x.shape[0])
+    k = np.ascontiguousarray(np.broadcast_to(k, (b,)), float)
+    a1 = np.ascontiguousarray(np.broadcast_to(a1, (b,)), float)
+    z = np.zeros(b) if zi is None else np.array(zi, float)
+    kx = np.empty(b)
+    tmp = np.empty(b)
     for t in range(n):
         np.multiply(k, xT[t], out=kx)
         yt = yT[t]
         np.add(kx, z, out=yt)
         np.multiply(a1, yt, out=tmp)
         np.subtract(kx, tmp, out=z)
-    return np.ascontiguousarray(yT.T)
+    return yT
 
 
 @dataclass(frozen=True)
@@ -304,26 +306,36 @@ def _search(res, flags, rows, n, target, tol, max_iter, measure, root="illinois"
 def _paper_ragged(groups, total, target, tol, max_iter, root):
     """The causal time-domain search for series of many lengths at once.
 
-    A causal filter's output up to sample ``t`` depends only on the input up to ``t``, so all series are
-    filtered together, zero-padded to the longest; the periodogram is then taken per length on each
+    A causal filter's output up to sample ``t`` depends only on the input up to ``t``, so series are
+    filtered together, zero-padded (in bands of lengths within a factor of 2, time-major); the
+    periodogram is then taken per length on each
     series' own samples, and the slopes per width bucket
     (:func:`~tlsnoise.noise.estimators._engine.bucket_width`: periodograms zero-padded to a width set
     by the series' own length).  Every series keeps its own bracket and stops on its own tolerance, so
     the numbers equal those of :func:`_paper_group` on each length group alone, bit for bit.
     """
-    n_max = max(arr.shape[1] for _, arr in groups)
-    X = np.zeros((total, n_max))
     n = np.zeros(total, np.int64)
     for idx, arr in groups:
-        X[idx, : arr.shape[1]] = arr - arr.mean(axis=-1, keepdims=True)
         n[idx] = arr.shape[1]
+    # series are filtered in bands of lengths within a factor 2, each band zero-padded to its longest
+    # and stored time-major (one ufunc call per time step for the whole band)
+    band = np.array([int(k).bit_length() for k in n])
+    XT: dict[int, np.ndarray] = {}
+    bpos = np.zeros(total, np.int64)
+    for b in np.unique(band):
+        members = np.flatnonzero(band == b)
+        bpos[members] = np.arange(members.size)
+        XT[int(b)] = np.zeros((int(n[members].max()), members.size))
+    var_x = np.empty(total)
+    for idx, arr in groups:
+        xc = arr - arr.mean(axis=-1, keepdims=True)
+        var_x[idx] = xc.var(axis=-1)
+        for i, row in zip(idx.tolist(), xc, strict=True):
+            XT[int(band[i])][: row.size, bpos[i]] = row
     res = {k: np.full(total, np.nan) for k in ("R", "fc", "araw", "afin")}
     res["n"] = n.astype(float)
     res["it"] = np.zeros(total)
     flags = np.where(n < MIN_LENGTH, int(Flag.SHORT), 0).astype(np.int64)
-    var_x = np.empty(total)
-    for idx, arr in groups:
-        var_x[idx] = X[idx, : arr.shape[1]].var(axis=-1)
     ok = var_x > 0
     flags[~ok] |= int(Flag.CONSTANT)
     usable = ok & (n >= 5)  # at least 2 Fourier frequencies
@@ -335,28 +347,42 @@ def _paper_ragged(groups, total, target, tol, max_iter, root):
     }
 
     def measure(fc: np.ndarray, rows: np.ndarray, d0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Filter the series ``rows`` together (padded; ``fc=None``: unfiltered), then the
-        periodograms per length, and slope per width bucket."""
-        Y = X[rows, : n[rows].max()]
-        if fc is not None:
-            Y = _causal(Y, *butter1(fc))
+        """Filter the series ``rows`` (``fc=None``: unfiltered) band by band, take the periodograms
+        per length, and the slopes per width bucket."""
         alpha = np.empty(rows.size)
         R = np.empty(rows.size)
-        wr, nr = width[rows], n[rows]
-        for wd in np.unique(wr):
-            sel = np.flatnonzero(wr == wd)
-            Ip = np.zeros((sel.size, wd))
-            Lc = np.empty((sel.size, wd))
-            lens, inv = np.unique(nr[sel], return_inverse=True)
-            for j, m in enumerate(lens):
+        wr = width[rows]
+        uw, winv = np.unique(wr, return_inverse=True)
+        order = np.argsort(winv, kind="stable")
+        starts = np.searchsorted(winv[order], np.arange(uw.size))
+        pos = np.empty(rows.size, np.int64)
+        pos[order] = np.arange(rows.size) - np.repeat(starts, np.bincount(winv, minlength=uw.size))
+        Ip = [
+            np.zeros((int(c), int(w))) for w, c in zip(uw, np.bincount(winv, minlength=uw.size), strict=True)
+        ]
+        Lc = [np.empty_like(a) for a in Ip]
+        br = band[rows]
+        for b in np.unique(br):
+            selb = np.flatnonzero(br == b)
+            rb = rows[selb]
+            YT = XT[int(b)][: int(n[rb].max()), bpos[rb]]
+            if fc is not None:
+                YT = _causal_tm(YT, *butter1(fc[selb]))
+            Yb = np.ascontiguousarray(YT.T)
+            lens, inv = np.unique(n[rb], return_inverse=True)
+            for j, m in enumerate(lens.tolist()):
                 loc = np.flatnonzero(inv == j)
-                s = sel[loc]
-                Ym = Y[s, :m]
+                s = selb[loc]
+                Ym = Yb[loc, :m]
                 f = np.fft.rfft(Ym, axis=-1)[:, 1 : (m - 1) // 2 + 1]
-                Ip[loc, : f.shape[1]] = f.real**2 + f.imag**2
-                Lc[loc] = Lc_of[int(m)]
+                I = f.real**2 + f.imag**2
+                wi = winv[s[0]]  # one length, one width
+                Ip[wi][pos[s], : I.shape[1]] = I
+                Lc[wi][pos[s]] = Lc_of[m]
                 R[s] = 100.0 * Ym.var(axis=-1) / var_x[rows[s]]
-            alpha[sel] = 2.0 * powerlaw_slope(Ip, None, d0[sel], Lc=Lc)
+        for wi in range(uw.size):
+            sel = order[starts[wi] : starts[wi] + Ip[wi].shape[0]]
+            alpha[sel] = 2.0 * powerlaw_slope(Ip[wi], None, d0[sel], Lc=Lc[wi])
         return alpha, R
 
     rows = np.flatnonzero(usable)

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from numpy.typing import ArrayLike
+from threadpoolctl import threadpool_limits
 
 from .butterworth import PaperResult, paper_separation
 from .crosscorr import CrossResult, cross_correlation
@@ -122,7 +123,7 @@ def characterize(
     zero_phase: bool = False,
     debiased: bool = False,
     max_lag: int = 50,
-    threads: int | None = None,
+    threads: int = 1,
 ) -> Characterization:
     """Characterise the noise of every channel.
 
@@ -140,7 +141,8 @@ def characterize(
     max_lag
         Largest lag of the r_c fit (``min(max_lag, n // 4)``).
     threads
-        Channels characterised at once (default: the number of CPUs); results do not depend on it.
+        Channels characterised at once on threads (default 1; 0: the number of CPUs); results do not
+        depend on it.  For parallel work use processes (:func:`tlsnoise.analysis.characterize_lines`).
     """
 
     def one(x: ArrayLike | Sequence[ArrayLike]) -> ChannelResult:
@@ -149,16 +151,20 @@ def characterize(
             compare_models(x, debiased=debiased),
         )
 
-    # channels are independent: NumPy releases the GIL in its array loops, so threads use the cores
+    # channels are independent and may run on threads; on ragged sets of short series the Python work
+    # between array calls holds the GIL, so threads gain little (processes do: see the executors)
     names = list(series)
-    workers = max(1, min(len(names), threads if threads is not None else (os.cpu_count() or 1)))
-    if workers == 1:
-        results = [one(series[n]) for n in names]
-    else:
-        with ThreadPoolExecutor(max_workers=workers) as pool:
-            results = list(pool.map(one, [series[n] for n in names]))
+    workers = max(1, min(len(names), threads or (os.cpu_count() or 1)))
+    # the matrix products here are small: BLAS on one thread (its own threads would busy-wait against
+    # ours and against other worker processes; with them two processes ran no faster than one)
+    with threadpool_limits(limits=1, user_api="blas"):
+        if workers == 1:
+            results = [one(series[n]) for n in names]
+        else:
+            with ThreadPoolExecutor(max_workers=workers) as pool:
+                results = list(pool.map(one, [series[n] for n in names]))
+        cross = {}
+        if "phi" in series and "lam" in series:
+            cross["phi,lam"] = cross_correlation(series["phi"], series["lam"], max_lag=max_lag)
     chans = dict(zip(names, results, strict=True))
-    cross = {}
-    if "phi" in series and "lam" in series:
-        cross["phi,lam"] = cross_correlation(series["phi"], series["lam"], max_lag=max_lag)
     return Characterization(chans, cross, f_laser)

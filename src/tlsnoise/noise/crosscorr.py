@@ -104,6 +104,7 @@ def cross_correlation(
     for i, (a, b) in enumerate(zip(a_list, b_list, strict=True)):
         if a.size != b.size:
             raise TlsnoiseError(f"pair {i}: phi has {a.size} samples, lam {b.size}", field="series")
+    pending: dict[int, list[tuple[NDArray[np.int64], NDArray[np.float64]]]] = {}
     for n in np.unique(lengths):
         idx = np.flatnonzero(lengths == n)
         A = np.stack([a_list[i] for i in idx])
@@ -129,8 +130,10 @@ def cross_correlation(
         out["c0"][idx] = corr
         flags[idx[~ok]] |= int(Flag.UNDEFINED)
         if ok.any() and L >= 1:
-            rho = c[ok] / c0[ok, None]
-            out["r"][idx[ok]] = _fit_r(rho)
+            pending.setdefault(L, []).append((idx[ok], c[ok] / c0[ok, None]))
+    # one fit per number of lags (series of any length with L lags together; each row on its own)
+    for parts in pending.values():
+        out["r"][np.concatenate([i for i, _ in parts])] = _fit_r(np.concatenate([r for _, r in parts]))
     return CrossResult(nn, out["r"], out["s2"], out["c0"], lags, flags)
 
 

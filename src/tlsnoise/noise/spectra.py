@@ -255,10 +255,12 @@ def binned_periodogram(
     s_I = np.zeros(n_bins)
     s_lw = np.zeros(n_bins)
     cnt = np.zeros(n_bins, np.int64)
-    for n in np.unique(lengths):
+    order = np.argsort(lengths, kind="stable")
+    uniq, starts = np.unique(lengths[order], return_index=True)
+    for n, a, b in zip(uniq.tolist(), starts.tolist(), [*starts[1:].tolist(), order.size], strict=True):
         if n < 4:
             continue
-        X = np.stack([s for s in series if s.size == n])
+        X = np.stack([series[i] for i in order[a:b]])
         w, I = periodogram(X)
         b = np.clip(np.searchsorted(edges, w) - 1, 0, n_bins - 1)
         s_I += np.bincount(b, I.sum(axis=0), minlength=n_bins)

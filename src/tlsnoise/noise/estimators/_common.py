@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -25,9 +26,33 @@ def run_grouped(
     return merge(out, total)
 
 
+@dataclass(frozen=True)
+class PreparedSpectra:
+    """The periodograms of a set of series, batched once and shared by several estimators."""
+
+    total: int
+    groups: list[tuple[NDArray[np.int64], Spectra]]
+    exact: bool
+
+
+def prepare_spectra(x: ArrayLike | Sequence[ArrayLike], exact: bool = False) -> PreparedSpectra:
+    """Batch the periodograms of ``x`` once (see :func:`~._engine.spectra_groups`)."""
+    return PreparedSpectra(*spectra_groups(x, exact), exact)
+
+
 def run_spectra(
-    x: ArrayLike | Sequence[ArrayLike], fit: Callable[[Spectra], WhittleFit], exact: bool = False
+    x: ArrayLike | Sequence[ArrayLike] | PreparedSpectra,
+    fit: Callable[[Spectra], WhittleFit],
+    exact: bool = False,
 ) -> WhittleFit:
-    """Apply ``fit(spectra)`` to the batches of :func:`~._engine.spectra_groups` and merge."""
-    total, groups = spectra_groups(x, exact)
+    """Apply ``fit(spectra)`` to the batches of :func:`~._engine.spectra_groups` and merge.
+
+    ``x`` may be the series or their :class:`PreparedSpectra` (then batched as ``exact`` asks).
+    """
+    if isinstance(x, PreparedSpectra):
+        if x.exact != exact:
+            raise ValueError("prepared spectra batched differently from what the estimator needs")
+        total, groups = x.total, x.groups
+    else:
+        total, groups = spectra_groups(x, exact)
     return merge([(idx, fit(S)) for idx, S in groups], total)

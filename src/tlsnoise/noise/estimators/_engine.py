@@ -183,35 +183,6 @@ def base_flags(x: NDArray[np.float64], I: NDArray[np.float64]) -> tuple[NDArray[
     return flags, ~const
 
 
-# --------------------------------------------------------------------------- white noise
-def fit_white_group(x: NDArray[np.float64], I: NDArray[np.float64]) -> WhittleFit:
-    n = x.shape[-1]
-    m = I.shape[-1]
-    flags, ok = base_flags(x, I)
-    sig2 = np.where(ok, 2.0 * np.pi * np.mean(I, axis=-1) if m else np.nan, np.nan)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        nll = m * np.log(sig2 * U) + m
-    ones = np.ones_like(sig2)
-    est = {"sigma2": sig2, "rho": 0 * ones, "sigma2_wn": sig2, "sigma2_fn": 0 * ones, "R": 0 * ones}
-    se = {
-        "sigma2": sig2 / np.sqrt(max(m, 1)),
-        "sigma2_wn": sig2 / np.sqrt(max(m, 1)),
-        "R": 0 * ones,
-    }
-    return WhittleFit(
-        "wn",
-        None,
-        np.full(x.shape[0], n),
-        np.full(x.shape[0], m),
-        est,
-        se,
-        nll,
-        1,
-        flags,
-        np.zeros(x.shape[0], np.int64),
-    )
-
-
 # --------------------------------------------------------------------------- batches of spectra
 def bucket_width(m: int) -> int:
     """Padded number of Fourier frequencies for a series with ``m`` of them.
@@ -312,7 +283,7 @@ def pack_spectra(parts: list[tuple[NDArray[np.float64], NDArray[np.float64]]], w
 
 
 def spectra_groups(
-    x: ArrayLike | Sequence[ArrayLike], exact: bool = False
+    x: ArrayLike | Sequence[ArrayLike], exact: bool = False, max_elements: int = 1 << 15
 ) -> tuple[int, list[tuple[NDArray[np.int64], Spectra]]]:
     """Periodograms of all series, batched: ``(n_series, [(indices, Spectra), ...])``.
 
@@ -331,7 +302,13 @@ def spectra_groups(
             by_width.setdefault(bucket_width(I.shape[1]), []).append((idx, arr, I))
     for width, parts in sorted(by_width.items()):
         idx = np.concatenate([p[0] for p in parts])
-        out.append((idx, pack_spectra([(a, i) for _, a, i in parts], width)))
+        S = pack_spectra([(a, i) for _, a, i in parts], width)
+        # batches of at most ~max_elements periodogram ordinates: the arrays of one batch stay in the
+        # CPU cache (every series is fitted on its own, so the split changes no number)
+        rows = max(1, max_elements // max(width, 1))
+        for a in range(0, idx.size, rows):
+            sl = np.arange(a, min(idx.size, a + rows))
+            out.append((idx[sl], S if sl.size == idx.size else S.take(sl)))
     return total, out
 
 
@@ -342,6 +319,23 @@ def spectra_flags(S: Spectra) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
     const = (S.m < 2) | ~(tot > (1e-28 * np.maximum(S.scale, 1e-300) ** 2) * S.n)
     flags[const] |= int(Flag.CONSTANT)
     return flags, ~const
+
+
+def fit_white_spectra(S: Spectra) -> WhittleFit:
+    """White noise on a batch of spectra: ``sigma^2 = 2 pi mean(I)``."""
+    B = S.I.shape[0]
+    flags, ok = spectra_flags(S)
+    m = S.m
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sig2 = np.where(ok, 2.0 * np.pi * S.I.sum(axis=-1) / m, np.nan)
+        nll = m * np.log(sig2 * U) + m
+    ones = np.ones(B)
+    se_fac = 1.0 / np.sqrt(np.maximum(m, 1))
+    est = {"sigma2": sig2, "rho": 0 * ones, "sigma2_wn": sig2, "sigma2_fn": 0 * ones, "R": 0 * ones}
+    se = {"sigma2": sig2 * se_fac, "sigma2_wn": sig2 * se_fac, "R": 0 * ones}
+    return WhittleFit(
+        "wn", None, S.n.copy(), m.astype(np.int64), est, se, nll, 1, flags, np.zeros(B, np.int64)
+    )
 
 
 # --------------------------------------------------------------------------- coloured models
@@ -436,6 +430,9 @@ def _grid_start(S: Spectra, shape: Shape, mixture: bool, max_elements: int = 20_
     B = S.I.shape[0]
     L = np.empty((B, K))
     mi = S.m.astype(np.int64) - 1
+    # the table is at the series' own frequencies (equal lengths, pooled): plain sums; a padded bucket
+    # takes each series' partial sum of the table
+    exact = S.w_ref is S.w and S.mask is None
     # objective at every grid point for all series: one matrix product per block of grid points,
     # blocks small enough that the (points x frequencies) table stays bounded (pooled fits are long)
     per = max(1, max_elements // max(M, 1))
@@ -443,8 +440,11 @@ def _grid_start(S: Spectra, shape: Shape, mixture: bool, max_elements: int = 20_
         ks = np.arange(k0, min(K, k0 + per))
         ir, ip = np.divmod(ks, P.size)
         s = (1.0 - rhos[ir])[:, None] * U + rhos[ir][:, None] * G[ip]
-        cum = np.cumsum(np.log(s), axis=-1)
-        L[:, ks] = S.m[:, None] * np.log((S.I @ (1.0 / s).T) / S.m[:, None]) + cum[:, mi].T
+        if exact:
+            logsum = np.log(s).sum(axis=-1)[None, :]
+        else:
+            logsum = np.cumsum(np.log(s), axis=-1)[:, mi].T
+        L[:, ks] = S.m[:, None] * np.log((S.I @ (1.0 / s).T) / S.m[:, None]) + logsum
     if mixture:
         # at rho = 0 the shape parameter is free; start from the best p at the next rho instead
         npar = P.size

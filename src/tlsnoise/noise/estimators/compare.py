@@ -4,13 +4,15 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ._base import WhittleFit
+from ._common import prepare_spectra
+from ._engine import fit_white_spectra, merge
 from .joint import fit_wn_fgn, fit_wn_powerlaw
-from .white import fit_white
 from .whittle_fgn import fit_whittle_fgn
 from .whittle_powerlaw import fit_whittle_powerlaw
 
@@ -30,23 +32,25 @@ class ModelComparison:
         vals = np.where(np.isfinite(vals), vals, np.inf)
         return np.array(MODELS)[np.argmin(vals, axis=1)]
 
-    @property
+    @cached_property
     def best_bic(self) -> NDArray[np.str_]:
         return self._best("bic")
 
-    @property
+    @cached_property
     def best_aic(self) -> NDArray[np.str_]:
         return self._best("aic")
 
 
 def compare_models(x: ArrayLike | Sequence[ArrayLike], debiased: bool = False) -> ModelComparison:
-    """Fit the five models of SPEC section 4 to each series."""
+    """Fit the five models of SPEC section 4 to each series (periodograms computed once)."""
+    prep = prepare_spectra(x)
+    fgn_prep = prepare_spectra(x, exact=True) if debiased else prep
     return ModelComparison(
         {
-            "wn": fit_white(x),
-            "fgn": fit_whittle_fgn(x, debiased=debiased),
-            "powerlaw": fit_whittle_powerlaw(x),
-            "wn+fgn": fit_wn_fgn(x, debiased=debiased),
-            "wn+powerlaw": fit_wn_powerlaw(x),
+            "wn": merge([(i, fit_white_spectra(S)) for i, S in prep.groups], prep.total),
+            "fgn": fit_whittle_fgn(fgn_prep, debiased=debiased),
+            "powerlaw": fit_whittle_powerlaw(prep),
+            "wn+fgn": fit_wn_fgn(fgn_prep, debiased=debiased),
+            "wn+powerlaw": fit_wn_powerlaw(prep),
         }
     )

@@ -7,12 +7,12 @@ from collections.abc import Sequence
 from numpy.typing import ArrayLike
 
 from ._base import WhittleFit
-from ._common import run_grouped
-from ._engine import fit_white_group
+from ._common import run_spectra
+from ._engine import fit_white_spectra
 
 __all__ = ["fit_white"]
 
 
 def fit_white(x: ArrayLike | Sequence[ArrayLike]) -> WhittleFit:
     """Whittle fit of white noise to each series (last axis = time)."""
-    return run_grouped(x, fit_white_group)
+    return run_spectra(x, fit_white_spectra)

@@ -1,0 +1,87 @@
+"""Streaming the region of interest out of a large PTX file (issue: 10 M points in bounded memory).
+
+A PTX file is read in blocks of whole columns (:func:`tlsnoise.io.iter_ptx_columns`); of each block only
+the region's points are kept, compactly (grid cell as two ``int32`` and ``x, y, z``: 32 bytes per point
+instead of the whole grid with intensities and the text), together with what the scan summary needs.
+The automatic largest-plane region needs all points at once and is not streamed.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import TlsnoiseError
+from .geometry.roi import Region, criteria_mask
+from .io.ptx import iter_ptx_columns
+from .scan import ScanMeta, summary_dict
+from .target import Points
+
+__all__ = ["stream_points"]
+
+
+def stream_points(
+    path: str | Path, scan_index: int = 0, region: Region | None = None, chunk: int = 256
+) -> tuple[Points, dict[str, Any], ScanMeta]:
+    """The region's points of scan ``scan_index`` of a PTX file, its summary and its metadata.
+
+    Parameters
+    ----------
+    path
+        PTX file.
+    scan_index
+        Scan number in a multi-scan file.
+    region
+        Region of interest (windows and box; ``auto_plane`` is not supported here).
+    chunk
+        Columns per block.
+
+    Returns
+    -------
+    points, summary, meta
+        :class:`~tlsnoise.target.Points`, the dict of :func:`tlsnoise.scan.summarize`, the
+        :class:`~tlsnoise.scan.ScanMeta` of the scan.
+    """
+    if region is not None and region.auto_plane:
+        raise TlsnoiseError("the automatic plane region cannot be streamed", field="auto_plane")
+    cols: list[np.ndarray] = []
+    rows: list[np.ndarray] = []
+    xyz: list[np.ndarray] = []
+    meta = None
+    n_cols = n_rows = n_valid = 0
+    steps = (float("nan"), float("nan"))
+    rmin, rmax = np.inf, -np.inf
+    n_scans = 0
+    for index, col0, block in iter_ptx_columns(path, chunk):
+        n_scans = max(n_scans, index + 1)
+        if index != scan_index:
+            continue
+        if meta is None:
+            meta = block.meta
+            n_rows = block.n_rows
+        if block.n_cols >= 2 and not np.isfinite(steps[0]):
+            steps = block.angular_steps()
+        n_cols = col0 + block.n_cols
+        n_valid += block.n_valid
+        r = block.r[block.valid]
+        if r.size:
+            rmin, rmax = min(rmin, float(r.min())), max(rmax, float(r.max()))
+        mask = criteria_mask(block, region, col0)
+        c, rw = np.nonzero(mask)
+        cols.append((c + col0).astype(np.int32))
+        rows.append(rw.astype(np.int32))
+        xyz.append(block.xyz[c, rw])
+    if meta is None:
+        raise TlsnoiseError(f"scan index {scan_index} out of range (file holds {n_scans})", path=path)
+    pts = Points(
+        (n_cols, n_rows),
+        np.concatenate(cols),
+        np.concatenate(rows),
+        np.concatenate(xyz) if xyz else np.zeros((0, 3)),
+    )
+    if pts.size == 0:
+        raise TlsnoiseError("the region of interest holds no valid point", field="region")
+    rng = (rmin, rmax) if n_valid else (None, None)
+    return pts, summary_dict(meta, n_cols, n_rows, n_valid, steps[0], steps[1], rng), meta

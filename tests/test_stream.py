@@ -1,0 +1,71 @@
+"""Streaming analyze: a PTX file read in column blocks gives the numbers of the in-memory pipeline."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tlsnoise.analysis import analyze_file
+from tlsnoise.errors import TlsnoiseError
+from tlsnoise.geometry.roi import Region, criteria_mask, region_mask
+from tlsnoise.io import read_scan
+from tlsnoise.simulation import PanelScenario, simulate_panel, write_simulation
+from tlsnoise.stream import stream_points
+from tlsnoise.target import Points
+
+
+@pytest.fixture(scope="module")
+def ptx(tmp_path_factory):
+    sim = simulate_panel(PanelScenario(preset="SH", width=0.2, height=0.3, outlier_radius=0.04, seed=7))
+    return write_simulation(sim, tmp_path_factory.mktemp("stream") / "s")["ptx"]
+
+
+def _diff(x, y, path=""):
+    """Every leaf where two JSON-like documents differ (NaN equals NaN)."""
+    out = []
+    if isinstance(x, dict):
+        assert set(x) == set(y), path
+        for k in x:
+            out += _diff(x[k], y[k], f"{path}/{k}")
+    elif isinstance(x, list):
+        assert len(x) == len(y), path
+        for i, (u, v) in enumerate(zip(x, y, strict=True)):
+            out += _diff(u, v, f"{path}[{i}]")
+    elif x != y and not (isinstance(x, float) and x != x and y != y):
+        out.append((path, x, y))
+    return out
+
+
+@pytest.mark.parametrize(
+    "region", [None, Region(cols=(3, 150), box=((-10.0, 10.0), (-10.0, 10.0), (-10.0, 10.0)))]
+)
+def test_streamed_equals_in_memory(ptx, region):
+    a = analyze_file(ptx, region=region, stream=True).to_dict()
+    b = analyze_file(ptx, region=region, stream=False).to_dict()
+    assert _diff(a, b) == []
+    assert a["plane"]["n_points"] > 10_000
+
+
+def test_stream_points_match_the_grid(ptx):
+    scan = read_scan(ptx)
+    region = Region(cols=(5, 90), rows=(10, 200))
+    ref = Points.from_mask(scan, region_mask(scan, region))
+    for chunk in (1, 7, 256):
+        pts, info, meta = stream_points(ptx, 0, region, chunk=chunk)
+        np.testing.assert_array_equal(pts.cols, ref.cols)
+        np.testing.assert_array_equal(pts.rows, ref.rows)
+        np.testing.assert_array_equal(pts.xyz, ref.xyz)
+        assert pts.shape == scan.shape and info["n_valid"] == scan.n_valid and meta.format == "ptx"
+    # a block of columns starting at column 40 sees the global column window
+    block = scan.subset(cols=slice(40, 60))
+    m = criteria_mask(block, Region(cols=(50, 100)), col0=40)
+    assert not m[:10].any() and m[10:].sum() == block.valid[10:].sum()
+
+
+def test_stream_errors(ptx):
+    with pytest.raises(TlsnoiseError, match="scan index 2 out of range"):
+        stream_points(ptx, 2)
+    with pytest.raises(TlsnoiseError, match="holds no valid point"):
+        stream_points(ptx, 0, Region(box=((50.0, 60.0), (0.0, 1.0), (0.0, 1.0))))
+    with pytest.raises(TlsnoiseError, match="cannot be streamed"):
+        stream_points(ptx, 0, Region(auto_plane=True))
