@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 from scipy import optimize, signal
 from scipy.linalg import cho_factor, cho_solve
+from threadpoolctl import threadpool_limits
 
 from tlsnoise import __version__
 from tlsnoise.noise.acvf import williams_filter
@@ -139,9 +140,9 @@ def bench_noise(lines: int, n: int, repeat: int, subset: int) -> None:
         def one(c):
             return paper_separation(X[c], method=method), fit_wn_fgn(X[c])
 
-        with ThreadPoolExecutor(2) as ex:
+        with threadpool_limits(limits=1, user_api="blas"), ThreadPoolExecutor(2) as ex:
             res = dict(zip(X, ex.map(one, X), strict=True))
-        res["rc"] = cross_correlation(X["phi"], X["lam"])
+            res["rc"] = cross_correlation(X["phi"], X["lam"])
         return res
 
     say(f"## a. Noise characterisation: {lines} lines x {n} samples x 3 channels")
@@ -332,6 +333,7 @@ def bench_10m() -> None:
         t0 = time.perf_counter()
         r = subprocess.run(cmd, capture_output=True, text=True)
         wall = time.perf_counter() - t0
+        head = (r.stdout.strip().splitlines() or ["?"])[0]
         rss = next(
             (int(x.split()[-1]) / 1024 for x in r.stderr.splitlines() if "Maximum resident" in x),
             float("nan"),
@@ -339,12 +341,14 @@ def bench_10m() -> None:
         ok = r.returncode == 0
     say(f"Scan: {n_pts / 1e6:.1f} M points, PTX {mb:.0f} MB (simulated and written in {t_sim:.0f} s).")
     say("")
+    say(
+        "Command: `/usr/bin/time -v tlsnoise analyze ten.ptx --out o --preset EH --quiet --no-report` "
+        "(default executor `auto`: 2 local processes here). It printed: `" + head.split(": ", 1)[-1] + "`."
+    )
+    say("")
     say("| run | wall [s] | peak RSS [MB] | target |")
     say("|---|---|---|---|")
-    say(
-        f"| tlsnoise analyze (exit {r.returncode}; address space capped at 12 GiB, 900 s) | {wall:.0f} | {rss:.0f} "
-        "| <= 90 s, <= 2048 MB |"
-    )
+    say(f"| tlsnoise analyze (exit {r.returncode}) | {wall:.0f} | {rss:.0f} | <= 90 s, <= 2048 MB |")
     if not ok:
         say("")
         say("Error: " + (r.stderr.strip().splitlines() or ["?"])[0])
@@ -401,13 +405,16 @@ def bench_executors(lines: int) -> None:
         segs.append(LineSegment(i, 0, 0, 500, np.arange(500), vals))
     series = LineSeries(segs, "split", 128, "constant", lines)
     t_1 = median_time(lambda: characterize_lines(series, None, "serial", threads=1), 1)
-    t_s = median_time(lambda: characterize_lines(series, None, "serial"), 1)
+    t_s = median_time(lambda: characterize_lines(series, None, "serial", threads=2), 1)
     t_p = median_time(lambda: characterize_lines(series, None, "processes", chunk_lines=lines // 8), 1)
     say("| executor | wall [s] | speed-up over serial on one core |")
     say("|---|---|---|")
-    say(f"| serial, one thread | {t_1:.1f} | 1 |")
-    say(f"| serial, channels on 2 threads (the default) | {t_s:.1f} | {t_1 / t_s:.2f}x |")
-    say(f"| processes (2 workers, one thread each) | {t_p:.1f} | {t_1 / t_p:.2f}x (target >= 1.5x) |")
+    say(f"| serial, one thread (the default below 2 M samples) | {t_1:.1f} | 1 |")
+    say(f"| serial, channels on 2 threads | {t_s:.1f} | {t_1 / t_s:.2f}x |")
+    say(
+        f"| processes (2 workers, one thread each; the default above 2 M samples) | {t_p:.1f} | "
+        f"{t_1 / t_p:.2f}x (target >= 1.5x) |"
+    )
     say("")
 
 

@@ -108,15 +108,18 @@ def _log_c(H: NDArray[np.float64]) -> NDArray[np.float64]:
 def fgn_basis(w: NDArray[np.float64], K: int = 3) -> dict[str, NDArray[np.float64]]:
     """The H-independent parts of the fast fGn density at frequencies ``w`` (any shape).
 
-    ``cw = 2 (1 - cos w)`` and ``logs = [log w, log(2 pi j + w), log(2 pi j - w), j = 1..K]`` stacked on a
-    leading axis; batched fits compute them once and evaluate many ``H`` (see :func:`_fgn_b_em`).
+    ``cw = 2 (1 - cos w)``, ``logs = [log w, log(2 pi j + w), log(2 pi j - w), j = 1..K]`` stacked on a
+    leading axis, and for the tail ``a = 2 pi K +- w``, ``1/a``, ``1/a^3`` (leading axis of 2); batched
+    fits compute them once and evaluate many ``H`` (see :func:`_fgn_b_em`).
     """
     w = np.asarray(w, float)
     logs = [np.log(w)]
     for j in range(1, K + 1):
         for sgn in (1.0, -1.0):
             logs.append(np.log(TWO_PI * j + sgn * w))
-    return {"cw": 2.0 * (1.0 - np.cos(w)), "logs": np.stack(logs)}
+    a = np.stack([TWO_PI * K + w, TWO_PI * K - w])
+    ia = 1.0 / a
+    return {"cw": 2.0 * (1.0 - np.cos(w)), "logs": np.stack(logs), "a": a, "ia": ia, "ia3": ia**3}
 
 
 def _fgn_b_em(
@@ -129,43 +132,48 @@ def _fgn_b_em(
     """``B = sum_j |w + 2 pi j|^(-2H-1)`` by ``K`` terms each side plus an Euler-Maclaurin tail.
 
     The tail ``sum_{j > K} f(j)`` with ``f(x) = (2 pi x +- w)^d``, ``d = -2H-1``, is
-    ``int_K^inf f - f(K)/2 - f'(K)/12 + f'''(K)/720``.  Relative error < 1e-5 for H in (0, 1)
-    (tested against the zeta form); like Paxson (1997), but accurate for small H as well.
-    Returns ``B`` and, if ``deriv``, ``dB/dH``.  ``basis``: :func:`fgn_basis` of ``w`` (computed
-    when not given).
+    ``int_K^inf f - f(K)/2 - f'(K)/12 + f'''(K)/720``
+    ``= a^d [a / (4 pi H) - 1/2 - (2 pi / 12) d / a + ((2 pi)^3 / 720) d (d-1) (d-2) / a^3]``,
+    ``a = 2 pi K +- w``.  Relative error < 1e-5 for H in (0, 1) (tested against the zeta form); like
+    Paxson (1997), but accurate for small H as well.  Returns ``B`` and, if ``deriv``, ``dB/dH``.
+    ``basis``: :func:`fgn_basis` of ``w`` (computed when not given).
     """
-    logs = (basis if basis is not None else fgn_basis(w, K))["logs"]
+    bs = basis if basis is not None and basis["logs"].shape[0] == 2 * K + 1 else fgn_basis(w, K)
+    logs = bs["logs"]
     d = -2.0 * H - 1.0
-    lw = logs[0]
-    t = np.exp(d * lw)
-    B = t
-    dB = -2.0 * lw * t if deriv else None
-    last = {}
-    for j in range(1, K + 1):
-        for i, sgn in enumerate((1.0, -1.0)):
-            la = logs[2 * j - 1 + i]
-            t = np.exp(d * la)
-            B = B + t
-            if deriv:
-                dB = dB - 2.0 * la * t
-            if j == K:
-                last[sgn] = (la, t)
+    B = np.exp(d * logs[0])
+    S = logs[0] * B if deriv else None  # sum of la * t; dB/dH = -2 S + d(tail)/dH
+    last = []
+    for i in range(1, 2 * K + 1):
+        la = logs[i]
+        t = np.exp(d * la)
+        B += t
+        if deriv:
+            S += la * t
+        if i > 2 * K - 2:
+            last.append((la, t))  # the K-th terms: log a and a^d of the tail
     c1 = TWO_PI / 12.0
     c3 = TWO_PI**3 / 720.0
     p = d * (d - 1.0) * (d - 2.0)
-    for sgn in (1.0, -1.0):
-        a = TWO_PI * K + sgn * w
-        la, ad = last[sgn]  # log a and a^d, as in the K-th term
-        B = B + (ad * a) / (4.0 * np.pi * H) - ad / 2.0 - c1 * d * ad / a + c3 * p * ad / a**3
+    h1 = 1.0 / (4.0 * np.pi * H)
+    c1d, c3p = c1 * d, c3 * p
+    dB = -2.0 * S if deriv else None
+    if deriv:
+        dp = -2.0 * ((d - 1.0) * (d - 2.0) + d * (d - 2.0) + d * (d - 1.0))
+        c3dp, two_c1, ah = c3 * dp, 2.0 * c1, 1.0 / H
+    for s in range(2):
+        la, ad = last[s]
+        a, ia, ia3 = bs["a"][s], bs["ia"][s], bs["ia3"][s]
+        ah1 = a * h1
+        B += ad * (ah1 - 0.5 - c1d * ia + c3p * ia3)
         if deriv:
-            dp = -2.0 * ((d - 1.0) * (d - 2.0) + d * (d - 2.0) + d * (d - 1.0))
-            dB = (
-                dB
-                + (ad * a) * (-2.0 * la) / (4.0 * np.pi * H)
-                - (ad * a) / (4.0 * np.pi * H * H)
-                + la * ad
-                - c1 * (-2.0 * ad / a + d * (-2.0 * la) * ad / a)
-                + c3 * (dp * ad / a**3 + p * (-2.0 * la) * ad / a**3)
+            # d/dH of the tail:
+            # a^d [la (1 - 2 a h1) - a h1 / H + 2 c1 (1 + d la) / a + c3 (dp - 2 p la) / a^3]
+            dB += ad * (
+                la * (1.0 - 2.0 * ah1)
+                - ah1 * ah
+                + two_c1 * ia * (1.0 + d * la)
+                + ia3 * (c3dp - 2.0 * c3p * la)
             )
     return B, dB
 
