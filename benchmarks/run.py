@@ -442,7 +442,11 @@ def main() -> int:
         bench_10m()
     bench_vcm(10_000 if q else 100_000)
     bench_executors(400 if q else 4000)
-    Path(a.out).write_text("\n".join(OUT) + "\n")
+    text = "\n".join(OUT) + "\n"
+    old = Path(a.out).read_text() if Path(a.out).exists() else ""
+    if "\n## Profiles" in old:  # hand-written section from benchmarks/profile_ragged.py runs: kept
+        text += "\n" + old[old.index("\n## Profiles") + 1 :]
+    Path(a.out).write_text(text)
     return 0
 
 
