@@ -45,3 +45,17 @@ def test_analyze_simulated_scan_end_to_end():
     assert d["summary"]["r"]["fc_hz"]["mean"] == pytest.approx(
         d["summary"]["r"]["fc_cycles_per_sample"]["mean"] * 136719, rel=1e-9
     )
+
+
+def test_large_result_json_is_written_on_one_line_with_the_same_content(tmp_path, monkeypatch):
+    from tlsnoise import outputs
+
+    sim = simulate_panel(PanelScenario(preset="SH", width=0.2, height=0.3, seed=4))
+    res = analyze_scan(sim.scan, seed=1)
+    outputs.write_outputs(res, tmp_path / "a", "s", ["x"], figures=False)
+    monkeypatch.setattr(outputs, "INDENT_MAX_LINES", 0)
+    outputs.write_outputs(res, tmp_path / "b", "s", ["x"], figures=False)
+    a = (tmp_path / "a" / "result.json").read_text()
+    b = (tmp_path / "b" / "result.json").read_text()
+    assert a.count("\n") > 100 and b.count("\n") == 1
+    assert json.loads(a) == json.loads(b)
