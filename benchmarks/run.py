@@ -140,15 +140,18 @@ def bench_noise(lines: int, n: int, repeat: int, subset: int) -> None:
         def one(c):
             return paper_separation(X[c], method=method), fit_wn_fgn(X[c])
 
+        # four independent jobs (three channels and r_c) on two threads, BLAS on one thread
         with threadpool_limits(limits=1, user_api="blas"), ThreadPoolExecutor(2) as ex:
-            res = dict(zip(X, ex.map(one, X), strict=True))
-            res["rc"] = cross_correlation(X["phi"], X["lam"])
+            futs = {c: ex.submit(one, c) for c in X}
+            rc = ex.submit(cross_correlation, X["phi"], X["lam"])
+            res = {c: f.result() for c, f in futs.items()}
+            res["rc"] = rc.result()
         return res
 
     say(f"## a. Noise characterisation: {lines} lines x {n} samples x 3 channels")
     say("")
     say(
-        "tlsnoise: paper's method + joint WN + fGn per channel (channels on 2 threads) + r_c, one process. "
+        "tlsnoise: paper's method + joint WN + fGn per channel + r_c as four jobs on 2 threads, one process. "
         f"Baseline: per-line SciPy loop (lfilter + minimize_scalar in a bisection; L-BFGS-B with two starts "
         f"for the joint fit), timed on {subset} lines x 3 channels and scaled to {lines}."
     )

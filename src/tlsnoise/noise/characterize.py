@@ -157,14 +157,20 @@ def characterize(
     workers = max(1, min(len(names), threads or (os.cpu_count() or 1)))
     # the matrix products here are small: BLAS on one thread (its own threads would busy-wait against
     # ours and against other worker processes; with them two processes ran no faster than one)
+    has_cross = "phi" in series and "lam" in series
     with threadpool_limits(limits=1, user_api="blas"):
+        cross = {}
         if workers == 1:
             results = [one(series[n]) for n in names]
+            if has_cross:
+                cross["phi,lam"] = cross_correlation(series["phi"], series["lam"], max_lag=max_lag)
         else:
             with ThreadPoolExecutor(max_workers=workers) as pool:
-                results = list(pool.map(one, [series[n] for n in names]))
-        cross = {}
-        if "phi" in series and "lam" in series:
-            cross["phi,lam"] = cross_correlation(series["phi"], series["lam"], max_lag=max_lag)
+                futs = [pool.submit(one, series[n]) for n in names]
+                if has_cross:
+                    fc = pool.submit(cross_correlation, series["phi"], series["lam"], max_lag=max_lag)
+                results = [f.result() for f in futs]
+                if has_cross:
+                    cross["phi,lam"] = fc.result()
     chans = dict(zip(names, results, strict=True))
     return Characterization(chans, cross, f_laser)
