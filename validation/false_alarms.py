@@ -26,13 +26,23 @@ from tlsnoise.units import ARCSEC
 
 
 def run(R: float, pairs: int, shift_sd: float, seed0: int) -> tuple[float, float, float, float]:
-    nz = {"r": ChannelNoise(0.3e-3, R, 0.95), "phi": ChannelNoise(2 * ARCSEC), "lam": ChannelNoise(2 * ARCSEC)}
-    model = StochasticModel({"r": ChannelModel(0.3e-3, R, 0.95), "phi": ChannelModel(2 * ARCSEC, 0.0, 0.5),
-                             "lam": ChannelModel(2 * ARCSEC, 0.0, 0.5)})
+    nz = {
+        "r": ChannelNoise(0.3e-3, R, 0.95),
+        "phi": ChannelNoise(2 * ARCSEC),
+        "lam": ChannelNoise(2 * ARCSEC),
+    }
+    model = StochasticModel(
+        {
+            "r": ChannelModel(0.3e-3, R, 0.95),
+            "phi": ChannelModel(2 * ARCSEC, 0.0, 0.5),
+            "lam": ChannelModel(2 * ARCSEC, 0.0, 0.5),
+        }
+    )
 
     def ep(seed: int, dist: float = 5.0):
-        return simulate_panel(PanelScenario(preset="SH", width=0.05, height=0.25, noise=nz, distance=dist,
-                                            seed=seed)).scan
+        return simulate_panel(
+            PanelScenario(preset="SH", width=0.05, height=0.25, noise=nz, distance=dist, seed=seed)
+        ).scan
 
     sd = compare_epochs(ep(seed0 - 1), ep(seed0 - 2), model).normal_offset["sd"]
     full = diag = 0
@@ -50,18 +60,24 @@ def main() -> int:
     ap.add_argument("--pairs", type=int, default=200)
     ap.add_argument("--out")
     a = ap.parse_args()
-    rows = ["| range FN share R | movement | pairs | rejected, full VCM | rejected, diagonal VCM | "
-            "sd of offset: full-VCM prediction | empirical |", "|---|---|---|---|---|---|---|"]
+    rows = [
+        "| range FN share R | movement | pairs | rejected, full VCM | rejected, diagonal VCM | "
+        "sd of offset: full-VCM prediction | empirical |",
+        "|---|---|---|---|---|---|---|",
+    ]
     t0 = time.perf_counter()
     for R, shift, seed in ((0.0, 0.0, 10_000), (0.6, 0.0, 20_000), (0.6, 3.0, 30_000), (0.6, 5.0, 40_000)):
         f, d, sd, emp = run(R, a.pairs, shift, seed)
-        rows.append(f"| {R} | {shift:g} sd ({1e3 * shift * sd:.3f} mm) | {a.pairs} | {100 * f:.1f} % | "
-                    f"{100 * d:.1f} % | {1e3 * sd:.4f} mm | {1e3 * emp:.4f} mm |")
+        rows.append(
+            f"| {R} | {shift:g} sd ({1e3 * shift * sd:.3f} mm) | {a.pairs} | {100 * f:.1f} % | "
+            f"{100 * d:.1f} % | {1e3 * sd:.4f} mm | {1e3 * emp:.4f} mm |"
+        )
     lines = [
         "# Validation of the deformation test",
         "",
         f"Produced by `python validation/false_alarms.py --pairs {a.pairs}` (tlsnoise {__version__}, "
-        f"Python {platform.python_version()}, {platform.machine()}, {time.perf_counter() - t0:.0f} s); seeded.",
+        f"Python {platform.python_version()}, {platform.machine()}, "
+        f"{time.perf_counter() - t0:.0f} s); seeded.",
         "",
         "alpha = 0.05, chi-square test with 3 degrees of freedom (Sec. 3.3 of the paper). With white noise",
         "(R = 0) both models are right and reject about 5 %; with correlated range noise the diagonal model",
