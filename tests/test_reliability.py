@@ -94,3 +94,55 @@ def test_interrupted_run_leaves_old_or_new_outputs(scan_file, tmp_path):
             json.loads((out / f).read_text())  # never torn
         assert json.loads((out / "model.json").read_text())["channels"] in (old_channels, new_channels)
     assert seen_interrupt >= 1
+
+
+def test_interrupt_stops_worker_processes_at_once(scan_file, tmp_path):
+    """SIGTERM while local worker processes characterise the lines: the workers are terminated (not
+    waited for), nothing is written, and no worker traceback reaches the user."""
+    out = tmp_path / "o"
+    proc = subprocess.Popen(
+        [
+            *tlsnoise_exe(),
+            "analyze",
+            str(scan_file),
+            "--out",
+            str(out),
+            "--preset",
+            "SH",
+            "--quiet",
+            "--executor",
+            "processes",
+            "--chunk-lines",
+            "2",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        env=os.environ.copy(),
+    )
+    children_file = Path(f"/proc/{proc.pid}/task/{proc.pid}/children")
+    if not children_file.exists():
+        proc.kill()
+        pytest.skip("needs /proc/PID/task/PID/children (Linux)")
+    workers: list[int] = []
+    deadline = time.monotonic() + 60
+    while not workers and proc.poll() is None and time.monotonic() < deadline:
+        try:
+            workers = [int(p) for p in children_file.read_text().split()]
+        except OSError:
+            break
+        time.sleep(0.05)
+    if proc.poll() is not None or not workers:
+        proc.kill()
+        pytest.skip("the run ended before its worker processes could be seen")
+    time.sleep(0.3)
+    if proc.poll() is not None:
+        pytest.skip("the run ended before it could be interrupted")
+    t0 = time.monotonic()
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert time.monotonic() - t0 < 10
+    assert "Traceback" not in err.decode() and "interrupted" in err.decode()
+    assert not out.exists()
+    time.sleep(0.5)
+    assert not [p for p in workers if Path(f"/proc/{p}").exists()]

@@ -7,9 +7,10 @@ chunks and characterised anywhere: the numbers are the same whichever executor r
 
 from __future__ import annotations
 
+import multiprocessing
 import os
+import signal
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import fields, is_dataclass
 from typing import Any
 
@@ -43,8 +44,13 @@ def run_chunks(
         return [fn(c) for c in chunks]
     n = workers or os.cpu_count() or 1
     if executor == "processes":
-        with ProcessPoolExecutor(max_workers=min(n, max(1, len(chunks)))) as pool:
-            return list(pool.map(fn, chunks))
+        # multiprocessing.Pool rather than concurrent.futures: on an interruption (Ctrl-C, or SIGTERM
+        # turned into KeyboardInterrupt by the CLI) leaving the block terminates the workers at once
+        # instead of waiting for their running chunks (see _ignore_sigint)
+        with multiprocessing.get_context().Pool(
+            min(n, max(1, len(chunks))), initializer=_ignore_sigint
+        ) as pool:
+            return pool.map(fn, chunks, chunksize=1)
     if executor == "dask":
         try:
             from distributed import Client, LocalCluster
@@ -63,6 +69,13 @@ def run_chunks(
         ):
             return client.gather(client.map(fn, list(chunks), pure=False))
     raise TlsnoiseError(f"executor must be one of {EXECUTORS}, got {executor!r}", field="executor")
+
+
+def _ignore_sigint() -> None:
+    """Worker set-up: Ctrl-C is the parent's to handle; SIGTERM (``Pool.terminate``) ends the worker
+    silently (not the CLI's handler that forked workers would otherwise inherit)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def concat_results(parts: Sequence[Any]) -> Any:
