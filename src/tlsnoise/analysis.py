@@ -308,6 +308,7 @@ def analyze_points(
             field="min_length",
         )
     say("noise")
+    executor = resolve_executor(executor, int(series.lengths.sum()))
     noise = characterize_lines(
         series,
         f_laser,
@@ -330,7 +331,7 @@ def analyze_points(
         "paper_method": paper_method,
         "zero_phase": zero_phase,
         "debiased": debiased,
-        "executor": resolve_executor(executor, int(series.lengths.sum())),
+        "executor": executor,
     }
     return AnalysisResult(info, plane, series, noise, f_laser, options)
 

@@ -171,18 +171,6 @@ def merge(fits: list[tuple[NDArray[np.int64], WhittleFit]], total: int) -> Whitt
     )
 
 
-def base_flags(x: NDArray[np.float64], I: NDArray[np.float64]) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
-    """SHORT and CONSTANT flags; returns ``(flags, usable)``."""
-    n = x.shape[-1]
-    flags = np.zeros(x.shape[0], np.int64)
-    if n < MIN_LENGTH:
-        flags |= int(Flag.SHORT)
-    scale = np.max(np.abs(x), axis=-1) if n else np.zeros(x.shape[0])
-    const = (I.shape[-1] < 2) | ~(np.sum(I, axis=-1) > (1e-28 * np.maximum(scale, 1e-300) ** 2) * n)
-    flags[const] |= int(Flag.CONSTANT)
-    return flags, ~const
-
-
 # --------------------------------------------------------------------------- batches of spectra
 def bucket_width(m: int) -> int:
     """Padded number of Fourier frequencies for a series with ``m`` of them.
@@ -365,18 +353,6 @@ def _scores(S: Spectra, g, dl, s, q, sig2, rho, mixture):
     Dc = S.masked(D - (S.fsum(D) / S.m[:, None])[:, :, None])
     F = np.einsum("bkm,blm->bkl", Dc, Dc)
     return grad, F, D
-
-
-def fit_coloured_group(
-    x: NDArray[np.float64],
-    I: NDArray[np.float64],
-    shape: Shape,
-    mixture: bool,
-    tol: float = 1e-7,
-    max_iter: int = 200,
-) -> WhittleFit:
-    """Fit ``sigma^2 [(1-rho) U + rho g_p]`` (``mixture``) or ``sigma^2 g_p`` to equal-length series."""
-    return fit_coloured(shared_spectra(x, I), shape, mixture, tol, max_iter)
 
 
 def fit_coloured(

@@ -20,7 +20,7 @@ from ...errors import TlsnoiseError
 from ..spectra import fgn_log_sd_and_dH, fourier_frequencies
 from ._base import Flag, WhittleFit
 from ._common import run_grouped, run_spectra
-from ._engine import base_flags, fgn_shape, fit_coloured
+from ._engine import fgn_shape, fit_coloured, shared_spectra, spectra_flags
 
 __all__ = ["fit_whittle_fgn", "golden_section"]
 
@@ -87,7 +87,7 @@ def _fit_longmemo(x: NDArray[np.float64], I: NDArray[np.float64], bounds) -> Whi
     B, n = x.shape
     m = I.shape[-1]
     w = fourier_frequencies(n)
-    flags, ok = base_flags(x, I)
+    flags, ok = spectra_flags(shared_spectra(x, I))
     lo, hi = bounds
 
     def Q(H):
