@@ -136,22 +136,34 @@ def bench_noise(lines: int, n: int, repeat: int, subset: int) -> None:
     }
     X["lam"] = 0.5 * X["phi"] + np.sqrt(0.75) * X["lam"]
 
-    def ours(method: str) -> dict:
-        def one(c):
-            return paper_separation(X[c], method=method), fit_wn_fgn(X[c])
+    half = lines // 2
 
-        # four independent jobs (three channels and r_c) on two threads, BLAS on one thread
+    def ours(method: str) -> dict:
+        def one(c, sl):
+            return paper_separation(X[c][sl], method=method), fit_wn_fgn(X[c][sl])
+
+        # seven independent jobs (each channel in two halves of its lines, and r_c) on two threads, BLAS
+        # on one thread; every series' numbers are the same in any batch (tested), so halves change none
+        halves = (slice(0, half), slice(half, lines))
         with threadpool_limits(limits=1, user_api="blas"), ThreadPoolExecutor(2) as ex:
-            futs = {c: ex.submit(one, c) for c in X}
+            futs = {c: [ex.submit(one, c, sl) for sl in halves] for c in X}
             rc = ex.submit(cross_correlation, X["phi"], X["lam"])
-            res = {c: f.result() for c, f in futs.items()}
+            res = {c: [f.result() for f in fs] for c, fs in futs.items()}
             res["rc"] = rc.result()
+        for c in X:
+            (p1, j1), (p2, j2) = res[c]
+            res[c] = (
+                np.concatenate([p1.R_fn_tot, p2.R_fn_tot]),
+                np.concatenate([p1.fc_cycles_per_sample, p2.fc_cycles_per_sample]),
+                {k: np.concatenate([j1[k], j2[k]]) for k in ("H", "R")},
+            )
         return res
 
     say(f"## a. Noise characterisation: {lines} lines x {n} samples x 3 channels")
     say("")
     say(
-        "tlsnoise: paper's method + joint WN + fGn per channel + r_c as four jobs on 2 threads, one process. "
+        "tlsnoise: paper's method + joint WN + fGn per channel + r_c as seven jobs (each channel in two halves "
+        "of its lines, and r_c) on 2 threads, one process. "
         f"Baseline: per-line SciPy loop (lfilter + minimize_scalar in a bisection; L-BFGS-B with two starts "
         f"for the joint fit), timed on {subset} lines x 3 channels and scaled to {lines}."
     )
@@ -165,12 +177,10 @@ def bench_noise(lines: int, n: int, repeat: int, subset: int) -> None:
     }
     rcs = [naive_rc(X["phi"][i], X["lam"][i]) for i in range(subset)]
     t_naive = (time.perf_counter() - t0) * lines / subset
-    dR = max(abs(naive[c][i][0][0] - res[c][0].R_fn_tot[i]) for c in naive for i in range(subset))
-    dfc = max(
-        abs(naive[c][i][0][1] / res[c][0].fc_cycles_per_sample[i] - 1) for c in naive for i in range(subset)
-    )
-    dH = [abs(naive[c][i][1][1] - res[c][1]["H"][i]) for c in naive for i in range(subset)]
-    dRj = [abs(naive[c][i][1][0] - 100 * res[c][1]["R"][i]) for c in naive for i in range(subset)]
+    dR = max(abs(naive[c][i][0][0] - res[c][0][i]) for c in naive for i in range(subset))
+    dfc = max(abs(naive[c][i][0][1] / res[c][1][i] - 1) for c in naive for i in range(subset))
+    dH = [abs(naive[c][i][1][1] - res[c][2]["H"][i]) for c in naive for i in range(subset)]
+    dRj = [abs(naive[c][i][1][0] - 100 * res[c][2]["R"][i]) for c in naive for i in range(subset)]
     drc = max(abs(rcs[i] - res["rc"].r_c[i]) for i in range(subset))
     say("| implementation | median wall [s] | per line and channel [ms] | speed-up vs baseline | target |")
     say("|---|---|---|---|---|")

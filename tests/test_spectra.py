@@ -9,6 +9,7 @@ from tlsnoise.noise.spectra import (
     expected_periodogram,
     fgn_log_sd_and_dH,
     fgn_sd,
+    fgn_sd_and_dH,
     fourier_frequencies,
     periodogram,
     powerlaw_sd,
@@ -54,13 +55,28 @@ def test_batched_equals_single_and_axis(rng):
     np.testing.assert_allclose(periodogram(x.T, axis=0)[1], I, rtol=1e-13)
 
 
-@pytest.mark.parametrize("H", [0.01, 0.1, 0.3, 0.5, 0.7, 0.9, 0.95, 0.99, 0.999])
-def test_fast_fgn_density_within_1e4_of_zeta(H):
-    for n in (200, 1000, 4001):
+@pytest.mark.parametrize("H", [0.001, 0.01, 0.1, 0.3, 0.5, 0.7, 0.9, 0.95, 0.99, 0.999])
+def test_fast_fgn_density_equals_zeta_form(H):
+    """The Chebyshev table of the zeta pair reproduces scipy.special.zeta to ~1e-15."""
+    for n in (3, 10, 200, 1000, 4001):
         w = fourier_frequencies(n)
         exact = fgn_sd(w, H, method="zeta")
         fast = fgn_sd(w, H, method="fast")
-        assert np.max(np.abs(fast / exact - 1)) < 1e-5
+        assert np.max(np.abs(fast / exact - 1)) < 1e-13
+
+
+def test_fast_fgn_density_batched_shapes_agree():
+    w = fourier_frequencies(301)
+    H = np.linspace(0.05, 0.95, 7)[:, None]
+    g, dg = fgn_sd_and_dH(w, H)  # shared frequencies: (7, 150) by a matrix product
+    W = np.broadcast_to(w, (7, w.size)).copy()
+    g2, dg2 = fgn_sd_and_dH(W, H)  # per-series frequencies
+    for i, h in enumerate(H[:, 0]):
+        gi, dgi = fgn_sd_and_dH(w, h)  # scalar H: generic broadcasting
+        np.testing.assert_allclose(g[i], gi, rtol=1e-14)
+        np.testing.assert_allclose(dg[i], dgi, rtol=1e-13)
+    np.testing.assert_allclose(g2, g, rtol=1e-14)
+    np.testing.assert_allclose(dg2, dg, rtol=1e-13)
 
 
 def test_fgn_density_integrates_to_variance():
@@ -81,12 +97,18 @@ def test_white_noise_is_fgn_half():
 
 
 def test_log_derivative_matches_finite_difference():
+    """d log g / dH against a Richardson-extrapolated central difference of the zeta form (its own
+    error: truncation ~h^4, rounding ~1e-16 |log g| / h, about 1e-10 here)."""
     w = fourier_frequencies(500)
-    for H in (0.2, 0.6, 0.95):
+
+    def central(H, h):
+        return (np.log(fgn_sd(w, H + h, method="zeta")) - np.log(fgn_sd(w, H - h, method="zeta"))) / (2 * h)
+
+    for H in (0.02, 0.2, 0.6, 0.95):
         _, dl = fgn_log_sd_and_dH(w, H)
-        h = 1e-6
-        num = (np.log(fgn_sd(w, H + h, method="zeta")) - np.log(fgn_sd(w, H - h, method="zeta"))) / (2 * h)
-        np.testing.assert_allclose(dl, num, rtol=1e-4, atol=1e-5)
+        h = 1e-5
+        num = (4 * central(H, h / 2) - central(H, h)) / 3
+        np.testing.assert_allclose(dl, num, rtol=0, atol=2e-9)
 
 
 @pytest.mark.parametrize("H", [0.3, 0.9])

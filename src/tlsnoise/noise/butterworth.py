@@ -82,18 +82,17 @@ def _causal_tm(xT, k, a1, zi=None):
     """:func:`_causal` on time-major data ``(n, k)``: all series advance one time step per ufunc call,
     in place on contiguous rows; the same operations in the same order as the textbook loop."""
     n, b = xT.shape
-    yT = np.empty_like(xT)
     k = np.ascontiguousarray(np.broadcast_to(k, (b,)), float)
     a1 = np.ascontiguousarray(np.broadcast_to(a1, (b,)), float)
     z = np.zeros(b) if zi is None else np.array(zi, float)
-    kx = np.empty(b)
+    kx = np.multiply(k, xT)  # b0 x_t = b1 x_t for all t at once
+    yT = np.empty_like(kx)
     tmp = np.empty(b)
     for t in range(n):
-        np.multiply(k, xT[t], out=kx)
         yt = yT[t]
-        np.add(kx, z, out=yt)
+        np.add(kx[t], z, out=yt)
         np.multiply(a1, yt, out=tmp)
-        np.subtract(kx, tmp, out=z)
+        np.subtract(kx[t], tmp, out=z)
     return yT
 
 
@@ -234,13 +233,14 @@ def paper_separation(
 def _search(res, flags, rows, n, target, tol, max_iter, measure, root="illinois"):
     """The cut-off search of Eq. (4) for the series ``rows`` (indices into ``res`` and ``flags``).
 
-    ``res["araw"]`` holds the raw slopes; ``measure(fc, rows, d0)`` returns the Whittle slope and
-    R_FN/tot of the low-passed series.  R = 100 when the raw slope is already at the target, R = 0 when
-    even the lowest cut-off ``2/n`` leaves it below; otherwise bisection on ``log fc`` in
-    ``[2/n, 0.5)``, every series on its own bracket and its own tolerance (so its numbers do not depend
-    on the rest of the batch).  ``root="illinois"`` (default) places the trial cut-offs by the Illinois
-    variant of regula falsi inside the same bracket (about 7 filter passes instead of 18 for the same
-    stopping rule, bracket width <= ``tol`` in ``log fc``); ``"bisection"`` halves the bracket.
+    ``res["araw"]`` holds the raw slopes; ``measure(fc, rows, d0, need_R)`` returns the Whittle slope
+    and (if ``need_R``, else anything) R_FN/tot of the low-passed series. R = 100 when the raw slope is
+    already at the target, R = 0 when even the lowest cut-off ``2/n`` leaves it below; otherwise
+    bisection on ``log fc`` in ``[2/n, 0.5)``, every series on its own bracket and its own tolerance (so
+    its numbers do not depend on the rest of the batch). ``root="illinois"`` (default) places the trial
+    cut-offs by the Illinois variant of regula falsi inside the same bracket (about 7 filter passes
+    instead of 18 for the same stopping rule, bracket width <= ``tol`` in ``log fc``); ``"bisection"``
+    halves the bracket.
     """
     araw = res["araw"][rows]
     above = rows[araw >= target]
@@ -251,7 +251,7 @@ def _search(res, flags, rows, n, target, tol, max_iter, measure, root="illinois"
     todo = rows[araw < target]
     if todo.size:
         lo = 2.0 / n[todo]
-        a_lo, _ = measure(lo, todo, res["araw"][todo] / 2)
+        a_lo, _ = measure(lo, todo, res["araw"][todo] / 2, False)
         never = a_lo < target
         nv = todo[never]
         res["R"][nv] = 0.0
@@ -283,7 +283,7 @@ def _search(res, flags, rows, n, target, tol, max_iter, measure, root="illinois"
             bad = ~np.isfinite(mid) | (mid <= a) | (mid >= b)
             mid = np.where(bad, 0.5 * (a + b), mid)
             mid = np.clip(mid, a + 0.5 * tol, b - 0.5 * tol)
-        a_mid, _ = measure(np.exp(mid), todo[active], d0[active])
+        a_mid, _ = measure(np.exp(mid), todo[active], d0[active], False)
         d0[active] = a_mid / 2
         up = a_mid >= target  # slope still steep enough: the cut-off can rise
         g = a_mid - target
@@ -295,7 +295,7 @@ def _search(res, flags, rows, n, target, tol, max_iter, measure, root="illinois"
         it[active] += 1
         active = active[(lhi[active] - llo[active] > tol) & (it[active] < max_iter)]
     fc = np.exp(0.5 * (llo + lhi))
-    a_fin, R = measure(fc, todo, d0)
+    a_fin, R = measure(fc, todo, d0, True)
     res["fc"][todo] = fc
     res["R"][todo] = R
     res["afin"][todo] = a_fin
@@ -346,7 +346,9 @@ def _paper_ragged(groups, total, target, tol, max_iter, root):
         for k in np.unique(n)
     }
 
-    def measure(fc: np.ndarray, rows: np.ndarray, d0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def measure(
+        fc: np.ndarray | None, rows: np.ndarray, d0: np.ndarray, need_R: bool = True
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Filter the series ``rows`` (``fc=None``: unfiltered) band by band, take the periodograms
         per length, and the slopes per width bucket."""
         alpha = np.empty(rows.size)
@@ -379,14 +381,15 @@ def _paper_ragged(groups, total, target, tol, max_iter, root):
                 wi = winv[s[0]]  # one length, one width
                 Ip[wi][pos[s], : I.shape[1]] = I
                 Lc[wi][pos[s]] = Lc_of[m]
-                R[s] = 100.0 * Ym.var(axis=-1) / var_x[rows[s]]
+                if need_R:
+                    R[s] = 100.0 * Ym.var(axis=-1) / var_x[rows[s]]
         for wi in range(uw.size):
             sel = order[starts[wi] : starts[wi] + Ip[wi].shape[0]]
             alpha[sel] = 2.0 * powerlaw_slope(Ip[wi], None, d0[sel], Lc=Lc[wi])
         return alpha, R
 
     rows = np.flatnonzero(usable)
-    res["araw"][rows], _ = measure(None, rows, np.zeros(rows.size))
+    res["araw"][rows], _ = measure(None, rows, np.zeros(rows.size), False)
     _search(res, flags, rows, n, target, tol, max_iter, measure, root)
     res["flags"] = flags
     return res
@@ -420,13 +423,24 @@ def _paper_group(x, target, zero_phase, method, tol, max_iter, root):
     weight = np.where((k_all == 0) | ((n % 2 == 0) & (k_all == n // 2)), 1.0, 2.0)
     weight[0] = 0.0
 
-    def slope_and_R(fc, sel, d0):
+    # the causal filter runs time-major: transpose the series once, not at every trial cut-off
+    xT = np.ascontiguousarray(xc.T) if method == "time" and not zero_phase else None
+
+    def slope_and_R(fc, sel, d0, need_R=True):
         if method == "time":
-            a, y = _slope_time(xc[sel], fc, zero_phase, w, Lc, d0)
-            R = 100.0 * y.var(axis=-1) / var_x[sel]
+            if xT is not None:
+                xs = xT if sel.size == B else xT[:, sel]
+                y = np.ascontiguousarray(_causal_tm(xs, *butter1(fc)).T)
+                f = np.fft.rfft(y, axis=-1)[:, 1 : w.size + 1]
+                a = _slope(f.real**2 + f.imag**2, Lc, d0)
+            else:
+                a, y = _slope_time(xc[sel], fc, zero_phase, w, Lc, d0)
+            R = 100.0 * y.var(axis=-1) / var_x[sel] if need_R else None
             return a, R
         g2 = _gain2(w, fc, zero_phase)
         a = _slope(g2 * I[sel], Lc, d0)
+        if not need_R:
+            return a, None
         G = _gain2(wk_all[1:], fc, zero_phase)
         R = 100.0 * (weight[1:] * G * I_all[sel, 1:]).sum(-1) / (weight[1:] * I_all[sel, 1:]).sum(-1)
         return a, R

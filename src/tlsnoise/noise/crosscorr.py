@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.fft import next_fast_len
 
 from ..errors import TlsnoiseError
 from .estimators._base import Flag, finite_or_none, flag_names
@@ -24,12 +25,13 @@ __all__ = ["CrossResult", "cross_correlation", "cross_covariance", "mean_cross_c
 def cross_covariance(a: ArrayLike, b: ArrayLike, max_lag: int) -> NDArray[np.float64]:
     """``c(tau) = (1/n) sum_{t=0}^{n-1-tau} a_t b_{t+tau}``, ``tau = 0..max_lag``, along the last axis.
 
-    The series are used as given (centre them first).  Computed by FFT with zero padding.
+    The series are used as given (centre them first).  Computed by FFT with zero padding to at
+    least ``n + max_lag`` (the circular wrap-around then misses the lags asked for).
     """
     a = np.atleast_2d(np.asarray(a, float))
     b = np.atleast_2d(np.asarray(b, float))
     n = a.shape[-1]
-    nfft = 1 << int(np.ceil(np.log2(2 * n)))
+    nfft = next_fast_len(n + max(int(max_lag), 0), real=True)
     fa = np.fft.rfft(a, nfft, axis=-1)
     fb = np.fft.rfft(b, nfft, axis=-1)
     c = np.fft.irfft(np.conj(fa) * fb, nfft, axis=-1)[:, : max_lag + 1]
@@ -64,7 +66,9 @@ def _fit_r(rho: NDArray[np.float64]) -> NDArray[np.float64]:
     L = rho.shape[-1] - 1
     tau = np.arange(L + 1)
     grid = np.linspace(0.0, 1.0, 201)
-    sse = ((rho[:, None, :] - grid[None, :, None] ** tau) ** 2).sum(-1)
+    G = grid[:, None] ** tau  # (201, L + 1)
+    # sum (rho - g^tau)^2 without the term that does not depend on g; einsum sums each row alone
+    sse = (G * G).sum(-1)[None, :] - 2.0 * np.einsum("bt,gt->bg", rho, G)
     j = np.argmin(sse, axis=1)
     lo = grid[np.maximum(j - 1, 0)]
     hi = grid[np.minimum(j + 1, grid.size - 1)]

@@ -8,6 +8,7 @@ broadcasts parameters given with a trailing axis of length 1 (one value per seri
 from __future__ import annotations
 
 import numpy as np
+from numpy.polynomial import chebyshev as cheb
 from numpy.typing import ArrayLike, NDArray
 from scipy import signal
 from scipy.special import gammaln, psi, zeta
@@ -20,6 +21,7 @@ __all__ = [
     "fgn_basis",
     "fgn_log_sd_and_dH",
     "fgn_sd",
+    "fgn_sd_and_dH",
     "fourier_frequencies",
     "periodogram",
     "powerlaw_sd",
@@ -28,6 +30,7 @@ __all__ = [
 ]
 
 TWO_PI = 2.0 * np.pi
+LOG_TWO_PI = np.log(TWO_PI)
 
 
 def fourier_frequencies(n: int) -> NDArray[np.float64]:
@@ -105,77 +108,108 @@ def _log_c(H: NDArray[np.float64]) -> NDArray[np.float64]:
     return gammaln(2.0 * H + 1.0) + np.log(np.sin(np.pi * H)) - np.log(TWO_PI)
 
 
-def fgn_basis(w: NDArray[np.float64], K: int = 3) -> dict[str, NDArray[np.float64]]:
-    """The H-independent parts of the fast fGn density at frequencies ``w`` (any shape).
+def _zeta_pair_table(nq: int = 16, ns: int = 20) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Chebyshev coefficients of ``F(q, s) = zeta(s, 1+q) + zeta(s, 1-q) - 2/(s-1)``.
 
-    ``cw = 2 (1 - cos w)``, ``logs = [log w, log(2 pi j + w), log(2 pi j - w), j = 1..K]`` stacked on a
-    leading axis, and for the tail ``a = 2 pi K +- w``, ``1/a``, ``1/a^3`` (leading axis of 2); batched
-    fits compute them once and evaluate many ``H`` (see :func:`_fgn_b_em`).
+    ``F`` is analytic in ``s`` (the pole at ``s = 1`` removed) and even and analytic in ``q`` for
+    ``|q| < 1``, so a tensor Chebyshev series in ``x = 8 q^2 - 1`` (``q`` in ``[0, 1/2]``) and
+    ``y = s - 2`` (``s`` in ``[1, 3]``) of ``16 x 20`` terms reproduces it to about 1e-15 relative to
+    ``zeta(s, 1+q) + zeta(s, 1-q)`` (the coefficients of both last terms are below 1e-14; tested
+    against :func:`scipy.special.zeta` on a grid).  Built once from ``scipy.special.zeta`` at the
+    Chebyshev points of the first kind (the one closest to ``s = 1`` is ``s = 1.003``).
+    Returns the coefficients ``C[i, j]`` and those of ``dF/ds``.
+    """
+    xn, yn = cheb.chebpts1(nq), cheb.chebpts1(ns)
+    q, s = np.sqrt((xn + 1.0) / 8.0)[:, None], (yn + 2.0)[None, :]
+    F = zeta(s, 1.0 + q) + zeta(s, 1.0 - q) - 2.0 / (s - 1.0)
+    Vx, Vy = cheb.chebvander(xn, nq - 1), cheb.chebvander(yn, ns - 1)
+    C = np.linalg.solve(Vx, np.linalg.solve(Vy, F.T).T)
+    return C, cheb.chebder(C, axis=1)
+
+
+_ZC, _ZC_DS = _zeta_pair_table()
+
+
+def fgn_basis(w: ArrayLike) -> dict[str, NDArray[np.float64]]:
+    """The H-independent parts of the fGn density at frequencies ``w`` (any shape).
+
+    ``cw = 2 (1 - cos w)``, ``logw = log w`` and ``T``: the Chebyshev polynomials ``T_i(x)``,
+    ``x = 2 (w / pi)^2 - 1``, stacked on a leading axis.  Batched fits compute them once and evaluate
+    many ``H`` (see :func:`fgn_sd_and_dH`).
     """
     w = np.asarray(w, float)
-    logs = [np.log(w)]
-    for j in range(1, K + 1):
-        for sgn in (1.0, -1.0):
-            logs.append(np.log(TWO_PI * j + sgn * w))
-    a = np.stack([TWO_PI * K + w, TWO_PI * K - w])
-    ia = 1.0 / a
-    return {"cw": 2.0 * (1.0 - np.cos(w)), "logs": np.stack(logs), "a": a, "ia": ia, "ia3": ia**3}
+    x = 2.0 * (w / np.pi) ** 2 - 1.0
+    T = np.moveaxis(cheb.chebvander(x, _ZC.shape[0] - 1), -1, 0)
+    return {"cw": 2.0 * (1.0 - np.cos(w)), "logw": np.log(w), "T": np.ascontiguousarray(T)}
 
 
-def _fgn_b_em(
-    w: NDArray[np.float64],
-    H: NDArray[np.float64],
-    deriv: bool = False,
-    K: int = 3,
-    basis: dict[str, NDArray[np.float64]] | None = None,
-) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
-    """``B = sum_j |w + 2 pi j|^(-2H-1)`` by ``K`` terms each side plus an Euler-Maclaurin tail.
+def _contract(c: NDArray[np.float64], T: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``sum_i c[..., i] T[i]``, for ``c`` of shape ``(k, 1, N)`` one ``einsum``.
 
-    The tail ``sum_{j > K} f(j)`` with ``f(x) = (2 pi x +- w)^d``, ``d = -2H-1``, is
-    ``int_K^inf f - f(K)/2 - f'(K)/12 + f'''(K)/720``
-    ``= a^d [a / (4 pi H) - 1/2 - (2 pi / 12) d / a + ((2 pi)^3 / 720) d (d-1) (d-2) / a^3]``,
-    ``a = 2 pi K +- w``.  Relative error < 1e-5 for H in (0, 1) (tested against the zeta form); like
-    Paxson (1997), but accurate for small H as well.  Returns ``B`` and, if ``deriv``, ``dB/dH``.
-    ``basis``: :func:`fgn_basis` of ``w`` (computed when not given).
+    Not a BLAS matrix product: its rounding depends on the number of rows (blocking), and every
+    series' numbers must not depend on the rest of its batch; ``einsum`` sums each row on its own.
     """
-    bs = basis if basis is not None and basis["logs"].shape[0] == 2 * K + 1 else fgn_basis(w, K)
-    logs = bs["logs"]
-    d = -2.0 * H - 1.0
-    B = np.exp(d * logs[0])
-    S = logs[0] * B if deriv else None  # sum of la * t; dB/dH = -2 S + d(tail)/dH
-    last = []
-    for i in range(1, 2 * K + 1):
-        la = logs[i]
-        t = np.exp(d * la)
-        B += t
-        if deriv:
-            S += la * t
-        if i > 2 * K - 2:
-            last.append((la, t))  # the K-th terms: log a and a^d of the tail
-    c1 = TWO_PI / 12.0
-    c3 = TWO_PI**3 / 720.0
-    p = d * (d - 1.0) * (d - 2.0)
-    h1 = 1.0 / (4.0 * np.pi * H)
-    c1d, c3p = c1 * d, c3 * p
-    dB = -2.0 * S if deriv else None
+    if c.ndim == 3 and c.shape[1] == 1:
+        if T.ndim == 2:
+            return np.einsum("ki,im->km", c[:, 0, :], T)
+        if T.ndim == 3 and T.shape[1] == c.shape[0]:
+            return np.einsum("ki,ikm->km", c[:, 0, :], T)
+    out = c[..., 0] * T[0]
+    for i in range(1, T.shape[0]):
+        out = out + c[..., i] * T[i]
+    return out
+
+
+_JS = np.arange(_ZC.shape[1])
+
+
+def fgn_sd_and_dH(
+    w: ArrayLike,
+    H: ArrayLike,
+    basis: dict[str, NDArray[np.float64]] | None = None,
+    deriv: bool = True,
+) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+    """Unit-variance fGn density ``g_H(w)`` and its derivative ``dg/dH`` (fast form).
+
+    ``g = c_H 2 (1 - cos w) B``, ``B = sum_j |w + 2 pi j|^(-s)``, ``s = 2H + 1``, with
+    ``B = w^(-s) + (2 pi)^(-s) [zeta(s, 1+q) + zeta(s, 1-q)]``, ``q = w / (2 pi)``, and the bracket
+    ``F(q, s) + 2/(s-1)`` taken from its Chebyshev table (:func:`_zeta_pair_table`).  The
+    ``H``-dependent Chebyshev coefficients are combined per series, so an evaluation costs one
+    exponential and two short matrix products per frequency; agrees with the Hurwitz zeta form to
+    about 1e-14 (tested).  ``d log c_H / dH = 2 psi(2H+1) + pi cot(pi H)``.
+    ``basis``: :func:`fgn_basis` of ``w`` (computed when not given).  ``H`` in ``[0, 1]``.
+    """
+    w = np.asarray(w, float)
+    H = np.asarray(H, float)
+    bs = basis if basis is not None else fgn_basis(w)
+    s = 2.0 * H + 1.0
+    Ty = np.cos(np.arccos(2.0 * H - 1.0)[..., None] * _JS)  # T_j(s - 2)
+    logc = _log_c(H)
+    with np.errstate(divide="ignore"):
+        r = 2.0 / (s - 1.0)
+    p = np.exp(logc - LOG_TWO_PI * s)  # c_H (2 pi)^-s
+    c = Ty @ _ZC.T
+    # c_H B = A + sum_i c1_i T_i,  A = c_H w^-s,  c1 = p (c + r e_0)
+    c1 = p[..., None] * c
+    c1[..., 0] += p * r
+    A = np.multiply(s, bs["logw"])
+    np.subtract(logc, A, out=A)
+    np.exp(A, out=A)
+    g = _contract(c1, bs["T"])
+    g += A
     if deriv:
-        dp = -2.0 * ((d - 1.0) * (d - 2.0) + d * (d - 2.0) + d * (d - 1.0))
-        c3dp, two_c1, ah = c3 * dp, 2.0 * c1, 1.0 / H
-    for s in range(2):
-        la, ad = last[s]
-        a, ia, ia3 = bs["a"][s], bs["ia"][s], bs["ia3"][s]
-        ah1 = a * h1
-        B += ad * (ah1 - 0.5 - c1d * ia + c3p * ia3)
-        if deriv:
-            # d/dH of the tail:
-            # a^d [la (1 - 2 a h1) - a h1 / H + 2 c1 (1 + d la) / a + c3 (dp - 2 p la) / a^3]
-            dB += ad * (
-                la * (1.0 - 2.0 * ah1)
-                - ah1 * ah
-                + two_c1 * ia * (1.0 + d * la)
-                + ia3 * (c3dp - 2.0 * c3p * la)
-            )
-    return B, dB
+        # d(c_H B)/dH = dlogc c_H B + c_H dB/dH,
+        # c_H dB/dH = -2 log(w) A + 2 p [dF/ds - log(2 pi) (F + r) - r^2 / 2]
+        dlogc = 2.0 * psi(s) + np.pi / np.tan(np.pi * H)
+        dc = Ty[..., :-1] @ _ZC_DS.T
+        c2 = dlogc[..., None] * c1 + (2.0 * p)[..., None] * (dc - LOG_TWO_PI * c)
+        c2[..., 0] -= 2.0 * p * (LOG_TWO_PI * r + 0.5 * r * r)
+        dg = dlogc - 2.0 * bs["logw"]
+        dg *= A
+        dg += _contract(c2, bs["T"])
+        dg *= bs["cw"]
+    g *= bs["cw"]
+    return g, (dg if deriv else None)
 
 
 def fgn_sd(w: ArrayLike, H: ArrayLike, sigma2: ArrayLike = 1.0, method: str = "fast") -> NDArray[np.float64]:
@@ -194,33 +228,25 @@ def fgn_sd(w: ArrayLike, H: ArrayLike, sigma2: ArrayLike = 1.0, method: str = "f
         Variance of the process.
     method
         ``"zeta"``: exact, through the Hurwitz zeta function (``scipy.special.zeta``);
-        ``"fast"``: three terms each side plus an Euler-Maclaurin tail (relative error < 1e-5).
+        ``"fast"``: the same sum from a Chebyshev table of the Hurwitz zeta pair (one exponential
+        per frequency; agrees with ``"zeta"`` to about 1e-14, tested).
     """
     w = np.asarray(w, float)
     H = np.asarray(H, float)
     if method == "zeta":
         B = _fgn_b_zeta(w, H)
-    elif method == "fast":
-        B, _ = _fgn_b_em(w, H)
-    else:
-        raise ValueError(f"method must be 'zeta' or 'fast', got {method!r}")
-    return np.asarray(sigma2, float) * np.exp(_log_c(H)) * 2.0 * (1.0 - np.cos(w)) * B
+        return np.asarray(sigma2, float) * np.exp(_log_c(H)) * 2.0 * (1.0 - np.cos(w)) * B
+    if method == "fast":
+        return np.asarray(sigma2, float) * fgn_sd_and_dH(w, H, deriv=False)[0]
+    raise ValueError(f"method must be 'zeta' or 'fast', got {method!r}")
 
 
 def fgn_log_sd_and_dH(
     w: ArrayLike, H: ArrayLike, basis: dict[str, NDArray[np.float64]] | None = None
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Unit-variance fGn density ``g_H(w)`` and ``d log g_H / dH`` (fast form).
-
-    ``d log c_H / dH = 2 psi(2H+1) + pi cot(pi H)``; ``basis``: :func:`fgn_basis` of ``w``.
-    """
-    w = np.asarray(w, float)
-    H = np.asarray(H, float)
-    basis = basis if basis is not None else fgn_basis(w)
-    B, dB = _fgn_b_em(w, H, deriv=True, basis=basis)
-    g = np.exp(_log_c(H)) * basis["cw"] * B
-    dlog = 2.0 * psi(2.0 * H + 1.0) + np.pi / np.tan(np.pi * H) + dB / B
-    return g, dlog
+    """Unit-variance fGn density ``g_H(w)`` and ``d log g_H / dH`` (see :func:`fgn_sd_and_dH`)."""
+    g, dg = fgn_sd_and_dH(w, H, basis)
+    return g, dg / g
 
 
 def expected_periodogram(acvf: ArrayLike, axis: int = -1) -> NDArray[np.float64]:

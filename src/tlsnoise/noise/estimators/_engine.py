@@ -26,7 +26,7 @@ from ...errors import TlsnoiseError
 from ..spectra import (
     fgn_basis,
     fgn_expected_periodogram,
-    fgn_log_sd_and_dH,
+    fgn_sd_and_dH,
     fourier_frequencies,
     periodogram,
 )
@@ -54,7 +54,7 @@ class Shape:
     def values(
         self, w: NDArray[np.float64], n: int, p: NDArray[np.float64], cache: dict | None = None
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """``g_p(w)`` and ``d log g_p / dp`` for parameters ``p`` of shape ``(k, 1)``.
+        """``g_p(w)`` and ``d g_p / dp`` for parameters ``p`` of shape ``(k, 1)``.
 
         ``cache``: a dict that belongs to ``w``, where the parameter-free parts are kept between calls.
         """
@@ -64,12 +64,11 @@ class Shape:
 def _fgn_fast(w: NDArray[np.float64], n: int, p: NDArray[np.float64], cache: dict):
     if "fgn" not in cache:
         cache["fgn"] = fgn_basis(w)
-    return fgn_log_sd_and_dH(w, p, cache["fgn"])
+    return fgn_sd_and_dH(w, p, cache["fgn"])
 
 
 def _fgn_debiased(w: NDArray[np.float64], n: int, p: NDArray[np.float64], cache: dict):
-    ib, dib = fgn_expected_periodogram(n, p, deriv=True)
-    return ib, dib / ib
+    return fgn_expected_periodogram(n, p, deriv=True)
 
 
 def _powerlaw(w: NDArray[np.float64], n: int, p: NDArray[np.float64], cache: dict):
@@ -77,12 +76,19 @@ def _powerlaw(w: NDArray[np.float64], n: int, p: NDArray[np.float64], cache: dic
         cache["powerlaw"] = {"lg": np.log(np.abs(2.0 * np.sin(w / 2.0)))}
     lg = cache["powerlaw"]["lg"]
     g = U * np.exp(-2.0 * p * lg)
-    return g, np.broadcast_to(-2.0 * lg, g.shape)
+    return g, (-2.0 * lg) * g
+
+
+def _start_grid(lo: float, hi: float, white: float) -> NDArray[np.float64]:
+    """25 start values in ``[lo, hi]`` without the parameter at which the shape is white noise:
+    there the mixture weight is not identified (every ``rho`` fits alike), a poor place to start."""
+    grid = np.linspace(lo, hi, 25)
+    return grid[np.abs(grid - white) > 1e-9 * max(1.0, abs(hi - lo))]
 
 
 def fgn_shape(bounds: tuple[float, float] = (0.01, 0.99), debiased: bool = False) -> Shape:
     lo, hi = _check_bounds(bounds, 0.0, 1.0, "H")
-    grid = np.linspace(lo, hi, 25)
+    grid = _start_grid(lo, hi, 0.5)
     return Shape(
         "fgn_debiased" if debiased else "fgn",
         "H",
@@ -95,7 +101,7 @@ def fgn_shape(bounds: tuple[float, float] = (0.01, 0.99), debiased: bool = False
 
 def powerlaw_shape(bounds: tuple[float, float] = (-0.49, 1.49)) -> Shape:
     lo, hi = _check_bounds(bounds, -np.inf, np.inf, "d")
-    grid = np.linspace(lo, hi, 25)
+    grid = _start_grid(lo, hi, 0.0)
     return Shape("powerlaw", "d", lo, hi, grid, _powerlaw)
 
 
@@ -191,9 +197,10 @@ class Spectra:
     """Periodograms of a batch of series, each at its own Fourier frequencies.
 
     ``I`` is ``(B, M)``; a series with ``m < M`` frequencies is zero-padded (``mask`` 0 there, padded
-    ``w`` = pi/2, any valid frequency).  ``w`` is ``(M,)`` when all series share their frequencies and
-    ``mask`` is ``None`` when none is padded.  Sums over frequencies are always taken over the full
-    width ``M``, so the representation does not change a single bit of the results.  ``w_ref`` holds
+    ``w`` = pi/2, any valid frequency).  ``w`` and ``mask`` are ``(M,)`` when all series have the same
+    length (elementwise the same numbers as per series), and ``mask`` is ``None`` when none is
+    padded.  Sums over frequencies are always taken over the full width ``M``, so the representation
+    does not change a single bit of the results.  ``w_ref`` holds
     the frequencies of the start-grid table (the series' own for equal lengths, ``2 pi k / (2M + 1)``
     for a padded bucket).
     """
@@ -212,13 +219,16 @@ class Spectra:
         if self.w.ndim == 1:
             cache = self.cache  # shared frequencies: the cache holds for any subset
         else:
-            cache = {k: {a: v[..., idx, :] for a, v in d.items()} for k, d in self.cache.items()}
+            cache = {
+                k: d if k.startswith("shared:") else {a: v[..., idx, :] for a, v in d.items()}
+                for k, d in self.cache.items()
+            }
         return Spectra(
             self.n[idx],
             self.m[idx],
             self.I[idx],
             self.w if self.w.ndim == 1 else self.w[idx],
-            None if self.mask is None else self.mask[idx],
+            self.mask if self.mask is None or self.mask.ndim == 1 else self.mask[idx],
             self.scale[idx],
             self.w_ref,
             self.n_shared,
@@ -229,7 +239,7 @@ class Spectra:
         """``a`` with padded frequencies set to zero (last axis)."""
         if self.mask is None:
             return a
-        return a * (self.mask if a.ndim == 2 else self.mask[:, None, :])
+        return a * (self.mask if a.ndim == 2 or self.mask.ndim == 1 else self.mask[:, None, :])
 
     def fsum(self, a: NDArray[np.float64]) -> NDArray[np.float64]:
         """Sum over the valid frequencies (last axis)."""
@@ -248,11 +258,22 @@ def pack_spectra(parts: list[tuple[NDArray[np.float64], NDArray[np.float64]]], w
     """One padded :class:`Spectra` of ``width`` frequencies from ``[(series (k, n), I (k, m)), ...]``."""
     B = sum(x.shape[0] for x, _ in parts)
     ns = np.concatenate([np.full(x.shape[0], x.shape[1]) for x, _ in parts]).astype(np.int64)
-    if np.all(ns == ns[0]) and parts[0][1].shape[1] == width:
+    w_ref = fourier_frequencies(2 * width + 1)
+    if np.all(ns == ns[0]):
+        # one length: frequencies (and mask) shared by the batch, the same numbers as per series
         x = np.concatenate([x for x, _ in parts])
         I = np.concatenate([i for _, i in parts])
         sp = shared_spectra(x, I)
-        return Spectra(sp.n, sp.m, sp.I, sp.w, None, sp.scale, fourier_frequencies(2 * width + 1), 0)
+        mk = I.shape[1]
+        if mk == width:
+            return Spectra(sp.n, sp.m, sp.I, sp.w, None, sp.scale, w_ref, 0)
+        Ip = np.zeros((B, width))
+        Ip[:, :mk] = I
+        w = np.full(width, np.pi / 2)
+        w[:mk] = sp.w
+        mask = np.zeros(width)
+        mask[:mk] = 1.0
+        return Spectra(sp.n, sp.m, Ip, w, mask, sp.scale, w_ref, 0)
     I = np.zeros((B, width))
     w = np.full((B, width), np.pi / 2)
     mask = np.zeros((B, width))
@@ -267,11 +288,11 @@ def pack_spectra(parts: list[tuple[NDArray[np.float64], NDArray[np.float64]]], w
         m[r : r + k] = mk
         scale[r : r + k] = np.max(np.abs(x), axis=-1) if x.shape[1] else 0.0
         r += k
-    return Spectra(ns, m, I, w, mask, scale, fourier_frequencies(2 * width + 1), 0)
+    return Spectra(ns, m, I, w, mask, scale, w_ref, 0)
 
 
 def spectra_groups(
-    x: ArrayLike | Sequence[ArrayLike], exact: bool = False, max_elements: int = 1 << 15
+    x: ArrayLike | Sequence[ArrayLike], exact: bool = False, max_elements: int = 1 << 16
 ) -> tuple[int, list[tuple[NDArray[np.int64], Spectra]]]:
     """Periodograms of all series, batched: ``(n_series, [(indices, Spectra), ...])``.
 
@@ -332,27 +353,46 @@ def _values(S: Spectra, shape: Shape, p: NDArray[np.float64]):
 
 
 def _evaluate(S: Spectra, shape: Shape, rho, p):
-    g, dl = _values(S, shape, p)
+    g, dg = _values(S, shape, p)
     s = (1.0 - rho)[:, None] * U + rho[:, None] * g
     q = S.I / s
     sig2 = q.sum(axis=-1) / S.m
     nll = S.m * np.log(sig2) + S.fsum(np.log(s)) + S.m
-    return nll, sig2, g, dl, s, q
+    return nll, sig2, g, dg, s, q
 
 
-def _scores(S: Spectra, g, dl, s, q, sig2, rho, mixture):
-    """Gradient of the profile objective and reduced Fisher information for (rho, p)."""
-    r = S.masked(1.0 - q / sig2[:, None])
-    d_p = rho[:, None] * g * dl / s
-    if mixture:
-        d_r = (g - U) / s
-        D = np.stack([d_r, d_p], axis=1)  # (B, 2, M)
-    else:
-        D = d_p[:, None, :]
-    grad = np.einsum("bkm,bm->bk", D, r)
-    Dc = S.masked(D - (S.fsum(D) / S.m[:, None])[:, :, None])
-    F = np.einsum("bkm,blm->bkl", Dc, Dc)
-    return grad, F, D
+def _centred(S: Spectra, a: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``a`` minus its mean over the valid frequencies, zero on the padding (in place)."""
+    a = S.masked(a)
+    a -= (a.sum(axis=-1) / S.m)[:, None]
+    return S.masked(a)
+
+
+def _dot(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    return np.einsum("bm,bm->b", a, b)
+
+
+def _scores(S: Spectra, g, dg, s, q, sig2, rho, mixture):
+    """Gradient of the profile objective and reduced Fisher information for (rho, p).
+
+    With ``D = d log s / d(rho, p)`` (``d_rho = (g - U)/s``, ``d_p = rho g'/s``) and its version
+    ``Dc`` centred over the frequencies, the gradient is ``sum D (1 - q/sigma^2) = -sum Dc q / sigma^2``
+    (the weights ``1 - q/sigma^2`` sum to zero) and ``F = sum Dc Dc^T``.
+    """
+    e = _centred(S, dg / s)  # d_p / rho, centred
+    isig = 1.0 / sig2
+    if not mixture:
+        return (-rho * _dot(e, q) * isig)[:, None], (rho * rho * _dot(e, e))[:, None, None]
+    d = _centred(S, (g - U) / s)
+    B = g.shape[0]
+    grad = np.empty((B, 2))
+    grad[:, 0] = -_dot(d, q) * isig
+    grad[:, 1] = -rho * _dot(e, q) * isig
+    F = np.empty((B, 2, 2))
+    F[:, 0, 0] = _dot(d, d)
+    F[:, 0, 1] = F[:, 1, 0] = rho * _dot(d, e)
+    F[:, 1, 1] = rho * rho * _dot(e, e)
+    return grad, F
 
 
 def fit_coloured(
@@ -399,9 +439,8 @@ def _grid_start(S: Spectra, shape: Shape, mixture: bool, max_elements: int = 20_
     cumulative sum of the table.
     """
     P = shape.grid
-    G, _ = shape.values(S.w_ref, S.n_shared, P[:, None])  # (n_p, M)
     rhos = np.linspace(0.0, 1.0, 21) if mixture else np.array([1.0])
-    M = G.shape[-1]
+    M = S.w_ref.size
     K = rhos.size * P.size
     B = S.I.shape[0]
     L = np.empty((B, K))
@@ -412,15 +451,9 @@ def _grid_start(S: Spectra, shape: Shape, mixture: bool, max_elements: int = 20_
     # objective at every grid point for all series: one matrix product per block of grid points,
     # blocks small enough that the (points x frequencies) table stays bounded (pooled fits are long)
     per = max(1, max_elements // max(M, 1))
-    for k0 in range(0, K, per):
-        ks = np.arange(k0, min(K, k0 + per))
-        ir, ip = np.divmod(ks, P.size)
-        s = (1.0 - rhos[ir])[:, None] * U + rhos[ir][:, None] * G[ip]
-        if exact:
-            logsum = np.log(s).sum(axis=-1)[None, :]
-        else:
-            logsum = np.cumsum(np.log(s), axis=-1)[:, mi].T
-        L[:, ks] = S.m[:, None] * np.log((S.I @ (1.0 / s).T) / S.m[:, None]) + logsum
+    for ks, inv_sT, logs in _grid_table(S, shape, mixture, rhos, per, exact):
+        logsum = logs[None, :] if exact else logs[:, mi].T
+        L[:, ks] = S.m[:, None] * np.log((S.I @ inv_sT) / S.m[:, None]) + logsum
     if mixture:
         # at rho = 0 the shape parameter is free; start from the best p at the next rho instead
         npar = P.size
@@ -433,6 +466,30 @@ def _grid_start(S: Spectra, shape: Shape, mixture: bool, max_elements: int = 20_
         return rhos[ir], P[ip]
     best = np.argmin(L, axis=1)
     return np.ones(B), P[best]
+
+
+def _grid_table(S: Spectra, shape: Shape, mixture: bool, rhos, per: int, exact: bool):
+    """Blocks ``(grid indices, (1/s)^T, sum or cumulative sum of log s)`` of the start-grid table.
+
+    The table depends only on the shape and ``S.w_ref``; batches that share their frequencies share
+    it through ``S.cache`` (when it is small), so it is built once per length, not once per batch.
+    """
+    key = f"shared:grid:{shape.name}:{shape.lo}:{shape.hi}:{int(mixture)}:{int(exact)}"
+    if key in S.cache:
+        return S.cache[key]
+    P = shape.grid
+    G, _ = shape.values(S.w_ref, S.n_shared, P[:, None])  # (n_p, M)
+    K = rhos.size * P.size
+    blocks = []
+    for k0 in range(0, K, per):
+        ks = np.arange(k0, min(K, k0 + per))
+        ir, ip = np.divmod(ks, P.size)
+        s = (1.0 - rhos[ir])[:, None] * U + rhos[ir][:, None] * G[ip]
+        logs = np.log(s).sum(axis=-1) if exact else np.cumsum(np.log(s), axis=-1)
+        blocks.append((ks, np.ascontiguousarray((1.0 / s).T), logs))
+    if K * G.shape[-1] <= 1 << 21:
+        S.cache[key] = blocks
+    return blocks
 
 
 def _lm(S: Spectra, shape: Shape, mixture: bool, rho, p, tol, max_iter):
@@ -448,14 +505,21 @@ def _lm(S: Spectra, shape: Shape, mixture: bool, rho, p, tol, max_iter):
     def unpack(th):
         return (th[:, 0], th[:, 1]) if mixture else (np.ones(th.shape[0]), th[:, 0])
 
-    nll, sig2, g, dl, s, q = _evaluate(S, shape, *unpack(theta))
-    grad, F, _ = _scores(S, g, dl, s, q, sig2, unpack(theta)[0], mixture)
+    nll, sig2, g, dg, s, q = _evaluate(S, shape, *unpack(theta))
+    grad, F = _scores(S, g, dg, s, q, sig2, unpack(theta)[0], mixture)
+    # the working set: series still iterating plus a few finished ones, compacted (one copy of their
+    # spectra) only once a quarter of it has finished; finished series are evaluated and ignored
+    W, SW = np.arange(B), S
     for _ in range(max_iter):
-        a = np.flatnonzero(~done)
-        if a.size == 0:
+        live = ~done[W]
+        n_live = np.count_nonzero(live)
+        if n_live == 0:
             break
-        Sa = S if a.size == B else S.take(a)
-        iters[a] += 1
+        if W.size - n_live >= max(8, W.size // 4):
+            keep = np.flatnonzero(live)
+            W, SW, live = W[keep], SW.take(keep), live[keep]
+        a = W
+        iters[a[live]] += 1
         th = theta[a]
         gr = grad[a].copy()
         Fa = F[a].copy()
@@ -472,29 +536,20 @@ def _lm(S: Spectra, shape: Shape, mixture: bool, rho, p, tol, max_iter):
         ] * np.eye(k)
         step = -np.linalg.solve(A, gr[:, :, None])[:, :, 0]
         new = np.clip(th + step, lo, hi)
-        nll_n, sig2_n, g_n, dl_n, s_n, q_n = _evaluate(Sa, shape, *unpack(new))
-        acc = nll_n <= nll[a] + 1e-13 * np.abs(nll[a])
+        nll_n, sig2_n, g_n, dg_n, s_n, q_n = _evaluate(SW, shape, *unpack(new))
+        acc = live & (nll_n <= nll[a] + 1e-13 * np.abs(nll[a]))
         moved = np.max(np.abs(new - th), axis=1)
         gain = nll[a] - nll_n
         conv = acc & ((moved < tol) | (gain < 1e-12 * np.maximum(np.abs(nll[a]), 1.0)))
-        stuck = ~acc & (mu[a] > 1e10)
-        ai = a[acc]
-        if ai.size:
+        stuck = live & ~acc & (mu[a] > 1e10)
+        if acc.any():
+            gr_n, F_n = _scores(SW, g_n, dg_n, s_n, q_n, sig2_n, unpack(new)[0], mixture)
+            ai = a[acc]
             theta[ai] = new[acc]
             nll[ai] = nll_n[acc]
-            gr_n, F_n, _ = _scores(
-                Sa.take(np.flatnonzero(acc)),
-                g_n[acc],
-                dl_n[acc],
-                s_n[acc],
-                q_n[acc],
-                sig2_n[acc],
-                unpack(new[acc])[0],
-                mixture,
-            )
-            grad[ai] = gr_n
-            F[ai] = F_n
-        mu[a] = np.where(acc, np.maximum(mu[a] / 5.0, 1e-12), mu[a] * 10.0)
+            grad[ai] = gr_n[acc]
+            F[ai] = F_n[acc]
+        mu[a] = np.where(acc, np.maximum(mu[a] / 5.0, 1e-12), np.where(live, mu[a] * 10.0, mu[a]))
         done[a[conv | stuck]] = True
     r1, p1 = unpack(theta)
     return r1.copy(), p1.copy(), iters, done
@@ -514,9 +569,9 @@ def _finish(S: Spectra, shape: Shape, mixture: bool, rho, p, ok, flags):
     Sa = S.take(a)
     m = Sa.m
     r, pp = rho[a], p[a]
-    nl, sig2, g, dl, s, _q = _evaluate(Sa, shape, r, pp)
+    nl, sig2, g, dg, s, _q = _evaluate(Sa, shape, r, pp)
     nll[a] = nl
-    d_p = r[:, None] * g * dl / s
+    d_p = r[:, None] * dg / s
     cols = [np.ones_like(s)]
     if mixture:
         cols.append((g - U) / s)
@@ -527,7 +582,7 @@ def _finish(S: Spectra, shape: Shape, mixture: bool, rho, p, ok, flags):
     singular = ev[:, 0] <= 1e-12 * ev[:, -1]
     cov = np.linalg.pinv(F, hermitian=True)
     Gs = Sa.fsum(g)
-    Gd = Sa.fsum(g * dl)
+    Gd = Sa.fsum(dg)
     Ss = Sa.fsum(s)
     R = r * Gs / Ss
     zero = np.zeros_like(sig2)

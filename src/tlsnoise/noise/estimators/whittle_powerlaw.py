@@ -53,18 +53,27 @@ def powerlaw_slope(
     """
     if Lc is None:
         Lc = centred_log_frequencies(w)
-    d = np.zeros(I.shape[0]) if d0 is None else np.asarray(d0, float).copy()
-    active = np.arange(I.shape[0])
+    B = I.shape[0]
+    d = np.zeros(B) if d0 is None else np.asarray(d0, float).copy()
+    L2, LL = 2.0 * Lc, Lc * Lc
+    sub = "km,m->k" if Lc.ndim == 1 else "km,km->k"  # row by row: the same bits in any batch
+    active = np.arange(B)
+    buf = np.empty(I.shape)
     # each series stops on its own tolerance, so its result does not depend on the rest of the batch
     for _ in range(iters):
         if active.size == 0:
             break
-        La = Lc if Lc.ndim == 1 else Lc[active]
-        u = I[active] * np.exp(2.0 * d[active, None] * La)
+        full = active.size == B
+        if Lc.ndim == 1 or full:
+            La, L2a, LLa = Lc, L2, LL
+        else:
+            La, L2a, LLa = Lc[active], L2[active], LL[active]
+        u = np.multiply(d[active, None], L2a, out=buf[: active.size])  # 2 d L
+        np.exp(u, out=u)
+        u *= I if full else I[active]
         su = u.sum(axis=-1)
-        uL = u * La
-        mL = uL.sum(axis=-1) / su
-        vL = (uL * La).sum(axis=-1) / su - mL * mL
+        mL = np.einsum(sub, u, La) / su
+        vL = np.einsum(sub, u, LLa) / su - mL * mL
         step = np.clip(-mL / (2.0 * np.maximum(vL, 1e-300)), -1.0, 1.0)  # l'/l'' = 2m mL / 4m vL
         d[active] += step
         active = active[np.abs(step) >= tol]
