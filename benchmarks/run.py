@@ -203,14 +203,15 @@ def bench_noise(lines: int, n: int, repeat: int, subset: int) -> None:
     # where the time goes: each part alone, one thread, on the r channel
     x = X["r"]
     with threadpool_limits(limits=1, user_api="blas"):
-        t_p, p_ill = timed(lambda: paper_separation(x))
+        t_p, p_ab = timed(lambda: paper_separation(x))
+        p_ill = paper_separation(x, root="illinois")
         p_bis = paper_separation(x, root="bisection")
         t_j, jf = timed(lambda: fit_wn_fgn(x))
         t_c, _ = timed(lambda: cross_correlation(X["phi"], X["lam"]))
     say(
         f"Parts, one thread, per line: paper's method {1e3 * t_p / lines:.2f} ms "
-        f"({p_ill.iterations.mean():.1f} filter passes per series; bisection would take "
-        f"{p_bis.iterations.mean():.1f}), joint WN + fGn {1e3 * t_j / lines:.2f} ms "
+        f"({p_ab.iterations.mean():.1f} filter passes per series with Anderson-Bjorck; Illinois would take "
+        f"{p_ill.iterations.mean():.1f}, bisection {p_bis.iterations.mean():.1f}), joint WN + fGn {1e3 * t_j / lines:.2f} ms "
         f"({jf.iterations.mean():.1f} Levenberg-Marquardt steps), r_c {1e3 * t_c / lines:.2f} ms."
     )
     say("")

@@ -130,7 +130,7 @@ def test_ragged_batch_equals_per_length_groups():
     series.append(np.ones(150))  # constant
     res = paper_separation(series)
     for i, s in enumerate(series):
-        one = _paper_group(s[None, :], 1.0, False, "time", 2e-5, 60, "illinois")
+        one = _paper_group(s[None, :], 1.0, False, "time", 2e-5, 60, "anderson-bjorck")
         for a, b in (
             (res.R_fn_tot[i], one["R"][0]),
             (res.fc_cycles_per_sample[i], one["fc"][0]),
@@ -140,11 +140,12 @@ def test_ragged_batch_equals_per_length_groups():
         assert res.flags[i] == one["flags"][0]
 
 
-def test_illinois_and_bisection_find_the_same_cut_off():
-    """Both root finders stop on a bracket of width tol in log fc: their cut-offs agree to tol."""
+@pytest.mark.parametrize("root", ["anderson-bjorck", "illinois"])
+def test_regula_falsi_and_bisection_find_the_same_cut_off(root):
+    """All root finders stop on a bracket of width tol in log fc: their cut-offs agree to tol."""
     rng = np.random.default_rng(12)
     x = np.sqrt(0.6) * fgn(0.95, 600, 30, rng) + np.sqrt(0.4) * rng.standard_normal((30, 600))
-    a = paper_separation(x)
+    a = paper_separation(x, root=root)
     b = paper_separation(x, root="bisection")
     assert np.array_equal(a.flags, b.flags)
     assert np.max(np.abs(np.log(a.fc_cycles_per_sample / b.fc_cycles_per_sample))) <= 2e-5

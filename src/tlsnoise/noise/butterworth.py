@@ -78,15 +78,20 @@ def _causal(x, k, a1, zi=None):
     return np.ascontiguousarray(_causal_tm(xT, k, a1, zi).T)
 
 
-def _causal_tm(xT, k, a1, zi=None):
+def _causal_tm(xT, k, a1, zi=None, work=None):
     """:func:`_causal` on time-major data ``(n, k)``: all series advance one time step per ufunc call,
-    in place on contiguous rows; the same operations in the same order as the textbook loop."""
+    in place on contiguous rows; the same operations in the same order as the textbook loop.
+    ``work``: two ``(n, >= k)`` arrays to reuse (the output is a view of the second)."""
     n, b = xT.shape
     k = np.ascontiguousarray(np.broadcast_to(k, (b,)), float)
     a1 = np.ascontiguousarray(np.broadcast_to(a1, (b,)), float)
     z = np.zeros(b) if zi is None else np.array(zi, float)
-    kx = np.multiply(k, xT)  # b0 x_t = b1 x_t for all t at once
-    yT = np.empty_like(kx)
+    if work is None:
+        kx = np.multiply(k, xT)  # b0 x_t = b1 x_t for all t at once
+        yT = np.empty_like(kx)
+    else:
+        kx = np.multiply(k, xT, out=work[0][:, :b])
+        yT = work[1][:, :b]
     tmp = np.empty(b)
     for t in range(n):
         yt = yT[t]
@@ -172,7 +177,7 @@ def paper_separation(
     method: str = "time",
     tol: float = 2e-5,
     max_iter: int = 60,
-    root: str = "illinois",
+    root: str = "anderson-bjorck",
 ) -> PaperResult:
     """R_FN/tot and the Butterworth cut-off of each series (Eq. 4; SPEC section 4).
 
@@ -191,12 +196,15 @@ def paper_separation(
     tol
         Relative tolerance on ``fc`` (width of the final bracket in ``log fc``).
     root
-        How the trial cut-offs are placed in the bracket: ``"illinois"`` (regula falsi, Illinois
-        variant; default) or ``"bisection"`` (the paper's wording); both stop on the same bracket
-        width, so they agree to ``tol``.
+        How the trial cut-offs are placed in the bracket: ``"anderson-bjorck"`` (default) or
+        ``"illinois"`` (regula falsi with the weighting of an end kept twice by Anderson & Bjorck
+        1973, BIT 13, or by Dowell & Jarratt 1971, BIT 11) or ``"bisection"`` (the paper's wording);
+        all stop on the same bracket width, so they agree to ``tol``.
     """
-    if root not in ("illinois", "bisection"):
-        raise TlsnoiseError(f"root must be 'illinois' or 'bisection', got {root!r}", field="root")
+    if root not in ("illinois", "anderson-bjorck", "bisection"):
+        raise TlsnoiseError(
+            f"root must be 'illinois', 'anderson-bjorck' or 'bisection', got {root!r}", field="root"
+        )
     if method not in ("time", "frequency"):
         raise TlsnoiseError(f"method must be 'time' or 'frequency', got {method!r}", field="method")
     total, groups = as_groups(x)
@@ -230,15 +238,15 @@ def paper_separation(
     )
 
 
-def _search(res, flags, rows, n, target, tol, max_iter, measure, root="illinois"):
+def _search(res, flags, rows, n, target, tol, max_iter, measure, root="anderson-bjorck", lo_shift=1.0):
     """The cut-off search of Eq. (4) for the series ``rows`` (indices into ``res`` and ``flags``).
 
     ``res["araw"]`` holds the raw slopes; ``measure(fc, rows, d0, need_R)`` returns the Whittle slope
     and (if ``need_R``, else anything) R_FN/tot of the low-passed series. R = 100 when the raw slope is
     already at the target, R = 0 when even the lowest cut-off ``2/n`` leaves it below; otherwise
     bisection on ``log fc`` in ``[2/n, 0.5)``, every series on its own bracket and its own tolerance (so
-    its numbers do not depend on the rest of the batch). ``root="illinois"`` (default) places the trial
-    cut-offs by the Illinois variant of regula falsi inside the same bracket (about 7 filter passes
+    its numbers do not depend on the rest of the batch). ``root="anderson-bjorck"`` (default) places the trial
+    cut-offs by the Anderson-Bjorck variant of regula falsi inside the same bracket (about 7 filter passes
     instead of 18 for the same stopping rule, bracket width <= ``tol`` in ``log fc``); ``"bisection"``
     halves the bracket.
     """
@@ -251,7 +259,8 @@ def _search(res, flags, rows, n, target, tol, max_iter, measure, root="illinois"
     todo = rows[araw < target]
     if todo.size:
         lo = 2.0 / n[todo]
-        a_lo, _ = measure(lo, todo, res["araw"][todo] / 2, False)
+        # start of the slope fit at the lowest cut-off: the filter adds ``lo_shift`` to d above it
+        a_lo, _ = measure(lo, todo, res["araw"][todo] / 2 + lo_shift, False)
         never = a_lo < target
         nv = todo[never]
         res["R"][nv] = 0.0
@@ -269,6 +278,9 @@ def _search(res, flags, rows, n, target, tol, max_iter, measure, root="illinois"
     g_hi = res["araw"][todo] - target
     side = np.zeros(todo.size, np.int8)  # which end moved last (+1 low, -1 high)
     d0 = np.full(todo.size, target / 2)
+    # the slopes measured at the bracket ends (unscaled): the start of the next slope fit is their
+    # linear interpolation at the trial cut-off
+    s_lo, s_hi = a_lo[~never].copy(), res["araw"][todo].copy()
     it = np.zeros(todo.size)
     active = np.flatnonzero(lhi - llo > tol)
     while active.size:
@@ -283,14 +295,27 @@ def _search(res, flags, rows, n, target, tol, max_iter, measure, root="illinois"
             bad = ~np.isfinite(mid) | (mid <= a) | (mid >= b)
             mid = np.where(bad, 0.5 * (a + b), mid)
             mid = np.clip(mid, a + 0.5 * tol, b - 0.5 * tol)
-        a_mid, _ = measure(np.exp(mid), todo[active], d0[active], False)
+        sl, sh = s_lo[active], s_hi[active]
+        d_start = 0.5 * (sl + (sh - sl) * (mid - a) / (b - a))
+        a_mid, _ = measure(np.exp(mid), todo[active], d_start, False)
         d0[active] = a_mid / 2
         up = a_mid >= target  # slope still steep enough: the cut-off can rise
         g = a_mid - target
         llo[active] = np.where(up, mid, a)
         lhi[active] = np.where(up, b, mid)
-        g_lo[active] = np.where(up, g, g_lo[active] * np.where(side[active] == -1, 0.5, 1.0))
-        g_hi[active] = np.where(up, g_hi[active] * np.where(side[active] == 1, 0.5, 1.0), g)
+        s_lo[active] = np.where(up, a_mid, sl)
+        s_hi[active] = np.where(up, sh, a_mid)
+        if root == "anderson-bjorck":
+            # the end kept twice is scaled by m = 1 - g / g(replaced end), or 1/2 if m <= 0
+            with np.errstate(divide="ignore", invalid="ignore"):
+                m_lo = 1.0 - g / g_hi[active]  # new point on the high side, low end kept
+                m_hi = 1.0 - g / g_lo[active]
+            h_lo = np.where(np.isfinite(m_lo) & (m_lo > 0), m_lo, 0.5)
+            h_hi = np.where(np.isfinite(m_hi) & (m_hi > 0), m_hi, 0.5)
+        else:
+            h_lo = h_hi = np.full(active.size, 0.5)
+        g_lo[active] = np.where(up, g, g_lo[active] * np.where(side[active] == -1, h_lo, 1.0))
+        g_hi[active] = np.where(up, g_hi[active] * np.where(side[active] == 1, h_hi, 1.0), g)
         side[active] = np.where(up, 1, -1)
         it[active] += 1
         active = active[(lhi[active] - llo[active] > tol) & (it[active] < max_iter)]
@@ -321,6 +346,7 @@ def _paper_ragged(groups, total, target, tol, max_iter, root):
     # and stored time-major (one ufunc call per time step for the whole band)
     band = np.array([int(k).bit_length() for k in n])
     XT: dict[int, np.ndarray] = {}
+    WORK: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     bpos = np.zeros(total, np.int64)
     for b in np.unique(band):
         members = np.flatnonzero(band == b)
@@ -367,9 +393,13 @@ def _paper_ragged(groups, total, target, tol, max_iter, root):
         for b in np.unique(br):
             selb = np.flatnonzero(br == b)
             rb = rows[selb]
-            YT = XT[int(b)][: int(n[rb].max()), bpos[rb]]
+            nb = int(n[rb].max())
+            YT = XT[int(b)][:nb, bpos[rb]]
             if fc is not None:
-                YT = _causal_tm(YT, *butter1(fc[selb]))
+                if int(b) not in WORK:  # buffers reused by every trial cut-off of the band
+                    WORK[int(b)] = (np.empty_like(XT[int(b)]), np.empty_like(XT[int(b)]))
+                w0, w1 = WORK[int(b)]
+                YT = _causal_tm(YT, *butter1(fc[selb]), work=(w0[:nb], w1[:nb]))
             Yb = np.ascontiguousarray(YT.T)
             lens, inv = np.unique(n[rb], return_inverse=True)
             for j, m in enumerate(lens.tolist()):
@@ -425,12 +455,13 @@ def _paper_group(x, target, zero_phase, method, tol, max_iter, root):
 
     # the causal filter runs time-major: transpose the series once, not at every trial cut-off
     xT = np.ascontiguousarray(xc.T) if method == "time" and not zero_phase else None
+    work = (np.empty_like(xT), np.empty_like(xT)) if xT is not None else None
 
     def slope_and_R(fc, sel, d0, need_R=True):
         if method == "time":
             if xT is not None:
                 xs = xT if sel.size == B else xT[:, sel]
-                y = np.ascontiguousarray(_causal_tm(xs, *butter1(fc)).T)
+                y = np.ascontiguousarray(_causal_tm(xs, *butter1(fc), work=work).T)
                 f = np.fft.rfft(y, axis=-1)[:, 1 : w.size + 1]
                 a = _slope(f.real**2 + f.imag**2, Lc, d0)
             else:
@@ -445,6 +476,17 @@ def _paper_group(x, target, zero_phase, method, tol, max_iter, root):
         R = 100.0 * (weight[1:] * G * I_all[sel, 1:]).sum(-1) / (weight[1:] * I_all[sel, 1:]).sum(-1)
         return a, R
 
-    _search(res, flags, np.flatnonzero(ok), np.full(B, n), target, tol, max_iter, slope_and_R, root)
+    _search(
+        res,
+        flags,
+        np.flatnonzero(ok),
+        np.full(B, n),
+        target,
+        tol,
+        max_iter,
+        slope_and_R,
+        root,
+        2.0 if zero_phase else 1.0,
+    )
     res["flags"] = flags
     return res

@@ -42,6 +42,7 @@ def powerlaw_slope(
     tol: float = 1e-10,
     *,
     Lc: NDArray[np.float64] | None = None,
+    block_elements: int = 1 << 15,
 ) -> NDArray[np.float64]:
     """Whittle power-law exponent ``d`` of periodograms ``I`` (``(k, m)``), unbounded Newton.
 
@@ -53,12 +54,27 @@ def powerlaw_slope(
     """
     if Lc is None:
         Lc = centred_log_frequencies(w)
-    B = I.shape[0]
+    B, M = I.shape
     d = np.zeros(B) if d0 is None else np.asarray(d0, float).copy()
     L2, LL = 2.0 * Lc, Lc * Lc
+    # blocks of rows small enough for the CPU cache (every row is fitted on its own, so the blocks
+    # change no number)
+    rows = max(1, block_elements // max(M, 1))
+    buf = np.empty((min(rows, B), M))
+    for r0 in range(0, B, rows):
+        sl = slice(r0, min(B, r0 + rows))
+        if Lc.ndim == 1:
+            d[sl] = _newton(I[sl], d[sl], Lc, L2, LL, iters, tol, buf)
+        else:
+            d[sl] = _newton(I[sl], d[sl], Lc[sl], L2[sl], LL[sl], iters, tol, buf)
+    return d
+
+
+def _newton(I, d, Lc, L2, LL, iters, tol, buf):
+    """Newton steps of :func:`powerlaw_slope` on one block of rows (``d`` is updated in place)."""
+    B = I.shape[0]
     sub = "km,m->k" if Lc.ndim == 1 else "km,km->k"  # row by row: the same bits in any batch
     active = np.arange(B)
-    buf = np.empty(I.shape)
     # each series stops on its own tolerance, so its result does not depend on the rest of the batch
     for _ in range(iters):
         if active.size == 0:
