@@ -62,6 +62,45 @@ def test_cutoff_definition_is_what_it_says():
     np.testing.assert_allclose(res.R_fn_tot, 100 * y.var(1) / x.var(1), rtol=1e-5)
 
 
+@pytest.mark.parametrize("n", [5, 6, 127, 128, 1001])
+def test_causal_trials_equal_the_filtered_series(n, rng):
+    """Each trial of the causal search takes the periodogram of the low-passed series from the series'
+    own DFT (no filtering): slope and R equal those of scipy.signal.lfilter's output."""
+    from tlsnoise.noise.butterworth import _CausalSpectra
+    from tlsnoise.noise.estimators._engine import bucket_width
+    from tlsnoise.noise.estimators.whittle_powerlaw import powerlaw_slope
+    from tlsnoise.noise.spectra import periodogram
+
+    x = rng.standard_normal((4, n))
+    xc = x - x.mean(1, keepdims=True)
+    fc = np.array([2.0 / n, 0.01, 0.25, 0.45])
+    sp = _CausalSpectra([(np.arange(4), xc)], bucket_width((n - 1) // 2))
+    alpha, R = sp.measure(fc, np.arange(4), np.zeros(4), True)
+    for i in range(4):
+        b, a = signal.butter(1, 2 * fc[i])
+        y = signal.lfilter(b, a, xc[i])
+        w, I = periodogram(y)
+        assert alpha[i] == pytest.approx(2 * powerlaw_slope(I[None], w)[0], abs=1e-9)
+        assert R[i] == pytest.approx(100 * y.var() / xc[i].var(), rel=1e-11)
+
+
+def test_causal_spectra_of_mixed_lengths_are_bit_identical():
+    """Lengths that share a padded width are stored per series; the numbers do not change a bit."""
+    from tlsnoise.noise.butterworth import _CausalSpectra
+
+    rng = np.random.default_rng(3)
+    a, b = rng.standard_normal((2, 1000)), rng.standard_normal((3, 1001))
+    a -= a.mean(1, keepdims=True)
+    b -= b.mean(1, keepdims=True)
+    mixed = _CausalSpectra([(np.arange(2), a), (np.arange(2, 5), b)], 512)
+    fc = np.array([0.003, 0.2, 0.01, 0.3, 0.45])
+    am, Rm = mixed.measure(fc, np.arange(5), np.full(5, 0.5), True)
+    a1, R1 = _CausalSpectra([(np.arange(2), a)], 512).measure(fc[:2], np.arange(2), np.full(2, 0.5), True)
+    b1, S1 = _CausalSpectra([(np.arange(3), b)], 512).measure(fc[2:], np.arange(3), np.full(3, 0.5), True)
+    np.testing.assert_array_equal(am, np.concatenate([a1, b1]))
+    np.testing.assert_array_equal(Rm, np.concatenate([R1, S1]))
+
+
 def test_frequency_fast_path_agrees_with_time_domain():
     x = mixture(0.6, 0.95, 1000, 200, 8)
     t = paper_separation(x)

@@ -8,7 +8,9 @@ low-passed series equals the target ``alpha = 1`` (flicker noise), then (Eq. 4)
 
 If the raw series already has a slope at or above the target, ``R = 100`` (flag); if even the lowest
 cut-off leaves the slope below it, ``R = 0`` (flag).  The filter is causal (``scipy.signal.lfilter``)
-by default or zero-phase (``filtfilt``).  ``method="frequency"`` is a fast path that filters the
+by default or zero-phase (``filtfilt``).  For the causal filter each trial's periodogram of the
+low-passed series is computed exactly from the series' DFT (see :func:`_paper_causal`), without
+filtering the series again.  ``method="frequency"`` is a fast path that filters the
 periodogram, ``|H(e^{iw})|^2 I(w)``, instead of the series (circular filtering: no start-up transient).
 
 Known property (SPEC section 4): on WN + fGn(H = 0.95) with a true FN share of 40 % (70 %) this method
@@ -78,27 +80,53 @@ def _causal(x, k, a1, zi=None):
     return np.ascontiguousarray(_causal_tm(xT, k, a1, zi).T)
 
 
+_BLOCK = 32  # time steps per block of the blocked recursion (fixed: results do not depend on n)
+
+
 def _causal_tm(xT, k, a1, zi=None, work=None):
-    """:func:`_causal` on time-major data ``(n, k)``: all series advance one time step per ufunc call,
-    in place on contiguous rows; the same operations in the same order as the textbook loop.
-    ``work``: two ``(n, >= k)`` arrays to reuse (the output is a view of the second)."""
+    """:func:`_causal` on time-major data ``(n, b)``, as a blocked linear recurrence.
+
+    With ``c = -a1`` and ``v_t = b0 x_t + b1 x_{t-1}`` (``v_0 = b0 x_0 + zi``) the filter is
+    ``y_t = v_t + c y_{t-1}``.  Time is cut into blocks of :data:`_BLOCK` steps from ``t = 0``; the
+    recurrence runs inside all blocks at once (one ufunc call per step within a block, for every
+    block and series), then the block ends are carried forward (one call per block), and the carry
+    ``c^(j+1) y_end`` is added to each block.  About 130 array operations for 1000 steps instead of
+    3000 small ones, so threads seldom wait for the GIL; a sample's value depends only on the input
+    up to it (zero padding at the end changes nothing).  Agrees with ``scipy.signal.lfilter`` to
+    rounding (tested).  ``work``: two ``(>= n, >= b)`` arrays to reuse (the output is a view of the
+    second).
+    """
     n, b = xT.shape
+    L = _BLOCK
+    nb = -(-n // L)
+    N = nb * L
     k = np.ascontiguousarray(np.broadcast_to(k, (b,)), float)
-    a1 = np.ascontiguousarray(np.broadcast_to(a1, (b,)), float)
-    z = np.zeros(b) if zi is None else np.array(zi, float)
-    if work is None:
-        kx = np.multiply(k, xT)  # b0 x_t = b1 x_t for all t at once
-        yT = np.empty_like(kx)
+    c = -np.ascontiguousarray(np.broadcast_to(a1, (b,)), float)
+    if work is not None and work[0].shape[0] >= N and work[0].shape[1] >= b:
+        v, Y = work[0][:N, :b], work[1][:N, :b]
     else:
-        kx = np.multiply(k, xT, out=work[0][:, :b])
-        yT = work[1][:, :b]
-    tmp = np.empty(b)
-    for t in range(n):
-        yt = yT[t]
-        np.add(kx[t], z, out=yt)
-        np.multiply(a1, yt, out=tmp)
-        np.subtract(kx[t], tmp, out=z)
-    return yT
+        v, Y = np.empty((N, b)), np.empty((N, b))
+    np.add(xT[1:], xT[:-1], out=v[1:n])
+    v[0] = xT[0]
+    v[:n] *= k
+    v[n:] = 0.0
+    if zi is not None:
+        v[0] += np.asarray(zi, float)
+    V, W = v.reshape(nb, L, b), Y.reshape(nb, L, b)
+    W[:, 0] = V[:, 0]
+    tmp = np.empty((nb, b))
+    for j in range(1, L):
+        np.multiply(c, W[:, j - 1], out=tmp)
+        np.add(V[:, j], tmp, out=W[:, j])
+    if nb > 1:
+        cL = c**L
+        E = W[:, L - 1].copy()  # y at the end of each block
+        for blk in range(1, nb):
+            np.multiply(cL, E[blk - 1], out=tmp[0])
+            E[blk] += tmp[0]
+        P = c[None, :] ** np.arange(1, L + 1)[:, None]  # c^(j+1), (L, b)
+        W[1:] += P[None, :, :] * E[:-1, None, :]
+    return Y[:n]
 
 
 @dataclass(frozen=True)
@@ -210,8 +238,8 @@ def paper_separation(
     total, groups = as_groups(x)
     keys = ("n", "R", "fc", "araw", "afin", "flags", "it")
     out = {k: np.full(total, np.nan) for k in keys}
-    if method == "time" and not zero_phase and len(groups) > 1:
-        out = _paper_ragged(groups, total, target, tol, max_iter, root)
+    if method == "time" and not zero_phase:
+        out = _paper_causal(groups, total, target, tol, max_iter, root)
     else:
         for idx, arr in groups:
             res = _paper_group(arr, target, zero_phase, method, tol, max_iter, root)
@@ -328,105 +356,165 @@ def _search(res, flags, rows, n, target, tol, max_iter, measure, root="anderson-
     flags[todo[lhi - llo > tol]] |= int(Flag.NOT_CONVERGED)
 
 
-def _paper_ragged(groups, total, target, tol, max_iter, root):
-    """The causal time-domain search for series of many lengths at once.
+def _paper_causal(groups, total, target, tol, max_iter, root):
+    """The causal time-domain search, every trial periodogram taken from the series' own DFT.
 
-    A causal filter's output up to sample ``t`` depends only on the input up to ``t``, so series are
-    filtered together, zero-padded (in bands of lengths within a factor of 2, time-major); the
-    periodogram is then taken per length on each
-    series' own samples, and the slopes per width bucket
-    (:func:`~tlsnoise.noise.estimators._engine.bucket_width`: periodograms zero-padded to a width set
-    by the series' own length).  Every series keeps its own bracket and stops on its own tolerance, so
-    the numbers equal those of :func:`_paper_group` on each length group alone, bit for bit.
+    For ``y = lfilter((k, k), (1, -c), x)`` with zero initial state (``c = -a1``) the DFT at
+    ``w_j = 2 pi j / n`` is, exactly,
+
+        Y_j = (k P_j - beta) / (1 - c z_j),   z_j = exp(-i w_j),   P_j = (1 + z_j) X_j,
+        beta = k x_{n-1} + c y_{n-1}
+
+    (the DFT of the recursion ``y_t = k (x_t + x_{t-1}) + c y_{t-1}``; the wrap-around terms are the
+    last input and output samples).  The inverse DFT at ``t = n - 1`` gives the last output,
+    ``y_{n-1} (1 + c G) = (k/n) sum_j Re[P_j (z_j - c)] / |1 - c z_j|^2 - k x_{n-1} G`` over the full
+    circle, ``G = c^(n-1) / (1 - c^n)``.  So each trial cut-off costs about a dozen array operations
+    on the ``n/2`` frequencies and no filtering, FFT or transposition; R_FN/tot (Eq. 4) follows from
+    Parseval.  The periodograms equal those of the filtered series to rounding (tested against
+    ``scipy.signal.lfilter``).
+
+    Series are kept in groups by :func:`~tlsnoise.noise.estimators._engine.bucket_width` of their
+    number of Fourier frequencies (arrays zero-padded to a width set by each series' own length; sums
+    over the full width), so every series' numbers are the same bit for bit whatever else is in the
+    batch.
     """
     n = np.zeros(total, np.int64)
     for idx, arr in groups:
         n[idx] = arr.shape[1]
-    # series are filtered in bands of lengths within a factor 2, each band zero-padded to its longest
-    # and stored time-major (one ufunc call per time step for the whole band)
-    band = np.array([int(k).bit_length() for k in n])
-    XT: dict[int, np.ndarray] = {}
-    WORK: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-    bpos = np.zeros(total, np.int64)
-    for b in np.unique(band):
-        members = np.flatnonzero(band == b)
-        bpos[members] = np.arange(members.size)
-        XT[int(b)] = np.zeros((int(n[members].max()), members.size))
-    var_x = np.empty(total)
-    for idx, arr in groups:
-        xc = arr - arr.mean(axis=-1, keepdims=True)
-        var_x[idx] = xc.var(axis=-1)
-        for i, row in zip(idx.tolist(), xc, strict=True):
-            XT[int(band[i])][: row.size, bpos[i]] = row
+    var_x = np.zeros(total)
     res = {k: np.full(total, np.nan) for k in ("R", "fc", "araw", "afin")}
     res["n"] = n.astype(float)
     res["it"] = np.zeros(total)
     flags = np.where(n < MIN_LENGTH, int(Flag.SHORT), 0).astype(np.int64)
+    m_of = (n - 1) // 2
+    Wm = np.array([bucket_width(int(k)) if k > 0 else 0 for k in m_of])
+    key_rows: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {}
+    for idx, arr in groups:
+        xc = arr - arr.mean(axis=-1, keepdims=True)
+        var_x[idx] = xc.var(axis=-1) if arr.shape[1] else 0.0
+        if arr.shape[1] >= 5:  # at least 2 Fourier frequencies
+            key_rows.setdefault(int(Wm[idx[0]]), []).append((idx, xc))
     ok = var_x > 0
     flags[~ok] |= int(Flag.CONSTANT)
-    usable = ok & (n >= 5)  # at least 2 Fourier frequencies
-    nf = (n - 1) // 2
-    width = np.array([bucket_width(k) for k in nf])
-    Lc_of = {
-        int(k): centred_log_frequencies(fourier_frequencies(int(k)), bucket_width((k - 1) // 2))
-        for k in np.unique(n)
-    }
+    spectra = {W: _CausalSpectra(parts, W) for W, parts in key_rows.items()}
+    where = np.full(total, -1, np.int64)  # position of each series in its group
+    for sp in spectra.values():
+        where[sp.rows] = np.arange(sp.rows.size)
 
-    def measure(
-        fc: np.ndarray | None, rows: np.ndarray, d0: np.ndarray, need_R: bool = True
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Filter the series ``rows`` (``fc=None``: unfiltered) band by band, take the periodograms
-        per length, and the slopes per width bucket."""
+    def measure(fc, rows, d0, need_R=True):
         alpha = np.empty(rows.size)
         R = np.empty(rows.size)
-        wr = width[rows]
-        uw, winv = np.unique(wr, return_inverse=True)
-        order = np.argsort(winv, kind="stable")
-        starts = np.searchsorted(winv[order], np.arange(uw.size))
-        pos = np.empty(rows.size, np.int64)
-        pos[order] = np.arange(rows.size) - np.repeat(starts, np.bincount(winv, minlength=uw.size))
-        Ip = [
-            np.zeros((int(c), int(w))) for w, c in zip(uw, np.bincount(winv, minlength=uw.size), strict=True)
-        ]
-        Lc = [np.empty_like(a) for a in Ip]
-        br = band[rows]
-        for b in np.unique(br):
-            selb = np.flatnonzero(br == b)
-            rb = rows[selb]
-            nb = int(n[rb].max())
-            YT = XT[int(b)][:nb, bpos[rb]]
-            if fc is not None:
-                if int(b) not in WORK:  # buffers reused by every trial cut-off of the band
-                    WORK[int(b)] = (np.empty_like(XT[int(b)]), np.empty_like(XT[int(b)]))
-                w0, w1 = WORK[int(b)]
-                YT = _causal_tm(YT, *butter1(fc[selb]), work=(w0[:nb], w1[:nb]))
-            Yb = np.ascontiguousarray(YT.T)
-            lens, inv = np.unique(n[rb], return_inverse=True)
-            for j, m in enumerate(lens.tolist()):
-                loc = np.flatnonzero(inv == j)
-                s = selb[loc]
-                Ym = Yb[loc, :m]
-                f = np.fft.rfft(Ym, axis=-1)[:, 1 : (m - 1) // 2 + 1]
-                I = f.real**2 + f.imag**2
-                wi = winv[s[0]]  # one length, one width
-                Ip[wi][pos[s], : I.shape[1]] = I
-                Lc[wi][pos[s]] = Lc_of[m]
-                if need_R:
-                    R[s] = 100.0 * Ym.var(axis=-1) / var_x[rows[s]]
-        for wi in range(uw.size):
-            sel = order[starts[wi] : starts[wi] + Ip[wi].shape[0]]
-            alpha[sel] = 2.0 * powerlaw_slope(Ip[wi], None, d0[sel], Lc=Lc[wi])
+        Wr = Wm[rows]
+        for W in np.unique(Wr):
+            sel = np.flatnonzero(Wr == W)
+            sp = spectra[int(W)]
+            a, r = sp.measure(None if fc is None else fc[sel], where[rows[sel]], d0[sel], need_R)
+            alpha[sel] = a
+            if need_R:
+                R[sel] = r
         return alpha, R
 
-    rows = np.flatnonzero(usable)
+    rows = np.flatnonzero(ok & (n >= 5))
     res["araw"][rows], _ = measure(None, rows, np.zeros(rows.size), False)
     _search(res, flags, rows, n, target, tol, max_iter, measure, root)
     res["flags"] = flags
     return res
 
 
+class _CausalSpectra:
+    """DFT-derived quantities of a group of centred series whose Fourier frequencies share the padded
+    width ``W`` (see :func:`_paper_causal`); ordinates ``j = 0 .. n//2`` are stored at width ``W + 2``
+    (zero beyond), per-series arrays are 1-D when the group has one length."""
+
+    def __init__(self, parts: list[tuple[np.ndarray, np.ndarray]], W: int):
+        self.rows = np.concatenate([idx for idx, _ in parts])
+        self.W = W
+        Wf = W + 2
+        B = self.rows.size
+        lengths = {xc.shape[1] for _, xc in parts}
+        one = len(lengths) == 1
+        self.n = np.concatenate([np.full(xc.shape[0], xc.shape[1], float) for _, xc in parts])
+        self.Pr, self.Pi2, self.Q, self.X2 = (np.zeros((B, Wf)) for _ in range(4))
+        shape = (Wf,) if one else (B, Wf)
+        self.cw, self.wt = np.zeros(shape), np.zeros(shape)
+        self.nm = np.zeros((W,) if one else (B, W))  # 1 at the series' Fourier frequencies 1..m
+        self.Lc = np.zeros((W,) if one else (B, W))
+        self.xlast = np.concatenate([xc[:, -1] for _, xc in parts])
+        r = 0
+        for _, xc in parts:
+            b, nn = xc.shape
+            h = nn // 2 + 1
+            j = np.arange(h)
+            w = 2.0 * np.pi * j / nn
+            cw, sw = np.cos(w), np.sin(w)
+            X = np.fft.rfft(xc, axis=-1)
+            Xr, Xi = X.real, X.imag
+            Pr = (1.0 + cw) * Xr + sw * Xi
+            Pi = (1.0 + cw) * Xi - sw * Xr
+            self.Pr[r : r + b, :h] = Pr
+            self.Pi2[r : r + b, :h] = Pi * Pi
+            self.Q[r : r + b, :h] = Pr * cw + Pi * sw
+            self.X2[r : r + b, :h] = Xr * Xr + Xi * Xi
+            wt = np.where((j == 0) | ((nn % 2 == 0) & (j == nn // 2)), 1.0, 2.0)  # full circle
+            m = (nn - 1) // 2
+            Lc = centred_log_frequencies(fourier_frequencies(nn), W)
+            nm = np.zeros(W)
+            nm[:m] = 1.0
+            if one:
+                self.cw[:h], self.wt[:h], self.nm[:], self.Lc[:] = cw, wt, nm, Lc
+            else:
+                self.cw[r : r + b, :h] = cw
+                self.wt[r : r + b, :h] = wt
+                self.nm[r : r + b] = nm
+                self.Lc[r : r + b] = Lc
+            r += b
+        wr = self.wt.copy()
+        wr[..., 0] = 0.0  # Parseval without the mean
+        self.wr = wr
+        self.sxx = np.einsum("bj,j->b" if one else "bj,bj->b", self.X2, wr)
+        self.sub = "bj,j->b" if one else "bj,bj->b"
+
+    def _rows(self, a, p):
+        return a if a.ndim == 1 else a[p]
+
+    def measure(self, fc, p, d0, need_R):
+        """Slopes (and R_FN/tot) of the series at positions ``p`` low-passed at ``fc`` (``None``: raw)."""
+        W = self.W
+        if p.size == self.rows.size and np.array_equal(p, np.arange(p.size)):
+            p = slice(None)  # every series of the group: views, no copies
+        nm, Lc = self._rows(self.nm, p), self._rows(self.Lc, p)
+        if fc is None:
+            I = self.X2[p]
+        else:
+            k, a1 = butter1(fc)
+            c = -a1
+            cw = self._rows(self.cw, p)
+            den = (1.0 + c * c)[:, None] - (2.0 * c)[:, None] * cw  # |1 - c z|^2
+            num = self.Q[p] - c[:, None] * self.Pr[p]
+            num /= den
+            nn = self.n[p]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                G = np.where(c == 0.0, 0.0, c ** (nn - 1.0) / (1.0 - c**nn))
+            S = np.einsum(self.sub, num, self._rows(self.wt, p))
+            xl = self.xlast[p]
+            y_last = (k * S / nn - k * xl * G) / (1.0 + c * G)
+            beta = k * xl + c * y_last
+            ar = k[:, None] * self.Pr[p] - beta[:, None]
+            I = ar * ar
+            I += (k * k)[:, None] * self.Pi2[p]
+            I /= den
+        In = I[:, 1 : W + 1] * nm
+        alpha = 2.0 * powerlaw_slope(In, None, d0, Lc=Lc)
+        R = None
+        if need_R and fc is not None:
+            R = 100.0 * np.einsum(self.sub, I, self._rows(self.wr, p)) / self.sxx[p]
+        return alpha, R
+
+
 def _paper_group(x, target, zero_phase, method, tol, max_iter, root):
     B, n = x.shape
+    if method == "time" and not zero_phase:
+        return _paper_causal([(np.arange(B), x)], B, target, tol, max_iter, root)
     flags = np.zeros(B, np.int64)
     if n < MIN_LENGTH:
         flags |= int(Flag.SHORT)
@@ -453,19 +541,9 @@ def _paper_group(x, target, zero_phase, method, tol, max_iter, root):
     weight = np.where((k_all == 0) | ((n % 2 == 0) & (k_all == n // 2)), 1.0, 2.0)
     weight[0] = 0.0
 
-    # the causal filter runs time-major: transpose the series once, not at every trial cut-off
-    xT = np.ascontiguousarray(xc.T) if method == "time" and not zero_phase else None
-    work = (np.empty_like(xT), np.empty_like(xT)) if xT is not None else None
-
     def slope_and_R(fc, sel, d0, need_R=True):
-        if method == "time":
-            if xT is not None:
-                xs = xT if sel.size == B else xT[:, sel]
-                y = np.ascontiguousarray(_causal_tm(xs, *butter1(fc), work=work).T)
-                f = np.fft.rfft(y, axis=-1)[:, 1 : w.size + 1]
-                a = _slope(f.real**2 + f.imag**2, Lc, d0)
-            else:
-                a, y = _slope_time(xc[sel], fc, zero_phase, w, Lc, d0)
+        if method == "time":  # zero-phase: filter the series (the causal filter: _paper_causal)
+            a, y = _slope_time(xc[sel], fc, zero_phase, w, Lc, d0)
             R = 100.0 * y.var(axis=-1) / var_x[sel] if need_R else None
             return a, R
         g2 = _gain2(w, fc, zero_phase)
