@@ -146,8 +146,8 @@ def bench_noise(lines: int, n: int, repeat: int, subset: int) -> None:
         # on one thread; every series' numbers are the same in any batch (tested), so halves change none
         halves = (slice(0, half), slice(half, lines))
         with threadpool_limits(limits=1, user_api="blas"), ThreadPoolExecutor(2) as ex:
+            rc = ex.submit(cross_correlation, X["phi"], X["lam"])  # the shortest job first
             futs = {c: [ex.submit(one, c, sl) for sl in halves] for c in X}
-            rc = ex.submit(cross_correlation, X["phi"], X["lam"])
             res = {c: [f.result() for f in fs] for c, fs in futs.items()}
             res["rc"] = rc.result()
         for c in X:

@@ -166,9 +166,10 @@ def characterize(
                 cross["phi,lam"] = cross_correlation(series["phi"], series["lam"], max_lag=max_lag)
         else:
             with ThreadPoolExecutor(max_workers=workers) as pool:
-                futs = [pool.submit(one, series[n]) for n in names]
+                # the short r_c job first: it then runs beside a channel, not alone at the end
                 if has_cross:
                     fc = pool.submit(cross_correlation, series["phi"], series["lam"], max_lag=max_lag)
+                futs = [pool.submit(one, series[n]) for n in names]
                 results = [f.result() for f in futs]
                 if has_cross:
                     cross["phi,lam"] = fc.result()
