@@ -184,33 +184,3 @@ def test_inputs_not_modified(tmp_path):
     mtime = p.stat().st_mtime_ns
     read_scans(p)
     assert p.read_bytes() == before and p.stat().st_mtime_ns == mtime
-
-
-def test_threaded_parse_equals_one_piece(tmp_path, monkeypatch):
-    """Large point blocks are parsed in pieces on threads: same numbers, same error lines."""
-    import tlsnoise.io.ptx as ptx
-
-    scan = grid_scan(40, 30, rgb=True)
-    p = tmp_path / "a.ptx"
-    write_ptx(p, scan)
-    (one,) = read_scans(p)
-    monkeypatch.setattr(ptx, "_PARALLEL_BYTES", 64)
-    monkeypatch.setattr(ptx.os, "cpu_count", lambda: 4)
-    (pieces,) = read_scans(p)
-    np.testing.assert_array_equal(pieces.xyz, one.xyz)
-    np.testing.assert_array_equal(pieces.rgb, one.rgb)
-    blocks = [blk for _, _, blk in iter_ptx_columns(p, 7)]
-    np.testing.assert_array_equal(np.concatenate([b.xyz for b in blocks]), one.xyz)
-    # a broken field late in the block (in the last piece) is reported at its own line
-    lines = p.read_text().splitlines()
-    lines[10 + 1100] = "1.0 2.0 oops 0.5 1 2 3"
-    bad = tmp_path / "bad.ptx"
-    bad.write_text("\n".join(lines) + "\n")
-    with pytest.raises(TlsnoiseError, match=r"line 1111\b"):
-        read_scans(bad)
-    # a line with a missing field in the first piece
-    lines = p.read_text().splitlines()
-    lines[10 + 5] = "1.0 2.0 3.0"
-    bad.write_text("\n".join(lines) + "\n")
-    with pytest.raises(TlsnoiseError, match=r"line 16\b"):
-        read_scans(bad)

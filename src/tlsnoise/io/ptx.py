@@ -5,19 +5,15 @@ axes X, Y, Z (3 lines of 3), and a 4x4 transform (4 lines of 4, translation in t
 ``columns x rows`` point lines ``x y z intensity [r g b]``, column after column; ``0 0 0`` means no
 return.  Several scans may follow each other in one file.
 
-The full read parses each scan's point block with NumPy's C tokenizer (:func:`numpy.loadtxt`), a
-large block in pieces cut at line ends on one thread per CPU; only when that fails is the block
-walked line by line to name the offending line.  :func:`iter_ptx_columns` streams blocks of whole
-columns with bounded memory.
+The full read parses each scan's point block in one call of NumPy's C tokenizer
+(:func:`numpy.loadtxt`); only when that fails is the block walked line by line to name the offending
+line.  :func:`iter_ptx_columns` streams blocks of whole columns with bounded memory.
 """
 
 from __future__ import annotations
 
 import io
-import itertools
-import os
 from collections.abc import Iterator
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO
@@ -32,7 +28,6 @@ from .atomic import atomic_write
 __all__ = ["PtxHeader", "iter_ptx_columns", "read_ptx", "write_ptx"]
 
 _BLOCK = 1 << 24  # bytes read at a time by the streaming reader
-_PARALLEL_BYTES = 1 << 22  # blocks from this size on are parsed on several threads
 MAX_COORD = 1e7  # metres: anything larger is a corrupt file, not a scan
 
 
@@ -226,34 +221,9 @@ def _diagnose(block: bytes, first_line: int, path: str, n_expected: int) -> Tlsn
     )
 
 
-def _loadtxt(block: bytes) -> NDArray[np.float64]:
-    return np.loadtxt(io.BytesIO(block), dtype=float, ndmin=2, comments=None)
-
-
-def _tokenize(block: bytes) -> NDArray[np.float64]:
-    """The numbers of a block of point lines; a large block is cut at line ends into one piece per
-    CPU (at most 4), parsed on threads (NumPy's tokenizer runs without the GIL) and joined."""
-    parts = min(os.cpu_count() or 1, 4)
-    if parts < 2 or len(block) < _PARALLEL_BYTES:
-        return _loadtxt(block)
-    cuts = [0]
-    for i in range(1, parts):
-        j = block.find(b"\n", max(cuts[-1], i * len(block) // parts))
-        if j < 0:
-            break
-        cuts.append(j + 1)
-    cuts.append(len(block))
-    pieces = [block[a:b] for a, b in itertools.pairwise(cuts) if b > a]
-    with ThreadPoolExecutor(len(pieces)) as ex:
-        arrays = list(ex.map(_loadtxt, pieces))
-    if len({a.shape[1] for a in arrays}) != 1:
-        raise ValueError("pieces with different numbers of fields")
-    return np.concatenate(arrays) if len(arrays) > 1 else arrays[0]
-
-
 def _parse_block(block: bytes, n_expected: int, first_line: int, path: str) -> NDArray[np.float64]:
     try:
-        pts = _tokenize(block)
+        pts = np.loadtxt(io.BytesIO(block), dtype=float, ndmin=2, comments=None)
     except ValueError:
         raise _diagnose(block, first_line, path, n_expected) from None
     if pts.shape[0] != n_expected or pts.shape[1] not in (4, 7):
