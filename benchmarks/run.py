@@ -469,7 +469,7 @@ def main() -> int:
     )
     say("")
     q = a.quick
-    bench_noise(200 if q else 1000, 1000, 1 if q else 3, 3 if q else 10)
+    bench_noise(200 if q else 1000, 1000, 1 if q else 5, 3 if q else 10)
     bench_hector(a.hector, 5 if q else 20)
     bench_ptx(1 if q else 3)
     if not a.skip_10m and not q:
