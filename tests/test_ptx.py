@@ -184,3 +184,28 @@ def test_inputs_not_modified(tmp_path):
     mtime = p.stat().st_mtime_ns
     read_scans(p)
     assert p.read_bytes() == before and p.stat().st_mtime_ns == mtime
+
+
+def test_direct_parse_errors_name_their_line(tmp_path):
+    """Blocks are parsed straight from the file; a bad value found after parsing is still reported
+    at its own line, and a second scan after the first is read from the right place."""
+    a, b = grid_scan(6, 5, seed=1), grid_scan(4, 3, seed=2)
+    p = tmp_path / "two.ptx"
+    pa, pb = tmp_path / "a.ptx", tmp_path / "b.ptx"
+    write_ptx(pa, a)
+    write_ptx(pb, b)
+    p.write_bytes(pa.read_bytes() + pb.read_bytes())
+    first, second = read_scans(p)
+    np.testing.assert_array_equal(first.xyz, a.xyz)
+    np.testing.assert_array_equal(second.xyz, b.xyz)
+    blocks = [(i, c0, blk.n_cols) for i, c0, blk in iter_ptx_columns(p, 2)]
+    assert blocks == [(0, 0, 2), (0, 2, 2), (0, 4, 2), (1, 0, 2), (1, 2, 2)]
+    lines = p.read_text().splitlines()
+    lines[10 + 17] = "1.0 2.0 3e9 0.5"  # parses, but is no coordinate
+    p.write_text("\n".join(lines) + "\n")
+    with pytest.raises(TlsnoiseError, match=r"line 28\b.*1e\+07"):
+        read_scans(p)
+    lines[10 + 17] = "1.0 2.0 3.0 nan"
+    p.write_text("\n".join(lines) + "\n")
+    with pytest.raises(TlsnoiseError, match=r"line 28\b"):
+        read_scans(p)

@@ -6,13 +6,15 @@ axes X, Y, Z (3 lines of 3), and a 4x4 transform (4 lines of 4, translation in t
 return.  Several scans may follow each other in one file.
 
 The full read parses each scan's point block in one call of NumPy's C tokenizer
-(:func:`numpy.loadtxt`); only when that fails is the block walked line by line to name the offending
-line.  :func:`iter_ptx_columns` streams blocks of whole columns with bounded memory.
+(:func:`numpy.loadtxt`), straight from the file's lines; only when that fails is the block read into
+memory and walked line by line to name the offending line.  :func:`iter_ptx_columns` streams blocks
+of whole columns with bounded memory.
 """
 
 from __future__ import annotations
 
 import io
+import itertools
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -116,6 +118,33 @@ class _LineReader:
             got = total + (1 if out and not out.endswith(b"\n") else 0)
         self.line_no += got
         return out, got
+
+    def offset(self) -> int:
+        """File offset of the first unread byte."""
+        return self.fh.tell() - (len(self.buf) - self.pos)
+
+    def parse_direct(self, k: int) -> NDArray[np.float64] | None:
+        """Parse the next ``k`` lines straight from the file with NumPy's tokenizer (no copy of
+        the block into memory first).  Returns the numbers, or ``None`` (file position and state
+        unchanged) when the file cannot seek or the lines do not parse as ``k`` rows, so that the
+        caller reads them again and names the problem."""
+        if not self.fh.seekable():
+            return None
+        start = self.offset()
+        self.fh.seek(start)
+        try:
+            pts = np.loadtxt(
+                itertools.islice(self.fh, k), dtype=float, ndmin=2, comments=None, encoding="latin1"
+            )
+        except ValueError:
+            pts = None
+        if pts is None or pts.shape[0] != k:
+            self.fh.seek(start)
+            self.buf, self.pos, self.eof = b"", 0, False
+            return None
+        self.buf, self.pos, self.eof = b"", 0, False
+        self.line_no += k
+        return pts
 
     def skip_blank(self) -> bool:
         """Skip blank lines; True if a non-blank line follows."""
@@ -226,12 +255,18 @@ def _parse_block(block: bytes, n_expected: int, first_line: int, path: str) -> N
         pts = np.loadtxt(io.BytesIO(block), dtype=float, ndmin=2, comments=None)
     except ValueError:
         raise _diagnose(block, first_line, path, n_expected) from None
+    return _check_block(pts, lambda: block, n_expected, first_line, path)
+
+
+def _check_block(pts, get_block, n_expected: int, first_line: int, path: str) -> NDArray[np.float64]:
+    """Shape and value checks of a parsed point block; ``get_block()`` gives its bytes for the
+    line-by-line diagnosis."""
     if pts.shape[0] != n_expected or pts.shape[1] not in (4, 7):
-        raise _diagnose(block, first_line, path, n_expected)
+        raise _diagnose(get_block(), first_line, path, n_expected)
     # one pass over the coordinates finds NaN, inf and absurd values alike (NaN fails the comparison)
     if not np.max(np.abs(pts[:, :3])) <= MAX_COORD:
         if not np.isfinite(pts[:, :3]).all():
-            raise _diagnose(block, first_line, path, n_expected)
+            raise _diagnose(get_block(), first_line, path, n_expected)
         i, j = np.argwhere(np.abs(pts[:, :3]) > MAX_COORD)[0]
         raise TlsnoiseError(
             f"coordinate {j + 1} is {pts[i, j]:.3g} m; expected |x|, |y|, |z| <= {MAX_COORD:.0e} m",
@@ -239,7 +274,7 @@ def _parse_block(block: bytes, n_expected: int, first_line: int, path: str) -> N
             line=first_line + int(i),
         )
     if not np.isfinite(pts[:, 3:]).all():
-        raise _diagnose(block, first_line, path, n_expected)
+        raise _diagnose(get_block(), first_line, path, n_expected)
     return pts
 
 
@@ -316,15 +351,26 @@ def _scans(fh: BinaryIO, path: str, chunk: int | None) -> Iterator[tuple[int, in
         while done < total:
             want = min(step, total - done)
             line0 = lr.line_no + 1
-            block, got = lr.read_lines(want)
-            if got < want:
-                raise TlsnoiseError(
-                    f"file ends after {done + got} of {total} point lines of scan {index} "
-                    f"({hdr.n_cols} columns x {hdr.n_rows} rows, header at line {hdr.line})",
-                    path=path,
-                    line=line0 + got,
-                )
-            pts = _parse_block(block, want, line0, path)
+            start = lr.offset()
+            pts = lr.parse_direct(want)
+            if pts is not None:
+
+                def reread(start=start, want=want, line0=line0):
+                    lr.fh.seek(start)
+                    lr.buf, lr.pos, lr.eof, lr.line_no = b"", 0, False, line0 - 1
+                    return lr.read_lines(want)[0]
+
+                pts = _check_block(pts, reread, want, line0, path)
+            else:  # read the lines into memory: the count and the first bad line get named
+                block, got = lr.read_lines(want)
+                if got < want:
+                    raise TlsnoiseError(
+                        f"file ends after {done + got} of {total} point lines of scan {index} "
+                        f"({hdr.n_cols} columns x {hdr.n_rows} rows, header at line {hdr.line})",
+                        path=path,
+                        line=line0 + got,
+                    )
+                pts = _parse_block(block, want, line0, path)
             if done == 0:
                 hdr.swapped = _detect_swap(pts[:, :3], hdr.n_cols, hdr.n_rows)
                 if hdr.swapped:
