@@ -210,7 +210,7 @@ def bench_noise(lines: int, n: int, repeat: int, subset: int) -> None:
         t_c, _ = timed(lambda: cross_correlation(X["phi"], X["lam"]))
     say(
         f"Parts, one thread, per line: paper's method {1e3 * t_p / lines:.2f} ms "
-        f"({p_ab.iterations.mean():.1f} filter passes per series with Anderson-Bjorck; Illinois would take "
+        f"({p_ab.iterations.mean():.1f} trial cut-offs per series with Anderson-Bjorck; Illinois would take "
         f"{p_ill.iterations.mean():.1f}, bisection {p_bis.iterations.mean():.1f}), joint WN + fGn {1e3 * t_j / lines:.2f} ms "
         f"({jf.iterations.mean():.1f} Levenberg-Marquardt steps), r_c {1e3 * t_c / lines:.2f} ms."
     )

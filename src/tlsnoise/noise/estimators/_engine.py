@@ -313,9 +313,9 @@ def spectra_groups(
         idx = np.concatenate([p[0] for p in parts])
         S = pack_spectra([(a, i) for _, a, i in parts], width)
         # batches of at most ~max_elements periodogram ordinates (2 MB per array): memory stays
-        # bounded, and each NumPy call is long enough that threads seldom wait for the GIL (with 1/8
-        # of this, two threads ran 1.2 times one, with this 1.6 times); every series is fitted on its
-        # own, so the split changes no number
+        # bounded, and each NumPy call is long enough that threads seldom wait for the GIL (two
+        # threads against one for 2^15 and 2^18: python benchmarks/threads.py); every series is
+        # fitted on its own, so the split changes no number
         rows = max(1, max_elements // max(width, 1))
         for a in range(0, idx.size, rows):
             sl = np.arange(a, min(idx.size, a + rows))

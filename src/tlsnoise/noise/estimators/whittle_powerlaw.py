@@ -58,8 +58,8 @@ def powerlaw_slope(
     d = np.zeros(B) if d0 is None else np.asarray(d0, float).copy()
     L2, LL = 2.0 * Lc, Lc * Lc
     # blocks of about block_elements ordinates: a bounded work buffer, NumPy calls long enough that
-    # threads seldom wait for the GIL (six batches on two threads: 1.4x one thread with 2^15, 1.9x
-    # with 2^17); every row is fitted on its own, so the blocks change no number
+    # threads seldom wait for the GIL (2^15 against 2^17: python benchmarks/threads.py); every row
+    # is fitted on its own, so the blocks change no number
     rows = max(1, block_elements // max(M, 1))
     buf = np.empty((min(rows, B), M))
     for r0 in range(0, B, rows):
