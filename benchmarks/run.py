@@ -438,9 +438,9 @@ def bench_executors(lines: int) -> None:
         vals = {c: rng.standard_normal(500) for c in ("r", "phi", "lam")}
         segs.append(LineSegment(i, 0, 0, 500, np.arange(500), vals))
     series = LineSeries(segs, "split", 128, "constant", lines)
-    t_1 = median_time(lambda: characterize_lines(series, None, "serial", threads=1), 1)
-    t_s = median_time(lambda: characterize_lines(series, None, "serial", threads=2), 1)
-    t_p = median_time(lambda: characterize_lines(series, None, "processes", chunk_lines=lines // 8), 1)
+    t_1 = median_time(lambda: characterize_lines(series, None, "serial", threads=1), 3)
+    t_s = median_time(lambda: characterize_lines(series, None, "serial", threads=2), 3)
+    t_p = median_time(lambda: characterize_lines(series, None, "processes", chunk_lines=lines // 8), 3)
     say("| executor | wall [s] | speed-up over serial on one core |")
     say("|---|---|---|")
     say(f"| serial, one thread (the default below 2 M samples) | {t_1:.1f} | 1 |")
