@@ -273,10 +273,10 @@ def _search(res, flags, rows, n, target, tol, max_iter, measure, root="anderson-
     and (if ``need_R``, else anything) R_FN/tot of the low-passed series. R = 100 when the raw slope is
     already at the target, R = 0 when even the lowest cut-off ``2/n`` leaves it below; otherwise
     bisection on ``log fc`` in ``[2/n, 0.5)``, every series on its own bracket and its own tolerance (so
-    its numbers do not depend on the rest of the batch). ``root="anderson-bjorck"`` (default) places the trial
-    cut-offs by the Anderson-Bjorck variant of regula falsi inside the same bracket (about 7 filter passes
-    instead of 18 for the same stopping rule, bracket width <= ``tol`` in ``log fc``); ``"bisection"``
-    halves the bracket.
+    its numbers do not depend on the rest of the batch). ``root="anderson-bjorck"`` (default) places the
+    trial cut-offs by the Anderson-Bjorck variant of regula falsi inside the same bracket (about 5 trial
+    cut-offs instead of 19 for the same stopping rule, bracket width <= ``tol`` in ``log fc``);
+    ``"illinois"`` weights the end kept twice by 1/2, ``"bisection"`` halves the bracket.
     """
     araw = res["araw"][rows]
     above = rows[araw >= target]
