@@ -365,9 +365,13 @@ def _evaluate(S: Spectra, shape: Shape, rho, p):
 
 def _centred(S: Spectra, a: NDArray[np.float64]) -> NDArray[np.float64]:
     """``a`` minus its mean over the valid frequencies, zero on the padding (in place)."""
-    a = S.masked(a)
+    if S.mask is None:
+        a -= (a.sum(axis=-1) / S.m)[:, None]
+        return a
+    a *= S.mask  # the same products as S.masked, in place
     a -= (a.sum(axis=-1) / S.m)[:, None]
-    return S.masked(a)
+    a *= S.mask
+    return a
 
 
 def _dot(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
