@@ -65,6 +65,13 @@ def test_fast_fgn_density_equals_zeta_form(H):
         assert np.max(np.abs(fast / exact - 1)) < 1e-13
 
 
+def test_fgn_density_needs_H_inside_0_1():
+    w = fourier_frequencies(50)
+    for H in (0.0, 1.0, 1.2, -0.1, np.nan):
+        with pytest.raises(ValueError, match="Hurst exponent"):
+            fgn_sd(w, H)
+
+
 def test_fast_fgn_density_batched_shapes_agree():
     w = fourier_frequencies(301)
     H = np.linspace(0.05, 0.95, 7)[:, None]

@@ -233,6 +233,8 @@ def fgn_sd(w: ArrayLike, H: ArrayLike, sigma2: ArrayLike = 1.0, method: str = "f
     """
     w = np.asarray(w, float)
     H = np.asarray(H, float)
+    if not np.all((H > 0.0) & (H < 1.0)):
+        raise ValueError(f"the Hurst exponent of fGn must be in (0, 1), got {H.min()} .. {H.max()}")
     if method == "zeta":
         B = _fgn_b_zeta(w, H)
         return np.asarray(sigma2, float) * np.exp(_log_c(H)) * 2.0 * (1.0 - np.cos(w)) * B
