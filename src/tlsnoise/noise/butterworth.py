@@ -83,7 +83,7 @@ def _causal(x, k, a1, zi=None):
 _BLOCK = 32  # time steps per block of the blocked recursion (fixed: results do not depend on n)
 
 
-def _causal_tm(xT, k, a1, zi=None, work=None):
+def _causal_tm(xT, k, a1, zi=None):
     """:func:`_causal` on time-major data ``(n, b)``, as a blocked linear recurrence.
 
     With ``c = -a1`` and ``v_t = b0 x_t + b1 x_{t-1}`` (``v_0 = b0 x_0 + zi``) the filter is
@@ -93,8 +93,7 @@ def _causal_tm(xT, k, a1, zi=None, work=None):
     ``c^(j+1) y_end`` is added to each block.  About 130 array operations for 1000 steps instead of
     3000 small ones, so threads seldom wait for the GIL; a sample's value depends only on the input
     up to it (zero padding at the end changes nothing).  Agrees with ``scipy.signal.lfilter`` to
-    rounding (tested).  ``work``: two ``(>= n, >= b)`` arrays to reuse (the output is a view of the
-    second).
+    rounding (tested).
     """
     n, b = xT.shape
     L = _BLOCK
@@ -102,10 +101,7 @@ def _causal_tm(xT, k, a1, zi=None, work=None):
     N = nb * L
     k = np.ascontiguousarray(np.broadcast_to(k, (b,)), float)
     c = -np.ascontiguousarray(np.broadcast_to(a1, (b,)), float)
-    if work is not None and work[0].shape[0] >= N and work[0].shape[1] >= b:
-        v, Y = work[0][:N, :b], work[1][:N, :b]
-    else:
-        v, Y = np.empty((N, b)), np.empty((N, b))
+    v, Y = np.empty((N, b)), np.empty((N, b))
     np.add(xT[1:], xT[:-1], out=v[1:n])
     v[0] = xT[0]
     v[:n] *= k
@@ -316,8 +312,8 @@ def _search(res, flags, rows, n, target, tol, max_iter, measure, root="anderson-
         if root == "bisection":
             mid = 0.5 * (a + b)
         else:
-            # Illinois regula falsi on the bracket; a step that would land within tol/2 of an end is
-            # pushed tol/2 inside, so the bracket closes on both sides of the root
+            # regula falsi on the bracket; a step that would land within tol/2 of an end is pushed
+            # tol/2 inside, so the bracket closes on both sides of the root
             fa, fb = g_lo[active], g_hi[active]
             mid = (a * fb - b * fa) / (fb - fa)
             bad = ~np.isfinite(mid) | (mid <= a) | (mid >= b)
@@ -421,6 +417,13 @@ def _paper_causal(groups, total, target, tol, max_iter, root):
     return res
 
 
+def _circle_weights(n: int) -> NDArray[np.float64]:
+    """Weights of the rfft ordinates ``j = 0 .. n//2`` in a sum over the full circle of the DFT
+    (``j`` and ``n - j`` count twice; zero frequency and, for even ``n``, Nyquist once)."""
+    j = np.arange(n // 2 + 1)
+    return np.where((j == 0) | ((n % 2 == 0) & (j == n // 2)), 1.0, 2.0)
+
+
 class _CausalSpectra:
     """DFT-derived quantities of a group of centred series whose Fourier frequencies share the padded
     width ``W`` (see :func:`_paper_causal`); ordinates ``j = 0 .. n//2`` are stored at width ``W + 2``
@@ -455,7 +458,7 @@ class _CausalSpectra:
             self.Pi2[r : r + b, :h] = Pi * Pi
             self.Q[r : r + b, :h] = Pr * cw + Pi * sw
             self.X2[r : r + b, :h] = Xr * Xr + Xi * Xi
-            wt = np.where((j == 0) | ((nn % 2 == 0) & (j == nn // 2)), 1.0, 2.0)  # full circle
+            wt = _circle_weights(nn)
             m = (nn - 1) // 2
             Lc = centred_log_frequencies(fourier_frequencies(nn), W)
             nm = np.zeros(W)
@@ -535,11 +538,9 @@ def _paper_group(x, target, zero_phase, method, tol, max_iter, root):
     Lc = centred_log_frequencies(w, bucket_width(w.size))
     araw = _slope(I, Lc, np.zeros(B))
     res["araw"] = araw
-    # full-circle weights for Parseval (k and n-k, Nyquist once)
-    k_all = np.arange(I_all.shape[1])
-    wk_all = 2.0 * np.pi * k_all / n
-    weight = np.where((k_all == 0) | ((n % 2 == 0) & (k_all == n // 2)), 1.0, 2.0)
-    weight[0] = 0.0
+    wk_all = 2.0 * np.pi * np.arange(I_all.shape[1]) / n
+    weight = _circle_weights(n)
+    weight[0] = 0.0  # Parseval without the mean
 
     def slope_and_R(fc, sel, d0, need_R=True):
         if method == "time":  # zero-phase: filter the series (the causal filter: _paper_causal)
