@@ -147,9 +147,26 @@ def test_out_folder_protection(tmp_path, analyzed):
     d.mkdir()
     (d / "thesis.docx").write_text("precious")
     ptx = next(out.parent.glob("strong.ptx"))
-    res = run_cli("analyze", str(ptx), "--out", str(d), "--quiet")
-    assert res.returncode == 2 and "--force" in res.stderr
-    assert (d / "thesis.docx").read_text() == "precious" and not (d / "result.json").exists()
+    # files tlsnoise would not replace are kept
+    res = run_cli("analyze", str(ptx), "--out", str(d), "--quiet", "--no-report")
+    assert res.returncode == 0, res.stderr
+    assert (d / "thesis.docx").read_text() == "precious" and (d / "result.json").is_file()
+    # the user's own files with the names of outputs are refused before any work, unless --force
+    for name in ("report.html", "figures/psd.png", "result.json"):
+        e = tmp_path / name.replace("/", "_")
+        e.mkdir()
+        (e / name).parent.mkdir(exist_ok=True)
+        (e / name).write_text("mine")
+        res = run_cli("analyze", str(ptx), "--out", str(e), "--quiet")
+        assert res.returncode == 2 and "--force" in res.stderr and name in res.stderr, res.stderr
+        assert (e / name).read_text() == "mine" and sorted(p.name for p in e.iterdir()) == [name.split("/")[0]]
+    # a tlsnoise output edited since is the user's too
+    (d / "result.json").write_text("{}")
+    res = run_cli("analyze", str(ptx), "--out", str(d), "--quiet", "--no-report")
+    assert res.returncode == 2 and "result.json" in res.stderr
+    res = run_cli("analyze", str(ptx), "--out", str(d), "--quiet", "--no-report", "--force")
+    assert res.returncode == 0 and json.loads((d / "result.json").read_text())["schema"]
+    assert (d / "thesis.docx").read_text() == "precious"
 
 
 def test_real_floor_plane_report(tmp_path):

@@ -57,9 +57,13 @@ def test_inputs_never_modified(scan_file, tmp_path):
         == 0
     )
     assert (digest(scan_file), scan_file.stat().st_mtime_ns) == before
-    # an output folder that is the input's own folder and holds it is refused without --force
-    res = run_cli("analyze", str(scan_file), "--out", str(scan_file.parent), "--quiet")
-    assert res.returncode == 2 and "--force" in res.stderr
+    # an output folder that is the input's own folder keeps the input (and every other file in it)
+    others = {p.name: digest(p) for p in scan_file.parent.iterdir() if p.is_file() and p.name[0] != "."}
+    res = run_cli("analyze", str(scan_file), "--out", str(scan_file.parent), "--quiet", "--no-report")
+    assert res.returncode == 0, res.stderr
+    assert (digest(scan_file), scan_file.stat().st_mtime_ns) == before
+    assert all(digest(scan_file.parent / n) == d for n, d in others.items())
+    assert (scan_file.parent / "result.json").is_file()
 
 
 def test_interrupted_run_leaves_old_or_new_outputs(scan_file, tmp_path):

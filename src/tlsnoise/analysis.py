@@ -237,14 +237,16 @@ def analyze_file(
     *,
     region: Region | None = None,
     stream: bool | None = None,
+    origin: Any = None,
     progress: Callable[[str], None] | None = None,
     **kw: Any,
 ) -> AnalysisResult:
     """Read a scan file and run the pipeline.
 
     A PTX file is streamed in blocks of columns (only the region's points are kept, see
-    :mod:`tlsnoise.stream`) unless ``stream=False`` or the region is the automatic largest plane;
-    other formats are read whole.  The numbers are the same either way.
+    :mod:`tlsnoise.stream`) unless ``stream=False``, the region is the automatic largest plane or an
+    ``origin`` (scanner position in the file's coordinates) is given; other formats are read whole.
+    The numbers are the same either way.
     """
     from .io import check_file, detect_format, read_scan
 
@@ -253,13 +255,13 @@ def analyze_file(
     check_file(path)
     auto = region is not None and region.auto_plane
     if stream is None:
-        stream = detect_format(path) == "ptx" and not auto
+        stream = detect_format(path) == "ptx" and not auto and origin is None
     if stream:
         from .stream import stream_points
 
         points, info, meta = stream_points(path, scan_index, region)
         return analyze_points(points, info, meta, region=region, progress=progress, **kw)
-    return analyze_scan(read_scan(path, scan_index), region=region, progress=progress, **kw)
+    return analyze_scan(read_scan(path, scan_index, origin=origin), region=region, progress=progress, **kw)
 
 
 def analyze_points(
@@ -308,7 +310,7 @@ def analyze_points(
             field="min_length",
         )
     say("noise")
-    executor = resolve_executor(executor, int(series.lengths.sum()))
+    executor = resolve_executor(executor, int(series.lengths.sum()), scheduler)
     noise = characterize_lines(
         series,
         f_laser,
@@ -369,15 +371,22 @@ def line_chunks(lengths: np.ndarray, chunk_lines: int | None, chunk_samples: int
 AUTO_PROCESSES_SAMPLES = 2_000_000
 
 
-def resolve_executor(executor: str, n_samples: int) -> str:
-    """``"auto"``: local processes when there are several CPUs and more than
-    :data:`AUTO_PROCESSES_SAMPLES` samples (where a pool pays off), else serial."""
+def resolve_executor(executor: str, n_samples: int, scheduler: str | None = None) -> str:
+    """``"auto"``: Dask when a ``scheduler`` is named; else local processes when there are several
+    CPUs and more than :data:`AUTO_PROCESSES_SAMPLES` samples (where a pool pays off), else serial.
+    A ``scheduler`` with another executor is an error."""
     from .executors import EXECUTORS
 
     if executor not in EXECUTORS:
         raise TlsnoiseError(f"executor must be one of {EXECUTORS}, got {executor!r}", field="executor")
+    if scheduler and executor not in ("auto", "dask"):
+        raise TlsnoiseError(
+            f"a Dask scheduler address needs --executor dask (got {executor!r})", field="scheduler"
+        )
     if executor != "auto":
         return executor
+    if scheduler:
+        return "dask"
     cpus = os.cpu_count() or 1
     return "processes" if cpus > 1 and n_samples > AUTO_PROCESSES_SAMPLES else "serial"
 
@@ -399,11 +408,11 @@ def characterize_lines(
     from .executors import concat_results, run_chunks
 
     data = {c: series.channel(c) for c in CHANNELS}
-    executor = resolve_executor(executor, int(series.lengths.sum()))
+    executor = resolve_executor(executor, int(series.lengths.sum()), scheduler)
     if executor != "serial":
         kw.setdefault("threads", 1)  # one thread per worker: the workers are the parallelism
     bounds = line_chunks(series.lengths, chunk_lines, chunk_samples)
-    if len(bounds) == 1:
+    if len(bounds) == 1 and executor != "dask":  # a named Dask cluster is used even for one chunk
         return characterize(data, f_laser, **kw)
     chunks = [({c: v[a:b] for c, v in data.items()}, f_laser, kw) for a, b in bounds]
     parts = run_chunks(_characterize_chunk, chunks, executor, scheduler)

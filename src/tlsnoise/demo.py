@@ -14,7 +14,7 @@ from typing import Any
 
 from .analysis import analyze_scan
 from .io import read_scan, write_json
-from .outputs import check_out_dir, write_outputs
+from .outputs import ANALYZE_OUTPUTS, output_folder, write_output_files
 from .simulation import PanelScenario, simulate_panel, write_simulation
 from .units import ARCSEC
 
@@ -28,21 +28,32 @@ def _pct(v: Any) -> str:
     return "-" if v is None else f"{v:5.1f} %"
 
 
-def run_demo(out: str | Path, command: list[str] | None = None) -> dict[str, Any]:
-    """Simulate the default scenario into ``out/scan`` and run ``analyze`` on it into ``out``."""
+def run_demo(out: str | Path, command: list[str] | None = None, force: bool = False) -> dict[str, Any]:
+    """Simulate the default scenario into ``out/scan`` and run ``analyze`` on it into ``out``.
+
+    The folder is written as a whole (:func:`tlsnoise.outputs.output_folder`); an existing file there
+    that tlsnoise did not write is replaced only with ``force``."""
     t0 = time.perf_counter()
     out = Path(out)
-    check_out_dir(out, force=False, inputs=[])
-    out.mkdir(parents=True, exist_ok=True)
-    sc = demo_scenario()
-    sim = simulate_panel(sc)
-    paths = write_simulation(sim, out / "scan" / "demo_scan")
-    scan = read_scan(paths["ptx"])
-    res = analyze_scan(scan, f_laser=sim.truth["f_laser_hz"], seed=sc.seed)
-    outs = write_outputs(res, out, str(paths["ptx"]), command or ["tlsnoise", "demo", "--out", str(out)])
-    result = json.loads(outs["result"].read_text())
-    result["truth"] = sim.truth
-    write_json(outs["result"], result)
+    folder = output_folder(out, force, namespace=(*ANALYZE_OUTPUTS, "scan"))
+    with folder:
+        stage = folder.path
+        sc = demo_scenario()
+        sim = simulate_panel(sc)
+        paths = write_simulation(sim, stage / "scan" / "demo_scan")
+        scan = read_scan(paths["ptx"])
+        res = analyze_scan(scan, f_laser=sim.truth["f_laser_hz"], seed=sc.seed)
+        outs = write_output_files(
+            res,
+            stage,
+            str(out / "scan" / "demo_scan.ptx"),
+            command or ["tlsnoise", "demo", "--out", str(out)],
+        )
+        result = json.loads(outs["result"].read_text())
+        result["truth"] = sim.truth
+        write_json(outs["result"], result)
+    paths = {k: folder.final(v) for k, v in paths.items()}
+    outs = {k: folder.final(v) for k, v in outs.items()}
     s = result["summary"]
     p = result["plane"]
     t = sim.truth

@@ -9,6 +9,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
+MAX_MESSAGE = 400  # characters: an error line quoting binary garbage stays readable
+
+
+def one_line(text: str, limit: int = MAX_MESSAGE) -> str:
+    """``text`` on one line (whitespace runs collapsed), cut to ``limit`` characters with an ellipsis."""
+    s = " ".join(str(text).split())
+    return s if len(s) <= limit else s[: limit - 3] + "..."
+
 
 class TlsnoiseError(ValueError):
     """An input or usage problem that the user can fix.
@@ -34,7 +42,7 @@ class TlsnoiseError(ValueError):
         field: str | None = None,
     ) -> None:
         # one line: the CLI prints errors on a single line
-        self.message = " ".join(str(message).split())
+        self.message = one_line(message)
         self.path = None if path is None else str(path)
         self.line = line
         self.field = field

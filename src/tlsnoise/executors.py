@@ -18,7 +18,7 @@ import numpy as np
 
 from .errors import TlsnoiseError
 
-__all__ = ["EXECUTORS", "concat_results", "run_chunks"]
+__all__ = ["EXECUTORS", "check_scheduler", "concat_results", "run_chunks"]
 
 EXECUTORS = ("auto", "serial", "processes", "dask")
 
@@ -59,7 +59,15 @@ def run_chunks(
                 "the dask executor needs: pip install 'tlsnoise[dask]'", field="executor"
             ) from None
         if scheduler:
-            with Client(scheduler) as client:
+            check_scheduler(scheduler)
+            try:
+                client = Client(scheduler, timeout=10)
+            except (OSError, TimeoutError) as exc:
+                raise TlsnoiseError(
+                    f"cannot connect to the Dask scheduler at {scheduler} ({exc.__class__.__name__})",
+                    field="scheduler",
+                ) from None
+            with client:
                 return client.gather(client.map(fn, list(chunks), pure=False))
         with (
             LocalCluster(
@@ -69,6 +77,31 @@ def run_chunks(
         ):
             return client.gather(client.map(fn, list(chunks), pure=False))
     raise TlsnoiseError(f"executor must be one of {EXECUTORS}, got {executor!r}", field="executor")
+
+
+def check_scheduler(address: str, timeout: float = 5.0) -> None:
+    """Raise a one-line error now, before any work, when no Dask scheduler answers at ``address``
+    (``tcp://HOST:PORT``): a TCP connection is opened and closed."""
+    import socket
+    from urllib.parse import urlsplit
+
+    u = urlsplit(address if "://" in address else f"tcp://{address}")
+    if u.scheme == "inproc":
+        return
+    try:
+        host, port = u.hostname, u.port
+    except ValueError:
+        host, port = None, None
+    if not host or port is None:
+        raise TlsnoiseError(
+            f"expected a scheduler address tcp://HOST:PORT, got {address!r}", field="scheduler"
+        )
+    try:
+        with socket.create_connection((host, port), timeout=timeout):
+            pass
+    except OSError as exc:
+        why = exc.strerror or exc.__class__.__name__
+        raise TlsnoiseError(f"no Dask scheduler answers at {address} ({why})", field="scheduler") from None
 
 
 def _ignore_sigint() -> None:

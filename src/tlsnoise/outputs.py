@@ -1,7 +1,7 @@
-"""Writing the outputs of ``analyze`` into a folder, atomically (each file: temporary name, then rename).
-
-``result.json``, ``model.json``, ``lines.csv``, ``figures/`` (PNG and SVG) and ``report.html``.
-A folder that holds anything else is refused unless ``force`` (so a typo cannot clobber user data).
+"""Writing the outputs of ``analyze``: ``result.json``, ``model.json``, ``lines.csv``, ``figures/`` and
+``report.html``, all together (:class:`~tlsnoise.io.transaction.OutputFolder`: the files are staged in
+a hidden sibling folder and swapped in as a whole).  An existing file in that namespace must be an
+unchanged tlsnoise output unless ``force``; other files in the folder are kept.
 """
 
 from __future__ import annotations
@@ -14,37 +14,29 @@ from typing import Any
 
 from .errors import TlsnoiseError
 from .io.atomic import atomic_write, read_json, write_json
+from .io.transaction import OutputFolder
 from .model import build_model
 
-__all__ = ["KNOWN_OUTPUTS", "check_out_dir", "lines_csv", "load_result", "write_outputs"]
+__all__ = [
+    "ANALYZE_OUTPUTS",
+    "REPORT_OUTPUTS",
+    "lines_csv",
+    "load_result",
+    "output_folder",
+    "write_output_files",
+    "write_outputs",
+]
 
-KNOWN_OUTPUTS = {"result.json", "model.json", "lines.csv", "report.html", "figures", "scan"}
+REPORT_OUTPUTS = ("report.html", "figures")
+ANALYZE_OUTPUTS = ("result.json", "model.json", "lines.csv", *REPORT_OUTPUTS)
 
 
-def check_out_dir(out: str | Path, force: bool = False, inputs: list[str | Path] = ()) -> Path:
-    """Accept ``out`` if it does not exist yet or holds only previous tlsnoise outputs (or ``force``).
-
-    Nothing is created here: the folder appears only when results are written."""
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise TlsnoiseError("exists and is not a folder", path=out, field="out")
-    for i in inputs:
-        ip = Path(i).resolve()
-        if out.resolve() == ip or out.resolve() in ip.parents:
-            if ip.name in KNOWN_OUTPUTS:
-                raise TlsnoiseError("the output folder would overwrite the input file", path=ip, field="out")
-    if out.is_dir() and not force:
-        other = sorted(
-            p.name for p in out.iterdir() if p.name not in KNOWN_OUTPUTS and not p.name.startswith(".")
-        )
-        if other:
-            raise TlsnoiseError(
-                f"holds files that are not tlsnoise outputs ({', '.join(other[:3])}"
-                f"{', ...' if len(other) > 3 else ''}); choose another --out or add --force",
-                path=out,
-                field="out",
-            )
-    return out
+def output_folder(
+    out: str | Path, force: bool = False, inputs: list[str | Path] = (), namespace=ANALYZE_OUTPUTS
+) -> OutputFolder:
+    """The transactional output folder of an analysis: checked now (before any work), staged on
+    ``with``, swapped in when the block ends without an error.  ``inputs`` inside the folder are kept."""
+    return OutputFolder(out, namespace, force=force, keep=inputs)
 
 
 LINE_FIELDS = [
@@ -119,9 +111,24 @@ INDENT_MAX_LINES = 2000  # result.json of more lines is written on one line (sam
 
 
 def write_outputs(
+    result: Any,
+    out: str | Path,
+    source: str,
+    command: list[str],
+    figures: bool = True,
+    force: bool = False,
+) -> dict[str, Path]:
+    """Write every output of an :class:`~tlsnoise.analysis.AnalysisResult` into ``out``, as a whole
+    (:func:`output_folder`); returns the final paths."""
+    with output_folder(out, force, [source]) as folder:
+        paths = write_output_files(result, folder.path, source, command, figures)
+    return {k: folder.final(v) for k, v in paths.items()}
+
+
+def write_output_files(
     result: Any, out: str | Path, source: str, command: list[str], figures: bool = True
 ) -> dict[str, Path]:
-    """Write every output of an :class:`~tlsnoise.analysis.AnalysisResult` into ``out``."""
+    """Write the output files into the folder ``out`` (a staging folder of :func:`output_folder`)."""
     from .report import write_report
 
     out = Path(out)

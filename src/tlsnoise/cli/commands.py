@@ -11,6 +11,15 @@ from typing import Any
 from ..errors import TlsnoiseError
 from ..io.atomic import dumps
 from ..units import ARCSEC, DEG, MM
+from .types import (
+    finite_float,
+    fraction,
+    int_at_least,
+    nonneg_float,
+    open_fraction,
+    positive_float,
+    scheduler_address,
+)
 
 
 def _print_json(obj: Any) -> None:
@@ -61,31 +70,33 @@ def _info(args: argparse.Namespace) -> int:
 def add_simulation_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("panel and scanner")
     g.add_argument("--preset", default="SH", help="resolution preset (EH, UH, SH, H; default SH)")
-    g.add_argument("--f-laser", type=float, default=None, help="laser measuring frequency [Hz]")
-    g.add_argument("--width", type=float, default=0.5, help="panel width [m] (default 0.5)")
-    g.add_argument("--height", type=float, default=0.5, help="panel height [m] (default 0.5)")
-    g.add_argument("--distance", type=float, default=5.0, help="distance to the panel [m] (default 5)")
-    g.add_argument("--yaw", type=float, default=0.0, help="tilt about the vertical axis [deg]")
-    g.add_argument("--pitch", type=float, default=0.0, help="tilt about the horizontal axis [deg]")
+    g.add_argument("--f-laser", type=positive_float, default=None, help="laser measuring frequency [Hz]")
+    g.add_argument("--width", type=positive_float, default=0.5, help="panel width [m] (default 0.5)")
+    g.add_argument("--height", type=positive_float, default=0.5, help="panel height [m] (default 0.5)")
+    g.add_argument(
+        "--distance", type=positive_float, default=5.0, help="distance to the panel [m] (default 5)"
+    )
+    g.add_argument("--yaw", type=finite_float, default=0.0, help="tilt about the vertical axis [deg]")
+    g.add_argument("--pitch", type=finite_float, default=0.0, help="tilt about the horizontal axis [deg]")
     n = p.add_argument_group("noise: sigma (sqrt(R) FN + sqrt(1-R) WN) per channel")
-    n.add_argument("--sigma-range", type=float, default=0.3, help="range sd [mm] (default 0.3)")
-    n.add_argument("--sigma-angle", type=float, default=2.0, help="angle sd [arcsec] (default 2)")
-    n.add_argument("--sigma-phi", type=float, default=None, help="vertical-angle sd [arcsec]")
-    n.add_argument("--sigma-lam", type=float, default=None, help="horizontal-angle sd [arcsec]")
-    n.add_argument("--R-range", type=float, default=0.5, help="FN share of the range noise (0..1)")
-    n.add_argument("--R-phi", type=float, default=0.6, help="FN share of the phi noise (0..1)")
-    n.add_argument("--R-lam", type=float, default=0.55, help="FN share of the lam noise (0..1)")
-    n.add_argument("--H", type=float, default=0.95, help="Hurst exponent of the fGn part")
-    n.add_argument("--d", type=float, default=None, help="use power-law FN with this d instead")
-    n.add_argument("--rho", type=float, default=0.0, help="correlation of the phi/lam FN parts")
+    n.add_argument("--sigma-range", type=nonneg_float, default=0.3, help="range sd [mm] (default 0.3)")
+    n.add_argument("--sigma-angle", type=nonneg_float, default=2.0, help="angle sd [arcsec] (default 2)")
+    n.add_argument("--sigma-phi", type=nonneg_float, default=None, help="vertical-angle sd [arcsec]")
+    n.add_argument("--sigma-lam", type=nonneg_float, default=None, help="horizontal-angle sd [arcsec]")
+    n.add_argument("--R-range", type=finite_float, default=0.5, help="FN share of the range noise (0..1)")
+    n.add_argument("--R-phi", type=finite_float, default=0.6, help="FN share of the phi noise (0..1)")
+    n.add_argument("--R-lam", type=finite_float, default=0.55, help="FN share of the lam noise (0..1)")
+    n.add_argument("--H", type=open_fraction, default=0.95, help="Hurst exponent of the fGn part")
+    n.add_argument("--d", type=finite_float, default=None, help="use power-law FN with this d instead")
+    n.add_argument("--rho", type=finite_float, default=0.0, help="correlation of the phi/lam FN parts")
     o = p.add_argument_group("outliers and output")
     o.add_argument(
         "--outlier-radius",
-        type=float,
+        type=nonneg_float,
         default=0.0,
         help="radius of the overexposed disc in the panel centre [m] (0 = none)",
     )
-    o.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    o.add_argument("--seed", type=int_at_least(0), default=0, help="random seed (default 0)")
 
 
 def scenario_from_args(args: argparse.Namespace) -> Any:
@@ -116,7 +127,10 @@ def scenario_from_args(args: argparse.Namespace) -> Any:
 def _sim_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="output prefix (writes PREFIX.ptx, .npz, .truth.json)")
     add_simulation_options(p)
-    p.add_argument("--precision", type=int, default=6, help="decimals in the PTX file (default 6)")
+    p.add_argument(
+        "--precision", type=int_at_least(0, 12), default=6, help="decimals in the PTX file (default 6)"
+    )
+    p.add_argument("--force", action="store_true", help="replace output files tlsnoise did not write")
     p.add_argument("--json", action="store_true", help="print the truth as JSON")
 
 
@@ -124,7 +138,7 @@ def _simulate(args: argparse.Namespace) -> int:
     from ..simulation import simulate_panel, write_simulation
 
     sim = simulate_panel(scenario_from_args(args))
-    paths = write_simulation(sim, args.out, precision=args.precision)
+    paths = write_simulation(sim, args.out, precision=args.precision, force=args.force)
     if args.json:
         _print_json({**sim.truth, "files": {k: str(v) for k, v in paths.items()}})
     else:
@@ -141,16 +155,14 @@ def _simulate(args: argparse.Namespace) -> int:
 # --------------------------------------------------------------------------------------- demo
 def _demo_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="tlsnoise-demo", help="output folder (default ./tlsnoise-demo)")
+    p.add_argument("--force", action="store_true", help="replace files in --out that tlsnoise did not write")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
 
 
 def _demo(args: argparse.Namespace) -> int:
     from ..demo import run_demo
 
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise TlsnoiseError("exists and is not a folder", path=out)
-    summary = run_demo(out, args.argv)
+    summary = run_demo(Path(args.out), args.argv, force=args.force)
     if args.json:
         _print_json(summary)
     else:
@@ -174,7 +186,7 @@ HELP = {
 def _series_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("file", help="text/CSV (one column per channel, optional header) or .npy")
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--f-laser", type=float, default=None, help="laser measuring frequency [Hz]")
+    g.add_argument("--f-laser", type=positive_float, default=None, help="laser measuring frequency [Hz]")
     g.add_argument("--preset", default=None, help="preset giving f_laser (EH, UH, SH, H)")
     p.add_argument(
         "--detrend",
@@ -263,6 +275,15 @@ def _pair(text: str, name: str, cast=float) -> tuple:
         raise TlsnoiseError(f"expected LOW:HIGH, got {text!r}", field=name) from None
 
 
+def _origin(text: str) -> tuple:
+    from ..io.checks import parse_origin
+
+    try:
+        return tuple(parse_origin(text))
+    except TlsnoiseError as exc:
+        raise argparse.ArgumentTypeError(exc.message) from None
+
+
 def _box(text: str) -> tuple:
     parts = text.split(",")
     if len(parts) != 3:
@@ -273,23 +294,34 @@ def _box(text: str) -> tuple:
 def add_analysis_options(p: argparse.ArgumentParser) -> None:
     """Options shared by analyze, adjust and deform."""
     r = p.add_argument_group("region of interest (all given criteria must hold)")
-    r.add_argument("--scan-index", type=int, default=0, help="scan number in a multi-scan file")
+    r.add_argument("--scan-index", type=int_at_least(0), default=0, help="scan number in a multi-scan file")
     r.add_argument("--cols", help="column window START:STOP (0-based, stop excluded)")
     r.add_argument("--rows", help="row window START:STOP")
     r.add_argument("--lam", help="horizontal-angle window LO:HI [deg]")
     r.add_argument("--phi", help="vertical-angle window LO:HI [deg, from the zenith]")
     r.add_argument("--box", help="xyz box XMIN:XMAX,YMIN:YMAX,ZMIN:ZMAX [m, scanner frame]")
     r.add_argument("--auto-plane", action="store_true", help="keep only the largest plane (RANSAC)")
-    r.add_argument("--auto-threshold", type=float, default=5.0, help="RANSAC distance threshold [mm]")
+    r.add_argument(
+        "--origin",
+        type=_origin,
+        help="scanner position X,Y,Z [m] in the file's coordinates (for georeferenced LAS/CSV)",
+    )
+    r.add_argument(
+        "--auto-threshold", type=positive_float, default=5.0, help="RANSAC distance threshold [mm]"
+    )
     s = p.add_argument_group("instrument and prior model")
     g = s.add_mutually_exclusive_group()
     g.add_argument("--preset", help="resolution preset (EH, UH, SH, H) giving f_laser")
-    g.add_argument("--f-laser", type=float, help="laser measuring frequency [Hz]")
-    s.add_argument("--sigma-range", type=float, default=0.3, help="prior range sd a [mm] (default 0.3)")
-    s.add_argument("--sigma-range-ppm", type=float, default=0.0, help="prior range sd b [ppm of r]")
-    s.add_argument("--sigma-angle", type=float, default=2.0, help="prior angle sd [arcsec] (default 2)")
-    s.add_argument("--sigma-phi", type=float, help="prior vertical-angle sd [arcsec]")
-    s.add_argument("--sigma-lam", type=float, help="prior horizontal-angle sd [arcsec]")
+    g.add_argument("--f-laser", type=positive_float, help="laser measuring frequency [Hz]")
+    s.add_argument(
+        "--sigma-range", type=positive_float, default=0.3, help="prior range sd a [mm] (default 0.3)"
+    )
+    s.add_argument("--sigma-range-ppm", type=nonneg_float, default=0.0, help="prior range sd b [ppm of r]")
+    s.add_argument(
+        "--sigma-angle", type=positive_float, default=2.0, help="prior angle sd [arcsec] (default 2)"
+    )
+    s.add_argument("--sigma-phi", type=positive_float, help="prior vertical-angle sd [arcsec]")
+    s.add_argument("--sigma-lam", type=positive_float, help="prior horizontal-angle sd [arcsec]")
     s.add_argument(
         "--observations",
         choices=["polar", "cartesian"],
@@ -298,9 +330,9 @@ def add_analysis_options(p: argparse.ArgumentParser) -> None:
     )
     a = p.add_argument_group("series and estimators")
     a.add_argument("--gaps", choices=["split", "concat"], default="split", help="gap policy (default split)")
-    a.add_argument("--min-length", type=int, default=128, help="shortest series (default 128)")
+    a.add_argument("--min-length", type=int_at_least(8), default=128, help="shortest series (default 128)")
     a.add_argument("--detrend", choices=["constant", "linear"], default="constant")
-    a.add_argument("--seed", type=int, default=0, help="seed of LMedS (default 0)")
+    a.add_argument("--seed", type=int_at_least(0), default=0, help="seed of LMedS (default 0)")
     a.add_argument(
         "--paper-method",
         choices=["time", "frequency"],
@@ -316,10 +348,14 @@ def add_analysis_options(p: argparse.ArgumentParser) -> None:
         default="auto",
         help="where the per-line analysis runs (default auto: processes above 2 M samples, else serial)",
     )
-    x.add_argument("--scheduler", help="address of a running Dask scheduler (with --executor dask)")
+    x.add_argument(
+        "--scheduler",
+        type=scheduler_address,
+        help="address of a running Dask scheduler, tcp://HOST:PORT (with --executor dask)",
+    )
     x.add_argument(
         "--chunk-lines",
-        type=int,
+        type=int_at_least(1),
         help="lines per task (default: about a million samples per task)",
     )
 
@@ -338,6 +374,12 @@ def analysis_kwargs(args: argparse.Namespace) -> dict[str, Any]:
         auto_plane=args.auto_plane,
         auto_threshold=args.auto_threshold * MM,
     )
+    if args.scheduler:
+        from ..analysis import resolve_executor
+        from ..executors import check_scheduler
+
+        resolve_executor(args.executor, 0, args.scheduler)
+        check_scheduler(args.scheduler)  # before any work
     s_phi = args.sigma_angle if args.sigma_phi is None else args.sigma_phi
     s_lam = args.sigma_angle if args.sigma_lam is None else args.sigma_lam
     prior = PolarPrior(args.sigma_range * MM, args.sigma_range_ppm * 1e-6, s_phi * ARCSEC, s_lam * ARCSEC)
@@ -356,6 +398,7 @@ def analysis_kwargs(args: argparse.Namespace) -> dict[str, Any]:
         "executor": args.executor,
         "scheduler": args.scheduler,
         "chunk_lines": args.chunk_lines,
+        "origin": args.origin,
     }
 
 
@@ -387,7 +430,7 @@ def _analyze_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("scan", help="PTX, E57, LAS/LAZ, CSV/TXT or NPZ scan of a planar target")
     p.add_argument("--out", required=True, help="output folder")
     add_analysis_options(p)
-    p.add_argument("--force", action="store_true", help="write into a folder holding other files")
+    p.add_argument("--force", action="store_true", help="replace files in --out that tlsnoise did not write")
     p.add_argument("--no-report", action="store_true", help="skip figures and report.html")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print result.json to stdout too")
@@ -395,14 +438,16 @@ def _analyze_args(p: argparse.ArgumentParser) -> None:
 
 def _analyze(args: argparse.Namespace) -> int:
     from ..analysis import analyze_file
-    from ..outputs import check_out_dir, write_outputs
+    from ..outputs import output_folder, write_output_files
 
     kw = analysis_kwargs(args)
-    out = check_out_dir(args.out, args.force, [args.scan])
+    folder = output_folder(args.out, args.force, [args.scan])  # checked before any work
     prog = Progress(args.quiet)
-    res = analyze_file(args.scan, args.scan_index, progress=prog, **kw)
-    prog("write")
-    paths = write_outputs(res, out, str(args.scan), args.argv, figures=not args.no_report)
+    with folder:
+        res = analyze_file(args.scan, args.scan_index, progress=prog, **kw)
+        prog("write")
+        paths = write_output_files(res, folder.path, str(args.scan), args.argv, figures=not args.no_report)
+    paths = {k: folder.final(v) for k, v in paths.items()}
     prog.done()
     if args.json:
         sys.stdout.write(paths["result"].read_text())
@@ -436,11 +481,14 @@ def _analyze(args: argparse.Namespace) -> int:
 
 def _report_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("dir", help="a folder written by tlsnoise analyze (or its result.json)")
+    p.add_argument(
+        "--force", action="store_true", help="replace a report or figures that tlsnoise did not write"
+    )
 
 
 def _report(args: argparse.Namespace) -> int:
     from ..model import validate_model
-    from ..outputs import load_result
+    from ..outputs import REPORT_OUTPUTS, load_result, output_folder
     from ..report import write_report
 
     doc = load_result(args.dir)
@@ -448,7 +496,9 @@ def _report(args: argparse.Namespace) -> int:
     model = doc.get("model")
     if model is not None:
         validate_model(model, str(folder / "result.json"))
-    p = write_report(doc, folder, model)
+    out = output_folder(folder, args.force, namespace=REPORT_OUTPUTS)
+    with out:
+        p = out.final(write_report(doc, out.path, model))
     print(f"report: {p}")
     return 0
 
@@ -461,6 +511,7 @@ def _calibrate_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--out", help="calibration file to write (default calibration.json)")
     p.add_argument("--predict", help="preset key or frequency [Hz] to predict the model at")
+    p.add_argument("--force", action="store_true", help="replace output files tlsnoise did not write")
     p.add_argument("--json", action="store_true", help="print JSON")
 
 
@@ -493,13 +544,20 @@ def _calibrate(args: argparse.Namespace) -> int:
             )
         print(f"  r_c = {_fmt(pr['r_c'], '.3f')}")
         return 0
+    from ..io.transaction import OutputFiles
+    from ..report.figures import calibration_figure, save_figure
+
+    out = Path(args.out or "calibration.json")
+    figs = {ext: out.with_suffix(f".{ext}") for ext in ("png", "svg")}
+    files = OutputFiles([out, *figs.values()], force=args.force)  # checked before any work
     docs = [load_result(p) for p in args.inputs]
     cal = calibrate(docs, [str(p) for p in args.inputs])
-    out = Path(args.out or "calibration.json")
-    write_json(out, cal)
-    from ..report.figures import calibration_figure
-
-    fig = calibration_figure(cal, out.with_suffix(""))
+    with files:
+        write_json(files.tmp(out), cal)
+        fig = calibration_figure(cal)
+        for ext, p in figs.items():
+            save_figure(fig, files.tmp(p), ext)
+    fig = {ext: str(p) for ext, p in figs.items()}
     if args.json:
         _print_json(cal)
         return 0
@@ -542,7 +600,9 @@ def _load_stochastic_model(path: str, shrink: float | None = None) -> Any:
 
 def _vcm_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("model", help="model.json written by tlsnoise analyze")
-    p.add_argument("--n", type=int, required=True, help="observations per channel (points of one line)")
+    p.add_argument(
+        "--n", type=int_at_least(1), required=True, help="observations per channel (points of one line)"
+    )
     p.add_argument("--out", required=True, help="output file: .npz or .mat")
     p.add_argument("--channels", default="r,phi,lam", help="channels, comma separated (default r,phi,lam)")
     p.add_argument(
@@ -551,15 +611,16 @@ def _vcm_args(p: argparse.ArgumentParser) -> None:
         default="channel",
         help="rows by channel (all r, then phi, ...) or by point (r, phi, lam of each point)",
     )
-    p.add_argument("--shrink-cross", type=float, default=None, help="scale the phi/lam cross block (0..1)")
+    p.add_argument("--shrink-cross", type=fraction, default=None, help="scale the phi/lam cross block (0..1)")
     p.add_argument("--structured", action="store_true", help="write first columns even when dense would fit")
+    p.add_argument("--force", action="store_true", help="replace an output file tlsnoise did not write")
 
 
 def _vcm(args: argparse.Namespace) -> int:
     import numpy as np
     from scipy.io import savemat
 
-    from ..io.atomic import atomic_write
+    from ..io.transaction import OutputFiles
 
     if args.n < 1:
         raise TlsnoiseError(f"--n must be >= 1, got {args.n}", field="n")
@@ -568,6 +629,7 @@ def _vcm(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.suffix.lower() not in (".npz", ".mat"):
         raise TlsnoiseError("expected an output file ending in .npz or .mat", path=out, field="out")
+    files = OutputFiles([out], force=args.force)  # checked before any work
     size = len(chans) * args.n
     dense = size <= DENSE_EXPORT_MAX and not args.structured
     if dense:
@@ -577,7 +639,7 @@ def _vcm(args: argparse.Namespace) -> int:
         data = {"first_columns": m.blocks(args.n, chans)}
     data["channels"] = np.array(chans)
     data["ordering"] = np.array(args.ordering if dense else "blocks (k, k, n): first columns")
-    with atomic_write(out, "wb") as fh:
+    with files, open(files.tmp(out), "wb") as fh:
         if out.suffix.lower() == ".npz":
             np.savez(fh, **data)
         else:
@@ -604,7 +666,7 @@ def _adjust(args: argparse.Namespace) -> int:
 
     kw = analysis_kwargs(args)
     model = _load_stochastic_model(args.model)
-    scan = read_scan(args.scan, args.scan_index)
+    scan = read_scan(args.scan, args.scan_index, origin=kw.pop("origin"))
     res = weighted_plane_fit(scan, model, kw["region"], seed=kw["seed"])
     d = res.to_dict()
     if args.json:
@@ -629,7 +691,7 @@ def _deform_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("epoch1", help="scan of the first epoch")
     p.add_argument("epoch2", help="scan of the second epoch")
     p.add_argument("--model", help="model.json for both epochs (default: estimate one from each epoch)")
-    p.add_argument("--alpha", type=float, default=0.05, help="significance level (default 0.05)")
+    p.add_argument("--alpha", type=open_fraction, default=0.05, help="significance level (default 0.05)")
     add_analysis_options(p)
     p.add_argument("--json", action="store_true", help="print JSON")
 
@@ -642,7 +704,8 @@ def _deform(args: argparse.Namespace) -> int:
     from ..model import build_model
 
     kw = analysis_kwargs(args)
-    scans = [read_scan(args.epoch1, args.scan_index), read_scan(args.epoch2, args.scan_index)]
+    origin = kw.pop("origin")
+    scans = [read_scan(p, args.scan_index, origin=origin) for p in (args.epoch1, args.epoch2)]
     if args.model:
         models = _load_stochastic_model(args.model)
     else:

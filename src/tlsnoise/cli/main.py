@@ -1,20 +1,27 @@
 """Entry point of the ``tlsnoise`` command.
 
 Every verb parses its options, converts units at the edge (mm, arcseconds, degrees -> metres and
-radians), calls one library function and prints.  User errors (:class:`TlsnoiseError`) print one line
-``tlsnoise: error: ...`` and exit with code 2; ``--debug`` shows the traceback instead.
+radians), calls one library function and prints.  User errors (:class:`TlsnoiseError`), system errors
+(``OSError``: an unwritable folder, a full disk, an unreadable file, a closed pipe), exhausted memory
+and unreadable JSON print one line ``tlsnoise: error: ...`` and exit with code 2; ``--debug`` shows
+the traceback too.  Warnings of the library (:class:`TlsnoiseWarning`) are printed as
+``tlsnoise: warning: ...`` after a successful run; numerical RuntimeWarnings of NumPy/SciPy (the
+estimates carry flags instead) only with ``--debug``.  SIGTERM and SIGHUP end a run like Ctrl-C
+(exit 130), leaving the previous outputs in place.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import traceback
+import warnings
 from collections.abc import Sequence
 
 from .._version import __version__
-from ..errors import TlsnoiseError
+from ..errors import TlsnoiseError, TlsnoiseWarning, one_line
 from . import commands
 
 EXIT_USAGE = 2
@@ -22,22 +29,70 @@ EXIT_USAGE = 2
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # argparse's own errors: exit 2 with one line
-        self.print_usage(sys.stderr)
-        self.exit(EXIT_USAGE, f"tlsnoise: error: {message}\n")
+        self.exit(EXIT_USAGE, f"tlsnoise: error: {one_line(message)} (see '{self.prog} --help')\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="tlsnoise", description="Noise characterisation of terrestrial laser scanners.")
     p.add_argument("--version", action="version", version=f"tlsnoise {__version__}")
     p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    p.add_argument(
+        "--max-memory",
+        default=None,
+        metavar="SIZE",
+        help="largest allocation sized by the input, e.g. 4G, 500M or 25%% (default 25%% of RAM; "
+        "also TLSNOISE_MAX_MEMORY)",
+    )
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name, (register, _) in commands.COMMANDS.items():
         register(sub.add_parser(name, help=commands.HELP[name], description=commands.HELP[name]))
     return p
 
 
+def _describe(exc: BaseException) -> str:
+    """The one-line message of an error that ends a run."""
+    if isinstance(exc, TlsnoiseError):
+        return str(exc)
+    if isinstance(exc, BrokenPipeError):
+        # stdout closed early (e.g. piped to head): stop writing to it
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return "the output pipe was closed before everything was written"
+    if isinstance(exc, OSError):
+        what = exc.strerror or str(exc) or exc.__class__.__name__
+        return f"{exc.filename}: {what}" if exc.filename is not None else what
+    if isinstance(exc, MemoryError):
+        return (
+            "not enough memory for this input; choose a smaller region (--cols/--rows/--box) or a smaller --n"
+        )
+    return "the input is nested too deeply to be read"
+
+
+# options whose values may start with "-" (negative numbers): "--box -1:1,..." is read as "--box=-1:1,..."
+VALUE_OPTIONS = ("--box", "--lam", "--phi", "--cols", "--rows", "--origin", "--yaw", "--pitch")
+
+
+def _join_negative_values(argv: list[str]) -> list[str]:
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        a = argv[i]
+        if (
+            a in VALUE_OPTIONS
+            and i + 1 < len(argv)
+            and argv[i + 1].startswith("-")
+            and argv[i + 1][1:2].isdigit()
+        ):
+            out.append(f"{a}={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(a)
+        i += 1
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
+    argv = _join_negative_values(list(sys.argv[1:] if argv is None else argv))
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:
@@ -47,20 +102,37 @@ def main(argv: Sequence[str] | None = None) -> int:
     _, run = commands.COMMANDS[args.command]
 
     def _terminate(signum: int, _frame: object) -> None:
-        # turn SIGTERM into an exception so that atomic writes remove their temporary files
+        # turn SIGTERM/SIGHUP into an exception so that staged outputs are removed
         raise KeyboardInterrupt(f"signal {signum}")
 
     signal.signal(signal.SIGTERM, _terminate)
-    try:
-        return int(run(args) or 0)
-    except TlsnoiseError as exc:
-        if args.debug:
-            traceback.print_exc()
-        print(f"tlsnoise: error: {exc}", file=sys.stderr)
+    signal.signal(signal.SIGHUP, _terminate)
+    error = None
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            from ..memory import set_budget
+
+            set_budget(args.max_memory)
+            code = int(run(args) or 0)
+            sys.stdout.flush()
+        except KeyboardInterrupt:
+            print("tlsnoise: interrupted", file=sys.stderr)
+            return 130
+        except (TlsnoiseError, OSError, MemoryError, RecursionError) as exc:
+            if args.debug:
+                traceback.print_exc()
+            error = _describe(exc)
+    for w in caught:
+        if issubclass(w.category, TlsnoiseWarning):
+            if error is None:
+                print(f"tlsnoise: warning: {one_line(str(w.message))}", file=sys.stderr)
+        elif args.debug:
+            print(warnings.formatwarning(w.message, w.category, w.filename, w.lineno), file=sys.stderr)
+    if error is not None:
+        print(f"tlsnoise: error: {one_line(error)}", file=sys.stderr)
         return EXIT_USAGE
-    except KeyboardInterrupt:
-        print("tlsnoise: interrupted", file=sys.stderr)
-        return 130
+    return code
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -2,11 +2,17 @@
 
 from __future__ import annotations
 
+import os
+import stat
 from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 from ..errors import TlsnoiseError
 from ..scan import Scan
 from .atomic import atomic_write, write_json
+from .checks import check_coordinates
 from .ptx import iter_ptx_columns, read_ptx, write_ptx
 
 __all__ = [
@@ -43,46 +49,64 @@ def detect_format(path: str | Path) -> str:
         raise TlsnoiseError(f"unknown file extension '{ext}' (known: {known})", path=path) from None
 
 
-def check_file(path: str | Path) -> None:
-    """A clear error for a missing path, a folder or an empty file."""
+def check_file(path: str | Path, what: str = "a scan file") -> None:
+    """A clear error for a missing path, a folder, a FIFO or device, an unreadable or an empty file."""
     path = Path(path)
-    if not path.exists():
-        raise TlsnoiseError("no such file", path=path)
-    if path.is_dir():
-        raise TlsnoiseError("is a folder; expected a scan file", path=path)
-    if path.stat().st_size == 0:
+    try:
+        st = path.stat()
+    except FileNotFoundError:
+        raise TlsnoiseError("no such file", path=path) from None
+    except OSError as exc:
+        raise TlsnoiseError(f"cannot read ({exc.strerror})", path=path) from None
+    if stat.S_ISDIR(st.st_mode):
+        raise TlsnoiseError(f"is a folder; expected {what}", path=path)
+    if not stat.S_ISREG(st.st_mode):
+        kind = "a FIFO (named pipe)" if stat.S_ISFIFO(st.st_mode) else "not a regular file"
+        raise TlsnoiseError(f"is {kind}; expected {what} on disk", path=path)
+    if not os.access(path, os.R_OK):
+        raise TlsnoiseError("cannot read (permission denied)", path=path)
+    if st.st_size == 0:
         raise TlsnoiseError("empty file", path=path)
 
 
-def read_scans(path: str | Path, format: str | None = None) -> list[Scan]:
-    """Read every scan of a file (PTX, E57, LAS/LAZ, text/CSV, NPZ)."""
+def read_scans(path: str | Path, format: str | None = None, origin: Any = None) -> list[Scan]:
+    """Read every scan of a file (PTX, E57, LAS/LAZ, text/CSV, NPZ).
+
+    ``origin``: the scanner position ``X, Y, Z`` in the file's coordinates, subtracted from every
+    point (for georeferenced files; see :func:`tlsnoise.io.checks.check_coordinates`)."""
     path = Path(path)
     fmt = format or detect_format(path)
     check_file(path)
     if fmt == "ptx":
-        return read_ptx(path)
+        scans = read_ptx(path)
+        if origin is not None:
+            for s in scans:
+                s.xyz[...] = np.where(
+                    s.valid[..., None], check_coordinates(s.xyz, str(path), origin, valid=s.valid), 0.0
+                )
+        return scans
     if fmt == "e57":
         from .e57 import read_e57
 
-        return read_e57(path)
+        return read_e57(path, origin=origin)
     if fmt == "las":
         from .las import read_las
 
-        return read_las(path)
+        return read_las(path, origin=origin)
     if fmt == "text":
         from .text import read_text
 
-        return read_text(path)
+        return read_text(path, origin)
     if fmt == "npz":
         from .text import read_npz
 
-        return read_npz(path)
+        return read_npz(path, origin)
     raise TlsnoiseError(f"unknown format '{fmt}'", path=path, field="format")
 
 
-def read_scan(path: str | Path, index: int = 0, format: str | None = None) -> Scan:
+def read_scan(path: str | Path, index: int = 0, format: str | None = None, origin: Any = None) -> Scan:
     """Read scan number ``index`` of a file."""
-    scans = read_scans(path, format)
+    scans = read_scans(path, format, origin)
     if not 0 <= index < len(scans):
         raise TlsnoiseError(f"scan index {index} out of range (file holds {len(scans)})", path=path)
     return scans[index]

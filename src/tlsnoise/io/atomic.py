@@ -5,7 +5,6 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
@@ -20,11 +19,16 @@ def atomic_write(path: str | Path, mode: str = "w", **kwargs: Any) -> Iterator[I
     """Open a temporary sibling of ``path`` for writing; rename it onto ``path`` on success.
 
     On any exception the temporary file is removed and ``path`` is left as it was, so a reader never
-    sees a half-written file.
+    sees a half-written file.  The temporary is named ``.<name>.tlsnoise-new.<pid>.<token>``; one left
+    by a killed run is removed by the next write of the same file (:func:`~.transaction.remove_stale`).
     """
+    from .transaction import remove_stale, temporary_name
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    remove_stale(path.parent, [path.name])
+    tmp = str(path.parent / temporary_name(path.name))
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
     umask = os.umask(0)
     os.umask(umask)
     os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; outputs get the usual permissions

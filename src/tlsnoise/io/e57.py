@@ -14,9 +14,11 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import TlsnoiseError
+from ..errors import TlsnoiseError, one_line
 from ..geometry.polar import polar_to_cartesian
+from ..memory import check_allocation, check_grid
 from ..scan import Scan, ScanMeta
+from .checks import check_coordinates
 
 __all__ = ["read_e57"]
 
@@ -29,7 +31,7 @@ def _import_pye57() -> Any:
     return pye57
 
 
-def read_e57(path: str | Path, require_grid: bool = False) -> list[Scan]:
+def read_e57(path: str | Path, require_grid: bool = False, origin: Any = None) -> list[Scan]:
     """Read every scan of an E57 file.
 
     Parameters
@@ -39,6 +41,8 @@ def read_e57(path: str | Path, require_grid: bool = False) -> list[Scan]:
     require_grid
         If True, a scan without ``rowIndex`` / ``columnIndex`` is an error; otherwise its points are
         kept in file order as a single line and ``meta.structured`` is False (with a note).
+    origin
+        Scanner position ``(X, Y, Z)`` in the file's coordinates, subtracted from every point.
     """
     pye57 = _import_pye57()
     path = str(path)
@@ -48,11 +52,11 @@ def read_e57(path: str | Path, require_grid: bool = False) -> list[Scan]:
         e = pye57.E57(path, mode="r")
     except Exception as exc:  # libE57 raises its own exception types
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else exc.__class__.__name__
-        raise TlsnoiseError(f"not a readable E57 file ({first})", path=path) from None
+        raise TlsnoiseError(f"not a readable E57 file ({one_line(first, 160)})", path=path) from None
     scans = []
     try:
         for i in range(e.scan_count):
-            scans.append(_read_one(e, i, path, require_grid))
+            scans.append(_read_one(e, i, path, require_grid, origin))
     finally:
         e.close()
     if not scans:
@@ -60,14 +64,49 @@ def read_e57(path: str | Path, require_grid: bool = False) -> list[Scan]:
     return scans
 
 
-def _read_one(e: Any, i: int, path: str, require_grid: bool) -> Scan:
+UINT16_MAX = 65535  # pye57 reads rowIndex/columnIndex into 16-bit buffers
+
+
+def _read_raw(e: Any, header: Any, n: int) -> tuple[dict[str, np.ndarray], list[str]]:
+    """Every field pye57 supports, with ``rowIndex``/``columnIndex`` in float64 buffers where the file
+    declares values above 65535 (pye57's own 16-bit buffers cannot hold them: it fails or wraps)."""
+    from pye57 import libe57
+    from pye57.e57 import SUPPORTED_POINT_FIELDS
+
+    proto = libe57.StructureNode(header.points.prototype())
+    wide = []
+    for name in ("rowIndex", "columnIndex"):
+        if proto.isDefined(name):
+            node = proto.get(name)
+            if node.type() == libe57.E57_INTEGER and libe57.IntegerNode(node).maximum() > UINT16_MAX:
+                wide.append(name)
+    data = {}
+    bufs = libe57.VectorSourceDestBuffer()
+    for name in header.point_fields:
+        if name not in SUPPORTED_POINT_FIELDS:
+            continue
+        if name in wide:
+            arr = np.zeros(n, np.float64)
+            buf = libe57.SourceDestBuffer(e.image_file, name, arr, n, True, True)
+        else:
+            arr, buf = e.make_buffer(name, n)
+        data[name] = arr
+        bufs.append(buf)
+    header.points.reader(bufs).read()
+    return data, wide
+
+
+def _read_one(e: Any, i: int, path: str, require_grid: bool, origin: Any = None) -> Scan:
     try:
         header = e.get_header(i)
         fields = set(header.point_fields)
-        raw = e.read_scan_raw(i)
+        n = int(header.point_count)
+        check_allocation(n * 80, f"scan {i} of {n} points", "split the file", path, "points")
+        raw, wide = _read_raw(e, header, n)
+    except TlsnoiseError:
+        raise
     except Exception as exc:
-        raise TlsnoiseError(f"scan {i}: cannot read points ({exc})", path=path) from None
-    n = int(header.point_count)
+        raise TlsnoiseError(f"scan {i}: cannot read points ({one_line(str(exc), 160)})", path=path) from None
     if {"cartesianX", "cartesianY", "cartesianZ"} <= fields:
         xyz = np.stack([raw["cartesianX"], raw["cartesianY"], raw["cartesianZ"]], axis=-1)
         inv_field = "cartesianInvalidState"
@@ -87,6 +126,7 @@ def _read_one(e: Any, i: int, path: str, require_grid: bool) -> Scan:
     if inv_field in raw:
         valid = np.asarray(raw[inv_field]) == 0
     valid &= np.all(np.isfinite(xyz), axis=-1)
+    xyz = check_coordinates(xyz, path, origin, valid=valid)
     inten = np.asarray(raw["intensity"], float) if "intensity" in raw else np.full(n, np.nan)
     rgb = None
     if {"colorRed", "colorGreen", "colorBlue"} <= fields:
@@ -104,12 +144,16 @@ def _read_one(e: Any, i: int, path: str, require_grid: bool) -> Scan:
         pass
 
     if "rowIndex" in raw and "columnIndex" in raw:
+        for k in ("rowIndex", "columnIndex"):
+            if k in wide:
+                meta.notes.append(f"scan {i}: {k} declared up to 65535+ and read with 64-bit buffers")
         row = np.asarray(raw["rowIndex"], np.int64)
         col = np.asarray(raw["columnIndex"], np.int64)
         if row.size and (row.min() < 0 or col.min() < 0):
             raise TlsnoiseError(f"scan {i}: negative rowIndex/columnIndex", path=path, field="rowIndex")
         n_rows = int(row.max()) + 1 if n else 0
         n_cols = int(col.max()) + 1 if n else 0
+        check_grid(n_cols, n_rows, n, path, "rowIndex")
         flat = col * n_rows + row
         if np.unique(flat).size != flat.size:
             raise TlsnoiseError(

@@ -16,7 +16,9 @@ from numpy.typing import ArrayLike
 
 from ..errors import TlsnoiseError
 from ..geometry.polar import cartesian_to_polar, wrap_angle
+from ..memory import check_grid
 from ..scan import Scan, ScanMeta
+from .checks import check_coordinates
 
 __all__ = ["read_las", "split_lines"]
 
@@ -60,9 +62,7 @@ def split_lines(
     return np.concatenate([[0], np.cumsum(brk)])
 
 
-def read_las(
-    path: str | Path, origin: ArrayLike = (0.0, 0.0, 0.0), lam_tol: float | None = None
-) -> list[Scan]:
+def read_las(path: str | Path, origin: ArrayLike | None = None, lam_tol: float | None = None) -> list[Scan]:
     """Read a LAS/LAZ file as one scan of lines.
 
     Parameters
@@ -70,7 +70,8 @@ def read_las(
     path
         LAS or LAZ file with a ``gps_time`` dimension.
     origin
-        Scanner position in the file's coordinates (points are taken relative to it).
+        Scanner position in the file's coordinates (points are taken relative to it); needed for
+        georeferenced files (see :func:`tlsnoise.io.checks.check_coordinates`).
     lam_tol
         Horizontal-angle jump [rad] that starts a new line (default: half the vertical step).
     """
@@ -90,20 +91,31 @@ def read_las(
             path=path,
             field="gps_time",
         )
-    xyz = np.stack([np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)], axis=-1) - np.asarray(
-        origin, float
-    )
+    xyz = np.stack([np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)], axis=-1)
     t = np.asarray(las.gps_time, float)
+    inten = np.asarray(las.intensity, float) if "intensity" in names else np.full(t.size, np.nan)
+    notes = []
+    if "return_number" in names and t.size:
+        ret = np.asarray(las.return_number)
+        if ret.max() > 1:
+            first = ret <= 1
+            notes.append(
+                f"{int((~first).sum())} later returns (echoes 2+) left out: one return per pulse "
+                "keeps one point per time step"
+            )
+            xyz, t, inten = xyz[first], t[first], inten[first]
     if xyz.shape[0] < 2:
         raise TlsnoiseError(f"only {xyz.shape[0]} point(s); expected a scan", path=path)
-    if not (np.isfinite(xyz).all() and np.isfinite(t).all()):
-        raise TlsnoiseError("non-finite coordinates or gps_time", path=path, field="gps_time")
+    if not np.isfinite(t).all():
+        raise TlsnoiseError("non-finite gps_time", path=path, field="gps_time")
+    xyz = check_coordinates(xyz, path, origin)
     order = np.argsort(t, kind="stable")
-    xyz, t = xyz[order], t[order]
-    inten = np.asarray(las.intensity, float)[order] if "intensity" in names else np.full(t.size, np.nan)
+    xyz, t, inten = xyz[order], t[order], inten[order]
     _r, phi, lam = cartesian_to_polar(xyz)
     line = split_lines(t, phi, lam, lam_tol)
-    step = float(np.median(np.abs(np.diff(phi)[np.diff(line) == 0]))) if np.any(np.diff(line) == 0) else 0.0
+    dphi = np.abs(np.diff(phi)[np.diff(line) == 0])
+    dphi = dphi[dphi > 1e-12]  # repeated angles (several points per pulse) carry no step
+    step = float(np.median(dphi)) if dphi.size else 0.0
     if not step > 0:
         raise TlsnoiseError("cannot find a vertical angular step between points of a line", path=path)
     direction = np.sign(np.median(np.diff(phi)[np.diff(line) == 0])) or 1.0
@@ -111,6 +123,7 @@ def read_las(
     row = np.rint((key - key.min()) / step).astype(np.int64)
     n_cols = int(line[-1]) + 1
     n_rows = int(row.max()) + 1
+    check_grid(n_cols, n_rows, int(t.size), path, "gps_time")
     flat = line * n_rows + row
     keep = np.ones(flat.size, bool)
     _, first = np.unique(flat, return_index=True)
@@ -121,6 +134,7 @@ def read_las(
         f"LAS has no grid: {n_cols} lines from gps_time order and angle jumps; rows from the vertical "
         f"angle (step {np.degrees(step):.6f} deg)"
     )
+    meta.notes.extend(notes)
     dup = int((~keep).sum())
     if dup:
         meta.notes.append(f"{dup} points fell on an occupied cell and were dropped")

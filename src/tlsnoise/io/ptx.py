@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import io
 import itertools
+import re
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,11 +27,13 @@ from numpy.typing import NDArray
 from ..errors import TlsnoiseError
 from ..scan import Scan, ScanMeta
 from .atomic import atomic_write
+from .checks import MAX_COORD
 
 __all__ = ["PtxHeader", "iter_ptx_columns", "read_ptx", "write_ptx"]
 
 _BLOCK = 1 << 24  # bytes read at a time by the streaming reader
-MAX_COORD = 1e7  # metres: anything larger is a corrupt file, not a scan
+# A number as NumPy's tokenizer reads it (Python's float() also takes "1_0", "nan", "infinity").
+_NUMBER = re.compile(rb"^[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?$")
 
 
 @dataclass
@@ -160,6 +163,13 @@ class _LineReader:
             self.line_no += 1
 
 
+_SPECIAL = (b"nan", b"inf", b"infinity")
+
+
+def _bad(p: bytes) -> float:
+    raise ValueError(p)
+
+
 def _numbers(line: bytes | None, count: int, what: str, path: str, line_no: int) -> list[float]:
     if line is None:
         raise TlsnoiseError(f"file ends inside a PTX header; expected {what}", path=path, line=line_no + 1)
@@ -171,10 +181,12 @@ def _numbers(line: bytes | None, count: int, what: str, path: str, line_no: int)
             line=line_no,
         )
     try:
-        vals = [float(p) for p in parts]
+        vals = [
+            float(p) if _NUMBER.match(p) or p.lower().lstrip(b"+-") in _SPECIAL else _bad(p) for p in parts
+        ]
     except ValueError:
         raise TlsnoiseError(
-            f"expected {what}, found non-numeric text {line.decode(errors='replace')!r}",
+            f"expected {what}, found non-numeric text {line[:60].decode(errors='replace')!r}",
             path=path,
             line=line_no,
         ) from None
@@ -231,9 +243,11 @@ def _diagnose(block: bytes, first_line: int, path: str, n_expected: int) -> Tlsn
         for j, p in enumerate(parts):
             try:
                 v = float(p)
+                if not _NUMBER.match(p) and np.isfinite(v):
+                    raise ValueError(p)
             except ValueError:
                 return TlsnoiseError(
-                    f"value {j + 1} is not a number: {p.decode(errors='replace')!r}",
+                    f"value {j + 1} is not a number: {p[:40].decode(errors='replace')!r}",
                     path=path,
                     line=ln,
                 )

@@ -12,18 +12,23 @@ import io
 from pathlib import Path
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
-from ..errors import TlsnoiseError
+from ..errors import TlsnoiseError, one_line
 from ..geometry.polar import cartesian_to_polar, polar_to_cartesian
+from ..memory import check_grid
 from ..scan import Scan, ScanMeta
 from .atomic import atomic_write
+from .checks import check_coordinates
 
 __all__ = ["read_npz", "read_text", "scan_from_columns", "write_text"]
 
 
-def scan_from_columns(cols: dict[str, NDArray[np.float64]], path: str, fmt: str) -> Scan:
-    """Build a :class:`Scan` from named columns (see module docstring)."""
+def scan_from_columns(
+    cols: dict[str, NDArray[np.float64]], path: str, fmt: str, origin: ArrayLike | None = None
+) -> Scan:
+    """Build a :class:`Scan` from named columns (see module docstring); ``origin`` (the scanner
+    position in the file's coordinates) is subtracted from Cartesian coordinates."""
     names = set(cols)
     for need in ("line", "row"):
         if need not in names:
@@ -39,7 +44,8 @@ def scan_from_columns(cols: dict[str, NDArray[np.float64]], path: str, fmt: str)
         if not np.isfinite(v).all():
             bad = int(np.flatnonzero(~np.isfinite(v))[0])
             raise TlsnoiseError(f"non-finite value in record {bad + 1}", path=path, field=k)
-    if {"x", "y", "z"} <= names:
+    cartesian = {"x", "y", "z"} <= names
+    if cartesian:
         xyz = np.stack([cols["x"], cols["y"], cols["z"]], axis=-1)
     else:
         phi = cols.get("phi", np.radians(cols["phi_deg"]) if "phi_deg" in cols else None)
@@ -50,9 +56,7 @@ def scan_from_columns(cols: dict[str, NDArray[np.float64]], path: str, fmt: str)
                 path=path,
             )
         xyz = polar_to_cartesian(cols["r"], phi, lam)
-    if np.abs(xyz).max(initial=0.0) > 1e7:
-        bad = int(np.argwhere(np.abs(xyz) > 1e7)[0][0])
-        raise TlsnoiseError(f"coordinates of record {bad + 1} exceed 1e7 m", path=path)
+    xyz = check_coordinates(xyz, path, origin if cartesian else None, what="record")
     for k in ("line", "row"):
         v = cols[k]
         if np.any(v != np.round(v)):
@@ -63,6 +67,7 @@ def scan_from_columns(cols: dict[str, NDArray[np.float64]], path: str, fmt: str)
     line_ids, col = np.unique(cols["line"].astype(np.int64), return_inverse=True)
     n_cols = int(line_ids.size)
     n_rows = int(row.max()) + 1 if n else 0
+    check_grid(n_cols, n_rows, n, path, "row")
     flat = col * n_rows + row
     if np.unique(flat).size != flat.size:
         raise TlsnoiseError("several records share one (line, row) cell", path=path, field="row")
@@ -92,21 +97,43 @@ def _is_number(s: str) -> bool:
     return True
 
 
-def read_text(path: str | Path) -> list[Scan]:
-    """Read a text/CSV scan with a header line naming the columns."""
+COLUMNS = ("line", "row", "x", "y", "z", "r", "phi", "lam", "phi_deg", "lam_deg", "intensity")
+
+
+def _header_names(header: str, delim: str | None, path: str, line: int) -> list[str]:
+    """Column names of a header line: quotes stripped, lower case; a repeated name is an error."""
+    raw = header.split(",") if delim else header.split()
+    names = [h.strip().strip("'\"").strip().lower() for h in raw]
+    seen: dict[str, int] = {}
+    for i, nm in enumerate(names):
+        if nm in seen:
+            raise TlsnoiseError(
+                f"column {nm!r} appears twice in the header (fields {seen[nm] + 1} and {i + 1}); "
+                "expected each column once",
+                path=path,
+                line=line,
+                field=nm,
+            )
+        seen[nm] = i
+    return names
+
+
+def read_text(path: str | Path, origin: ArrayLike | None = None) -> list[Scan]:
+    """Read a text/CSV scan with a header line naming the columns (a UTF-8 byte-order mark and
+    quoted names are accepted)."""
     path = str(path)
     try:
         raw = Path(path).read_bytes()
     except OSError as exc:
         raise TlsnoiseError(f"cannot read: {exc.strerror}", path=path) from None
-    text = raw.decode("utf-8", errors="replace")
+    text = raw.decode("utf-8-sig", errors="replace")
     lines = text.splitlines()
     hdr_i = next((i for i, ln in enumerate(lines) if ln.strip() and not ln.startswith("#")), None)
     if hdr_i is None:
         raise TlsnoiseError("empty file; expected a header line naming the columns", path=path, line=1)
     header = lines[hdr_i]
     delim = "," if "," in header else None
-    names = [h.strip().lower() for h in (header.split(",") if delim else header.split())]
+    names = _header_names(header, delim, path, hdr_i + 1)
     if all(_is_number(h) for h in names):
         raise TlsnoiseError(
             "the first line holds numbers; expected a header naming the columns (e.g. 'line,row,x,y,z')",
@@ -132,18 +159,38 @@ def read_text(path: str | Path) -> list[Scan]:
     if bad.any():
         rec, c = np.argwhere(bad)[0]
         raise TlsnoiseError(f"non-finite value in record {rec + 1}", path=path, field=names[c])
-    return [scan_from_columns({k: data[:, i] for i, k in enumerate(names)}, path, "text")]
+    return [scan_from_columns({k: data[:, i] for i, k in enumerate(names)}, path, "text", origin)]
 
 
-def read_npz(path: str | Path) -> list[Scan]:
-    """Read an NPZ scan whose arrays are named like the text columns."""
+def read_npz(path: str | Path, origin: ArrayLike | None = None) -> list[Scan]:
+    """Read an NPZ scan whose arrays are named like the text columns (other arrays, such as the
+    simulator's grids, are ignored)."""
+    import zipfile
+
     path = str(path)
     try:
-        with np.load(path, allow_pickle=False) as z:
-            cols = {k.lower(): np.asarray(z[k], float).ravel() for k in z.files}
-    except (OSError, ValueError) as exc:
-        raise TlsnoiseError(f"not a readable NPZ file ({exc})", path=path) from None
-    return [scan_from_columns(cols, path, "npz")]
+        z = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        raise TlsnoiseError(f"not a readable NPZ file ({one_line(str(exc), 120)})", path=path) from None
+    if not isinstance(z, np.lib.npyio.NpzFile):
+        raise TlsnoiseError(
+            "holds a single .npy array, not an NPZ archive of named columns (line, row, x, y, z ...)",
+            path=path,
+        )
+    try:
+        with z:
+            names = [k for k in z.files if k.lower() in COLUMNS]
+            cols = {}
+            for k in names:
+                a = z[k]
+                if a.dtype.kind not in "biuf":
+                    raise TlsnoiseError(f"expected numbers, found dtype {a.dtype}", path=path, field=k)
+                cols[k.lower()] = np.asarray(a, float).ravel()
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        if isinstance(exc, TlsnoiseError):
+            raise
+        raise TlsnoiseError(f"not a readable NPZ file ({one_line(str(exc), 120)})", path=path) from None
+    return [scan_from_columns(cols, path, "npz", origin)]
 
 
 def write_text(path: str | Path, scan: Scan, polar: bool = False) -> None:

@@ -14,7 +14,7 @@ from matplotlib.figure import Figure
 
 from ..io.atomic import atomic_write
 
-__all__ = ["FIGURES", "make_figures"]
+__all__ = ["FIGURES", "calibration_figure", "make_figures", "save_figure"]
 
 CHANNELS = ("r", "phi", "lam")
 LABEL = {"r": "range r", "phi": "vertical angle phi", "lam": "horizontal angle lam"}
@@ -33,18 +33,19 @@ FIGURES = {
 }
 
 
+def save_figure(fig: Figure, path: str | Path, fmt: str) -> None:
+    """Save ``fig`` as ``fmt`` (png or svg) to ``path``, atomically and reproducibly (no date)."""
+    with atomic_write(path, "wb") as fh:
+        fig.savefig(
+            fh, format=fmt, dpi=110, bbox_inches="tight", metadata={"Date": None} if fmt == "svg" else None
+        )
+
+
 def _save(fig: Figure, out: Path, name: str) -> dict[str, str]:
     paths = {}
     for ext in ("png", "svg"):
         p = out / f"{name}.{ext}"
-        with atomic_write(p, "wb") as fh:
-            fig.savefig(
-                fh,
-                format=ext,
-                dpi=110,
-                bbox_inches="tight",
-                metadata={"Date": None} if ext == "svg" else None,
-            )
+        save_figure(fig, p, ext)
         paths[ext] = str(p)
     return paths
 
@@ -168,7 +169,7 @@ def make_figures(doc: dict[str, Any], out: str | Path) -> dict[str, dict[str, st
     return {name: _save(make(doc), out, name) for name, make in makers.items()}
 
 
-def calibration_figure(cal: dict[str, Any], base: str | Path) -> dict[str, str]:
+def calibration_figure(cal: dict[str, Any]) -> Figure:
     """The paper's Fig. 5 right: cut-off [kHz] (left axis) and r_c (right axis) against f_laser."""
     st = cal["settings"]
     f = np.array([s["f_laser_hz"] for s in st], float)
@@ -190,5 +191,4 @@ def calibration_figure(cal: dict[str, Any], base: str | Path) -> dict[str, str]:
         ax2.plot(xs / 1e3, cal["r_c"]["intercept"] + cal["r_c"]["slope"] * xs, "r-", lw=0.8)
     ax2.set_ylabel("r_c", color="r")
     ax.legend(loc="upper left", fontsize=8)
-    base = Path(base)
-    return _save(fig, base.parent, base.name)
+    return fig

@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 from .._version import __version__
 from ..errors import TlsnoiseError
 from ..geometry.polar import polar_to_cartesian
-from ..io.atomic import atomic_write, write_json
+from ..io.atomic import write_json
 from ..io.ptx import write_ptx
 from ..presets import angular_step, get_preset
 from ..scan import Scan, ScanMeta
@@ -247,9 +247,18 @@ def simulate_panel(sc: PanelScenario) -> SimulatedScan:
     )
 
 
-def write_simulation(sim: SimulatedScan, out: str | Path, precision: int = 6) -> dict[str, Path]:
-    """Write ``<out>.ptx``, ``<out>.npz`` (noise-free and noisy polar observations, noise, masks) and
-    ``<out>.truth.json``; returns their paths.  ``out`` may end in ``.ptx``."""
+def write_simulation(
+    sim: SimulatedScan, out: str | Path, precision: int = 6, force: bool = False
+) -> dict[str, Path]:
+    """Write ``<out>.ptx``, ``<out>.npz`` (noise-free and noisy polar observations, noise, masks, and
+    the ``line, row, r, phi, lam`` columns of the valid cells so that it reads as a scan) and
+    ``<out>.truth.json``, all together (:class:`~tlsnoise.io.transaction.OutputFiles`: an existing
+    file that tlsnoise did not write is replaced only with ``force``); returns their paths.
+    ``out`` may end in ``.ptx``."""
+    from ..io.transaction import OutputFiles
+
+    if not (isinstance(precision, int) and 0 <= precision <= 12):
+        raise TlsnoiseError(f"precision must be an integer in 0..12, got {precision!r}", field="precision")
     out = Path(out)
     base = out.with_suffix("") if out.suffix.lower() == ".ptx" else out
     paths = {
@@ -257,15 +266,20 @@ def write_simulation(sim: SimulatedScan, out: str | Path, precision: int = 6) ->
         "npz": base.with_name(base.name + ".npz"),
         "truth": base.with_name(base.name + ".truth.json"),
     }
-    write_ptx(paths["ptx"], sim.scan, precision=precision)
-    arrays = {f"{k}_true": v for k, v in sim.polar_true.items()}
-    arrays.update({k: v for k, v in sim.polar_noisy.items()})
+    arrays = {f"grid_{k}_true": v for k, v in sim.polar_true.items()}
+    arrays.update({f"grid_{k}": v for k, v in sim.polar_noisy.items()})
     arrays.update({f"noise_{k}": v for k, v in sim.noise.items()})
     arrays["valid"] = sim.scan.valid
     arrays["outlier"] = sim.outlier
-    with atomic_write(paths["npz"], "wb") as fh:
-        np.savez(fh, **arrays)
+    col, row = np.nonzero(sim.scan.valid)  # the scan as columns (tlsnoise.io.text.read_npz)
+    arrays["line"], arrays["row"] = col, row
+    for k, v in sim.polar_noisy.items():
+        arrays[k] = v[col, row]
     truth = dict(sim.truth)
     truth["files"] = {k: p.name for k, p in paths.items()}
-    write_json(paths["truth"], truth)
+    with OutputFiles(paths.values(), force=force) as files:
+        write_ptx(files.tmp(paths["ptx"]), sim.scan, precision=precision)
+        with open(files.tmp(paths["npz"]), "wb") as fh:
+            np.savez(fh, **arrays)
+        write_json(files.tmp(paths["truth"]), truth)
     return paths

@@ -1,0 +1,105 @@
+"""Argument types of the command line: every number is checked when it is parsed, before any work.
+
+Each function takes the option's text and returns the value, or raises
+:class:`argparse.ArgumentTypeError` with what was expected (argparse then prints
+``tlsnoise: error: argument --seed: expected an integer >= 0, got '-1'`` and exits with 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from collections.abc import Callable
+
+__all__ = [
+    "finite_float",
+    "fraction",
+    "int_at_least",
+    "nonneg_float",
+    "open_fraction",
+    "positive_float",
+    "scheduler_address",
+]
+
+
+def _float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return v
+
+
+def finite_float(text: str) -> float:
+    """Any finite number."""
+    return _float(text)
+
+
+def positive_float(text: str) -> float:
+    """A finite number > 0."""
+    v = _float(text)
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
+    return v
+
+
+def nonneg_float(text: str) -> float:
+    """A finite number >= 0."""
+    v = _float(text)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
+    return v
+
+
+def fraction(text: str) -> float:
+    """A number in [0, 1]."""
+    v = _float(text)
+    if not 0 <= v <= 1:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text!r}")
+    return v
+
+
+def open_fraction(text: str) -> float:
+    """A number in (0, 1), e.g. a significance level."""
+    v = _float(text)
+    if not 0 < v < 1:
+        raise argparse.ArgumentTypeError(f"expected a number strictly between 0 and 1, got {text!r}")
+    return v
+
+
+def int_at_least(lo: int, hi: int | None = None) -> Callable[[str], int]:
+    """An integer >= ``lo`` (and <= ``hi``)."""
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if v < lo or (hi is not None and v > hi):
+            rng = f">= {lo}" if hi is None else f"in {lo}..{hi}"
+            raise argparse.ArgumentTypeError(f"expected an integer {rng}, got {text!r}")
+        return v
+
+    parse.__name__ = f"int>={lo}"
+    return parse
+
+
+def scheduler_address(text: str) -> str:
+    """A Dask scheduler address: ``tcp://HOST:PORT``, ``HOST:PORT`` (tcp assumed) or ``inproc://...``."""
+    from urllib.parse import urlsplit
+
+    t = text.strip()
+    addr = t if "://" in t else f"tcp://{t}"
+    try:
+        u = urlsplit(addr)
+        port = u.port
+    except ValueError:
+        port = None
+        u = None
+    if u is None or u.scheme not in ("tcp", "tls", "inproc", "ucx", "ws", "wss") or not u.hostname:
+        raise argparse.ArgumentTypeError(f"expected a scheduler address like tcp://HOST:PORT, got {text!r}")
+    if u.scheme != "inproc" and port is None:
+        raise argparse.ArgumentTypeError(f"expected a port in the scheduler address, got {text!r}")
+    return addr
