@@ -159,7 +159,9 @@ def test_out_folder_protection(tmp_path, analyzed):
         (e / name).write_text("mine")
         res = run_cli("analyze", str(ptx), "--out", str(e), "--quiet")
         assert res.returncode == 2 and "--force" in res.stderr and name in res.stderr, res.stderr
-        assert (e / name).read_text() == "mine" and sorted(p.name for p in e.iterdir()) == [name.split("/")[0]]
+        assert (e / name).read_text() == "mine" and sorted(p.name for p in e.iterdir()) == [
+            name.split("/")[0]
+        ]
     # a tlsnoise output edited since is the user's too
     (d / "result.json").write_text("{}")
     res = run_cli("analyze", str(ptx), "--out", str(d), "--quiet", "--no-report")

@@ -36,6 +36,9 @@ __all__ = ["SCHEMA", "load_model", "validate_model"]
 
 SCHEMA = "tlsnoise.model/1"
 CHANNELS = ("r", "phi", "lam")
+# plausible standard deviations: below the rounding of float coordinates, above a metre or a radian
+# there is no scanner noise (and the squares stay far from float overflow and underflow)
+SIGMA_RANGE = {"r": (1e-12, 10.0, "m"), "phi": (1e-15, 0.1, "rad"), "lam": (1e-15, 0.1, "rad")}
 
 
 def _num(
@@ -50,6 +53,8 @@ def _num(
     v = doc.get(key)
     if v is None and optional:
         return None
+    if isinstance(v, int) and not isinstance(v, bool) and abs(v) > 1e300:
+        v = math.inf
     if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
         raise TlsnoiseError(f"expected a finite number, got {v!r}", path=path, field=f"{where}.{key}")
     if lo is not None and v < lo:
@@ -76,10 +81,13 @@ def validate_model(doc: Any, path: str | None = None) -> dict[str, Any]:
         if not isinstance(ch, dict):
             raise TlsnoiseError("expected an object", path=path, field=f"channels.{c}")
         where = f"channels.{c}"
+        lo, hi, unit = SIGMA_RANGE[c]
         sig = _num(ch, "sigma", where, path)
-        if sig <= 0:
+        if not lo <= sig <= hi:
             raise TlsnoiseError(
-                f"the standard deviation must be positive, got {sig}", path=path, field=f"{where}.sigma"
+                f"the standard deviation must lie in [{lo:g}, {hi:g}] {unit}, got {sig:g}",
+                path=path,
+                field=f"{where}.sigma",
             )
         _num(ch, "R", where, path, 0.0, 1.0)
         fm = ch.get("fn_model", "fgn")

@@ -156,4 +156,28 @@ def load_result(path: str | Path) -> dict[str, Any]:
     doc = read_json(p, "a result.json of tlsnoise analyze")
     if not isinstance(doc, dict) or doc.get("schema") != "tlsnoise.result/1":
         raise TlsnoiseError("expected schema 'tlsnoise.result/1'", path=p, field="schema")
+    for key, kind in RESULT_FIELDS.items():
+        if not isinstance(doc.get(key), kind):
+            raise TlsnoiseError(
+                f"missing or malformed (expected a JSON {'list' if kind is list else 'object'}); "
+                "this result.json was not written by tlsnoise analyze, or was edited",
+                path=p,
+                field=key,
+            )
+    for c in ("r", "phi", "lam"):
+        if not isinstance(doc["summary"].get(c), dict):
+            raise TlsnoiseError("missing channel summary", path=p, field=f"summary.{c}")
     return doc
+
+
+# top-level fields of result.json that the report and calibrate read
+RESULT_FIELDS = {
+    "scan": dict,
+    "plane": dict,
+    "identifiability": dict,
+    "series": dict,
+    "lines": list,
+    "summary": dict,
+    "plots": dict,
+    "options": dict,
+}

@@ -83,7 +83,7 @@ def _load_file(text: str, origin: str) -> None:
                 float(val.get("mirror_rev_per_s", 14.0)),
                 str(val.get("name", "")),
             )
-    except (KeyError, TypeError, ValueError, json.JSONDecodeError) as exc:
+    except (KeyError, TypeError, ValueError, AttributeError, RecursionError) as exc:
         raise TlsnoiseError(
             f"not a preset file (expected {{'presets': {{KEY: {{'f_laser_hz': ..}}}}}}): {exc}",
             path=origin,
@@ -97,7 +97,14 @@ def _ensure_loaded() -> None:
     _load_file(text, "tlsnoise/data/presets.json")
     extra = os.environ.get("TLSNOISE_PRESETS")
     if extra:
-        _load_file(Path(extra).read_text(), extra)
+        try:
+            text = Path(extra).read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            why = getattr(exc, "strerror", None) or "not a text file"
+            raise TlsnoiseError(
+                f"cannot read the preset file named by TLSNOISE_PRESETS ({why})", path=extra
+            ) from None
+        _load_file(text, extra)
 
 
 def register_preset(key: str, f_laser_hz: float, mirror_rev_per_s: float = 14.0, name: str = "") -> Preset:

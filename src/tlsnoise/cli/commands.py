@@ -498,7 +498,16 @@ def _report(args: argparse.Namespace) -> int:
         validate_model(model, str(folder / "result.json"))
     out = output_folder(folder, args.force, namespace=REPORT_OUTPUTS)
     with out:
-        p = out.final(write_report(doc, out.path, model))
+        try:
+            p = out.final(write_report(doc, out.path, model))
+        except (KeyError, TypeError, IndexError, ValueError, AttributeError) as exc:
+            if isinstance(exc, TlsnoiseError):
+                raise
+            what = f"field {exc.args[0]!r} missing" if isinstance(exc, KeyError) else "malformed content"
+            raise TlsnoiseError(
+                f"{what}: this result.json was not written by tlsnoise analyze, or was edited",
+                path=folder / "result.json",
+            ) from None
     print(f"report: {p}")
     return 0
 
@@ -531,6 +540,10 @@ def _calibrate(args: argparse.Namespace) -> int:
             f = float(args.predict)
         except ValueError:
             f = get_preset(args.predict).f_laser_hz
+        if not (math.isfinite(f) and f > 0):
+            raise TlsnoiseError(
+                f"expected a preset key or a positive frequency in Hz, got {args.predict!r}", field="predict"
+            )
         pr = predict(cal, f)
         if args.json:
             _print_json(pr)
@@ -621,10 +634,14 @@ def _vcm(args: argparse.Namespace) -> int:
     from scipy.io import savemat
 
     from ..io.transaction import OutputFiles
+    from ..memory import check_allocation
 
-    if args.n < 1:
-        raise TlsnoiseError(f"--n must be >= 1, got {args.n}", field="n")
-    chans = tuple(c.strip() for c in args.channels.split(",") if c.strip())
+    chans = tuple(c.strip() for c in args.channels.split(","))
+    if not all(chans) or len(set(chans)) != len(chans) or not set(chans) <= {"r", "phi", "lam"}:
+        raise TlsnoiseError(
+            f"expected a comma-separated list of distinct channels among r, phi, lam, got {args.channels!r}",
+            field="channels",
+        )
     m = _load_stochastic_model(args.model, args.shrink_cross)
     out = Path(args.out)
     if out.suffix.lower() not in (".npz", ".mat"):
@@ -632,11 +649,21 @@ def _vcm(args: argparse.Namespace) -> int:
     files = OutputFiles([out], force=args.force)  # checked before any work
     size = len(chans) * args.n
     dense = size <= DENSE_EXPORT_MAX and not args.structured
+    k = len(chans)
+    check_allocation(
+        (size * size if dense else k * k * args.n) * 8 * 2,
+        f"the covariance of {k} channel(s) x {args.n} observations",
+        "choose a smaller --n (the blocks are Toeplitz: the first columns of n observations describe "
+        "every shorter line too)",
+        field="n",
+    )
+    m.check_spd(args.n, chans)
     if dense:
-        m.check_spd(args.n, chans)
         data = {"covariance": m.dense(args.n, chans, args.ordering)}
     else:
         data = {"first_columns": m.blocks(args.n, chans)}
+    if not all(np.isfinite(v).all() for v in data.values()):
+        raise TlsnoiseError("the covariance has non-finite entries (a sigma out of range?)", path=args.model)
     data["channels"] = np.array(chans)
     data["ordering"] = np.array(args.ordering if dense else "blocks (k, k, n): first columns")
     with files, open(files.tmp(out), "wb") as fh:

@@ -171,28 +171,68 @@ class StochasticModel:
             return S[np.ix_(perm, perm)]
         raise TlsnoiseError(f"ordering must be 'channel' or 'point', got {ordering!r}", field="ordering")
 
+    def correlation_blocks(self, n: int, channels: tuple[str, ...] = CHANNELS) -> NDArray[np.float64]:
+        """``(k, k, n)`` first columns of the blocks scaled to unit variance per channel (the matrix
+        ``D^-1 S D^-1``, ``D`` the channels' sigmas): free of the metre/radian scales, so that its
+        checks cannot overflow or underflow."""
+        k = len(channels)
+        out = np.zeros((k, k, n))
+        for i, c in enumerate(channels):
+            if c not in self.channels:
+                raise TlsnoiseError(f"the model has no channel {c!r}", field="channels")
+            m = self.channels[c]
+            out[i, i] = channel_first_column(1.0, m.R, n, m.H, m.d, m.fn_model)
+        if "phi" in channels and "lam" in channels and self.sigma2_phi_lam != 0.0:
+            i, j = channels.index("phi"), channels.index("lam")
+            rho = self.sigma2_phi_lam / self.channels["phi"].sigma / self.channels["lam"].sigma
+            out[i, j] = out[j, i] = cross_first_column(rho, self.r_c, n)
+        return out
+
     def check_spd(self, n: int, channels: tuple[str, ...] = CHANNELS) -> None:
         """Raise with advice when the block matrix of size ``n`` per channel is not positive definite.
 
-        The check is scale-free: the matrix is normalised to unit diagonal first (the channels differ by
-        many orders of magnitude: metres against radians), then Cholesky-factorised; above 6,000 rows the
-        block-circulant approximation is checked frequency by frequency instead.
+        The check is scale-free: it runs on :meth:`correlation_blocks` (unit diagonal; the channels
+        differ by many orders of magnitude, metres against radians).  Up to 6,000 rows the dense
+        matrix is Cholesky-factorised; above, the block-circulant approximation (T. Chan's) is checked
+        frequency by frequency.  The variances themselves must be finite and positive.
         """
-        op = self.operator(n, channels)
+        from ..memory import check_allocation
+
+        for c in channels:
+            m = self.channels.get(c)
+            if m is not None and not (np.isfinite(m.sigma**2) and m.sigma**2 > 0):
+                raise TlsnoiseError(
+                    f"the variance of channel {c!r} is not a positive finite number (sigma = {m.sigma:g})",
+                    field=f"channels.{c}.sigma",
+                )
+        k = len(channels)
+        check_allocation(
+            k * k * n * 8 * 6,
+            f"the positive-definiteness check of a {k} x {k} block covariance with n = {n}",
+            "choose a smaller --n",
+            field="n",
+        )
+        C = self.correlation_blocks(n, channels)
+        if not np.isfinite(C).all():
+            raise TlsnoiseError(
+                "the covariance has non-finite entries (the phi/lam cross block overflows against the "
+                "channel blocks): shrink it (shrink_cross / --shrink-cross)",
+                field="cross",
+            )
+        op = BlockToeplitz(C)
         if op.size <= 6000:
             S = op.dense()
-            dg = np.sqrt(np.diag(S))
-            C = S / np.outer(dg, dg)
             try:
-                np.linalg.cholesky(C)
+                np.linalg.cholesky(S)
                 return
             except np.linalg.LinAlgError:
-                lam = float(np.linalg.eigvalsh(C)[0])
+                lam = float(np.linalg.eigvalsh(S)[0])
         else:
             _, inv = op._preconditioner()
-            if np.all(np.linalg.eigvalsh(np.linalg.inv(inv)) > 0):
+            ev = np.linalg.eigvalsh(np.linalg.inv(inv))
+            if np.all(ev > 0):
                 return
-            lam = float("nan")
+            lam = float(ev.min())
         raise TlsnoiseError(
             f"the covariance matrix is not positive definite (smallest eigenvalue of the correlation matrix "
             f"{lam:.3g}); the phi/lam cross block is too strong for the channel blocks: "

@@ -90,12 +90,39 @@ def read_json(path: str | Path, what: str = "a JSON file") -> Any:
 
     p = Path(path)
     try:
-        return json.loads(p.read_text(encoding="utf-8"))
+        text = p.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise TlsnoiseError(f"no such file (expected {what})", path=p) from None
     except IsADirectoryError:
         raise TlsnoiseError(f"is a folder (expected {what})", path=p) from None
-    except json.JSONDecodeError as exc:
-        raise TlsnoiseError(f"not valid JSON ({exc.msg})", path=p, line=exc.lineno) from None
     except UnicodeDecodeError:
         raise TlsnoiseError(f"not a text file (expected {what})", path=p) from None
+    except OSError as exc:
+        raise TlsnoiseError(f"cannot read ({exc.strerror}; expected {what})", path=p) from None
+    return loads_json(text, p)
+
+
+def _int(text: str) -> int | float:
+    if len(text.lstrip("-")) > 30:  # beyond any count or index tlsnoise writes
+        raise ValueError(f"integer with {len(text)} digits")
+    return int(text)
+
+
+def loads_json(text: str, path: str | Path | None = None) -> Any:
+    """JSON of a user-supplied file: integers of more than 30 digits, ``NaN``/``Infinity`` literals and
+    absurd nesting are errors naming the file, not crashes (a float such as ``1e400`` reads as inf and
+    is refused by the schema checks, which want finite numbers)."""
+    from ..errors import TlsnoiseError
+
+    try:
+        return json.loads(text, parse_int=_int, parse_constant=_no_constant)
+    except json.JSONDecodeError as exc:
+        raise TlsnoiseError(f"not valid JSON ({exc.msg})", path=path, line=exc.lineno) from None
+    except RecursionError:
+        raise TlsnoiseError("not a tlsnoise document: nested too deeply", path=path) from None
+    except ValueError as exc:
+        raise TlsnoiseError(f"not valid JSON ({exc})", path=path) from None
+
+
+def _no_constant(name: str) -> float:
+    raise ValueError(f"{name} is not a JSON number")

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from ..errors import TlsnoiseError
+from ..errors import TlsnoiseError, one_line
 
 __all__ = ["read_series"]
 
@@ -25,22 +25,34 @@ def _default_names(k: int) -> list[str]:
 
 def read_series(path: str | Path) -> dict[str, NDArray[np.float64]]:
     """Read named series from a text/CSV or ``.npy`` file (see module docstring)."""
+    from . import check_file
+
     p = Path(path)
-    if not p.is_file():
-        raise TlsnoiseError("no such file", path=p)
+    check_file(p, "a file of residual series")
     if p.suffix.lower() == ".npy":
         try:
             a = np.load(p, allow_pickle=False)
-        except (OSError, ValueError) as exc:
-            raise TlsnoiseError(f"not a readable .npy file ({exc})", path=p) from None
+        except (OSError, ValueError, EOFError) as exc:
+            raise TlsnoiseError(f"not a readable .npy file ({one_line(str(exc), 120)})", path=p) from None
+        if not isinstance(a, np.ndarray):
+            raise TlsnoiseError("holds an NPZ archive, not a single .npy array", path=p)
         if a.dtype.kind not in "fiu" or a.ndim not in (1, 2):
             raise TlsnoiseError(f"expected a 1-D or 2-D numeric array, got {a.dtype} {a.shape}", path=p)
         a = np.asarray(a, float)
         if a.ndim == 1:
             a = a[:, None]
+        if a.shape[1] > a.shape[0]:
+            raise TlsnoiseError(
+                f"{a.shape[1]} columns of {a.shape[0]} samples: expected one column per channel "
+                "(samples down the rows); transpose the array",
+                path=p,
+            )
         names = _default_names(a.shape[1])
         return _check(dict(zip(names, a.T, strict=True)), p, None)
-    text = p.read_text(encoding="utf-8", errors="replace")
+    try:
+        text = p.read_text(encoding="utf-8-sig", errors="replace")
+    except OSError as exc:
+        raise TlsnoiseError(f"cannot read ({exc.strerror})", path=p) from None
     lines = [(i + 1, ln) for i, ln in enumerate(text.splitlines())]
     lines = [(i, ln.split("#", 1)[0].strip()) for i, ln in lines]
     lines = [(i, ln) for i, ln in lines if ln]
@@ -53,7 +65,7 @@ def read_series(path: str | Path) -> dict[str, NDArray[np.float64]]:
     try:
         [float(t) for t in toks]
     except ValueError:
-        header = [t.strip() for t in toks]
+        header = [t.strip().strip("'\"") for t in toks]
         lines = lines[1:]
     if not lines:
         raise TlsnoiseError("no data after the header", path=p, line=first_no + 1)

@@ -17,6 +17,7 @@ from scipy.fft import next_fast_len
 
 from ..errors import TlsnoiseError
 from .estimators._base import Flag, finite_or_none, flag_names
+from .estimators._engine import series_input
 from .estimators.whittle_fgn import golden_section
 
 __all__ = ["CrossResult", "cross_correlation", "cross_covariance", "mean_cross_correlation"]
@@ -142,12 +143,7 @@ def cross_correlation(
 
 
 def _as_list(x: ArrayLike | Sequence[ArrayLike]) -> list[NDArray[np.float64]]:
-    if isinstance(x, np.ndarray):
-        a = np.atleast_2d(np.asarray(x, float))
-        return list(a)
-    if isinstance(x, (list, tuple)) and x and np.ndim(x[0]) == 0:
-        return [np.asarray(x, float)]
-    return [np.asarray(s, float).ravel() for s in x]
+    return list(series_input(x))
 
 
 def mean_cross_correlation(

@@ -113,22 +113,57 @@ def _check_bounds(b: tuple[float, float], lo: float, hi: float, name: str) -> tu
 
 
 # --------------------------------------------------------------------------- series handling
+MIN_SERIES_LENGTH = 8  # samples: below this no estimator has frequencies enough to fit
+
+
+def series_input(x: ArrayLike | Sequence[ArrayLike]) -> NDArray[np.float64] | list[NDArray[np.float64]]:
+    """The series in ``x``: an ``(n_series, n)`` array, or a list of 1-D arrays of any lengths.
+
+    ``x`` is one series (a 1-D array, or a list of numbers), a batch ``(n_series, n)``, or a list of
+    series.  No series, a series shorter than :data:`MIN_SERIES_LENGTH`, a non-numeric or a
+    non-finite value is a :class:`TlsnoiseError` (so every estimator treats input alike).
+    """
+    if isinstance(x, (list, tuple)) and len(x) and all(np.ndim(v) == 0 for v in x):
+        x = np.asarray(x)  # a plain list of numbers is one series
+    try:
+        if isinstance(x, np.ndarray) or not isinstance(x, (list, tuple)):
+            a = np.asarray(x, dtype=float)
+            if a.ndim == 1:
+                a = a[None, :]
+            if a.ndim != 2:
+                raise TlsnoiseError(f"expected a series or an (n_series, n) array, got shape {a.shape}")
+            series: NDArray[np.float64] | list[NDArray[np.float64]] = a
+            lengths = [a.shape[1]] * a.shape[0]
+        else:
+            series = [np.asarray(v, dtype=float).ravel() for v in x]
+            lengths = [v.size for v in series]
+    except (TypeError, ValueError) as exc:
+        if isinstance(exc, TlsnoiseError):
+            raise
+        raise TlsnoiseError(f"expected numeric series ({exc})", field="series") from None
+    if not lengths:
+        raise TlsnoiseError("no series given; expected at least one series", field="series")
+    if min(lengths) < MIN_SERIES_LENGTH:
+        i = int(np.argmin(lengths))
+        raise TlsnoiseError(
+            f"series {i} has {lengths[i]} samples; expected at least {MIN_SERIES_LENGTH}", field="series"
+        )
+    return series
+
+
 def as_groups(
     x: ArrayLike | Sequence[ArrayLike],
 ) -> tuple[int, list[tuple[NDArray[np.int64], NDArray[np.float64]]]]:
     """Split input into groups of equal length: ``(n_series, [(indices, (k, n) array), ...])``.
 
-    ``x`` is one series ``(n,)``, a batch ``(n_series, n)`` or a list of series of any lengths.
+    ``x`` as :func:`series_input` takes it.
     """
-    if isinstance(x, np.ndarray) or (not isinstance(x, (list, tuple))):
-        a = np.asarray(x, dtype=float)
-        if a.ndim == 1:
-            a = a[None, :]
-        if a.ndim != 2:
-            raise TlsnoiseError(f"expected a series or an (n_series, n) array, got shape {a.shape}")
+    x = series_input(x)
+    if isinstance(x, np.ndarray):
+        a = x
         _check_finite(a)
         return a.shape[0], [(np.arange(a.shape[0]), a)]
-    series = [np.asarray(s, dtype=float).ravel() for s in x]
+    series = x
     lengths = np.array([s.size for s in series])
     groups = []
     for n in np.unique(lengths):
