@@ -24,7 +24,18 @@ from .residuals import CHANNELS, LineSeries
 from .scan import Scan, ScanMeta, summarize
 from .target import PlaneAnalysis, Points, PolarPrior, fit_points
 
-__all__ = ["AnalysisResult", "aggregate", "analyze_file", "analyze_points", "analyze_scan"]
+__all__ = [
+    "AnalysisResult",
+    "aggregate",
+    "analyze_file",
+    "analyze_points",
+    "analyze_scan",
+    "check_not_rounding",
+    "coordinate_step",
+]
+
+
+ALONG_MAX = 5000  # lines drawn in the along-scan figure
 
 
 def aggregate(values: np.ndarray, weights: np.ndarray | None = None) -> dict[str, Any]:
@@ -165,19 +176,36 @@ class AnalysisResult:
                     **{c: seg.values[c][:max_samples].tolist() for c in CHANNELS},
                 }
             )
+        # along the scan: per line, at most ALONG_MAX lines evenly spaced (a figure, not a table)
+        m = len(self.series.segments)
+        pick = np.unique(np.linspace(0, m - 1, min(m, ALONG_MAX)).round().astype(int)) if m else []
+        along: dict[str, Any] = {"column": [self.series.segments[i].column for i in pick]}
+        for c in CHANNELS:
+            ch = self.noise.channels[c]
+            along[c] = {
+                "R_fn_tot": ch.paper.R_fn_tot[pick].tolist(),
+                "fc_hz": ch.paper.fc_hz[pick].tolist(),
+                "fc_cycles_per_sample": ch.paper.fc_cycles_per_sample[pick].tolist(),
+                "R_joint": (100 * ch.models.fits["wn+fgn"]["R"][pick]).tolist(),
+            }
         ident = self.plane.identifiability
+        k = ident.columns.size
+        cpick = np.unique(np.linspace(0, k - 1, min(k, ALONG_MAX)).round().astype(int)) if k else []
         per_line = {
-            "columns": ident.columns.tolist(),
-            **{c: {s: v.tolist() for s, v in ident.per_line[c].items()} for c in CHANNELS},
+            "columns": ident.columns[cpick].tolist(),
+            **{c: {s: v[cpick].tolist() for s, v in ident.per_line[c].items()} for c in CHANNELS},
         }
         return {
             "spectra": spectra,
             "cross_correlation": {"lags": lags.tolist(), "rho_mean": rho.tolist()},
             "examples": examples,
+            "along_scan": along,
             "identifiability_per_line": per_line,
         }
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self, per_line: bool = True) -> dict[str, Any]:
+        """The ``result.json`` document; ``per_line=False`` leaves the per-line records out (they
+        are in ``lines.csv``: for scans of very many lines)."""
         f = self.plane.fit
         return {
             "schema": "tlsnoise.result/1",
@@ -201,7 +229,7 @@ class AnalysisResult:
             },
             "identifiability": self.plane.identifiability.to_dict(),
             "series": self.series.summary(),
-            "lines": self.lines(),
+            "lines": self.lines() if per_line else [],
             "summary": self.summary(),
             "plots": self.plot_data(),
         }
@@ -298,6 +326,7 @@ def analyze_points(
     f_laser = f_laser if f_laser is not None else meta.f_laser_hz
     say("plane")
     plane = fit_points(points, prior, observations, seed=seed, roi=roi)
+    check_not_rounding(points.xyz, plane.fit.normal, plane.fit.d, meta.source)
     del points
     say("series")
     series = plane.series(gaps, min_length, detrend)
@@ -310,7 +339,7 @@ def analyze_points(
             field="min_length",
         )
     say("noise")
-    executor = resolve_executor(executor, int(series.lengths.sum()), scheduler)
+    executor = resolve_executor(executor, int(series.lengths.sum()), scheduler, len(series.segments))
     noise = characterize_lines(
         series,
         f_laser,
@@ -338,6 +367,40 @@ def analyze_points(
     return AnalysisResult(info, plane, series, noise, f_laser, options)
 
 
+def coordinate_step(xyz: np.ndarray, sample: int = 200_000) -> float:
+    """The finest step of the coordinates [m]: the smallest positive difference between sorted
+    distinct values of each coordinate in a sample of the points (the file's quantisation, e.g.
+    1e-6 m for six decimals), and at least 4 float64 epsilons of the largest coordinate."""
+    pts = np.asarray(xyz, float)[:sample]
+    steps = []
+    for k in range(pts.shape[1] if pts.ndim == 2 else 0):
+        d = np.diff(np.unique(pts[:, k]))
+        if d.size:
+            steps.append(float(d.min()))
+    floor = 4 * np.finfo(float).eps * float(np.abs(pts).max(initial=1.0))
+    return max(min(steps, default=floor), floor)
+
+
+def check_not_rounding(xyz: np.ndarray, normal: np.ndarray, d: float, source: str | None = None) -> None:
+    """Refuse a target whose residuals are at the rounding level of its coordinates.
+
+    A scan of an exactly planar target (a synthetic file, coordinates projected onto the plane) has
+    orthogonal residuals of the order of the coordinates' quantisation ``q`` (uniform rounding:
+    ``q / sqrt(12)``); its "noise" is rounding, and every estimate would describe the file format.
+    The robust scale ``1.4826 med|e|`` of the orthogonal residuals must exceed ``3 q / sqrt(12)``.
+    """
+    e = np.asarray(xyz, float) @ np.asarray(normal, float) - float(d)
+    scale = 1.4826 * float(np.median(np.abs(e))) if e.size else 0.0
+    q = coordinate_step(xyz)
+    if scale <= 3 * q / np.sqrt(12):
+        raise TlsnoiseError(
+            f"the residuals of the plane are at the rounding level of the coordinates (robust scale "
+            f"{scale:.2g} m against a coordinate step of {q:.2g} m): the target carries no measurement "
+            "noise to characterise (an exactly planar or synthetic scan?)",
+            path=source,
+        )
+
+
 def _characterize_chunk(
     args: tuple[dict[str, list[np.ndarray]], float | None, dict[str, Any]],
 ) -> Characterization:
@@ -345,9 +408,13 @@ def _characterize_chunk(
     return characterize(series, f_laser, **kw)
 
 
+CHUNK_SERIES_MAX = 25_000  # series per chunk: many short lines still make several chunks
+
+
 def line_chunks(lengths: np.ndarray, chunk_lines: int | None, chunk_samples: int) -> list[tuple[int, int]]:
     """``(start, stop)`` of consecutive chunks of series: ``chunk_lines`` series each when given, else
-    as many series as fill about ``chunk_samples`` samples (batches large enough to amortise the
+    as many series as fill about ``chunk_samples`` samples, at most :data:`CHUNK_SERIES_MAX`
+    (batches large enough to amortise the
     per-batch work, small enough to bound memory)."""
     n = int(lengths.size)
     if chunk_lines is not None:
@@ -362,18 +429,20 @@ def line_chunks(lengths: np.ndarray, chunk_lines: int | None, chunk_samples: int
     while a < n:
         base = cum[a - 1] if a else 0
         b = int(np.searchsorted(cum, base + chunk_samples, side="right"))
-        b = max(b, a + 1)
+        b = min(max(b, a + 1), a + CHUNK_SERIES_MAX)
         out.append((a, min(b, n)))
         a = b
     return out
 
 
 AUTO_PROCESSES_SAMPLES = 2_000_000
+AUTO_PROCESSES_SERIES = 20_000  # many short series: the per-series work pays for a pool too
 
 
-def resolve_executor(executor: str, n_samples: int, scheduler: str | None = None) -> str:
+def resolve_executor(executor: str, n_samples: int, scheduler: str | None = None, n_series: int = 0) -> str:
     """``"auto"``: Dask when a ``scheduler`` is named; else local processes when there are several
-    CPUs and more than :data:`AUTO_PROCESSES_SAMPLES` samples (where a pool pays off), else serial.
+    CPUs and more than :data:`AUTO_PROCESSES_SAMPLES` samples or :data:`AUTO_PROCESSES_SERIES`
+    series (where a pool pays off), else serial.
     A ``scheduler`` with another executor is an error."""
     from .executors import EXECUTORS
 
@@ -388,7 +457,8 @@ def resolve_executor(executor: str, n_samples: int, scheduler: str | None = None
     if scheduler:
         return "dask"
     cpus = os.cpu_count() or 1
-    return "processes" if cpus > 1 and n_samples > AUTO_PROCESSES_SAMPLES else "serial"
+    big = n_samples > AUTO_PROCESSES_SAMPLES or n_series > AUTO_PROCESSES_SERIES
+    return "processes" if cpus > 1 and big else "serial"
 
 
 def characterize_lines(
@@ -408,7 +478,7 @@ def characterize_lines(
     from .executors import concat_results, run_chunks
 
     data = {c: series.channel(c) for c in CHANNELS}
-    executor = resolve_executor(executor, int(series.lengths.sum()), scheduler)
+    executor = resolve_executor(executor, int(series.lengths.sum()), scheduler, len(series.segments))
     if executor != "serial":
         kw.setdefault("threads", 1)  # one thread per worker: the workers are the parallelism
     bounds = line_chunks(series.lengths, chunk_lines, chunk_samples)

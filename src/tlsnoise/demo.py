@@ -42,6 +42,7 @@ def run_demo(out: str | Path, command: list[str] | None = None, force: bool = Fa
         sim = simulate_panel(sc)
         paths = write_simulation(sim, stage / "scan" / "demo_scan")
         scan = read_scan(paths["ptx"])
+        scan.meta.source = str(out / "scan" / "demo_scan.ptx")  # where it lives once committed
         res = analyze_scan(scan, f_laser=sim.truth["f_laser_hz"], seed=sc.seed)
         outs = write_output_files(
             res,

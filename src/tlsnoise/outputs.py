@@ -12,10 +12,13 @@ import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from .errors import TlsnoiseError
 from .io.atomic import atomic_write, read_json, write_json
 from .io.transaction import OutputFolder
 from .model import build_model
+from .residuals import CHANNELS
 
 __all__ = [
     "ANALYZE_OUTPUTS",
@@ -67,47 +70,80 @@ LINE_FIELDS = [
 ]
 
 
-def lines_csv(doc: dict[str, Any]) -> str:
-    """One row per line/segment and channel."""
+def _cells(values: Any) -> list[Any]:
+    """CSV cells of an array: Python numbers (repr, as the JSON has them), NaN as an empty cell."""
+    a = np.asarray(values)
+    if a.dtype.kind == "f":
+        return [None if v != v or v in (np.inf, -np.inf) else v for v in a.tolist()]
+    return a.tolist()
+
+
+def _flag_cells(flags: Any) -> list[str]:
+    from .noise.estimators._base import flag_names
+
+    f = np.asarray(flags, np.int64)
+    names = {int(u): ";".join(flag_names(int(u))) for u in np.unique(f)}
+    return [names[v] for v in f.tolist()]
+
+
+def lines_csv(result: Any) -> str:
+    """One row per line/segment and channel of an :class:`~tlsnoise.analysis.AnalysisResult`,
+    built column by column from the estimators' arrays (linear in the number of lines)."""
+    segs = result.series.segments
+    noise = result.noise
+    common = {
+        "column": [s.column for s in segs],
+        "segment": [s.segment for s in segs],
+        "row_start": [s.row_start for s in segs],
+        "row_stop": [s.row_stop for s in segs],
+        "n": [s.n for s in segs],
+    }
+    cross = noise.cross.get("phi,lam")
+    m = len(segs)
+    rc = _cells(cross.r_c) if cross is not None else [None] * m
+    c0 = _cells(cross.corr0) if cross is not None else [None] * m
+    per_channel = []
+    for c in CHANNELS:
+        ch = noise.channels[c]
+        p, j, q = ch.paper, ch.models.fits["wn+fgn"], ch.models.fits["wn+powerlaw"]
+        cols = [
+            common["column"],
+            common["segment"],
+            common["row_start"],
+            common["row_stop"],
+            common["n"],
+            [c] * m,
+            _cells(p.R_fn_tot),
+            _cells(p.fc_cycles_per_sample),
+            _cells(p.fc_hz),
+            _cells(p.alpha_raw),
+            _flag_cells(p.flags),
+            _cells(100 * j["R"]),
+            _cells(100 * j.se["R"]),
+            _cells(100 * j["R_model"]),
+            _cells(j["H"]),
+            _cells(j.se["H"]),
+            _cells(j["sigma2_wn"]),
+            _cells(j["sigma2_fn"]),
+            _flag_cells(j.flags),
+            _cells(q["d"]),
+            _cells(100 * q["R"]),
+            [str(b) for b in ch.models.best_bic.tolist()],
+            rc,
+            c0,
+        ]
+        per_channel.append(list(zip(*cols, strict=True)))
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(LINE_FIELDS)
-    for ln in doc["lines"]:
-        for c, ch in ln["channels"].items():
-            p, j, q = ch["paper"], ch["joint_wn_fgn"], ch["joint_wn_powerlaw"]
-            cross = ln.get("cross", {})
-            w.writerow(
-                [
-                    ln["column"],
-                    ln["segment"],
-                    ln["row_start"],
-                    ln["row_stop"],
-                    ln["n"],
-                    c,
-                    p["R_fn_tot"],
-                    p["fc_cycles_per_sample"],
-                    p["fc_hz"],
-                    p["alpha_raw"],
-                    ";".join(p["flags"]),
-                    j["R_fn_tot"],
-                    j["R_se"],
-                    j["R_model"],
-                    j["H"],
-                    j["H_se"],
-                    j["sigma2_wn"],
-                    j["sigma2_fn"],
-                    ";".join(j["flags"]),
-                    q["d"],
-                    q["R_fn_tot"],
-                    ch["best_model"],
-                    cross.get("r_c"),
-                    cross.get("corr0"),
-                ]
-            )
-    return buf.getvalue().replace(",None", ",")
+    for i in range(m):  # line by line, the channels of a line together
+        w.writerows(rows[i] for rows in per_channel)
+    return buf.getvalue()
 
 
 INDENT_MAX_LINES = 2000  # result.json of more lines is written on one line (same content)
+# above this many series result.json does not repeat the per-line records: they are in lines.csv
+LINES_IN_RESULT_MAX = 5000
 
 
 def write_outputs(
@@ -133,16 +169,19 @@ def write_output_files(
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    doc = result.to_dict()
+    many = len(result.series.segments) > LINES_IN_RESULT_MAX
+    doc = result.to_dict(per_line=not many)
+    if many:
+        doc["lines_file"] = "lines.csv"
     doc["options"]["command"] = list(command)
     model = build_model(result, source, command)
     paths = {"result": out / "result.json", "model": out / "model.json", "lines": out / "lines.csv"}
     write_json(paths["model"], model)
     with atomic_write(paths["lines"], "w", encoding="utf-8", newline="") as fh:
-        fh.write(lines_csv(doc))
+        fh.write(lines_csv(result))
     doc["model"] = model
     # indented for reading, except for large scans, where the indenting encoder would dominate the run
-    write_json(paths["result"], doc, 2 if len(doc["lines"]) <= INDENT_MAX_LINES else None)
+    write_json(paths["result"], doc, 2 if len(result.series.segments) <= INDENT_MAX_LINES else None)
     if figures:
         paths["report"] = write_report(json.loads(paths["result"].read_text()), out, model)
     return paths

@@ -94,22 +94,43 @@ def _series(doc: dict[str, Any]) -> Figure:
     return fig
 
 
-def _along(doc: dict[str, Any]) -> Figure:
+def _along_data(doc: dict[str, Any]) -> dict[str, Any]:
+    """Per-line values for the along-scan figure: ``plots.along_scan`` (from tlsnoise 0.1.1 on), or
+    the per-line records of older result files."""
+    if "along_scan" in doc["plots"]:
+        return doc["plots"]["along_scan"]
     lines = doc["lines"]
-    col = np.array([ln["column"] for ln in lines], float)
+    out: dict[str, Any] = {"column": [ln["column"] for ln in lines]}
+    for c in CHANNELS:
+        p = [ln["channels"][c]["paper"] for ln in lines]
+        out[c] = {
+            "R_fn_tot": [q["R_fn_tot"] for q in p],
+            "fc_hz": [q["fc_hz"] for q in p],
+            "fc_cycles_per_sample": [q["fc_cycles_per_sample"] for q in p],
+            "R_joint": [ln["channels"][c]["joint_wn_fgn"]["R_fn_tot"] for ln in lines],
+        }
+    return out
+
+
+def _arr(v: list[Any]) -> np.ndarray:
+    return np.array([_nan(x) for x in v], float)
+
+
+def _along(doc: dict[str, Any]) -> Figure:
+    data = _along_data(doc)
+    col = np.array(data["column"], float)
     fig = Figure(figsize=(12, 6))
     ax1, ax2 = fig.subplots(2, 1, sharex=True)
     for c in CHANNELS:
-        R = np.array([_nan(ln["channels"][c]["paper"]["R_fn_tot"]) for ln in lines])
-        ax1.plot(col, R, ".", ms=3, label=f"{c}: paper R_FN/tot")
-        Rj = np.array([_nan(ln["channels"][c]["joint_wn_fgn"]["R_fn_tot"]) for ln in lines])
-        ax1.plot(col, Rj, "x", ms=3, label=f"{c}: joint WN+fGn R")
-        fc = np.array([_nan(ln["channels"][c]["paper"]["fc_hz"]) for ln in lines])
+        d = data[c]
+        ax1.plot(col, _arr(d["R_fn_tot"]), ".", ms=3, label=f"{c}: paper R_FN/tot")
+        ax1.plot(col, _arr(d["R_joint"]), "x", ms=3, label=f"{c}: joint WN+fGn R")
+        fc = _arr(d["fc_hz"])
         if np.isfinite(fc).any():
             ax2.plot(col, fc / 1e3, ".", ms=3, label=c)
             ax2.set_ylabel("cut-off fc [kHz]")
         else:
-            fcs = np.array([_nan(ln["channels"][c]["paper"]["fc_cycles_per_sample"]) for ln in lines])
+            fcs = _arr(d["fc_cycles_per_sample"])
             ax2.plot(col, fcs, ".", ms=3, label=c)
             ax2.set_ylabel("cut-off fc [cycles/sample]")
     ax1.set_ylabel("flicker share [%]")

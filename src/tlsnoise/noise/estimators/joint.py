@@ -66,6 +66,7 @@ def fit_pooled(
     bounds: tuple[float, float] | None = None,
     max_start_frequencies: int = 20_000,
     max_samples: int | None = 1_000_000,
+    max_frequencies: int | None = 100_000,
 ) -> WhittleFit:
     """One joint fit with parameters shared by all series (for example all lines of a scan).
 
@@ -75,10 +76,10 @@ def fit_pooled(
     average of per-line estimates.  Returns a :class:`WhittleFit` with a single entry whose ``n`` is
     the total number of samples pooled.
 
-    Cost bounds on large scans: when the series hold more than ``max_samples`` samples, every k-th
-    series is pooled (``k`` the smallest that brings the sum under the bound; ``None`` pools all;
-    ``options["pooled_series"]`` and ``n`` say how many were used) — a million samples give standard
-    errors of H and R of a few thousandths; the start grid is evaluated on at most
+    Cost bounds on large scans: when the series hold more than ``max_samples`` samples or more than
+    ``max_frequencies`` Fourier frequencies, every k-th series is pooled (``k`` the smallest that
+    brings the sum under the bounds; ``None`` lifts a bound; ``options["pooled_series"]`` and ``n`` say
+    how many were used) — 100,000 frequencies give standard errors of H and R of a few thousandths; the start grid is evaluated on at most
     ``max_start_frequencies`` (an evenly strided subset of the pooled frequencies), the refinement
     on all of them.
     """
@@ -89,12 +90,15 @@ def fit_pooled(
     else:
         shape = powerlaw_shape(bounds or (0.0, 1.49))
     series = list(series)
-    if max_samples is not None:
-        total = sum(int(np.size(x)) for x in series)
-        step = max(1, -(-total // max_samples))
-        while step > 1 and sum(int(np.size(x)) for x in series[::step]) > max_samples:
+    sizes = np.array([int(np.size(x)) for x in series])
+    # pooled frequencies of a series of n samples: floor((n - 1) / 2)
+    for cap, per in ((max_samples, sizes), (max_frequencies, (sizes - 1) // 2)):
+        if cap is None:
+            continue
+        step = max(1, -(-int(per.sum()) // cap))
+        while step > 1 and int(per[::step].sum()) > cap:
             step += 1
-        series = series[::step]
+        series, sizes = series[::step], sizes[::step]
     ws, Is = [], []
     n_total = 0
     for x in series:
