@@ -142,7 +142,7 @@ def model_file(tmp_path_factory, panel):
     ("edit", "needles"),
     [
         (lambda d: d.update(schema="tlsnoise.model/9"), ("schema", "tlsnoise.model/1")),
-        (lambda d: d["channels"]["r"].update(sigma=-1e-4), ("channels.r.sigma", "positive")),
+        (lambda d: d["channels"]["r"].update(sigma=-1e-4), ("channels.r.sigma", "must lie in")),
         (lambda d: d["channels"]["phi"].update(R=1.5), ("channels.phi.R", "<= 1.0")),
         (lambda d: d["channels"]["lam"].pop("H"), ("channels.lam.H",)),
     ],

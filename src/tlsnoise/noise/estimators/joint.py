@@ -79,7 +79,8 @@ def fit_pooled(
     Cost bounds on large scans: when the series hold more than ``max_samples`` samples or more than
     ``max_frequencies`` Fourier frequencies, every k-th series is pooled (``k`` the smallest that
     brings the sum under the bounds; ``None`` lifts a bound; ``options["pooled_series"]`` and ``n`` say
-    how many were used) — 100,000 frequencies give standard errors of H and R of a few thousandths; the start grid is evaluated on at most
+    how many were used) — 100,000 frequencies give standard errors of H and R of a few thousandths;
+    the start grid is evaluated on at most
     ``max_start_frequencies`` (an evenly strided subset of the pooled frequencies), the refinement
     on all of them.
     """
