@@ -14,6 +14,8 @@ import pytest
 
 from conftest import run_cli, tlsnoise_exe
 from tlsnoise.io.atomic import atomic_write
+from tlsnoise.io.transaction import MANIFEST, OutputFolder
+from tlsnoise.errors import TlsnoiseError
 from tlsnoise.simulation import PanelScenario, simulate_panel, write_simulation
 
 
@@ -92,12 +94,21 @@ def test_interrupted_run_leaves_old_or_new_outputs(scan_file, tmp_path):
         proc.send_signal(signal.SIGTERM)
         proc.communicate(timeout=60)
         seen_interrupt += proc.returncode == 130
-        leftovers = [p.name for p in out.rglob("*") if p.name.endswith(".tmp")]
+        leftovers = [p.name for p in out.parent.rglob("*") if "tlsnoise-new" in p.name or p.suffix == ".tmp"]
         assert not leftovers, leftovers
         for f in ("result.json", "model.json"):
             json.loads((out / f).read_text())  # never torn
         assert json.loads((out / "model.json").read_text())["channels"] in (old_channels, new_channels)
+        assert_one_set(out)
     assert seen_interrupt >= 1
+
+
+def assert_one_set(out: Path) -> None:
+    """Every file of an output folder is the one its manifest names: one run's set, never a mix."""
+    man = json.loads((out / MANIFEST).read_text())["files"]
+    present = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file() and p.name != MANIFEST)
+    assert present == sorted(man), (present, sorted(man))
+    assert all(digest(out / rel) == h for rel, h in man.items())
 
 
 def test_interrupt_stops_worker_processes_at_once(scan_file, tmp_path):
@@ -150,3 +161,95 @@ def test_interrupt_stops_worker_processes_at_once(scan_file, tmp_path):
     assert not out.exists()
     time.sleep(0.5)
     assert not [p for p in workers if Path(f"/proc/{p}").exists()]
+
+
+def test_report_interrupted_keeps_a_whole_folder(scan_file, tmp_path):
+    """SIGTERM during "--detrend linear" rewriting a folder with a report: old or new set, never mixed."""
+    out = tmp_path / "o"
+    base = ["analyze", str(scan_file), "--out", str(out), "--preset", "SH", "--quiet"]
+    assert run_cli(*base).returncode == 0
+    before = {p: digest(out / p) for p in ("result.json", "report.html", "model.json")}
+    for delay in (1.0, 2.5, 4.0):
+        proc = subprocess.Popen([*tlsnoise_exe(), *base, "--detrend", "linear"], stderr=subprocess.PIPE)
+        time.sleep(delay)
+        proc.send_signal(signal.SIGTERM)
+        proc.communicate(timeout=60)
+        assert_one_set(out)
+        now = {p: digest(out / p) for p in before}
+        assert now == before or all(now[p] != before[p] for p in before)
+        assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+def test_sigkill_leftovers_are_removed_by_the_next_run(scan_file, tmp_path):
+    out = tmp_path / "o"
+    proc = subprocess.Popen([*tlsnoise_exe(), "analyze", str(scan_file), "--out", str(out), "--quiet"])
+    for _ in range(200):  # wait until the staging folder exists, then kill without a chance to clean
+        if any(p.name.startswith(".o.tlsnoise-new.") for p in tmp_path.iterdir()):
+            break
+        time.sleep(0.05)
+    proc.kill()
+    proc.wait()
+    stale = [p for p in tmp_path.iterdir() if p.name.startswith(".o.tlsnoise-new.")]
+    assert stale, "the staging folder should survive SIGKILL"
+    assert not out.exists()
+    assert run_cli("analyze", str(scan_file), "--out", str(out), "--quiet", "--no-report").returncode == 0
+    assert [p.name for p in tmp_path.iterdir()] == ["o"]
+    assert_one_set(out)
+
+
+def test_full_disk_leaves_the_previous_folder(scan_file, tmp_path, monkeypatch):
+    """ENOSPC while writing the new outputs (simulated in-process: a tmpfs mount needs privileges the
+    test cannot count on): one error line, the previous folder untouched, no temporary left."""
+    import errno
+
+    from tlsnoise.cli.main import main
+    from tlsnoise.report import figures
+
+    out = tmp_path / "o"
+    assert main(["analyze", str(scan_file), "--out", str(out), "--quiet"]) == 0
+    before = {p.name: digest(p) for p in out.iterdir() if p.is_file()}
+
+    def full(*_a, **_k):
+        raise OSError(errno.ENOSPC, "No space left on device", str(out / "figures" / "psd.png"))
+
+    monkeypatch.setattr(figures, "save_figure", full)
+    assert main(["analyze", str(scan_file), "--out", str(out), "--quiet", "--seed", "4"]) == 2
+    assert {p.name: digest(p) for p in out.iterdir() if p.is_file()} == before
+    assert [p.name for p in tmp_path.iterdir()] == ["o"]
+
+
+def test_output_folder_swap_and_ownership(tmp_path):
+    out = tmp_path / "o"
+    with OutputFolder(out, ["a.txt", "figs"]) as f:
+        (f.path / "a.txt").write_text("1")
+        (f.path / "figs").mkdir()
+        (f.path / "figs" / "p.png").write_text("x")
+    (out / "mine.txt").write_text("user")
+    with OutputFolder(out, ["a.txt", "figs"]) as f:  # the old figure is not written again: dropped
+        (f.path / "a.txt").write_text("2")
+    assert (out / "a.txt").read_text() == "2" and (out / "mine.txt").read_text() == "user"
+    assert not (out / "figs").exists()
+    (out / "a.txt").write_text("edited")
+    with pytest.raises(TlsnoiseError, match="--force"):
+        OutputFolder(out, ["a.txt"])
+    with pytest.raises(RuntimeError), OutputFolder(out, ["a.txt"], force=True) as f:
+        (f.path / "a.txt").write_text("3")
+        raise RuntimeError("boom")
+    assert (out / "a.txt").read_text() == "edited"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["o"]
+
+
+def test_single_file_outputs_are_not_replaced_unless_written_by_tlsnoise(tmp_path):
+    site = tmp_path / "site.ptx"
+    site.write_text("my own scan")
+    r = run_cli("simulate", "--out", str(tmp_path / "site"), "--preset", "H", "--width", "0.1")
+    assert r.returncode == 2 and "--force" in r.stderr and site.read_text() == "my own scan"
+    assert not (tmp_path / "site.npz").exists()
+    r = run_cli("simulate", "--out", str(tmp_path / "twice"), "--preset", "H", "--width", "0.1")
+    assert r.returncode == 0
+    r = run_cli("simulate", "--out", str(tmp_path / "twice"), "--preset", "H", "--width", "0.1", "--seed", "3")
+    assert r.returncode == 0, r.stderr  # its own earlier output is replaced
+    cal = tmp_path / "calibration.json"
+    cal.write_text("{}")
+    r = run_cli("calibrate", str(tmp_path), "--out", str(cal))
+    assert r.returncode == 2 and "--force" in r.stderr and cal.read_text() == "{}"
