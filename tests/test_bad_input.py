@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import subprocess
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from conftest import run_cli, shared_file
+from conftest import run_cli, shared_file, tlsnoise_exe
 from tlsnoise.io import write_ptx
 from tlsnoise.simulation import PanelScenario, simulate_panel, write_simulation
 
@@ -201,3 +204,337 @@ def test_noise_values_are_finite_in_simulator_options(tmp_path):
     res = run_cli("simulate", "--out", str(tmp_path / "s"), "--R-range", "1.5")
     expect_error(res, "R must lie in [0, 1]")
     assert not (tmp_path / "s.ptx").exists()
+
+
+# ------------------------------------------------------------------ the second catalogue (issue 14)
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("small")
+    sim = simulate_panel(PanelScenario(preset="H", width=0.15, height=0.15, seed=2))
+    paths = write_simulation(sim, tmp / "s")
+    model = tmp / "m" / "model.json"
+    res = run_cli(
+        "analyze",
+        str(paths["ptx"]),
+        "--out",
+        str(model.parent),
+        "--quiet",
+        "--no-report",
+        "--min-length",
+        "32",
+    )
+    assert res.returncode == 0, res.stderr
+    return paths, model, sim
+
+
+def csv_scan(tmp_path: Path, header: str, rows: list[str], name: str = "c.csv", bom: bool = False) -> Path:
+    p = tmp_path / name
+    p.write_bytes((b"\xef\xbb\xbf" if bom else b"") + ("\n".join([header, *rows]) + "\n").encode())
+    return p
+
+
+def test_memory_blow_ups_are_refused_before_allocating(tmp_path, small):
+    rows = [f"{j},{i},5,{0.001 * i},{0.001 * j}" for j in range(3) for i in range(4)]
+    p = csv_scan(tmp_path, "line,row,x,y,z", [*rows, "3,1000000000000,5,0.1,0.1"])
+    expect_error(run_cli("info", str(p)), "indices look corrupt")
+    _, model, _ = small
+    expect_error(
+        run_cli("vcm", str(model), "--n", "1000000000000", "--out", str(tmp_path / "v.npz")),
+        "memory budget",
+        "--n",
+    )
+    expect_error(
+        run_cli(
+            "--max-memory",
+            "2G",
+            "vcm",
+            str(model),
+            "--n",
+            "100000000",
+            "--structured",
+            "--out",
+            str(tmp_path / "w.npz"),
+        ),
+        "memory budget",
+    )
+    assert not list(tmp_path.glob("*.npz"))
+    expect_error(run_cli("--max-memory", "lots", "info", str(p)), "max-memory")
+
+
+def test_e57_indices_above_16_bits(tmp_path):
+    pye57 = pytest.importorskip("pye57")
+    import pye57.e57 as pe
+
+    n = 8
+    data = {
+        "cartesianX": np.linspace(1, 2, n),
+        "cartesianY": np.linspace(0, 1, n),
+        "cartesianZ": np.ones(n),
+        "rowIndex": np.array([0, 1, 2, 3, 0, 1, 2, 2_000_000_000], np.int64),
+        "columnIndex": np.array([0, 0, 0, 0, 1, 1, 1, 1], np.int64),
+    }
+    saved = dict(pe.SUPPORTED_POINT_FIELDS)
+    pe.SUPPORTED_POINT_FIELDS.update(rowIndex="d", columnIndex="d")  # write the true 31-bit values
+    try:
+        e = pye57.E57(str(tmp_path / "wide.e57"), mode="w")
+        e.write_scan_raw(data)
+        e.close()
+    finally:
+        pe.SUPPORTED_POINT_FIELDS.clear()
+        pe.SUPPORTED_POINT_FIELDS.update(saved)
+    # pye57's own 16-bit buffers cannot read 2e9; tlsnoise reads it and refuses the absurd grid
+    expect_error(run_cli("info", str(tmp_path / "wide.e57")), "2000000001", "indices look corrupt")
+
+
+def test_os_errors_are_one_line(tmp_path, small):
+    paths, model, _ = small
+    f = tmp_path / "file"
+    f.write_text("x")
+    expect_error(run_cli("analyze", str(paths["ptx"]), "--out", str(f / "o"), "--quiet"), "not a folder")
+    expect_error(run_cli("analyze", str(paths["ptx"]), "--out", str(f), "--quiet"), "not a folder")
+    (tmp_path / "o" / "figures").parent.mkdir()
+    (tmp_path / "o" / "figures").write_text("a file")
+    expect_error(run_cli("analyze", str(paths["ptx"]), "--out", str(tmp_path / "o"), "--quiet"), "figures")
+    (tmp_path / "v.npz").mkdir()
+    expect_error(run_cli("vcm", str(model), "--n", "10", "--out", str(tmp_path / "v.npz")), "is a folder")
+    expect_error(run_cli("calibrate", str(model.parent), "--out", str(tmp_path)), "is a folder")
+    expect_error(run_cli("vcm", str(tmp_path), "--n", "10", "--out", str(tmp_path / "v.npz")), "is a folder")
+    res = subprocess.run(
+        [*tlsnoise_exe(), "info", str(paths["ptx"])],
+        env={**os.environ, "TLSNOISE_PRESETS": str(tmp_path / "nowhere.json")},
+        capture_output=True,
+        text=True,
+    )
+    expect_error(res, "TLSNOISE_PRESETS")
+    trunc = tmp_path / "t.npz"
+    trunc.write_bytes(paths["npz"].read_bytes()[:500])
+    expect_error(run_cli("info", str(trunc)), "not a readable NPZ")
+    npy = tmp_path / "a.npz"
+    np.save(tmp_path / "a.npy", np.zeros(5))
+    (tmp_path / "a.npy").rename(npy)
+    expect_error(run_cli("info", str(npy)), "single .npy array")
+    fifo = tmp_path / "f.csv"
+    os.mkfifo(fifo)
+    expect_error(run_cli("info", str(fifo)), "FIFO")
+    # output piped to a reader that stops early: one line, no BrokenPipeError traceback
+    pipe = subprocess.run(
+        f"{tlsnoise_exe()[0]} info {paths['ptx']} --json | head -c 1",
+        shell=True,
+        capture_output=True,
+        text=True,
+    )
+    assert "Traceback" not in pipe.stderr and "BrokenPipe" not in pipe.stderr
+
+
+def test_read_only_output_folder(tmp_path, small):
+    paths, _, _ = small
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=1m", "tmpfs", str(ro)]).returncode != 0:
+        pytest.skip("mounting a read-only tmpfs needs privileges this run does not have")
+    try:
+        res = run_cli("analyze", str(paths["ptx"]), "--out", str(ro / "o"), "--quiet")
+        expect_error(res, "Read-only file system")
+    finally:
+        subprocess.run(["umount", str(ro)])
+
+
+def test_vcm_never_writes_an_invalid_covariance(tmp_path, small):
+    _, model, _ = small
+    base = json.loads(model.read_text())
+    for change, needle in (
+        (lambda d: d["channels"]["r"].update(sigma=1e200), "must lie in"),
+        (lambda d: d["channels"]["phi"].update(sigma=1e-200), "must lie in"),
+        (lambda d: d.update(cross={"sigma2_phi_lam": 1e300, "r_c": 0.5}), "--shrink-cross"),
+    ):
+        doc = json.loads(json.dumps(base))
+        change(doc)
+        bad = tmp_path / "bad.json"
+        bad.write_text(json.dumps(doc))
+        for n in ("10", "3000"):
+            expect_error(run_cli("vcm", str(bad), "--n", n, "--out", str(tmp_path / "v.npz")), needle)
+    assert not (tmp_path / "v.npz").exists()
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        ('{"schema": "tlsnoise.model/1", "channels": {"r": {"sigma": ' + "1" * 401 + "}}}", "401 digits"),
+        ('{"schema": "tlsnoise.model/1", "x": ' + "7" * 5001 + "}", "digits"),
+        ("[" * 100_000 + "]" * 100_000, "nested"),
+        ('{"schema": "tlsnoise.model/1", "channels": {"r": {"sigma": NaN}}}', "not a JSON number"),
+    ],
+)
+def test_hostile_model_json(tmp_path, text, needle):
+    p = tmp_path / "m.json"
+    p.write_text(text)
+    expect_error(run_cli("vcm", str(p), "--n", "5", "--out", str(tmp_path / "v.npz")), needle)
+
+
+def test_degenerate_data_is_not_characterised(tmp_path):
+    from tlsnoise.simulation import ChannelNoise
+
+    quiet = {c: ChannelNoise(0.0, 0.5, 0.9) for c in ("r", "phi", "lam")}
+    sim = simulate_panel(PanelScenario(preset="H", width=0.2, height=0.2, noise=quiet, seed=1))
+    p = write_simulation(sim, tmp_path / "flat")["ptx"]
+    res, out = analyze(tmp_path, p)
+    expect_error(res, "rounding level")
+    assert not out.exists()
+    # a header whose grid has the right size but the wrong shape
+    sim = simulate_panel(PanelScenario(preset="H", width=0.3, height=0.3, seed=1))
+    nc, nr = sim.scan.shape
+    k = next(f for f in (2, 3, 5, 7, 11, 13) if nc % f == 0)
+    good = write_simulation(sim, tmp_path / "g")["ptx"]
+    lines = good.read_text().split("\n")
+    lines[0], lines[1] = str(nc // k), str(nr * k)
+    bad = tmp_path / "wrong_grid.ptx"
+    bad.write_text("\n".join(lines))
+    expect_error(run_cli("info", str(bad)), "contradicts", f"perhaps {nc} columns x {nr} rows")
+    # duplicated, quoted, BOM-prefixed CSV headers
+    rows = [f"{j},{i},5,{0.001 * i},{0.001 * j}" for j in range(3) for i in range(4)]
+    expect_error(run_cli("info", str(csv_scan(tmp_path, "line,row,x,y,z,x", rows))), "'x' appears twice")
+    ok = csv_scan(tmp_path, '"line","row","x","y","z"', rows, "q.csv", bom=True)
+    assert run_cli("info", str(ok)).returncode == 0
+
+
+def test_georeferenced_coordinates_need_the_origin(tmp_path):
+    laspy = pytest.importorskip("laspy")
+    sim = simulate_panel(PanelScenario(preset="H", width=0.3, height=0.3, seed=4))
+    col, row = np.nonzero(sim.scan.valid)
+    pts = sim.scan.xyz[col, row]
+    shift = np.array([500_000.0, 5_400_000.0, 300.0])
+    for z_far, needle in ((shift, "--origin"), (np.array([1e9, 0, 0]), "exceed")):
+        hdr = laspy.LasHeader(point_format=1, version="1.4")
+        hdr.scales = np.array([1e-6, 1e-6, 1e-6]) if z_far[0] < 1e8 else np.array([1e-3] * 3)
+        hdr.offsets = z_far
+        las = laspy.LasData(hdr)
+        las.x, las.y, las.z = (pts + z_far).T
+        las.gps_time = (col * 1000 + row) / 136719.0
+        p = tmp_path / f"geo{int(z_far[0])}.las"
+        las.write(str(p))
+        expect_error(run_cli("info", str(p)), needle)
+    p = tmp_path / f"geo{int(shift[0])}.las"
+    res = run_cli(
+        "analyze",
+        str(p),
+        "--out",
+        str(tmp_path / "o"),
+        "--origin",
+        ",".join(map(str, shift)),
+        "--quiet",
+        "--min-length",
+        "32",
+    )
+    assert res.returncode == 0, res.stderr
+    # three echoes per pulse: later returns are left out instead of a huge grid
+    hdr = laspy.LasHeader(point_format=1, version="1.4")
+    hdr.scales, hdr.offsets = np.array([1e-6] * 3), np.zeros(3)
+    las = laspy.LasData(hdr)
+    rep = np.repeat(pts, 3, axis=0) * np.repeat([[1.0], [1.001], [1.002]], len(pts), axis=1).T.reshape(-1, 1)
+    las.x, las.y, las.z = rep.T
+    las.gps_time = np.repeat((col * 1000 + row) / 136719.0, 3)
+    las.return_number = np.tile([1, 2, 3], len(pts))
+    las.number_of_returns = np.full(3 * len(pts), 3)
+    p = tmp_path / "echoes.las"
+    las.write(str(p))
+    res = run_cli("info", str(p))
+    assert res.returncode == 0 and "later returns" in res.stdout, res.stderr
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (("simulate", "--out", "S", "--seed=-1"), "--seed"),
+        (("simulate", "--out", "S", "--f-laser", "0"), "--f-laser"),
+        (("simulate", "--out", "S", "--f-laser", "nan"), "finite"),
+        (("simulate", "--out", "S", "--precision", "-1"), "--precision"),
+        (("analyze", "SCAN", "--out", "O", "--executor", "dask", "--scheduler", "127.0.0.1:1"), "no Dask"),
+        (("analyze", "SCAN", "--out", "O", "--scheduler", "not a url"), "scheduler address"),
+        (("analyze", "SCAN", "--out", "O", "--executor", "serial", "--scheduler", "127.0.0.1:1"), "dask"),
+        (("deform", "SCAN", "SCAN", "--alpha", "1.5"), "--alpha"),
+        (("vcm", "MODEL", "--n", "10", "--channels", "", "--out", "V.npz"), "channels"),
+        (("vcm", "MODEL", "--n", "10", "--channels", "r,r", "--out", "V.npz"), "channels"),
+        (("calibrate", "MODEL", "--predict", "nan"), "positive frequency"),
+        (("calibrate", "MODEL", "--predict", "-1"), "positive frequency"),
+        (("calibrate", "MODEL", "--predict", "inf"), "positive frequency"),
+    ],
+)
+def test_bad_option_values(tmp_path, small, args, needle):
+    paths, model, _ = small
+    subst = {
+        "S": str(tmp_path / "s"),
+        "SCAN": str(paths["ptx"]),
+        "O": str(tmp_path / "o"),
+        "MODEL": str(model),
+        "V.npz": str(tmp_path / "v.npz"),
+    }
+    t0 = time.monotonic()
+    expect_error(run_cli(*[subst.get(a, a) for a in args]), needle)
+    assert time.monotonic() - t0 < 20  # checked before the work, not after it
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+def test_report_of_an_incomplete_result(tmp_path, small):
+    _, model, _ = small
+    doc = json.loads((model.parent / "result.json").read_text())
+    for drop in ("plots", "summary", "scan"):
+        d = tmp_path / drop
+        d.mkdir()
+        (d / "result.json").write_text(json.dumps({k: v for k, v in doc.items() if k != drop}))
+        expect_error(run_cli("report", str(d)), drop)
+        assert sorted(p.name for p in d.iterdir()) == ["result.json"]
+    d = tmp_path / "deep"
+    d.mkdir()
+    broken = json.loads(json.dumps(doc))
+    del broken["plots"]["spectra"]
+    (d / "result.json").write_text(json.dumps(broken))
+    expect_error(run_cli("report", str(d)), "spectra")
+    assert sorted(p.name for p in d.iterdir()) == ["result.json"]
+
+
+def test_readers_and_messages(tmp_path, small):
+    paths, _, _ = small
+    # the simulator's own NPZ reads as a scan
+    res = run_cli("info", str(paths["npz"]), "--json")
+    assert res.returncode == 0, res.stderr
+    np.save(tmp_path / "wide.npy", np.zeros((10, 5000)))
+    expect_error(run_cli("series", str(tmp_path / "wide.npy")), "transpose")
+    garbage = tmp_path / "g.ptx"
+    garbage.write_bytes(bytes(range(256)) * 200)
+    line = expect_error(run_cli("info", str(garbage)))
+    assert len(line) <= 450
+    # a PTX value Python's float() would take but that is not a number in a scan file
+    p = ptx(tmp_path, [*HEADER, *POINTS[:3], "5 1_0 0.3 0.5"])
+    expect_error(run_cli("info", str(p)), "line 14", "not a number: '1_0'")
+
+
+def test_negative_values_without_equals(tmp_path, small):
+    paths, _, _ = small
+    res = run_cli(
+        "analyze",
+        str(paths["ptx"]),
+        "--out",
+        str(tmp_path / "o"),
+        "--quiet",
+        "--no-report",
+        "--box",
+        "-10:10,-10:10,-10:10",
+        "--min-length",
+        "32",
+    )
+    assert res.returncode == 0, res.stderr
+
+
+def test_library_validates_its_input():
+    from tlsnoise.errors import TlsnoiseError
+    from tlsnoise.noise.butterworth import paper_separation
+    from tlsnoise.noise.crosscorr import cross_correlation
+    from tlsnoise.noise.estimators import fit_wn_fgn
+
+    for bad in (np.zeros((0, 100)), [], [[1.0, 2.0]], [np.ones(100), "abc"]):
+        with pytest.raises(TlsnoiseError):
+            fit_wn_fgn(bad)
+    x = list(np.random.default_rng(0).normal(size=256))
+    assert fit_wn_fgn(x).n.tolist() == [256]  # a plain list of numbers is one series
+    assert paper_separation(x).R_fn_tot.shape == (1,)
+    assert cross_correlation(x, x).r_c.shape == (1,)

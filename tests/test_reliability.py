@@ -247,7 +247,9 @@ def test_single_file_outputs_are_not_replaced_unless_written_by_tlsnoise(tmp_pat
     assert not (tmp_path / "site.npz").exists()
     r = run_cli("simulate", "--out", str(tmp_path / "twice"), "--preset", "H", "--width", "0.1")
     assert r.returncode == 0
-    r = run_cli("simulate", "--out", str(tmp_path / "twice"), "--preset", "H", "--width", "0.1", "--seed", "3")
+    r = run_cli(
+        "simulate", "--out", str(tmp_path / "twice"), "--preset", "H", "--width", "0.1", "--seed", "3"
+    )
     assert r.returncode == 0, r.stderr  # its own earlier output is replaced
     cal = tmp_path / "calibration.json"
     cal.write_text("{}")
