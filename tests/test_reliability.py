@@ -13,9 +13,9 @@ from pathlib import Path
 import pytest
 
 from conftest import run_cli, tlsnoise_exe
+from tlsnoise.errors import TlsnoiseError
 from tlsnoise.io.atomic import atomic_write
 from tlsnoise.io.transaction import MANIFEST, OutputFolder
-from tlsnoise.errors import TlsnoiseError
 from tlsnoise.simulation import PanelScenario, simulate_panel, write_simulation
 
 

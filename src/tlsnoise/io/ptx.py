@@ -16,6 +16,7 @@ from __future__ import annotations
 import io
 import itertools
 import re
+import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -136,9 +137,11 @@ class _LineReader:
         start = self.offset()
         self.fh.seek(start)
         try:
-            pts = np.loadtxt(
-                itertools.islice(self.fh, k), dtype=float, ndmin=2, comments=None, encoding="latin1"
-            )
+            with warnings.catch_warnings():  # no point line at all: diagnosed below, not warned
+                warnings.filterwarnings("ignore", "loadtxt: input contained no data", UserWarning)
+                pts = np.loadtxt(
+                    itertools.islice(self.fh, k), dtype=float, ndmin=2, comments=None, encoding="latin1"
+                )
         except ValueError:
             pts = None
         if pts is None or pts.shape[0] != k:
