@@ -168,7 +168,7 @@ def main() -> int:
         "## Joint WN + fGn estimator",
         "",
         "`R_model` is the share of the model variance (the simulated R); `grid R` the share of the "
-        "spectrum over the observed Fourier frequencies (SPEC section 4), whose true value is given. "
+        "spectrum over the observed Fourier frequencies (`docs/method.md`), whose true value is given. "
         "CRB: exact Gaussian Cramér-Rao bound with the mean removed (n <= 2000) or its Whittle form.",
         "",
         *table_joint(B),

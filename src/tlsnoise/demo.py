@@ -85,9 +85,9 @@ def run_demo(out: str | Path, command: list[str] | None = None, force: bool = Fa
         lines.append(f"  warning: {w}")
     lines += [
         "",
-        "  joint R (grid): flicker share of the spectrum over the observed frequencies (SPEC R);",
+        "  joint R (grid): flicker share of the spectrum over the observed frequencies;",
         "  joint R (model): share of the model variance, comparable with the simulated R.  The paper's",
-        "  R_FN/tot is biased up (SPEC section 4).  Facing the scanner, the angle residuals carry the",
+        "  R_FN/tot is biased up (docs/method.md).  Facing the scanner, the angle residuals carry the",
         f'  range noise (see the warnings); simulated angle noise {sc.noise["phi"].sigma / ARCSEC:.1f}".',
         f"  scan: {paths['ptx']} (truth: {paths['truth']})",
         f"  report: {outs.get('report')}  (open it in a browser)",
