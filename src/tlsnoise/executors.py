@@ -18,7 +18,7 @@ import numpy as np
 
 from .errors import TlsnoiseError
 
-__all__ = ["EXECUTORS", "check_scheduler", "concat_results", "run_chunks"]
+__all__ = ["EXECUTORS", "check_scheduler", "concat_results", "parse_scheduler", "run_chunks"]
 
 EXECUTORS = ("auto", "serial", "processes", "dask")
 
@@ -79,23 +79,35 @@ def run_chunks(
     raise TlsnoiseError(f"executor must be one of {EXECUTORS}, got {executor!r}", field="executor")
 
 
+SCHEDULER_SCHEMES = ("tcp", "tls", "inproc", "ucx", "ws", "wss")
+
+
+def parse_scheduler(address: str) -> tuple[str, str, int | None]:
+    """``(url, host, port)`` of a Dask scheduler address ``tcp://HOST:PORT`` or ``HOST:PORT`` (tcp
+    assumed); anything else is a :class:`TlsnoiseError`."""
+    from urllib.parse import urlsplit
+
+    url = address.strip() if "://" in address else f"tcp://{address.strip()}"
+    try:
+        u = urlsplit(url)
+        host, port = u.hostname, u.port
+    except ValueError:
+        u, host, port = None, None, None
+    if u is None or u.scheme not in SCHEDULER_SCHEMES or not host or (u.scheme != "inproc" and port is None):
+        raise TlsnoiseError(
+            f"expected a scheduler address like tcp://HOST:PORT, got {address!r}", field="scheduler"
+        )
+    return url, host, port
+
+
 def check_scheduler(address: str, timeout: float = 5.0) -> None:
     """Raise a one-line error now, before any work, when no Dask scheduler answers at ``address``
     (``tcp://HOST:PORT``): a TCP connection is opened and closed."""
     import socket
-    from urllib.parse import urlsplit
 
-    u = urlsplit(address if "://" in address else f"tcp://{address}")
-    if u.scheme == "inproc":
+    url, host, port = parse_scheduler(address)
+    if url.startswith("inproc://"):
         return
-    try:
-        host, port = u.hostname, u.port
-    except ValueError:
-        host, port = None, None
-    if not host or port is None:
-        raise TlsnoiseError(
-            f"expected a scheduler address tcp://HOST:PORT, got {address!r}", field="scheduler"
-        )
     try:
         with socket.create_connection((host, port), timeout=timeout):
             pass

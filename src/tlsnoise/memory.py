@@ -45,8 +45,7 @@ def total_memory() -> int:
 
 def parse_size(text: str, field: str = "max-memory") -> int:
     """Bytes from ``4G``, ``500M``, ``1.5e9``, ``123456`` or ``40%`` (of the machine's memory)."""
-    s = str(text).strip().upper().replace("IB", "").rstrip("B") if str(text).strip() else ""
-    m = re.fullmatch(r"([0-9]*\.?[0-9]+(?:E[+-]?[0-9]+)?)\s*([KMGT%]?)", s)
+    m = re.fullmatch(r"([0-9]*\.?[0-9]+(?:E[+-]?[0-9]+)?)\s*([KMGT%]?)(?:I?B)?", str(text).strip().upper())
     if not m:
         raise TlsnoiseError(f"expected a size such as 4G, 500M or 25%, got {text!r}", field=field)
     value, unit = float(m[1]), m[2]

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import csv
 import io
+import itertools
 import json
 from pathlib import Path
 from typing import Any
@@ -136,8 +137,8 @@ def lines_csv(result: Any) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(LINE_FIELDS)
-    for i in range(m):  # line by line, the channels of a line together
-        w.writerows(rows[i] for rows in per_channel)
+    # the channels of a line together, line after line
+    w.writerows(itertools.chain.from_iterable(zip(*per_channel, strict=True)))
     return buf.getvalue()
 
 

@@ -500,9 +500,9 @@ def _report(args: argparse.Namespace) -> int:
     with out:
         try:
             p = out.final(write_report(doc, out.path, model))
+        except TlsnoiseError:
+            raise
         except (KeyError, TypeError, IndexError, ValueError, AttributeError) as exc:
-            if isinstance(exc, TlsnoiseError):
-                raise
             what = f"field {exc.args[0]!r} missing" if isinstance(exc, KeyError) else "malformed content"
             raise TlsnoiseError(
                 f"{what}: this result.json was not written by tlsnoise analyze, or was edited",

@@ -88,18 +88,10 @@ def int_at_least(lo: int, hi: int | None = None) -> Callable[[str], int]:
 
 def scheduler_address(text: str) -> str:
     """A Dask scheduler address: ``tcp://HOST:PORT``, ``HOST:PORT`` (tcp assumed) or ``inproc://...``."""
-    from urllib.parse import urlsplit
+    from ..errors import TlsnoiseError
+    from ..executors import parse_scheduler
 
-    t = text.strip()
-    addr = t if "://" in t else f"tcp://{t}"
     try:
-        u = urlsplit(addr)
-        port = u.port
-    except ValueError:
-        port = None
-        u = None
-    if u is None or u.scheme not in ("tcp", "tls", "inproc", "ucx", "ws", "wss") or not u.hostname:
-        raise argparse.ArgumentTypeError(f"expected a scheduler address like tcp://HOST:PORT, got {text!r}")
-    if u.scheme != "inproc" and port is None:
-        raise argparse.ArgumentTypeError(f"expected a port in the scheduler address, got {text!r}")
-    return addr
+        return parse_scheduler(text)[0]
+    except TlsnoiseError as exc:
+        raise argparse.ArgumentTypeError(exc.message) from None

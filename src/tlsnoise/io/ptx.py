@@ -315,15 +315,15 @@ def _detect_swap(xyz: NDArray[np.float64], n_cols: int, n_rows: int) -> bool:
     return swapped < 0.5 * as_declared
 
 
-def _column_jumps(xyz: NDArray[np.float64], n_rows: int, max_cols: int = 4) -> tuple[int, int] | None:
-    """``(row, count)`` of the first large direction jump inside a column of the declared layout, or
-    None if the columns are continuous.  Cells of one vertical line ``g`` rows apart are ``g`` angular
-    steps apart whatever the range; successive valid cells of a declared column that are more than
-    ``g + 20`` median steps apart mean that the header's row count does not match the points (e.g.
-    33 x 579 for 99 x 193: each declared column holds three lines)."""
+def _column_jumps(xyz: NDArray[np.float64], n_rows: int, max_cols: int = 4) -> int:
+    """How many large direction jumps the first columns of the declared layout hold (median over
+    the columns; 0 when the columns are continuous).  Cells of one vertical line ``g`` rows apart
+    are ``g`` angular steps apart whatever the range; successive valid cells of a declared column
+    more than ``g + 20`` median steps apart mean that the header's row count does not match the
+    points (e.g. 33 x 579 for 99 x 193: each declared column holds three lines)."""
     k = min(max_cols, xyz.shape[0] // n_rows)
     if k < 1 or n_rows < 8:
-        return None
+        return 0
     g = xyz[: k * n_rows].reshape(k, n_rows, 3)
     norm = np.linalg.norm(g, axis=-1)
     found = []
@@ -336,20 +336,12 @@ def _column_jumps(xyz: NDArray[np.float64], n_rows: int, max_cols: int = 4) -> t
         ang = np.arccos(np.clip(np.sum(u[1:] * u[:-1], axis=-1), -1.0, 1.0))
         gap = np.diff(idx)
         steps.append(ang[gap == 1])
-        found.append((idx, ang, gap))
+        found.append((ang, gap))
     one = np.concatenate(steps) if steps else np.zeros(0)
     if one.size < 8 or not np.median(one) > 0:
-        return None
+        return 0
     step = float(np.median(one))
-    counts, first = [], None
-    for idx, ang, gap in found:
-        jump = np.flatnonzero(ang > (gap + 20) * step)
-        counts.append(jump.size)
-        if jump.size and first is None:
-            first = int(idx[jump[0] + 1])
-    if not counts or np.median(counts) < 1 or first is None:
-        return None
-    return first, int(np.median(counts))
+    return int(np.median([np.count_nonzero(ang > (gap + 20) * step) for ang, gap in found]))
 
 
 def _neighbour_angle(xyz: NDArray[np.float64], nc: int, nr: int) -> float:
@@ -427,9 +419,8 @@ def _scans(fh: BinaryIO, path: str, chunk: int | None) -> Iterator[tuple[int, in
                 pts = _parse_block(block, want, line0, path)
             if done == 0:
                 hdr.swapped = _detect_swap(pts[:, :3], hdr.n_cols, hdr.n_rows)
-                jumps = None if hdr.swapped else _column_jumps(pts[:, :3], hdr.n_rows)
-                if jumps is not None:
-                    _, count = jumps
+                count = 0 if hdr.swapped else _column_jumps(pts[:, :3], hdr.n_rows)
+                if count:
                     total = hdr.n_cols * hdr.n_rows
                     guess = hdr.n_rows // (count + 1)
                     hint = (

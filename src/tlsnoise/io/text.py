@@ -186,9 +186,9 @@ def read_npz(path: str | Path, origin: ArrayLike | None = None) -> list[Scan]:
                 if a.dtype.kind not in "biuf":
                     raise TlsnoiseError(f"expected numbers, found dtype {a.dtype}", path=path, field=k)
                 cols[k.lower()] = np.asarray(a, float).ravel()
+    except TlsnoiseError:
+        raise
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
-        if isinstance(exc, TlsnoiseError):
-            raise
         raise TlsnoiseError(f"not a readable NPZ file ({one_line(str(exc), 120)})", path=path) from None
     return [scan_from_columns(cols, path, "npz", origin)]
 

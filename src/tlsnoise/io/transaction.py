@@ -43,6 +43,7 @@ __all__ = [
     "MANIFEST",
     "OutputFiles",
     "OutputFolder",
+    "default_permissions",
     "file_sha256",
     "is_owned",
     "owned_files",
@@ -157,6 +158,13 @@ def remove_stale(parent: str | Path, names: Iterable[str] | None = None) -> list
     return removed
 
 
+def default_permissions(path: str | Path) -> None:
+    """Give a temporary file the permissions of an ordinary new file (0666 less the umask)."""
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(path, 0o666 & ~umask)
+
+
 def temporary_name(name: str, kind: str = "new") -> str:
     return f".{name}.tlsnoise-{kind}.{os.getpid()}.{secrets.token_hex(4)}"
 
@@ -264,8 +272,7 @@ class OutputFolder:
         self.namespace = tuple(namespace)
         self.force = force
         self.keep = [Path(k) for k in keep]
-        self.path: Path | None = None
-        self._last_stage: Path | None = None
+        self.path: Path | None = None  # the staging folder, from entering the context on
         self._check()
 
     # -------------------------------------------------------------------------------- checks
@@ -296,10 +303,11 @@ class OutputFolder:
         except ValueError:
             return None
 
-    def _plan(self) -> tuple[list[str], list[str]]:
-        """``(replaced, carried)``: existing files the run may replace, and files it carries over."""
+    def _plan(self) -> tuple[list[str], set[str]]:
+        """``(carried, owned)``: existing files the run carries over (it neither writes nor may remove
+        them), and the existing files tlsnoise wrote; raises if the run would replace foreign files."""
         if not self.out.is_dir():
-            return [], []
+            return [], set()
         existing = _files_under(self.out)
         owned = owned_files(self.out)
         keep = {self._rel(k) for k in self.keep}
@@ -320,7 +328,7 @@ class OutputFolder:
                 path=self.out,
                 field="out",
             )
-        return replaced, carried
+        return carried, owned
 
     # ----------------------------------------------------------------------------- staging
     def __enter__(self) -> OutputFolder:
@@ -329,7 +337,6 @@ class OutputFolder:
         remove_stale(parent, [self.out.name])
         self.path = parent / temporary_name(self.out.name)
         self.path.mkdir()
-        self._last_stage = self.path
         return self
 
     def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
@@ -345,24 +352,22 @@ class OutputFolder:
     def final(self, p: str | Path) -> Path:
         """Where a file written to the staging folder lives once the folder is committed."""
         p = Path(p)
-        stage = self.path or self._last_stage
-        if stage is not None:
+        if self.path is not None:
             with contextlib.suppress(ValueError):
-                return self.out / p.relative_to(stage)
+                return self.out / p.relative_to(self.path)
         return p
 
     def abort(self) -> None:
         """Remove the staging folder (the previous output folder is untouched)."""
         if self.path is not None and self.path.exists():
             shutil.rmtree(self.path, ignore_errors=True)
-        self.path = None
 
     def commit(self) -> None:
         """Carry the files to keep, write the manifest, and swap the staging folder in."""
         assert self.path is not None
         stage = self.path
         written = _files_under(stage)
-        _, carried = self._plan()
+        carried, owned = self._plan()  # again: the folder may have changed during the run
         for rel in carried:
             if rel in written:
                 continue
@@ -376,16 +381,12 @@ class OutputFolder:
                 except OSError:
                     shutil.copy2(src, dst)
         files = {rel: file_sha256(stage / rel) for rel in written}
-        old = _read_manifest(self.out) if self.out.is_dir() else {}
-        owned_carried = owned_files(self.out) if self.out.is_dir() else set()
-        for rel in carried:
-            if rel in owned_carried and rel not in files:
-                files[rel] = old[rel]
+        old = _read_manifest(self.out) if owned else {}
+        files.update({rel: old[rel] for rel in carried if rel in owned and rel not in files})
         _write_manifest(stage, files)
         with _signals_blocked():
             if not self.out.exists():
                 os.rename(stage, self.out)
-                self.path = None
                 return
             if _exchange(stage, self.out):
                 old_path = stage  # now holds the previous folder
@@ -393,7 +394,6 @@ class OutputFolder:
                 old_path = stage.with_name(temporary_name(self.out.name, "old"))
                 os.rename(self.out, old_path)
                 os.rename(stage, self.out)
-        self.path = None
         shutil.rmtree(old_path, ignore_errors=True)
 
 
@@ -444,11 +444,9 @@ class OutputFiles:
             self._cleanup()
             return
         try:
-            umask = os.umask(0)
-            os.umask(umask)
             digests = {}
             for t, tmp in self._tmp.items():
-                os.chmod(tmp, 0o666 & ~umask)
+                default_permissions(tmp)
                 digests[t] = file_sha256(tmp)
             with _signals_blocked():
                 for t, tmp in self._tmp.items():
