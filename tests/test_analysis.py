@@ -59,3 +59,38 @@ def test_large_result_json_is_written_on_one_line_with_the_same_content(tmp_path
     b = (tmp_path / "b" / "result.json").read_text()
     assert a.count("\n") > 100 and b.count("\n") == 1
     assert json.loads(a) == json.loads(b)
+
+
+def test_many_lines_keep_result_json_compact(tmp_path, monkeypatch):
+    """Above LINES_IN_RESULT_MAX series the per-line records live in lines.csv only; lines.csv is the
+    same whichever way it is built, and the report still draws from the thinned plot data."""
+    from tlsnoise import analysis, outputs
+
+    sim = simulate_panel(PanelScenario(preset="SH", width=0.2, height=0.3, seed=4))
+    res = analyze_scan(sim.scan, seed=1)
+    m = len(res.series.segments)
+    small = outputs.write_outputs(res, tmp_path / "a", "s", ["x"], figures=False)
+    monkeypatch.setattr(outputs, "LINES_IN_RESULT_MAX", m - 1)
+    monkeypatch.setattr(analysis, "ALONG_MAX", 10)
+    big = outputs.write_outputs(res, tmp_path / "b", "s", ["x"], figures=True)
+    a = json.loads(small["result"].read_text())
+    b = json.loads(big["result"].read_text())
+    assert len(a["lines"]) == m and b["lines"] == [] and b["lines_file"] == "lines.csv"
+    assert len(b["plots"]["along_scan"]["column"]) == 10 and len(a["plots"]["along_scan"]["column"]) == m
+    assert a["summary"] == b["summary"] and a["model"] == b["model"]
+    assert small["lines"].read_bytes() == big["lines"].read_bytes()
+    rows = small["lines"].read_text().splitlines()
+    assert len(rows) == 1 + 3 * m
+    # the column-wise writer gives the per-line records of result.json, row for row
+    first = rows[1].split(",")
+    ln = a["lines"][0]
+    assert [int(first[0]), int(first[4]), first[5]] == [ln["column"], ln["n"], "r"]
+    assert float(first[6]) == ln["channels"]["r"]["paper"]["R_fn_tot"]
+    assert float(first[14]) == ln["channels"]["r"]["joint_wn_fgn"]["H"]
+    assert big["report"].is_file()
+    # blocks of the csv writer do not change it
+    import io
+
+    buf = io.StringIO()
+    outputs.write_lines_csv(res, buf, block=7)
+    assert buf.getvalue() == small["lines"].read_text()

@@ -10,8 +10,9 @@ import csv
 import io
 import itertools
 import json
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 
@@ -27,6 +28,7 @@ __all__ = [
     "lines_csv",
     "load_result",
     "output_folder",
+    "write_lines_csv",
     "write_output_files",
     "write_outputs",
 ]
@@ -87,58 +89,66 @@ def _flag_cells(flags: Any) -> list[str]:
     return [names[v] for v in f.tolist()]
 
 
-def lines_csv(result: Any) -> str:
-    """One row per line/segment and channel of an :class:`~tlsnoise.analysis.AnalysisResult`,
-    built column by column from the estimators' arrays (linear in the number of lines)."""
-    segs = result.series.segments
+def _line_rows(result: Any, a: int, b: int) -> Iterator[tuple[Any, ...]]:
+    """The ``lines.csv`` rows of series ``a .. b - 1``: the three channels of a line together."""
+    segs = result.series.segments[a:b]
     noise = result.noise
-    common = {
-        "column": [s.column for s in segs],
-        "segment": [s.segment for s in segs],
-        "row_start": [s.row_start for s in segs],
-        "row_stop": [s.row_stop for s in segs],
-        "n": [s.n for s in segs],
-    }
-    cross = noise.cross.get("phi,lam")
     m = len(segs)
-    rc = _cells(cross.r_c) if cross is not None else [None] * m
-    c0 = _cells(cross.corr0) if cross is not None else [None] * m
+    common = [
+        [s.column for s in segs],
+        [s.segment for s in segs],
+        [s.row_start for s in segs],
+        [s.row_stop for s in segs],
+        [s.n for s in segs],
+    ]
+    cross = noise.cross.get("phi,lam")
+    rc = _cells(cross.r_c[a:b]) if cross is not None else [None] * m
+    c0 = _cells(cross.corr0[a:b]) if cross is not None else [None] * m
     per_channel = []
     for c in CHANNELS:
         ch = noise.channels[c]
         p, j, q = ch.paper, ch.models.fits["wn+fgn"], ch.models.fits["wn+powerlaw"]
         cols = [
-            common["column"],
-            common["segment"],
-            common["row_start"],
-            common["row_stop"],
-            common["n"],
+            *common,
             [c] * m,
-            _cells(p.R_fn_tot),
-            _cells(p.fc_cycles_per_sample),
-            _cells(p.fc_hz),
-            _cells(p.alpha_raw),
-            _flag_cells(p.flags),
-            _cells(100 * j["R"]),
-            _cells(100 * j.se["R"]),
-            _cells(100 * j["R_model"]),
-            _cells(j["H"]),
-            _cells(j.se["H"]),
-            _cells(j["sigma2_wn"]),
-            _cells(j["sigma2_fn"]),
-            _flag_cells(j.flags),
-            _cells(q["d"]),
-            _cells(100 * q["R"]),
-            [str(b) for b in ch.models.best_bic.tolist()],
+            _cells(p.R_fn_tot[a:b]),
+            _cells(p.fc_cycles_per_sample[a:b]),
+            _cells(p.fc_hz[a:b]),
+            _cells(p.alpha_raw[a:b]),
+            _flag_cells(p.flags[a:b]),
+            _cells(100 * j["R"][a:b]),
+            _cells(100 * j.se["R"][a:b]),
+            _cells(100 * j["R_model"][a:b]),
+            _cells(j["H"][a:b]),
+            _cells(j.se["H"][a:b]),
+            _cells(j["sigma2_wn"][a:b]),
+            _cells(j["sigma2_fn"][a:b]),
+            _flag_cells(j.flags[a:b]),
+            _cells(q["d"][a:b]),
+            _cells(100 * q["R"][a:b]),
+            [str(v) for v in ch.models.best_bic[a:b].tolist()],
             rc,
             c0,
         ]
-        per_channel.append(list(zip(*cols, strict=True)))
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
+        per_channel.append(zip(*cols, strict=True))
+    return itertools.chain.from_iterable(zip(*per_channel, strict=True))
+
+
+def write_lines_csv(result: Any, fh: IO[str], block: int = 5000) -> None:
+    """Write ``lines.csv`` of an :class:`~tlsnoise.analysis.AnalysisResult` to ``fh``: one row per
+    line/segment and channel, built column by column from the estimators' arrays, ``block`` lines
+    at a time (time linear and memory bounded in the number of lines)."""
+    w = csv.writer(fh, lineterminator="\n")
     w.writerow(LINE_FIELDS)
-    # the channels of a line together, line after line
-    w.writerows(itertools.chain.from_iterable(zip(*per_channel, strict=True)))
+    m = len(result.series.segments)
+    for a in range(0, m, block):
+        w.writerows(_line_rows(result, a, min(m, a + block)))
+
+
+def lines_csv(result: Any) -> str:
+    """``lines.csv`` as a string (see :func:`write_lines_csv`)."""
+    buf = io.StringIO()
+    write_lines_csv(result, buf)
     return buf.getvalue()
 
 
@@ -179,7 +189,7 @@ def write_output_files(
     paths = {"result": out / "result.json", "model": out / "model.json", "lines": out / "lines.csv"}
     write_json(paths["model"], model)
     with atomic_write(paths["lines"], "w", encoding="utf-8", newline="") as fh:
-        fh.write(lines_csv(result))
+        write_lines_csv(result, fh)
     doc["model"] = model
     # indented for reading, except for large scans, where the indenting encoder would dominate the run
     write_json(paths["result"], doc, 2 if len(result.series.segments) <= INDENT_MAX_LINES else None)

@@ -127,7 +127,7 @@ def fit_pooled(
             S.n, np.array([float(w[::step].size)]), I[:, ::step], w[::step], None, S.scale, w[::step], 0
         )
     )
-    r0, p0 = _grid_start(Ss, shape, True)
+    r0, p0 = _grid_start(Ss, shape, True, max_elements=1 << 21)  # blocks of 16 MB: memory bounded
     r1, p1, it, conv = _lm(S, shape, True, r0, p0, 1e-10, 300)
     flags = np.zeros(1, np.int64)
     if not conv[0]:
