@@ -48,7 +48,7 @@ def analyzed(tmp_path_factory):
         seed=3,
     )
     out = tmp / "out"
-    res = run_cli("analyze", str(ptx), "--out", str(out), "--preset", "SH", "--seed", "2", "--quiet")
+    res = run_cli("analyze", str(ptx), "--out", str(out), "--preset", "SH", "--seed", "2", "--quiet", "--svg")
     assert res.returncode == 0, res.stderr
     return out, truth, res
 
@@ -290,3 +290,16 @@ def test_calibrate_recovers_linear_cutoff(tmp_path):
     assert pr["channels"]["r"]["fc_hz"] == pytest.approx(line["intercept"] + line["slope"] * 1093752)
     bad = run_cli("calibrate", outs[0], "--out", str(tmp_path / "x.json"))
     assert bad.returncode == 2 and "at least two" in bad.stderr
+
+
+def test_figures_drawn_in_processes_are_the_same_bytes(analyzed, tmp_path):
+    from tlsnoise.report.figures import make_figures
+
+    out, _, _ = analyzed
+    doc = json.loads((out / "result.json").read_text())
+    one = make_figures(doc, tmp_path / "one", workers=1)
+    two = make_figures(doc, tmp_path / "two", workers=2, svg=True)
+    for name, paths in one.items():
+        assert Path(paths["png"]).read_bytes() == Path(two[name]["png"]).read_bytes()
+        assert Path(two[name]["svg"]).stat().st_size > 1000
+    assert not list((tmp_path / "one").glob("*.svg"))

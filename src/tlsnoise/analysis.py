@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy import stats
+from scipy.special import stdtrit
 
 from ._version import __version__
 from .errors import TlsnoiseError
@@ -59,7 +59,7 @@ def aggregate(values: np.ndarray, weights: np.ndarray | None = None) -> dict[str
     x = v[ok]
     mean = float(x.mean())
     std = float(x.std(ddof=1)) if k > 1 else 0.0
-    half = float(stats.t.ppf(0.975, k - 1) * std / np.sqrt(k)) if k > 1 else float("nan")
+    half = float(stdtrit(k - 1, 0.975) * std / np.sqrt(k)) if k > 1 else float("nan")
     wm = mean
     if weights is not None:
         w = np.asarray(weights, float)[ok]

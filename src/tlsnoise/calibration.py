@@ -11,7 +11,6 @@ import math
 from typing import Any
 
 import numpy as np
-from scipy import stats
 
 from ._version import __version__
 from .errors import TlsnoiseError
@@ -35,6 +34,8 @@ def _line(x: np.ndarray, y: np.ndarray) -> dict[str, Any]:
             "intercept_se": None,
             "r2": None,
         }
+    from scipy import stats  # imported here: scipy.stats takes half a second to import
+
     r = stats.linregress(x, y)
     se_ok = x.size > 2
 

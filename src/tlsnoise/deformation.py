@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import stats
+from scipy.special import chdtrc, chdtri
 
 from .adjustment import fit_with_model
 from .covariance.models import StochasticModel
@@ -52,8 +52,8 @@ def congruence_test(
     u = int(keep.sum())
     proj = W[:, keep].T @ Dp
     T = float(np.sum(proj * proj / ev[keep]))
-    k = float(stats.chi2.ppf(1.0 - alpha, u))
-    return {"T": T, "k": k, "df": u, "p": float(stats.chi2.sf(T, u)), "reject": bool(T > k), "alpha": alpha}
+    k = float(chdtri(u, alpha))  # the chi-square quantile of 1 - alpha (scipy.stats.chi2.ppf)
+    return {"T": T, "k": k, "df": u, "p": float(chdtrc(u, T)), "reject": bool(T > k), "alpha": alpha}
 
 
 def normal_offset(f1: PlaneFit, cov1: NDArray, f2: PlaneFit, cov2: NDArray, at: NDArray) -> dict[str, float]:

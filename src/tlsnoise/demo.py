@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from .analysis import analyze_scan
-from .io import read_scan, write_json
+from .io import read_scan
 from .outputs import ANALYZE_OUTPUTS, output_folder, write_output_files
 from .simulation import PanelScenario, simulate_panel, write_simulation
 from .units import ARCSEC
@@ -28,7 +28,9 @@ def _pct(v: Any) -> str:
     return "-" if v is None else f"{v:5.1f} %"
 
 
-def run_demo(out: str | Path, command: list[str] | None = None, force: bool = False) -> dict[str, Any]:
+def run_demo(
+    out: str | Path, command: list[str] | None = None, force: bool = False, svg: bool = False
+) -> dict[str, Any]:
     """Simulate the default scenario into ``out/scan`` and run ``analyze`` on it into ``out``.
 
     The folder is written as a whole (:func:`tlsnoise.outputs.output_folder`); an existing file there
@@ -49,10 +51,10 @@ def run_demo(out: str | Path, command: list[str] | None = None, force: bool = Fa
             stage,
             str(out / "scan" / "demo_scan.ptx"),
             command or ["tlsnoise", "demo", "--out", str(out)],
+            svg=svg,
+            extra={"truth": sim.truth},
         )
         result = json.loads(outs["result"].read_text())
-        result["truth"] = sim.truth
-        write_json(outs["result"], result)
     paths = {k: folder.final(v) for k, v in paths.items()}
     outs = {k: folder.final(v) for k, v in outs.items()}
     s = result["summary"]

@@ -26,6 +26,7 @@ length-weighted means over the lines.
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 from typing import Any
 
@@ -118,13 +119,26 @@ def load_model(path: str | Path) -> dict[str, Any]:
 
 def build_model(result: Any, source_file: str = "", command: list[str] | None = None) -> dict[str, Any]:
     """The model document of an :class:`~tlsnoise.analysis.AnalysisResult`."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from threadpoolctl import threadpool_limits
+
     from .noise.estimators import fit_pooled
 
     summ = result.summary()
+    # the three channels' fits on threads (NumPy releases the GIL; BLAS on one thread each)
+    with threadpool_limits(1), ThreadPoolExecutor(min(len(CHANNELS), os.cpu_count() or 1)) as pool:
+        pooled = dict(
+            zip(
+                CHANNELS,
+                pool.map(lambda c: fit_pooled(result.series.channel(c), "wn+fgn"), CHANNELS),
+                strict=True,
+            )
+        )
     chans = {}
     for c in CHANNELS:
         series = result.series.channel(c)
-        pf = fit_pooled(series, "wn+fgn")
+        pf = pooled[c]
         var = float(pf["sigma2_wn"][0] + pf["sigma2_fn"][0])
         se_var = math.hypot(float(pf.se["sigma2_wn"][0]), float(pf.se["sigma2_fn"][0]))
         chans[c] = {

@@ -17,7 +17,7 @@ from typing import IO, Any
 import numpy as np
 
 from .errors import TlsnoiseError
-from .io.atomic import atomic_write, read_json, write_json
+from .io.atomic import atomic_write, dumps, read_json, write_json
 from .io.transaction import OutputFolder
 from .model import build_model
 from .residuals import CHANNELS
@@ -164,18 +164,26 @@ def write_outputs(
     command: list[str],
     figures: bool = True,
     force: bool = False,
+    svg: bool = False,
 ) -> dict[str, Path]:
     """Write every output of an :class:`~tlsnoise.analysis.AnalysisResult` into ``out``, as a whole
     (:func:`output_folder`); returns the final paths."""
     with output_folder(out, force, [source]) as folder:
-        paths = write_output_files(result, folder.path, source, command, figures)
+        paths = write_output_files(result, folder.path, source, command, figures, svg=svg)
     return {k: folder.final(v) for k, v in paths.items()}
 
 
 def write_output_files(
-    result: Any, out: str | Path, source: str, command: list[str], figures: bool = True
+    result: Any,
+    out: str | Path,
+    source: str,
+    command: list[str],
+    figures: bool = True,
+    svg: bool = False,
+    extra: dict[str, Any] | None = None,
 ) -> dict[str, Path]:
-    """Write the output files into the folder ``out`` (a staging folder of :func:`output_folder`)."""
+    """Write the output files into the folder ``out`` (a staging folder of :func:`output_folder`):
+    ``extra`` keys are added to ``result.json`` (the demo's truth); ``svg`` adds SVG figures."""
     from .report import write_report
 
     out = Path(out)
@@ -191,10 +199,13 @@ def write_output_files(
     with atomic_write(paths["lines"], "w", encoding="utf-8", newline="") as fh:
         write_lines_csv(result, fh)
     doc["model"] = model
+    doc.update(extra or {})
     # indented for reading, except for large scans, where the indenting encoder would dominate the run
-    write_json(paths["result"], doc, 2 if len(result.series.segments) <= INDENT_MAX_LINES else None)
-    if figures:
-        paths["report"] = write_report(json.loads(paths["result"].read_text()), out, model)
+    text = dumps(doc, 2 if len(result.series.segments) <= INDENT_MAX_LINES else None)
+    with atomic_write(paths["result"], "w", encoding="utf-8") as fh:
+        fh.write(text + "\n")
+    if figures:  # the report reads what result.json holds (strict JSON: NaN as null)
+        paths["report"] = write_report(json.loads(text), out, model, svg)
     return paths
 
 

@@ -156,13 +156,14 @@ def _simulate(args: argparse.Namespace) -> int:
 def _demo_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="tlsnoise-demo", help="output folder (default ./tlsnoise-demo)")
     p.add_argument("--force", action="store_true", help="replace files in --out that tlsnoise did not write")
+    p.add_argument("--svg", action="store_true", help="write each figure as SVG too (PNG always)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
 
 
 def _demo(args: argparse.Namespace) -> int:
     from ..demo import run_demo
 
-    summary = run_demo(Path(args.out), args.argv, force=args.force)
+    summary = run_demo(Path(args.out), args.argv, force=args.force, svg=args.svg)
     if args.json:
         _print_json(summary)
     else:
@@ -432,6 +433,7 @@ def _analyze_args(p: argparse.ArgumentParser) -> None:
     add_analysis_options(p)
     p.add_argument("--force", action="store_true", help="replace files in --out that tlsnoise did not write")
     p.add_argument("--no-report", action="store_true", help="skip figures and report.html")
+    p.add_argument("--svg", action="store_true", help="write each figure as SVG too (PNG always)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print result.json to stdout too")
 
@@ -446,7 +448,9 @@ def _analyze(args: argparse.Namespace) -> int:
     with folder:
         res = analyze_file(args.scan, args.scan_index, progress=prog, **kw)
         prog("write")
-        paths = write_output_files(res, folder.path, str(args.scan), args.argv, figures=not args.no_report)
+        paths = write_output_files(
+            res, folder.path, str(args.scan), args.argv, figures=not args.no_report, svg=args.svg
+        )
     paths = {k: folder.final(v) for k, v in paths.items()}
     prog.done()
     if args.json:
@@ -484,6 +488,7 @@ def _report_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--force", action="store_true", help="replace a report or figures that tlsnoise did not write"
     )
+    p.add_argument("--svg", action="store_true", help="write each figure as SVG too (PNG always)")
 
 
 def _report(args: argparse.Namespace) -> int:
@@ -499,7 +504,7 @@ def _report(args: argparse.Namespace) -> int:
     out = output_folder(folder, args.force, namespace=REPORT_OUTPUTS)
     with out:
         try:
-            p = out.final(write_report(doc, out.path, model))
+            p = out.final(write_report(doc, out.path, model, args.svg))
         except TlsnoiseError:
             raise
         except (KeyError, TypeError, IndexError, ValueError, AttributeError) as exc:

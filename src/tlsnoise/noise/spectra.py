@@ -10,7 +10,6 @@ from __future__ import annotations
 import numpy as np
 from numpy.polynomial import chebyshev as cheb
 from numpy.typing import ArrayLike, NDArray
-from scipy import signal
 from scipy.special import gammaln, psi, zeta
 
 from .acvf import fgn_acvf, fgn_acvf_dH
@@ -74,6 +73,8 @@ def welch(
     """
     x = np.moveaxis(np.asarray(x, dtype=float), axis, -1)
     nper = min(nperseg, x.shape[-1])
+    from scipy import signal  # imported here: scipy.signal costs about a second to import
+
     f, p = signal.welch(x, fs=1.0, nperseg=nper, axis=-1, detrend="constant")
     return TWO_PI * f[1:], p[..., 1:] / (2.0 * TWO_PI)
 

@@ -41,9 +41,9 @@ def save_figure(fig: Figure, path: str | Path, fmt: str) -> None:
         )
 
 
-def _save(fig: Figure, out: Path, name: str) -> dict[str, str]:
+def _save(fig: Figure, out: Path, name: str, formats: tuple[str, ...]) -> dict[str, str]:
     paths = {}
-    for ext in ("png", "svg"):
+    for ext in formats:
         p = out / f"{name}.{ext}"
         save_figure(fig, p, ext)
         paths[ext] = str(p)
@@ -176,18 +176,53 @@ def _cross(doc: dict[str, Any]) -> Figure:
     return fig
 
 
-def make_figures(doc: dict[str, Any], out: str | Path) -> dict[str, dict[str, str]]:
-    """Draw every figure of ``FIGURES`` into ``out`` (PNG and SVG); returns their paths."""
+MAKERS = {
+    "psd": _psd,
+    "series": _series,
+    "along_scan": _along,
+    "identifiability": _ident,
+    "crosscov": _cross,
+}
+_JOB: dict[str, Any] = {}  # the document and folder of the figures being drawn (read by forked workers)
+
+
+def _draw(name: str) -> tuple[str, dict[str, str]]:
+    doc, out, formats = _JOB["doc"], _JOB["out"], _JOB["formats"]
+    return name, _save(MAKERS[name](doc), out, name, formats)
+
+
+def make_figures(
+    doc: dict[str, Any], out: str | Path, svg: bool = False, workers: int | None = None
+) -> dict[str, dict[str, str]]:
+    """Draw every figure of ``FIGURES`` into ``out`` as PNG (and SVG with ``svg``: drawing an SVG
+    costs as much as the PNG, and the report embeds the PNG); returns their paths.
+
+    Drawing is most of the report's time and each figure is independent, so on several CPUs the
+    figures are drawn in ``workers`` forked processes (default: up to 2 where ``fork`` exists); the
+    files are the same bytes either way (tested).
+    """
+    import multiprocessing
+    import os
+
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    makers = {
-        "psd": _psd,
-        "series": _series,
-        "along_scan": _along,
-        "identifiability": _ident,
-        "crosscov": _cross,
-    }
-    return {name: _save(make(doc), out, name) for name, make in makers.items()}
+    formats = ("png", "svg") if svg else ("png",)
+    if workers is None:
+        fork = "fork" in multiprocessing.get_all_start_methods()
+        daemon = multiprocessing.current_process().daemon  # a pool worker cannot start its own
+        workers = min(2, os.cpu_count() or 1) if fork and not daemon else 1
+    _JOB.update(doc=doc, out=out, formats=formats)
+    try:
+        if workers <= 1:
+            done = dict(map(_draw, MAKERS))
+        else:
+            from ..executors import _ignore_sigint
+
+            with multiprocessing.get_context("fork").Pool(workers, initializer=_ignore_sigint) as pool:
+                done = dict(pool.map(_draw, MAKERS, chunksize=1))
+    finally:
+        _JOB.clear()
+    return {name: done[name] for name in MAKERS}
 
 
 def calibration_figure(cal: dict[str, Any]) -> Figure:
