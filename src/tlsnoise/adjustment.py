@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+from threadpoolctl import threadpool_limits
 
 from .covariance.models import StochasticModel
 from .covariance.observation import LineBlockCovariance
@@ -76,7 +77,10 @@ def fit_with_model(plane: PlaneAnalysis, scan: Scan, model: StochasticModel) -> 
     x0 = (plane.fit.normal, plane.fit.d)
     var = np.array([model.channels[c].sigma ** 2 for c in ("r", "phi", "lam")])
     diag = fit_plane_ghm(obs, var, "polar", x0=x0)
-    full = fit_plane_ghm(obs, LineBlockCovariance(model, cols, rows), "polar", x0=x0)
+    # hundreds of small per-line Cholesky factorisations: BLAS threads would only fight over the
+    # cores (and with any other load on them), so BLAS runs on one thread here
+    with threadpool_limits(1):
+        full = fit_plane_ghm(obs, LineBlockCovariance(model, cols, rows), "polar", x0=x0)
     return full, diag
 
 
