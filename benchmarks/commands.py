@@ -1,0 +1,169 @@
+"""Whole commands as a user runs them (issue 18), against the code of a baseline commit in the same run.
+
+    python benchmarks/commands.py [--baseline 853afd5] [--repeat 3] [--out BENCHMARKS.md]
+
+The baseline commit is checked out into a temporary git worktree and installed into its own virtual
+environment; every command then runs ``--repeat`` times with each version, alternately, in fresh
+output folders, and the medians of the wall times are compared.  Commands (targets of issue 18):
+
+* ``tlsnoise demo`` (<= 4 s), ``tlsnoise report`` of the demo folder (<= 1.5 s);
+* ``tlsnoise analyze`` of the real floor of ``pumpAVisualReferenceImage.e57`` (<= 5 s; the file is
+  looked up in ``$TLSNOISE_SHARED/data`` or ``../shared/data`` and the row is left out without it);
+* ``tlsnoise adjust`` of the demo scan with its model (<= 10 s);
+* ``tlsnoise deform`` of two simulated 35,000-point SH epochs (<= 5 s), and the same with the other
+  core kept busy by a second process (<= 1.5 x the idle time).
+
+The section "Whole commands" of BENCHMARKS.md is replaced (``benchmarks/run.py`` keeps it: it is
+after "Profiles").
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+FLOOR = ["--cols", "0:128", "--box=-10:10,-10:10,-1.95:-1.75", "--sigma-range", "1"]
+
+
+def sh(cmd: list[str], **kw) -> subprocess.CompletedProcess:
+    return subprocess.run(cmd, check=True, capture_output=True, text=True, **kw)
+
+
+def install(ref: str, tmp: Path) -> Path:
+    """The ``tlsnoise`` executable of commit ``ref`` in its own virtual environment."""
+    tree = tmp / f"tree-{ref}"
+    sh(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(tree), ref])
+    venv = tmp / f"venv-{ref}"
+    sh([sys.executable, "-m", "venv", str(venv)])
+    sh([str(venv / "bin" / "pip"), "install", "-q", f"{tree}[e57]"])
+    return venv / "bin" / "tlsnoise"
+
+
+def timed(cmd: list[str], cwd: Path) -> float:
+    t = time.perf_counter()
+    subprocess.run(cmd, check=True, cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return time.perf_counter() - t
+
+
+def floor_file() -> Path | None:
+    base = Path(os.environ.get("TLSNOISE_SHARED", ROOT.parent / "shared"))
+    p = base / "data" / "pumpAVisualReferenceImage.e57"
+    return p if p.is_file() else None
+
+
+def run_commands(exe: Path, work: Path, k: int) -> dict[str, float]:
+    """Wall time of each command, run number ``k`` of one version, in folders of its own."""
+    w = work / f"run{k}"
+    w.mkdir(parents=True)
+    x = str(exe)
+    out = {"demo": timed([x, "demo", "--out", "d"], w)}
+    out["report"] = timed([x, "report", "d"], w)
+    floor = floor_file()
+    if floor is not None:
+        out["analyze (real floor)"] = timed([x, "analyze", str(floor), "--out", "f", "--quiet", *FLOOR], w)
+    out["adjust (demo scan)"] = timed([x, "adjust", "d/scan/demo_scan.ptx", "--model", "d/model.json"], w)
+    ep = [str(work / "e1.ptx"), str(work / "e2.ptx")]
+    out["deform (2 x 35,000 points)"] = timed([x, "deform", *ep], w)
+    busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        out["deform, other core busy"] = timed([x, "deform", *ep], w)
+    finally:
+        busy.kill()
+        busy.wait()
+    return out
+
+
+TARGETS = {
+    "demo": "<= 4 s",
+    "report": "<= 1.5 s",
+    "analyze (real floor)": "<= 5 s",
+    "adjust (demo scan)": "<= 10 s",
+    "deform (2 x 35,000 points)": "<= 5 s",
+    "deform, other core busy": "<= 1.5 x idle",
+}
+
+
+def met(name: str, v: float, res: dict[str, float]) -> bool:
+    if name == "deform, other core busy":
+        return v <= 1.5 * res["deform (2 x 35,000 points)"]
+    return v <= float(TARGETS[name].split()[1])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--baseline", default="853afd5", help="commit to compare with (default 853afd5)")
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--out", default=str(ROOT / "BENCHMARKS.md"))
+    a = ap.parse_args()
+    current = Path(sys.executable).with_name("tlsnoise")
+    with tempfile.TemporaryDirectory() as t:
+        tmp = Path(t)
+        try:
+            base = install(a.baseline, tmp)
+            for i in (1, 2):  # the two epochs of the deformation test, written by the current code
+                sh(
+                    [
+                        str(current),
+                        "simulate",
+                        "--out",
+                        str(tmp / f"e{i}"),
+                        "--preset",
+                        "SH",
+                        "--seed",
+                        str(i),
+                        "--width",
+                        "0.3",
+                        "--height",
+                        "0.3",
+                    ]
+                )
+            runs: dict[str, list[dict[str, float]]] = {"current": [], "baseline": []}
+            for k in range(a.repeat):
+                runs["baseline"].append(run_commands(base, tmp / "baseline", k))
+                runs["current"].append(run_commands(current, tmp / "current", k))
+        finally:
+            subprocess.run(["git", "-C", str(ROOT), "worktree", "prune"], check=False)
+    med = {v: {n: statistics.median(r[n] for r in rs) for n in rs[0]} for v, rs in runs.items()}
+    rows = [
+        "## Whole commands",
+        "",
+        f"Command: `python benchmarks/commands.py --baseline {a.baseline} --repeat {a.repeat}` "
+        f"({time.strftime('%Y-%m-%d')}); medians of {a.repeat} runs of each version, alternating, wall "
+        "time of the whole command as a user runs it (imports, reading, fitting, figures, writing).",
+        "",
+        f"| command | baseline {a.baseline} [s] | current [s] | speed-up | target | met |",
+        "|---|---|---|---|---|---|",
+    ]
+    cur = med["current"]
+    for n, v in cur.items():
+        b = med["baseline"][n]
+        rows.append(
+            f"| {n} | {b:.2f} | {v:.2f} | {b / v:.2f}x | {TARGETS[n]} | {'yes' if met(n, v, cur) else 'NO'} |"
+        )
+    rows.append("")
+    rows.append(
+        "Every run (current): "
+        + "; ".join(f"{n} " + ", ".join(f"{r[n]:.2f}" for r in runs["current"]) for n in cur)
+        + "."
+    )
+    text = "\n".join(rows) + "\n"
+    print(text)
+    p = Path(a.out)
+    old = p.read_text() if p.exists() else ""
+    if "\n## Whole commands" in old:
+        head = old[: old.index("\n## Whole commands") + 1]
+        rest = old[old.index("\n## Whole commands") + 1 :]
+        nxt = rest.find("\n## ", 3)
+        old = head + (rest[nxt + 1 :] if nxt >= 0 else "")
+    p.write_text(old.rstrip("\n") + "\n\n" + text)
+
+
+if __name__ == "__main__":
+    main()
