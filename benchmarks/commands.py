@@ -58,7 +58,7 @@ def floor_file() -> Path | None:
     return p if p.is_file() else None
 
 
-def run_commands(exe: Path, work: Path, k: int) -> dict[str, float]:
+def run_commands(exe: Path, work: Path, k: int, epochs: list[str]) -> dict[str, float]:
     """Wall time of each command, run number ``k`` of one version, in folders of its own."""
     w = work / f"run{k}"
     w.mkdir(parents=True)
@@ -69,7 +69,7 @@ def run_commands(exe: Path, work: Path, k: int) -> dict[str, float]:
     if floor is not None:
         out["analyze (real floor)"] = timed([x, "analyze", str(floor), "--out", "f", "--quiet", *FLOOR], w)
     out["adjust (demo scan)"] = timed([x, "adjust", "d/scan/demo_scan.ptx", "--model", "d/model.json"], w)
-    ep = [str(work / "e1.ptx"), str(work / "e2.ptx")]
+    ep = epochs
     out["deform (2 x 35,000 points)"] = timed([x, "deform", *ep], w)
     busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
     try:
@@ -126,8 +126,9 @@ def main() -> None:
                 )
             runs: dict[str, list[dict[str, float]]] = {"current": [], "baseline": []}
             for k in range(a.repeat):
-                runs["baseline"].append(run_commands(base, tmp / "baseline", k))
-                runs["current"].append(run_commands(current, tmp / "current", k))
+                epochs = [str(tmp / "e1.ptx"), str(tmp / "e2.ptx")]
+                runs["baseline"].append(run_commands(base, tmp / "baseline", k, epochs))
+                runs["current"].append(run_commands(current, tmp / "current", k, epochs))
         finally:
             subprocess.run(["git", "-C", str(ROOT), "worktree", "prune"], check=False)
     med = {v: {n: statistics.median(r[n] for r in rs) for n in rs[0]} for v, rs in runs.items()}
