@@ -7,10 +7,12 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from matplotlib.figure import Figure
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 from ..io.atomic import atomic_write
 
@@ -33,6 +35,14 @@ FIGURES = {
 }
 
 
+def _figure(**kw: Any) -> Figure:
+    """A new figure.  Matplotlib is imported here, not with the module: the report draws in forked
+    processes, and each imports it on its own core while the parent goes on."""
+    from matplotlib.figure import Figure
+
+    return Figure(**kw)
+
+
 def save_figure(fig: Figure, path: str | Path, fmt: str) -> None:
     """Save ``fig`` as ``fmt`` (png or svg) to ``path``, atomically and reproducibly (no date)."""
     with atomic_write(path, "wb") as fh:
@@ -51,7 +61,7 @@ def _save(fig: Figure, out: Path, name: str, formats: tuple[str, ...]) -> dict[s
 
 
 def _psd(doc: dict[str, Any]) -> Figure:
-    fig = Figure(figsize=(12, 3.8))
+    fig = _figure(figsize=(12, 3.8))
     axes = fig.subplots(1, 3)
     for ax, c in zip(axes, CHANNELS, strict=True):
         sp = doc["plots"]["spectra"][c]
@@ -82,7 +92,7 @@ def _fmt(v: float | None, spec: str = ".1f") -> str:
 
 def _series(doc: dict[str, Any]) -> Figure:
     ex = doc["plots"]["examples"]
-    fig = Figure(figsize=(12, 7))
+    fig = _figure(figsize=(12, 7))
     axes = fig.subplots(3, 1, sharex=True)
     for ax, c in zip(axes, CHANNELS, strict=True):
         unit, k = EDGE_UNIT[c]
@@ -119,7 +129,7 @@ def _arr(v: list[Any]) -> np.ndarray:
 def _along(doc: dict[str, Any]) -> Figure:
     data = _along_data(doc)
     col = np.array(data["column"], float)
-    fig = Figure(figsize=(12, 6))
+    fig = _figure(figsize=(12, 6))
     ax1, ax2 = fig.subplots(2, 1, sharex=True)
     for c in CHANNELS:
         d = data[c]
@@ -146,7 +156,7 @@ def _nan(v: float | None) -> float:
 
 def _ident(doc: dict[str, Any]) -> Figure:
     idf = doc["identifiability"]
-    fig = Figure(figsize=(8, 4))
+    fig = _figure(figsize=(8, 4))
     ax = fig.subplots()
     x = np.arange(3)
     for i, s in enumerate(CHANNELS):
@@ -154,6 +164,11 @@ def _ident(doc: dict[str, Any]) -> Figure:
         ax.bar(x + (i - 1) * 0.27, vals, width=0.27, label=f"source: {s}")
     ax.set_yscale("log")
     ax.set_ylim(1e-8, 2)
+    # plain "1e-08" labels and no minor ticks: mathtext tick labels were two thirds of this figure's time
+    from matplotlib import ticker
+
+    ax.yaxis.set_major_formatter(ticker.LogFormatter())
+    ax.yaxis.set_minor_locator(ticker.NullLocator())
     ax.set_xticks(x, [f"residual {c}" for c in CHANNELS])
     ax.set_ylabel("share of the channel's variance")
     ax.legend(fontsize=8)
@@ -164,7 +179,7 @@ def _cross(doc: dict[str, Any]) -> Figure:
     cc = doc["plots"]["cross_correlation"]
     tau = np.asarray(cc["lags"], float)
     rho = np.array([_nan(v) for v in cc["rho_mean"]])
-    fig = Figure(figsize=(7, 4))
+    fig = _figure(figsize=(7, 4))
     ax = fig.subplots()
     ax.plot(tau, rho, "o", ms=3, color="0.2", label="mean rho(tau) over lines")
     rc = doc["summary"].get("r_c", {}).get("mean")
@@ -229,7 +244,7 @@ def calibration_figure(cal: dict[str, Any]) -> Figure:
     """The paper's Fig. 5 right: cut-off [kHz] (left axis) and r_c (right axis) against f_laser."""
     st = cal["settings"]
     f = np.array([s["f_laser_hz"] for s in st], float)
-    fig = Figure(figsize=(7, 4.5))
+    fig = _figure(figsize=(7, 4.5))
     ax = fig.subplots()
     xs = np.linspace(0, f.max() * 1.05, 50)
     for c, mk in (("phi", "o"), ("lam", "s")):
