@@ -120,13 +120,8 @@ def fit_pooled(
     # the start grid needs the basin only: on many frequencies it runs on an evenly strided subset
     # (the grid costs 525 shape evaluations per frequency; the refinement uses every frequency)
     step = -(-w.size // max_start_frequencies)
-    Ss = (
-        S
-        if step == 1
-        else Spectra(
-            S.n, np.array([float(w[::step].size)]), I[:, ::step], w[::step], None, S.scale, w[::step], 0
-        )
-    )
+    ws = w[::step]  # one array as frequencies and table frequencies: the grid then sums its table
+    Ss = S if step == 1 else Spectra(S.n, np.array([float(ws.size)]), I[:, ::step], ws, None, S.scale, ws, 0)
     r0, p0 = _grid_start(Ss, shape, True, max_elements=1 << 21)  # blocks of 16 MB: memory bounded
     r1, p1, it, conv = _lm(S, shape, True, r0, p0, 1e-10, 300)
     flags = np.zeros(1, np.int64)
