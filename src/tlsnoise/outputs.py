@@ -185,6 +185,7 @@ def write_output_files(
     """Write the output files into the folder ``out`` (a staging folder of :func:`output_folder`):
     ``extra`` keys are added to ``result.json`` (the demo's truth); ``svg`` adds SVG figures."""
     from .report import write_report
+    from .report.figures import start_figures
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -193,6 +194,24 @@ def write_output_files(
     if many:
         doc["lines_file"] = "lines.csv"
     doc["options"]["command"] = list(command)
+    # the figures need neither the model nor the files: they are drawn (in worker processes where
+    # there are several CPUs) while the model is fitted and the files are written
+    job = start_figures(json.loads(dumps(doc, None)), out / "figures", svg) if figures else None
+    try:
+        paths = _write_files(result, out, doc, source, command, extra)
+        if job is not None:  # the report reads what result.json holds (strict JSON: NaN as null)
+            doc = json.loads(paths["result"].read_text())
+            paths["report"] = write_report(doc, out, doc["model"], svg, figures=job.wait())
+    finally:
+        if job is not None:
+            job.close()
+    return paths
+
+
+def _write_files(
+    result: Any, out: Path, doc: dict[str, Any], source: str, command: list[str], extra: dict | None
+) -> dict[str, Path]:
+    """model.json, lines.csv and result.json of :func:`write_output_files`."""
     model = build_model(result, source, command)
     paths = {"result": out / "result.json", "model": out / "model.json", "lines": out / "lines.csv"}
     write_json(paths["model"], model)
@@ -204,8 +223,6 @@ def write_output_files(
     text = dumps(doc, 2 if len(result.series.segments) <= INDENT_MAX_LINES else None)
     with atomic_write(paths["result"], "w", encoding="utf-8") as fh:
         fh.write(text + "\n")
-    if figures:  # the report reads what result.json holds (strict JSON: NaN as null)
-        paths["report"] = write_report(json.loads(text), out, model, svg)
     return paths
 
 

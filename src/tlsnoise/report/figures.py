@@ -16,7 +16,7 @@ if TYPE_CHECKING:
 
 from ..io.atomic import atomic_write
 
-__all__ = ["FIGURES", "calibration_figure", "make_figures", "save_figure"]
+__all__ = ["FIGURES", "FigureJob", "calibration_figure", "make_figures", "save_figure", "start_figures"]
 
 CHANNELS = ("r", "phi", "lam")
 LABEL = {"r": "range r", "phi": "vertical angle phi", "lam": "horizontal angle lam"}
@@ -206,15 +206,55 @@ def _draw(name: str) -> tuple[str, dict[str, str]]:
     return name, _save(MAKERS[name](doc), out, name, formats)
 
 
-def make_figures(
+class FigureJob:
+    """Figures being drawn (see :func:`start_figures`); :meth:`wait` returns their paths."""
+
+    def __init__(self, doc: dict[str, Any], out: Path, formats: tuple[str, ...], workers: int) -> None:
+        self._pool = None
+        self._async = None
+        self._job = {"doc": doc, "out": out, "formats": formats}
+        if workers > 1:
+            import multiprocessing
+
+            from ..executors import _ignore_sigint
+
+            _JOB.update(self._job)  # what the forked workers see
+            try:
+                self._pool = multiprocessing.get_context("fork").Pool(workers, initializer=_ignore_sigint)
+                self._async = self._pool.map_async(_draw, MAKERS, chunksize=1)
+            finally:
+                _JOB.clear()
+
+    def wait(self) -> dict[str, dict[str, str]]:
+        try:
+            if self._async is not None:
+                done = dict(self._async.get())
+            else:
+                _JOB.update(self._job)
+                done = dict(map(_draw, MAKERS))
+        finally:
+            _JOB.clear()
+            self.close()
+        return {name: done[name] for name in MAKERS}
+
+    def close(self) -> None:
+        """Stop the workers (after :meth:`wait`, or when the caller gives up on the figures)."""
+        if self._pool is not None:
+            self._pool.terminate()
+            self._pool.join()
+            self._pool = None
+
+
+def start_figures(
     doc: dict[str, Any], out: str | Path, svg: bool = False, workers: int | None = None
-) -> dict[str, dict[str, str]]:
-    """Draw every figure of ``FIGURES`` into ``out`` as PNG (and SVG with ``svg``: drawing an SVG
-    costs as much as the PNG, and the report embeds the PNG); returns their paths.
+) -> FigureJob:
+    """Start drawing every figure of ``FIGURES`` into ``out`` as PNG (and SVG with ``svg``: drawing
+    an SVG costs as much as the PNG, and the report embeds the PNG).
 
     Drawing is most of the report's time and each figure is independent, so on several CPUs the
-    figures are drawn in ``workers`` forked processes (default: up to 2 where ``fork`` exists); the
-    files are the same bytes either way (tested).
+    figures are drawn in ``workers`` forked processes (default: up to 2 where ``fork`` exists) while
+    the caller goes on (``analyze`` fits the model file meanwhile); the files are the same bytes
+    either way (tested).  With one worker the figures are drawn by :meth:`FigureJob.wait`.
     """
     import multiprocessing
     import os
@@ -226,18 +266,14 @@ def make_figures(
         fork = "fork" in multiprocessing.get_all_start_methods()
         daemon = multiprocessing.current_process().daemon  # a pool worker cannot start its own
         workers = min(2, os.cpu_count() or 1) if fork and not daemon else 1
-    _JOB.update(doc=doc, out=out, formats=formats)
-    try:
-        if workers <= 1:
-            done = dict(map(_draw, MAKERS))
-        else:
-            from ..executors import _ignore_sigint
+    return FigureJob(doc, out, formats, workers)
 
-            with multiprocessing.get_context("fork").Pool(workers, initializer=_ignore_sigint) as pool:
-                done = dict(pool.map(_draw, MAKERS, chunksize=1))
-    finally:
-        _JOB.clear()
-    return {name: done[name] for name in MAKERS}
+
+def make_figures(
+    doc: dict[str, Any], out: str | Path, svg: bool = False, workers: int | None = None
+) -> dict[str, dict[str, str]]:
+    """Draw every figure into ``out`` and return their paths (:func:`start_figures`, then wait)."""
+    return start_figures(doc, out, svg, workers).wait()
 
 
 def calibration_figure(cal: dict[str, Any]) -> Figure:

@@ -179,10 +179,17 @@ def render_html(doc: dict[str, Any], figures: dict[str, dict[str, str]], model: 
     return "\n".join(parts)
 
 
-def write_report(doc: dict[str, Any], out: str | Path, model: dict | None = None, svg: bool = False) -> Path:
-    """Figures into ``out/figures`` (PNG; SVG too with ``svg``) and ``out/report.html``."""
+def write_report(
+    doc: dict[str, Any],
+    out: str | Path,
+    model: dict | None = None,
+    svg: bool = False,
+    figures: dict[str, dict[str, str]] | None = None,
+) -> Path:
+    """Figures into ``out/figures`` (PNG; SVG too with ``svg``) and ``out/report.html``; ``figures``:
+    paths of figures already drawn there (:func:`~tlsnoise.report.figures.start_figures`)."""
     out = Path(out)
-    figs = make_figures(doc, out / "figures", svg)
+    figs = figures if figures is not None else make_figures(doc, out / "figures", svg)
     page = render_html(doc, figs, model)
     p = out / "report.html"
     with atomic_write(p, "w", encoding="utf-8") as fh:
