@@ -2,8 +2,9 @@
 
     python benchmarks/commands.py [--baseline 853afd5] [--repeat 3] [--out BENCHMARKS.md]
 
-The baseline commit is checked out into a temporary git worktree and installed into its own virtual
-environment; every command then runs ``--repeat`` times with each version, alternately, in fresh
+The baseline commit and the current one (HEAD; commit your changes first) are each checked out into
+a temporary git worktree and installed into a virtual environment of their own, as a user installs
+them (compiled bytecode, no editable install); every command then runs ``--repeat`` times with each version, alternately, in fresh
 output folders, and the medians of the wall times are compared.  Commands (targets of issue 18):
 
 * ``tlsnoise demo`` (<= 4 s), ``tlsnoise report`` of the demo folder (<= 1.5 s);
@@ -102,11 +103,12 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--out", default=str(ROOT / "BENCHMARKS.md"))
     a = ap.parse_args()
-    current = Path(sys.executable).with_name("tlsnoise")
+    head = sh(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"]).stdout.strip()
     with tempfile.TemporaryDirectory() as t:
         tmp = Path(t)
         try:
             base = install(a.baseline, tmp)
+            current = install(head, tmp)
             for i in (1, 2):  # the two epochs of the deformation test, written by the current code
                 sh(
                     [
@@ -135,7 +137,7 @@ def main() -> None:
     rows = [
         "## Whole commands",
         "",
-        f"Command: `python benchmarks/commands.py --baseline {a.baseline} --repeat {a.repeat}` "
+        f"Command: `python benchmarks/commands.py --baseline {a.baseline} --repeat {a.repeat}` at {head} "
         f"({time.strftime('%Y-%m-%d')}); medians of {a.repeat} runs of each version, alternating, wall "
         "time of the whole command as a user runs it (imports, reading, fitting, figures, writing).",
         "",
