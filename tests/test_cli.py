@@ -84,3 +84,78 @@ def test_missing_file_and_bad_option(tmp_path):
     assert not (tmp_path / "x.ptx").exists()
     res = run_cli("simulate")
     assert res.returncode == 2 and "--out" in res.stderr
+
+
+def test_cli_conventions(tmp_path):
+    """Examples in every --help, one naming scheme with the old names kept, deform's exit code 1
+    when the target moved, adjust offering only the options it uses."""
+    from tlsnoise.cli.commands import COMMANDS
+
+    for name in COMMANDS:
+        res = run_cli(name, "--help")
+        assert res.returncode == 0 and "examples:" in res.stdout and f"tlsnoise {name}" in res.stdout, name
+    assert "trend along the line" in " ".join(run_cli("analyze", "--help").stdout.split())  # --detrend
+    a = run_cli(
+        "simulate",
+        "--out",
+        str(tmp_path / "a"),
+        "--preset",
+        "H",
+        "--width",
+        "0.2",
+        "--fn-share-range",
+        "0.3",
+        "--hurst",
+        "0.9",
+        "--json",
+    )
+    b = run_cli(
+        "simulate",
+        "--out",
+        str(tmp_path / "b"),
+        "--preset",
+        "H",
+        "--width",
+        "0.2",
+        "--R-range",
+        "0.3",
+        "--H",
+        "0.9",
+        "--json",
+    )
+    assert a.returncode == 0 and b.returncode == 0
+    ta, tb = json.loads(a.stdout), json.loads(b.stdout)
+    na, nb = ta["scenario"]["noise"], tb["scenario"]["noise"]
+    assert na == nb and na["r"]["R"] == 0.3 and na["r"]["H"] == 0.9
+    res = run_cli("adjust", str(tmp_path / "a.ptx"), "--model", "m.json", "--preset", "SH")
+    assert res.returncode == 2 and "unrecognized arguments: --preset" in res.stderr
+    # deform: exit 1 when the fully populated VCM says the target moved (5 mm), JSON still printed
+    for i, dist in ((1, "5.0"), (2, "5.005")):
+        r = run_cli(
+            "simulate",
+            "--out",
+            str(tmp_path / f"e{i}"),
+            "--preset",
+            "H",
+            "--width",
+            "0.3",
+            "--height",
+            "0.3",
+            "--distance",
+            dist,
+            "--seed",
+            str(i),
+        )
+        assert r.returncode == 0, r.stderr
+    res = run_cli(
+        "deform",
+        str(tmp_path / "e1.ptx"),
+        str(tmp_path / "e2.ptx"),
+        "--preset",
+        "H",
+        "--min-length",
+        "64",
+        "--json",
+    )
+    assert res.returncode == 1, res.stderr
+    assert json.loads(res.stdout)["full"]["reject"] is True

@@ -109,16 +109,18 @@ def epochs(tmp_path_factory):
 def test_deform_cli(epochs):
     (e0, e1), model, _ = epochs
     res = run_cli("deform", str(e0), str(e1), "--model", str(model), "--json")
-    assert res.returncode == 0, res.stderr
     d = json.loads(res.stdout)
+    assert res.returncode == (1 if d["full"]["reject"] else 0), res.stderr  # exit 1: it moved
     for k in ("full", "diagonal"):
         assert {"T", "k", "df", "p", "reject"} <= set(d[k]) and d[k]["df"] == 3
     assert len(d["delta"]) == 4 and {"value", "sd"} <= set(d["normal_offset"])
     human = run_cli("deform", str(e0), str(e1), "--preset", "SH")  # models estimated from each epoch
-    assert human.returncode == 0, human.stderr
-    assert "fully populated VCM" in human.stdout and (
-        "no significant movement" in human.stdout or "MOVED" in human.stdout
-    )
+    full_line = next(ln for ln in human.stdout.splitlines() if "fully populated VCM" in ln)
+    assert human.returncode == (1 if "MOVED" in full_line else 0), human.stderr
+    assert "no significant movement" in full_line or "MOVED" in full_line
+    # estimation options with --model would have no effect: refused
+    r = run_cli("deform", str(e0), str(e1), "--model", str(model), "--preset", "SH")
+    assert r.returncode == 2 and "--preset" in r.stderr and "--model" in r.stderr
 
 
 def test_adjust_and_vcm_cli(epochs, tmp_path):

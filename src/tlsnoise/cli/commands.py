@@ -83,11 +83,27 @@ def add_simulation_options(p: argparse.ArgumentParser) -> None:
     n.add_argument("--sigma-angle", type=nonneg_float, default=2.0, help="angle sd [arcsec] (default 2)")
     n.add_argument("--sigma-phi", type=nonneg_float, default=None, help="vertical-angle sd [arcsec]")
     n.add_argument("--sigma-lam", type=nonneg_float, default=None, help="horizontal-angle sd [arcsec]")
-    n.add_argument("--R-range", type=finite_float, default=0.5, help="FN share of the range noise (0..1)")
-    n.add_argument("--R-phi", type=finite_float, default=0.6, help="FN share of the phi noise (0..1)")
-    n.add_argument("--R-lam", type=finite_float, default=0.55, help="FN share of the lam noise (0..1)")
-    n.add_argument("--H", type=open_fraction, default=0.95, help="Hurst exponent of the fGn part")
-    n.add_argument("--d", type=finite_float, default=None, help="use power-law FN with this d instead")
+    # one naming scheme: --sigma-*, --fn-share-*, --hurst; the first names (--R-*, --H, --d) still work
+    for ch, name, default in (("range", "R_range", 0.5), ("phi", "R_phi", 0.6), ("lam", "R_lam", 0.55)):
+        n.add_argument(
+            f"--fn-share-{ch}",
+            f"--R-{ch}",
+            dest=name,
+            type=finite_float,
+            default=default,
+            help=f"flicker share of the {ch} noise variance (0..1, default {default})",
+        )
+    n.add_argument(
+        "--hurst", "--H", dest="H", type=open_fraction, default=0.95, help="Hurst exponent of the fGn"
+    )
+    n.add_argument(
+        "--fn-d",
+        "--d",
+        dest="d",
+        type=finite_float,
+        default=None,
+        help="use power-law FN with this d instead",
+    )
     n.add_argument("--rho", type=finite_float, default=0.0, help="correlation of the phi/lam FN parts")
     o = p.add_argument_group("outliers and output")
     o.add_argument(
@@ -293,7 +309,13 @@ def _box(text: str) -> tuple:
 
 
 def add_analysis_options(p: argparse.ArgumentParser) -> None:
-    """Options shared by analyze, adjust and deform."""
+    """The options of analyze (and of deform, which estimates a model from each epoch)."""
+    add_region_options(p)
+    add_estimation_options(p)
+
+
+def add_region_options(p: argparse.ArgumentParser) -> None:
+    """Where the target is: the options every command that fits a plane takes."""
     r = p.add_argument_group("region of interest (all given criteria must hold)")
     r.add_argument("--scan-index", type=int_at_least(0), default=0, help="scan number in a multi-scan file")
     r.add_argument("--cols", help="column window START:STOP (0-based, stop excluded)")
@@ -310,6 +332,11 @@ def add_analysis_options(p: argparse.ArgumentParser) -> None:
     r.add_argument(
         "--auto-threshold", type=positive_float, default=5.0, help="RANSAC distance threshold [mm]"
     )
+    r.add_argument("--seed", type=int_at_least(0), default=0, help="seed of LMedS (default 0)")
+
+
+def add_estimation_options(p: argparse.ArgumentParser) -> None:
+    """How the noise is estimated: prior model, series, estimators, execution."""
     s = p.add_argument_group("instrument and prior model")
     g = s.add_mutually_exclusive_group()
     g.add_argument("--preset", help="resolution preset (EH, UH, SH, H) giving f_laser")
@@ -332,8 +359,13 @@ def add_analysis_options(p: argparse.ArgumentParser) -> None:
     a = p.add_argument_group("series and estimators")
     a.add_argument("--gaps", choices=["split", "concat"], default="split", help="gap policy (default split)")
     a.add_argument("--min-length", type=int_at_least(8), default=128, help="shortest series (default 128)")
-    a.add_argument("--detrend", choices=["constant", "linear"], default="constant")
-    a.add_argument("--seed", type=int_at_least(0), default=0, help="seed of LMedS (default 0)")
+    a.add_argument(
+        "--detrend",
+        choices=["constant", "linear"],
+        default="constant",
+        help="remove each series' mean (default) or its least-squares straight line before the "
+        "estimators (a trend along the line would otherwise pass for flicker noise)",
+    )
     a.add_argument(
         "--paper-method",
         choices=["time", "frequency"],
@@ -361,12 +393,19 @@ def add_analysis_options(p: argparse.ArgumentParser) -> None:
     )
 
 
-def analysis_kwargs(args: argparse.Namespace) -> dict[str, Any]:
-    from ..geometry.roi import Region
-    from ..presets import resolve_f_laser
-    from ..target import PolarPrior
+def estimation_options_given(args: argparse.Namespace) -> list[str]:
+    """The estimation options of ``args`` that differ from their defaults, as ``--flag`` names."""
+    q = argparse.ArgumentParser(add_help=False)
+    add_estimation_options(q)
+    defaults = vars(q.parse_args([]))
+    return ["--" + k.replace("_", "-") for k, v in defaults.items() if getattr(args, k, v) != v]
 
-    region = Region(
+
+def region_from_args(args: argparse.Namespace) -> Any:
+    """The :class:`~tlsnoise.geometry.roi.Region` of the region options (units converted here)."""
+    from ..geometry.roi import Region
+
+    return Region(
         cols=_pair(args.cols, "cols", int) if args.cols else None,
         rows=_pair(args.rows, "rows", int) if args.rows else None,
         lam=tuple(v * DEG for v in _pair(args.lam, "lam")) if args.lam else None,
@@ -375,6 +414,13 @@ def analysis_kwargs(args: argparse.Namespace) -> dict[str, Any]:
         auto_plane=args.auto_plane,
         auto_threshold=args.auto_threshold * MM,
     )
+
+
+def analysis_kwargs(args: argparse.Namespace) -> dict[str, Any]:
+    from ..presets import resolve_f_laser
+    from ..target import PolarPrior
+
+    region = region_from_args(args)
     if args.scheduler:
         from ..analysis import resolve_executor
         from ..executors import check_scheduler
@@ -687,8 +733,8 @@ def _vcm(args: argparse.Namespace) -> int:
 
 def _adjust_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("scan", help="scan of the target")
-    p.add_argument("--model", required=True, help="model.json (tlsnoise analyze)")
-    add_analysis_options(p)
+    p.add_argument("--model", required=True, help="model.json (tlsnoise analyze): the prior and the VCM")
+    add_region_options(p)
     p.add_argument("--json", action="store_true", help="print JSON")
 
 
@@ -696,10 +742,9 @@ def _adjust(args: argparse.Namespace) -> int:
     from ..adjustment import weighted_plane_fit
     from ..io import read_scan
 
-    kw = analysis_kwargs(args)
     model = _load_stochastic_model(args.model)
-    scan = read_scan(args.scan, args.scan_index, origin=kw.pop("origin"))
-    res = weighted_plane_fit(scan, model, kw["region"], seed=kw["seed"])
+    scan = read_scan(args.scan, args.scan_index, origin=args.origin)
+    res = weighted_plane_fit(scan, model, region_from_args(args), seed=args.seed)
     d = res.to_dict()
     if args.json:
         _print_json(d)
@@ -719,6 +764,9 @@ def _adjust(args: argparse.Namespace) -> int:
     return 0
 
 
+EXIT_MOVED = 1  # deform: the fully populated VCM rejects "no deformation" (like grep's "found")
+
+
 def _deform_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("epoch1", help="scan of the first epoch")
     p.add_argument("epoch2", help="scan of the second epoch")
@@ -735,6 +783,12 @@ def _deform(args: argparse.Namespace) -> int:
     from ..io import read_scan
     from ..model import build_model
 
+    if args.model and (given := estimation_options_given(args)):
+        raise TlsnoiseError(
+            f"{', '.join(given)} only shape the models estimated from the epochs; with --model they "
+            "would have no effect: leave them out, or leave out --model",
+            field="model",
+        )
     kw = analysis_kwargs(args)
     origin = kw.pop("origin")
     scans = [read_scan(p, args.scan_index, origin=origin) for p in (args.epoch1, args.epoch2)]
@@ -747,9 +801,10 @@ def _deform(args: argparse.Namespace) -> int:
         ]
     res = compare_epochs(scans[0], scans[1], models, kw["region"], alpha=args.alpha, seed=kw["seed"])
     d = res.to_dict()
+    moved = EXIT_MOVED if d["full"]["reject"] else 0  # the verdict of the fully populated VCM
     if args.json:
         _print_json(d)
-        return 0
+        return moved
     off = d["normal_offset"]
     print(
         f"offset along the normal: {1e3 * off['value']:+.4f} mm "
@@ -768,7 +823,7 @@ def _deform(args: argparse.Namespace) -> int:
             "  The two models disagree: trust the fully populated one; the diagonal model ignores the "
             "correlation of the noise and overstates the precision."
         )
-    return 0
+    return moved
 
 
 COMMANDS["vcm"] = (_vcm_args, _vcm)
@@ -777,3 +832,33 @@ COMMANDS["adjust"] = (_adjust_args, _adjust)
 HELP["adjust"] = "plane fit with the fully populated VCM next to the diagonal one"
 COMMANDS["deform"] = (_deform_args, _deform)
 HELP["deform"] = "did the target move between two epochs? congruence test, full vs diagonal VCM"
+
+# examples printed at the end of each command's --help
+EXAMPLES = {
+    "info": ["tlsnoise info scan.ptx", "tlsnoise info pump.e57 --json"],
+    "simulate": [
+        "tlsnoise simulate --out panel --preset EH --distance 20 --yaw 70 --seed 1",
+        "tlsnoise simulate --out flat --sigma-range 0.5 --fn-share-range 0.3 --hurst 0.9",
+    ],
+    "demo": ["tlsnoise demo", "tlsnoise demo --out /tmp/demo --svg"],
+    "series": ["tlsnoise series residuals.csv --preset SH", "tlsnoise series v.npy --f-laser 273438 --json"],
+    "analyze": [
+        "tlsnoise analyze scan.ptx --out result --preset SH --cols 120:480",
+        "tlsnoise analyze pump.e57 --out floor --cols 0:128 --box -10:10,-10:10,-1.95:-1.75 --sigma-range 1",
+        "tlsnoise analyze site.las --out o --origin 512034.2,5402117.9,301.5 --preset UH",
+    ],
+    "report": ["tlsnoise report result", "tlsnoise report result --svg"],
+    "calibrate": [
+        "tlsnoise calibrate eh/ uh/ sh/ h/ --out calibration.json",
+        "tlsnoise calibrate calibration.json --predict SH",
+    ],
+    "vcm": [
+        "tlsnoise vcm result/model.json --n 500 --out vcm.npz",
+        "tlsnoise vcm result/model.json --n 100000 --out blocks.npz --structured",
+    ],
+    "adjust": ["tlsnoise adjust scan.ptx --model result/model.json --cols 120:480"],
+    "deform": [
+        "tlsnoise deform epoch1.ptx epoch2.ptx --preset SH --cols 100:400",
+        "tlsnoise deform e1.ptx e2.ptx --model result/model.json --json > test.json  # exit 1: moved",
+    ],
+}

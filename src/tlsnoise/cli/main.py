@@ -45,7 +45,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name, (register, _) in commands.COMMANDS.items():
-        register(sub.add_parser(name, help=commands.HELP[name], description=commands.HELP[name]))
+        epilog = "examples:\n" + "\n".join(f"  {e}" for e in commands.EXAMPLES.get(name, []))
+        register(
+            sub.add_parser(
+                name,
+                help=commands.HELP[name],
+                description=commands.HELP[name],
+                epilog=epilog,
+                formatter_class=argparse.RawDescriptionHelpFormatter,
+            )
+        )
     return p
 
 
