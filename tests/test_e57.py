@@ -1,9 +1,11 @@
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
-from conftest import shared_file
+from conftest import run_cli, shared_file
 from tlsnoise.errors import TlsnoiseError
 from tlsnoise.io import read_scans
 
@@ -77,3 +79,35 @@ def test_not_an_e57(tmp_path):
     p.write_bytes(b"this is not an e57 file at all" * 10)
     with pytest.raises(TlsnoiseError, match="not a readable E57"):
         read_scans(p)
+
+
+def test_preview_and_info_help_choose_the_floor(tmp_path):
+    """From the real scan to a region with preview/info alone: the largest candidate is the floor,
+    and its flags give an analysis that runs."""
+    path = shared_file("pumpAVisualReferenceImage.e57")
+    res = run_cli("preview", str(path), "--out", str(tmp_path / "p.png"), "--json")
+    assert res.returncode == 0, res.stderr
+    d = json.loads(res.stdout)
+    assert (tmp_path / "p.png").stat().st_size > 20_000
+    floor = d["candidates"][0]
+    assert abs(floor["normal"][2]) > 0.99 and floor["n_points"] > 15_000  # the horizontal floor
+    out = run_cli(
+        "analyze",
+        str(path),
+        "--out",
+        str(tmp_path / "o"),
+        *floor["flags"].split(),
+        "--sigma-range",
+        "1",
+        "--quiet",
+        "--no-report",
+    )
+    assert out.returncode == 0, out.stderr
+    assert "residual series from" in out.stdout and "sigma0" in out.stdout
+    assert "warning: only" in out.stdout  # most floor lines are shorter than 128: said, with the remedy
+    info = run_cli("info", str(path))
+    assert "extent: x -2.904 .. 1.722" in info.stdout and "angles: phi 62.441 .. 134.979" in info.stdout
+    # the region is outlined when region options are given; a wrong suffix is refused before work
+    assert run_cli("preview", str(path), "--out", str(tmp_path / "q.png"), "--cols", "0:128").returncode == 0
+    bad = run_cli("preview", str(path), "--out", str(tmp_path / "q.jpg"))
+    assert bad.returncode == 2 and ".png" in bad.stderr

@@ -207,7 +207,14 @@ def summarize(scan: Scan) -> dict[str, Any]:
     v_step, h_step = scan.angular_steps()
     r = scan.r[scan.valid]
     rng = (float(r.min()), float(r.max())) if r.size else (None, None)
-    return summary_dict(scan.meta, scan.n_cols, scan.n_rows, scan.n_valid, v_step, h_step, rng)
+    out = summary_dict(scan.meta, scan.n_cols, scan.n_rows, scan.n_valid, v_step, h_step, rng)
+    if r.size:  # extents, to choose a region (--box in metres, --lam/--phi in degrees at the CLI)
+        p = scan.xyz[scan.valid]
+        out["xyz_min_m"], out["xyz_max_m"] = p.min(axis=0).tolist(), p.max(axis=0).tolist()
+        out["phi_range_rad"] = [float(scan.phi[scan.valid].min()), float(scan.phi[scan.valid].max())]
+        lam = scan.lam[scan.valid]
+        out["lam_range_rad"] = [float(lam.min()), float(lam.max())]
+    return out
 
 
 def summary_dict(

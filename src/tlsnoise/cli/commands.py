@@ -58,6 +58,24 @@ def _info(args: argparse.Namespace) -> int:
             f"horizontal {_fmt(math.degrees(s['horizontal_step_rad']), '.5f')} deg"
         )
         print(f"    range: {_fmt(s['range_min_m'], '.3f')} .. {_fmt(s['range_max_m'], '.3f')} m")
+        if "xyz_min_m" in s:
+            lo, hi = s["xyz_min_m"], s["xyz_max_m"]
+            print(
+                "    extent: "
+                + ", ".join(f"{a} {lo[i]:.3f} .. {hi[i]:.3f}" for i, a in enumerate("xyz"))
+                + " m"
+                "  (--box "
+                + ",".join(
+                    f"{math.floor(100 * lo[i]) / 100:.2f}:{math.ceil(100 * hi[i]) / 100:.2f}"
+                    for i in range(3)
+                )
+                + ")"
+            )
+            ph, la = (tuple(math.degrees(v) for v in s[k]) for k in ("phi_range_rad", "lam_range_rad"))
+            print(
+                f"    angles: phi {ph[0]:.3f} .. {ph[1]:.3f} deg from the zenith, "
+                f"lam {la[0]:.3f} .. {la[1]:.3f} deg"
+            )
         print(f"    likely preset: {_fmt(s['likely_preset'])}  f_laser: {_fmt(s['f_laser_hz'], '.0f')} Hz")
         if s["time_span_s"] is not None:
             print(f"    time span: {s['time_span_s']:.6g} s ({s['time_source']})")
@@ -503,10 +521,19 @@ def _analyze(args: argparse.Namespace) -> int:
         sys.stdout.write(paths["result"].read_text())
         return 0
     doc = res.summary()
+    ser = res.series.summary()
     print(
         f"{args.scan}: {res.plane.n_points} points on the plane, {res.plane.n_outliers} outliers, "
-        f"{len(res.series.segments)} residual series"
+        f"{len(res.series.segments)} residual series from {ser['n_lines_used']} of {ser['n_lines']} lines "
+        f"(median length {ser['length_median']:.0f}), sigma0 = {res.plane.fit.sigma0:.3f}"
     )
+    if ser["n_lines_used"] < 0.5 * ser["n_lines"]:
+        print(
+            f"  warning: only {ser['n_lines_used']} of the {ser['n_lines']} lines on the plane hold a "
+            f"series of --min-length {ser['min_length']} samples or more; the others were skipped: lower "
+            "--min-length (8 at the least; shorter series give larger standard errors), use --gaps "
+            "concat, or choose a region with longer lines (tlsnoise preview shows them)"
+        )
     print(f"  {'channel':8} {'R_FN/tot (paper)':>17} {'fc [Hz]':>10} {'joint R':>9} {'H':>6}")
     for c in ("r", "phi", "lam"):
         cs = doc[c]
@@ -826,6 +853,75 @@ def _deform(args: argparse.Namespace) -> int:
     return moved
 
 
+def _preview_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scan", help="PTX, E57, LAS/LAZ, CSV/TXT or NPZ file")
+    p.add_argument("--out", required=True, help="the picture to write (.png)")
+    add_region_options(p)
+    p.add_argument("--intensity", action="store_true", help="show intensity instead of range")
+    p.add_argument(
+        "--planes", type=int_at_least(0), default=5, help="candidate planes to look for (default 5)"
+    )
+    p.add_argument(
+        "--min-points", type=int_at_least(3), default=1000, help="smallest candidate plane (default 1000)"
+    )
+    p.add_argument("--force", action="store_true", help="replace a picture tlsnoise did not write")
+    p.add_argument("--json", action="store_true", help="print the candidates as JSON")
+
+
+def _preview(args: argparse.Namespace) -> int:
+    from ..geometry.roi import region_overview
+    from ..io import read_scan
+    from ..io.transaction import OutputFiles
+    from ..report.figures import preview_figure, save_figure
+
+    out = Path(args.out)
+    if out.suffix.lower() != ".png":
+        raise TlsnoiseError("expected a picture file ending in .png", path=out, field="out")
+    files = OutputFiles([out], force=args.force)  # checked before any work
+    scan = read_scan(args.scan, args.scan_index, origin=args.origin)
+    region = region_from_args(args)
+    ov = region_overview(
+        scan,
+        region,
+        "intensity" if args.intensity else "range",
+        threshold=region.auto_threshold,
+        max_planes=args.planes,
+        min_points=args.min_points,
+        seed=args.seed,
+    )
+    with files:
+        save_figure(preview_figure(ov, f"{args.scan}: candidate planes numbered"), files.tmp(out), "png")
+    cands = [
+        {
+            "index": i,
+            "flags": c.flags(),
+            "n_points": c.n_points,
+            "n_lines": c.n_lines,
+            "median_points_per_line": c.median_points_per_line,
+            "normal": list(c.normal),
+            "d_m": c.d,
+        }
+        for i, c in enumerate(ov.candidates, start=1)
+    ]
+    if args.json:
+        _print_json({"file": args.scan, "picture": str(out), "candidates": cands})
+        return 0
+    print(f"{out}: {scan.n_cols} columns x {scan.n_rows} rows, {len(cands)} candidate plane(s)")
+    for c in cands:
+        short = (
+            " (lines shorter than the default --min-length 128)" if c["median_points_per_line"] < 128 else ""
+        )
+        print(
+            f"  {c['index']}: {c['n_points']} points on {c['n_lines']} lines, median "
+            f"{c['median_points_per_line']:.0f} per line{short}; region: {c['flags']}"
+        )
+    return 0
+
+
+COMMANDS["preview"] = (_preview_args, _preview)
+HELP["preview"] = (
+    "a picture of the scan grid with the region and numbered candidate planes, and their region flags"
+)
 COMMANDS["vcm"] = (_vcm_args, _vcm)
 HELP["vcm"] = "export the covariance matrix of a model (dense below a size limit, else first columns)"
 COMMANDS["adjust"] = (_adjust_args, _adjust)
@@ -857,6 +953,10 @@ EXAMPLES = {
         "tlsnoise vcm result/model.json --n 100000 --out blocks.npz --structured",
     ],
     "adjust": ["tlsnoise adjust scan.ptx --model result/model.json --cols 120:480"],
+    "preview": [
+        "tlsnoise preview pump.e57 --out pump.png",
+        "tlsnoise preview pump.e57 --out floor.png --cols 0:128 --intensity",
+    ],
     "deform": [
         "tlsnoise deform epoch1.ptx epoch2.ptx --preset SH --cols 100:400",
         "tlsnoise deform e1.ptx e2.ptx --model result/model.json --json > test.json  # exit 1: moved",

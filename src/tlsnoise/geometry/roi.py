@@ -13,7 +13,14 @@ from ..errors import TlsnoiseError
 from ..scan import Scan
 from .polar import wrap_angle
 
-__all__ = ["Region", "criteria_mask", "largest_plane_mask", "region_mask"]
+__all__ = [
+    "CandidatePlane",
+    "Region",
+    "candidate_planes",
+    "criteria_mask",
+    "largest_plane_mask",
+    "region_mask",
+]
 
 Interval = tuple[float, float]
 
@@ -120,7 +127,86 @@ def largest_plane_mask(
     if col.size < 3:
         raise TlsnoiseError("fewer than 3 points to look for a plane in", field="region")
     p = scan.xyz[col, row]
+    nrm, d = _ransac_plane(p, threshold, np.random.default_rng(seed), trials)
+    out = np.zeros(scan.shape, bool)
+    out[col, row] = np.abs(p @ nrm - d) <= threshold
+    return out
+
+
+@dataclass(frozen=True)
+class CandidatePlane:
+    """A plane found by :func:`candidate_planes`: its cells' window and the points near it."""
+
+    normal: tuple[float, float, float]
+    d: float
+    n_points: int
+    cols: tuple[int, int]
+    rows: tuple[int, int]
+    n_lines: int
+    median_points_per_line: float
+
+    def flags(self) -> str:
+        """The region options that select it (the window, then the largest plane inside)."""
+        return f"--cols {self.cols[0]}:{self.cols[1]} --rows {self.rows[0]}:{self.rows[1]} --auto-plane"
+
+
+def candidate_planes(
+    scan: Scan,
+    within: NDArray[np.bool_] | None = None,
+    threshold: float = 0.005,
+    max_planes: int = 5,
+    min_points: int = 1000,
+    seed: int = 0,
+    trials: int = 300,
+) -> list[CandidatePlane]:
+    """Planes in the scan, largest first: sequential RANSAC (the largest plane, then the largest in
+    what is left, ...).  Each keeps the biggest contiguous block of columns of its cells (a plane
+    seen twice, e.g. a floor on both sides of an object, is split at the gap), and its window holds
+    the central 98 % of those cells; planes of fewer than ``min_points`` points are not reported."""
+    within = scan.valid if within is None else (within & scan.valid)
+    col, row = np.nonzero(within)
+    p = scan.xyz[col, row]
     rng = np.random.default_rng(seed)
+    left = np.ones(col.size, bool)
+    out: list[CandidatePlane] = []
+    while len(out) < max_planes and left.sum() >= max(min_points, 3):
+        idx = np.flatnonzero(left)
+        nrm, d = _ransac_plane(p[idx], threshold, rng, trials)
+        near = idx[np.abs(p[idx] @ nrm - d) <= threshold]
+        left[near] = False
+        if near.size < min_points:
+            break
+        c, r = col[near], row[near]
+        used = np.unique(c)
+        breaks = np.flatnonzero(np.diff(used) > 3) + 1  # gaps of more than 3 lines split the plane
+        runs = np.split(used, breaks)
+        counts = [np.isin(c, run).sum() for run in runs]
+        keep = np.isin(c, runs[int(np.argmax(counts))])
+        c, r = c[keep], r[keep]
+        if c.size < min_points:
+            continue
+        c0, c1 = (int(v) for v in np.quantile(c, [0.01, 0.99]).round())
+        r0, r1 = (int(v) for v in np.quantile(r, [0.01, 0.99]).round())
+        per_line = np.bincount(c - c.min())
+        per_line = per_line[per_line > 0]
+        out.append(
+            CandidatePlane(
+                tuple(float(v) for v in nrm),
+                float(d),
+                int(c.size),
+                (c0, c1 + 1),
+                (r0, r1 + 1),
+                int(per_line.size),
+                float(np.median(per_line)),
+            )
+        )
+    return out
+
+
+def _ransac_plane(
+    p: NDArray[np.float64], threshold: float, rng: np.random.Generator, trials: int
+) -> tuple[NDArray[np.float64], float]:
+    """The plane through three of the points that most points lie within ``threshold`` of."""
     sub = p if p.shape[0] <= 50_000 else p[rng.choice(p.shape[0], 50_000, replace=False)]
     best = (-1, None, 0.0)
     for _ in range(trials):
@@ -137,9 +223,7 @@ def largest_plane_mask(
     _, nrm, d = best
     if nrm is None:
         raise TlsnoiseError("no plane found in the region", field="region")
-    out = np.zeros(scan.shape, bool)
-    out[col, row] = np.abs(p @ nrm - d) <= threshold
-    return out
+    return nrm, d
 
 
 def degrees_interval(v: tuple[float, float] | None) -> Interval | None:
@@ -154,3 +238,47 @@ def wrap_interval(v: Interval | None) -> Interval | None:
         return None
     lo, hi = wrap_angle(np.array(v))
     return (float(lo), float(hi))
+
+
+@dataclass(frozen=True)
+class RegionOverview:
+    """What ``tlsnoise preview`` draws: the grid as an image, the region and the candidate planes.
+
+    ``image`` is ``(n_cols, n_rows)`` range [m] or intensity (NaN where there is no return);
+    ``lam_of_col`` / ``phi_of_row`` the median angles [rad] of each column and row (NaN when empty);
+    ``region`` the cells of the region options (None without any).
+    """
+
+    image: NDArray[np.float64]
+    quantity: str
+    lam_of_col: NDArray[np.float64]
+    phi_of_row: NDArray[np.float64]
+    region: NDArray[np.bool_] | None
+    candidates: list[CandidatePlane]
+
+
+def region_overview(
+    scan: Scan,
+    region: Region | None = None,
+    quantity: str = "range",
+    threshold: float = 0.005,
+    max_planes: int = 5,
+    min_points: int = 1000,
+    seed: int = 0,
+) -> RegionOverview:
+    """The data of a preview: image, angle axes, region cells, and the candidate planes inside the
+    region (the whole scan without one)."""
+    if quantity not in ("range", "intensity"):
+        raise TlsnoiseError(f"quantity must be 'range' or 'intensity', got {quantity!r}", field="quantity")
+    img = np.where(scan.valid, scan.r if quantity == "range" else scan.intensity, np.nan)
+    with np.errstate(all="ignore"):
+        lam = np.where(scan.valid, scan.lam, np.nan)
+        phi = np.where(scan.valid, scan.phi, np.nan)
+        empty_c, empty_r = ~scan.valid.any(axis=1), ~scan.valid.any(axis=0)
+        lam_c = np.full(scan.n_cols, np.nan)
+        phi_r = np.full(scan.n_rows, np.nan)
+        lam_c[~empty_c] = np.nanmedian(lam[~empty_c], axis=1)
+        phi_r[~empty_r] = np.nanmedian(phi[:, ~empty_r], axis=0)
+    mask = None if region is None or region.is_empty() else region_mask(scan, region, seed)
+    cands = candidate_planes(scan, mask, threshold, max_planes, min_points, seed)
+    return RegionOverview(img, quantity, lam_c, phi_r, mask, cands)

@@ -16,7 +16,15 @@ if TYPE_CHECKING:
 
 from ..io.atomic import atomic_write
 
-__all__ = ["FIGURES", "FigureJob", "calibration_figure", "make_figures", "save_figure", "start_figures"]
+__all__ = [
+    "FIGURES",
+    "FigureJob",
+    "calibration_figure",
+    "make_figures",
+    "preview_figure",
+    "save_figure",
+    "start_figures",
+]
 
 CHANNELS = ("r", "phi", "lam")
 LABEL = {"r": "range r", "phi": "vertical angle phi", "lam": "horizontal angle lam"}
@@ -299,3 +307,54 @@ def calibration_figure(cal: dict[str, Any]) -> Figure:
     ax2.set_ylabel("r_c", color="r")
     ax.legend(loc="upper left", fontsize=8)
     return fig
+
+
+def preview_figure(ov: Any, title: str = "") -> Figure:
+    """The grid of a scan as an image (columns across, rows down as the mirror turns), the region
+    outlined in white and the candidate planes numbered, with angle ticks in degrees on the top
+    (lam of each column) and right (phi of each row) axes; from a
+    :class:`~tlsnoise.geometry.roi.RegionOverview`."""
+    n_cols, n_rows = ov.image.shape
+    fig = _figure(figsize=(11, 7))
+    ax = fig.subplots()
+    vals = ov.image[np.isfinite(ov.image)]
+    lo, hi = np.quantile(vals, [0.02, 0.98]) if vals.size else (0.0, 1.0)
+    im = ax.imshow(
+        ov.image.T,
+        origin="upper",
+        aspect="auto",
+        cmap="viridis",
+        vmin=lo,
+        vmax=hi,
+        interpolation="nearest",
+        extent=(-0.5, n_cols - 0.5, n_rows - 0.5, -0.5),
+    )
+    fig.colorbar(im, ax=ax, pad=0.13, label="range [m]" if ov.quantity == "range" else "intensity")
+    if ov.region is not None and ov.region.any():
+        ax.contour(ov.region.T.astype(float), levels=[0.5], colors="white", linewidths=1.2)
+    for i, c in enumerate(ov.candidates, start=1):
+        (c0, c1), (r0, r1) = c.cols, c.rows
+        ax.add_patch(_rectangle((c0 - 0.5, r0 - 0.5), c1 - c0, r1 - r0))
+        ax.text(c0, r0, f" {i}", color="red", fontsize=14, fontweight="bold", va="top")
+    ax.set_xlabel("column (scanning line)")
+    ax.set_ylabel("row (time index within the line)")
+    ax.set_title(title or "candidate planes numbered; region outlined in white", fontsize=10)
+
+    def angle_axis(secondary, values, n):  # ticks at evenly spaced indices, labelled with angles
+        idx = np.linspace(0, n - 1, min(n, 7)).round().astype(int)
+        ok = np.isfinite(values[idx])
+        secondary.set_ticks(idx[ok], labels=[f"{math.degrees(v):.2f}" for v in values[idx][ok]])
+
+    top = ax.secondary_xaxis("top")
+    angle_axis(top, ov.lam_of_col, n_cols)
+    top.set_xlabel("horizontal angle lam [deg]")
+    right = ax.secondary_yaxis("right")
+    angle_axis(right, ov.phi_of_row, n_rows)
+    right.set_ylabel("vertical angle phi from the zenith [deg]")
+    return fig
+
+
+def _rectangle(xy: tuple[float, float], w: float, h: float) -> Any:
+    from matplotlib.patches import Rectangle
+
+    return Rectangle(xy, w, h, fill=False, edgecolor="red", linewidth=1.5)
