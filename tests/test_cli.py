@@ -159,3 +159,68 @@ def test_cli_conventions(tmp_path):
     )
     assert res.returncode == 1, res.stderr
     assert json.loads(res.stdout)["full"]["reject"] is True
+
+
+def test_progress_bars_on_a_terminal_only(tmp_path):
+    """tqdm bars when stderr is a terminal (a pseudo-terminal from util-linux ``script``), none with
+    --quiet or in a pipe (the other CLI tests check that stderr stays empty or one line there)."""
+    import shutil
+    import subprocess
+
+    from conftest import tlsnoise_exe
+
+    if shutil.which("script") is None:
+        pytest.skip("util-linux 'script' is needed to run the CLI on a pseudo-terminal")
+    exe = tlsnoise_exe()[0]
+    sim = run_cli(
+        "simulate", "--out", str(tmp_path / "s"), "--preset", "H", "--width", "0.3", "--height", "0.3"
+    )
+    assert sim.returncode == 0, sim.stderr
+
+    def on_tty(*args: str) -> str:
+        cmd = " ".join([exe, *args])
+        res = subprocess.run(
+            ["script", "-qec", f"stty cols 120 rows 40; {cmd}", "/dev/null"],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        return res.stdout.replace("\r", "\n")
+
+    shown = on_tty(
+        "analyze",
+        str(tmp_path / "s.ptx"),
+        "--out",
+        str(tmp_path / "o"),
+        "--preset",
+        "H",
+        "--min-length",
+        "64",
+        "--no-report",
+    )
+    assert "tlsnoise noise" in shown and "chunks" in shown and "tlsnoise plane" in shown
+    quiet = on_tty(
+        "analyze",
+        str(tmp_path / "s.ptx"),
+        "--out",
+        str(tmp_path / "o"),
+        "--preset",
+        "H",
+        "--min-length",
+        "64",
+        "--no-report",
+        "--quiet",
+    )
+    assert "tlsnoise noise" not in quiet and "residual series" in quiet
+    piped = run_cli(
+        "analyze",
+        str(tmp_path / "s.ptx"),
+        "--out",
+        str(tmp_path / "o2"),
+        "--preset",
+        "H",
+        "--min-length",
+        "64",
+        "--no-report",
+    )
+    assert piped.returncode == 0 and piped.stderr == ""

@@ -481,9 +481,14 @@ def characterize_lines(
     executor = resolve_executor(executor, int(series.lengths.sum()), scheduler, len(series.segments))
     if executor != "serial":
         kw.setdefault("threads", 1)  # one thread per worker: the workers are the parallelism
+    from .progress import reporter
+
     bounds = line_chunks(series.lengths, chunk_lines, chunk_samples)
+    reporter().start("noise", total=len(bounds), unit="chunks")
     if len(bounds) == 1 and executor != "dask":  # a named Dask cluster is used even for one chunk
-        return characterize(data, f_laser, **kw)
+        out = characterize(data, f_laser, **kw)
+        reporter().advance(1)
+        return out
     chunks = [({c: v[a:b] for c, v in data.items()}, f_laser, kw) for a, b in bounds]
     parts = run_chunks(_characterize_chunk, chunks, executor, scheduler)
     return concat_results(parts)

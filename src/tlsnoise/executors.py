@@ -40,8 +40,15 @@ def run_chunks(
     workers
         Processes or Dask workers to start (default: the number of CPUs).
     """
+    from .progress import reporter
+
+    rep = reporter()
     if executor == "serial":
-        return [fn(c) for c in chunks]
+        out = []
+        for c in chunks:
+            out.append(fn(c))
+            rep.advance(1)
+        return out
     n = workers or os.cpu_count() or 1
     if executor == "processes":
         # multiprocessing.Pool rather than concurrent.futures: on an interruption (Ctrl-C, or SIGTERM
@@ -50,7 +57,11 @@ def run_chunks(
         with multiprocessing.get_context().Pool(
             min(n, max(1, len(chunks))), initializer=_ignore_sigint
         ) as pool:
-            return pool.map(fn, chunks, chunksize=1)
+            out = []
+            for r in pool.imap(fn, chunks, chunksize=1):  # in chunk order, as each is done
+                out.append(r)
+                rep.advance(1)
+            return out
     if executor == "dask":
         try:
             from distributed import Client, LocalCluster

@@ -54,6 +54,9 @@ def stream_points(
     steps = (float("nan"), float("nan"))
     rmin, rmax = np.inf, -np.inf
     n_scans = 0
+    from .progress import reporter
+
+    rep = reporter()
     for index, col0, block in iter_ptx_columns(path, chunk):
         n_scans = max(n_scans, index + 1)
         if index != scan_index:
@@ -61,6 +64,8 @@ def stream_points(
         if meta is None:
             meta = block.meta
             n_rows = block.n_rows
+            rep.start("read", unit="lines")
+        rep.advance(block.n_cols)
         if block.n_cols >= 2 and not np.isfinite(steps[0]):
             steps = block.angular_steps()
         n_cols = col0 + block.n_cols

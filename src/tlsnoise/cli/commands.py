@@ -191,6 +191,7 @@ def _demo_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="tlsnoise-demo", help="output folder (default ./tlsnoise-demo)")
     p.add_argument("--force", action="store_true", help="replace files in --out that tlsnoise did not write")
     p.add_argument("--svg", action="store_true", help="write each figure as SVG too (PNG always)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
 
 
@@ -467,28 +468,11 @@ def analysis_kwargs(args: argparse.Namespace) -> dict[str, Any]:
     }
 
 
-class Progress:
-    """A one-line progress bar on stderr, only on a terminal and unless --quiet."""
+def progress_reporter(quiet: bool) -> Any:
+    """Bars on a terminal (tqdm), nothing in logs, pipes or with ``--quiet``."""
+    from ..progress import Reporter, TqdmReporter
 
-    STAGES = ("read", "plane", "series", "noise", "write")
-
-    def __init__(self, quiet: bool) -> None:
-        self.on = (not quiet) and sys.stderr.isatty()
-        self.i = 0
-
-    def __call__(self, stage: str) -> None:
-        if not self.on:
-            return
-        self.i = self.STAGES.index(stage) + 1 if stage in self.STAGES else self.i + 1
-        k = len(self.STAGES)
-        bar = "#" * (20 * self.i // k)
-        sys.stderr.write(f"\r[{bar:<20}] {self.i}/{k} {stage:<8}")
-        sys.stderr.flush()
-
-    def done(self) -> None:
-        if self.on:
-            sys.stderr.write("\r" + " " * 40 + "\r")
-            sys.stderr.flush()
+    return TqdmReporter() if (not quiet and sys.stderr.isatty()) else Reporter()
 
 
 def _analyze_args(p: argparse.ArgumentParser) -> None:
@@ -498,7 +482,7 @@ def _analyze_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--force", action="store_true", help="replace files in --out that tlsnoise did not write")
     p.add_argument("--no-report", action="store_true", help="skip figures and report.html")
     p.add_argument("--svg", action="store_true", help="write each figure as SVG too (PNG always)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.add_argument("--json", action="store_true", help="print result.json to stdout too")
 
 
@@ -508,7 +492,9 @@ def _analyze(args: argparse.Namespace) -> int:
 
     kw = analysis_kwargs(args)
     folder = output_folder(args.out, args.force, [args.scan])  # checked before any work
-    prog = Progress(args.quiet)
+    from ..progress import reporter
+
+    prog = reporter()
     with folder:
         res = analyze_file(args.scan, args.scan_index, progress=prog, **kw)
         prog("write")
@@ -516,7 +502,7 @@ def _analyze(args: argparse.Namespace) -> int:
             res, folder.path, str(args.scan), args.argv, figures=not args.no_report, svg=args.svg
         )
     paths = {k: folder.final(v) for k, v in paths.items()}
-    prog.done()
+    prog.close()
     if args.json:
         sys.stdout.write(paths["result"].read_text())
         return 0
@@ -762,6 +748,7 @@ def _adjust_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("scan", help="scan of the target")
     p.add_argument("--model", required=True, help="model.json (tlsnoise analyze): the prior and the VCM")
     add_region_options(p)
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.add_argument("--json", action="store_true", help="print JSON")
 
 
@@ -800,6 +787,7 @@ def _deform_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", help="model.json for both epochs (default: estimate one from each epoch)")
     p.add_argument("--alpha", type=open_fraction, default=0.05, help="significance level (default 0.05)")
     add_analysis_options(p)
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.add_argument("--json", action="store_true", help="print JSON")
 
 

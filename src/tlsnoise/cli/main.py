@@ -121,9 +121,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         warnings.simplefilter("always")
         try:
             from ..memory import set_budget
+            from ..progress import reporting
 
             set_budget(args.max_memory)
-            code = int(run(args) or 0)
+            with reporting(commands.progress_reporter(getattr(args, "quiet", False))):
+                code = int(run(args) or 0)
             sys.stdout.flush()
         except KeyboardInterrupt:
             print("tlsnoise: interrupted", file=sys.stderr)

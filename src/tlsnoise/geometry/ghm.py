@@ -233,10 +233,15 @@ def fit_plane_ghm(
         n, d, v, K, s02_num, it, converged = _fit_independent(l, var, kind, n, d, tol, max_iter, chunk)
         return _result(n, d, v, K, s02_num, m, kind, it, converged)
     v = np.zeros_like(l)
+    from ..progress import reporter
+
+    rep = reporter()
+    rep.start("adjustment", total=max_iter, unit="iterations")
     converged = False
     K = np.zeros((5, 5))
     it = 0
     for it in range(1, max_iter + 1):  # noqa: B007 - reported
+        rep.advance(1)
         lt = l + v
         P, J = _model(kind, lt)
         A = np.hstack([P, -np.ones((m, 1))])
