@@ -208,13 +208,40 @@ def summarize(scan: Scan) -> dict[str, Any]:
     r = scan.r[scan.valid]
     rng = (float(r.min()), float(r.max())) if r.size else (None, None)
     out = summary_dict(scan.meta, scan.n_cols, scan.n_rows, scan.n_valid, v_step, h_step, rng)
-    if r.size:  # extents, to choose a region (--box in metres, --lam/--phi in degrees at the CLI)
-        p = scan.xyz[scan.valid]
-        out["xyz_min_m"], out["xyz_max_m"] = p.min(axis=0).tolist(), p.max(axis=0).tolist()
-        out["phi_range_rad"] = [float(scan.phi[scan.valid].min()), float(scan.phi[scan.valid].max())]
-        lam = scan.lam[scan.valid]
-        out["lam_range_rad"] = [float(lam.min()), float(lam.max())]
+    out.update(extent_dict(extents(scan)))
     return out
+
+
+def extents(scan: Scan) -> NDArray[np.float64] | None:
+    """``(2, 5)``: minima (row 0) and maxima (row 1) of x, y, z [m], phi and lam [rad] over the
+    valid cells, or None without any."""
+    if not scan.valid.any():
+        return None
+    p = scan.xyz[scan.valid]
+    phi, lam = scan.phi[scan.valid], scan.lam[scan.valid]
+    lo = np.array([*p.min(axis=0), phi.min(), lam.min()])
+    hi = np.array([*p.max(axis=0), phi.max(), lam.max()])
+    return np.stack([lo, hi])
+
+
+def merge_extents(a: NDArray[np.float64] | None, b: NDArray[np.float64] | None) -> NDArray[np.float64] | None:
+    """The extents of two parts of a scan together (blocks of a streamed file)."""
+    if a is None or b is None:
+        return b if a is None else a
+    return np.stack([np.minimum(a[0], b[0]), np.maximum(a[1], b[1])])
+
+
+def extent_dict(e: NDArray[np.float64] | None) -> dict[str, Any]:
+    """The extents as summary fields (to choose a region: ``--box`` in metres, ``--lam``/``--phi``)."""
+    if e is None:
+        return {}
+    lo, hi = e
+    return {
+        "xyz_min_m": lo[:3].tolist(),
+        "xyz_max_m": hi[:3].tolist(),
+        "phi_range_rad": [float(lo[3]), float(hi[3])],
+        "lam_range_rad": [float(lo[4]), float(hi[4])],
+    }
 
 
 def summary_dict(

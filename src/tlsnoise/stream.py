@@ -16,7 +16,7 @@ import numpy as np
 from .errors import TlsnoiseError
 from .geometry.roi import Region, criteria_mask
 from .io.ptx import iter_ptx_columns
-from .scan import ScanMeta, summary_dict
+from .scan import ScanMeta, extent_dict, extents, merge_extents, summary_dict
 from .target import Points
 
 __all__ = ["stream_points"]
@@ -57,6 +57,7 @@ def stream_points(
     from .progress import reporter
 
     rep = reporter()
+    ext = None
     for index, col0, block in iter_ptx_columns(path, chunk):
         n_scans = max(n_scans, index + 1)
         if index != scan_index:
@@ -73,6 +74,7 @@ def stream_points(
         r = block.r[block.valid]
         if r.size:
             rmin, rmax = min(rmin, float(r.min())), max(rmax, float(r.max()))
+        ext = merge_extents(ext, extents(block))
         mask = criteria_mask(block, region, col0)
         c, rw = np.nonzero(mask)
         cols.append((c + col0).astype(np.int32))
@@ -89,4 +91,6 @@ def stream_points(
     if pts.size == 0:
         raise TlsnoiseError("the region of interest holds no valid point", field="region")
     rng = (rmin, rmax) if n_valid else (None, None)
-    return pts, summary_dict(meta, n_cols, n_rows, n_valid, steps[0], steps[1], rng), meta
+    info = summary_dict(meta, n_cols, n_rows, n_valid, steps[0], steps[1], rng)
+    info.update(extent_dict(ext))
+    return pts, info, meta
