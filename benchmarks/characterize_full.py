@@ -11,11 +11,10 @@ how much more the command does per line than the kernel figure of section a.
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
+from run import median_time  # benchmarks/run.py, beside this script
 from threadpoolctl import threadpool_limits
 
 from tlsnoise.noise.butterworth import paper_separation
@@ -23,15 +22,6 @@ from tlsnoise.noise.characterize import characterize
 from tlsnoise.noise.crosscorr import cross_correlation
 from tlsnoise.noise.estimators import fit_wn_fgn
 from tlsnoise.simulation import fgn
-
-
-def median_time(f, repeat: int) -> float:
-    ts = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        f()
-        ts.append(time.perf_counter() - t)
-    return statistics.median(ts)
 
 
 def main() -> None:

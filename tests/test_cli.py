@@ -187,30 +187,10 @@ def test_progress_bars_on_a_terminal_only(tmp_path):
         )
         return res.stdout.replace("\r", "\n")
 
-    shown = on_tty(
-        "analyze",
-        str(tmp_path / "s.ptx"),
-        "--out",
-        str(tmp_path / "o"),
-        "--preset",
-        "H",
-        "--min-length",
-        "64",
-        "--no-report",
-    )
+    analyze = ["analyze", str(tmp_path / "s.ptx"), "--preset", "H", "--min-length", "64", "--no-report"]
+    shown = on_tty(*analyze, "--out", str(tmp_path / "o"))
     assert "tlsnoise noise" in shown and "chunks" in shown and "tlsnoise plane" in shown
-    quiet = on_tty(
-        "analyze",
-        str(tmp_path / "s.ptx"),
-        "--out",
-        str(tmp_path / "o"),
-        "--preset",
-        "H",
-        "--min-length",
-        "64",
-        "--no-report",
-        "--quiet",
-    )
+    quiet = on_tty(*analyze, "--out", str(tmp_path / "o"), "--quiet")
     assert "tlsnoise noise" not in quiet and "residual series" in quiet
     piped = run_cli(
         "analyze",
