@@ -151,3 +151,31 @@ def test_line_block_covariance_matches_dense(rng):
     np.testing.assert_allclose(cov.solve_M(B, y), np.linalg.solve(M, y), rtol=1e-8)
     k = rng.standard_normal(10)
     np.testing.assert_allclose(cov.qbt(B, k).ravel(), Q @ Bbig.T @ k, rtol=1e-10, atol=1e-22)
+
+
+def test_model_files_are_always_usable():
+    """A cross block too strong for the channel blocks is shrunk to the largest factor that passes
+    the vcm check (recorded), a usable one is left as it is."""
+    from tlsnoise.covariance.models import StochasticModel
+    from tlsnoise.model import usable_model
+
+    ch = {"sigma": 1e-5, "R": 0.6, "H": 0.95, "d": None, "fn_model": "fgn"}
+    doc = {
+        "schema": "tlsnoise.model/1",
+        "channels": {"r": dict(ch, sigma=3e-4), "phi": dict(ch), "lam": dict(ch)},
+        "cross": {"sigma2_phi_lam": 0.99e-10, "r_c": 0.2},
+    }
+    n = 200
+    with pytest.raises(TlsnoiseError, match="positive definite"):
+        StochasticModel.from_dict(doc).check_spd(n)
+    fixed = usable_model(doc, n)
+    f = fixed["cross"]["shrunk_by"]
+    assert 0 < f < 1 and fixed["cross"]["sigma2_phi_lam"] == pytest.approx(0.99e-10 * f)
+    StochasticModel.from_dict(fixed).check_spd(n)  # passes now
+    # the largest such factor, to the bisection's step: 2^-9 more does not pass (the factors that
+    # pass form an interval from 0, the matrix being linear in the factor)
+    with pytest.raises(TlsnoiseError):
+        StochasticModel.from_dict(doc).shrink_cross(min(1.0, f + 2**-9)).check_spd(n)
+    assert "shrunk" in fixed["notes"][0]
+    weak = dict(doc, cross={"sigma2_phi_lam": 1e-12, "r_c": 0.2})
+    assert usable_model(weak, n) is weak

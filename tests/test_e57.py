@@ -111,3 +111,29 @@ def test_preview_and_info_help_choose_the_floor(tmp_path):
     assert run_cli("preview", str(path), "--out", str(tmp_path / "q.png"), "--cols", "0:128").returncode == 0
     bad = run_cli("preview", str(path), "--out", str(tmp_path / "q.jpg"))
     assert bad.returncode == 2 and ".png" in bad.stderr
+
+
+def test_model_of_the_real_floor_is_usable(tmp_path):
+    """The floor's phi/lam estimates give a cross block too strong for the channel blocks; the
+    model file is written usable (shrunk, with a note), so vcm accepts it."""
+    path = shared_file("pumpAVisualReferenceImage.e57")
+    out = tmp_path / "floor"
+    res = run_cli(
+        "analyze",
+        str(path),
+        "--out",
+        str(out),
+        "--cols",
+        "0:128",
+        "--box=-10:10,-10:10,-1.95:-1.75",
+        "--sigma-range",
+        "1",
+        "--quiet",
+        "--no-report",
+    )
+    assert res.returncode == 0, res.stderr
+    model = json.loads((out / "model.json").read_text())
+    n = json.loads((out / "result.json").read_text())["series"]["length_max"]
+    assert 0 <= model["cross"]["shrunk_by"] < 1 and "shrunk" in model["notes"][0]
+    r = run_cli("vcm", str(out / "model.json"), "--n", str(n), "--out", str(tmp_path / "v.npz"))
+    assert r.returncode == 0, r.stderr

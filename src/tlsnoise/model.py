@@ -16,11 +16,14 @@ Schema ``tlsnoise.model/1``::
          "fc_hz": float | null, "fc_cycles_per_sample": float | null,   # paper's cut-off (mean)
          "R_fn_tot_paper": float | null,                               # paper's R_FN/tot [%] (mean)
          "n_lines": int, "se": {"sigma": .., "R": .., "H": ..}}},
-     "cross": {"sigma2_phi_lam": float, "r_c": float} | null}
+     "cross": {"sigma2_phi_lam": float, "r_c": float, "shrunk_by": float (when shrunk)} | null,
+     "notes": [str, ...] (when there is something to say)}
 
 The per-channel ``sigma, R, H`` come from one joint white + fGn Whittle fit pooled over all lines of the
 scan (:func:`tlsnoise.noise.estimators.fit_pooled`); ``sigma2_phi_lam`` and ``r_c`` are the
-length-weighted means over the lines.
+length-weighted means over the lines, the cross block shrunk where it would make the covariance of
+the scan's longest line not positive definite (:func:`usable_model`): every model file tlsnoise
+writes passes ``tlsnoise vcm``.
 """
 
 from __future__ import annotations
@@ -165,7 +168,7 @@ def build_model(result: Any, source_file: str = "", command: list[str] | None = 
             "r_c": summ["r_c"]["weighted_mean"],
             "corr0": summ["corr0_phi_lam"]["weighted_mean"],
         }
-    return {
+    doc = {
         "schema": SCHEMA,
         "units": "metres, radians, seconds",
         "f_laser_hz": result.f_laser,
@@ -179,3 +182,42 @@ def build_model(result: Any, source_file: str = "", command: list[str] | None = 
         "channels": chans,
         "cross": cross,
     }
+    return usable_model(doc, int(result.series.lengths.max()))
+
+
+def usable_model(doc: dict[str, Any], n: int, steps: int = 10) -> dict[str, Any]:
+    """``doc`` with a covariance that is positive definite for lines of ``n`` samples.
+
+    The channel blocks always are; the phi/lam cross block (Eq. 5, length-weighted means of the
+    per-line estimates) can be too strong for them.  Then it is shrunk by the largest factor in
+    [0, 1] (bisection, ``steps`` halvings) that passes the check of ``tlsnoise vcm``
+    (:meth:`~tlsnoise.covariance.models.StochasticModel.check_spd`), and ``cross.shrunk_by`` and a
+    note record it, so that ``vcm``, ``adjust`` and ``deform`` can use every model file tlsnoise
+    writes.
+    """
+    from .covariance.models import StochasticModel
+
+    cross = doc.get("cross")
+    if not cross or not cross.get("sigma2_phi_lam"):
+        return doc
+    model = StochasticModel.from_dict(doc)
+
+    def ok(factor: float) -> bool:
+        try:
+            model.shrink_cross(factor).check_spd(n)
+        except TlsnoiseError:
+            return False
+        return True
+
+    if ok(1.0):
+        return doc
+    lo, hi = 0.0, 1.0
+    for _ in range(steps):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+    cross = dict(cross, sigma2_phi_lam=cross["sigma2_phi_lam"] * lo, shrunk_by=lo)
+    note = (
+        f"the phi/lam cross block of the line estimates was not positive definite with the channel "
+        f"blocks for lines of {n} samples; it was shrunk by the factor {lo:.4f} (the largest that is)"
+    )
+    return dict(doc, cross=cross, notes=[*doc.get("notes", []), note])
