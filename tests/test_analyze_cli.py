@@ -303,3 +303,23 @@ def test_figures_drawn_in_processes_are_the_same_bytes(analyzed, tmp_path):
         assert Path(paths["png"]).read_bytes() == Path(two[name]["png"]).read_bytes()
         assert Path(two[name]["svg"]).stat().st_size > 1000
     assert not list((tmp_path / "one").glob("*.svg"))
+
+
+def test_prior_scale_is_checked(tmp_path):
+    """A prior range noise 4x too small: sigma0 near 4, outside its interval, and the warning gives
+    the implied range noise; with the true prior, no warning."""
+    nz = {
+        "r": ChannelNoise(1.2e-3, 0.3, 0.9),
+        "phi": ChannelNoise(2 * ARCSEC),
+        "lam": ChannelNoise(2 * ARCSEC),
+    }
+    ptx, _ = simulate(tmp_path, "p", preset="H", width=0.3, height=0.3, noise=nz, seed=8)
+    base = ["analyze", str(ptx), "--preset", "H", "--min-length", "64", "--no-report", "--quiet"]
+    res = run_cli(*base, "--out", str(tmp_path / "a"), "--sigma-range", "0.3")
+    assert res.returncode == 0, res.stderr
+    pc = json.loads((tmp_path / "a" / "result.json").read_text())["plane"]["prior_check"]
+    assert pc["rescale"] and 3.2 < pc["sigma0"] < 4.8 and not pc["ci95"][0] <= pc["sigma0"] <= pc["ci95"][1]
+    m = re.search(r"range noise of about ([0-9.]+) mm", res.stdout)
+    assert m and 0.96 < float(m.group(1)) < 1.44  # the true 1.2 mm within 20 %
+    ok = run_cli(*base, "--out", str(tmp_path / "b"), "--sigma-range", "1.2")
+    assert ok.returncode == 0 and "sigma0 =" in ok.stdout and "lies outside" not in ok.stdout

@@ -217,6 +217,7 @@ class AnalysisResult:
                 "d": f.d,
                 "sigma0": f.sigma0,
                 "sigma0_2": f.sigma0_2,
+                "prior_check": self.plane.prior_check(),
                 "cov": f.cov_aposteriori.tolist(),
                 "cov_apriori": f.cov_apriori.tolist(),
                 "n_points": self.plane.n_points,

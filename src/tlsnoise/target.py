@@ -142,6 +142,25 @@ class PlaneAnalysis:
             grids[c] = g
         return grids
 
+    def prior_check(self) -> dict:
+        """Is the prior's scale right?  ``sigma0`` against its 95 % interval for a right prior and
+        independent residuals (:meth:`~tlsnoise.geometry.ghm.PlaneFit.sigma0_ci95`), and the range
+        noise the data imply when the angles' prior is right (``sigma0`` times the prior's).
+
+        ``rescale`` is True when ``sigma0`` is outside the interval *and* more than 20 % from 1: the
+        outlier cut of LMedS trims the residuals (``sigma0`` a few % below 1 on simulated scans with
+        the true prior) and correlated noise widens the interval, so smaller departures say little.
+        """
+        lo, hi = self.fit.sigma0_ci95()
+        s0 = self.fit.sigma0
+        return {
+            "sigma0": s0,
+            "ci95": [lo, hi],
+            "consistent": bool(lo <= s0 <= hi),
+            "rescale": bool(not lo <= s0 <= hi and abs(s0 - 1.0) > 0.2),
+            "implied_range_a_m": s0 * self.prior.range_a,
+        }
+
     def series(self, policy: str = "split", min_length: int = 128, detrend: str = "constant") -> LineSeries:
         """Residual series per line (SPEC section 3)."""
         values = {c: self.polar_residuals[:, i] for i, c in enumerate(CHANNELS)}

@@ -513,6 +513,16 @@ def _analyze(args: argparse.Namespace) -> int:
         f"{len(res.series.segments)} residual series from {ser['n_lines_used']} of {ser['n_lines']} lines "
         f"(median length {ser['length_median']:.0f}), sigma0 = {res.plane.fit.sigma0:.3f}"
     )
+    pc = res.plane.prior_check()
+    if pc["rescale"]:
+        lo, hi = pc["ci95"]
+        implied = _fmt(pc["implied_range_a_m"] / MM, ".3g")
+        print(
+            f"  warning: sigma0 = {pc['sigma0']:.3f} lies outside its 95 % interval [{lo:.3f}, {hi:.3f}] "
+            f"for a right prior: the prior standard deviations are "
+            f"{'too small' if pc['sigma0'] > hi else 'too large'}; with the angles' prior right, the "
+            f"data imply a range noise of about {implied} mm (--sigma-range {implied})"
+        )
     if ser["n_lines_used"] < 0.5 * ser["n_lines"]:
         print(
             f"  warning: only {ser['n_lines_used']} of the {ser['n_lines']} lines on the plane hold a "

@@ -64,6 +64,16 @@ class PlaneFit:
     def sigma0(self) -> float:
         return float(np.sqrt(self.sigma0_2))
 
+    def sigma0_ci95(self) -> tuple[float, float]:
+        """95 % interval of ``sigma0`` when the prior model is right and the residuals independent:
+        ``sigma0^2 ~ chi2(f) / f`` with ``f`` the redundancy (Koch 1999, test of the variance factor).
+        Correlated noise widens the true interval; a ``sigma0`` far outside it still says that the
+        prior's scale is off."""
+        from scipy.special import chdtri
+
+        f = max(int(self.redundancy), 1)
+        return float(np.sqrt(chdtri(f, 0.975) / f)), float(np.sqrt(chdtri(f, 0.025) / f))
+
     @property
     def params(self) -> NDArray[np.float64]:
         return np.concatenate([self.normal, [self.d]])
