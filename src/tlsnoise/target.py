@@ -67,21 +67,73 @@ class Points:
         Grid cell of each point (sorted by column, then row: the time order of each line).
     xyz
         ``(m, 3)`` coordinates [m] in the scanner frame.
+    intensity
+        ``(m,)`` intensities as in the file (NaN where unknown), or ``None``.
     """
 
     shape: tuple[int, int]
     cols: NDArray[np.int32]
     rows: NDArray[np.int32]
     xyz: NDArray[np.float64]
+    intensity: NDArray[np.float64] | None = None
 
     @classmethod
     def from_mask(cls, scan: Scan, mask: NDArray[np.bool_]) -> Points:
         cols, rows = np.nonzero(mask)
-        return cls(scan.shape, cols.astype(np.int32), rows.astype(np.int32), scan.xyz[cols, rows])
+        return cls(
+            scan.shape,
+            cols.astype(np.int32),
+            rows.astype(np.int32),
+            scan.xyz[cols, rows],
+            scan.intensity[cols, rows],
+        )
 
     @property
     def size(self) -> int:
         return int(self.cols.size)
+
+
+SOURCE_CUT = 4.0  # the source model's points: |misclosure| <= SOURCE_CUT robust scales
+
+
+@dataclass(frozen=True)
+class Misclosures:
+    """The points of the region within :data:`SOURCE_CUT` robust scales of the fitted plane.
+
+    The source model needs the noise untruncated: the LMedS cut at 2.5 scales (right for the plane)
+    would remove about 9 % of the variance of Gaussian noise; at 4 scales 0.1 %.
+
+    Attributes
+    ----------
+    cols, rows
+        Grid cell of each point, line-major.
+    B
+        ``(m, 3)`` condition Jacobian at the observations.
+    w
+        ``(m,)`` misclosures ``n^T P(l) - d`` at the fitted plane [m].
+    intensity
+        ``(m,)`` intensities or ``None``.
+    scale
+        The robust scale ``1.4826 med |w|`` of the region's misclosures [m].
+    """
+
+    cols: NDArray[np.int32]
+    rows: NDArray[np.int32]
+    B: NDArray[np.float64]
+    w: NDArray[np.float64]
+    intensity: NDArray[np.float64] | None
+    scale: float
+
+
+def misclosures(points: Points, normal: NDArray[np.float64], d: float, cut: float | None = SOURCE_CUT) -> Misclosures:
+    """The :class:`Misclosures` of the region's points at the plane ``(normal, d)`` (``cut=None``: all)."""
+    w = points.xyz @ normal - d
+    scale = 1.4826 * float(np.median(np.abs(w))) if w.size else 0.0
+    keep = np.abs(w) <= cut * scale if cut is not None else np.ones(w.size, bool)
+    l = np.stack(cartesian_to_polar(points.xyz[keep]), axis=1)
+    _, B = condition_rows("polar", l, normal)
+    inten = None if points.intensity is None else points.intensity[keep]
+    return Misclosures(points.cols[keep], points.rows[keep], B, w[keep], inten, scale)
 
 
 @dataclass(frozen=True)
@@ -110,6 +162,8 @@ class PlaneAnalysis:
     roi
         ``(n_cols, n_rows)`` cells inside the region when the analysis started from a grid
         (``None`` for a streamed file).
+    misclosures
+        The input of the source model (:class:`Misclosures`).
     """
 
     shape: tuple[int, int]
@@ -123,6 +177,16 @@ class PlaneAnalysis:
     prior: PolarPrior
     observations: str
     roi: NDArray[np.bool_] | None = None
+    misclosures: Misclosures | None = None
+
+    def source_data(self, min_length: int = 64, name: str = ""):
+        """The misclosures as segments for the source model (:func:`tlsnoise.noise.sources.source_data`)."""
+        from .noise.sources import source_data
+
+        mc = self.misclosures
+        if mc is None:
+            raise TlsnoiseError("this plane analysis kept no misclosures", field="sources")
+        return source_data(mc.cols, mc.rows, mc.w, mc.B, mc.intensity, min_length, name)
 
     @property
     def inliers(self) -> NDArray[np.bool_]:
@@ -219,6 +283,7 @@ def fit_points(
     max_scale_ratio: float = 20.0,
     roi: NDArray[np.bool_] | None = None,
     chunk: int = 1 << 18,
+    keep_misclosures: bool = True,
 ) -> PlaneAnalysis:
     """LMedS -> Gauss-Helmert plane -> polar residuals -> identifiability, on the points of a region.
 
@@ -247,6 +312,8 @@ def fit_points(
     chunk
         Points per block in the plane fit and the identifiability sums (memory stays bounded by the
         compact arrays; no ``(m, 3, 3)`` table is formed for polar observations).
+    keep_misclosures
+        Keep the :class:`Misclosures` of the region for the source model.
     """
     prior = prior or PolarPrior()
     if observations not in ("polar", "cartesian"):
@@ -303,4 +370,5 @@ def fit_points(
         _, B = condition_rows("polar", lt, fit.normal)
         acc.add(B, var if var.ndim == 1 else var[a:b], cols[a:b])
     ident = acc.result()
-    return PlaneAnalysis(points.shape, cols, rows, m0, lm, fit, vpol, ident, prior, observations, roi)
+    mc = misclosures(points, fit.normal, fit.d, SOURCE_CUT if reject_outliers else None) if keep_misclosures else None
+    return PlaneAnalysis(points.shape, cols, rows, m0, lm, fit, vpol, ident, prior, observations, roi, mc)

@@ -83,6 +83,9 @@ class PanelScenario:
     pitch: float = 0.0
     noise: dict[str, ChannelNoise] = field(default_factory=_default_noise)
     rho_phi_lam: float = 0.0
+    range_incidence_kappa: float = 0.0
+    range_intensity_b: float = 0.0
+    intensity_lambertian: bool = False
     outlier_radius: float = 0.0
     outlier_offset: tuple[float, float] = (0.005, 0.03)
     margin_cells: int = 2
@@ -115,6 +118,16 @@ class PanelScenario:
             raise TlsnoiseError(
                 "correlated phi/lam flicker parts need the same FN model (H or d) in both channels",
                 field="rho_phi_lam",
+            )
+        if not -2.0 <= self.range_incidence_kappa <= 4.0:
+            raise TlsnoiseError("must lie in [-2, 4]", field="range_incidence_kappa")
+        if not -3.0 <= self.range_intensity_b <= 3.0:
+            raise TlsnoiseError("must lie in [-3, 3]", field="range_intensity_b")
+        if self.range_intensity_b != 0.0 and not self.intensity_lambertian:
+            raise TlsnoiseError(
+                "an intensity-dependent range noise needs intensity_lambertian=True (constant "
+                "intensities carry no information)",
+                field="range_intensity_b",
             )
         if self.outlier_radius < 0:
             raise TlsnoiseError("must be >= 0", field="outlier_radius")
@@ -201,6 +214,16 @@ def simulate_panel(sc: PanelScenario) -> SimulatedScan:
         ch = nz[c]
         noise[c] = mixed_noise(ch.sigma, ch.R, n_rows, n_cols, rng, H=ch.H, d=ch.d, fn=fn)
 
+    # range noise that grows with incidence and falls with intensity (SPEC section 4b):
+    # sigma_r,i = sigma_r (cos alpha_i)^-kappa (I_i / I_median)^b, intensity I = 0.43 cos alpha
+    # (Lambertian) when asked for
+    cos_inc = np.clip(np.abs(cosang), 1e-3, 1.0)
+    intensity = np.where(inside, 0.43 * cos_inc if sc.intensity_lambertian else 0.43, 0.5)
+    if sc.range_incidence_kappa or sc.range_intensity_b:
+        g = cos_inc ** (-sc.range_incidence_kappa)
+        if sc.range_intensity_b:
+            g = g * (intensity / np.median(intensity[inside])) ** sc.range_intensity_b
+        noise["r"] = noise["r"] * np.where(inside, g, 1.0)
     outlier = np.zeros_like(inside)
     if sc.outlier_radius > 0:
         outlier = inside & (a * a + b * b <= sc.outlier_radius**2)
@@ -215,7 +238,6 @@ def simulate_panel(sc: PanelScenario) -> SimulatedScan:
     lam = lam_t + noise["lam"]
     xyz = polar_to_cartesian(r, phi, lam)
     xyz[~inside] = 0.0
-    intensity = np.where(inside, 0.43, 0.5)
     intensity[outlier] = 1.0
     meta = ScanMeta(source="simulated", format="simulated", f_laser_hz=f_laser, preset=sc.preset)
     scan = Scan(xyz, inside, intensity, None, meta)
