@@ -96,11 +96,20 @@ def test_plane_and_identifiability_match_truth(analyzed):
 def test_strong_flicker_share_recovered_in_the_model(analyzed):
     out, _, _ = analyzed
     m = json.loads((out / "model.json").read_text())
-    assert m["schema"] == "tlsnoise.model/1"
-    r = m["channels"]["r"]
+    assert m["schema"] == "tlsnoise.model/2"
+    r = m["sources"]["r"]  # the range noise itself, from the misclosures
+    assert r["identified"] == {"sigma": True, "R": True, "H": True}
     assert abs(r["R"] - 0.8) <= 3 * r["se"]["R"], r
-    assert abs(r["H"] - 0.9) <= 3 * r["se"]["H"] + 0.01, r
-    assert r["sigma"] == pytest.approx(0.3e-3, rel=0.15)
+    assert abs(r["H"] - 0.9) <= 3 * r["se"]["H"], r
+    assert abs(r["sigma"] - 0.3e-3) <= 3 * r["se"]["sigma"], r
+    # a panel facing the scanner at 5 m does not let the angle noise into the misclosure
+    for c in ("phi", "lam"):
+        a = m["sources"][c]
+        assert a["identified"]["sigma"] is False and a["origin"]["sigma"] == "prior", a
+        assert a["sigma"] == pytest.approx(2 * ARCSEC) and "not identified" in a["note"]
+    # the residual statistics stay, labelled as such
+    rr = m["residual_channels"]["r"]
+    assert abs(rr["R"] - 0.8) <= 3 * rr["se"]["R"], rr
 
 
 def test_white_noise_only(tmp_path):

@@ -26,7 +26,9 @@ from .target import PlaneAnalysis, Points, PolarPrior, fit_points
 
 __all__ = [
     "AnalysisResult",
+    "TargetSpec",
     "aggregate",
+    "analyze_targets",
     "analyze_file",
     "analyze_points",
     "analyze_scan",
@@ -104,6 +106,9 @@ class AnalysisResult:
     noise: Characterization
     f_laser: float | None
     options: dict[str, Any]
+    sources: Any = None  # SourceFit of the instrument's noise (tlsnoise.noise.sources), or None
+    source_error: str | None = None  # why there is no source fit
+    targets: tuple[dict[str, Any], ...] = ()  # every target of the source fit (this one first)
 
     def lines(self) -> list[dict[str, Any]]:
         out = []
@@ -151,6 +156,38 @@ class AnalysisResult:
             out["sigma2_phi_lam"] = aggregate(cr.sigma2, lens)
             out["corr0_phi_lam"] = aggregate(cr.corr0, lens)
         return out
+
+    def to_targets(self) -> list[dict[str, Any]]:
+        """Every target of the source fit (:meth:`target_summary` of this one alone)."""
+        return list(self.targets) or [self.target_summary()]
+
+    def target_summary(self, name: str | None = None) -> dict[str, Any]:
+        """This target in ``result.json``'s ``targets`` list: file, region, plane and the residual
+        statistics (the paper's Table 2 view) of its lines."""
+        f = self.plane.fit
+        summ = self.summary()
+        return {
+            "name": name or str(self.scan_info.get("source") or ""),
+            "file": self.scan_info.get("source"),
+            "region": self.options.get("region"),
+            "plane": {
+                "normal": f.normal.tolist(),
+                "d": f.d,
+                "sigma0": f.sigma0,
+                "n_points": self.plane.n_points,
+                "n_outliers": self.plane.n_outliers,
+            },
+            "n_series": len(self.series.segments),
+            "residual_statistics": {
+                c: {
+                    k: summ[c][k]["mean"]
+                    for k in ("R_fn_tot", "fc_hz", "fc_cycles_per_sample", "H", "R_joint", "sigma")
+                }
+                for c in CHANNELS
+            },
+            "residual_r_c": summ["r_c"]["mean"] if "r_c" in summ else None,
+            "identifiability": self.plane.identifiability.to_dict(),
+        }
 
     def plot_data(self, n_examples: int = 3, max_samples: int = 1000) -> dict[str, Any]:
         """Compact data the figures are drawn from (so that ``tlsnoise report`` needs only result.json)."""
@@ -229,6 +266,8 @@ class AnalysisResult:
                 "prior": self.plane.prior.to_dict(),
             },
             "identifiability": self.plane.identifiability.to_dict(),
+            "sources": self.sources.to_dict() if self.sources is not None else {"error": self.source_error},
+            "targets": self.to_targets(),
             "series": self.series.summary(),
             "lines": self.lines() if per_line else [],
             "summary": self.summary(),
@@ -314,6 +353,8 @@ def analyze_points(
     chunk_lines: int | None = None,
     progress: Callable[[str], None] | None = None,
     roi: np.ndarray | None = None,
+    sources: bool = True,
+    range_model: str = "auto",
 ) -> AnalysisResult:
     """The pipeline from the region's points on: plane, series, noise, aggregation.
 
@@ -322,6 +363,8 @@ def analyze_points(
     ``scheduler`` for an existing Dask cluster) runs the per-line noise characterisation in chunks of
     ``chunk_lines`` lines (default: about a million samples per chunk; ``serial`` too, so that memory
     stays bounded on large scans); the numbers are the same whichever executor and chunk size.
+    ``sources``: also estimate the noise of the observations from this target's misclosures
+    (:func:`tlsnoise.noise.sources.fit_sources`; ``range_model`` its candidates).
     """
     say = progress or (lambda _msg: None)
     f_laser = f_laser if f_laser is not None else meta.f_laser_hz
@@ -364,8 +407,88 @@ def analyze_points(
         "zero_phase": zero_phase,
         "debiased": debiased,
         "executor": executor,
+        "range_model": range_model,
     }
-    return AnalysisResult(info, plane, series, noise, f_laser, options)
+    fit, err = None, None
+    if sources:
+        say("sources")
+        fit, err = source_fit([plane], prior or PolarPrior(), range_model)
+    return AnalysisResult(info, plane, series, noise, f_laser, options, fit, err)
+
+
+def source_fit(
+    planes: list[PlaneAnalysis], prior: PolarPrior, range_model: str = "auto", names: list[str] | None = None
+) -> tuple[Any, str | None]:
+    """The source model of one or several targets (:mod:`tlsnoise.noise.sources`): ``(fit, None)``
+    or ``(None, reason)`` when the targets hold no usable segment."""
+    from .noise.sources import combine, fit_sources
+
+    names = names or [str(i) for i in range(len(planes))]
+    try:
+        data = combine([p.source_data(name=nm) for p, nm in zip(planes, names, strict=True)])
+        pr = {"r": prior.range_a, "phi": prior.phi, "lam": prior.lam}
+        return fit_sources(data, prior=pr, range_models=range_model), None
+    except TlsnoiseError as exc:
+        return None, str(exc)
+
+
+@dataclass(frozen=True)
+class TargetSpec:
+    """One target of a multi-target analysis: a scan file, its scan index and region."""
+
+    path: str
+    region: Region | None = None
+    scan_index: int = 0
+    name: str | None = None
+
+
+def analyze_targets(
+    targets: list[TargetSpec],
+    *,
+    origin: Any = None,
+    progress: Callable[[str], None] | None = None,
+    range_model: str = "auto",
+    **kw: Any,
+) -> AnalysisResult:
+    """One plane per target, one instrument noise model for all of them (SPEC section 4b).
+
+    Each target is analysed as by :func:`analyze_file` (its residual statistics are kept in
+    ``targets``); the source model is fitted to the misclosures of all targets jointly.  The
+    targets must share the laser measuring frequency (``f_laser`` given, or the same in every
+    file).  The result is the first target's analysis with ``sources`` and ``targets`` of all.
+    """
+    if not targets:
+        raise TlsnoiseError("no target given", field="targets")
+    results = []
+    for t in targets:
+        results.append(
+            analyze_file(
+                t.path, t.scan_index, region=t.region, origin=origin, progress=progress, sources=False, **kw
+            )
+        )
+    fl = [r.f_laser for r in results]
+    if kw.get("f_laser") is None and any(
+        (a is None) != (fl[0] is None) or (a is not None and abs(a - fl[0]) > 1e-6 * abs(fl[0])) for a in fl
+    ):
+        listing = ", ".join(f"{t.path}: {a}" for t, a in zip(targets, fl, strict=True))
+        raise TlsnoiseError(
+            f"the targets were scanned at different laser measuring frequencies ({listing} Hz): one "
+            "instrument model needs one setting; analyse each setting on its own or give --f-laser",
+            field="f_laser",
+        )
+    names = [t.name or f"{Path(t.path).name}#{i}" for i, t in enumerate(targets)]
+    (progress or (lambda _m: None))("sources")
+    prior = kw.get("prior") or PolarPrior()
+    fit, err = source_fit([r.plane for r in results], prior, range_model, names)
+    summaries = tuple(r.target_summary(nm) for r, nm in zip(results, names, strict=True))
+    first = results[0]
+    options = dict(first.options, range_model=range_model, targets=[
+        {"file": t.path, "scan_index": t.scan_index, "region": (t.region or Region()).to_dict(), "name": nm}
+        for t, nm in zip(targets, names, strict=True)
+    ])
+    from dataclasses import replace
+
+    return replace(first, options=options, sources=fit, source_error=err, targets=summaries)
 
 
 def coordinate_step(xyz: np.ndarray, sample: int = 200_000) -> float:

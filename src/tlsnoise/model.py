@@ -1,7 +1,31 @@
 """The stochastic model file (SPEC section 5): versioned JSON, written by ``analyze``, read by ``vcm``,
 ``adjust`` and ``deform``.
 
-Schema ``tlsnoise.model/1``::
+Schema ``tlsnoise.model/2`` (written since 0.4; :data:`SCHEMA`)::
+
+    {"schema": "tlsnoise.model/2",
+     "units": "metres, radians, seconds", "f_laser_hz": float | null, "preset": str | null,
+     "source": {...as in schema 1...},
+     "sources": {"r" | "phi" | "lam": {            # the noise of the observations themselves
+         "sigma": float, "R": float, "H": float,   # the values the VCM uses [m or rad; share; 1]
+         "se": {"sigma", "R", "H"},                # null where the value is the prior
+         "identified": {"sigma", "R", "H"},        # by the rule of tlsnoise.noise.sources
+         "origin": {"sigma", "R", "H"},            # "estimate" or "prior"
+         "unit": "m" | "rad", "note": str (when not identified)}},
+     "cross": {"rho": float, "H": float, "se": {"rho"}, "identified": {"rho"},
+               "origin": "estimate" | "prior", "r_c": null} | null,
+     "range_model": {"kind": "constant" | "incidence" | ..., "kappa": float, "b": float, ...},
+     "targets": [{"name", "file"}, ...],
+     "residual_channels": {...schema 1's "channels": statistics of the residual series...},
+     "residual_cross": {...schema 1's "cross"...} | null,
+     "notes": [str, ...]}
+
+A parameter that the geometry does not identify holds the prior: ``sigma`` of the analysis' prior,
+``R = 0`` (white), ``H = 0.5``; ``origin`` says so.  The residual statistics stay in the file,
+labelled as such: they describe the misclosure seen through each residual channel, not the noise
+of the observation.
+
+Schema ``tlsnoise.model/1`` (still read: its ``channels`` are used as the observation noise)::
 
     {"schema": "tlsnoise.model/1",
      "units": "metres, radians, seconds",
@@ -38,7 +62,9 @@ from .errors import TlsnoiseError
 
 __all__ = ["SCHEMA", "load_model", "validate_model"]
 
-SCHEMA = "tlsnoise.model/1"
+SCHEMA = "tlsnoise.model/2"
+SCHEMA_1 = "tlsnoise.model/1"
+SCHEMAS = (SCHEMA_1, SCHEMA)
 CHANNELS = ("r", "phi", "lam")
 # plausible standard deviations: below the rounding of float coordinates, above a metre or a radian
 # there is no scanner noise (and the squares stay far from float overflow and underflow)
@@ -69,22 +95,23 @@ def _num(
 
 
 def validate_model(doc: Any, path: str | None = None) -> dict[str, Any]:
-    """Check a model document against schema ``tlsnoise.model/1``; returns it or raises."""
+    """Check a model document against schema ``tlsnoise.model/2`` or ``/1``; returns it or raises."""
     if not isinstance(doc, dict):
         raise TlsnoiseError("expected a JSON object", path=path)
-    if doc.get("schema") != SCHEMA:
+    if doc.get("schema") not in SCHEMAS:
         raise TlsnoiseError(
-            f"expected schema {SCHEMA!r}, found {doc.get('schema')!r}", path=path, field="schema"
+            f"expected schema {SCHEMA!r} or {SCHEMA_1!r}, found {doc.get('schema')!r}", path=path, field="schema"
         )
-    chans = doc.get("channels")
+    key = "sources" if doc["schema"] == SCHEMA else "channels"
+    chans = doc.get(key)
     if not isinstance(chans, dict) or not chans:
-        raise TlsnoiseError("expected an object of channels", path=path, field="channels")
+        raise TlsnoiseError(f"expected an object of {key}", path=path, field=key)
     for c, ch in chans.items():
         if c not in CHANNELS:
-            raise TlsnoiseError(f"unknown channel {c!r} (expected r, phi, lam)", path=path, field="channels")
+            raise TlsnoiseError(f"unknown {key[:-1]} {c!r} (expected r, phi, lam)", path=path, field=key)
         if not isinstance(ch, dict):
-            raise TlsnoiseError("expected an object", path=path, field=f"channels.{c}")
-        where = f"channels.{c}"
+            raise TlsnoiseError("expected an object", path=path, field=f"{key}.{c}")
+        where = f"{key}.{c}"
         lo, hi, unit = SIGMA_RANGE[c]
         sig = _num(ch, "sigma", where, path)
         if not lo <= sig <= hi:
@@ -107,8 +134,12 @@ def validate_model(doc: Any, path: str | None = None) -> dict[str, Any]:
     if cross is not None:
         if not isinstance(cross, dict):
             raise TlsnoiseError("expected an object or null", path=path, field="cross")
-        _num(cross, "sigma2_phi_lam", "cross", path)
-        _num(cross, "r_c", "cross", path, 0.0, 1.0)
+        if key == "sources":
+            _num(cross, "rho", "cross", path, -1.0, 1.0)
+            _num(cross, "H", "cross", path, 0.0, 1.0)
+        else:
+            _num(cross, "sigma2_phi_lam", "cross", path)
+            _num(cross, "r_c", "cross", path, 0.0, 1.0)
     _num(doc, "f_laser_hz", "model", path, 0.0, optional=True)
     return doc
 
@@ -177,12 +208,64 @@ def build_model(result: Any, source_file: str = "", command: list[str] | None = 
             "file": source_file,
             "tlsnoise_version": __version__,
             "command": command or [],
-            "estimator": "joint white + fGn Whittle, pooled over lines",
+            "estimator": "observation noise: maximum Whittle likelihood of the misclosures of every "
+            "target (tlsnoise.noise.sources); residual statistics: joint white + fGn Whittle, pooled "
+            "over lines",
         },
-        "channels": chans,
-        "cross": cross,
+        **model_sources(result.sources, result.plane.prior),
+        "targets": [{"name": t.get("name"), "file": t.get("file")} for t in result.to_targets()],
+        "residual_channels": chans,
+        "residual_cross": cross,
     }
+    if result.sources is None:
+        doc["notes"] = [
+            f"no source fit ({result.source_error}): every source holds the prior (white noise)"
+        ]
+    elif result.sources.notes:
+        doc["notes"] = list(result.sources.notes)
     return usable_model(doc, int(result.series.lengths.max()))
+
+
+PRIOR_R, PRIOR_H = 0.0, 0.5  # a source whose flicker is not identified: white noise
+
+
+def model_sources(fit: Any, prior: Any) -> dict[str, Any]:
+    """The ``sources``, ``cross`` and ``range_model`` entries of a schema-2 model: estimates where
+    identified, the prior elsewhere (``origin`` says which)."""
+    pr = {"r": prior.range_a, "phi": prior.phi, "lam": prior.lam}
+    out: dict[str, Any] = {}
+    for s in CHANNELS:
+        p = fit.params[s] if fit is not None else None
+        idf = p["identified"] if p is not None else {"sigma": False, "R": False, "H": False}
+        ent = {
+            "sigma": p["sigma"] if idf["sigma"] else pr[s],
+            "R": p["R"] if idf["R"] else PRIOR_R,
+            "H": p["H"] if (idf["R"] and idf["H"]) else PRIOR_H,
+        }
+        ent["fn_model"] = "fgn"
+        ent["se"] = {k: (p["se"][k] if p is not None and idf[k] else None) for k in ("sigma", "R", "H")}
+        ent["identified"] = dict(idf)
+        ent["origin"] = {k: "estimate" if idf[k] else "prior" for k in ("sigma", "R", "H")}
+        ent["unit"] = "m" if s == "r" else "rad"
+        if p is not None and "ci95" in p:
+            ent["ci95"] = p["ci95"]
+        if not idf["sigma"]:
+            from .noise.sources import GEOMETRY_HINT
+
+            ent["note"] = f"not identified by this geometry: {GEOMETRY_HINT[s]} would identify it"
+        out[s] = ent
+    cross = None
+    if fit is not None and fit.cross is not None and fit.cross["identified"]["rho"]:
+        cross = {
+            "rho": fit.cross["rho"],
+            "H": fit.cross["H"],
+            "se": {"rho": fit.cross["se"]["rho"]},
+            "identified": {"rho": True},
+            "origin": "estimate",
+            "r_c": None,
+        }
+    rm = dict(fit.range_model) if fit is not None else {"kind": "constant", "kappa": 0.0, "b": 0.0}
+    return {"sources": out, "cross": cross, "range_model": rm}
 
 
 def usable_model(doc: dict[str, Any], n: int, steps: int = 10) -> dict[str, Any]:
@@ -198,7 +281,8 @@ def usable_model(doc: dict[str, Any], n: int, steps: int = 10) -> dict[str, Any]
     from .covariance.models import StochasticModel
 
     cross = doc.get("cross")
-    if not cross or not cross.get("sigma2_phi_lam"):
+    key = "rho" if doc.get("schema") == SCHEMA else "sigma2_phi_lam"
+    if not cross or not cross.get(key):
         return doc
     model = StochasticModel.from_dict(doc)
 
@@ -215,7 +299,7 @@ def usable_model(doc: dict[str, Any], n: int, steps: int = 10) -> dict[str, Any]
     for _ in range(steps):
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if ok(mid) else (lo, mid)
-    cross = dict(cross, sigma2_phi_lam=cross["sigma2_phi_lam"] * lo, shrunk_by=lo)
+    cross = dict(cross, **{key: cross[key] * lo}, shrunk_by=lo)
     note = (
         f"the phi/lam cross block of the line estimates was not positive definite with the channel "
         f"blocks for lines of {n} samples; it was shrunk by the factor {lo:.4f} (the largest that is)"

@@ -109,22 +109,37 @@ class StochasticModel:
     sigma2_phi_lam: float = 0.0
     r_c: float = 0.0
     meta: dict[str, Any] = field(default_factory=dict)
+    rho: float = 0.0  # correlation of the phi and lam flicker parts (the source model's cross term)
 
     @classmethod
     def from_dict(cls, doc: dict[str, Any]) -> StochasticModel:
-        """From a validated ``model.json`` document (:func:`tlsnoise.model.load_model`)."""
+        """From a validated ``model.json`` document (:func:`tlsnoise.model.load_model`): schema 2's
+        ``sources`` (the observation noise; the flicker cross term ``rho``), or schema 1's
+        ``channels`` (Eq. 5 cross block)."""
+        two = doc.get("schema") == "tlsnoise.model/2"
         chans = {}
-        for c, ch in doc["channels"].items():
+        for c, ch in doc["sources" if two else "channels"].items():
             chans[c] = ChannelModel(
                 float(ch["sigma"]), float(ch["R"]), ch.get("H"), ch.get("d"), ch.get("fn_model", "fgn")
             )
         cross = doc.get("cross") or {}
+        meta = {k: doc.get(k) for k in ("f_laser_hz", "preset", "source", "schema")}
+        if two:
+            return cls(chans, 0.0, 0.0, meta, float(cross.get("rho") or 0.0))
         return cls(
             chans,
             float(cross.get("sigma2_phi_lam") or 0.0),
             float(cross.get("r_c") or 0.0),
-            {k: doc.get(k) for k in ("f_laser_hz", "preset", "source")},
+            meta,
         )
+
+    def _flicker_cross(self, n: int, unit: bool = False) -> NDArray[np.float64]:
+        """``rho sigma_phi sigma_lam sqrt(R_phi R_lam) gamma_Hx(tau)``, ``Hx`` the mean of the two
+        H (``unit``: without the sigmas, for :meth:`correlation_blocks`)."""
+        p, q = self.channels["phi"], self.channels["lam"]
+        Hx = min(0.5 * ((p.H or 0.5) + (q.H or 0.5)), H_MAX)
+        scale = 1.0 if unit else p.sigma * q.sigma
+        return self.rho * scale * np.sqrt(p.R * q.R) * fgn_acvf(Hx, np.arange(n))
 
     def diagonal(self) -> StochasticModel:
         """The same variances without any correlation (the usual diagonal model)."""
@@ -133,13 +148,14 @@ class StochasticModel:
             0.0,
             0.0,
             self.meta,
+            0.0,
         )
 
     def shrink_cross(self, factor: float) -> StochasticModel:
         """Scale the phi/lam cross block by ``factor`` in [0, 1] (to restore positive definiteness)."""
         if not 0.0 <= factor <= 1.0:
             raise TlsnoiseError(f"shrink factor must lie in [0, 1], got {factor}", field="shrink")
-        return replace(self, sigma2_phi_lam=self.sigma2_phi_lam * factor)
+        return replace(self, sigma2_phi_lam=self.sigma2_phi_lam * factor, rho=self.rho * factor)
 
     def blocks(self, n: int, channels: tuple[str, ...] = CHANNELS) -> NDArray[np.float64]:
         """``(k, k, n)`` first columns of the blocks of ``channels`` (missing channels: error)."""
@@ -152,6 +168,9 @@ class StochasticModel:
         if "phi" in channels and "lam" in channels and self.sigma2_phi_lam != 0.0:
             i, j = channels.index("phi"), channels.index("lam")
             out[i, j] = out[j, i] = cross_first_column(self.sigma2_phi_lam, self.r_c, n)
+        if "phi" in channels and "lam" in channels and self.rho != 0.0:
+            i, j = channels.index("phi"), channels.index("lam")
+            out[i, j] = out[j, i] = out[i, j] + self._flicker_cross(n)
         return out
 
     def operator(self, n: int, channels: tuple[str, ...] = CHANNELS) -> BlockToeplitz:
@@ -186,6 +205,9 @@ class StochasticModel:
             i, j = channels.index("phi"), channels.index("lam")
             rho = self.sigma2_phi_lam / self.channels["phi"].sigma / self.channels["lam"].sigma
             out[i, j] = out[j, i] = cross_first_column(rho, self.r_c, n)
+        if "phi" in channels and "lam" in channels and self.rho != 0.0:
+            i, j = channels.index("phi"), channels.index("lam")
+            out[i, j] = out[j, i] = out[i, j] + self._flicker_cross(n, unit=True)
         return out
 
     def check_spd(self, n: int, channels: tuple[str, ...] = CHANNELS) -> None:
@@ -246,5 +268,5 @@ class StochasticModel:
                 c: {"sigma": m.sigma, "R": m.R, "H": m.H, "d": m.d, "fn_model": m.fn_model}
                 for c, m in self.channels.items()
             },
-            "cross": {"sigma2_phi_lam": self.sigma2_phi_lam, "r_c": self.r_c},
+            "cross": {"sigma2_phi_lam": self.sigma2_phi_lam, "r_c": self.r_c, "rho": self.rho},
         }

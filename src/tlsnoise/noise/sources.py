@@ -381,8 +381,8 @@ def _lm(theta0, active, sp: _Spectral, max_iter: int = 200, tol: float = 1e-3):
     lam = 1e-3
     act = np.flatnonzero(active)
     it = 0
-    converged = False
-    for it in range(1, max_iter + 1):
+    converged = act.size == 0
+    for it in range(1, max_iter + 1 if act.size else 1):
         Da = D[:, act]
         G = Da.T @ ((S - sp.I) / (S * S))
         F = _information(Da, S)
@@ -495,6 +495,8 @@ def _jsonable(x: Any) -> Any:
 
 def _covariance(F: NDArray[np.float64]) -> NDArray[np.float64]:
     """Inverse of the information, directions without information at infinite variance."""
+    if F.size == 0:
+        return F.copy()
     sc = np.sqrt(np.diag(F))
     sc[sc == 0] = 1.0
     Fs = F / np.outer(sc, sc)

@@ -28,6 +28,66 @@ def _table(head: list[str], rows: list[list[str]], cls: str = "") -> str:
     return f'<table class="{cls}"><thead><tr>{h}</tr></thead><tbody>{body}</tbody></table>'
 
 
+def _value(src: str, v: float | None, se: float | None) -> str:
+    """A source's sigma in the user's units: mm for the range, arcseconds (and rad) for the angles."""
+    if v is None:
+        return "–"
+    if src == "r":
+        return f"{v * 1e3:.4g} &plusmn; {_f(se, '.2g', 1e3)} mm"
+    return f"{v / ARCSEC:.4g} &plusmn; {_f(se, '.2g', 1 / ARCSEC)} arcsec ({v:.3g} rad)"
+
+
+def sources_section(doc: dict[str, Any]) -> list[str]:
+    """The noise of the observations (``result.json`` ``sources``): the verdict per parameter first,
+    numbers only where the geometry identifies them."""
+    src = doc.get("sources") or {}
+    out = ["<h2>Noise of the observations (source model)</h2>"]
+    if "error" in src:
+        out.append(
+            f"<div class='warn'>No source model: {html.escape(str(src['error']))}. Every source holds "
+            "the prior.</div>"
+        )
+        return out
+    tg = doc.get("targets") or []
+    out.append(
+        f"<p>Estimated from the misclosures of {src.get('n_points')} points in {src.get('n_segments')} "
+        f"line segments of {len(tg)} target(s) ({html.escape(', '.join(str(t.get('name')) for t in tg))}); "
+        "maximum Whittle likelihood, white + flicker (fGn) noise per source, standard errors from the "
+        "Fisher information. A parameter is printed only when the geometry identifies it "
+        f"({html.escape(src.get('rule', {}).get('sigma', ''))}; "
+        f"{html.escape(src.get('rule', {}).get('R, H, rho', ''))}).</p>"
+    )
+    names = {"r": "range", "phi": "vertical angle phi", "lam": "horizontal angle lam"}
+    rows = []
+    for s_ in ("r", "phi", "lam"):
+        p = src["sources"][s_]
+        idf = p["identified"]
+        if not idf["sigma"]:
+            rows.append(
+                [names[s_], "<b>not identified</b>", "–", "–", html.escape(p.get("note", "")) + " (the VCM uses the prior)"]
+            )
+            continue
+        R = f"{100 * p['R']:.1f} &plusmn; {_f(p['se']['R'], '.1f', 100)} %" if idf["R"] else "not identified"
+        H = f"{p['H']:.3f} &plusmn; {_f(p['se']['H'], '.3f')}" if idf["H"] else "not identified"
+        bound = [k for k, v in p.get("at_bound", {}).items() if v and idf.get(k)]
+        rows.append(
+            [names[s_], "identified", _value(s_, p["sigma"], p["se"]["sigma"]), R, H + (" (at a bound: " + ", ".join(bound) + ")" if bound else "")]
+        )
+    out.append(_table(["source", "verdict", "sigma", "flicker share R", "Hurst H"], rows, "sources"))
+    cr = src.get("cross")
+    if cr and cr["identified"]["rho"]:
+        out.append(f"<p>Correlation of the phi and lam flicker parts: rho = {cr['rho']:.3f} &plusmn; {_f(cr['se']['rho'], '.3f')}.</p>")
+    rm = src.get("range_model") or {}
+    if rm.get("kind") and rm["kind"] != "constant":
+        out.append(
+            f"<p>Range noise model: {html.escape(rm['kind'])} (kappa = {_f(rm.get('kappa'), '.3f')}, "
+            f"b = {_f(rm.get('b'), '.3f')}): sigma_r is the range noise at normal incidence and median intensity.</p>"
+        )
+    for n in src.get("notes", []):
+        out.append(f"<div class='warn'>{html.escape(n)}</div>")
+    return out
+
+
 def render_html(doc: dict[str, Any], figures: dict[str, dict[str, str]], model: dict | None = None) -> str:
     """The report page for a ``result.json`` document and its figure files."""
     s = doc["summary"]
@@ -80,7 +140,11 @@ def render_html(doc: dict[str, Any], figures: dict[str, dict[str, str]], model: 
         f"<p>Residual series: {doc['series']['n_segments']} lines/segments "
         f"(gap policy {html.escape(doc['series']['policy'])}, minimum length {doc['series']['min_length']}, "
         f"median length {_f(doc['series']['length_median'], '.0f')}).</p>",
-        "<h2>Results per channel (the paper's Table 2 layout)</h2>",
+        *sources_section(doc),
+        "<h2>Statistics of the residual series per channel (the paper's Table 2 layout)</h2>",
+        "<p>These describe the misclosure as each residual channel shows it (with one condition per "
+        "point the three residuals of a point are multiples of one misclosure), not the noise of the "
+        "observation; that is the section above.</p>",
     ]
     rows = []
     for c in ("phi", "lam", "r"):
@@ -154,19 +218,6 @@ def render_html(doc: dict[str, Any], figures: dict[str, dict[str, str]], model: 
     )
     for w in idf.get("warnings", []):
         parts.append(f"<div class='warn'>Warning: {html.escape(w)}</div>")
-    if model:
-        parts.append("<h2>Stochastic model (model.json)</h2>")
-        parts.append(
-            _table(
-                ["channel", "sigma", "R (share of variance)", "H", "fc [Hz]"],
-                [
-                    [c, _f(m["sigma"], ".4g"), _f(m["R"], ".3f"), _f(m["H"], ".3f"), _f(m["fc_hz"], ".4g")]
-                    for c in ("r", "phi", "lam")
-                    if (m := model["channels"].get(c)) is not None
-                ],
-                "model",
-            )
-        )
     parts.append("<h2>Figures</h2>")
     for name, title in FIGURES.items():
         png = Path(figures[name]["png"]).read_bytes()
