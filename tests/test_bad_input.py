@@ -144,10 +144,10 @@ def model_file(tmp_path_factory, panel):
 @pytest.mark.parametrize(
     ("edit", "needles"),
     [
-        (lambda d: d.update(schema="tlsnoise.model/9"), ("schema", "tlsnoise.model/1")),
-        (lambda d: d["channels"]["r"].update(sigma=-1e-4), ("channels.r.sigma", "must lie in")),
-        (lambda d: d["channels"]["phi"].update(R=1.5), ("channels.phi.R", "<= 1.0")),
-        (lambda d: d["channels"]["lam"].pop("H"), ("channels.lam.H",)),
+        (lambda d: d.update(schema="tlsnoise.model/9"), ("schema", "tlsnoise.model/2")),
+        (lambda d: d["sources"]["r"].update(sigma=-1e-4), ("sources.r.sigma", "must lie in")),
+        (lambda d: d["sources"]["phi"].update(R=1.5), ("sources.phi.R", "<= 1.0")),
+        (lambda d: d["sources"]["lam"].pop("H"), ("sources.lam.H",)),
     ],
 )
 def test_bad_model_file(tmp_path, model_file, edit, needles):
@@ -170,6 +170,8 @@ def test_model_file_not_json(tmp_path):
 
 def test_vcm_not_positive_definite(tmp_path, model_file):
     d = json.loads(model_file.read_text())
+    # a schema-1 file (still read) with an Eq. 5 cross block too strong for the channel blocks
+    d = {"schema": "tlsnoise.model/1", "channels": d["sources"]}
     s_phi, s_lam = d["channels"]["phi"]["sigma"], d["channels"]["lam"]["sigma"]
     d["cross"] = {"sigma2_phi_lam": 3 * s_phi * s_lam, "r_c": 0.9}
     p = tmp_path / "m.json"
@@ -343,9 +345,14 @@ def test_vcm_never_writes_an_invalid_covariance(tmp_path, small):
     _, model, _ = small
     base = json.loads(model.read_text())
     for change, needle in (
-        (lambda d: d["channels"]["r"].update(sigma=1e200), "must lie in"),
-        (lambda d: d["channels"]["phi"].update(sigma=1e-200), "must lie in"),
-        (lambda d: d.update(cross={"sigma2_phi_lam": 1e300, "r_c": 0.5}), "--shrink-cross"),
+        (lambda d: d["sources"]["r"].update(sigma=1e200), "must lie in"),
+        (lambda d: d["sources"]["phi"].update(sigma=1e-200), "must lie in"),
+        (
+            lambda d: d.update(
+                schema="tlsnoise.model/1", channels=d["sources"], cross={"sigma2_phi_lam": 1e300, "r_c": 0.5}
+            ),
+            "--shrink-cross",
+        ),
     ):
         doc = json.loads(json.dumps(base))
         change(doc)

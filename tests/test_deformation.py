@@ -152,12 +152,12 @@ def test_bad_model_files(tmp_path, epochs):
     r = run_cli("vcm", str(bad), "--n", "10", "--out", str(tmp_path / "x.npz"))
     assert r.returncode == 2 and "schema" in r.stderr and not (tmp_path / "x.npz").exists()
     doc3 = json.loads(model.read_text())
-    doc3["channels"]["phi"]["sigma"] = -1.0
+    doc3["sources"]["phi"]["sigma"] = -1.0
     bad.write_text(json.dumps(doc3))
     r = run_cli("deform", str(e0), str(e1), "--model", str(bad))
-    assert r.returncode == 2 and "channels.phi.sigma" in r.stderr
+    assert r.returncode == 2 and "sources.phi.sigma" in r.stderr
     doc4 = json.loads(model.read_text())
-    doc4["cross"] = {"sigma2_phi_lam": 1.0, "r_c": 0.9}
+    doc4 = {"schema": "tlsnoise.model/1", "channels": doc4["sources"], "cross": {"sigma2_phi_lam": 1.0, "r_c": 0.9}}
     bad.write_text(json.dumps(doc4))
     r = run_cli("vcm", str(bad), "--n", "20", "--out", str(tmp_path / "y.npz"))
     assert r.returncode == 2 and "not positive definite" in r.stderr and "--shrink-cross" in r.stderr

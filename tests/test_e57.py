@@ -114,8 +114,9 @@ def test_preview_and_info_help_choose_the_floor(tmp_path):
 
 
 def test_model_of_the_real_floor_is_usable(tmp_path):
-    """The floor's phi/lam estimates give a cross block too strong for the channel blocks; the
-    model file is written usable (shrunk, with a note), so vcm accepts it."""
+    """The floor (a horizontal target below the scanner) does not let the angle noise into the
+    misclosures: the model says so, holds the prior for them, and vcm accepts it.  (The residual
+    series' phi/lam cross statistics, r_c = 1 here, stay in residual_cross and are not used.)"""
     path = shared_file("pumpAVisualReferenceImage.e57")
     out = tmp_path / "floor"
     res = run_cli(
@@ -134,6 +135,10 @@ def test_model_of_the_real_floor_is_usable(tmp_path):
     assert res.returncode == 0, res.stderr
     model = json.loads((out / "model.json").read_text())
     n = json.loads((out / "result.json").read_text())["series"]["length_max"]
-    assert 0 <= model["cross"]["shrunk_by"] < 1 and "shrunk" in model["notes"][0]
+    for c in ("phi", "lam"):
+        assert model["sources"][c]["identified"]["sigma"] is False
+        assert model["sources"][c]["origin"]["sigma"] == "prior"
+    assert any("not identified" in note for note in model["notes"])
+    assert model["cross"] is None and model["residual_cross"]["r_c"] > 0.9
     r = run_cli("vcm", str(out / "model.json"), "--n", str(n), "--out", str(tmp_path / "v.npz"))
     assert r.returncode == 0, r.stderr

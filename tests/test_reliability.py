@@ -72,7 +72,7 @@ def test_interrupted_run_leaves_old_or_new_outputs(scan_file, tmp_path):
     out = tmp_path / "o"
     base = ["analyze", str(scan_file), "--out", str(out), "--preset", "SH", "--quiet"]
     assert run_cli(*base, "--seed", "1").returncode == 0
-    old_channels = json.loads((out / "model.json").read_text())["channels"]
+    old_channels = json.loads((out / "model.json").read_text())["residual_channels"]
     ref = tmp_path / "ref"
     assert (
         run_cli(
@@ -80,7 +80,7 @@ def test_interrupted_run_leaves_old_or_new_outputs(scan_file, tmp_path):
         ).returncode
         == 0
     )
-    new_channels = json.loads((ref / "model.json").read_text())["channels"]
+    new_channels = json.loads((ref / "model.json").read_text())["residual_channels"]
     assert new_channels != old_channels
     seen_interrupt = 0
     for delay in (0.5, 1.5, 2.5, 3.5, 4.5):
@@ -98,7 +98,7 @@ def test_interrupted_run_leaves_old_or_new_outputs(scan_file, tmp_path):
         assert not leftovers, leftovers
         for f in ("result.json", "model.json"):
             json.loads((out / f).read_text())  # never torn
-        assert json.loads((out / "model.json").read_text())["channels"] in (old_channels, new_channels)
+        assert json.loads((out / "model.json").read_text())["residual_channels"] in (old_channels, new_channels)
         assert_one_set(out)
     assert seen_interrupt >= 1
 

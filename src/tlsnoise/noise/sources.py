@@ -85,7 +85,7 @@ SE_SHAPE = 0.15  # identified: SE of R, H, rho at most this
 MAX_POINTS = 4_000_000  # points used by the fit (whole segments, evenly spread, above this)
 TWO_PI = 2.0 * math.pi
 GEOMETRY_HINT = {
-    "r": "any target at a known distance identifies the range noise",
+    "r": "more lines of a flat target (a larger region)",
     "phi": "a target pitched by 60-75 degrees (tilted about the horizontal axis) at 10-20 m",
     "lam": "a target yawed by 60-75 degrees (turned about the vertical axis) at 10-20 m",
 }
@@ -614,25 +614,17 @@ def _log_interval(x: float, se: float) -> tuple[float, float]:
 
 
 def _start(sp: _Spectral, prior: dict[str, float]) -> NDArray[np.float64]:
-    """Start values: variance components of the squared misclosures on the squared Jacobian."""
-    from scipy.optimize import nnls
-
+    """Start values: the angles at the prior (half white, half flicker, H = 0.75), the range variance
+    from the misclosures' variance left over by them."""
     d = sp.data
     X = d.B**2
-    y = d.w**2
-    sc = np.sqrt(np.mean(X * X, axis=0))
-    sc[sc == 0] = 1.0
-    coef, _ = nnls(X / sc, y)
-    var = coef / sc
-    total = float(np.mean(y))
-    for k, s in enumerate(SOURCES):
-        floor = 1e-3 * total / max(float(np.mean(X[:, k])), 1e-300)
-        prior_var = prior[s] ** 2
-        var[k] = max(var[k], min(floor, prior_var)) if var[k] > 0 else min(floor, prior_var)
+    y = float(np.mean(d.w**2))
+    ang = float(np.mean(X[:, 1]) * prior["phi"] ** 2 + np.mean(X[:, 2]) * prior["lam"] ** 2)
+    var_r = max(y - ang, 0.1 * y) / max(float(np.mean(X[:, 0])), 1e-300)
     th = np.zeros(len(NAMES))
-    for k in range(3):
-        th[3 * k] = 0.5 * var[k]
-        th[3 * k + 1] = 0.5 * var[k]
+    for k, v in enumerate((var_r, prior["phi"] ** 2, prior["lam"] ** 2)):
+        th[3 * k] = 0.5 * v
+        th[3 * k + 1] = 0.5 * v
         th[3 * k + 2] = 0.75
     return th
 
@@ -698,7 +690,9 @@ def fit_sources(
         k = int(f["active"].sum())
         f["aic"] = f["L"] + 2 * k
         f["bic"] = f["L"] + k * math.log(n_f)
-    best = min(fits, key=lambda f: f[criterion])
+    # a range model is only a candidate when the range noise itself is identified
+    usable = [f for f in fits if f["kind"] == "constant" or "r" not in f["fixed"]] or fits[:1]
+    best = min(usable, key=lambda f: f[criterion])
     comparison = [
         {
             "range_model": f["kind"],
@@ -707,6 +701,7 @@ def fit_sources(
             "aic": f["aic"],
             "bic": f["bic"],
             "chosen": f is best,
+            "candidate": f in usable,
         }
         for f in fits
     ]
@@ -768,11 +763,24 @@ def _fit_one(sp: _Spectral, start, prior, kind: str, cross: bool) -> dict[str, A
         cov = _covariance(_information(D[:, active], S))
         return th, L, it, conv, S, D, active, cov
 
+    # 1. the range alone, the angles white at the prior; 2. which angle sources the geometry
+    # identifies, judged by the information at that fit with the angles at their start (not at a
+    # free fit, where an unidentified angle flicker can run off and mimic the range flicker);
+    # 3. the free fit of the identified sources, refitted while any turns out unidentified
+    ang_prior = {s: prior[s] for s in ("phi", "lam")}
+    theta, L, it, conv, S, D, active, cov = run(theta, ang_prior, True)
+    total_it += it
+    probe = theta.copy()
+    for k in (1, 2):
+        probe[3 * k : 3 * k + 3] = start[3 * k : 3 * k + 3]
+    act_p = _active(kind, {}, True)
+    S_p, D_p = _spectrum(probe, sp)
+    params, _, _ = _derived(probe, _covariance(_information(D_p[:, act_p], S_p)), act_p, {}, True, kind)
+    theta = probe
     for _stage in range(3):
-        theta, L, it, conv, S, D, active, cov = run(theta, fixed, True)
-        total_it += it
-        params, _, _ = _derived(theta, cov, active, fixed, True, kind)
         new = {s: prior[s] for s in SOURCES if s not in fixed and not params[s]["identified"]["sigma"]}
+        if _stage == 0:  # the range is judged once the unidentified angles are fixed
+            new.pop("r", None)
         for s in new:
             notes.append(
                 f"the {s} noise is not identified by this geometry (relative SE "
@@ -780,9 +788,18 @@ def _fit_one(sp: _Spectral, start, prior, kind: str, cross: bool) -> dict[str, A
                 f"({prior[s]:.3g} {UNITS[s]}, white) and the other sources refitted; {GEOMETRY_HINT[s]} "
                 "would identify it"
             )
-        if not new:
-            break
         fixed = {**fixed, **new}
+        theta, L, it, conv, S, D, active, cov = run(theta, fixed, True)
+        total_it += it
+        params, _, _ = _derived(theta, cov, active, fixed, True, kind)
+        if all(s in fixed or params[s]["identified"]["sigma"] for s in SOURCES):
+            break
+        if "r" not in fixed and not params["r"]["identified"]["sigma"] and params["r"]["at_bound"]["H"]:
+            notes.append(
+                f"the range flicker runs to H = {params['r']['H']:.3f} (a bound): white + fGn noise does not "
+                "describe these misclosures (a trend or a curved target along the lines?); try a tighter "
+                "or flatter region"
+            )
     no_cross = True
     if cross and not fixed and params["phi"]["identified"]["R"] and params["lam"]["identified"]["R"]:
         act_x = _active(kind, fixed, False)
