@@ -157,7 +157,11 @@ def test_bad_model_files(tmp_path, epochs):
     r = run_cli("deform", str(e0), str(e1), "--model", str(bad))
     assert r.returncode == 2 and "sources.phi.sigma" in r.stderr
     doc4 = json.loads(model.read_text())
-    doc4 = {"schema": "tlsnoise.model/1", "channels": doc4["sources"], "cross": {"sigma2_phi_lam": 1.0, "r_c": 0.9}}
+    doc4 = {
+        "schema": "tlsnoise.model/1",
+        "channels": doc4["sources"],
+        "cross": {"sigma2_phi_lam": 1.0, "r_c": 0.9},
+    }
     bad.write_text(json.dumps(doc4))
     r = run_cli("vcm", str(bad), "--n", "20", "--out", str(tmp_path / "y.npz"))
     assert r.returncode == 2 and "not positive definite" in r.stderr and "--shrink-cross" in r.stderr

@@ -98,7 +98,10 @@ def test_interrupted_run_leaves_old_or_new_outputs(scan_file, tmp_path):
         assert not leftovers, leftovers
         for f in ("result.json", "model.json"):
             json.loads((out / f).read_text())  # never torn
-        assert json.loads((out / "model.json").read_text())["residual_channels"] in (old_channels, new_channels)
+        assert json.loads((out / "model.json").read_text())["residual_channels"] in (
+            old_channels,
+            new_channels,
+        )
         assert_one_set(out)
     assert seen_interrupt >= 1
 

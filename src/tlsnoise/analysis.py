@@ -28,10 +28,10 @@ __all__ = [
     "AnalysisResult",
     "TargetSpec",
     "aggregate",
-    "analyze_targets",
     "analyze_file",
     "analyze_points",
     "analyze_scan",
+    "analyze_targets",
     "check_not_rounding",
     "coordinate_step",
 ]
@@ -482,10 +482,19 @@ def analyze_targets(
     fit, err = source_fit([r.plane for r in results], prior, range_model, names)
     summaries = tuple(r.target_summary(nm) for r, nm in zip(results, names, strict=True))
     first = results[0]
-    options = dict(first.options, range_model=range_model, targets=[
-        {"file": t.path, "scan_index": t.scan_index, "region": (t.region or Region()).to_dict(), "name": nm}
-        for t, nm in zip(targets, names, strict=True)
-    ])
+    options = dict(
+        first.options,
+        range_model=range_model,
+        targets=[
+            {
+                "file": t.path,
+                "scan_index": t.scan_index,
+                "region": (t.region or Region()).to_dict(),
+                "name": nm,
+            }
+            for t, nm in zip(targets, names, strict=True)
+        ],
+    )
     from dataclasses import replace
 
     return replace(first, options=options, sources=fit, source_error=err, targets=summaries)

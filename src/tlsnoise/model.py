@@ -100,7 +100,9 @@ def validate_model(doc: Any, path: str | None = None) -> dict[str, Any]:
         raise TlsnoiseError("expected a JSON object", path=path)
     if doc.get("schema") not in SCHEMAS:
         raise TlsnoiseError(
-            f"expected schema {SCHEMA!r} or {SCHEMA_1!r}, found {doc.get('schema')!r}", path=path, field="schema"
+            f"expected schema {SCHEMA!r} or {SCHEMA_1!r}, found {doc.get('schema')!r}",
+            path=path,
+            field="schema",
         )
     key = "sources" if doc["schema"] == SCHEMA else "channels"
     chans = doc.get(key)
@@ -218,9 +220,7 @@ def build_model(result: Any, source_file: str = "", command: list[str] | None = 
         "residual_cross": cross,
     }
     if result.sources is None:
-        doc["notes"] = [
-            f"no source fit ({result.source_error}): every source holds the prior (white noise)"
-        ]
+        doc["notes"] = [f"no source fit ({result.source_error}): every source holds the prior (white noise)"]
     elif result.sources.notes:
         doc["notes"] = list(result.sources.notes)
     return usable_model(doc, int(result.series.lengths.max()))

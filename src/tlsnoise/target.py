@@ -125,7 +125,9 @@ class Misclosures:
     scale: float
 
 
-def misclosures(points: Points, normal: NDArray[np.float64], d: float, cut: float | None = SOURCE_CUT) -> Misclosures:
+def misclosures(
+    points: Points, normal: NDArray[np.float64], d: float, cut: float | None = SOURCE_CUT
+) -> Misclosures:
     """The :class:`Misclosures` of the region's points at the plane ``(normal, d)`` (``cut=None``: all)."""
     w = points.xyz @ normal - d
     scale = 1.4826 * float(np.median(np.abs(w))) if w.size else 0.0
@@ -370,5 +372,9 @@ def fit_points(
         _, B = condition_rows("polar", lt, fit.normal)
         acc.add(B, var if var.ndim == 1 else var[a:b], cols[a:b])
     ident = acc.result()
-    mc = misclosures(points, fit.normal, fit.d, SOURCE_CUT if reject_outliers else None) if keep_misclosures else None
+    mc = (
+        misclosures(points, fit.normal, fit.d, SOURCE_CUT if reject_outliers else None)
+        if keep_misclosures
+        else None
+    )
     return PlaneAnalysis(points.shape, cols, rows, m0, lm, fit, vpol, ident, prior, observations, roi, mc)

@@ -123,6 +123,21 @@ def add_simulation_options(p: argparse.ArgumentParser) -> None:
         help="use power-law FN with this d instead",
     )
     n.add_argument("--rho", type=finite_float, default=0.0, help="correlation of the phi/lam FN parts")
+    n.add_argument(
+        "--range-incidence",
+        type=finite_float,
+        default=0.0,
+        metavar="KAPPA",
+        help="range noise grows as (cos incidence)^-KAPPA (default 0; 1 = Soudarissanane's 1/cos)",
+    )
+    n.add_argument(
+        "--range-intensity",
+        type=finite_float,
+        default=None,
+        metavar="B",
+        help="range noise as (I / I_median)^B with a Lambertian intensity 0.43 cos(incidence) "
+        "(Wujanz et al.: B < 0)",
+    )
     o = p.add_argument_group("outliers and output")
     o.add_argument(
         "--outlier-radius",
@@ -153,6 +168,9 @@ def scenario_from_args(args: argparse.Namespace) -> Any:
         pitch=args.pitch * DEG,
         noise=noise,
         rho_phi_lam=args.rho,
+        range_incidence_kappa=args.range_incidence,
+        range_intensity_b=args.range_intensity or 0.0,
+        intensity_lambertian=args.range_intensity is not None,
         outlier_radius=args.outlier_radius,
         seed=args.seed,
     )
@@ -476,8 +494,26 @@ def progress_reporter(quiet: bool) -> Any:
 
 
 def _analyze_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("scan", help="PTX, E57, LAS/LAZ, CSV/TXT or NPZ scan of a planar target")
+    from ..noise.sources import RANGE_MODELS
+
+    p.add_argument(
+        "scan",
+        nargs="*",
+        help="PTX, E57, LAS/LAZ, CSV/TXT or NPZ scan(s) of planar targets: one plane per scan, one "
+        "instrument noise model for all (same laser measuring frequency)",
+    )
     p.add_argument("--out", required=True, help="output folder")
+    p.add_argument(
+        "--targets",
+        help="TOML file of targets ([[target]] tables: scan, name, cols, rows, lam, phi, box, "
+        "scan_index), for several planes in one scan or a region per scan",
+    )
+    p.add_argument(
+        "--range-model",
+        choices=["auto", *RANGE_MODELS],
+        default="auto",
+        help="range noise against incidence angle and intensity (default auto: chosen by BIC)",
+    )
     add_analysis_options(p)
     p.add_argument("--force", action="store_true", help="replace files in --out that tlsnoise did not write")
     p.add_argument("--no-report", action="store_true", help="skip figures and report.html")
@@ -486,20 +522,78 @@ def _analyze_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print result.json to stdout too")
 
 
+def target_specs(args: argparse.Namespace, region: Any) -> list[Any]:
+    """The targets of ``analyze``: each SCAN with the command line's region, then the targets file's."""
+    from ..analysis import TargetSpec
+    from ..io.targets import read_targets
+
+    specs = [TargetSpec(str(s), region, args.scan_index) for s in args.scan]
+    if args.targets:
+        specs += read_targets(args.targets)
+    if not specs:
+        raise TlsnoiseError("give one or more scans or --targets FILE", field="scan")
+    return specs
+
+
+def _print_sources(res: Any) -> None:
+    """The noise of the observations: the verdict per source first, numbers only where identified."""
+    fit = res.sources
+    n_t = len(res.to_targets())
+    if fit is None:
+        print(f"  noise of the observations: no source fit ({res.source_error})")
+        return
+    print(
+        f"  noise of the observations (source model, {fit.n_points} points of {n_t} target(s), "
+        f"{fit.n_segments} segments):"
+    )
+    for s, label in (("r", "range"), ("phi", "phi"), ("lam", "lam")):
+        p = fit.params[s]
+        idf = p["identified"]
+        if not idf["sigma"]:
+            print(f"    {label:6} {p.get('note', 'not identified')}; the VCM uses the prior")
+            continue
+        if s == "r":
+            sig = f"{p['sigma'] / MM:.4g} +- {p['se']['sigma'] / MM:.2g} mm"
+        else:
+            sig = f"{p['sigma'] / ARCSEC:.4g} +- {p['se']['sigma'] / ARCSEC:.2g} arcsec"
+        R = f"R = {100 * p['R']:.1f} +- {100 * p['se']['R']:.1f} %" if idf["R"] else "R not identified"
+        H = f"H = {p['H']:.3f} +- {p['se']['H']:.3f}" if idf["H"] else "H not identified"
+        print(f"    {label:6} sigma = {sig}, {R}, {H}")
+    if fit.cross is not None and fit.cross["identified"]["rho"]:
+        print(f"    rho (phi, lam flicker) = {fit.cross['rho']:.3f} +- {fit.cross['se']['rho']:.3f}")
+    rm = fit.range_model
+    if rm["kind"] != "constant":
+        print(
+            f"    range model {rm['kind']}: kappa = {rm['kappa']:.3f}, b = {rm['b']:.3f} (sigma_r at normal incidence)"
+        )
+
+
 def _analyze(args: argparse.Namespace) -> int:
-    from ..analysis import analyze_file
+    from ..analysis import analyze_file, analyze_targets
     from ..outputs import output_folder, write_output_files
 
     kw = analysis_kwargs(args)
-    folder = output_folder(args.out, args.force, [args.scan])  # checked before any work
+    specs = target_specs(args, kw["region"])
+    folder = output_folder(args.out, args.force, [t.path for t in specs])  # checked before any work
     from ..progress import reporter
 
     prog = reporter()
     with folder:
-        res = analyze_file(args.scan, args.scan_index, progress=prog, **kw)
+        if len(specs) == 1 and not args.targets:
+            res = analyze_file(
+                specs[0].path, args.scan_index, progress=prog, range_model=args.range_model, **kw
+            )
+        else:
+            kw.pop("region")
+            res = analyze_targets(specs, progress=prog, range_model=args.range_model, **kw)
         prog("write")
         paths = write_output_files(
-            res, folder.path, str(args.scan), args.argv, figures=not args.no_report, svg=args.svg
+            res,
+            folder.path,
+            ", ".join(t.path for t in specs),
+            args.argv,
+            figures=not args.no_report,
+            svg=args.svg,
         )
     paths = {k: folder.final(v) for k, v in paths.items()}
     prog.close()
@@ -509,7 +603,7 @@ def _analyze(args: argparse.Namespace) -> int:
     doc = res.summary()
     ser = res.series.summary()
     print(
-        f"{args.scan}: {res.plane.n_points} points on the plane, {res.plane.n_outliers} outliers, "
+        f"{specs[0].path}: {res.plane.n_points} points on the plane, {res.plane.n_outliers} outliers, "
         f"{len(res.series.segments)} residual series from {ser['n_lines_used']} of {ser['n_lines']} lines "
         f"(median length {ser['length_median']:.0f}), sigma0 = {res.plane.fit.sigma0:.3f}"
     )
@@ -530,6 +624,13 @@ def _analyze(args: argparse.Namespace) -> int:
             "--min-length (8 at the least; shorter series give larger standard errors), use --gaps "
             "concat, or choose a region with longer lines (tlsnoise preview shows them)"
         )
+    _print_sources(res)
+    for note in res.sources.notes if res.sources is not None else []:
+        if " noise is not identified by this geometry" not in note:  # said per source above
+            print(f"  note: {note}")
+    if len(specs) > 1:
+        print("  the residual statistics below are the first target's; every target's are in result.json")
+    print("  statistics of the residual series (the paper's Table 2; they describe the misclosure):")
     print(f"  {'channel':8} {'R_FN/tot (paper)':>17} {'fc [Hz]':>10} {'joint R':>9} {'H':>6}")
     for c in ("r", "phi", "lam"):
         cs = doc[c]
@@ -927,7 +1028,106 @@ HELP["adjust"] = "plane fit with the fully populated VCM next to the diagonal on
 COMMANDS["deform"] = (_deform_args, _deform)
 HELP["deform"] = "did the target move between two epochs? congruence test, full vs diagonal VCM"
 
+
 # examples printed at the end of each command's --help
+# ------------------------------------------------------------------------- plan
+def _planned_target(text: str) -> Any:
+    from ..simulation.plan import PlannedTarget
+
+    parts = text.split(",")
+    if len(parts) != 5:
+        raise argparse.ArgumentTypeError(
+            f"expected DISTANCE,WIDTH,HEIGHT,YAW,PITCH [m, m, m, deg, deg], got {text!r}"
+        )
+    try:
+        d, w, h, yaw, pitch = (float(v) for v in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected five numbers, got {text!r}") from None
+    if not all(math.isfinite(v) for v in (d, w, h, yaw, pitch)) or min(d, w, h) <= 0:
+        raise argparse.ArgumentTypeError(f"expected positive distance and size, finite tilts, got {text!r}")
+    return PlannedTarget(d, w, h, yaw * DEG, pitch * DEG)
+
+
+def _plan_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--preset", default="SH", help="resolution preset (EH, UH, SH, H; default SH)")
+    g.add_argument("--f-laser", type=positive_float, help="laser measuring frequency [Hz]")
+    p.add_argument(
+        "--target",
+        type=_planned_target,
+        action="append",
+        required=True,
+        metavar="D,W,H,YAW,PITCH",
+        help="a planned target: distance, width, height [m], yaw, pitch [deg]; repeat for several",
+    )
+    p.add_argument(
+        "--sigma-range", type=positive_float, default=0.3, help="assumed range sd [mm] (default 0.3)"
+    )
+    p.add_argument(
+        "--sigma-angle", type=positive_float, default=2.0, help="assumed angle sd [arcsec] (default 2)"
+    )
+    p.add_argument("--sigma-phi", type=positive_float, help="assumed vertical-angle sd [arcsec]")
+    p.add_argument("--sigma-lam", type=positive_float, help="assumed horizontal-angle sd [arcsec]")
+    p.add_argument(
+        "--fn-share", type=fraction, default=0.5, help="assumed flicker share of every source (default 0.5)"
+    )
+    p.add_argument("--hurst", type=open_fraction, default=0.9, help="assumed Hurst exponent (default 0.9)")
+    p.add_argument("--rho", type=finite_float, default=0.0, help="assumed phi/lam flicker correlation")
+    p.add_argument("--json", dest="json_out", help="also write the plan to this JSON file")
+
+
+def _plan(args: argparse.Namespace) -> int:
+    from ..io.atomic import write_json
+    from ..simulation import ChannelNoise
+    from ..simulation.plan import plan_targets
+
+    s_phi = args.sigma_angle if args.sigma_phi is None else args.sigma_phi
+    s_lam = args.sigma_angle if args.sigma_lam is None else args.sigma_lam
+    noise = {
+        "r": ChannelNoise(args.sigma_range * MM, args.fn_share, args.hurst),
+        "phi": ChannelNoise(s_phi * ARCSEC, args.fn_share, args.hurst),
+        "lam": ChannelNoise(s_lam * ARCSEC, args.fn_share, args.hurst),
+    }
+    plan = plan_targets(args.target, noise, None if args.f_laser else args.preset, args.f_laser, args.rho)
+    if args.json_out:
+        write_json(args.json_out, plan)
+    setting = f"f_laser = {args.f_laser:.0f} Hz" if args.f_laser else f"preset {args.preset}"
+    print(f"plan at {setting}: {plan['n_points']} points in {plan['n_segments']} line segments")
+    for i, t in enumerate(plan["targets"], 1):
+        print(
+            f"  target {i}: {t['distance_m']:g} m, {t['width_m']:g} x {t['height_m']:g} m, yaw "
+            f"{t['yaw_deg']:g} deg, pitch {t['pitch_deg']:g} deg: {t['n_points']} points on {t['n_lines']} lines"
+        )
+    print("  expected standard errors (Cramer-Rao bound) at the assumed noise:")
+    for s, label, scale, unit in (
+        ("r", "range", MM, "mm"),
+        ("phi", "phi", ARCSEC, "arcsec"),
+        ("lam", "lam", ARCSEC, "arcsec"),
+    ):
+        q = plan["sources"][s]
+        se, idf = q["se"], q["identified"]
+        rel = se["sigma"] / q["sigma"] if se["sigma"] is not None else math.inf
+        verdict = "identified" if idf["sigma"] else "NOT identified"
+        if rel > 1e3:
+            print(f"    {label:6} sigma: SE more than 1000 times sigma: NOT identified")
+        else:
+            print(
+                f"    {label:6} sigma: SE {_fmt(se['sigma'] / scale, '.2g')} {unit} "
+                f"({_fmt(100 * rel, '.3g')} %) {verdict}; R: SE {_fmt(se['R'], '.2g')}"
+                f"{'' if idf['R'] else ' (not identified)'}; H: SE {_fmt(se['H'], '.2g')}"
+                f"{'' if idf['H'] else ' (not identified)'}"
+            )
+        if not idf["sigma"]:
+            print(f"           {q.get('note', '')}")
+    if args.json_out:
+        print(f"  written to {args.json_out}")
+    return 0
+
+
+COMMANDS["plan"] = (_plan_args, _plan)
+HELP["plan"] = "which targets identify the range and encoder noise: expected standard errors before scanning"
+
+
 EXAMPLES = {
     "info": ["tlsnoise info scan.ptx", "tlsnoise info pump.e57 --json"],
     "simulate": [
@@ -940,6 +1140,8 @@ EXAMPLES = {
         "tlsnoise analyze scan.ptx --out result --preset SH --cols 120:480",
         "tlsnoise analyze pump.e57 --out floor --cols 0:128 --box -10:10,-10:10,-1.95:-1.75 --sigma-range 1",
         "tlsnoise analyze site.las --out o --origin 512034.2,5402117.9,301.5 --preset UH",
+        "tlsnoise analyze facing.ptx yawed.ptx pitched.ptx --out sources --preset EH",
+        "tlsnoise analyze --targets targets.toml --out sources --preset EH",
     ],
     "report": ["tlsnoise report result", "tlsnoise report result --svg"],
     "calibrate": [
@@ -951,6 +1153,11 @@ EXAMPLES = {
         "tlsnoise vcm result/model.json --n 100000 --out blocks.npz --structured",
     ],
     "adjust": ["tlsnoise adjust scan.ptx --model result/model.json --cols 120:480"],
+    "plan": [
+        "tlsnoise plan --preset EH --target 20,0.5,0.5,0,0",
+        "tlsnoise plan --preset EH --target 20,0.5,0.5,0,0 --target 20,0.6,0.6,70,0 --target 20,0.6,0.6,0,60",
+        "tlsnoise plan --preset SH --target 5,0.5,0.5,75,0 --sigma-angle 3 --json plan.json",
+    ],
     "preview": [
         "tlsnoise preview pump.e57 --out pump.png",
         "tlsnoise preview pump.e57 --out floor.png --cols 0:128 --intensity",

@@ -672,7 +672,9 @@ def fit_sources(
             range_models = (range_models,)
     for rmk in range_models:
         if rmk not in RANGE_MODELS:
-            raise TlsnoiseError(f"range model must be one of {RANGE_MODELS}, got {rmk!r}", field="range_model")
+            raise TlsnoiseError(
+                f"range model must be one of {RANGE_MODELS}, got {rmk!r}", field="range_model"
+            )
         if "intensity" in rmk and data.log_int is None:
             raise TlsnoiseError(
                 "the intensity range model needs intensities that vary over the points", field="range_model"
@@ -856,10 +858,34 @@ def source_information(
     S, D = _spectrum(th, sp)
     cov = _covariance(_information(D[:, active], S))
     params, crs, _ = _derived(th, cov, active, {}, no_cross, "constant")
-    return {"sources": _jsonable(params), "cross": _jsonable(crs), "n_points": data.m, "n_segments": int(data.lengths.size)}
+    # as the fit does: angles that are not identified are held at the prior, the rest judged again
+    fixed = [k for k, s in enumerate(SOURCES) if s != "r" and not params[s]["identified"]["sigma"]]
+    if fixed:
+        act2 = active.copy()
+        for k in fixed:
+            act2[3 * k : 3 * k + 3] = False
+        act2[9] = False
+        cov2 = _covariance(_information(D[:, act2], S))
+        p2, _, _ = _derived(th, cov2, act2, {}, True, "constant")
+        for s in SOURCES:
+            if s == "r" or SOURCES.index(s) not in fixed:
+                params[s] = p2[s]
+        crs = None
+    return {
+        "sources": _jsonable(params),
+        "cross": _jsonable(crs),
+        "n_points": data.m,
+        "n_segments": int(data.lengths.size),
+    }
 
 
-def exact_neg2loglik(values: dict[str, dict[str, float]], data: SourceData, rho: float = 0.0, kappa: float = 0.0, b: float = 0.0) -> float:
+def exact_neg2loglik(
+    values: dict[str, dict[str, float]],
+    data: SourceData,
+    rho: float = 0.0,
+    kappa: float = 0.0,
+    b: float = 0.0,
+) -> float:
     """Exact Gaussian ``-2 log L`` of the misclosures under the source model (dense per segment).
 
     The reference for the Whittle approximation on small cases: ``Cov(w)`` of a segment is

@@ -64,19 +64,33 @@ def sources_section(doc: dict[str, Any]) -> list[str]:
         idf = p["identified"]
         if not idf["sigma"]:
             rows.append(
-                [names[s_], "<b>not identified</b>", "–", "–", html.escape(p.get("note", "")) + " (the VCM uses the prior)"]
+                [
+                    names[s_],
+                    "<b>not identified</b>",
+                    "–",
+                    "–",
+                    html.escape(p.get("note", "")) + " (the VCM uses the prior)",
+                ]
             )
             continue
         R = f"{100 * p['R']:.1f} &plusmn; {_f(p['se']['R'], '.1f', 100)} %" if idf["R"] else "not identified"
         H = f"{p['H']:.3f} &plusmn; {_f(p['se']['H'], '.3f')}" if idf["H"] else "not identified"
         bound = [k for k, v in p.get("at_bound", {}).items() if v and idf.get(k)]
         rows.append(
-            [names[s_], "identified", _value(s_, p["sigma"], p["se"]["sigma"]), R, H + (" (at a bound: " + ", ".join(bound) + ")" if bound else "")]
+            [
+                names[s_],
+                "identified",
+                _value(s_, p["sigma"], p["se"]["sigma"]),
+                R,
+                H + (" (at a bound: " + ", ".join(bound) + ")" if bound else ""),
+            ]
         )
     out.append(_table(["source", "verdict", "sigma", "flicker share R", "Hurst H"], rows, "sources"))
     cr = src.get("cross")
     if cr and cr["identified"]["rho"]:
-        out.append(f"<p>Correlation of the phi and lam flicker parts: rho = {cr['rho']:.3f} &plusmn; {_f(cr['se']['rho'], '.3f')}.</p>")
+        out.append(
+            f"<p>Correlation of the phi and lam flicker parts: rho = {cr['rho']:.3f} &plusmn; {_f(cr['se']['rho'], '.3f')}.</p>"
+        )
     rm = src.get("range_model") or {}
     if rm.get("kind") and rm["kind"] != "constant":
         out.append(

@@ -1,0 +1,103 @@
+"""The ``--targets`` file of ``tlsnoise analyze``: several targets (planes) in one or several scans.
+
+TOML, one ``[[target]]`` table per target; paths relative to the file's folder; angles in degrees
+and lengths in metres, as on the command line::
+
+    [[target]]
+    scan = "facing.ptx"
+    name = "facing"              # optional (default: file name and number)
+    cols = "120:480"             # optional region criteria, as --cols/--rows/--lam/--phi/--box
+    box = "-10:10,-10:10,-1.95:-1.75"
+    scan_index = 0               # optional
+
+    [[target]]
+    scan = "site.ptx"
+    lam = "30:40"
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from ..errors import TlsnoiseError
+from ..units import DEG
+
+__all__ = ["read_targets"]
+
+KEYS = {"scan", "name", "cols", "rows", "lam", "phi", "box", "scan_index", "auto_plane"}
+
+
+def _pair(text: Any, where: str, path: str, cast=float) -> tuple:
+    if not isinstance(text, str):
+        raise TlsnoiseError(f"expected a string LOW:HIGH, got {text!r}", path=path, field=where)
+    try:
+        a, b = text.split(":")
+        lo, hi = cast(a), cast(b)
+    except ValueError:
+        raise TlsnoiseError(f"expected LOW:HIGH, got {text!r}", path=path, field=where) from None
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+        raise TlsnoiseError(f"expected finite LOW < HIGH, got {text!r}", path=path, field=where)
+    return lo, hi
+
+
+def read_targets(path: str | Path) -> list[Any]:
+    """The :class:`~tlsnoise.analysis.TargetSpec` list of a targets file (see the module docstring)."""
+    from ..analysis import TargetSpec
+    from ..geometry.roi import Region
+
+    p = Path(path)
+    try:
+        doc = tomllib.loads(p.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise TlsnoiseError(f"not valid TOML: {exc}", path=str(p)) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise TlsnoiseError(f"cannot read the targets file: {exc}", path=str(p)) from None
+    items = doc.get("target")
+    if not isinstance(items, list) or not items:
+        raise TlsnoiseError("expected one or more [[target]] tables", path=str(p), field="target")
+    out = []
+    for i, t in enumerate(items):
+        where = f"target[{i + 1}]"
+        unknown = set(t) - KEYS
+        if unknown:
+            raise TlsnoiseError(
+                f"unknown key(s) {sorted(unknown)} (expected {sorted(KEYS)})", path=str(p), field=where
+            )
+        scan = t.get("scan")
+        if not isinstance(scan, str) or not scan:
+            raise TlsnoiseError('expected the scan file (scan = "PATH")', path=str(p), field=f"{where}.scan")
+        sp = Path(scan)
+        sp = sp if sp.is_absolute() else p.parent / sp
+        if not sp.is_file():
+            raise TlsnoiseError(f"no such scan file: {sp}", path=str(p), field=f"{where}.scan")
+        box = None
+        if "box" in t:
+            parts = t["box"].split(",") if isinstance(t["box"], str) else []
+            if len(parts) != 3:
+                raise TlsnoiseError(
+                    f"expected XMIN:XMAX,YMIN:YMAX,ZMIN:ZMAX, got {t['box']!r}",
+                    path=str(p),
+                    field=f"{where}.box",
+                )
+            box = tuple(_pair(q, f"{where}.box", str(p)) for q in parts)
+        idx = t.get("scan_index", 0)
+        if not isinstance(idx, int) or isinstance(idx, bool) or idx < 0:
+            raise TlsnoiseError(
+                f"expected an integer >= 0, got {idx!r}", path=str(p), field=f"{where}.scan_index"
+            )
+        region = Region(
+            cols=_pair(t["cols"], f"{where}.cols", str(p), int) if "cols" in t else None,
+            rows=_pair(t["rows"], f"{where}.rows", str(p), int) if "rows" in t else None,
+            lam=tuple(v * DEG for v in _pair(t["lam"], f"{where}.lam", str(p))) if "lam" in t else None,
+            phi=tuple(v * DEG for v in _pair(t["phi"], f"{where}.phi", str(p))) if "phi" in t else None,
+            box=box,
+            auto_plane=bool(t.get("auto_plane", False)),
+        )
+        name = t.get("name")
+        if name is not None and not isinstance(name, str):
+            raise TlsnoiseError(f"expected a string, got {name!r}", path=str(p), field=f"{where}.name")
+        out.append(TargetSpec(str(sp), region, idx, name))
+    return out
