@@ -564,7 +564,8 @@ def _print_sources(res: Any) -> None:
     rm = fit.range_model
     if rm["kind"] != "constant":
         print(
-            f"    range model {rm['kind']}: kappa = {rm['kappa']:.3f}, b = {rm['b']:.3f} (sigma_r at normal incidence)"
+            f"    range model {rm['kind']}: kappa = {rm['kappa']:.3f}, b = {rm['b']:.3f} "
+            "(sigma_r at normal incidence)"
         )
 
 
@@ -1096,7 +1097,8 @@ def _plan(args: argparse.Namespace) -> int:
     for i, t in enumerate(plan["targets"], 1):
         print(
             f"  target {i}: {t['distance_m']:g} m, {t['width_m']:g} x {t['height_m']:g} m, yaw "
-            f"{t['yaw_deg']:g} deg, pitch {t['pitch_deg']:g} deg: {t['n_points']} points on {t['n_lines']} lines"
+            f"{t['yaw_deg']:g} deg, pitch {t['pitch_deg']:g} deg: {t['n_points']} points on "
+            f"{t['n_lines']} lines"
         )
     print("  expected standard errors (Cramer-Rao bound) at the assumed noise:")
     for s, label, scale, unit in (

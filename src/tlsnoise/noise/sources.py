@@ -133,7 +133,9 @@ class SourceData:
 
     def subset(self, keep: NDArray[np.bool_]) -> SourceData:
         """The segments where ``keep`` is true."""
-        idx = np.concatenate([np.arange(a, a + n) for a, n in zip(self.starts[keep], self.lengths[keep])])
+        idx = np.concatenate(
+            [np.arange(a, a + n) for a, n in zip(self.starts[keep], self.lengths[keep], strict=True)]
+        )
         lengths = self.lengths[keep]
         starts = np.r_[0, np.cumsum(lengths)[:-1]].astype(np.int64)
         return SourceData(
@@ -188,7 +190,7 @@ def source_data(
             "whole lines of the target (enlarge the region)",
             field="min_length",
         )
-    idx = np.concatenate([np.arange(s, s + k) for s, k in zip(a[keep], n[keep])])
+    idx = np.concatenate([np.arange(s, s + k) for s, k in zip(a[keep], n[keep], strict=True)])
     lengths = n[keep]
     starts = np.r_[0, np.cumsum(lengths)[:-1]].astype(np.int64)
     Bk = B[idx]
@@ -222,7 +224,7 @@ def combine(parts: list[SourceData]) -> SourceData:
     return SourceData(
         np.concatenate([p.w for p in parts]),
         np.concatenate([p.B for p in parts]),
-        np.concatenate([p.starts + o for p, o in zip(parts, offs[:-1])]),
+        np.concatenate([p.starts + o for p, o in zip(parts, offs[:-1], strict=True)]),
         np.concatenate([p.lengths for p in parts]),
         np.concatenate([p.target + sum(len(q.names) for q in parts[:i]) for i, p in enumerate(parts)]),
         np.concatenate([p.log_inc for p in parts]),
@@ -382,7 +384,7 @@ def _lm(theta0, active, sp: _Spectral, max_iter: int = 200, tol: float = 1e-3):
     act = np.flatnonzero(active)
     it = 0
     converged = act.size == 0
-    for it in range(1, max_iter + 1 if act.size else 1):
+    for it in range(1, max_iter + 1 if act.size else 1):  # noqa: B007 (returned)
         Da = D[:, act]
         G = Da.T @ ((S - sp.I) / (S * S))
         F = _information(Da, S)
@@ -786,7 +788,8 @@ def _fit_one(sp: _Spectral, start, prior, kind: str, cross: bool) -> dict[str, A
         for s in new:
             notes.append(
                 f"the {s} noise is not identified by this geometry (relative SE "
-                f"{params[s]['se']['sigma'] / max(params[s]['sigma'], 1e-300):.2g}); it is fixed at the prior "
+                f"{params[s]['se']['sigma'] / max(params[s]['sigma'], 1e-300):.2g}); it is fixed at the "
+                "prior "
                 f"({prior[s]:.3g} {UNITS[s]}, white) and the other sources refitted; {GEOMETRY_HINT[s]} "
                 "would identify it"
             )
@@ -808,9 +811,9 @@ def _fit_one(sp: _Spectral, start, prior, kind: str, cross: bool) -> dict[str, A
         cov_x = _covariance(_information(D[:, act_x], S))
         _, crs0, _ = _derived(theta, cov_x, act_x, fixed, False, kind)
         if crs0["se"]["rho"] <= SE_SHAPE:
-            th_x, L_x, it, conv_x, S_x, D_x, act_x, cov_x = run(theta, fixed, False)
+            th_x, L_x, it, conv_x, _, _, act_x, cov_x = run(theta, fixed, False)
             total_it += it
-            params_x, crs, _ = _derived(th_x, cov_x, act_x, fixed, False, kind)
+            _, crs, _ = _derived(th_x, cov_x, act_x, fixed, False, kind)
             if crs["identified"]["rho"]:
                 theta, L, conv, active, cov, no_cross = th_x, L_x, conv_x, act_x, cov_x, False
         if no_cross:
@@ -897,7 +900,7 @@ def exact_neg2loglik(
     from .acvf import fgn_acvf
 
     out = 0.0
-    for a, n in zip(data.starts, data.lengths):
+    for a, n in zip(data.starts, data.lengths, strict=True):
         sl = slice(a, a + n)
         B = data.B[sl]
         expo = kappa * data.log_inc[sl] + (b * data.log_int[sl] if data.log_int is not None else 0.0)

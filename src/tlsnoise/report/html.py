@@ -89,13 +89,15 @@ def sources_section(doc: dict[str, Any]) -> list[str]:
     cr = src.get("cross")
     if cr and cr["identified"]["rho"]:
         out.append(
-            f"<p>Correlation of the phi and lam flicker parts: rho = {cr['rho']:.3f} &plusmn; {_f(cr['se']['rho'], '.3f')}.</p>"
+            f"<p>Correlation of the phi and lam flicker parts: rho = {cr['rho']:.3f} &plusmn; "
+            f"{_f(cr['se']['rho'], '.3f')}.</p>"
         )
     rm = src.get("range_model") or {}
     if rm.get("kind") and rm["kind"] != "constant":
         out.append(
             f"<p>Range noise model: {html.escape(rm['kind'])} (kappa = {_f(rm.get('kappa'), '.3f')}, "
-            f"b = {_f(rm.get('b'), '.3f')}): sigma_r is the range noise at normal incidence and median intensity.</p>"
+            f"b = {_f(rm.get('b'), '.3f')}): sigma_r is the range noise at normal incidence and median "
+            "intensity.</p>"
         )
     for n in src.get("notes", []):
         out.append(f"<div class='warn'>{html.escape(n)}</div>")
