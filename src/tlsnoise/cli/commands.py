@@ -1074,6 +1074,14 @@ def _plan_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--hurst", type=open_fraction, default=0.9, help="assumed Hurst exponent (default 0.9)")
     p.add_argument("--rho", type=finite_float, default=0.0, help="assumed phi/lam flicker correlation")
+    p.add_argument(
+        "--range-incidence",
+        type=finite_float,
+        default=0.0,
+        metavar="KAPPA",
+        help="assume range noise growing as (cos incidence)^-KAPPA, estimated with the rest (default 0: "
+        "constant range noise)",
+    )
     p.add_argument("--json", dest="json_out", help="also write the plan to this JSON file")
 
 
@@ -1089,7 +1097,14 @@ def _plan(args: argparse.Namespace) -> int:
         "phi": ChannelNoise(s_phi * ARCSEC, args.fn_share, args.hurst),
         "lam": ChannelNoise(s_lam * ARCSEC, args.fn_share, args.hurst),
     }
-    plan = plan_targets(args.target, noise, None if args.f_laser else args.preset, args.f_laser, args.rho)
+    plan = plan_targets(
+        args.target,
+        noise,
+        None if args.f_laser else args.preset,
+        args.f_laser,
+        args.rho,
+        kappa=args.range_incidence,
+    )
     if args.json_out:
         write_json(args.json_out, plan)
     setting = f"f_laser = {args.f_laser:.0f} Hz" if args.f_laser else f"preset {args.preset}"

@@ -687,8 +687,13 @@ def fit_sources(
             raise TlsnoiseError("too few frequencies for the source fit (enlarge the region)", field="region")
         start = _start(sp, prior)
         fits = []
-        for rmk in range_models:
-            fits.append(_fit_one(sp, start, prior, rmk, cross))
+        # the constant range model first: the others start from its estimate
+        order = sorted(range_models, key=lambda k: k != "constant")
+        base = None
+        for rmk in order:
+            fits.append(_fit_one(sp, start, prior, rmk, cross, warm=base))
+            if rmk == "constant":
+                base = fits[-1]
     n_f = sp.omega.size
     for f in fits:
         k = int(f["active"].sum())
@@ -743,10 +748,11 @@ def _active(kind: str, fixed: dict[str, float], no_cross: bool) -> NDArray[np.bo
     return act
 
 
-def _fit_one(sp: _Spectral, start, prior, kind: str, cross: bool) -> dict[str, Any]:
+def _fit_one(sp: _Spectral, start, prior, kind: str, cross: bool, warm: dict | None = None) -> dict[str, Any]:
     """One range model: fit without the cross term, fix the sources that are not identified at the
     prior and refit; then, when both angle sources are identified, test whether ``rho`` would be
-    (its standard error at ``rho = 0``) and fit it only then."""
+    (its standard error at ``rho = 0``) and fit it only then.  ``warm``: the constant range model's
+    fit, the start of the others (its identified sources free, the new range terms at 0)."""
     fixed: dict[str, float] = {}
     theta = start.copy()
     theta[9] = 0.0
@@ -771,19 +777,38 @@ def _fit_one(sp: _Spectral, start, prior, kind: str, cross: bool) -> dict[str, A
     # identifies, judged by the information at that fit with the angles at their start (not at a
     # free fit, where an unidentified angle flicker can run off and mimic the range flicker);
     # 3. the free fit of the identified sources, refitted while any turns out unidentified
-    ang_prior = {s: prior[s] for s in ("phi", "lam")}
-    theta, L, it, conv, S, D, active, cov = run(theta, ang_prior, True)
-    total_it += it
-    probe = theta.copy()
-    for k in (1, 2):
-        probe[3 * k : 3 * k + 3] = start[3 * k : 3 * k + 3]
-    act_p = _active(kind, {}, True)
-    S_p, D_p = _spectrum(probe, sp)
-    params, _, _ = _derived(probe, _covariance(_information(D_p[:, act_p], S_p)), act_p, {}, True, kind)
-    theta = probe
+    if warm is not None:
+        # from the constant model's estimate: the new range terms start at 0, every source free,
+        # judged at the free fit (the staged start below would judge the angles where the range
+        # terms have absorbed them)
+        fixed = {s: v for s, v in warm["fixed"].items() if s == "r"}
+        best = None
+        # two starts: the constant model's estimate with the new terms at 0, and the angles back at
+        # their start with kappa = 1 (Soudarissanane's 1 / cos); the better likelihood is kept
+        th2 = warm["theta"].copy()
+        th2[3:9] = start[3:9]
+        th2[10] = 1.0 if "incidence" in kind else 0.0
+        for th0 in (warm["theta"].copy(), th2):
+            out = run(th0, fixed, True)
+            total_it += out[2]
+            if best is None or out[1] < best[1]:
+                best = out
+        theta, L, it, conv, S, D, active, cov = best
+        params, _, _ = _derived(theta, cov, active, fixed, True, kind)
+    else:
+        ang_prior = {s: prior[s] for s in ("phi", "lam")}
+        theta, L, it, conv, S, D, active, cov = run(theta, ang_prior, True)
+        total_it += it
+        probe = theta.copy()
+        for k in (1, 2):
+            probe[3 * k : 3 * k + 3] = start[3 * k : 3 * k + 3]
+        act_p = _active(kind, {}, True)
+        S_p, D_p = _spectrum(probe, sp)
+        params, _, _ = _derived(probe, _covariance(_information(D_p[:, act_p], S_p)), act_p, {}, True, kind)
+        theta = probe
     for _stage in range(3):
         new = {s: prior[s] for s in SOURCES if s not in fixed and not params[s]["identified"]["sigma"]}
-        if _stage == 0:  # the range is judged once the unidentified angles are fixed
+        if _stage == 0 and warm is None:  # the range is judged once the unidentified angles are fixed
             new.pop("r", None)
         for s in new:
             notes.append(

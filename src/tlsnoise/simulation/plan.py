@@ -54,6 +54,7 @@ def plan_targets(
     f_laser_hz: float | None = None,
     rho: float = 0.0,
     min_length: int = 64,
+    kappa: float = 0.0,
 ) -> dict[str, Any]:
     """Expected standard errors of the source parameters for the planned ``targets``.
 
@@ -70,6 +71,9 @@ def plan_targets(
         Assumed correlation of the phi and lam flicker parts (0: not estimated).
     min_length
         Shortest segment the fit would use.
+    kappa
+        Assumed incidence exponent of the range noise (``sigma_r (cos alpha)^-kappa``), estimated
+        with the rest when not 0.
 
     Returns
     -------
@@ -113,13 +117,13 @@ def plan_targets(
     for c, v in values.items():
         if not v["sigma"] > 0:
             raise TlsnoiseError(f"the assumed {c} noise must be positive", field=f"sigma_{c}")
-    info = source_information(data, values, rho=rho)
+    info = source_information(data, values, rho=rho, kappa=kappa)
     return {
         "schema": "tlsnoise.plan/1",
         "preset": preset if f_laser_hz is None else None,
         "f_laser_hz": f_laser_hz,
         "targets": rows_out,
-        "assumed": {**values, "rho": rho},
+        "assumed": {**values, "rho": rho, "kappa": kappa},
         **info,
         "units": "metres, radians",
         "note": "Cramer-Rao standard errors of the Whittle likelihood of the source model at the assumed "

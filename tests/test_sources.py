@@ -1,0 +1,248 @@
+"""The source model (tlsnoise.noise.sources): the noise of range, phi and lam from the misclosures.
+
+References: the exact Gaussian likelihood of the same model (dense per segment) for the Whittle
+approximation; seeded simulations with known truth and tolerances of 3 standard errors of the
+estimator (its Fisher-information SE); the Cramer-Rao bound of ``plan`` against the fit's SE.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from tlsnoise.noise import sources as S
+from tlsnoise.noise.acvf import fgn_acvf
+from tlsnoise.simulation import ChannelNoise, PanelScenario, simulate_panel
+from tlsnoise.simulation.plan import PlannedTarget, plan_targets
+from tlsnoise.target import Points, PolarPrior, fit_points
+
+A = 1e-5  # angle noise [rad]
+TRUTH = {"r": (0.3e-3, 0.6, 0.9), "phi": (A, 0.6, 0.9), "lam": (A, 0.6, 0.9)}
+DEG = math.pi / 180
+
+
+def _noise(truth=TRUTH):
+    return {c: ChannelNoise(*v) for c, v in truth.items()}
+
+
+def _targets(seed: int, tilted: bool = True, size: float = 1.0, **kw) -> S.SourceData:
+    """Facing (+ yawed 70 + pitched 60) EH panels at 20 m, fitted as analyze does."""
+    cases = [dict(width=0.5 * size, height=0.5 * size)]
+    if tilted:
+        cases += [
+            dict(width=0.6 * size, height=0.6 * size, yaw=70 * DEG),
+            dict(width=0.6 * size, height=0.6 * size, pitch=60 * DEG),
+        ]
+    parts = []
+    for i, c in enumerate(cases):
+        sim = simulate_panel(
+            PanelScenario(preset="EH", distance=20.0, noise=_noise(), seed=seed + i, **c, **kw)
+        )
+        pa = fit_points(Points.from_mask(sim.scan, sim.scan.valid), PolarPrior(0.3e-3, 0.0, A, A))
+        parts.append(pa.source_data(name=str(i)))
+    return S.combine(parts)
+
+
+def _within(fit: S.SourceFit, source: str, k: float = 3.0) -> None:
+    sigma, R, H = TRUTH[source]
+    p = fit.params[source]
+    assert abs(p["sigma"] - sigma) <= k * p["se"]["sigma"], (source, p)
+    assert abs(p["R"] - R) <= k * p["se"]["R"], (source, p)
+    assert abs(p["H"] - H) <= k * p["se"]["H"], (source, p)
+
+
+@pytest.fixture(scope="module")
+def three():
+    return S.fit_sources(_targets(10), prior={"r": 0.3e-3, "phi": A, "lam": A})
+
+
+def test_three_targets_identify_and_recover_every_source(three):
+    for s in S.SOURCES:
+        assert all(three.params[s]["identified"].values()), three.params[s]
+        _within(three, s)
+    assert three.n_targets == 3 and three.converged
+    # relative SE of the angle sigmas of a few per cent (SPEC section 4b)
+    for s in ("phi", "lam"):
+        assert three.params[s]["se"]["sigma"] / three.params[s]["sigma"] < 0.06
+
+
+def test_facing_panel_does_not_identify_the_angles():
+    fit = S.fit_sources(_targets(20, tilted=False), prior={"r": 0.3e-3, "phi": A, "lam": A})
+    for s in ("phi", "lam"):
+        p = fit.params[s]
+        assert p["identified"] == {"sigma": False, "R": False, "H": False}
+        assert p["origin"]["sigma"] == "prior" and p["sigma"] == A
+        assert "not identified by this geometry" in p["note"]
+    assert all(fit.params["r"]["identified"].values())
+    _within(fit, "r")
+    assert any("phi noise is not identified" in n for n in fit.notes)
+
+
+def _two_distance_targets(seed: int, **kw) -> S.SourceData:
+    """Facing at 20 m; yawed 70 and pitched 60 degrees at 10 m (0.3 m panels) and at 20 m (0.6 m)."""
+    cases = [
+        dict(width=0.5, height=0.5, distance=20.0),
+        dict(width=0.3, height=0.3, distance=10.0, yaw=70 * DEG),
+        dict(width=0.6, height=0.6, distance=20.0, yaw=70 * DEG),
+        dict(width=0.3, height=0.3, distance=10.0, pitch=60 * DEG),
+        dict(width=0.6, height=0.6, distance=20.0, pitch=60 * DEG),
+    ]
+    parts = []
+    for i, c in enumerate(cases):
+        sim = simulate_panel(PanelScenario(preset="EH", noise=_noise(), seed=seed + i, **c, **kw))
+        pa = fit_points(Points.from_mask(sim.scan, sim.scan.valid), PolarPrior(0.3e-3, 0.0, A, A))
+        parts.append(pa.source_data(name=str(i)))
+    return S.combine(parts)
+
+
+def test_incidence_dependent_range_noise_is_not_taken_for_angle_noise():
+    """Range noise growing as 1/cos(incidence) (kappa = 1; Soudarissanane et al. 2011).
+
+    Its share of the misclosure, ``cos^2 alpha sigma_r^2 / cos^2 alpha``, does not fall with the tilt,
+    exactly as angle noise of ``sigma_r / r`` would add: on targets at one distance the two are the
+    same model.  Tilted targets at two distances separate them.  The incidence model is chosen by
+    BIC, kappa is found, and an angle sigma is either reported at the truth (within 3 SE) or said
+    to be unidentified; a constant range model would hand the grazing targets' range noise to the
+    angles (about 1.8 times the truth here)."""
+    data = _two_distance_targets(30, range_incidence_kappa=1.0)
+    fit = S.fit_sources(data, prior={"r": 0.3e-3, "phi": A, "lam": A})
+    assert fit.range_model["kind"] in ("incidence", "incidence+intensity")
+    assert abs(fit.range_model["kappa"] - 1.0) < 0.1, fit.range_model
+    # an angle held at its white prior leaves its flicker to the range: sigma_r within 10 % only
+    assert fit.params["r"]["sigma"] == pytest.approx(0.3e-3, rel=0.1)
+    n_identified = 0
+    for s in ("phi", "lam"):
+        p = fit.params[s]
+        if p["identified"]["sigma"]:
+            n_identified += 1
+            assert abs(p["sigma"] - A) <= 3 * p["se"]["sigma"], p
+        else:
+            assert p["origin"]["sigma"] == "prior" and "not identified" in p["note"]
+    assert n_identified >= 1
+    const = S.fit_sources(data, prior={"r": 0.3e-3, "phi": A, "lam": A}, range_models="constant")
+    for s in ("phi", "lam"):
+        assert const.params[s]["sigma"] > 1.5 * A  # what a constant sigma_r would report
+
+
+def _exact_values(theta):
+    out = {}
+    for k, s in enumerate(S.SOURCES):
+        a, c, H = theta[3 * k : 3 * k + 3]
+        out[s] = {"sigma": math.sqrt(a + c), "R": c / (a + c), "H": H}
+    return out
+
+
+SMALL = {"r": (0.3e-3, 0.5, 0.75), "phi": (A, 0.5, 0.75), "lam": (A, 0.5, 0.75)}
+
+
+def _small_data(seed: int, k: int = 90) -> S.SourceData:
+    """Segments with slowly varying Jacobians and misclosures drawn from the exact model
+    (:data:`SMALL`: a moderate H, whose variance 128-sample segments determine)."""
+    rng = np.random.default_rng(seed)
+    n = 128
+    t = np.arange(n)
+    ws, Bs = [], []
+    for j in range(k):
+        u = (j % 3) / 2  # three kinds of segment: range only, phi-sensitive, lam-sensitive
+        B = np.stack(
+            [
+                0.9 + 0.05 * np.sin(t / n + j),
+                (60.0 if j % 3 == 1 else 2.0) * (1 + 0.05 * u) + 1.0 * t / n,
+                (60.0 if j % 3 == 2 else 2.0) + 1.0 * np.sin(t / n + j),
+            ],
+            axis=1,
+        )
+        w = np.zeros(n)
+        for si, s in enumerate(S.SOURCES):
+            sigma, R, H = SMALL[s]
+            col = sigma**2 * R * fgn_acvf(H, t)
+            col[0] += sigma**2 * (1 - R)
+            C = col[np.abs(t[:, None] - t[None, :])]
+            w += B[:, si] * (np.linalg.cholesky(C) @ rng.standard_normal(n))
+        ws.append(w)
+        Bs.append(B)
+    cols = np.repeat(np.arange(k), n)
+    rows = np.tile(t, k)
+    return S.source_data(cols, rows, np.concatenate(ws), np.concatenate(Bs), min_length=32)
+
+
+def test_whittle_estimate_is_near_the_exact_likelihood_maximum():
+    """The exact Gaussian likelihood (dense per segment), maximised from the Whittle estimate:
+    the Whittle estimate lies inside the exact likelihood's 95 % confidence region (its -2 log L
+    within the chi-square(9) quantile of the maximum) and each source's sigma within one standard
+    error of the exact maximum's: the locally stationary approximation costs less than the
+    precision the data give."""
+    from scipy.optimize import minimize
+    from scipy.stats import chi2
+
+    data = _small_data(5, k=45)
+    fit = S.fit_sources(data, prior={"r": 0.3e-3, "phi": A, "lam": A}, range_models="constant", cross=False)
+    assert all(fit.params[s]["identified"]["sigma"] for s in S.SOURCES)
+    th = fit.theta.copy()
+    act = np.flatnonzero(S._active("constant", {}, True))
+    se = np.sqrt(np.diag(fit.cov))
+
+    def theta(z):
+        t = th.copy()
+        t[act] = th[act] + z * se
+        return t
+
+    def f(z):
+        t = theta(z)
+        if np.any(t[[0, 1, 3, 4, 6, 7]] <= 0) or np.any((t[[2, 5, 8]] <= 0.01) | (t[[2, 5, 8]] >= 0.99)):
+            return 1e30
+        return S.exact_neg2loglik(_exact_values(t), data)
+
+    res = minimize(f, np.zeros(act.size), method="Powell", options={"xtol": 1e-2, "ftol": 1e-7})
+    assert f(np.zeros(act.size)) - res.fun <= chi2.ppf(0.95, act.size)
+    ex = _exact_values(theta(res.x))
+    for s in S.SOURCES:
+        assert abs(fit.params[s]["sigma"] - ex[s]["sigma"]) <= fit.params[s]["se"]["sigma"], s
+
+
+def test_exact_likelihood_of_white_noise_is_the_closed_form():
+    """Independent case: white sources and constant Jacobians give sum over points of
+    log(2 pi v) + w^2 / v with v = sum_s B_s^2 sigma_s^2."""
+    rng = np.random.default_rng(1)
+    n = 40
+    B = np.tile([1.0, 5.0, 3.0], (n, 1))
+    w = rng.standard_normal(n) * 1e-3
+    data = S.source_data(np.zeros(n), np.arange(n), w, B, min_length=8)
+    vals = {"r": {"sigma": 1e-3, "R": 0.0, "H": 0.5}, "phi": {"sigma": 1e-4, "R": 0.0, "H": 0.5}}
+    vals["lam"] = {"sigma": 2e-4, "R": 0.0, "H": 0.5}
+    v = 1e-6 + 25e-8 + 9 * 4e-8
+    expect = float(np.sum(np.log(2 * np.pi * v) + w * w / v))
+    assert S.exact_neg2loglik(vals, data) == pytest.approx(expect, rel=1e-12)
+
+
+def test_plan_bound_matches_the_fit_and_flags_facing_panels(three):
+    plan = plan_targets(
+        [
+            PlannedTarget(20.0, 0.5, 0.5),
+            PlannedTarget(20.0, 0.6, 0.6, yaw=70 * DEG),
+            PlannedTarget(20.0, 0.6, 0.6, pitch=60 * DEG),
+        ],
+        _noise(),
+        preset="EH",
+    )
+    for s in S.SOURCES:
+        q = plan["sources"][s]
+        assert all(q["identified"].values())
+        # the fit's SE (information at the estimate) and the bound at the truth agree within a factor
+        ratio = three.params[s]["se"]["sigma"] / q["se"]["sigma"]
+        assert 0.67 < ratio < 1.5, (s, ratio)
+    facing = plan_targets([PlannedTarget(20.0, 0.5, 0.5)], _noise(), preset="EH")
+    assert facing["sources"]["r"]["identified"]["sigma"]
+    assert not facing["sources"]["phi"]["identified"]["sigma"]
+    assert not facing["sources"]["lam"]["identified"]["sigma"]
+
+
+def test_source_data_cuts_segments_at_gaps_and_lines():
+    cols = np.array([0] * 10 + [1] * 10)
+    rows = np.r_[np.arange(10), np.arange(4), np.arange(5, 11)]
+    d = S.source_data(cols, rows, np.zeros(20), np.ones((20, 3)), min_length=8)
+    assert d.lengths.tolist() == [10]  # the second line's runs of 4 and 6 are too short
+    with pytest.raises(S.TlsnoiseError, match="no contiguous run"):
+        S.source_data(cols, rows, np.zeros(20), np.ones((20, 3)), min_length=11)
