@@ -12,23 +12,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import run_cli, shared_file, tlsnoise_exe
+from conftest import expect_error, run_cli, shared_file, tlsnoise_exe
 from tlsnoise.io import write_ptx
 from tlsnoise.simulation import PanelScenario, simulate_panel, write_simulation
 
 HEADER = ["2", "2", "0 0 0", "1 0 0", "0 1 0", "0 0 1", "1 0 0 0", "0 1 0 0", "0 0 1 0", "0 0 0 1"]
 POINTS = ["5 0.1 0.2 0.5", "5 0.1 0.3 0.5", "5 0.2 0.2 0.5", "5 0.2 0.3 0.5"]
-
-
-def expect_error(res, *needles: str) -> str:
-    assert res.returncode == 2, (res.returncode, res.stdout, res.stderr)
-    lines = res.stderr.strip().splitlines()
-    assert len(lines) == 1, res.stderr
-    assert lines[0].startswith("tlsnoise: error: ")
-    assert "Traceback" not in res.stderr
-    for n in needles:
-        assert n in lines[0], (n, lines[0])
-    return lines[0]
 
 
 def ptx(tmp_path: Path, lines: list[str], name: str = "bad.ptx") -> Path:

@@ -467,13 +467,22 @@ def analyze_targets(
             )
         )
     fl = [r.f_laser for r in results]
-    if kw.get("f_laser") is None and any(
-        (a is None) != (fl[0] is None) or (a is not None and abs(a - fl[0]) > 1e-6 * abs(fl[0])) for a in fl
-    ):
-        listing = ", ".join(f"{t.path}: {a}" for t, a in zip(targets, fl, strict=True))
+    steps = [r.scan_info.get("vertical_step_rad") for r in results]
+    known = [a for a in fl if a is not None]
+    differ = any(abs(a - known[0]) > 1e-6 * abs(known[0]) for a in known)
+    st = [v for v in steps if v is not None and np.isfinite(v)]
+    differ = differ or (len(st) > 1 and (max(st) - min(st)) > 0.02 * min(st))
+    if kw.get("f_laser") is None and differ:
+        listing = "; ".join(
+            f"{Path(t.path).name}: "
+            + (f"{a:.0f} Hz" if a is not None else f"likely {r.scan_info.get('likely_preset')}")
+            + f", step {v:.3g} rad"
+            for t, a, v, r in zip(targets, fl, steps, results, strict=True)
+        )
         raise TlsnoiseError(
-            f"the targets were scanned at different laser measuring frequencies ({listing} Hz): one "
-            "instrument model needs one setting; analyse each setting on its own or give --f-laser",
+            f"the targets were scanned at different laser measuring frequencies ({listing}): one "
+            "instrument model needs one setting; give --f-laser if they share one, else analyse each "
+            "setting on its own (tlsnoise calibrate compares them)",
             field="f_laser",
         )
     names = [t.name or f"{Path(t.path).name}#{i}" for i, t in enumerate(targets)]

@@ -1,6 +1,10 @@
 """Several settings (paper Fig. 5 right, Sec. 3.2.2): straight lines of the cut-off ``fc`` [Hz],
 ``R_FN/tot`` and ``r_c`` against the laser measuring frequency, and the model they predict.
 
+The source model's estimates (``result.json`` ``sources``: the noise of range, phi and lam
+themselves) get their lines too, ``sources.{r,phi,lam}.{sigma,R,H}``, from the settings where the
+parameter is identified (the others are left out and counted in ``n``).
+
 Each input is the ``result.json`` of one analysis at one ``f_laser``; the per-scan means are fitted by
 ordinary least squares (``scipy.stats.linregress``: slope, intercept, their standard errors, R^2).
 """
@@ -20,6 +24,18 @@ __all__ = ["SCHEMA", "calibrate", "predict"]
 SCHEMA = "tlsnoise.calibration/1"
 CHANNELS = ("r", "phi", "lam")
 QUANTITIES = ("fc_hz", "R_fn_tot", "R_joint", "H")
+SOURCE_QUANTITIES = ("sigma", "R", "H")
+
+
+def _source_values(doc: dict[str, Any]) -> dict[str, dict[str, float | None]]:
+    """The identified source estimates of a ``result.json`` (None where not identified or absent)."""
+    src = (doc.get("sources") or {}).get("sources") or {}
+    out = {}
+    for c in CHANNELS:
+        p = src.get(c) or {}
+        idf = p.get("identified") or {}
+        out[c] = {q: (p.get(q) if idf.get(q) else None) for q in SOURCE_QUANTITIES}
+    return out
 
 
 def _line(x: np.ndarray, y: np.ndarray) -> dict[str, Any]:
@@ -81,6 +97,7 @@ def calibrate(results: list[dict[str, Any]], names: list[str] | None = None) -> 
                 "f_laser_hz": fl,
                 **{c: {q: s[c][q]["mean"] for q in QUANTITIES} for c in CHANNELS},
                 "r_c": s.get("r_c", {}).get("mean"),
+                "sources": _source_values(r),
             }
         )
 
@@ -88,6 +105,16 @@ def calibrate(results: list[dict[str, Any]], names: list[str] | None = None) -> 
         return np.array([np.nan if st[c][q] is None else st[c][q] for st in settings], float)
 
     chans = {c: {q: _line(x, col(c, q)) for q in QUANTITIES} for c in CHANNELS}
+    srcs = {
+        c: {
+            q: _line(
+                x,
+                np.array([np.nan if st["sources"][c][q] is None else st["sources"][c][q] for st in settings]),
+            )
+            for q in SOURCE_QUANTITIES
+        }
+        for c in CHANNELS
+    }
     rc = np.array([np.nan if st["r_c"] is None else st["r_c"] for st in settings], float)
     return {
         "schema": SCHEMA,
@@ -96,6 +123,7 @@ def calibrate(results: list[dict[str, Any]], names: list[str] | None = None) -> 
         "settings": settings,
         "channels": chans,
         "r_c": _line(x, rc),
+        "sources": srcs,
     }
 
 
@@ -119,6 +147,14 @@ def predict(cal: dict[str, Any], f_laser: float) -> dict[str, Any]:
             p["fc_hz"] = min(max(p["fc_hz"], 0.0), 0.5 * f_laser)
             p["fc_cycles_per_sample"] = p["fc_hz"] / f_laser
         out["channels"][c] = p
+    out["sources"] = {}
+    for c, qs in (cal.get("sources") or {}).items():
+        p = {q: at(line) for q, line in qs.items()}
+        if p.get("sigma") is not None:
+            p["sigma"] = max(p["sigma"], 0.0)
+        if p.get("R") is not None:
+            p["R"] = min(max(p["R"], 0.0), 1.0)
+        out["sources"][c] = p
     rc = at(cal["r_c"])
     out["r_c"] = None if rc is None else min(max(rc, 0.0), 1.0)
     fr = [s["f_laser_hz"] for s in cal["settings"]]

@@ -762,6 +762,16 @@ def _calibrate(args: argparse.Namespace) -> int:
         f"  r_c = {_fmt(ln['intercept'], '.4g')} + {_fmt(ln['slope'], '.4g')} * f_laser "
         f"(R^2 {_fmt(ln['r2'], '.3f')})"
     )
+    for c, qs in cal.get("sources", {}).items():
+        ln = qs["sigma"]
+        unit = "m" if c == "r" else "rad"
+        if ln["slope"] is None:
+            print(f"  source {c}: sigma identified in {ln['n']} setting(s): no line")
+            continue
+        print(
+            f"  source {c}: sigma [{unit}] = {_fmt(ln['intercept'], '.4g')} + {_fmt(ln['slope'], '.4g')} "
+            f"* f_laser ({ln['n']} settings)"
+        )
     return 0
 
 

@@ -82,6 +82,7 @@ B_RANGE = (-3.0, 3.0)
 RHO_MAX = 0.999
 REL_SE_SIGMA = 0.3  # identified: relative SE of sigma at most this
 SE_SHAPE = 0.15  # identified: SE of R, H, rho at most this
+LR_WHITE = 5.991  # chi-square(2) 95 % quantile: flicker (c, H) against white noise
 MAX_POINTS = 4_000_000  # points used by the fit (whole segments, evenly spread, above this)
 TWO_PI = 2.0 * math.pi
 GEOMETRY_HINT = {
@@ -736,6 +737,18 @@ def fit_sources(
     )
 
 
+def _interior(theta: NDArray[np.float64], active: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    """``active`` without the H of a source whose flicker variance sits at 0 (white noise: its H
+    carries no information, and left in it would make the information singular along the flicker
+    variance too)."""
+    act = active.copy()
+    for k in range(3):
+        a, c = theta[3 * k], theta[3 * k + 1]
+        if act[3 * k + 2] and c <= 1e-6 * (a + c):
+            act[3 * k + 2] = False
+    return act
+
+
 def _active(kind: str, fixed: dict[str, float], no_cross: bool) -> NDArray[np.bool_]:
     act = np.ones(len(NAMES), bool)
     for k, s in enumerate(SOURCES):
@@ -759,6 +772,8 @@ def _fit_one(sp: _Spectral, start, prior, kind: str, cross: bool, warm: dict | N
     notes: list[str] = []
     total_it = 0
 
+    white: set[str] = set()  # sources whose flicker the likelihood-ratio test does not detect
+
     def run(th, fixed, no_cross):
         th = th.copy()
         for k, s in enumerate(SOURCES):
@@ -769,7 +784,13 @@ def _fit_one(sp: _Spectral, start, prior, kind: str, cross: bool, warm: dict | N
         th[10] = th[10] if "incidence" in kind else 0.0
         th[11] = th[11] if "intensity" in kind else 0.0
         active = _active(kind, fixed, no_cross)
+        for k, s in enumerate(SOURCES):
+            if s in white and s not in fixed:
+                th[3 * k] += th[3 * k + 1]
+                th[3 * k + 1], th[3 * k + 2] = 0.0, 0.5
+                active[3 * k + 1] = active[3 * k + 2] = False
         th, L, it, conv, S, D = _lm(th, active, sp)
+        active = _interior(th, active)
         cov = _covariance(_information(D[:, active], S))
         return th, L, it, conv, S, D, active, cov
 
@@ -806,17 +827,57 @@ def _fit_one(sp: _Spectral, start, prior, kind: str, cross: bool, warm: dict | N
         S_p, D_p = _spectrum(probe, sp)
         params, _, _ = _derived(probe, _covariance(_information(D_p[:, act_p], S_p)), act_p, {}, True, kind)
         theta = probe
-    for _stage in range(3):
-        new = {s: prior[s] for s in SOURCES if s not in fixed and not params[s]["identified"]["sigma"]}
-        if _stage == 0 and warm is None:  # the range is judged once the unidentified angles are fixed
-            new.pop("r", None)
+
+    def rel(src: str) -> float:
+        return params[src]["se"]["sigma"] / max(params[src]["sigma"], 1e-300)
+
+    for _stage in range(6):
+        # one source at a time, the worst determined first: an angle the geometry does not see
+        # inflates the others' standard errors until it is held
+        unid = [s for s in SOURCES if s not in fixed and not params[s]["identified"]["sigma"]]
+        ang = [s for s in unid if s != "r"]
+        free = [a for a in ("phi", "lam") if a not in fixed]
+        if ang:
+            pick = max(ang, key=rel)
+        elif "r" in unid and not (_stage == 0 and warm is None):
+            # the range is confounded with a free angle: hold the angle, not the range (held only
+            # when it fails alone)
+            pick = max(free, key=rel) if free else "r"
+        else:
+            pick = None
+        fitted = not (_stage == 0 and warm is None)  # the probe is not a fit
+        if (
+            pick
+            and fitted
+            and pick not in white
+            and not params[pick]["identified"]["H"]
+            and (rel(pick) < 1.0 or pick == "r")
+        ):
+            # first: is it white noise?  (an undetected flicker at H near 1 leaves its variance
+            # undetermined; the white model then identifies sigma)
+            white.add(pick)
+            out = run(theta, fixed, True)
+            lr = 2.0 * (out[1] - L)
+            if lr <= LR_WHITE:
+                theta, L, it, conv, S, D, active, cov = out
+                total_it += it
+                params, _, _ = _derived(theta, cov, active, fixed, True, kind)
+                notes.append(
+                    f"no flicker detected in the {pick} noise (likelihood ratio {lr:.2f} against white "
+                    f"noise, below the 95 % quantile {LR_WHITE:.2f} of chi-square(2)): fitted as white noise"
+                )
+                if all(s in fixed or params[s]["identified"]["sigma"] for s in SOURCES):
+                    break
+                continue
+            white.discard(pick)
+        new = {pick: prior[pick]} if pick else {}
         for s in new:
             notes.append(
                 f"the {s} noise is not identified by this geometry (relative SE "
-                f"{params[s]['se']['sigma'] / max(params[s]['sigma'], 1e-300):.2g}); it is fixed at the "
+                f"{rel(s):.2g}); it is fixed at the "
                 "prior "
-                f"({prior[s]:.3g} {UNITS[s]}, white) and the other sources refitted; {GEOMETRY_HINT[s]} "
-                "would identify it"
+                f"({prior[s]:.3g} {UNITS[s]}, white) and the other sources refitted (they carry what of its "
+                f"noise this geometry lets into the misclosure); {GEOMETRY_HINT[s]} would identify it"
             )
         fixed = {**fixed, **new}
         theta, L, it, conv, S, D, active, cov = run(theta, fixed, True)
@@ -886,17 +947,24 @@ def source_information(
     S, D = _spectrum(th, sp)
     cov = _covariance(_information(D[:, active], S))
     params, crs, _ = _derived(th, cov, active, {}, no_cross, "constant")
-    # as the fit does: angles that are not identified are held at the prior, the rest judged again
-    fixed = [k for k, s in enumerate(SOURCES) if s != "r" and not params[s]["identified"]["sigma"]]
-    if fixed:
-        act2 = active.copy()
-        for k in fixed:
-            act2[3 * k : 3 * k + 3] = False
+    # as the fit does: the worst-determined unidentified angle is held at the prior, the rest judged
+    # again, until every free source is identified or held
+    held: list[int] = []
+    act2 = active.copy()
+    for _ in range(2):
+        unid = [
+            s for s in ("phi", "lam") if SOURCES.index(s) not in held and not params[s]["identified"]["sigma"]
+        ]
+        if not unid:
+            break
+        worst = max(unid, key=lambda s: params[s]["se"]["sigma"] / params[s]["sigma"])
+        k = SOURCES.index(worst)
+        held.append(k)
+        act2[3 * k : 3 * k + 3] = False
         act2[9] = False
-        cov2 = _covariance(_information(D[:, act2], S))
-        p2, _, _ = _derived(th, cov2, act2, {}, True, "constant")
+        p2, _, _ = _derived(th, _covariance(_information(D[:, act2], S)), act2, {}, True, "constant")
         for s in SOURCES:
-            if s == "r" or SOURCES.index(s) not in fixed:
+            if SOURCES.index(s) not in held:
                 params[s] = p2[s]
         crs = None
     return {

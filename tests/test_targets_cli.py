@@ -1,0 +1,168 @@
+"""Several targets in one analysis: analyze SCAN SCAN ..., --targets FILE, plan, and calibrate's
+source lines."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from conftest import expect_error, run_cli
+from tlsnoise.simulation import ChannelNoise, PanelScenario, simulate_panel, write_simulation
+
+A = 1e-5
+DEG = math.pi / 180
+
+
+def _sim(tmp, name, preset="SH", **kw):
+    noise = {c: ChannelNoise(s, 0.5, 0.85) for c, s in (("r", 0.3e-3), ("phi", A), ("lam", A))}
+    sim = simulate_panel(PanelScenario(preset=preset, distance=10.0, noise=noise, **kw))
+    return write_simulation(sim, tmp / name)["ptx"]
+
+
+@pytest.fixture(scope="module")
+def three(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("three")
+    return [
+        _sim(tmp, "f", width=0.5, height=0.5, seed=1),
+        _sim(tmp, "y", width=0.5, height=0.5, yaw=70 * DEG, seed=2),
+        _sim(tmp, "p", width=0.5, height=0.5, pitch=60 * DEG, seed=3),
+    ]
+
+
+def test_three_scans_one_source_model(three, tmp_path):
+    out = tmp_path / "D"
+    res = run_cli(
+        "analyze", *map(str, three), "--out", str(out), "--preset", "SH", "--quiet", "--min-length", "64"
+    )
+    assert res.returncode == 0, res.stderr
+    assert "noise of the observations (source model" in res.stdout
+    assert res.stdout.index("noise of the observations") < res.stdout.index("statistics of the residual")
+    doc = json.loads((out / "result.json").read_text())
+    assert [t["file"] for t in doc["targets"]] == [str(p) for p in three]
+    assert doc["sources"]["n_targets"] == 3
+    for t in doc["targets"]:
+        assert set(t["residual_statistics"]) == {"r", "phi", "lam"}
+    model = json.loads((out / "model.json").read_text())
+    assert model["schema"] == "tlsnoise.model/2" and len(model["targets"]) == 3
+    r = model["sources"]["r"]
+    assert r["identified"]["sigma"] and abs(r["sigma"] - 0.3e-3) <= 3 * r["se"]["sigma"]
+    for c in ("phi", "lam"):  # either estimated (and then near the truth) or held at the prior
+        q = model["sources"][c]
+        if q["identified"]["sigma"]:
+            assert abs(q["sigma"] - A) <= 3 * q["se"]["sigma"], q
+        else:
+            assert q["origin"]["sigma"] == "prior"
+    html = (out / "report.html").read_text()
+    assert "Noise of the observations (source model)" in html
+    v = run_cli("vcm", str(out / "model.json"), "--n", "50", "--out", str(tmp_path / "v.npz"))
+    assert v.returncode == 0, v.stderr
+
+
+def test_targets_file_two_planes_in_one_scan(three, tmp_path):
+    toml = tmp_path / "t.toml"
+    toml.write_text(
+        f'[[target]]\nscan = "{three[1]}"\nname = "left"\ncols = "0:20"\n'
+        f'[[target]]\nscan = "{three[1]}"\nname = "right"\ncols = "20:60"\n'
+    )
+    out = tmp_path / "D"
+    res = run_cli(
+        "analyze",
+        "--targets",
+        str(toml),
+        "--out",
+        str(out),
+        "--preset",
+        "SH",
+        "--quiet",
+        "--no-report",
+        "--min-length",
+        "64",
+    )
+    assert res.returncode == 0, res.stderr
+    doc = json.loads((out / "result.json").read_text())
+    assert [t["name"] for t in doc["targets"]] == ["left", "right"]
+    assert [t["region"]["cols"] for t in doc["targets"]] == [[0, 20], [20, 60]]
+
+
+@pytest.mark.parametrize(
+    ("text", "needles"),
+    [
+        ('[[target]]\nscan = "nowhere.ptx"\n', ("target[1].scan", "no such scan file")),
+        ('[[target]]\nscan = "{p}"\ncolz = "1:2"\n', ("target[1]", "unknown key", "colz")),
+        ('[[target]]\nscan = "{p}"\ncols = "5"\n', ("target[1].cols", "LOW:HIGH")),
+        ('[[target]\nscan = "{p}"\n', ("not valid TOML",)),
+        ("title = 1\n", ("[[target]]",)),
+    ],
+)
+def test_bad_targets_file(three, tmp_path, text, needles):
+    toml = tmp_path / "t.toml"
+    toml.write_text(text.replace("{p}", str(three[0])))
+    out = tmp_path / "D"
+    expect_error(run_cli("analyze", "--targets", str(toml), "--out", str(out)), str(toml), *needles)
+    assert not out.exists()
+
+
+def test_targets_at_different_laser_frequencies_are_refused(three, tmp_path):
+    eh = _sim(tmp_path, "eh", preset="EH", width=0.2, height=0.2, seed=5)
+    out = tmp_path / "D"
+    res = run_cli("analyze", str(three[0]), str(eh), "--out", str(out), "--quiet")
+    expect_error(
+        res, "different laser measuring frequencies", "f.ptx: likely SH", "eh.ptx: likely EH", "--f-laser"
+    )
+    assert not out.exists()
+
+
+def test_no_scan_at_all(tmp_path):
+    expect_error(run_cli("analyze", "--out", str(tmp_path / "D")), "give one or more scans or --targets")
+
+
+def test_plan_cli(tmp_path):
+    p = tmp_path / "plan.json"
+    res = run_cli(
+        "plan",
+        "--preset",
+        "EH",
+        "--target",
+        "20,0.5,0.5,0,0",
+        "--target",
+        "20,0.6,0.6,70,0",
+        "--json",
+        str(p),
+    )
+    assert res.returncode == 0, res.stderr
+    plan = json.loads(p.read_text())
+    assert plan["sources"]["lam"]["identified"]["sigma"] is True
+    assert plan["sources"]["phi"]["identified"]["sigma"] is False
+    assert "NOT identified" in res.stdout and "pitched" in res.stdout
+    expect_error(run_cli("plan", "--target", "20,0.5,0.5,0"), "DISTANCE,WIDTH,HEIGHT,YAW,PITCH")
+
+
+def test_calibrate_fits_source_lines(tmp_path):
+    """Two settings, each with an identified range sigma: calibrate draws its line through them."""
+    docs = []
+    for i, (preset, s_r) in enumerate((("SH", 0.3e-3), ("UH", 0.4e-3))):
+        noise = {c: ChannelNoise(s, 0.0, 0.5) for c, s in (("r", s_r), ("phi", A), ("lam", A))}
+        sim = simulate_panel(
+            PanelScenario(preset=preset, distance=5.0, width=0.2, height=0.3, noise=noise, seed=i)
+        )
+        ptx = write_simulation(sim, tmp_path / f"s{i}")["ptx"]
+        out = tmp_path / f"a{i}"
+        assert (
+            run_cli(
+                "analyze", str(ptx), "--out", str(out), "--preset", preset, "--quiet", "--no-report"
+            ).returncode
+            == 0
+        )
+        docs.append(out / "result.json")
+    cal_path = tmp_path / "cal.json"
+    res = run_cli("calibrate", *map(str, docs), "--out", str(cal_path))
+    assert res.returncode == 0, res.stderr
+    cal = json.loads(cal_path.read_text())
+    ln = cal["sources"]["r"]["sigma"]
+    assert ln["n"] == 2
+    r0, r1 = (json.loads(d.read_text())["sources"]["sources"]["r"]["sigma"] for d in docs)
+    f0, f1 = (json.loads(d.read_text())["scan"]["f_laser_hz"] for d in docs)
+    assert ln["slope"] == pytest.approx((r1 - r0) / (f1 - f0), rel=1e-9)
+    assert "source r: sigma [m]" in res.stdout
