@@ -140,21 +140,20 @@ def test_plan_cli(tmp_path):
 
 
 def test_calibrate_fits_source_lines(tmp_path):
-    """Two settings, each with an identified range sigma: calibrate draws its line through them."""
+    """Two settings (f_laser given), each with an identified range sigma: calibrate draws its line
+    through them."""
     docs = []
-    for i, (preset, s_r) in enumerate((("SH", 0.3e-3), ("UH", 0.4e-3))):
+    for i, (f_laser, s_r) in enumerate(((273438.0, 0.3e-3), (546876.0, 0.4e-3))):
         noise = {c: ChannelNoise(s, 0.0, 0.5) for c, s in (("r", s_r), ("phi", A), ("lam", A))}
         sim = simulate_panel(
-            PanelScenario(preset=preset, distance=5.0, width=0.2, height=0.3, noise=noise, seed=i)
+            PanelScenario(preset="SH", distance=5.0, width=0.2, height=0.3, noise=noise, seed=i)
         )
         ptx = write_simulation(sim, tmp_path / f"s{i}")["ptx"]
         out = tmp_path / f"a{i}"
-        assert (
-            run_cli(
-                "analyze", str(ptx), "--out", str(out), "--preset", preset, "--quiet", "--no-report"
-            ).returncode
-            == 0
+        res = run_cli(
+            "analyze", str(ptx), "--out", str(out), "--f-laser", str(f_laser), "--quiet", "--no-report"
         )
+        assert res.returncode == 0, res.stderr
         docs.append(out / "result.json")
     cal_path = tmp_path / "cal.json"
     res = run_cli("calibrate", *map(str, docs), "--out", str(cal_path))
@@ -163,6 +162,7 @@ def test_calibrate_fits_source_lines(tmp_path):
     ln = cal["sources"]["r"]["sigma"]
     assert ln["n"] == 2
     r0, r1 = (json.loads(d.read_text())["sources"]["sources"]["r"]["sigma"] for d in docs)
-    f0, f1 = (json.loads(d.read_text())["scan"]["f_laser_hz"] for d in docs)
-    assert ln["slope"] == pytest.approx((r1 - r0) / (f1 - f0), rel=1e-9)
+    assert abs(r0 - 0.3e-3) < 0.03e-3 and abs(r1 - 0.4e-3) < 0.04e-3
+    assert ln["slope"] == pytest.approx((r1 - r0) / 273438.0, rel=1e-9)
     assert "source r: sigma [m]" in res.stdout
+    assert cal["sources"]["phi"]["sigma"]["slope"] is None  # not identified at either setting
