@@ -9,7 +9,10 @@ Seeded simulations with known truth (tlsnoise's simulator), analysed as ``tlsnoi
 - ``three``: facing 0.5 m + yaw 70 + pitch 60 (0.6 m panels), all at 20 m, EH (the issue's case);
 - ``sh_yaw75``: one 0.5 m panel yawed 75 degrees at 5 m, SH;
 - ``incidence``: range noise growing as 1/cos(incidence) (kappa = 1), facing at 20 m and yaw 70 /
-  pitch 60 at 10 m (0.3 m panels) and at 20 m (0.6 m), EH.
+  pitch 60 at 10 m (0.3 m panels) and at 20 m (0.6 m), EH;
+- ``intensity``: the same targets, range noise ``sigma_r (I / I_median)^-0.5`` (Wujanz et al. 2017)
+  with a Lambertian intensity ``0.43 cos(incidence)``: the intensity and incidence models describe it
+  alike (``log I`` is ``log cos`` plus a constant here), either may be chosen.
 
 Truth: sigma_r 0.3 mm, angle noise 1e-5 rad (2.06"), every source R = 0.6, H = 0.9.  Per parameter:
 mean and bias, the spread of the estimates against the mean reported SE and the Cramer-Rao bound of
@@ -61,6 +64,17 @@ CASES = {
         ],
         {"range_incidence_kappa": 1.0},
     ),
+    "intensity": (
+        "EH",
+        [
+            dict(distance=20.0, width=0.5, height=0.5),
+            dict(distance=10.0, width=0.3, height=0.3, yaw=70 * DEG),
+            dict(distance=20.0, width=0.6, height=0.6, yaw=70 * DEG),
+            dict(distance=10.0, width=0.3, height=0.3, pitch=60 * DEG),
+            dict(distance=20.0, width=0.6, height=0.6, pitch=60 * DEG),
+        ],
+        {"range_intensity_b": -0.5, "intensity_lambertian": True},
+    ),
 }
 
 
@@ -73,7 +87,8 @@ def one(args: tuple[str, int]) -> dict:
     preset, targets, extra = CASES[case]
     parts = []
     for i, t in enumerate(targets):
-        sim = simulate_panel(PanelScenario(preset=preset, noise=_noise(), seed=1000 * seed + i, **t, **extra))
+        base = 1000 * seed + 100 * list(CASES).index(case)  # independent seeds per case and run
+        sim = simulate_panel(PanelScenario(preset=preset, noise=_noise(), seed=base + i, **t, **extra))
         pa = fit_points(Points.from_mask(sim.scan, sim.scan.valid), PolarPrior(0.3e-3, 0.0, A, A), seed=seed)
         parts.append(pa.source_data(name=str(i)))
     t0 = time.perf_counter()
@@ -128,18 +143,25 @@ def summarize(case: str, runs: list[dict]) -> list[str]:
                     cover.append(ci[0] <= truth <= ci[1])
             bias = est.mean() - truth
             bias_txt = f"{100 * bias / truth:+.1f} %" if name == "sigma" else f"{bias:+.3f}"
+            sd = est.std(ddof=1) if len(est) > 1 else 0.0
             lines.append(
-                f"| {s} | {name} | {truth:.3g} | {est.mean():.4g} | {bias_txt} | {est.std(ddof=1) if len(est) > 1 else 0:.3g} "
+                f"| {s} | {name} | {truth:.3g} | {est.mean():.4g} | {bias_txt} | {sd:.3g} "
                 f"| {se.mean():.3g} | {bound_txt} | {100 * np.mean(cover) if cover else float('nan'):.0f} % "
                 f"| {100 * share:.0f} % |"
             )
     kinds = [r["range_model"]["kind"] for r in runs]
-    kap = [r["range_model"]["kappa"] for r in runs if r["range_model"]["kind"] != "constant"]
+    kap = [r["range_model"]["kappa"] for r in runs if "incidence" in r["range_model"]["kind"]]
+    bb = [r["range_model"]["b"] for r in runs if "intensity" in r["range_model"]["kind"]]
     lines += [
         "",
         "Range model chosen (BIC): "
         + ", ".join(f"{k} in {kinds.count(k)}" for k in sorted(set(kinds)))
-        + (f"; kappa mean {np.mean(kap):.3f}, SD {np.std(kap, ddof=1) if len(kap) > 1 else 0:.3f}" if kap else "")
+        + (
+            f"; kappa mean {np.mean(kap):.3f}, SD {np.std(kap, ddof=1) if len(kap) > 1 else 0:.3f}"
+            if kap
+            else ""
+        )
+        + (f"; b mean {np.mean(bb):.3f}, SD {np.std(bb, ddof=1) if len(bb) > 1 else 0:.3f}" if bb else "")
         + ".",
         "",
     ]
@@ -174,7 +196,7 @@ def main(argv: list[str] | None = None) -> int:
     ]
     with ProcessPoolExecutor(a.workers) as pool:
         for case in a.cases.split(","):
-            reps = a.reps_incidence if case == "incidence" else a.reps
+            reps = a.reps_incidence if case in ("incidence", "intensity") else a.reps
             runs = list(pool.map(one, [(case, s) for s in range(1, reps + 1)]))
             out += summarize(case, runs)
             print(f"{case}: {reps} runs done ({time.time() - t0:.0f} s)", file=sys.stderr)

@@ -372,6 +372,11 @@ def analyze_points(
     plane = fit_points(points, prior, observations, seed=seed, roi=roi)
     check_not_rounding(points.xyz, plane.fit.normal, plane.fit.d, meta.source)
     del points
+    # the source model (one fit over the misclosures) runs on a thread beside the per-line work
+    from concurrent.futures import ThreadPoolExecutor
+
+    pool = ThreadPoolExecutor(1) if sources else None
+    src_job = pool.submit(source_fit, [plane], prior or PolarPrior(), range_model) if pool else None
     say("series")
     series = plane.series(gaps, min_length, detrend)
     if not series.segments:
@@ -410,9 +415,10 @@ def analyze_points(
         "range_model": range_model,
     }
     fit, err = None, None
-    if sources:
+    if src_job is not None:
         say("sources")
-        fit, err = source_fit([plane], prior or PolarPrior(), range_model)
+        fit, err = src_job.result()
+        pool.shutdown()
     return AnalysisResult(info, plane, series, noise, f_laser, options, fit, err)
 
 

@@ -83,6 +83,9 @@ RHO_MAX = 0.999
 REL_SE_SIGMA = 0.3  # identified: relative SE of sigma at most this
 SE_SHAPE = 0.15  # identified: SE of R, H, rho at most this
 LR_WHITE = 5.991  # chi-square(2) 95 % quantile: flicker (c, H) against white noise
+DEBIAS_MAX_N = 1024  # segments up to this length get the expected periodogram (debiased Whittle)
+DEBIAS_MAX_ENTRIES = 20_000_000  # at most this many weights (160 MB) for the debiasing
+INCIDENCE_SPREAD_MIN = 0.02  # SD of log(1/cos incidence) below which "auto" leaves the incidence term out
 MAX_POINTS = 4_000_000  # points used by the fit (whole segments, evenly spread, above this)
 TWO_PI = 2.0 * math.pi
 GEOMETRY_HINT = {
@@ -258,15 +261,48 @@ class _Spectral:
     basis: dict[str, NDArray[np.float64]]
     beta_const: NDArray[np.float64]  # (k, 3): mean B_phi^2, B_lam^2, B_phi B_lam per segment
     data: SourceData
+    groups: list[tuple[int, int, int, int]]  # (n, first row, segments, frequencies per segment)
+    debiased: bool = True
+    M: NDArray[np.float64] | None = None  # expected-periodogram weights, one row per (length, k)
+    uidx: NDArray[np.int64] | None = None  # row of M of every debiased frequency row
+    short_rows: NDArray[np.int64] | None = None  # the debiased frequency rows
+    long_rows: NDArray[np.int64] | None = None  # the rows evaluated with the spectral density
+
+    def shape(self, H: float, deriv: bool = True) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+        """Unit-variance fGn(H) at every frequency row, and its H-derivative: the expected periodogram
+        of the segment's length (debiased Whittle, Sykulski et al. 2019) for the segments of at most
+        :data:`DEBIAS_MAX_N` samples, the spectral density for longer ones (where the leakage the
+        debiasing corrects is small) and for ``debiased=False``."""
+        g = np.empty(self.omega.size)
+        dg = np.empty(self.omega.size) if deriv else None
+        long = self.long_rows
+        if long.size:
+            gl, dgl = fgn_sd_and_dH(self.omega[long], H, self.basis, deriv=deriv)
+            g[long] = gl
+            if deriv:
+                dg[long] = dgl
+        if self.M is not None:
+            from .acvf import fgn_acvf, fgn_acvf_dH
+
+            lags = np.arange(self.M.shape[1])
+            u = self.M @ fgn_acvf(H, lags)
+            g[self.short_rows] = u[self.uidx]
+            if deriv:
+                dg[self.short_rows] = (self.M @ fgn_acvf_dH(H, lags))[self.uidx]
+        return g, dg
 
     @classmethod
-    def build(cls, data: SourceData, with_periodogram: bool = True) -> _Spectral:
+    def build(cls, data: SourceData, with_periodogram: bool = True, debiased: bool = True) -> _Spectral:
         om, I, fs = [], [], []
+        groups = []
+        row = 0
         for n in np.unique(data.lengths):
             segs = np.flatnonzero(data.lengths == n)
             nf = (int(n) - 1) // 2
             if nf < 1:
                 continue
+            groups.append((int(n), row, int(segs.size), nf))
+            row += int(segs.size) * nf
             w = TWO_PI * np.arange(1, nf + 1) / n
             om.append(np.tile(w, segs.size))
             fs.append(np.repeat(segs, nf))
@@ -288,7 +324,51 @@ class _Spectral:
             ],
             axis=1,
         )
-        return cls(omega, Iv, fseg, fgn_basis(omega), beta_c, data)
+        # debiased Whittle: Ibar(w_k) = (1/2pi)[c(0) + 2 sum_tau (1 - tau/n) c(tau) cos(w_k tau)] is
+        # linear in the autocovariance c: one weight row per (length, k), shared by every segment
+        # of that length; lengths above DEBIAS_MAX_N (or beyond the size cap) use the density
+        short, uidx, blocks, n_u, entries = [], [], [], 0, 0
+        nmax = 1
+        if debiased:
+            for n, a, k, nf in groups:
+                if n > DEBIAS_MAX_N or entries + nf * n > DEBIAS_MAX_ENTRIES:
+                    continue
+                entries += nf * n
+                nmax = max(nmax, n)
+                tau = np.arange(n)
+                w = TWO_PI * np.arange(1, nf + 1) / n
+                blk = 2.0 * (1.0 - tau / n)[None, :] * np.cos(np.outer(w, tau))
+                blk[:, 0] = 1.0
+                blocks.append((n, blk / TWO_PI))
+                short.append(np.arange(a, a + k * nf))
+                uidx.append(np.tile(np.arange(n_u, n_u + nf), k))
+                n_u += nf
+        M = None
+        if blocks:
+            M = np.zeros((n_u, nmax))
+            r0 = 0
+            for n, blk in blocks:
+                M[r0 : r0 + blk.shape[0], :n] = blk
+                r0 += blk.shape[0]
+        short_rows = np.concatenate(short) if short else np.zeros(0, np.int64)
+        mask = np.ones(omega.size, bool)
+        mask[short_rows] = False
+        long_rows = np.flatnonzero(mask)
+        basis = fgn_basis(omega[long_rows])
+        return cls(
+            omega,
+            Iv,
+            fseg,
+            basis,
+            beta_c,
+            data,
+            groups,
+            debiased,
+            M,
+            np.concatenate(uidx) if uidx else np.zeros(0, np.int64),
+            short_rows,
+            long_rows,
+        )
 
     def beta_r(self, kappa: float, b: float) -> tuple[NDArray, NDArray, NDArray]:
         """Mean of ``B_r^2 g`` per segment and its derivatives in ``kappa`` and ``b``."""
@@ -318,7 +398,10 @@ def _spectrum(theta: NDArray[np.float64], sp: _Spectral, deriv: bool = True):
     Hx = 0.5 * (H_p + H_l)
     out = {}
     for key, H in (("r", H_r), ("phi", H_p), ("lam", H_l), ("x", Hx)):
-        out[key] = fgn_sd_and_dH(sp.omega, H, sp.basis, deriv=deriv)
+        if key == "x" and theta[9] == 0.0 and not deriv:  # not needed for S; dS/dc_x needs it
+            out[key] = (np.zeros(sp.omega.size), None)
+            continue
+        out[key] = sp.shape(H, deriv)
     gR, dgR = out["r"]
     gP, dgP = out["phi"]
     gL, dgL = out["lam"]
@@ -515,7 +598,8 @@ def _derived(theta, cov, active, fixed_prior: dict[str, float], fixed_cross: boo
     full[np.ix_(act, act)] = cov
 
     def se_of(grad: NDArray[np.float64]) -> float:
-        v = float(grad @ full @ grad)
+        with np.errstate(over="ignore", invalid="ignore"):
+            v = float(grad @ full @ grad)
         return math.sqrt(v) if v >= 0 and math.isfinite(v) else math.inf
 
     params: dict[str, dict[str, Any]] = {}
@@ -639,6 +723,7 @@ def fit_sources(
     cross: bool = True,
     criterion: str = "bic",
     max_points: int = MAX_POINTS,
+    debiased: bool = True,
 ) -> SourceFit:
     """Maximum-likelihood estimate of the range, phi and lam noise (see the module docstring).
 
@@ -650,13 +735,20 @@ def fit_sources(
         Prior standard deviations ``{"r": m, "phi": rad, "lam": rad}``: the values used for a source
         that the geometry does not identify (default 0.3 mm and 2 arcseconds).
     range_models
-        Candidates for the range noise's dependence (:data:`RANGE_MODELS`); ``"auto"``: constant and
-        incidence, plus the intensity models when intensities vary.  The one with the smallest
+        Candidates for the range noise's dependence (:data:`RANGE_MODELS`); ``"auto"``: constant,
+        incidence where the incidence angle varies (SD of ``log(1/cos alpha)`` above
+        :data:`INCIDENCE_SPREAD_MIN`), the intensity models where intensities vary.  The one with the smallest
         ``criterion`` (``"bic"`` or ``"aic"`` of the Whittle likelihood) is kept.
     cross
         Estimate the correlation ``rho`` of the phi and lam flicker parts.
     max_points
         Samples used at most (whole segments, evenly spread; :func:`thin`).
+    debiased
+        Refine the chosen model with the debiased Whittle likelihood (the expected periodogram of
+        each segment's length instead of the spectral density; Sykulski et al. 2019): removes the
+        leakage bias of H and R on segments of a few hundred samples (measured: sigma_r +2.9 %,
+        R +0.015, H +0.011 with 70-78 % coverage of the 95 % intervals without it;
+        ``docs/validation_sources.md``).
     """
     from threadpoolctl import threadpool_limits
 
@@ -668,9 +760,12 @@ def fit_sources(
     data = thin(data, max_points)
     if isinstance(range_models, str):
         if range_models == "auto":
-            range_models = ("constant", "incidence") + (
-                ("intensity", "incidence+intensity") if data.log_int is not None else ()
-            )
+            # the incidence term only where incidence varies (else it is sigma_r itself), the
+            # intensity terms only where intensities vary
+            inc = float(np.std(data.log_inc)) > INCIDENCE_SPREAD_MIN
+            ints = data.log_int is not None
+            range_models = ("constant",) + (("incidence",) if inc else ()) + (("intensity",) if ints else ())
+            range_models += ("incidence+intensity",) if inc and ints else ()
         else:
             range_models = (range_models,)
     for rmk in range_models:
@@ -683,7 +778,9 @@ def fit_sources(
                 "the intensity range model needs intensities that vary over the points", field="range_model"
             )
     with threadpool_limits(1):
-        sp = _Spectral.build(data)
+        # the model search (range models, which sources are identified) on the spectral density;
+        # the chosen model is then refined with the debiased Whittle likelihood (below)
+        sp = _Spectral.build(data, debiased=False)
         if sp.omega.size < 20:
             raise TlsnoiseError("too few frequencies for the source fit (enlarge the region)", field="region")
         start = _start(sp, prior)
@@ -703,6 +800,9 @@ def fit_sources(
     # a range model is only a candidate when the range noise itself is identified
     usable = [f for f in fits if f["kind"] == "constant" or "r" not in f["fixed"]] or fits[:1]
     best = min(usable, key=lambda f: f[criterion])
+    if debiased:
+        with threadpool_limits(1):
+            _refine(_Spectral.build(data, debiased=True), best)
     comparison = [
         {
             "range_model": f["kind"],
@@ -846,13 +946,7 @@ def _fit_one(sp: _Spectral, start, prior, kind: str, cross: bool, warm: dict | N
         else:
             pick = None
         fitted = not (_stage == 0 and warm is None)  # the probe is not a fit
-        if (
-            pick
-            and fitted
-            and pick not in white
-            and not params[pick]["identified"]["H"]
-            and (rel(pick) < 1.0 or pick == "r")
-        ):
+        if pick == "r" and fitted and "r" not in white and not params["r"]["identified"]["H"]:
             # first: is it white noise?  (an undetected flicker at H near 1 leaves its variance
             # undetermined; the white model then identifies sigma)
             white.add(pick)
@@ -871,6 +965,8 @@ def _fit_one(sp: _Spectral, start, prior, kind: str, cross: bool, warm: dict | N
                 continue
             white.discard(pick)
         new = {pick: prior[pick]} if pick else {}
+        if pick and pick != "r":  # angles far from identified (relative SE above 10) go together
+            new.update({a: prior[a] for a in ang if rel(a) > 10.0})
         for s in new:
             notes.append(
                 f"the {s} noise is not identified by this geometry (relative SE "
@@ -920,7 +1016,26 @@ def _fit_one(sp: _Spectral, start, prior, kind: str, cross: bool, warm: dict | N
         "iterations": total_it,
         "converged": conv,
         "notes": notes,
+        "white": set(white),
     }
+
+
+def _refine(sp: _Spectral, fit: dict[str, Any]) -> None:
+    """Refit ``fit`` (a :func:`_fit_one` result) on ``sp`` from its estimate, same free parameters."""
+    act = _active(fit["kind"], fit["fixed"], fit["no_cross"])
+    for k, s in enumerate(SOURCES):
+        if s in fit["white"] and s not in fit["fixed"]:
+            act[3 * k + 1] = act[3 * k + 2] = False
+    th, L, it, conv, S, D = _lm(fit["theta"], act, sp)
+    active = _interior(th, act)
+    fit.update(
+        theta=th,
+        L=L,
+        active=active,
+        cov=_covariance(_information(D[:, active], S)),
+        iterations=fit["iterations"] + it,
+        converged=conv,
+    )
 
 
 def source_information(
