@@ -10,9 +10,10 @@ Seeded simulations with known truth (tlsnoise's simulator), analysed as ``tlsnoi
 - ``sh_yaw75``: one 0.5 m panel yawed 75 degrees at 5 m, SH;
 - ``incidence``: range noise growing as 1/cos(incidence) (kappa = 1), facing at 20 m and yaw 70 /
   pitch 60 at 10 m (0.3 m panels) and at 20 m (0.6 m), EH;
-- ``intensity``: the same targets, range noise ``sigma_r (I / I_median)^-0.5`` (Wujanz et al. 2017)
+- ``intensity``: the same targets, range noise ``sigma_r (I / 0.43)^-0.5`` (Wujanz et al. 2017)
   with a Lambertian intensity ``0.43 cos(incidence)``: the intensity and incidence models describe it
-  alike (``log I`` is ``log cos`` plus a constant here), either may be chosen.
+  alike (``log I`` is ``log cos`` plus a constant here), either may be chosen; a fitted intensity
+  model's sigma_r (at the median intensity) is converted to normal incidence for the table.
 
 Truth: sigma_r 0.3 mm, angle noise 1e-5 rad (2.06"), every source R = 0.6, H = 0.9.  Per parameter:
 mean and bias, the spread of the estimates against the mean reported SE and the Cramer-Rao bound of
@@ -92,7 +93,18 @@ def one(args: tuple[str, int]) -> dict:
         pa = fit_points(Points.from_mask(sim.scan, sim.scan.valid), PolarPrior(0.3e-3, 0.0, A, A), seed=seed)
         parts.append(pa.source_data(name=str(i)))
     t0 = time.perf_counter()
-    fit = S.fit_sources(S.combine(parts), prior={"r": 0.3e-3, "phi": A, "lam": A})
+    data = S.combine(parts)
+    fit = S.fit_sources(data, prior={"r": 0.3e-3, "phi": A, "lam": A})
+    rm = fit.range_model
+    if "intensity" in rm["kind"]:
+        # the fit's sigma_r is at the median intensity of the points, the simulator's at normal
+        # incidence (I = 0.43): sigma_r(0.43) = sigma_r(I_median) (0.43 / I_median)^b
+        f = (0.43 / float(np.exp(np.median(data.log_int)))) ** rm["b"]
+        p = fit.params["r"]
+        p["sigma"] *= f
+        p["se"]["sigma"] *= f
+        if "ci95" in p:
+            p["ci95"]["sigma"] = [v * f for v in p["ci95"]["sigma"]]
     return {
         "seconds": time.perf_counter() - t0,
         "params": fit.params,

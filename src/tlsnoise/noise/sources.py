@@ -112,7 +112,8 @@ class SourceData:
     log_inc
         ``(m,)`` ``log(1 / cos alpha)`` of the incidence angle.
     log_int
-        ``(m,)`` ``log(I / I_ref)`` or ``None`` when there are no (informative) intensities.
+        ``(m,)`` ``log I`` (raw; :func:`fit_sources` centres it on the median of all targets and
+        leaves it out when it does not vary) or ``None`` when some point has no positive intensity.
     names
         One name per target.
     """
@@ -199,14 +200,11 @@ def source_data(
     starts = np.r_[0, np.cumsum(lengths)[:-1]].astype(np.int64)
     Bk = B[idx]
     cosa = np.clip(np.abs(Bk[:, 0]), 1e-6, 1.0)
-    log_int = None
+    log_int = None  # raw log intensities: centred and judged over all targets (normalise_intensity)
     if intensity is not None:
         inten = np.asarray(intensity, float)[idx]
         if np.all(np.isfinite(inten)) and np.all(inten > 0):
-            li = np.log(inten)
-            li = li - np.median(li)
-            if float(np.std(li)) > 0.01:
-                log_int = li
+            log_int = np.log(inten)
     return SourceData(
         w[idx],
         Bk,
@@ -235,6 +233,17 @@ def combine(parts: list[SourceData]) -> SourceData:
         np.concatenate([p.log_int for p in parts]) if has_int else None,
         tuple(nm for p in parts for nm in p.names),
     )
+
+
+def normalise_intensity(data: SourceData, spread_min: float = 0.01) -> SourceData:
+    """``log_int`` as ``log(I / I_median)`` over all targets, or ``None`` when the intensities do not
+    vary (SD of ``log I`` at most ``spread_min``) or some target has none."""
+    from dataclasses import replace
+
+    if data.log_int is None:
+        return data
+    li = data.log_int - np.median(data.log_int)
+    return replace(data, log_int=li if float(np.std(li)) > spread_min else None)
 
 
 def thin(data: SourceData, max_points: int = MAX_POINTS) -> SourceData:
@@ -757,7 +766,7 @@ def fit_sources(
     prior = dict({"r": 0.3e-3, "phi": 2 * ARCSEC, "lam": 2 * ARCSEC}, **(prior or {}))
     if criterion not in ("bic", "aic"):
         raise TlsnoiseError(f"criterion must be 'bic' or 'aic', got {criterion!r}", field="criterion")
-    data = thin(data, max_points)
+    data = normalise_intensity(thin(data, max_points))
     if isinstance(range_models, str):
         if range_models == "auto":
             # the incidence term only where incidence varies (else it is sigma_r itself), the

@@ -215,14 +215,14 @@ def simulate_panel(sc: PanelScenario) -> SimulatedScan:
         noise[c] = mixed_noise(ch.sigma, ch.R, n_rows, n_cols, rng, H=ch.H, d=ch.d, fn=fn)
 
     # range noise that grows with incidence and falls with intensity (SPEC section 4b):
-    # sigma_r,i = sigma_r (cos alpha_i)^-kappa (I_i / I_median)^b, intensity I = 0.43 cos alpha
-    # (Lambertian) when asked for
+    # sigma_r,i = sigma_r (cos alpha_i)^-kappa (I_i / 0.43)^b, intensity I = 0.43 cos alpha
+    # (Lambertian) when asked for: sigma_r is the range noise at normal incidence
     cos_inc = np.clip(np.abs(cosang), 1e-3, 1.0)
     intensity = np.where(inside, 0.43 * cos_inc if sc.intensity_lambertian else 0.43, 0.5)
     if sc.range_incidence_kappa or sc.range_intensity_b:
         g = cos_inc ** (-sc.range_incidence_kappa)
         if sc.range_intensity_b:
-            g = g * (intensity / np.median(intensity[inside])) ** sc.range_intensity_b
+            g = g * (intensity / 0.43) ** sc.range_intensity_b
         noise["r"] = noise["r"] * np.where(inside, g, 1.0)
     outlier = np.zeros_like(inside)
     if sc.outlier_radius > 0:
