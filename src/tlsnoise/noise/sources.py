@@ -798,6 +798,8 @@ def fit_sources(
         order = sorted(range_models, key=lambda k: k != "constant")
         base = None
         for rmk in order:
+            if base is not None and "r" in base["fixed"]:
+                break  # the range is not identified: a range model has nothing to describe
             fits.append(_fit_one(sp, start, prior, rmk, cross, warm=base))
             if rmk == "constant":
                 base = fits[-1]
