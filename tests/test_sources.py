@@ -55,7 +55,8 @@ def _within(fit: S.SourceFit, source: str, k: float = 3.0) -> None:
 
 @pytest.fixture(scope="module")
 def three():
-    return S.fit_sources(_targets(10), prior={"r": 0.3e-3, "phi": A, "lam": A})
+    # the constant range model (auto would also try the incidence term: the incidence test below)
+    return S.fit_sources(_targets(10), prior={"r": 0.3e-3, "phi": A, "lam": A}, range_models="constant")
 
 
 def test_three_targets_identify_and_recover_every_source(three):
@@ -81,7 +82,9 @@ def test_facing_panel_does_not_identify_the_angles():
 
 
 def _two_distance_targets(seed: int, **kw) -> S.SourceData:
-    """Facing at 20 m; yawed 70 and pitched 60 degrees at 10 m (0.3 m panels) and at 20 m (0.6 m)."""
+    """Facing at 20 m; yawed 70 and pitched 60 degrees at 10 m (0.3 m panels) and at 20 m (0.6 m):
+    the ``incidence`` case of ``validation/sources.py`` (coverage of the angle sigmas 86-100 % over
+    20 runs there)."""
     cases = [
         dict(width=0.5, height=0.5, distance=20.0),
         dict(width=0.3, height=0.3, distance=10.0, yaw=70 * DEG),
