@@ -64,7 +64,7 @@ def test_three_targets_identify_and_recover_every_source(three):
         assert all(three.params[s]["identified"].values()), three.params[s]
         _within(three, s)
     assert three.n_targets == 3 and three.converged
-    # relative SE of the angle sigmas of a few per cent (SPEC section 4b)
+    # relative SE of the angle sigmas of a few per cent (docs/method.md, step 9)
     for s in ("phi", "lam"):
         assert three.params[s]["se"]["sigma"] / three.params[s]["sigma"] < 0.06
 

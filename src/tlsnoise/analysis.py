@@ -456,7 +456,7 @@ def analyze_targets(
     range_model: str = "auto",
     **kw: Any,
 ) -> AnalysisResult:
-    """One plane per target, one instrument noise model for all of them (SPEC section 4b).
+    """One plane per target, one instrument noise model for all of them (docs/method.md, step 9).
 
     Each target is analysed as by :func:`analyze_file` (its residual statistics are kept in
     ``targets``); the source model is fitted to the misclosures of all targets jointly.  The

@@ -4,7 +4,7 @@ With one condition per point (the plane, Eq. 1), the residuals of a point are mu
 misclosure, so the residual series of section 3 describe the misclosure, not the range and angle
 noise.  This module estimates the noise of each observation (range ``r``, vertical angle ``phi``,
 horizontal angle ``lam``) from the misclosures ``w_i = n^T P(l_i) - d`` of the inliers of one or
-several targets (SPEC section 4b).
+several targets (docs/method.md, step 9).
 
 Model
 -----

@@ -214,7 +214,7 @@ def simulate_panel(sc: PanelScenario) -> SimulatedScan:
         ch = nz[c]
         noise[c] = mixed_noise(ch.sigma, ch.R, n_rows, n_cols, rng, H=ch.H, d=ch.d, fn=fn)
 
-    # range noise that grows with incidence and falls with intensity (SPEC section 4b):
+    # range noise that grows with incidence and falls with intensity (docs/method.md, step 9):
     # sigma_r,i = sigma_r (cos alpha_i)^-kappa (I_i / 0.43)^b, intensity I = 0.43 cos alpha
     # (Lambertian) when asked for: sigma_r is the range noise at normal incidence
     cos_inc = np.clip(np.abs(cosang), 1e-3, 1.0)
