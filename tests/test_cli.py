@@ -51,6 +51,13 @@ def test_demo(tmp_path):
     for c in ("r", "phi", "lam"):
         assert 0 < result["summary"][c]["R_fn_tot"]["mean"] < 100
     assert "paper R_FN/tot" in res.stdout
+    # the noise of the observations first, against the truth: range found, angles not identified
+    assert res.stdout.index("noise of the observations") < res.stdout.index("paper R_FN/tot")
+    r = result["sources"]["sources"]["r"]
+    truth = result["truth"]["scenario"]["noise"]["r"]
+    assert abs(r["sigma"] - truth["sigma"]) <= 3 * r["se"]["sigma"]
+    assert abs(r["R"] - truth["R"]) <= 3 * r["se"]["R"] and abs(r["H"] - truth["H"]) <= 3 * r["se"]["H"]
+    assert "phi    not identified by this geometry" in res.stdout
 
 
 @pytest.mark.parametrize(

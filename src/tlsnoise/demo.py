@@ -28,6 +28,29 @@ def _pct(v: Any) -> str:
     return "-" if v is None else f"{v:5.1f} %"
 
 
+def _source_lines(src: dict, sc: PanelScenario) -> list[str]:
+    """The noise of the observations against the simulated truth: the verdict first."""
+    if "sources" not in src:
+        return [f"  noise of the observations: no source fit ({src.get('error')})"]
+    out = ["  noise of the observations (source model), against the simulated truth:"]
+    for c, unit, scale in (("r", "mm", 1e3), ("phi", "arcsec", 1 / ARCSEC), ("lam", "arcsec", 1 / ARCSEC)):
+        p = src["sources"][c]
+        nz = sc.noise[c]
+        truth = f"(true {nz.sigma * scale:.3g} {unit}, R {100 * nz.R:.0f} %, H {nz.H:.2f})"
+        if not p["identified"]["sigma"]:
+            out.append(f"  {c:<5}  not identified by this geometry (a facing panel) {truth}")
+            continue
+        R = (
+            f"R {100 * p['R']:.1f} +- {100 * p['se']['R']:.1f} %"
+            if p["identified"]["R"]
+            else "R not identified"
+        )
+        H = f"H {p['H']:.3f} +- {p['se']['H']:.3f}" if p["identified"]["H"] else "H not identified"
+        sig = f"sigma {p['sigma'] * scale:.4g} +- {p['se']['sigma'] * scale:.2g} {unit}"
+        out.append(f"  {c:<5}  {sig}, {R}, {H} {truth}")
+    return out
+
+
 def run_demo(
     out: str | Path, command: list[str] | None = None, force: bool = False, svg: bool = False
 ) -> dict[str, Any]:
@@ -68,6 +91,9 @@ def run_demo(
         f"  residual series: {result['series']['n_segments']} lines, median length "
         f"{result['series']['length_median']:.0f}",
         "",
+        *_source_lines(result.get("sources") or {}, sc),
+        "",
+        "  statistics of the residual series (the paper's Table 2; they describe the misclosure):",
         "          true R   paper R_FN/tot   joint R (grid)   joint R (model)   H (joint)   fc [kHz]",
     ]
     for c in ("r", "phi", "lam"):
