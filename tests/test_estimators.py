@@ -115,7 +115,8 @@ def test_joint_wn_fgn_efficient_at_n4000():
 
 
 def test_joint_grid_share_at_n1000():
-    """The FN share of the observed spectrum (SPEC R) at n = 1000: spread within 1.25x its bound."""
+    """The FN share of the observed spectrum (the joint estimators' R, docs/method.md) at n = 1000:
+    spread within 1.25x its bound."""
     n, B = 1000, 400
     fit = fit_wn_fgn(mixture(0.8, 0.9, n, B, 32))
     from tlsnoise.noise.spectra import fgn_sd, fourier_frequencies
@@ -239,7 +240,8 @@ def test_aic_bic_definitions():
 def test_cramer_rao_values():
     crb = cramer_rao_wn_fgn(1000, 0.8, 0.9)
     assert crb["R"] == pytest.approx(0.047, abs=0.001)
-    # near H = 1 the FN share is weakly identifiable on short, mean-removed series (SPEC)
+    # near H = 1 the FN share is weakly identifiable on short, mean-removed series
+    # (docs/method.md, Known limits)
     assert cramer_rao_wn_fgn(1000, 0.5, 0.99)["R"] > 1.0
     w = whittle_crb(1000, 0.8, 0.9)
     assert w["R"] == pytest.approx(crb["R"], rel=0.02)

@@ -39,7 +39,7 @@ def mixture(R, H, n, B, seed):
 
 @pytest.mark.parametrize(("R", "expected"), [(0.4, 61.0), (0.7, 80.0)])
 def test_reproduces_known_bias_of_the_paper_method(R, expected):
-    """SPEC section 4: on WN + fGn(H = 0.95) with a true FN share of 40 % (70 %) the paper's method
+    """docs/method.md, step 7: on WN + fGn(H = 0.95) with a true FN share of 40 % (70 %) the paper's method
     returns about 61 % (80 %)."""
     res = paper_separation(mixture(R, 0.95, 1000, 200, int(R * 10)), 273_438)
     assert np.all(res.flags == 0)
@@ -107,7 +107,8 @@ def test_frequency_fast_path_agrees_with_time_domain():
     f = paper_separation(x, method="frequency")
     dfc = np.abs(f.fc_cycles_per_sample / t.fc_cycles_per_sample - 1)
     dR = np.abs(f.R_fn_tot - t.R_fn_tot)
-    # SPEC: fc within 2 %, R within 0.5 points (the causal filter's start-up transient is the rest)
+    # the fast path's tolerance:
+    # fc within 2 %, R within 0.5 points (the causal filter's start-up transient is the rest)
     assert np.quantile(dfc, 0.95) < 0.02 and np.quantile(dR, 0.95) < 0.5
     assert dfc.max() < 0.05 and dR.max() < 1.0
 

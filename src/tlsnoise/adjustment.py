@@ -1,4 +1,4 @@
-"""Weighted adjustment with the fully populated covariance per line (SPEC section 5).
+"""Weighted adjustment with the fully populated covariance per line (docs/method.md, step 10).
 
 The plane is fitted twice on the same inliers: with the fully populated ``Q`` of the stochastic model
 (lines independent, :class:`~tlsnoise.covariance.observation.LineBlockCovariance`) and with its

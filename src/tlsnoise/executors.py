@@ -1,4 +1,4 @@
-"""Executors for the per-line analysis: serial, local processes, or a Dask cluster (SPEC section 7).
+"""Executors for the per-line analysis: serial, local processes, or a Dask cluster (README, Commands).
 
 The noise characterisation of a line is a pure function of that line's residual series, and every
 estimator works per series inside a batch (no coupling between series), so the lines can be cut into

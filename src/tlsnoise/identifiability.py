@@ -1,4 +1,5 @@
-"""What the residuals can contain: shares of each noise source per residual channel (SPEC section 2).
+"""What the residuals can contain: shares of each noise source per residual channel (docs/method.md,
+step 6).
 
 With one condition per point, every residual of point ``i`` is a multiple of the same misclosure:
 ``v_c,i = -(s_c^2 B_c,i / M_i) w_i`` with ``M_i = sum_s B_s,i^2 s_s^2``, and source ``s`` contributes

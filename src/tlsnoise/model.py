@@ -1,5 +1,5 @@
-"""The stochastic model file (SPEC section 5): versioned JSON, written by ``analyze``, read by ``vcm``,
-``adjust`` and ``deform``.
+"""The stochastic model file (docs/method.md, step 10): versioned JSON, written by ``analyze``, read
+by ``vcm``, ``adjust`` and ``deform``.
 
 Schema ``tlsnoise.model/2`` (written since 0.4; :data:`SCHEMA`)::
 

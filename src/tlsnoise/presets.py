@@ -1,4 +1,4 @@
-"""Instrument presets: laser measuring frequency per resolution setting (SPEC section 1).
+"""Instrument presets: laser measuring frequency per resolution setting (docs/method.md, step 1).
 
 The presets are data (``data/presets.json``), not code.  Users extend them with
 :func:`register_preset` or by pointing the environment variable ``TLSNOISE_PRESETS`` to a JSON file of

@@ -1,4 +1,4 @@
-"""Polar residuals and residual series per scanning line (SPEC sections 2 and 3).
+"""Polar residuals and residual series per scanning line (docs/method.md, steps 2-5).
 
 Residuals in polar coordinates: with polar observations the Gauss-Helmert model gives
 ``v_r, v_phi, v_lam`` directly; with Cartesian observations they are back-transformed by the
@@ -49,7 +49,7 @@ def detrend(x: ArrayLike, kind: str = "constant", name: str | None = None) -> ND
 
 
 def cartesian_to_polar_residuals(xyz: ArrayLike, v: ArrayLike) -> NDArray[np.float64]:
-    """Polar residuals from Cartesian points and residuals, corrected Eq. (3) (SPEC section 2).
+    """Polar residuals from Cartesian points and residuals, corrected Eq. (3) (docs/method.md, steps 2-6).
 
     ``v_lam = wrap(atan2(y + v_y, x + v_x) - atan2(y, x))``,
     ``v_phi = atan2(|(x+v_x, y+v_y)|, z + v_z) - atan2(|(x, y)|, z)``, ``v_r = |P + v| - |P|``.

@@ -1,4 +1,4 @@
-"""The scan model: a grid of scanning lines (columns) x rows (SPEC section 1).
+"""The scan model: a grid of scanning lines (columns) x rows (docs/method.md, step 1).
 
 Arrays are stored line-major, ``(n_cols, n_rows)``, so that the last axis is time within a line and
 everything downstream can work with ``axis=-1``.  Column ``j`` is one vertical scanning line; row ``i``

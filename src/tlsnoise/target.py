@@ -1,4 +1,4 @@
-"""Target extraction and plane fit of a scan (SPEC sections 2 and 3): the first half of ``analyze``.
+"""Target extraction and plane fit of a scan (docs/method.md, steps 2-5): the first half of ``analyze``.
 
 ``region -> LMedS outlier rejection -> Gauss-Helmert plane fit -> polar residuals on the grid ->
 identifiability shares``.  Per-line residual series follow with :func:`tlsnoise.residuals.line_series`.
@@ -228,7 +228,7 @@ class PlaneAnalysis:
         }
 
     def series(self, policy: str = "split", min_length: int = 128, detrend: str = "constant") -> LineSeries:
-        """Residual series per line (SPEC section 3)."""
+        """Residual series per line (docs/method.md, step 5)."""
         values = {c: self.polar_residuals[:, i] for i, c in enumerate(CHANNELS)}
         return line_series_points(self.cols, self.rows, values, self.shape[0], policy, min_length, detrend)
 

@@ -1,5 +1,5 @@
-"""Covariance models of the three observation channels (SPEC section 5; Kermarrec & Hartmann 2021,
-Eq. 5-7, with the corrections of SPEC).
+"""Covariance models of the three observation channels (docs/method.md, step 10; Kermarrec & Hartmann 2021,
+Eq. 5-7, with the corrections listed there).
 
 Per channel ``c`` (corrected Eq. 7):
 

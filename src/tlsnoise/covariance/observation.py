@@ -3,7 +3,7 @@
 Within a scanning line, the covariance of two observations at rows ``i`` and ``j`` is the channel
 block at lag ``|i - j|`` (time gaps are real gaps), so for the ``n_l`` points of line ``l``
 ``M_l = sum_(c, c') diag(B_c) T_cc'(|rows_i - rows_j|) diag(B_c')`` is a dense ``n_l x n_l`` matrix,
-factorised once per linearisation.  Lines are independent (SPEC section 5).
+factorised once per linearisation.  Lines are independent (docs/method.md, step 10).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Gauss-Helmert plane fit (SPEC section 2; Neitzel 2010; Lenzmann & Lenzmann 2004).
+"""Gauss-Helmert plane fit (docs/method.md, steps 2-6; Neitzel 2010; Lenzmann & Lenzmann 2004).
 
 Parameters ``x = (n, d)`` with ``n^T n = 1``; one condition per point (Eq. 1 of Kermarrec & Hartmann
 2021) ``g_i = n^T P(l_i) - d = 0`` where ``l_i`` are polar ``(r, phi, lam)`` observations (Eq. 2) or

@@ -1,4 +1,4 @@
-"""Least median of squares plane (Rousseeuw 1984) for outlier rejection (SPEC section 2).
+"""Least median of squares plane (Rousseeuw 1984) for outlier rejection (docs/method.md, steps 2-6).
 
 Draw ``K`` random minimal subsets of 3 points, take the plane through each, keep the plane that
 minimises the median of the squared orthogonal residuals, with

@@ -31,7 +31,7 @@ def cartesian_to_polar(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Range, vertical angle from the zenith and azimuth of points ``(..., 3)``.
 
-    ``r = |P|``, ``phi = atan2(sqrt(x^2 + y^2), z)``, ``lam = atan2(y, x)`` (SPEC section 1).
+    ``r = |P|``, ``phi = atan2(sqrt(x^2 + y^2), z)``, ``lam = atan2(y, x)`` (docs/method.md, step 1).
     """
     p = np.asarray(xyz, float)
     x, y, z = p[..., 0], p[..., 1], p[..., 2]

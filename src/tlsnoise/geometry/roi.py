@@ -1,5 +1,5 @@
 """Regions of interest on a scan grid: column/row windows, angle windows, an xyz box, or the largest
-plane found automatically (SPEC section 2)."""
+plane found automatically (docs/method.md, steps 2-6)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Checks every reader applies to the coordinates it returns (SPEC section 1: points are in the
+"""Checks every reader applies to the coordinates it returns (docs/method.md, step 1: points are in the
 scanner's own frame).
 
 * Finite values, and ``|x|, |y|, |z| <= 1e7 m`` (anything larger is a corrupt file, not a scan).

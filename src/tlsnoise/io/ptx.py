@@ -1,4 +1,4 @@
-"""PTX reader and writer (Leica / Z+F ASCII point grids), SPEC section 1.
+"""PTX reader and writer (Leica / Z+F ASCII point grids), docs/method.md, step 1.
 
 Per scan a 10-line header: number of columns, number of rows, scanner position (3 values), scanner
 axes X, Y, Z (3 lines of 3), and a 4x4 transform (4 lines of 4, translation in the last line).  Then

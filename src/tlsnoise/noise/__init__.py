@@ -1,1 +1,1 @@
-"""Noise characterisation of residual series (SPEC section 4)."""
+"""Noise characterisation of residual series (docs/method.md, step 7)."""

@@ -13,7 +13,7 @@ low-passed series is computed exactly from the series' DFT (see :func:`_paper_ca
 filtering the series again.  ``method="frequency"`` is a fast path that filters the
 periodogram, ``|H(e^{iw})|^2 I(w)``, instead of the series (circular filtering: no start-up transient).
 
-Known property (SPEC section 4): on WN + fGn(H = 0.95) with a true FN share of 40 % (70 %) this method
+Known property (docs/method.md, step 7): on WN + fGn(H = 0.95) with a true FN share of 40 % (70 %) this method
 returns about 61 % (80 %).  It is reproduced faithfully; see :mod:`tlsnoise.noise.estimators.joint` for
 an estimator without that bias.
 """
@@ -203,7 +203,7 @@ def paper_separation(
     max_iter: int = 60,
     root: str = "anderson-bjorck",
 ) -> PaperResult:
-    """R_FN/tot and the Butterworth cut-off of each series (Eq. 4; SPEC section 4).
+    """R_FN/tot and the Butterworth cut-off of each series (Eq. 4; docs/method.md, step 7).
 
     Parameters
     ----------

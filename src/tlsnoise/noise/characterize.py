@@ -1,4 +1,4 @@
-"""Noise characterisation of residual series per channel: every estimator of SPEC section 4 at once.
+"""Noise characterisation of residual series per channel: every estimator of docs/method.md, step 7 at once.
 
 :func:`characterize` takes named channels (``r``, ``phi``, ``lam`` or any names), each a batch of
 series (scan lines), and returns the paper's Butterworth separation, the one-component Whittle fits,

@@ -1,4 +1,4 @@
-"""Periodogram and spectral densities on Fourier frequencies (SPEC section 4).
+"""Periodogram and spectral densities on Fourier frequencies (docs/method.md, step 7).
 
 All densities are per rad/sample, with ``integral_{-pi}^{pi} S(w) dw = variance``.  Frequencies are
 ``w_k = 2 pi k / n`` for ``k = 1 .. floor((n - 1) / 2)``; every function works along the last axis and

@@ -81,7 +81,7 @@ def mixed_noise(
     d: float | None = None,
     fn: NDArray[np.float64] | None = None,
 ) -> NDArray[np.float64]:
-    """``sigma * (sqrt(R) FN + sqrt(1 - R) WN)``, FN exact fGn(H) or power law(d), SPEC section 6.
+    """``sigma * (sqrt(R) FN + sqrt(1 - R) WN)``, FN exact fGn(H) or power law(d), docs/guide.md, simulate.
 
     ``fn`` may pass a ready unit-variance FN part (used to correlate two channels).
     """

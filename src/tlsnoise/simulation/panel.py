@@ -1,4 +1,4 @@
-"""Digital twin of the panel experiment (SPEC section 6).
+"""Digital twin of the panel experiment (docs/guide.md, simulate).
 
 A rectangular planar panel of ``width x height`` [m] whose centre lies at ``distance`` [m] on the
 scanner's x axis (horizontal line of sight, ``lam = 0``, ``phi = pi/2``), tilted by ``yaw`` about the

@@ -75,7 +75,7 @@ class WhittleFit:
     estimates, se
         ``sigma2`` (total scale), ``rho`` (model weight of the coloured part), the shape parameter,
         ``sigma2_wn``, ``sigma2_fn``, ``R`` (the coloured share of the spectrum summed over the
-        observed frequencies, a share of the sample variance by Parseval; SPEC section 4) and, for
+        observed frequencies, a share of the sample variance by Parseval; docs/method.md, step 7) and, for
         fGn-based models, ``R_model = rho`` (share of the model variance).  Standard errors from the
         Whittle Fisher information ``F_ab = sum_k d_a log S d_b log S``, derived quantities by the
         delta method.

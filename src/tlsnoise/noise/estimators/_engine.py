@@ -33,7 +33,7 @@ from ..spectra import (
 from ._base import Flag, WhittleFit
 
 U = 1.0 / (2.0 * np.pi)  # white-noise shape: unit variance per rad/sample
-MIN_LENGTH = 128  # recommended minimum series length (SPEC section 3)
+MIN_LENGTH = 128  # recommended minimum series length (docs/method.md, step 5)
 _EDGE = 1e-6
 
 

@@ -42,7 +42,7 @@ class ModelComparison:
 
 
 def compare_models(x: ArrayLike | Sequence[ArrayLike], debiased: bool = False) -> ModelComparison:
-    """Fit the five models of SPEC section 4 to each series (periodograms computed once)."""
+    """Fit the five models of docs/method.md, step 7 to each series (periodograms computed once)."""
     prep = prepare_spectra(x)
     fgn_prep = prepare_spectra(x, exact=True) if debiased else prep
     return ModelComparison(

@@ -1,4 +1,4 @@
-"""Joint white + coloured noise estimators (beyond the paper; SPEC section 4).
+"""Joint white + coloured noise estimators (beyond the paper; docs/method.md, step 7).
 
 ``S(w) = sigma^2 [(1 - rho)/(2 pi) + rho g(w)]`` with ``g`` the unit-variance fGn spectrum (Hurst H) or
 a power law ``|2 sin(w/2)|^(-2d) / (2 pi)``.  Reported: H (or d), the white and coloured variances,
