@@ -163,6 +163,9 @@ def test_calibrate_fits_source_lines(tmp_path):
     assert ln["n"] == 2
     r0, r1 = (json.loads(d.read_text())["sources"]["sources"]["r"]["sigma"] for d in docs)
     assert abs(r0 - 0.3e-3) < 0.03e-3 and abs(r1 - 0.4e-3) < 0.04e-3
+    # white range noise: the likelihood-ratio test keeps white noise, and says so instead of an R +- SE
+    src = json.loads(docs[0].read_text())["sources"]["sources"]["r"]
+    assert "not detected" in src["flicker"] and src["R"] == 0.0 and src["se"]["R"] is None
     assert ln["slope"] == pytest.approx((r1 - r0) / 273438.0, rel=1e-9)
     assert "source r: sigma [m]" in res.stdout
     assert cal["sources"]["phi"]["sigma"]["slope"] is None  # not identified at either setting

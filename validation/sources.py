@@ -147,7 +147,7 @@ def summarize(case: str, runs: list[dict]) -> list[str]:
                 )
                 continue
             est = np.array([r["params"][s][name] for r in ident])
-            se = np.array([r["params"][s]["se"][name] for r in ident])
+            se = np.array([r["params"][s]["se"][name] for r in ident], dtype=float)  # None -> nan
             cover = []
             for r in ident:
                 ci = r["params"][s].get("ci95", {}).get(name)
@@ -156,10 +156,11 @@ def summarize(case: str, runs: list[dict]) -> list[str]:
             bias = est.mean() - truth
             bias_txt = f"{100 * bias / truth:+.1f} %" if name == "sigma" else f"{bias:+.3f}"
             sd = est.std(ddof=1) if len(est) > 1 else 0.0
+            mean_se = np.nanmean(se) if np.isfinite(se).any() else float("nan")
+            cov_txt = f"{100 * np.mean(cover):.0f} %" if cover else "–"
             lines.append(
                 f"| {s} | {name} | {truth:.3g} | {est.mean():.4g} | {bias_txt} | {sd:.3g} "
-                f"| {se.mean():.3g} | {bound_txt} | {100 * np.mean(cover) if cover else float('nan'):.0f} % "
-                f"| {100 * share:.0f} % |"
+                f"| {mean_se:.3g} | {bound_txt} | {cov_txt} | {100 * share:.0f} % |"
             )
     kinds = [r["range_model"]["kind"] for r in runs]
     kap = [r["range_model"]["kappa"] for r in runs if "incidence" in r["range_model"]["kind"]]

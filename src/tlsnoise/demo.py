@@ -40,11 +40,12 @@ def _source_lines(src: dict, sc: PanelScenario) -> list[str]:
         if not p["identified"]["sigma"]:
             out.append(f"  {c:<5}  not identified by this geometry (a facing panel) {truth}")
             continue
-        R = (
-            f"R {100 * p['R']:.1f} +- {100 * p['se']['R']:.1f} %"
-            if p["identified"]["R"]
-            else "R not identified"
-        )
+        if "flicker" in p:
+            R = "no flicker detected"
+        elif p["identified"]["R"]:
+            R = f"R {100 * p['R']:.1f} +- {100 * p['se']['R']:.1f} %"
+        else:
+            R = "R not identified"
         H = f"H {p['H']:.3f} +- {p['se']['H']:.3f}" if p["identified"]["H"] else "H not identified"
         sig = f"sigma {p['sigma'] * scale:.4g} +- {p['se']['sigma'] * scale:.2g} {unit}"
         out.append(f"  {c:<5}  {sig}, {R}, {H} {truth}")

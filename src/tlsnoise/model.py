@@ -244,6 +244,8 @@ def model_sources(fit: Any, prior: Any) -> dict[str, Any]:
         }
         ent["fn_model"] = "fgn"
         ent["se"] = {k: (p["se"][k] if p is not None and idf[k] else None) for k in ("sigma", "R", "H")}
+        if p is not None and "flicker" in p:
+            ent["flicker"] = p["flicker"]
         ent["identified"] = dict(idf)
         ent["origin"] = {k: "estimate" if idf[k] else "prior" for k in ("sigma", "R", "H")}
         ent["unit"] = "m" if s == "r" else "rad"

@@ -556,7 +556,12 @@ def _print_sources(res: Any) -> None:
             sig = f"{p['sigma'] / MM:.4g} +- {p['se']['sigma'] / MM:.2g} mm"
         else:
             sig = f"{p['sigma'] / ARCSEC:.4g} +- {p['se']['sigma'] / ARCSEC:.2g} arcsec"
-        R = f"R = {100 * p['R']:.1f} +- {100 * p['se']['R']:.1f} %" if idf["R"] else "R not identified"
+        if "flicker" in p:
+            R = "no flicker detected (white noise)"
+        elif idf["R"]:
+            R = f"R = {100 * p['R']:.1f} +- {100 * p['se']['R']:.1f} %"
+        else:
+            R = "R not identified"
         H = f"H = {p['H']:.3f} +- {p['se']['H']:.3f}" if idf["H"] else "H not identified"
         print(f"    {label:6} sigma = {sig}, {R}, {H}")
     if fit.cross is not None and fit.cross["identified"]["rho"]:

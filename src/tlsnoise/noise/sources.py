@@ -829,6 +829,11 @@ def fit_sources(
     params, crs, rm = _derived(
         best["theta"], best["cov"], best["active"], best["fixed"], best["no_cross"], best["kind"]
     )
+    for s in best["white"] - set(best["fixed"]):
+        # the likelihood-ratio test kept white noise: R = 0 by that test, not an estimate with an SE
+        params[s]["flicker"] = "not detected (likelihood-ratio test against white noise, 95 %)"
+        params[s]["se"]["R"] = None
+        params[s].get("ci95", {}).pop("R", None)
     notes = list(best["notes"])
     return SourceFit(
         params,

@@ -74,6 +74,8 @@ def sources_section(doc: dict[str, Any]) -> list[str]:
             )
             continue
         R = f"{100 * p['R']:.1f} &plusmn; {_f(p['se']['R'], '.1f', 100)} %" if idf["R"] else "not identified"
+        if "flicker" in p:
+            R = "0: no flicker detected (likelihood-ratio test)"
         H = f"{p['H']:.3f} &plusmn; {_f(p['se']['H'], '.3f')}" if idf["H"] else "not identified"
         bound = [k for k, v in p.get("at_bound", {}).items() if v and idf.get(k)]
         rows.append(
