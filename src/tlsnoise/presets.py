@@ -54,11 +54,6 @@ class Preset:
         return 1.0 / self.f_laser_hz
 
     @property
-    def points_per_turn(self) -> float:
-        """Points per 360 degrees of the vertical mirror."""
-        return self.f_laser_hz / self.mirror_rev_per_s
-
-    @property
     def step(self) -> float:
         """Angular step between consecutive points [rad] (``2 pi * rev/s / f_laser``)."""
         return angular_step(self.f_laser_hz, self.mirror_rev_per_s)

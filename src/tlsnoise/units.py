@@ -7,15 +7,3 @@ import math
 ARCSEC = math.pi / 180.0 / 3600.0  #: one arcsecond in radians
 MM = 1e-3  #: one millimetre in metres
 DEG = math.pi / 180.0  #: one degree in radians
-
-
-def arcsec_to_rad(v: float) -> float:
-    return v * ARCSEC
-
-
-def rad_to_arcsec(v: float) -> float:
-    return v / ARCSEC
-
-
-def mm_to_m(v: float) -> float:
-    return v * MM

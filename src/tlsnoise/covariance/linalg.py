@@ -188,7 +188,3 @@ class BlockToeplitz:
             out[:, j] = x
             self.last_iterations.append(its[0])
         return out.reshape(b.shape)
-
-    def min_eigenvalue_bound(self) -> float:
-        """Smallest eigenvalue of the dense matrix (small sizes) - the SPD check."""
-        return float(np.linalg.eigvalsh(self.dense())[0])

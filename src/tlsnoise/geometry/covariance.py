@@ -77,11 +77,6 @@ class PointCovariance:
             return self.diag * B * k[:, None]
         return np.einsum("mij,mj->mi", self.full, B) * k[:, None]
 
-    def quad_inv(self, v: NDArray[np.float64]) -> float:
-        if self.diag is not None:
-            return float(np.sum(v * v / self.diag))
-        return float(np.einsum("mi,mi->", v, np.linalg.solve(self.full, v[..., None])[..., 0]))
-
     def variances(self) -> NDArray[np.float64]:
         """Diagonal of each block, ``(m, 3)``."""
         if self.diag is not None:

@@ -78,11 +78,6 @@ class PlaneFit:
     def params(self) -> NDArray[np.float64]:
         return np.concatenate([self.normal, [self.d]])
 
-    def distance_sd(self, cov: str = "apriori") -> float:
-        """Standard deviation of ``d``."""
-        c = self.cov_apriori if cov == "apriori" else self.cov_aposteriori
-        return float(np.sqrt(c[3, 3]))
-
 
 def orthogonal_regression(points: ArrayLike) -> tuple[NDArray[np.float64], float]:
     """Total-least-squares plane: the eigenvector of the smallest eigenvalue of the centred scatter.

@@ -3,7 +3,6 @@ plane found automatically (docs/method.md, steps 2-6)."""
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -11,7 +10,6 @@ from numpy.typing import NDArray
 
 from ..errors import TlsnoiseError
 from ..scan import Scan
-from .polar import wrap_angle
 
 __all__ = [
     "CandidatePlane",
@@ -224,20 +222,6 @@ def _ransac_plane(
     if nrm is None:
         raise TlsnoiseError("no plane found in the region", field="region")
     return nrm, d
-
-
-def degrees_interval(v: tuple[float, float] | None) -> Interval | None:
-    """Convert an angle window in degrees (CLI edge) to radians, wrapping lam to (-pi, pi]."""
-    if v is None:
-        return None
-    return (math.radians(v[0]), math.radians(v[1]))
-
-
-def wrap_interval(v: Interval | None) -> Interval | None:
-    if v is None:
-        return None
-    lo, hi = wrap_angle(np.array(v))
-    return (float(lo), float(hi))
 
 
 @dataclass(frozen=True)

@@ -119,17 +119,3 @@ class WhittleFit:
 
     def flag_names(self, i: int) -> list[str]:
         return flag_names(int(self.flags[i]))
-
-    def row(self, i: int) -> dict[str, Any]:
-        """Everything about series ``i`` as plain Python values."""
-        out: dict[str, Any] = {"model": self.model, "n": int(self.n[i])}
-        for k, v in self.estimates.items():
-            out[k] = float(v[i])
-            if k in self.se:
-                out[f"{k}_se"] = float(self.se[k][i])
-        out["neg_loglik"] = float(self.neg_loglik[i])
-        out["aic"] = float(self.aic[i])
-        out["bic"] = float(self.bic[i])
-        out["iterations"] = int(self.iterations[i])
-        out["flags"] = self.flag_names(i)
-        return out
