@@ -42,6 +42,14 @@ from tlsnoise.target import Points, PolarPrior, fit_points
 A = 1e-5
 DEG = math.pi / 180
 TRUTH = {"r": (0.3e-3, 0.6, 0.9), "phi": (A, 0.6, 0.9), "lam": (A, 0.6, 0.9)}
+# facing at 20 m; yawed 70 and pitched 60 degrees at 10 m (0.3 m panels) and at 20 m (0.6 m)
+TWO_DISTANCES = [
+    dict(distance=20.0, width=0.5, height=0.5),
+    dict(distance=10.0, width=0.3, height=0.3, yaw=70 * DEG),
+    dict(distance=20.0, width=0.6, height=0.6, yaw=70 * DEG),
+    dict(distance=10.0, width=0.3, height=0.3, pitch=60 * DEG),
+    dict(distance=20.0, width=0.6, height=0.6, pitch=60 * DEG),
+]
 CASES = {
     "facing": ("EH", [dict(distance=20.0, width=0.5, height=0.5)], {}),
     "three": (
@@ -54,28 +62,8 @@ CASES = {
         {},
     ),
     "sh_yaw75": ("SH", [dict(distance=5.0, width=0.5, height=0.5, yaw=75 * DEG)], {}),
-    "incidence": (
-        "EH",
-        [
-            dict(distance=20.0, width=0.5, height=0.5),
-            dict(distance=10.0, width=0.3, height=0.3, yaw=70 * DEG),
-            dict(distance=20.0, width=0.6, height=0.6, yaw=70 * DEG),
-            dict(distance=10.0, width=0.3, height=0.3, pitch=60 * DEG),
-            dict(distance=20.0, width=0.6, height=0.6, pitch=60 * DEG),
-        ],
-        {"range_incidence_kappa": 1.0},
-    ),
-    "intensity": (
-        "EH",
-        [
-            dict(distance=20.0, width=0.5, height=0.5),
-            dict(distance=10.0, width=0.3, height=0.3, yaw=70 * DEG),
-            dict(distance=20.0, width=0.6, height=0.6, yaw=70 * DEG),
-            dict(distance=10.0, width=0.3, height=0.3, pitch=60 * DEG),
-            dict(distance=20.0, width=0.6, height=0.6, pitch=60 * DEG),
-        ],
-        {"range_intensity_b": -0.5, "intensity_lambertian": True},
-    ),
+    "incidence": ("EH", TWO_DISTANCES, {"range_incidence_kappa": 1.0}),
+    "intensity": ("EH", TWO_DISTANCES, {"range_intensity_b": -0.5, "intensity_lambertian": True}),
 }
 
 

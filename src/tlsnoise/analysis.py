@@ -157,15 +157,18 @@ class AnalysisResult:
             out["corr0_phi_lam"] = aggregate(cr.corr0, lens)
         return out
 
-    def to_targets(self) -> list[dict[str, Any]]:
-        """Every target of the source fit (:meth:`target_summary` of this one alone)."""
-        return list(self.targets) or [self.target_summary()]
+    def to_targets(self, summary: dict[str, Any] | None = None) -> list[dict[str, Any]]:
+        """Every target of the source fit (:meth:`target_summary` of this one alone; ``summary``:
+        this target's :meth:`summary` when already computed)."""
+        return list(self.targets) or [self.target_summary(summary=summary)]
 
-    def target_summary(self, name: str | None = None) -> dict[str, Any]:
+    def target_summary(
+        self, name: str | None = None, summary: dict[str, Any] | None = None
+    ) -> dict[str, Any]:
         """This target in ``result.json``'s ``targets`` list: file, region, plane and the residual
         statistics (the paper's Table 2 view) of its lines."""
         f = self.plane.fit
-        summ = self.summary()
+        summ = summary if summary is not None else self.summary()
         return {
             "name": name or str(self.scan_info.get("source") or ""),
             "file": self.scan_info.get("source"),
@@ -244,6 +247,7 @@ class AnalysisResult:
         """The ``result.json`` document; ``per_line=False`` leaves the per-line records out (they
         are in ``lines.csv``: for scans of very many lines)."""
         f = self.plane.fit
+        summ = self.summary()
         return {
             "schema": "tlsnoise.result/1",
             "tlsnoise_version": __version__,
@@ -267,10 +271,10 @@ class AnalysisResult:
             },
             "identifiability": self.plane.identifiability.to_dict(),
             "sources": self.sources.to_dict() if self.sources is not None else {"error": self.source_error},
-            "targets": self.to_targets(),
+            "targets": self.to_targets(summ),
             "series": self.series.summary(),
             "lines": self.lines() if per_line else [],
-            "summary": self.summary(),
+            "summary": summ,
             "plots": self.plot_data(),
         }
 

@@ -148,11 +148,17 @@ def add_simulation_options(p: argparse.ArgumentParser) -> None:
     o.add_argument("--seed", type=int_at_least(0), default=0, help="random seed (default 0)")
 
 
+def angle_sds(args: argparse.Namespace) -> tuple[float, float]:
+    """``--sigma-phi`` and ``--sigma-lam`` [arcsec], each ``--sigma-angle`` when not given."""
+    s_phi = args.sigma_angle if args.sigma_phi is None else args.sigma_phi
+    s_lam = args.sigma_angle if args.sigma_lam is None else args.sigma_lam
+    return s_phi, s_lam
+
+
 def scenario_from_args(args: argparse.Namespace) -> Any:
     from ..simulation import ChannelNoise, PanelScenario
 
-    s_phi = args.sigma_angle if args.sigma_phi is None else args.sigma_phi
-    s_lam = args.sigma_angle if args.sigma_lam is None else args.sigma_lam
+    s_phi, s_lam = angle_sds(args)
     noise = {
         "r": ChannelNoise(args.sigma_range * MM, args.R_range, args.H, args.d),
         "phi": ChannelNoise(s_phi * ARCSEC, args.R_phi, args.H, args.d),
@@ -464,8 +470,7 @@ def analysis_kwargs(args: argparse.Namespace) -> dict[str, Any]:
 
         resolve_executor(args.executor, 0, args.scheduler)
         check_scheduler(args.scheduler)  # before any work
-    s_phi = args.sigma_angle if args.sigma_phi is None else args.sigma_phi
-    s_lam = args.sigma_angle if args.sigma_lam is None else args.sigma_lam
+    s_phi, s_lam = angle_sds(args)
     prior = PolarPrior(args.sigma_range * MM, args.sigma_range_ppm * 1e-6, s_phi * ARCSEC, s_lam * ARCSEC)
     return {
         "region": region,
@@ -1105,8 +1110,7 @@ def _plan(args: argparse.Namespace) -> int:
     from ..simulation import ChannelNoise
     from ..simulation.plan import plan_targets
 
-    s_phi = args.sigma_angle if args.sigma_phi is None else args.sigma_phi
-    s_lam = args.sigma_angle if args.sigma_lam is None else args.sigma_lam
+    s_phi, s_lam = angle_sds(args)
     noise = {
         "r": ChannelNoise(args.sigma_range * MM, args.fn_share, args.hurst),
         "phi": ChannelNoise(s_phi * ARCSEC, args.fn_share, args.hurst),

@@ -51,6 +51,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -131,10 +132,15 @@ class SourceData:
     def m(self) -> int:
         return int(self.w.size)
 
-    @property
+    @cached_property
     def seg(self) -> NDArray[np.int64]:
-        """Segment index of every sample."""
+        """Segment index of every sample (computed once: the fit's every evaluation uses it)."""
         return np.repeat(np.arange(self.lengths.size), self.lengths)
+
+    @cached_property
+    def B_r2(self) -> NDArray[np.float64]:
+        """``B_r^2`` of every sample."""
+        return self.B[:, 0] ** 2
 
     def subset(self, keep: NDArray[np.bool_]) -> SourceData:
         """The segments where ``keep`` is true."""
@@ -382,10 +388,12 @@ class _Spectral:
     def beta_r(self, kappa: float, b: float) -> tuple[NDArray, NDArray, NDArray]:
         """Mean of ``B_r^2 g`` per segment and its derivatives in ``kappa`` and ``b``."""
         d = self.data
-        expo = 2.0 * kappa * d.log_inc
-        if d.log_int is not None:
-            expo = expo + 2.0 * b * d.log_int
-        v = d.B[:, 0] ** 2 * np.exp(expo)
+        v = d.B_r2
+        if kappa or b:
+            expo = 2.0 * kappa * d.log_inc
+            if d.log_int is not None:
+                expo = expo + 2.0 * b * d.log_int
+            v = v * np.exp(expo)
         seg = d.seg
         k = d.lengths.size
         inv_n = 1.0 / d.lengths
