@@ -109,6 +109,7 @@ class AnalysisResult:
     sources: Any = None  # SourceFit of the instrument's noise (tlsnoise.noise.sources), or None
     source_error: str | None = None  # why there is no source fit
     targets: tuple[dict[str, Any], ...] = ()  # every target of the source fit (this one first)
+    pooled: dict[str, Any] | None = None  # per channel the pooled residual fit (pooled_fits)
 
     def lines(self) -> list[dict[str, Any]]:
         out = []
@@ -379,8 +380,8 @@ def analyze_points(
     # the source model (one fit over the misclosures) runs on a thread beside the per-line work
     from concurrent.futures import ThreadPoolExecutor
 
-    pool = ThreadPoolExecutor(1) if sources else None
-    src_job = pool.submit(source_fit, [plane], prior or PolarPrior(), range_model) if pool else None
+    pool = ThreadPoolExecutor(1)
+    src_job = pool.submit(source_fit, [plane], prior or PolarPrior(), range_model) if sources else None
     say("series")
     series = plane.series(gaps, min_length, detrend)
     if not series.segments:
@@ -391,6 +392,8 @@ def analyze_points(
             "lower --min-length, use --gaps concat or enlarge the region",
             field="min_length",
         )
+    # the pooled residual fits of model.json run on the same thread, after the source fit
+    pooled_job = pool.submit(pooled_fits, series) if series.segments else None
     say("noise")
     executor = resolve_executor(executor, int(series.lengths.sum()), scheduler, len(series.segments))
     noise = characterize_lines(
@@ -422,8 +425,20 @@ def analyze_points(
     if src_job is not None:
         say("sources")
         fit, err = src_job.result()
-        pool.shutdown()
-    return AnalysisResult(info, plane, series, noise, f_laser, options, fit, err)
+    pooled = pooled_job.result() if pooled_job is not None else None
+    pool.shutdown()
+    return AnalysisResult(info, plane, series, noise, f_laser, options, fit, err, pooled=pooled)
+
+
+def pooled_fits(series: LineSeries) -> dict[str, Any]:
+    """Per channel one joint white + fGn Whittle fit pooled over all lines
+    (:func:`tlsnoise.noise.estimators.fit_pooled`): the residual statistics of ``model.json``."""
+    from threadpoolctl import threadpool_limits
+
+    from .noise.estimators import fit_pooled
+
+    with threadpool_limits(1, user_api="blas"):
+        return {c: fit_pooled(series.channel(c), "wn+fgn") for c in CHANNELS}
 
 
 def source_fit(

@@ -53,7 +53,6 @@ writes passes ``tlsnoise vcm``.
 from __future__ import annotations
 
 import math
-import os
 from pathlib import Path
 from typing import Any
 
@@ -155,22 +154,14 @@ def load_model(path: str | Path) -> dict[str, Any]:
 
 def build_model(result: Any, source_file: str = "", command: list[str] | None = None) -> dict[str, Any]:
     """The model document of an :class:`~tlsnoise.analysis.AnalysisResult`."""
-    from concurrent.futures import ThreadPoolExecutor
-
-    from threadpoolctl import threadpool_limits
-
-    from .noise.estimators import fit_pooled
-
     summ = result.summary()
-    # the three channels' fits on threads (NumPy releases the GIL; BLAS on one thread each)
-    with threadpool_limits(1), ThreadPoolExecutor(min(len(CHANNELS), os.cpu_count() or 1)) as pool:
-        pooled = dict(
-            zip(
-                CHANNELS,
-                pool.map(lambda c: fit_pooled(result.series.channel(c), "wn+fgn"), CHANNELS),
-                strict=True,
-            )
-        )
+    # estimated by the analysis (tlsnoise.analysis.pooled_fits); computed here only for a result
+    # assembled by hand
+    pooled = result.pooled
+    if pooled is None:
+        from .analysis import pooled_fits
+
+        pooled = pooled_fits(result.series)
     chans = {}
     for c in CHANNELS:
         series = result.series.channel(c)

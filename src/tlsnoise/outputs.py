@@ -9,7 +9,6 @@ from __future__ import annotations
 import csv
 import io
 import itertools
-import json
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
@@ -17,7 +16,7 @@ from typing import IO, Any
 import numpy as np
 
 from .errors import TlsnoiseError
-from .io.atomic import atomic_write, dumps, read_json, write_json
+from .io.atomic import atomic_write, dumps, read_json, strict, write_json
 from .io.transaction import OutputFolder
 from .model import build_model
 from .residuals import CHANNELS
@@ -196,11 +195,12 @@ def write_output_files(
     doc["options"]["command"] = list(command)
     # the figures need neither the model nor the files: they are drawn (in worker processes where
     # there are several CPUs) while the model is fitted and the files are written
-    job = start_figures(json.loads(dumps(doc, None)), out / "figures", svg) if figures else None
+    # (JSON types only, NaN as null: what result.json holds and the report reads)
+    doc = strict(doc)
+    job = start_figures(doc, out / "figures", svg) if figures else None
     try:
         paths = _write_files(result, out, doc, source, command, extra)
-        if job is not None:  # the report reads what result.json holds (strict JSON: NaN as null)
-            doc = json.loads(paths["result"].read_text())
+        if job is not None:
             paths["report"] = write_report(doc, out, doc["model"], svg, figures=job.wait())
     finally:
         if job is not None:
@@ -217,10 +217,10 @@ def _write_files(
     write_json(paths["model"], model)
     with atomic_write(paths["lines"], "w", encoding="utf-8", newline="") as fh:
         write_lines_csv(result, fh)
-    doc["model"] = model
-    doc.update(extra or {})
+    doc["model"] = model = strict(model)
+    doc.update(strict(extra or {}))
     # indented for reading, except for large scans, where the indenting encoder would dominate the run
-    text = dumps(doc, 2 if len(result.series.segments) <= INDENT_MAX_LINES else None)
+    text = dumps(doc, 2 if len(result.series.segments) <= INDENT_MAX_LINES else None, clean=False)
     with atomic_write(paths["result"], "w", encoding="utf-8") as fh:
         fh.write(text + "\n")
     return paths

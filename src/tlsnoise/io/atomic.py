@@ -55,8 +55,8 @@ def json_default(obj: Any) -> Any:
 
 def _clean(obj: Any) -> Any:
     """Replace non-finite floats by None so that the output is strict JSON."""
-    if isinstance(obj, dict):
-        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, dict):  # in key order, as written (the same document read back)
+        return {k: _clean(obj[k]) for k in sorted(obj)}
     if isinstance(obj, (list, tuple)):
         return [_clean(v) for v in obj]
     if isinstance(obj, np.ndarray):
@@ -65,13 +65,54 @@ def _clean(obj: Any) -> Any:
         return _clean(obj.item())
     if isinstance(obj, float) and not np.isfinite(obj):
         return None
+    if isinstance(obj, Path):
+        return str(obj)
     return obj
 
 
-def dumps(obj: Any, indent: int | None = 2) -> str:
-    """Strict, deterministic JSON (sorted keys, NaN/inf as null); ``indent=None``: one line, written
-    by the C encoder of the standard library (many times faster on large documents)."""
-    return json.dumps(_clean(obj), indent=indent, sort_keys=True, default=json_default, allow_nan=False)
+_ENCODE = json.JSONEncoder(sort_keys=True, allow_nan=False, separators=(", ", ": ")).encode
+_KEY = json.JSONEncoder().encode
+PRETTY_WIDTH = 100  # a container whose one-line form fits stays on one line
+PRETTY_LIST_FLAT = 20  # the items of a longer list (the lines of a scan) are one line each
+
+
+def _pretty(obj: Any, level: int, indent: int) -> str:
+    """Indented JSON: a container that fits ``PRETTY_WIDTH``, a list of scalars and each item of a
+    long list stay on one line.  Every piece is written by the C encoder of the standard library."""
+    if not isinstance(obj, (dict, list)) or not obj:
+        return _ENCODE(obj)
+    nested = [v for v in (obj.values() if isinstance(obj, dict) else obj) if isinstance(v, (dict, list))]
+    if not nested:
+        return _ENCODE(obj)
+    if level > 0 and len(nested) <= PRETTY_LIST_FLAT:
+        flat = _ENCODE(obj)
+        if len(flat) + indent * level <= PRETTY_WIDTH:
+            return flat
+    pad = " " * (indent * (level + 1))
+    end = "\n" + " " * (indent * level)
+    if isinstance(obj, dict):
+        items = [f"{pad}{_KEY(str(k))}: {_pretty(obj[k], level + 1, indent)}" for k in sorted(obj)]
+        return "{\n" + ",\n".join(items) + end + "}"
+    if len(obj) > PRETTY_LIST_FLAT:
+        return "[\n" + ",\n".join(pad + _ENCODE(v) for v in obj) + end + "]"
+    return "[\n" + ",\n".join(pad + _pretty(v, level + 1, indent) for v in obj) + end + "]"
+
+
+def dumps(obj: Any, indent: int | None = 2, clean: bool = True) -> str:
+    """Strict, deterministic JSON (sorted keys, NaN/inf as null).  ``indent``: nested containers
+    indented, short ones on one line (the C encoder of the standard library writes every piece,
+    several times faster than its indenting encoder); ``None``: all on one line.  ``clean=False``
+    for an object already passed through :func:`strict` (saves a copy)."""
+    obj = _clean(obj) if clean else obj
+    if indent is None:
+        return json.dumps(obj, sort_keys=True, allow_nan=False)
+    return _pretty(obj, 0, indent)
+
+
+def strict(obj: Any) -> Any:
+    """A copy of ``obj`` made of JSON types only: NumPy values as Python ones, non-finite floats as
+    None, keys sorted (the document :func:`dumps` writes, read back)."""
+    return _clean(obj)
 
 
 def write_json(path: str | Path, obj: Any, indent: int | None = 2) -> None:

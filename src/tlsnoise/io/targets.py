@@ -25,7 +25,7 @@ from typing import Any
 from ..errors import TlsnoiseError
 from ..units import DEG
 
-__all__ = ["read_targets"]
+__all__ = ["parse_targets", "read_targets", "read_toml"]
 
 KEYS = {"scan", "name", "cols", "rows", "lam", "phi", "box", "scan_index", "auto_plane"}
 
@@ -43,24 +43,38 @@ def _pair(text: Any, where: str, path: str, cast=float) -> tuple:
     return lo, hi
 
 
+def read_toml(path: str | Path, what: str) -> dict[str, Any]:
+    """A TOML file as a dict; unreadable or invalid TOML is a :class:`TlsnoiseError` naming the file."""
+    p = Path(path)
+    try:
+        return tomllib.loads(p.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise TlsnoiseError(f"not valid TOML: {exc}", path=str(p)) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise TlsnoiseError(f"cannot read {what}: {exc}", path=str(p)) from None
+
+
 def read_targets(path: str | Path) -> list[Any]:
     """The :class:`~tlsnoise.analysis.TargetSpec` list of a targets file (see the module docstring)."""
+    p = Path(path)
+    items = read_toml(p, "the targets file").get("target")
+    if not isinstance(items, list) or not items:
+        raise TlsnoiseError("expected one or more [[target]] tables", path=str(p), field="target")
+    return parse_targets(items, p)
+
+
+def parse_targets(items: list[Any], path: Path, prefix: str = "") -> list[Any]:
+    """The :class:`~tlsnoise.analysis.TargetSpec` of ``[[target]]`` tables read from ``path`` (scan
+    paths relative to its folder); ``prefix`` names the tables' place in the file for errors."""
     from ..analysis import TargetSpec
     from ..geometry.roi import Region
 
     p = Path(path)
-    try:
-        doc = tomllib.loads(p.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise TlsnoiseError(f"not valid TOML: {exc}", path=str(p)) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise TlsnoiseError(f"cannot read the targets file: {exc}", path=str(p)) from None
-    items = doc.get("target")
-    if not isinstance(items, list) or not items:
-        raise TlsnoiseError("expected one or more [[target]] tables", path=str(p), field="target")
     out = []
     for i, t in enumerate(items):
-        where = f"target[{i + 1}]"
+        where = f"{prefix}target[{i + 1}]"
+        if not isinstance(t, dict):
+            raise TlsnoiseError("expected a [[target]] table", path=str(p), field=where)
         unknown = set(t) - KEYS
         if unknown:
             raise TlsnoiseError(
