@@ -59,15 +59,33 @@ def main() -> None:
     files = [str(p) for p in paths]
 
     def cmd(*extra: str) -> None:
-        subprocess.run([*exe, "analyze", *files, "--out", str(tmp / "D"), "--preset", "EH", "--quiet",
-                        "--force", *extra], check=True, capture_output=True)
+        subprocess.run(
+            [
+                *exe,
+                "analyze",
+                *files,
+                "--out",
+                str(tmp / "D"),
+                "--preset",
+                "EH",
+                "--quiet",
+                "--force",
+                *extra,
+            ],
+            check=True,
+            capture_output=True,
+        )
 
     t_base = median_time(lambda: [analyze_file(p, sources=False) for p in paths], a.repeat)
     t_cmd = median_time(lambda: cmd("--no-report"), a.repeat)
     t_rep = median_time(lambda: cmd(), a.repeat)
     print(f"  baseline: the three per-target analyses without the source fit (library): {t_base:6.2f} s")
-    print(f"  tlsnoise analyze f y p --no-report (whole command):  {t_cmd:6.2f} s ({t_cmd / t_base:.2f}x baseline)")
-    print(f"  tlsnoise analyze f y p, report included:             {t_rep:6.2f} s ({t_rep / t_base:.2f}x baseline)")
+    print(
+        f"  tlsnoise analyze f y p --no-report (whole command):  {t_cmd:6.2f} s ({t_cmd / t_base:.2f}x baseline)"
+    )
+    print(
+        f"  tlsnoise analyze f y p, report included:             {t_rep:6.2f} s ({t_rep / t_base:.2f}x baseline)"
+    )
 
 
 if __name__ == "__main__":

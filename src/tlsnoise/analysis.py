@@ -446,13 +446,17 @@ def source_fit(
 ) -> tuple[Any, str | None]:
     """The source model of one or several targets (:mod:`tlsnoise.noise.sources`): ``(fit, None)``
     or ``(None, reason)`` when the targets hold no usable segment."""
+    from threadpoolctl import threadpool_limits
+
     from .noise.sources import combine, fit_sources
 
     names = names or [str(i) for i in range(len(planes))]
     try:
         data = combine([p.source_data(name=nm) for p, nm in zip(planes, names, strict=True)])
         pr = {"r": prior.range_a, "phi": prior.phi, "lam": prior.lam}
-        return fit_sources(data, prior=pr, range_models=range_model), None
+        # BLAS on one thread: its threads would busy-wait against the per-line work beside this fit
+        with threadpool_limits(1, user_api="blas"):
+            return fit_sources(data, prior=pr, range_models=range_model), None
     except TlsnoiseError as exc:
         return None, str(exc)
 

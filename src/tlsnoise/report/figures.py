@@ -284,8 +284,23 @@ def make_figures(
     return start_figures(doc, out, svg, workers).wait()
 
 
+def _band(x: np.ndarray, y: np.ndarray, ln: dict[str, Any], xs: np.ndarray) -> np.ndarray | None:
+    """Half-width of the 95 % confidence band of a least-squares line at ``xs`` (Student t with
+    n - 2 degrees of freedom; the residual scale from the slope's SE, ``s = se_b sqrt(Sxx)``)."""
+    ok = np.isfinite(x) & np.isfinite(y)
+    n = int(ok.sum())
+    if ln.get("slope_se") is None or n < 3:
+        return None
+    from scipy.special import stdtrit
+
+    xo = x[ok]
+    sxx = float(np.sum((xo - xo.mean()) ** 2))
+    return stdtrit(n - 2, 0.975) * ln["slope_se"] * np.sqrt(sxx / n + (xs - xo.mean()) ** 2)
+
+
 def calibration_figure(cal: dict[str, Any]) -> Figure:
-    """The paper's Fig. 5 right: cut-off [kHz] (left axis) and r_c (right axis) against f_laser."""
+    """The paper's Fig. 5 right: cut-off [kHz] (left axis) and r_c (right axis) against f_laser, with
+    the least-squares lines and their 95 % confidence bands."""
     st = cal["settings"]
     f = np.array([s["f_laser_hz"] for s in st], float)
     fig = _figure(figsize=(7, 4.5))
@@ -296,16 +311,26 @@ def calibration_figure(cal: dict[str, Any]) -> Figure:
         ax.plot(f / 1e3, y / 1e3, mk, color="k", label=f"fc {c}")
         ln = cal["channels"][c]["fc_hz"]
         if ln["slope"] is not None:
-            ax.plot(xs / 1e3, (ln["intercept"] + ln["slope"] * xs) / 1e3, "k-", lw=0.8)
+            fit = ln["intercept"] + ln["slope"] * xs
+            ax.plot(xs / 1e3, fit / 1e3, "k-", lw=0.8)
+            hw = _band(f, y, ln, xs)
+            if hw is not None:
+                ax.fill_between(xs / 1e3, (fit - hw) / 1e3, (fit + hw) / 1e3, color="k", alpha=0.1, lw=0)
     ax.set_xlabel("laser measuring frequency [kHz]")
     ax.set_ylabel("Butterworth cut-off [kHz]")
     ax2 = ax.twinx()
     rc = np.array([_nan(s["r_c"]) for s in st])
     ax2.plot(f / 1e3, rc, "^", color="r", label="r_c")
-    if cal["r_c"]["slope"] is not None:
-        ax2.plot(xs / 1e3, cal["r_c"]["intercept"] + cal["r_c"]["slope"] * xs, "r-", lw=0.8)
-    ax2.set_ylabel("r_c", color="r")
+    ln = cal["r_c"]
+    if ln["slope"] is not None:
+        fit = ln["intercept"] + ln["slope"] * xs
+        ax2.plot(xs / 1e3, fit, "r-", lw=0.8)
+        hw = _band(f, rc, ln, xs)
+        if hw is not None:
+            ax2.fill_between(xs / 1e3, fit - hw, fit + hw, color="r", alpha=0.1, lw=0)
+    ax2.set_ylabel("r_c [1]", color="r")
     ax.legend(loc="upper left", fontsize=8)
+    ax.set_title("lines with 95 % confidence bands", fontsize=9)
     return fig
 
 

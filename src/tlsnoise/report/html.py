@@ -14,6 +14,13 @@ from .figures import FIGURES, make_figures
 __all__ = ["render_html", "write_report"]
 
 ARCSEC = math.pi / 180 / 3600
+STYLE = (
+    "body{font-family:sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;color:#222}"
+    "table{border-collapse:collapse;margin:0.5em 0 1.5em}td,th{border:1px solid #bbb;padding:3px 8px;"
+    "text-align:right}th{background:#eee}td:first-child{text-align:left}"
+    ".warn{background:#fff3cd;border:1px solid #e0c060;padding:0.6em 1em;margin:1em 0}"
+    "img{max-width:100%;border:1px solid #ddd}figure{margin:1em 0}code{background:#f4f4f4}"
+)
 
 
 def _f(v: Any, spec: str = ".1f", scale: float = 1.0) -> str:
@@ -115,13 +122,7 @@ def render_html(doc: dict[str, Any], figures: dict[str, dict[str, str]], model: 
     cmd = " ".join(html.escape(a) for a in opts.get("command", [])) or "(library call)"
     parts = [
         "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>",
-        "<title>tlsnoise report</title><style>",
-        "body{font-family:sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;color:#222}",
-        "table{border-collapse:collapse;margin:0.5em 0 1.5em}td,th{border:1px solid #bbb;padding:3px 8px;"
-        "text-align:right}th{background:#eee}td:first-child{text-align:left}",
-        ".warn{background:#fff3cd;border:1px solid #e0c060;padding:0.6em 1em;margin:1em 0}",
-        "img{max-width:100%;border:1px solid #ddd}figure{margin:1em 0}code{background:#f4f4f4}",
-        "</style></head><body>",
+        f"<title>tlsnoise report</title><style>{STYLE}</style></head><body>",
         "<h1>tlsnoise report</h1>",
         f"<p id='provenance'>tlsnoise {html.escape(str(doc.get('tlsnoise_version')))} &middot; "
         f"command: <code>{cmd}</code></p>",

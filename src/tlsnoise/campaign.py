@@ -1,0 +1,450 @@
+"""``tlsnoise campaign``: several settings (resolutions, laser frequencies) analysed in one run.
+
+The paper's workflow (Sec. 3, Table 2 and Fig. 5): the same targets scanned at several settings,
+one analysis per setting, then the statistics side by side and straight lines against the laser
+measuring frequency.  A campaign file (TOML) names the settings, each with its scans or targets::
+
+    title = "Z+F 5016, panel at 20 m"      # optional
+
+    [options]                 # analysis options of every setting (the analyze flags, '_' for '-')
+    sigma_range = 0.3         # prior range sd [mm]
+    sigma_angle = 2.0         # prior angle sd [arcsec]
+    min_length = 128
+
+    [[setting]]
+    name = "EH"               # the setting's folder under --out
+    preset = "EH"             # or f_laser = 1016000.0 [Hz]
+    scans = ["eh_facing.ptx", "eh_yaw70.ptx"]   # each scan one plane, the whole scan
+    [[setting.target]]        # and/or targets as in a --targets file
+    scan = "eh_site.ptx"
+    box = "-10:10,-10:10,-1.95:-1.75"
+
+    [[setting]]
+    name = "SH"
+    preset = "SH"
+    scans = ["sh_facing.ptx"]
+    [setting.options]         # options of this setting only
+    min_length = 64
+
+Paths are relative to the campaign file's folder.  Each setting is one task (an ``analyze`` of its
+targets: one plane per target, one source model) run on the chosen executor; its folder under
+``--out`` is what ``tlsnoise analyze`` writes, plus ``task.json`` (the task's hash).  A setting whose
+inputs (file contents), options and tlsnoise version hash as recorded is not analysed again.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ._version import __version__
+from .errors import TlsnoiseError
+from .units import ARCSEC, MM
+
+__all__ = ["SCHEMA", "Campaign", "Setting", "read_campaign", "run_campaign", "setting_kwargs"]
+
+SCHEMA = "tlsnoise.campaign/1"
+TASK_FILE = "task.json"
+SETTING_OUTPUTS = ("result.json", "model.json", "lines.csv", "report.html", "figures", TASK_FILE)
+
+# option -> (accepted Python types, check, description): the analyze flags, in the CLI's units
+_POS = (lambda v: v > 0, "a positive number")
+_NONNEG = (lambda v: v >= 0, "a number >= 0")
+OPTIONS: dict[str, tuple[tuple[type, ...], Any, str]] = {
+    "sigma_range": ((int, float), *_POS),
+    "sigma_range_ppm": ((int, float), *_NONNEG),
+    "sigma_angle": ((int, float), *_POS),
+    "sigma_phi": ((int, float), *_POS),
+    "sigma_lam": ((int, float), *_POS),
+    "observations": ((str,), lambda v: v in ("polar", "cartesian"), "'polar' or 'cartesian'"),
+    "gaps": ((str,), lambda v: v in ("split", "concat"), "'split' or 'concat'"),
+    "min_length": ((int,), lambda v: v >= 8, "an integer >= 8"),
+    "detrend": ((str,), lambda v: v in ("constant", "linear"), "'constant' or 'linear'"),
+    "paper_method": ((str,), lambda v: v in ("time", "frequency"), "'time' or 'frequency'"),
+    "zero_phase": ((bool,), lambda v: True, "true or false"),
+    "debiased": ((bool,), lambda v: True, "true or false"),
+    "range_model": ((str,), None, "a range model"),
+    "seed": ((int,), lambda v: v >= 0, "an integer >= 0"),
+    "auto_threshold": ((int, float), *_POS),
+    "report": ((bool,), lambda v: True, "true or false"),
+}
+DEFAULTS: dict[str, Any] = {
+    "sigma_range": 0.3,
+    "sigma_range_ppm": 0.0,
+    "sigma_angle": 2.0,
+    "sigma_phi": None,
+    "sigma_lam": None,
+    "observations": "polar",
+    "gaps": "split",
+    "min_length": 128,
+    "detrend": "constant",
+    "paper_method": "time",
+    "zero_phase": False,
+    "debiased": False,
+    "range_model": "auto",
+    "seed": 0,
+    "auto_threshold": 5.0,
+    "report": True,
+}
+SETTING_KEYS = {"name", "preset", "f_laser", "scans", "target", "options"}
+TOP_KEYS = {"title", "options", "setting"}
+
+
+@dataclass(frozen=True)
+class Setting:
+    """One setting of a campaign: its laser measuring frequency, targets and analysis options."""
+
+    name: str
+    f_laser: float
+    preset: str | None
+    targets: tuple[Any, ...]  # TargetSpec
+    options: dict[str, Any] = field(default_factory=dict)  # every option of OPTIONS, CLI units
+
+
+@dataclass(frozen=True)
+class Campaign:
+    """A campaign file, read and checked (:func:`read_campaign`)."""
+
+    path: Path
+    title: str
+    settings: tuple[Setting, ...]
+
+
+def _options(doc: Any, path: Path, where: str) -> dict[str, Any]:
+    from .noise.sources import RANGE_MODELS
+
+    if not isinstance(doc, dict):
+        raise TlsnoiseError("expected a table of options", path=str(path), field=where)
+    out = {}
+    for k, v in doc.items():
+        key = k.replace("-", "_")
+        if key not in OPTIONS:
+            raise TlsnoiseError(
+                f"unknown option {k!r} (expected one of {sorted(OPTIONS)})",
+                path=str(path),
+                field=f"{where}.{k}",
+            )
+        types, ok, what = OPTIONS[key]
+        if key == "range_model":
+            ok, what = (lambda x: x in ("auto", *RANGE_MODELS)), f"one of {['auto', *RANGE_MODELS]}"
+        good = isinstance(v, types) and not (isinstance(v, bool) and bool not in types)
+        if good and isinstance(v, float):
+            good = math.isfinite(v)
+        if not good or not ok(v):
+            raise TlsnoiseError(f"expected {what}, got {v!r}", path=str(path), field=f"{where}.{k}")
+        out[key] = v
+    return out
+
+
+def read_campaign(path: str | Path) -> Campaign:
+    """Read and check a campaign file (see the module docstring); every scan must exist."""
+    from .analysis import TargetSpec
+    from .io.targets import parse_targets, read_toml
+    from .presets import get_preset
+
+    p = Path(path)
+    doc = read_toml(p, "the campaign file")
+    unknown = set(doc) - TOP_KEYS
+    if unknown:
+        raise TlsnoiseError(f"unknown key(s) {sorted(unknown)} (expected {sorted(TOP_KEYS)})", path=str(p))
+    base = {**DEFAULTS, **_options(doc.get("options", {}), p, "options")}
+    items = doc.get("setting")
+    if not isinstance(items, list) or not items:
+        raise TlsnoiseError("expected one or more [[setting]] tables", path=str(p), field="setting")
+    settings, names = [], set()
+    for i, s in enumerate(items):
+        where = f"setting[{i + 1}]"
+        if not isinstance(s, dict):
+            raise TlsnoiseError("expected a [[setting]] table", path=str(p), field=where)
+        unknown = set(s) - SETTING_KEYS
+        if unknown:
+            raise TlsnoiseError(
+                f"unknown key(s) {sorted(unknown)} (expected {sorted(SETTING_KEYS)})",
+                path=str(p),
+                field=where,
+            )
+        name = s.get("name")
+        if not isinstance(name, str) or not name or name != Path(name).name or name.startswith("."):
+            raise TlsnoiseError(
+                f"expected a name usable as a folder name (no '/', not starting with '.'), got {name!r}",
+                path=str(p),
+                field=f"{where}.name",
+            )
+        if name in names:
+            raise TlsnoiseError(f"two settings are named {name!r}", path=str(p), field=f"{where}.name")
+        names.add(name)
+        preset = s.get("preset")
+        if ("preset" in s) == ("f_laser" in s):
+            raise TlsnoiseError(
+                "give either preset (EH, UH, SH, H) or f_laser [Hz]", path=str(p), field=f"{where}.preset"
+            )
+        if preset is not None:
+            try:
+                f_laser = get_preset(str(preset)).f_laser_hz
+            except TlsnoiseError as exc:
+                raise TlsnoiseError(exc.message, path=str(p), field=f"{where}.preset") from None
+        else:
+            f_laser = s["f_laser"]
+            if not isinstance(f_laser, (int, float)) or isinstance(f_laser, bool) or not f_laser > 0:
+                raise TlsnoiseError(
+                    f"expected a positive frequency [Hz], got {f_laser!r}",
+                    path=str(p),
+                    field=f"{where}.f_laser",
+                )
+        scans = s.get("scans", [])
+        if not isinstance(scans, list) or not all(isinstance(x, str) and x for x in scans):
+            raise TlsnoiseError("expected a list of scan files", path=str(p), field=f"{where}.scans")
+        targets = []
+        for j, sc in enumerate(scans):
+            sp = Path(sc) if Path(sc).is_absolute() else p.parent / sc
+            if not sp.is_file():
+                raise TlsnoiseError(f"no such scan file: {sp}", path=str(p), field=f"{where}.scans[{j + 1}]")
+            targets.append(TargetSpec(str(sp)))
+        tables = s.get("target", [])
+        if not isinstance(tables, list):
+            raise TlsnoiseError("expected [[setting.target]] tables", path=str(p), field=f"{where}.target")
+        targets += parse_targets(tables, p, f"{where}.")
+        if not targets:
+            raise TlsnoiseError(
+                "expected scans = [...] or [[setting.target]] tables", path=str(p), field=f"{where}.scans"
+            )
+        opts = {**base, **_options(s.get("options", {}), p, f"{where}.options")}
+        settings.append(Setting(name, float(f_laser), preset, tuple(targets), opts))
+    title = doc.get("title", p.stem)
+    if not isinstance(title, str):
+        raise TlsnoiseError(f"expected a string, got {title!r}", path=str(p), field="title")
+    return Campaign(p, title, tuple(settings))
+
+
+def setting_kwargs(setting: Setting) -> dict[str, Any]:
+    """The keyword arguments of :func:`tlsnoise.analysis.analyze_targets` for a setting (units
+    converted here: mm, arcsec and ppm to metres, radians and fractions)."""
+    from .target import PolarPrior
+
+    o = setting.options
+    s_phi = o["sigma_phi"] if o["sigma_phi"] is not None else o["sigma_angle"]
+    s_lam = o["sigma_lam"] if o["sigma_lam"] is not None else o["sigma_angle"]
+    prior = PolarPrior(o["sigma_range"] * MM, o["sigma_range_ppm"] * 1e-6, s_phi * ARCSEC, s_lam * ARCSEC)
+    return {
+        "prior": prior,
+        "f_laser": setting.f_laser,
+        "gaps": o["gaps"],
+        "min_length": o["min_length"],
+        "detrend": o["detrend"],
+        "observations": o["observations"],
+        "seed": o["seed"],
+        "paper_method": o["paper_method"],
+        "zero_phase": o["zero_phase"],
+        "debiased": o["debiased"],
+        "range_model": o["range_model"],
+    }
+
+
+def _file_digest(path: str) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def task_hash(setting: Setting) -> str:
+    """SHA-256 of what a setting's analysis depends on: the contents of its scan files, its targets'
+    regions, its options, ``f_laser`` and the tlsnoise version."""
+    digests: dict[str, str] = {}
+    targets = []
+    for t in setting.targets:
+        if t.path not in digests:
+            digests[t.path] = _file_digest(t.path)
+        region = t.region.to_dict() if t.region is not None else None
+        targets.append(
+            {"file": digests[t.path], "region": region, "scan_index": t.scan_index, "name": t.name}
+        )
+    doc = {
+        "tlsnoise": __version__,
+        "f_laser": setting.f_laser,
+        "options": setting.options,
+        "targets": targets,
+    }
+    return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def _analyze_setting(task: tuple[Setting, str, str, bool, str, list[str]]) -> str:
+    """One task (in a worker): analyse a setting into its folder; returns the folder."""
+    import contextlib
+
+    from threadpoolctl import threadpool_limits
+
+    setting, out, digest, force, inner, command = task
+    # beside other tasks (inner "serial") BLAS on one thread: its threads would busy-wait against the
+    # other workers (measured: 4 settings on 2 processes 243 s with them, 8.8 s without)
+    limit = threadpool_limits(1) if inner == "serial" else contextlib.nullcontext()
+    with limit:
+        return _analyze_into(setting, out, digest, force, inner, command)
+
+
+def _analyze_into(
+    setting: Setting, out: str, digest: str, force: bool, inner: str, command: list[str]
+) -> str:
+    from .analysis import analyze_file, analyze_targets
+    from .io.atomic import write_json
+    from .outputs import output_folder, write_output_files
+
+    kw = setting_kwargs(setting)
+    specs = list(setting.targets)
+    folder = output_folder(out, force, [t.path for t in specs], namespace=SETTING_OUTPUTS)
+    with folder:
+        if len(specs) == 1:
+            t = specs[0]
+            res = analyze_file(t.path, t.scan_index, region=t.region, executor=inner, **kw)
+        else:
+            res = analyze_targets(specs, executor=inner, **kw)
+        write_output_files(
+            res,
+            folder.path,
+            ", ".join(t.path for t in specs),
+            [*command, f"[setting {setting.name}]"],
+            figures=setting.options["report"],
+        )
+        write_json(folder.path / TASK_FILE, {"schema": "tlsnoise.campaign-task/1", "hash": digest})
+    return out
+
+
+def _reusable(folder: Path, digest: str) -> bool:
+    """A setting's folder holds an unchanged analysis made with this hash."""
+    from .io.atomic import read_json
+    from .io.transaction import is_owned
+
+    task, result = folder / TASK_FILE, folder / "result.json"
+    if not (task.is_file() and result.is_file() and is_owned(task) and is_owned(result)):
+        return False
+    try:
+        return read_json(task).get("hash") == digest
+    except TlsnoiseError:
+        return False
+
+
+CAMPAIGN_OUTPUTS = ("campaign.json", "campaign.html", "calibration.json", "calibration.png")
+
+
+def run_campaign(
+    campaign: Campaign,
+    out: str | Path,
+    *,
+    executor: str = "processes",
+    workers: int | None = None,
+    scheduler: str | None = None,
+    force: bool = False,
+    command: list[str] | None = None,
+) -> dict[str, Any]:
+    """Analyse every setting of ``campaign`` into ``out/NAME`` (one task per setting on
+    ``executor``; settings whose hash is unchanged are reused), then write ``campaign.json``, the
+    calibration (paper Fig. 5: :func:`tlsnoise.calibration.calibrate`, with two settings or more at
+    different frequencies) and ``campaign.html``.  Returns the campaign document.
+
+    Every output is checked before any work (an existing file that tlsnoise did not write is
+    replaced only with ``force``); each setting's folder is written as a whole when its task ends.
+    """
+    from .executors import run_chunks
+    from .io.transaction import OutputFiles
+    from .outputs import load_result, output_folder
+    from .progress import reporter
+
+    out = Path(out)
+    command = command or ["tlsnoise", "campaign", str(campaign.path)]
+    files = OutputFiles([out / f for f in CAMPAIGN_OUTPUTS], force=force)
+    folders = {s.name: out / s.name for s in campaign.settings}
+    for s in campaign.settings:  # refused now, not after hours of work
+        output_folder(folders[s.name], force, [t.path for t in s.targets], namespace=SETTING_OUTPUTS)
+    rep = reporter()
+    rep.start("hash inputs", total=len(campaign.settings), unit="settings")
+    digests = {}
+    for s in campaign.settings:
+        digests[s.name] = task_hash(s)
+        rep.advance(1)
+    todo = [s for s in campaign.settings if not _reusable(folders[s.name], digests[s.name])]
+    # the settings run in parallel; inside a task the lines run serially (no nested pools)
+    inner = "auto" if executor == "serial" else "serial"
+    tasks = [(s, str(folders[s.name]), digests[s.name], force, inner, list(command)) for s in todo]
+    rep.start("settings", total=len(tasks), unit="settings")
+    if tasks:
+        n = min(len(tasks), workers) if workers else None
+        run_chunks(_analyze_setting, tasks, executor if len(tasks) > 1 else "serial", scheduler, n)
+    docs = [load_result(folders[s.name] / "result.json") for s in campaign.settings]
+    doc = campaign_document(campaign, docs, {s.name: s not in todo for s in campaign.settings}, digests)
+    from .calibration import calibrate
+
+    freqs = {s.f_laser for s in campaign.settings}
+    cal = calibrate(docs, [s.name for s in campaign.settings]) if len(freqs) >= 2 else None
+    doc["calibration"] = cal
+    if cal is None:
+        doc["notes"].append("one laser frequency only: no calibration lines (paper Fig. 5) are fitted")
+    rep.start("write")
+    from .io.atomic import write_json
+    from .report.campaign import write_campaign_report
+
+    with files:
+        write_json(files.tmp(out / "campaign.json"), doc)
+        if cal is not None:
+            write_json(files.tmp(out / "calibration.json"), cal)
+        write_campaign_report(
+            doc,
+            files.tmp(out / "campaign.html"),
+            files.tmp(out / "calibration.png") if cal is not None else None,
+        )
+    rep.close()
+    return doc
+
+
+def _mean(summary: dict[str, Any], c: str, q: str) -> float | None:
+    return (summary.get(c, {}).get(q) or {}).get("mean")
+
+
+def campaign_document(
+    campaign: Campaign, docs: list[dict[str, Any]], reused: dict[str, bool], digests: dict[str, str]
+) -> dict[str, Any]:
+    """``campaign.json`` without the calibration: per setting the source estimates (the noise of the
+    observations, where identified) and the paper's residual statistics (Table 2)."""
+    rows = []
+    for s, d in zip(campaign.settings, docs, strict=True):
+        src = (d.get("sources") or {}).get("sources") or {}
+        sm = d["summary"]
+        rows.append(
+            {
+                "name": s.name,
+                "preset": s.preset,
+                "f_laser_hz": s.f_laser,
+                "folder": s.name,
+                "report": f"{s.name}/report.html" if s.options["report"] else None,
+                "reused": reused[s.name],
+                "hash": digests[s.name],
+                "targets": [t.get("name") for t in d.get("targets") or []],
+                "sources": {
+                    c: {
+                        k: src[c].get(k)
+                        for k in ("sigma", "R", "H", "se", "identified", "flicker", "note")
+                        if k in src[c]
+                    }
+                    for c in src
+                },
+                "source_error": (d.get("sources") or {}).get("error"),
+                "residual": {
+                    c: {q: _mean(sm, c, q) for q in ("R_fn_tot", "fc_hz", "R_joint", "H")}
+                    for c in ("r", "phi", "lam")
+                },
+                "r_c": (sm.get("r_c") or {}).get("mean"),
+            }
+        )
+    return {
+        "schema": SCHEMA,
+        "tlsnoise_version": __version__,
+        "title": campaign.title,
+        "file": str(campaign.path),
+        "units": "sigma in metres (range) and radians (angles); R_fn_tot and R_joint in %; fc in Hz",
+        "settings": rows,
+        "notes": [],
+    }
