@@ -1,0 +1,70 @@
+"""Build the API reference (HTML, from the docstrings) with pdoc.
+
+    python docs/build_api.py [--out docs/api]
+
+Every warning pdoc raises (a docstring it cannot parse, a reference it cannot resolve, a module that
+does not import) is an error here; the test suite runs this build (tests/test_docs.py).
+"""
+
+from __future__ import annotations
+
+import argparse
+import warnings
+from pathlib import Path
+
+# the public API, in the order of the pipeline: reading, region and plane, residual series, noise
+# estimators, source model, stochastic model and VCM, adjustment and deformation, outputs, campaign
+MODULES = [
+    "tlsnoise",
+    "tlsnoise.io",
+    "tlsnoise.io.targets",
+    "tlsnoise.scan",
+    "tlsnoise.presets",
+    "tlsnoise.geometry",
+    "tlsnoise.geometry.roi",
+    "tlsnoise.target",
+    "tlsnoise.residuals",
+    "tlsnoise.noise.characterize",
+    "tlsnoise.noise.butterworth",
+    "tlsnoise.noise.estimators",
+    "tlsnoise.noise.crosscorr",
+    "tlsnoise.noise.spectra",
+    "tlsnoise.noise.sources",
+    "tlsnoise.model",
+    "tlsnoise.covariance",
+    "tlsnoise.adjustment",
+    "tlsnoise.deformation",
+    "tlsnoise.analysis",
+    "tlsnoise.outputs",
+    "tlsnoise.calibration",
+    "tlsnoise.campaign",
+    "tlsnoise.executors",
+    "tlsnoise.progress",
+    "tlsnoise.simulation",
+    "tlsnoise.simulation.plan",
+    "tlsnoise.report",
+]
+
+
+def build(out: str | Path) -> list[Path]:
+    """Write the reference into ``out``; returns the pages written.  Warnings raise."""
+    import pdoc
+    import pdoc.render
+
+    pdoc.render.configure(docformat="numpy", show_source=False, search=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        pdoc.pdoc(*MODULES, output_directory=Path(out))
+    return sorted(Path(out).rglob("*.html"))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", default=str(Path(__file__).with_name("api")), help="output folder")
+    args = ap.parse_args()
+    pages = build(args.out)
+    print(f"{len(pages)} pages in {args.out} (open {Path(args.out) / 'index.html'})")
+
+
+if __name__ == "__main__":
+    main()
