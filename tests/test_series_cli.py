@@ -52,8 +52,9 @@ def test_series_json(series_file):
         assert ch["best_model"] in {"wn", "fgn", "powerlaw", "wn+fgn", "wn+powerlaw"}
         assert ch["paper"]["fc_hz"] == pytest.approx(ch["paper"]["fc_cycles_per_sample"] * 273438)
         assert 0 <= ch["paper"]["R_fn_tot"] <= 100
-    cross = out["cross"]["phi,lam"]
-    assert {"r_c", "sigma2", "corr0"} <= set(cross)
+    cross = out["cross"]
+    assert {"r_c", "sigma2", "corr0"} <= set(cross) and out["r_c"] == cross["r_c"]
+    assert out["n"] == 1000
     assert cross["corr0"] == pytest.approx(0.5 / np.sqrt(0.25 + 1.0), abs=0.1)
 
 
@@ -98,3 +99,31 @@ def test_series_cli_errors(tmp_path):
     assert len(res.stderr.strip().splitlines()) == 1
     res = run_cli("series", str(p), "--preset", "QQ")
     assert res.returncode == 2
+
+
+def test_series_json_has_the_layout_of_a_line_of_result_json(series_file, tmp_path):
+    """The same keys, at every level, as one entry of result.json's "lines" (less the position keys)."""
+    from tlsnoise.simulation import PanelScenario, simulate_panel, write_simulation
+
+    ptx = write_simulation(simulate_panel(PanelScenario(width=0.2, height=0.2, seed=1)), tmp_path / "p")[
+        "ptx"
+    ]
+    res = run_cli(
+        "analyze", str(ptx), "--out", str(tmp_path / "o"), "--quiet", "--no-report", "--min-length", "64"
+    )
+    assert res.returncode == 0, res.stderr
+    line = json.loads((tmp_path / "o" / "result.json").read_text())["lines"][0]
+    out = json.loads(run_cli("series", str(series_file), "--json").stdout)
+
+    def keys(d, prefix=""):
+        ks = set()
+        for k, v in d.items():
+            ks.add(prefix + k)
+            if isinstance(v, dict):
+                ks |= keys(v, prefix + k + ".")
+        return ks
+
+    position = {"column", "segment", "row_start", "row_stop"}
+    assert keys({k: v for k, v in line.items() if k not in position}) == keys(
+        {k: v for k, v in out.items() if k not in ("file", "f_laser_hz")}
+    )

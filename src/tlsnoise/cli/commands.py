@@ -280,9 +280,13 @@ def _series(args: argparse.Namespace) -> int:
             )
     series = {k: detrend(v, args.detrend, name=k) for k, v in cols.items()}
     res = characterize(series, f_laser, zero_phase=args.zero_phase, debiased=args.debiased)
-    out = res.to_json(0)
-    out["file"] = args.file
-    out["f_laser_hz"] = f_laser
+    # the layout of one line of result.json ("lines"): channels, cross (phi, lam) and r_c
+    doc = res.to_json(0)
+    cross = doc.get("cross", {}).get("phi,lam")
+    n = next(iter(doc["channels"].values()))["n"]
+    out = {"file": args.file, "f_laser_hz": f_laser, "n": n, "channels": doc["channels"]}
+    out["cross"] = cross
+    out["r_c"] = cross["r_c"] if cross else None
     if args.json:
         _print_json(out)
         return 0
@@ -313,9 +317,10 @@ def _series(args: argparse.Namespace) -> int:
             f"power law alone: d = {_fmt(wp['d'], '.3f')} +- {_fmt(wp['d_se'], '.3f')} "
             f"(alpha {_fmt(wp['alpha'], '.3f')})"
         )
-    for pair, c in out.get("cross", {}).items():
+    if cross is not None:
+        c = cross
         print(
-            f"\n[{pair}]  r_c = {_fmt(c['r_c'], '.3f')}  sigma^2 = {_fmt(c['sigma2'], '.4g')}  "
+            f"\n[phi,lam]  r_c = {_fmt(c['r_c'], '.3f')}  sigma^2 = {_fmt(c['sigma2'], '.4g')}  "
             f"lag-0 correlation = {_fmt(c['corr0'], '.3f')}"
             + (f"  flags: {', '.join(c['flags'])}" if c["flags"] else "")
         )
