@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from conftest import run_cli, shared_file
+from conftest import expect_error, run_cli, shared_file
 
 
 def test_info_json_on_real_e57():
@@ -211,3 +211,13 @@ def test_progress_bars_on_a_terminal_only(tmp_path):
         "--no-report",
     )
     assert piped.returncode == 0 and piped.stderr == ""
+
+
+def test_demo_refuses_a_folder_with_foreign_outputs(tmp_path):
+    d = tmp_path / "d"
+    d.mkdir()
+    (d / "result.json").write_text("an earlier analysis of mine")
+    res = run_cli("demo", "--out", str(d))
+    expect_error(res, "--force", "result.json")
+    assert (d / "result.json").read_text() == "an earlier analysis of mine"
+    assert not (d / "scan").exists()
