@@ -14,6 +14,9 @@ output folders, and the medians of the wall times are compared.  Commands (targe
 * ``tlsnoise deform`` of two simulated 35,000-point SH epochs (<= 5 s), and the same with the other
   core kept busy by a second process (<= 1.5 x the idle time).
 
+With ``--suite N`` the test suite is also timed ``N`` times on a fresh clone of HEAD installed as the
+README says (``pip install '.[test]'``, then ``python -m pytest``; target <= 4 min).
+
 The section "Whole commands" of BENCHMARKS.md is replaced (``benchmarks/run.py`` keeps it: it is
 after "Profiles").
 """
@@ -97,11 +100,32 @@ def met(name: str, v: float, res: dict[str, float]) -> bool:
     return v <= float(TARGETS[name].split()[1])
 
 
+def time_suite(tmp: Path, n: int) -> list[float]:
+    """Wall times of the README's test command on a fresh clone of HEAD (installed once)."""
+    clone = tmp / "clone"
+    sh(["git", "clone", "-q", str(ROOT), str(clone)])
+    sh([sys.executable, "-m", "venv", str(clone / ".venv")])
+    sh([str(clone / ".venv" / "bin" / "pip"), "install", "-q", ".[test]"], cwd=clone)
+    out = []
+    for _ in range(n):
+        t = time.perf_counter()
+        subprocess.run(
+            [str(clone / ".venv" / "bin" / "python"), "-m", "pytest", "-q"],
+            check=True,
+            cwd=clone,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        out.append(time.perf_counter() - t)
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--baseline", default="853afd5", help="commit to compare with (default 853afd5)")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--out", default=str(ROOT / "BENCHMARKS.md"))
+    ap.add_argument("--suite", type=int, default=0, help="also time the test suite N times on a fresh clone")
     a = ap.parse_args()
     head = sh(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"]).stdout.strip()
     with tempfile.TemporaryDirectory() as t:
@@ -131,6 +155,7 @@ def main() -> None:
                 epochs = [str(tmp / "e1.ptx"), str(tmp / "e2.ptx")]
                 runs["baseline"].append(run_commands(base, tmp / "baseline", k, epochs))
                 runs["current"].append(run_commands(current, tmp / "current", k, epochs))
+            suite = time_suite(tmp, a.suite) if a.suite else []
         finally:
             subprocess.run(["git", "-C", str(ROOT), "worktree", "prune"], check=False)
     med = {v: {n: statistics.median(r[n] for r in rs) for n in rs[0]} for v, rs in runs.items()}
@@ -141,19 +166,28 @@ def main() -> None:
         f"({time.strftime('%Y-%m-%d')}); medians of {a.repeat} runs of each version, alternating, wall "
         "time of the whole command as a user runs it (imports, reading, fitting, figures, writing).",
         "",
-        f"| command | baseline {a.baseline} [s] | current [s] | speed-up | target | met |",
-        "|---|---|---|---|---|---|",
+        f"| command | baseline {a.baseline} [s] | current [s] | speed-up | target | met (median) | runs meeting it |",
+        "|---|---|---|---|---|---|---|",
     ]
     cur = med["current"]
     for n, v in cur.items():
         b = med["baseline"][n]
+        k = sum(met(n, r[n], r) for r in runs["current"])
         rows.append(
-            f"| {n} | {b:.2f} | {v:.2f} | {b / v:.2f}x | {TARGETS[n]} | {'yes' if met(n, v, cur) else 'NO'} |"
+            f"| {n} | {b:.2f} | {v:.2f} | {b / v:.2f}x | {TARGETS[n]} | {'yes' if met(n, v, cur) else 'NO'} "
+            f"| {k} of {len(runs['current'])} |"
+        )
+    if suite:
+        m = statistics.median(suite)
+        rows.append(
+            f"| test suite, fresh clone (`python -m pytest`) | - | {m:.0f} | - | <= 240 s | "
+            f"{'yes' if m <= 240 else 'NO'} | {sum(t <= 240 for t in suite)} of {len(suite)} |"
         )
     rows.append("")
     rows.append(
         "Every run (current): "
         + "; ".join(f"{n} " + ", ".join(f"{r[n]:.2f}" for r in runs["current"]) for n in cur)
+        + (f"; test suite {', '.join(f'{t:.0f}' for t in suite)} s" if suite else "")
         + "."
     )
     text = "\n".join(rows) + "\n"
