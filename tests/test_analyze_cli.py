@@ -244,11 +244,17 @@ def test_report_in_headless_chromium(analyzed, tmp_path):
     assert 'data-images="5"' in dom and 'data-broken="0"' in dom, res.stderr[-2000:]
     # the results table shows the numbers of result.json
     table = re.search(r'<table class="results">(.*?)</table>', dom, re.S).group(1)
-    cells = {m[0]: m for m in re.findall(r"<tr><td>(\w+)</td><td>([^<]*)</td><td>([^<]*)</td>", table)}
+    row = (
+        r"<tr><td>(\w+)</td><td>(?:<b>)?([^<]*)(?:</b>)?</td><td>([^<]*)</td><td>([^<]*)</td><td>([^<]*)</td>"
+    )
+    cells = {m[0]: m for m in re.findall(row, table)}
     for c in ("phi", "lam", "r"):
         s = d["summary"][c]
-        assert float(cells[c][1]) == pytest.approx(s["R_fn_tot"]["mean"], abs=0.051)
-        assert float(cells[c][2]) == pytest.approx(s["fc_hz"]["mean"], rel=1e-3)
+        assert cells[c][1] == s["adequacy"]["verdict"]
+        assert float(cells[c][2]) == pytest.approx(s["R_fn_tot"]["mean"], abs=0.051)
+        assert float(cells[c][3]) * 1e3 == pytest.approx(s["fc_hz"]["mean"], rel=1e-3)  # kHz, 1 decimal
+        pooled = d["model"]["residual_channels"][c]
+        assert cells[c][4].startswith(f"{100 * pooled['R']:.1f} ")
     assert "tlsnoise analyze" in dom and d["tlsnoise_version"] in dom
     shot = tmp_path / "shot.png"
     res = run_chromium(

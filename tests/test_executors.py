@@ -113,6 +113,8 @@ def test_chunks_and_auto_executor(scan):
     for c in ("r", "phi", "lam"):
         for m in ("wn+fgn", "wn+powerlaw", "fgn"):
             for k, v in one.channels[c].models.fits[m].estimates.items():
-                np.testing.assert_array_equal(v, many.channels[c].models.fits[m].estimates[k])
+                np.testing.assert_array_equal(
+                    v, many.channels[c].models.fits[m].estimates[k], err_msg=f"{c} {m} {k}"
+                )
         np.testing.assert_array_equal(one.channels[c].paper.R_fn_tot, many.channels[c].paper.R_fn_tot)
     np.testing.assert_array_equal(one.cross["phi,lam"].r_c, many.cross["phi,lam"].r_c)

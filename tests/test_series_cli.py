@@ -102,7 +102,8 @@ def test_series_cli_errors(tmp_path):
 
 
 def test_series_json_has_the_layout_of_a_line_of_result_json(series_file, tmp_path):
-    """The same keys, at every level, as one entry of result.json's "lines" (less the position keys)."""
+    """The same keys, at every level, as one entry of result.json's "lines" (less the position keys;
+    plus the file, f_laser, and the series' adequacy verdict and profile bounds)."""
     from tlsnoise.simulation import PanelScenario, simulate_panel, write_simulation
 
     ptx = write_simulation(simulate_panel(PanelScenario(width=0.2, height=0.2, seed=1)), tmp_path / "p")[
@@ -125,5 +126,6 @@ def test_series_json_has_the_layout_of_a_line_of_result_json(series_file, tmp_pa
 
     position = {"column", "segment", "row_start", "row_stop"}
     assert keys({k: v for k, v in line.items() if k not in position}) == keys(
-        {k: v for k, v in out.items() if k not in ("file", "f_laser_hz")}
+        # beyond a line: the file, f_laser, and the per-series verdict and bounds
+        {k: v for k, v in out.items() if k not in ("file", "f_laser_hz", "adequacy", "bounds")}
     )

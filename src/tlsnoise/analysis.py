@@ -19,6 +19,7 @@ from scipy.special import stdtrit
 from ._version import __version__
 from .errors import TlsnoiseError
 from .geometry.roi import Region, region_mask
+from .noise.adequacy import channel_adequacy
 from .noise.characterize import Characterization, characterize
 from .residuals import CHANNELS, LineSeries
 from .scan import Scan, ScanMeta, summarize
@@ -75,6 +76,39 @@ def aggregate(values: np.ndarray, weights: np.ndarray | None = None) -> dict[str
         "ci95": [mean - half, mean + half],
         "range95": [float(np.quantile(x, 0.025)), float(np.quantile(x, 0.975))],
     }
+
+
+def aggregate_bounded(
+    values: np.ndarray, flags: np.ndarray, weights: np.ndarray | None = None
+) -> dict[str, Any]:
+    """:func:`aggregate` of a shape parameter over the lines where it is estimated: lines whose
+    estimate sits at a bound of the box (``at_upper_bound``, ``at_lower_bound`` flags) are counted in
+    ``n_at_upper_bound`` / ``n_at_lower_bound`` and left out of the statistics (an estimate at the
+    bound is the box, not the data).  The mean of the others is biased towards the inside of the box;
+    the pooled fit of ``model.json`` is the channel's estimate.  ``median_all`` is the median of every
+    line with those at a bound counted beyond it (a censored median: None when half the lines or more
+    sit at a bound)."""
+    from .noise.estimators._base import Flag
+
+    f = np.asarray(flags, np.int64)
+    hi = (f & int(Flag.AT_UPPER)) != 0
+    lo = (f & int(Flag.AT_LOWER)) != 0
+    v = np.where(hi | lo, np.nan, np.asarray(values, float))
+    out = aggregate(v, weights)
+    out["n_undefined"] -= int(np.sum(hi | lo))
+    out["n_at_upper_bound"] = int(hi.sum())
+    out["n_at_lower_bound"] = int(lo.sum())
+    # the median of every line, those at a bound counted as lying beyond it (censored): defined while
+    # fewer than half the lines sit at either bound
+    allv = np.asarray(values, float)
+    fin = np.isfinite(allv)
+    k = int(fin.sum())
+    if k and 2 * int(hi.sum()) < k and 2 * int(lo.sum()) < k:
+        out["median_all"] = float(np.median(allv[fin]))
+    else:
+        out["median_all"] = None
+    out["n_all"] = k
+    return out
 
 
 def _flag_counts(ch: Any) -> dict[str, dict[str, int]]:
@@ -139,13 +173,14 @@ class AnalysisResult:
                 "R_fn_tot": aggregate(ch.paper.R_fn_tot, lens),
                 "fc_hz": aggregate(ch.paper.fc_hz, lens),
                 "fc_cycles_per_sample": aggregate(ch.paper.fc_cycles_per_sample, lens),
-                "H": aggregate(jf["H"], lens),
+                "H": aggregate_bounded(jf["H"], jf.flags, lens),
                 "R_joint": aggregate(100 * jf["R"], lens),
                 "R_model_joint": aggregate(100 * jf["R_model"], lens),
                 "R_joint_powerlaw": aggregate(100 * jp["R"], lens),
                 "d_joint_powerlaw": aggregate(jp["d"], lens),
                 "sigma": aggregate(np.sqrt(jf["sigma2_wn"] + jf["sigma2_fn"]), lens),
                 "flag_counts": _flag_counts(ch),
+                "adequacy": channel_adequacy(jf, ch.models.fits["wn"]),
                 "best_model_counts": {
                     m: int(np.sum(ch.models.best_bic == m))
                     for m in ("wn", "fgn", "powerlaw", "wn+fgn", "wn+powerlaw")
@@ -377,11 +412,6 @@ def analyze_points(
     plane = fit_points(points, prior, observations, seed=seed, roi=roi)
     check_not_rounding(points.xyz, plane.fit.normal, plane.fit.d, meta.source)
     del points
-    # the source model (one fit over the misclosures) runs on a thread beside the per-line work
-    from concurrent.futures import ThreadPoolExecutor
-
-    pool = ThreadPoolExecutor(1)
-    src_job = pool.submit(source_fit, [plane], prior or PolarPrior(), range_model) if sources else None
     say("series")
     series = plane.series(gaps, min_length, detrend)
     if not series.segments:
@@ -392,20 +422,30 @@ def analyze_points(
             "lower --min-length, use --gaps concat or enlarge the region",
             field="min_length",
         )
-    # the pooled residual fits of model.json run on the same thread, after the source fit
-    pooled_job = pool.submit(pooled_fits, series) if series.segments else None
-    say("noise")
+    # the source model (one fit over the misclosures) and the pooled residual fits of model.json run
+    # beside the per-line work (a forked process where there are several CPUs)
+    from .executors import SideJob
+
+    calls = [(pooled_fits, (series,), {})]
+    if sources:
+        calls.append((source_fit, ([plane], prior or PolarPrior(), range_model), {}))
     executor = resolve_executor(executor, int(series.lengths.sum()), scheduler, len(series.segments))
-    noise = characterize_lines(
-        series,
-        f_laser,
-        executor,
-        scheduler,
-        chunk_lines,
-        paper_method=paper_method,
-        zero_phase=zero_phase,
-        debiased=debiased,
-    )
+    say("noise")
+    side = SideJob(calls)
+    try:
+        noise = characterize_lines(
+            series,
+            f_laser,
+            executor,
+            scheduler,
+            chunk_lines,
+            paper_method=paper_method,
+            zero_phase=zero_phase,
+            debiased=debiased,
+        )
+    except BaseException:
+        side.close()
+        raise
     info = dict(info)
     info["f_laser_hz"] = f_laser
     options = {
@@ -421,12 +461,9 @@ def analyze_points(
         "executor": executor,
         "range_model": range_model,
     }
-    fit, err = None, None
-    if src_job is not None:
-        say("sources")
-        fit, err = src_job.result()
-    pooled = pooled_job.result() if pooled_job is not None else None
-    pool.shutdown()
+    say("sources")
+    pooled, *rest = side.results()
+    fit, err = rest[0] if rest else (None, None)
     return AnalysisResult(info, plane, series, noise, f_laser, options, fit, err, pooled=pooled)
 
 
@@ -436,9 +473,25 @@ def pooled_fits(series: LineSeries) -> dict[str, Any]:
     from threadpoolctl import threadpool_limits
 
     from .noise.estimators import fit_pooled
+    from .noise.estimators._base import Flag
+    from .noise.intervals import edge_bounds, white_objective
 
+    out = {}
     with threadpool_limits(1, user_api="blas"):
-        return {c: fit_pooled(series.channel(c), "wn+fgn") for c in CHANNELS}
+        for c in CHANNELS:
+            x = series.channel(c)
+            fit = fit_pooled(x, "wn+fgn")
+            # where the pooled estimate sits at a bound (no flicker detected, or H at its upper
+            # bound): the one-sided profile bound (tlsnoise.noise.intervals)
+            used = x[:: fit.options["pooled_stride"]]
+            lr = 2.0 * (white_objective(used) - float(fit.neg_loglik[0]))
+            at_upper = bool(int(fit.flags[0]) & int(Flag.AT_UPPER))
+            fit.options["flicker_lr"] = lr
+            fit.options["edge_bounds"] = edge_bounds(
+                used, float(fit["rho"][0]), float(fit["H"][0]), at_upper, lr
+            )
+            out[c] = fit
+    return out
 
 
 def source_fit(

@@ -15,6 +15,7 @@ from typing import Any
 from .analysis import analyze_scan
 from .io import read_scan
 from .outputs import ANALYZE_OUTPUTS, output_folder, write_output_files
+from .report.residuals import residual_channels_view
 from .simulation import PanelScenario, simulate_panel, write_simulation
 from .units import ARCSEC
 
@@ -94,18 +95,23 @@ def run_demo(
         "",
         *_source_lines(result.get("sources") or {}, sc),
         "",
-        "  statistics of the residual series (the paper's Table 2; they describe the misclosure):",
-        "          true R   paper R_FN/tot   joint R (grid)   joint R (model)   H (joint)   fc [kHz]",
+        "  statistics of the residual series (the paper's Table 2; they describe the misclosure;",
+        "  R and H of one white + fGn fit pooled over the lines, the lines' H beside it):",
+        f"  {'':5}  {'true R':>6}  {'paper R_FN/tot':>14}  {'R (pooled)':<22} {'H (pooled)':<32} "
+        f"{'fc [kHz]':>8}  H of the lines",
     ]
-    for c in ("r", "phi", "lam"):
-        R_true = sc.noise[c].R
-        cs = s[c]
-        fc = cs["fc_hz"]["mean"]
+    for v in residual_channels_view(result):
+        c = v["channel"]
+        fc = s[c]["fc_hz"]["mean"]
         lines.append(
-            f"  {c:<5}  {100 * R_true:5.1f} %  {_pct(cs['R_fn_tot']['mean'])}          "
-            f"{_pct(cs['R_joint']['mean'])}          {_pct(cs['R_model_joint']['mean'])}           "
-            f"{cs['H']['mean']:.3f}      {'-' if fc is None else f'{fc / 1e3:.1f}'}"
+            f"  {c:<5}  {100 * sc.noise[c].R:5.1f} %  {v['R_paper']:>12} %  {v['R']:<22} {v['H']:<32} "
+            f"{'-' if fc is None else f'{fc / 1e3:.1f}':>8}  {v['H_lines']}"
         )
+    for v in residual_channels_view(result):
+        if v["verdict"] != "adequate":
+            lines.append(
+                f"  {v['channel']}: the white + fGn model is {v['verdict']}: " + "; ".join(v["problems"])
+            )
     if "r_c" in s:
         lines.append(
             f"  r_c (phi, lam): {s['r_c']['mean']:.3f}   lag-0 correlation {s['corr0_phi_lam']['mean']:.3f}"
@@ -114,10 +120,10 @@ def run_demo(
         lines.append(f"  warning: {w}")
     lines += [
         "",
-        "  joint R (grid): flicker share of the spectrum over the observed frequencies;",
-        "  joint R (model): share of the model variance, comparable with the simulated R.  The paper's",
-        "  R_FN/tot is biased up (docs/method.md).  Facing the scanner, the angle residuals carry the",
-        f'  range noise (see the warnings); simulated angle noise {sc.noise["phi"].sigma / ARCSEC:.1f}".',
+        "  R (pooled): the flicker share of the model variance, comparable with the simulated R; H at",
+        "  the bound 0.99 is given as its one-sided 95 % profile bound.  The paper's R_FN/tot is biased",
+        "  up (docs/method.md).  Facing the scanner, the angle residuals carry the range noise (see the",
+        f'  warnings); simulated angle noise {sc.noise["phi"].sigma / ARCSEC:.1f}".',
         f"  scan: {paths['ptx']} (truth: {paths['truth']})",
         f"  report: {outs.get('report')}  (open it in a browser)",
         f"  result: {outs['result']}, model: {outs['model']}, lines: {outs['lines']}",

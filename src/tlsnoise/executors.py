@@ -151,3 +151,65 @@ def concat_results(parts: Sequence[Any]) -> Any:
                 vals[f.name] = v
         return type(first)(**vals)
     return first
+
+
+_SIDE: dict[int, tuple[Callable[..., Any], tuple, dict]] = {}  # calls of a side job (read by the fork)
+
+
+def _side_call(i: int) -> Any:
+    fn, args, kw = _SIDE[i]
+    return fn(*args, **kw)
+
+
+class SideJob:
+    """Calls run beside the caller's own work: in one forked process where there are several CPUs
+    (true parallelism: NumPy's many short calls on a thread wait for the GIL), else on a thread.
+
+    ``calls`` are ``(fn, args, kwargs)``; they run one after the other and :meth:`results` returns
+    their results in order (an exception in a call is raised there).  The forked process inherits
+    the arguments (nothing is pickled on the way in; results are pickled on the way back).
+    """
+
+    def __init__(
+        self, calls: Sequence[tuple[Callable[..., Any], tuple, dict]], fork: bool | None = None
+    ) -> None:
+        self._pool: Any = None
+        self._async: Any = None
+        self._thread: Any = None
+        if fork is None:
+            fork = (
+                "fork" in multiprocessing.get_all_start_methods()
+                and not multiprocessing.current_process().daemon  # a pool worker cannot fork its own
+                and (os.cpu_count() or 1) > 1
+            )
+        if fork:
+            _SIDE.update(dict(enumerate(calls)))
+            try:
+                self._pool = multiprocessing.get_context("fork").Pool(1, initializer=_ignore_sigint)
+                self._async = self._pool.map_async(_side_call, range(len(calls)), chunksize=len(calls) or 1)
+            finally:
+                _SIDE.clear()
+        else:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._thread = ThreadPoolExecutor(1)
+            self._futures = [self._thread.submit(fn, *a, **kw) for fn, a, kw in calls]
+
+    def results(self) -> list[Any]:
+        """The calls' results, in order (waits for them)."""
+        try:
+            if self._async is not None:
+                return list(self._async.get())
+            return [f.result() for f in self._futures]
+        finally:
+            self.close()
+
+    def close(self) -> None:
+        """Stop the work (after :meth:`results`, or when the caller gives up)."""
+        if self._pool is not None:
+            self._pool.terminate()
+            self._pool.join()
+            self._pool = None
+        if self._thread is not None:
+            self._thread.shutdown(wait=False, cancel_futures=True)
+            self._thread = None

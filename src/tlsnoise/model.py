@@ -184,6 +184,15 @@ def build_model(result: Any, source_file: str = "", command: list[str] | None = 
                 "H": float(pf.se["H"][0]),
             },
             "flags": pf.flag_names(0),
+            # adequacy of the pooled fit (tlsnoise.noise.adequacy) and, at a bound, the one-sided
+            # profile bound (tlsnoise.noise.intervals): R <= .. when no flicker is detected, H >= ..
+            "gof": {
+                "milhoj_p": _finite(pf["gof_p"][0]),
+                "low_band_p": _finite(pf["gof_low_p"][0]),
+                "flicker_lr": _finite(pf.options.get("flicker_lr")),
+            },
+            "bounds": pf.options.get("edge_bounds", {}),
+            "adequacy": summ[c]["adequacy"],
         }
     cross = None
     if "r_c" in summ and summ["r_c"]["weighted_mean"] is not None:
@@ -215,6 +224,10 @@ def build_model(result: Any, source_file: str = "", command: list[str] | None = 
     elif result.sources.notes:
         doc["notes"] = list(result.sources.notes)
     return usable_model(doc, int(result.series.lengths.max()))
+
+
+def _finite(v: Any) -> float | None:
+    return float(v) if v is not None and math.isfinite(float(v)) else None
 
 
 PRIOR_R, PRIOR_H = 0.0, 0.5  # a source whose flicker is not identified: white noise

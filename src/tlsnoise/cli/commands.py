@@ -263,7 +263,9 @@ def _series(args: argparse.Namespace) -> int:
     import numpy as np
 
     from ..io.series import read_series
+    from ..noise.adequacy import LR_WHITE_95, series_adequacy
     from ..noise.characterize import characterize
+    from ..noise.intervals import edge_bounds
     from ..presets import resolve_f_laser
     from ..residuals import detrend
 
@@ -287,13 +289,38 @@ def _series(args: argparse.Namespace) -> int:
     out = {"file": args.file, "f_laser_hz": f_laser, "n": n, "channels": doc["channels"]}
     out["cross"] = cross
     out["r_c"] = cross["r_c"] if cross else None
+    # beyond a line of result.json: the verdict on the model and, where an estimate sits at a bound,
+    # its one-sided profile bound
+    out["adequacy"] = {k: series_adequacy(ch["joint_wn_fgn"]) for k, ch in out["channels"].items()}
+    out["bounds"] = {}
+    for k, ch in out["channels"].items():
+        jf = ch["joint_wn_fgn"]
+        if jf["H"] is None:
+            continue
+        out["bounds"][k] = edge_bounds(
+            series[k],
+            jf["R_model"] / 100,
+            jf["H"],
+            "at_upper_bound" in jf["flags"],
+            jf["gof"]["flicker_lr"] if jf["gof"]["flicker_lr"] is not None else math.nan,
+        )
     if args.json:
         _print_json(out)
         return 0
     print(f"{args.file}: {len(cols)} channel(s)" + (f", f_laser {f_laser:.0f} Hz" if f_laser else ""))
     for name, ch in out["channels"].items():
         pa, jf, jp = ch["paper"], ch["joint_wn_fgn"], ch["joint_wn_powerlaw"]
+        ad, bd = out["adequacy"][name], out["bounds"].get(name, {})
         print(f"\n[{name}]  n = {ch['n']}  best model (BIC): {ch['best_model']}")
+        verdict = (
+            "white + fGn model adequate" if ad["verdict"] == "adequate" else "white + fGn model NOT adequate"
+        )
+        print(
+            f"  verdict: {verdict} (Milhoj p = {_fmt(ad['milhoj_p'], '.2g')}, low band p = "
+            f"{_fmt(ad['low_band_p'], '.2g')})" + "".join(f"; {p_}" for p_ in ad["problems"])
+        )
+        for a_ in ad["advice"]:
+            print(f"  try: {a_}")
         print(
             f"  paper (Butterworth):  R_FN/tot = {_fmt(pa['R_fn_tot'], '.1f')} %  "
             f"fc = {_fmt(pa['fc_cycles_per_sample'], '.4g')} cyc/sample"
@@ -301,11 +328,27 @@ def _series(args: argparse.Namespace) -> int:
             + f"  raw slope {_fmt(pa['alpha_raw'], '.3f')}"
             + (f"  flags: {', '.join(pa['flags'])}" if pa["flags"] else "")
         )
-        print(
-            f"  joint WN + fGn:       R = {_fmt(jf['R_fn_tot'], '.1f')} +- {_fmt(jf['R_se'], '.1f')} %"
-            f"  H = {_fmt(jf['H'], '.3f')} +- {_fmt(jf['H_se'], '.3f')}"
-            + (f"  flags: {', '.join(jf['flags'])}" if jf["flags"] else "")
-        )
+        if "R_upper" in bd:
+            ub = bd["R_upper"]["bound"]
+            print(
+                f"  joint WN + fGn:       no flicker detected (likelihood ratio against white noise "
+                f"{_fmt(jf['gof']['flicker_lr'], '.2f')} < {LR_WHITE_95}): "
+                + (f"R <= {100 * ub:.1f} % (95 %, profile likelihood)" if ub is not None else "R not bounded")
+                + "; H not estimated"
+            )
+        elif "H_lower" in bd:
+            lb = bd["H_lower"]["bound"]
+            print(
+                f"  joint WN + fGn:       R = {_fmt(jf['R_fn_tot'], '.1f')} +- {_fmt(jf['R_se'], '.1f')} %"
+                f"  H at the upper bound {jf['H']:.2f}: "
+                + (f"H >= {lb:.3f} (95 %, profile likelihood)" if lb is not None else "H not bounded")
+            )
+        else:
+            print(
+                f"  joint WN + fGn:       R = {_fmt(jf['R_fn_tot'], '.1f')} +- {_fmt(jf['R_se'], '.1f')} %"
+                f"  H = {_fmt(jf['H'], '.3f')} +- {_fmt(jf['H_se'], '.3f')}"
+                + (f"  flags: {', '.join(jf['flags'])}" if jf["flags"] else "")
+            )
         print(
             f"  joint WN + power law: R = {_fmt(jp['R_fn_tot'], '.1f')} +- {_fmt(jp['R_se'], '.1f')} %"
             f"  d = {_fmt(jp['d'], '.3f')} +- {_fmt(jp['d_se'], '.3f')}"
@@ -646,14 +689,28 @@ def _analyze(args: argparse.Namespace) -> int:
             print(f"  note: {note}")
     if len(specs) > 1:
         print("  the residual statistics below are the first target's; every target's are in result.json")
-    print("  statistics of the residual series (the paper's Table 2; they describe the misclosure):")
-    print(f"  {'channel':8} {'R_FN/tot (paper)':>17} {'fc [Hz]':>10} {'joint R':>9} {'H':>6}")
-    for c in ("r", "phi", "lam"):
-        cs = doc[c]
-        print(
-            f"  {c:8} {_fmt(cs['R_fn_tot']['mean'], '.1f'):>15} % {_fmt(cs['fc_hz']['mean'], '.4g'):>10} "
-            f"{_fmt(cs['R_joint']['mean'], '.1f'):>7} % {_fmt(cs['H']['mean'], '.3f'):>6}"
-        )
+    from ..outputs import load_result
+    from ..report.residuals import residual_channels_view
+
+    view = residual_channels_view(load_result(paths["result"]))
+    print("  white + fGn model of the residual series, per channel (verdict first):")
+    for v in view:
+        if v["verdict"] == "adequate":
+            print(f"    {v['channel']:5} adequate: {v['evidence']}")
+        else:
+            print(f"    {v['channel']:5} {v['verdict'].upper()}:")
+            for p_ in v["problems"]:
+                print(f"          {p_}")
+        print(f"          {v['pooled_evidence']}")
+        for a_ in v["advice"]:
+            print(f"          try: {a_}")
+    print("  statistics of the residual series (the paper's Table 2; they describe the misclosure;")
+    print("  R and H of one white + fGn fit pooled over the lines):")
+    head = f"  {'channel':8} {'R_FN/tot (paper)':>17} {'fc [Hz]':>10}   {'R (pooled)':<26}"
+    print(head + f" {'H (pooled)':<32} H (lines)")
+    for v in view:
+        row = f"  {v['channel']:8} {v['R_paper']:>15} % {v['fc_hz']:>10}   {v['R']:<26}"
+        print(row + f" {v['H']:<32} {v['H_lines']}")
     if "r_c" in doc:
         print(f"  r_c (phi, lam) = {_fmt(doc['r_c']['mean'], '.3f')}")
     n_lines = len(res.series.segments)

@@ -66,6 +66,15 @@ class Characterization:
                 "aic": _f(j_f.aic[i]),
                 "bic": _f(j_f.bic[i]),
                 "flags": flag_names(int(j_f.flags[i])),
+                # model adequacy (tlsnoise.noise.adequacy): Milhoj's test, the low band, and the
+                # likelihood ratio of white + fGn against white noise
+                "gof": {
+                    "milhoj_T": _f(j_f["gof_T"][i]),
+                    "milhoj_p": _f(j_f["gof_p"][i]),
+                    "low_band_share": _f(j_f["gof_low_share"][i]),
+                    "low_band_p": _f(j_f["gof_low_p"][i]),
+                    "flicker_lr": _f(2.0 * (fits["wn"].neg_loglik[i] - j_f.neg_loglik[i])),
+                },
             },
             "joint_wn_powerlaw": {
                 "d": _f(j_p["d"][i]),

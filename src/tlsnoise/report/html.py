@@ -10,6 +10,7 @@ from typing import Any
 
 from ..io.atomic import atomic_write
 from .figures import FIGURES, make_figures
+from .residuals import residual_channels_view
 
 __all__ = ["render_html", "write_report"]
 
@@ -113,6 +114,42 @@ def sources_section(doc: dict[str, Any]) -> list[str]:
     return out
 
 
+def verdict_section(doc: dict[str, Any]) -> list[str]:
+    """What to know before reading a number: the prior's scale, the adequacy of the white + fGn
+    model per residual channel, and the identifiability warnings."""
+    out = ["<h2>Verdict</h2>"]
+    pc = (doc.get("plane") or {}).get("prior_check") or {}
+    if pc.get("rescale"):
+        lo, hi = pc["ci95"]
+        side = "too small" if pc["sigma0"] > hi else "too large"
+        out.append(
+            f"<div class='warn'>sigma0 = {pc['sigma0']:.3f} lies outside its 95 % interval [{lo:.3f}, "
+            f"{hi:.3f}] for a right prior: the prior standard deviations are {side}. With the angles' "
+            f"prior right, the data imply a range noise of about {1e3 * pc['implied_range_a_m']:.3g} mm "
+            f"(<code>--sigma-range {1e3 * pc['implied_range_a_m']:.3g}</code>).</div>"
+        )
+    for v in residual_channels_view(doc):
+        c = html.escape(v["channel"])
+        if v["verdict"] == "adequate":
+            out.append(
+                f"<p class='verdict ok'>{c} residuals: white + fGn model adequate "
+                f"({html.escape(v['evidence'])}; {html.escape(v['pooled_evidence'])}).</p>"
+            )
+        else:
+            items = "".join(f"<li>{html.escape(p)}</li>" for p in v["problems"])
+            tries = "".join(f"<li>try: {html.escape(a)}</li>" for a in v["advice"])
+            out.append(
+                f"<div class='warn verdict'><b>{c} residuals: the white + fGn model is "
+                f"{html.escape(v['verdict'])}</b> ({html.escape(v['pooled_evidence'])}); its R and H "
+                f"below are not a description of the data.<ul>{items}{tries}</ul></div>"
+            )
+        for n in v["notes"]:
+            out.append(f"<p class='note'>{c}: {html.escape(n)}</p>")
+    for w in (doc.get("identifiability") or {}).get("warnings", []):
+        out.append(f"<div class='warn'>Warning: {html.escape(w)}</div>")
+    return out
+
+
 def render_html(doc: dict[str, Any], figures: dict[str, dict[str, str]], model: dict | None = None) -> str:
     """The report page for a ``result.json`` document and its figure files."""
     s = doc["summary"]
@@ -126,6 +163,7 @@ def render_html(doc: dict[str, Any], figures: dict[str, dict[str, str]], model: 
         "<h1>tlsnoise report</h1>",
         f"<p id='provenance'>tlsnoise {html.escape(str(doc.get('tlsnoise_version')))} &middot; "
         f"command: <code>{cmd}</code></p>",
+        *verdict_section(doc),
         "<h2>Scan</h2>",
         _table(
             ["source", "format", "lines x rows", "valid points", "likely preset", "f_laser [Hz]"],
@@ -135,7 +173,7 @@ def render_html(doc: dict[str, Any], figures: dict[str, dict[str, str]], model: 
                     html.escape(str(sc.get("format"))),
                     f"{sc.get('n_cols')} x {sc.get('n_rows')}",
                     str(sc.get("n_valid")),
-                    html.escape(str(sc.get("likely_preset"))),
+                    html.escape(str(sc.get("likely_preset") or "–")),
                     _f(sc.get("f_laser_hz"), ".0f"),
                 ]
             ],
@@ -166,17 +204,17 @@ def render_html(doc: dict[str, Any], figures: dict[str, dict[str, str]], model: 
         "observation; that is the section above.</p>",
     ]
     rows = []
-    for c in ("phi", "lam", "r"):
-        cs = s[c]
+    for v in residual_channels_view(doc):
+        cs = s[v["channel"]]
         rows.append(
             [
-                c,
-                _f(cs["R_fn_tot"]["mean"]),
-                _f(cs["fc_hz"]["mean"], ".4g"),
-                _f(cs["fc_cycles_per_sample"]["mean"], ".4f"),
-                _f(cs["R_joint"]["mean"]),
-                _f(cs["R_model_joint"]["mean"]),
-                _f(cs["H"]["mean"], ".3f"),
+                v["channel"],
+                "adequate" if v["verdict"] == "adequate" else f"<b>{html.escape(v['verdict'])}</b>",
+                v["R_paper"],
+                _f(cs["fc_hz"]["mean"], ".1f", 1e-3),
+                html.escape(v["R"]),
+                html.escape(v["H"]),
+                html.escape(v["H_lines"]),
                 str(cs["R_fn_tot"]["n"]),
             ]
         )
@@ -184,17 +222,24 @@ def render_html(doc: dict[str, Any], figures: dict[str, dict[str, str]], model: 
         _table(
             [
                 "channel",
-                "R_FN/tot [%] (paper)",
-                "cut-off [Hz]",
-                "cut-off [cycles/sample]",
-                "joint R [%] (observed spectrum)",
-                "joint R_model [%]",
-                "H (joint)",
+                "white + fGn model",
+                "R_FN/tot [%] (paper, mean of lines)",
+                "cut-off [kHz] (paper, mean)",
+                "R [%] (pooled fit)",
+                "H (pooled fit)",
+                "H of the lines",
                 "lines",
             ],
             rows,
             "results",
         )
+    )
+    parts.append(
+        "<p>R and H come from one joint white + fGn Whittle fit pooled over the lines (the per-line "
+        "estimates of short lines are biased towards more flicker); at a bound the one-sided 95 % "
+        "profile-likelihood bound replaces estimate &plusmn; SE. R_FN/tot and the cut-off are the "
+        "paper's per-line method, averaged. Per-line statistics (medians, spreads, 95 % intervals) are "
+        "in <code>result.json</code>.</p>"
     )
     if "r_c" in s:
         parts.append(
@@ -211,21 +256,6 @@ def render_html(doc: dict[str, Any], figures: dict[str, dict[str, str]], model: 
                 "cross",
             )
         )
-    parts.append(
-        "<p>Means over the lines (the paper's figure); medians, standard deviations, length-weighted "
-        "means and 95 % intervals are in <code>result.json</code>.</p>"
-    )
-    flag_rows = []
-    for c in ("phi", "lam", "r"):
-        for est, counts in s[c].get("flag_counts", {}).items():
-            for k, v in sorted(counts.items()):
-                flag_rows.append([c, html.escape(est), html.escape(k), str(v)])
-    if flag_rows:
-        parts.append(
-            "<h3>Flags</h3><p>Estimates that sit at a bound, did not converge or come from too few "
-            "samples are flagged per line; how many lines carry each flag:</p>"
-        )
-        parts.append(_table(["channel", "estimator", "flag", "lines"], flag_rows, "flags"))
     idf = doc["identifiability"]
     parts.append("<h2>Identifiability</h2>")
     parts.append(
@@ -235,8 +265,7 @@ def render_html(doc: dict[str, Any], figures: dict[str, dict[str, str]], model: 
             "ident",
         )
     )
-    for w in idf.get("warnings", []):
-        parts.append(f"<div class='warn'>Warning: {html.escape(w)}</div>")
+    parts.append("<p>The warnings for these shares are in the verdict at the top.</p>")
     parts.append("<h2>Figures</h2>")
     for name, title in FIGURES.items():
         png = Path(figures[name]["png"]).read_bytes()
@@ -245,6 +274,19 @@ def render_html(doc: dict[str, Any], figures: dict[str, dict[str, str]], model: 
             f"<figure id='fig-{name}'><img alt='{html.escape(title)}' src='data:image/png;base64,{b64}'>"
             f"<figcaption>{html.escape(title)}</figcaption></figure>"
         )
+    flag_rows = []
+    n_lines = doc["series"]["n_segments"]
+    for c in ("r", "phi", "lam"):
+        for est, counts in s[c].get("flag_counts", {}).items():
+            for k, v in sorted(counts.items()):
+                flag_rows.append([c, html.escape(est), html.escape(k), f"{v} of {n_lines}"])
+    if flag_rows:
+        parts.append(
+            "<details id='flags'><summary>Flags of the per-line estimates (estimates at a bound, not "
+            f"converged or from too few samples): {len(flag_rows)} kinds</summary>"
+        )
+        parts.append(_table(["channel", "estimator", "flag", "lines"], flag_rows, "flags"))
+        parts.append("</details>")
     parts.append("</body></html>")
     return "\n".join(parts)
 

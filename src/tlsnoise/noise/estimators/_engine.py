@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ...errors import TlsnoiseError
+from ..adequacy import low_band_p, milhoj_p
 from ..spectra import (
     fgn_basis,
     fgn_expected_periodogram,
@@ -604,13 +605,18 @@ def _lm(S: Spectra, shape: Shape, mixture: bool, rho, p, tol, max_iter):
     return r1.copy(), p1.copy(), iters, done
 
 
+# goodness-of-fit entries of a coloured fit's estimates (no standard errors): Milhoj's statistic and
+# its p-value, the low band's share of sum I/S and its p-value
+GOF = ("gof_T", "gof_p", "gof_low_share", "gof_low_p")
+
+
 def _finish(S: Spectra, shape: Shape, mixture: bool, rho, p, ok, flags):
     B = S.I.shape[0]
     names = ["sigma2", "rho", shape.param, "sigma2_wn", "sigma2_fn", "R"]
     if shape.param == "H":
         names.append("R_model")
-    est = {k: np.full(B, np.nan) for k in names}
-    se = {k: np.full(B, np.nan) for k in names}
+    est = {k: np.full(B, np.nan) for k in [*names, *GOF]}
+    se = {k: np.full(B, np.nan) for k in [*names, *GOF]}  # none for the tests' entries
     nll = np.full(B, np.nan)
     a = np.flatnonzero(ok)
     if a.size == 0:
@@ -618,8 +624,12 @@ def _finish(S: Spectra, shape: Shape, mixture: bool, rho, p, ok, flags):
     Sa = S.take(a)
     m = Sa.m
     r, pp = rho[a], p[a]
-    nl, sig2, g, dg, s, _q = _evaluate(Sa, shape, r, pp)
+    nl, sig2, g, dg, s, q = _evaluate(Sa, shape, r, pp)
     nll[a] = nl
+    # goodness of fit on the standardised periodogram I / S (tlsnoise.noise.adequacy)
+    z = q / sig2[:, None]
+    est["gof_T"][a], est["gof_p"][a] = milhoj_p(z, Sa.mask)
+    est["gof_low_share"][a], est["gof_low_p"][a] = low_band_p(z, Sa.m)
     d_p = r[:, None] * dg / s
     cols = [np.ones_like(s)]
     if mixture:

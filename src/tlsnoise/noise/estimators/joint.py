@@ -93,6 +93,7 @@ def fit_pooled(
     series = list(series)
     sizes = np.array([int(np.size(x)) for x in series])
     # pooled frequencies of a series of n samples: floor((n - 1) / 2)
+    stride = 1
     for cap, per in ((max_samples, sizes), (max_frequencies, (sizes - 1) // 2)):
         if cap is None:
             continue
@@ -100,6 +101,7 @@ def fit_pooled(
         while step > 1 and int(per[::step].sum()) > cap:
             step += 1
         series, sizes = series[::step], sizes[::step]
+        stride *= step
     ws, Is = [], []
     n_total = 0
     for x in series:
@@ -141,6 +143,11 @@ def fit_pooled(
         3,
         flags,
         it,
-        {"pooled_series": len(ws), "bounds": [shape.lo, shape.hi], "min_length_hint": MIN_LENGTH},
+        {
+            "pooled_series": len(ws),
+            "pooled_stride": stride,  # every stride-th series was pooled
+            "bounds": [shape.lo, shape.hi],
+            "min_length_hint": MIN_LENGTH,
+        },
     )
     return with_alpha(fit) if shape.param == "d" else fit
