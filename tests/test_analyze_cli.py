@@ -338,3 +338,20 @@ def test_prior_scale_is_checked(tmp_path):
     assert m and 0.96 < float(m.group(1)) < 1.44  # the true 1.2 mm within 20 %
     ok = run_cli(*base, "--out", str(tmp_path / "b"), "--sigma-range", "1.2")
     assert ok.returncode == 0 and "sigma0 =" in ok.stdout and "lies outside" not in ok.stdout
+    # --rescale-prior: one variance component, every prior sd times sigma0 of the first fit
+    rs = run_cli(*base, "--out", str(tmp_path / "c"), "--sigma-range", "0.3", "--rescale-prior")
+    assert rs.returncode == 0, rs.stderr
+    doc = json.loads((tmp_path / "c" / "result.json").read_text())
+    info = doc["options"]["prior_rescale"]
+    assert info["factor"] == pytest.approx(pc["sigma0"], rel=1e-9)
+    assert info["prior_used"]["range_a_m"] == pytest.approx(0.3e-3 * pc["sigma0"], rel=1e-9)
+    assert info["prior_used"]["phi_rad"] == pytest.approx(2 * ARCSEC * pc["sigma0"], rel=1e-9)
+    assert doc["plane"]["sigma0"] == pytest.approx(1.0, abs=1e-6)  # the scale is absorbed
+    assert "prior rescaled by sigma0" in rs.stdout and "lies outside" not in rs.stdout
+    # the plane does not change (its weights are relative); unidentified sources hold the new prior
+    a = json.loads((tmp_path / "a" / "result.json").read_text())
+    assert doc["plane"]["normal"] == pytest.approx(a["plane"]["normal"], abs=1e-12)
+    for c in ("phi", "lam"):
+        src = doc["model"]["sources"][c]
+        if not src["identified"]["sigma"]:
+            assert src["sigma"] == pytest.approx(info["prior_used"][f"{c}_rad"], rel=1e-12)

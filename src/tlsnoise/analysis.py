@@ -395,6 +395,7 @@ def analyze_points(
     roi: np.ndarray | None = None,
     sources: bool = True,
     range_model: str = "auto",
+    rescale_prior: bool = False,
 ) -> AnalysisResult:
     """The pipeline from the region's points on: plane, series, noise, aggregation.
 
@@ -405,12 +406,34 @@ def analyze_points(
     stays bounded on large scans); the numbers are the same whichever executor and chunk size.
     ``sources``: also estimate the noise of the observations from this target's misclosures
     (:func:`tlsnoise.noise.sources.fit_sources`; ``range_model`` its candidates).
+    ``rescale_prior``: estimate the prior's scale (one variance component: ``sigma0^2`` of the first
+    plane fit) and refit with every prior standard deviation times ``sigma0``; the factor and both
+    priors are recorded in ``options["prior_rescale"]``.  The plane itself does not change (its weights
+    are relative); what uses the prior's absolute scale does: the sources the geometry does not
+    identify hold it, and ``sigma0`` then tests the rest of the stochastic model.
     """
     say = progress or (lambda _msg: None)
     f_laser = f_laser if f_laser is not None else meta.f_laser_hz
     say("plane")
     plane = fit_points(points, prior, observations, seed=seed, roi=roi)
     check_not_rounding(points.xyz, plane.fit.normal, plane.fit.d, meta.source)
+    rescale = None
+    if rescale_prior:
+        given = prior or PolarPrior()
+        factor = float(plane.fit.sigma0)
+        if not (np.isfinite(factor) and factor > 0):
+            raise TlsnoiseError(f"cannot rescale the prior by sigma0 = {factor}", field="rescale_prior")
+        prior = given.scaled(factor)
+        say("plane (rescaled prior)")
+        plane = fit_points(points, prior, observations, seed=seed, roi=roi)
+        rescale = {
+            "factor": factor,
+            "method": "one variance component: every prior standard deviation times sigma0 of the "
+            "first fit, then the plane refitted",
+            "prior_given": given.to_dict(),
+            "prior_used": prior.to_dict(),
+            "sigma0_after": float(plane.fit.sigma0),
+        }
     del points
     say("series")
     series = plane.series(gaps, min_length, detrend)
@@ -460,6 +483,7 @@ def analyze_points(
         "debiased": debiased,
         "executor": executor,
         "range_model": range_model,
+        "prior_rescale": rescale,
     }
     say("sources")
     pooled, *rest = side.results()
@@ -570,6 +594,11 @@ def analyze_targets(
     names = [t.name or f"{Path(t.path).name}#{i}" for i, t in enumerate(targets)]
     (progress or (lambda _m: None))("sources")
     prior = kw.get("prior") or PolarPrior()
+    if kw.get("rescale_prior"):
+        # one scale for all targets: the points-weighted mean of their sigma0^2
+        f2 = [r.options["prior_rescale"]["factor"] ** 2 for r in results]
+        n = [r.plane.n_points for r in results]
+        prior = prior.scaled(float(np.sqrt(np.average(f2, weights=n))))
     fit, err = source_fit([r.plane for r in results], prior, range_model, names)
     summaries = tuple(r.target_summary(nm) for r, nm in zip(results, names, strict=True))
     first = results[0]

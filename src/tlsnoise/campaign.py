@@ -71,6 +71,7 @@ OPTIONS: dict[str, tuple[tuple[type, ...], Any, str]] = {
     "seed": ((int,), lambda v: v >= 0, "an integer >= 0"),
     "auto_threshold": ((int, float), *_POS),
     "report": ((bool,), lambda v: True, "true or false"),
+    "rescale_prior": ((bool,), lambda v: True, "true or false"),
 }
 DEFAULTS: dict[str, Any] = {
     "sigma_range": 0.3,
@@ -89,6 +90,7 @@ DEFAULTS: dict[str, Any] = {
     "seed": 0,
     "auto_threshold": 5.0,
     "report": True,
+    "rescale_prior": False,
 }
 SETTING_KEYS = {"name", "preset", "f_laser", "scans", "target", "options"}
 TOP_KEYS = {"title", "options", "setting"}
@@ -241,6 +243,7 @@ def setting_kwargs(setting: Setting) -> dict[str, Any]:
         "zero_phase": o["zero_phase"],
         "debiased": o["debiased"],
         "range_model": o["range_model"],
+        "rescale_prior": o["rescale_prior"],
     }
 
 

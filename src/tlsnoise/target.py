@@ -46,6 +46,11 @@ class PolarPrior:
         sr = self.range_a + self.range_b * np.asarray(r, float)
         return np.stack([sr * sr, np.full_like(sr, self.phi**2), np.full_like(sr, self.lam**2)], axis=1)
 
+    def scaled(self, factor: float) -> PolarPrior:
+        """Every standard deviation times ``factor`` (the prior's scale, e.g. ``sigma0``)."""
+        f = float(factor)
+        return PolarPrior(self.range_a * f, self.range_b * f, self.phi * f, self.lam * f)
+
     def to_dict(self) -> dict:
         return {
             "range_a_m": self.range_a,

@@ -442,6 +442,12 @@ def add_estimation_options(p: argparse.ArgumentParser) -> None:
     s.add_argument("--sigma-phi", type=positive_float, help="prior vertical-angle sd [arcsec]")
     s.add_argument("--sigma-lam", type=positive_float, help="prior horizontal-angle sd [arcsec]")
     s.add_argument(
+        "--rescale-prior",
+        action="store_true",
+        help="estimate the prior's scale (sigma0 of a first plane fit) and refit with every prior "
+        "sd times it; recorded in result.json (options.prior_rescale)",
+    )
+    s.add_argument(
         "--observations",
         choices=["polar", "cartesian"],
         default="polar",
@@ -532,6 +538,7 @@ def analysis_kwargs(args: argparse.Namespace) -> dict[str, Any]:
         "paper_method": args.paper_method,
         "zero_phase": args.zero_phase,
         "debiased": args.debiased,
+        "rescale_prior": args.rescale_prior,
         "executor": args.executor,
         "scheduler": args.scheduler,
         "chunk_lines": args.chunk_lines,
@@ -667,14 +674,24 @@ def _analyze(args: argparse.Namespace) -> int:
         f"(median length {ser['length_median']:.0f}), sigma0 = {res.plane.fit.sigma0:.3f}"
     )
     pc = res.plane.prior_check()
-    if pc["rescale"]:
+    rs = res.options.get("prior_rescale")
+    if rs:
+        g, u = rs["prior_given"], rs["prior_used"]
+        print(
+            f"  prior rescaled by sigma0 = {rs['factor']:.3f} of a first fit (--rescale-prior): range "
+            f"{g['range_a_m'] / MM:.3g} -> {u['range_a_m'] / MM:.3g} mm, phi {g['phi_rad'] / ARCSEC:.3g} -> "
+            f'{u["phi_rad"] / ARCSEC:.3g}", lam {g["lam_rad"] / ARCSEC:.3g} -> {u["lam_rad"] / ARCSEC:.3g}"; '
+            f"sigma0 now {rs['sigma0_after']:.3f}"
+        )
+    elif pc["rescale"]:
         lo, hi = pc["ci95"]
         implied = _fmt(pc["implied_range_a_m"] / MM, ".3g")
         print(
             f"  warning: sigma0 = {pc['sigma0']:.3f} lies outside its 95 % interval [{lo:.3f}, {hi:.3f}] "
             f"for a right prior: the prior standard deviations are "
             f"{'too small' if pc['sigma0'] > hi else 'too large'}; with the angles' prior right, the "
-            f"data imply a range noise of about {implied} mm (--sigma-range {implied})"
+            f"data imply a range noise of about {implied} mm (--sigma-range {implied}, or --rescale-prior "
+            "to scale every prior sd by sigma0)"
         )
     if ser["n_lines_used"] < 0.5 * ser["n_lines"]:
         print(

@@ -119,6 +119,15 @@ def verdict_section(doc: dict[str, Any]) -> list[str]:
     model per residual channel, and the identifiability warnings."""
     out = ["<h2>Verdict</h2>"]
     pc = (doc.get("plane") or {}).get("prior_check") or {}
+    rs = (doc.get("options") or {}).get("prior_rescale")
+    if rs:
+        g, u = rs["prior_given"], rs["prior_used"]
+        out.append(
+            f"<p class='note'>The prior was rescaled (<code>--rescale-prior</code>): every prior standard "
+            f"deviation times sigma0 = {rs['factor']:.3f} of a first fit (range {1e3 * g['range_a_m']:.3g} "
+            f"&rarr; {1e3 * u['range_a_m']:.3g} mm, angles {g['phi_rad'] / ARCSEC:.3g} &rarr; "
+            f"{u['phi_rad'] / ARCSEC:.3g} arcsec); sigma0 is now {rs['sigma0_after']:.3f}.</p>"
+        )
     if pc.get("rescale"):
         lo, hi = pc["ci95"]
         side = "too small" if pc["sigma0"] > hi else "too large"
