@@ -77,9 +77,19 @@ def test_result_has_every_field(analyzed):
     assert d["options"]["command"][:2] == ["tlsnoise", "analyze"]
     for f in ("model.json", "lines.csv", "report.html"):
         assert (out / f).is_file()
-    for f in ("psd", "series", "along_scan", "identifiability", "crosscov"):
+    from tlsnoise.report.figures import figure_names
+
+    names = figure_names(d)
+    assert names[:4] == ["psd", "series", "along_scan", "identifiability"]
+    # the cross-covariance figure only where the source model identifies the phi/lam cross term
+    assert ("crosscov" in names) == bool(
+        ((d["sources"] or {}).get("cross") or {}).get("identified", {}).get("rho")
+    )
+    for f in names:
         assert (out / "figures" / f"{f}.png").stat().st_size > 1000
         assert (out / "figures" / f"{f}.svg").is_file()
+    for f in set(("psd", "series", "along_scan", "identifiability", "crosscov")) - set(names):
+        assert not (out / "figures" / f"{f}.png").exists()
     rows = (out / "lines.csv").read_text().splitlines()
     assert len(rows) == 1 + 3 * len(d["lines"])
 
@@ -199,7 +209,7 @@ def test_real_floor_plane_report(tmp_path):
     assert abs(d["plane"]["normal"][2]) > 0.999
     assert len(d["lines"]) >= 40
     html = (tmp_path / "floor" / "report.html").read_text()
-    assert html.count("data:image/png;base64,") == 5
+    assert html.count("data:image/png;base64,") == 4  # no cross-covariance: rho is not identified
 
 
 def chromium() -> str:
@@ -241,7 +251,11 @@ def test_report_in_headless_chromium(analyzed, tmp_path):
         f"--user-data-dir={tmp_path / 'prof'}", "--virtual-time-budget=10000", "--dump-dom", p.as_uri()
     )
     dom = res.stdout
-    assert 'data-images="5"' in dom and 'data-broken="0"' in dom, res.stderr[-2000:]
+    from tlsnoise.report.figures import figure_names
+
+    n_fig = len(figure_names(d))
+    assert n_fig in (4, 5)  # the cross-covariance only where the source model identifies rho
+    assert f'data-images="{n_fig}"' in dom and 'data-broken="0"' in dom, res.stderr[-2000:]
     # the results table shows the numbers of result.json
     table = re.search(r'<table class="results">(.*?)</table>', dom, re.S).group(1)
     row = (
@@ -355,3 +369,22 @@ def test_prior_scale_is_checked(tmp_path):
         src = doc["model"]["sources"][c]
         if not src["identified"]["sigma"]:
             assert src["sigma"] == pytest.approx(info["prior_used"][f"{c}_rad"], rel=1e-12)
+
+
+def test_psd_figure_data_is_the_pooled_fit(analyzed):
+    """The PSD figure draws the pooled fit of model.json: white level sigma^2 (1 - R) / (2 pi), and
+    the corner where the flicker part equals it."""
+    from tlsnoise.noise.spectra import fgn_basis, fgn_sd_and_dH
+
+    out, _, _ = analyzed
+    d = json.loads((out / "result.json").read_text())
+    for c in ("r", "phi", "lam"):
+        m = d["plots"]["spectra"][c]["model"]
+        pc = d["model"]["residual_channels"][c]
+        assert m["white"] == pytest.approx(pc["sigma"] ** 2 * (1 - pc["R"]) / (2 * np.pi), rel=1e-9)
+        assert m["H"] == pytest.approx(pc["H"], rel=1e-12)
+        wc = m["corner_w_rad_per_sample"]
+        if wc is not None:
+            w = np.array([wc])
+            g = fgn_sd_and_dH(w, np.array([[m["H"]]]), fgn_basis(w))[0][0][0]
+            assert pc["sigma"] ** 2 * pc["R"] * g == pytest.approx(m["white"], rel=1e-3)

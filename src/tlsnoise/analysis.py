@@ -78,6 +78,38 @@ def aggregate(values: np.ndarray, weights: np.ndarray | None = None) -> dict[str
     }
 
 
+def _model_spectrum(fit: Any, w: np.ndarray) -> dict[str, Any]:
+    """The pooled white + fGn fit at the frequencies ``w`` [rad/sample], in the periodogram's units
+    (two-sided, per rad/sample): the white level, the flicker part, and the corner where they are
+    equal (searched on 400 log-spaced frequencies; None when they do not cross)."""
+    from .noise.spectra import fgn_basis, fgn_sd_and_dH
+
+    U = 1.0 / (2.0 * np.pi)
+    sig2, rho, H = float(fit["sigma2"][0]), float(fit["rho"][0]), float(fit["H"][0])
+    if not all(np.isfinite(v) for v in (sig2, rho, H)) or w.size == 0:
+        return {}
+    fine = np.geomspace(float(w.min()), np.pi, 400)
+    grid = np.concatenate([w, fine])
+    g = fgn_sd_and_dH(grid, np.array([[H]]), fgn_basis(grid))[0][0]
+    white = sig2 * (1.0 - rho) * U
+    flick = sig2 * rho * g
+    d = np.sign(flick[w.size :] - white)
+    cross = np.flatnonzero(d[:-1] * d[1:] < 0)
+    corner = None
+    if cross.size and white > 0:
+        k = int(cross[0])
+        a, b = np.log(fine[k]), np.log(fine[k + 1])
+        fa, fb = np.log(flick[w.size + k] / white), np.log(flick[w.size + k + 1] / white)
+        corner = float(np.exp(a + (b - a) * fa / (fa - fb)))
+    return {
+        "white": white,
+        "flicker": flick[: w.size].tolist(),
+        "corner_w_rad_per_sample": corner,
+        "R": rho,
+        "H": H,
+    }
+
+
 def aggregate_bounded(
     values: np.ndarray, flags: np.ndarray, weights: np.ndarray | None = None
 ) -> dict[str, Any]:
@@ -241,6 +273,8 @@ class AnalysisResult:
                 "mean_periodogram": I.tolist(),
                 "count": cnt.tolist(),
             }
+            if self.pooled is not None:
+                spectra[c]["model"] = _model_spectrum(self.pooled[c], w)
         lags, rho = mean_cross_correlation(self.series.channel("phi"), self.series.channel("lam"))
         examples = []
         for seg in self.series.segments[:n_examples]:

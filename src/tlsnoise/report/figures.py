@@ -35,7 +35,7 @@ EDGE_UNIT = {
 }
 
 FIGURES = {
-    "psd": "Power spectral density of the residuals (log-log, rad/sample)",
+    "psd": "Power spectral density of the residuals with the pooled white + fGn fit (log-log)",
     "series": "Residual series of the first lines",
     "along_scan": "R_FN/tot and cut-off frequency along the scan",
     "identifiability": "Share of each noise source in each residual channel",
@@ -69,28 +69,57 @@ def _save(fig: Figure, out: Path, name: str, formats: tuple[str, ...]) -> dict[s
 
 
 def _psd(doc: dict[str, Any]) -> Figure:
-    fig = _figure(figsize=(12, 3.8))
+    """Per channel the mean periodogram of the residual lines with the pooled white + fGn fit: its
+    white level, its flicker part and their sum; the corner where the two parts are equal, and the
+    paper's Butterworth cut-off as its own line.  Frequency in rad/sample (bottom) and Hz (top, with
+    f_laser); density in mm^2 or arcsec^2 per Hz (per rad/sample without f_laser), two-sided."""
+    f_laser = (doc.get("scan") or {}).get("f_laser_hz")
+    fig = _figure(figsize=(13, 4.4))
     axes = fig.subplots(1, 3)
     for ax, c in zip(axes, CHANNELS, strict=True):
+        unit, k = EDGE_UNIT[c]
         sp = doc["plots"]["spectra"][c]
-        w = np.asarray(sp["w_rad_per_sample"])
-        I = np.asarray(sp["mean_periodogram"])
+        w = np.asarray(sp["w_rad_per_sample"], float)
+        I = np.asarray(sp["mean_periodogram"], float)
+        # per rad/sample -> per Hz: dw = 2 pi df / f_laser
+        dens = k * k * (2 * math.pi / f_laser if f_laser else 1.0)
         ok = (w > 0) & (I > 0)
-        lw, lI = np.log10(w[ok]), np.log10(I[ok])
-        ax.plot(lw, lI, "o-", ms=3, color="0.2", label="mean periodogram")
-        if lw.size >= 4:
-            hi = lI[-max(2, lI.size // 5) :].mean()
-            ax.plot(lw, np.full_like(lw, hi), "r--", lw=1, label="slope 0 (WN)")
-            lo = lI[: max(2, lI.size // 5)].mean()
-            x0 = lw[: max(2, lw.size // 5)].mean()
-            ax.plot(lw, lo - (lw - x0), "b--", lw=1, label="slope -1 (FN)")
+        ax.loglog(w[ok], I[ok] * dens, "o", ms=3, color="0.2", label="mean periodogram of the lines")
+        m = sp.get("model") or {}
+        if m:
+            white = np.full(w.size, m["white"])
+            flick = np.asarray(m["flicker"], float)
+            ax.loglog(w, white * dens, "r--", lw=1, label="fit: white part")
+            ax.loglog(w, flick * dens, "b--", lw=1, label=f"fit: flicker part (H {m['H']:.2f})")
+            ax.loglog(w, (white + flick) * dens, "k-", lw=1.2, label=f"fit: sum (R {100 * m['R']:.0f} %)")
+            if m.get("corner_w_rad_per_sample"):
+                ax.axvline(m["corner_w_rad_per_sample"], color="m", lw=1, label="corner of the fit")
         fc = doc["summary"][c]["fc_cycles_per_sample"]["mean"]
         if fc:
-            ax.axvline(math.log10(2 * math.pi * fc), color="g", lw=1, label="corner (mean fc)")
-        ax.set_title(f"{LABEL[c]}: R_FN/tot {_fmt(doc['summary'][c]['R_fn_tot']['mean'])} %")
-        ax.set_xlabel("log10 frequency [rad/sample]")
-        ax.set_ylabel("log10 psd [unit^2 / (rad/sample)]")
-        ax.legend(fontsize=7)
+            ax.axvline(2 * math.pi * fc, color="g", lw=1, ls=":", label="paper's cut-off (mean fc)")
+        ax.set_title(f"{LABEL[c]}: R_FN/tot {_fmt(doc['summary'][c]['R_fn_tot']['mean'])} %", fontsize=10)
+        ax.set_xlabel("frequency [rad/sample]")
+        ax.set_ylabel(f"PSD [{unit}^2/Hz]" if f_laser else f"PSD [{unit}^2/(rad/sample)]")
+        if f_laser:
+            top = ax.secondary_xaxis(
+                "top",
+                functions=(
+                    lambda x, f=f_laser: x * f / (2 * math.pi),
+                    lambda x, f=f_laser: x * 2 * math.pi / f,
+                ),
+            )
+            top.set_xlabel("frequency [Hz]")
+        ax.legend(fontsize=6.5, loc="lower left")
+    fig.text(
+        0.5,
+        -0.02,
+        "The corner of the fit is where its white and flicker parts are equal; the paper's cut-off is "
+        "where a Butterworth low-pass best separates the slopes of the periodogram (Eq. 4): the two "
+        "need not coincide.",
+        ha="center",
+        fontsize=8,
+    )
+    fig.tight_layout()
     return fig
 
 
@@ -209,6 +238,15 @@ MAKERS = {
 _JOB: dict[str, Any] = {}  # the document and folder of the figures being drawn (read by forked workers)
 
 
+def figure_names(doc: dict[str, Any]) -> list[str]:
+    """The figures of a document: every one of ``FIGURES``, the phi/lam cross-covariance only where
+    the source model identifies the cross term (elsewhere the residual cross-covariance is the
+    range noise seen through both angle channels)."""
+    cross = (doc.get("sources") or {}).get("cross") or {}
+    ident = bool((cross.get("identified") or {}).get("rho"))
+    return [n for n in MAKERS if n != "crosscov" or ident]
+
+
 def _draw(name: str) -> tuple[str, dict[str, str]]:
     doc, out, formats = _JOB["doc"], _JOB["out"], _JOB["formats"]
     return name, _save(MAKERS[name](doc), out, name, formats)
@@ -221,6 +259,7 @@ class FigureJob:
         self._pool = None
         self._async = None
         self._job = {"doc": doc, "out": out, "formats": formats}
+        self._names = figure_names(doc)
         if workers > 1:
             import multiprocessing
 
@@ -229,7 +268,7 @@ class FigureJob:
             _JOB.update(self._job)  # what the forked workers see
             try:
                 self._pool = multiprocessing.get_context("fork").Pool(workers, initializer=_ignore_sigint)
-                self._async = self._pool.map_async(_draw, MAKERS, chunksize=1)
+                self._async = self._pool.map_async(_draw, self._names, chunksize=1)
             finally:
                 _JOB.clear()
 
@@ -239,11 +278,11 @@ class FigureJob:
                 done = dict(self._async.get())
             else:
                 _JOB.update(self._job)
-                done = dict(map(_draw, MAKERS))
+                done = dict(map(_draw, self._names))
         finally:
             _JOB.clear()
             self.close()
-        return {name: done[name] for name in MAKERS}
+        return {name: done[name] for name in self._names}
 
     def close(self) -> None:
         """Stop the workers (after :meth:`wait`, or when the caller gives up on the figures)."""

@@ -277,6 +277,8 @@ def render_html(doc: dict[str, Any], figures: dict[str, dict[str, str]], model: 
     parts.append("<p>The warnings for these shares are in the verdict at the top.</p>")
     parts.append("<h2>Figures</h2>")
     for name, title in FIGURES.items():
+        if name not in figures:  # not drawn for this document (figure_names)
+            continue
         png = Path(figures[name]["png"]).read_bytes()
         b64 = base64.b64encode(png).decode("ascii")
         parts.append(
