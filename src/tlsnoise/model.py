@@ -173,6 +173,7 @@ def build_model(result: Any, source_file: str = "", command: list[str] | None = 
             "R": float(pf["R_model"][0]),
             "H": float(pf["H"][0]),
             "d": None,
+            "unit": "m" if c == "r" else "rad",  # of sigma; R in 0..1
             "fn_model": "fgn",
             "fc_hz": summ[c]["fc_hz"]["mean"],
             "fc_cycles_per_sample": summ[c]["fc_cycles_per_sample"]["mean"],

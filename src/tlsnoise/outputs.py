@@ -69,7 +69,13 @@ LINE_FIELDS = [
     "best_model",
     "r_c",
     "corr0",
+    "milhoj_p",
+    "low_band_p",
+    "flicker_lr",
+    "variance_unit",
 ]
+# units of the columns (docs/guide.md, Files): R_* in %, fc_hz in Hz, fc_cycles_per_sample in cycles per
+# sample, sigma2_* in variance_unit (m^2 for r, rad^2 for phi and lam), H, d, r_c, corr0, p-values 1
 
 
 def _cells(values: Any) -> list[Any]:
@@ -128,6 +134,10 @@ def _line_rows(result: Any, a: int, b: int) -> Iterator[tuple[Any, ...]]:
             [str(v) for v in ch.models.best_bic[a:b].tolist()],
             rc,
             c0,
+            _cells(j["gof_p"][a:b]),
+            _cells(j["gof_low_p"][a:b]),
+            _cells(2.0 * (ch.models.fits["wn"].neg_loglik[a:b] - j.neg_loglik[a:b])),
+            ["m^2" if c == "r" else "rad^2"] * m,
         ]
         per_channel.append(zip(*cols, strict=True))
     return itertools.chain.from_iterable(zip(*per_channel, strict=True))

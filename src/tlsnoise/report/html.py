@@ -269,8 +269,8 @@ def render_html(doc: dict[str, Any], figures: dict[str, dict[str, str]], model: 
     parts.append("<h2>Identifiability</h2>")
     parts.append(
         _table(
-            ["residual channel", "share from range", "share from phi", "share from lam"],
-            [[c, *(_f(idf[c][src], ".3g") for src in ("r", "phi", "lam"))] for c in ("r", "phi", "lam")],
+            ["residual channel", "share from range [%]", "share from phi [%]", "share from lam [%]"],
+            [[c, *(_f(idf[c][src], ".3g", 100) for src in ("r", "phi", "lam"))] for c in ("r", "phi", "lam")],
             "ident",
         )
     )
