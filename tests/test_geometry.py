@@ -225,3 +225,20 @@ def test_real_floor_plane_of_the_pump_scan():
     assert cat.summary()["n_lines_used"] >= ls.summary()["n_lines_used"]
     with pytest.raises(TlsnoiseError, match="LMedS breaks down"):
         extract_plane(scan, None, PolarPrior(range_a=1e-3))
+
+
+def test_identifiability_warns_for_every_channel_and_names_the_dominant_source():
+    """A panel yawed 75 degrees at 20 m (0.3 mm and 2" priors): the lam encoder dominates the range
+    residuals too, and the warnings say so for r as for phi, naming the lam encoder."""
+    sim = simulate_panel(
+        PanelScenario(
+            preset="H", noise=WHITE, distance=20.0, yaw=math.radians(75), width=0.6, height=0.6, seed=5
+        )
+    )
+    idf = extract_plane(sim.scan, prior=PRIOR, reject_outliers=False).identifiability
+    assert idf.channels["r"]["lam"] > 0.5 and idf.channels["phi"]["lam"] > 0.5
+    by_channel = {w.split()[1]: w for w in idf.warnings}
+    assert {"r", "phi"} <= set(by_channel)
+    for c in ("r", "phi"):
+        assert "describe the lam encoder noise" in by_channel[c], by_channel[c]
+    assert "lam" not in by_channel  # its own source dominates it

@@ -40,7 +40,8 @@ class Identifiability:
     columns
         Column index of each entry of ``per_line``.
     warnings
-        Human-readable warnings (angle channels that mostly carry range noise).
+        Human-readable warnings: every residual channel whose own source is a minority, with the
+        source that dominates it.
     """
 
     misclosure: dict[str, float]
@@ -146,16 +147,27 @@ class ShareSums:
         return _finish(mis, chans, per, cols, warn_below)
 
 
+NAMES = {"r": "range", "phi": "phi encoder", "lam": "lam encoder"}
+
+
 def _finish(mis, chans, per_line, cols, warn_below) -> Identifiability:
+    """The warnings: every residual channel whose own source explains less than ``warn_below`` of
+    its variance, naming the source that dominates it."""
     warnings = []
-    for c in ("phi", "lam"):
+    for c in SOURCES:
         own = chans[c][c]
         if own < warn_below:
+            dom = max((s for s in SOURCES if s != c), key=lambda s: chans[c][s])
+            shares = ", ".join(f"{NAMES[s]} {100 * chans[c][s]:.3g} %" for s in SOURCES)
+            hint = (
+                "a target facing the scanner more squarely (less tilt) or nearer raises the range share"
+                if c == "r"
+                else "a tilted target raises the angle share (tlsnoise plan shows which tilt)"
+            )
             warnings.append(
-                f"the {c} residuals carry mostly other noise: the {c} encoder explains only "
-                f"{100 * own:.2g} % of their variance (range: {100 * chans[c]['r']:.3g} %); "
-                f"their noise estimates describe the range noise rescaled by geometry. "
-                "A tilted target raises the angle share."
+                f"the {c} residuals carry mostly other noise: {NAMES[c]} {100 * own:.2g} % of their "
+                f"variance, {NAMES[dom]} {100 * chans[c][dom]:.3g} % ({shares}); their noise estimates "
+                f"describe the {NAMES[dom]} noise rescaled by geometry. {hint[0].upper() + hint[1:]}."
             )
     return Identifiability(
         {s: float(v) for s, v in zip(SOURCES, mis, strict=True)}, chans, per_line, cols, warnings
