@@ -75,3 +75,35 @@ def test_pooled_fit_recovers_the_truth_within_three_se():
     var = float(pf["sigma2_wn"][0] + pf["sigma2_fn"][0])
     se_var = float(np.hypot(pf.se["sigma2_wn"][0], pf.se["sigma2_fn"][0]))
     assert abs(var - 1.0) <= 3 * se_var, (var, se_var)
+
+
+def test_debiased_pooled_fit_of_one_series_is_the_per_series_debiased_fit():
+    """The pooled debiased shape (expected periodogram per length) against the engine's own
+    debiased per-series fit, an independent path to the same likelihood."""
+    x = _series(6, 1, 300)[0]
+    pf = fit_pooled([x], "wn+fgn", debiased=True)
+    one = fit_wn_fgn(x[None, :], debiased=True)
+    assert pf.options["debiased"] is True
+    assert abs(float(pf["H"][0]) - float(one["H"][0])) < 1e-5
+    assert abs(float(pf["R_model"][0]) - float(one["R_model"][0])) < 1e-5
+
+
+def test_debiased_pooled_fit_removes_the_short_line_bias():
+    """R = 0.5, H = 0.95 on 276 ragged lines of 128-311 samples, 8 seeded replications: the standard
+    pooled Whittle fit overstates R (0.60 in 16 replications, 5 SE of the mean), the debiased one
+    is within 3 SE of the mean of the truth for R and H."""
+    from tlsnoise.simulation import mixed_noise
+
+    rng = np.random.default_rng(11)
+    est = {False: [], True: []}
+    for _ in range(8):
+        lens = rng.integers(128, 312, 276)
+        xs = [mixed_noise(1.0, 0.5, int(n), 1, rng, H=0.95)[0] for n in lens]
+        for d in (False, True):
+            f = fit_pooled(xs, "wn+fgn", debiased=d)
+            est[d].append((float(f["R_model"][0]), float(f["H"][0])))
+    deb, std = np.array(est[True]), np.array(est[False])
+    for k, truth in ((0, 0.5), (1, 0.95)):
+        sem = deb[:, k].std(ddof=1) / np.sqrt(len(deb))
+        assert abs(deb[:, k].mean() - truth) < 3 * sem, (k, deb[:, k].mean(), sem)
+    assert std[:, 0].mean() - 0.5 > 3 * std[:, 0].std(ddof=1) / np.sqrt(len(std))  # the bias it removes

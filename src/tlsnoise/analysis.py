@@ -526,7 +526,7 @@ def analyze_points(
 
 
 def pooled_fits(series: LineSeries) -> dict[str, Any]:
-    """Per channel one joint white + fGn Whittle fit pooled over all lines
+    """Per channel one joint white + fGn debiased Whittle fit pooled over all lines
     (:func:`tlsnoise.noise.estimators.fit_pooled`): the residual statistics of ``model.json``."""
     from threadpoolctl import threadpool_limits
 
@@ -538,7 +538,9 @@ def pooled_fits(series: LineSeries) -> dict[str, Any]:
     with threadpool_limits(1, user_api="blas"):
         for c in CHANNELS:
             x = series.channel(c)
-            fit = fit_pooled(x, "wn+fgn")
+            # debiased Whittle: the standard one overstates R and H on short lines with H near 1
+            # (R 0.5, H 0.95 at n = 128: 0.69 against 0.56 debiased; docs/method.md, step 8)
+            fit = fit_pooled(x, "wn+fgn", debiased=True)
             # where the pooled estimate sits at a bound (no flicker detected, or H at its upper
             # bound): the one-sided profile bound (tlsnoise.noise.intervals)
             used = x[:: fit.options["pooled_stride"]]
@@ -546,7 +548,7 @@ def pooled_fits(series: LineSeries) -> dict[str, Any]:
             at_upper = bool(int(fit.flags[0]) & int(Flag.AT_UPPER))
             fit.options["flicker_lr"] = lr
             fit.options["edge_bounds"] = edge_bounds(
-                used, float(fit["rho"][0]), float(fit["H"][0]), at_upper, lr
+                used, float(fit["rho"][0]), float(fit["H"][0]), at_upper, lr, debiased=True
             )
             out[c] = fit
     return out

@@ -30,27 +30,44 @@ H_BOUNDS = (0.5, 0.99)
 H_FLICKER = (0.75, 0.99)
 
 
-def _pooled_spectrum(series: ArrayLike | Sequence[ArrayLike]) -> tuple[NDArray, NDArray]:
-    """Periodogram ordinates and Fourier frequencies of every series, one after the other."""
+def _pooled_spectrum(series: ArrayLike | Sequence[ArrayLike]) -> tuple[NDArray, NDArray, NDArray]:
+    """Periodogram ordinates, Fourier frequencies and lengths of every series, sorted by length
+    (the order of the debiased pooled fit)."""
     from .spectra import fourier_frequencies, periodogram
 
     if isinstance(series, np.ndarray):
         items = [series] if series.ndim == 1 else list(series)
     else:
         items = list(series)
-    Is, ws = [], []
-    for x in items:
-        a = np.asarray(x, float).ravel()
-        if a.size < 8:
-            continue
-        _, I = periodogram(a - a.mean())
-        Is.append(np.ravel(I))
-        ws.append(fourier_frequencies(a.size))
-    if not Is:
+    arrs = [np.asarray(x, float).ravel() for x in items]
+    arrs = [a for a in arrs if a.size >= 8]
+    if not arrs:
         from ..errors import TlsnoiseError
 
         raise TlsnoiseError("no series of at least 8 samples", field="series")
-    return np.concatenate(Is), np.concatenate(ws)
+    arrs.sort(key=lambda a: a.size)
+    Is, ws = [], []
+    for a in arrs:
+        _, I = periodogram(a - a.mean())
+        Is.append(np.ravel(I))
+        ws.append(fourier_frequencies(a.size))
+    return np.concatenate(Is), np.concatenate(ws), np.array([a.size for a in arrs])
+
+
+def _shape_fn(w: NDArray, lengths: NDArray, debiased: bool):
+    """``H -> g_H`` at the pooled frequencies: the fGn spectral density, or (``debiased``) the
+    expected periodogram of each series' length (Sykulski et al. 2019)."""
+    from .spectra import fgn_basis, fgn_expected_periodogram
+
+    if not debiased:
+        basis = fgn_basis(w)
+        return lambda h: _fgn(w, h, basis)
+    blocks = [(int(n), int(k)) for n, k in zip(*np.unique(lengths, return_counts=True), strict=True)]
+
+    def g(h: float) -> NDArray:
+        return np.concatenate([np.tile(fgn_expected_periodogram(n, np.array([h]))[0], k) for n, k in blocks])
+
+    return g
 
 
 def whittle_objective(I: NDArray, w: NDArray, rho: float, H: float, basis: Any) -> float:
@@ -61,7 +78,7 @@ def whittle_objective(I: NDArray, w: NDArray, rho: float, H: float, basis: Any) 
 
 def white_objective(series: ArrayLike | Sequence[ArrayLike]) -> float:
     """The pooled Whittle objective of white noise (``rho = 0``) for the series."""
-    I, w = _pooled_spectrum(series)
+    I, w, _ = _pooled_spectrum(series)
     return _objective(I, np.full(w.size, U), 0.0)
 
 
@@ -104,6 +121,7 @@ def profile_bound(
     which: str,
     estimate: dict[str, float],
     step: float | None = None,
+    debiased: bool = False,
 ) -> dict[str, Any]:
     """The one-sided 95 % profile bound of ``which`` for the (pooled) joint white + fGn fit.
 
@@ -117,6 +135,8 @@ def profile_bound(
         R is not defined) or ``"H_lower"`` (H at or near its upper bound 0.99: the smallest H the data allow).
     estimate
         The fit's ``{"rho": ..., "H": ...}`` (where the search starts).
+    debiased
+        The debiased Whittle objective (the fit's, when it was debiased).
     step
         Grid step of R (default 0.02; the profile at every step) or search step of H (default
         0.005, outward from the estimate).
@@ -128,10 +148,8 @@ def profile_bound(
         is None when the profile stays within the threshold over the whole range (the data do not
         bound the parameter: R <= 1 or H >= 0.5 is all that can be said).
     """
-    from .spectra import fgn_basis
-
-    I, w = _pooled_spectrum(series)
-    basis = fgn_basis(w)
+    I, w, lengths = _pooled_spectrum(series)
+    shape = _shape_fn(w, lengths, debiased)
     lo_h, hi_h = H_BOUNDS
     rho0 = float(np.clip(estimate.get("rho", 0.0), 0.0, 1.0))
     H0 = float(np.clip(estimate.get("H", hi_h), lo_h, hi_h))
@@ -139,7 +157,7 @@ def profile_bound(
 
     def g_of(h: float) -> NDArray:
         if h not in cache:
-            cache[h] = _fgn(w, h, basis)
+            cache[h] = shape(h)
         return cache[h]
 
     l_min = _objective(I, g_of(H0), rho0)
@@ -183,7 +201,12 @@ _METHOD = "one-sided profile likelihood (Whittle), 95 %: 2 (l_profile - l_min) =
 
 
 def edge_bounds(
-    series: ArrayLike | Sequence[ArrayLike], rho: float, H: float, at_upper: bool, flicker_lr: float
+    series: ArrayLike | Sequence[ArrayLike],
+    rho: float,
+    H: float,
+    at_upper: bool,
+    flicker_lr: float,
+    debiased: bool = False,
 ) -> dict[str, Any]:
     """The profile bounds a joint white + fGn fit needs: ``R_upper`` when the likelihood-ratio test
     does not detect flicker (``flicker_lr`` below chi^2(2) at 95 %; R and H are then not
@@ -193,7 +216,7 @@ def edge_bounds(
     out: dict[str, Any] = {}
     est = {"rho": rho, "H": H}
     if not (flicker_lr > LR_WHITE_95):
-        out["R_upper"] = profile_bound(series, "R_upper", est)
+        out["R_upper"] = profile_bound(series, "R_upper", est, debiased=debiased)
     elif at_upper:
-        out["H_lower"] = profile_bound(series, "H_lower", est)
+        out["H_lower"] = profile_bound(series, "H_lower", est, debiased=debiased)
     return out

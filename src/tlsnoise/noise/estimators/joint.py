@@ -28,6 +28,7 @@ from ._base import WhittleFit
 from ._common import run_spectra
 from ._engine import (
     MIN_LENGTH,
+    Shape,
     Spectra,
     _finish,
     _grid_start,
@@ -67,6 +68,7 @@ def fit_pooled(
     max_start_frequencies: int = 20_000,
     max_samples: int | None = 1_000_000,
     max_frequencies: int | None = 100_000,
+    debiased: bool = False,
 ) -> WhittleFit:
     """One joint fit with parameters shared by all series (for example all lines of a scan).
 
@@ -83,6 +85,12 @@ def fit_pooled(
     the start grid is evaluated on at most
     ``max_start_frequencies`` (an evenly strided subset of the pooled frequencies), the refinement
     on all of them.
+
+    ``debiased`` (``wn+fgn`` only): the debiased Whittle likelihood (Sykulski et al. 2019,
+    Biometrika 106, 251-266): each series' spectrum is replaced by the expected periodogram of its
+    own length, ``sigma^2 [(1 - rho) U + rho E I_n(w; H)]``, which removes the bias of short
+    series with H near 1 (the blurring and aliasing of the fGn spectrum by the finite length).
+    Started from the standard pooled fit; ``options["debiased"]`` says which.
     """
     if model not in ("wn+fgn", "wn+powerlaw"):
         raise TlsnoiseError(f"pooled model must be 'wn+fgn' or 'wn+powerlaw', got {model!r}", field="model")
@@ -102,7 +110,7 @@ def fit_pooled(
             step += 1
         series, sizes = series[::step], sizes[::step]
         stride *= step
-    ws, Is = [], []
+    ws, Is, ns = [], [], []
     n_total = 0
     for x in series:
         a = np.asarray(x, float).ravel()
@@ -110,7 +118,8 @@ def fit_pooled(
             continue
         _, I = periodogram(a - a.mean())
         ws.append(fourier_frequencies(a.size))
-        Is.append(I)
+        Is.append(np.ravel(I))
+        ns.append(a.size)
         n_total += a.size
     if not ws:
         raise TlsnoiseError("no series of at least 8 samples to pool", field="series")
@@ -131,6 +140,15 @@ def fit_pooled(
         from ._base import Flag
 
         flags |= int(Flag.NOT_CONVERGED)
+    if debiased and model == "wn+fgn":
+        S, dshape = _debiased_pooled(Is, ns, shape)
+        r1, p1, it2, conv = _lm(S, dshape, True, r1, p1, 1e-10, 300)
+        it = it + it2
+        if not conv[0]:
+            from ._base import Flag
+
+            flags |= int(Flag.NOT_CONVERGED)
+        shape = dshape
     est, se, nll = _finish(S, shape, True, r1, p1, np.ones(1, bool), flags)
     fit = WhittleFit(
         model,
@@ -148,6 +166,30 @@ def fit_pooled(
             "pooled_stride": stride,  # every stride-th series was pooled
             "bounds": [shape.lo, shape.hi],
             "min_length_hint": MIN_LENGTH,
+            "debiased": bool(debiased and model == "wn+fgn"),
         },
     )
     return with_alpha(fit) if shape.param == "d" else fit
+
+
+def _debiased_pooled(Is: list, ns: list, shape: Shape) -> tuple[Spectra, Shape]:
+    """The pooled spectra sorted by series length, and the fGn shape whose values at each series'
+    frequencies are the expected periodogram of that length (debiased Whittle)."""
+    from ..spectra import fgn_expected_periodogram
+
+    order = np.argsort(np.asarray(ns), kind="stable")
+    lengths = np.asarray(ns)[order]
+    blocks = [(int(n), int(k)) for n, k in zip(*np.unique(lengths, return_counts=True), strict=True)]
+    I = np.concatenate([Is[i] for i in order])[None, :]
+    w = np.concatenate([fourier_frequencies(int(n)) for n in lengths])
+
+    def values(_w, _n, p, _cache):
+        g, dg = [], []
+        for n, k in blocks:
+            gj, dgj = fgn_expected_periodogram(n, p, deriv=True)
+            g.append(np.tile(gj, k))
+            dg.append(np.tile(dgj, k))
+        return np.concatenate(g, axis=-1), np.concatenate(dg, axis=-1)
+
+    S = Spectra(np.array([int(lengths.sum())]), np.array([float(w.size)]), I, w, None, np.ones(1), w, 0)
+    return S, Shape("fgn_pooled_debiased", "H", shape.lo, shape.hi, shape.grid, values)
