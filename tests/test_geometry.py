@@ -215,7 +215,8 @@ def test_real_floor_plane_of_the_pump_scan():
     assert a.fit.converged
     assert abs(a.fit.normal[2]) > 0.999  # a floor
     rms = np.sqrt(np.mean((scan.xyz[a.inliers] @ a.fit.normal - a.fit.d) ** 2))
-    assert 1e-3 < rms < 3e-3
+    # the points within 4 robust scales of the rigorous fit (heavier-tailed than Gaussian here)
+    assert 1e-3 < rms < 4e-3
     ls = a.series(policy="split", min_length=128)
     assert ls.summary()["n_lines_used"] >= 40
     for seg in ls.segments:
@@ -242,3 +243,24 @@ def test_identifiability_warns_for_every_channel_and_names_the_dominant_source()
     for c in ("r", "phi"):
         assert "describe the lam encoder noise" in by_channel[c], by_channel[c]
     assert "lam" not in by_channel  # its own source dominates it
+
+
+def test_outlier_free_lines_are_not_cut():
+    """White noise, no outlier: the LMedS cut alone removes about 1 % of the points and cuts the
+    lines there; the re-admission by the rigorous fit keeps all but a handful, and the lines whole."""
+    sim = simulate_panel(PanelScenario(preset="H", noise=WHITE, width=0.5, height=0.5, seed=12))
+    a = extract_plane(sim.scan, prior=PRIOR)
+    n = int(sim.scan.valid.sum())
+    assert a.lmeds.inliers.sum() < 0.995 * n  # what LMedS alone keeps
+    assert a.n_outliers <= 0.001 * n  # after re-admission (Gaussian beyond 4 scales: 6e-5)
+    ls = a.series(policy="split", min_length=16)
+    full = np.array([seg.n for seg in ls.segments])
+    assert np.median(full) == sim.scan.valid.sum(axis=1).max()
+
+
+def test_outliers_stay_out_after_readmission():
+    """A disc of points 5-30 mm off the plane: the re-admission keeps them out."""
+    sim = simulate_panel(PanelScenario(preset="H", noise=WHITE, outlier_radius=0.05, seed=13))
+    a = extract_plane(sim.scan, prior=PRIOR)
+    assert a.n_outliers >= sim.truth["n_outliers"]
+    assert a.n_outliers <= sim.truth["n_outliers"] + 0.001 * a.n_roi

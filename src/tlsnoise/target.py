@@ -130,6 +130,26 @@ class Misclosures:
     scale: float
 
 
+READMIT = 4.0  # points within 4 robust scales of the rigorous fit stay (Gaussian: all but 6e-5)
+
+
+def _readmitted(points: Points, fit: PlaneFit, prior: PolarPrior, chunk: int = 1 << 18) -> NDArray[np.bool_]:
+    """The region's points whose misclosure ``n^T x - d`` at the Gauss-Helmert plane lies within
+    ``READMIT`` robust scales: each misclosure standardised by its prior standard deviation
+    ``sqrt(sum_j B_j^2 var_j)``, the scale 1.4826 times the median of their absolute values (not
+    inflated by the outliers it is to exclude, unlike ``sigma0``)."""
+    xyz = points.xyz
+    u = np.empty(xyz.shape[0])
+    for a in range(0, xyz.shape[0], chunk):
+        b = min(xyz.shape[0], a + chunk)
+        w = xyz[a:b] @ fit.normal - fit.d
+        lp = np.stack(cartesian_to_polar(xyz[a:b]), axis=1)
+        _, B = condition_rows("polar", lp, fit.normal)
+        u[a:b] = w / np.sqrt(np.sum(B * B * prior.variances(lp[:, 0]), axis=1))
+    scale = 1.4826 * float(np.median(np.abs(u)))
+    return np.abs(u) <= READMIT * scale
+
+
 def misclosures(
     points: Points, normal: NDArray[np.float64], d: float, cut: float | None = SOURCE_CUT
 ) -> Misclosures:
@@ -361,6 +381,18 @@ def fit_points(
     if observations == "polar":
         del pts
         fit = fit_plane_ghm(l, var, "polar", x0=x0, chunk=chunk)
+        if reject_outliers:
+            # re-admission by the rigorous fit: the LMedS cut (2.5 robust scales) also removes
+            # 1-2 % of good points and cuts the lines there; keep every point of the region whose
+            # standardised misclosure at the Gauss-Helmert plane lies within READMIT robust scales,
+            # and refit once if the set changed
+            keep2 = _readmitted(points, fit, prior)
+            if not np.array_equal(keep2, keep):
+                keep = keep2
+                cols, rows = points.cols[keep], points.rows[keep]
+                l = np.stack(cartesian_to_polar(points.xyz[keep]), axis=1)
+                var = prior.variances(l[:, 0]) if prior.range_b else prior.variances(l[:1, 0])[0]
+                fit = fit_plane_ghm(l, var, "polar", x0=(fit.normal, fit.d), chunk=chunk)
         vpol = fit.residuals
         adjusted = l  # identifiability at l + v, block by block below
     else:

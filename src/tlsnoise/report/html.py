@@ -190,7 +190,7 @@ def render_html(doc: dict[str, Any], figures: dict[str, dict[str, str]], model: 
         ),
         "<h2>Plane (Gauss-Helmert fit)</h2>",
         _table(
-            ["normal", "d [m]", "sigma0", "points", "outliers (LMedS)", "iterations"],
+            ["normal", "d [m]", "sigma0", "points", "outliers (LMedS, then 4 robust scales)", "iterations"],
             [
                 [
                     ", ".join(_f(v, ".6f") for v in pl["normal"]),
