@@ -61,6 +61,9 @@ def test_campaign_grid_and_calibration(done):
         assert s["f_laser_hz"] == d["scan"]["f_laser_hz"]
         for c in ("r", "phi", "lam"):
             assert s["residual"][c]["R_fn_tot"] == d["summary"][c]["R_fn_tot"]["mean"]
+            pooled = d["model"]["residual_channels"][c]
+            assert s["residual"][c]["R_pooled"] == pytest.approx(100 * pooled["R"], rel=1e-12)
+            assert s["residual"][c]["adequacy"] == pooled["adequacy"]["verdict"]
         # the range noise of the observations is identified and within 3 SE of the truth
         r = s["sources"]["r"]
         assert r["identified"]["sigma"]

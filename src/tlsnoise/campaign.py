@@ -407,6 +407,21 @@ def _mean(summary: dict[str, Any], c: str, q: str) -> float | None:
     return (summary.get(c, {}).get(q) or {}).get("mean")
 
 
+def _pooled(doc: dict[str, Any], c: str) -> dict[str, Any]:
+    """The pooled white + fGn fit of a channel (``model.json`` ``residual_channels``): R [%] and H with
+    their SEs, the one-sided bounds where they sit at a bound, and the adequacy verdict."""
+    pc = ((doc.get("model") or {}).get("residual_channels") or {}).get(c) or {}
+    se = pc.get("se") or {}
+    return {
+        "R_pooled": None if pc.get("R") is None else 100 * pc["R"],
+        "R_pooled_se": None if se.get("R") is None else 100 * se["R"],
+        "H_pooled": pc.get("H"),
+        "H_pooled_se": se.get("H"),
+        "bounds": pc.get("bounds") or {},
+        "adequacy": (pc.get("adequacy") or {}).get("verdict"),
+    }
+
+
 def campaign_document(
     campaign: Campaign, docs: list[dict[str, Any]], reused: dict[str, bool], digests: dict[str, str]
 ) -> dict[str, Any]:
@@ -436,7 +451,10 @@ def campaign_document(
                 },
                 "source_error": (d.get("sources") or {}).get("error"),
                 "residual": {
-                    c: {q: _mean(sm, c, q) for q in ("R_fn_tot", "fc_hz", "R_joint", "H")}
+                    c: {
+                        **{q: _mean(sm, c, q) for q in ("R_fn_tot", "fc_hz", "R_joint", "H")},
+                        **_pooled(d, c),
+                    }
                     for c in ("r", "phi", "lam")
                 },
                 "r_c": (sm.get("r_c") or {}).get("mean"),

@@ -88,8 +88,8 @@ def run_demo(
     lines = [
         f"tlsnoise demo: simulated {t['grid']['n_cols']} scanning lines, {t['n_valid']} points "
         f"({t['n_outliers']} in the overexposed disc), preset SH (f_laser {t['f_laser_hz']:.0f} Hz)",
-        f"  plane: {p['n_points']} inliers, {p['n_outliers']} outliers (LMedS, then re-admitted within 4 robust scales), "
-        f"sigma0 = {p['sigma0']:.3f}",
+        f"  plane: {p['n_points']} inliers, {p['n_outliers']} outliers (LMedS, then re-admitted within "
+        f"4 robust scales), sigma0 = {p['sigma0']:.3f}",
         f"  residual series: {result['series']['n_segments']} lines, median length "
         f"{result['series']['length_median']:.0f}",
         "",

@@ -37,6 +37,24 @@ def _source_cells(p: dict[str, Any] | None, c: str) -> list[str]:
     return [sig, R, H]
 
 
+def _residual_cells(q: dict[str, Any]) -> list[str]:
+    """Verdict, R_FN/tot, fc and the pooled R and H (or their one-sided bounds) of one channel."""
+    b = q.get("bounds") or {}
+    ad = q.get("adequacy") or "–"
+    cells = [ad if ad != "not adequate" else "<b>not adequate</b>"]
+    cells += [_f(q["R_fn_tot"], ".1f"), _f(q["fc_hz"], ".2f", 1e-3)]
+    if "R_upper" in b:
+        ub = b["R_upper"].get("bound")
+        return [*cells, "&le; " + _f(ub, ".1f", 100) if ub is not None else "no flicker", "–"]
+    R = f"{_f(q.get('R_pooled'), '.1f')} &plusmn; {_f(q.get('R_pooled_se'), '.1f')}"
+    if "H_lower" in b:
+        lb = b["H_lower"].get("bound")
+        H = "&ge; " + _f(lb, ".3f") if lb is not None else "at the bound"
+    else:
+        H = f"{_f(q.get('H_pooled'), '.3f')} &plusmn; {_f(q.get('H_pooled_se'), '.3f')}"
+    return [*cells, R, H]
+
+
 def _line_row(label: str, ln: dict[str, Any], unit: str, scale: float) -> list[str]:
     """One calibration line: intercept [unit] and slope [unit per kHz of f_laser], SEs, R^2."""
     per_khz = scale * 1e3
@@ -99,24 +117,20 @@ def render_campaign(doc: dict[str, Any], figure_png: bytes | None = None) -> str
     parts.append(_table(head, rows, "sources"))
     parts.append("<h2>Statistics of the residual series (the paper's Table 2)</h2>")
     parts.append(
-        "<p>Means over the lines of each setting's first target; they describe the misclosure seen "
-        "through each residual channel, not the noise of the observation itself.</p>"
+        "<p>Per setting's first target: the verdict on the white + fGn model, the paper's R_FN/tot and "
+        "cut-off (means over the lines), and R and H of the white + fGn fit pooled over the lines "
+        "(&le; / &ge;: one-sided 95 % profile bounds where the estimate sits at a bound). They describe "
+        "the misclosure seen through each residual channel, not the noise of the observation itself.</p>"
     )
     head = ["setting", "f_laser [kHz]"]
     for c in ("r", "phi", "lam"):
-        head += [f"{c} R_FN/tot [%]", f"{c} fc [kHz]", f"{c} joint R [%]", f"{c} H"]
+        head += [f"{c} model", f"{c} R_FN/tot [%]", f"{c} fc [kHz]", f"{c} R [%] (pooled)", f"{c} H (pooled)"]
     head.append("r_c")
     rows = []
     for s in st:
         row = [html.escape(s["name"]), _f(s["f_laser_hz"], ".1f", 1e-3)]
         for c in ("r", "phi", "lam"):
-            q = s["residual"][c]
-            row += [
-                _f(q["R_fn_tot"], ".1f"),
-                _f(q["fc_hz"], ".2f", 1e-3),
-                _f(q["R_joint"], ".1f"),
-                _f(q["H"], ".3f"),
-            ]
+            row += _residual_cells(s["residual"][c])
         row.append(_f(s["r_c"], ".3f"))
         rows.append(row)
     parts.append(_table(head, rows, "table2"))
