@@ -11,7 +11,9 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("TLSNOISE_SHARED", ROOT.parent / "shared"))
 DATA = SHARED / "data"
-REFERENCE = SHARED / "reference"
+# reference values of independent implementations, copied into the repository (tests/data/reference/
+# README.md says where they come from; validation/reference_exact_mle.py recomputes the exact ones)
+REFERENCE = ROOT / "tests" / "data" / "reference"
 
 
 def shared_file(name: str) -> Path:
@@ -23,8 +25,8 @@ def shared_file(name: str) -> Path:
 
 
 def reference_dir() -> Path:
-    if not (REFERENCE / "reference.json").is_file():
-        pytest.skip(f"{REFERENCE} is absent (shared reference values ship beside the repository)")
+    """The reference values in the repository (a missing copy is an error, not a skip)."""
+    assert (REFERENCE / "reference.json").is_file(), f"{REFERENCE} is missing from the repository"
     return REFERENCE
 
 

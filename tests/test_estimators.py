@@ -32,7 +32,7 @@ def load_reference():
 
 # ------------------------------------------------------------------ independent implementations
 def test_longmemo_objective_matches_whittleest():
-    """R 4.2.2, longmemo 1.1-4, WhittleEst(x, model = "fGn") (shared/reference/README.md)."""
+    """R 4.2.2, longmemo 1.1-4, WhittleEst(x, model = "fGn") (tests/data/reference/README.md)."""
     checked = 0
     for s, x in load_reference():
         ref = s["longmemo_WhittleEst"]["H"]
@@ -53,7 +53,7 @@ def test_profile_whittle_close_to_whittleest():
 
 
 def test_joint_within_two_se_of_exact_likelihood():
-    """Exact Gaussian ML of s2 [(1-R) I + R Gamma_H] (shared/reference) vs the joint Whittle fit."""
+    """Exact Gaussian ML of s2 [(1-R) I + R Gamma_H] (tests/data/reference) vs the joint Whittle fit."""
     compared = 0
     for s, x in load_reference():
         e = s["exact_mle_wn_fgn"]

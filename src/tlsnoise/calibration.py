@@ -18,11 +18,12 @@ import numpy as np
 
 from ._version import __version__
 from .errors import TlsnoiseError
+from .observations import CHANNELS
 
 __all__ = ["SCHEMA", "calibrate", "predict"]
 
 SCHEMA = "tlsnoise.calibration/1"
-CHANNELS = ("r", "phi", "lam")
+
 QUANTITIES = ("fc_hz", "R_fn_tot", "R_joint", "H")
 SOURCE_QUANTITIES = ("sigma", "R", "H")
 

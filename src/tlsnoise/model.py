@@ -58,13 +58,14 @@ from typing import Any
 
 from ._version import __version__
 from .errors import TlsnoiseError
+from .observations import CHANNELS
 
 __all__ = ["SCHEMA", "load_model", "validate_model"]
 
 SCHEMA = "tlsnoise.model/2"
 SCHEMA_1 = "tlsnoise.model/1"
 SCHEMAS = (SCHEMA_1, SCHEMA)
-CHANNELS = ("r", "phi", "lam")
+
 # plausible standard deviations: below the rounding of float coordinates, above a metre or a radian
 # there is no scanner noise (and the squares stay far from float overflow and underflow)
 SIGMA_RANGE = {"r": (1e-12, 10.0, "m"), "phi": (1e-15, 0.1, "rad"), "lam": (1e-15, 0.1, "rad")}

@@ -29,7 +29,7 @@ __all__ = [
     "line_series_points",
 ]
 
-CHANNELS = ("r", "phi", "lam")
+from .observations import CHANNELS
 
 
 def detrend(x: ArrayLike, kind: str = "constant", name: str | None = None) -> NDArray[np.float64]:

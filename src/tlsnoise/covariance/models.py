@@ -29,7 +29,8 @@ from .linalg import BlockToeplitz
 
 __all__ = ["ChannelModel", "StochasticModel", "channel_first_column", "cross_first_column"]
 
-CHANNELS = ("r", "phi", "lam")
+from ..observations import CHANNELS
+
 H_MAX = 0.99
 
 

@@ -72,7 +72,8 @@ __all__ = [
     "source_information",
 ]
 
-SOURCES = ("r", "phi", "lam")
+from ..observations import CHANNELS as SOURCES
+
 UNITS = {"r": "m", "phi": "rad", "lam": "rad"}
 RANGE_MODELS = ("constant", "incidence", "intensity", "incidence+intensity")
 NAMES = ("a_r", "c_r", "H_r", "a_phi", "c_phi", "H_phi", "a_lam", "c_lam", "H_lam", "c_x", "kappa", "b")

@@ -26,7 +26,8 @@ __all__ = [
     "start_figures",
 ]
 
-CHANNELS = ("r", "phi", "lam")
+from ..observations import CHANNELS
+
 LABEL = {"r": "range r", "phi": "vertical angle phi", "lam": "horizontal angle lam"}
 EDGE_UNIT = {
     "r": ("mm", 1e3),

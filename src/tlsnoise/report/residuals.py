@@ -16,7 +16,7 @@ from typing import Any
 
 __all__ = ["CHANNEL_ORDER", "residual_channels_view"]
 
-CHANNEL_ORDER = ("r", "phi", "lam")
+from ..observations import CHANNELS as CHANNEL_ORDER
 
 
 def _num(v: Any, spec: str, scale: float = 1.0) -> str:

@@ -31,7 +31,7 @@ from .generators import fgn, mixed_noise, powerlaw_noise
 
 __all__ = ["ChannelNoise", "PanelScenario", "SimulatedScan", "simulate_panel", "write_simulation"]
 
-CHANNELS = ("r", "phi", "lam")
+from ..observations import CHANNELS
 
 
 @dataclass
