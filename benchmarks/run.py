@@ -31,16 +31,15 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
-from scipy import optimize, signal
 from scipy.linalg import cho_factor, cho_solve
 from threadpoolctl import threadpool_limits
 
 from tlsnoise import __version__
+from tlsnoise.noise._reference import naive_joint, naive_paper, naive_rc
 from tlsnoise.noise.acvf import williams_filter
 from tlsnoise.noise.butterworth import paper_separation
 from tlsnoise.noise.crosscorr import cross_correlation
 from tlsnoise.noise.estimators import fit_wn_fgn, fit_wn_powerlaw
-from tlsnoise.noise.spectra import fgn_sd, fourier_frequencies
 from tlsnoise.simulation import fgn
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -62,72 +61,6 @@ def median_time(f, repeat: int) -> float:
 
 
 # ----------------------------------------------------------------------------------------- a
-def naive_slope(y: np.ndarray) -> float:
-    n = y.size
-    w = fourier_frequencies(n)
-    f = np.fft.rfft(y)[1 : w.size + 1]
-    I = np.abs(f) ** 2 / (2 * np.pi * n)
-    L = np.log(np.abs(2 * np.sin(w / 2)))
-
-    def obj(d):
-        return w.size * np.log(np.mean(I * np.exp(2 * d * L))) - 2 * d * L.sum()
-
-    return 2 * optimize.minimize_scalar(obj, bounds=(-2, 4), method="bounded", options={"xatol": 1e-9}).x
-
-
-def naive_paper(x: np.ndarray) -> tuple[float, float]:
-    xc = x - x.mean()
-    n = xc.size
-    if naive_slope(xc) >= 1:
-        return 100.0, 0.5
-    lo, hi = np.log(2 / n), np.log(0.5 * (1 - 1e-9))
-    b, a = signal.butter(1, 2 * np.exp(lo))
-    if naive_slope(signal.lfilter(b, a, xc)) < 1:
-        return 0.0, np.exp(lo)
-    while hi - lo > 2e-5:
-        mid = 0.5 * (lo + hi)
-        b, a = signal.butter(1, 2 * np.exp(mid))
-        if naive_slope(signal.lfilter(b, a, xc)) >= 1:
-            lo = mid
-        else:
-            hi = mid
-    fc = np.exp(0.5 * (lo + hi))
-    b, a = signal.butter(1, 2 * fc)
-    return 100 * signal.lfilter(b, a, xc).var() / xc.var(), fc
-
-
-def naive_joint(x: np.ndarray) -> tuple[float, float]:
-    n = x.size
-    w = fourier_frequencies(n)
-    I = np.abs(np.fft.rfft(x)[1 : w.size + 1]) ** 2 / (2 * np.pi * n)
-
-    def obj(p):
-        rho, H = p
-        s = (1 - rho) / (2 * np.pi) + rho * fgn_sd(w, H)
-        return w.size * np.log(np.mean(I / s)) + np.log(s).sum()
-
-    best = min(
-        (
-            optimize.minimize(obj, x0, method="L-BFGS-B", bounds=[(0, 1), (0.5, 0.99)])
-            for x0 in ((0.5, 0.75), (0.9, 0.95))
-        ),
-        key=lambda r: r.fun,
-    )
-    rho, H = best.x
-    g = fgn_sd(w, H)
-    s = (1 - rho) / (2 * np.pi) + rho * g
-    return 100 * rho * g.sum() / s.sum(), H
-
-
-def naive_rc(a: np.ndarray, b: np.ndarray) -> float:
-    a, b = a - a.mean(), b - b.mean()
-    n, L = a.size, min(50, a.size // 4)
-    c = np.array([np.sum(a[: n - t] * b[t:]) / n for t in range(L + 1)])
-    rho = c / c[0]
-    tau = np.arange(L + 1)
-    return optimize.minimize_scalar(lambda r: np.sum((rho - r**tau) ** 2), bounds=(0, 1), method="bounded").x
-
-
 def bench_noise(lines: int, n: int, repeat: int, subset: int) -> None:
     rng = np.random.default_rng(0)
     X = {
