@@ -194,9 +194,10 @@ def main() -> None:
     print(text)
     p = Path(a.out)
     old = p.read_text() if p.exists() else ""
-    if "\n## Whole commands" in old:
-        head = old[: old.index("\n## Whole commands") + 1]
-        rest = old[old.index("\n## Whole commands") + 1 :]
+    mark = "\n## Whole commands\n"  # exactly this heading (not "## Whole commands: where ...")
+    if mark in old:
+        head = old[: old.index(mark) + 1]
+        rest = old[old.index(mark) + 1 :]
         nxt = rest.find("\n## ", 3)
         old = head + (rest[nxt + 1 :] if nxt >= 0 else "")
     p.write_text(old.rstrip("\n") + "\n\n" + text)

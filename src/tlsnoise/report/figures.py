@@ -52,19 +52,24 @@ def _figure(**kw: Any) -> Figure:
     return Figure(**kw)
 
 
-def save_figure(fig: Figure, path: str | Path, fmt: str) -> None:
-    """Save ``fig`` as ``fmt`` (png or svg) to ``path``, atomically and reproducibly (no date)."""
+def save_figure(fig: Figure, path: str | Path, fmt: str, tight: bool = True) -> None:
+    """Save ``fig`` as ``fmt`` (png or svg) to ``path``, atomically and reproducibly (no date).
+    ``tight=False`` for a figure that sets its own margins (a tight bounding box draws it twice)."""
+    kw: dict[str, Any] = (
+        {"metadata": {"Date": None}} if fmt == "svg" else {"pil_kwargs": {"compress_level": 1}}
+    )
     with atomic_write(path, "wb") as fh:
-        fig.savefig(
-            fh, format=fmt, dpi=110, bbox_inches="tight", metadata={"Date": None} if fmt == "svg" else None
-        )
+        fig.savefig(fh, format=fmt, dpi=110, bbox_inches="tight" if tight else None, **kw)
+
+
+FIXED_LAYOUT = {"psd", "series"}  # figures that set their margins (drawn once when saved)
 
 
 def _save(fig: Figure, out: Path, name: str, formats: tuple[str, ...]) -> dict[str, str]:
     paths = {}
     for ext in formats:
         p = out / f"{name}.{ext}"
-        save_figure(fig, p, ext)
+        save_figure(fig, p, ext, tight=name not in FIXED_LAYOUT)
         paths[ext] = str(p)
     return paths
 
@@ -111,16 +116,26 @@ def _psd(doc: dict[str, Any]) -> Figure:
             )
             top.set_xlabel("frequency [Hz]")
         ax.legend(fontsize=6.5, loc="lower left")
+        # plain "1e-07" tick labels, no minor ticks: mathtext labels were most of this figure's time
+        from matplotlib import ticker
+
+        for axis in (ax.xaxis, ax.yaxis):
+            axis.set_major_formatter(ticker.LogFormatter())
+            axis.set_minor_locator(ticker.NullLocator())
+            axis.set_minor_formatter(ticker.NullFormatter())
+        if f_laser:
+            top.xaxis.set_major_formatter(ticker.LogFormatter())
+            top.xaxis.set_minor_locator(ticker.NullLocator())
     fig.text(
         0.5,
-        -0.02,
+        0.015,
         "The corner of the fit is where its white and flicker parts are equal; the paper's cut-off is "
         "where a Butterworth low-pass best separates the slopes of the periodogram (Eq. 4): the two "
         "need not coincide.",
         ha="center",
         fontsize=8,
     )
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.06, right=0.99, bottom=0.17, top=0.8, wspace=0.32)
     return fig
 
 
@@ -139,6 +154,7 @@ def _series(doc: dict[str, Any]) -> Figure:
         ax.set_ylabel(f"v_{c} [{unit}]")
         ax.legend(fontsize=7, loc="upper right")
     axes[-1].set_xlabel("row (time index within the line)")
+    fig.subplots_adjust(left=0.08, right=0.98, bottom=0.08, top=0.98, hspace=0.08)
     return fig
 
 
