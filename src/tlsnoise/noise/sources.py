@@ -1008,9 +1008,11 @@ def _fit_one(sp: _Spectral, start, prior, kind: str, cross: bool, warm: dict | N
             break
         if "r" not in fixed and not params["r"]["identified"]["sigma"] and params["r"]["at_bound"]["H"]:
             notes.append(
-                f"the range flicker runs to H = {params['r']['H']:.3f} (a bound): white + fGn noise does not "
-                "describe these misclosures (a trend or a curved target along the lines?); try a tighter "
-                "or flatter region"
+                f"the range flicker runs to H = {params['r']['H']:.3f} (a bound) and its sigma is not "
+                "identified: with H near 1 on lines this short the flicker variance is hardly separable "
+                "from a level; if the residual model is also not adequate (the verdict of the residual "
+                "series), a trend or a curved target along the lines is the likelier cause: try a "
+                "tighter or flatter region"
             )
     no_cross = True
     if cross and not fixed and params["phi"]["identified"]["R"] and params["lam"]["identified"]["R"]:
