@@ -181,3 +181,19 @@ def test_region_box_keeps_epochs_comparable(epochs):
 
 def test_region_type():
     assert Region(cols=(0, 5)).to_dict()["cols"] == (0, 5)
+
+
+def test_estimate_model_is_the_model_file_of_analyze(epochs):
+    """The library call deform uses gives the model analyze writes to model.json."""
+    from tlsnoise.analysis import estimate_model
+    from tlsnoise.io import read_scan
+    from tlsnoise.model import load_model
+
+    (e0, _), model_file, _ = epochs
+    got = estimate_model(read_scan(e0), str(e0), f_laser=273438.0)
+    want = StochasticModel.from_dict(load_model(model_file))
+    a, b = got.to_dict(), want.to_dict()
+    assert set(a) == set(b)
+    for c in ("r", "phi", "lam"):
+        for k in ("sigma", "R", "H"):
+            assert a["channels"][c][k] == pytest.approx(b["channels"][c][k], rel=1e-9), (c, k)

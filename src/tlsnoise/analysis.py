@@ -35,6 +35,7 @@ __all__ = [
     "analyze_targets",
     "check_not_rounding",
     "coordinate_step",
+    "estimate_model",
 ]
 
 
@@ -523,6 +524,17 @@ def analyze_points(
     pooled, *rest = side.results()
     fit, err = rest[0] if rest else (None, None)
     return AnalysisResult(info, plane, series, noise, f_laser, options, fit, err, pooled=pooled)
+
+
+def estimate_model(scan: Scan, source: str = "", **kw: Any) -> Any:
+    """The stochastic model of one scan as a :class:`~tlsnoise.covariance.models.StochasticModel`,
+    without writing files: :func:`analyze_scan` (``kw`` its options), then the model document
+    ``analyze`` writes to ``model.json`` (:func:`tlsnoise.model.build_model`; ``source`` its file
+    name).  What ``deform`` uses for the models of its epochs."""
+    from .covariance.models import StochasticModel
+    from .model import build_model
+
+    return StochasticModel.from_dict(build_model(analyze_scan(scan, **kw), source))
 
 
 def pooled_fits(series: LineSeries) -> dict[str, Any]:

@@ -1003,11 +1003,9 @@ def _deform_args(p: argparse.ArgumentParser) -> None:
 
 
 def _deform(args: argparse.Namespace) -> int:
-    from ..analysis import analyze_scan
-    from ..covariance.models import StochasticModel
+    from ..analysis import estimate_model
     from ..deformation import compare_epochs
     from ..io import read_scan
-    from ..model import build_model
 
     if args.model and (given := estimation_options_given(args)):
         raise TlsnoiseError(
@@ -1022,8 +1020,7 @@ def _deform(args: argparse.Namespace) -> int:
         models = _load_stochastic_model(args.model)
     else:
         models = [
-            StochasticModel.from_dict(build_model(analyze_scan(s, **kw), path))
-            for s, path in zip(scans, (args.epoch1, args.epoch2), strict=True)
+            estimate_model(s, path, **kw) for s, path in zip(scans, (args.epoch1, args.epoch2), strict=True)
         ]
     res = compare_epochs(scans[0], scans[1], models, kw["region"], alpha=args.alpha, seed=kw["seed"])
     d = res.to_dict()
