@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -177,6 +177,7 @@ class AnalysisResult:
     source_error: str | None = None  # why there is no source fit
     targets: tuple[dict[str, Any], ...] = ()  # every target of the source fit (this one first)
     pooled: dict[str, Any] | None = None  # per channel the pooled residual fit (pooled_fits)
+    plots: dict[str, Any] | None = None  # the figures' data (plot_data), computed by the analysis
 
     def lines(self) -> list[dict[str, Any]]:
         out = []
@@ -346,7 +347,7 @@ class AnalysisResult:
             "series": self.series.summary(),
             "lines": self.lines() if per_line else [],
             "summary": summ,
-            "plots": self.plot_data(),
+            "plots": self.plots if self.plots is not None else self.plot_data(),
         }
 
 
@@ -523,7 +524,9 @@ def analyze_points(
     say("sources")
     pooled, *rest = side.results()
     fit, err = rest[0] if rest else (None, None)
-    return AnalysisResult(info, plane, series, noise, f_laser, options, fit, err, pooled=pooled)
+    res = AnalysisResult(info, plane, series, noise, f_laser, options, fit, err, pooled=pooled)
+    # the figures' data too, so that the writers only serialise
+    return replace(res, plots=res.plot_data())
 
 
 def estimate_model(scan: Scan, source: str = "", **kw: Any) -> Any:
@@ -663,7 +666,6 @@ def analyze_targets(
             for t, nm in zip(targets, names, strict=True)
         ],
     )
-    from dataclasses import replace
 
     return replace(first, options=options, sources=fit, source_error=err, targets=summaries)
 
