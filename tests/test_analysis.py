@@ -2,6 +2,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -72,7 +73,8 @@ def test_many_lines_keep_result_json_compact(tmp_path, monkeypatch):
     small = outputs.write_outputs(res, tmp_path / "a", "s", ["x"], figures=False)
     monkeypatch.setattr(outputs, "LINES_IN_RESULT_MAX", m - 1)
     monkeypatch.setattr(analysis, "ALONG_MAX", 10)
-    big = outputs.write_outputs(res, tmp_path / "b", "s", ["x"], figures=True)
+    # the analysis computed its plot data with the default ALONG_MAX: drawn again with 10
+    big = outputs.write_outputs(replace(res, plots=None), tmp_path / "b", "s", ["x"], figures=True)
     a = json.loads(small["result"].read_text())
     b = json.loads(big["result"].read_text())
     assert len(a["lines"]) == m and b["lines"] == [] and b["lines_file"] == "lines.csv"
