@@ -547,7 +547,7 @@ def pooled_fits(series: LineSeries) -> dict[str, Any]:
 
     from .noise.estimators import fit_pooled
     from .noise.estimators._base import Flag
-    from .noise.intervals import edge_bounds, white_objective
+    from .noise.intervals import edge_bounds
 
     out = {}
     with threadpool_limits(1, user_api="blas"):
@@ -559,7 +559,7 @@ def pooled_fits(series: LineSeries) -> dict[str, Any]:
             # where the pooled estimate sits at a bound (no flicker detected, or H at its upper
             # bound): the one-sided profile bound (tlsnoise.noise.intervals)
             used = x[:: fit.options["pooled_stride"]]
-            lr = 2.0 * (white_objective(used) - float(fit.neg_loglik[0]))
+            lr = 2.0 * (fit.options["white_neg_loglik"] - float(fit.neg_loglik[0]))
             at_upper = bool(int(fit.flags[0]) & int(Flag.AT_UPPER))
             fit.options["flicker_lr"] = lr
             fit.options["edge_bounds"] = edge_bounds(

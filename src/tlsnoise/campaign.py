@@ -145,7 +145,7 @@ def _options(doc: Any, path: Path, where: str) -> dict[str, Any]:
 def read_campaign(path: str | Path) -> Campaign:
     """Read and check a campaign file (see the module docstring); every scan must exist."""
     from .analysis import TargetSpec
-    from .io.targets import parse_targets, read_toml
+    from .io.targets import check_table, parse_targets, read_toml
     from .presets import get_preset
 
     p = Path(path)
@@ -160,15 +160,7 @@ def read_campaign(path: str | Path) -> Campaign:
     settings, names = [], set()
     for i, s in enumerate(items):
         where = f"setting[{i + 1}]"
-        if not isinstance(s, dict):
-            raise TlsnoiseError("expected a [[setting]] table", path=str(p), field=where)
-        unknown = set(s) - SETTING_KEYS
-        if unknown:
-            raise TlsnoiseError(
-                f"unknown key(s) {sorted(unknown)} (expected {sorted(SETTING_KEYS)})",
-                path=str(p),
-                field=where,
-            )
+        check_table(s, SETTING_KEYS, p, where, "setting")
         name = s.get("name")
         if not isinstance(name, str) or not name or name != Path(name).name or name.startswith("."):
             raise TlsnoiseError(
@@ -247,22 +239,16 @@ def setting_kwargs(setting: Setting) -> dict[str, Any]:
     }
 
 
-def _file_digest(path: str) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def task_hash(setting: Setting) -> str:
     """SHA-256 of what a setting's analysis depends on: the contents of its scan files, its targets'
     regions, its options, ``f_laser`` and the tlsnoise version."""
+    from .io.transaction import file_sha256
+
     digests: dict[str, str] = {}
     targets = []
     for t in setting.targets:
         if t.path not in digests:
-            digests[t.path] = _file_digest(t.path)
+            digests[t.path] = file_sha256(t.path)
         region = t.region.to_dict() if t.region is not None else None
         targets.append(
             {"file": digests[t.path], "region": region, "scan_index": t.scan_index, "name": t.name}

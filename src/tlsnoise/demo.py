@@ -100,14 +100,15 @@ def run_demo(
         f"  {'':5}  {'true R':>6}  {'paper R_FN/tot':>14}  {'R (pooled)':<22} {'H (pooled)':<32} "
         f"{'fc [kHz]':>8}  H of the lines",
     ]
-    for v in residual_channels_view(result):
+    view = residual_channels_view(result)
+    for v in view:
         c = v["channel"]
         fc = s[c]["fc_hz"]["mean"]
         lines.append(
             f"  {c:<5}  {100 * sc.noise[c].R:5.1f} %  {v['R_paper']:>12} %  {v['R']:<22} {v['H']:<32} "
             f"{'-' if fc is None else f'{fc / 1e3:.1f}':>8}  {v['H_lines']}"
         )
-    for v in residual_channels_view(result):
+    for v in view:
         if v["verdict"] != "adequate":
             lines.append(
                 f"  {v['channel']}: the white + fGn model is {v['verdict']}: " + "; ".join(v["problems"])

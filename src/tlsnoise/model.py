@@ -155,6 +155,8 @@ def load_model(path: str | Path) -> dict[str, Any]:
 
 def build_model(result: Any, source_file: str = "", command: list[str] | None = None) -> dict[str, Any]:
     """The model document of an :class:`~tlsnoise.analysis.AnalysisResult`."""
+    from .noise.estimators._base import finite_or_none
+
     summ = result.summary()
     # estimated by the analysis (tlsnoise.analysis.pooled_fits); computed here only for a result
     # assembled by hand
@@ -189,9 +191,9 @@ def build_model(result: Any, source_file: str = "", command: list[str] | None = 
             # adequacy of the pooled fit (tlsnoise.noise.adequacy) and, at a bound, the one-sided
             # profile bound (tlsnoise.noise.intervals): R <= .. when no flicker is detected, H >= ..
             "gof": {
-                "milhoj_p": _finite(pf["gof_p"][0]),
-                "low_band_p": _finite(pf["gof_low_p"][0]),
-                "flicker_lr": _finite(pf.options.get("flicker_lr")),
+                "milhoj_p": finite_or_none(pf["gof_p"][0]),
+                "low_band_p": finite_or_none(pf["gof_low_p"][0]),
+                "flicker_lr": finite_or_none(pf.options.get("flicker_lr", math.nan)),
             },
             "bounds": pf.options.get("edge_bounds", {}),
             "adequacy": summ[c]["adequacy"],
@@ -226,10 +228,6 @@ def build_model(result: Any, source_file: str = "", command: list[str] | None = 
     elif result.sources.notes:
         doc["notes"] = list(result.sources.notes)
     return usable_model(doc, int(result.series.lengths.max()))
-
-
-def _finite(v: Any) -> float | None:
-    return float(v) if v is not None and math.isfinite(float(v)) else None
 
 
 PRIOR_R, PRIOR_H = 0.0, 0.5  # a source whose flicker is not identified: white noise

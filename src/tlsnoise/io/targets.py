@@ -25,7 +25,7 @@ from typing import Any
 from ..errors import TlsnoiseError
 from ..units import DEG
 
-__all__ = ["parse_targets", "read_targets", "read_toml"]
+__all__ = ["check_table", "parse_targets", "read_targets", "read_toml"]
 
 KEYS = {"scan", "name", "cols", "rows", "lam", "phi", "box", "scan_index", "auto_plane"}
 
@@ -54,6 +54,19 @@ def read_toml(path: str | Path, what: str) -> dict[str, Any]:
         raise TlsnoiseError(f"cannot read {what}: {exc}", path=str(p)) from None
 
 
+def check_table(t: Any, keys: set[str], path: Path, where: str, kind: str) -> dict[str, Any]:
+    """``t`` is a TOML table (``[[kind]]``) whose keys are all in ``keys``; else a
+    :class:`TlsnoiseError` naming the file and the table."""
+    if not isinstance(t, dict):
+        raise TlsnoiseError(f"expected a [[{kind}]] table", path=str(path), field=where)
+    unknown = set(t) - keys
+    if unknown:
+        raise TlsnoiseError(
+            f"unknown key(s) {sorted(unknown)} (expected {sorted(keys)})", path=str(path), field=where
+        )
+    return t
+
+
 def read_targets(path: str | Path) -> list[Any]:
     """The :class:`~tlsnoise.analysis.TargetSpec` list of a targets file (see the module docstring)."""
     p = Path(path)
@@ -73,13 +86,7 @@ def parse_targets(items: list[Any], path: Path, prefix: str = "") -> list[Any]:
     out = []
     for i, t in enumerate(items):
         where = f"{prefix}target[{i + 1}]"
-        if not isinstance(t, dict):
-            raise TlsnoiseError("expected a [[target]] table", path=str(p), field=where)
-        unknown = set(t) - KEYS
-        if unknown:
-            raise TlsnoiseError(
-                f"unknown key(s) {sorted(unknown)} (expected {sorted(KEYS)})", path=str(p), field=where
-            )
+        check_table(t, KEYS, p, where, "target")
         scan = t.get("scan")
         if not isinstance(scan, str) or not scan:
             raise TlsnoiseError('expected the scan file (scan = "PATH")', path=str(p), field=f"{where}.scan")

@@ -192,14 +192,15 @@ def channel_adequacy(fit: Any, white: Any, alpha: float = ALPHA) -> dict[str, An
                 "--detrend linear or a tighter region removes it; the power-law model "
                 "(joint_wn_powerlaw) allows d up to 1.5"
             )
-    if k_flicker <= _binom_critical(n, alpha):
+    chance = _binom_critical(n, alpha)
+    if k_flicker <= chance:
         notes.append(
             f"no flicker noise detected: the likelihood-ratio test against white noise rejects in "
             f"{k_flicker} of {n} lines (no more than chance); R and H describe nothing here"
         )
     out["verdict"] = "not adequate" if problems else "adequate"
     out["notes"] = notes
-    out["flicker_detected"] = k_flicker > _binom_critical(n, alpha)
+    out["flicker_detected"] = k_flicker > chance
     out["median_H"] = float(np.median(H))
     out["problems"] = problems
     out["advice"] = advice

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["LR_ONE_SIDED_95", "edge_bounds", "profile_bound", "white_objective", "whittle_objective"]
+__all__ = ["LR_ONE_SIDED_95", "edge_bounds", "profile_bound", "whittle_objective"]
 
 LR_ONE_SIDED_95 = 2.7055  # chi^2(1) at 0.90: a one-sided 95 % bound
 U = 1.0 / (2.0 * np.pi)
@@ -57,29 +57,20 @@ def _pooled_spectrum(series: ArrayLike | Sequence[ArrayLike]) -> tuple[NDArray, 
 def _shape_fn(w: NDArray, lengths: NDArray, debiased: bool):
     """``H -> g_H`` at the pooled frequencies: the fGn spectral density, or (``debiased``) the
     expected periodogram of each series' length (Sykulski et al. 2019)."""
-    from .spectra import fgn_basis, fgn_expected_periodogram
+    from .estimators.joint import debiased_fgn_values
+    from .spectra import fgn_basis
 
     if not debiased:
         basis = fgn_basis(w)
         return lambda h: _fgn(w, h, basis)
-    blocks = [(int(n), int(k)) for n, k in zip(*np.unique(lengths, return_counts=True), strict=True)]
-
-    def g(h: float) -> NDArray:
-        return np.concatenate([np.tile(fgn_expected_periodogram(n, np.array([h]))[0], k) for n, k in blocks])
-
-    return g
+    values = debiased_fgn_values(lengths)
+    return lambda h: values(w, 0, np.array([[h]]), None)[0][0]
 
 
 def whittle_objective(I: NDArray, w: NDArray, rho: float, H: float, basis: Any) -> float:
     """``M log(mean(I/s)) + sum log s + M`` with ``s = (1 - rho) U + rho g_H`` (the pooled Whittle
     objective of :func:`tlsnoise.noise.estimators.fit_pooled`, the scale profiled out)."""
     return _objective(I, _fgn(w, H, basis), rho)
-
-
-def white_objective(series: ArrayLike | Sequence[ArrayLike]) -> float:
-    """The pooled Whittle objective of white noise (``rho = 0``) for the series."""
-    I, w, _ = _pooled_spectrum(series)
-    return _objective(I, np.full(w.size, U), 0.0)
 
 
 def _fgn(w: NDArray, H: float, basis: Any) -> NDArray:

@@ -79,6 +79,8 @@ def _psd(doc: dict[str, Any]) -> Figure:
     white level, its flicker part and their sum; the corner where the two parts are equal, and the
     paper's Butterworth cut-off as its own line.  Frequency in rad/sample (bottom) and Hz (top, with
     f_laser); density in mm^2 or arcsec^2 per Hz (per rad/sample without f_laser), two-sided."""
+    from matplotlib import ticker
+
     f_laser = (doc.get("scan") or {}).get("f_laser_hz")
     fig = _figure(figsize=(13, 4.4))
     axes = fig.subplots(1, 3)
@@ -117,8 +119,6 @@ def _psd(doc: dict[str, Any]) -> Figure:
             top.set_xlabel("frequency [Hz]")
         ax.legend(fontsize=6.5, loc="lower left")
         # plain "1e-07" tick labels, no minor ticks: mathtext labels were most of this figure's time
-        from matplotlib import ticker
-
         for axis in (ax.xaxis, ax.yaxis):
             axis.set_major_formatter(ticker.LogFormatter())
             axis.set_minor_locator(ticker.NullLocator())

@@ -127,6 +127,10 @@ def fit_pooled(
     I = np.concatenate(Is)[None, :]
     if not np.sum(I) > 0:
         raise TlsnoiseError("the pooled series have no variance", field="series")
+    # the objective of white noise (rho = 0) on the same frequencies: for the likelihood ratio of
+    # flicker against white noise
+    U = 1.0 / (2.0 * np.pi)
+    white_nll = float(w.size * np.log(np.mean(I) / U) + w.size * np.log(U) + w.size)
     S = Spectra(np.array([n_total]), np.array([float(w.size)]), I, w, None, np.ones(1), w, 0)
     # the start grid needs the basin only: on many frequencies it runs on an evenly strided subset
     # (the grid costs 525 shape evaluations per frequency; the refinement uses every frequency)
@@ -167,21 +171,21 @@ def fit_pooled(
             "bounds": [shape.lo, shape.hi],
             "min_length_hint": MIN_LENGTH,
             "debiased": bool(debiased and model == "wn+fgn"),
+            "white_neg_loglik": white_nll,
         },
     )
     return with_alpha(fit) if shape.param == "d" else fit
 
 
-def _debiased_pooled(Is: list, ns: list, shape: Shape) -> tuple[Spectra, Shape]:
-    """The pooled spectra sorted by series length, and the fGn shape whose values at each series'
-    frequencies are the expected periodogram of that length (debiased Whittle)."""
+def debiased_fgn_values(lengths: ArrayLike):
+    """``(w, n, p, cache) -> (g, dg)``: the expected periodogram of unit fGn (and its H-derivative)
+    at the Fourier frequencies of series of the given ``lengths`` (sorted), one after the other, for
+    parameters ``p`` of shape ``(k, 1)`` (the debiased Whittle shape of a pooled fit)."""
     from ..spectra import fgn_expected_periodogram
 
-    order = np.argsort(np.asarray(ns), kind="stable")
-    lengths = np.asarray(ns)[order]
-    blocks = [(int(n), int(k)) for n, k in zip(*np.unique(lengths, return_counts=True), strict=True)]
-    I = np.concatenate([Is[i] for i in order])[None, :]
-    w = np.concatenate([fourier_frequencies(int(n)) for n in lengths])
+    blocks = [
+        (int(n), int(k)) for n, k in zip(*np.unique(np.asarray(lengths), return_counts=True), strict=True)
+    ]
 
     def values(_w, _n, p, _cache):
         g, dg = [], []
@@ -190,6 +194,18 @@ def _debiased_pooled(Is: list, ns: list, shape: Shape) -> tuple[Spectra, Shape]:
             g.append(np.tile(gj, k))
             dg.append(np.tile(dgj, k))
         return np.concatenate(g, axis=-1), np.concatenate(dg, axis=-1)
+
+    return values
+
+
+def _debiased_pooled(Is: list, ns: list, shape: Shape) -> tuple[Spectra, Shape]:
+    """The pooled spectra sorted by series length, and the fGn shape whose values at each series'
+    frequencies are the expected periodogram of that length (debiased Whittle)."""
+    order = np.argsort(np.asarray(ns), kind="stable")
+    lengths = np.asarray(ns)[order]
+    I = np.concatenate([Is[i] for i in order])[None, :]
+    w = np.concatenate([fourier_frequencies(int(n)) for n in lengths])
+    values = debiased_fgn_values(lengths)
 
     S = Spectra(np.array([int(lengths.sum())]), np.array([float(w.size)]), I, w, None, np.ones(1), w, 0)
     return S, Shape("fgn_pooled_debiased", "H", shape.lo, shape.hi, shape.grid, values)
