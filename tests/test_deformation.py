@@ -123,6 +123,37 @@ def test_deform_cli(epochs):
     assert r.returncode == 2 and "--preset" in r.stderr and "--model" in r.stderr
 
 
+def test_deform_cli_predictive_and_known_model(epochs, tmp_path):
+    """The default critical value carries the model's estimation uncertainty (wider than chi2);
+    --known-model gives the chi-square test; a model holding the prior for the range says so."""
+    (e0, e1), model, _ = epochs
+    doc = json.loads(model.read_text())
+    assert doc["estimation"]["names"][:1] == ["r.sigma"], doc["sources"]["r"]
+    pred = json.loads(run_cli("deform", str(e0), str(e1), "--model", str(model), "--json").stdout)
+    known = json.loads(
+        run_cli("deform", str(e0), str(e1), "--model", str(model), "--json", "--known-model").stdout
+    )
+    assert pred["full"]["T"] == pytest.approx(known["full"]["T"], rel=1e-12)
+    assert known["full"]["k"] == pytest.approx(7.8147, abs=1e-4) and "k_known_model" not in known["full"]
+    assert pred["full"]["k_known_model"] == pytest.approx(known["full"]["k"])
+    assert pred["full"]["k"] > known["full"]["k"]  # the model's uncertainty widens the acceptance region
+    assert pred["model_uncertainty"]["parameters"][0] == doc["estimation"]["names"]
+    assert pred["notes"] == [] or all("range" not in n for n in pred["notes"])
+    human = run_cli("deform", str(e0), str(e1), "--model", str(model))
+    assert "predictive, with the model's estimation uncertainty; chi2 would give k = 7.815" in human.stdout
+    # the same model with the range noise at the prior (as analyze writes it when not identified)
+    doc["sources"]["r"]["origin"] = {"sigma": "prior", "R": "prior", "H": "prior"}
+    doc["sources"]["r"].update(R=0.0, H=0.5)
+    doc["estimation"] = {"names": [], "cov": []}
+    prior = tmp_path / "prior.json"
+    prior.write_text(json.dumps(doc))
+    r = run_cli("deform", str(e0), str(e1), "--model", str(prior))
+    warn = next(ln for ln in r.stdout.splitlines() if ln.startswith("warning:"))
+    assert f"holds the prior for r (white, {1e3 * doc['sources']['r']['sigma']:.3f} mm)" in warn
+    assert "--model" in warn
+    assert r.stdout.index("warning:") < r.stdout.index("fully populated VCM")  # the warning first
+
+
 def test_adjust_and_vcm_cli(epochs, tmp_path):
     (e0, _), model, _ = epochs
     res = run_cli("adjust", str(e0), "--model", str(model), "--json")

@@ -21,7 +21,7 @@ from .geometry.roi import Region
 from .scan import Scan
 from .target import PlaneAnalysis, PolarPrior, extract_plane
 
-__all__ = ["WeightedFit", "fit_with_model", "precision_ratio", "weighted_plane_fit"]
+__all__ = ["WeightedFit", "fit_with_model", "inlier_observations", "precision_ratio", "weighted_plane_fit"]
 
 
 def precision_ratio(full: NDArray[np.float64], diag: NDArray[np.float64]) -> dict[str, float]:
@@ -70,10 +70,16 @@ class WeightedFit:
         }
 
 
-def fit_with_model(plane: PlaneAnalysis, scan: Scan, model: StochasticModel) -> tuple[PlaneFit, PlaneFit]:
-    """Full and diagonal fits of the inliers of ``plane`` with the covariance of ``model``."""
+def inlier_observations(plane: PlaneAnalysis, scan: Scan) -> tuple[NDArray, NDArray, NDArray[np.float64]]:
+    """Line, row and ``(r, phi, lam)`` of the inliers of ``plane``, sorted by line, then row."""
     cols, rows = np.nonzero(plane.inliers)
     obs = np.stack([scan.r[cols, rows], scan.phi[cols, rows], scan.lam[cols, rows]], axis=1)
+    return cols, rows, obs
+
+
+def fit_with_model(plane: PlaneAnalysis, scan: Scan, model: StochasticModel) -> tuple[PlaneFit, PlaneFit]:
+    """Full and diagonal fits of the inliers of ``plane`` with the covariance of ``model``."""
+    cols, rows, obs = inlier_observations(plane, scan)
     x0 = (plane.fit.normal, plane.fit.d)
     var = np.array([model.channels[c].sigma ** 2 for c in ("r", "phi", "lam")])
     diag = fit_plane_ghm(obs, var, "polar", x0=x0)

@@ -8,12 +8,13 @@ with correlated noise the diagonal model rejects H0 far more often than alpha wh
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.special import chdtrc, chdtri
+from threadpoolctl import threadpool_limits
 
 from .adjustment import fit_with_model
 from .covariance.models import StochasticModel
@@ -22,8 +23,18 @@ from .geometry.ghm import PlaneFit
 from .geometry.roi import Region
 from .scan import Scan
 from .target import PolarPrior, extract_plane
+from .units import ARCSEC
 
 __all__ = ["EpochComparison", "compare_epochs", "congruence_test", "normal_offset"]
+
+
+def _projection(x1: NDArray[np.float64], x2: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``(4, 3)`` basis orthogonal to ``(n, 0)``: ``Sigma_D`` has rank 3, its null direction is the
+    (common) normal.  Two epochs' normals differ slightly, so that direction is removed explicitly
+    instead of trusting a tiny eigenvalue."""
+    nm = x1[:3] + x2[:3]
+    e = np.concatenate([nm / np.linalg.norm(nm), [0.0]])
+    return np.linalg.svd(np.eye(4) - np.outer(e, e))[0][:, :3]
 
 
 def congruence_test(
@@ -32,28 +43,58 @@ def congruence_test(
     x2: NDArray[np.float64],
     cov2: NDArray[np.float64],
     alpha: float = 0.05,
+    draws: NDArray[np.float64] | None = None,
+    z_per_draw: int = 32,
+    seed: int = 0,
 ) -> dict[str, Any]:
-    """``T = D^T Sigma_D^+ D`` with its chi-square quantile, p-value and decision."""
+    """``T = D^T Sigma_D^+ D`` with its critical value, p-value and decision.
+
+    Without ``draws``: ``k = chi2_{u, 1 - alpha}`` (the model is taken as known; Pelzer 1971).
+    With ``draws`` (``(b, 4, 4)`` covariances of ``D`` under models drawn from the estimation
+    distribution of the model, :class:`~tlsnoise.covariance.propagation.FitSensitivity`), the
+    critical value and p-value are those of the predictive distribution of ``T``: for each draw
+    ``T* = sum_i lambda_i z_i^2`` with ``lambda`` the eigenvalues of ``Sigma_D^+`` times the drawn
+    covariance and ``z`` standard normal (``z_per_draw`` per draw, seeded).  This carries the
+    uncertainty of an estimated model into the test (a parametric bootstrap of ``T`` over the model's
+    estimation distribution; ``docs/validation_deformation.md``); the chi-square values stay in the
+    result as ``k_known_model``, ``p_known_model``.
+    """
     if not 0.0 < alpha < 1.0:
         raise TlsnoiseError(f"alpha must lie in (0, 1), got {alpha}", field="alpha")
     x1 = np.asarray(x1, float)
     x2 = np.asarray(x2, float)
     D = x2 - x1
     S = np.asarray(cov1, float) + np.asarray(cov2, float)
-    # Sigma_D has rank 3: its null direction is the (common) normal, (n, 0).  Two epochs' normals
-    # differ slightly, so remove that direction explicitly instead of trusting a tiny eigenvalue.
-    nm = x1[:3] + x2[:3]
-    e = np.concatenate([nm / np.linalg.norm(nm), [0.0]])
-    V = np.linalg.svd(np.eye(4) - np.outer(e, e))[0][:, :3]
-    Dp = V.T @ D
-    Sp = V.T @ S @ V
-    ev, W = np.linalg.eigh(Sp)
+    V = _projection(x1, x2)
+    ev, W = np.linalg.eigh(V.T @ S @ V)
     keep = ev > 1e-12 * ev.max()
     u = int(keep.sum())
-    proj = W[:, keep].T @ Dp
-    T = float(np.sum(proj * proj / ev[keep]))
+    L = W[:, keep] / np.sqrt(ev[keep])  # whitening of the kept directions
+    proj = L.T @ (V.T @ D)
+    T = float(proj @ proj)
     k = float(chdtri(u, alpha))  # the chi-square quantile of 1 - alpha (scipy.stats.chi2.ppf)
-    return {"T": T, "k": k, "df": u, "p": float(chdtrc(u, T)), "reject": bool(T > k), "alpha": alpha}
+    p = float(chdtrc(u, T))
+    out = {"T": T, "k": k, "df": u, "p": p, "reject": bool(T > k), "alpha": alpha}
+    if draws is None:
+        return out
+    LV = V @ L  # (4, u)
+    lam = np.linalg.eigvalsh(np.einsum("ai,nab,bj->nij", LV, np.asarray(draws, float), LV, optimize=True))
+    rng = np.random.default_rng(seed)
+    z2 = rng.standard_normal((lam.shape[0], z_per_draw, u)) ** 2
+    Ts = np.einsum("bu,bku->bk", np.clip(lam, 0.0, None), z2).ravel()
+    kp = float(np.quantile(Ts, 1.0 - alpha))
+    pp = float((np.count_nonzero(Ts >= T) + 1) / (Ts.size + 1))
+    out.update(
+        k=kp,
+        p=pp,
+        reject=bool(T > kp),
+        k_known_model=k,
+        p_known_model=p,
+        reject_known_model=bool(T > k),
+        critical_value="predictive: the model's estimation uncertainty propagated "
+        f"({lam.shape[0]} models drawn, {Ts.size} values of T)",
+    )
+    return out
 
 
 def normal_offset(f1: PlaneFit, cov1: NDArray, f2: PlaneFit, cov2: NDArray, at: NDArray) -> dict[str, float]:
@@ -74,9 +115,13 @@ class EpochComparison:
     normal_offset_diagonal: dict[str, float]
     models: list[dict[str, Any]]
     fits: list[dict[str, Any]]
+    model_uncertainty: dict[str, Any] | None = None
+    notes: list[str] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
         return {
+            "notes": list(self.notes),
+            "model_uncertainty": self.model_uncertainty,
             "full": self.full,
             "diagonal": self.diagonal,
             "delta": self.delta,
@@ -113,30 +158,76 @@ def compare_epochs(
     region: Region | None = None,
     alpha: float = 0.05,
     seed: int = 0,
+    model_uncertainty: bool = True,
+    draws: int = 2000,
 ) -> EpochComparison:
     """Fit both epochs with the full and the diagonal covariance and test for deformation.
 
-    ``model`` is one model for both epochs or one per epoch.
+    ``model`` is one model for both epochs or one per epoch.  With ``model_uncertainty`` the
+    fully populated test's critical value carries the estimation uncertainty of the model(s)
+    (``draws`` models drawn from each model's estimation distribution, the same draws for both
+    epochs when they share one model; :func:`congruence_test`); a model without any (every
+    parameter a prior) is held fixed.  The diagonal test is the known-model chi-square test.
     """
+    from .adjustment import inlier_observations
+    from .covariance.propagation import FitSensitivity, parameter_distribution
+
     models = model if isinstance(model, list) else [model, model]
+    shared = models[0] is models[1]
     fits = []
     pts = []
+    sens: list[FitSensitivity | None] = []
+    dists = []
     for scan, m in zip((scan1, scan2), models, strict=True):
         prior = PolarPrior(m.channels["r"].sigma, 0.0, m.channels["phi"].sigma, m.channels["lam"].sigma)
         plane = extract_plane(scan, region, prior, seed=seed)
         full, diag = fit_with_model(plane, scan, m)
         fits.append((full, diag))
         pts.append(scan.xyz[plane.inliers])
+        dist = parameter_distribution(m) if model_uncertainty else None
+        dists.append(dist)
+        if dist is not None:
+            cols, rows, obs = inlier_observations(plane, scan)
+            with threadpool_limits(1):
+                sens.append(FitSensitivity(full, obs, cols, rows, m, dist))
+        else:
+            sens.append(None)
     _check_same_target(pts[0], pts[1], fits[0][0].normal)
+    notes = prior_notes(models)
     (f1, d1), (f2, d2) = fits
     c = pts[0].mean(axis=0)
-    full = congruence_test(f1.params, f1.cov_apriori, f2.params, f2.cov_apriori, alpha)
+    S_draws = None
+    mu = None
+    if any(x is not None for x in sens):
+        rng = np.random.default_rng(seed + 7919)
+        theta = [d.sample(draws, rng) if d is not None else None for d in dists]
+        if shared and theta[0] is not None:
+            theta[1] = theta[0]
+        S_draws = np.zeros((draws, 4, 4))
+        for x, f, th in zip(sens, (f1, f2), theta, strict=True):
+            S_draws += x.covariance(th) if x is not None else f.cov_apriori
+        mu = {
+            "method": "predictive critical value: models drawn from each model's estimation "
+            "distribution (normal, from its Fisher information), T's distribution averaged over them",
+            "draws": draws,
+            "shared_model": shared,
+            "parameters": [list(d.names) if d is not None else [] for d in dists],
+            "origin": [d.origin if d is not None else "no uncertainty (priors only)" for d in dists],
+        }
+    elif model_uncertainty:
+        mu = {"method": "none: the model(s) carry no estimation uncertainty (every parameter a prior)"}
+    full = congruence_test(f1.params, f1.cov_apriori, f2.params, f2.cov_apriori, alpha, S_draws, seed=seed)
     diag = congruence_test(d1.params, d1.cov_apriori, d2.params, d2.cov_apriori, alpha)
+    off = normal_offset(f1, f1.cov_apriori, f2, f2.cov_apriori, c)
+    if S_draws is not None:
+        g = np.concatenate([-c, [1.0]])
+        sd = np.sqrt(np.einsum("a,nab,b->n", g, S_draws, g))
+        off["sd_predictive"] = float(np.sqrt(np.mean(sd**2)))
     return EpochComparison(
         full,
         diag,
         (f2.params - f1.params).tolist(),
-        normal_offset(f1, f1.cov_apriori, f2, f2.cov_apriori, c),
+        off,
         normal_offset(d1, d1.cov_apriori, d2, d2.cov_apriori, c),
         [m.to_dict() for m in models],
         [
@@ -147,4 +238,41 @@ def compare_epochs(
             }
             for (f, d), p in zip(fits, pts, strict=True)
         ],
+        mu,
+        notes,
     )
+
+
+def prior_notes(models: list[StochasticModel]) -> list[str]:
+    """What the models take from the prior instead of the data (``origin`` of a model file): the test
+    assumes those values, and a flicker the data would show but the geometry did not identify is
+    then missing from the covariance (false alarms, as with the diagonal model)."""
+    notes = []
+    seen: set[int] = set()
+    for k, m in enumerate(models, start=1):
+        if id(m) in seen:
+            continue
+        seen.add(id(m))
+        origin = m.meta.get("origin") or {}
+        held = [c for c in ("r", "phi", "lam") if (origin.get(c) or {}).get("sigma") == "prior"]
+        if not held:
+            continue
+        who = "the model" if models[0] is models[-1] else f"epoch {k}'s model"
+        desc = ", ".join(
+            f"{c} ({'white' if m.channels[c].R == 0 else 'R ' + format(m.channels[c].R, '.2f')}, "
+            + (
+                f"{1e3 * m.channels[c].sigma:.3f} mm)"
+                if c == "r"
+                else f'{m.channels[c].sigma / ARCSEC:.2f}")'
+            )
+            for c in held
+        )
+        text = f"{who} holds the prior for {desc}: not identified by its scan, so the test assumes it"
+        if "r" in held:
+            text += (
+                "; the range noise matters most for the offset: if it is correlated, this test sees "
+                "movement that is not there (as the diagonal model does). Estimate the model from a "
+                "larger region or an independent scan of a larger target (analyze), and give it with --model"
+            )
+        notes.append(text)
+    return notes

@@ -15,6 +15,8 @@ Schema ``tlsnoise.model/2`` (written since 0.4; :data:`SCHEMA`)::
      "cross": {"rho": float, "H": float, "se": {"rho"}, "identified": {"rho"},
                "origin": "estimate" | "prior", "r_c": null} | null,
      "range_model": {"kind": "constant" | "incidence" | ..., "kappa": float, "b": float, ...},
+     "estimation": {"names": ["r.sigma", "r.R", "r.H", ...], "cov": [[...]]} | null,
+                                      # joint covariance of the estimated parameters (optional)
      "targets": [{"name", "file"}, ...],
      "residual_channels": {...schema 1's "channels": statistics of the residual series...},
      "residual_cross": {...schema 1's "cross"...} | null,
@@ -143,7 +145,45 @@ def validate_model(doc: Any, path: str | None = None) -> dict[str, Any]:
             _num(cross, "sigma2_phi_lam", "cross", path)
             _num(cross, "r_c", "cross", path, 0.0, 1.0)
     _num(doc, "f_laser_hz", "model", path, 0.0, optional=True)
+    if doc.get("estimation") is not None:
+        _check_estimation(doc["estimation"], path)
     return doc
+
+
+PARAMETERS = ("sigma", "R", "H")
+
+
+def _check_estimation(est: Any, path: str | None) -> None:
+    """``estimation``: parameter names ``source.parameter`` and their symmetric covariance."""
+    names = est.get("names") if isinstance(est, dict) else None
+    cov = est.get("cov") if isinstance(est, dict) else None
+    if not isinstance(names, list) or not isinstance(cov, list):
+        raise TlsnoiseError("expected an object with 'names' and 'cov'", path=path, field="estimation")
+    for n in names:
+        src, _, par = str(n).partition(".")
+        if not isinstance(n, str) or src not in CHANNELS or par not in PARAMETERS:
+            raise TlsnoiseError(
+                f"expected names like 'r.sigma', 'phi.R', 'lam.H', got {n!r}",
+                path=path,
+                field="estimation.names",
+            )
+    try:
+        C = [[float(x) for x in row] for row in cov]
+    except (TypeError, ValueError):
+        raise TlsnoiseError("expected a matrix of numbers", path=path, field="estimation.cov") from None
+    k = len(names)
+    if len(C) != k or any(len(row) != k for row in C):
+        raise TlsnoiseError(
+            f"expected a {k} x {k} matrix (one row per name)", path=path, field="estimation.cov"
+        )
+    for i in range(k):
+        if not all(math.isfinite(x) for x in C[i]) or C[i][i] < 0:
+            raise TlsnoiseError(
+                "expected finite numbers and non-negative variances", path=path, field="estimation.cov"
+            )
+        for j in range(i):
+            if abs(C[i][j] - C[j][i]) > 1e-9 * math.sqrt(C[i][i] * C[j][j]) + 1e-300:
+                raise TlsnoiseError("the matrix must be symmetric", path=path, field="estimation.cov")
 
 
 def load_model(path: str | Path) -> dict[str, Any]:
@@ -271,7 +311,8 @@ def model_sources(fit: Any, prior: Any) -> dict[str, Any]:
             "r_c": None,
         }
     rm = dict(fit.range_model) if fit is not None else {"kind": "constant", "kappa": 0.0, "b": 0.0}
-    return {"sources": out, "cross": cross, "range_model": rm}
+    est = getattr(fit, "estimation", None) if fit is not None else None
+    return {"sources": out, "cross": cross, "range_model": rm, "estimation": est}
 
 
 def usable_model(doc: dict[str, Any], n: int, steps: int = 10) -> dict[str, Any]:

@@ -997,6 +997,18 @@ def _deform_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("epoch2", help="scan of the second epoch")
     p.add_argument("--model", help="model.json for both epochs (default: estimate one from each epoch)")
     p.add_argument("--alpha", type=open_fraction, default=0.05, help="significance level (default 0.05)")
+    p.add_argument(
+        "--known-model",
+        action="store_true",
+        help="take the model as known: the chi-square critical value, without the model's estimation "
+        "uncertainty (default: the predictive critical value, docs/validation_deformation.md)",
+    )
+    p.add_argument(
+        "--draws",
+        type=int_at_least(100),
+        default=2000,
+        help="models drawn from the estimation distribution for the predictive critical value (default 2000)",
+    )
     add_analysis_options(p)
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.add_argument("--json", action="store_true", help="print JSON")
@@ -1022,12 +1034,23 @@ def _deform(args: argparse.Namespace) -> int:
         models = [
             estimate_model(s, path, **kw) for s, path in zip(scans, (args.epoch1, args.epoch2), strict=True)
         ]
-    res = compare_epochs(scans[0], scans[1], models, kw["region"], alpha=args.alpha, seed=kw["seed"])
+    res = compare_epochs(
+        scans[0],
+        scans[1],
+        models,
+        kw["region"],
+        alpha=args.alpha,
+        seed=kw["seed"],
+        model_uncertainty=not args.known_model,
+        draws=args.draws,
+    )
     d = res.to_dict()
     moved = EXIT_MOVED if d["full"]["reject"] else 0  # the verdict of the fully populated VCM
     if args.json:
         _print_json(d)
         return moved
+    for note in d["notes"]:
+        print(f"warning: {note}")
     off = d["normal_offset"]
     print(
         f"offset along the normal: {1e3 * off['value']:+.4f} mm "
@@ -1037,9 +1060,15 @@ def _deform(args: argparse.Namespace) -> int:
     for name, label in (("full", "fully populated VCM"), ("diagonal", "diagonal VCM")):
         t = d[name]
         verdict = "the target MOVED (H0 rejected)" if t["reject"] else "no significant movement (H0 accepted)"
+        how = (
+            "predictive, with the model's estimation uncertainty; "
+            f"chi2 would give k = {t['k_known_model']:.3f}"
+            if "k_known_model" in t
+            else f"chi2, {t['df']} dof, the model taken as known"
+        )
         print(
             f"  {label:20}: {verdict}: T = {t['T']:.3f} {'>' if t['reject'] else '<='} k = {t['k']:.3f} "
-            f"(chi2, {t['df']} dof, alpha {t['alpha']}), p = {t['p']:.3g}"
+            f"({how}; alpha {t['alpha']}), p = {t['p']:.3g}"
         )
     if d["full"]["reject"] != d["diagonal"]["reject"]:
         print(

@@ -124,7 +124,9 @@ class StochasticModel:
                 float(ch["sigma"]), float(ch["R"]), ch.get("H"), ch.get("d"), ch.get("fn_model", "fgn")
             )
         cross = doc.get("cross") or {}
-        meta = {k: doc.get(k) for k in ("f_laser_hz", "preset", "source", "schema")}
+        meta = {k: doc.get(k) for k in ("f_laser_hz", "preset", "source", "schema", "estimation")}
+        meta["se"] = {c: ch.get("se") for c, ch in doc["sources" if two else "channels"].items()}
+        meta["origin"] = {c: ch.get("origin") for c, ch in doc["sources" if two else "channels"].items()}
         if two:
             return cls(chans, 0.0, 0.0, meta, float(cross.get("rho") or 0.0))
         return cls(

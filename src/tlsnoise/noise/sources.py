@@ -552,6 +552,7 @@ class SourceFit:
     notes: list[str] = field(default_factory=list)
     theta: NDArray[np.float64] | None = None
     cov: NDArray[np.float64] | None = None
+    estimation: dict[str, Any] | None = None
 
     def value(self, source: str, name: str) -> float:
         return float(self.params[source][name])
@@ -574,6 +575,7 @@ class SourceFit:
             "iterations": self.iterations,
             "converged": self.converged,
             "comparison": _jsonable(self.comparison),
+            "estimation": _jsonable(self.estimation),
             "notes": list(self.notes),
             "rule": {
                 "sigma": f"identified when SE / sigma <= {REL_SE_SIGMA}",
@@ -844,6 +846,7 @@ def fit_sources(
         params[s]["se"]["R"] = None
         params[s].get("ci95", {}).pop("R", None)
     notes = list(best["notes"])
+    estimation = estimation_covariance(best["theta"], best["cov"], best["active"], params)
     return SourceFit(
         params,
         crs,
@@ -859,7 +862,52 @@ def fit_sources(
         notes,
         best["theta"],
         best["cov"],
+        estimation,
     )
+
+
+def estimation_covariance(
+    theta: NDArray[np.float64], cov: NDArray[np.float64], active: NDArray[np.bool_], params: dict
+) -> dict[str, Any]:
+    """The joint covariance of the estimated ``sigma, R, H`` of every source (delta method).
+
+    Only the parameters the model file takes from the estimate are listed (``origin`` "estimate",
+    with a standard error): ``names`` like ``"r.sigma"``, ``"r.R"``, ``"r.H"``, and ``cov`` their
+    covariance (from the inverse Fisher information, as the standard errors).  The deformation test
+    draws models from it to carry the model's uncertainty into its critical value
+    (:mod:`tlsnoise.deformation`).
+    """
+    full = np.zeros((len(NAMES), len(NAMES)))
+    act = np.flatnonzero(active)
+    full[np.ix_(act, act)] = cov
+    names: list[str] = []
+    grads: list[NDArray[np.float64]] = []
+    for k, s in enumerate(SOURCES):
+        p = params[s]
+        idf, se = p["identified"], p["se"]
+        ia, ic, ih = 3 * k, 3 * k + 1, 3 * k + 2
+        a, c = theta[ia], theta[ic]
+        var = a + c
+        if not idf["sigma"] or var <= 0:
+            continue
+        sigma = math.sqrt(var)
+        g = np.zeros(len(NAMES))
+        g[ia] = g[ic] = 0.5 / sigma
+        names.append(f"{s}.sigma")
+        grads.append(g)
+        if idf["R"] and se["R"] is not None:
+            g = np.zeros(len(NAMES))
+            g[ia], g[ic] = -c / var**2, a / var**2
+            names.append(f"{s}.R")
+            grads.append(g)
+            if idf["H"] and active[ih]:
+                g = np.zeros(len(NAMES))
+                g[ih] = 1.0
+                names.append(f"{s}.H")
+                grads.append(g)
+    J = np.array(grads).reshape(len(grads), len(NAMES))
+    C = J @ full @ J.T
+    return {"names": names, "cov": C.tolist()}
 
 
 def _interior(theta: NDArray[np.float64], active: NDArray[np.bool_]) -> NDArray[np.bool_]:

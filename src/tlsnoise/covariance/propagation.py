@@ -1,0 +1,209 @@
+"""The covariance of a weighted plane fit when the noise follows another model, and the stochastic
+model's own estimation uncertainty (docs/method.md, step 11).
+
+A plane fitted with the weights of the estimated model ``theta_hat`` (the Gauss-Helmert estimate
+of :mod:`tlsnoise.adjustment`) has, when the noise really follows ``theta``, the covariance (the
+sandwich of a generalised least-squares estimate with a working covariance; e.g. Koch 1999, Sec. 3.2)
+
+    ``S(theta) = N A^T M_hat^-1 M(theta) M_hat^-1 A N``,
+
+``N`` the constrained inverse of the normal matrix (``PlaneFit.cov_apriori``), ``A`` the design
+rows ``(P, -1)``, ``M = B Q B^T`` the covariance of the misclosures, per scanning line.  At
+``theta = theta_hat`` it is ``N`` itself.  Each channel's block is
+``sigma^2 [(1 - R) I + R Gamma_H]`` (the corrected Eq. 7), so ``S`` is linear in ``sigma^2 (1 - R)`` and
+``sigma^2 R`` given the matrices ``W_c = sum E_c^T E_c`` and ``F_c(H) = sum E_c^T Gamma_H E_c``
+(``E_c = diag(B_c) M_hat^-1 A`` per line); ``F_c`` is tabulated on a grid of ``H`` and interpolated
+(cubic spline), so that thousands of draws of ``theta`` cost only 4 x 4 arithmetic.
+
+:func:`parameter_distribution` reads the estimation covariance of a model (``model.json``'s
+``estimation``: the inverse Fisher information of the source fit, by the delta method); the
+deformation test (:mod:`tlsnoise.deformation`) draws models from it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.interpolate import CubicSpline
+
+from ..errors import TlsnoiseError
+from ..geometry.ghm import PlaneFit, condition_rows
+from ..noise.acvf import fgn_acvf
+from ..observations import CHANNELS
+from .models import H_MAX, StochasticModel
+from .observation import LineBlockCovariance
+
+__all__ = ["FitSensitivity", "ParameterDistribution", "parameter_distribution"]
+
+H_MIN = 0.01  # the fGn exponents drawn stay in [H_MIN, H_MAX]
+GRID = 9  # H values at which F_c(H) is computed (over +-4 standard errors)
+SPREAD = 4.0
+
+
+@dataclass(frozen=True)
+class ParameterDistribution:
+    """Normal approximation of the estimate of a model's parameters.
+
+    ``names`` like ``"r.sigma"``, ``"r.R"``, ``"r.H"``; ``mean`` the model's values; ``cov`` their
+    covariance; ``origin`` "estimation covariance" (the joint covariance in the model file) or
+    "standard errors" (independent parameters, for files without it).
+    """
+
+    names: tuple[str, ...]
+    mean: NDArray[np.float64]
+    cov: NDArray[np.float64]
+    origin: str
+
+    def se(self, name: str) -> float:
+        i = self.names.index(name)
+        return float(np.sqrt(max(self.cov[i, i], 0.0)))
+
+    def sample(self, size: int, rng: np.random.Generator) -> NDArray[np.float64]:
+        """``(size, k)`` draws, clipped to the admissible values (``sigma > 0``, ``0 <= R <= 1``,
+        ``H_MIN <= H <= H_MAX``)."""
+        ev, V = np.linalg.eigh(0.5 * (self.cov + self.cov.T))
+        root = V * np.sqrt(np.clip(ev, 0.0, None))
+        x = self.mean + rng.standard_normal((size, self.mean.size)) @ root.T
+        for i, n in enumerate(self.names):
+            par = n.split(".")[1]
+            if par == "sigma":
+                x[:, i] = np.maximum(x[:, i], 1e-3 * self.mean[i])
+            elif par == "R":
+                x[:, i] = np.clip(x[:, i], 0.0, 1.0)
+            else:
+                x[:, i] = np.clip(x[:, i], H_MIN, H_MAX)
+        return x
+
+
+def parameter_distribution(model: StochasticModel) -> ParameterDistribution | None:
+    """The estimation distribution of ``model``'s parameters, or ``None`` when it has none (every
+    parameter is a prior, or the file predates the estimation covariance and gives no standard
+    errors)."""
+    est = model.meta.get("estimation")
+    if est and est.get("names"):
+        names = tuple(est["names"])
+        cov = np.asarray(est["cov"], float).reshape(len(names), len(names))
+        origin = "estimation covariance"
+    else:
+        se = model.meta.get("se") or {}
+        names, var = [], []
+        for c in CHANNELS:
+            for par in ("sigma", "R", "H"):
+                v = (se.get(c) or {}).get(par)
+                if v is not None and np.isfinite(v) and v > 0:
+                    names.append(f"{c}.{par}")
+                    var.append(float(v) ** 2)
+        if not names:
+            return None
+        names, cov, origin = tuple(names), np.diag(var), "standard errors"
+    mean = np.array([_value(model, n) for n in names])
+    if not np.all(np.isfinite(cov)) or not np.all(np.isfinite(mean)):
+        return None
+    return ParameterDistribution(names, mean, cov, origin)
+
+
+def _value(model: StochasticModel, name: str) -> float:
+    c, par = name.split(".")
+    v = getattr(model.channels[c], par)
+    if v is None:
+        raise TlsnoiseError(f"the model's {c} channel has no {par}", field="estimation")
+    return float(v)
+
+
+class FitSensitivity:
+    """``S(theta)``: the covariance of the ``(n, d)`` of a fit made with ``model``'s weights when the
+    noise follows other values of the parameters in ``names`` (see the module docstring).
+
+    Parameters
+    ----------
+    fit
+        The fit with the fully populated covariance of ``model`` (its ``cov_apriori`` is ``N``).
+    observations
+        ``(m, 3)`` polar observations of the fit, sorted by line, then row.
+    columns, rows
+        Line and row of each observation.
+    model
+        The model whose weights the fit used (``theta_hat``).
+    distribution
+        The parameters that vary (channels without any are held at ``model``'s values); the ``H``
+        grid covers ``+-4`` standard errors around the estimate.
+    """
+
+    def __init__(
+        self,
+        fit: PlaneFit,
+        observations: NDArray[np.float64],
+        columns: NDArray[np.int64],
+        rows: NDArray[np.int64],
+        model: StochasticModel,
+        distribution: ParameterDistribution | None,
+    ) -> None:
+        lt = np.asarray(observations, float) + fit.residuals
+        P, B = condition_rows("polar", lt, fit.normal)
+        A = np.hstack([P, -np.ones((P.shape[0], 1))])
+        cov = LineBlockCovariance(model, columns, rows)
+        G = cov.solve_M(B, A)  # M_hat^-1 A
+        self.N = fit.cov_apriori
+        self.model = model
+        self.names = distribution.names if distribution is not None else ()
+        varying = {n.split(".")[0] for n in self.names}
+        span = cov.blocks.shape[-1]
+        lags = [np.abs(rows[s][:, None] - rows[s][None, :]) for s in cov.slices]
+        E = [[B[s, c, None] * G[s] for s in cov.slices] for c in range(3)]
+
+        def quad(c: int, d: int, acvf: NDArray[np.float64]) -> NDArray[np.float64]:
+            out = np.zeros((4, 4))
+            for li, lag in enumerate(lags):
+                out += E[c][li].T @ (acvf[lag] @ E[d][li])
+            return out
+
+        # the blocks that do not vary: channels without varying parameters and the phi/lam cross
+        self.fixed = np.zeros((4, 4))
+        for i, j in ((1, 2), (2, 1)):
+            if np.any(cov.blocks[i, j] != 0.0):
+                self.fixed += quad(i, j, cov.blocks[i, j])
+        self.W: dict[str, NDArray[np.float64]] = {}
+        self.F: dict[str, CubicSpline | NDArray[np.float64]] = {}
+        for k, c in enumerate(CHANNELS):
+            ch = model.channels[c]
+            if c not in varying:
+                self.fixed += quad(k, k, cov.blocks[k, k])
+                continue
+            if ch.fn_model != "fgn":
+                raise TlsnoiseError(
+                    f"the {c} channel's uncertainty needs the fGn model, not {ch.fn_model!r}", field="model"
+                )
+            self.W[c] = sum((e.T @ e for e in E[k]), np.zeros((4, 4)))
+            if f"{c}.H" in self.names:
+                se = distribution.se(f"{c}.H")
+                lo = max(H_MIN, min(ch.H, H_MAX) - SPREAD * se)
+                hi = min(H_MAX, max(ch.H, H_MIN) + SPREAD * se)
+                grid = np.linspace(lo, hi, GRID) if hi > lo else np.array([lo])
+                Fs = np.array([quad(k, k, fgn_acvf(h, np.arange(span))) for h in grid])
+                self.F[c] = CubicSpline(grid, Fs, axis=0) if grid.size > 1 else Fs[0]
+            else:
+                self.F[c] = quad(k, k, fgn_acvf(min(ch.H, H_MAX), np.arange(span)))
+
+    def covariance(self, values: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``S(theta)`` for one ``(k,)`` or many ``(b, k)`` vectors of the parameters in ``names``."""
+        v = np.atleast_2d(np.asarray(values, float))
+        inner = np.broadcast_to(self.fixed, (v.shape[0], 4, 4)).copy()
+        for c in self.W:
+            ch = self.model.channels[c]
+
+            def get(par: str, default: float, c: str = c) -> NDArray[np.float64]:
+                n = f"{c}.{par}"
+                return v[:, self.names.index(n)] if n in self.names else np.full(v.shape[0], default)
+
+            s2 = get("sigma", ch.sigma) ** 2
+            R = get("R", ch.R)
+            F = self.F[c]
+            if isinstance(F, CubicSpline):
+                Fv = F(np.clip(get("H", ch.H), F.x[0], F.x[-1]))
+            else:
+                Fv = np.broadcast_to(F, (v.shape[0], 4, 4))
+            inner += (s2 * (1.0 - R))[:, None, None] * self.W[c] + (s2 * R)[:, None, None] * Fv
+        out = self.N @ inner @ self.N
+        return out[0] if np.ndim(values) == 1 else out
