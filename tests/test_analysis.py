@@ -84,11 +84,17 @@ def test_many_lines_keep_result_json_compact(tmp_path, monkeypatch):
     rows = small["lines"].read_text().splitlines()
     assert len(rows) == 1 + 3 * m
     # the column-wise writer gives the per-line records of result.json, row for row
-    first = rows[1].split(",")
+    first = dict(zip(rows[0].split(","), rows[1].split(","), strict=True))
     ln = a["lines"][0]
-    assert [int(first[0]), int(first[4]), first[5]] == [ln["column"], ln["n"], "r"]
-    assert float(first[6]) == ln["channels"]["r"]["paper"]["R_fn_tot"]
-    assert float(first[14]) == ln["channels"]["r"]["joint_wn_fgn"]["H"]
+    assert [int(first["column"]), int(first["n"]), first["channel"]] == [ln["column"], ln["n"], "r"]
+    assert float(first["R_fn_tot"]) == ln["channels"]["r"]["paper"]["R_fn_tot"]
+    assert float(first["H"]) == ln["channels"]["r"]["joint_wn_fgn"]["H"]
+    jf = ln["channels"]["r"]["joint_wn_fgn"]
+    assert float(first["R_model_corrected"]) == pytest.approx(jf["R_model_corrected"], rel=1e-12)
+    # the correction subtracts the bias of the line's length class (clipped to 0..100 %)
+    lb = res.line_bias("r")
+    k = int(lb.classes([ln["n"]])[0])
+    assert jf["R_model_corrected"] == pytest.approx(min(100.0, max(0.0, jf["R_model"] - 100 * lb.R[k])))
     assert big["report"].is_file()
     # blocks of the csv writer do not change it
     import io

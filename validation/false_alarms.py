@@ -18,6 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _sections import write_section
+
 from tlsnoise import __version__
 from tlsnoise.covariance.models import ChannelModel, StochasticModel
 from tlsnoise.deformation import compare_epochs
@@ -73,8 +77,6 @@ def main() -> int:
             f"{100 * d:.1f} % | {1e3 * sd:.4f} mm | {1e3 * emp:.4f} mm |"
         )
     lines = [
-        "# Validation of the deformation test",
-        "",
         f"Produced by `python validation/false_alarms.py --pairs {a.pairs}` (tlsnoise {__version__}, "
         f"Python {platform.python_version()}, {platform.machine()}, "
         f"{time.perf_counter() - t0:.0f} s); seeded.",
@@ -88,7 +90,9 @@ def main() -> int:
     ]
     text = "\n".join(lines) + "\n"
     if a.out:
-        Path(a.out).write_text(text)
+        write_section(
+            a.out, "# Validation of the deformation test", "## The true model given to the test", text
+        )
     sys.stdout.write(text)
     return 0
 

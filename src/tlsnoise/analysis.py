@@ -7,6 +7,7 @@ The per-line work is one batched call per channel (:func:`tlsnoise.noise.charact
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -179,8 +180,24 @@ class AnalysisResult:
     pooled: dict[str, Any] | None = None  # per channel the pooled residual fit (pooled_fits)
     plots: dict[str, Any] | None = None  # the figures' data (plot_data), computed by the analysis
 
+    def line_bias(self, channel: str) -> Any:
+        """The bias of the per-line ``R`` at the pooled model (:class:`tlsnoise.noise.bias.LineBias`),
+        or ``None``."""
+        if self.pooled is None:
+            return None
+        return self.pooled[channel].options.get("line_bias")
+
+    def corrected_R(self, channel: str) -> np.ndarray | None:
+        """Per line the bias-corrected ``R`` of the white + fGn model (0..1), or ``None``."""
+        lb = self.line_bias(channel)
+        if lb is None:
+            return None
+        R = self.noise.channels[channel].models.fits["wn+fgn"]["R_model"]
+        return lb.correct(self.series.lengths, R)
+
     def lines(self) -> list[dict[str, Any]]:
         out = []
+        rc = {c: self.corrected_R(c) for c in CHANNELS}
         for i, seg in enumerate(self.series.segments):
             row = {
                 "column": seg.column,
@@ -190,6 +207,11 @@ class AnalysisResult:
                 "n": seg.n,
                 "channels": {c: self.noise.channel_json(c, i) for c in CHANNELS},
             }
+            for c in CHANNELS:
+                v = rc[c][i] if rc[c] is not None else math.nan
+                row["channels"][c]["joint_wn_fgn"]["R_model_corrected"] = (
+                    100 * float(v) if math.isfinite(v) else None
+                )
             cross = self.noise.cross_json(i).get("phi,lam", {})
             row["r_c"] = cross.get("r_c")
             row["cross"] = cross
@@ -210,6 +232,10 @@ class AnalysisResult:
                 "H": aggregate_bounded(jf["H"], jf.flags, lens),
                 "R_joint": aggregate(100 * jf["R"], lens),
                 "R_model_joint": aggregate(100 * jf["R_model"], lens),
+                "R_model_joint_corrected": (
+                    aggregate(100 * rc, lens) if (rc := self.corrected_R(c)) is not None else None
+                ),
+                "line_bias": lb.to_dict() if (lb := self.line_bias(c)) is not None else None,
                 "R_joint_powerlaw": aggregate(100 * jp["R"], lens),
                 "d_joint_powerlaw": aggregate(jp["d"], lens),
                 "sigma": aggregate(np.sqrt(jf["sigma2_wn"] + jf["sigma2_fn"]), lens),
@@ -485,7 +511,7 @@ def analyze_points(
     # beside the per-line work (a forked process where there are several CPUs)
     from .executors import SideJob
 
-    calls = [(pooled_fits, (series,), {})]
+    calls = [(pooled_fits, (series,), {"debiased_lines": debiased})]
     if sources:
         calls.append((source_fit, ([plane], prior or PolarPrior(), range_model), {}))
     executor = resolve_executor(executor, int(series.lengths.sum()), scheduler, len(series.segments))
@@ -540,11 +566,17 @@ def estimate_model(scan: Scan, source: str = "", **kw: Any) -> Any:
     return StochasticModel.from_dict(build_model(analyze_scan(scan, **kw), source))
 
 
-def pooled_fits(series: LineSeries) -> dict[str, Any]:
+def pooled_fits(series: LineSeries, debiased_lines: bool = False) -> dict[str, Any]:
     """Per channel one joint white + fGn debiased Whittle fit pooled over all lines
-    (:func:`tlsnoise.noise.estimators.fit_pooled`): the residual statistics of ``model.json``."""
+    (:func:`tlsnoise.noise.estimators.fit_pooled`): the residual statistics of ``model.json``.
+
+    ``options["line_bias"]`` of each fit holds the bias of the per-line estimate of ``R`` at the
+    pooled model (:func:`tlsnoise.noise.bias.line_bias`; ``debiased_lines``: the per-line fits use
+    the debiased Whittle likelihood), or ``None`` where the pooled fit has no finite estimate or
+    detects no flicker."""
     from threadpoolctl import threadpool_limits
 
+    from .noise.bias import line_bias
     from .noise.estimators import fit_pooled
     from .noise.estimators._base import Flag
     from .noise.intervals import edge_bounds
@@ -564,6 +596,16 @@ def pooled_fits(series: LineSeries) -> dict[str, Any]:
             fit.options["flicker_lr"] = lr
             fit.options["edge_bounds"] = edge_bounds(
                 used, float(fit["rho"][0]), float(fit["H"][0]), at_upper, lr, debiased=True
+            )
+            w, f, H = (float(fit[k][0]) for k in ("sigma2_wn", "sigma2_fn", "H"))
+            # where no flicker is detected the lines' R is not identified (at H = 0.5 fGn is white
+            # noise: any R fits), so there is no bias of it to correct
+            ok = all(math.isfinite(v) for v in (w, f, H)) and w + f > 0
+            ok = ok and "R_upper" not in fit.options["edge_bounds"]
+            fit.options["line_bias"] = (
+                line_bias(w, f, H, series.lengths, series.detrend, debiased_lines, seed=CHANNELS.index(c))
+                if ok
+                else None
             )
             out[c] = fit
     return out

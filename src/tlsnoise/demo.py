@@ -108,6 +108,7 @@ def run_demo(
             f"  {c:<5}  {100 * sc.noise[c].R:5.1f} %  {v['R_paper']:>12} %  {v['R']:<22} {v['H']:<32} "
             f"{'-' if fc is None else f'{fc / 1e3:.1f}':>8}  {v['H_lines']}"
         )
+    lines.append("  R of the lines: " + "; ".join(f"{v['channel']} {v['R_lines']}" for v in view))
     for v in view:
         if v["verdict"] != "adequate":
             lines.append(

@@ -59,6 +59,7 @@ LINE_FIELDS = [
     "R_joint",
     "R_joint_se",
     "R_model",
+    "R_model_corrected",
     "H",
     "H_se",
     "sigma2_wn",
@@ -112,6 +113,7 @@ def _line_rows(result: Any, a: int, b: int) -> Iterator[tuple[Any, ...]]:
     per_channel = []
     for c in CHANNELS:
         ch = noise.channels[c]
+        Rc = result.corrected_R(c)
         p, j, q = ch.paper, ch.models.fits["wn+fgn"], ch.models.fits["wn+powerlaw"]
         cols = [
             *common,
@@ -124,6 +126,7 @@ def _line_rows(result: Any, a: int, b: int) -> Iterator[tuple[Any, ...]]:
             _cells(100 * j["R"][a:b]),
             _cells(100 * j.se["R"][a:b]),
             _cells(100 * j["R_model"][a:b]),
+            _cells(100 * Rc[a:b]) if Rc is not None else [None] * m,
             _cells(j["H"][a:b]),
             _cells(j.se["H"][a:b]),
             _cells(j["sigma2_wn"][a:b]),

@@ -287,6 +287,9 @@ def _series(args: argparse.Namespace) -> int:
     cross = doc.get("cross", {}).get("phi,lam")
     n = next(iter(doc["channels"].values()))["n"]
     out = {"file": args.file, "f_laser_hz": f_laser, "n": n, "channels": doc["channels"]}
+    for ch in out["channels"].values():
+        # the short-line bias correction needs a pooled model of many lines (tlsnoise.noise.bias)
+        ch["joint_wn_fgn"]["R_model_corrected"] = None
     out["cross"] = cross
     out["r_c"] = cross["r_c"] if cross else None
     # beyond a line of result.json: the verdict on the model and, where an estimate sits at a bound,
@@ -728,6 +731,7 @@ def _analyze(args: argparse.Namespace) -> int:
     for v in view:
         row = f"  {v['channel']:8} {v['R_paper']:>15} % {v['fc_hz']:>10}   {v['R']:<26}"
         print(row + f" {v['H']:<32} {v['H_lines']}")
+    print("  R of the lines: " + "; ".join(f"{v['channel']} {v['R_lines']}" for v in view))
     if "r_c" in doc:
         print(f"  r_c (phi, lam) = {_fmt(doc['r_c']['mean'], '.3f')}")
     n_lines = len(res.series.segments)

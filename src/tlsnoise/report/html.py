@@ -224,6 +224,7 @@ def render_html(doc: dict[str, Any], figures: dict[str, dict[str, str]], model: 
                 html.escape(v["R"]),
                 html.escape(v["H"]),
                 html.escape(v["H_lines"]),
+                html.escape(v["R_lines"]),
                 str(cs["R_fn_tot"]["n"]),
             ]
         )
@@ -237,6 +238,7 @@ def render_html(doc: dict[str, Any], figures: dict[str, dict[str, str]], model: 
                 "R [%] (pooled fit)",
                 "H (pooled fit)",
                 "H of the lines",
+                "R of the lines (bias-corrected)",
                 "lines",
             ],
             rows,
@@ -246,9 +248,11 @@ def render_html(doc: dict[str, Any], figures: dict[str, dict[str, str]], model: 
     parts.append(
         "<p>R and H come from one joint white + fGn Whittle fit pooled over the lines (the per-line "
         "estimates of short lines are biased towards more flicker); at a bound the one-sided 95 % "
-        "profile-likelihood bound replaces estimate &plusmn; SE. R_FN/tot and the cut-off are the "
-        "paper's per-line method, averaged. Per-line statistics (medians, spreads, 95 % intervals) are "
-        "in <code>result.json</code>.</p>"
+        "profile-likelihood bound replaces estimate &plusmn; SE. The lines' mean R is corrected by "
+        "the bias of the per-line estimator at the pooled model (a parametric bootstrap per length "
+        "class); the lines' H is not (near its bound a shift has no meaning). R_FN/tot and the "
+        "cut-off are the paper's per-line method, averaged. Per-line statistics (medians, spreads, "
+        "95 % intervals) are in <code>result.json</code>.</p>"
     )
     if "r_c" in s:
         parts.append(

@@ -29,7 +29,8 @@ def residual_channels_view(doc: dict[str, Any]) -> list[dict[str, Any]]:
     """Per channel: ``channel``, ``verdict`` (``"adequate"``, ``"not adequate"`` or ``"not tested"``),
     ``problems``, ``advice``, ``notes`` (sentences), ``evidence`` and ``pooled_evidence`` (the tests
     over the lines and on the pooled fit, one line each) and the
-    strings ``R_paper`` [%], ``fc_hz``, ``R`` [%], ``H`` and ``H_lines``."""
+    strings ``R_paper`` [%], ``fc_hz``, ``R`` [%], ``H``, ``H_lines`` and ``R_lines`` (the mean of the
+    per-line R, bias-corrected by :mod:`tlsnoise.noise.bias`, with the uncorrected mean)."""
     s = doc["summary"]
     model = doc.get("model") or {}
     pooled = model.get("residual_channels") or {}
@@ -59,6 +60,15 @@ def residual_channels_view(doc: dict[str, Any]) -> list[dict[str, Any]]:
             H_lines = f"median at the bound of {n_all}"
         if n_hi:
             H_lines += f" ({n_hi} at the bound)"
+        rcs = cs.get("R_model_joint_corrected") or {}
+        raw = cs.get("R_model_joint") or {}
+        if rcs.get("mean") is not None:
+            R_lines = (
+                f"mean {rcs['mean']:.1f} % of {rcs.get('n', '-')} (bias-corrected; "
+                f"{_num(raw.get('mean'), '.1f')} % uncorrected)"
+            )
+        else:
+            R_lines = f"mean {_num(raw.get('mean'), '.1f')} % (not bias-corrected)"
         mil = ad.get("milhoj") or {}
         low = ad.get("low_band") or {}
         evidence = (
@@ -85,6 +95,7 @@ def residual_channels_view(doc: dict[str, Any]) -> list[dict[str, Any]]:
                 "R": R,
                 "H": H,
                 "H_lines": H_lines,
+                "R_lines": R_lines,
             }
         )
     return out

@@ -1,0 +1,169 @@
+"""Bias correction of the per-line white + fGn estimate of ``R`` (docs/method.md, step 8).
+
+On lines of a few hundred samples with ``H`` near 1 the per-line joint Whittle estimates are biased:
+``R = 0.5, H = 0.95`` gives a mean per-line ``R`` of 0.75 at ``n = 128`` and 0.64 at 512, with 40-46 %
+of the lines at the upper bound of ``H``.  The debiased Whittle likelihood does not remove it (it is
+the small-sample bias of a nonlinear estimator near its bound, not periodogram leakage: 0.740 ->
+0.726 at ``n = 128``).  The pooled fit of all lines (:func:`tlsnoise.noise.estimators.fit_pooled`,
+debiased) is not biased, so the bias of the per-line estimator is estimated by a parametric
+bootstrap at the pooled estimate (Efron & Tibshirani 1993, Sec. 10.6; MacKinnon & Smith 1998, the
+bias function evaluated at a consistent estimate): lines of the same lengths are simulated from the
+pooled model, fitted by the same estimator, and the mean departure from the pooled value is the bias
+``b(n)`` per length class.  The corrected ``R`` of a line is ``R_hat - b(n)``, clipped to [0, 1]
+(:meth:`LineBias.correct`, which says why ``H`` is not corrected).
+
+The correction is a shift per length class, so it moves the mean of the lines onto the pooled value
+and leaves the differences between lines as they are; a line at a bound stays flagged.  The Monte Carlo
+standard error of each ``b`` is reported with it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..errors import TlsnoiseError
+
+__all__ = ["LineBias", "line_bias"]
+
+N_SIM = 1000  # simulated lines per length class
+CLASS_RATIO = 2.0**0.5  # a length class spans a factor sqrt(2)
+H_BOUNDS = (0.01, 0.99)
+BOUND_TOL = 1e-3  # an H this close to the upper bound counts as at the bound
+
+
+@dataclass(frozen=True)
+class LineBias:
+    """Bias of the per-line ``R`` and ``H`` per length class, at the pooled model.
+
+    ``edges`` are the class limits (samples; class ``k`` holds ``edges[k] <= n < edges[k + 1]``),
+    ``n`` the simulated length of each class, ``R``/``H`` the bias and ``R_se``/``H_se`` its Monte
+    Carlo standard error, ``at_bound`` the share of simulated lines at the upper bound of ``H``
+    (``H``'s bias is that of the other lines).
+    """
+
+    pooled: dict[str, float]
+    edges: NDArray[np.float64]
+    n: NDArray[np.int64]
+    R: NDArray[np.float64]
+    R_se: NDArray[np.float64]
+    H: NDArray[np.float64]
+    H_se: NDArray[np.float64]
+    at_bound: NDArray[np.float64]
+    n_sim: int
+    options: dict[str, Any] = field(default_factory=dict)
+
+    def classes(self, lengths: ArrayLike) -> NDArray[np.int64]:
+        k = np.searchsorted(self.edges, np.asarray(lengths), side="right") - 1
+        return np.clip(k, 0, self.n.size - 1)
+
+    def correct(self, lengths: ArrayLike, R: ArrayLike) -> NDArray[np.float64]:
+        """``R - b_R(n)`` per line, clipped to ``[0, 1]``.
+
+        ``H`` is not corrected: near 1 on short lines its per-line estimate is a mass at the bound
+        plus a wide spread below it, and a shift (on the H or on a logit scale) pushes the interior
+        lines over the bound (measured: H = 0.95 at n = 128 gave 0.90 and 0.94 for the mean of the
+        corrected lines).  Its bias (of the lines not at the bound) and the share at the bound are
+        reported; the pooled H is the channel's estimate.
+        """
+        k = self.classes(lengths)
+        return np.clip(np.asarray(R, float) - self.R[k], 0.0, 1.0)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "method": "parametric bootstrap at the pooled estimate (Efron & Tibshirani 1993, 10.6)",
+            "pooled": dict(self.pooled),
+            "n_sim_per_class": self.n_sim,
+            "classes": [
+                {
+                    "n_min": int(self.edges[k]),
+                    "n_max": int(self.edges[k + 1]) - 1 if np.isfinite(self.edges[k + 1]) else None,
+                    "n_simulated": int(self.n[k]),
+                    "bias_R": float(self.R[k]),
+                    "bias_R_se": float(self.R_se[k]),
+                    "bias_H": float(self.H[k]),
+                    "bias_H_se": float(self.H_se[k]),
+                    "share_H_at_bound": float(self.at_bound[k]),
+                }
+                for k in range(self.n.size)
+            ],
+        }
+
+
+def line_bias(
+    sigma2_wn: float,
+    sigma2_fn: float,
+    H: float,
+    lengths: ArrayLike,
+    detrend: str = "constant",
+    debiased: bool = False,
+    n_sim: int = N_SIM,
+    seed: int = 0,
+) -> LineBias:
+    """The bias of the per-line joint white + fGn estimate (:func:`~tlsnoise.noise.estimators.fit_wn_fgn`)
+    for lines of ``lengths`` when the noise follows the pooled model (``sigma2_wn``, ``sigma2_fn``, ``H``).
+
+    Parameters
+    ----------
+    sigma2_wn, sigma2_fn, H
+        The pooled estimate (variances in any unit: ``R`` and ``H`` do not depend on the scale).
+    lengths
+        Lengths of the lines; one class per factor ``sqrt(2)`` of length, simulated at its median.
+    detrend, debiased
+        As for the real lines (:func:`tlsnoise.residuals.detrend`; the debiased Whittle likelihood).
+    n_sim, seed
+        Simulated lines per class (the standard error of the bias falls as ``1 / sqrt(n_sim)``), seed.
+    """
+    from ..residuals import detrend as _detrend
+    from ..simulation.generators import mixed_noise
+    from .estimators import fit_wn_fgn
+
+    lengths = np.asarray(lengths, int)
+    if lengths.size == 0 or lengths.min() < 8:
+        raise TlsnoiseError("the bias correction needs lines of at least 8 samples", field="lengths")
+    var = float(sigma2_wn) + float(sigma2_fn)
+    if not (var > 0 and np.isfinite(var)):
+        raise TlsnoiseError(f"the pooled variance must be positive, got {var}", field="pooled")
+    R0 = float(sigma2_fn) / var
+    H0 = float(np.clip(H, *H_BOUNDS))
+    lo = float(lengths.min())
+    k_max = int(np.floor(np.log(lengths.max() / lo) / np.log(CLASS_RATIO))) + 1
+    edges = np.append(lo * CLASS_RATIO ** np.arange(k_max), np.inf)
+    rng = np.random.default_rng(seed)
+    cls = np.clip(np.searchsorted(edges, lengths, side="right") - 1, 0, k_max - 1)
+    ns, bR, sR, bH, sH, ab = [], [], [], [], [], []
+    for k in range(k_max):
+        inside = lengths[cls == k]
+        # an empty class borrows the length of its lower edge (it corrects no line)
+        n = int(np.median(inside)) if inside.size else int(edges[k])
+        x = mixed_noise(1.0, R0, n, n_sim, rng, H=H0)
+        x = _detrend(x, detrend) if detrend != "none" else x
+        f = fit_wn_fgn(x, debiased=debiased)
+        R_hat, H_hat = np.asarray(f["R_model"], float), np.asarray(f["H"], float)
+        ok = np.isfinite(R_hat) & np.isfinite(H_hat)
+        inner = ok & (H_hat < H_BOUNDS[1] - BOUND_TOL)
+        ns.append(n)
+        bR.append(R_hat[ok].mean() - R0)
+        sR.append(R_hat[ok].std(ddof=1) / np.sqrt(ok.sum()))
+        if inner.sum() >= 2:
+            bH.append(H_hat[inner].mean() - H0)
+            sH.append(H_hat[inner].std(ddof=1) / np.sqrt(inner.sum()))
+        else:  # every simulated line at the bound: nothing to correct the interior lines by
+            bH.append(np.nan)
+            sH.append(np.nan)
+        ab.append(float(1.0 - inner.sum() / max(ok.sum(), 1)))
+    return LineBias(
+        {"R": R0, "H": H0},
+        edges,
+        np.array(ns),
+        np.array(bR),
+        np.array(sR),
+        np.array(bH),
+        np.array(sH),
+        np.array(ab),
+        int(n_sim),
+        {"detrend": detrend, "debiased": debiased, "seed": seed},
+    )
