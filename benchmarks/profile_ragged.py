@@ -15,9 +15,9 @@ import time
 
 import numpy as np
 
+from tlsnoise.extraction.target import extract_plane
 from tlsnoise.noise.characterize import characterize
 from tlsnoise.simulation import PanelScenario, simulate_panel
-from tlsnoise.target import extract_plane
 
 
 def main() -> None:

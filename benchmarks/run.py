@@ -324,7 +324,7 @@ def bench_10m() -> None:
 
 # ----------------------------------------------------------------------------------------- e
 def bench_vcm(max_n: int) -> None:
-    from tlsnoise.covariance.models import ChannelModel, StochasticModel
+    from tlsnoise.model.stochastic import ChannelModel, StochasticModel
 
     say("## e. Structured VCM: one solve with the 3-channel covariance (r, phi, lam)")
     say("")
@@ -360,8 +360,8 @@ def bench_vcm(max_n: int) -> None:
 
 # ----------------------------------------------------------------------------------------- f
 def bench_executors(lines: int) -> None:
-    from tlsnoise.analysis import characterize_lines
-    from tlsnoise.residuals import LineSegment, LineSeries
+    from tlsnoise.extraction.residuals import LineSegment, LineSeries
+    from tlsnoise.pipeline.analysis import characterize_lines
 
     say(f"## f. Executors: {lines} lines of 500 samples, serial against 2 local processes")
     say("")

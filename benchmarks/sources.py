@@ -24,8 +24,8 @@ from pathlib import Path
 
 from run import median_time  # benchmarks/run.py, beside this script
 
-from tlsnoise.analysis import analyze_file
 from tlsnoise.noise.sources import combine, fit_sources
+from tlsnoise.pipeline.analysis import analyze_file
 from tlsnoise.simulation import ChannelNoise, PanelScenario, simulate_panel, write_simulation
 
 A = 1e-5

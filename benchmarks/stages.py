@@ -2,7 +2,7 @@
 
     python benchmarks/stages.py SCAN.ptx [--f-laser HZ]
 
-Runs :func:`tlsnoise.analysis.analyze_file` with a progress callback and prints, at the start of each
+Runs :func:`tlsnoise.pipeline.analysis.analyze_file` with a progress callback and prints, at the start of each
 stage, the seconds since the start and the peak RSS of this process so far (worker processes are
 not counted); outputs are not written.
 """
@@ -13,7 +13,7 @@ import argparse
 import resource
 import time
 
-from tlsnoise.analysis import analyze_file
+from tlsnoise.pipeline.analysis import analyze_file
 
 
 def main() -> None:

@@ -13,7 +13,8 @@ import warnings
 from pathlib import Path
 
 # the public API, in the order of the pipeline: reading, region and plane, residual series, noise
-# estimators, source model, stochastic model and VCM, adjustment and deformation, outputs, campaign
+# estimators, source model, stochastic model and VCM, adjustment and deformation, outputs and
+# report, the whole jobs (a package here brings its submodules)
 MODULES = [
     "tlsnoise",
     "tlsnoise.io",
@@ -21,28 +22,28 @@ MODULES = [
     "tlsnoise.scan",
     "tlsnoise.presets",
     "tlsnoise.geometry",
-    "tlsnoise.geometry.roi",
-    "tlsnoise.target",
-    "tlsnoise.residuals",
+    "tlsnoise.extraction.roi",
+    "tlsnoise.extraction.target",
+    "tlsnoise.extraction.residuals",
     "tlsnoise.noise.characterize",
     "tlsnoise.noise.butterworth",
     "tlsnoise.noise.estimators",
     "tlsnoise.noise.crosscorr",
     "tlsnoise.noise.spectra",
+    "tlsnoise.noise.adequacy",
+    "tlsnoise.noise.intervals",
+    "tlsnoise.noise.bias",
     "tlsnoise.noise.sources",
     "tlsnoise.model",
-    "tlsnoise.covariance",
     "tlsnoise.adjustment",
-    "tlsnoise.deformation",
-    "tlsnoise.analysis",
-    "tlsnoise.outputs",
-    "tlsnoise.calibration",
-    "tlsnoise.campaign",
-    "tlsnoise.executors",
+    "tlsnoise.report",
+    "tlsnoise.pipeline.analysis",
+    "tlsnoise.pipeline.calibration",
+    "tlsnoise.pipeline.campaign",
+    "tlsnoise.pipeline.executors",
     "tlsnoise.progress",
     "tlsnoise.simulation",
     "tlsnoise.simulation.plan",
-    "tlsnoise.report",
 ]
 
 

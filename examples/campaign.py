@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tlsnoise.campaign import read_campaign, run_campaign
+from tlsnoise.pipeline.campaign import read_campaign, run_campaign
 from tlsnoise.simulation import ChannelNoise, PanelScenario, simulate_panel, write_simulation
 from tlsnoise.units import ARCSEC, MM
 

@@ -15,10 +15,10 @@ from pathlib import Path
 import numpy as np
 
 from tlsnoise import get_preset
-from tlsnoise.analysis import analyze_file
-from tlsnoise.covariance import StochasticModel
-from tlsnoise.model import load_model
-from tlsnoise.outputs import write_outputs
+from tlsnoise.model import StochasticModel
+from tlsnoise.model.schema import load_model
+from tlsnoise.pipeline.analysis import analyze_file
+from tlsnoise.report.outputs import write_outputs
 from tlsnoise.simulation import ChannelNoise, PanelScenario, simulate_panel, write_simulation
 from tlsnoise.units import ARCSEC, MM
 

@@ -7,10 +7,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from tlsnoise.analysis import aggregate, analyze_scan
+from tlsnoise.extraction.target import PolarPrior
 from tlsnoise.io.atomic import dumps
+from tlsnoise.pipeline.analysis import aggregate, analyze_scan
 from tlsnoise.simulation import ChannelNoise, PanelScenario, simulate_panel
-from tlsnoise.target import PolarPrior
 from tlsnoise.units import ARCSEC
 
 
@@ -49,7 +49,7 @@ def test_analyze_simulated_scan_end_to_end():
 
 
 def test_large_result_json_is_written_on_one_line_with_the_same_content(tmp_path, monkeypatch):
-    from tlsnoise import outputs
+    from tlsnoise.report import outputs
 
     sim = simulate_panel(PanelScenario(preset="SH", width=0.2, height=0.3, seed=4))
     res = analyze_scan(sim.scan, seed=1)
@@ -65,7 +65,8 @@ def test_large_result_json_is_written_on_one_line_with_the_same_content(tmp_path
 def test_many_lines_keep_result_json_compact(tmp_path, monkeypatch):
     """Above LINES_IN_RESULT_MAX series the per-line records live in lines.csv only; lines.csv is the
     same whichever way it is built, and the report still draws from the thinned plot data."""
-    from tlsnoise import analysis, outputs
+    from tlsnoise.pipeline import analysis
+    from tlsnoise.report import outputs
 
     sim = simulate_panel(PanelScenario(preset="SH", width=0.2, height=0.3, seed=4))
     res = analyze_scan(sim.scan, seed=1)

@@ -282,10 +282,10 @@ def test_report_in_headless_chromium(analyzed, tmp_path):
 
 def test_calibrate_recovers_linear_cutoff(tmp_path):
     """Same noise at every setting: fc in cycles/sample is constant, so fc [Hz] is linear in f_laser."""
-    from tlsnoise.analysis import analyze_scan
     from tlsnoise.io import read_scan
-    from tlsnoise.outputs import write_outputs
+    from tlsnoise.pipeline.analysis import analyze_scan
     from tlsnoise.presets import get_preset
+    from tlsnoise.report.outputs import write_outputs
 
     nz = {
         "r": ChannelNoise(0.3e-3, 0.6, 0.95),

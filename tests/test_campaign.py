@@ -10,9 +10,9 @@ from pathlib import Path
 import pytest
 
 from conftest import expect_error, run_cli
-from tlsnoise.calibration import calibrate
-from tlsnoise.campaign import read_campaign, run_campaign, task_hash
-from tlsnoise.outputs import load_result
+from tlsnoise.pipeline.calibration import calibrate
+from tlsnoise.pipeline.campaign import read_campaign, run_campaign, task_hash
+from tlsnoise.report.outputs import load_result
 from tlsnoise.simulation import ChannelNoise, PanelScenario, simulate_panel, write_simulation
 
 DEG = math.pi / 180

@@ -6,20 +6,15 @@ import numpy as np
 import pytest
 from scipy.linalg import toeplitz
 
-from tlsnoise.covariance import (
-    StochasticModel,
-    toeplitz_logdet,
-    toeplitz_matvec,
-    toeplitz_solve,
-)
-from tlsnoise.covariance.models import (
+from tlsnoise.errors import TlsnoiseError, TlsnoiseWarning
+from tlsnoise.model import StochasticModel, toeplitz_logdet, toeplitz_matvec, toeplitz_solve
+from tlsnoise.model.observation import LineBlockCovariance
+from tlsnoise.model.stochastic import (
     ChannelModel,
     channel_first_column,
     cross_first_column,
     williams_covariance,
 )
-from tlsnoise.covariance.observation import LineBlockCovariance
-from tlsnoise.errors import TlsnoiseError, TlsnoiseWarning
 
 
 def model(cross: float = 0.3e-10, r_c: float = 0.6) -> StochasticModel:
@@ -156,8 +151,8 @@ def test_line_block_covariance_matches_dense(rng):
 def test_model_files_are_always_usable():
     """A cross block too strong for the channel blocks is shrunk to the largest factor that passes
     the vcm check (recorded), a usable one is left as it is."""
-    from tlsnoise.covariance.models import StochasticModel
-    from tlsnoise.model import usable_model
+    from tlsnoise.model.schema import usable_model
+    from tlsnoise.model.stochastic import StochasticModel
 
     ch = {"sigma": 1e-5, "R": 0.6, "H": 0.95, "d": None, "fn_model": "fgn"}
     doc = {

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from conftest import run_cli
-from tlsnoise.adjustment import weighted_plane_fit
-from tlsnoise.covariance.models import ChannelModel, StochasticModel
-from tlsnoise.deformation import compare_epochs, congruence_test
+from tlsnoise.adjustment.deformation import compare_epochs, congruence_test
+from tlsnoise.adjustment.weighted import weighted_plane_fit
 from tlsnoise.errors import TlsnoiseError
-from tlsnoise.geometry.roi import Region
+from tlsnoise.extraction.roi import Region
+from tlsnoise.model.stochastic import ChannelModel, StochasticModel
 from tlsnoise.simulation import ChannelNoise, PanelScenario, simulate_panel, write_simulation
 from tlsnoise.units import ARCSEC
 
@@ -216,9 +216,9 @@ def test_region_type():
 
 def test_estimate_model_is_the_model_file_of_analyze(epochs):
     """The library call deform uses gives the model analyze writes to model.json."""
-    from tlsnoise.analysis import estimate_model
     from tlsnoise.io import read_scan
-    from tlsnoise.model import load_model
+    from tlsnoise.model.schema import load_model
+    from tlsnoise.pipeline.analysis import estimate_model
 
     (e0, _), model_file, _ = epochs
     got = estimate_model(read_scan(e0), str(e0), f_laser=273438.0)

@@ -29,7 +29,7 @@ def test_api_reference_builds_without_warnings(tmp_path):
     names = {p.relative_to(tmp_path / "api").as_posix() for p in pages}
     for m in build.MODULES:
         assert m.replace(".", "/") + ".html" in names, m
-    page = (tmp_path / "api" / "tlsnoise" / "analysis.html").read_text()
+    page = (tmp_path / "api" / "tlsnoise" / "pipeline" / "analysis.html").read_text()
     assert "analyze_file" in page and "AnalysisResult" in page
 
 

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from conftest import run_cli
-from tlsnoise.analysis import analyze_scan
 from tlsnoise.errors import TlsnoiseError
+from tlsnoise.pipeline.analysis import analyze_scan
 from tlsnoise.simulation import PanelScenario, simulate_panel, write_simulation
 
 
@@ -96,7 +96,7 @@ def test_unknown_executor(scan):
 
 
 def test_chunks_and_auto_executor(scan):
-    from tlsnoise.analysis import characterize_lines, line_chunks, resolve_executor
+    from tlsnoise.pipeline.analysis import characterize_lines, line_chunks, resolve_executor
 
     lengths = np.array([300, 200, 500, 100, 900, 50])
     assert line_chunks(lengths, None, 600) == [(0, 2), (2, 4), (4, 5), (5, 6)]

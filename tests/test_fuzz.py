@@ -22,7 +22,7 @@ from tlsnoise.errors import TlsnoiseError
 from tlsnoise.io import read_scans, write_ptx
 from tlsnoise.io.series import read_series
 from tlsnoise.io.text import write_text
-from tlsnoise.model import load_model
+from tlsnoise.model.schema import load_model
 from tlsnoise.scan import Scan
 
 EXAMPLES = int(os.environ.get("TLSNOISE_FUZZ_EXAMPLES", "60"))

@@ -9,13 +9,13 @@ import pytest
 
 from conftest import shared_file
 from tlsnoise.errors import TlsnoiseError
+from tlsnoise.extraction.lmeds import lmeds_plane, n_subsets
+from tlsnoise.extraction.residuals import cartesian_to_polar_residuals, line_series
+from tlsnoise.extraction.roi import Region, region_mask
+from tlsnoise.extraction.target import PolarPrior, extract_plane
 from tlsnoise.geometry.ghm import fit_plane_ghm, orthogonal_regression
-from tlsnoise.geometry.lmeds import lmeds_plane, n_subsets
 from tlsnoise.geometry.polar import cartesian_to_polar, polar_jacobian, polar_to_cartesian
-from tlsnoise.geometry.roi import Region, region_mask
-from tlsnoise.residuals import cartesian_to_polar_residuals, line_series
 from tlsnoise.simulation import ChannelNoise, PanelScenario, simulate_panel
-from tlsnoise.target import PolarPrior, extract_plane
 from tlsnoise.units import ARCSEC
 
 WHITE = {"r": ChannelNoise(0.3e-3), "phi": ChannelNoise(2 * ARCSEC), "lam": ChannelNoise(2 * ARCSEC)}

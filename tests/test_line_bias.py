@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from tlsnoise.errors import TlsnoiseError
+from tlsnoise.extraction.residuals import detrend
 from tlsnoise.noise.bias import line_bias
 from tlsnoise.noise.estimators import fit_pooled, fit_wn_fgn
-from tlsnoise.residuals import detrend
 from tlsnoise.simulation import mixed_noise
 
 
@@ -47,7 +47,7 @@ def test_bias_classes_and_report():
 
 
 def _series(x: dict[str, np.ndarray]):
-    from tlsnoise.residuals import line_series_points
+    from tlsnoise.extraction.residuals import line_series_points
 
     L, n = next(iter(x.values())).shape
     cols, rows = np.repeat(np.arange(L), n), np.tile(np.arange(n), L)
@@ -57,7 +57,7 @@ def _series(x: dict[str, np.ndarray]):
 def test_analysis_corrects_where_flicker_is_detected():
     """pooled_fits: the bias at the pooled model for flicker lines; none for white noise, whose
     per-line R is not identified (any R fits at H = 0.5)."""
-    from tlsnoise.analysis import pooled_fits
+    from tlsnoise.pipeline.analysis import pooled_fits
 
     rng = np.random.default_rng(8)
     flick = mixed_noise(1.0, 0.5, 200, 150, rng, H=0.95)

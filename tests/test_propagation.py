@@ -10,16 +10,16 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from tlsnoise.adjustment import fit_with_model, inlier_observations
-from tlsnoise.covariance.models import ChannelModel, StochasticModel
-from tlsnoise.covariance.observation import LineBlockCovariance
-from tlsnoise.covariance.propagation import FitSensitivity, ParameterDistribution, parameter_distribution
-from tlsnoise.deformation import congruence_test
+from tlsnoise.adjustment.deformation import congruence_test
+from tlsnoise.adjustment.weighted import fit_with_model, inlier_observations
 from tlsnoise.errors import TlsnoiseError
+from tlsnoise.extraction.target import PolarPrior, extract_plane
 from tlsnoise.geometry.ghm import condition_rows
-from tlsnoise.model import validate_model
+from tlsnoise.model.observation import LineBlockCovariance
+from tlsnoise.model.propagation import FitSensitivity, ParameterDistribution, parameter_distribution
+from tlsnoise.model.schema import validate_model
+from tlsnoise.model.stochastic import ChannelModel, StochasticModel
 from tlsnoise.simulation import ChannelNoise, PanelScenario, simulate_panel
-from tlsnoise.target import PolarPrior, extract_plane
 from tlsnoise.units import ARCSEC
 
 NOISE = {

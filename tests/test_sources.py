@@ -12,11 +12,11 @@ import math
 import numpy as np
 import pytest
 
+from tlsnoise.extraction.target import Points, PolarPrior, fit_points
 from tlsnoise.noise import sources as S
 from tlsnoise.noise.acvf import fgn_acvf
 from tlsnoise.simulation import ChannelNoise, PanelScenario, simulate_panel
 from tlsnoise.simulation.plan import PlannedTarget, plan_targets
-from tlsnoise.target import Points, PolarPrior, fit_points
 
 A = 1e-5  # angle noise [rad]
 TRUTH = {"r": (0.3e-3, 0.6, 0.9), "phi": (A, 0.6, 0.9), "lam": (A, 0.6, 0.9)}

@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tlsnoise.analysis import analyze_file
 from tlsnoise.errors import TlsnoiseError
-from tlsnoise.geometry.roi import Region, criteria_mask, region_mask
+from tlsnoise.extraction.roi import Region, criteria_mask, region_mask
+from tlsnoise.extraction.target import Points
 from tlsnoise.io import read_scan
+from tlsnoise.pipeline.analysis import analyze_file
+from tlsnoise.pipeline.stream import stream_points
 from tlsnoise.simulation import PanelScenario, simulate_panel, write_simulation
-from tlsnoise.stream import stream_points
-from tlsnoise.target import Points
 
 
 @pytest.fixture(scope="module")

@@ -8,10 +8,10 @@ Two set-ups (SH preset, range noise 0.3 mm with R = 0.6, H = 0.95; angle noise 2
 - ``yawed``: a 30 x 30 cm panel yawed 60 degrees at 5 m (about 17,000 points).
 
 Per pair of epochs, seeded: a third, independent scan of the same set-up gives the model
-(:func:`tlsnoise.analysis.estimate_model`, what ``analyze`` writes to ``model.json``).  The second
+(:func:`tlsnoise.pipeline.analysis.estimate_model`, what ``analyze`` writes to ``model.json``).  The second
 epoch is moved along the panel's normal by 0, 0.1, 0.3 and 1 mm.  Each comparison is tested with
 the known-model chi-square critical value and with the predictive one that carries the model's
-estimation uncertainty (:func:`tlsnoise.deformation.congruence_test`).  For reference, at no
+estimation uncertainty (:func:`tlsnoise.adjustment.deformation.congruence_test`).  For reference, at no
 movement: the true model, and a model estimated from each epoch (what ``deform`` does without
 ``--model``).
 """
@@ -33,9 +33,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _sections import write_section
 
 from tlsnoise import __version__
-from tlsnoise.analysis import estimate_model
-from tlsnoise.covariance.models import ChannelModel, StochasticModel
-from tlsnoise.deformation import compare_epochs
+from tlsnoise.adjustment.deformation import compare_epochs
+from tlsnoise.model.stochastic import ChannelModel, StochasticModel
+from tlsnoise.pipeline.analysis import estimate_model
 from tlsnoise.simulation import ChannelNoise, PanelScenario, simulate_panel
 from tlsnoise.units import ARCSEC
 
@@ -146,7 +146,7 @@ def main() -> int:
         "as if the estimate were the truth. *Predictive* (the default of `deform`): the critical value of T",
         "averaged over 2,000 models drawn from the estimate's normal distribution (its Fisher information,",
         "`model.json` `estimation`), the plane's covariance under each drawn model by the sandwich",
-        "(`tlsnoise.covariance.propagation`). alpha = 0.05; in brackets the 95 % Wilson interval.",
+        "(`tlsnoise.model.propagation`). alpha = 0.05; in brackets the 95 % Wilson interval.",
         "",
     ]
     for setup in a.setups.split(","):

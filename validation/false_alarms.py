@@ -23,8 +23,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _sections import write_section
 
 from tlsnoise import __version__
-from tlsnoise.covariance.models import ChannelModel, StochasticModel
-from tlsnoise.deformation import compare_epochs
+from tlsnoise.adjustment.deformation import compare_epochs
+from tlsnoise.model.stochastic import ChannelModel, StochasticModel
 from tlsnoise.simulation import ChannelNoise, PanelScenario, simulate_panel
 from tlsnoise.units import ARCSEC
 

@@ -24,9 +24,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _sections import write_section
 
 from tlsnoise import __version__
+from tlsnoise.extraction.residuals import detrend
 from tlsnoise.noise.bias import line_bias
 from tlsnoise.noise.estimators import fit_pooled, fit_wn_fgn
-from tlsnoise.residuals import detrend
 from tlsnoise.simulation import mixed_noise
 
 

@@ -34,10 +34,10 @@ from pathlib import Path
 import numpy as np
 
 from tlsnoise import __version__
+from tlsnoise.extraction.target import Points, PolarPrior, fit_points
 from tlsnoise.noise import sources as S
 from tlsnoise.simulation import ChannelNoise, PanelScenario, simulate_panel
 from tlsnoise.simulation.plan import PlannedTarget, plan_targets
-from tlsnoise.target import Points, PolarPrior, fit_points
 
 A = 1e-5
 DEG = math.pi / 180

@@ -220,7 +220,7 @@ def _demo_args(p: argparse.ArgumentParser) -> None:
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from ..demo import run_demo
+    from ..pipeline.demo import run_demo
 
     summary = run_demo(Path(args.out), args.argv, force=args.force, svg=args.svg)
     if args.json:
@@ -262,12 +262,12 @@ def _series_args(p: argparse.ArgumentParser) -> None:
 def _series(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from ..extraction.residuals import detrend
     from ..io.series import read_series
     from ..noise.adequacy import LR_WHITE_95, series_adequacy
     from ..noise.characterize import characterize
     from ..noise.intervals import edge_bounds
     from ..presets import resolve_f_laser
-    from ..residuals import detrend
 
     cols = read_series(args.file)
     f_laser = resolve_f_laser(args.preset, args.f_laser)
@@ -502,8 +502,8 @@ def estimation_options_given(args: argparse.Namespace) -> list[str]:
 
 
 def region_from_args(args: argparse.Namespace) -> Any:
-    """The :class:`~tlsnoise.geometry.roi.Region` of the region options (units converted here)."""
-    from ..geometry.roi import Region
+    """The :class:`~tlsnoise.extraction.roi.Region` of the region options (units converted here)."""
+    from ..extraction.roi import Region
 
     return Region(
         cols=_pair(args.cols, "cols", int) if args.cols else None,
@@ -517,13 +517,13 @@ def region_from_args(args: argparse.Namespace) -> Any:
 
 
 def analysis_kwargs(args: argparse.Namespace) -> dict[str, Any]:
+    from ..extraction.target import PolarPrior
     from ..presets import resolve_f_laser
-    from ..target import PolarPrior
 
     region = region_from_args(args)
     if args.scheduler:
-        from ..analysis import resolve_executor
-        from ..executors import check_scheduler
+        from ..pipeline.analysis import resolve_executor
+        from ..pipeline.executors import check_scheduler
 
         resolve_executor(args.executor, 0, args.scheduler)
         check_scheduler(args.scheduler)  # before any work
@@ -587,8 +587,8 @@ def _analyze_args(p: argparse.ArgumentParser) -> None:
 
 def target_specs(args: argparse.Namespace, region: Any) -> list[Any]:
     """The targets of ``analyze``: each SCAN with the command line's region, then the targets file's."""
-    from ..analysis import TargetSpec
     from ..io.targets import read_targets
+    from ..pipeline.analysis import TargetSpec
 
     specs = [TargetSpec(str(s), region, args.scan_index) for s in args.scan]
     if args.targets:
@@ -638,8 +638,8 @@ def _print_sources(res: Any) -> None:
 
 
 def _analyze(args: argparse.Namespace) -> int:
-    from ..analysis import analyze_file, analyze_targets
-    from ..outputs import output_folder, write_output_files
+    from ..pipeline.analysis import analyze_file, analyze_targets
+    from ..report.outputs import output_folder, write_output_files
 
     kw = analysis_kwargs(args)
     specs = target_specs(args, kw["region"])
@@ -709,7 +709,7 @@ def _analyze(args: argparse.Namespace) -> int:
             print(f"  note: {note}")
     if len(specs) > 1:
         print("  the residual statistics below are the first target's; every target's are in result.json")
-    from ..outputs import load_result
+    from ..report.outputs import load_result
     from ..report.residuals import residual_channels_view
 
     view = residual_channels_view(load_result(paths["result"]))
@@ -756,9 +756,9 @@ def _report_args(p: argparse.ArgumentParser) -> None:
 
 
 def _report(args: argparse.Namespace) -> int:
-    from ..model import validate_model
-    from ..outputs import REPORT_OUTPUTS, load_result, output_folder
+    from ..model.schema import validate_model
     from ..report import write_report
+    from ..report.outputs import REPORT_OUTPUTS, load_result, output_folder
 
     doc = load_result(args.dir)
     folder = Path(args.dir) if Path(args.dir).is_dir() else Path(args.dir).parent
@@ -794,10 +794,10 @@ def _calibrate_args(p: argparse.ArgumentParser) -> None:
 
 
 def _calibrate(args: argparse.Namespace) -> int:
-    from ..calibration import calibrate, predict
     from ..io.atomic import write_json
-    from ..outputs import load_result
+    from ..pipeline.calibration import calibrate, predict
     from ..presets import get_preset
+    from ..report.outputs import load_result
 
     if args.predict:
         if len(args.inputs) != 1:
@@ -881,8 +881,8 @@ DENSE_EXPORT_MAX = 6000  # rows of the largest dense matrix `tlsnoise vcm` write
 
 
 def _load_stochastic_model(path: str, shrink: float | None = None) -> Any:
-    from ..covariance.models import StochasticModel
-    from ..model import load_model
+    from ..model.schema import load_model
+    from ..model.stochastic import StochasticModel
 
     m = StochasticModel.from_dict(load_model(path))
     if shrink is not None:
@@ -913,7 +913,7 @@ def _vcm(args: argparse.Namespace) -> int:
     from scipy.io import savemat
 
     from ..io.transaction import OutputFiles
-    from ..memory import check_allocation
+    from ..pipeline.memory import check_allocation
 
     chans = tuple(c.strip() for c in args.channels.split(","))
     if not all(chans) or len(set(chans)) != len(chans) or not set(chans) <= {"r", "phi", "lam"}:
@@ -968,7 +968,7 @@ def _adjust_args(p: argparse.ArgumentParser) -> None:
 
 
 def _adjust(args: argparse.Namespace) -> int:
-    from ..adjustment import weighted_plane_fit
+    from ..adjustment.weighted import weighted_plane_fit
     from ..io import read_scan
 
     model = _load_stochastic_model(args.model)
@@ -1019,9 +1019,9 @@ def _deform_args(p: argparse.ArgumentParser) -> None:
 
 
 def _deform(args: argparse.Namespace) -> int:
-    from ..analysis import estimate_model
-    from ..deformation import compare_epochs
+    from ..adjustment.deformation import compare_epochs
     from ..io import read_scan
+    from ..pipeline.analysis import estimate_model
 
     if args.model and (given := estimation_options_given(args)):
         raise TlsnoiseError(
@@ -1098,7 +1098,7 @@ def _preview_args(p: argparse.ArgumentParser) -> None:
 
 
 def _preview(args: argparse.Namespace) -> int:
-    from ..geometry.roi import region_overview
+    from ..extraction.roi import region_overview
     from ..io import read_scan
     from ..io.transaction import OutputFiles
     from ..report.figures import preview_figure, save_figure
@@ -1297,11 +1297,11 @@ def _campaign_args(p: argparse.ArgumentParser) -> None:
 
 
 def _campaign(args: argparse.Namespace) -> int:
-    from ..campaign import read_campaign, run_campaign
+    from ..pipeline.campaign import read_campaign, run_campaign
 
     if args.scheduler:
-        from ..analysis import resolve_executor
-        from ..executors import check_scheduler
+        from ..pipeline.analysis import resolve_executor
+        from ..pipeline.executors import check_scheduler
 
         resolve_executor(args.executor, 0, args.scheduler)
         check_scheduler(args.scheduler)  # before any work

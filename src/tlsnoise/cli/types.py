@@ -89,7 +89,7 @@ def int_at_least(lo: int, hi: int | None = None) -> Callable[[str], int]:
 def scheduler_address(text: str) -> str:
     """A Dask scheduler address: ``tcp://HOST:PORT``, ``HOST:PORT`` (tcp assumed) or ``inproc://...``."""
     from ..errors import TlsnoiseError
-    from ..executors import parse_scheduler
+    from ..pipeline.executors import parse_scheduler
 
     try:
         return parse_scheduler(text)[0]

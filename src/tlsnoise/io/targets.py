@@ -68,7 +68,8 @@ def check_table(t: Any, keys: set[str], path: Path, where: str, kind: str) -> di
 
 
 def read_targets(path: str | Path) -> list[Any]:
-    """The :class:`~tlsnoise.analysis.TargetSpec` list of a targets file (see the module docstring)."""
+    """The :class:`~tlsnoise.pipeline.analysis.TargetSpec` list of a targets file (see the module
+    docstring)."""
     p = Path(path)
     items = read_toml(p, "the targets file").get("target")
     if not isinstance(items, list) or not items:
@@ -77,10 +78,10 @@ def read_targets(path: str | Path) -> list[Any]:
 
 
 def parse_targets(items: list[Any], path: Path, prefix: str = "") -> list[Any]:
-    """The :class:`~tlsnoise.analysis.TargetSpec` of ``[[target]]`` tables read from ``path`` (scan
+    """The :class:`~tlsnoise.pipeline.analysis.TargetSpec` of ``[[target]]`` tables read from ``path`` (scan
     paths relative to its folder); ``prefix`` names the tables' place in the file for errors."""
-    from ..analysis import TargetSpec
-    from ..geometry.roi import Region
+    from ..extraction.roi import Region
+    from ..pipeline.analysis import TargetSpec
 
     p = Path(path)
     out = []

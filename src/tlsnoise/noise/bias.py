@@ -113,11 +113,12 @@ def line_bias(
     lengths
         Lengths of the lines; one class per factor ``sqrt(2)`` of length, simulated at its median.
     detrend, debiased
-        As for the real lines (:func:`tlsnoise.residuals.detrend`; the debiased Whittle likelihood).
+        As for the real lines (:func:`tlsnoise.extraction.residuals.detrend`; the debiased Whittle
+        likelihood).
     n_sim, seed
         Simulated lines per class (the standard error of the bias falls as ``1 / sqrt(n_sim)``), seed.
     """
-    from ..residuals import detrend as _detrend
+    from ..extraction.residuals import detrend as _detrend
     from ..simulation.generators import mixed_noise
     from .estimators import fit_wn_fgn
 

@@ -151,7 +151,8 @@ def characterize(
         Largest lag of the r_c fit (``min(max_lag, n // 4)``).
     threads
         Channels characterised at once on threads (default 1; 0: the number of CPUs); results do not
-        depend on it.  For parallel work use processes (:func:`tlsnoise.analysis.characterize_lines`).
+        depend on it.  For parallel work use processes
+        (:func:`tlsnoise.pipeline.analysis.characterize_lines`).
     """
 
     def one(x: ArrayLike | Sequence[ArrayLike]) -> ChannelResult:

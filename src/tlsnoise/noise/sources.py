@@ -875,7 +875,7 @@ def estimation_covariance(
     with a standard error): ``names`` like ``"r.sigma"``, ``"r.R"``, ``"r.H"``, and ``cov`` their
     covariance (from the inverse Fisher information, as the standard errors).  The deformation test
     draws models from it to carry the model's uncertainty into its critical value
-    (:mod:`tlsnoise.deformation`).
+    (:mod:`tlsnoise.adjustment.deformation`).
     """
     full = np.zeros((len(NAMES), len(NAMES)))
     act = np.flatnonzero(active)

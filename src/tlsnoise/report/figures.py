@@ -280,7 +280,7 @@ class FigureJob:
         if workers > 1:
             import multiprocessing
 
-            from ..executors import _ignore_sigint
+            from ..pipeline.executors import _ignore_sigint
 
             _JOB.update(self._job)  # what the forked workers see
             try:
@@ -394,7 +394,7 @@ def preview_figure(ov: Any, title: str = "") -> Figure:
     """The grid of a scan as an image (columns across, rows down as the mirror turns), the region
     outlined in white and the candidate planes numbered, with angle ticks in degrees on the top
     (lam of each column) and right (phi of each row) axes; from a
-    :class:`~tlsnoise.geometry.roi.RegionOverview`."""
+    :class:`~tlsnoise.extraction.roi.RegionOverview`."""
     n_cols, n_rows = ov.image.shape
     fig = _figure(figsize=(11, 7))
     ax = fig.subplots()

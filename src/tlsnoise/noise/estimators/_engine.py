@@ -24,13 +24,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ...errors import TlsnoiseError
 from ..adequacy import low_band_p, milhoj_p
-from ..spectra import (
-    fgn_basis,
-    fgn_expected_periodogram,
-    fgn_sd_and_dH,
-    fourier_frequencies,
-    periodogram,
-)
+from ..spectra import fgn_basis, fgn_expected_periodogram, fgn_sd_and_dH, fourier_frequencies, periodogram
 from ._base import Flag, WhittleFit
 
 U = 1.0 / (2.0 * np.pi)  # white-noise shape: unit variance per rad/sample

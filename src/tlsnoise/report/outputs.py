@@ -15,11 +15,11 @@ from typing import IO, Any
 
 import numpy as np
 
-from .errors import TlsnoiseError
-from .io.atomic import atomic_write, dumps, read_json, strict, write_json
-from .io.transaction import OutputFolder
-from .model import build_model
-from .residuals import CHANNELS
+from ..errors import TlsnoiseError
+from ..extraction.residuals import CHANNELS
+from ..io.atomic import atomic_write, dumps, read_json, strict, write_json
+from ..io.transaction import OutputFolder
+from ..model.schema import build_model
 
 __all__ = [
     "ANALYZE_OUTPUTS",
@@ -88,7 +88,7 @@ def _cells(values: Any) -> list[Any]:
 
 
 def _flag_cells(flags: Any) -> list[str]:
-    from .noise.estimators._base import flag_names
+    from ..noise.estimators._base import flag_names
 
     f = np.asarray(flags, np.int64)
     names = {int(u): ";".join(flag_names(int(u))) for u in np.unique(f)}
@@ -147,7 +147,7 @@ def _line_rows(result: Any, a: int, b: int) -> Iterator[tuple[Any, ...]]:
 
 
 def write_lines_csv(result: Any, fh: IO[str], block: int = 5000) -> None:
-    """Write ``lines.csv`` of an :class:`~tlsnoise.analysis.AnalysisResult` to ``fh``: one row per
+    """Write ``lines.csv`` of an :class:`~tlsnoise.pipeline.analysis.AnalysisResult` to ``fh``: one row per
     line/segment and channel, built column by column from the estimators' arrays, ``block`` lines
     at a time (time linear and memory bounded in the number of lines)."""
     w = csv.writer(fh, lineterminator="\n")
@@ -178,7 +178,7 @@ def write_outputs(
     force: bool = False,
     svg: bool = False,
 ) -> dict[str, Path]:
-    """Write every output of an :class:`~tlsnoise.analysis.AnalysisResult` into ``out``, as a whole
+    """Write every output of an :class:`~tlsnoise.pipeline.analysis.AnalysisResult` into ``out``, as a whole
     (:func:`output_folder`); returns the final paths."""
     with output_folder(out, force, [source]) as folder:
         paths = write_output_files(result, folder.path, source, command, figures, svg=svg)
@@ -196,8 +196,8 @@ def write_output_files(
 ) -> dict[str, Path]:
     """Write the output files into the folder ``out`` (a staging folder of :func:`output_folder`):
     ``extra`` keys are added to ``result.json`` (the demo's truth); ``svg`` adds SVG figures."""
-    from .report import write_report
-    from .report.figures import start_figures
+    from . import write_report
+    from .figures import start_figures
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

@@ -17,14 +17,14 @@ from typing import Any
 import numpy as np
 from scipy.special import stdtrit
 
-from ._version import __version__
-from .errors import TlsnoiseError
-from .geometry.roi import Region, region_mask
-from .noise.adequacy import channel_adequacy
-from .noise.characterize import Characterization, characterize
-from .residuals import CHANNELS, LineSeries
-from .scan import Scan, ScanMeta, summarize
-from .target import PlaneAnalysis, Points, PolarPrior, fit_points
+from .._version import __version__
+from ..errors import TlsnoiseError
+from ..extraction.residuals import CHANNELS, LineSeries
+from ..extraction.roi import Region, region_mask
+from ..extraction.target import PlaneAnalysis, Points, PolarPrior, fit_points
+from ..noise.adequacy import channel_adequacy
+from ..noise.characterize import Characterization, characterize
+from ..scan import Scan, ScanMeta, summarize
 
 __all__ = [
     "AnalysisResult",
@@ -84,7 +84,7 @@ def _model_spectrum(fit: Any, w: np.ndarray) -> dict[str, Any]:
     """The pooled white + fGn fit at the frequencies ``w`` [rad/sample], in the periodogram's units
     (two-sided, per rad/sample): the white level, the flicker part, and the corner where they are
     equal (searched on 400 log-spaced frequencies; None when they do not cross)."""
-    from .noise.spectra import fgn_basis, fgn_sd_and_dH
+    from ..noise.spectra import fgn_basis, fgn_sd_and_dH
 
     U = 1.0 / (2.0 * np.pi)
     sig2, rho, H = float(fit["sigma2"][0]), float(fit["rho"][0]), float(fit["H"][0])
@@ -122,7 +122,7 @@ def aggregate_bounded(
     the pooled fit of ``model.json`` is the channel's estimate.  ``median_all`` is the median of every
     line with those at a bound counted beyond it (a censored median: None when half the lines or more
     sit at a bound)."""
-    from .noise.estimators._base import Flag
+    from ..noise.estimators._base import Flag
 
     f = np.asarray(flags, np.int64)
     hi = (f & int(Flag.AT_UPPER)) != 0
@@ -147,7 +147,7 @@ def aggregate_bounded(
 
 def _flag_counts(ch: Any) -> dict[str, dict[str, int]]:
     """How many lines carry each flag, per estimator (flags reach result.json, the CLI and the report)."""
-    from .noise.estimators._base import flag_names
+    from ..noise.estimators._base import flag_names
 
     out: dict[str, dict[str, int]] = {}
     sources = {
@@ -290,8 +290,8 @@ class AnalysisResult:
 
     def plot_data(self, n_examples: int = 3, max_samples: int = 1000) -> dict[str, Any]:
         """Compact data the figures are drawn from (so that ``tlsnoise report`` needs only result.json)."""
-        from .noise.crosscorr import mean_cross_correlation
-        from .noise.spectra import binned_periodogram
+        from ..noise.crosscorr import mean_cross_correlation
+        from ..noise.spectra import binned_periodogram
 
         spectra = {}
         for c in CHANNELS:
@@ -414,11 +414,11 @@ def analyze_file(
     """Read a scan file and run the pipeline.
 
     A PTX file is streamed in blocks of columns (only the region's points are kept, see
-    :mod:`tlsnoise.stream`) unless ``stream=False``, the region is the automatic largest plane or an
+    :mod:`tlsnoise.pipeline.stream`) unless ``stream=False``, the region is the automatic largest plane or an
     ``origin`` (scanner position in the file's coordinates) is given; other formats are read whole.
     The numbers are the same either way.
     """
-    from .io import check_file, detect_format, read_scan
+    from ..io import check_file, detect_format, read_scan
 
     say = progress or (lambda _m: None)
     say("read")
@@ -556,12 +556,12 @@ def analyze_points(
 
 
 def estimate_model(scan: Scan, source: str = "", **kw: Any) -> Any:
-    """The stochastic model of one scan as a :class:`~tlsnoise.covariance.models.StochasticModel`,
+    """The stochastic model of one scan as a :class:`~tlsnoise.model.stochastic.StochasticModel`,
     without writing files: :func:`analyze_scan` (``kw`` its options), then the model document
-    ``analyze`` writes to ``model.json`` (:func:`tlsnoise.model.build_model`; ``source`` its file
+    ``analyze`` writes to ``model.json`` (:func:`tlsnoise.model.schema.build_model`; ``source`` its file
     name).  What ``deform`` uses for the models of its epochs."""
-    from .covariance.models import StochasticModel
-    from .model import build_model
+    from ..model.schema import build_model
+    from ..model.stochastic import StochasticModel
 
     return StochasticModel.from_dict(build_model(analyze_scan(scan, **kw), source))
 
@@ -576,10 +576,10 @@ def pooled_fits(series: LineSeries, debiased_lines: bool = False) -> dict[str, A
     detects no flicker."""
     from threadpoolctl import threadpool_limits
 
-    from .noise.bias import line_bias
-    from .noise.estimators import fit_pooled
-    from .noise.estimators._base import Flag
-    from .noise.intervals import edge_bounds
+    from ..noise.bias import line_bias
+    from ..noise.estimators import fit_pooled
+    from ..noise.estimators._base import Flag
+    from ..noise.intervals import edge_bounds
 
     out = {}
     with threadpool_limits(1, user_api="blas"):
@@ -618,7 +618,7 @@ def source_fit(
     or ``(None, reason)`` when the targets hold no usable segment."""
     from threadpoolctl import threadpool_limits
 
-    from .noise.sources import combine, fit_sources
+    from ..noise.sources import combine, fit_sources
 
     names = names or [str(i) for i in range(len(planes))]
     try:
@@ -826,7 +826,7 @@ def characterize_lines(
     executor = resolve_executor(executor, int(series.lengths.sum()), scheduler, len(series.segments))
     if executor != "serial":
         kw.setdefault("threads", 1)  # one thread per worker: the workers are the parallelism
-    from .progress import reporter
+    from ..progress import reporter
 
     bounds = line_chunks(series.lengths, chunk_lines, chunk_samples)
     reporter().start("noise", total=len(bounds), unit="chunks")

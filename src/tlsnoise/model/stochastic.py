@@ -114,7 +114,7 @@ class StochasticModel:
 
     @classmethod
     def from_dict(cls, doc: dict[str, Any]) -> StochasticModel:
-        """From a validated ``model.json`` document (:func:`tlsnoise.model.load_model`): schema 2's
+        """From a validated ``model.json`` document (:func:`tlsnoise.model.schema.load_model`): schema 2's
         ``sources`` (the observation noise; the flicker cross term ``rho``), or schema 1's
         ``channels`` (Eq. 5 cross block)."""
         two = doc.get("schema") == "tlsnoise.model/2"
@@ -221,7 +221,7 @@ class StochasticModel:
         matrix is Cholesky-factorised; above, the block-circulant approximation (T. Chan's) is checked
         frequency by frequency.  The variances themselves must be finite and positive.
         """
-        from ..memory import check_allocation
+        from ..pipeline.memory import check_allocation
 
         for c in channels:
             m = self.channels.get(c)

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import TlsnoiseError
+from ..errors import TlsnoiseError
 
 __all__ = ["EXECUTORS", "check_scheduler", "concat_results", "parse_scheduler", "run_chunks"]
 
@@ -40,7 +40,7 @@ def run_chunks(
     workers
         Processes or Dask workers to start (default: the number of CPUs).
     """
-    from .progress import reporter
+    from ..progress import reporter
 
     rep = reporter()
     if executor == "serial":

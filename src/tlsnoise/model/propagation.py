@@ -2,7 +2,7 @@
 model's own estimation uncertainty (docs/method.md, step 11).
 
 A plane fitted with the weights of the estimated model ``theta_hat`` (the Gauss-Helmert estimate
-of :mod:`tlsnoise.adjustment`) has, when the noise really follows ``theta``, the covariance (the
+of :mod:`tlsnoise.adjustment.weighted`) has, when the noise really follows ``theta``, the covariance (the
 sandwich of a generalised least-squares estimate with a working covariance; e.g. Koch 1999, Sec. 3.2)
 
     ``S(theta) = N A^T M_hat^-1 M(theta) M_hat^-1 A N``,
@@ -17,7 +17,7 @@ rows ``(P, -1)``, ``M = B Q B^T`` the covariance of the misclosures, per scannin
 
 :func:`parameter_distribution` reads the estimation covariance of a model (``model.json``'s
 ``estimation``: the inverse Fisher information of the source fit, by the delta method); the
-deformation test (:mod:`tlsnoise.deformation`) draws models from it.
+deformation test (:mod:`tlsnoise.adjustment.deformation`) draws models from it.
 """
 
 from __future__ import annotations
@@ -32,8 +32,8 @@ from ..errors import TlsnoiseError
 from ..geometry.ghm import PlaneFit, condition_rows
 from ..noise.acvf import fgn_acvf
 from ..observations import CHANNELS
-from .models import H_MAX, StochasticModel
 from .observation import LineBlockCovariance
+from .stochastic import H_MAX, StochasticModel
 
 __all__ = ["FitSensitivity", "ParameterDistribution", "parameter_distribution"]
 

@@ -16,8 +16,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .errors import TlsnoiseError
-from .geometry.polar import cartesian_to_polar, wrap_angle
+from ..errors import TlsnoiseError
+from ..geometry.polar import cartesian_to_polar, wrap_angle
 
 __all__ = [
     "CHANNELS",
@@ -29,7 +29,7 @@ __all__ = [
     "line_series_points",
 ]
 
-from .observations import CHANNELS
+from ..observations import CHANNELS
 
 
 def detrend(x: ArrayLike, kind: str = "constant", name: str | None = None) -> NDArray[np.float64]:

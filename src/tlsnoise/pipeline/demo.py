@@ -12,12 +12,12 @@ import time
 from pathlib import Path
 from typing import Any
 
+from ..io import read_scan
+from ..report.outputs import ANALYZE_OUTPUTS, output_folder, write_output_files
+from ..report.residuals import residual_channels_view
+from ..simulation import PanelScenario, simulate_panel, write_simulation
+from ..units import ARCSEC
 from .analysis import analyze_scan
-from .io import read_scan
-from .outputs import ANALYZE_OUTPUTS, output_folder, write_output_files
-from .report.residuals import residual_channels_view
-from .simulation import PanelScenario, simulate_panel, write_simulation
-from .units import ARCSEC
 
 
 def demo_scenario() -> PanelScenario:
@@ -58,7 +58,7 @@ def run_demo(
 ) -> dict[str, Any]:
     """Simulate the default scenario into ``out/scan`` and run ``analyze`` on it into ``out``.
 
-    The folder is written as a whole (:func:`tlsnoise.outputs.output_folder`); an existing file there
+    The folder is written as a whole (:func:`tlsnoise.report.outputs.output_folder`); an existing file there
     that tlsnoise did not write is replaced only with ``force``."""
     t0 = time.perf_counter()
     out = Path(out)

@@ -58,9 +58,9 @@ import math
 from pathlib import Path
 from typing import Any
 
-from ._version import __version__
-from .errors import TlsnoiseError
-from .observations import CHANNELS
+from .._version import __version__
+from ..errors import TlsnoiseError
+from ..observations import CHANNELS
 
 __all__ = ["SCHEMA", "load_model", "validate_model"]
 
@@ -188,21 +188,21 @@ def _check_estimation(est: Any, path: str | None) -> None:
 
 def load_model(path: str | Path) -> dict[str, Any]:
     """Read and validate a model file."""
-    from .io.atomic import read_json
+    from ..io.atomic import read_json
 
     return validate_model(read_json(path, "a tlsnoise model file"), str(path))
 
 
 def build_model(result: Any, source_file: str = "", command: list[str] | None = None) -> dict[str, Any]:
-    """The model document of an :class:`~tlsnoise.analysis.AnalysisResult`."""
-    from .noise.estimators._base import finite_or_none
+    """The model document of an :class:`~tlsnoise.pipeline.analysis.AnalysisResult`."""
+    from ..noise.estimators._base import finite_or_none
 
     summ = result.summary()
-    # estimated by the analysis (tlsnoise.analysis.pooled_fits); computed here only for a result
+    # estimated by the analysis (tlsnoise.pipeline.analysis.pooled_fits); computed here only for a result
     # assembled by hand
     pooled = result.pooled
     if pooled is None:
-        from .analysis import pooled_fits
+        from ..pipeline.analysis import pooled_fits
 
         pooled = pooled_fits(result.series)
     chans = {}
@@ -296,7 +296,7 @@ def model_sources(fit: Any, prior: Any) -> dict[str, Any]:
         if p is not None and "ci95" in p:
             ent["ci95"] = p["ci95"]
         if not idf["sigma"]:
-            from .noise.sources import GEOMETRY_HINT
+            from ..noise.sources import GEOMETRY_HINT
 
             ent["note"] = f"not identified by this geometry: {GEOMETRY_HINT[s]} would identify it"
         out[s] = ent
@@ -321,11 +321,11 @@ def usable_model(doc: dict[str, Any], n: int, steps: int = 10) -> dict[str, Any]
     The channel blocks always are; the phi/lam cross block (Eq. 5, length-weighted means of the
     per-line estimates) can be too strong for them.  Then it is shrunk by the largest factor in
     [0, 1] (bisection, ``steps`` halvings) that passes the check of ``tlsnoise vcm``
-    (:meth:`~tlsnoise.covariance.models.StochasticModel.check_spd`), and ``cross.shrunk_by`` and a
+    (:meth:`~tlsnoise.model.stochastic.StochasticModel.check_spd`), and ``cross.shrunk_by`` and a
     note record it, so that ``vcm``, ``adjust`` and ``deform`` can use every model file tlsnoise
     writes.
     """
-    from .covariance.models import StochasticModel
+    from .stochastic import StochasticModel
 
     cross = doc.get("cross")
     key = "rho" if doc.get("schema") == SCHEMA else "sigma2_phi_lam"

@@ -16,14 +16,14 @@ from numpy.typing import NDArray
 from scipy.special import chdtrc, chdtri
 from threadpoolctl import threadpool_limits
 
-from .adjustment import fit_with_model
-from .covariance.models import StochasticModel
-from .errors import TlsnoiseError
-from .geometry.ghm import PlaneFit
-from .geometry.roi import Region
-from .scan import Scan
-from .target import PolarPrior, extract_plane
-from .units import ARCSEC
+from ..errors import TlsnoiseError
+from ..extraction.roi import Region
+from ..extraction.target import PolarPrior, extract_plane
+from ..geometry.ghm import PlaneFit
+from ..model.stochastic import StochasticModel
+from ..scan import Scan
+from ..units import ARCSEC
+from .weighted import fit_with_model
 
 __all__ = ["EpochComparison", "compare_epochs", "congruence_test", "normal_offset"]
 
@@ -51,7 +51,7 @@ def congruence_test(
 
     Without ``draws``: ``k = chi2_{u, 1 - alpha}`` (the model is taken as known; Pelzer 1971).
     With ``draws`` (``(b, 4, 4)`` covariances of ``D`` under models drawn from the estimation
-    distribution of the model, :class:`~tlsnoise.covariance.propagation.FitSensitivity`), the
+    distribution of the model, :class:`~tlsnoise.model.propagation.FitSensitivity`), the
     critical value and p-value are those of the predictive distribution of ``T``: for each draw
     ``T* = sum_i lambda_i z_i^2`` with ``lambda`` the eigenvalues of ``Sigma_D^+`` times the drawn
     covariance and ``z`` standard normal (``z_per_draw`` per draw, seeded).  This carries the
@@ -169,8 +169,8 @@ def compare_epochs(
     epochs when they share one model; :func:`congruence_test`); a model without any (every
     parameter a prior) is held fixed.  The diagonal test is the known-model chi-square test.
     """
-    from .adjustment import inlier_observations
-    from .covariance.propagation import FitSensitivity, parameter_distribution
+    from ..model.propagation import FitSensitivity, parameter_distribution
+    from .weighted import inlier_observations
 
     models = model if isinstance(model, list) else [model, model]
     shared = models[0] is models[1]

@@ -1,7 +1,7 @@
 """Weighted adjustment with the fully populated covariance per line (docs/method.md, step 10).
 
 The plane is fitted twice on the same inliers: with the fully populated ``Q`` of the stochastic model
-(lines independent, :class:`~tlsnoise.covariance.observation.LineBlockCovariance`) and with its
+(lines independent, :class:`~tlsnoise.model.observation.LineBlockCovariance`) and with its
 diagonal (the same variances, no correlation).  The ratio of their parameter standard deviations says
 how much the diagonal model overstates the precision.
 """
@@ -14,12 +14,12 @@ import numpy as np
 from numpy.typing import NDArray
 from threadpoolctl import threadpool_limits
 
-from .covariance.models import StochasticModel
-from .covariance.observation import LineBlockCovariance
-from .geometry.ghm import PlaneFit, fit_plane_ghm
-from .geometry.roi import Region
-from .scan import Scan
-from .target import PlaneAnalysis, PolarPrior, extract_plane
+from ..extraction.roi import Region
+from ..extraction.target import PlaneAnalysis, PolarPrior, extract_plane
+from ..geometry.ghm import PlaneFit, fit_plane_ghm
+from ..model.observation import LineBlockCovariance
+from ..model.stochastic import StochasticModel
+from ..scan import Scan
 
 __all__ = ["WeightedFit", "fit_with_model", "inlier_observations", "precision_ratio", "weighted_plane_fit"]
 

@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 
 __all__ = ["Identifiability", "ShareSums", "identifiability"]
 
-from .observations import CHANNELS as SOURCES
+from ..observations import CHANNELS as SOURCES
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@ from numpy.typing import NDArray
 from scipy import linalg as sla
 
 from ..errors import TlsnoiseError
-from .models import CHANNELS, StochasticModel
+from .stochastic import CHANNELS, StochasticModel
 
 __all__ = ["LineBlockCovariance"]
 

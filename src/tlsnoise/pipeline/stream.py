@@ -13,11 +13,11 @@ from typing import Any
 
 import numpy as np
 
-from .errors import TlsnoiseError
-from .geometry.roi import Region, criteria_mask
-from .io.ptx import iter_ptx_columns
-from .scan import ScanMeta, extent_dict, extents, merge_extents, summary_dict
-from .target import Points
+from ..errors import TlsnoiseError
+from ..extraction.roi import Region, criteria_mask
+from ..extraction.target import Points
+from ..io.ptx import iter_ptx_columns
+from ..scan import ScanMeta, extent_dict, extents, merge_extents, summary_dict
 
 __all__ = ["stream_points"]
 
@@ -41,7 +41,7 @@ def stream_points(
     Returns
     -------
     points, summary, meta
-        :class:`~tlsnoise.target.Points`, the dict of :func:`tlsnoise.scan.summarize`, the
+        :class:`~tlsnoise.extraction.target.Points`, the dict of :func:`tlsnoise.scan.summarize`, the
         :class:`~tlsnoise.scan.ScanMeta` of the scan.
     """
     if region is not None and region.auto_plane:
@@ -54,7 +54,7 @@ def stream_points(
     steps = (float("nan"), float("nan"))
     rmin, rmax = np.inf, -np.inf
     n_scans = 0
-    from .progress import reporter
+    from ..progress import reporter
 
     rep = reporter()
     ext = None

@@ -1,7 +1,8 @@
 """Target extraction and plane fit of a scan (docs/method.md, steps 2-5): the first half of ``analyze``.
 
 ``region -> LMedS outlier rejection -> Gauss-Helmert plane fit -> polar residuals on the grid ->
-identifiability shares``.  Per-line residual series follow with :func:`tlsnoise.residuals.line_series`.
+identifiability shares``.  Per-line residual series follow with
+:func:`tlsnoise.extraction.residuals.line_series`.
 """
 
 from __future__ import annotations
@@ -11,15 +12,15 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from .errors import TlsnoiseError
-from .geometry.ghm import PlaneFit, condition_rows, fit_plane_ghm
-from .geometry.lmeds import LMedSResult, lmeds_plane
-from .geometry.polar import cartesian_to_polar, polar_jacobian
-from .geometry.roi import Region, region_mask
+from ..errors import TlsnoiseError
+from ..geometry.ghm import PlaneFit, condition_rows, fit_plane_ghm
+from ..geometry.polar import cartesian_to_polar, polar_jacobian
+from ..scan import Scan
+from ..units import ARCSEC
 from .identifiability import Identifiability, ShareSums
+from .lmeds import LMedSResult, lmeds_plane
 from .residuals import CHANNELS, LineSeries, cartesian_to_polar_residuals, line_series_points
-from .scan import Scan
-from .units import ARCSEC
+from .roi import Region, region_mask
 
 __all__ = ["PlaneAnalysis", "Points", "PolarPrior", "extract_plane", "fit_points"]
 
@@ -208,7 +209,7 @@ class PlaneAnalysis:
 
     def source_data(self, min_length: int = 64, name: str = ""):
         """The misclosures as segments for the source model (:func:`tlsnoise.noise.sources.source_data`)."""
-        from .noise.sources import source_data
+        from ..noise.sources import source_data
 
         mc = self.misclosures
         if mc is None:

@@ -41,9 +41,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ._version import __version__
-from .errors import TlsnoiseError
-from .units import ARCSEC, MM
+from .._version import __version__
+from ..errors import TlsnoiseError
+from ..units import ARCSEC, MM
 
 __all__ = ["SCHEMA", "Campaign", "Setting", "read_campaign", "run_campaign", "setting_kwargs"]
 
@@ -117,7 +117,7 @@ class Campaign:
 
 
 def _options(doc: Any, path: Path, where: str) -> dict[str, Any]:
-    from .noise.sources import RANGE_MODELS
+    from ..noise.sources import RANGE_MODELS
 
     if not isinstance(doc, dict):
         raise TlsnoiseError("expected a table of options", path=str(path), field=where)
@@ -144,9 +144,9 @@ def _options(doc: Any, path: Path, where: str) -> dict[str, Any]:
 
 def read_campaign(path: str | Path) -> Campaign:
     """Read and check a campaign file (see the module docstring); every scan must exist."""
+    from ..io.targets import check_table, parse_targets, read_toml
+    from ..presets import get_preset
     from .analysis import TargetSpec
-    from .io.targets import check_table, parse_targets, read_toml
-    from .presets import get_preset
 
     p = Path(path)
     doc = read_toml(p, "the campaign file")
@@ -215,9 +215,9 @@ def read_campaign(path: str | Path) -> Campaign:
 
 
 def setting_kwargs(setting: Setting) -> dict[str, Any]:
-    """The keyword arguments of :func:`tlsnoise.analysis.analyze_targets` for a setting (units
+    """The keyword arguments of :func:`tlsnoise.pipeline.analysis.analyze_targets` for a setting (units
     converted here: mm, arcsec and ppm to metres, radians and fractions)."""
-    from .target import PolarPrior
+    from ..extraction.target import PolarPrior
 
     o = setting.options
     s_phi = o["sigma_phi"] if o["sigma_phi"] is not None else o["sigma_angle"]
@@ -242,7 +242,7 @@ def setting_kwargs(setting: Setting) -> dict[str, Any]:
 def task_hash(setting: Setting) -> str:
     """SHA-256 of what a setting's analysis depends on: the contents of its scan files, its targets'
     regions, its options, ``f_laser`` and the tlsnoise version."""
-    from .io.transaction import file_sha256
+    from ..io.transaction import file_sha256
 
     digests: dict[str, str] = {}
     targets = []
@@ -279,9 +279,9 @@ def _analyze_setting(task: tuple[Setting, str, str, bool, str, list[str]]) -> st
 def _analyze_into(
     setting: Setting, out: str, digest: str, force: bool, inner: str, command: list[str]
 ) -> str:
+    from ..io.atomic import write_json
+    from ..report.outputs import output_folder, write_output_files
     from .analysis import analyze_file, analyze_targets
-    from .io.atomic import write_json
-    from .outputs import output_folder, write_output_files
 
     kw = setting_kwargs(setting)
     specs = list(setting.targets)
@@ -305,8 +305,8 @@ def _analyze_into(
 
 def _reusable(folder: Path, digest: str) -> bool:
     """A setting's folder holds an unchanged analysis made with this hash."""
-    from .io.atomic import read_json
-    from .io.transaction import is_owned
+    from ..io.atomic import read_json
+    from ..io.transaction import is_owned
 
     task, result = folder / TASK_FILE, folder / "result.json"
     if not (task.is_file() and result.is_file() and is_owned(task) and is_owned(result)):
@@ -332,16 +332,16 @@ def run_campaign(
 ) -> dict[str, Any]:
     """Analyse every setting of ``campaign`` into ``out/NAME`` (one task per setting on
     ``executor``; settings whose hash is unchanged are reused), then write ``campaign.json``, the
-    calibration (paper Fig. 5: :func:`tlsnoise.calibration.calibrate`, with two settings or more at
+    calibration (paper Fig. 5: :func:`tlsnoise.pipeline.calibration.calibrate`, with two settings or more at
     different frequencies) and ``campaign.html``.  Returns the campaign document.
 
     Every output is checked before any work (an existing file that tlsnoise did not write is
     replaced only with ``force``); each setting's folder is written as a whole when its task ends.
     """
+    from ..io.transaction import OutputFiles
+    from ..progress import reporter
+    from ..report.outputs import load_result, output_folder
     from .executors import run_chunks
-    from .io.transaction import OutputFiles
-    from .outputs import load_result, output_folder
-    from .progress import reporter
 
     out = Path(out)
     command = command or ["tlsnoise", "campaign", str(campaign.path)]
@@ -373,8 +373,8 @@ def run_campaign(
     if cal is None:
         doc["notes"].append("one laser frequency only: no calibration lines (paper Fig. 5) are fitted")
     rep.start("write")
-    from .io.atomic import write_json
-    from .report.campaign import write_campaign_report
+    from ..io.atomic import write_json
+    from ..report.campaign import write_campaign_report
 
     with files:
         write_json(files.tmp(out / "campaign.json"), doc)

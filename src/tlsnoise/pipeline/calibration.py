@@ -16,9 +16,9 @@ from typing import Any
 
 import numpy as np
 
-from ._version import __version__
-from .errors import TlsnoiseError
-from .observations import CHANNELS
+from .._version import __version__
+from ..errors import TlsnoiseError
+from ..observations import CHANNELS
 
 __all__ = ["SCHEMA", "calibrate", "predict"]
 
