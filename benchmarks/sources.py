@@ -24,7 +24,7 @@ from pathlib import Path
 
 from run import median_time  # benchmarks/run.py, beside this script
 
-from tlsnoise.noise.sources import combine, fit_sources
+from tlsnoise.noise.sources import combine, fit_sources, plane_source_data
 from tlsnoise.pipeline.analysis import analyze_file
 from tlsnoise.simulation import ChannelNoise, PanelScenario, simulate_panel, write_simulation
 
@@ -48,7 +48,7 @@ def main() -> None:
         sim = simulate_panel(PanelScenario(preset="EH", distance=20.0, noise=noise, seed=i + 1, **c))
         paths.append(write_simulation(sim, tmp / f"t{i}")["ptx"])
     results = [analyze_file(p, sources=False) for p in paths]
-    data = combine([r.plane.source_data(name=str(i)) for i, r in enumerate(results)])
+    data = combine([plane_source_data(r.plane, name=str(i)) for i, r in enumerate(results)])
     prior = {"r": 0.3e-3, "phi": A, "lam": A}
     print(f"three EH targets at 20 m, {data.m} points, {data.lengths.size} segments; medians of {a.repeat}")
     t_auto = median_time(lambda: fit_sources(data, prior=prior), a.repeat)

@@ -21,7 +21,7 @@ from threadpoolctl import threadpool_limits
 
 from tlsnoise.noise import butterworth
 from tlsnoise.noise.butterworth import paper_separation
-from tlsnoise.noise.estimators import _common, _engine, fit_wn_fgn
+from tlsnoise.noise.estimators import _common, batching, fit_wn_fgn
 from tlsnoise.noise.estimators import whittle_powerlaw as wp
 from tlsnoise.simulation import fgn
 
@@ -46,7 +46,7 @@ def main() -> None:
         np.sqrt(0.6) * fgn(0.95, 1000, 500, rng) + np.sqrt(0.4) * rng.standard_normal((500, 1000))
         for _ in range(6)
     ]
-    groups = _engine.spectra_groups
+    groups = batching.spectra_groups
     slope = wp.powerlaw_slope
     print("| part | ordinates per batch | one thread [s] | two threads [s] | speed-up |")
     print("|---|---|---|---|---|")

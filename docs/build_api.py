@@ -18,7 +18,7 @@ from pathlib import Path
 MODULES = [
     "tlsnoise",
     "tlsnoise.io",
-    "tlsnoise.io.targets",
+    "tlsnoise.pipeline.targets",
     "tlsnoise.scan",
     "tlsnoise.presets",
     "tlsnoise.geometry",

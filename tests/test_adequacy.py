@@ -122,7 +122,7 @@ def test_profile_bounds_equal_a_dense_grid():
 def test_h_lower_bound_covers_the_truth():
     """Series of white + fGn with H = 0.95 whose estimate runs to the bound 0.99: the one-sided
     95 % bound H >= b lies above the truth in at most 5 % (+ 3 SE) of them."""
-    from tlsnoise.noise.estimators._base import Flag
+    from tlsnoise.noise.estimators.results import Flag
 
     rng = np.random.default_rng(31)
     x = mixed_noise(1.0, 0.5, 256, 240, rng, H=0.95)

@@ -19,7 +19,8 @@ from tlsnoise.noise.estimators import (
     fit_wn_fgn,
     fit_wn_powerlaw,
 )
-from tlsnoise.noise.estimators._engine import fgn_shape, profile_objective
+from tlsnoise.noise.estimators.inference import profile_objective
+from tlsnoise.noise.estimators.shapes import fgn_shape
 from tlsnoise.noise.spectra import periodogram
 from tlsnoise.simulation import fgn, powerlaw_noise
 
@@ -185,7 +186,7 @@ def test_batched_equals_single_and_unequal_lengths():
 def test_ragged_batches_are_bit_identical_to_single_fits():
     """Series of many lengths share zero-padded batches (bucket widths set by each series' own length):
     every estimate equals the fit of that series alone, bit for bit, and the padding is invisible."""
-    from tlsnoise.noise.estimators._engine import bucket_width
+    from tlsnoise.noise.estimators.batching import bucket_width
 
     assert [bucket_width(m) for m in (10, 16, 17, 63, 64, 65, 499, 1584)] == [
         10,

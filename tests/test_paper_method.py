@@ -67,7 +67,7 @@ def test_causal_trials_equal_the_filtered_series(n, rng):
     """Each trial of the causal search takes the periodogram of the low-passed series from the series'
     own DFT (no filtering): slope and R equal those of scipy.signal.lfilter's output."""
     from tlsnoise.noise.butterworth import _CausalSpectra
-    from tlsnoise.noise.estimators._engine import bucket_width
+    from tlsnoise.noise.estimators.batching import bucket_width
     from tlsnoise.noise.estimators.whittle_powerlaw import powerlaw_slope
     from tlsnoise.noise.spectra import periodogram
 

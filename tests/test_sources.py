@@ -41,7 +41,7 @@ def _targets(seed: int, tilted: bool = True, size: float = 1.0, **kw) -> S.Sourc
             PanelScenario(preset="EH", distance=20.0, noise=_noise(), seed=seed + i, **c, **kw)
         )
         pa = fit_points(Points.from_mask(sim.scan, sim.scan.valid), PolarPrior(0.3e-3, 0.0, A, A))
-        parts.append(pa.source_data(name=str(i)))
+        parts.append(S.plane_source_data(pa, name=str(i)))
     return S.combine(parts)
 
 
@@ -96,7 +96,7 @@ def _two_distance_targets(seed: int, **kw) -> S.SourceData:
     for i, c in enumerate(cases):
         sim = simulate_panel(PanelScenario(preset="EH", noise=_noise(), seed=seed + i, **c, **kw))
         pa = fit_points(Points.from_mask(sim.scan, sim.scan.valid), PolarPrior(0.3e-3, 0.0, A, A))
-        parts.append(pa.source_data(name=str(i)))
+        parts.append(S.plane_source_data(pa, name=str(i)))
     return S.combine(parts)
 
 

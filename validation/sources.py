@@ -79,7 +79,7 @@ def one(args: tuple[str, int]) -> dict:
         base = 1000 * seed + 100 * list(CASES).index(case)  # independent seeds per case and run
         sim = simulate_panel(PanelScenario(preset=preset, noise=_noise(), seed=base + i, **t, **extra))
         pa = fit_points(Points.from_mask(sim.scan, sim.scan.valid), PolarPrior(0.3e-3, 0.0, A, A), seed=seed)
-        parts.append(pa.source_data(name=str(i)))
+        parts.append(S.plane_source_data(pa, name=str(i)))
     t0 = time.perf_counter()
     data = S.combine(parts)
     fit = S.fit_sources(data, prior={"r": 0.3e-3, "phi": A, "lam": A})

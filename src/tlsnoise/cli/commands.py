@@ -587,8 +587,8 @@ def _analyze_args(p: argparse.ArgumentParser) -> None:
 
 def target_specs(args: argparse.Namespace, region: Any) -> list[Any]:
     """The targets of ``analyze``: each SCAN with the command line's region, then the targets file's."""
-    from ..io.targets import read_targets
     from ..pipeline.analysis import TargetSpec
+    from ..pipeline.targets import read_targets
 
     specs = [TargetSpec(str(s), region, args.scan_index) for s in args.scan]
     if args.targets:
@@ -913,7 +913,7 @@ def _vcm(args: argparse.Namespace) -> int:
     from scipy.io import savemat
 
     from ..io.transaction import OutputFiles
-    from ..pipeline.memory import check_allocation
+    from ..memory import check_allocation
 
     chans = tuple(c.strip() for c in args.channels.split(","))
     if not all(chans) or len(set(chans)) != len(chans) or not set(chans) <= {"r", "phi", "lam"}:

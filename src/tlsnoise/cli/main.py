@@ -120,7 +120,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
-            from ..pipeline.memory import set_budget
+            from ..memory import set_budget
             from ..progress import reporting
 
             set_budget(args.max_memory)

@@ -207,15 +207,6 @@ class PlaneAnalysis:
     roi: NDArray[np.bool_] | None = None
     misclosures: Misclosures | None = None
 
-    def source_data(self, min_length: int = 64, name: str = ""):
-        """The misclosures as segments for the source model (:func:`tlsnoise.noise.sources.source_data`)."""
-        from ..noise.sources import source_data
-
-        mc = self.misclosures
-        if mc is None:
-            raise TlsnoiseError("this plane analysis kept no misclosures", field="sources")
-        return source_data(mc.cols, mc.rows, mc.w, mc.B, mc.intensity, min_length, name)
-
     @property
     def inliers(self) -> NDArray[np.bool_]:
         """``(n_cols, n_rows)`` cells kept by LMedS (built on request)."""

@@ -16,7 +16,7 @@ import numpy as np
 
 from ..errors import TlsnoiseError, one_line
 from ..geometry.polar import polar_to_cartesian
-from ..pipeline.memory import check_allocation, check_grid
+from ..memory import check_allocation, check_grid
 from ..scan import Scan, ScanMeta
 from .checks import check_coordinates
 

@@ -16,7 +16,7 @@ from numpy.typing import ArrayLike
 
 from ..errors import TlsnoiseError
 from ..geometry.polar import cartesian_to_polar, wrap_angle
-from ..pipeline.memory import check_grid
+from ..memory import check_grid
 from ..scan import Scan, ScanMeta
 from .checks import check_coordinates
 

@@ -16,7 +16,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..errors import TlsnoiseError, one_line
 from ..geometry.polar import cartesian_to_polar, polar_to_cartesian
-from ..pipeline.memory import check_grid
+from ..memory import check_grid
 from ..scan import Scan, ScanMeta
 from .atomic import atomic_write
 from .checks import check_coordinates

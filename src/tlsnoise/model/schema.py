@@ -10,7 +10,7 @@ Schema ``tlsnoise.model/2`` (written since 0.4; :data:`SCHEMA`)::
          "sigma": float, "R": float, "H": float,   # the values the VCM uses [m or rad; share; 1]
          "se": {"sigma", "R", "H"},                # null where the value is the prior
          "identified": {"sigma", "R", "H"},        # by the rule of tlsnoise.noise.sources
-         "origin": {"sigma", "R", "H"},            # "estimate" or "prior"
+         "origin": {"sigma", "R", "H"},            # "estimate", "prior" or, for H, "bound"
          "unit": "m" | "rad", "note": str (when not identified)}},
      "cross": {"rho": float, "H": float, "se": {"rho"}, "identified": {"rho"},
                "origin": "estimate" | "prior", "r_c": null} | null,
@@ -195,16 +195,18 @@ def load_model(path: str | Path) -> dict[str, Any]:
 
 def build_model(result: Any, source_file: str = "", command: list[str] | None = None) -> dict[str, Any]:
     """The model document of an :class:`~tlsnoise.pipeline.analysis.AnalysisResult`."""
-    from ..noise.estimators._base import finite_or_none
+    from ..noise.estimators.results import finite_or_none
 
     summ = result.summary()
-    # estimated by the analysis (tlsnoise.pipeline.analysis.pooled_fits); computed here only for a result
-    # assembled by hand
+    # estimated by the analysis (tlsnoise.pipeline.analysis.pooled_fits): writing a model estimates
+    # nothing
     pooled = result.pooled
     if pooled is None:
-        from ..pipeline.analysis import pooled_fits
-
-        pooled = pooled_fits(result.series)
+        raise TlsnoiseError(
+            "the result holds no pooled fits (an AnalysisResult from tlsnoise.pipeline.analysis has "
+            "them): nothing to write into the model",
+            field="pooled",
+        )
     chans = {}
     for c in CHANNELS:
         series = result.series.channel(c)
@@ -284,7 +286,7 @@ def model_sources(fit: Any, prior: Any) -> dict[str, Any]:
         ent = {
             "sigma": p["sigma"] if idf["sigma"] else pr[s],
             "R": p["R"] if idf["R"] else PRIOR_R,
-            "H": p["H"] if (idf["R"] and idf["H"]) else PRIOR_H,
+            "H": p["H"] if (idf["R"] and (idf["H"] or p["origin"]["H"] == "bound")) else PRIOR_H,
         }
         ent["fn_model"] = "fgn"
         ent["se"] = {k: (p["se"][k] if p is not None and idf[k] else None) for k in ("sigma", "R", "H")}
@@ -292,6 +294,8 @@ def model_sources(fit: Any, prior: Any) -> dict[str, Any]:
             ent["flicker"] = p["flicker"]
         ent["identified"] = dict(idf)
         ent["origin"] = {k: "estimate" if idf[k] else "prior" for k in ("sigma", "R", "H")}
+        if p is not None and idf["R"] and p["origin"]["H"] == "bound":
+            ent["origin"]["H"] = "bound"  # H held at the upper bound of its box (conservative)
         ent["unit"] = "m" if s == "r" else "rad"
         if p is not None and "ci95" in p:
             ent["ci95"] = p["ci95"]

@@ -221,7 +221,7 @@ class StochasticModel:
         matrix is Cholesky-factorised; above, the block-circulant approximation (T. Chan's) is checked
         frequency by frequency.  The variances themselves must be finite and positive.
         """
-        from ..pipeline.memory import check_allocation
+        from ..memory import check_allocation
 
         for c in channels:
             m = self.channels.get(c)

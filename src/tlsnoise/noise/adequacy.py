@@ -123,7 +123,7 @@ def channel_adequacy(fit: Any, white: Any, alpha: float = ALPHA) -> dict[str, An
     counted.  Returns a JSON-ready dict: ``verdict`` (``"adequate"`` or ``"not adequate"``),
     ``problems`` and ``advice`` (lists of sentences), and the counts and p-values behind them.
     """
-    from .estimators._base import Flag
+    from .estimators.results import Flag
 
     ok = np.isfinite(fit.estimates["gof_p"])
     n = int(ok.sum())

@@ -119,8 +119,8 @@ def line_bias(
         Simulated lines per class (the standard error of the bias falls as ``1 / sqrt(n_sim)``), seed.
     """
     from ..extraction.residuals import detrend as _detrend
-    from ..simulation.generators import mixed_noise
     from .estimators import fit_wn_fgn
+    from .generators import mixed_noise
 
     lengths = np.asarray(lengths, int)
     if lengths.size == 0 or lengths.min() < 8:

@@ -27,8 +27,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..errors import TlsnoiseError
-from .estimators._base import Flag, finite_or_none, flag_names
-from .estimators._engine import MIN_LENGTH, as_groups, bucket_width
+from .estimators.batching import MIN_LENGTH, as_groups, bucket_width
+from .estimators.results import Flag, finite_or_none, flag_names
 from .estimators.whittle_powerlaw import centred_log_frequencies, powerlaw_slope
 from .spectra import fourier_frequencies
 
@@ -369,7 +369,7 @@ def _paper_causal(groups, total, target, tol, max_iter, root):
     Parseval.  The periodograms equal those of the filtered series to rounding (tested against
     ``scipy.signal.lfilter``).
 
-    Series are kept in groups by :func:`~tlsnoise.noise.estimators._engine.bucket_width` of their
+    Series are kept in groups by :func:`~tlsnoise.noise.estimators.batching.bucket_width` of their
     number of Fourier frequencies (arrays zero-padded to a width set by each series' own length; sums
     over the full width), so every series' numbers are the same bit for bit whatever else is in the
     batch.

@@ -21,7 +21,7 @@ from threadpoolctl import threadpool_limits
 from .butterworth import PaperResult, paper_separation
 from .crosscorr import CrossResult, cross_correlation
 from .estimators import ModelComparison, compare_models
-from .estimators._base import finite_or_none, flag_names
+from .estimators.results import finite_or_none, flag_names
 
 __all__ = ["Characterization", "characterize"]
 

@@ -16,8 +16,8 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.fft import next_fast_len
 
 from ..errors import TlsnoiseError
-from .estimators._base import Flag, finite_or_none, flag_names
-from .estimators._engine import series_input
+from .estimators.batching import series_input
+from .estimators.results import Flag, finite_or_none, flag_names
 from .estimators.whittle_fgn import golden_section
 
 __all__ = ["CrossResult", "cross_correlation", "cross_covariance", "mean_cross_correlation"]

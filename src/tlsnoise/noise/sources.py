@@ -68,6 +68,7 @@ __all__ = [
     "SourceFit",
     "exact_neg2loglik",
     "fit_sources",
+    "plane_source_data",
     "source_data",
     "source_information",
 ]
@@ -79,6 +80,7 @@ RANGE_MODELS = ("constant", "incidence", "intensity", "incidence+intensity")
 NAMES = ("a_r", "c_r", "H_r", "a_phi", "c_phi", "H_phi", "a_lam", "c_lam", "H_lam", "c_x", "kappa", "b")
 IDX = {n: i for i, n in enumerate(NAMES)}
 H_LO, H_HI = 0.01, 0.99
+H_HOLD = 0.9  # a detected range flicker with H above this whose sigma is not identified: H held at H_HI
 KAPPA_RANGE = (-2.0, 4.0)
 B_RANGE = (-3.0, 3.0)
 RHO_MAX = 0.999
@@ -222,6 +224,15 @@ def source_data(
         log_int,
         (name,),
     )
+
+
+def plane_source_data(plane: Any, min_length: int = 64, name: str = "") -> SourceData:
+    """The misclosures of a :class:`~tlsnoise.extraction.target.PlaneAnalysis` as segments for the
+    source model (:func:`source_data`)."""
+    mc = plane.misclosures
+    if mc is None:
+        raise TlsnoiseError("this plane analysis kept no misclosures", field="sources")
+    return source_data(mc.cols, mc.rows, mc.w, mc.B, mc.intensity, min_length, name)
 
 
 def combine(parts: list[SourceData]) -> SourceData:
@@ -845,6 +856,11 @@ def fit_sources(
         params[s]["flicker"] = "not detected (likelihood-ratio test against white noise, 95 %)"
         params[s]["se"]["R"] = None
         params[s].get("ci95", {}).pop("R", None)
+    for s in best.get("h_bound", set()) - set(best["fixed"]):
+        # H held at its upper bound: a value of the box, not an estimate (the model uses it)
+        params[s]["origin"]["H"] = "bound"
+        params[s]["H"] = H_HI
+        params[s]["H_note"] = f"held at the upper bound {H_HI}: the data put H there (conservative)"
     notes = list(best["notes"])
     estimation = estimation_covariance(best["theta"], best["cov"], best["active"], params)
     return SourceFit(
@@ -946,6 +962,7 @@ def _fit_one(sp: _Spectral, start, prior, kind: str, cross: bool, warm: dict | N
     total_it = 0
 
     white: set[str] = set()  # sources whose flicker the likelihood-ratio test does not detect
+    h_bound: set[str] = set()  # sources whose flicker runs to the upper bound of H: H held there
 
     def run(th, fixed, no_cross):
         th = th.copy()
@@ -962,6 +979,9 @@ def _fit_one(sp: _Spectral, start, prior, kind: str, cross: bool, warm: dict | N
                 th[3 * k] += th[3 * k + 1]
                 th[3 * k + 1], th[3 * k + 2] = 0.0, 0.5
                 active[3 * k + 1] = active[3 * k + 2] = False
+            if s in h_bound and s not in fixed:
+                th[3 * k + 2] = H_HI
+                active[3 * k + 2] = False
         th, L, it, conv, S, D = _lm(th, active, sp)
         active = _interior(th, active)
         cov = _covariance(_information(D[:, active], S))
@@ -1037,6 +1057,29 @@ def _fit_one(sp: _Spectral, start, prior, kind: str, cross: bool, warm: dict | N
                     break
                 continue
             white.discard(pick)
+            if params["r"]["H"] >= H_HOLD:
+                # flicker detected with H near 1, where its variance is hardly separable from a
+                # level on lines this short: hold H at the upper bound (the most correlated model
+                # the box allows, a conservative covariance) and fit sigma and R with it
+                h_bound.add("r")
+                h_free = float(params["r"]["H"])
+                out = run(theta, fixed, True)
+                p_h, _, _ = _derived(out[0], out[7], out[6], fixed, True, kind)
+                if p_h["r"]["identified"]["sigma"] and p_h["r"]["identified"]["R"]:
+                    theta, L, it, conv, S, D, active, cov = out
+                    total_it += it
+                    params = p_h
+                    notes.append(
+                        f"the range noise is flicker with H near 1 (estimate {h_free:.3f}), where on lines "
+                        "this short the flicker variance is hardly separable from a level and sigma is "
+                        f"not identified with H free: H is held at the upper bound {H_HI}, the most "
+                        "correlated model the box allows (conservative for a deformation test), and "
+                        "sigma and R are fitted with it"
+                    )
+                    if all(s in fixed or params[s]["identified"]["sigma"] for s in SOURCES):
+                        break
+                    continue
+                h_bound.discard("r")
         new = {pick: prior[pick]} if pick else {}
         if pick and pick != "r":  # angles far from identified (relative SE above 10) go together
             new.update({a: prior[a] for a in ang if rel(a) > 10.0})
@@ -1092,6 +1135,7 @@ def _fit_one(sp: _Spectral, start, prior, kind: str, cross: bool, warm: dict | N
         "converged": conv,
         "notes": notes,
         "white": set(white),
+        "h_bound": set(h_bound),
     }
 
 
@@ -1101,6 +1145,8 @@ def _refine(sp: _Spectral, fit: dict[str, Any]) -> None:
     for k, s in enumerate(SOURCES):
         if s in fit["white"] and s not in fit["fixed"]:
             act[3 * k + 1] = act[3 * k + 2] = False
+        if s in fit.get("h_bound", ()) and s not in fit["fixed"]:
+            act[3 * k + 2] = False
     th, L, it, conv, S, D = _lm(fit["theta"], act, sp)
     active = _interior(th, act)
     fit.update(

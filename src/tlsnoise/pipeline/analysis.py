@@ -122,7 +122,7 @@ def aggregate_bounded(
     the pooled fit of ``model.json`` is the channel's estimate.  ``median_all`` is the median of every
     line with those at a bound counted beyond it (a censored median: None when half the lines or more
     sit at a bound)."""
-    from ..noise.estimators._base import Flag
+    from ..noise.estimators.results import Flag
 
     f = np.asarray(flags, np.int64)
     hi = (f & int(Flag.AT_UPPER)) != 0
@@ -147,7 +147,7 @@ def aggregate_bounded(
 
 def _flag_counts(ch: Any) -> dict[str, dict[str, int]]:
     """How many lines carry each flag, per estimator (flags reach result.json, the CLI and the report)."""
-    from ..noise.estimators._base import flag_names
+    from ..noise.estimators.results import flag_names
 
     out: dict[str, dict[str, int]] = {}
     sources = {
@@ -578,7 +578,7 @@ def pooled_fits(series: LineSeries, debiased_lines: bool = False) -> dict[str, A
 
     from ..noise.bias import line_bias
     from ..noise.estimators import fit_pooled
-    from ..noise.estimators._base import Flag
+    from ..noise.estimators.results import Flag
     from ..noise.intervals import edge_bounds
 
     out = {}
@@ -618,11 +618,11 @@ def source_fit(
     or ``(None, reason)`` when the targets hold no usable segment."""
     from threadpoolctl import threadpool_limits
 
-    from ..noise.sources import combine, fit_sources
+    from ..noise.sources import combine, fit_sources, plane_source_data
 
     names = names or [str(i) for i in range(len(planes))]
     try:
-        data = combine([p.source_data(name=nm) for p, nm in zip(planes, names, strict=True)])
+        data = combine([plane_source_data(p, name=nm) for p, nm in zip(planes, names, strict=True)])
         pr = {"r": prior.range_a, "phi": prior.phi, "lam": prior.lam}
         # BLAS on one thread: its threads would busy-wait against the per-line work beside this fit
         with threadpool_limits(1, user_api="blas"):
@@ -818,7 +818,7 @@ def characterize_lines(
     """Noise characterisation of every line, in chunks (:func:`line_chunks`), on an executor.
 
     The numbers do not depend on the executor or the chunks (every estimator treats each series on
-    its own; see :func:`tlsnoise.noise.estimators._engine.bucket_width`).
+    its own; see :func:`tlsnoise.noise.estimators.batching.bucket_width`).
     """
     from .executors import concat_results, run_chunks
 

@@ -144,9 +144,9 @@ def _options(doc: Any, path: Path, where: str) -> dict[str, Any]:
 
 def read_campaign(path: str | Path) -> Campaign:
     """Read and check a campaign file (see the module docstring); every scan must exist."""
-    from ..io.targets import check_table, parse_targets, read_toml
     from ..presets import get_preset
     from .analysis import TargetSpec
+    from .targets import check_table, parse_targets, read_toml
 
     p = Path(path)
     doc = read_toml(p, "the campaign file")

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import multiprocessing
 import os
-import signal
 from collections.abc import Callable, Sequence
 from dataclasses import fields, is_dataclass
 from typing import Any
@@ -17,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import TlsnoiseError
+from ..signals import ignore_sigint
 
 __all__ = ["EXECUTORS", "check_scheduler", "concat_results", "parse_scheduler", "run_chunks"]
 
@@ -53,9 +53,9 @@ def run_chunks(
     if executor == "processes":
         # multiprocessing.Pool rather than concurrent.futures: on an interruption (Ctrl-C, or SIGTERM
         # turned into KeyboardInterrupt by the CLI) leaving the block terminates the workers at once
-        # instead of waiting for their running chunks (see _ignore_sigint)
+        # instead of waiting for their running chunks (see ignore_sigint)
         with multiprocessing.get_context().Pool(
-            min(n, max(1, len(chunks))), initializer=_ignore_sigint
+            min(n, max(1, len(chunks))), initializer=ignore_sigint
         ) as pool:
             out = []
             for r in pool.imap(fn, chunks, chunksize=1):  # in chunk order, as each is done
@@ -127,13 +127,6 @@ def check_scheduler(address: str, timeout: float = 5.0) -> None:
         raise TlsnoiseError(f"no Dask scheduler answers at {address} ({why})", field="scheduler") from None
 
 
-def _ignore_sigint() -> None:
-    """Worker set-up: Ctrl-C is the parent's to handle; SIGTERM (``Pool.terminate``) ends the worker
-    silently (not the CLI's handler that forked workers would otherwise inherit)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
-
-
 def concat_results(parts: Sequence[Any]) -> Any:
     """Concatenate per-chunk results (dataclasses of per-series arrays, dicts of them) along series."""
     first = parts[0]
@@ -185,7 +178,7 @@ class SideJob:
         if fork:
             _SIDE.update(dict(enumerate(calls)))
             try:
-                self._pool = multiprocessing.get_context("fork").Pool(1, initializer=_ignore_sigint)
+                self._pool = multiprocessing.get_context("fork").Pool(1, initializer=ignore_sigint)
                 self._async = self._pool.map_async(_side_call, range(len(calls)), chunksize=len(calls) or 1)
             finally:
                 _SIDE.clear()

@@ -10,7 +10,7 @@ from typing import Any
 
 from ..io.atomic import atomic_write
 from ..units import ARCSEC
-from .html import STYLE, _f, _table
+from .html import STYLE, fnum, htable
 
 __all__ = ["render_campaign", "write_campaign_report"]
 
@@ -26,14 +26,14 @@ def _source_cells(p: dict[str, Any] | None, c: str) -> list[str]:
     scale = SOURCE_UNIT[c][1]
     if not idf.get("sigma"):
         return ["not identified", "–", "–"]
-    sig = f"{p['sigma'] * scale:.4g} &plusmn; {_f(se.get('sigma'), '.2g', scale)}"
+    sig = f"{p['sigma'] * scale:.4g} &plusmn; {fnum(se.get('sigma'), '.2g', scale)}"
     if "flicker" in p:
         R = "0 (no flicker detected)"
     elif idf.get("R"):
-        R = f"{100 * p['R']:.1f} &plusmn; {_f(se.get('R'), '.1f', 100)}"
+        R = f"{100 * p['R']:.1f} &plusmn; {fnum(se.get('R'), '.1f', 100)}"
     else:
         R = "not identified"
-    H = f"{p['H']:.3f} &plusmn; {_f(se.get('H'), '.3f')}" if idf.get("H") and "flicker" not in p else "–"
+    H = f"{p['H']:.3f} &plusmn; {fnum(se.get('H'), '.3f')}" if idf.get("H") and "flicker" not in p else "–"
     return [sig, R, H]
 
 
@@ -42,16 +42,16 @@ def _residual_cells(q: dict[str, Any]) -> list[str]:
     b = q.get("bounds") or {}
     ad = q.get("adequacy") or "–"
     cells = [ad if ad != "not adequate" else "<b>not adequate</b>"]
-    cells += [_f(q["R_fn_tot"], ".1f"), _f(q["fc_hz"], ".2f", 1e-3)]
+    cells += [fnum(q["R_fn_tot"], ".1f"), fnum(q["fc_hz"], ".2f", 1e-3)]
     if "R_upper" in b:
         ub = b["R_upper"].get("bound")
-        return [*cells, "&le; " + _f(ub, ".1f", 100) if ub is not None else "no flicker", "–"]
-    R = f"{_f(q.get('R_pooled'), '.1f')} &plusmn; {_f(q.get('R_pooled_se'), '.1f')}"
+        return [*cells, "&le; " + fnum(ub, ".1f", 100) if ub is not None else "no flicker", "–"]
+    R = f"{fnum(q.get('R_pooled'), '.1f')} &plusmn; {fnum(q.get('R_pooled_se'), '.1f')}"
     if "H_lower" in b:
         lb = b["H_lower"].get("bound")
-        H = "&ge; " + _f(lb, ".3f") if lb is not None else "at the bound"
+        H = "&ge; " + fnum(lb, ".3f") if lb is not None else "at the bound"
     else:
-        H = f"{_f(q.get('H_pooled'), '.3f')} &plusmn; {_f(q.get('H_pooled_se'), '.3f')}"
+        H = f"{fnum(q.get('H_pooled'), '.3f')} &plusmn; {fnum(q.get('H_pooled_se'), '.3f')}"
     return [*cells, R, H]
 
 
@@ -60,9 +60,11 @@ def _line_row(label: str, ln: dict[str, Any], unit: str, scale: float) -> list[s
     per_khz = scale * 1e3
     return [
         html.escape(label),
-        f"{_f(ln.get('intercept'), '.4g', scale)} &plusmn; {_f(ln.get('intercept_se'), '.2g', scale)} {unit}",
-        f"{_f(ln.get('slope'), '.4g', per_khz)} &plusmn; {_f(ln.get('slope_se'), '.2g', per_khz)} {unit}/kHz",
-        _f(ln.get("r2"), ".3f"),
+        f"{fnum(ln.get('intercept'), '.4g', scale)} &plusmn; "
+        f"{fnum(ln.get('intercept_se'), '.2g', scale)} {unit}",
+        f"{fnum(ln.get('slope'), '.4g', per_khz)} &plusmn; {fnum(ln.get('slope_se'), '.2g', per_khz)} "
+        f"{unit}/kHz",
+        fnum(ln.get("r2"), ".3f"),
         str(ln.get("n", "–")),
     ]
 
@@ -86,7 +88,7 @@ def render_campaign(doc: dict[str, Any], figure_png: bytes | None = None) -> str
             [
                 html.escape(s["name"]),
                 html.escape(str(s["preset"] or "–")),
-                _f(s["f_laser_hz"], ".1f", 1e-3),
+                fnum(s["f_laser_hz"], ".1f", 1e-3),
                 html.escape(", ".join(str(t) for t in s["targets"])),
                 "reused (unchanged)" if s["reused"] else "analysed",
                 link,
@@ -94,7 +96,7 @@ def render_campaign(doc: dict[str, Any], figure_png: bytes | None = None) -> str
         )
     parts.append("<h2>Settings</h2>")
     parts.append(
-        _table(["setting", "preset", "f_laser [kHz]", "targets", "this run", "analysis"], rows, "settings")
+        htable(["setting", "preset", "f_laser [kHz]", "targets", "this run", "analysis"], rows, "settings")
     )
     parts.append("<h2>Noise of the observations (source model)</h2>")
     parts.append(
@@ -107,14 +109,14 @@ def render_campaign(doc: dict[str, Any], figure_png: bytes | None = None) -> str
         head += [f"{label} sigma [{unit}]", f"{label} R [%]", f"{label} H"]
     rows = []
     for s in st:
-        row = [html.escape(s["name"]), _f(s["f_laser_hz"], ".1f", 1e-3)]
+        row = [html.escape(s["name"]), fnum(s["f_laser_hz"], ".1f", 1e-3)]
         if s.get("source_error"):
             row += [f"no source fit: {html.escape(s['source_error'])}"] + ["–"] * 8
         else:
             for c in ("r", "phi", "lam"):
                 row += _source_cells(s["sources"].get(c), c)
         rows.append(row)
-    parts.append(_table(head, rows, "sources"))
+    parts.append(htable(head, rows, "sources"))
     parts.append("<h2>Statistics of the residual series (the paper's Table 2)</h2>")
     parts.append(
         "<p>Per setting's first target: the verdict on the white + fGn model, the paper's R_FN/tot and "
@@ -128,12 +130,12 @@ def render_campaign(doc: dict[str, Any], figure_png: bytes | None = None) -> str
     head.append("r_c")
     rows = []
     for s in st:
-        row = [html.escape(s["name"]), _f(s["f_laser_hz"], ".1f", 1e-3)]
+        row = [html.escape(s["name"]), fnum(s["f_laser_hz"], ".1f", 1e-3)]
         for c in ("r", "phi", "lam"):
             row += _residual_cells(s["residual"][c])
-        row.append(_f(s["r_c"], ".3f"))
+        row.append(fnum(s["r_c"], ".3f"))
         rows.append(row)
-    parts.append(_table(head, rows, "table2"))
+    parts.append(htable(head, rows, "table2"))
     cal = doc.get("calibration")
     if cal is not None:
         parts.append("<h2>Against the laser measuring frequency (the paper's Fig. 5)</h2>")
@@ -163,7 +165,7 @@ def render_campaign(doc: dict[str, Any], figure_png: bytes | None = None) -> str
             "(source parameters over the settings that identify them; <code>n</code> settings per "
             "line). <code>tlsnoise calibrate --predict</code> evaluates them at another setting.</p>"
         )
-        parts.append(_table(["quantity", "intercept a", "slope b", "R^2", "n"], rows, "calibration"))
+        parts.append(htable(["quantity", "intercept a", "slope b", "R^2", "n"], rows, "calibration"))
     parts.append("</body></html>")
     return "\n".join(parts)
 

@@ -280,11 +280,11 @@ class FigureJob:
         if workers > 1:
             import multiprocessing
 
-            from ..pipeline.executors import _ignore_sigint
+            from ..signals import ignore_sigint
 
             _JOB.update(self._job)  # what the forked workers see
             try:
-                self._pool = multiprocessing.get_context("fork").Pool(workers, initializer=_ignore_sigint)
+                self._pool = multiprocessing.get_context("fork").Pool(workers, initializer=ignore_sigint)
                 self._async = self._pool.map_async(_draw, self._names, chunksize=1)
             finally:
                 _JOB.clear()

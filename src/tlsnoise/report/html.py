@@ -24,13 +24,13 @@ STYLE = (
 )
 
 
-def _f(v: Any, spec: str = ".1f", scale: float = 1.0) -> str:
+def fnum(v: Any, spec: str = ".1f", scale: float = 1.0) -> str:
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "–"
     return format(v * scale, spec)
 
 
-def _table(head: list[str], rows: list[list[str]], cls: str = "") -> str:
+def htable(head: list[str], rows: list[list[str]], cls: str = "") -> str:
     h = "".join(f"<th>{html.escape(x)}</th>" for x in head)
     body = "".join("<tr>" + "".join(f"<td>{x}</td>" for x in r) + "</tr>" for r in rows)
     return f'<table class="{cls}"><thead><tr>{h}</tr></thead><tbody>{body}</tbody></table>'
@@ -41,8 +41,8 @@ def _value(src: str, v: float | None, se: float | None) -> str:
     if v is None:
         return "–"
     if src == "r":
-        return f"{v * 1e3:.4g} &plusmn; {_f(se, '.2g', 1e3)} mm"
-    return f"{v / ARCSEC:.4g} &plusmn; {_f(se, '.2g', 1 / ARCSEC)} arcsec ({v:.3g} rad)"
+        return f"{v * 1e3:.4g} &plusmn; {fnum(se, '.2g', 1e3)} mm"
+    return f"{v / ARCSEC:.4g} &plusmn; {fnum(se, '.2g', 1 / ARCSEC)} arcsec ({v:.3g} rad)"
 
 
 def sources_section(doc: dict[str, Any]) -> list[str]:
@@ -81,10 +81,14 @@ def sources_section(doc: dict[str, Any]) -> list[str]:
                 ]
             )
             continue
-        R = f"{100 * p['R']:.1f} &plusmn; {_f(p['se']['R'], '.1f', 100)} %" if idf["R"] else "not identified"
+        R = (
+            f"{100 * p['R']:.1f} &plusmn; {fnum(p['se']['R'], '.1f', 100)} %"
+            if idf["R"]
+            else "not identified"
+        )
         if "flicker" in p:
             R = "0: no flicker detected (likelihood-ratio test)"
-        H = f"{p['H']:.3f} &plusmn; {_f(p['se']['H'], '.3f')}" if idf["H"] else "not identified"
+        H = f"{p['H']:.3f} &plusmn; {fnum(p['se']['H'], '.3f')}" if idf["H"] else "not identified"
         bound = [k for k, v in p.get("at_bound", {}).items() if v and idf.get(k)]
         rows.append(
             [
@@ -95,18 +99,18 @@ def sources_section(doc: dict[str, Any]) -> list[str]:
                 H + (" (at a bound: " + ", ".join(bound) + ")" if bound else ""),
             ]
         )
-    out.append(_table(["source", "verdict", "sigma", "flicker share R", "Hurst H"], rows, "sources"))
+    out.append(htable(["source", "verdict", "sigma", "flicker share R", "Hurst H"], rows, "sources"))
     cr = src.get("cross")
     if cr and cr["identified"]["rho"]:
         out.append(
             f"<p>Correlation of the phi and lam flicker parts: rho = {cr['rho']:.3f} &plusmn; "
-            f"{_f(cr['se']['rho'], '.3f')}.</p>"
+            f"{fnum(cr['se']['rho'], '.3f')}.</p>"
         )
     rm = src.get("range_model") or {}
     if rm.get("kind") and rm["kind"] != "constant":
         out.append(
-            f"<p>Range noise model: {html.escape(rm['kind'])} (kappa = {_f(rm.get('kappa'), '.3f')}, "
-            f"b = {_f(rm.get('b'), '.3f')}): sigma_r is the range noise at normal incidence and median "
+            f"<p>Range noise model: {html.escape(rm['kind'])} (kappa = {fnum(rm.get('kappa'), '.3f')}, "
+            f"b = {fnum(rm.get('b'), '.3f')}): sigma_r is the range noise at normal incidence and median "
             "intensity.</p>"
         )
     for n in src.get("notes", []):
@@ -174,7 +178,7 @@ def render_html(doc: dict[str, Any], figures: dict[str, dict[str, str]], model: 
         f"command: <code>{cmd}</code></p>",
         *verdict_section(doc),
         "<h2>Scan</h2>",
-        _table(
+        htable(
             ["source", "format", "lines x rows", "valid points", "likely preset", "f_laser [Hz]"],
             [
                 [
@@ -183,19 +187,19 @@ def render_html(doc: dict[str, Any], figures: dict[str, dict[str, str]], model: 
                     f"{sc.get('n_cols')} x {sc.get('n_rows')}",
                     str(sc.get("n_valid")),
                     html.escape(str(sc.get("likely_preset") or "–")),
-                    _f(sc.get("f_laser_hz"), ".0f"),
+                    fnum(sc.get("f_laser_hz"), ".0f"),
                 ]
             ],
             "scan",
         ),
         "<h2>Plane (Gauss-Helmert fit)</h2>",
-        _table(
+        htable(
             ["normal", "d [m]", "sigma0", "points", "outliers (LMedS, then 4 robust scales)", "iterations"],
             [
                 [
-                    ", ".join(_f(v, ".6f") for v in pl["normal"]),
-                    _f(pl["d"], ".5f"),
-                    _f(pl["sigma0"], ".3f"),
+                    ", ".join(fnum(v, ".6f") for v in pl["normal"]),
+                    fnum(pl["d"], ".5f"),
+                    fnum(pl["sigma0"], ".3f"),
                     str(pl["n_points"]),
                     str(pl["n_outliers"]),
                     str(pl["iterations"]),
@@ -205,7 +209,7 @@ def render_html(doc: dict[str, Any], figures: dict[str, dict[str, str]], model: 
         ),
         f"<p>Residual series: {doc['series']['n_segments']} lines/segments "
         f"(gap policy {html.escape(doc['series']['policy'])}, minimum length {doc['series']['min_length']}, "
-        f"median length {_f(doc['series']['length_median'], '.0f')}).</p>",
+        f"median length {fnum(doc['series']['length_median'], '.0f')}).</p>",
         *sources_section(doc),
         "<h2>Statistics of the residual series per channel (the paper's Table 2 layout)</h2>",
         "<p>These describe the misclosure as each residual channel shows it (with one condition per "
@@ -220,7 +224,7 @@ def render_html(doc: dict[str, Any], figures: dict[str, dict[str, str]], model: 
                 v["channel"],
                 "adequate" if v["verdict"] == "adequate" else f"<b>{html.escape(v['verdict'])}</b>",
                 v["R_paper"],
-                _f(cs["fc_hz"]["mean"], ".1f", 1e-3),
+                fnum(cs["fc_hz"]["mean"], ".1f", 1e-3),
                 html.escape(v["R"]),
                 html.escape(v["H"]),
                 html.escape(v["H_lines"]),
@@ -229,7 +233,7 @@ def render_html(doc: dict[str, Any], figures: dict[str, dict[str, str]], model: 
             ]
         )
     parts.append(
-        _table(
+        htable(
             [
                 "channel",
                 "white + fGn model",
@@ -256,14 +260,14 @@ def render_html(doc: dict[str, Any], figures: dict[str, dict[str, str]], model: 
     )
     if "r_c" in s:
         parts.append(
-            _table(
+            htable(
                 ["", "r_c", "sigma_phi_lam^2 [arcsec^2]", "lag-0 correlation"],
                 [
                     [
                         "phi, lam",
-                        _f(s["r_c"]["mean"], ".3f"),
-                        _f(s["sigma2_phi_lam"]["mean"], ".4g", 1 / ARCSEC**2),
-                        _f(s["corr0_phi_lam"]["mean"], ".3f"),
+                        fnum(s["r_c"]["mean"], ".3f"),
+                        fnum(s["sigma2_phi_lam"]["mean"], ".4g", 1 / ARCSEC**2),
+                        fnum(s["corr0_phi_lam"]["mean"], ".3f"),
                     ]
                 ],
                 "cross",
@@ -272,9 +276,12 @@ def render_html(doc: dict[str, Any], figures: dict[str, dict[str, str]], model: 
     idf = doc["identifiability"]
     parts.append("<h2>Identifiability</h2>")
     parts.append(
-        _table(
+        htable(
             ["residual channel", "share from range [%]", "share from phi [%]", "share from lam [%]"],
-            [[c, *(_f(idf[c][src], ".3g", 100) for src in ("r", "phi", "lam"))] for c in ("r", "phi", "lam")],
+            [
+                [c, *(fnum(idf[c][src], ".3g", 100) for src in ("r", "phi", "lam"))]
+                for c in ("r", "phi", "lam")
+            ],
             "ident",
         )
     )
@@ -300,7 +307,7 @@ def render_html(doc: dict[str, Any], figures: dict[str, dict[str, str]], model: 
             "<details id='flags'><summary>Flags of the per-line estimates (estimates at a bound, not "
             f"converged or from too few samples): {len(flag_rows)} kinds</summary>"
         )
-        parts.append(_table(["channel", "estimator", "flag", "lines"], flag_rows, "flags"))
+        parts.append(htable(["channel", "estimator", "flag", "lines"], flag_rows, "flags"))
         parts.append("</details>")
     parts.append("</body></html>")
     return "\n".join(parts)

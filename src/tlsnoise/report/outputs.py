@@ -88,7 +88,7 @@ def _cells(values: Any) -> list[Any]:
 
 
 def _flag_cells(flags: Any) -> list[str]:
-    from ..noise.estimators._base import flag_names
+    from ..noise.estimators.results import flag_names
 
     f = np.asarray(flags, np.int64)
     names = {int(u): ";".join(flag_names(int(u))) for u in np.unique(f)}

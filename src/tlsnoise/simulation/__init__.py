@@ -1,7 +1,7 @@
 """Simulation: exact noise generators and the digital twin of the panel experiment (docs/guide.md,
 ``simulate``)."""
 
-from .generators import davies_harte, fgn, mixed_noise, powerlaw_noise
+from ..noise.generators import davies_harte, fgn, mixed_noise, powerlaw_noise
 from .panel import ChannelNoise, PanelScenario, SimulatedScan, simulate_panel, write_simulation
 
 __all__ = [

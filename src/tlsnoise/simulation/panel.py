@@ -25,9 +25,9 @@ from ..errors import TlsnoiseError
 from ..geometry.polar import polar_to_cartesian
 from ..io.atomic import write_json
 from ..io.ptx import write_ptx
+from ..noise.generators import fgn, mixed_noise, powerlaw_noise
 from ..presets import angular_step, get_preset
 from ..scan import Scan, ScanMeta
-from .generators import fgn, mixed_noise, powerlaw_noise
 
 __all__ = ["ChannelNoise", "PanelScenario", "SimulatedScan", "simulate_panel", "write_simulation"]
 

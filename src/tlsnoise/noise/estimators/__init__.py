@@ -1,8 +1,8 @@
 """Whittle estimators (one module each) sharing :class:`WhittleFit`."""
 
-from ._base import Flag, WhittleFit, flag_names
 from .compare import MODELS, ModelComparison, compare_models
 from .joint import fit_pooled, fit_wn_fgn, fit_wn_powerlaw
+from .results import Flag, WhittleFit, flag_names
 from .white import fit_white
 from .whittle_fgn import fit_whittle_fgn
 from .whittle_powerlaw import fit_whittle_powerlaw, powerlaw_slope

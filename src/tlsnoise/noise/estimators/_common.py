@@ -9,8 +9,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..spectra import periodogram
-from ._base import WhittleFit
-from ._engine import Spectra, as_groups, merge, spectra_groups
+from .batching import Spectra, as_groups, merge, spectra_groups
+from .results import WhittleFit
 
 
 def run_grouped(
@@ -36,7 +36,7 @@ class PreparedSpectra:
 
 
 def prepare_spectra(x: ArrayLike | Sequence[ArrayLike], exact: bool = False) -> PreparedSpectra:
-    """Batch the periodograms of ``x`` once (see :func:`~._engine.spectra_groups`)."""
+    """Batch the periodograms of ``x`` once (see :func:`~.batching.spectra_groups`)."""
     return PreparedSpectra(*spectra_groups(x, exact), exact)
 
 
@@ -45,7 +45,7 @@ def run_spectra(
     fit: Callable[[Spectra], WhittleFit],
     exact: bool = False,
 ) -> WhittleFit:
-    """Apply ``fit(spectra)`` to the batches of :func:`~._engine.spectra_groups` and merge.
+    """Apply ``fit(spectra)`` to the batches of :func:`~.batching.spectra_groups` and merge.
 
     ``x`` may be the series or their :class:`PreparedSpectra` (then batched as ``exact`` asks).
     """

@@ -9,10 +9,11 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ._base import WhittleFit
 from ._common import prepare_spectra
-from ._engine import fit_white_spectra, merge
+from .batching import merge
 from .joint import fit_wn_fgn, fit_wn_powerlaw
+from .results import WhittleFit
+from .white import fit_white_spectra
 from .whittle_fgn import fit_whittle_fgn
 from .whittle_powerlaw import fit_whittle_powerlaw
 

@@ -24,19 +24,12 @@ from numpy.typing import ArrayLike
 
 from ...errors import TlsnoiseError
 from ..spectra import fourier_frequencies, periodogram
-from ._base import WhittleFit
 from ._common import run_spectra
-from ._engine import (
-    MIN_LENGTH,
-    Shape,
-    Spectra,
-    _finish,
-    _grid_start,
-    _lm,
-    fgn_shape,
-    fit_coloured,
-    powerlaw_shape,
-)
+from .batching import Spectra
+from .inference import finish_fit
+from .optimiser import fit_coloured, grid_start, levenberg_marquardt
+from .results import WhittleFit
+from .shapes import MIN_LENGTH, Shape, fgn_shape, powerlaw_shape
 from .whittle_powerlaw import with_alpha
 
 __all__ = ["fit_pooled", "fit_wn_fgn", "fit_wn_powerlaw"]
@@ -137,23 +130,23 @@ def fit_pooled(
     step = -(-w.size // max_start_frequencies)
     ws = w[::step]  # one array as frequencies and table frequencies: the grid then sums its table
     Ss = S if step == 1 else Spectra(S.n, np.array([float(ws.size)]), I[:, ::step], ws, None, S.scale, ws, 0)
-    r0, p0 = _grid_start(Ss, shape, True, max_elements=1 << 21)  # blocks of 16 MB: memory bounded
-    r1, p1, it, conv = _lm(S, shape, True, r0, p0, 1e-10, 300)
+    r0, p0 = grid_start(Ss, shape, True, max_elements=1 << 21)  # blocks of 16 MB: memory bounded
+    r1, p1, it, conv = levenberg_marquardt(S, shape, True, r0, p0, 1e-10, 300)
     flags = np.zeros(1, np.int64)
     if not conv[0]:
-        from ._base import Flag
+        from .results import Flag
 
         flags |= int(Flag.NOT_CONVERGED)
     if debiased and model == "wn+fgn":
         S, dshape = _debiased_pooled(Is, ns, shape)
-        r1, p1, it2, conv = _lm(S, dshape, True, r1, p1, 1e-10, 300)
+        r1, p1, it2, conv = levenberg_marquardt(S, dshape, True, r1, p1, 1e-10, 300)
         it = it + it2
         if not conv[0]:
-            from ._base import Flag
+            from .results import Flag
 
             flags |= int(Flag.NOT_CONVERGED)
         shape = dshape
-    est, se, nll = _finish(S, shape, True, r1, p1, np.ones(1, bool), flags)
+    est, se, nll = finish_fit(S, shape, True, r1, p1, np.ones(1, bool), flags)
     fit = WhittleFit(
         model,
         shape.param,

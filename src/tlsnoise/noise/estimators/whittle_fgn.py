@@ -18,9 +18,11 @@ from numpy.typing import ArrayLike, NDArray
 
 from ...errors import TlsnoiseError
 from ..spectra import fgn_log_sd_and_dH, fourier_frequencies
-from ._base import Flag, WhittleFit
 from ._common import run_grouped, run_spectra
-from ._engine import fgn_shape, fit_coloured, shared_spectra, spectra_flags
+from .batching import shared_spectra, spectra_flags
+from .optimiser import fit_coloured
+from .results import Flag, WhittleFit
+from .shapes import fgn_shape
 
 __all__ = ["fit_whittle_fgn", "golden_section"]
 

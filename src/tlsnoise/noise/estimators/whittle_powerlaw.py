@@ -12,9 +12,10 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ._base import WhittleFit
 from ._common import run_spectra
-from ._engine import fit_coloured, powerlaw_shape
+from .optimiser import fit_coloured
+from .results import WhittleFit
+from .shapes import powerlaw_shape
 
 __all__ = ["centred_log_frequencies", "fit_whittle_powerlaw", "powerlaw_slope"]
 

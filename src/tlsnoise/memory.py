@@ -16,7 +16,7 @@ import math
 import os
 import re
 
-from ..errors import TlsnoiseError
+from .errors import TlsnoiseError
 
 __all__ = [
     "BYTES_PER_CELL",

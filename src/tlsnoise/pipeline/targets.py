@@ -81,7 +81,7 @@ def parse_targets(items: list[Any], path: Path, prefix: str = "") -> list[Any]:
     """The :class:`~tlsnoise.pipeline.analysis.TargetSpec` of ``[[target]]`` tables read from ``path`` (scan
     paths relative to its folder); ``prefix`` names the tables' place in the file for errors."""
     from ..extraction.roi import Region
-    from ..pipeline.analysis import TargetSpec
+    from .analysis import TargetSpec
 
     p = Path(path)
     out = []

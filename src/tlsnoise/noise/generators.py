@@ -11,7 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import TlsnoiseError
-from ..noise.acvf import fgn_acvf, hosking_acvf, williams_filter
+from .acvf import fgn_acvf, hosking_acvf, williams_filter
 
 __all__ = ["davies_harte", "fgn", "mixed_noise", "powerlaw_noise"]
 

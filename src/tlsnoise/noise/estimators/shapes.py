@@ -1,0 +1,95 @@
+"""Spectral shapes of the profile-Whittle engine: the white level ``U``, fGn (its spectral density,
+or its expected periodogram for the debiased Whittle likelihood) and the power law, each with its
+derivative in the shape parameter and its start grid.  The model is ``S(w) = sigma^2 s(w)``,
+``s = (1 - rho) U + rho g_p(w)`` (:mod:`tlsnoise.noise.estimators.optimiser`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ...errors import TlsnoiseError
+from ..spectra import fgn_basis, fgn_expected_periodogram, fgn_sd_and_dH
+
+U = 1.0 / (2.0 * np.pi)  # white-noise shape: unit variance per rad/sample
+MIN_LENGTH = 128  # recommended minimum series length (docs/method.md, step 5)
+EDGE = 1e-6  # a parameter this close to a bound of its box counts as at the bound
+
+
+@dataclass(frozen=True)
+class Shape:
+    """A family ``g_p(w)`` of coloured spectra with its parameter box and start grid."""
+
+    name: str
+    param: str
+    lo: float
+    hi: float
+    grid: NDArray[np.float64]
+    fn: Callable[
+        [NDArray[np.float64], int, NDArray[np.float64], dict],
+        tuple[NDArray[np.float64], NDArray[np.float64]],
+    ]
+
+    def values(
+        self, w: NDArray[np.float64], n: int, p: NDArray[np.float64], cache: dict | None = None
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``g_p(w)`` and ``d g_p / dp`` for parameters ``p`` of shape ``(k, 1)``.
+
+        ``cache``: a dict that belongs to ``w``, where the parameter-free parts are kept between calls.
+        """
+        return self.fn(w, n, p, {} if cache is None else cache)
+
+
+def _fgn_fast(w: NDArray[np.float64], n: int, p: NDArray[np.float64], cache: dict):
+    if "fgn" not in cache:
+        cache["fgn"] = fgn_basis(w)
+    return fgn_sd_and_dH(w, p, cache["fgn"])
+
+
+def _fgn_debiased(w: NDArray[np.float64], n: int, p: NDArray[np.float64], cache: dict):
+    return fgn_expected_periodogram(n, p, deriv=True)
+
+
+def _powerlaw(w: NDArray[np.float64], n: int, p: NDArray[np.float64], cache: dict):
+    if "powerlaw" not in cache:
+        cache["powerlaw"] = {"lg": np.log(np.abs(2.0 * np.sin(w / 2.0)))}
+    lg = cache["powerlaw"]["lg"]
+    g = U * np.exp(-2.0 * p * lg)
+    return g, (-2.0 * lg) * g
+
+
+def _start_grid(lo: float, hi: float, white: float) -> NDArray[np.float64]:
+    """25 start values in ``[lo, hi]`` without the parameter at which the shape is white noise:
+    there the mixture weight is not identified (every ``rho`` fits alike), a poor place to start."""
+    grid = np.linspace(lo, hi, 25)
+    return grid[np.abs(grid - white) > 1e-9 * max(1.0, abs(hi - lo))]
+
+
+def fgn_shape(bounds: tuple[float, float] = (0.01, 0.99), debiased: bool = False) -> Shape:
+    lo, hi = _check_bounds(bounds, 0.0, 1.0, "H")
+    grid = _start_grid(lo, hi, 0.5)
+    return Shape(
+        "fgn_debiased" if debiased else "fgn",
+        "H",
+        lo,
+        hi,
+        grid,
+        _fgn_debiased if debiased else _fgn_fast,
+    )
+
+
+def powerlaw_shape(bounds: tuple[float, float] = (-0.49, 1.49)) -> Shape:
+    lo, hi = _check_bounds(bounds, -np.inf, np.inf, "d")
+    grid = _start_grid(lo, hi, 0.0)
+    return Shape("powerlaw", "d", lo, hi, grid, _powerlaw)
+
+
+def _check_bounds(b: tuple[float, float], lo: float, hi: float, name: str) -> tuple[float, float]:
+    a, c = float(b[0]), float(b[1])
+    if not (lo < a < c < hi):
+        raise TlsnoiseError(f"bounds must satisfy {lo} < low < high < {hi}, got {b}", field=name)
+    return a, c
