@@ -1,0 +1,208 @@
+"""``tlsnoise analyze``: scan -> plane -> residual series per line -> noise model, figures and report."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+from ..errors import TlsnoiseError
+from ..units import ARCSEC, MM
+from .options import (
+    add_analysis_options,
+    analysis_kwargs,
+    fmt,
+)
+
+HELP = "scan -> plane -> residual series per line -> noise model, figures and report"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from ..noise.sources import RANGE_MODELS
+
+    p.add_argument(
+        "scan",
+        nargs="*",
+        help="PTX, E57, LAS/LAZ, CSV/TXT or NPZ scan(s) of planar targets: one plane per scan, one "
+        "instrument noise model for all (same laser measuring frequency)",
+    )
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument(
+        "--targets",
+        help="TOML file of targets ([[target]] tables: scan, name, cols, rows, lam, phi, box, "
+        "scan_index), for several planes in one scan or a region per scan",
+    )
+    p.add_argument(
+        "--range-model",
+        choices=["auto", *RANGE_MODELS],
+        default="auto",
+        help="range noise against incidence angle and intensity (default auto: chosen by BIC)",
+    )
+    add_analysis_options(p)
+    p.add_argument("--force", action="store_true", help="replace files in --out that tlsnoise did not write")
+    p.add_argument("--no-report", action="store_true", help="skip figures and report.html")
+    p.add_argument("--svg", action="store_true", help="write each figure as SVG too (PNG always)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--json", action="store_true", help="print result.json to stdout too")
+
+
+def target_specs(args: argparse.Namespace, region: Any) -> list[Any]:
+    """The targets of ``analyze``: each SCAN with the command line's region, then the targets file's."""
+    from ..pipeline.analysis import TargetSpec
+    from ..pipeline.targets import read_targets
+
+    specs = [TargetSpec(str(s), region, args.scan_index) for s in args.scan]
+    if args.targets:
+        specs += read_targets(args.targets)
+    if not specs:
+        raise TlsnoiseError("give one or more scans or --targets FILE", field="scan")
+    return specs
+
+
+def _print_sources(res: Any) -> None:
+    """The noise of the observations: the verdict per source first, numbers only where identified."""
+    fit = res.sources
+    n_t = len(res.to_targets())
+    if fit is None:
+        print(f"  noise of the observations: no source fit ({res.source_error})")
+        return
+    print(
+        f"  noise of the observations (source model, {fit.n_points} points of {n_t} target(s), "
+        f"{fit.n_segments} segments):"
+    )
+    for s, label in (("r", "range"), ("phi", "phi"), ("lam", "lam")):
+        p = fit.params[s]
+        idf = p["identified"]
+        if not idf["sigma"]:
+            print(f"    {label:6} {p.get('note', 'not identified')}; the VCM uses the prior")
+            continue
+        if s == "r":
+            sig = f"{p['sigma'] / MM:.4g} +- {p['se']['sigma'] / MM:.2g} mm"
+        else:
+            sig = f"{p['sigma'] / ARCSEC:.4g} +- {p['se']['sigma'] / ARCSEC:.2g} arcsec"
+        if "flicker" in p:
+            R = "no flicker detected (white noise)"
+        elif idf["R"]:
+            R = f"R = {100 * p['R']:.1f} +- {100 * p['se']['R']:.1f} %"
+        else:
+            R = "R not identified"
+        H = f"H = {p['H']:.3f} +- {p['se']['H']:.3f}" if idf["H"] else "H not identified"
+        print(f"    {label:6} sigma = {sig}, {R}, {H}")
+    if fit.cross is not None and fit.cross["identified"]["rho"]:
+        print(f"    rho (phi, lam flicker) = {fit.cross['rho']:.3f} +- {fit.cross['se']['rho']:.3f}")
+    rm = fit.range_model
+    if rm["kind"] != "constant":
+        print(
+            f"    range model {rm['kind']}: kappa = {rm['kappa']:.3f}, b = {rm['b']:.3f} "
+            "(sigma_r at normal incidence)"
+        )
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..pipeline.analysis import analyze_file, analyze_targets
+    from ..report.outputs import output_folder, write_output_files
+
+    kw = analysis_kwargs(args)
+    specs = target_specs(args, kw["region"])
+    folder = output_folder(args.out, args.force, [t.path for t in specs])  # checked before any work
+    from ..progress import reporter
+
+    prog = reporter()
+    with folder:
+        if len(specs) == 1 and not args.targets:
+            res = analyze_file(
+                specs[0].path, args.scan_index, progress=prog, range_model=args.range_model, **kw
+            )
+        else:
+            kw.pop("region")
+            res = analyze_targets(specs, progress=prog, range_model=args.range_model, **kw)
+        prog("write")
+        paths = write_output_files(
+            res,
+            folder.path,
+            ", ".join(t.path for t in specs),
+            args.argv,
+            figures=not args.no_report,
+            svg=args.svg,
+        )
+    paths = {k: folder.final(v) for k, v in paths.items()}
+    prog.close()
+    if args.json:
+        sys.stdout.write(paths["result"].read_text())
+        return 0
+    doc = res.summary()
+    ser = res.series.summary()
+    print(
+        f"{specs[0].path}: {res.plane.n_points} points on the plane, {res.plane.n_outliers} outliers, "
+        f"{len(res.series.segments)} residual series from {ser['n_lines_used']} of {ser['n_lines']} lines "
+        f"(median length {ser['length_median']:.0f}), sigma0 = {res.plane.fit.sigma0:.3f}"
+    )
+    pc = res.plane.prior_check()
+    rs = res.options.get("prior_rescale")
+    if rs:
+        g, u = rs["prior_given"], rs["prior_used"]
+        print(
+            f"  prior rescaled by sigma0 = {rs['factor']:.3f} of a first fit (--rescale-prior): range "
+            f"{g['range_a_m'] / MM:.3g} -> {u['range_a_m'] / MM:.3g} mm, phi {g['phi_rad'] / ARCSEC:.3g} -> "
+            f'{u["phi_rad"] / ARCSEC:.3g}", lam {g["lam_rad"] / ARCSEC:.3g} -> {u["lam_rad"] / ARCSEC:.3g}"; '
+            f"sigma0 now {rs['sigma0_after']:.3f}"
+        )
+    elif pc["rescale"]:
+        lo, hi = pc["ci95"]
+        implied = fmt(pc["implied_range_a_m"] / MM, ".3g")
+        print(
+            f"  warning: sigma0 = {pc['sigma0']:.3f} lies outside its 95 % interval [{lo:.3f}, {hi:.3f}] "
+            f"for a right prior: the prior standard deviations are "
+            f"{'too small' if pc['sigma0'] > hi else 'too large'}; with the angles' prior right, the "
+            f"data imply a range noise of about {implied} mm (--sigma-range {implied}, or --rescale-prior "
+            "to scale every prior sd by sigma0)"
+        )
+    if ser["n_lines_used"] < 0.5 * ser["n_lines"]:
+        print(
+            f"  warning: only {ser['n_lines_used']} of the {ser['n_lines']} lines on the plane hold a "
+            f"series of --min-length {ser['min_length']} samples or more; the others were skipped: lower "
+            "--min-length (8 at the least; shorter series give larger standard errors), use --gaps "
+            "concat, or choose a region with longer lines (tlsnoise preview shows them)"
+        )
+    _print_sources(res)
+    for note in res.sources.notes if res.sources is not None else []:
+        if " noise is not identified by this geometry" not in note:  # said per source above
+            print(f"  note: {note}")
+    if len(specs) > 1:
+        print("  the residual statistics below are the first target's; every target's are in result.json")
+    from ..report.outputs import load_result
+    from ..report.residuals import residual_channels_view
+
+    view = residual_channels_view(load_result(paths["result"]))
+    print("  white + fGn model of the residual series, per channel (verdict first):")
+    for v in view:
+        if v["verdict"] == "adequate":
+            print(f"    {v['channel']:5} adequate: {v['evidence']}")
+        else:
+            print(f"    {v['channel']:5} {v['verdict'].upper()}:")
+            for p_ in v["problems"]:
+                print(f"          {p_}")
+        print(f"          {v['pooled_evidence']}")
+        for a_ in v["advice"]:
+            print(f"          try: {a_}")
+    print("  statistics of the residual series (the paper's Table 2; they describe the misclosure;")
+    print("  R and H of one white + fGn fit pooled over the lines):")
+    head = f"  {'channel':8} {'R_FN/tot (paper)':>17} {'fc [Hz]':>10}   {'R (pooled)':<26}"
+    print(head + f" {'H (pooled)':<32} H (lines)")
+    for v in view:
+        row = f"  {v['channel']:8} {v['R_paper']:>15} % {v['fc_hz']:>10}   {v['R']:<26}"
+        print(row + f" {v['H']:<32} {v['H_lines']}")
+    print("  R of the lines: " + "; ".join(f"{v['channel']} {v['R_lines']}" for v in view))
+    if "r_c" in doc:
+        print(f"  r_c (phi, lam) = {fmt(doc['r_c']['mean'], '.3f')}")
+    n_lines = len(res.series.segments)
+    for c in ("r", "phi", "lam"):
+        for est, counts in doc[c]["flag_counts"].items():
+            if counts:
+                txt = ", ".join(f"{k} in {v} of {n_lines} lines" for k, v in sorted(counts.items()))
+                print(f"  flags {c} {est}: {txt}")
+    for w in res.plane.identifiability.warnings:
+        print(f"  warning: {w}")
+    for k, v in paths.items():
+        print(f"  {k}: {v}")
+    return 0

@@ -1,0 +1,322 @@
+"""Options and helpers shared by the commands: argument groups, the region and analysis keyword
+arguments from them, JSON and number output, the model file, exit codes."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from typing import Any
+
+from ..errors import TlsnoiseError
+from ..io.atomic import dumps
+from ..units import ARCSEC, DEG, MM
+from .types import (
+    finite_float,
+    int_at_least,
+    nonneg_float,
+    open_fraction,
+    positive_float,
+    scheduler_address,
+)
+
+
+def print_json(obj: Any) -> None:
+    sys.stdout.write(dumps(obj) + "\n")
+
+
+def fmt(v: Any, spec: str = ".6g") -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "-"
+    return format(v, spec) if isinstance(v, (int, float)) else str(v)
+
+
+def add_simulation_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("panel and scanner")
+    g.add_argument("--preset", default="SH", help="resolution preset (EH, UH, SH, H; default SH)")
+    g.add_argument("--f-laser", type=positive_float, default=None, help="laser measuring frequency [Hz]")
+    g.add_argument("--width", type=positive_float, default=0.5, help="panel width [m] (default 0.5)")
+    g.add_argument("--height", type=positive_float, default=0.5, help="panel height [m] (default 0.5)")
+    g.add_argument(
+        "--distance", type=positive_float, default=5.0, help="distance to the panel [m] (default 5)"
+    )
+    g.add_argument("--yaw", type=finite_float, default=0.0, help="tilt about the vertical axis [deg]")
+    g.add_argument("--pitch", type=finite_float, default=0.0, help="tilt about the horizontal axis [deg]")
+    n = p.add_argument_group("noise: sigma (sqrt(R) FN + sqrt(1-R) WN) per channel")
+    n.add_argument("--sigma-range", type=nonneg_float, default=0.3, help="range sd [mm] (default 0.3)")
+    n.add_argument("--sigma-angle", type=nonneg_float, default=2.0, help="angle sd [arcsec] (default 2)")
+    n.add_argument("--sigma-phi", type=nonneg_float, default=None, help="vertical-angle sd [arcsec]")
+    n.add_argument("--sigma-lam", type=nonneg_float, default=None, help="horizontal-angle sd [arcsec]")
+    # one naming scheme: --sigma-*, --fn-share-*, --hurst; the first names (--R-*, --H, --d) still work
+    for ch, name, default in (("range", "R_range", 0.5), ("phi", "R_phi", 0.6), ("lam", "R_lam", 0.55)):
+        n.add_argument(
+            f"--fn-share-{ch}",
+            f"--R-{ch}",
+            dest=name,
+            type=finite_float,
+            default=default,
+            help=f"flicker share of the {ch} noise variance (0..1, default {default})",
+        )
+    n.add_argument(
+        "--hurst", "--H", dest="H", type=open_fraction, default=0.95, help="Hurst exponent of the fGn"
+    )
+    n.add_argument(
+        "--fn-d",
+        "--d",
+        dest="d",
+        type=finite_float,
+        default=None,
+        help="use power-law FN with this d instead",
+    )
+    n.add_argument("--rho", type=finite_float, default=0.0, help="correlation of the phi/lam FN parts")
+    n.add_argument(
+        "--range-incidence",
+        type=finite_float,
+        default=0.0,
+        metavar="KAPPA",
+        help="range noise grows as (cos incidence)^-KAPPA (default 0; 1 = Soudarissanane's 1/cos)",
+    )
+    n.add_argument(
+        "--range-intensity",
+        type=finite_float,
+        default=None,
+        metavar="B",
+        help="range noise as (I / I_median)^B with a Lambertian intensity 0.43 cos(incidence) "
+        "(Wujanz et al.: B < 0)",
+    )
+    o = p.add_argument_group("outliers and output")
+    o.add_argument(
+        "--outlier-radius",
+        type=nonneg_float,
+        default=0.0,
+        help="radius of the overexposed disc in the panel centre [m] (0 = none)",
+    )
+    o.add_argument("--seed", type=int_at_least(0), default=0, help="random seed (default 0)")
+
+
+def angle_sds(args: argparse.Namespace) -> tuple[float, float]:
+    """``--sigma-phi`` and ``--sigma-lam`` [arcsec], each ``--sigma-angle`` when not given."""
+    s_phi = args.sigma_angle if args.sigma_phi is None else args.sigma_phi
+    s_lam = args.sigma_angle if args.sigma_lam is None else args.sigma_lam
+    return s_phi, s_lam
+
+
+def scenario_from_args(args: argparse.Namespace) -> Any:
+    from ..simulation import ChannelNoise, PanelScenario
+
+    s_phi, s_lam = angle_sds(args)
+    noise = {
+        "r": ChannelNoise(args.sigma_range * MM, args.R_range, args.H, args.d),
+        "phi": ChannelNoise(s_phi * ARCSEC, args.R_phi, args.H, args.d),
+        "lam": ChannelNoise(s_lam * ARCSEC, args.R_lam, args.H, args.d),
+    }
+    return PanelScenario(
+        preset=None if args.f_laser is not None else args.preset,
+        f_laser_hz=args.f_laser,
+        width=args.width,
+        height=args.height,
+        distance=args.distance,
+        yaw=args.yaw * DEG,
+        pitch=args.pitch * DEG,
+        noise=noise,
+        rho_phi_lam=args.rho,
+        range_incidence_kappa=args.range_incidence,
+        range_intensity_b=args.range_intensity or 0.0,
+        intensity_lambertian=args.range_intensity is not None,
+        outlier_radius=args.outlier_radius,
+        seed=args.seed,
+    )
+
+
+def _pair(text: str, name: str, cast=float) -> tuple:
+    try:
+        a, b = text.split(":")
+        return (cast(a), cast(b))
+    except ValueError:
+        raise TlsnoiseError(f"expected LOW:HIGH, got {text!r}", field=name) from None
+
+
+def _origin(text: str) -> tuple:
+    from ..io.checks import parse_origin
+
+    try:
+        return tuple(parse_origin(text))
+    except TlsnoiseError as exc:
+        raise argparse.ArgumentTypeError(exc.message) from None
+
+
+def _box(text: str) -> tuple:
+    parts = text.split(",")
+    if len(parts) != 3:
+        raise TlsnoiseError(f"expected XMIN:XMAX,YMIN:YMAX,ZMIN:ZMAX, got {text!r}", field="box")
+    return tuple(_pair(p, "box") for p in parts)
+
+
+def add_analysis_options(p: argparse.ArgumentParser) -> None:
+    """The options of analyze (and of deform, which estimates a model from each epoch)."""
+    add_region_options(p)
+    add_estimation_options(p)
+
+
+def add_region_options(p: argparse.ArgumentParser) -> None:
+    """Where the target is: the options every command that fits a plane takes."""
+    r = p.add_argument_group("region of interest (all given criteria must hold)")
+    r.add_argument("--scan-index", type=int_at_least(0), default=0, help="scan number in a multi-scan file")
+    r.add_argument("--cols", help="column window START:STOP (0-based, stop excluded)")
+    r.add_argument("--rows", help="row window START:STOP")
+    r.add_argument("--lam", help="horizontal-angle window LO:HI [deg]")
+    r.add_argument("--phi", help="vertical-angle window LO:HI [deg, from the zenith]")
+    r.add_argument("--box", help="xyz box XMIN:XMAX,YMIN:YMAX,ZMIN:ZMAX [m, scanner frame]")
+    r.add_argument("--auto-plane", action="store_true", help="keep only the largest plane (RANSAC)")
+    r.add_argument(
+        "--origin",
+        type=_origin,
+        help="scanner position X,Y,Z [m] in the file's coordinates (for georeferenced LAS/CSV)",
+    )
+    r.add_argument(
+        "--auto-threshold", type=positive_float, default=5.0, help="RANSAC distance threshold [mm]"
+    )
+    r.add_argument("--seed", type=int_at_least(0), default=0, help="seed of LMedS (default 0)")
+
+
+def add_estimation_options(p: argparse.ArgumentParser) -> None:
+    """How the noise is estimated: prior model, series, estimators, execution."""
+    s = p.add_argument_group("instrument and prior model")
+    g = s.add_mutually_exclusive_group()
+    g.add_argument("--preset", help="resolution preset (EH, UH, SH, H) giving f_laser")
+    g.add_argument("--f-laser", type=positive_float, help="laser measuring frequency [Hz]")
+    s.add_argument(
+        "--sigma-range", type=positive_float, default=0.3, help="prior range sd a [mm] (default 0.3)"
+    )
+    s.add_argument("--sigma-range-ppm", type=nonneg_float, default=0.0, help="prior range sd b [ppm of r]")
+    s.add_argument(
+        "--sigma-angle", type=positive_float, default=2.0, help="prior angle sd [arcsec] (default 2)"
+    )
+    s.add_argument("--sigma-phi", type=positive_float, help="prior vertical-angle sd [arcsec]")
+    s.add_argument("--sigma-lam", type=positive_float, help="prior horizontal-angle sd [arcsec]")
+    s.add_argument(
+        "--rescale-prior",
+        action="store_true",
+        help="estimate the prior's scale (sigma0 of a first plane fit) and refit with every prior "
+        "sd times it; recorded in result.json (options.prior_rescale)",
+    )
+    s.add_argument(
+        "--observations",
+        choices=["polar", "cartesian"],
+        default="polar",
+        help="fit polar (default) or Cartesian observations",
+    )
+    a = p.add_argument_group("series and estimators")
+    a.add_argument("--gaps", choices=["split", "concat"], default="split", help="gap policy (default split)")
+    a.add_argument("--min-length", type=int_at_least(8), default=128, help="shortest series (default 128)")
+    a.add_argument(
+        "--detrend",
+        choices=["constant", "linear"],
+        default="constant",
+        help="remove each series' mean (default) or its least-squares straight line before the "
+        "estimators (a trend along the line would otherwise pass for flicker noise)",
+    )
+    a.add_argument(
+        "--paper-method",
+        choices=["time", "frequency"],
+        default="time",
+        help="Butterworth search on the series (default) or on the periodogram",
+    )
+    a.add_argument("--zero-phase", action="store_true", help="zero-phase Butterworth filter")
+    a.add_argument("--debiased", action="store_true", help="debiased Whittle for the fGn fits")
+    x = p.add_argument_group("execution")
+    x.add_argument(
+        "--executor",
+        choices=["auto", "serial", "processes", "dask"],
+        default="auto",
+        help="where the per-line analysis runs (default auto: processes above 2 M samples, else serial)",
+    )
+    x.add_argument(
+        "--scheduler",
+        type=scheduler_address,
+        help="address of a running Dask scheduler, tcp://HOST:PORT (with --executor dask)",
+    )
+    x.add_argument(
+        "--chunk-lines",
+        type=int_at_least(1),
+        help="lines per task (default: about a million samples per task)",
+    )
+
+
+def estimation_options_given(args: argparse.Namespace) -> list[str]:
+    """The estimation options of ``args`` that differ from their defaults, as ``--flag`` names."""
+    q = argparse.ArgumentParser(add_help=False)
+    add_estimation_options(q)
+    defaults = vars(q.parse_args([]))
+    return ["--" + k.replace("_", "-") for k, v in defaults.items() if getattr(args, k, v) != v]
+
+
+def region_from_args(args: argparse.Namespace) -> Any:
+    """The :class:`~tlsnoise.extraction.roi.Region` of the region options (units converted here)."""
+    from ..extraction.roi import Region
+
+    return Region(
+        cols=_pair(args.cols, "cols", int) if args.cols else None,
+        rows=_pair(args.rows, "rows", int) if args.rows else None,
+        lam=tuple(v * DEG for v in _pair(args.lam, "lam")) if args.lam else None,
+        phi=tuple(v * DEG for v in _pair(args.phi, "phi")) if args.phi else None,
+        box=_box(args.box) if args.box else None,
+        auto_plane=args.auto_plane,
+        auto_threshold=args.auto_threshold * MM,
+    )
+
+
+def analysis_kwargs(args: argparse.Namespace) -> dict[str, Any]:
+    from ..extraction.target import PolarPrior
+    from ..presets import resolve_f_laser
+
+    region = region_from_args(args)
+    if args.scheduler:
+        from ..pipeline.analysis import resolve_executor
+        from ..pipeline.executors import check_scheduler
+
+        resolve_executor(args.executor, 0, args.scheduler)
+        check_scheduler(args.scheduler)  # before any work
+    s_phi, s_lam = angle_sds(args)
+    prior = PolarPrior(args.sigma_range * MM, args.sigma_range_ppm * 1e-6, s_phi * ARCSEC, s_lam * ARCSEC)
+    return {
+        "region": region,
+        "prior": prior,
+        "f_laser": resolve_f_laser(args.preset, args.f_laser),
+        "gaps": args.gaps,
+        "min_length": args.min_length,
+        "detrend": args.detrend,
+        "observations": args.observations,
+        "seed": args.seed,
+        "paper_method": args.paper_method,
+        "zero_phase": args.zero_phase,
+        "debiased": args.debiased,
+        "rescale_prior": args.rescale_prior,
+        "executor": args.executor,
+        "scheduler": args.scheduler,
+        "chunk_lines": args.chunk_lines,
+        "origin": args.origin,
+    }
+
+
+def progress_reporter(quiet: bool) -> Any:
+    """Bars on a terminal (tqdm), nothing in logs, pipes or with ``--quiet``."""
+    from ..progress import Reporter, TqdmReporter
+
+    return TqdmReporter() if (not quiet and sys.stderr.isatty()) else Reporter()
+
+
+DENSE_EXPORT_MAX = 6000  # rows of the largest dense matrix `tlsnoise vcm` writes
+
+
+def load_stochastic_model(path: str, shrink: float | None = None) -> Any:
+    from ..model.schema import load_model
+    from ..model.stochastic import StochasticModel
+
+    m = StochasticModel.from_dict(load_model(path))
+    if shrink is not None:
+        m = m.shrink_cross(shrink)
+    return m
+
+
+EXIT_MOVED = 1  # deform: the fully populated VCM rejects "no deformation" (like grep's "found")

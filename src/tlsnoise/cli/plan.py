@@ -1,0 +1,132 @@
+"""``tlsnoise plan``.
+
+Which targets identify the range and encoder noise: expected standard errors before scanning.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from typing import Any
+
+from ..units import ARCSEC, DEG, MM
+from .options import (
+    angle_sds,
+    fmt,
+)
+from .types import (
+    finite_float,
+    fraction,
+    open_fraction,
+    positive_float,
+)
+
+HELP = "which targets identify the range and encoder noise: expected standard errors before scanning"
+
+
+def _planned_target(text: str) -> Any:
+    from ..simulation.plan import PlannedTarget
+
+    parts = text.split(",")
+    if len(parts) != 5:
+        raise argparse.ArgumentTypeError(
+            f"expected DISTANCE,WIDTH,HEIGHT,YAW,PITCH [m, m, m, deg, deg], got {text!r}"
+        )
+    try:
+        d, w, h, yaw, pitch = (float(v) for v in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected five numbers, got {text!r}") from None
+    if not all(math.isfinite(v) for v in (d, w, h, yaw, pitch)) or min(d, w, h) <= 0:
+        raise argparse.ArgumentTypeError(f"expected positive distance and size, finite tilts, got {text!r}")
+    return PlannedTarget(d, w, h, yaw * DEG, pitch * DEG)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--preset", default="SH", help="resolution preset (EH, UH, SH, H; default SH)")
+    g.add_argument("--f-laser", type=positive_float, help="laser measuring frequency [Hz]")
+    p.add_argument(
+        "--target",
+        type=_planned_target,
+        action="append",
+        required=True,
+        metavar="D,W,H,YAW,PITCH",
+        help="a planned target: distance, width, height [m], yaw, pitch [deg]; repeat for several",
+    )
+    p.add_argument(
+        "--sigma-range", type=positive_float, default=0.3, help="assumed range sd [mm] (default 0.3)"
+    )
+    p.add_argument(
+        "--sigma-angle", type=positive_float, default=2.0, help="assumed angle sd [arcsec] (default 2)"
+    )
+    p.add_argument("--sigma-phi", type=positive_float, help="assumed vertical-angle sd [arcsec]")
+    p.add_argument("--sigma-lam", type=positive_float, help="assumed horizontal-angle sd [arcsec]")
+    p.add_argument(
+        "--fn-share", type=fraction, default=0.5, help="assumed flicker share of every source (default 0.5)"
+    )
+    p.add_argument("--hurst", type=open_fraction, default=0.9, help="assumed Hurst exponent (default 0.9)")
+    p.add_argument("--rho", type=finite_float, default=0.0, help="assumed phi/lam flicker correlation")
+    p.add_argument(
+        "--range-incidence",
+        type=finite_float,
+        default=0.0,
+        metavar="KAPPA",
+        help="assume range noise growing as (cos incidence)^-KAPPA, estimated with the rest (default 0: "
+        "constant range noise)",
+    )
+    p.add_argument("--json", dest="json_out", help="also write the plan to this JSON file")
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..io.atomic import write_json
+    from ..simulation import ChannelNoise
+    from ..simulation.plan import plan_targets
+
+    s_phi, s_lam = angle_sds(args)
+    noise = {
+        "r": ChannelNoise(args.sigma_range * MM, args.fn_share, args.hurst),
+        "phi": ChannelNoise(s_phi * ARCSEC, args.fn_share, args.hurst),
+        "lam": ChannelNoise(s_lam * ARCSEC, args.fn_share, args.hurst),
+    }
+    plan = plan_targets(
+        args.target,
+        noise,
+        None if args.f_laser else args.preset,
+        args.f_laser,
+        args.rho,
+        kappa=args.range_incidence,
+    )
+    if args.json_out:
+        write_json(args.json_out, plan)
+    setting = f"f_laser = {args.f_laser:.0f} Hz" if args.f_laser else f"preset {args.preset}"
+    print(f"plan at {setting}: {plan['n_points']} points in {plan['n_segments']} line segments")
+    for i, t in enumerate(plan["targets"], 1):
+        print(
+            f"  target {i}: {t['distance_m']:g} m, {t['width_m']:g} x {t['height_m']:g} m, yaw "
+            f"{t['yaw_deg']:g} deg, pitch {t['pitch_deg']:g} deg: {t['n_points']} points on "
+            f"{t['n_lines']} lines"
+        )
+    print("  expected standard errors (Cramer-Rao bound) at the assumed noise:")
+    for s, label, scale, unit in (
+        ("r", "range", MM, "mm"),
+        ("phi", "phi", ARCSEC, "arcsec"),
+        ("lam", "lam", ARCSEC, "arcsec"),
+    ):
+        q = plan["sources"][s]
+        se, idf = q["se"], q["identified"]
+        rel = se["sigma"] / q["sigma"] if se["sigma"] is not None else math.inf
+        verdict = "identified" if idf["sigma"] else "NOT identified"
+        if rel > 1e3:
+            print(f"    {label:6} sigma: SE more than 1000 times sigma: NOT identified")
+        else:
+            print(
+                f"    {label:6} sigma: SE {fmt(se['sigma'] / scale, '.2g')} {unit} "
+                f"({fmt(100 * rel, '.3g')} %) {verdict}; R: SE {fmt(se['R'], '.2g')}"
+                f"{'' if idf['R'] else ' (not identified)'}; H: SE {fmt(se['H'], '.2g')}"
+                f"{'' if idf['H'] else ' (not identified)'}"
+            )
+        if not idf["sigma"]:
+            print(f"           {q.get('note', '')}")
+    if args.json_out:
+        print(f"  written to {args.json_out}")
+    return 0

@@ -1,0 +1,90 @@
+"""``tlsnoise vcm``.
+
+Export the covariance matrix of a model (dense below a size limit, else first columns).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from ..errors import TlsnoiseError
+from .options import (
+    DENSE_EXPORT_MAX,
+    load_stochastic_model,
+)
+from .types import (
+    fraction,
+    int_at_least,
+)
+
+HELP = "export the covariance matrix of a model (dense below a size limit, else first columns)"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("model", help="model.json written by tlsnoise analyze")
+    p.add_argument(
+        "--n", type=int_at_least(1), required=True, help="observations per channel (points of one line)"
+    )
+    p.add_argument("--out", required=True, help="output file: .npz or .mat")
+    p.add_argument("--channels", default="r,phi,lam", help="channels, comma separated (default r,phi,lam)")
+    p.add_argument(
+        "--ordering",
+        choices=["channel", "point"],
+        default="channel",
+        help="rows by channel (all r, then phi, ...) or by point (r, phi, lam of each point)",
+    )
+    p.add_argument("--shrink-cross", type=fraction, default=None, help="scale the phi/lam cross block (0..1)")
+    p.add_argument("--structured", action="store_true", help="write first columns even when dense would fit")
+    p.add_argument("--force", action="store_true", help="replace an output file tlsnoise did not write")
+
+
+def run(args: argparse.Namespace) -> int:
+    import numpy as np
+    from scipy.io import savemat
+
+    from ..io.transaction import OutputFiles
+    from ..memory import check_allocation
+
+    chans = tuple(c.strip() for c in args.channels.split(","))
+    if not all(chans) or len(set(chans)) != len(chans) or not set(chans) <= {"r", "phi", "lam"}:
+        raise TlsnoiseError(
+            f"expected a comma-separated list of distinct channels among r, phi, lam, got {args.channels!r}",
+            field="channels",
+        )
+    m = load_stochastic_model(args.model, args.shrink_cross)
+    out = Path(args.out)
+    if out.suffix.lower() not in (".npz", ".mat"):
+        raise TlsnoiseError("expected an output file ending in .npz or .mat", path=out, field="out")
+    files = OutputFiles([out], force=args.force)  # checked before any work
+    size = len(chans) * args.n
+    dense = size <= DENSE_EXPORT_MAX and not args.structured
+    k = len(chans)
+    check_allocation(
+        (size * size if dense else k * k * args.n) * 8 * 2,
+        f"the covariance of {k} channel(s) x {args.n} observations",
+        "choose a smaller --n (the blocks are Toeplitz: the first columns of n observations describe "
+        "every shorter line too)",
+        field="n",
+    )
+    m.check_spd(args.n, chans)
+    if dense:
+        data = {"covariance": m.dense(args.n, chans, args.ordering)}
+    else:
+        data = {"first_columns": m.blocks(args.n, chans)}
+    if not all(np.isfinite(v).all() for v in data.values()):
+        raise TlsnoiseError("the covariance has non-finite entries (a sigma out of range?)", path=args.model)
+    data["channels"] = np.array(chans)
+    data["ordering"] = np.array(args.ordering if dense else "blocks (k, k, n): first columns")
+    with files, open(files.tmp(out), "wb") as fh:
+        if out.suffix.lower() == ".npz":
+            np.savez(fh, **data)
+        else:
+            savemat(fh, data)
+    kind = (
+        f"dense {size} x {size}"
+        if dense
+        else f"structured: (k, k, n) = ({len(chans)}, {len(chans)}, {args.n}) first columns"
+    )
+    print(f"{out}: {kind} covariance of channels {', '.join(chans)}")
+    return 0
