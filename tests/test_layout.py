@@ -114,3 +114,13 @@ def test_writers_import_no_estimator(writer):
         and mod not in WRITER_NOISE
     ]
     assert bad == []
+
+
+def test_every_import_resolves():
+    """Also the imports inside functions, which only run on some paths."""
+    import importlib.util
+
+    missing = [
+        f"{here}:{line} {mod}" for here, line, mod, _ in IMPORTS if importlib.util.find_spec(mod) is None
+    ]
+    assert missing == []

@@ -184,7 +184,7 @@ def test_whittle_estimate_is_near_the_exact_likelihood_maximum():
     fit = S.fit_sources(data, prior={"r": 0.3e-3, "phi": A, "lam": A}, range_models="constant", cross=False)
     assert all(fit.params[s]["identified"]["sigma"] for s in S.SOURCES)
     th = fit.theta.copy()
-    act = np.flatnonzero(S._active("constant", {}, True))
+    act = np.flatnonzero(S.active_mask("constant", {}, True))
     se = np.sqrt(np.diag(fit.cov))
 
     def theta(z):
@@ -249,3 +249,28 @@ def test_source_data_cuts_segments_at_gaps_and_lines():
     assert d.lengths.tolist() == [10]  # the second line's runs of 4 and 6 are too short
     with pytest.raises(S.TlsnoiseError, match="no contiguous run"):
         S.source_data(cols, rows, np.zeros(20), np.ones((20, 3)), min_length=11)
+
+
+def test_range_flicker_near_one_is_held_at_the_bound_not_dropped():
+    """A facing 15 x 25 cm panel (range R 0.6, H 0.95) whose free fit puts H at 0.974 with the range
+    sigma not identified (relative SE 0.35): H is held at the upper bound and sigma, R fitted, instead
+    of the white prior (with which a deformation test rejected 95 % of pairs without movement)."""
+    from tlsnoise.model.schema import model_sources
+    from tlsnoise.pipeline.analysis import analyze_scan
+    from tlsnoise.simulation import ChannelNoise, PanelScenario, simulate_panel
+    from tlsnoise.units import ARCSEC
+
+    noise = {
+        "r": ChannelNoise(0.3e-3, 0.6, 0.95),
+        "phi": ChannelNoise(2 * ARCSEC),
+        "lam": ChannelNoise(2 * ARCSEC),
+    }
+    sc = PanelScenario(preset="SH", width=0.15, height=0.25, noise=noise, distance=5.0, seed=1_000_050)
+    res = analyze_scan(simulate_panel(sc).scan)
+    p = res.sources.params["r"]
+    assert p["identified"]["sigma"] and p["identified"]["R"] and not p["identified"]["H"]
+    assert p["origin"]["H"] == "bound" and p["H"] == S.H_HI
+    assert any("H is held at the upper bound" in n for n in res.sources.notes)
+    ent = model_sources(res.sources, res.plane.prior)
+    assert ent["sources"]["r"]["H"] == S.H_HI and ent["sources"]["r"]["origin"]["H"] == "bound"
+    assert ent["estimation"]["names"] == ["r.sigma", "r.R"]
