@@ -65,7 +65,7 @@ def test_large_result_json_is_written_on_one_line_with_the_same_content(tmp_path
 def test_many_lines_keep_result_json_compact(tmp_path, monkeypatch):
     """Above LINES_IN_RESULT_MAX series the per-line records live in lines.csv only; lines.csv is the
     same whichever way it is built, and the report still draws from the thinned plot data."""
-    from tlsnoise.pipeline import analysis
+    from tlsnoise.pipeline import result as result_module
     from tlsnoise.report import outputs
 
     sim = simulate_panel(PanelScenario(preset="SH", width=0.2, height=0.3, seed=4))
@@ -73,7 +73,7 @@ def test_many_lines_keep_result_json_compact(tmp_path, monkeypatch):
     m = len(res.series.segments)
     small = outputs.write_outputs(res, tmp_path / "a", "s", ["x"], figures=False)
     monkeypatch.setattr(outputs, "LINES_IN_RESULT_MAX", m - 1)
-    monkeypatch.setattr(analysis, "ALONG_MAX", 10)
+    monkeypatch.setattr(result_module, "ALONG_MAX", 10)
     # the analysis computed its plot data with the default ALONG_MAX: drawn again with 10
     big = outputs.write_outputs(replace(res, plots=None), tmp_path / "b", "s", ["x"], figures=True)
     a = json.loads(small["result"].read_text())
