@@ -108,6 +108,11 @@ def normal_offset(f1: PlaneFit, cov1: NDArray, f2: PlaneFit, cov2: NDArray, at: 
 
 @dataclass(frozen=True)
 class EpochComparison:
+    """The deformation test of two epochs: ``full`` and ``diagonal`` results of
+    :func:`congruence_test`, the parameter difference ``delta``, the offset along the normal at the
+    first epoch's centroid under both models, the models and the fits, the model-uncertainty record and
+    the notes (what the models hold at their priors)."""
+
     full: dict[str, Any]
     diagonal: dict[str, Any]
     delta: list[float]

@@ -70,6 +70,8 @@ class LineBlockCovariance:
         self._B = B
 
     def solve_M(self, B: NDArray[np.float64], y: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``M^-1 y`` with ``M = B Q B^T`` the misclosures' covariance per line (factorised once per
+        ``B``)."""
         self._factor(B)
         out = np.empty_like(y, dtype=float)
         for s, c in zip(self.slices, self._chol, strict=True):
@@ -77,6 +79,7 @@ class LineBlockCovariance:
         return out
 
     def qbt(self, B: NDArray[np.float64], k: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``Q B^T k``: the residuals of the Gauss-Helmert model from the correlates ``k``."""
         out = np.zeros((self.m, 3))
         for li, s in enumerate(self.slices):
             bk = B[s] * k[s][:, None]
@@ -85,4 +88,5 @@ class LineBlockCovariance:
         return out
 
     def variances(self) -> NDArray[np.float64]:
+        """The ``(m, 3)`` variances of the observations (the diagonal of ``Q``)."""
         return np.broadcast_to(self.blocks[np.arange(3), np.arange(3), 0], (self.m, 3))

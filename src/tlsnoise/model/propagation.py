@@ -57,6 +57,7 @@ class ParameterDistribution:
     origin: str
 
     def se(self, name: str) -> float:
+        """The standard error of parameter ``name``."""
         i = self.names.index(name)
         return float(np.sqrt(max(self.cov[i, i], 0.0)))
 

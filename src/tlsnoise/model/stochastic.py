@@ -92,6 +92,10 @@ def cross_first_column(sigma2: float, r_c: float, n: int) -> NDArray[np.float64]
 
 @dataclass(frozen=True)
 class ChannelModel:
+    """One channel's noise: ``sigma`` [m or rad], the flicker share ``R`` of the variance and the
+    flicker part's exponent (``H`` of fGn, or ``d`` of a power law, ``fn_model``); the covariance of
+    Eq. 7 corrected, ``sigma^2 [(1 - R) delta(tau) + R gamma(tau)]``."""
+
     sigma: float
     R: float = 0.0
     H: float | None = 0.95
@@ -99,6 +103,7 @@ class ChannelModel:
     fn_model: str = "fgn"
 
     def first_column(self, n: int) -> NDArray[np.float64]:
+        """The first column (lags ``0 .. n - 1``) of this channel's Toeplitz block."""
         return channel_first_column(self.sigma, self.R, n, self.H, self.d, self.fn_model)
 
 
@@ -177,6 +182,8 @@ class StochasticModel:
         return out
 
     def operator(self, n: int, channels: tuple[str, ...] = CHANNELS) -> BlockToeplitz:
+        """The block-Toeplitz operator of lines of ``n`` samples
+        (:class:`~tlsnoise.model.linalg.BlockToeplitz`)."""
         return BlockToeplitz(self.blocks(n, channels))
 
     def dense(
@@ -266,6 +273,7 @@ class StochasticModel:
         )
 
     def to_dict(self) -> dict[str, Any]:
+        """The channels and cross terms as plain numbers (for JSON)."""
         return {
             "channels": {
                 c: {"sigma": m.sigma, "R": m.R, "H": m.H, "d": m.d, "fn_model": m.fn_model}

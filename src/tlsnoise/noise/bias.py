@@ -57,6 +57,7 @@ class LineBias:
     options: dict[str, Any] = field(default_factory=dict)
 
     def classes(self, lengths: ArrayLike) -> NDArray[np.int64]:
+        """The length class of each line (``edges[k] <= n < edges[k + 1]``; beyond the ends: the nearest)."""
         k = np.searchsorted(self.edges, np.asarray(lengths), side="right") - 1
         return np.clip(k, 0, self.n.size - 1)
 
@@ -73,6 +74,7 @@ class LineBias:
         return np.clip(np.asarray(R, float) - self.R[k], 0.0, 1.0)
 
     def to_dict(self) -> dict[str, Any]:
+        """The bias per length class, for ``result.json`` (``summary.<channel>.line_bias``)."""
         return {
             "method": "parametric bootstrap at the pooled estimate (Efron & Tibshirani 1993, 10.6)",
             "pooled": dict(self.pooled),

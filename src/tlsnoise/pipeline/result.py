@@ -175,6 +175,8 @@ class AnalysisResult:
         return lb.correct(self.series.lengths, R)
 
     def lines(self) -> list[dict[str, Any]]:
+        """One record per line/segment: its position and every estimator's numbers per channel, with the
+        bias-corrected ``R_model_corrected``, and the phi/lam cross-correlation."""
         out = []
         rc = {c: self.corrected_R(c) for c in CHANNELS}
         for i, seg in enumerate(self.series.segments):
@@ -198,6 +200,8 @@ class AnalysisResult:
         return out
 
     def summary(self) -> dict[str, Any]:
+        """Per channel the aggregates over the lines (:func:`aggregate`, :func:`aggregate_bounded` for H),
+        the flag counts, the adequacy verdict and the line-bias record; the phi/lam cross terms."""
         lens = self.series.lengths
         out: dict[str, Any] = {}
         for c in CHANNELS:

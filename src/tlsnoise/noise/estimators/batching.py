@@ -156,6 +156,7 @@ class Spectra:
     cache: dict = field(default_factory=dict, compare=False, repr=False)  # parameter-free parts at w
 
     def take(self, idx: NDArray[np.int64]) -> Spectra:
+        """The sub-batch of the series at ``idx`` (shared caches kept)."""
         if self.w.ndim == 1:
             cache = self.cache  # shared frequencies: the cache holds for any subset
         else:

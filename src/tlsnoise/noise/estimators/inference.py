@@ -27,6 +27,11 @@ def _values(S: Spectra, shape: Shape, p: NDArray[np.float64]):
 
 
 def evaluate(S: Spectra, shape: Shape, rho, p):
+    """The profile Whittle objective and its pieces at ``(rho, p)`` for every series of ``S``.
+
+    Returns ``(nll, sigma2, g, dg, s, q)``: the objective ``l(rho, p)``, the profiled scale
+    ``sigma^2 = mean I / s``, the shape ``g_p`` and its derivative, ``s = (1 - rho) U + rho g_p`` and
+    ``q = I / s`` (all per series and frequency)."""
     g, dg = _values(S, shape, p)
     s = (1.0 - rho)[:, None] * U + rho[:, None] * g
     q = S.I / s
@@ -41,6 +46,17 @@ GOF = ("gof_T", "gof_p", "gof_low_share", "gof_low_p")
 
 
 def finish_fit(S: Spectra, shape: Shape, mixture: bool, rho, p, ok, flags):
+    """Estimates, standard errors and flags at the optimum ``(rho, p)`` of every series.
+
+    The derived quantities (``sigma2``, ``rho``, the shape parameter, ``sigma2_wn``, ``sigma2_fn``,
+    ``R`` = the flicker share of the observed spectrum, and for fGn ``R_model`` = ``rho``) with
+    delta-method standard errors from the inverse Whittle Fisher information
+    ``F = sum_k D_k D_k^T``, ``D = d log S / d(log sigma^2, [rho], p)``; where ``F`` is singular the
+    shape parameter's SE is NaN and ``singular_information`` is set; estimates within :data:`EDGE`
+    of a bound are flagged.  The goodness-of-fit entries :data:`GOF` come from the standardised
+    periodogram ``I / S`` (:func:`tlsnoise.noise.adequacy.milhoj_p`,
+    :func:`~tlsnoise.noise.adequacy.low_band_p`).
+    Series not ``ok`` keep NaN.  Returns ``(estimates, standard errors, negative log-likelihoods)``."""
     B = S.I.shape[0]
     names = ["sigma2", "rho", shape.param, "sigma2_wn", "sigma2_fn", "R"]
     if shape.param == "H":

@@ -155,6 +155,34 @@ def _grid_table(S: Spectra, shape: Shape, mixture: bool, rhos, per: int, exact: 
 
 
 def levenberg_marquardt(S: Spectra, shape: Shape, mixture: bool, rho, p, tol, max_iter):
+    """Minimise the profile Whittle objective for every series of the batch at once.
+
+    Fisher scoring damped by Levenberg-Marquardt (Nocedal & Wright 2006, Sec. 10.3): the step solves
+    ``(F + mu diag F) delta = -g`` with ``g`` the gradient and ``F`` the Fisher information of the
+    profile objective (:func:`scores`), clipped to the box ``[0, 1] x [shape.lo, shape.hi]``; a
+    parameter at a bound whose gradient points outwards is held (its row and column of ``F`` replaced
+    by the identity).  ``mu`` is divided by 5 after an accepted step and multiplied by 10 after a
+    rejected one; a series ends when its step is below ``tol`` or the objective gains less than
+    ``1e-12`` relative, or when ``mu`` exceeds ``1e10`` (stuck).  Finished series leave the working set
+    in batches (a twentieth of it, at least 8), so the vectorised passes shrink with the batch.
+
+    Parameters
+    ----------
+    S
+        The batch of periodograms.
+    shape
+        The coloured shape ``g_p``.
+    mixture
+        Fit ``(rho, p)`` of ``(1 - rho) U + rho g_p`` (else ``p`` of ``g_p`` alone, ``rho = 1``).
+    rho, p
+        ``(B,)`` start values (:func:`grid_start`).
+    tol, max_iter
+        Step tolerance and the most iterations per series.
+
+    Returns
+    -------
+    rho, p, iterations, converged
+        ``(B,)`` arrays."""
     B = S.I.shape[0]
     k = 2 if mixture else 1
     lo = np.array([0.0, shape.lo])[-k:]

@@ -70,6 +70,9 @@ def _start_grid(lo: float, hi: float, white: float) -> NDArray[np.float64]:
 
 
 def fgn_shape(bounds: tuple[float, float] = (0.01, 0.99), debiased: bool = False) -> Shape:
+    """The fGn shape for the engine: the spectral density of unit-variance fGn (Hurwitz zeta form,
+    :func:`tlsnoise.noise.spectra.fgn_sd_and_dH`) or, ``debiased``, its expected periodogram at each
+    series' length (Sykulski et al. 2019); ``bounds`` of H."""
     lo, hi = _check_bounds(bounds, 0.0, 1.0, "H")
     grid = _start_grid(lo, hi, 0.5)
     return Shape(
@@ -83,6 +86,8 @@ def fgn_shape(bounds: tuple[float, float] = (0.01, 0.99), debiased: bool = False
 
 
 def powerlaw_shape(bounds: tuple[float, float] = (-0.49, 1.49)) -> Shape:
+    """The power-law shape ``|2 sin(w/2)|^(-2d)`` (Hosking's fractionally integrated noise, unit
+    variance of the white driver), ``bounds`` of ``d``."""
     lo, hi = _check_bounds(bounds, -np.inf, np.inf, "d")
     grid = _start_grid(lo, hi, 0.0)
     return Shape("powerlaw", "d", lo, hi, grid, _powerlaw)

@@ -192,6 +192,8 @@ def interior(theta: NDArray[np.float64], active: NDArray[np.bool_]) -> NDArray[n
 
 
 def active_mask(kind: str, fixed: dict[str, float], no_cross: bool) -> NDArray[np.bool_]:
+    """Which of the twelve parameters (:data:`~tlsnoise.noise.sources.params.NAMES`) are free for a range
+    model ``kind`` with the sources in ``fixed`` held at the prior (and ``rho`` unless ``no_cross``)."""
     act = np.ones(len(NAMES), bool)
     for k, s in enumerate(SOURCES):
         if s in fixed:

@@ -42,12 +42,15 @@ class SourceFit:
     estimation: dict[str, Any] | None = None
 
     def value(self, source: str, name: str) -> float:
+        """``params[source][name]`` as a float."""
         return float(self.params[source][name])
 
     def identified(self, source: str, name: str = "sigma") -> bool:
+        """Whether the geometry identifies ``name`` of ``source`` (the rule of the package docstring)."""
         return bool(self.params[source]["identified"][name])
 
     def to_dict(self) -> dict[str, Any]:
+        """The fit as ``result.json``'s ``sources`` (estimates, SEs, flags, the range-model comparison)."""
         return {
             "estimator": "maximum Whittle likelihood of the misclosures, white + fGn per source "
             "(locally stationary, per-segment effective coefficients)",
