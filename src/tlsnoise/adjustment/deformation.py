@@ -18,12 +18,11 @@ from threadpoolctl import threadpool_limits
 
 from ..errors import TlsnoiseError
 from ..extraction.roi import Region
-from ..extraction.target import PolarPrior, extract_plane
 from ..geometry.ghm import PlaneFit
 from ..model.stochastic import StochasticModel
 from ..scan import Scan
 from ..units import ARCSEC
-from .weighted import fit_with_model
+from .weighted import weighted_plane_fit
 
 __all__ = ["EpochComparison", "compare_epochs", "congruence_test", "normal_offset"]
 
@@ -184,9 +183,8 @@ def compare_epochs(
     sens: list[FitSensitivity | None] = []
     dists = []
     for scan, m in zip((scan1, scan2), models, strict=True):
-        prior = PolarPrior(m.channels["r"].sigma, 0.0, m.channels["phi"].sigma, m.channels["lam"].sigma)
-        plane = extract_plane(scan, region, prior, seed=seed)
-        full, diag = fit_with_model(plane, scan, m)
+        wf = weighted_plane_fit(scan, m, region, seed=seed)  # the one weighted fit (adjust's)
+        plane, full, diag = wf.plane, wf.full, wf.diagonal
         fits.append((full, diag))
         pts.append(scan.xyz[plane.inliers])
         dist = parameter_distribution(m) if model_uncertainty else None
