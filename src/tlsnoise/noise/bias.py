@@ -1,16 +1,17 @@
 """Bias correction of the per-line white + fGn estimate of ``R`` (docs/method.md, step 8).
 
 On lines of a few hundred samples with ``H`` near 1 the per-line joint Whittle estimates are biased:
-``R = 0.5, H = 0.95`` gives a mean per-line ``R`` of 0.75 at ``n = 128`` and 0.64 at 512, with 40-46 %
-of the lines at the upper bound of ``H``.  The debiased Whittle likelihood does not remove it (it is
-the small-sample bias of a nonlinear estimator near its bound, not periodogram leakage: 0.740 ->
-0.726 at ``n = 128``).  The pooled fit of all lines (:func:`tlsnoise.noise.estimators.fit_pooled`,
+``R = 0.5, H = 0.95`` gives a mean per-line ``R`` of 0.75 at ``n = 128`` and 0.64 at 512, with 40-46
+% of the lines at the upper bound of ``H``. The debiased Whittle likelihood does not remove it (it
+is the small-sample bias of a nonlinear estimator near its bound, not periodogram leakage: 0.740 ->
+0.726 at ``n = 128``). The pooled fit of all lines (:func:`tlsnoise.noise.estimators.fit_pooled`,
 debiased) is not biased, so the bias of the per-line estimator is estimated by a parametric
 bootstrap at the pooled estimate (Efron & Tibshirani 1993, Sec. 10.6; MacKinnon & Smith 1998, the
 bias function evaluated at a consistent estimate): lines of the same lengths are simulated from the
-pooled model, fitted by the same estimator, and the mean departure from the pooled value is the bias
-``b(n)`` per length class.  The corrected ``R`` of a line is ``R_hat - b(n)``, clipped to [0, 1]
-(:meth:`LineBias.correct`, which says why ``H`` is not corrected).
+pooled model (1,000 in all, shared by the classes' numbers of lines), fitted by the same estimator,
+and the mean departure from the pooled value is the bias ``b(n)`` per length class. The corrected
+``R`` of a line is ``R_hat - b(n)``, clipped to [0, 1] (:meth:`LineBias.correct`, which says why
+``H`` is not corrected).
 
 The correction is a shift per length class, so it moves the mean of the lines onto the pooled value
 and leaves the differences between lines as they are; a line at a bound stays flagged.  The Monte Carlo
@@ -29,7 +30,8 @@ from ..errors import TlsnoiseError
 
 __all__ = ["LineBias", "line_bias"]
 
-N_SIM = 1000  # simulated lines per length class
+N_SIM = 1000  # simulated lines in all, shared among the length classes by their numbers of lines
+N_SIM_MIN = 100  # simulated lines at least per class
 CLASS_RATIO = 2.0**0.5  # a length class spans a factor sqrt(2)
 H_BOUNDS = (0.01, 0.99)
 BOUND_TOL = 1e-3  # an H this close to the upper bound counts as at the bound
@@ -78,7 +80,7 @@ class LineBias:
         return {
             "method": "parametric bootstrap at the pooled estimate (Efron & Tibshirani 1993, 10.6)",
             "pooled": dict(self.pooled),
-            "n_sim_per_class": self.n_sim,
+            "n_sim": self.n_sim,
             "classes": [
                 {
                     "n_min": int(self.edges[k]),
@@ -118,7 +120,8 @@ def line_bias(
         As for the real lines (:func:`tlsnoise.extraction.residuals.detrend`; the debiased Whittle
         likelihood).
     n_sim, seed
-        Simulated lines per class (the standard error of the bias falls as ``1 / sqrt(n_sim)``), seed.
+        Simulated lines in all, shared among the classes by their numbers of lines (at least
+        :data:`N_SIM_MIN` per class; the standard error of the bias falls as ``1 / sqrt(n_sim)``), seed.
     """
     from ..extraction.residuals import detrend as _detrend
     from .estimators import fit_wn_fgn
@@ -142,7 +145,10 @@ def line_bias(
         inside = lengths[cls == k]
         # an empty class borrows the length of its lower edge (it corrects no line)
         n = int(np.median(inside)) if inside.size else int(edges[k])
-        x = mixed_noise(1.0, R0, n, n_sim, rng, H=H0)
+        # the simulated lines shared by the classes' numbers of lines: the Monte Carlo error of the
+        # lines' mean is then that of n_sim lines
+        k_sim = max(N_SIM_MIN, round(n_sim * inside.size / lengths.size))
+        x = mixed_noise(1.0, R0, n, k_sim, rng, H=H0)
         x = _detrend(x, detrend) if detrend != "none" else x
         f = fit_wn_fgn(x, debiased=debiased)
         R_hat, H_hat = np.asarray(f["R_model"], float), np.asarray(f["H"], float)
