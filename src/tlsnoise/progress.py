@@ -67,6 +67,7 @@ class TqdmReporter(Reporter):
         self._bar: Any = None
 
     def start(self, task: str, total: float | None = None, unit: str = "") -> None:
+        """Open a bar for ``stage`` with ``total`` steps of ``unit``."""
         from tqdm import tqdm
 
         self._close_bar()
@@ -83,6 +84,7 @@ class TqdmReporter(Reporter):
         self._bar.refresh()
 
     def advance(self, n: float = 1) -> None:
+        """Move the bar on by ``n`` steps."""
         if self._bar is not None:
             self._bar.update(n)
 
@@ -92,4 +94,5 @@ class TqdmReporter(Reporter):
             self._bar = None
 
     def close(self) -> None:
+        """Close the open bar."""
         self._close_bar()

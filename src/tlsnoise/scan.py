@@ -64,6 +64,7 @@ class ScanMeta:
     time_stamps: NDArray[np.float64] | None = None
 
     def to_dict(self) -> dict[str, Any]:
+        """The metadata as plain JSON values."""
         return {
             "source": self.source,
             "format": self.format,

@@ -123,6 +123,7 @@ class EpochComparison:
     notes: list[str] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
+        """The comparison as ``deform --json`` prints it."""
         return {
             "notes": list(self.notes),
             "model_uncertainty": self.model_uncertainty,

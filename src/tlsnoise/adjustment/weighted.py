@@ -49,6 +49,8 @@ class WeightedFit:
         return precision_ratio(self.full.cov_apriori, self.diagonal.cov_apriori)
 
     def to_dict(self) -> dict:
+        """Both fits, the precision ratio, the point and line counts and the centroid (``adjust --json``)."""
+
         def fit(f: PlaneFit) -> dict:
             return {
                 "normal": f.normal.tolist(),

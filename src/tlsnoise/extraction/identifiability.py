@@ -51,6 +51,8 @@ class Identifiability:
     warnings: list[str] = field(default_factory=list)
 
     def to_dict(self) -> dict:
+        """The shares per residual channel and source, and the warnings (``result.json``
+        ``identifiability``)."""
         return {
             "misclosure": self.misclosure,
             **{c: dict(v) for c, v in self.channels.items()},
@@ -103,6 +105,7 @@ class ShareSums:
         self.seen = np.zeros(0, bool)
 
     def add(self, B: NDArray[np.float64], s2: NDArray[np.float64], columns: NDArray | None) -> None:
+        """Add the contributions of one block of points."""
         s2 = np.broadcast_to(s2, B.shape)
         contrib = B * B * s2  # (m, 3): B_s^2 s_s^2
         M = contrib.sum(axis=1)
@@ -128,6 +131,7 @@ class ShareSums:
                 self.line_num[:size, ci, si] += np.bincount(cols, k2[:, ci] * contrib[:, si], minlength=size)
 
     def result(self, per_line: bool = True, warn_below: float = 0.5) -> Identifiability:
+        """The shares from the sums added so far."""
         mis = self.mis / self.M_sum
         chans = {}
         for ci, c in enumerate(SOURCES):

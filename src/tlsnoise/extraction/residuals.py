@@ -102,6 +102,8 @@ class LineSeries:
         return np.array([s.column for s in self.segments], np.int64)
 
     def summary(self) -> dict:
+        """Counts and lengths of the series, the gap policy and the skipped lines (``result.json``
+        ``series``)."""
         lens = self.lengths
         return {
             "policy": self.policy,

@@ -48,12 +48,14 @@ class Region:
     auto_threshold: float = 0.005
 
     def is_empty(self) -> bool:
+        """True when no bound of the region is set (the whole scan)."""
         return (
             all(v is None for v in (self.cols, self.rows, self.lam, self.phi, self.box))
             and not self.auto_plane
         )
 
     def to_dict(self) -> dict:
+        """The region's bounds as plain values (``result.json`` ``options.region``)."""
         return {
             "cols": self.cols,
             "rows": self.rows,

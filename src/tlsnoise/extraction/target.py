@@ -53,6 +53,7 @@ class PolarPrior:
         return PolarPrior(self.range_a * f, self.range_b * f, self.phi * f, self.lam * f)
 
     def to_dict(self) -> dict:
+        """The prior standard deviations [m, rad] as plain numbers."""
         return {
             "range_a_m": self.range_a,
             "range_b": self.range_b,
@@ -85,6 +86,7 @@ class Points:
 
     @classmethod
     def from_mask(cls, scan: Scan, mask: NDArray[np.bool_]) -> Points:
+        """The points of ``scan`` in the cells of ``mask``."""
         cols, rows = np.nonzero(mask)
         return cls(
             scan.shape,

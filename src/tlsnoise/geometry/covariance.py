@@ -69,10 +69,12 @@ class PointCovariance:
         return np.einsum("mi,mij,mj->m", B, self.full, B)
 
     def solve_M(self, B: NDArray[np.float64], y: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``M^-1 y`` with ``M = B Q B^T`` (one 3 x 3 or diagonal block per point)."""
         M = self.M(B)
         return y / (M[:, None] if y.ndim == 2 else M)
 
     def qbt(self, B: NDArray[np.float64], k: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``Q B^T k``."""
         if self.diag is not None:
             return self.diag * B * k[:, None]
         return np.einsum("mij,mj->mi", self.full, B) * k[:, None]

@@ -166,6 +166,7 @@ def default_permissions(path: str | Path) -> None:
 
 
 def temporary_name(name: str, kind: str = "new") -> str:
+    """A hidden name beside ``path`` for a file written before it is renamed into place."""
     return f".{name}.tlsnoise-{kind}.{os.getpid()}.{secrets.token_hex(4)}"
 
 

@@ -148,6 +148,7 @@ class BlockToeplitz:
         return self._pre
 
     def precondition(self, r: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Apply the block-diagonal (lag-0) preconditioner to ``x``."""
         n, inv = self._preconditioner()
         k = self.k
         fr = np.fft.fft(r.reshape(k, n), axis=1)  # (k, n)

@@ -155,6 +155,7 @@ class PaperResult:
     options: dict
 
     def row(self, i: int) -> dict:
+        """The paper's method for series ``i`` as a JSON object (``result.json`` lines)."""
         f = finite_or_none
         return {
             "n": int(self.n[i]),

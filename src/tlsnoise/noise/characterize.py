@@ -31,6 +31,8 @@ _f = finite_or_none
 
 @dataclass(frozen=True)
 class ChannelResult:
+    """One channel: the paper's Butterworth separation and the Whittle fits with their comparison."""
+
     paper: PaperResult
     models: ModelComparison
 
@@ -114,6 +116,7 @@ class Characterization:
         }
 
     def cross_json(self, i: int) -> dict[str, Any]:
+        """The phi/lam cross-correlation of series ``i`` as a JSON object."""
         return {k: v.row(i) for k, v in self.cross.items()}
 
     def to_json(self, i: int = 0) -> dict[str, Any]:

@@ -51,6 +51,7 @@ class CrossResult:
     flags: NDArray[np.int64]
 
     def row(self, i: int) -> dict:
+        """The cross-correlation of series ``i`` as a JSON object."""
         f = finite_or_none
         return {
             "n": int(self.n[i]),

@@ -290,6 +290,7 @@ class FigureJob:
                 _JOB.clear()
 
     def wait(self) -> dict[str, dict[str, str]]:
+        """Wait for the figures being written and raise what their writer raised."""
         try:
             if self._async is not None:
                 done = dict(self._async.get())

@@ -25,12 +25,14 @@ STYLE = (
 
 
 def fnum(v: Any, spec: str = ".1f", scale: float = 1.0) -> str:
+    """``v * scale`` formatted with ``spec``, or an en dash for a missing or non-finite value."""
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "–"
     return format(v * scale, spec)
 
 
 def htable(head: list[str], rows: list[list[str]], cls: str = "") -> str:
+    """An HTML table with the header ``head`` and the (already escaped) cells ``rows``."""
     h = "".join(f"<th>{html.escape(x)}</th>" for x in head)
     body = "".join("<tr>" + "".join(f"<td>{x}</td>" for x in r) + "</tr>" for r in rows)
     return f'<table class="{cls}"><thead><tr>{h}</tr></thead><tbody>{body}</tbody></table>'

@@ -48,6 +48,7 @@ class ChannelNoise:
     d: float | None = None
 
     def validate(self, name: str) -> None:
+        """Raise on a negative sigma, a share outside [0, 1] or an exponent outside its range."""
         if not (self.sigma >= 0 and math.isfinite(self.sigma)):
             raise TlsnoiseError(
                 f"sigma must be a finite number >= 0, got {self.sigma}", field=f"{name}.sigma"
@@ -92,6 +93,7 @@ class PanelScenario:
     seed: int = 0
 
     def resolved_f_laser(self) -> float:
+        """The laser measuring frequency [Hz]: given, or the preset's."""
         if self.f_laser_hz is not None:
             return float(self.f_laser_hz)
         if self.preset is None:
@@ -99,6 +101,7 @@ class PanelScenario:
         return get_preset(self.preset).f_laser_hz
 
     def validate(self) -> None:
+        """Raise, naming the field, on an impossible scenario."""
         for k in ("width", "height", "distance"):
             v = getattr(self, k)
             if not (v > 0 and math.isfinite(v)):
@@ -136,6 +139,7 @@ class PanelScenario:
             raise TlsnoiseError("expected 0 < low <= high [m]", field="outlier_offset")
 
     def to_dict(self) -> dict[str, Any]:
+        """The scenario as plain JSON values (the truth file)."""
         d = asdict(self)
         d["f_laser_hz"] = self.resolved_f_laser()
         return d

@@ -38,6 +38,7 @@ class PlannedTarget:
     pitch: float = 0.0
 
     def to_dict(self) -> dict[str, float]:
+        """The planned target in metres and degrees."""
         return {
             "distance_m": self.distance,
             "width_m": self.width,

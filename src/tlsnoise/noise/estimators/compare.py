@@ -35,10 +35,12 @@ class ModelComparison:
 
     @cached_property
     def best_bic(self) -> NDArray[np.str_]:
+        """Per series the model with the smallest BIC."""
         return self._best("bic")
 
     @cached_property
     def best_aic(self) -> NDArray[np.str_]:
+        """Per series the model with the smallest AIC."""
         return self._best("aic")
 
 

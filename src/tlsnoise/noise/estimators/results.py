@@ -118,4 +118,5 @@ class WhittleFit:
         return self.estimates[name]
 
     def flag_names(self, i: int) -> list[str]:
+        """The names of the flags set for series ``i``."""
         return flag_names(int(self.flags[i]))

@@ -75,6 +75,7 @@ class SourceFit:
 
 
 def jsonable(x: Any) -> Any:
+    """``x`` with NumPy scalars as Python numbers and non-finite floats as ``None``."""
     if isinstance(x, dict):
         return {k: jsonable(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):

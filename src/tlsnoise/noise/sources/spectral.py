@@ -59,6 +59,9 @@ class Spectral:
 
     @classmethod
     def build(cls, data: SourceData, with_periodogram: bool = True, debiased: bool = True) -> Spectral:
+        """The spectral set-up of ``data``: frequencies, periodograms (or only the coefficients
+        when ``with_periodogram`` is false) and, ``debiased``, the expected-periodogram weights per
+        segment length."""
         om, I, fs = [], [], []
         groups = []
         row = 0
@@ -200,6 +203,7 @@ def objective(S: NDArray[np.float64], I: NDArray[np.float64]) -> float:
 
 
 def project(theta: NDArray[np.float64], active: NDArray[np.bool_]) -> NDArray[np.float64]:
+    """``theta`` clipped to the box of its free parameters (``active``)."""
     t = theta.copy()
     for i in (0, 1, 3, 4, 6, 7):
         t[i] = max(t[i], 0.0)
