@@ -9,7 +9,7 @@ output folders, and the medians of the wall times are compared.  Commands (targe
 
 * ``tlsnoise demo`` (<= 4 s), ``tlsnoise report`` of the demo folder (<= 1.5 s);
 * ``tlsnoise analyze`` of the real floor of ``pumpAVisualReferenceImage.e57`` (<= 5 s; the file is
-  looked up in ``$TLSNOISE_SHARED/data`` or ``../shared/data`` and the row is left out without it);
+  in ``tests/data/e57``, else ``$TLSNOISE_SHARED/data``; the row is left out without it);
 * ``tlsnoise adjust`` of the demo scan with its model (<= 10 s);
 * ``tlsnoise deform`` of two simulated 35,000-point SH epochs (<= 5 s), and the same with the other
   core kept busy by a second process (<= 1.5 x the idle time).
@@ -57,6 +57,9 @@ def timed(cmd: list[str], cwd: Path) -> float:
 
 
 def floor_file() -> Path | None:
+    p = ROOT / "tests" / "data" / "e57" / "pumpAVisualReferenceImage.e57"
+    if p.is_file():
+        return p
     base = Path(os.environ.get("TLSNOISE_SHARED", ROOT.parent / "shared"))
     p = base / "data" / "pumpAVisualReferenceImage.e57"
     return p if p.is_file() else None

@@ -16,12 +16,19 @@ DATA = SHARED / "data"
 REFERENCE = ROOT / "tests" / "data" / "reference"
 
 
+E57 = ROOT / "tests" / "data" / "e57"  # real scans written by other software (README.md there)
+
+
 def shared_file(name: str) -> Path:
-    """A file of ../shared/data, or skip with the reason."""
-    p = DATA / name
-    if not p.is_file():
-        pytest.skip(f"{p} is absent (the shared data folder ships beside the repository in CI only)")
-    return p
+    """A real scan file of ``tests/data/e57`` (copied into the repository; a missing copy is an
+    error), or of ``$TLSNOISE_SHARED/data`` for files not copied."""
+    p = E57 / name
+    if p.is_file():
+        return p
+    q = DATA / name
+    if not q.is_file():
+        pytest.fail(f"{name} is in neither {E57} nor {DATA}")
+    return q
 
 
 def reference_dir() -> Path:
