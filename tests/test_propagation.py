@@ -82,8 +82,8 @@ def fs_mean(m: StochasticModel) -> np.ndarray:
     return parameter_distribution(m).mean
 
 
-def test_sensitivity_matches_the_dense_sandwich_off_the_grid(tilted):
-    """Another sigma, R and H (off the spline's grid) for the range and the phi encoder."""
+def test_sensitivity_matches_the_dense_sandwich(tilted):
+    """Another sigma, R and H for the range and the phi encoder."""
     m, full, cols, rows, obs = tilted
     fs = FitSensitivity(full, obs, cols, rows, m, parameter_distribution(m))
     theta = np.array([0.36e-3, 0.3, 0.9237, 0.41, 0.7433])
@@ -92,11 +92,11 @@ def test_sensitivity_matches_the_dense_sandwich_off_the_grid(tilted):
     truth = replace(truth, rho=m.rho * math.sqrt(m.channels["phi"].R / theta[3]))
     ref = _dense_sandwich(full, cols, rows, obs, m, truth)
     got = fs.covariance(theta)
-    assert np.abs(got - ref).max() <= 2e-4 * np.abs(ref).max()
+    assert np.abs(got - ref).max() <= 1e-6 * np.abs(ref).max()  # exact for every H (lag sums)
     # and it differs from the fit's own covariance by far more than that
     assert np.abs(ref - full.cov_apriori).max() > 0.1 * np.abs(ref).max()
     # batched draws give the same matrices as one at a time
-    np.testing.assert_allclose(fs.covariance(np.stack([theta, fs_mean(m)]))[0], got, rtol=1e-12)
+    np.testing.assert_allclose(fs.covariance(np.stack([theta, fs_mean(m)]))[0], got, rtol=1e-10)
 
 
 def test_parameter_distribution_sources():

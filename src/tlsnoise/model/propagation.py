@@ -12,8 +12,11 @@ rows ``(P, -1)``, ``M = B Q B^T`` the covariance of the misclosures, per scannin
 ``theta = theta_hat`` it is ``N`` itself.  Each channel's block is
 ``sigma^2 [(1 - R) I + R Gamma_H]`` (the corrected Eq. 7), so ``S`` is linear in ``sigma^2 (1 - R)`` and
 ``sigma^2 R`` given the matrices ``W_c = sum E_c^T E_c`` and ``F_c(H) = sum E_c^T Gamma_H E_c``
-(``E_c = diag(B_c) M_hat^-1 A`` per line); ``F_c`` is tabulated on a grid of ``H`` and interpolated
-(cubic spline), so that thousands of draws of ``theta`` cost only 4 x 4 arithmetic.
+(``E_c = diag(B_c) M_hat^-1 A`` per line).  Both are sums over lags: ``F_c(H) = sum_tau
+gamma_H(tau) K_cc(tau)`` with the lag-resolved ``K_cd(tau) = sum_(|i - j| = tau) E_c,i E_d,j^T``
+(summed over the lines), computed once by FFT cross-correlations of ``E`` on each line's time grid
+(gaps are zeros).  Thousands of draws of ``theta`` then cost one small matrix product each, and
+``S`` is exact for every ``H`` (no grid).
 
 :func:`parameter_distribution` reads the estimation covariance of a model (``model.json``'s
 ``estimation``: the inverse Fisher information of the source fit, by the delta method); the
@@ -26,7 +29,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.interpolate import CubicSpline
 
 from ..errors import TlsnoiseError
 from ..geometry.ghm import PlaneFit, condition_rows
@@ -38,8 +40,6 @@ from .stochastic import H_MAX, StochasticModel
 __all__ = ["FitSensitivity", "ParameterDistribution", "parameter_distribution"]
 
 H_MIN = 0.01  # the fGn exponents drawn stay in [H_MIN, H_MAX]
-GRID = 9  # H values at which F_c(H) is computed (over +-4 standard errors)
-SPREAD = 4.0
 
 
 @dataclass(frozen=True)
@@ -128,8 +128,7 @@ class FitSensitivity:
     model
         The model whose weights the fit used (``theta_hat``).
     distribution
-        The parameters that vary (channels without any are held at ``model``'s values); the ``H``
-        grid covers ``+-4`` standard errors around the estimate.
+        The parameters that vary (channels without any are held at ``model``'s values).
     """
 
     def __init__(
@@ -151,22 +150,42 @@ class FitSensitivity:
         self.names = distribution.names if distribution is not None else ()
         varying = {n.split(".")[0] for n in self.names}
         span = cov.blocks.shape[-1]
-        lags = [np.abs(rows[s][:, None] - rows[s][None, :]) for s in cov.slices]
-        E = [[B[s, c, None] * G[s] for s in cov.slices] for c in range(3)]
+        self.span = span
+        # K[(c, d)][tau] = sum over lines of sum_(|i - j| = tau) E_c,i E_d,j^T, by FFT on each line's
+        # time grid (rows; a missing row is a zero)
+        pairs = [(0, 0), (1, 1), (2, 2), (1, 2)]
+        K = {cd: np.zeros((span, 4, 4)) for cd in pairs}
+        for s in cov.slices:
+            r = rows[s] - rows[s].min()
+            n = int(r.max()) + 1
+            nfft = 1 << int(np.ceil(np.log2(2 * n)))
+            F = []
+            for c in range(3):
+                Et = np.zeros((n, 4))
+                Et[r] = B[s, c, None] * G[s]
+                F.append(np.fft.rfft(Et, nfft, axis=0))
+            for c, d in pairs:
+                X = np.fft.irfft(np.conj(F[c])[:, :, None] * F[d][:, None, :], nfft, axis=0)[:n]
+                Y = (
+                    X
+                    if c == d
+                    else np.fft.irfft(np.conj(F[d])[:, :, None] * F[c][:, None, :], nfft, axis=0)[:n]
+                )
+                Kl = X + np.swapaxes(Y, 1, 2)  # X_cd(tau) + X_dc(tau)^T
+                Kl[0] = X[0]
+                K[(c, d)][:n] += Kl
+        self.K = K
 
         def quad(c: int, d: int, acvf: NDArray[np.float64]) -> NDArray[np.float64]:
-            out = np.zeros((4, 4))
-            for li, lag in enumerate(lags):
-                out += E[c][li].T @ (acvf[lag] @ E[d][li])
-            return out
+            q = np.tensordot(acvf[:span], K[(min(c, d), max(c, d))], axes=(0, 0))
+            return q if c <= d else q.T
 
         # the blocks that do not vary: channels without varying parameters and the phi/lam cross
         self.fixed = np.zeros((4, 4))
-        for i, j in ((1, 2), (2, 1)):
-            if np.any(cov.blocks[i, j] != 0.0):
-                self.fixed += quad(i, j, cov.blocks[i, j])
-        self.W: dict[str, NDArray[np.float64]] = {}
-        self.F: dict[str, CubicSpline | NDArray[np.float64]] = {}
+        if np.any(cov.blocks[1, 2] != 0.0):
+            q = quad(1, 2, cov.blocks[1, 2])
+            self.fixed += q + q.T
+        self.varying: list[str] = []
         for k, c in enumerate(CHANNELS):
             ch = model.channels[c]
             if c not in varying:
@@ -176,23 +195,16 @@ class FitSensitivity:
                 raise TlsnoiseError(
                     f"the {c} channel's uncertainty needs the fGn model, not {ch.fn_model!r}", field="model"
                 )
-            self.W[c] = sum((e.T @ e for e in E[k]), np.zeros((4, 4)))
-            if f"{c}.H" in self.names:
-                se = distribution.se(f"{c}.H")
-                lo = max(H_MIN, min(ch.H, H_MAX) - SPREAD * se)
-                hi = min(H_MAX, max(ch.H, H_MIN) + SPREAD * se)
-                grid = np.linspace(lo, hi, GRID) if hi > lo else np.array([lo])
-                Fs = np.array([quad(k, k, fgn_acvf(h, np.arange(span))) for h in grid])
-                self.F[c] = CubicSpline(grid, Fs, axis=0) if grid.size > 1 else Fs[0]
-            else:
-                self.F[c] = quad(k, k, fgn_acvf(min(ch.H, H_MAX), np.arange(span)))
+            self.varying.append(c)
 
     def covariance(self, values: NDArray[np.float64]) -> NDArray[np.float64]:
         """``S(theta)`` for one ``(k,)`` or many ``(b, k)`` vectors of the parameters in ``names``."""
         v = np.atleast_2d(np.asarray(values, float))
         inner = np.broadcast_to(self.fixed, (v.shape[0], 4, 4)).copy()
-        for c in self.W:
+        tau = np.arange(self.span)
+        for c in self.varying:
             ch = self.model.channels[c]
+            k = CHANNELS.index(c)
 
             def get(par: str, default: float, c: str = c) -> NDArray[np.float64]:
                 n = f"{c}.{par}"
@@ -200,11 +212,10 @@ class FitSensitivity:
 
             s2 = get("sigma", ch.sigma) ** 2
             R = get("R", ch.R)
-            F = self.F[c]
-            if isinstance(F, CubicSpline):
-                Fv = F(np.clip(get("H", ch.H), F.x[0], F.x[-1]))
-            else:
-                Fv = np.broadcast_to(F, (v.shape[0], 4, 4))
-            inner += (s2 * (1.0 - R))[:, None, None] * self.W[c] + (s2 * R)[:, None, None] * Fv
+            H = np.clip(get("H", min(ch.H, H_MAX)), H_MIN, H_MAX)
+            Kc = self.K[(k, k)].reshape(self.span, 16)
+            gam = fgn_acvf(H[:, None], tau[None, :])  # (b, span)
+            F = (gam @ Kc).reshape(-1, 4, 4)
+            inner += (s2 * (1.0 - R))[:, None, None] * Kc[0].reshape(4, 4) + (s2 * R)[:, None, None] * F
         out = self.N @ inner @ self.N
         return out[0] if np.ndim(values) == 1 else out

@@ -119,6 +119,14 @@ def fit_sources(
         for rmk in order:
             if base is not None and "r" in base["fixed"]:
                 break  # the range is not identified: a range model has nothing to describe
+            if base is not None and "r" in base["h_bound"]:
+                # the range flicker sits at the bound of H: its variance is not separable from a
+                # level, so neither is a dependence of it on incidence or intensity
+                base["notes"].append(
+                    "the range models (incidence, intensity) were not compared: the range flicker sits "
+                    "at the upper bound of H, where the flicker variance is not separable from a level"
+                )
+                break
             fits.append(fit_one(sp, start, prior, rmk, cross, warm=base))
             if rmk == "constant":
                 base = fits[-1]
@@ -217,7 +225,9 @@ def fit_one(sp: Spectral, start, prior, kind: str, cross: bool, warm: dict | Non
     total_it = 0
 
     white: set[str] = set()  # sources whose flicker the likelihood-ratio test does not detect
-    h_bound: set[str] = set()  # sources whose flicker runs to the upper bound of H: H held there
+    # sources whose flicker runs to the upper bound of H: H held there (the other range models start
+    # from the constant model's choice)
+    h_bound: set[str] = set(warm.get("h_bound", ())) if warm is not None else set()
 
     def run(th, fixed, no_cross):
         th = th.copy()
