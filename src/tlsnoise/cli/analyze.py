@@ -87,6 +87,8 @@ def _print_sources(res: Any) -> None:
         else:
             R = "R not identified"
         H = f"H = {p['H']:.3f} +- {p['se']['H']:.3f}" if idf["H"] else "H not identified"
+        if p.get("origin", {}).get("H") == "bound":
+            H = f"H held at the upper bound {p['H']:.2f} (sigma and R are conditional on it)"
         print(f"    {label:6} sigma = {sig}, {R}, {H}")
     if fit.cross is not None and fit.cross["identified"]["rho"]:
         print(f"    rho (phi, lam flicker) = {fit.cross['rho']:.3f} +- {fit.cross['se']['rho']:.3f}")

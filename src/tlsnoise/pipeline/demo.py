@@ -48,6 +48,8 @@ def _source_lines(src: dict, sc: PanelScenario) -> list[str]:
         else:
             R = "R not identified"
         H = f"H {p['H']:.3f} +- {p['se']['H']:.3f}" if p["identified"]["H"] else "H not identified"
+        if p.get("origin", {}).get("H") == "bound":
+            H = f"H held at the upper bound {p['H']:.2f} (sigma and R conditional on it)"
         sig = f"sigma {p['sigma'] * scale:.4g} +- {p['se']['sigma'] * scale:.2g} {unit}"
         out.append(f"  {c:<5}  {sig}, {R}, {H} {truth}")
     return out

@@ -91,6 +91,8 @@ def sources_section(doc: dict[str, Any]) -> list[str]:
         if "flicker" in p:
             R = "0: no flicker detected (likelihood-ratio test)"
         H = f"{p['H']:.3f} &plusmn; {fnum(p['se']['H'], '.3f')}" if idf["H"] else "not identified"
+        if p.get("origin", {}).get("H") == "bound":
+            H = f"held at the upper bound {p['H']:.2f} (sigma and R conditional on it)"
         bound = [k for k, v in p.get("at_bound", {}).items() if v and idf.get(k)]
         rows.append(
             [
