@@ -174,3 +174,9 @@ def test_real_floor_says_the_model_does_not_fit(tmp_path):
         ch = model["residual_channels"][c]
         assert ch["adequacy"]["verdict"] == "not adequate"
         assert ch["bounds"]["H_lower"]["kind"] == "H >="
+    # the range flicker sits at the H bound: H held there, said as such (not printed as an estimate)
+    assert model["sources"]["r"]["origin"]["H"] == "bound"
+    assert "H held at the upper bound 0.99 (sigma and R are conditional on it)" in txt
+    # the model of the real floor passes vcm (issue 17, done-when)
+    v = run_cli("vcm", str(out / "model.json"), "--n", "300", "--out", str(tmp_path / "v.npz"))
+    assert v.returncode == 0, v.stderr
