@@ -22,7 +22,7 @@ from ..geometry.ghm import PlaneFit
 from ..model.stochastic import StochasticModel
 from ..scan import Scan
 from ..units import ARCSEC
-from .weighted import weighted_plane_fit
+from .weighted import inlier_observations, weighted_plane_fit
 
 __all__ = ["EpochComparison", "compare_epochs", "congruence_test", "normal_offset"]
 
@@ -175,7 +175,6 @@ def compare_epochs(
     parameter a prior) is held fixed.  The diagonal test is the known-model chi-square test.
     """
     from ..model.propagation import FitSensitivity, parameter_distribution
-    from .weighted import inlier_observations
 
     models = model if isinstance(model, list) else [model, model]
     shared = models[0] is models[1]

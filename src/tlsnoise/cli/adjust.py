@@ -4,12 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from .options import (
-    add_region_options,
-    load_stochastic_model,
-    print_json,
-    region_from_args,
-)
+from .options import add_region_options, load_stochastic_model, print_json, region_from_args
 
 HELP = "plane fit with the fully populated VCM next to the diagonal one"
 

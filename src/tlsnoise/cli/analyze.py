@@ -8,11 +8,7 @@ from typing import Any
 
 from ..errors import TlsnoiseError
 from ..units import ARCSEC, MM
-from .options import (
-    add_analysis_options,
-    analysis_kwargs,
-    fmt,
-)
+from .options import add_analysis_options, analysis_kwargs, fmt
 
 HELP = "scan -> plane -> residual series per line -> noise model, figures and report"
 

@@ -7,10 +7,7 @@ import math
 from pathlib import Path
 
 from ..errors import TlsnoiseError
-from .options import (
-    fmt,
-    print_json,
-)
+from .options import fmt, print_json
 
 HELP = "straight lines of fc, R_FN/tot and r_c against f_laser; predict a setting"
 

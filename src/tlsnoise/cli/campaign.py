@@ -9,14 +9,8 @@ import argparse
 from pathlib import Path
 
 from ..units import ARCSEC, MM
-from .options import (
-    fmt,
-    print_json,
-)
-from .types import (
-    int_at_least,
-    scheduler_address,
-)
+from .options import fmt, print_json
+from .types import int_at_least, scheduler_address
 
 HELP = "analyse several settings (scans at several laser frequencies) in one run: Table 2 and Fig. 5"
 

@@ -13,10 +13,7 @@ from .options import (
     load_stochastic_model,
     print_json,
 )
-from .types import (
-    int_at_least,
-    open_fraction,
-)
+from .types import int_at_least, open_fraction
 
 HELP = "did the target move between two epochs? congruence test, full vs diagonal VCM"
 

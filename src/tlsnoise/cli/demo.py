@@ -5,9 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .options import (
-    print_json,
-)
+from .options import print_json
 
 HELP = "run the whole pipeline on a bundled, seeded simulated scan"
 

@@ -5,10 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 
-from .options import (
-    fmt,
-    print_json,
-)
+from .options import fmt, print_json
 
 HELP = "describe a scan file: format, grid, valid points, steps, ranges, preset, time"
 

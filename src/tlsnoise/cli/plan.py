@@ -10,16 +10,8 @@ import math
 from typing import Any
 
 from ..units import ARCSEC, DEG, MM
-from .options import (
-    angle_sds,
-    fmt,
-)
-from .types import (
-    finite_float,
-    fraction,
-    open_fraction,
-    positive_float,
-)
+from .options import angle_sds, fmt
+from .types import finite_float, fraction, open_fraction, positive_float
 
 HELP = "which targets identify the range and encoder noise: expected standard errors before scanning"
 

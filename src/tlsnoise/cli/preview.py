@@ -9,14 +9,8 @@ import argparse
 from pathlib import Path
 
 from ..errors import TlsnoiseError
-from .options import (
-    add_region_options,
-    print_json,
-    region_from_args,
-)
-from .types import (
-    int_at_least,
-)
+from .options import add_region_options, print_json, region_from_args
+from .types import int_at_least
 
 HELP = "a picture of the scan grid with the region and numbered candidate planes, and their region flags"
 

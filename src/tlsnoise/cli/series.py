@@ -4,13 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from .options import (
-    fmt,
-    print_json,
-)
-from .types import (
-    positive_float,
-)
+from .options import fmt, print_json
+from .types import positive_float
 
 HELP = "characterise residual series you already have (one column per channel)"
 

@@ -4,14 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from .options import (
-    add_simulation_options,
-    print_json,
-    scenario_from_args,
-)
-from .types import (
-    int_at_least,
-)
+from .options import add_simulation_options, print_json, scenario_from_args
+from .types import int_at_least
 
 HELP = "write a simulated scan of a planar panel (PTX + NPZ + truth JSON)"
 

@@ -9,14 +9,8 @@ import argparse
 from pathlib import Path
 
 from ..errors import TlsnoiseError
-from .options import (
-    DENSE_EXPORT_MAX,
-    load_stochastic_model,
-)
-from .types import (
-    fraction,
-    int_at_least,
-)
+from .options import DENSE_EXPORT_MAX, load_stochastic_model
+from .types import fraction, int_at_least
 
 HELP = "export the covariance matrix of a model (dense below a size limit, else first columns)"
 

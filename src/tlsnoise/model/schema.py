@@ -283,10 +283,12 @@ def model_sources(fit: Any, prior: Any) -> dict[str, Any]:
     for s in CHANNELS:
         p = fit.params[s] if fit is not None else None
         idf = p["identified"] if p is not None else {"sigma": False, "R": False, "H": False}
+        # H held at the upper bound of its box (conservative): the model uses it, marked "bound"
+        held = p is not None and idf["R"] and p["origin"]["H"] == "bound"
         ent = {
             "sigma": p["sigma"] if idf["sigma"] else pr[s],
             "R": p["R"] if idf["R"] else PRIOR_R,
-            "H": p["H"] if (idf["R"] and (idf["H"] or p["origin"]["H"] == "bound")) else PRIOR_H,
+            "H": p["H"] if (idf["R"] and idf["H"]) or held else PRIOR_H,
         }
         ent["fn_model"] = "fgn"
         ent["se"] = {k: (p["se"][k] if p is not None and idf[k] else None) for k in ("sigma", "R", "H")}
@@ -294,8 +296,8 @@ def model_sources(fit: Any, prior: Any) -> dict[str, Any]:
             ent["flicker"] = p["flicker"]
         ent["identified"] = dict(idf)
         ent["origin"] = {k: "estimate" if idf[k] else "prior" for k in ("sigma", "R", "H")}
-        if p is not None and idf["R"] and p["origin"]["H"] == "bound":
-            ent["origin"]["H"] = "bound"  # H held at the upper bound of its box (conservative)
+        if held:
+            ent["origin"]["H"] = "bound"
         ent["unit"] = "m" if s == "r" else "rad"
         if p is not None and "ci95" in p:
             ent["ci95"] = p["ci95"]

@@ -1,17 +1,17 @@
 """Bias correction of the per-line white + fGn estimate of ``R`` (docs/method.md, step 8).
 
 On lines of a few hundred samples with ``H`` near 1 the per-line joint Whittle estimates are biased:
-``R = 0.5, H = 0.95`` gives a mean per-line ``R`` of 0.75 at ``n = 128`` and 0.64 at 512, with 40-46
-% of the lines at the upper bound of ``H``. The debiased Whittle likelihood does not remove it (it
-is the small-sample bias of a nonlinear estimator near its bound, not periodogram leakage: 0.740 ->
-0.726 at ``n = 128``). The pooled fit of all lines (:func:`tlsnoise.noise.estimators.fit_pooled`,
-debiased) is not biased, so the bias of the per-line estimator is estimated by a parametric
-bootstrap at the pooled estimate (Efron & Tibshirani 1993, Sec. 10.6; MacKinnon & Smith 1998, the
-bias function evaluated at a consistent estimate): lines of the same lengths are simulated from the
-pooled model (1,000 in all, shared by the classes' numbers of lines), fitted by the same estimator,
-and the mean departure from the pooled value is the bias ``b(n)`` per length class. The corrected
-``R`` of a line is ``R_hat - b(n)``, clipped to [0, 1] (:meth:`LineBias.correct`, which says why
-``H`` is not corrected).
+``R = 0.5, H = 0.95`` gives a mean per-line ``R`` of 0.756 at ``n = 128`` and 0.630 at 512, with 45
+and 40 % of the lines at the upper bound of ``H`` (``docs/validation_line_bias.md``). The debiased
+Whittle likelihood does not remove it (it is the small-sample bias of a nonlinear estimator near its
+bound, not periodogram leakage: 0.740 -> 0.726 at ``n = 128``). The pooled fit of all lines
+(:func:`tlsnoise.noise.estimators.fit_pooled`, debiased) is not biased, so the bias of the per-line
+estimator is estimated by a parametric bootstrap at the pooled estimate (Efron & Tibshirani 1993,
+Sec. 10.6; MacKinnon & Smith 1998, the bias function evaluated at a consistent estimate): lines of
+the same lengths are simulated from the pooled model (1,000 in all, shared by the classes' numbers
+of lines), fitted by the same estimator, and the mean departure from the pooled value is the bias
+``b(n)`` per length class. The corrected ``R`` of a line is ``R_hat - b(n)``, clipped to [0, 1]
+(:meth:`LineBias.correct`, which says why ``H`` is not corrected).
 
 The correction is a shift per length class, so it moves the mean of the lines onto the pooled value
 and leaves the differences between lines as they are; a line at a bound stays flagged.  The Monte Carlo

@@ -27,8 +27,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..errors import TlsnoiseError
-from .estimators.batching import MIN_LENGTH, as_groups, bucket_width
+from .estimators.batching import as_groups, bucket_width
 from .estimators.results import Flag, finite_or_none, flag_names
+from .estimators.shapes import MIN_LENGTH
 from .estimators.whittle_powerlaw import centred_log_frequencies, powerlaw_slope
 from .spectra import fourier_frequencies
 

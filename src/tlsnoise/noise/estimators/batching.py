@@ -15,7 +15,7 @@ from numpy.typing import ArrayLike, NDArray
 from ...errors import TlsnoiseError
 from ..spectra import fourier_frequencies, periodogram
 from .results import Flag, WhittleFit
-from .shapes import MIN_LENGTH, U  # noqa: F401 - MIN_LENGTH re-exported for the estimators
+from .shapes import MIN_LENGTH
 
 # --------------------------------------------------------------------------- series handling
 MIN_SERIES_LENGTH = 8  # samples: below this no estimator has frequencies enough to fit

@@ -53,12 +53,13 @@ from ...errors import TlsnoiseError  # noqa: F401 - part of the package's namesp
 from .data import SourceData, combine, normalise_intensity, plane_source_data, source_data, thin  # noqa: F401
 from .exact import exact_neg2loglik, source_information
 from .fit import active_mask, fit_sources  # noqa: F401
-from .params import *  # noqa: F403 - the constants
-from .params import GEOMETRY_HINT, RANGE_MODELS, SOURCES
+from .params import GEOMETRY_HINT, H_HI, H_LO, RANGE_MODELS, SOURCES
 from .results import SourceFit, estimation_covariance  # noqa: F401
 
 __all__ = [
     "GEOMETRY_HINT",
+    "H_HI",
+    "H_LO",
     "RANGE_MODELS",
     "SOURCES",
     "SourceData",
