@@ -104,7 +104,18 @@ def test_preview_and_info_help_choose_the_floor(tmp_path):
     )
     assert out.returncode == 0, out.stderr
     assert "residual series from" in out.stdout and "sigma0" in out.stdout
-    assert "warning: only" in out.stdout  # most floor lines are shorter than 128: said, with the remedy
+    # the floor's lines miss samples (drop-outs of the real scan): kept as gaps inside the series
+    # (--gaps keep), 94 of its 143 lines hold a series of 128 samples; cut at every gap, 57 do, and
+    # that is said with the remedy
+    series = json.loads((tmp_path / "o" / "result.json").read_text())["series"]
+    assert series["policy"] == "keep" and series["n_segments_with_gaps"] > 50 and series["n_missing"] > 300
+    assert series["n_lines_used"] >= 90 and "warning: only" not in out.stdout
+    split = run_cli(
+        "analyze", str(path), "--out", str(tmp_path / "s"), *floor["flags"].split(), "--sigma-range", "1",
+        "--gaps", "split", "--quiet", "--no-report",
+    )  # fmt: skip
+    assert split.returncode == 0, split.stderr
+    assert "warning: only 57 of the 143 lines" in split.stdout
     info = run_cli("info", str(path))
     assert "extent: x -2.904 .. 1.722" in info.stdout and "angles: phi 62.441 .. 134.979" in info.stdout
     # the region is outlined when region options are given; a wrong suffix is refused before work

@@ -220,9 +220,14 @@ def test_constant_and_bad_series():
     assert np.all(fit.flags & Flag.CONSTANT) and np.all(np.isnan(fit["H"]))
     assert np.all(fit_white(np.zeros(300)).flags & Flag.CONSTANT)
     x = np.random.default_rng(0).standard_normal(300)
-    x[10] = np.nan
-    with pytest.raises(TlsnoiseError, match="non-finite value at sample 10"):
+    x[10] = np.inf
+    with pytest.raises(TlsnoiseError, match="infinite value at sample 10"):
         fit_wn_fgn(x)
+    # NaN marks a missing sample (tlsnoise.noise.missing); a series needs 8 observed ones
+    y = np.full(300, np.nan)
+    y[:7] = 1.0
+    with pytest.raises(TlsnoiseError, match="series 1 has 7 observed samples"):
+        fit_wn_fgn([np.ones(300), y])
 
 
 def test_aic_bic_definitions():

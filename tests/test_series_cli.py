@@ -124,7 +124,7 @@ def test_series_json_has_the_layout_of_a_line_of_result_json(series_file, tmp_pa
                 ks |= keys(v, prefix + k + ".")
         return ks
 
-    position = {"column", "segment", "row_start", "row_stop"}
+    position = {"column", "segment", "row_start", "row_stop", "n_missing"}
     assert keys({k: v for k, v in line.items() if k not in position}) == keys(
         # beyond a line: the file, f_laser, and the per-series verdict and bounds
         {k: v for k, v in out.items() if k not in ("file", "f_laser_hz", "adequacy", "bounds")}

@@ -200,7 +200,20 @@ def add_estimation_options(p: argparse.ArgumentParser) -> None:
         help="fit polar (default) or Cartesian observations",
     )
     a = p.add_argument_group("series and estimators")
-    a.add_argument("--gaps", choices=["split", "concat"], default="split", help="gap policy (default split)")
+    a.add_argument(
+        "--gaps",
+        choices=["keep", "split", "concat"],
+        default="keep",
+        help="missing samples along a line: keep (default) leaves runs of at most --max-gap missing "
+        "samples as gaps in time inside one series (the estimators handle them); split cuts the "
+        "line at every missing sample; concat joins all inliers of a line",
+    )
+    a.add_argument(
+        "--max-gap",
+        type=int_at_least(0),
+        default=3,
+        help="longest run of missing samples kept inside a series with --gaps keep (default 3)",
+    )
     a.add_argument("--min-length", type=int_at_least(8), default=128, help="shortest series (default 128)")
     a.add_argument(
         "--detrend",
@@ -277,6 +290,7 @@ def analysis_kwargs(args: argparse.Namespace) -> dict[str, Any]:
         "prior": prior,
         "f_laser": resolve_f_laser(args.preset, args.f_laser),
         "gaps": args.gaps,
+        "max_gap": args.max_gap,
         "min_length": args.min_length,
         "detrend": args.detrend,
         "observations": args.observations,

@@ -4,9 +4,13 @@ Residuals in polar coordinates: with polar observations the Gauss-Helmert model 
 ``v_r, v_phi, v_lam`` directly; with Cartesian observations they are back-transformed by the
 corrected Eq. (3) of Kermarrec & Hartmann (2021), see :func:`cartesian_to_polar_residuals`.
 
-Per line: the inlier residuals of each channel in time order.  Gap policy ``split`` (default):
-contiguous runs of at least ``min_length`` samples, each analysed on its own; ``concat``: all inliers
-of the line joined in time order.  Each series is centred (or linearly detrended).
+Per line: the inlier residuals of each channel in time order.  Gap policies: ``keep`` (default): a
+series runs along the line as long as no more than ``max_gap`` consecutive samples are missing; the
+missing samples inside it stay gaps in time (NaN), which the estimators handle
+(:mod:`tlsnoise.noise.missing`), so an isolated outlier or drop-out no longer cuts a line in two;
+``split``: contiguous runs, each analysed on its own; ``concat``: all inliers of the line joined in
+time order (the gaps then hide in the series).  Series need at least ``min_length`` observed samples.
+Each series is centred (or linearly detrended) over its observed samples.
 """
 
 from __future__ import annotations
@@ -21,6 +25,8 @@ from ..geometry.polar import cartesian_to_polar, wrap_angle
 
 __all__ = [
     "CHANNELS",
+    "MAX_GAP",
+    "POLICIES",
     "LineSegment",
     "LineSeries",
     "cartesian_to_polar_residuals",
@@ -31,12 +37,19 @@ __all__ = [
 
 from ..observations import CHANNELS
 
+POLICIES = ("keep", "split", "concat")
+MAX_GAP = 3  # samples: a longer run of missing samples ends a series (policy "keep")
+
 
 def detrend(x: ArrayLike, kind: str = "constant", name: str | None = None) -> NDArray[np.float64]:
-    """Remove the mean (``"constant"``) or a least-squares straight line (``"linear"``), last axis."""
+    """Remove the mean (``"constant"``) or a least-squares straight line (``"linear"``), last axis.
+
+    Missing samples (NaN) stay NaN; the mean and the line are fitted to the observed ones."""
     x = np.asarray(x, float)
     if x.shape[-1] < 2:
         raise TlsnoiseError(f"a series needs at least 2 samples, got {x.shape[-1]}", field=name)
+    if np.isnan(x).any():
+        return _detrend_observed(x, kind)
     if kind == "constant":
         return x - x.mean(axis=-1, keepdims=True)
     if kind == "linear":
@@ -45,6 +58,22 @@ def detrend(x: ArrayLike, kind: str = "constant", name: str | None = None) -> ND
         xc = x - x.mean(axis=-1, keepdims=True)
         slope = (xc * t).sum(axis=-1, keepdims=True) / (t * t).sum()
         return xc - slope * t
+    raise TlsnoiseError(f"detrend must be 'constant' or 'linear', got {kind!r}", field="detrend")
+
+
+def _detrend_observed(x: NDArray[np.float64], kind: str) -> NDArray[np.float64]:
+    """:func:`detrend` over the observed samples of series with NaN."""
+    obs = ~np.isnan(x)
+    k = np.maximum(obs.sum(axis=-1, keepdims=True), 1)
+    xc = x - np.where(obs, x, 0.0).sum(axis=-1, keepdims=True) / k
+    if kind == "constant":
+        return xc
+    if kind == "linear":
+        t = np.broadcast_to(np.arange(x.shape[-1], dtype=float), x.shape)
+        tc = np.where(obs, t - np.where(obs, t, 0.0).sum(axis=-1, keepdims=True) / k, 0.0)
+        num = (np.where(obs, xc, 0.0) * tc).sum(axis=-1, keepdims=True)
+        slope = num / np.maximum((tc * tc).sum(axis=-1, keepdims=True), 1e-300)
+        return xc - slope * tc
     raise TlsnoiseError(f"detrend must be 'constant' or 'linear', got {kind!r}", field="detrend")
 
 
@@ -64,7 +93,11 @@ def cartesian_to_polar_residuals(xyz: ArrayLike, v: ArrayLike) -> NDArray[np.flo
 
 @dataclass(frozen=True)
 class LineSegment:
-    """One residual series: a run of inliers of one scanning line."""
+    """One residual series: a run of inliers of one scanning line.
+
+    ``rows`` are the rows of its observed samples; ``values`` hold one value per row of
+    ``row_start .. row_stop - 1`` for the ``keep`` policy (NaN where a sample is missing), one per
+    observed sample otherwise."""
 
     column: int
     segment: int
@@ -75,7 +108,18 @@ class LineSegment:
 
     @property
     def n(self) -> int:
+        """Observed samples."""
         return int(self.rows.size)
+
+    @property
+    def length(self) -> int:
+        """Samples of the series on its time axis (with the missing ones)."""
+        return int(next(iter(self.values.values())).size) if self.values else self.n
+
+    @property
+    def n_missing(self) -> int:
+        """Missing samples inside the series."""
+        return self.length - self.n
 
 
 @dataclass(frozen=True)
@@ -88,6 +132,7 @@ class LineSeries:
     detrend: str
     n_lines: int
     skipped: dict[str, int] = field(default_factory=dict)
+    max_gap: int = MAX_GAP
 
     def channel(self, name: str) -> list[NDArray[np.float64]]:
         """The series of one channel, in segment order."""
@@ -95,7 +140,14 @@ class LineSeries:
 
     @property
     def lengths(self) -> NDArray[np.int64]:
-        return np.array([s.n for s in self.segments], np.int64)
+        """Samples of each series on its time axis (missing ones included: what the estimators'
+        frequencies depend on)."""
+        return np.array([s.length for s in self.segments], np.int64)
+
+    @property
+    def n_missing(self) -> NDArray[np.int64]:
+        """Missing samples inside each series."""
+        return np.array([s.n_missing for s in self.segments], np.int64)
 
     @property
     def columns(self) -> NDArray[np.int64]:
@@ -105,8 +157,10 @@ class LineSeries:
         """Counts and lengths of the series, the gap policy and the skipped lines (``result.json``
         ``series``)."""
         lens = self.lengths
+        miss = self.n_missing
         return {
             "policy": self.policy,
+            "max_gap": self.max_gap if self.policy == "keep" else None,
             "min_length": self.min_length,
             "detrend": self.detrend,
             "n_lines": self.n_lines,
@@ -115,6 +169,8 @@ class LineSeries:
             "length_min": int(lens.min()) if lens.size else 0,
             "length_median": float(np.median(lens)) if lens.size else 0.0,
             "length_max": int(lens.max()) if lens.size else 0,
+            "n_missing": int(miss.sum()),
+            "n_segments_with_gaps": int((miss > 0).sum()),
             "skipped": dict(self.skipped),
         }
 
@@ -122,9 +178,10 @@ class LineSeries:
 def line_series(
     residuals: dict[str, NDArray[np.float64]],
     inliers: NDArray[np.bool_],
-    policy: str = "split",
+    policy: str = "keep",
     min_length: int = 128,
     detrend_kind: str = "constant",
+    max_gap: int = MAX_GAP,
 ) -> LineSeries:
     """Residual series per line from residual grids ``{channel: (n_cols, n_rows)}`` and the inlier mask.
 
@@ -134,13 +191,13 @@ def line_series(
         Grids of residuals per channel (values outside ``inliers`` are ignored).
     inliers
         ``(n_cols, n_rows)`` cells that take part.
-    policy, min_length, detrend_kind
+    policy, min_length, detrend_kind, max_gap
         See :func:`line_series_points`.
     """
     inliers = np.asarray(inliers, bool)
     cols, rows = np.nonzero(inliers)
     values = {ch: g[cols, rows] for ch, g in residuals.items()}
-    return line_series_points(cols, rows, values, inliers.shape[0], policy, min_length, detrend_kind)
+    return line_series_points(cols, rows, values, inliers.shape[0], policy, min_length, detrend_kind, max_gap)
 
 
 def line_series_points(
@@ -148,9 +205,10 @@ def line_series_points(
     rows: NDArray[np.integer],
     values: dict[str, NDArray[np.float64]],
     n_cols: int,
-    policy: str = "split",
+    policy: str = "keep",
     min_length: int = 128,
     detrend_kind: str = "constant",
+    max_gap: int = MAX_GAP,
 ) -> LineSeries:
     """Residual series per line from compact inliers: grid cells sorted by column, then row.
 
@@ -163,17 +221,24 @@ def line_series_points(
     n_cols
         Number of lines of the scan (for the count of lines without inliers).
     policy
-        ``"split"``: contiguous runs, each of at least ``min_length`` samples; ``"concat"``: all
-        inliers of the line joined (gaps then hide in the series; the time index is not uniform).
+        ``"keep"``: runs along a line with at most ``max_gap`` consecutive missing rows between two
+        inliers; the missing rows stay in the series as NaN (gaps in time, handled by the
+        estimators: :mod:`tlsnoise.noise.missing`).  ``"split"``: contiguous runs.  ``"concat"``:
+        all inliers of the line joined (gaps then hide in the series; the time index is not
+        uniform).
     min_length
-        Shortest series kept; shorter runs and lines are skipped and counted.
+        Fewest observed samples of a series kept; shorter runs and lines are skipped and counted.
     detrend_kind
-        ``"constant"`` (centre) or ``"linear"``.
+        ``"constant"`` (centre) or ``"linear"``, over the observed samples.
+    max_gap
+        Longest run of missing samples kept inside a series (``keep``); a longer one ends it.
     """
-    if policy not in ("split", "concat"):
-        raise TlsnoiseError(f"gap policy must be 'split' or 'concat', got {policy!r}", field="gaps")
+    if policy not in POLICIES:
+        raise TlsnoiseError(f"gap policy must be one of {', '.join(POLICIES)}; got {policy!r}", field="gaps")
     if min_length < 8:
         raise TlsnoiseError(f"min_length must be >= 8, got {min_length}", field="min_length")
+    if not 0 <= int(max_gap):
+        raise TlsnoiseError(f"max_gap must be >= 0, got {max_gap}", field="max_gap")
     cols = np.asarray(cols, np.int64)
     rows = np.asarray(rows, np.int64)
     m = cols.size
@@ -185,8 +250,9 @@ def line_series_points(
     n_lines = int(line_start.size)
     segs: list[LineSegment] = []
     skipped = {"lines_without_inliers": int(n_cols - n_lines), "short_runs": 0, "short_lines": 0}
-    if policy == "split":
-        brk = np.flatnonzero((np.diff(cols) != 0) | (np.diff(rows) != 1)) + 1
+    if policy in ("split", "keep"):
+        step = 1 if policy == "split" else int(max_gap) + 1
+        brk = np.flatnonzero((np.diff(cols) != 0) | (np.diff(rows) > step)) + 1
         starts = np.concatenate([[0], brk]) if m else np.zeros(0, np.int64)
         stops = np.concatenate([brk, [m]]) if m else np.zeros(0, np.int64)
         long = (stops - starts) >= min_length
@@ -198,9 +264,18 @@ def line_series_points(
             c = int(cols[a])
             k = seg_no.get(c, 0)
             seg_no[c] = k + 1
-            vals = {ch: detrend(v[a:b], detrend_kind, ch) for ch, v in values.items()}
             r0, r1 = int(rows[a]), int(rows[b - 1]) + 1
-            segs.append(LineSegment(c, k, r0, r1, np.arange(r0, r1), vals))
+            if r1 - r0 == b - a:  # no sample missing
+                vals = {ch: detrend(v[a:b], detrend_kind, ch) for ch, v in values.items()}
+                segs.append(LineSegment(c, k, r0, r1, np.arange(r0, r1), vals))
+                continue
+            at = rows[a:b] - r0
+            vals = {}
+            for ch, v in values.items():
+                full = np.full(r1 - r0, np.nan)
+                full[at] = v[a:b]
+                vals[ch] = detrend(full, detrend_kind, ch)
+            segs.append(LineSegment(c, k, r0, r1, rows[a:b].copy(), vals))
     else:
         for a, b in zip(line_start.tolist(), line_stop.tolist(), strict=True):
             if b - a < min_length:
@@ -210,4 +285,4 @@ def line_series_points(
             segs.append(
                 LineSegment(int(cols[a]), 0, int(rows[a]), int(rows[b - 1]) + 1, rows[a:b].copy(), vals)
             )
-    return LineSeries(segs, policy, int(min_length), detrend_kind, n_lines, skipped)
+    return LineSeries(segs, policy, int(min_length), detrend_kind, n_lines, skipped, int(max_gap))

@@ -19,7 +19,7 @@ from ..scan import Scan
 from ..units import ARCSEC
 from .identifiability import Identifiability, ShareSums
 from .lmeds import LMedSResult, lmeds_plane
-from .residuals import CHANNELS, LineSeries, cartesian_to_polar_residuals, line_series_points
+from .residuals import CHANNELS, MAX_GAP, LineSeries, cartesian_to_polar_residuals, line_series_points
 from .roi import Region, region_mask
 
 __all__ = ["PlaneAnalysis", "Points", "PolarPrior", "extract_plane", "fit_points"]
@@ -246,10 +246,15 @@ class PlaneAnalysis:
             "implied_range_a_m": s0 * self.prior.range_a,
         }
 
-    def series(self, policy: str = "split", min_length: int = 128, detrend: str = "constant") -> LineSeries:
-        """Residual series per line (docs/method.md, step 5)."""
+    def series(
+        self, policy: str = "keep", min_length: int = 128, detrend: str = "constant", max_gap: int = MAX_GAP
+    ) -> LineSeries:
+        """Residual series per line (docs/method.md, step 5;
+        :func:`~tlsnoise.extraction.residuals.line_series_points`)."""
         values = {c: self.polar_residuals[:, i] for i, c in enumerate(CHANNELS)}
-        return line_series_points(self.cols, self.rows, values, self.shape[0], policy, min_length, detrend)
+        return line_series_points(
+            self.cols, self.rows, values, self.shape[0], policy, min_length, detrend, max_gap
+        )
 
     @property
     def n_points(self) -> int:

@@ -106,6 +106,7 @@ def line_bias(
     debiased: bool = False,
     n_sim: int = N_SIM,
     seed: int = 0,
+    missing: ArrayLike | None = None,
 ) -> LineBias:
     """The bias of the per-line joint white + fGn estimate (:func:`~tlsnoise.noise.estimators.fit_wn_fgn`)
     for lines of ``lengths`` when the noise follows the pooled model (``sigma2_wn``, ``sigma2_fn``, ``H``).
@@ -122,6 +123,12 @@ def line_bias(
     n_sim, seed
         Simulated lines in all, shared among the classes by their numbers of lines (at least
         :data:`N_SIM_MIN` per class; the standard error of the bias falls as ``1 / sqrt(n_sim)``), seed.
+    missing
+        Missing samples inside each line (:mod:`tlsnoise.noise.missing`; ``None``: none).  A line
+        with gaps is fitted through its exact expected periodogram, a complete one through the
+        spectral density, and the two estimators' biases differ (by about 0.02 in ``R`` at
+        ``n = 311``), so each class simulates as many lines with gaps as it holds, each with the
+        class's mean number of missing samples at random places inside the line.
     """
     from ..extraction.residuals import detrend as _detrend
     from .estimators import fit_wn_fgn
@@ -140,6 +147,9 @@ def line_bias(
     edges = np.append(lo * CLASS_RATIO ** np.arange(k_max), np.inf)
     rng = np.random.default_rng(seed)
     cls = np.clip(np.searchsorted(edges, lengths, side="right") - 1, 0, k_max - 1)
+    missing = np.zeros(lengths.size, int) if missing is None else np.asarray(missing, int)
+    if missing.shape != lengths.shape:
+        raise TlsnoiseError("missing needs one count per line", field="missing")
     ns, bR, sR, bH, sH, ab = [], [], [], [], [], []
     for k in range(k_max):
         inside = lengths[cls == k]
@@ -149,6 +159,13 @@ def line_bias(
         # lines' mean is then that of n_sim lines
         k_sim = max(N_SIM_MIN, round(n_sim * inside.size / lengths.size))
         x = mixed_noise(1.0, R0, n, k_sim, rng, H=H0)
+        gapped = missing[cls == k] > 0
+        if gapped.any():
+            # the class's share of lines with gaps, each with its mean count inside the line
+            n_gap = round(k_sim * gapped.mean())
+            m_gap = min(n - 2 - 8, max(1, round(float(missing[cls == k][gapped].mean()))))
+            for j in range(n_gap):
+                x[j, 1 + rng.choice(n - 2, m_gap, replace=False)] = np.nan
         x = _detrend(x, detrend) if detrend != "none" else x
         f = fit_wn_fgn(x, debiased=debiased)
         R_hat, H_hat = np.asarray(f["R_model"], float), np.asarray(f["H"], float)

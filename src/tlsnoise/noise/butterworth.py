@@ -31,6 +31,7 @@ from .estimators.batching import as_groups, bucket_width
 from .estimators.results import Flag, finite_or_none, flag_names
 from .estimators.shapes import MIN_LENGTH
 from .estimators.whittle_powerlaw import centred_log_frequencies, powerlaw_slope
+from .missing import fill_missing
 from .spectra import fourier_frequencies
 
 __all__ = ["PaperResult", "butter1", "filter1", "paper_separation"]
@@ -194,6 +195,17 @@ def _gain2(w: NDArray[np.float64], fc: NDArray[np.float64], zero_phase: bool) ->
     return g * g if zero_phase else g
 
 
+def _filled(arr: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``arr`` with its rows that have missing samples filled (:func:`~tlsnoise.noise.missing.fill_missing`);
+    the other rows untouched, so that their numbers do not depend on their neighbours."""
+    gap = np.isnan(arr).any(axis=-1)
+    if not gap.any():
+        return arr
+    out = arr.copy()
+    out[gap] = fill_missing(arr[gap])
+    return out
+
+
 def paper_separation(
     x: ArrayLike | Sequence[ArrayLike],
     f_laser: float | None = None,
@@ -226,6 +238,11 @@ def paper_separation(
         ``"illinois"`` (regula falsi with the weighting of an end kept twice by Anderson & Bjorck
         1973, BIT 13, or by Dowell & Jarratt 1971, BIT 11) or ``"bisection"`` (the paper's wording);
         all stop on the same bracket width, so they agree to ``tol``.
+
+    Missing samples (NaN, :mod:`tlsnoise.noise.missing`): the paper's method filters a complete time
+    axis, so a series with gaps is centred on its observed mean and its missing samples set to zero
+    (:func:`~tlsnoise.noise.missing.fill_missing`); a zero adds no power to either variance of
+    Eq. (4), whose ratio the gaps then change only through the filter's memory across them.
     """
     if root not in ("illinois", "anderson-bjorck", "bisection"):
         raise TlsnoiseError(
@@ -234,6 +251,7 @@ def paper_separation(
     if method not in ("time", "frequency"):
         raise TlsnoiseError(f"method must be 'time' or 'frequency', got {method!r}", field="method")
     total, groups = as_groups(x)
+    groups = [(idx, _filled(arr)) for idx, arr in groups]
     keys = ("n", "R", "fc", "araw", "afin", "flags", "it")
     out = {k: np.full(total, np.nan) for k in keys}
     if method == "time" and not zero_phase:

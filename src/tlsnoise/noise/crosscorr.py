@@ -4,6 +4,12 @@
 ``rho(tau) = c(tau) / c(0)`` and ``r_c = argmin_{r in [0, 1]} sum_tau (rho(tau) - r^tau)^2``
 (Kermarrec & Hartmann 2021, Eq. 5, fitting an AR(1) to the cross-covariance function).  Also
 ``sigma_phi_lam^2 = c(0)`` and the lag-0 correlation coefficient.
+
+Missing samples (NaN, :mod:`tlsnoise.noise.missing`): the sums run over the pairs observed in both
+series, centred on the observed means, and are scaled to the convention of the complete case,
+``c(tau) = (n - tau) / (n N(tau)) sum_pairs``, ``N(tau)`` the number of observed pairs at lag
+``tau`` (the same expectation ``(1 - tau/n) c(tau)``); the variances are means over the observed
+samples.
 """
 
 from __future__ import annotations
@@ -37,6 +43,39 @@ def cross_covariance(a: ArrayLike, b: ArrayLike, max_lag: int) -> NDArray[np.flo
     fb = np.fft.rfft(b, nfft, axis=-1)
     c = np.fft.irfft(np.conj(fa) * fb, nfft, axis=-1)[:, : max_lag + 1]
     return c / n
+
+
+def _centred_cov(
+    A: NDArray[np.float64], B: NDArray[np.float64], L: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """``(c (k, L+1), var A, var B)`` of ``(k, n)`` pairs of series, centred on their (observed)
+    means; rows with missing samples as the module docstring says."""
+    gap = np.isnan(A).any(-1) | np.isnan(B).any(-1)
+    k, n = A.shape
+    c = np.empty((k, L + 1))
+    va = np.empty(k)
+    vb = np.empty(k)
+    full = np.flatnonzero(~gap)
+    if full.size:
+        a = A[full] - A[full].mean(-1, keepdims=True)
+        b = B[full] - B[full].mean(-1, keepdims=True)
+        c[full] = cross_covariance(a, b, L)
+        va[full] = (a * a).mean(-1)
+        vb[full] = (b * b).mean(-1)
+    part = np.flatnonzero(gap)
+    if part.size:
+        obs = ~(np.isnan(A[part]) | np.isnan(B[part]))
+        cnt = obs.sum(-1, keepdims=True)
+        a = np.where(obs, A[part], 0.0)
+        b = np.where(obs, B[part], 0.0)
+        a = np.where(obs, a - a.sum(-1, keepdims=True) / cnt, 0.0)
+        b = np.where(obs, b - b.sum(-1, keepdims=True) / cnt, 0.0)
+        pairs = np.rint(cross_covariance(obs.astype(float), obs.astype(float), L) * n)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            c[part] = np.where(pairs > 0, cross_covariance(a, b, L) * (n - np.arange(L + 1)) / pairs, np.nan)
+        va[part] = (a * a).sum(-1) / cnt[:, 0]
+        vb[part] = (b * b).sum(-1) / cnt[:, 0]
+    return c, va, vb
 
 
 @dataclass(frozen=True)
@@ -115,19 +154,15 @@ def cross_correlation(
         idx = np.flatnonzero(lengths == n)
         A = np.stack([a_list[i] for i in idx])
         Bm = np.stack([b_list[i] for i in idx])
-        if not (np.isfinite(A).all() and np.isfinite(Bm).all()):
-            raise TlsnoiseError("non-finite value in a phi/lam series", field="series")
-        A = A - A.mean(-1, keepdims=True)
-        Bm = Bm - Bm.mean(-1, keepdims=True)
+        if np.isinf(A).any() or np.isinf(Bm).any():
+            raise TlsnoiseError("infinite value in a phi/lam series", field="series")
         L = int(min(max_lag, n // 4))
         nn[idx] = n
         lags[idx] = L
         if n < 2:
             flags[idx] |= int(Flag.UNDEFINED)
             continue
-        c = cross_covariance(A, Bm, L)
-        va = (A * A).mean(-1)
-        vb = (Bm * Bm).mean(-1)
+        c, va, vb = _centred_cov(A, Bm, L)
         scale = np.sqrt(va * vb)
         c0 = c[:, 0]
         ok = (scale > 0) & (np.abs(c0) > negligible * scale)
@@ -164,10 +199,8 @@ def mean_cross_correlation(
         idx = np.flatnonzero(lengths == n)
         A = np.stack([a_list[i] for i in idx])
         B = np.stack([b_list[i] for i in idx])
-        A = A - A.mean(-1, keepdims=True)
-        B = B - B.mean(-1, keepdims=True)
-        c = cross_covariance(A, B, L)
-        ok = np.abs(c[:, 0]) > 0
+        c, _, _ = _centred_cov(A, B, L)
+        ok = (np.abs(c[:, 0]) > 0) & np.isfinite(c).all(-1)
         acc += n * (c[ok] / c[ok, :1]).sum(axis=0)
         wsum += n * ok.sum()
     return np.arange(L + 1), acc / wsum if wsum > 0 else np.full(L + 1, np.nan)

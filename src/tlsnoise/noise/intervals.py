@@ -30,40 +30,43 @@ H_BOUNDS = (0.5, 0.99)
 H_FLICKER = (0.75, 0.99)
 
 
-def _pooled_spectrum(series: ArrayLike | Sequence[ArrayLike]) -> tuple[NDArray, NDArray, NDArray]:
-    """Periodogram ordinates, Fourier frequencies and lengths of every series, sorted by length
-    (the order of the debiased pooled fit)."""
-    from .spectra import fourier_frequencies, periodogram
+def _pooled_spectrum(
+    series: ArrayLike | Sequence[ArrayLike],
+) -> tuple[NDArray, NDArray, NDArray, list]:
+    """Periodogram ordinates, Fourier frequencies, lengths and gap tapers of every series, in the
+    order of the debiased pooled fit (:func:`tlsnoise.noise.estimators.joint.debiased_order`)."""
+    from .estimators.joint import debiased_order, pooled_periodograms
+    from .spectra import fourier_frequencies
 
     if isinstance(series, np.ndarray):
         items = [series] if series.ndim == 1 else list(series)
     else:
         items = list(series)
-    arrs = [np.asarray(x, float).ravel() for x in items]
-    arrs = [a for a in arrs if a.size >= 8]
-    if not arrs:
+    Is, ns, tapers, _ = pooled_periodograms(items)
+    if not Is:
         from ..errors import TlsnoiseError
 
         raise TlsnoiseError("no series of at least 8 samples", field="series")
-    arrs.sort(key=lambda a: a.size)
-    Is, ws = [], []
-    for a in arrs:
-        _, I = periodogram(a - a.mean())
-        Is.append(np.ravel(I))
-        ws.append(fourier_frequencies(a.size))
-    return np.concatenate(Is), np.concatenate(ws), np.array([a.size for a in arrs])
+    order = debiased_order(ns, tapers)
+    ws = [fourier_frequencies(ns[i]) for i in order]
+    return (
+        np.concatenate([Is[i] for i in order]),
+        np.concatenate(ws),
+        np.array([ns[i] for i in order]),
+        [tapers[i] for i in order],
+    )
 
 
-def _shape_fn(w: NDArray, lengths: NDArray, debiased: bool):
+def _shape_fn(w: NDArray, lengths: NDArray, debiased: bool, tapers: list | None = None):
     """``H -> g_H`` at the pooled frequencies: the fGn spectral density, or (``debiased``) the
-    expected periodogram of each series' length (Sykulski et al. 2019)."""
+    expected periodogram of each series' length and gaps (Sykulski et al. 2019)."""
     from .estimators.joint import debiased_fgn_values
     from .spectra import fgn_basis
 
     if not debiased:
         basis = fgn_basis(w)
         return lambda h: _fgn(w, h, basis)
-    values = debiased_fgn_values(lengths)
+    values = debiased_fgn_values(lengths, tapers)
     return lambda h: values(w, 0, np.array([[h]]), None)[0][0]
 
 
@@ -139,8 +142,8 @@ def profile_bound(
         is None when the profile stays within the threshold over the whole range (the data do not
         bound the parameter: R <= 1 or H >= 0.5 is all that can be said).
     """
-    I, w, lengths = _pooled_spectrum(series)
-    shape = _shape_fn(w, lengths, debiased)
+    I, w, lengths, tapers = _pooled_spectrum(series)
+    shape = _shape_fn(w, lengths, debiased, tapers)
     lo_h, hi_h = H_BOUNDS
     rho0 = float(np.clip(estimate.get("rho", 0.0), 0.0, 1.0))
     H0 = float(np.clip(estimate.get("H", hi_h), lo_h, hi_h))

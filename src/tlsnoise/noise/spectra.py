@@ -252,30 +252,36 @@ def fgn_log_sd_and_dH(
     return g, dg / g
 
 
-def expected_periodogram(acvf: ArrayLike, axis: int = -1) -> NDArray[np.float64]:
+def expected_periodogram(
+    acvf: ArrayLike, axis: int = -1, taper: ArrayLike | None = None
+) -> NDArray[np.float64]:
     """Expected periodogram of a stationary series of length ``n`` with autocovariance ``acvf``.
 
     ``Ibar(w_k) = (1/2pi) [c(0) + 2 sum_{tau=1}^{n-1} (1 - tau/n) c(tau) cos(w_k tau)]``
     (Sykulski et al. 2019, Eq. 7), computed by one FFT; ``acvf`` holds lags ``0 .. n-1`` along
-    ``axis``.  Returns the values at ``k = 1 .. floor((n-1)/2)``.
+    ``axis``.  ``taper``: the weights of the lags in place of ``1 - tau/n`` (lags ``0 .. n-1`` on the
+    last axis, broadcast against ``acvf``; ``taper[0] = 1``), e.g. the mask autocorrelation of a series
+    with missing samples (:func:`tlsnoise.noise.missing.mask_autocorrelation`).
+    Returns the values at ``k = 1 .. floor((n-1)/2)``.
     """
     c = np.moveaxis(np.asarray(acvf, float), axis, -1)
     n = c.shape[-1]
-    a = c * (1.0 - np.arange(n) / n)
+    a = c * (1.0 - np.arange(n) / n) if taper is None else c * np.asarray(taper, float)
     f = np.fft.rfft(a, axis=-1)[..., 1 : (n - 1) // 2 + 1]
     return (2.0 * f.real - c[..., :1]) / TWO_PI
 
 
 def fgn_expected_periodogram(
-    n: int, H: ArrayLike, deriv: bool = False
+    n: int, H: ArrayLike, deriv: bool = False, taper: ArrayLike | None = None
 ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
-    """Expected periodogram of unit-variance fGn of length ``n`` (and its H-derivative)."""
+    """Expected periodogram of unit-variance fGn of length ``n`` (and its H-derivative);
+    ``taper`` as for :func:`expected_periodogram` (the mask autocorrelation of a gapped series)."""
     H = np.asarray(H, float)
     lags = np.arange(n)
-    ib = expected_periodogram(fgn_acvf(H, lags))
+    ib = expected_periodogram(fgn_acvf(H, lags), taper=taper)
     if not deriv:
         return ib, None
-    return ib, expected_periodogram(fgn_acvf_dH(H, lags))
+    return ib, expected_periodogram(fgn_acvf_dH(H, lags), taper=taper)
 
 
 def binned_periodogram(
@@ -284,8 +290,11 @@ def binned_periodogram(
     """Mean periodogram of many series of any lengths on log-spaced frequency bins (for plots).
 
     Returns bin centres [rad/sample] (geometric mean of the frequencies in the bin), the mean of the
-    ordinates in each bin and their count; empty bins are dropped.
+    ordinates in each bin and their count; empty bins are dropped.  Series with missing samples
+    (NaN) enter with their masked periodogram (:func:`tlsnoise.noise.missing.masked_periodogram`).
     """
+    from .missing import masked_periodogram
+
     lengths = np.array([s.size for s in series])
     w_min = TWO_PI / lengths.max()
     edges = np.geomspace(w_min * 0.999, np.pi * 1.001, n_bins + 1)
@@ -298,7 +307,7 @@ def binned_periodogram(
         if n < 4:
             continue
         X = np.stack([series[i] for i in order[a:b]])
-        w, I = periodogram(X)
+        w, I, _ = masked_periodogram(X)
         b = np.clip(np.searchsorted(edges, w) - 1, 0, n_bins - 1)
         s_I += np.bincount(b, I.sum(axis=0), minlength=n_bins)
         s_lw += np.bincount(b, np.log(w) * X.shape[0], minlength=n_bins)

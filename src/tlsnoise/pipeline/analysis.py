@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import TlsnoiseError
-from ..extraction.residuals import CHANNELS, LineSeries
+from ..extraction.residuals import CHANNELS, MAX_GAP, LineSeries
 from ..extraction.roi import Region, region_mask
 from ..extraction.target import PlaneAnalysis, Points, PolarPrior, fit_points
 from ..noise.characterize import Characterization, characterize
@@ -105,7 +105,8 @@ def analyze_points(
     region: Region | None = None,
     prior: PolarPrior | None = None,
     f_laser: float | None = None,
-    gaps: str = "split",
+    gaps: str = "keep",
+    max_gap: int = MAX_GAP,
     min_length: int = 128,
     detrend: str = "constant",
     observations: str = "polar",
@@ -161,7 +162,7 @@ def analyze_points(
         }
     del points
     say("series")
-    series = plane.series(gaps, min_length, detrend)
+    series = plane.series(gaps, min_length, detrend, max_gap)
     if not series.segments:
         sk = series.skipped
         raise TlsnoiseError(
@@ -199,6 +200,7 @@ def analyze_points(
     options = {
         "region": (region or Region()).to_dict(),
         "gaps": gaps,
+        "max_gap": max_gap if gaps == "keep" else None,
         "min_length": min_length,
         "detrend": detrend,
         "observations": observations,
@@ -266,7 +268,16 @@ def pooled_fits(series: LineSeries, debiased_lines: bool = False) -> dict[str, A
             ok = all(math.isfinite(v) for v in (w, f, H)) and w + f > 0
             ok = ok and "R_upper" not in fit.options["edge_bounds"]
             fit.options["line_bias"] = (
-                line_bias(w, f, H, series.lengths, series.detrend, debiased_lines, seed=CHANNELS.index(c))
+                line_bias(
+                    w,
+                    f,
+                    H,
+                    series.lengths,
+                    series.detrend,
+                    debiased_lines,
+                    seed=CHANNELS.index(c),
+                    missing=series.n_missing,
+                )
                 if ok
                 else None
             )

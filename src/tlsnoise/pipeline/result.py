@@ -186,6 +186,7 @@ class AnalysisResult:
                 "row_start": seg.row_start,
                 "row_stop": seg.row_stop,
                 "n": seg.n,
+                "n_missing": seg.n_missing,
                 "channels": {c: self.noise.channel_json(c, i) for c in CHANNELS},
             }
             for c in CHANNELS:
@@ -293,7 +294,10 @@ class AnalysisResult:
                 {
                     "column": seg.column,
                     "segment": seg.segment,
-                    "rows": seg.rows[:max_samples].tolist(),
+                    # the series' time axis: its rows, missing ones too (their values are NaN)
+                    "rows": (seg.rows if seg.n_missing == 0 else np.arange(seg.row_start, seg.row_stop))[
+                        :max_samples
+                    ].tolist(),
                     **{c: seg.values[c][:max_samples].tolist() for c in CHANNELS},
                 }
             )

@@ -150,7 +150,7 @@ def _series(doc: dict[str, Any]) -> Figure:
     for ax, c in zip(axes, CHANNELS, strict=True):
         unit, k = EDGE_UNIT[c]
         for e in ex:
-            ax.plot(e["rows"], np.asarray(e[c]) * k, lw=0.6, label=f"line {e['column']}")
+            ax.plot(e["rows"], np.asarray(e[c], float) * k, lw=0.6, label=f"line {e['column']}")
         ax.set_ylabel(f"v_{c} [{unit}]")
         ax.legend(fontsize=7, loc="upper right")
     axes[-1].set_xlabel("row (time index within the line)")

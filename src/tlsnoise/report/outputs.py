@@ -50,6 +50,7 @@ LINE_FIELDS = [
     "row_start",
     "row_stop",
     "n",
+    "n_missing",
     "channel",
     "R_fn_tot",
     "fc_cycles_per_sample",
@@ -106,6 +107,7 @@ def _line_rows(result: Any, a: int, b: int) -> Iterator[tuple[Any, ...]]:
         [s.row_start for s in segs],
         [s.row_stop for s in segs],
         [s.n for s in segs],
+        [s.n_missing for s in segs],
     ]
     cross = noise.cross.get("phi,lam")
     rc = _cells(cross.r_c[a:b]) if cross is not None else [None] * m

@@ -13,7 +13,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ...errors import TlsnoiseError
-from ..spectra import fourier_frequencies, periodogram
+from ..missing import MaskGroup, mask_group, masked_periodogram
+from ..spectra import fourier_frequencies
 from .results import Flag, WhittleFit
 from .shapes import MIN_LENGTH
 
@@ -25,8 +26,11 @@ def series_input(x: ArrayLike | Sequence[ArrayLike]) -> NDArray[np.float64] | li
     """The series in ``x``: an ``(n_series, n)`` array, or a list of 1-D arrays of any lengths.
 
     ``x`` is one series (a 1-D array, or a list of numbers), a batch ``(n_series, n)``, or a list of
-    series.  No series, a series shorter than :data:`MIN_SERIES_LENGTH`, a non-numeric or a
-    non-finite value is a :class:`TlsnoiseError` (so every estimator treats input alike).
+    series.  ``NaN`` is a missing sample (a gap in time inside the series,
+    :mod:`tlsnoise.noise.missing`).  No series, a series shorter than :data:`MIN_SERIES_LENGTH`, a
+    non-numeric or an infinite value is a :class:`TlsnoiseError` (so every estimator treats input
+    alike); so is a series with fewer than :data:`MIN_SERIES_LENGTH` observed samples (checked where
+    the series are grouped, :func:`as_groups`).
     """
     if isinstance(x, (list, tuple)) and len(x) and all(np.ndim(v) == 0 for v in x):
         x = np.asarray(x)  # a plain list of numbers is one series
@@ -74,16 +78,29 @@ def as_groups(
     for n in np.unique(lengths):
         idx = np.flatnonzero(lengths == n)
         arr = np.stack([series[i] for i in idx]) if n > 0 else np.zeros((idx.size, 0))
-        _check_finite(arr)
+        _check_finite(arr, idx)
         groups.append((idx, arr))
     return len(series), groups
 
 
-def _check_finite(a: NDArray[np.float64]) -> None:
-    if not np.isfinite(a).all():
-        bad = np.argwhere(~np.isfinite(a))[0]
+def _check_finite(a: NDArray[np.float64], idx: NDArray[np.int64] | None = None) -> None:
+    """Infinite values are errors; NaN marks a missing sample, and every series needs at least
+    :data:`MIN_SERIES_LENGTH` observed ones.  ``idx``: the input index of each row (for messages)."""
+    if np.isinf(a).any():
+        bad = np.argwhere(np.isinf(a))[0]
+        i = int(bad[0] if idx is None else idx[bad[0]])
         raise TlsnoiseError(
-            f"series {bad[0]} has a non-finite value at sample {bad[1]}; expected finite residuals",
+            f"series {i} has an infinite value at sample {bad[1]}; expected finite residuals (NaN "
+            "marks a missing sample)",
+            field="series",
+        )
+    n_obs = a.shape[-1] - np.isnan(a).sum(axis=-1)
+    if a.size and n_obs.min() < MIN_SERIES_LENGTH:
+        j = int(np.argmin(n_obs))
+        i = int(j if idx is None else idx[j])
+        raise TlsnoiseError(
+            f"series {i} has {int(n_obs[j])} observed samples (the others NaN, missing); expected at "
+            f"least {MIN_SERIES_LENGTH}",
             field="series",
         )
 
@@ -137,7 +154,11 @@ class Spectra:
     """Periodograms of a batch of series, each at its own Fourier frequencies.
 
     ``I`` is ``(B, M)``; a series with ``m < M`` frequencies is zero-padded (``mask`` 0 there, padded
-    ``w`` = pi/2, any valid frequency).  ``w`` and ``mask`` are ``(M,)`` when all series have the same
+    ``w`` = pi/2, any valid frequency).  Series with missing samples (:mod:`tlsnoise.noise.missing`)
+    have the periodogram of their masked series; ``miss`` holds every series' missing share (``None``
+    when no series of the batch has a gap) and ``gaps`` the masks of those series, ``(rows, group)``
+    per length (:class:`tlsnoise.noise.missing.MaskGroup`), for their expected periodograms.
+    ``w`` and ``mask`` are ``(M,)`` when all series have the same
     length (elementwise the same numbers as per series), and ``mask`` is ``None`` when none is
     padded.  Sums over frequencies are always taken over the full width ``M``, so the representation
     does not change a single bit of the results.  ``w_ref`` holds
@@ -153,6 +174,8 @@ class Spectra:
     scale: NDArray[np.float64]
     w_ref: NDArray[np.float64]
     n_shared: int = 0  # the common length (0 if lengths differ): the debiased shape needs it
+    miss: NDArray[np.float64] | None = None  # (B,) missing share of each series, None: no gaps
+    gaps: tuple[tuple[NDArray[np.int64], MaskGroup], ...] | None = None  # (rows, masks) per length
     cache: dict = field(default_factory=dict, compare=False, repr=False)  # parameter-free parts at w
 
     def take(self, idx: NDArray[np.int64]) -> Spectra:
@@ -173,6 +196,8 @@ class Spectra:
             self.scale[idx],
             self.w_ref,
             self.n_shared,
+            None if self.miss is None else self.miss[idx],
+            None if self.gaps is None else _take_gaps(self.gaps, idx),
             cache,
         )
 
@@ -187,12 +212,42 @@ class Spectra:
         return self.masked(a).sum(axis=-1)
 
 
+def _scale(x: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Largest absolute observed value of each series."""
+    if not x.shape[-1]:
+        return np.zeros(x.shape[0])
+    if np.isnan(x).any():
+        return np.max(np.abs(np.where(np.isnan(x), 0.0, x)), axis=-1)
+    return np.max(np.abs(x), axis=-1)
+
+
+def _gaps(x: NDArray[np.float64], offset: int = 0):
+    """``(miss, ((rows, MaskGroup),) or ())`` of ``(k, n)`` series (rows from ``offset``); ``miss`` is
+    ``None`` without missing samples."""
+    nan = np.isnan(x)
+    if not nan.any():
+        return None, ()
+    miss = nan.sum(axis=-1) / x.shape[-1]
+    rows = np.flatnonzero(miss > 0)
+    return miss, ((rows + offset, mask_group(~nan[rows])),)
+
+
+def _take_gaps(gaps, idx: NDArray[np.int64]):
+    """The mask groups of the sub-batch ``idx`` (rows renumbered; groups left empty dropped)."""
+    out = []
+    for rows, grp in gaps:
+        sel = np.flatnonzero(np.isin(idx, rows))
+        if sel.size:
+            out.append((sel, grp.take(np.searchsorted(rows, idx[sel]))))
+    return tuple(out) or None
+
+
 def shared_spectra(x: NDArray[np.float64], I: NDArray[np.float64]) -> Spectra:
     """:class:`Spectra` of an ``(B, n)`` batch of equal-length series and their periodograms."""
     B, n = x.shape
     w = fourier_frequencies(n)
-    scale = np.max(np.abs(x), axis=-1) if n else np.zeros(B)
-    return Spectra(np.full(B, n), np.full(B, float(w.size)), I, w, None, scale, w, n)
+    miss, gaps = _gaps(x)
+    return Spectra(np.full(B, n), np.full(B, float(w.size)), I, w, None, _scale(x), w, n, miss, gaps or None)
 
 
 def pack_spectra(parts: list[tuple[NDArray[np.float64], NDArray[np.float64]]], width: int) -> Spectra:
@@ -207,19 +262,21 @@ def pack_spectra(parts: list[tuple[NDArray[np.float64], NDArray[np.float64]]], w
         sp = shared_spectra(x, I)
         mk = I.shape[1]
         if mk == width:
-            return Spectra(sp.n, sp.m, sp.I, sp.w, None, sp.scale, w_ref, 0)
+            return Spectra(sp.n, sp.m, sp.I, sp.w, None, sp.scale, w_ref, 0, sp.miss, sp.gaps)
         Ip = np.zeros((B, width))
         Ip[:, :mk] = I
         w = np.full(width, np.pi / 2)
         w[:mk] = sp.w
         mask = np.zeros(width)
         mask[:mk] = 1.0
-        return Spectra(sp.n, sp.m, Ip, w, mask, sp.scale, w_ref, 0)
+        return Spectra(sp.n, sp.m, Ip, w, mask, sp.scale, w_ref, 0, sp.miss, sp.gaps)
     I = np.zeros((B, width))
     w = np.full((B, width), np.pi / 2)
     mask = np.zeros((B, width))
     m = np.empty(B)
     scale = np.empty(B)
+    miss = np.zeros(B)
+    gaps: list = []
     r = 0
     for x, Ix in parts:
         k, mk = Ix.shape
@@ -227,9 +284,13 @@ def pack_spectra(parts: list[tuple[NDArray[np.float64], NDArray[np.float64]]], w
         w[r : r + k, :mk] = fourier_frequencies(x.shape[1])
         mask[r : r + k, :mk] = 1.0
         m[r : r + k] = mk
-        scale[r : r + k] = np.max(np.abs(x), axis=-1) if x.shape[1] else 0.0
+        scale[r : r + k] = _scale(x)
+        q, gx = _gaps(x, r)
+        if q is not None:
+            miss[r : r + k] = q
+            gaps.extend(gx)
         r += k
-    return Spectra(ns, m, I, w, mask, scale, w_ref, 0)
+    return Spectra(ns, m, I, w, mask, scale, w_ref, 0, miss if miss.any() else None, tuple(gaps) or None)
 
 
 def spectra_groups(
@@ -245,7 +306,7 @@ def spectra_groups(
     out: list[tuple[NDArray[np.int64], Spectra]] = []
     by_width: dict[int, list[tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]]] = {}
     for idx, arr in groups:
-        _, I = periodogram(arr)
+        _, I, _ = masked_periodogram(arr)
         if exact:
             out.append((idx, shared_spectra(arr, I)))
         else:

@@ -19,11 +19,14 @@ from ..adequacy import low_band_p, milhoj_p
 from ..spectra import fourier_frequencies
 from .batching import Spectra
 from .results import Flag
-from .shapes import EDGE, Shape, U
+from .shapes import EDGE, Shape, U, gapped_values
 
 
 def _values(S: Spectra, shape: Shape, p: NDArray[np.float64]):
-    return shape.values(S.w, S.n_shared, p[:, None], S.cache)
+    g, dg = shape.values(S.w, S.n_shared, p[:, None], S.cache)
+    if S.miss is not None:  # series with missing samples (tlsnoise.noise.missing)
+        g, dg = gapped_values(shape, p, g, dg, S.gaps)
+    return g, dg
 
 
 def evaluate(S: Spectra, shape: Shape, rho, p):

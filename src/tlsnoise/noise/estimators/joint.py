@@ -18,6 +18,7 @@ all series in one matrix product) and refines by damped Fisher scoring with box 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -103,19 +104,11 @@ def fit_pooled(
             step += 1
         series, sizes = series[::step], sizes[::step]
         stride *= step
-    ws, Is, ns = [], [], []
-    n_total = 0
-    for x in series:
-        a = np.asarray(x, float).ravel()
-        if a.size < 8:
-            continue
-        _, I = periodogram(a - a.mean())
-        ws.append(fourier_frequencies(a.size))
-        Is.append(np.ravel(I))
-        ns.append(a.size)
-        n_total += a.size
-    if not ws:
+    Is, ns, tapers, _ = pooled_periodograms(series)
+    if not Is:
         raise TlsnoiseError("no series of at least 8 samples to pool", field="series")
+    n_total = int(sum(ns))
+    ws = [fourier_frequencies(n) for n in ns]
     w = np.concatenate(ws)
     I = np.concatenate(Is)[None, :]
     if not np.sum(I) > 0:
@@ -131,6 +124,9 @@ def fit_pooled(
     ws = w[::step]  # one array as frequencies and table frequencies: the grid then sums its table
     Ss = S if step == 1 else Spectra(S.n, np.array([float(ws.size)]), I[:, ::step], ws, None, S.scale, ws, 0)
     r0, p0 = grid_start(Ss, shape, True, max_elements=1 << 21)  # blocks of 16 MB: memory bounded
+    if any(t is not None for t in tapers):
+        # series with missing samples: their exact expected periodogram (tlsnoise.noise.missing)
+        shape = _with_gaps(shape, ns, tapers)
     r1, p1, it, conv = levenberg_marquardt(S, shape, True, r0, p0, 1e-10, 300)
     flags = np.zeros(1, np.int64)
     if not conv[0]:
@@ -138,7 +134,7 @@ def fit_pooled(
 
         flags |= int(Flag.NOT_CONVERGED)
     if debiased and model == "wn+fgn":
-        S, dshape = _debiased_pooled(Is, ns, shape)
+        S, dshape = _debiased_pooled(Is, ns, tapers, shape)
         r1, p1, it2, conv = levenberg_marquardt(S, dshape, True, r1, p1, 1e-10, 300)
         it = it + it2
         if not conv[0]:
@@ -170,35 +166,133 @@ def fit_pooled(
     return with_alpha(fit) if shape.param == "d" else fit
 
 
-def debiased_fgn_values(lengths: ArrayLike):
+def pooled_periodograms(
+    series: Sequence[ArrayLike],
+) -> tuple[list[np.ndarray], list[int], list[Any], list[float]]:
+    """The periodograms a pooled fit sums over, in input order: ``(I, n, masks, q)`` per series of
+    at least 8 observed samples (the others left out), ``n`` its span, ``masks`` the
+    :class:`~tlsnoise.noise.missing.MaskGroup` of a series with missing samples (NaN; ``None`` for a
+    complete one) and ``q`` its missing share.
+
+    A complete series is centred and transformed as before (:func:`~tlsnoise.noise.spectra.periodogram`);
+    one with gaps gets its masked periodogram (:func:`~tlsnoise.noise.missing.masked_periodogram`)."""
+    from ..missing import mask_group, masked_periodogram
+
+    Is, ns, tapers, miss = [], [], [], []
+    for x in series:
+        a = np.asarray(x, float).ravel()
+        if a.size < 8:
+            continue
+        nan = np.isnan(a)
+        if nan.any():
+            if a.size - nan.sum() < 8:
+                continue
+            _, I, _ = masked_periodogram(a)
+            tapers.append(mask_group(~nan[None, :]))
+            miss.append(float(nan.mean()))
+        else:
+            _, I = periodogram(a - a.mean())
+            tapers.append(None)
+            miss.append(0.0)
+        Is.append(np.ravel(I))
+        ns.append(a.size)
+    return Is, ns, tapers, miss
+
+
+def debiased_order(ns: Sequence[int], tapers: Sequence[Any]) -> np.ndarray:
+    """The order of a debiased pooled fit: complete series by length (one expected periodogram per
+    length), then the series with missing samples (one each)."""
+    ns = np.asarray(ns)
+    gap = np.array([t is not None for t in tapers], bool)
+    full = np.flatnonzero(~gap)
+    return np.concatenate([full[np.argsort(ns[full], kind="stable")], np.flatnonzero(gap)]).astype(np.int64)
+
+
+def debiased_fgn_values(lengths: ArrayLike, tapers: Sequence[Any] | None = None):
     """``(w, n, p, cache) -> (g, dg)``: the expected periodogram of unit fGn (and its H-derivative)
-    at the Fourier frequencies of series of the given ``lengths`` (sorted), one after the other, for
-    parameters ``p`` of shape ``(k, 1)`` (the debiased Whittle shape of a pooled fit)."""
+    at the Fourier frequencies of series of the given ``lengths``, one after the other, for
+    parameters ``p`` of shape ``(k, 1)`` (the debiased Whittle shape of a pooled fit).  Series of one
+    length must follow each other (:func:`debiased_order`); ``tapers``: per series the
+    :class:`~tlsnoise.noise.missing.MaskGroup` of its gaps or ``None``."""
+    from ..missing import stack_groups
     from ..spectra import fgn_expected_periodogram
 
-    blocks = [
-        (int(n), int(k)) for n, k in zip(*np.unique(np.asarray(lengths), return_counts=True), strict=True)
-    ]
+    lengths = np.asarray(lengths, np.int64)
+    tapers = list(tapers) if tapers is not None else [None] * lengths.size
+    runs: list[tuple[int, bool, list]] = []  # (n, gapped, masks of the run)
+    for n, t in zip(lengths.tolist(), tapers, strict=True):
+        if runs and runs[-1][0] == n and runs[-1][1] == (t is not None):
+            runs[-1][2].append(t)
+        else:
+            runs.append((n, t is not None, [t]))
+    blocks = [(n, len(ts), stack_groups(ts) if gapped else None) for n, gapped, ts in runs]
 
     def values(_w, _n, p, _cache):
         g, dg = [], []
-        for n, k in blocks:
-            gj, dgj = fgn_expected_periodogram(n, p, deriv=True)
-            g.append(np.tile(gj, k))
-            dg.append(np.tile(dgj, k))
+        for n, k, t in blocks:
+            if t is None:
+                gj, dgj = fgn_expected_periodogram(n, p, deriv=True)
+                g.append(np.tile(gj, k))
+                dg.append(np.tile(dgj, k))
+            else:
+                gj, dgj = _masked_fgn(t, p)
+                g.append(gj)
+                dg.append(dgj)
         return np.concatenate(g, axis=-1), np.concatenate(dg, axis=-1)
 
     return values
 
 
-def _debiased_pooled(Is: list, ns: list, shape: Shape) -> tuple[Spectra, Shape]:
-    """The pooled spectra sorted by series length, and the fGn shape whose values at each series'
-    frequencies are the expected periodogram of that length (debiased Whittle)."""
-    order = np.argsort(np.asarray(ns), kind="stable")
+def _masked_fgn(masks: Any, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The exact expected periodograms of unit fGn under the gaps of every series of ``masks``,
+    one after the other, and their H-derivative, for ``p`` of shape ``(k, 1)``: ``(k, n_masks * m)``
+    (:func:`tlsnoise.noise.missing.masked_expected_periodogram`)."""
+    from ..acvf import fgn_acvf, fgn_acvf_dH
+    from ..missing import masked_expected_periodogram
+
+    lags = np.arange(masks.n)
+    rows = np.atleast_2d(p)
+    g = [masked_expected_periodogram(masks, fgn_acvf(r[None, :], lags)).ravel() for r in rows]
+    dg = [masked_expected_periodogram(masks, fgn_acvf_dH(r[None, :], lags)).ravel() for r in rows]
+    return np.stack(g), np.stack(dg)
+
+
+def _with_gaps(shape: Shape, ns: Sequence[int], tapers: Sequence[Any]) -> Shape:
+    """``shape`` at the pooled frequencies (input order) with the frequencies of every series that
+    has missing samples given its exact expected periodogram (:mod:`tlsnoise.noise.missing`)."""
+    from ..missing import stack_groups
+
+    offs = np.concatenate([[0], np.cumsum([(n - 1) // 2 for n in ns])]).astype(np.int64)
+    by_n: dict[int, list[int]] = {}
+    for i, t in enumerate(tapers):
+        if t is not None:
+            by_n.setdefault(int(ns[i]), []).append(i)
+    parts = [
+        (
+            np.concatenate([np.arange(offs[i], offs[i + 1]) for i in idx]),
+            stack_groups([tapers[i] for i in idx]),
+        )
+        for idx in by_n.values()
+    ]
+
+    def fn(w, n, p, cache):
+        g, dg = shape.fn(w, n, p, cache)
+        g, dg = g.copy(), dg.copy()
+        for pos, t in parts:
+            g[..., pos], dg[..., pos] = _masked_fgn(t, p)
+        return g, dg
+
+    return Shape(shape.name + "_gaps", shape.param, shape.lo, shape.hi, shape.grid, fn, "none")
+
+
+def _debiased_pooled(Is: list, ns: list, tapers: list, shape: Shape) -> tuple[Spectra, Shape]:
+    """The pooled spectra in :func:`debiased_order`, and the fGn shape whose values at each series'
+    frequencies are the expected periodogram of its length and gaps (debiased Whittle)."""
+    order = debiased_order(ns, tapers)
     lengths = np.asarray(ns)[order]
     I = np.concatenate([Is[i] for i in order])[None, :]
     w = np.concatenate([fourier_frequencies(int(n)) for n in lengths])
-    values = debiased_fgn_values(lengths)
+    values = debiased_fgn_values(lengths, [tapers[i] for i in order])
 
     S = Spectra(np.array([int(lengths.sum())]), np.array([float(w.size)]), I, w, None, np.ones(1), w, 0)
     return S, Shape("fgn_pooled_debiased", "H", shape.lo, shape.hi, shape.grid, values)

@@ -13,6 +13,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ...errors import TlsnoiseError
+from ..acvf import fgn_acvf, fgn_acvf_dH
+from ..missing import MaskGroup, masked_expected_periodogram
 from ..spectra import fgn_basis, fgn_expected_periodogram, fgn_sd_and_dH
 
 U = 1.0 / (2.0 * np.pi)  # white-noise shape: unit variance per rad/sample
@@ -33,6 +35,9 @@ class Shape:
         [NDArray[np.float64], int, NDArray[np.float64], dict],
         tuple[NDArray[np.float64], NDArray[np.float64]],
     ]
+    # how series with missing samples are treated (tlsnoise.noise.missing): "acf" their exact expected
+    # periodogram from the autocovariance (gapped_values), "none" the shape as it is
+    gaps: str = "none"
 
     def values(
         self, w: NDArray[np.float64], n: int, p: NDArray[np.float64], cache: dict | None = None
@@ -82,7 +87,37 @@ def fgn_shape(bounds: tuple[float, float] = (0.01, 0.99), debiased: bool = False
         hi,
         grid,
         _fgn_debiased if debiased else _fgn_fast,
+        "acf",
     )
+
+
+def gapped_values(
+    shape: Shape,
+    p: NDArray[np.float64],
+    g: NDArray[np.float64],
+    dg: NDArray[np.float64],
+    gaps: tuple[tuple[NDArray[np.int64], MaskGroup], ...] | None,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``g_p`` and its derivative with the series that have missing samples replaced by their exact
+    expected periodogram (:func:`tlsnoise.noise.missing.masked_expected_periodogram`).
+
+    For ``shape.gaps == "acf"`` (the fGn shapes, standard and debiased alike: the spectral density no
+    longer describes a gapped series' periodogram); ``"none"`` (the power law, which has no
+    autocovariance for ``d >= 1/2``) leaves every series as it is: its fits ignore the gaps.
+    ``gaps``: ``(rows, masks)`` per length (:class:`~tlsnoise.noise.estimators.batching.Spectra`);
+    ``p`` is ``(B,)``, ``g`` and ``dg`` ``(B, M)`` (``M`` at least each series' own number of
+    frequencies; the padding is left as it is).
+    """
+    if shape.gaps == "none" or not gaps:
+        return g, dg
+    g, dg = g.copy(), dg.copy()
+    for rows, grp in gaps:
+        lags = np.arange(grp.n)
+        H = p[rows, None]
+        m = (grp.n - 1) // 2
+        g[rows, :m] = masked_expected_periodogram(grp, fgn_acvf(H, lags))
+        dg[rows, :m] = masked_expected_periodogram(grp, fgn_acvf_dH(H, lags))
+    return g, dg
 
 
 def powerlaw_shape(bounds: tuple[float, float] = (-0.49, 1.49)) -> Shape:

@@ -1,0 +1,193 @@
+"""Missing samples inside a series: gaps in time that stay gaps (docs/method.md, step 5).
+
+A missing sample is ``NaN``.  The series keeps its time axis, so its Fourier frequencies are those of
+its whole span ``n``; the periodogram is taken of the series centred on the mean of its observed
+samples with the missing ones set to zero (the "modulated" series ``g_t x_t`` of Sykulski et al.
+2019, Sec. 5, with the mask ``g_t`` in {0, 1}), normalised by the number of observed samples
+``n_o = sum g_t``:
+
+    I_g(w) = |sum_t g_t (x_t - xbar) exp(-i w t)|^2 / (2 pi n_o).
+
+Its expectation for a stationary series with autocovariance ``c(tau)`` is
+
+    E I_g(w) = (1 / 2 pi n_o) a^H Gamma a,   a = g o (e_w - (G(w) / n_o) 1),   G(w) = sum_t g_t exp(-i w t),
+
+(``Gamma`` the Toeplitz covariance, ``e_w`` the Fourier vector, ``o`` the elementwise product): without
+the centring it is ``(1 / 2 pi) [c(0) + 2 sum_{tau=1}^{n-1} c_g(tau) c(tau) cos(w tau)]`` with
+``c_g(tau) = sum_t g_t g_{t+tau} / n_o`` the mask's autocorrelation (Sykulski et al. 2019, Sec. 5;
+for a complete series ``c_g(tau) = 1 - tau / n`` and ``G(w_k) = 0``, their Eq. 7), and the centring
+adds ``[|G|^2 / n_o^2  g^T Gamma g - 2 Re(G / n_o  conj(h))] / (2 pi n_o)``, ``h(w) = sum_t g_t
+(Gamma g)_t exp(-i w t)``.  The centring term is not small for long memory: at ``n = 40`` with four
+missing samples and ``H = 0.9`` it changes the expectation by up to 22 % at low frequencies.
+:func:`masked_expected_periodogram` computes the whole expression with four FFTs per series (the
+Toeplitz product by circulant embedding), exactly (tested against the quadratic form).
+The estimators of the fGn family use it for every series with missing samples, whether their
+likelihood is the standard or the debiased Whittle one
+(:func:`tlsnoise.noise.estimators.shapes.gapped_values`):
+the spectral density no longer describes a gapped series' periodogram.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.fft import next_fast_len
+
+from .spectra import TWO_PI, expected_periodogram, fourier_frequencies
+
+__all__ = [
+    "MaskGroup",
+    "fill_missing",
+    "has_missing",
+    "mask_autocorrelation",
+    "mask_group",
+    "masked_expected_periodogram",
+    "masked_periodogram",
+    "missing_share",
+    "stack_groups",
+]
+
+
+def has_missing(x: ArrayLike) -> NDArray[np.bool_]:
+    """Per series (last axis): whether any sample is missing (NaN)."""
+    return np.isnan(np.asarray(x, float)).any(axis=-1)
+
+
+def missing_share(x: ArrayLike) -> NDArray[np.float64]:
+    """Per series (last axis): the share ``q = 1 - n_o / n`` of missing samples."""
+    a = np.asarray(x, float)
+    return np.isnan(a).sum(axis=-1) / a.shape[-1]
+
+
+def fill_missing(x: ArrayLike) -> NDArray[np.float64]:
+    """The series centred on the mean of its observed samples, missing samples set to zero (last
+    axis; a series without missing samples is returned centred).  For estimators that need a
+    complete time axis (filters): a zero adds nothing to sums of products, and the gaps then only
+    lower the series' variance by the missing share, in numerator and denominator alike."""
+    a = np.asarray(x, float)
+    obs = ~np.isnan(a)
+    mean = np.where(obs, a, 0.0).sum(axis=-1, keepdims=True) / np.maximum(obs.sum(axis=-1, keepdims=True), 1)
+    return np.where(obs, a - mean, 0.0)
+
+
+def masked_periodogram(x: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Periodogram of series with missing samples (NaN) at the Fourier frequencies of their span.
+
+    ``I_g(w_k) = |sum_t g_t (x_t - xbar_o) exp(-i w_k t)|^2 / (2 pi n_o)`` (module docstring).  A
+    series without missing samples gets exactly :func:`tlsnoise.noise.spectra.periodogram` (the
+    same operations, not centred: the mean does not reach the Fourier frequencies then).
+
+    Returns
+    -------
+    w : ndarray, shape ``(m,)``
+        ``2 pi k / n``, ``k = 1 .. floor((n - 1) / 2)``.
+    I : ndarray, shape ``(..., m)``
+    n_obs : ndarray, shape ``(...)``
+        Observed samples of each series.
+    """
+    x = np.asarray(x, float)
+    lead, n = x.shape[:-1], x.shape[-1]
+    a = x.reshape(-1, n)
+    m = (n - 1) // 2
+    miss = np.isnan(a)
+    gap = miss.any(axis=-1)
+    n_obs = np.full(a.shape[0], float(n))
+    if gap.any():
+        a = a.copy()
+        a[gap] = fill_missing(a[gap])
+        n_obs[gap] = n - miss[gap].sum(axis=-1)
+    f = np.fft.rfft(a, axis=-1)[:, 1 : m + 1]
+    I = (f.real**2 + f.imag**2) / (TWO_PI * n)
+    if gap.any():
+        I[gap] = (f[gap].real ** 2 + f[gap].imag ** 2) / (TWO_PI * n_obs[gap][:, None])
+    return fourier_frequencies(n), I.reshape(*lead, m), n_obs.reshape(lead)
+
+
+def mask_autocorrelation(observed: ArrayLike) -> NDArray[np.float64]:
+    """``c_g(tau) = sum_t g_t g_{t+tau} / sum_t g_t``, ``tau = 0 .. n-1``, of masks ``g`` (last axis;
+    true or 1 where a sample is observed), by FFT with zero padding to ``2n``.  A complete series
+    gives ``1 - tau / n``."""
+    g = np.asarray(observed, float)
+    n = g.shape[-1]
+    nfft = next_fast_len(2 * n, real=True)
+    f = np.fft.rfft(g, nfft, axis=-1)
+    c = np.fft.irfft(f.real**2 + f.imag**2, nfft, axis=-1)[..., :n]
+    c = np.rint(c)  # counts of pairs: integers (the FFT's rounding removed)
+    return c / np.maximum(c[..., :1], 1.0)
+
+
+@dataclass(frozen=True)
+class MaskGroup:
+    """The parameter-free parts of :func:`masked_expected_periodogram` for ``k`` masks of one
+    length ``n``: the masks, their autocorrelations, observed counts, the DFT of each mask at the
+    Fourier frequencies and its FFT for the Toeplitz products."""
+
+    n: int
+    obs: NDArray[np.float64]  # (k, n) 1 observed, 0 missing
+    taper: NDArray[np.float64]  # (k, n) mask autocorrelation
+    n_obs: NDArray[np.float64]  # (k,)
+    G: NDArray[np.complex128]  # (k, m) sum_t g_t exp(-i w_j t)
+    Fg: NDArray[np.complex128]  # (k, nfft // 2 + 1) rfft of the mask, padded to nfft
+    nfft: int
+
+    def take(self, idx: NDArray[np.int64]) -> MaskGroup:
+        """The masks at ``idx``."""
+        return MaskGroup(
+            self.n, self.obs[idx], self.taper[idx], self.n_obs[idx], self.G[idx], self.Fg[idx], self.nfft
+        )
+
+
+def mask_group(observed: ArrayLike) -> MaskGroup:
+    """:class:`MaskGroup` of ``(k, n)`` masks (true or 1 where a sample is observed)."""
+    g = np.atleast_2d(np.asarray(observed, float))
+    n = g.shape[-1]
+    m = (n - 1) // 2
+    nfft = next_fast_len(2 * n, real=True)
+    return MaskGroup(
+        n,
+        g,
+        mask_autocorrelation(g),
+        g.sum(axis=-1),
+        np.fft.rfft(g, axis=-1)[:, 1 : m + 1],
+        np.fft.rfft(g, nfft, axis=-1),
+        nfft,
+    )
+
+
+def stack_groups(groups: list[MaskGroup]) -> MaskGroup:
+    """One :class:`MaskGroup` of the masks of several groups of one length."""
+    if len({g.n for g in groups}) != 1:
+        raise ValueError("mask groups of different lengths cannot be stacked")
+    first = groups[0]
+    return MaskGroup(
+        first.n,
+        np.concatenate([g.obs for g in groups]),
+        np.concatenate([g.taper for g in groups]),
+        np.concatenate([g.n_obs for g in groups]),
+        np.concatenate([g.G for g in groups]),
+        np.concatenate([g.Fg for g in groups]),
+        first.nfft,
+    )
+
+
+def masked_expected_periodogram(group: MaskGroup, acvf: ArrayLike) -> NDArray[np.float64]:
+    """``E I_g(w_k)``, ``k = 1 .. floor((n-1)/2)``, of the centred masked series (module docstring)
+    for autocovariances ``acvf`` ``(k, n)`` (lags ``0 .. n-1``, one row per mask of ``group``).
+    Linear in ``acvf``: the derivative in a parameter is this function of the derivative of ``acvf``."""
+    c = np.asarray(acvf, float)
+    n, nfft = group.n, group.nfft
+    m = (n - 1) // 2
+    ep = expected_periodogram(c, taper=group.taper)
+    # v = Gamma g by circulant embedding: first column (c_0 .. c_{n-1}, 0 .., c_{n-1} .. c_1)
+    circ = np.zeros((c.shape[0], nfft))
+    circ[:, :n] = c
+    circ[:, nfft - n + 1 :] = c[:, :0:-1]
+    v = np.fft.irfft(np.fft.rfft(circ, axis=-1) * group.Fg, nfft, axis=-1)[:, :n]
+    gv = group.obs * v
+    h = np.fft.rfft(gv, axis=-1)[:, 1 : m + 1]
+    beta = group.G / group.n_obs[:, None]
+    q = gv.sum(axis=-1)[:, None]
+    corr = (np.abs(beta) ** 2 * q - 2.0 * (beta * np.conj(h)).real) / (TWO_PI * group.n_obs[:, None])
+    return ep + corr

@@ -1,0 +1,126 @@
+"""Missing samples kept as gaps inside the series against splitting the lines at them.
+
+    python validation/gaps.py [--reps 8] [--out docs/validation_gaps.md]
+
+Lines of 311 samples (the demo's length; 200 lines, about 62,000 samples per replication) of white
+noise + fGn with R = 0.5 and H = 0.95 or 0.8, a share q of the samples missing, each on its own at
+random.  Per replication and q:
+
+- ``complete``: the debiased pooled fit (:func:`tlsnoise.noise.estimators.fit_pooled`) of the lines
+  before any sample was removed;
+- ``keep``: the same fit of the lines with their gaps (NaN; :mod:`tlsnoise.noise.missing`), what
+  ``--gaps keep`` (the default) analyses;
+- ``split``: the lines cut at every missing sample, runs of at least 128 samples kept
+  (``--gaps split``, the policy before);
+- the per-line joint fits of the gapped lines (:func:`tlsnoise.noise.estimators.fit_wn_fgn`), their
+  mean R after the bias correction at the pooled model with the lines' gaps
+  (:func:`tlsnoise.noise.bias.line_bias`, ``missing``).
+
++- is the standard error of the mean over the replications.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _sections import write_section
+
+from tlsnoise import __version__
+from tlsnoise.extraction.residuals import detrend
+from tlsnoise.noise.bias import line_bias
+from tlsnoise.noise.estimators import fit_pooled, fit_wn_fgn
+from tlsnoise.simulation import mixed_noise
+
+N, LINES, MIN_RUN = 311, 200, 128
+
+
+def runs(x: np.ndarray, miss: np.ndarray) -> list[np.ndarray]:
+    """The contiguous runs of at least MIN_RUN samples of every line, centred (the split policy)."""
+    out = []
+    for a, m in zip(x, miss, strict=True):
+        cut = np.flatnonzero(m)
+        for s, e in zip(np.r_[0, cut + 1], np.r_[cut, a.size], strict=True):
+            if e - s >= MIN_RUN:
+                out.append(a[s:e] - a[s:e].mean())
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--reps", type=int, default=8)
+    ap.add_argument("--out")
+    a = ap.parse_args()
+    rng = np.random.default_rng(11)
+    t0 = time.perf_counter()
+    rows = [
+        "| true H | missing | R complete | R keep | R split | H complete | H keep | H split | "
+        "split: series, median length | lines (keep): mean R corrected |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    k = np.sqrt(a.reps)
+
+    def cell(v: list[float]) -> str:
+        return f"{np.mean(v):.3f} +- {np.std(v, ddof=1) / k:.3f}"
+
+    for H0 in (0.95, 0.8):
+        for q in (0.005, 0.02, 0.05):
+            res: dict[str, list[float]] = {
+                key: [] for key in ("Rc", "Rk", "Rs", "Hc", "Hk", "Hs", "ns", "ls", "lines")
+            }
+            for _ in range(a.reps):
+                x = mixed_noise(1.0, 0.5, N, LINES, rng, H=H0)
+                miss = rng.random(x.shape) < q
+                xk = detrend(np.where(miss, np.nan, x))
+                full = fit_pooled(list(detrend(x)), debiased=True)
+                keep = fit_pooled(list(xk), debiased=True)
+                segs = runs(x, miss)
+                split = fit_pooled(segs, debiased=True)
+                for tag, f in (("c", full), ("k", keep), ("s", split)):
+                    res["R" + tag].append(float(f["R_model"][0]))
+                    res["H" + tag].append(float(f["H"][0]))
+                res["ns"].append(len(segs))
+                res["ls"].append(float(np.median([s.size for s in segs])))
+                lines = fit_wn_fgn(xk)
+                n_miss = miss.sum(axis=1)
+                lengths = np.full(LINES, N)
+                b = line_bias(
+                    keep["sigma2_wn"][0], keep["sigma2_fn"][0], keep["H"][0], lengths, missing=n_miss
+                )
+                res["lines"].append(float(np.nanmean(b.correct(lengths, lines["R_model"]))))
+            rows.append(
+                f"| {H0} | {100 * q:.1f} % | {cell(res['Rc'])} | {cell(res['Rk'])} | {cell(res['Rs'])} | "
+                f"{cell(res['Hc'])} | {cell(res['Hk'])} | {cell(res['Hs'])} | "
+                f"{np.mean(res['ns']):.0f}, {np.mean(res['ls']):.0f} | {cell(res['lines'])} |"
+            )
+            print(rows[-1], flush=True)
+    body = "\n".join(
+        [
+            f"Produced by `python validation/gaps.py --reps {a.reps}` (tlsnoise {__version__}, Python "
+            f"{platform.python_version()}, {platform.machine()}, {time.perf_counter() - t0:.0f} s); seeded.",
+            "",
+            f"{LINES} lines of {N} samples per replication, R = 0.5; a share of the samples missing, each",
+            "on its own at random. `complete`: the lines before the samples were removed; `keep`: with",
+            "their gaps (`--gaps keep`, the default); `split`: cut at every gap, runs of at least",
+            f"{MIN_RUN} samples (`--gaps split`). R and H of the debiased pooled fit; the last column is",
+            "the mean per-line R of the gapped lines after the bias correction. +- is the standard error",
+            "of the mean over the replications.",
+            "",
+            *rows,
+        ]
+    )
+    if a.out:
+        write_section(a.out, "# Validation of the gap handling", "## Missing samples inside a line", body)
+    print(body)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
