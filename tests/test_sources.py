@@ -140,9 +140,10 @@ def _exact_values(theta):
 SMALL = {"r": (0.3e-3, 0.5, 0.75), "phi": (A, 0.5, 0.75), "lam": (A, 0.5, 0.75)}
 
 
-def _small_data(seed: int, k: int = 90) -> S.SourceData:
+def _small_data(seed: int, k: int = 90, missing: float = 0.0) -> S.SourceData:
     """Segments with slowly varying Jacobians and misclosures drawn from the exact model
-    (:data:`SMALL`: a moderate H, whose variance 128-sample segments determine)."""
+    (:data:`SMALL`: a moderate H, whose variance 128-sample segments determine); ``missing``: the
+    share of samples then removed at random, kept as gaps inside the segments."""
     rng = np.random.default_rng(seed)
     n = 128
     t = np.arange(n)
@@ -168,6 +169,11 @@ def _small_data(seed: int, k: int = 90) -> S.SourceData:
         Bs.append(B)
     cols = np.repeat(np.arange(k), n)
     rows = np.tile(t, k)
+    if missing:
+        keep = rng.random(cols.size) >= missing
+        keep[rows == 0] = keep[rows == n - 1] = True  # the segments keep their span
+        w, B = np.concatenate(ws)[keep], np.concatenate(Bs)[keep]
+        return S.source_data(cols[keep], rows[keep], w, B, min_length=32, max_gap=3)
     return S.source_data(cols, rows, np.concatenate(ws), np.concatenate(Bs), min_length=32)
 
 
@@ -177,10 +183,23 @@ def test_whittle_estimate_is_near_the_exact_likelihood_maximum():
     within the chi-square(9) quantile of the maximum) and each source's sigma within one standard
     error of the exact maximum's: the locally stationary approximation costs less than the
     precision the data give."""
+    _whittle_within_exact_region(_small_data(5, k=45))
+
+
+def test_with_gaps_the_whittle_estimate_is_near_the_exact_likelihood_maximum():
+    """The same with 3 % of the samples missing, kept as gaps inside the segments: the exact
+    likelihood leaves the missing samples out of each segment's covariance, the Whittle fit uses the
+    masked periodogram's exact expectation (tlsnoise.noise.missing)."""
+    data = _small_data(6, k=45, missing=0.03)
+    assert data.pos is not None and int((data.span - data.lengths).sum()) > 100
+    assert data.span.tolist() == [128] * 45
+    _whittle_within_exact_region(data)
+
+
+def _whittle_within_exact_region(data):
     from scipy.optimize import minimize
     from scipy.stats import chi2
 
-    data = _small_data(5, k=45)
     fit = S.fit_sources(data, prior={"r": 0.3e-3, "phi": A, "lam": A}, range_models="constant", cross=False)
     assert all(fit.params[s]["identified"]["sigma"] for s in S.SOURCES)
     th = fit.theta.copy()
@@ -247,8 +266,19 @@ def test_source_data_cuts_segments_at_gaps_and_lines():
     rows = np.r_[np.arange(10), np.arange(4), np.arange(5, 11)]
     d = S.source_data(cols, rows, np.zeros(20), np.ones((20, 3)), min_length=8)
     assert d.lengths.tolist() == [10]  # the second line's runs of 4 and 6 are too short
-    with pytest.raises(S.TlsnoiseError, match="no contiguous run"):
+    with pytest.raises(S.TlsnoiseError, match="no run of at least 11"):
         S.source_data(cols, rows, np.zeros(20), np.ones((20, 3)), min_length=11)
+    # with max_gap the missing row 4 of the second line stays a gap inside one segment
+    g = S.source_data(cols, rows, np.arange(20.0), np.ones((20, 3)), min_length=8, max_gap=1)
+    assert g.lengths.tolist() == [10, 10] and g.span.tolist() == [10, 11]
+    assert g.pos[10:].tolist() == [0, 1, 2, 3, 5, 6, 7, 8, 9, 10]
+    # a segment without missing samples has the same spectrum either way
+    from tlsnoise.noise.sources.spectral import Spectral
+
+    sp_g = Spectral.build(g, debiased=True)
+    one = S.source_data(cols[:10], rows[:10], np.arange(10.0), np.ones((10, 3)), min_length=8)
+    sp_c = Spectral.build(one)
+    np.testing.assert_array_equal(sp_g.I[sp_g.fseg == 0], sp_c.I)
 
 
 def test_range_flicker_near_one_is_held_at_the_bound_not_dropped():

@@ -61,19 +61,21 @@ def main() -> int:
     rng = np.random.default_rng(11)
     t0 = time.perf_counter()
     rows = [
-        "| true H | missing | R complete | R keep | R split | H complete | H keep | H split | "
-        "split: series, median length | lines (keep): mean R corrected |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| true H | missing | R complete | R keep | R keep - complete | R split | H complete | H keep | "
+        "H split | split: series, median length | lines (keep): mean R corrected |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     k = np.sqrt(a.reps)
 
     def cell(v: list[float]) -> str:
-        return f"{np.mean(v):.3f} +- {np.std(v, ddof=1) / k:.3f}"
+        if not np.all(np.isfinite(v)):
+            return "no run of 128"
+        return f"{np.mean(v):+.3f} +- {np.std(v, ddof=1) / k:.3f}".lstrip("+")
 
     for H0 in (0.95, 0.8):
         for q in (0.005, 0.02, 0.05):
             res: dict[str, list[float]] = {
-                key: [] for key in ("Rc", "Rk", "Rs", "Hc", "Hk", "Hs", "ns", "ls", "lines")
+                key: [] for key in ("Rc", "Rk", "Rs", "dR", "Hc", "Hk", "Hs", "ns", "ls", "lines")
             }
             for _ in range(a.reps):
                 x = mixed_noise(1.0, 0.5, N, LINES, rng, H=H0)
@@ -82,12 +84,13 @@ def main() -> int:
                 full = fit_pooled(list(detrend(x)), debiased=True)
                 keep = fit_pooled(list(xk), debiased=True)
                 segs = runs(x, miss)
-                split = fit_pooled(segs, debiased=True)
+                split = fit_pooled(segs, debiased=True) if segs else None  # no run long enough
                 for tag, f in (("c", full), ("k", keep), ("s", split)):
-                    res["R" + tag].append(float(f["R_model"][0]))
-                    res["H" + tag].append(float(f["H"][0]))
+                    res["R" + tag].append(float(f["R_model"][0]) if f is not None else np.nan)
+                    res["H" + tag].append(float(f["H"][0]) if f is not None else np.nan)
+                res["dR"].append(res["Rk"][-1] - res["Rc"][-1])
                 res["ns"].append(len(segs))
-                res["ls"].append(float(np.median([s.size for s in segs])))
+                res["ls"].append(float(np.median([s.size for s in segs])) if segs else 0.0)
                 lines = fit_wn_fgn(xk)
                 n_miss = miss.sum(axis=1)
                 lengths = np.full(LINES, N)
@@ -96,7 +99,8 @@ def main() -> int:
                 )
                 res["lines"].append(float(np.nanmean(b.correct(lengths, lines["R_model"]))))
             rows.append(
-                f"| {H0} | {100 * q:.1f} % | {cell(res['Rc'])} | {cell(res['Rk'])} | {cell(res['Rs'])} | "
+                f"| {H0} | {100 * q:.1f} % | {cell(res['Rc'])} | {cell(res['Rk'])} | {cell(res['dR'])} | "
+                f"{cell(res['Rs'])} | "
                 f"{cell(res['Hc'])} | {cell(res['Hk'])} | {cell(res['Hs'])} | "
                 f"{np.mean(res['ns']):.0f}, {np.mean(res['ls']):.0f} | {cell(res['lines'])} |"
             )
@@ -109,9 +113,10 @@ def main() -> int:
             f"{LINES} lines of {N} samples per replication, R = 0.5; a share of the samples missing, each",
             "on its own at random. `complete`: the lines before the samples were removed; `keep`: with",
             "their gaps (`--gaps keep`, the default); `split`: cut at every gap, runs of at least",
-            f"{MIN_RUN} samples (`--gaps split`). R and H of the debiased pooled fit; the last column is",
-            "the mean per-line R of the gapped lines after the bias correction. +- is the standard error",
-            "of the mean over the replications.",
+            f"{MIN_RUN} samples (`--gaps split`). R and H of the debiased pooled fit (`keep - complete`:",
+            "the paired difference on the same noise); the last column is the mean per-line R of the",
+            "gapped lines after the bias correction. +- is the standard error of the mean over the",
+            "replications.",
             "",
             *rows,
         ]

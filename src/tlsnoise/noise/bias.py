@@ -167,7 +167,8 @@ def line_bias(
             for j in range(n_gap):
                 x[j, 1 + rng.choice(n - 2, m_gap, replace=False)] = np.nan
         x = _detrend(x, detrend) if detrend != "none" else x
-        f = fit_wn_fgn(x, debiased=debiased)
+        # many lines of one length: their gaps by FFT, all at once (the same numbers as by weights)
+        f = fit_wn_fgn(x, debiased=debiased, gap_weights=False)
         R_hat, H_hat = np.asarray(f["R_model"], float), np.asarray(f["H"], float)
         ok = np.isfinite(R_hat) & np.isfinite(H_hat)
         inner = ok & (H_hat < H_BOUNDS[1] - BOUND_TOL)

@@ -46,6 +46,7 @@ __all__ = [
     "masked_expected_periodogram",
     "masked_periodogram",
     "missing_share",
+    "periodogram_weights",
     "stack_groups",
 ]
 
@@ -131,21 +132,40 @@ class MaskGroup:
     G: NDArray[np.complex128]  # (k, m) sum_t g_t exp(-i w_j t)
     Fg: NDArray[np.complex128]  # (k, nfft // 2 + 1) rfft of the mask, padded to nfft
     nfft: int
+    W: NDArray[np.float64] | None = None  # (k, m, n) periodogram_weights, when asked for
 
     def take(self, idx: NDArray[np.int64]) -> MaskGroup:
         """The masks at ``idx``."""
         return MaskGroup(
-            self.n, self.obs[idx], self.taper[idx], self.n_obs[idx], self.G[idx], self.Fg[idx], self.nfft
+            self.n,
+            self.obs[idx],
+            self.taper[idx],
+            self.n_obs[idx],
+            self.G[idx],
+            self.Fg[idx],
+            self.nfft,
+            None if self.W is None else self.W[idx],
         )
 
+    def expected(self, acvf: ArrayLike) -> NDArray[np.float64]:
+        """:func:`masked_expected_periodogram` of ``acvf`` ``(..., k, n)``: by the weights when the
+        group holds them (one product per row), else by FFT."""
+        if self.W is None:
+            return masked_expected_periodogram(self, acvf)
+        return np.einsum("kmn,...kn->...km", self.W, np.asarray(acvf, float))
 
-def mask_group(observed: ArrayLike) -> MaskGroup:
-    """:class:`MaskGroup` of ``(k, n)`` masks (true or 1 where a sample is observed)."""
+
+W_MAX = 1 << 19  # weights per series (4 MB, n up to about 1000) up to which a series keeps them
+
+
+def mask_group(observed: ArrayLike, weights: bool = False) -> MaskGroup:
+    """:class:`MaskGroup` of ``(k, n)`` masks (true or 1 where a sample is observed); ``weights``:
+    also their :func:`periodogram_weights` when a series has at most :data:`W_MAX` of them."""
     g = np.atleast_2d(np.asarray(observed, float))
     n = g.shape[-1]
     m = (n - 1) // 2
     nfft = next_fast_len(2 * n, real=True)
-    return MaskGroup(
+    grp = MaskGroup(
         n,
         g,
         mask_autocorrelation(g),
@@ -154,6 +174,61 @@ def mask_group(observed: ArrayLike) -> MaskGroup:
         np.fft.rfft(g, nfft, axis=-1),
         nfft,
     )
+    if weights and m * n <= W_MAX:
+        from dataclasses import replace
+
+        grp = replace(grp, W=periodogram_weights(grp))
+    return grp
+
+
+def periodogram_weights(group: MaskGroup) -> NDArray[np.float64]:
+    """The weights ``W (k, m, n)`` with ``E I_g(w_j) = sum_tau W[., j, tau] c(tau)`` for every mask of
+    ``group`` (the expectation of :func:`masked_expected_periodogram` is linear in the
+    autocovariance): ``W[j, tau] = (2 - [tau = 0]) Re R_j(tau) / (2 pi n_o)``, ``R_j`` the
+    autocorrelation of the centred masked Fourier vector ``a_j = g o (e_j - G_j / n_o)``.  Built once,
+    they turn every later evaluation into a matrix product (fits with one parameter value for many
+    series: the pooled and the source fits); ``k m n`` numbers.  A mask's weights are kept (up to
+    :data:`WEIGHTS_CACHE` numbers in all), since the three channels of a line share its mask."""
+    out = np.empty((group.obs.shape[0], (group.n - 1) // 2, group.n))
+    for i in range(group.obs.shape[0]):
+        out[i] = _weights_of(group.obs[i].astype(bool).tobytes(), group.n)
+    return out
+
+
+WEIGHTS_CACHE = 1 << 23  # numbers (64 MB) of periodogram weights kept between calls
+_weights_kept: dict[tuple[bytes, int], NDArray[np.float64]] = {}
+
+
+def _weights_of(key: bytes, n: int) -> NDArray[np.float64]:
+    """The weights of one mask (``key``: its bytes), from the cache or computed."""
+    w = _weights_kept.get((key, n))
+    if w is not None:
+        return w
+    w = _mask_weights(np.frombuffer(key, bool).astype(float), n)
+    if w.size <= WEIGHTS_CACHE:
+        total = sum(v.size for v in _weights_kept.values())
+        while _weights_kept and total + w.size > WEIGHTS_CACHE:
+            total -= _weights_kept.pop(next(iter(_weights_kept))).size  # the oldest first
+        w.flags.writeable = False
+        _weights_kept[(key, n)] = w
+    return w
+
+
+def _mask_weights(g: NDArray[np.float64], n: int) -> NDArray[np.float64]:
+    """:func:`periodogram_weights` of one mask ``g`` ``(n,)``."""
+    m = (n - 1) // 2
+    fac = np.full(n, 2.0)
+    fac[0] = 1.0
+    nfft = next_fast_len(2 * n)
+    # the Fourier vectors exp(-2 pi i j t / n) from the n-th roots of unity
+    roots = np.exp(-1j * TWO_PI * np.arange(n) / n)
+    E = roots[np.outer(np.arange(1, m + 1), np.arange(n)) % n]
+    n_obs = g.sum()
+    beta = (E @ g) / n_obs
+    a = g * (E - beta[:, None])
+    A = np.fft.fft(a, nfft, axis=-1)
+    R = np.fft.ifft(A.real**2 + A.imag**2, axis=-1)[:, :n].real
+    return R * fac / (TWO_PI * n_obs)
 
 
 def stack_groups(groups: list[MaskGroup]) -> MaskGroup:
@@ -169,25 +244,27 @@ def stack_groups(groups: list[MaskGroup]) -> MaskGroup:
         np.concatenate([g.G for g in groups]),
         np.concatenate([g.Fg for g in groups]),
         first.nfft,
+        np.concatenate([g.W for g in groups]) if all(g.W is not None for g in groups) else None,
     )
 
 
 def masked_expected_periodogram(group: MaskGroup, acvf: ArrayLike) -> NDArray[np.float64]:
     """``E I_g(w_k)``, ``k = 1 .. floor((n-1)/2)``, of the centred masked series (module docstring)
-    for autocovariances ``acvf`` ``(k, n)`` (lags ``0 .. n-1``, one row per mask of ``group``).
+    for autocovariances ``acvf`` ``(..., k, n)`` (lags ``0 .. n-1``, one row per mask of ``group``;
+    leading axes, e.g. an autocovariance and its derivative, share the masks).
     Linear in ``acvf``: the derivative in a parameter is this function of the derivative of ``acvf``."""
     c = np.asarray(acvf, float)
     n, nfft = group.n, group.nfft
     m = (n - 1) // 2
     ep = expected_periodogram(c, taper=group.taper)
     # v = Gamma g by circulant embedding: first column (c_0 .. c_{n-1}, 0 .., c_{n-1} .. c_1)
-    circ = np.zeros((c.shape[0], nfft))
-    circ[:, :n] = c
-    circ[:, nfft - n + 1 :] = c[:, :0:-1]
-    v = np.fft.irfft(np.fft.rfft(circ, axis=-1) * group.Fg, nfft, axis=-1)[:, :n]
+    circ = np.zeros((*c.shape[:-1], nfft))
+    circ[..., :n] = c
+    circ[..., nfft - n + 1 :] = c[..., :0:-1]
+    v = np.fft.irfft(np.fft.rfft(circ, axis=-1) * group.Fg, nfft, axis=-1)[..., :n]
     gv = group.obs * v
-    h = np.fft.rfft(gv, axis=-1)[:, 1 : m + 1]
+    h = np.fft.rfft(gv, axis=-1)[..., 1 : m + 1]
     beta = group.G / group.n_obs[:, None]
-    q = gv.sum(axis=-1)[:, None]
+    q = gv.sum(axis=-1)[..., None]
     corr = (np.abs(beta) ** 2 * q - 2.0 * (beta * np.conj(h)).real) / (TWO_PI * group.n_obs[:, None])
     return ep + corr

@@ -177,7 +177,13 @@ def analyze_points(
 
     calls = [(pooled_fits, (series,), {"debiased_lines": debiased})]
     if sources:
-        calls.append((source_fit, ([plane], prior or PolarPrior(), range_model), {}))
+        calls.append(
+            (
+                source_fit,
+                ([plane], prior or PolarPrior(), range_model),
+                {"max_gap": source_gap(gaps, max_gap)},
+            )
+        )
     executor = resolve_executor(executor, int(series.lengths.sum()), scheduler, len(series.segments))
     say("noise")
     side = SideJob(calls)
@@ -285,18 +291,31 @@ def pooled_fits(series: LineSeries, debiased_lines: bool = False) -> dict[str, A
     return out
 
 
+def source_gap(gaps: str, max_gap: int) -> int:
+    """The longest run of missing samples the source model keeps inside a segment: ``max_gap`` for
+    the ``keep`` policy, 0 (contiguous segments) otherwise."""
+    return int(max_gap) if gaps == "keep" else 0
+
+
 def source_fit(
-    planes: list[PlaneAnalysis], prior: PolarPrior, range_model: str = "auto", names: list[str] | None = None
+    planes: list[PlaneAnalysis],
+    prior: PolarPrior,
+    range_model: str = "auto",
+    names: list[str] | None = None,
+    max_gap: int = 0,
 ) -> tuple[Any, str | None]:
     """The source model of one or several targets (:mod:`tlsnoise.noise.sources`): ``(fit, None)``
-    or ``(None, reason)`` when the targets hold no usable segment."""
+    or ``(None, reason)`` when the targets hold no usable segment; ``max_gap`` as for
+    :func:`tlsnoise.noise.sources.source_data`."""
     from threadpoolctl import threadpool_limits
 
     from ..noise.sources import combine, fit_sources, plane_source_data
 
     names = names or [str(i) for i in range(len(planes))]
     try:
-        data = combine([plane_source_data(p, name=nm) for p, nm in zip(planes, names, strict=True)])
+        data = combine(
+            [plane_source_data(p, name=nm, max_gap=max_gap) for p, nm in zip(planes, names, strict=True)]
+        )
         pr = {"r": prior.range_a, "phi": prior.phi, "lam": prior.lam}
         # BLAS on one thread: its threads would busy-wait against the per-line work beside this fit
         with threadpool_limits(1, user_api="blas"):
@@ -366,7 +385,8 @@ def analyze_targets(
         f2 = [r.options["prior_rescale"]["factor"] ** 2 for r in results]
         n = [r.plane.n_points for r in results]
         prior = prior.scaled(float(np.sqrt(np.average(f2, weights=n))))
-    fit, err = source_fit([r.plane for r in results], prior, range_model, names)
+    gap = source_gap(kw.get("gaps", "keep"), kw.get("max_gap", MAX_GAP))
+    fit, err = source_fit([r.plane for r in results], prior, range_model, names, gap)
     summaries = tuple(r.target_summary(nm) for r, nm in zip(results, names, strict=True))
     first = results[0]
     options = dict(

@@ -35,15 +35,18 @@ class PreparedSpectra:
     exact: bool
 
 
-def prepare_spectra(x: ArrayLike | Sequence[ArrayLike], exact: bool = False) -> PreparedSpectra:
+def prepare_spectra(
+    x: ArrayLike | Sequence[ArrayLike], exact: bool = False, gap_weights: bool = True
+) -> PreparedSpectra:
     """Batch the periodograms of ``x`` once (see :func:`~.batching.spectra_groups`)."""
-    return PreparedSpectra(*spectra_groups(x, exact), exact)
+    return PreparedSpectra(*spectra_groups(x, exact, gap_weights=gap_weights), exact)
 
 
 def run_spectra(
     x: ArrayLike | Sequence[ArrayLike] | PreparedSpectra,
     fit: Callable[[Spectra], WhittleFit],
     exact: bool = False,
+    gap_weights: bool = True,
 ) -> WhittleFit:
     """Apply ``fit(spectra)`` to the batches of :func:`~.batching.spectra_groups` and merge.
 
@@ -54,5 +57,5 @@ def run_spectra(
             raise ValueError("prepared spectra batched differently from what the estimator needs")
         total, groups = x.total, x.groups
     else:
-        total, groups = spectra_groups(x, exact)
+        total, groups = spectra_groups(x, exact, gap_weights=gap_weights)
     return merge([(idx, fit(S)) for idx, S in groups], total)

@@ -221,15 +221,16 @@ def _scale(x: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.max(np.abs(x), axis=-1)
 
 
-def _gaps(x: NDArray[np.float64], offset: int = 0):
+def _gaps(x: NDArray[np.float64], offset: int = 0, weights: bool = True):
     """``(miss, ((rows, MaskGroup),) or ())`` of ``(k, n)`` series (rows from ``offset``); ``miss`` is
-    ``None`` without missing samples."""
+    ``None`` without missing samples; ``weights``: the masks keep their periodogram weights
+    (:func:`tlsnoise.noise.missing.mask_group`)."""
     nan = np.isnan(x)
     if not nan.any():
         return None, ()
     miss = nan.sum(axis=-1) / x.shape[-1]
     rows = np.flatnonzero(miss > 0)
-    return miss, ((rows + offset, mask_group(~nan[rows])),)
+    return miss, ((rows + offset, mask_group(~nan[rows], weights=weights)),)
 
 
 def _take_gaps(gaps, idx: NDArray[np.int64]):
@@ -242,15 +243,17 @@ def _take_gaps(gaps, idx: NDArray[np.int64]):
     return tuple(out) or None
 
 
-def shared_spectra(x: NDArray[np.float64], I: NDArray[np.float64]) -> Spectra:
+def shared_spectra(x: NDArray[np.float64], I: NDArray[np.float64], gap_weights: bool = True) -> Spectra:
     """:class:`Spectra` of an ``(B, n)`` batch of equal-length series and their periodograms."""
     B, n = x.shape
     w = fourier_frequencies(n)
-    miss, gaps = _gaps(x)
+    miss, gaps = _gaps(x, 0, gap_weights)
     return Spectra(np.full(B, n), np.full(B, float(w.size)), I, w, None, _scale(x), w, n, miss, gaps or None)
 
 
-def pack_spectra(parts: list[tuple[NDArray[np.float64], NDArray[np.float64]]], width: int) -> Spectra:
+def pack_spectra(
+    parts: list[tuple[NDArray[np.float64], NDArray[np.float64]]], width: int, gap_weights: bool = True
+) -> Spectra:
     """One padded :class:`Spectra` of ``width`` frequencies from ``[(series (k, n), I (k, m)), ...]``."""
     B = sum(x.shape[0] for x, _ in parts)
     ns = np.concatenate([np.full(x.shape[0], x.shape[1]) for x, _ in parts]).astype(np.int64)
@@ -259,7 +262,7 @@ def pack_spectra(parts: list[tuple[NDArray[np.float64], NDArray[np.float64]]], w
         # one length: frequencies (and mask) shared by the batch, the same numbers as per series
         x = np.concatenate([x for x, _ in parts])
         I = np.concatenate([i for _, i in parts])
-        sp = shared_spectra(x, I)
+        sp = shared_spectra(x, I, gap_weights)
         mk = I.shape[1]
         if mk == width:
             return Spectra(sp.n, sp.m, sp.I, sp.w, None, sp.scale, w_ref, 0, sp.miss, sp.gaps)
@@ -285,7 +288,7 @@ def pack_spectra(parts: list[tuple[NDArray[np.float64], NDArray[np.float64]]], w
         mask[r : r + k, :mk] = 1.0
         m[r : r + k] = mk
         scale[r : r + k] = _scale(x)
-        q, gx = _gaps(x, r)
+        q, gx = _gaps(x, r, gap_weights)
         if q is not None:
             miss[r : r + k] = q
             gaps.extend(gx)
@@ -294,13 +297,18 @@ def pack_spectra(parts: list[tuple[NDArray[np.float64], NDArray[np.float64]]], w
 
 
 def spectra_groups(
-    x: ArrayLike | Sequence[ArrayLike], exact: bool = False, max_elements: int = 1 << 18
+    x: ArrayLike | Sequence[ArrayLike],
+    exact: bool = False,
+    max_elements: int = 1 << 18,
+    gap_weights: bool = True,
 ) -> tuple[int, list[tuple[NDArray[np.int64], Spectra]]]:
     """Periodograms of all series, batched: ``(n_series, [(indices, Spectra), ...])``.
 
     ``exact``: one batch per length (needed by shapes that depend on ``n``); otherwise one padded batch
     per :func:`bucket_width`, so that series of many lengths (residual runs of a real scan) are fitted
-    in a few large batches.
+    in a few large batches.  ``gap_weights``: series with missing samples keep the weights of their
+    expected periodogram (built once per series: worth it for the few gapped lines of a scan, fitted
+    many times; not for many simulated lines of one length, which the FFT path takes together).
     """
     total, groups = as_groups(x)
     out: list[tuple[NDArray[np.int64], Spectra]] = []
@@ -308,12 +316,12 @@ def spectra_groups(
     for idx, arr in groups:
         _, I, _ = masked_periodogram(arr)
         if exact:
-            out.append((idx, shared_spectra(arr, I)))
+            out.append((idx, shared_spectra(arr, I, gap_weights)))
         else:
             by_width.setdefault(bucket_width(I.shape[1]), []).append((idx, arr, I))
     for width, parts in sorted(by_width.items()):
         idx = np.concatenate([p[0] for p in parts])
-        S = pack_spectra([(a, i) for _, a, i in parts], width)
+        S = pack_spectra([(a, i) for _, a, i in parts], width, gap_weights)
         # batches of at most ~max_elements periodogram ordinates (2 MB per array): memory stays
         # bounded, and each NumPy call is long enough that threads seldom wait for the GIL (two
         # threads against one for 2^15 and 2^18: python benchmarks/threads.py); every series is

@@ -41,10 +41,14 @@ def fit_wn_fgn(
     *,
     bounds: tuple[float, float] = (0.5, 0.99),
     debiased: bool = False,
+    gap_weights: bool = True,
 ) -> WhittleFit:
-    """Joint Whittle fit of white noise + fGn to each series (debiased Whittle as an option)."""
+    """Joint Whittle fit of white noise + fGn to each series (debiased Whittle as an option);
+    ``gap_weights`` as for :func:`~tlsnoise.noise.estimators.batching.spectra_groups`."""
     shape = fgn_shape(bounds, debiased)
-    return run_spectra(x, lambda S: fit_coloured(S, shape, mixture=True), exact=debiased)
+    return run_spectra(
+        x, lambda S: fit_coloured(S, shape, mixture=True), exact=debiased, gap_weights=gap_weights
+    )
 
 
 def fit_wn_powerlaw(
@@ -208,36 +212,104 @@ def debiased_order(ns: Sequence[int], tapers: Sequence[Any]) -> np.ndarray:
     return np.concatenate([full[np.argsort(ns[full], kind="stable")], np.flatnonzero(gap)]).astype(np.int64)
 
 
+MAX_GAP_WEIGHTS = 20_000_000  # weights (160 MB) at most for the gapped series of a pooled fit
+SMALL_GROUP = 400_000  # weights of one length's series below which a product beats the FFTs
+
+
+class GappedFgn:
+    """The exact expected periodogram of unit fGn (and its H-derivative) at the Fourier frequencies
+    of series with missing samples, one after the other (:mod:`tlsnoise.noise.missing`), for fits
+    with one ``H`` for all of them.
+
+    Series of a length that few series share (their weights at most :data:`SMALL_GROUP`): their
+    linear maps from the autocovariance (:func:`~tlsnoise.noise.missing.periodogram_weights`) are
+    stacked into one matrix, built once (at most :data:`MAX_GAP_WEIGHTS` weights), so that they cost
+    one matrix product together; the others are evaluated by FFT, one call per length for all of its
+    series (:func:`~tlsnoise.noise.missing.masked_expected_periodogram`).
+    """
+
+    def __init__(self, masks: Sequence[Any]) -> None:
+        from ..missing import periodogram_weights, stack_groups
+
+        self.nmax = max(g.n for g in masks)
+        sizes = [(g.n - 1) // 2 for g in masks]
+        self.size = int(sum(sizes))
+        offs = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        by_n: dict[int, list[int]] = {}
+        for i, g in enumerate(masks):
+            by_n.setdefault(g.n, []).append(i)
+        # a length with few series: its weights (a product costs less than the FFTs' overhead); a
+        # length with many: by FFT, all of them at once
+        small = [idx for n, idx in by_n.items() if len(idx) * ((n - 1) // 2) * n <= SMALL_GROUP]
+        n_small = sum(sizes[i] for idx in small for i in idx)
+        if n_small * self.nmax > MAX_GAP_WEIGHTS:
+            small = []
+        self.rows = np.concatenate(
+            [np.arange(offs[i], offs[i + 1]) for idx in small for i in idx] or [np.zeros(0, np.int64)]
+        )
+        self.W = np.zeros((self.rows.size, self.nmax)) if small else None
+        r = 0
+        for idx in small:
+            for i in idx:
+                g = masks[i]
+                self.W[r : r + sizes[i], : g.n] = periodogram_weights(g)[0]
+                r += sizes[i]
+        done = {i for idx in small for i in idx}
+        self.parts: list[tuple[np.ndarray, Any]] = []
+        for idx in by_n.values():
+            if idx[0] in done:
+                continue
+            pos = np.concatenate([np.arange(offs[i], offs[i + 1]) for i in idx])
+            self.parts.append((pos, stack_groups([masks[i] for i in idx])))
+
+    def __call__(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(g, dg)`` of shape ``(k, size)`` for ``p`` of shape ``(k, 1)``."""
+        from ..acvf import fgn_acvf, fgn_acvf_dH
+
+        rows = np.atleast_2d(p)
+        g = np.empty((rows.shape[0], self.size))
+        dg = np.empty_like(g)
+        if self.W is not None:
+            lags = np.arange(self.nmax)
+            g[:, self.rows] = fgn_acvf(rows, lags) @ self.W.T
+            dg[:, self.rows] = fgn_acvf_dH(rows, lags) @ self.W.T
+        for pos, grp in self.parts:
+            g[:, pos], dg[:, pos] = _masked_fgn(grp, rows)
+        return g, dg
+
+
 def debiased_fgn_values(lengths: ArrayLike, tapers: Sequence[Any] | None = None):
     """``(w, n, p, cache) -> (g, dg)``: the expected periodogram of unit fGn (and its H-derivative)
     at the Fourier frequencies of series of the given ``lengths``, one after the other, for
-    parameters ``p`` of shape ``(k, 1)`` (the debiased Whittle shape of a pooled fit).  Series of one
-    length must follow each other (:func:`debiased_order`); ``tapers``: per series the
+    parameters ``p`` of shape ``(k, 1)`` (the debiased Whittle shape of a pooled fit).  Complete
+    series of one length must follow each other and the series with missing samples come last
+    (:func:`debiased_order`); ``tapers``: per series the
     :class:`~tlsnoise.noise.missing.MaskGroup` of its gaps or ``None``."""
-    from ..missing import stack_groups
     from ..spectra import fgn_expected_periodogram
 
     lengths = np.asarray(lengths, np.int64)
     tapers = list(tapers) if tapers is not None else [None] * lengths.size
-    runs: list[tuple[int, bool, list]] = []  # (n, gapped, masks of the run)
+    blocks: list[tuple[int, int]] = []  # (n, count) of the complete series
+    gapped = [t for t in tapers if t is not None]
     for n, t in zip(lengths.tolist(), tapers, strict=True):
-        if runs and runs[-1][0] == n and runs[-1][1] == (t is not None):
-            runs[-1][2].append(t)
+        if t is not None:
+            continue
+        if blocks and blocks[-1][0] == n:
+            blocks[-1] = (n, blocks[-1][1] + 1)
         else:
-            runs.append((n, t is not None, [t]))
-    blocks = [(n, len(ts), stack_groups(ts) if gapped else None) for n, gapped, ts in runs]
+            blocks.append((n, 1))
+    tail = GappedFgn(gapped) if gapped else None
 
     def values(_w, _n, p, _cache):
         g, dg = [], []
-        for n, k, t in blocks:
-            if t is None:
-                gj, dgj = fgn_expected_periodogram(n, p, deriv=True)
-                g.append(np.tile(gj, k))
-                dg.append(np.tile(dgj, k))
-            else:
-                gj, dgj = _masked_fgn(t, p)
-                g.append(gj)
-                dg.append(dgj)
+        for n, k in blocks:
+            gj, dgj = fgn_expected_periodogram(n, p, deriv=True)
+            g.append(np.tile(gj, k))
+            dg.append(np.tile(dgj, k))
+        if tail is not None:
+            gj, dgj = tail(p)
+            g.append(gj)
+            dg.append(dgj)
         return np.concatenate(g, axis=-1), np.concatenate(dg, axis=-1)
 
     return values
@@ -259,27 +331,16 @@ def _masked_fgn(masks: Any, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def _with_gaps(shape: Shape, ns: Sequence[int], tapers: Sequence[Any]) -> Shape:
     """``shape`` at the pooled frequencies (input order) with the frequencies of every series that
-    has missing samples given its exact expected periodogram (:mod:`tlsnoise.noise.missing`)."""
-    from ..missing import stack_groups
-
+    has missing samples given its exact expected periodogram (:class:`GappedFgn`)."""
     offs = np.concatenate([[0], np.cumsum([(n - 1) // 2 for n in ns])]).astype(np.int64)
-    by_n: dict[int, list[int]] = {}
-    for i, t in enumerate(tapers):
-        if t is not None:
-            by_n.setdefault(int(ns[i]), []).append(i)
-    parts = [
-        (
-            np.concatenate([np.arange(offs[i], offs[i + 1]) for i in idx]),
-            stack_groups([tapers[i] for i in idx]),
-        )
-        for idx in by_n.values()
-    ]
+    idx = [i for i, t in enumerate(tapers) if t is not None]
+    pos = np.concatenate([np.arange(offs[i], offs[i + 1]) for i in idx])
+    gapped = GappedFgn([tapers[i] for i in idx])
 
     def fn(w, n, p, cache):
         g, dg = shape.fn(w, n, p, cache)
         g, dg = g.copy(), dg.copy()
-        for pos, t in parts:
-            g[..., pos], dg[..., pos] = _masked_fgn(t, p)
+        g[..., pos], dg[..., pos] = gapped(p)
         return g, dg
 
     return Shape(shape.name + "_gaps", shape.param, shape.lo, shape.hi, shape.grid, fn, "none")

@@ -14,7 +14,7 @@ from numpy.typing import NDArray
 
 from ...errors import TlsnoiseError
 from ..acvf import fgn_acvf, fgn_acvf_dH
-from ..missing import MaskGroup, masked_expected_periodogram
+from ..missing import MaskGroup
 from ..spectra import fgn_basis, fgn_expected_periodogram, fgn_sd_and_dH
 
 U = 1.0 / (2.0 * np.pi)  # white-noise shape: unit variance per rad/sample
@@ -111,12 +111,17 @@ def gapped_values(
     if shape.gaps == "none" or not gaps:
         return g, dg
     g, dg = g.copy(), dg.copy()
+    # the autocovariances of every gapped series at once (to the longest length), then per length
+    every = np.concatenate([rows for rows, _ in gaps])
+    lags = np.arange(max(grp.n for _, grp in gaps))
+    H = p[every, None]
+    acv = np.stack([fgn_acvf(H, lags), fgn_acvf_dH(H, lags)])  # (2, rows, lags)
+    a = 0
     for rows, grp in gaps:
-        lags = np.arange(grp.n)
-        H = p[rows, None]
         m = (grp.n - 1) // 2
-        g[rows, :m] = masked_expected_periodogram(grp, fgn_acvf(H, lags))
-        dg[rows, :m] = masked_expected_periodogram(grp, fgn_acvf_dH(H, lags))
+        e = grp.expected(acv[:, a : a + rows.size, : grp.n])
+        g[rows, :m], dg[rows, :m] = e[0], e[1]
+        a += rows.size
     return g, dg
 
 

@@ -1,4 +1,5 @@
-"""The misclosures of one or several targets as segments (contiguous runs of lines)."""
+"""The misclosures of one or several targets as segments (runs along the lines; a segment may hold
+missing samples, gaps in time that its spectrum accounts for: :mod:`tlsnoise.noise.missing`)."""
 
 from __future__ import annotations
 
@@ -34,6 +35,10 @@ class SourceData:
         leaves it out when it does not vary) or ``None`` when some point has no positive intensity.
     names
         One name per target.
+    pos, spans
+        With gaps: ``(m,)`` time index of every sample within its segment and ``(k,)`` the
+        segments' lengths on the time axis (missing samples included); ``None`` when every segment
+        is contiguous.
     """
 
     w: NDArray[np.float64]
@@ -44,10 +49,17 @@ class SourceData:
     log_inc: NDArray[np.float64]
     log_int: NDArray[np.float64] | None
     names: tuple[str, ...] = ()
+    pos: NDArray[np.int64] | None = None
+    spans: NDArray[np.int64] | None = None
 
     @property
     def m(self) -> int:
         return int(self.w.size)
+
+    @property
+    def span(self) -> NDArray[np.int64]:
+        """Length of every segment on its time axis (``lengths`` when no segment has gaps)."""
+        return self.lengths if self.spans is None else self.spans
 
     @cached_property
     def seg(self) -> NDArray[np.int64]:
@@ -75,6 +87,8 @@ class SourceData:
             self.log_inc[idx],
             None if self.log_int is None else self.log_int[idx],
             self.names,
+            None if self.pos is None else self.pos[idx],
+            None if self.spans is None else self.spans[keep],
         )
 
 
@@ -86,8 +100,9 @@ def source_data(
     intensity: ArrayLike | None = None,
     min_length: int = 64,
     name: str = "",
+    max_gap: int = 0,
 ) -> SourceData:
-    """Cut the inliers of one target into contiguous segments of lines.
+    """Cut the inliers of one target into segments of lines.
 
     Parameters
     ----------
@@ -98,7 +113,10 @@ def source_data(
     intensity
         Intensity of each inlier (``None``, NaN or constant: no intensity model).
     min_length
-        Shortest segment used (shorter runs carry too few frequencies).
+        Fewest observed samples of a segment used (shorter runs carry too few frequencies).
+    max_gap
+        Longest run of missing rows kept inside a segment (0: contiguous segments); the residual
+        series' ``--max-gap`` (:func:`tlsnoise.extraction.residuals.line_series_points`).
     """
     cols = np.asarray(cols, np.int64)
     rows = np.asarray(rows, np.int64)
@@ -108,18 +126,24 @@ def source_data(
         raise TlsnoiseError("cols, rows, w must have one entry per point and B three", field="B")
     if min_length < 8:
         raise TlsnoiseError(f"min_length must be >= 8, got {min_length}", field="min_length")
-    brk = np.flatnonzero((np.diff(cols) != 0) | (np.diff(rows) != 1)) + 1
+    if max_gap < 0:
+        raise TlsnoiseError(f"max_gap must be >= 0, got {max_gap}", field="max_gap")
+    brk = np.flatnonzero((np.diff(cols) != 0) | (np.diff(rows) > int(max_gap) + 1)) + 1
     a = np.r_[0, brk].astype(np.int64)
     n = np.diff(np.r_[a, w.size]).astype(np.int64)
     keep = n >= min_length
     if not keep.any():
         raise TlsnoiseError(
-            f"no contiguous run of at least {min_length} samples along a line: the source model needs "
-            "whole lines of the target (enlarge the region)",
+            f"no run of at least {min_length} samples along a line (gaps of at most {max_gap} missing "
+            "samples inside it): the source model needs whole lines of the target (enlarge the region)",
             field="min_length",
         )
     idx = np.concatenate([np.arange(s, s + k) for s, k in zip(a[keep], n[keep], strict=True)])
     lengths = n[keep]
+    first = np.repeat(rows[a[keep]], lengths)
+    pos = rows[idx] - first
+    spans = rows[a[keep] + lengths - 1] - rows[a[keep]] + 1
+    gapped = bool(np.any(spans != lengths))
     starts = np.r_[0, np.cumsum(lengths)[:-1]].astype(np.int64)
     Bk = B[idx]
     cosa = np.clip(np.abs(Bk[:, 0]), 1e-6, 1.0)
@@ -137,16 +161,18 @@ def source_data(
         -np.log(cosa),
         log_int,
         (name,),
+        pos if gapped else None,
+        spans.astype(np.int64) if gapped else None,
     )
 
 
-def plane_source_data(plane: Any, min_length: int = 64, name: str = "") -> SourceData:
+def plane_source_data(plane: Any, min_length: int = 64, name: str = "", max_gap: int = 0) -> SourceData:
     """The misclosures of a :class:`~tlsnoise.extraction.target.PlaneAnalysis` as segments for the
     source model (:func:`source_data`)."""
     mc = plane.misclosures
     if mc is None:
         raise TlsnoiseError("this plane analysis kept no misclosures", field="sources")
-    return source_data(mc.cols, mc.rows, mc.w, mc.B, mc.intensity, min_length, name)
+    return source_data(mc.cols, mc.rows, mc.w, mc.B, mc.intensity, min_length, name, max_gap)
 
 
 def combine(parts: list[SourceData]) -> SourceData:
@@ -155,6 +181,7 @@ def combine(parts: list[SourceData]) -> SourceData:
         raise TlsnoiseError("no target", field="targets")
     offs = np.cumsum([0] + [p.m for p in parts])
     has_int = all(p.log_int is not None for p in parts)
+    gapped = any(p.pos is not None for p in parts)
     return SourceData(
         np.concatenate([p.w for p in parts]),
         np.concatenate([p.B for p in parts]),
@@ -164,7 +191,16 @@ def combine(parts: list[SourceData]) -> SourceData:
         np.concatenate([p.log_inc for p in parts]),
         np.concatenate([p.log_int for p in parts]) if has_int else None,
         tuple(nm for p in parts for nm in p.names),
+        np.concatenate([p.pos if p.pos is not None else _contiguous_pos(p) for p in parts])
+        if gapped
+        else None,
+        np.concatenate([p.span for p in parts]) if gapped else None,
     )
+
+
+def _contiguous_pos(p: SourceData) -> NDArray[np.int64]:
+    """Time index of every sample within its segment for contiguous segments."""
+    return np.arange(p.m) - np.repeat(p.starts, p.lengths)
 
 
 def normalise_intensity(data: SourceData, spread_min: float = 0.01) -> SourceData:

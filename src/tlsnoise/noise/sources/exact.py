@@ -76,7 +76,8 @@ def exact_neg2loglik(
     kappa: float = 0.0,
     b: float = 0.0,
 ) -> float:
-    """Exact Gaussian ``-2 log L`` of the misclosures under the source model (dense per segment).
+    """Exact Gaussian ``-2 log L`` of the misclosures under the source model (dense per segment;
+    a segment's missing samples are simply absent from its covariance).
 
     The reference for the Whittle approximation on small cases: ``Cov(w)`` of a segment is
     ``sum_(s,s') diag(B_s g_s) T_ss' diag(B_s' g_s')`` with ``T`` the white + fGn blocks of the
@@ -87,24 +88,25 @@ def exact_neg2loglik(
     from ..acvf import fgn_acvf
 
     out = 0.0
-    for a, n in zip(data.starts, data.lengths, strict=True):
+    for a, n, span in zip(data.starts, data.lengths, data.span, strict=True):
         sl = slice(a, a + n)
         B = data.B[sl]
         expo = kappa * data.log_inc[sl] + (b * data.log_int[sl] if data.log_int is not None else 0.0)
         scale = np.stack([B[:, 0] * np.exp(expo), B[:, 1], B[:, 2]], axis=1)
-        lag = np.abs(np.arange(n)[:, None] - np.arange(n)[None, :])
+        t = np.arange(n) if data.pos is None else data.pos[sl]  # missing samples: their rows left out
+        lag = np.abs(t[:, None] - t[None, :])
         C = np.zeros((n, n))
         T = {}
         for k, s in enumerate(SOURCES):
             v = values[s]
-            col = v["sigma"] ** 2 * v["R"] * fgn_acvf(v["H"], np.arange(n))
+            col = v["sigma"] ** 2 * v["R"] * fgn_acvf(v["H"], np.arange(span))
             col[0] += v["sigma"] ** 2 * (1 - v["R"])
             T[s] = col[lag]
             C += scale[:, k, None] * T[s] * scale[None, :, k]
         if rho:
             vp, vl = values["phi"], values["lam"]
             cx = rho * vp["sigma"] * vl["sigma"] * math.sqrt(vp["R"] * vl["R"])
-            Tx = cx * fgn_acvf(0.5 * (vp["H"] + vl["H"]), np.arange(n))[lag]
+            Tx = cx * fgn_acvf(0.5 * (vp["H"] + vl["H"]), np.arange(span))[lag]
             C += scale[:, 1, None] * Tx * scale[None, :, 2] + scale[:, 2, None] * Tx * scale[None, :, 1]
         cf = cho_factor(C, lower=True)
         x = data.w[sl]

@@ -33,12 +33,18 @@ class Spectral:
     uidx: NDArray[np.int64] | None = None  # row of M of every debiased frequency row
     short_rows: NDArray[np.int64] | None = None  # the debiased frequency rows
     long_rows: NDArray[np.int64] | None = None  # the rows evaluated with the spectral density
+    # segments with missing samples, by length: (their frequency rows, their masks); their rows get
+    # the exact expected periodogram of the masked, centred segment (tlsnoise.noise.missing)
+    gap_groups: tuple = ()
 
     def shape(self, H: float, deriv: bool = True) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
         """Unit-variance fGn(H) at every frequency row, and its H-derivative: the expected periodogram
         of the segment's length (debiased Whittle, Sykulski et al. 2019) for the segments of at most
         :data:`DEBIAS_MAX_N` samples, the spectral density for longer ones (where the leakage the
-        debiasing corrects is small) and for ``debiased=False``."""
+        debiasing corrects is small) and for ``debiased=False``; a segment with missing samples
+        always gets its exact expected periodogram
+        (:func:`tlsnoise.noise.missing.masked_expected_periodogram`), which the density does not
+        approximate."""
         g = np.empty(self.omega.size)
         dg = np.empty(self.omega.size) if deriv else None
         long = self.long_rows
@@ -55,6 +61,15 @@ class Spectral:
             g[self.short_rows] = u[self.uidx]
             if deriv:
                 dg[self.short_rows] = (self.M @ fgn_acvf_dH(H, lags))[self.uidx]
+        if self.gap_groups:
+            from ..acvf import fgn_acvf, fgn_acvf_dH
+            from ..missing import masked_expected_periodogram
+
+            for rows, grp in self.gap_groups:
+                lags = np.arange(grp.n)
+                g[rows] = masked_expected_periodogram(grp, np.atleast_2d(fgn_acvf(H, lags))).ravel()
+                if deriv:
+                    dg[rows] = masked_expected_periodogram(grp, np.atleast_2d(fgn_acvf_dH(H, lags))).ravel()
         return g, dg
 
     @classmethod
@@ -65,8 +80,9 @@ class Spectral:
         om, I, fs = [], [], []
         groups = []
         row = 0
-        for n in np.unique(data.lengths):
-            segs = np.flatnonzero(data.lengths == n)
+        cont = data.span == data.lengths  # segments without missing samples
+        for n in np.unique(data.lengths[cont]):
+            segs = np.flatnonzero(cont & (data.lengths == n))
             nf = (int(n) - 1) // 2
             if nf < 1:
                 continue
@@ -79,6 +95,30 @@ class Spectral:
                 X = data.w[data.starts[segs][:, None] + np.arange(n)[None, :]]
                 F = np.fft.rfft(X, axis=-1)[:, 1 : nf + 1]
                 I.append(((F.real**2 + F.imag**2) / (TWO_PI * n)).ravel())
+        gap_groups, gap_rows = [], []
+        if not cont.all():
+            from ..missing import mask_group
+
+            pos = data.pos
+            for n in np.unique(data.span[~cont]):
+                segs = np.flatnonzero(~cont & (data.span == n))
+                nf = (int(n) - 1) // 2
+                if nf < 1:
+                    continue
+                obs = np.zeros((segs.size, int(n)))
+                X = np.zeros((segs.size, int(n)))
+                for j, sg in enumerate(segs):
+                    sl = slice(data.starts[sg], data.starts[sg] + data.lengths[sg])
+                    obs[j, pos[sl]] = 1.0
+                    X[j, pos[sl]] = data.w[sl] - data.w[sl].mean()  # centred on the observed mean
+                rows = np.arange(row, row + segs.size * nf)
+                row += segs.size * nf
+                gap_groups.append((rows, mask_group(obs)))
+                om.append(np.tile(TWO_PI * np.arange(1, nf + 1) / n, segs.size))
+                fs.append(np.repeat(segs, nf))
+                if with_periodogram:
+                    F = np.fft.rfft(X, axis=-1)[:, 1 : nf + 1]
+                    I.append(((F.real**2 + F.imag**2) / (TWO_PI * obs.sum(axis=1)[:, None])).ravel())
         omega = np.concatenate(om)
         fseg = np.concatenate(fs)
         Iv = np.concatenate(I) if with_periodogram else np.zeros_like(omega)
@@ -98,6 +138,25 @@ class Spectral:
         # of that length; lengths above DEBIAS_MAX_N (or beyond the size cap) use the density
         short, uidx, blocks, n_u, entries = [], [], [], 0, 0
         nmax = 1
+        # segments with missing samples: their own weight rows (the exact expectation of their
+        # masked, centred periodogram, tlsnoise.noise.missing), within the size cap; the rest by FFT
+        from ..missing import periodogram_weights
+
+        fft_groups = []
+        for rows, grp in gap_groups:
+            n, k = grp.n, grp.obs.shape[0]
+            nf = (n - 1) // 2
+            if entries + k * nf * n > DEBIAS_MAX_ENTRIES:
+                fft_groups.append((rows, grp))
+                gap_rows.append(rows)
+                continue
+            entries += k * nf * n
+            nmax = max(nmax, n)
+            blocks.append((n, periodogram_weights(grp).reshape(k * nf, n)))
+            short.append(rows)
+            uidx.append(np.arange(n_u, n_u + k * nf))
+            n_u += k * nf
+        gap_groups = fft_groups
         if debiased:
             for n, a, k, nf in groups:
                 if n > DEBIAS_MAX_N or entries + nf * n > DEBIAS_MAX_ENTRIES:
@@ -122,6 +181,8 @@ class Spectral:
         short_rows = np.concatenate(short) if short else np.zeros(0, np.int64)
         mask = np.ones(omega.size, bool)
         mask[short_rows] = False
+        for rows in gap_rows:
+            mask[rows] = False
         long_rows = np.flatnonzero(mask)
         basis = fgn_basis(omega[long_rows])
         return cls(
@@ -137,6 +198,7 @@ class Spectral:
             np.concatenate(uidx) if uidx else np.zeros(0, np.int64),
             short_rows,
             long_rows,
+            tuple(gap_groups),
         )
 
     def beta_r(self, kappa: float, b: float) -> tuple[NDArray, NDArray, NDArray]:
