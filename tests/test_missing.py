@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from scipy.linalg import toeplitz
 
+from _source_cases import _small_data, _whittle_within_exact_region
 from tlsnoise.extraction.residuals import detrend, line_series_points
 from tlsnoise.noise.acvf import fgn_acvf
 from tlsnoise.noise.butterworth import paper_separation
@@ -197,3 +198,13 @@ def test_detrend_over_observed_samples():
     x[[4, 30]] = np.nan
     y = detrend(x, "linear")
     assert np.isnan(y[[4, 30]]).all() and np.nanmax(np.abs(y)) < 1e-12
+
+
+def test_with_gaps_the_whittle_estimate_is_near_the_exact_likelihood_maximum():
+    """The same with 3 % of the samples missing, kept as gaps inside the segments: the exact
+    likelihood leaves the missing samples out of each segment's covariance, the Whittle fit uses the
+    masked periodogram's exact expectation (tlsnoise.noise.missing)."""
+    data = _small_data(6, k=45, missing=0.03)
+    assert data.pos is not None and int((data.span - data.lengths).sum()) > 100
+    assert data.span.tolist() == [128] * 45
+    _whittle_within_exact_region(data)

@@ -12,9 +12,9 @@ import math
 import numpy as np
 import pytest
 
+from _source_cases import _small_data, _whittle_within_exact_region
 from tlsnoise.extraction.target import Points, PolarPrior, fit_points
 from tlsnoise.noise import sources as S
-from tlsnoise.noise.acvf import fgn_acvf
 from tlsnoise.simulation import ChannelNoise, PanelScenario, simulate_panel
 from tlsnoise.simulation.plan import PlannedTarget, plan_targets
 
@@ -129,54 +129,6 @@ def test_incidence_dependent_range_noise_is_not_taken_for_angle_noise():
         assert const.params[s]["sigma"] > 1.5 * A  # what a constant sigma_r would report
 
 
-def _exact_values(theta):
-    out = {}
-    for k, s in enumerate(S.SOURCES):
-        a, c, H = theta[3 * k : 3 * k + 3]
-        out[s] = {"sigma": math.sqrt(a + c), "R": c / (a + c), "H": H}
-    return out
-
-
-SMALL = {"r": (0.3e-3, 0.5, 0.75), "phi": (A, 0.5, 0.75), "lam": (A, 0.5, 0.75)}
-
-
-def _small_data(seed: int, k: int = 90, missing: float = 0.0) -> S.SourceData:
-    """Segments with slowly varying Jacobians and misclosures drawn from the exact model
-    (:data:`SMALL`: a moderate H, whose variance 128-sample segments determine); ``missing``: the
-    share of samples then removed at random, kept as gaps inside the segments."""
-    rng = np.random.default_rng(seed)
-    n = 128
-    t = np.arange(n)
-    ws, Bs = [], []
-    for j in range(k):
-        u = (j % 3) / 2  # three kinds of segment: range only, phi-sensitive, lam-sensitive
-        B = np.stack(
-            [
-                0.9 + 0.05 * np.sin(t / n + j),
-                (60.0 if j % 3 == 1 else 2.0) * (1 + 0.05 * u) + 1.0 * t / n,
-                (60.0 if j % 3 == 2 else 2.0) + 1.0 * np.sin(t / n + j),
-            ],
-            axis=1,
-        )
-        w = np.zeros(n)
-        for si, s in enumerate(S.SOURCES):
-            sigma, R, H = SMALL[s]
-            col = sigma**2 * R * fgn_acvf(H, t)
-            col[0] += sigma**2 * (1 - R)
-            C = col[np.abs(t[:, None] - t[None, :])]
-            w += B[:, si] * (np.linalg.cholesky(C) @ rng.standard_normal(n))
-        ws.append(w)
-        Bs.append(B)
-    cols = np.repeat(np.arange(k), n)
-    rows = np.tile(t, k)
-    if missing:
-        keep = rng.random(cols.size) >= missing
-        keep[rows == 0] = keep[rows == n - 1] = True  # the segments keep their span
-        w, B = np.concatenate(ws)[keep], np.concatenate(Bs)[keep]
-        return S.source_data(cols[keep], rows[keep], w, B, min_length=32, max_gap=3)
-    return S.source_data(cols, rows, np.concatenate(ws), np.concatenate(Bs), min_length=32)
-
-
 def test_whittle_estimate_is_near_the_exact_likelihood_maximum():
     """The exact Gaussian likelihood (dense per segment), maximised from the Whittle estimate:
     the Whittle estimate lies inside the exact likelihood's 95 % confidence region (its -2 log L
@@ -184,44 +136,6 @@ def test_whittle_estimate_is_near_the_exact_likelihood_maximum():
     error of the exact maximum's: the locally stationary approximation costs less than the
     precision the data give."""
     _whittle_within_exact_region(_small_data(5, k=45))
-
-
-def test_with_gaps_the_whittle_estimate_is_near_the_exact_likelihood_maximum():
-    """The same with 3 % of the samples missing, kept as gaps inside the segments: the exact
-    likelihood leaves the missing samples out of each segment's covariance, the Whittle fit uses the
-    masked periodogram's exact expectation (tlsnoise.noise.missing)."""
-    data = _small_data(6, k=45, missing=0.03)
-    assert data.pos is not None and int((data.span - data.lengths).sum()) > 100
-    assert data.span.tolist() == [128] * 45
-    _whittle_within_exact_region(data)
-
-
-def _whittle_within_exact_region(data):
-    from scipy.optimize import minimize
-    from scipy.stats import chi2
-
-    fit = S.fit_sources(data, prior={"r": 0.3e-3, "phi": A, "lam": A}, range_models="constant", cross=False)
-    assert all(fit.params[s]["identified"]["sigma"] for s in S.SOURCES)
-    th = fit.theta.copy()
-    act = np.flatnonzero(S.active_mask("constant", {}, True))
-    se = np.sqrt(np.diag(fit.cov))
-
-    def theta(z):
-        t = th.copy()
-        t[act] = th[act] + z * se
-        return t
-
-    def f(z):
-        t = theta(z)
-        if np.any(t[[0, 1, 3, 4, 6, 7]] <= 0) or np.any((t[[2, 5, 8]] <= 0.01) | (t[[2, 5, 8]] >= 0.99)):
-            return 1e30
-        return S.exact_neg2loglik(_exact_values(t), data)
-
-    res = minimize(f, np.zeros(act.size), method="Powell", options={"xtol": 1e-2, "ftol": 1e-7})
-    assert f(np.zeros(act.size)) - res.fun <= chi2.ppf(0.95, act.size)
-    ex = _exact_values(theta(res.x))
-    for s in S.SOURCES:
-        assert abs(fit.params[s]["sigma"] - ex[s]["sigma"]) <= fit.params[s]["se"]["sigma"], s
 
 
 def test_exact_likelihood_of_white_noise_is_the_closed_form():
