@@ -117,9 +117,16 @@ def test_constant_and_nan_series(tmp_path):
     p.write_text("r,phi\n" + "".join(f"{math.sin(i)},1.0\n" for i in range(50)))
     expect_error(run_cli("series", str(p)), "'phi'", "constant")
     p.write_text(
-        "r,phi\n" + "".join(f"{math.sin(i)},{math.cos(i) if i != 7 else 'nan'}\n" for i in range(50))
+        "r,phi\n" + "".join(f"{math.sin(i)},{math.cos(i) if i != 7 else 'inf'}\n" for i in range(50))
     )
-    expect_error(run_cli("series", str(p)), "line 9", "'phi'", "non-finite")
+    expect_error(run_cli("series", str(p)), "line 9", "'phi'", "infinite value")
+    # nan is a missing sample: a gap in time inside the series
+    p.write_text(
+        "r,phi\n" + "".join(f"{math.sin(i)},{math.cos(1.3 * i) if i != 7 else 'nan'}\n" for i in range(50))
+    )
+    res = run_cli("series", str(p), "--json")
+    assert res.returncode == 0, res.stderr
+    assert json.loads(res.stdout)["n_missing"] == {"r": 0, "phi": 1}
 
 
 @pytest.fixture(scope="module")

@@ -78,10 +78,12 @@ def test_read_series_headerless_and_errors(tmp_path):
     p.write_text("1 2\n3 4\n5 6\n")
     cols = read_series(p)
     assert list(cols) == ["c1", "c2"] and cols["c2"].tolist() == [2, 4, 6]
-    p.write_text("a;b\n1;2\n3;nan\n")
-    with pytest.raises(TlsnoiseError, match="non-finite") as ei:
+    p.write_text("a;b\n1;2\n3;inf\n")
+    with pytest.raises(TlsnoiseError, match="infinite value") as ei:
         read_series(p)
     assert ei.value.line == 3 and ei.value.field == "b"
+    p.write_text("a;b\n1;2\n3;nan\n")  # nan: a missing sample
+    assert np.isnan(read_series(p)["b"][1])
     p.write_text("a,b\n1,2\n3\n")
     with pytest.raises(TlsnoiseError, match="expected 2 values") as ei:
         read_series(p)
@@ -93,7 +95,7 @@ def test_read_series_headerless_and_errors(tmp_path):
 
 def test_series_cli_errors(tmp_path):
     p = tmp_path / "bad.csv"
-    p.write_text("r,phi\n1,2\n3,nan\n")
+    p.write_text("r,phi\n1,2\n3,inf\n")
     res = run_cli("series", str(p))
     assert res.returncode == 2 and "line 3" in res.stderr and "'phi'" in res.stderr
     assert len(res.stderr.strip().splitlines()) == 1
@@ -127,5 +129,6 @@ def test_series_json_has_the_layout_of_a_line_of_result_json(series_file, tmp_pa
     position = {"column", "segment", "row_start", "row_stop", "n_missing"}
     assert keys({k: v for k, v in line.items() if k not in position}) == keys(
         # beyond a line: the file, f_laser, and the per-series verdict and bounds
-        {k: v for k, v in out.items() if k not in ("file", "f_laser_hz", "adequacy", "bounds")}
+        # beyond a line: also the missing samples per channel (a line counts them once)
+        {k: v for k, v in out.items() if k not in ("file", "f_laser_hz", "adequacy", "bounds", "n_missing")}
     )

@@ -68,8 +68,9 @@ def main() -> int:
     k = np.sqrt(a.reps)
 
     def cell(v: list[float]) -> str:
-        if not np.all(np.isfinite(v)):
-            return "no run of 128"
+        bad = int(np.sum(~np.isfinite(v)))
+        if bad:
+            return f"no run of {MIN_RUN} in {bad} of {len(v)}"
         return f"{np.mean(v):+.3f} +- {np.std(v, ddof=1) / k:.3f}".lstrip("+")
 
     for H0 in (0.95, 0.8):

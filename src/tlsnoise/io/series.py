@@ -97,11 +97,12 @@ def _is_float(s: str) -> bool:
 
 def _check(cols: dict[str, NDArray[np.float64]], p: Path, line_nos: list[int] | None):
     for name, v in cols.items():
-        bad = np.flatnonzero(~np.isfinite(v))
+        bad = np.flatnonzero(np.isinf(v))  # NaN is a missing sample (tlsnoise.noise.missing)
         if bad.size:
             where = {"line": line_nos[bad[0]]} if line_nos else {}
             raise TlsnoiseError(
-                f"non-finite value (NaN or inf) at sample {bad[0] + 1}; expected finite residuals",
+                f"infinite value at sample {bad[0] + 1}; expected finite residuals (nan marks a missing "
+                "sample)",
                 path=p,
                 field=name,
                 **where,

@@ -57,11 +57,12 @@ def characterize_columns(
     profile bounds where an estimate sits at a bound (:func:`tlsnoise.noise.intervals.edge_bounds`).
     """
     for k, v in columns.items():
-        if v.size < 8:
+        n_obs = int(np.sum(~np.isnan(v)))
+        if n_obs < 8:
             raise TlsnoiseError(
-                f"only {v.size} samples; expected a series of at least 8", path=source, field=k
+                f"only {n_obs} observed samples; expected a series of at least 8", path=source, field=k
             )
-        if not np.ptp(v) > 0:
+        if not np.nanmax(v) - np.nanmin(v) > 0:
             raise TlsnoiseError(
                 "the series is constant (no variance): nothing to estimate", path=source, field=k
             )
@@ -71,6 +72,8 @@ def characterize_columns(
     cross = doc.get("cross", {}).get("phi,lam")
     n = next(iter(doc["channels"].values()))["n"]
     out = {"file": source, "f_laser_hz": f_laser, "n": n, "channels": doc["channels"]}
+    # missing samples (nan in the file) stay gaps in time inside the series (tlsnoise.noise.missing)
+    out["n_missing"] = {k: int(np.isnan(v).sum()) for k, v in columns.items()}
     for ch in out["channels"].values():
         ch["joint_wn_fgn"]["R_model_corrected"] = None
     out["cross"] = cross
