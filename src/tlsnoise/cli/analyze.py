@@ -133,7 +133,13 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"{specs[0].path}: {res.plane.n_points} points on the plane, {res.plane.n_outliers} outliers, "
         f"{len(res.series.segments)} residual series from {ser['n_lines_used']} of {ser['n_lines']} lines "
-        f"(median length {ser['length_median']:.0f}), sigma0 = {res.plane.fit.sigma0:.3f}"
+        f"(median length {ser['length_median']:.0f}"
+        + (
+            f"; {ser['n_missing']} missing samples kept as gaps inside {ser['n_segments_with_gaps']} of them"
+            if ser.get("n_missing")
+            else ""
+        )
+        + f"), sigma0 = {res.plane.fit.sigma0:.3f}"
     )
     pc = res.plane.prior_check()
     rs = res.options.get("prior_rescale")

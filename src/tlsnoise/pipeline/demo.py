@@ -93,7 +93,13 @@ def run_demo(
         f"  plane: {p['n_points']} inliers, {p['n_outliers']} outliers (LMedS, then re-admitted within "
         f"4 robust scales), sigma0 = {p['sigma0']:.3f}",
         f"  residual series: {result['series']['n_segments']} lines, median length "
-        f"{result['series']['length_median']:.0f}",
+        f"{result['series']['length_median']:.0f}"
+        + (
+            f", {result['series']['n_missing']} missing samples kept as gaps inside "
+            f"{result['series']['n_segments_with_gaps']} of them"
+            if result["series"].get("n_missing")
+            else ""
+        ),
         "",
         *_source_lines(result.get("sources") or {}, sc),
         "",

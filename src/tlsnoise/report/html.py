@@ -213,7 +213,14 @@ def render_html(doc: dict[str, Any], figures: dict[str, dict[str, str]], model: 
         ),
         f"<p>Residual series: {doc['series']['n_segments']} lines/segments "
         f"(gap policy {html.escape(doc['series']['policy'])}, minimum length {doc['series']['min_length']}, "
-        f"median length {fnum(doc['series']['length_median'], '.0f')}).</p>",
+        f"median length {fnum(doc['series']['length_median'], '.0f')}"
+        + (
+            f"; {doc['series']['n_missing']} missing samples kept as gaps in time inside "
+            f"{doc['series']['n_segments_with_gaps']} of them, handled by the estimators"
+            if doc["series"].get("n_missing")
+            else ""
+        )
+        + ").</p>",
         *sources_section(doc),
         "<h2>Statistics of the residual series per channel (the paper's Table 2 layout)</h2>",
         "<p>These describe the misclosure as each residual channel shows it (with one condition per "
