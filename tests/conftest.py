@@ -19,6 +19,17 @@ REFERENCE = ROOT / "tests" / "data" / "reference"
 E57 = ROOT / "tests" / "data" / "e57"  # real scans written by other software (README.md there)
 
 
+def pytest_configure(config):
+    """BLAS on one thread in every test process and the CLI runs they start: the xdist workers are
+    the parallelism (one per CPU), and BLAS threads of two workers on two cores busy-wait against each
+    other (the package does the same for its own worker processes).  No number depends on it."""
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=1, user_api="blas")
+
+
 def shared_file(name: str) -> Path:
     """A real scan file of ``tests/data/e57`` (copied into the repository; a missing copy is an
     error), or of ``$TLSNOISE_SHARED/data`` for files not copied."""

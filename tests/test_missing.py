@@ -208,3 +208,19 @@ def test_with_gaps_the_whittle_estimate_is_near_the_exact_likelihood_maximum():
     assert data.pos is not None and int((data.span - data.lengths).sum()) > 100
     assert data.span.tolist() == [128] * 45
     _whittle_within_exact_region(data)
+
+
+def test_weights_and_fft_paths_agree_and_the_budget_bounds_the_weights():
+    """A gapped series is evaluated through its stored periodogram weights while the budget lasts
+    and by FFT beyond it: both give the same fits to rounding."""
+    from tlsnoise.noise.estimators.batching import GapBudget
+
+    rng = np.random.default_rng(8)
+    x = _mixture(0.5, 0.9, 300, 12, rng)
+    x[:, [7, 150, 151]] = np.nan
+    a = fit_wn_fgn(x)  # weights
+    b = fit_wn_fgn(x, gap_weights=False)  # FFT
+    for k in ("R_model", "H", "sigma2"):
+        np.testing.assert_allclose(a[k], b[k], rtol=1e-8)
+    budget = GapBudget(left=3 * 149 * 300)
+    assert budget.take(2, 300) and budget.take(1, 300) and not budget.take(1, 300)

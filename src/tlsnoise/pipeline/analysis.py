@@ -512,7 +512,10 @@ def characterize_lines(
     """Noise characterisation of every line, in chunks (:func:`line_chunks`), on an executor.
 
     The numbers do not depend on the executor or the chunks (every estimator treats each series on
-    its own; see :func:`tlsnoise.noise.estimators.batching.bucket_width`).
+    its own; see :func:`tlsnoise.noise.estimators.batching.bucket_width`).  One exception, in the last
+    bits only: a series with missing samples is evaluated through stored weights or by FFT depending
+    on how many gapped series its chunk holds (:class:`~tlsnoise.noise.estimators.batching.GapBudget`);
+    every executor uses the same chunks, so they agree bit for bit.
     """
     from .executors import concat_results, run_chunks
 

@@ -70,7 +70,7 @@ def as_groups(
     x = series_input(x)
     if isinstance(x, np.ndarray):
         a = x
-        _check_finite(a)
+        _check_values(a)
         return a.shape[0], [(np.arange(a.shape[0]), a)]
     series = x
     lengths = np.array([s.size for s in series])
@@ -78,12 +78,12 @@ def as_groups(
     for n in np.unique(lengths):
         idx = np.flatnonzero(lengths == n)
         arr = np.stack([series[i] for i in idx]) if n > 0 else np.zeros((idx.size, 0))
-        _check_finite(arr, idx)
+        _check_values(arr, idx)
         groups.append((idx, arr))
     return len(series), groups
 
 
-def _check_finite(a: NDArray[np.float64], idx: NDArray[np.int64] | None = None) -> None:
+def _check_values(a: NDArray[np.float64], idx: NDArray[np.int64] | None = None) -> None:
     """Infinite values are errors; NaN marks a missing sample, and every series needs at least
     :data:`MIN_SERIES_LENGTH` observed ones.  ``idx``: the input index of each row (for messages)."""
     if np.isinf(a).any():
@@ -221,16 +221,37 @@ def _scale(x: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.max(np.abs(x), axis=-1)
 
 
-def _gaps(x: NDArray[np.float64], offset: int = 0, weights: bool = True):
+GAP_WEIGHTS_BUDGET = 1 << 22  # periodogram weights (32 MB) at most per call of spectra_groups
+
+
+@dataclass
+class GapBudget:
+    """What is left of the periodogram weights the gapped series of one set may keep: they cost
+    ``m n`` numbers a series but make each evaluation one product; the series beyond the budget
+    are evaluated by FFT (the same expectation; the two differ in the last bits)."""
+
+    left: int = GAP_WEIGHTS_BUDGET
+
+    def take(self, k: int, n: int) -> bool:
+        """Whether ``k`` series of length ``n`` keep their weights (and the budget is charged)."""
+        need = k * ((n - 1) // 2) * n
+        if need > self.left:
+            return False
+        self.left -= need
+        return True
+
+
+def _gaps(x: NDArray[np.float64], offset: int = 0, budget: GapBudget | None = None):
     """``(miss, ((rows, MaskGroup),) or ())`` of ``(k, n)`` series (rows from ``offset``); ``miss`` is
-    ``None`` without missing samples; ``weights``: the masks keep their periodogram weights
-    (:func:`tlsnoise.noise.missing.mask_group`)."""
+    ``None`` without missing samples; the masks keep their periodogram weights while ``budget``
+    allows (:func:`tlsnoise.noise.missing.mask_group`)."""
     nan = np.isnan(x)
     if not nan.any():
         return None, ()
     miss = nan.sum(axis=-1) / x.shape[-1]
     rows = np.flatnonzero(miss > 0)
-    return miss, ((rows + offset, mask_group(~nan[rows], weights=weights)),)
+    keep = budget is not None and budget.take(rows.size, x.shape[-1])
+    return miss, ((rows + offset, mask_group(~nan[rows], weights=keep)),)
 
 
 def _take_gaps(gaps, idx: NDArray[np.int64]):
@@ -243,16 +264,19 @@ def _take_gaps(gaps, idx: NDArray[np.int64]):
     return tuple(out) or None
 
 
-def shared_spectra(x: NDArray[np.float64], I: NDArray[np.float64], gap_weights: bool = True) -> Spectra:
-    """:class:`Spectra` of an ``(B, n)`` batch of equal-length series and their periodograms."""
+def shared_spectra(
+    x: NDArray[np.float64], I: NDArray[np.float64], budget: GapBudget | None = None
+) -> Spectra:
+    """:class:`Spectra` of an ``(B, n)`` batch of equal-length series and their periodograms;
+    ``budget``: for the weights of series with missing samples (:class:`GapBudget`)."""
     B, n = x.shape
     w = fourier_frequencies(n)
-    miss, gaps = _gaps(x, 0, gap_weights)
+    miss, gaps = _gaps(x, 0, budget)
     return Spectra(np.full(B, n), np.full(B, float(w.size)), I, w, None, _scale(x), w, n, miss, gaps or None)
 
 
 def pack_spectra(
-    parts: list[tuple[NDArray[np.float64], NDArray[np.float64]]], width: int, gap_weights: bool = True
+    parts: list[tuple[NDArray[np.float64], NDArray[np.float64]]], width: int, budget: GapBudget | None = None
 ) -> Spectra:
     """One padded :class:`Spectra` of ``width`` frequencies from ``[(series (k, n), I (k, m)), ...]``."""
     B = sum(x.shape[0] for x, _ in parts)
@@ -262,7 +286,7 @@ def pack_spectra(
         # one length: frequencies (and mask) shared by the batch, the same numbers as per series
         x = np.concatenate([x for x, _ in parts])
         I = np.concatenate([i for _, i in parts])
-        sp = shared_spectra(x, I, gap_weights)
+        sp = shared_spectra(x, I, budget)
         mk = I.shape[1]
         if mk == width:
             return Spectra(sp.n, sp.m, sp.I, sp.w, None, sp.scale, w_ref, 0, sp.miss, sp.gaps)
@@ -288,7 +312,7 @@ def pack_spectra(
         mask[r : r + k, :mk] = 1.0
         m[r : r + k] = mk
         scale[r : r + k] = _scale(x)
-        q, gx = _gaps(x, r, gap_weights)
+        q, gx = _gaps(x, r, budget)
         if q is not None:
             miss[r : r + k] = q
             gaps.extend(gx)
@@ -307,21 +331,25 @@ def spectra_groups(
     ``exact``: one batch per length (needed by shapes that depend on ``n``); otherwise one padded batch
     per :func:`bucket_width`, so that series of many lengths (residual runs of a real scan) are fitted
     in a few large batches.  ``gap_weights``: series with missing samples keep the weights of their
-    expected periodogram (built once per series: worth it for the few gapped lines of a scan, fitted
-    many times; not for many simulated lines of one length, which the FFT path takes together).
+    expected periodogram, in input order up to :data:`GAP_WEIGHTS_BUDGET` numbers (built once per
+    series: worth it for the gapped lines of a scan, of many lengths; not for many simulated lines of
+    one length, which the FFT path takes together).  The budget bounds the memory; it makes the last
+    bits of a gapped series' numbers depend on which series share its call (the executors share
+    their chunks, so they agree).
     """
+    budget = GapBudget() if gap_weights else None
     total, groups = as_groups(x)
     out: list[tuple[NDArray[np.int64], Spectra]] = []
     by_width: dict[int, list[tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]]] = {}
     for idx, arr in groups:
         _, I, _ = masked_periodogram(arr)
         if exact:
-            out.append((idx, shared_spectra(arr, I, gap_weights)))
+            out.append((idx, shared_spectra(arr, I, budget)))
         else:
             by_width.setdefault(bucket_width(I.shape[1]), []).append((idx, arr, I))
     for width, parts in sorted(by_width.items()):
         idx = np.concatenate([p[0] for p in parts])
-        S = pack_spectra([(a, i) for _, a, i in parts], width, gap_weights)
+        S = pack_spectra([(a, i) for _, a, i in parts], width, budget)
         # batches of at most ~max_elements periodogram ordinates (2 MB per array): memory stays
         # bounded, and each NumPy call is long enough that threads seldom wait for the GIL (two
         # threads against one for 2^15 and 2^18: python benchmarks/threads.py); every series is
