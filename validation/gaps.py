@@ -16,7 +16,8 @@ random.  Per replication and q:
   mean R after the bias correction at the pooled model with the lines' gaps
   (:func:`tlsnoise.noise.bias.line_bias`, ``missing``).
 
-+- is the standard error of the mean over the replications.
++- is the standard error of the mean over the replications.  A second table: the share of lines the
+adequacy tests reject at 5 % when the model holds, with and without gaps.
 """
 
 from __future__ import annotations
@@ -125,7 +126,40 @@ def main() -> int:
     if a.out:
         write_section(a.out, "# Validation of the gap handling", "## Missing samples inside a line", body)
     print(body)
+    adequacy = adequacy_table(np.random.default_rng(3))
+    if a.out:
+        title = "# Validation of the gap handling"
+        write_section(a.out, title, "## Adequacy tests on lines with gaps", adequacy)
+    print(adequacy)
     return 0
+
+
+def adequacy_table(rng: np.random.Generator, lines: int = 800, H: float = 0.9) -> str:
+    """The share of lines the adequacy tests reject at 5 % when the model holds, with and without
+    gaps: the standardised periodogram ``I / E I`` of a gapped line has slightly correlated ordinates,
+    so the tests' null distributions hold only approximately there."""
+    x = mixed_noise(1.0, 0.5, N, lines, rng, H=H)
+    rows = [
+        "| missing | Milhoj's test rejects | low-band test rejects |",
+        "|---|---|---|",
+    ]
+    for q in (0.0, 0.02, 0.05):
+        xm = np.where(rng.random(x.shape) < q, np.nan, x) if q else x
+        f = fit_wn_fgn(detrend(xm))
+        rows.append(
+            f"| {100 * q:.0f} % | {100 * np.nanmean(f['gof_p'] < 0.05):.1f} % | "
+            f"{100 * np.nanmean(f['gof_low_p'] < 0.05):.1f} % |"
+        )
+    se = 100 * np.sqrt(0.05 * 0.95 / lines)
+    return "\n".join(
+        [
+            f"{lines} lines of {N} samples of white noise + fGn (R = 0.5, H = {H}), the same noise with a",
+            "share of its samples removed at random; the per-line joint fit and its adequacy tests",
+            f"(`tlsnoise.noise.adequacy`) at 5 % (binomial SE of a 5 % rate: {se:.1f} %).",
+            "",
+            *rows,
+        ]
+    )
 
 
 if __name__ == "__main__":
