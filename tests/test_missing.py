@@ -224,3 +224,32 @@ def test_weights_and_fft_paths_agree_and_the_budget_bounds_the_weights():
         np.testing.assert_allclose(a[k], b[k], rtol=1e-8)
     budget = GapBudget(left=3 * 149 * 300)
     assert budget.take(2, 300) and budget.take(1, 300) and not budget.take(1, 300)
+
+
+def test_a_scan_with_dropouts_keeps_its_lines_and_recovers_the_noise():
+    """A simulated facing panel (range noise 0.3 mm, R 0.5, H 0.95) with 2 % of its points lost at
+    random: with --gaps keep every line stays one series and the source model of the range agrees
+    with the truth (3 SE) and with the same scan before the drop-outs (1 SE); split at every gap, 44
+    of the 249 series are left for the residual statistics."""
+    import dataclasses
+
+    from tlsnoise.pipeline.analysis import analyze_scan
+    from tlsnoise.simulation import ChannelNoise, PanelScenario, simulate_panel
+    from tlsnoise.units import ARCSEC
+
+    angle = ChannelNoise(2 * ARCSEC)
+    noise = {"r": ChannelNoise(0.3e-3, 0.5, 0.95), "phi": angle, "lam": angle}
+    scan = simulate_panel(PanelScenario(preset="SH", width=0.4, height=0.3, noise=noise, seed=21)).scan
+    drop = np.random.default_rng(4).random(scan.valid.shape) < 0.02
+    gapped = dataclasses.replace(scan, valid=scan.valid & ~drop)
+    full, keep = analyze_scan(scan), analyze_scan(gapped)
+    split = analyze_scan(gapped, gaps="split", sources=False)
+    ks = keep.series.summary()
+    assert ks["n_segments"] == full.series.summary()["n_segments"] and ks["n_segments_with_gaps"] > 200
+    assert len(split.series.segments) < ks["n_segments"] / 4
+    p, q = keep.sources.params["r"], full.sources.params["r"]
+    for k, true in (("sigma", 0.3e-3), ("R", 0.5), ("H", 0.95)):
+        assert abs(p[k] - true) < 3 * p["se"][k], k
+        assert abs(p[k] - q[k]) < q["se"][k], k
+    pf = keep.pooled["r"]
+    assert abs(pf["R_model"][0] - 0.5) < 3 * pf.se["R_model"][0]

@@ -178,8 +178,10 @@ class SideJob:
         if fork:
             _SIDE.update(dict(enumerate(calls)))
             try:
-                self._pool = multiprocessing.get_context("fork").Pool(1, initializer=ignore_sigint)
-                self._async = self._pool.map_async(_side_call, range(len(calls)), chunksize=len(calls) or 1)
+                self._pool = multiprocessing.get_context("fork").Pool(
+                    max(1, len(calls)), initializer=ignore_sigint
+                )
+                self._async = self._pool.map_async(_side_call, range(len(calls)), chunksize=1)
             finally:
                 _SIDE.clear()
         else:
