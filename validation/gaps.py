@@ -1,6 +1,6 @@
 """Missing samples kept as gaps inside the series against splitting the lines at them.
 
-    python validation/gaps.py [--reps 8] [--out docs/validation_gaps.md]
+    python validation/gaps.py [--reps 8] [--scans 5] [--out docs/validation_gaps.md]
 
 Lines of 311 samples (the demo's length; 200 lines, about 62,000 samples per replication) of white
 noise + fGn with R = 0.5 and H = 0.95 or 0.8, a share q of the samples missing, each on its own at
@@ -17,7 +17,8 @@ random.  Per replication and q:
   (:func:`tlsnoise.noise.bias.line_bias`, ``missing``).
 
 +- is the standard error of the mean over the replications.  A second table: the share of lines the
-adequacy tests reject at 5 % when the model holds, with and without gaps.
+adequacy tests reject at 5 % when the model holds, with and without gaps.  A third: whole analyses
+of simulated scans with 2 % of their points lost, the source model of the range.
 """
 
 from __future__ import annotations
@@ -57,6 +58,7 @@ def runs(x: np.ndarray, miss: np.ndarray) -> list[np.ndarray]:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--reps", type=int, default=8)
+    ap.add_argument("--scans", type=int, default=5, help="simulated scans of the whole-analysis table")
     ap.add_argument("--out")
     a = ap.parse_args()
     rng = np.random.default_rng(11)
@@ -109,7 +111,8 @@ def main() -> int:
             print(rows[-1], flush=True)
     body = "\n".join(
         [
-            f"Produced by `python validation/gaps.py --reps {a.reps}` (tlsnoise {__version__}, Python "
+            f"Produced by `python validation/gaps.py --reps {a.reps} --scans {a.scans}` "
+            f"(tlsnoise {__version__}, Python "
             f"{platform.python_version()}, {platform.machine()}, {time.perf_counter() - t0:.0f} s); seeded.",
             "",
             f"{LINES} lines of {N} samples per replication, R = 0.5; a share of the samples missing, each",
@@ -126,12 +129,76 @@ def main() -> int:
     if a.out:
         write_section(a.out, "# Validation of the gap handling", "## Missing samples inside a line", body)
     print(body)
+    title = "# Validation of the gap handling"
     adequacy = adequacy_table(np.random.default_rng(3))
     if a.out:
-        title = "# Validation of the gap handling"
         write_section(a.out, title, "## Adequacy tests on lines with gaps", adequacy)
     print(adequacy)
+    scans = scan_table(a.scans)
+    if a.out:
+        write_section(a.out, title, "## Scans with drop-outs, the whole analysis", scans)
+    print(scans)
     return 0
+
+
+def scan_table(n_scans: int, q: float = 0.02) -> str:
+    """Simulated 50 x 50 cm facing panels at 5 m (SH; range noise 0.3 mm, R 0.5, H 0.95; white angle
+    noise 2"), each analysed as scanned, with a share ``q`` of its points lost at random kept as gaps
+    (``--gaps keep``) and cut at them (``--gaps split``): the source model of the range."""
+    import dataclasses
+
+    from tlsnoise.pipeline.analysis import analyze_scan
+    from tlsnoise.simulation import ChannelNoise, PanelScenario, simulate_panel
+    from tlsnoise.units import ARCSEC
+
+    angle = ChannelNoise(2 * ARCSEC)
+    noise = {"r": ChannelNoise(0.3e-3, 0.5, 0.95), "phi": angle, "lam": angle}
+    out: dict[str, dict[str, list[float]]] = {}
+    for i in range(n_scans):
+        scan = simulate_panel(
+            PanelScenario(preset="SH", width=0.5, height=0.5, noise=noise, seed=21 + i)
+        ).scan
+        drop = np.random.default_rng(100 + i).random(scan.valid.shape) < q
+        gapped = dataclasses.replace(scan, valid=scan.valid & ~drop)
+        for name, s, g in (
+            ("as scanned", scan, "keep"),
+            ("keep", gapped, "keep"),
+            ("split", gapped, "split"),
+        ):
+            r = analyze_scan(s, gaps=g)
+            p = r.sources.params["r"]
+            d = out.setdefault(name, {k: [] for k in ("sigma", "R", "H", "bound", "series", "len")})
+            d["sigma"].append(1e3 * p["sigma"])
+            d["R"].append(p["R"])
+            d["H"].append(p["H"])
+            d["bound"].append(float(p["origin"]["H"] == "bound"))
+            d["series"].append(len(r.series.segments))
+            d["len"].append(float(r.series.summary()["length_median"]))
+    k = np.sqrt(n_scans)
+
+    def cell(v: list[float], f: str = ".3f") -> str:
+        return f"{np.mean(v):{f}} +- {np.std(v, ddof=1) / k:{f}}"
+
+    rows = [
+        "| data | range sigma [mm] | R | H | H held at the bound | series, median length |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name, d in out.items():
+        rows.append(
+            f"| {name} | {cell(d['sigma'], '.4f')} | {cell(d['R'])} | {cell(d['H'])} | "
+            f"{int(sum(d['bound']))} of {n_scans} | {np.mean(d['series']):.0f}, {np.mean(d['len']):.0f} |"
+        )
+    return "\n".join(
+        [
+            f"{n_scans} simulated 50 x 50 cm panels facing the scanner at 5 m (preset SH; range noise",
+            '0.3 mm, R = 0.5, H = 0.95; white angle noise 2"), each analysed as scanned and with '
+            f"{100 * q:.0f} % of its points lost",
+            "at random (`--gaps keep` and `--gaps split`); the source model of the range (truth 0.3 mm,",
+            "0.5, 0.95). +- is the standard error of the mean over the scans.",
+            "",
+            *rows,
+        ]
+    )
 
 
 def adequacy_table(rng: np.random.Generator, lines: int = 800, H: float = 0.9) -> str:
