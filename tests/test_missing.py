@@ -142,18 +142,30 @@ def test_pooled_fit_with_gaps_recovers_the_truth_where_splitting_is_biased():
     )
 
 
-def test_per_line_fit_of_gapped_lines_is_the_debiased_fit_of_the_complete_lines():
-    """A line with gaps is fitted through its exact expected periodogram: the per-line estimates on
-    400 gapped lines agree, on average, with the debiased fits of the same lines complete (paired
-    difference within 3 of its standard errors), whichever likelihood was asked for."""
+def test_per_line_fits_of_gapped_lines():
+    """400 lines (R 0.5, H 0.95, n = 311) with 2 % of their samples missing.
+
+    The debiased per-line fit takes a gapped line's exact expected periodogram: on average it agrees
+    with the debiased fits of the same lines complete (paired difference within 3 of its SE).  The
+    standard per-line fit takes its first-order form (``leak``): line by line it differs from the
+    exact form by less than a tenth of the line's own standard error (rms over the lines; measured
+    0.04 against SEs of 0.3 and more for R, 0.008 against 0.09 and more for H)."""
+    from tlsnoise.noise.estimators._common import run_spectra
+    from tlsnoise.noise.estimators.optimiser import fit_coloured
+    from tlsnoise.noise.estimators.shapes import fgn_shape
+
     rng = np.random.default_rng(5)
     n, B = 311, 400
     x = _mixture(0.5, 0.95, n, B, rng)
     xm = np.where(rng.random((B, n)) < 0.02, np.nan, x)
-    ref = fit_wn_fgn(x, debiased=True)["R_model"]
-    for deb in (False, True):
-        d = fit_wn_fgn(xm, debiased=deb)["R_model"] - ref
-        assert abs(np.nanmean(d)) < 3 * np.nanstd(d) / np.sqrt(np.isfinite(d).sum())
+    d = fit_wn_fgn(xm, debiased=True)["R_model"] - fit_wn_fgn(x, debiased=True)["R_model"]
+    assert abs(np.nanmean(d)) < 3 * np.nanstd(d) / np.sqrt(np.isfinite(d).sum())
+    leak = fit_wn_fgn(xm)
+    exact_shape = fgn_shape((0.5, 0.99), gaps="acf")
+    exact = run_spectra(xm, lambda S: fit_coloured(S, exact_shape, mixture=True))
+    for k in ("R_model", "H"):
+        rms = np.sqrt(np.nanmean((leak[k] - exact[k]) ** 2))
+        assert rms < 0.1 * np.nanmedian(exact.se[k]), k
 
 
 def test_every_line_estimator_accepts_gaps():
@@ -218,8 +230,8 @@ def test_weights_and_fft_paths_agree_and_the_budget_bounds_the_weights():
     rng = np.random.default_rng(8)
     x = _mixture(0.5, 0.9, 300, 12, rng)
     x[:, [7, 150, 151]] = np.nan
-    a = fit_wn_fgn(x)  # weights
-    b = fit_wn_fgn(x, gap_weights=False)  # FFT
+    a = fit_wn_fgn(x, debiased=True)  # the exact form by weights
+    b = fit_wn_fgn(x, debiased=True, gap_weights=False)  # by FFT
     for k in ("R_model", "H", "sigma2"):
         np.testing.assert_allclose(a[k], b[k], rtol=1e-8)
     budget = GapBudget(left=3 * 149 * 300)

@@ -134,11 +134,60 @@ def main() -> int:
     if a.out:
         write_section(a.out, title, "## Adequacy tests on lines with gaps", adequacy)
     print(adequacy)
+    lines = per_line_table(np.random.default_rng(9))
+    if a.out:
+        write_section(a.out, title, "## Per-line fits: the first-order form against the exact one", lines)
+    print(lines)
     scans = scan_table(a.scans)
     if a.out:
         write_section(a.out, title, "## Scans with drop-outs, the whole analysis", scans)
     print(scans)
     return 0
+
+
+def per_line_table(rng: np.random.Generator, lines: int = 600) -> str:
+    """The standard per-line joint fit of gapped lines with the first-order form of their expected
+    periodogram (``leak``, the default) against the exact form (``acf``): the rms of the per-line
+    differences against the lines' median standard error, the means, and the fits' times."""
+    from tlsnoise.noise.estimators._common import run_spectra
+    from tlsnoise.noise.estimators.optimiser import fit_coloured
+    from tlsnoise.noise.estimators.shapes import fgn_shape
+
+    rows = [
+        "| n | missing | quantity | mean complete | mean first-order | mean exact | rms first-order - exact "
+        "| median SE of a line | time first-order / exact [s] |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for n, q in ((184, 0.025), (311, 0.01), (311, 0.03), (1000, 0.01)):
+        x = detrend(mixed_noise(1.0, 0.5, n, lines, rng, H=0.95))
+        xm = detrend(np.where(rng.random(x.shape) < q, np.nan, x))
+        fits, secs = {}, {}
+        for mode in ("leak", "acf"):
+            shape = fgn_shape((0.5, 0.99), gaps=mode)
+            t = time.perf_counter()
+            fits[mode] = run_spectra(xm, lambda S, shape=shape: fit_coloured(S, shape, mixture=True))
+            secs[mode] = time.perf_counter() - t
+        full = fit_wn_fgn(x)
+        for k in ("R_model", "H"):
+            d = fits["leak"][k] - fits["acf"][k]
+            rows.append(
+                f"| {n} | {100 * q:.1f} % | {k} | {np.nanmean(full[k]):.3f} | "
+                f"{np.nanmean(fits['leak'][k]):.3f} | "
+                f"{np.nanmean(fits['acf'][k]):.3f} | {np.sqrt(np.nanmean(d * d)):.3f} | "
+                f"{np.nanmedian(fits['acf'].se[k]):.2f} | {secs['leak']:.2f} / {secs['acf']:.2f} |"
+            )
+    return "\n".join(
+        [
+            f"{lines} lines of white noise + fGn (R = 0.5, H = 0.95) per row, a share of their samples",
+            "removed at random; the standard (not debiased) per-line joint fit with the first-order form",
+            "of a gapped line's expected periodogram (the default) and with the exact form. `mean",
+            "complete`: the same lines before the samples were removed. The per-line mean is",
+            "bias-corrected afterwards by simulating the same estimator on lines with gaps",
+            "(`tlsnoise.noise.bias`).",
+            "",
+            *rows,
+        ]
+    )
 
 
 def scan_table(n_scans: int, q: float = 0.02) -> str:

@@ -125,10 +125,11 @@ def line_bias(
         :data:`N_SIM_MIN` per class; the standard error of the bias falls as ``1 / sqrt(n_sim)``), seed.
     missing
         Missing samples inside each line (:mod:`tlsnoise.noise.missing`; ``None``: none).  A line
-        with gaps is fitted through its exact expected periodogram, a complete one through the
-        spectral density, and the two estimators' biases differ (by about 0.02 in ``R`` at
-        ``n = 311``), so each class simulates as many lines with gaps as it holds, each with the
-        class's mean number of missing samples at random places inside the line.
+        with gaps is fitted through the first-order form of its expected periodogram (the exact
+        form when ``debiased``), which moves its estimate a little (R by +0.004 to +0.016 against
+        the same line complete, ``docs/validation_gaps.md``), so each class simulates as many lines
+        with gaps as it holds, each with the class's mean number of missing samples at random places
+        inside the line.
     """
     from ..extraction.residuals import detrend as _detrend
     from .estimators import fit_wn_fgn

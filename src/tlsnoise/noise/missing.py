@@ -197,6 +197,7 @@ def periodogram_weights(group: MaskGroup) -> NDArray[np.float64]:
 
 WEIGHTS_CACHE = 1 << 23  # numbers (64 MB) of periodogram weights kept between calls
 _weights_kept: dict[tuple[bytes, int], NDArray[np.float64]] = {}
+_weights_size = [0]  # numbers held by _weights_kept
 
 
 def _weights_of(key: bytes, n: int) -> NDArray[np.float64]:
@@ -206,11 +207,11 @@ def _weights_of(key: bytes, n: int) -> NDArray[np.float64]:
         return w
     w = _mask_weights(np.frombuffer(key, bool).astype(float), n)
     if w.size <= WEIGHTS_CACHE:
-        total = sum(v.size for v in _weights_kept.values())
-        while _weights_kept and total + w.size > WEIGHTS_CACHE:
-            total -= _weights_kept.pop(next(iter(_weights_kept))).size  # the oldest first
+        while _weights_kept and _weights_size[0] + w.size > WEIGHTS_CACHE:
+            _weights_size[0] -= _weights_kept.pop(next(iter(_weights_kept))).size  # the oldest first
         w.flags.writeable = False
         _weights_kept[(key, n)] = w
+        _weights_size[0] += w.size
     return w
 
 

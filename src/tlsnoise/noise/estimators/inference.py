@@ -25,7 +25,7 @@ from .shapes import EDGE, Shape, U, gapped_values
 def _values(S: Spectra, shape: Shape, p: NDArray[np.float64]):
     g, dg = shape.values(S.w, S.n_shared, p[:, None], S.cache)
     if S.miss is not None:  # series with missing samples (tlsnoise.noise.missing)
-        g, dg = gapped_values(shape, p, g, dg, S.gaps)
+        g, dg = gapped_values(shape, p, g, dg, S.gaps, S.miss)
     return g, dg
 
 

@@ -35,8 +35,9 @@ class Shape:
         [NDArray[np.float64], int, NDArray[np.float64], dict],
         tuple[NDArray[np.float64], NDArray[np.float64]],
     ]
-    # how series with missing samples are treated (tlsnoise.noise.missing): "acf" their exact expected
-    # periodogram from the autocovariance (gapped_values), "none" the shape as it is
+    # how series with missing samples are treated (tlsnoise.noise.missing, gapped_values): "acf" their
+    # exact expected periodogram from the autocovariance, "leak" its first order for isolated gaps,
+    # "none" the shape as it is
     gaps: str = "none"
 
     def values(
@@ -74,10 +75,18 @@ def _start_grid(lo: float, hi: float, white: float) -> NDArray[np.float64]:
     return grid[np.abs(grid - white) > 1e-9 * max(1.0, abs(hi - lo))]
 
 
-def fgn_shape(bounds: tuple[float, float] = (0.01, 0.99), debiased: bool = False) -> Shape:
+def fgn_shape(
+    bounds: tuple[float, float] = (0.01, 0.99), debiased: bool = False, gaps: str | None = None
+) -> Shape:
     """The fGn shape for the engine: the spectral density of unit-variance fGn (Hurwitz zeta form,
     :func:`tlsnoise.noise.spectra.fgn_sd_and_dH`) or, ``debiased``, its expected periodogram at each
-    series' length (Sykulski et al. 2019); ``bounds`` of H."""
+    series' length (Sykulski et al. 2019); ``bounds`` of H.
+
+    ``gaps``: how a series with missing samples is treated (:func:`gapped_values`); by default the
+    debiased shape takes its exact expected periodogram (``"acf"``) and the spectral density its
+    first-order form (``"leak"``): per line, the difference is a tenth of a line's standard error
+    or less, the exact form costs 4-5 times as much (``docs/validation_gaps.md``), and the lines' mean
+    is bias-corrected by simulating the same estimator (:mod:`tlsnoise.noise.bias`)."""
     lo, hi = _check_bounds(bounds, 0.0, 1.0, "H")
     grid = _start_grid(lo, hi, 0.5)
     return Shape(
@@ -87,7 +96,7 @@ def fgn_shape(bounds: tuple[float, float] = (0.01, 0.99), debiased: bool = False
         hi,
         grid,
         _fgn_debiased if debiased else _fgn_fast,
-        "acf",
+        gaps or ("acf" if debiased else "leak"),
     )
 
 
@@ -97,13 +106,16 @@ def gapped_values(
     g: NDArray[np.float64],
     dg: NDArray[np.float64],
     gaps: tuple[tuple[NDArray[np.int64], MaskGroup], ...] | None,
+    miss: NDArray[np.float64] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """``g_p`` and its derivative with the series that have missing samples replaced by their exact
-    expected periodogram (:func:`tlsnoise.noise.missing.masked_expected_periodogram`).
+    """``g_p`` and its derivative for the series of a batch that have missing samples.
 
-    For ``shape.gaps == "acf"`` (the fGn shapes, standard and debiased alike: the spectral density no
-    longer describes a gapped series' periodogram); ``"none"`` (the power law, which has no
-    autocovariance for ``d >= 1/2``) leaves every series as it is: its fits ignore the gaps.
+    ``shape.gaps == "acf"``: their exact expected periodogram
+    (:func:`tlsnoise.noise.missing.masked_expected_periodogram`); ``"leak"``: its first order for
+    isolated gaps, ``(1 - q) g + q U`` with ``q`` the missing share (a missing sample moves a share
+    ``1/n`` of the variance onto a white floor; the centring's effect at low frequencies is left
+    out); ``"none"`` (the power law, which has no autocovariance for ``d >= 1/2``) leaves every
+    series as it is: its fits ignore the gaps.  ``miss``: the batch's missing shares.
     ``gaps``: ``(rows, masks)`` per length (:class:`~tlsnoise.noise.estimators.batching.Spectra`);
     ``p`` is ``(B,)``, ``g`` and ``dg`` ``(B, M)`` (``M`` at least each series' own number of
     frequencies; the padding is left as it is).
@@ -111,6 +123,13 @@ def gapped_values(
     if shape.gaps == "none" or not gaps:
         return g, dg
     g, dg = g.copy(), dg.copy()
+    if shape.gaps == "leak":
+        # first order for isolated gaps: a share q of the variance leaks onto a white floor
+        rows = np.flatnonzero(miss > 0)
+        q = miss[rows, None]
+        g[rows] = (1.0 - q) * g[rows] + q * U
+        dg[rows] = (1.0 - q) * dg[rows]
+        return g, dg
     # the autocovariances of every gapped series at once (to the longest length), then per length
     every = np.concatenate([rows for rows, _ in gaps])
     lags = np.arange(max(grp.n for _, grp in gaps))

@@ -138,15 +138,18 @@ class Spectral:
         # of that length; lengths above DEBIAS_MAX_N (or beyond the size cap) use the density
         short, uidx, blocks, n_u, entries = [], [], [], 0, 0
         nmax = 1
-        # segments with missing samples: their own weight rows (the exact expectation of their
-        # masked, centred periodogram, tlsnoise.noise.missing), within the size cap; the rest by FFT
+        # segments with missing samples get the exact expectation of their masked, centred
+        # periodogram (tlsnoise.noise.missing): a length few segments share as weight rows (a product
+        # costs less than the FFTs' overhead), within the size cap; the others by FFT, all segments of
+        # a length at once
+        from ..estimators.joint import SMALL_GROUP
         from ..missing import periodogram_weights
 
         fft_groups = []
         for rows, grp in gap_groups:
             n, k = grp.n, grp.obs.shape[0]
             nf = (n - 1) // 2
-            if entries + k * nf * n > DEBIAS_MAX_ENTRIES:
+            if k * nf * n > SMALL_GROUP or entries + k * nf * n > DEBIAS_MAX_ENTRIES:
                 fft_groups.append((rows, grp))
                 gap_rows.append(rows)
                 continue
