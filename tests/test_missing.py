@@ -147,9 +147,9 @@ def test_per_line_fits_of_gapped_lines():
 
     The debiased per-line fit takes a gapped line's exact expected periodogram: on average it agrees
     with the debiased fits of the same lines complete (paired difference within 3 of its SE).  The
-    standard per-line fit takes its first-order form (``leak``): line by line it differs from the
-    exact form by less than a tenth of the line's own standard error (rms over the lines; measured
-    0.04 against SEs of 0.3 and more for R, 0.008 against 0.09 and more for H)."""
+    standard per-line fit takes its first-order form (``leak``): at this length it differs from the
+    exact form by less than a tenth of a line's own standard error (rms over the lines; measured
+    0.038 against a median SE of 1.25 for R, 0.008 against 0.19 for H; docs/validation_gaps.md)."""
     from tlsnoise.noise.estimators._common import run_spectra
     from tlsnoise.noise.estimators.optimiser import fit_coloured
     from tlsnoise.noise.estimators.shapes import fgn_shape
