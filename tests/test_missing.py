@@ -265,3 +265,17 @@ def test_a_scan_with_dropouts_keeps_its_lines_and_recovers_the_noise():
         assert abs(p[k] - q[k]) < q["se"][k], k
     pf = keep.pooled["r"]
     assert abs(pf["R_model"][0] - 0.5) < 3 * pf.se["R_model"][0]
+
+
+def test_profile_bounds_of_gapped_series_use_their_exact_expectation():
+    """When every series has gaps, the standard and the debiased profile objectives are the same
+    (both take the gapped series' exact expected periodogram), so are their bounds."""
+    from tlsnoise.noise.intervals import profile_bound
+
+    rng = np.random.default_rng(1)
+    x = 0.3 * fgn(0.95, 300, 50, rng) + rng.standard_normal((50, 300))
+    x[:, [5, 100]] = np.nan
+    est = {"rho": 0.3, "H": 0.99}
+    a = profile_bound(list(x), "H_lower", est)
+    b = profile_bound(list(x), "H_lower", est, debiased=True)
+    assert a["bound"] is not None and a["bound"] == pytest.approx(b["bound"], rel=1e-9)

@@ -65,7 +65,22 @@ def _shape_fn(w: NDArray, lengths: NDArray, debiased: bool, tapers: list | None 
 
     if not debiased:
         basis = fgn_basis(w)
-        return lambda h: _fgn(w, h, basis)
+        if not tapers or all(t is None for t in tapers):
+            return lambda h: _fgn(w, h, basis)
+        # series with missing samples: their exact expected periodogram, as fit_pooled takes it
+        from .estimators.joint import GappedFgn
+
+        offs = np.concatenate([[0], np.cumsum((np.asarray(lengths) - 1) // 2)])
+        gap = [i for i, t in enumerate(tapers) if t is not None]
+        pos = np.concatenate([np.arange(offs[i], offs[i + 1]) for i in gap])
+        gapped = GappedFgn([tapers[i] for i in gap])
+
+        def shape(h: float) -> NDArray:
+            g = _fgn(w, h, basis)
+            g[pos] = gapped(np.array([[h]]))[0][0]
+            return g
+
+        return shape
     values = debiased_fgn_values(lengths, tapers)
     return lambda h: values(w, 0, np.array([[h]]), None)[0][0]
 
