@@ -20,11 +20,13 @@ adds ``[|G|^2 / n_o^2  g^T Gamma g - 2 Re(G / n_o  conj(h))] / (2 pi n_o)``, ``h
 (Gamma g)_t exp(-i w t)``.  The centring term is not small for long memory: at ``n = 40`` with four
 missing samples and ``H = 0.9`` it changes the expectation by up to 22 % at low frequencies.
 :func:`masked_expected_periodogram` computes the whole expression with four FFTs per series (the
-Toeplitz product by circulant embedding), exactly (tested against the quadratic form).
-The estimators of the fGn family use it for every series with missing samples, whether their
-likelihood is the standard or the debiased Whittle one
-(:func:`tlsnoise.noise.estimators.shapes.gapped_values`):
-the spectral density no longer describes a gapped series' periodogram.
+Toeplitz product by circulant embedding), exactly (tested against the quadratic form), and
+:func:`periodogram_weights` the same as linear weights on the autocovariance.
+
+Who uses it: the pooled fit and its profile bounds, the source model and the debiased per-line
+fit take a gapped series' exact expectation; the standard per-line fit takes its first order for
+isolated gaps, ``(1 - q) S(w) + q c(0) / (2 pi)`` with ``q = 1 - n_o / n``
+(:func:`tlsnoise.noise.estimators.shapes.gapped_values`; docs/validation_gaps.md compares the two).
 """
 
 from __future__ import annotations
@@ -40,26 +42,13 @@ from .spectra import TWO_PI, expected_periodogram, fourier_frequencies
 __all__ = [
     "MaskGroup",
     "fill_missing",
-    "has_missing",
     "mask_autocorrelation",
     "mask_group",
     "masked_expected_periodogram",
     "masked_periodogram",
-    "missing_share",
     "periodogram_weights",
     "stack_groups",
 ]
-
-
-def has_missing(x: ArrayLike) -> NDArray[np.bool_]:
-    """Per series (last axis): whether any sample is missing (NaN)."""
-    return np.isnan(np.asarray(x, float)).any(axis=-1)
-
-
-def missing_share(x: ArrayLike) -> NDArray[np.float64]:
-    """Per series (last axis): the share ``q = 1 - n_o / n`` of missing samples."""
-    a = np.asarray(x, float)
-    return np.isnan(a).sum(axis=-1) / a.shape[-1]
 
 
 def fill_missing(x: ArrayLike) -> NDArray[np.float64]:
