@@ -68,12 +68,9 @@ def _shape_fn(w: NDArray, lengths: NDArray, debiased: bool, tapers: list | None 
         if not tapers or all(t is None for t in tapers):
             return lambda h: _fgn(w, h, basis)
         # series with missing samples: their exact expected periodogram, as fit_pooled takes it
-        from .estimators.joint import GappedFgn
+        from .estimators.joint import gapped_frequencies
 
-        offs = np.concatenate([[0], np.cumsum((np.asarray(lengths) - 1) // 2)])
-        gap = [i for i, t in enumerate(tapers) if t is not None]
-        pos = np.concatenate([np.arange(offs[i], offs[i + 1]) for i in gap])
-        gapped = GappedFgn([tapers[i] for i in gap])
+        pos, gapped = gapped_frequencies(lengths, tapers)
 
         def shape(h: float) -> NDArray:
             g = _fgn(w, h, basis)

@@ -32,6 +32,7 @@ isolated gaps, ``(1 - q) S(w) + q c(0) / (2 pi)`` with ``q = 1 - n_o / n``
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -108,37 +109,63 @@ def mask_autocorrelation(observed: ArrayLike) -> NDArray[np.float64]:
     return c / np.maximum(c[..., :1], 1.0)
 
 
-@dataclass(frozen=True)
+@dataclass
 class MaskGroup:
-    """The parameter-free parts of :func:`masked_expected_periodogram` for ``k`` masks of one
-    length ``n``: the masks, their autocorrelations, observed counts, the DFT of each mask at the
-    Fourier frequencies and its FFT for the Toeplitz products."""
+    """``k`` masks of one length ``n`` and the parameter-free parts of
+    :func:`masked_expected_periodogram`: their autocorrelations, observed counts, the DFT of each
+    mask at the Fourier frequencies, its FFT for the Toeplitz products and, with ``keep_weights``,
+    the :func:`periodogram_weights` (when a series has at most :data:`W_MAX` of them).  The parts are
+    computed when first used (a fit that takes the first-order form needs none of them) and kept."""
 
-    n: int
     obs: NDArray[np.float64]  # (k, n) 1 observed, 0 missing
-    taper: NDArray[np.float64]  # (k, n) mask autocorrelation
-    n_obs: NDArray[np.float64]  # (k,)
-    G: NDArray[np.complex128]  # (k, m) sum_t g_t exp(-i w_j t)
-    Fg: NDArray[np.complex128]  # (k, nfft // 2 + 1) rfft of the mask, padded to nfft
-    nfft: int
-    W: NDArray[np.float64] | None = None  # (k, m, n) periodogram_weights, when asked for
+    keep_weights: bool = False
+
+    @property
+    def n(self) -> int:
+        return int(self.obs.shape[-1])
+
+    @property
+    def nfft(self) -> int:
+        return next_fast_len(2 * self.n, real=True)
+
+    @cached_property
+    def taper(self) -> NDArray[np.float64]:
+        """``(k, n)`` mask autocorrelations."""
+        return mask_autocorrelation(self.obs)
+
+    @cached_property
+    def n_obs(self) -> NDArray[np.float64]:
+        return self.obs.sum(axis=-1)
+
+    @cached_property
+    def G(self) -> NDArray[np.complex128]:
+        """``(k, m)`` ``sum_t g_t exp(-i w_j t)``."""
+        return np.fft.rfft(self.obs, axis=-1)[:, 1 : (self.n - 1) // 2 + 1]
+
+    @cached_property
+    def Fg(self) -> NDArray[np.complex128]:
+        """``(k, nfft // 2 + 1)`` rfft of the masks, padded to ``nfft``."""
+        return np.fft.rfft(self.obs, self.nfft, axis=-1)
+
+    @cached_property
+    def W(self) -> NDArray[np.float64] | None:
+        """``(k, m, n)`` periodogram weights, or ``None`` (not kept, or too many)."""
+        if not self.keep_weights or ((self.n - 1) // 2) * self.n > W_MAX:
+            return None
+        return periodogram_weights(self)
 
     def take(self, idx: NDArray[np.int64]) -> MaskGroup:
-        """The masks at ``idx``."""
-        return MaskGroup(
-            self.n,
-            self.obs[idx],
-            self.taper[idx],
-            self.n_obs[idx],
-            self.G[idx],
-            self.Fg[idx],
-            self.nfft,
-            None if self.W is None else self.W[idx],
-        )
+        """The masks at ``idx`` (the parts computed so far, sliced)."""
+        out = MaskGroup(self.obs[idx], self.keep_weights)
+        for name in ("taper", "n_obs", "G", "Fg", "W"):
+            if name in self.__dict__:
+                v = self.__dict__[name]
+                out.__dict__[name] = None if v is None else v[idx]
+        return out
 
     def expected(self, acvf: ArrayLike) -> NDArray[np.float64]:
         """:func:`masked_expected_periodogram` of ``acvf`` ``(..., k, n)``: by the weights when the
-        group holds them (one product per row), else by FFT."""
+        group keeps them (one product per row), else by FFT."""
         if self.W is None:
             return masked_expected_periodogram(self, acvf)
         return np.einsum("kmn,...kn->...km", self.W, np.asarray(acvf, float))
@@ -149,25 +176,8 @@ W_MAX = 1 << 19  # weights per series (4 MB, n up to about 1000) up to which a s
 
 def mask_group(observed: ArrayLike, weights: bool = False) -> MaskGroup:
     """:class:`MaskGroup` of ``(k, n)`` masks (true or 1 where a sample is observed); ``weights``:
-    also their :func:`periodogram_weights` when a series has at most :data:`W_MAX` of them."""
-    g = np.atleast_2d(np.asarray(observed, float))
-    n = g.shape[-1]
-    m = (n - 1) // 2
-    nfft = next_fast_len(2 * n, real=True)
-    grp = MaskGroup(
-        n,
-        g,
-        mask_autocorrelation(g),
-        g.sum(axis=-1),
-        np.fft.rfft(g, axis=-1)[:, 1 : m + 1],
-        np.fft.rfft(g, nfft, axis=-1),
-        nfft,
-    )
-    if weights and m * n <= W_MAX:
-        from dataclasses import replace
-
-        grp = replace(grp, W=periodogram_weights(grp))
-    return grp
+    it keeps their :func:`periodogram_weights` once used (a series with at most :data:`W_MAX`)."""
+    return MaskGroup(np.atleast_2d(np.asarray(observed, float)), weights)
 
 
 def periodogram_weights(group: MaskGroup) -> NDArray[np.float64]:
@@ -225,17 +235,7 @@ def stack_groups(groups: list[MaskGroup]) -> MaskGroup:
     """One :class:`MaskGroup` of the masks of several groups of one length."""
     if len({g.n for g in groups}) != 1:
         raise ValueError("mask groups of different lengths cannot be stacked")
-    first = groups[0]
-    return MaskGroup(
-        first.n,
-        np.concatenate([g.obs for g in groups]),
-        np.concatenate([g.taper for g in groups]),
-        np.concatenate([g.n_obs for g in groups]),
-        np.concatenate([g.G for g in groups]),
-        np.concatenate([g.Fg for g in groups]),
-        first.nfft,
-        np.concatenate([g.W for g in groups]) if all(g.W is not None for g in groups) else None,
-    )
+    return MaskGroup(np.concatenate([g.obs for g in groups]), all(g.keep_weights for g in groups))
 
 
 def masked_expected_periodogram(group: MaskGroup, acvf: ArrayLike) -> NDArray[np.float64]:

@@ -329,13 +329,20 @@ def _masked_fgn(masks: Any, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.stack(g), np.stack(dg)
 
 
+def gapped_frequencies(ns: Sequence[int], tapers: Sequence[Any]) -> tuple[np.ndarray, GappedFgn]:
+    """Where the series with missing samples sit among the pooled frequencies of series of lengths
+    ``ns`` (one after the other), and their :class:`GappedFgn`; ``tapers`` as
+    :func:`pooled_periodograms` gives them (at least one not ``None``)."""
+    offs = np.concatenate([[0], np.cumsum([(int(n) - 1) // 2 for n in ns])]).astype(np.int64)
+    idx = [i for i, t in enumerate(tapers) if t is not None]
+    pos = np.concatenate([np.arange(offs[i], offs[i + 1]) for i in idx])
+    return pos, GappedFgn([tapers[i] for i in idx])
+
+
 def _with_gaps(shape: Shape, ns: Sequence[int], tapers: Sequence[Any]) -> Shape:
     """``shape`` at the pooled frequencies (input order) with the frequencies of every series that
     has missing samples given its exact expected periodogram (:class:`GappedFgn`)."""
-    offs = np.concatenate([[0], np.cumsum([(n - 1) // 2 for n in ns])]).astype(np.int64)
-    idx = [i for i, t in enumerate(tapers) if t is not None]
-    pos = np.concatenate([np.arange(offs[i], offs[i + 1]) for i in idx])
-    gapped = GappedFgn([tapers[i] for i in idx])
+    pos, gapped = gapped_frequencies(ns, tapers)
 
     def fn(w, n, p, cache):
         g, dg = shape.fn(w, n, p, cache)
