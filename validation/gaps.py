@@ -134,6 +134,10 @@ def main() -> int:
     if a.out:
         write_section(a.out, title, "## Adequacy tests on lines with gaps", adequacy)
     print(adequacy)
+    centring = centring_table()
+    if a.out:
+        write_section(a.out, title, "## The centring term of the expected periodogram", centring)
+    print(centring)
     lines = per_line_table(np.random.default_rng(9))
     if a.out:
         write_section(a.out, title, "## Per-line fits: the first-order form against the exact one", lines)
@@ -143,6 +147,37 @@ def main() -> int:
         write_section(a.out, title, "## Scans with drop-outs, the whole analysis", scans)
     print(scans)
     return 0
+
+
+def centring_table() -> str:
+    """How far the expectation without the centring on the observed mean (the mask autocorrelation
+    alone, Sykulski et al. 2019, Sec. 5) lies from the exact one, for fGn + white noise (variance
+    0.7 of it white, as in tests/test_missing.py)."""
+    from tlsnoise.noise.acvf import fgn_acvf
+    from tlsnoise.noise.missing import mask_autocorrelation, mask_group, masked_expected_periodogram
+    from tlsnoise.noise.spectra import expected_periodogram
+
+    rows = [
+        "| n | missing samples | H | largest relative difference | at frequency k |",
+        "|---|---|---|---|---|",
+    ]
+    for n, missing, H in ((47, [3], 0.95), (40, [3, 17, 18, 30], 0.9), (311, [40, 150, 151, 260], 0.95)):
+        g = np.ones(n)
+        g[missing] = 0
+        c = np.ravel(fgn_acvf(H, np.arange(n)))
+        c[0] += 0.7 if n == 47 else 0.0
+        exact = masked_expected_periodogram(mask_group(g[None]), c[None])[0]
+        rel = np.abs(expected_periodogram(c, taper=mask_autocorrelation(g)) / exact - 1)
+        rows.append(f"| {n} | {missing} | {H} | {100 * rel.max():.1f} % | {int(np.argmax(rel)) + 1} |")
+    return "\n".join(
+        [
+            "The expected periodogram of a gapped series with the mask autocorrelation alone, against the",
+            "exact one with the centring on the observed mean (`tlsnoise.noise.missing`); fGn (n = 47:",
+            "plus white noise of variance 0.7).",
+            "",
+            *rows,
+        ]
+    )
 
 
 def per_line_table(rng: np.random.Generator, lines: int = 600) -> str:

@@ -18,7 +18,7 @@ the centring it is ``(1 / 2 pi) [c(0) + 2 sum_{tau=1}^{n-1} c_g(tau) c(tau) cos(
 for a complete series ``c_g(tau) = 1 - tau / n`` and ``G(w_k) = 0``, their Eq. 7), and the centring
 adds ``[|G|^2 / n_o^2  g^T Gamma g - 2 Re(G / n_o  conj(h))] / (2 pi n_o)``, ``h(w) = sum_t g_t
 (Gamma g)_t exp(-i w t)``.  The centring term is not small for long memory: at ``n = 40`` with four
-missing samples and ``H = 0.9`` it changes the expectation by up to 22 % at low frequencies.
+missing samples and ``H = 0.9`` it changes the expectation by up to 28 % (docs/validation_gaps.md).
 :func:`masked_expected_periodogram` computes the whole expression with four FFTs per series (the
 Toeplitz product by circulant embedding), exactly (tested against the quadratic form), and
 :func:`periodogram_weights` the same as linear weights on the autocovariance.

@@ -85,7 +85,7 @@ def fgn_shape(
     ``gaps``: how a series with missing samples is treated (:func:`gapped_values`); by default the
     debiased shape takes its exact expected periodogram (``"acf"``) and the spectral density its
     first-order form (``"leak"``): per line, the difference is a fifth of a line's standard error
-    or less, the exact form costs 2-4.5 times as much (``docs/validation_gaps.md``), and the lines'
+    or less, the exact form costs 3-6.5 times as much (``docs/validation_gaps.md``), and the lines'
     mean is bias-corrected by simulating the same estimator (:mod:`tlsnoise.noise.bias`)."""
     lo, hi = _check_bounds(bounds, 0.0, 1.0, "H")
     grid = _start_grid(lo, hi, 0.5)
