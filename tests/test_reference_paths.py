@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tlsnoise.noise._reference import naive_joint, naive_paper, naive_rc, naive_slope
+from tlsnoise.noise._reference import naive_joint, naive_joint_objective, naive_paper, naive_rc, naive_slope
 from tlsnoise.noise.butterworth import paper_separation
 from tlsnoise.noise.crosscorr import cross_correlation
 from tlsnoise.noise.estimators import fit_wn_fgn
@@ -40,14 +40,23 @@ def test_paper_separation_equals_the_filter_loop(series, method, tol_R, tol_fc):
 
 
 def test_joint_fit_equals_lbfgsb(series):
-    """Batched Levenberg-Marquardt with a grid start against L-BFGS-B from two starts per series:
-    the same minimum (the batched one is tighter: measured max H difference 4e-5)."""
+    """Batched Levenberg-Marquardt with a grid start against L-BFGS-B from two starts per series.
+
+    What both guarantee is a minimum of the same objective up to their stopping rules, so the test
+    compares objectives: the batched fit's is never worse than L-BFGS-B's by more than 1e-4 (a
+    likelihood difference far below any that matters), and where both minima agree in the objective
+    the estimates agree within a small fraction of their standard error (L-BFGS-B stops earlier on
+    flat objectives: one series of this set sits at H = 0.99 for the batched fit, 0.988 for
+    L-BFGS-B, 0.013 SE apart, with a better objective for the batched fit)."""
     x = series["lam"]
     fast = fit_wn_fgn(x)
     for i in range(x.shape[0]):
-        R, H = naive_joint(x[i])
-        assert fast["H"][i] == pytest.approx(H, abs=1e-3), i
-        assert 100 * fast["R"][i] == pytest.approx(R, abs=0.1), i
+        _, H, rho, fun = naive_joint(x[i], full=True)
+        obj = naive_joint_objective(x[i])
+        f_fast = obj((fast["R_model"][i], fast["H"][i]))
+        assert f_fast <= fun + 1e-4, i
+        assert abs(fast["H"][i] - H) <= 0.05 * fast.se["H"][i], i
+        assert abs(fast["R_model"][i] - rho) <= 0.05 * fast.se["R_model"][i], i
 
 
 def test_rc_equals_the_lag_loop(series):

@@ -11,7 +11,7 @@ from scipy import optimize, signal
 
 from .spectra import fgn_sd, fourier_frequencies
 
-__all__ = ["naive_joint", "naive_paper", "naive_rc", "naive_slope"]
+__all__ = ["naive_joint", "naive_joint_objective", "naive_paper", "naive_rc", "naive_slope"]
 
 
 def naive_slope(y: np.ndarray) -> float:
@@ -55,9 +55,9 @@ def naive_paper(x: np.ndarray) -> tuple[float, float]:
     return 100 * signal.lfilter(b, a, xc).var() / xc.var(), fc
 
 
-def naive_joint(x: np.ndarray) -> tuple[float, float]:
-    """The joint white + fGn Whittle fit of one series: ``(R [%] of the observed spectrum, H)``,
-    by L-BFGS-B from two starts (H in [0.5, 0.99])."""
+def naive_joint_objective(x: np.ndarray):
+    """The profile Whittle objective of white + fGn of one series, ``obj((rho, H))`` (the white
+    and fGn variances in the shares ``1 - rho`` and ``rho``, the scale profiled out)."""
     n = x.size
     w = fourier_frequencies(n)
     I = np.abs(np.fft.rfft(x)[1 : w.size + 1]) ** 2 / (2 * np.pi * n)
@@ -67,6 +67,14 @@ def naive_joint(x: np.ndarray) -> tuple[float, float]:
         s = (1 - rho) / (2 * np.pi) + rho * fgn_sd(w, H)
         return w.size * np.log(np.mean(I / s)) + np.log(s).sum()
 
+    return obj
+
+
+def naive_joint(x: np.ndarray, full: bool = False):
+    """The joint white + fGn Whittle fit of one series: ``(R [%] of the observed spectrum, H)``,
+    by L-BFGS-B from two starts (H in [0.5, 0.99]); ``full``: also ``rho`` (the model's flicker
+    share) and the objective's minimum (:func:`naive_joint_objective`)."""
+    obj = naive_joint_objective(x)
     best = min(
         (
             optimize.minimize(obj, x0, method="L-BFGS-B", bounds=[(0, 1), (0.5, 0.99)])
@@ -75,9 +83,11 @@ def naive_joint(x: np.ndarray) -> tuple[float, float]:
         key=lambda r: r.fun,
     )
     rho, H = best.x
+    w = fourier_frequencies(x.size)
     g = fgn_sd(w, H)
     s = (1 - rho) / (2 * np.pi) + rho * g
-    return 100 * rho * g.sum() / s.sum(), H
+    R = 100 * rho * g.sum() / s.sum()
+    return (R, H, rho, float(best.fun)) if full else (R, H)
 
 
 def naive_rc(a: np.ndarray, b: np.ndarray) -> float:
