@@ -27,7 +27,8 @@ SMALL = {"r": (0.3e-3, 0.5, 0.75), "phi": (A, 0.5, 0.75), "lam": (A, 0.5, 0.75)}
 def _small_data(seed: int, k: int = 90, missing: float = 0.0) -> S.SourceData:
     """Segments with slowly varying Jacobians and misclosures drawn from the exact model
     (:data:`SMALL`: a moderate H, whose variance 128-sample segments determine); ``missing``: the
-    share of samples then removed at random, kept as gaps inside the segments."""
+    share of samples then removed at random, kept as gaps inside the segments.  No plane is fitted to
+    them (``projected=False``): the exact likelihood describes them as drawn."""
     rng = np.random.default_rng(seed)
     n = 128
     t = np.arange(n)
@@ -57,19 +58,21 @@ def _small_data(seed: int, k: int = 90, missing: float = 0.0) -> S.SourceData:
         keep = rng.random(cols.size) >= missing
         keep[rows == 0] = keep[rows == n - 1] = True  # the segments keep their span
         w, B = np.concatenate(ws)[keep], np.concatenate(Bs)[keep]
-        return S.source_data(cols[keep], rows[keep], w, B, min_length=32, max_gap=3)
-    return S.source_data(cols, rows, np.concatenate(ws), np.concatenate(Bs), min_length=32)
+        return S.source_data(cols[keep], rows[keep], w, B, min_length=32, max_gap=3, projected=False)
+    return S.source_data(cols, rows, np.concatenate(ws), np.concatenate(Bs), min_length=32, projected=False)
 
 
 def _whittle_within_exact_region(data):
+    """The fit's estimate inside the exact likelihood's 95 % confidence region, each sigma within one
+    standard error of the exact maximum (the exact likelihood maximised from the fit, Powell)."""
     from scipy.optimize import minimize
     from scipy.stats import chi2
 
     fit = S.fit_sources(data, prior={"r": 0.3e-3, "phi": A, "lam": A}, range_models="constant", cross=False)
     assert all(fit.params[s]["identified"]["sigma"] for s in S.SOURCES)
     th = fit.theta.copy()
-    act = np.flatnonzero(S.active_mask("constant", {}, True))
-    se = np.sqrt(np.diag(fit.cov))
+    act = np.flatnonzero(np.diag(fit.cov) > 0)
+    se = np.sqrt(np.diag(fit.cov)[act])
 
     def theta(z):
         t = th.copy()

@@ -17,8 +17,10 @@ from tlsnoise.simulation import ChannelNoise, PanelScenario, simulate_panel, wri
 
 DEG = math.pi / 180
 SIGMA_R = 0.3e-3
-# the same panel (yawed 60 degrees at 10 m) at four resolutions; its size doubles with the angular
-# step so that every setting has lines of about the same length
+# the same panel (facing the scanner at 10 m) at four resolutions; its size doubles with the angular
+# step so that every setting has lines of about the same length.  Facing, so that the range noise is
+# identified in every setting: on a panel yawed alone, range and lam noise modulate the misclosures
+# alike (both Jacobians nearly constant over it) and tlsnoise plan calls neither identified.
 SETTINGS = (("EH", 0.12), ("UH", 0.24), ("SH", 0.48), ("H", 0.96))
 
 
@@ -34,9 +36,7 @@ def scans(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("campaign")
     noise = {c: ChannelNoise(s, 0.5, 0.85) for c, s in (("r", SIGMA_R), ("phi", 1e-5), ("lam", 1e-5))}
     for i, (name, size) in enumerate(SETTINGS):
-        sc = PanelScenario(
-            preset=name, distance=10.0, width=size, height=size, yaw=60 * DEG, noise=noise, seed=i
-        )
+        sc = PanelScenario(preset=name, distance=10.0, width=size, height=size, noise=noise, seed=i)
         write_simulation(simulate_panel(sc), tmp / name)
     (tmp / "campaign.toml").write_text(_campaign_text())
     return tmp

@@ -1,8 +1,8 @@
 """The source model (tlsnoise.noise.sources): the noise of range, phi and lam from the misclosures.
 
-References: the exact Gaussian likelihood of the same model (dense per segment) for the Whittle
-approximation; seeded simulations with known truth and tolerances of 3 standard errors of the
-estimator (its Fisher-information SE); the Cramer-Rao bound of ``plan`` against the fit's SE.
+References: the exact Gaussian likelihood of the same model (dense per segment); seeded simulations
+with known truth, distinct per source, and tolerances of the estimator's standard error; the
+Cramer-Rao bound of ``plan`` against the fit's SE; the same data with priors off by 0.3x and 3x.
 """
 
 from __future__ import annotations
@@ -21,32 +21,42 @@ from tlsnoise.simulation.plan import PlannedTarget, plan_targets
 A = 1e-5  # angle noise [rad]
 TRUTH = {"r": (0.3e-3, 0.6, 0.9), "phi": (A, 0.6, 0.9), "lam": (A, 0.6, 0.9)}
 DEG = math.pi / 180
+# the issue's SH case: distinct truth per source, H 0.95 (the simulator's defaults), 10 m
+SH_TRUTH = {"r": (0.3e-3, 0.5, 0.95), "phi": (A, 0.6, 0.95), "lam": (A, 0.55, 0.95)}
+SH_TARGETS = [
+    dict(distance=10.0, width=0.5, height=0.5),
+    dict(distance=10.0, width=1.0, height=1.0, yaw=70 * DEG),
+    dict(distance=10.0, width=1.0, height=1.0, pitch=60 * DEG),
+]
 
 
 def _noise(truth=TRUTH):
     return {c: ChannelNoise(*v) for c, v in truth.items()}
 
 
-def _targets(seed: int, tilted: bool = True, size: float = 1.0, **kw) -> S.SourceData:
-    """Facing (+ yawed 70 + pitched 60) EH panels at 20 m, fitted as analyze does."""
-    cases = [dict(width=0.5 * size, height=0.5 * size)]
-    if tilted:
-        cases += [
-            dict(width=0.6 * size, height=0.6 * size, yaw=70 * DEG),
-            dict(width=0.6 * size, height=0.6 * size, pitch=60 * DEG),
-        ]
+def _panels(cases, preset: str, truth, seed: int, **kw) -> S.SourceData:
+    """Simulated panels fitted as analyze does (LMedS, Gauss-Helmert with the prior)."""
     parts = []
     for i, c in enumerate(cases):
-        sim = simulate_panel(
-            PanelScenario(preset="EH", distance=20.0, noise=_noise(), seed=seed + i, **c, **kw)
-        )
+        sim = simulate_panel(PanelScenario(preset=preset, noise=_noise(truth), seed=seed + i, **c, **kw))
         pa = fit_points(Points.from_mask(sim.scan, sim.scan.valid), PolarPrior(0.3e-3, 0.0, A, A))
         parts.append(S.plane_source_data(pa, name=str(i)))
     return S.combine(parts)
 
 
-def _within(fit: S.SourceFit, source: str, k: float = 3.0) -> None:
-    sigma, R, H = TRUTH[source]
+def _targets(seed: int, tilted: bool = True, size: float = 1.0, **kw) -> S.SourceData:
+    """Facing (+ yawed 70 + pitched 60) EH panels at 20 m."""
+    cases = [dict(width=0.5 * size, height=0.5 * size, distance=20.0)]
+    if tilted:
+        cases += [
+            dict(width=0.6 * size, height=0.6 * size, yaw=70 * DEG, distance=20.0),
+            dict(width=0.6 * size, height=0.6 * size, pitch=60 * DEG, distance=20.0),
+        ]
+    return _panels(cases, "EH", TRUTH, seed, **kw)
+
+
+def _within(fit: S.SourceFit, source: str, truth=TRUTH, k: float = 3.0) -> None:
+    sigma, R, H = truth[source]
     p = fit.params[source]
     assert abs(p["sigma"] - sigma) <= k * p["se"]["sigma"], (source, p)
     assert abs(p["R"] - R) <= k * p["se"]["R"], (source, p)
@@ -55,7 +65,7 @@ def _within(fit: S.SourceFit, source: str, k: float = 3.0) -> None:
 
 @pytest.fixture(scope="module")
 def three():
-    # the constant range model (auto would also try the incidence term: the incidence test below)
+    # the constant range model (auto would also try the incidence term: the incidence tests below)
     return S.fit_sources(_targets(10), prior={"r": 0.3e-3, "phi": A, "lam": A}, range_models="constant")
 
 
@@ -64,9 +74,40 @@ def test_three_targets_identify_and_recover_every_source(three):
         assert all(three.params[s]["identified"].values()), three.params[s]
         _within(three, s)
     assert three.n_targets == 3 and three.converged
+    assert three.likelihood == "within-line spectra and line means"
     # relative SE of the angle sigmas of a few per cent (docs/method.md, step 9)
     for s in ("phi", "lam"):
         assert three.params[s]["se"]["sigma"] / three.params[s]["sigma"] < 0.06
+
+
+@pytest.fixture(scope="module")
+def sh10():
+    return _panels(SH_TARGETS, "SH", SH_TRUTH, 300)
+
+
+def test_sh_targets_at_10_m_identify_the_angles_whatever_the_prior(sh10):
+    """The issue's case: three SH targets at 10 m (facing 0.5 m, yaw 70 and pitch 60 on 1 m panels),
+    every source H 0.95, R 0.5-0.6.  The staged fit of before gave the range 0.51 mm +- 0.005 for
+    0.3 and both angles 'not identified' on most seeds.  Now: sigma_r within 2 SE, both angles
+    identified within 15 %, and the same data with the prior scaled by 0.3 and 3 (or no prior at all)
+    give estimates within 0.2 SE of each other (the prior is one start of several)."""
+    fits = {
+        scale: S.fit_sources(sh10, prior={"r": 0.3e-3 * scale, "phi": A * scale, "lam": A * scale})
+        for scale in (0.3, 1.0, 3.0)
+    }
+    fits[None] = S.fit_sources(sh10)
+    ref = fits[1.0]
+    p = ref.params["r"]
+    assert abs(p["sigma"] - 0.3e-3) <= 2 * p["se"]["sigma"], p
+    for s in ("phi", "lam"):
+        q = ref.params[s]
+        assert q["identified"]["sigma"] and q["identified"]["R"], q
+        assert q["sigma"] == pytest.approx(A, rel=0.15), q
+    for fit in fits.values():
+        for s in S.SOURCES:
+            for name in ("sigma", "R", "H"):
+                a, b, se = fit.params[s][name], ref.params[s][name], ref.params[s]["se"][name]
+                assert abs(a - b) <= 0.2 * se, (s, name, a, b, se)
 
 
 def test_facing_panel_does_not_identify_the_angles():
@@ -75,16 +116,56 @@ def test_facing_panel_does_not_identify_the_angles():
         p = fit.params[s]
         assert p["identified"] == {"sigma": False, "R": False, "H": False}
         assert p["origin"]["sigma"] == "prior" and p["sigma"] == A
-        assert "not identified by this geometry" in p["note"]
+        assert p["note"].startswith("not identified") and "would identify it" in p["note"]
     assert all(fit.params["r"]["identified"].values())
     _within(fit, "r")
-    assert any("phi noise is not identified" in n for n in fit.notes)
+    assert any(n.startswith("the phi noise is not identified") for n in fit.notes)
+
+
+def _incidence_panels(seed: int, cases, growth) -> S.SourceData:
+    """EH panels whose range noise grows with incidence as ``growth(cos alpha)`` (a form outside the
+    model's ``(cos alpha)^-kappa``)."""
+    from tlsnoise.geometry.polar import polar_to_cartesian
+    from tlsnoise.scan import Scan
+
+    parts = []
+    for i, c in enumerate(cases):
+        sim = simulate_panel(PanelScenario(preset="EH", noise=_noise(), seed=seed + i, **c))
+        n = np.array(sim.truth["plane"]["normal"])
+        pt = sim.polar_true
+        cos = np.clip(np.abs(polar_to_cartesian(1.0, pt["phi"], pt["lam"]) @ n), 1e-3, 1)
+        r = pt["r"] + sim.noise["r"] * growth(cos)
+        xyz = polar_to_cartesian(r, sim.polar_noisy["phi"], sim.polar_noisy["lam"])
+        xyz[~sim.scan.valid] = 0
+        scan = Scan(xyz, sim.scan.valid, sim.scan.intensity, None, sim.scan.meta)
+        pa = fit_points(Points.from_mask(scan, scan.valid), PolarPrior(0.3e-3, 0.0, A, A))
+        parts.append(S.plane_source_data(pa, name=str(i)))
+    return S.combine(parts)
+
+
+def test_incidence_dependent_range_noise_at_one_distance_confounds_the_angles():
+    """The issue's item 2: EH at 20 m (facing, yaw 70, pitch 60), range noise growing as
+    ``1 + 0.5 (1/cos - 1)``.  Before, both angles were 'identified' 32-40 % high.  At one distance
+    that range noise adds to a tilted target's misclosures what angle noise adds: with the incidence
+    term free the angles' SE grows 10-25 times (measured), so they are called confounded, not
+    identified, and the note says what would separate them."""
+    cases = [
+        dict(distance=20.0, width=0.5, height=0.5),
+        dict(distance=20.0, width=0.6, height=0.6, yaw=70 * DEG),
+        dict(distance=20.0, width=0.6, height=0.6, pitch=60 * DEG),
+    ]
+    data = _incidence_panels(40, cases, lambda c: 1 + 0.5 * (1 / c - 1))
+    fit = S.fit_sources(data, prior={"r": 0.3e-3, "phi": A, "lam": A})
+    for s in ("phi", "lam"):
+        p = fit.params[s]
+        assert not p["identified"]["sigma"] and p["confounded"], p
+        assert "another distance" in p["note"]
+    assert abs(fit.params["r"]["sigma"] - 0.3e-3) <= 3 * fit.params["r"]["se"]["sigma"]
 
 
 def _two_distance_targets(seed: int, **kw) -> S.SourceData:
     """Facing at 20 m; yawed 70 and pitched 60 degrees at 10 m (0.3 m panels) and at 20 m (0.6 m):
-    the ``incidence`` case of ``validation/sources.py`` (coverage of the angle sigmas 86-100 % over
-    20 runs there)."""
+    the ``incidence`` case of ``validation/sources.py``."""
     cases = [
         dict(width=0.5, height=0.5, distance=20.0),
         dict(width=0.3, height=0.3, distance=10.0, yaw=70 * DEG),
@@ -92,29 +173,19 @@ def _two_distance_targets(seed: int, **kw) -> S.SourceData:
         dict(width=0.3, height=0.3, distance=10.0, pitch=60 * DEG),
         dict(width=0.6, height=0.6, distance=20.0, pitch=60 * DEG),
     ]
-    parts = []
-    for i, c in enumerate(cases):
-        sim = simulate_panel(PanelScenario(preset="EH", noise=_noise(), seed=seed + i, **c, **kw))
-        pa = fit_points(Points.from_mask(sim.scan, sim.scan.valid), PolarPrior(0.3e-3, 0.0, A, A))
-        parts.append(S.plane_source_data(pa, name=str(i)))
-    return S.combine(parts)
+    return _panels(cases, "EH", TRUTH, seed, **kw)
 
 
 def test_incidence_dependent_range_noise_is_not_taken_for_angle_noise():
-    """Range noise growing as 1/cos(incidence) (kappa = 1; Soudarissanane et al. 2011).
-
-    Its share of the misclosure, ``cos^2 alpha sigma_r^2 / cos^2 alpha``, does not fall with the tilt,
-    exactly as angle noise of ``sigma_r / r`` would add: on targets at one distance the two are the
-    same model.  Tilted targets at two distances separate them.  The incidence model is chosen by
-    BIC, kappa is found, and an angle sigma is either reported at the truth (within 3 SE) or said
-    to be unidentified; a constant range model would hand the grazing targets' range noise to the
-    angles (about 1.8 times the truth here)."""
+    """Range noise growing as 1/cos(incidence) (kappa = 1; Soudarissanane et al. 2011) on targets at
+    two distances: the incidence model is chosen by BIC, kappa is found, and an angle sigma is either
+    reported at the truth (within 3 SE) or said to be unidentified; a constant range model would hand
+    the grazing targets' range noise to the angles (about 1.8 times the truth here)."""
     data = _two_distance_targets(30, range_incidence_kappa=1.0)
     fit = S.fit_sources(data, prior={"r": 0.3e-3, "phi": A, "lam": A})
     assert fit.range_model["kind"] in ("incidence", "incidence+intensity")
-    assert abs(fit.range_model["kappa"] - 1.0) < 0.1, fit.range_model
-    # an angle held at its white prior leaves its flicker to the range: sigma_r within 10 % only
-    assert fit.params["r"]["sigma"] == pytest.approx(0.3e-3, rel=0.1)
+    assert abs(fit.range_model["kappa"] - 1.0) <= 3 * fit.range_model["se"]["kappa"], fit.range_model
+    assert abs(fit.params["r"]["sigma"] - 0.3e-3) <= 3 * fit.params["r"]["se"]["sigma"]
     n_identified = 0
     for s in ("phi", "lam"):
         p = fit.params[s]
@@ -130,11 +201,9 @@ def test_incidence_dependent_range_noise_is_not_taken_for_angle_noise():
 
 
 def test_whittle_estimate_is_near_the_exact_likelihood_maximum():
-    """The exact Gaussian likelihood (dense per segment), maximised from the Whittle estimate:
-    the Whittle estimate lies inside the exact likelihood's 95 % confidence region (its -2 log L
-    within the chi-square(9) quantile of the maximum) and each source's sigma within one standard
-    error of the exact maximum's: the locally stationary approximation costs less than the
-    precision the data give."""
+    """The exact Gaussian likelihood (dense per segment), maximised from the Whittle estimate: the
+    estimate lies inside the exact likelihood's 95 % confidence region and each source's sigma
+    within one standard error of the exact maximum's."""
     _whittle_within_exact_region(_small_data(5, k=45))
 
 
@@ -166,7 +235,7 @@ def test_plan_bound_matches_the_fit_and_flags_facing_panels(three):
     for s in S.SOURCES:
         q = plan["sources"][s]
         assert all(q["identified"].values())
-        # the fit's SE (information at the estimate) and the bound at the truth agree within a factor
+        # the fit's SE (at the estimate, robust) and the bound at the truth agree within a factor
         ratio = three.params[s]["se"]["sigma"] / q["se"]["sigma"]
         assert 0.67 < ratio < 1.5, (s, ratio)
     facing = plan_targets([PlannedTarget(20.0, 0.5, 0.5)], _noise(), preset="EH")
@@ -186,35 +255,93 @@ def test_source_data_cuts_segments_at_gaps_and_lines():
     g = S.source_data(cols, rows, np.arange(20.0), np.ones((20, 3)), min_length=8, max_gap=1)
     assert g.lengths.tolist() == [10, 10] and g.span.tolist() == [10, 11]
     assert g.pos[10:].tolist() == [0, 1, 2, 3, 5, 6, 7, 8, 9, 10]
-    # a segment without missing samples has the same spectrum either way
-    from tlsnoise.noise.sources.spectral import Spectral
+    assert g.col.tolist() == [0, 1] and g.line_id.tolist() == [0, 1]
+    # a segment without missing samples has the same periodogram either way
+    from tlsnoise.noise.sources.spectral import SpectralModel
 
-    sp_g = Spectral.build(g, debiased=True)
+    sp_g = SpectralModel.build(g)
     one = S.source_data(cols[:10], rows[:10], np.arange(10.0), np.ones((10, 3)), min_length=8)
-    sp_c = Spectral.build(one)
-    np.testing.assert_array_equal(sp_g.I[sp_g.fseg == 0], sp_c.I)
+    sp_c = SpectralModel.build(one)
+    np.testing.assert_array_equal(sp_g.I[sp_g.design.row_seg == 0], sp_c.I)
 
 
-def test_range_flicker_near_one_is_held_at_the_bound_not_dropped():
-    """A facing 15 x 25 cm panel (range R 0.6, H 0.95) whose free fit puts H at 0.974 with the range
-    sigma not identified (relative SE 0.35): H is held at the upper bound and sigma, R fitted, instead
-    of the white prior (with which a deformation test rejected 95 % of pairs without movement)."""
+def test_targets_of_one_scan_share_its_lines():
+    def part(rows, name, key=None):
+        return S.source_data(np.zeros(10), rows, np.zeros(10), np.ones((10, 3)), None, 8, name, scan_key=key)
+
+    a, b, c = part(np.arange(10), "a", "s"), part(np.arange(20, 30), "b", "s"), part(np.arange(10), "c")
+    d = S.combine([a, b, c])
+    assert d.line_id.tolist() == [0, 0, 1] and d.scan_keys == ("s", "c")
+
+
+def test_small_panel_short_lines_recover_the_range_flicker():
+    """A facing 15 x 25 cm SH panel at 5 m (range R 0.6, H 0.95; 93 lines of 156 samples): within
+    the lines, flicker with H near 1 is hardly separable from a level (before, H was held at the
+    bound here); the line means, independent across lines, separate it: sigma, R and H within 3 SE."""
     from tlsnoise.model.schema import model_sources
     from tlsnoise.pipeline.analysis import analyze_scan
-    from tlsnoise.simulation import ChannelNoise, PanelScenario, simulate_panel
     from tlsnoise.units import ARCSEC
 
-    noise = {
-        "r": ChannelNoise(0.3e-3, 0.6, 0.95),
-        "phi": ChannelNoise(2 * ARCSEC),
-        "lam": ChannelNoise(2 * ARCSEC),
-    }
-    sc = PanelScenario(preset="SH", width=0.15, height=0.25, noise=noise, distance=5.0, seed=1_000_050)
+    truth = {"r": (0.3e-3, 0.6, 0.95), "phi": (2 * ARCSEC, 0.0, 0.5), "lam": (2 * ARCSEC, 0.0, 0.5)}
+    sc = PanelScenario(
+        preset="SH", width=0.15, height=0.25, noise=_noise(truth), distance=5.0, seed=1_000_050
+    )
     res = analyze_scan(simulate_panel(sc).scan)
-    p = res.sources.params["r"]
-    assert p["identified"]["sigma"] and p["identified"]["R"] and not p["identified"]["H"]
-    assert p["origin"]["H"] == "bound" and p["H"] == S.H_HI
-    assert any("H is held at the upper bound" in n for n in res.sources.notes)
+    assert res.sources.across.independent
+    assert all(res.sources.params["r"]["identified"].values())
+    _within(res.sources, "r", truth)
     ent = model_sources(res.sources, res.plane.prior)
-    assert ent["sources"]["r"]["H"] == S.H_HI and ent["sources"]["r"]["origin"]["H"] == "bound"
-    assert ent["estimation"]["names"] == ["r.sigma", "r.R"]
+    assert ent["estimation"]["names"] == ["r.sigma", "r.R", "r.H"]
+    assert ent["sources"]["r"]["origin"] == {"sigma": "estimate", "R": "estimate", "H": "estimate"}
+
+
+def test_correlated_line_offsets_are_found_and_the_means_left_out():
+    """An uneven target (a random walk of offsets along the panel, steps of 0.1 mm from line to line,
+    every line shifted by its value): the line means are correlated (lag 1 0.5 here), the test
+    rejects independent lines, the fit uses the within-line spectra only and says so; on the same
+    panel without the offsets the test does not reject."""
+    from tlsnoise.units import ARCSEC
+
+    truth = {"r": (0.3e-3, 0.6, 0.9), "phi": (2 * ARCSEC, 0.0, 0.5), "lam": (2 * ARCSEC, 0.0, 0.5)}
+    sc = PanelScenario(preset="SH", width=0.15, height=0.25, noise=_noise(truth), distance=5.0, seed=7)
+    sim = simulate_panel(sc)
+    pa = fit_points(Points.from_mask(sim.scan, sim.scan.valid), PolarPrior(0.3e-3, 0.0, A, A))
+    clean = S.fit_sources(S.plane_source_data(pa))
+    assert clean.across.independent and clean.across.p_independent > 0.01
+    rng = np.random.default_rng(3)
+    walk = np.cumsum(rng.standard_normal(sim.scan.xyz.shape[0])) * 1e-4
+    xyz = sim.scan.xyz.copy()
+    xyz[..., 0] += np.where(sim.scan.valid, walk[:, None], 0.0)  # the panel faces x: offsets in range
+    from tlsnoise.scan import Scan
+
+    uneven = Scan(xyz, sim.scan.valid, sim.scan.intensity, None, sim.scan.meta)
+    pb = fit_points(Points.from_mask(uneven, uneven.valid), PolarPrior(0.3e-3, 0.0, A, A))
+    fit = S.fit_sources(S.plane_source_data(pb))
+    assert fit.across.independent is False and fit.across.p_independent < 1e-4
+    assert fit.across.line_mean_acf[0] > 0.3
+    assert fit.likelihood == "within-line spectra"
+    assert any("lines not independent" in n for n in fit.notes)
+    assert "lines not independent" in fit.to_dict()["across_lines"]["verdict"]
+
+
+def test_robust_standard_errors_carry_a_scale_that_varies_between_lines():
+    """One scale for all lines is the model; here every segment's misclosures are scaled by a
+    factor drawn per segment (log-normal, SD 0.4 of the log).  Over 30 seeded data sets the
+    estimates of sigma_r scatter by more than the model-based SE says; the reported (robust) SE
+    covers that scatter (ratio within 0.7-1.4) while the model-based one falls short of it."""
+    est, se, se_m = [], [], []
+    for seed in range(30):
+        d = _small_data(100 + seed, k=45)
+        rng = np.random.default_rng(seed)
+        f = np.exp(0.4 * rng.standard_normal(d.lengths.size))
+        from dataclasses import replace
+
+        d = replace(d, w=d.w * np.repeat(f, d.lengths))
+        fit = S.fit_sources(d, prior={"r": 0.3e-3, "phi": A, "lam": A}, range_models="constant", cross=False)
+        p = fit.params["r"]
+        est.append(p["sigma"])
+        se.append(p["se"]["sigma"])
+        se_m.append(p["se_model"]["sigma"])
+    sd = float(np.std(est, ddof=1))
+    assert 0.7 < float(np.mean(se)) / sd < 1.4, (np.mean(se), sd)
+    assert float(np.mean(se_m)) < 0.8 * sd, (np.mean(se_m), sd)

@@ -39,6 +39,15 @@ class SourceData:
         With gaps: ``(m,)`` time index of every sample within its segment and ``(k,)`` the
         segments' lengths on the time axis (missing samples included); ``None`` when every segment
         is contiguous.
+    col, row0
+        ``(k,)`` line (column of the scan) and first row of every segment (``None``: every segment a
+        line of its own, starting at row 0).
+    scan, scan_keys
+        ``(k,)`` index of the scan each segment lies in, into ``scan_keys`` (one key per scan: targets
+        of the same scan share its lines).
+    projected
+        The misclosures are residuals of a plane fitted to the same points (its level and slope
+        across the lines of each target are out of the line means; the likelihood allows for it).
     """
 
     w: NDArray[np.float64]
@@ -51,6 +60,11 @@ class SourceData:
     names: tuple[str, ...] = ()
     pos: NDArray[np.int64] | None = None
     spans: NDArray[np.int64] | None = None
+    col: NDArray[np.int64] | None = None
+    row0: NDArray[np.int64] | None = None
+    scan: NDArray[np.int64] | None = None
+    scan_keys: tuple[str, ...] = ()
+    projected: bool = True
 
     @property
     def m(self) -> int:
@@ -60,6 +74,22 @@ class SourceData:
     def span(self) -> NDArray[np.int64]:
         """Length of every segment on its time axis (``lengths`` when no segment has gaps)."""
         return self.lengths if self.spans is None else self.spans
+
+    @property
+    def lines(self) -> NDArray[np.int64]:
+        """``(k,)`` line of every segment (its column; the segment's index without line numbers)."""
+        return self.col if self.col is not None else np.arange(self.lengths.size, dtype=np.int64)
+
+    @property
+    def scans(self) -> NDArray[np.int64]:
+        """``(k,)`` scan index of every segment (0 without scan indices)."""
+        return self.scan if self.scan is not None else np.zeros(self.lengths.size, np.int64)
+
+    @cached_property
+    def line_id(self) -> NDArray[np.int64]:
+        """``(k,)`` one integer per physical line (scan and column): segments of one line share it."""
+        key = self.scans.astype(np.int64) * (int(self.lines.max(initial=0)) + 1) + self.lines
+        return np.unique(key, return_inverse=True)[1].astype(np.int64)
 
     @cached_property
     def seg(self) -> NDArray[np.int64]:
@@ -89,6 +119,11 @@ class SourceData:
             self.names,
             None if self.pos is None else self.pos[idx],
             None if self.spans is None else self.spans[keep],
+            None if self.col is None else self.col[keep],
+            None if self.row0 is None else self.row0[keep],
+            None if self.scan is None else self.scan[keep],
+            self.scan_keys,
+            self.projected,
         )
 
 
@@ -101,6 +136,8 @@ def source_data(
     min_length: int = 64,
     name: str = "",
     max_gap: int = 0,
+    scan_key: str | None = None,
+    projected: bool = True,
 ) -> SourceData:
     """Cut the inliers of one target into segments of lines.
 
@@ -117,6 +154,11 @@ def source_data(
     max_gap
         Longest run of missing rows kept inside a segment (0: contiguous segments); the residual
         series' ``--max-gap`` (:func:`tlsnoise.extraction.residuals.line_series_points`).
+    scan_key
+        Names the scan the target lies in: targets of one scan (the same key) share its lines
+        (default: the target's own scan, ``name``).
+    projected
+        ``w`` are the misclosures at a plane fitted to these points (``False``: at a known plane).
     """
     cols = np.asarray(cols, np.int64)
     rows = np.asarray(rows, np.int64)
@@ -163,23 +205,39 @@ def source_data(
         (name,),
         pos if gapped else None,
         spans.astype(np.int64) if gapped else None,
+        cols[a[keep]],
+        rows[a[keep]],
+        np.zeros(lengths.size, np.int64),
+        (name if scan_key is None else scan_key,),
+        projected,
     )
 
 
-def plane_source_data(plane: Any, min_length: int = 64, name: str = "", max_gap: int = 0) -> SourceData:
+def plane_source_data(
+    plane: Any, min_length: int = 64, name: str = "", max_gap: int = 0, scan_key: str | None = None
+) -> SourceData:
     """The misclosures of a :class:`~tlsnoise.extraction.target.PlaneAnalysis` as segments for the
     source model (:func:`source_data`)."""
     mc = plane.misclosures
     if mc is None:
         raise TlsnoiseError("this plane analysis kept no misclosures", field="sources")
-    return source_data(mc.cols, mc.rows, mc.w, mc.B, mc.intensity, min_length, name, max_gap)
+    return source_data(mc.cols, mc.rows, mc.w, mc.B, mc.intensity, min_length, name, max_gap, scan_key)
 
 
 def combine(parts: list[SourceData]) -> SourceData:
-    """The segments of several targets in one data set (one instrument model for all)."""
+    """The segments of several targets in one data set (one instrument model for all); targets whose
+    scans have the same key (:func:`source_data`) share that scan's lines."""
     if not parts:
         raise TlsnoiseError("no target", field="targets")
     offs = np.cumsum([0] + [p.m for p in parts])
+    keys: list[str] = []
+    scans = []
+    for j, p in enumerate(parts):
+        own = p.scan_keys or (f"#{j}",)
+        for k in own:
+            if k not in keys:
+                keys.append(k)
+        scans.append(np.array([keys.index(k) for k in own], np.int64)[p.scans])
     has_int = all(p.log_int is not None for p in parts)
     gapped = any(p.pos is not None for p in parts)
     return SourceData(
@@ -195,6 +253,11 @@ def combine(parts: list[SourceData]) -> SourceData:
         if gapped
         else None,
         np.concatenate([p.span for p in parts]) if gapped else None,
+        np.concatenate([p.lines for p in parts]),
+        np.concatenate([p.row0 if p.row0 is not None else np.zeros(p.lengths.size, np.int64) for p in parts]),
+        np.concatenate(scans),
+        tuple(keys),
+        all(p.projected for p in parts),
     )
 
 

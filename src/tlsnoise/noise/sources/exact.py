@@ -9,63 +9,60 @@ from typing import Any
 import numpy as np
 
 from .data import SourceData
-from .fit import active_mask
-from .params import NAMES, SOURCES, TWO_PI
-from .results import derived_parameters, inverse_information, jsonable
-from .spectral import Spectral, information, spectrum
+from .params import IDX, NAMES, SOURCES, TWO_PI, Theta
+from .results import Covariance, derived_parameters, interior_mask, inverse_information, jsonable
+from .spectral import SpectralModel
 
 
 def source_information(
-    data: SourceData, values: dict[str, dict[str, float]], rho: float = 0.0, kappa: float = 0.0
+    data: SourceData,
+    values: dict[str, dict[str, float]],
+    rho: float = 0.0,
+    kappa: float = 0.0,
+    with_means: bool = True,
 ) -> dict[str, Any]:
-    """Expected standard errors (Cramer-Rao bound of the Whittle likelihood) of the source parameters
-    for a planned geometry: ``data`` holds the Jacobians (its misclosures are not used), ``values``
-    the assumed ``{"r"|"phi"|"lam": {"sigma", "R", "H"}}``.  Returns :meth:`SourceFit.to_dict`-like
-    ``sources`` entries with ``se`` and ``identified`` (by the rule of the module docstring)."""
-    sp = Spectral.build(data, with_periodogram=False)
-    th = np.zeros(len(NAMES))
-    for k, s in enumerate(SOURCES):
-        v = values[s]
-        th[3 * k] = v["sigma"] ** 2 * (1 - v["R"])
-        th[3 * k + 1] = v["sigma"] ** 2 * v["R"]
-        th[3 * k + 2] = v["H"]
-    th[9] = rho * math.sqrt(th[4] * th[7])
-    th[10] = kappa
-    no_cross = rho == 0.0
-    active = active_mask("incidence" if kappa else "constant", {}, no_cross)
-    for k in range(3):  # no flicker: H carries no information
-        if th[3 * k + 1] == 0:
-            active[3 * k + 2] = False
-    S, D = spectrum(th, sp)
-    cov = inverse_information(information(D[:, active], S))
-    params, crs, _ = derived_parameters(th, cov, active, {}, no_cross, "constant")
-    # as the fit does: the worst-determined unidentified angle is held at the prior, the rest judged
-    # again, until every free source is identified or held
-    held: list[int] = []
-    act2 = active.copy()
-    for _ in range(2):
-        unid = [
-            s for s in ("phi", "lam") if SOURCES.index(s) not in held and not params[s]["identified"]["sigma"]
-        ]
-        if not unid:
-            break
-        worst = max(unid, key=lambda s: params[s]["se"]["sigma"] / params[s]["sigma"])
-        k = SOURCES.index(worst)
-        held.append(k)
-        act2[3 * k : 3 * k + 3] = False
-        act2[9] = False
-        p2, _, _ = derived_parameters(
-            th, inverse_information(information(D[:, act2], S)), act2, {}, True, "constant"
-        )
-        for s in SOURCES:
-            if SOURCES.index(s) not in held:
-                params[s] = p2[s]
-        crs = None
+    """Expected standard errors (Cramer-Rao bound of the likelihood the fit maximises) of the source
+    parameters for a planned geometry: ``data`` holds the Jacobians (its misclosures are not used),
+    ``values`` the assumed ``{"r"|"phi"|"lam": {"sigma", "R", "H"}}``; ``with_means``: lines
+    independent, so that their means enter the likelihood (as in the fit when the across-line test
+    does not reject it).  Returns :meth:`SourceFit.to_dict`-like ``sources`` entries with ``se`` and
+    ``identified`` (by the rule of the module docstring, in the full model)."""
+    from dataclasses import replace
+
+    from .spectral import plausible_widths
+
+    model = SpectralModel.build(data, with_means=with_means, periodogram=False)
+    model = replace(model, plausible=plausible_widths(data, values["r"]["sigma"] ** 2))
+    th = Theta.from_sources({s: (v["sigma"], v["R"], v["H"]) for s, v in values.items()}, rho, kappa).values
+    free = Theta(th).free_mask("incidence" if kappa else "constant", rho != 0.0)
+    model._range_free = bool(kappa)
+    E, D = model.evaluate(th)
+    m = interior_mask(th, free)
+    act = np.flatnonzero(m)
+    p = len(NAMES)
+    C = np.zeros((p, p))
+    C[np.ix_(act, act)] = inverse_information(
+        model.information(E, D[:, act]) + np.diag(12.0 / model.plausible[act] ** 2)
+    )
+    cov = Covariance(C, C, m)
+    prior = {s: values[s]["sigma"] for s in SOURCES}
+    params, crs, _ = derived_parameters(th, cov, prior, rho != 0.0, "incidence" if kappa else "constant")
+    # the bound of every parameter, also where the rule does not call it identified
+    tv = Theta(th)
+    for s in SOURCES:
+        g = tv.gradients(s)
+        se = {
+            k: math.sqrt(max(float(v @ C @ v), 0.0)) if m[IDX[f"H_{s}"]] or k != "H" else math.inf
+            for k, v in g.items()
+        }
+        params[s]["se"] = se
+        params[s]["sigma"], params[s]["R"], params[s]["H"] = tv.sigma(s), tv.R(s), tv.H(s)
     return {
         "sources": jsonable(params),
         "cross": jsonable(crs),
         "n_points": data.m,
         "n_segments": int(data.lengths.size),
+        "with_means": with_means,
     }
 
 

@@ -1,95 +1,193 @@
-"""The source fit: the model search (range models, which sources the geometry identifies), the
-likelihood-ratio test of flicker, H held at its bound, the debiased refinement."""
+"""The source fit: one likelihood, several starts, the best optimum kept.
+
+Stages, each a function with a small typed result:
+
+1. :func:`starts`: where the optimiser begins.  The variances from the misclosures' second moments
+   (``E w^2 = sum_s B_s^2 sigma_s^2``, non-negative least squares over the segments, no prior), a
+   screening of flicker shapes ``(R, H)`` per source on a grid, and the prior;
+2. :func:`multistart`: bounded Fisher scoring (:func:`~tlsnoise.noise.sources.spectral.fisher_scoring`)
+   from every start, every parameter free; the best optimum kept, the others within
+   :data:`~tlsnoise.noise.sources.params.MULTIMODAL_DL` units of ``-2 log L`` recorded;
+3. the across-line test (:mod:`~tlsnoise.noise.sources.across`) at the within-line fit: while the
+   lines are independent, the line means join the likelihood and the fit is repeated;
+4. the range models (constant, incidence, intensity, both) by BIC of the same likelihood;
+5. the cross term ``rho`` where the information at ``rho = 0`` says it would be identified;
+6. :func:`~tlsnoise.noise.sources.results.covariance_at` and the rule, judged at the optimum of the
+   full model: an unidentified source stays free in the fit (a nuisance whose uncertainty the
+   others' covariance carries) and holds the prior in the result.
+
+The prior is one start among several and the value an unidentified source reports; it does not
+steer the estimate (tests/test_sources.py runs the same data with the prior scaled by 0.3 and 3).
+"""
 
 from __future__ import annotations
 
+import itertools
 import math
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from ...errors import TlsnoiseError
+from .across import across_line_test
 from .data import SourceData, normalise_intensity, thin
+from .modulation import Design
 from .params import (
     GEOMETRY_HINT,
     H_HI,
-    H_HOLD,
+    IDX,
     INCIDENCE_SPREAD_MIN,
-    LR_WHITE,
     MAX_POINTS,
-    NAMES,
+    MULTIMODAL_DL,
     RANGE_MODELS,
     SE_SHAPE,
     SOURCES,
     UNITS,
+    Theta,
 )
-from .results import SourceFit, derived_parameters, estimation_covariance, inverse_information
-from .spectral import Spectral, fisher_scoring, information, spectrum
+from .results import (
+    Covariance,
+    SourceFit,
+    covariance_at,
+    derived_parameters,
+    estimation_covariance,
+)
+from .spectral import Optimum, SpectralModel, fisher_scoring
+
+SHAPES = ((0.2, 0.6), (0.5, 0.85), (0.8, 0.97))  # (R, H) per source screened for the starts
+N_SCREENED = 2  # best screened starts fitted
+H_HOLD = 0.9  # a source not identified with its flicker's H above this: H held at the upper bound
+LR_WHITE = 5.991  # chi-square(2) 95 %: a source's flicker (c, H) against white noise
+PRESENCE_SE = 0.1  # relative SE of sigma above which a source's presence is tested by likelihood ratio
+LR_PRESENT = 7.815  # chi-square(3) 95 %: a source's three parameters against its absence
+CONFOUND_SE_RATIO = 5.0  # angle SE in the general range model over the chosen one's: confounded
+DEFAULT_PRIOR = {"r": 0.3e-3, "phi": 9.696273622190722e-06, "lam": 9.696273622190722e-06}  # 2"
 
 
-def start_values(sp: Spectral, prior: dict[str, float]) -> NDArray[np.float64]:
-    """Start values: the angles at the prior (half white, half flicker, H = 0.75), the range variance
-    from the misclosures' variance left over by them."""
-    d = sp.data
-    X = d.B**2
-    y = float(np.mean(d.w**2))
-    ang = float(np.mean(X[:, 1]) * prior["phi"] ** 2 + np.mean(X[:, 2]) * prior["lam"] ** 2)
-    var_r = max(y - ang, 0.1 * y) / max(float(np.mean(X[:, 0])), 1e-300)
-    th = np.zeros(len(NAMES))
-    for k, v in enumerate((var_r, prior["phi"] ** 2, prior["lam"] ** 2)):
-        th[3 * k] = 0.5 * v
-        th[3 * k + 1] = 0.5 * v
-        th[3 * k + 2] = 0.75
-    return th
+@dataclass(frozen=True)
+class Start:
+    """One start of the optimiser."""
+
+    label: str
+    theta: NDArray[np.float64]
 
 
-def fit_sources(
-    data: SourceData,
-    prior: dict[str, float] | None = None,
-    range_models: tuple[str, ...] | str = "auto",
-    cross: bool = True,
-    criterion: str = "bic",
-    max_points: int = MAX_POINTS,
-    debiased: bool = True,
-) -> SourceFit:
-    """Maximum-likelihood estimate of the range, phi and lam noise (see the module docstring).
+@dataclass(frozen=True)
+class MultiStart:
+    """The optima reached from every start of one range model, best first."""
 
-    Parameters
-    ----------
-    data
-        Segments of one or several targets (:func:`source_data`, :func:`combine`).
-    prior
-        Prior standard deviations ``{"r": m, "phi": rad, "lam": rad}``: the values used for a source
-        that the geometry does not identify (default 0.3 mm and 2 arcseconds).
-    range_models
-        Candidates for the range noise's dependence (:data:`RANGE_MODELS`); ``"auto"``: constant,
-        incidence where the incidence angle varies (SD of ``log(1/cos alpha)`` above
-        :data:`INCIDENCE_SPREAD_MIN`), the intensity models where intensities vary.  The one with the smallest
-        ``criterion`` (``"bic"`` or ``"aic"`` of the Whittle likelihood) is kept.
-    cross
-        Estimate the correlation ``rho`` of the phi and lam flicker parts.
-    max_points
-        Samples used at most (whole segments, evenly spread; :func:`thin`).
-    debiased
-        Refine the chosen model with the debiased Whittle likelihood (the expected periodogram of
-        each segment's length instead of the spectral density; Sykulski et al. 2019): removes the
-        leakage bias of H and R on segments of a few hundred samples (measured: sigma_r +2.9 %,
-        R +0.015, H +0.011 with 70-78 % coverage of the 95 % intervals without it;
-        ``docs/validation_sources.md``).
-    """
-    from threadpoolctl import threadpool_limits
+    kind: str
+    free: NDArray[np.bool_]
+    optima: list[tuple[str, Optimum]]
 
-    from ...units import ARCSEC
+    @property
+    def best(self) -> Optimum:
+        return self.optima[0][1]
 
-    prior = dict({"r": 0.3e-3, "phi": 2 * ARCSEC, "lam": 2 * ARCSEC}, **(prior or {}))
-    if criterion not in ("bic", "aic"):
-        raise TlsnoiseError(f"criterion must be 'bic' or 'aic', got {criterion!r}", field="criterion")
-    data = normalise_intensity(thin(data, max_points))
+    @property
+    def iterations(self) -> int:
+        return sum(o.iterations for _, o in self.optima)
+
+
+def moment_variances(data: SourceData) -> NDArray[np.float64]:
+    """``sigma_s^2`` from the misclosures' second moments, ``E w_i^2 = sum_s B_s,i^2 sigma_s^2`` at every
+    point (non-negative least squares through the 3 x 3 normal equations; no prior).  Each is at least
+    1e-4 of the variance that alone would explain the misclosures of the points most sensitive to it.
+    Per point, not per line: along a line ``B_phi`` of a facing panel grows from its centre while
+    ``B_r`` stays, which separates them; the lines' means of ``B^2`` hardly differ."""
+    from scipy.optimize import nnls
+
+    X = data.B**2
+    y = data.w**2
+    scale = np.maximum(X.max(axis=0), 1e-300)
+    Xs = X / scale
+    G = Xs.T @ Xs
+    b = Xs.T @ y
+    try:
+        Rm = np.linalg.cholesky(G + 1e-12 * np.trace(G) * np.eye(3)).T
+        sol, _ = nnls(Rm, np.linalg.solve(Rm.T, b))
+    except np.linalg.LinAlgError:
+        sol = np.zeros(3)
+    s2 = sol / scale
+    floor = 1e-4 * float(np.mean(y)) / scale
+    return np.maximum(s2, floor)
+
+
+def starts(model: SpectralModel, prior: dict[str, float], kind: str) -> list[Start]:
+    """The starts of one fit: the best :data:`N_SCREENED` of the shape grid at the moment variances,
+    the range alone (the angles at 1e-4 of their moment variances), and the prior (``R`` 0.5, ``H``
+    0.75; the range variance from the moments)."""
+    s2 = moment_variances(model.data)
+    kappa = 1.0 if "incidence" in kind else 0.0
+    scored = []
+    for shapes in itertools.product(SHAPES, repeat=3):
+        th = Theta.from_sources(
+            {s: (math.sqrt(s2[i]), R, H) for i, (s, (R, H)) in enumerate(zip(SOURCES, shapes, strict=True))}
+        ).values
+        E, _ = model.evaluate(th, deriv=False)
+        if np.all(E > 0):
+            scored.append((model.neg2loglik(E), shapes, th))
+    scored.sort(key=lambda z: z[0])
+    out = [Start(f"moments, shapes {sh}", th) for _, sh, th in scored[:N_SCREENED]]
+    # the angles nearly absent, the range with all of the misclosures' variance
+    v_r = float(np.mean(model.data.w**2)) / max(float(np.mean(model.data.B[:, 0] ** 2)), 1e-300)
+    tiny = 1e-4 * s2
+    out.append(
+        Start(
+            "range only",
+            Theta.from_sources(
+                {
+                    "r": (math.sqrt(v_r), 0.5, 0.85),
+                    "phi": (math.sqrt(tiny[1]), 0.5, 0.85),
+                    "lam": (math.sqrt(tiny[2]), 0.5, 0.85),
+                }
+            ).values,
+        )
+    )
+    pr = Theta.from_sources(
+        {
+            "r": (math.sqrt(s2[0]), 0.5, 0.75),
+            "phi": (prior["phi"], 0.5, 0.75),
+            "lam": (prior["lam"], 0.5, 0.75),
+        }
+    ).values
+    out.append(Start("prior", pr))
+    if kappa:
+        out = [Start(s.label, _with(s.theta, kappa=kappa)) for s in out]
+    return out
+
+
+def _with(theta: NDArray[np.float64], **kw: float) -> NDArray[np.float64]:
+    t = theta.copy()
+    for k, v in kw.items():
+        t[IDX[k]] = v
+    return t
+
+
+def multistart(model: SpectralModel, kind: str, begin: list[Start], cross: bool = False) -> MultiStart:
+    """Fit the range model ``kind`` from every start in ``begin``; optima sorted by ``-2 log L``."""
+    free = Theta(np.zeros(12)).free_mask(kind, cross)
+    opts = []
+    for st in begin:
+        th = st.theta.copy()
+        if not cross:
+            th[IDX["c_x"]] = 0.0
+        if "incidence" not in kind:
+            th[IDX["kappa"]] = 0.0
+        if "intensity" not in kind:
+            th[IDX["b"]] = 0.0
+        opts.append((st.label, fisher_scoring(model, th, free)))
+    opts.sort(key=lambda z: z[1].neg2loglik)
+    return MultiStart(kind, free, opts)
+
+
+def range_candidates(data: SourceData, range_models: tuple[str, ...] | str) -> tuple[str, ...]:
+    """The range models to compare (``"auto"``: constant, incidence where the incidence varies,
+    the intensity models where intensities vary); checked against what the data hold."""
     if isinstance(range_models, str):
         if range_models == "auto":
-            # the incidence term only where incidence varies (else it is sigma_r itself), the
-            # intensity terms only where intensities vary
             inc = float(np.std(data.log_inc)) > INCIDENCE_SPREAD_MIN
             ints = data.log_int is not None
             range_models = ("constant",) + (("incidence",) if inc else ()) + (("intensity",) if ints else ())
@@ -105,322 +203,445 @@ def fit_sources(
             raise TlsnoiseError(
                 "the intensity range model needs intensities that vary over the points", field="range_model"
             )
-    with threadpool_limits(1):
-        # the model search (range models, which sources are identified) on the spectral density;
-        # the chosen model is then refined with the debiased Whittle likelihood (below)
-        sp = Spectral.build(data, debiased=False)
-        if sp.omega.size < 20:
-            raise TlsnoiseError("too few frequencies for the source fit (enlarge the region)", field="region")
-        start = start_values(sp, prior)
-        fits = []
-        # the constant range model first: the others start from its estimate
-        order = sorted(range_models, key=lambda k: k != "constant")
-        base = None
-        for rmk in order:
-            if base is not None and "r" in base["fixed"]:
-                break  # the range is not identified: a range model has nothing to describe
-            if base is not None and "r" in base["h_bound"]:
-                # the range flicker sits at the bound of H: its variance is not separable from a
-                # level, so neither is a dependence of it on incidence or intensity
-                base["notes"].append(
-                    "the range models (incidence, intensity) were not compared: the range flicker sits "
-                    "at the upper bound of H, where the flicker variance is not separable from a level"
-                )
-                break
-            fits.append(fit_one(sp, start, prior, rmk, cross, warm=base))
-            if rmk == "constant":
-                base = fits[-1]
-    n_f = sp.omega.size
+    return tuple(sorted(range_models, key=lambda k: k != "constant"))
+
+
+@dataclass(frozen=True)
+class ModelChoice:
+    """The range models fitted and the one chosen."""
+
+    fits: list[MultiStart]
+    chosen: MultiStart
+    table: list[dict[str, Any]] = field(default_factory=list)
+
+
+def choose_range_model(model: SpectralModel, fits: list[MultiStart], criterion: str) -> ModelChoice:
+    """The range model with the smallest AIC or BIC of ``-2 log L`` (``n`` the frequencies used)."""
+    n_f = model.n_frequencies
+    rows = []
     for f in fits:
-        k = int(f["active"].sum())
-        f["aic"] = f["L"] + 2 * k
-        f["bic"] = f["L"] + k * math.log(n_f)
-    # a range model is only a candidate when the range noise itself is identified
-    usable = [f for f in fits if f["kind"] == "constant" or "r" not in f["fixed"]] or fits[:1]
-    best = min(usable, key=lambda f: f[criterion])
-    if debiased:
-        with threadpool_limits(1):
-            refine(Spectral.build(data, debiased=True), best)
-    comparison = [
-        {
-            "range_model": f["kind"],
-            "neg2loglik": f["L"],
-            "k": int(f["active"].sum()),
-            "aic": f["aic"],
-            "bic": f["bic"],
-            "chosen": f is best,
-            "candidate": f in usable,
-        }
-        for f in fits
-    ]
-    params, crs, rm = derived_parameters(
-        best["theta"], best["cov"], best["active"], best["fixed"], best["no_cross"], best["kind"]
-    )
-    for s in best["white"] - set(best["fixed"]):
-        # the likelihood-ratio test kept white noise: R = 0 by that test, not an estimate with an SE
-        params[s]["flicker"] = "not detected (likelihood-ratio test against white noise, 95 %)"
-        params[s]["se"]["R"] = None
-        params[s].get("ci95", {}).pop("R", None)
-    for s in best.get("h_bound", set()) - set(best["fixed"]):
-        # H held at its upper bound: a value of the box, not an estimate (the model uses it)
-        params[s]["origin"]["H"] = "bound"
-        params[s]["H"] = H_HI
-        params[s]["H_note"] = f"held at the upper bound {H_HI}: the data put H there (conservative)"
-    notes = list(best["notes"])
-    estimation = estimation_covariance(best["theta"], best["cov"], best["active"], params)
+        k = int(f.free.sum())
+        L = f.best.neg2loglik
+        rows.append(
+            {"range_model": f.kind, "neg2loglik": L, "k": k, "aic": L + 2 * k, "bic": L + k * math.log(n_f)}
+        )
+    i = int(np.argmin([r[criterion] for r in rows]))
+    for j, r in enumerate(rows):
+        r["chosen"] = j == i
+        r["candidate"] = True
+    return ModelChoice(fits, fits[i], rows)
+
+
+def fit_sources(
+    data: SourceData,
+    prior: dict[str, float] | None = None,
+    range_models: tuple[str, ...] | str = "auto",
+    cross: bool = True,
+    criterion: str = "bic",
+    max_points: int = MAX_POINTS,
+    across: str = "auto",
+) -> SourceFit:
+    """Maximum-likelihood estimate of the range, phi and lam noise (see the module docstring).
+
+    Parameters
+    ----------
+    data
+        Segments of one or several targets (:func:`source_data`, :func:`combine`).
+    prior
+        Prior standard deviations ``{"r": m, "phi": rad, "lam": rad}``: one start of the optimiser and
+        the value reported for a source the geometry does not identify (default 0.3 mm and
+        2 arcseconds).
+    range_models
+        Candidates for the range noise's dependence (:data:`RANGE_MODELS`); ``"auto"``: constant,
+        incidence where the incidence angle varies (SD of ``log(1/cos alpha)`` above
+        :data:`INCIDENCE_SPREAD_MIN`), the intensity models where intensities vary.  The one with the
+        smallest ``criterion`` (``"bic"`` or ``"aic"`` of ``-2 log L``) is kept.
+    cross
+        Estimate the correlation ``rho`` of the phi and lam flicker parts where identified.
+    max_points
+        Samples used at most (whole segments, evenly spread; :func:`thin`).
+    across
+        ``"auto"``: the line means join the likelihood unless the across-line test rejects
+        independent lines; ``"independent"``: always; ``"within"``: never (the within-line spectra
+        only).
+    """
+    from threadpoolctl import threadpool_limits
+
+    prior = dict(DEFAULT_PRIOR, **(prior or {}))
+    if criterion not in ("bic", "aic"):
+        raise TlsnoiseError(f"criterion must be 'bic' or 'aic', got {criterion!r}", field="criterion")
+    if across not in ("auto", "independent", "within"):
+        raise TlsnoiseError(
+            f"across must be 'auto', 'independent' or 'within', got {across!r}", field="across"
+        )
+    data = normalise_intensity(thin(data, max_points))
+    kinds = range_candidates(data, range_models)
+    with threadpool_limits(1):
+        design = Design.build(data)
+        within = SpectralModel.build(data, with_means=False, design=design)
+        if within.n_frequencies < 20:
+            raise TlsnoiseError("too few frequencies for the source fit (enlarge the region)", field="region")
+        # the within-line fit is the across-line test's reference (scale-free: one start is enough)
+        # and the first start of the fit with the line means
+        first = starts(within, prior, "constant")
+        base = multistart(within, "constant", first if across == "within" else first[:1])
+        test = across_line_test(within, base.best.E, data.names)
+        use_means = across == "independent" or (across == "auto" and test.independent is not False)
+        model = within.with_means_weight(True) if use_means and data.lengths.size > 3 else within
+        use_means = model.with_means
+        fits = []
+        if use_means:
+            begin = [Start("within-line optimum", base.best.theta), *starts(model, prior, "constant")]
+            fits.append(multistart(model, "constant", begin))
+        elif across == "within":
+            fits.append(base)
+        else:
+            fits.append(multistart(model, "constant", [Start("first optimum", base.best.theta), *first[1:]]))
+        const = fits[0].best.theta
+        for kind in (k for k in kinds if k != "constant"):
+            begin = [
+                Start("constant model, kappa 0", const),
+                Start("constant model, kappa 1", _with(const, kappa=1.0)),
+            ]
+            if "incidence" not in kind:
+                begin = begin[:1]
+            fits.append(multistart(model, kind, begin))
+        choice = choose_range_model(model, [f for f in fits if f.kind in kinds], criterion)
+        chosen = choice.chosen
+        opt, free = chosen.best, chosen.free
+        cov = covariance_at(model, opt.theta, opt.E, opt.D, free)
+        notes: list[str] = []
+        # the cross term where the information at rho = 0 says it would be identified
+        cross_fitted = False
+        if cross:
+            opt, free, cov, cross_fitted, note = _cross_term(model, chosen, opt, free, cov, prior)
+            if note:
+                notes.append(note)
+    conf = _confounded(model, choice, cov, opt.theta)
+
+    def judge(opt, cov, free, forced):
+        return derived_parameters(opt.theta, cov, prior, cross_fitted, chosen.kind, conf, forced)
+
+    params, crs, rm = judge(opt, cov, free, {})
+    # the sources the rule does not identify are nuisances: their parameters, also where the fit left
+    # them at a bound of their plausible range, are integrated over that range in the others'
+    # covariance; they stay unidentified (forced), whatever the integrated covariance says of them
+    forced = {s: params[s]["note"] for s in SOURCES if not params[s]["identified"]["sigma"]}
+    with threadpool_limits(1):
+        held = _hold_h_at_bound(model, opt, free, params, prior, cross_fitted, chosen.kind, conf)
+    if held is not None:
+        opt, free, cov, params, crs, rm, note, won = held
+        notes.append(note)
+        forced = {s: v for s, v in forced.items() if s not in won}
+    nuis = tuple(forced)
+    if nuis:
+        cov = covariance_at(model, opt.theta, opt.E, opt.D, free, nuis)
+        params, crs, rm = judge(opt, cov, free, forced)
+    with threadpool_limits(1):
+        absent = _presence(model, opt, free, params)
+    if absent:
+        for s_, lr in absent.items():
+            forced[s_] = (
+                f"not identified: its presence is not established (likelihood ratio {lr:.1f} against no "
+                f"{s_} noise, below the chi-square(3) 95 % quantile {LR_PRESENT:.1f}); "
+                f"{GEOMETRY_HINT[s_]} would identify it"
+            )
+        cov = covariance_at(model, opt.theta, opt.E, opt.D, free, tuple(forced))
+        params, crs, rm = judge(opt, cov, free, forced)
+    with threadpool_limits(1):
+        white = _flicker_test(model, opt, free, params)
+    if white:
+        # the sources whose flicker the likelihood ratio does not establish: white noise (the simpler
+        # model the data do not reject), fitted as such
+        t2 = opt.theta.copy()
+        fr = free.copy()
+        for s in white:
+            t2[IDX[f"a_{s}"]] += t2[IDX[f"c_{s}"]]
+            t2[IDX[f"c_{s}"]], t2[IDX[f"H_{s}"]] = 0.0, 0.5
+            fr[[IDX[f"c_{s}"], IDX[f"H_{s}"]]] = False
+            if s != "r":
+                t2[IDX["c_x"]], fr[IDX["c_x"]] = 0.0, False
+        opt = fisher_scoring(model, t2, fr)
+        free = fr
+        cov = covariance_at(model, opt.theta, opt.E, opt.D, free, tuple(forced))
+        params, crs, rm = judge(opt, cov, free, forced)
+        for s, lr in white.items():
+            if not params[s]["identified"]["sigma"]:
+                continue
+            params[s]["flicker"] = (
+                f"not detected (likelihood ratio {lr:.2f} against white noise, below the 95 % quantile "
+                f"{LR_WHITE:.2f} of chi-square(2)): fitted as white noise"
+            )
+            params[s]["se"]["R"] = None
+            params[s]["identified"]["R"] = params[s]["identified"]["H"] = False
+            params[s].get("ci95", {}).pop("R", None)
+            notes.append(
+                f"no flicker detected in the {s} noise (likelihood ratio {lr:.2f} against white noise): "
+                "fitted as white noise"
+            )
+    notes = _notes(params, test, use_means, across, chosen, opt) + notes
+    C = cov.reported
+    optima = _optima(chosen, params, C)
+    if any(o["distinct"] for o in optima[1:]):
+        notes.append(
+            "another start reached an optimum within "
+            f"{MULTIMODAL_DL:g} units of -2 log L with estimates more than one standard error away "
+            "(result.json sources.optima): the likelihood is multimodal for this geometry"
+        )
     return SourceFit(
         params,
         crs,
         rm,
-        best["L"],
-        int(n_f),
+        opt.neg2loglik,
+        model.n_frequencies,
         data.m,
         int(data.lengths.size),
         len(set(data.target.tolist())),
-        best["iterations"],
-        best["converged"],
-        comparison,
+        sum(f.iterations for f in fits),
+        opt.converged,
+        choice.table,
         notes,
-        best["theta"],
-        best["cov"],
-        estimation,
+        opt.theta,
+        C,
+        estimation_covariance(opt.theta, C, params),
+        test,
+        "within-line spectra and line means" if use_means else "within-line spectra",
+        optima,
+        cov.model,
     )
 
 
-def interior(theta: NDArray[np.float64], active: NDArray[np.bool_]) -> NDArray[np.bool_]:
-    """``active`` without the H of a source whose flicker variance sits at 0 (white noise: its H
-    carries no information, and left in it would make the information singular along the flicker
-    variance too)."""
-    act = active.copy()
-    for k in range(3):
-        a, c = theta[3 * k], theta[3 * k + 1]
-        if act[3 * k + 2] and c <= 1e-6 * (a + c):
-            act[3 * k + 2] = False
-    return act
-
-
-def active_mask(kind: str, fixed: dict[str, float], no_cross: bool) -> NDArray[np.bool_]:
-    """Which of the twelve parameters (:data:`~tlsnoise.noise.sources.params.NAMES`) are free for a range
-    model ``kind`` with the sources in ``fixed`` held at the prior (and ``rho`` unless ``no_cross``)."""
-    act = np.ones(len(NAMES), bool)
-    for k, s in enumerate(SOURCES):
-        if s in fixed:
-            act[3 * k : 3 * k + 3] = False
-    if no_cross:
-        act[9] = False
-    act[10] = "incidence" in kind
-    act[11] = "intensity" in kind
-    return act
-
-
-def fit_one(sp: Spectral, start, prior, kind: str, cross: bool, warm: dict | None = None) -> dict[str, Any]:
-    """One range model: fit without the cross term, fix the sources that are not identified at the
-    prior and refit; then, when both angle sources are identified, test whether ``rho`` would be
-    (its standard error at ``rho = 0``) and fit it only then.  ``warm``: the constant range model's
-    fit, the start of the others (its identified sources free, the new range terms at 0)."""
-    fixed: dict[str, float] = {}
-    theta = start.copy()
-    theta[9] = 0.0
-    notes: list[str] = []
-    total_it = 0
-
-    white: set[str] = set()  # sources whose flicker the likelihood-ratio test does not detect
-    # sources whose flicker runs to the upper bound of H: H held there (the other range models start
-    # from the constant model's choice)
-    h_bound: set[str] = set(warm.get("h_bound", ())) if warm is not None else set()
-
-    def run(th, fixed, no_cross):
-        th = th.copy()
-        for k, s in enumerate(SOURCES):
-            if s in fixed:
-                th[3 * k], th[3 * k + 1], th[3 * k + 2] = fixed[s] ** 2, 0.0, 0.5
-        if no_cross:
-            th[9] = 0.0
-        th[10] = th[10] if "incidence" in kind else 0.0
-        th[11] = th[11] if "intensity" in kind else 0.0
-        active = active_mask(kind, fixed, no_cross)
-        for k, s in enumerate(SOURCES):
-            if s in white and s not in fixed:
-                th[3 * k] += th[3 * k + 1]
-                th[3 * k + 1], th[3 * k + 2] = 0.0, 0.5
-                active[3 * k + 1] = active[3 * k + 2] = False
-            if s in h_bound and s not in fixed:
-                th[3 * k + 2] = H_HI
-                active[3 * k + 2] = False
-        th, L, it, conv, S, D = fisher_scoring(th, active, sp)
-        active = interior(th, active)
-        cov = inverse_information(information(D[:, active], S))
-        return th, L, it, conv, S, D, active, cov
-
-    # 1. the range alone, the angles white at the prior; 2. which angle sources the geometry
-    # identifies, judged by the information at that fit with the angles at their start (not at a
-    # free fit, where an unidentified angle flicker can run off and mimic the range flicker);
-    # 3. the free fit of the identified sources, refitted while any turns out unidentified
-    if warm is not None:
-        # from the constant model's estimate: the new range terms start at 0, every source free,
-        # judged at the free fit (the staged start below would judge the angles where the range
-        # terms have absorbed them)
-        fixed = {s: v for s, v in warm["fixed"].items() if s == "r"}
-        best = None
-        # two starts: the constant model's estimate with the new terms at 0, and the angles back at
-        # their start with kappa = 1 (Soudarissanane's 1 / cos); the better likelihood is kept
-        th2 = warm["theta"].copy()
-        th2[3:9] = start[3:9]
-        th2[10] = 1.0 if "incidence" in kind else 0.0
-        for th0 in (warm["theta"].copy(), th2):
-            out = run(th0, fixed, True)
-            total_it += out[2]
-            if best is None or out[1] < best[1]:
-                best = out
-        theta, L, it, conv, S, D, active, cov = best
-        params, _, _ = derived_parameters(theta, cov, active, fixed, True, kind)
-    else:
-        ang_prior = {s: prior[s] for s in ("phi", "lam")}
-        theta, L, it, conv, S, D, active, cov = run(theta, ang_prior, True)
-        total_it += it
-        probe = theta.copy()
-        for k in (1, 2):
-            probe[3 * k : 3 * k + 3] = start[3 * k : 3 * k + 3]
-        act_p = active_mask(kind, {}, True)
-        S_p, D_p = spectrum(probe, sp)
-        params, _, _ = derived_parameters(
-            probe, inverse_information(information(D_p[:, act_p], S_p)), act_p, {}, True, kind
+def _cross_term(model, chosen: MultiStart, opt: Optimum, free, cov: Covariance, prior):
+    """Fit ``rho`` when both angles' flicker is identified and the information at ``rho = 0`` gives
+    it a standard error of at most :data:`SE_SHAPE`; keep it when it is then identified."""
+    params, _, _ = derived_parameters(opt.theta, cov, prior, False, chosen.kind)
+    if not (params["phi"]["identified"]["R"] and params["lam"]["identified"]["R"]):
+        return (
+            opt,
+            free,
+            cov,
+            False,
+            "the phi/lam flicker correlation rho needs both angles' flicker identified: left out",
         )
-        theta = probe
-
-    def rel(src: str) -> float:
-        return params[src]["se"]["sigma"] / max(params[src]["sigma"], 1e-300)
-
-    for _stage in range(6):
-        # one source at a time, the worst determined first: an angle the geometry does not see
-        # inflates the others' standard errors until it is held
-        unid = [s for s in SOURCES if s not in fixed and not params[s]["identified"]["sigma"]]
-        ang = [s for s in unid if s != "r"]
-        free = [a for a in ("phi", "lam") if a not in fixed]
-        if ang:
-            pick = max(ang, key=rel)
-        elif "r" in unid and not (_stage == 0 and warm is None):
-            # the range is confounded with a free angle: hold the angle, not the range (held only
-            # when it fails alone)
-            pick = max(free, key=rel) if free else "r"
-        else:
-            pick = None
-        fitted = not (_stage == 0 and warm is None)  # the probe is not a fit
-        if pick == "r" and fitted and "r" not in white and not params["r"]["identified"]["H"]:
-            # first: is it white noise?  (an undetected flicker at H near 1 leaves its variance
-            # undetermined; the white model then identifies sigma)
-            white.add(pick)
-            out = run(theta, fixed, True)
-            lr = 2.0 * (out[1] - L)
-            if lr <= LR_WHITE:
-                theta, L, it, conv, S, D, active, cov = out
-                total_it += it
-                params, _, _ = derived_parameters(theta, cov, active, fixed, True, kind)
-                notes.append(
-                    f"no flicker detected in the {pick} noise (likelihood ratio {lr:.2f} against white "
-                    f"noise, below the 95 % quantile {LR_WHITE:.2f} of chi-square(2)): fitted as white noise"
-                )
-                if all(s in fixed or params[s]["identified"]["sigma"] for s in SOURCES):
-                    break
-                continue
-            white.discard(pick)
-            if params["r"]["H"] >= H_HOLD:
-                # flicker detected with H near 1, where its variance is hardly separable from a
-                # level on lines this short: hold H at the upper bound (the most correlated model
-                # the box allows, a conservative covariance) and fit sigma and R with it
-                h_bound.add("r")
-                h_free = float(params["r"]["H"])
-                out = run(theta, fixed, True)
-                p_h, _, _ = derived_parameters(out[0], out[7], out[6], fixed, True, kind)
-                if p_h["r"]["identified"]["sigma"] and p_h["r"]["identified"]["R"]:
-                    theta, L, it, conv, S, D, active, cov = out
-                    total_it += it
-                    params = p_h
-                    notes.append(
-                        f"the range noise is flicker with H near 1 (estimate {h_free:.3f}), where on lines "
-                        "this short the flicker variance is hardly separable from a level and sigma is "
-                        f"not identified with H free: H is held at the upper bound {H_HI}, the most "
-                        "correlated model the box allows (conservative for a deformation test), and "
-                        "sigma and R are fitted with it"
-                    )
-                    if all(s in fixed or params[s]["identified"]["sigma"] for s in SOURCES):
-                        break
-                    continue
-                h_bound.discard("r")
-        new = {pick: prior[pick]} if pick else {}
-        if pick and pick != "r":  # angles far from identified (relative SE above 10) go together
-            new.update({a: prior[a] for a in ang if rel(a) > 10.0})
-        for s in new:
-            notes.append(
-                f"the {s} noise is not identified by this geometry (relative SE "
-                f"{rel(s):.2g}); it is fixed at the "
-                "prior "
-                f"({prior[s]:.3g} {UNITS[s]}, white) and the other sources refitted (they carry what of its "
-                f"noise this geometry lets into the misclosure); {GEOMETRY_HINT[s]} would identify it"
-            )
-        fixed = {**fixed, **new}
-        theta, L, it, conv, S, D, active, cov = run(theta, fixed, True)
-        total_it += it
-        params, _, _ = derived_parameters(theta, cov, active, fixed, True, kind)
-        if all(s in fixed or params[s]["identified"]["sigma"] for s in SOURCES):
-            break
-        if "r" not in fixed and not params["r"]["identified"]["sigma"] and params["r"]["at_bound"]["H"]:
-            notes.append(
-                f"the range flicker runs to H = {params['r']['H']:.3f} (a bound) and its sigma is not "
-                "identified: with H near 1 on lines this short the flicker variance is hardly separable "
-                "from a level; if the residual model is also not adequate (the verdict of the residual "
-                "series), a trend or a curved target along the lines is the likelier cause: try a "
-                "tighter or flatter region"
-            )
-    no_cross = True
-    if cross and not fixed and params["phi"]["identified"]["R"] and params["lam"]["identified"]["R"]:
-        act_x = active_mask(kind, fixed, False)
-        cov_x = inverse_information(information(D[:, act_x], S))
-        _, crs0, _ = derived_parameters(theta, cov_x, act_x, fixed, False, kind)
-        if crs0["se"]["rho"] <= SE_SHAPE:
-            th_x, L_x, it, conv_x, _, _, act_x, cov_x = run(theta, fixed, False)
-            total_it += it
-            _, crs, _ = derived_parameters(th_x, cov_x, act_x, fixed, False, kind)
-            if crs["identified"]["rho"]:
-                theta, L, conv, active, cov, no_cross = th_x, L_x, conv_x, act_x, cov_x, False
-        if no_cross:
-            notes.append(
-                "the phi/lam flicker correlation rho is not identified by this geometry "
-                f"(SE {crs0['se']['rho']:.2g} at rho = 0): left out (rho = 0)"
-            )
-    elif cross:
-        notes.append("the phi/lam flicker correlation rho needs both angle sources identified: left out")
-    return {
-        "kind": kind,
-        "theta": theta,
-        "L": L,
-        "cov": cov,
-        "active": active,
-        "fixed": fixed,
-        "no_cross": no_cross,
-        "iterations": total_it,
-        "converged": conv,
-        "notes": notes,
-        "white": set(white),
-        "h_bound": set(h_bound),
-    }
-
-
-def refine(sp: Spectral, fit: dict[str, Any]) -> None:
-    """Refit ``fit`` (a :func:`fit_one` result) on ``sp`` from its estimate, same free parameters."""
-    act = active_mask(fit["kind"], fit["fixed"], fit["no_cross"])
-    for k, s in enumerate(SOURCES):
-        if s in fit["white"] and s not in fit["fixed"]:
-            act[3 * k + 1] = act[3 * k + 2] = False
-        if s in fit.get("h_bound", ()) and s not in fit["fixed"]:
-            act[3 * k + 2] = False
-    th, L, it, conv, S, D = fisher_scoring(fit["theta"], act, sp)
-    active = interior(th, act)
-    fit.update(
-        theta=th,
-        L=L,
-        active=active,
-        cov=inverse_information(information(D[:, active], S)),
-        iterations=fit["iterations"] + it,
-        converged=conv,
+    free_x = free.copy()
+    free_x[IDX["c_x"]] = True
+    cov0 = covariance_at(model, opt.theta, opt.E, opt.D, free_x)
+    th = Theta(opt.theta)
+    g = np.zeros(12)
+    den = math.sqrt(th.c("phi") * th.c("lam"))
+    g[IDX["c_x"]] = 1.0 / den if den > 0 else 0.0
+    se0 = math.sqrt(max(float(g @ cov0.reported @ g), 0.0)) if den > 0 else math.inf
+    if not se0 <= SE_SHAPE:
+        return (
+            opt,
+            free,
+            cov,
+            False,
+            f"the phi/lam flicker correlation rho is not identified by this geometry (SE {se0:.2g} at "
+            "rho = 0): left out (rho = 0)",
+        )
+    o2 = fisher_scoring(model, opt.theta, free_x)
+    c2 = covariance_at(model, o2.theta, o2.E, o2.D, free_x)
+    _, crs, _ = derived_parameters(o2.theta, c2, prior, True, chosen.kind)
+    if crs["identified"]["rho"]:
+        return o2, free_x, c2, True, None
+    return (
+        opt,
+        free,
+        cov,
+        False,
+        f"the phi/lam flicker correlation rho is not identified (SE {crs['se']['rho']:.2g}): left out "
+        "(rho = 0)",
     )
+
+
+def _hold_h_at_bound(model, opt: Optimum, free, params, prior, cross_fitted, kind, conf):
+    """A source whose sigma is not identified with H free while its flicker runs towards H = 1
+    (estimate at least :data:`H_HOLD`): with H near 1 on short lines the flicker variance is hardly
+    separable from a level (above all without the line means), and the likelihood's ridge runs to the
+    bound.  Refit with that H held at the upper bound (the most correlated model the box allows,
+    conservative for a deformation test); kept when sigma and R are then identified.  Returns the
+    new ``(opt, free, cov, params, cross, range_model, note, sources held)`` or ``None``."""
+    th = Theta(opt.theta)
+    cand = [
+        s
+        for s in SOURCES
+        if not params[s]["identified"]["sigma"]
+        and not params[s].get("confounded")
+        and th.c(s) > 0.02 * th.variance(s)
+        and th.H(s) >= H_HOLD
+        and (s == "r" or th.variance(s) > 0)
+    ]
+    if not cand:
+        return None
+    t2 = opt.theta.copy()
+    fr = free.copy()
+    for s in cand:
+        t2[IDX[f"H_{s}"]] = H_HI
+        fr[IDX[f"H_{s}"]] = False
+    o2 = fisher_scoring(model, t2, fr)
+    c2 = covariance_at(model, o2.theta, o2.E, o2.D, fr)
+    p2, crs2, rm2 = derived_parameters(o2.theta, c2, prior, cross_fitted, kind, conf)
+    won = [s for s in cand if p2[s]["identified"]["sigma"] and p2[s]["identified"]["R"]]
+    if not won:
+        return None
+    for s in won:
+        p2[s]["origin"]["H"] = "bound"
+        p2[s]["H"] = H_HI
+        p2[s]["identified"]["H"] = False
+        p2[s]["H_note"] = (
+            f"held at the upper bound {H_HI}: with H free (estimate {th.H(s):.3f}) sigma is not identified, "
+            "the flicker variance of H near 1 being hardly separable from a level on lines this short; "
+            "sigma and R are fitted with H held there (conservative for a deformation test)"
+        )
+    note = (
+        f"the {', '.join(won)} flicker runs towards H = 1, where on lines this short its variance is hardly "
+        f"separable from a level: H is held at the upper bound {H_HI} and sigma, R fitted with it"
+    )
+    return o2, fr, c2, p2, crs2, rm2, note
+
+
+def _flicker_test(model: SpectralModel, opt: Optimum, free, params: dict) -> dict[str, float]:
+    """The likelihood-ratio test of flicker (``c_s = 0``, two parameters: ``c_s``, ``H_s``) for every
+    identified source whose flicker is not clearly established (``R`` within two SE of 0, or ``H``
+    below 0.55, where fGn is nearly white); returns the sources whose ratio stays at or below
+    :data:`LR_WHITE` with their ratios."""
+    th = Theta(opt.theta)
+    out = {}
+    for s in SOURCES:
+        p = params[s]
+        if not p["identified"]["sigma"]:
+            continue
+        se_R = p["se"].get("R")
+        weak = th.c(s) <= 1e-9 * th.variance(s) or th.H(s) < 0.55 or se_R is None or not (th.R(s) > 2 * se_R)
+        if not weak:
+            continue
+        t2 = opt.theta.copy()
+        t2[IDX[f"a_{s}"]] += t2[IDX[f"c_{s}"]]
+        t2[IDX[f"c_{s}"]], t2[IDX[f"H_{s}"]] = 0.0, 0.5
+        fr = free.copy()
+        fr[[IDX[f"c_{s}"], IDX[f"H_{s}"]]] = False
+        if s != "r":
+            t2[IDX["c_x"]], fr[IDX["c_x"]] = 0.0, False
+        try:
+            o = fisher_scoring(model, t2, fr)
+        except TlsnoiseError:
+            continue
+        lr = max(o.neg2loglik - opt.neg2loglik, 0.0)
+        if lr <= LR_WHITE:
+            out[s] = float(lr)
+    return out
+
+
+def _presence(model: SpectralModel, opt: Optimum, free, params: dict) -> dict[str, float]:
+    """The likelihood-ratio test of each source that the rule calls identified with a relative SE
+    above :data:`PRESENCE_SE` (closer to the rule's limit, where the Wald SE of a variance near 0 is
+    not reliable): ``-2 log L`` of the fit without that source, the others refitted, against the
+    best.  Returns the sources whose ratio stays below :data:`LR_PRESENT` with their ratios."""
+    out = {}
+    for s in SOURCES:
+        p = params[s]
+        if not p["identified"]["sigma"] or p["se"]["sigma"] <= PRESENCE_SE * p["sigma"]:
+            continue
+        th = _with(
+            opt.theta, **{f"a_{s}": 0.0, f"c_{s}": 0.0, "c_x": 0.0 if s != "r" else opt.theta[IDX["c_x"]]}
+        )
+        fr = free.copy()
+        fr[[IDX[f"a_{s}"], IDX[f"c_{s}"], IDX[f"H_{s}"]]] = False
+        if s != "r":
+            fr[IDX["c_x"]] = False
+        try:
+            o = fisher_scoring(model, th, fr)
+        except TlsnoiseError:
+            continue
+        lr = o.neg2loglik - opt.neg2loglik
+        if lr < LR_PRESENT:
+            out[s] = float(lr)
+    return out
+
+
+def _confounded(model: SpectralModel, choice: ModelChoice, cov: Covariance, theta) -> dict[str, bool]:
+    """Angles whose estimate rests on the chosen range model: in the most general range model
+    fitted (incidence and/or intensity terms free), their sigma's standard error is more than
+    :data:`CONFOUND_SE_RATIO` times that of the chosen model, or their sigma there lies more than 2
+    of its standard errors from the chosen model's.  At one distance, range noise that grows with
+    incidence adds to a tilted target's misclosures what angle noise adds (docs/method.md, step 9):
+    the data then cannot tell the two apart, and the chosen model's small SE only restates its
+    assumption.  Measured: three SH targets at 10 m with 1 m panels, SE ratio 2-3 (kappa SE 0.07);
+    three EH targets at 20 m with 0.6 m panels, 10-25 (kappa SE 0.35)."""
+    out = {"phi": False, "lam": False}
+    general = max(choice.fits, key=lambda f: int(f.free.sum()))
+    if general is choice.chosen or general.free.sum() <= choice.chosen.free.sum():
+        return out
+    g_opt = general.best
+    g_cov = covariance_at(model, g_opt.theta, g_opt.E, g_opt.D, general.free).reported
+    th, tg = Theta(theta), Theta(g_opt.theta)
+    C = cov.reported
+    for s in ("phi", "lam"):
+        se_c = math.sqrt(max(float(th.gradients(s)["sigma"] @ C @ th.gradients(s)["sigma"]), 0.0))
+        gg = tg.gradients(s)["sigma"]
+        se_g = math.sqrt(max(float(gg @ g_cov @ gg), 0.0))
+        if se_c > 0 and se_g > CONFOUND_SE_RATIO * se_c:
+            out[s] = True
+        if se_g > 0 and abs(tg.sigma(s) - th.sigma(s)) > 2.0 * se_g:
+            out[s] = True
+        if not math.isfinite(se_g) or tg.sigma(s) <= 0:
+            out[s] = True
+    return out
+
+
+def _optima(chosen: MultiStart, params: dict, C) -> list[dict[str, Any]]:
+    """The optima within :data:`MULTIMODAL_DL` of the best, each with its sigmas and whether its
+    identified parameters differ from the best's by more than one SE."""
+    best = chosen.best
+    out = []
+    th0 = Theta(best.theta)
+    for label, o in chosen.optima:
+        if o.neg2loglik - best.neg2loglik > MULTIMODAL_DL:
+            continue
+        th = Theta(o.theta)
+        distinct = False
+        for s in SOURCES:
+            if not params[s]["identified"]["sigma"]:
+                continue
+            for name in ("sigma", "R", "H"):
+                se = params[s]["se"].get(name) if params[s]["identified"][name] else None
+                if se and math.isfinite(se):
+                    a, b = getattr(th, name)(s), getattr(th0, name)(s)
+                    distinct |= abs(a - b) > se
+        out.append(
+            {
+                "start": label,
+                "neg2loglik": o.neg2loglik,
+                "delta": o.neg2loglik - best.neg2loglik,
+                "sigma": {s: th.sigma(s) for s in SOURCES},
+                "R": {s: th.R(s) for s in SOURCES},
+                "H": {s: th.H(s) for s in SOURCES},
+                "distinct": bool(distinct),
+            }
+        )
+    return out
+
+
+def _notes(params, test, use_means: bool, across: str, chosen: MultiStart, opt: Optimum) -> list[str]:
+    notes = [f"across lines: {test.verdict}"] if test.independent is not None else []
+    if test.independent is False and across == "independent":
+        notes.append("the line means were used anyway (across = 'independent')")
+    if not use_means and across == "auto" and test.independent is None:
+        notes.append("the line means were left out: too few lines to test their independence")
+    for s in SOURCES:
+        p = params[s]
+        if not p["identified"]["sigma"]:
+            notes.append(
+                f"the {s} noise is {p['note']}; the VCM uses the prior ({p['sigma']:.3g} {UNITS[s]}, white)"
+            )
+        elif p.get("origin", {}).get("H") == "bound":
+            notes.append(
+                f"the {s} flicker's H is at the upper bound of its box; sigma and R are conditional on it"
+            )
+    if not opt.converged:
+        notes.append("the source fit did not converge within its iteration limit")
+    return notes
+
+
+__all__ = ["fit_sources", "moment_variances", "multistart", "starts"]

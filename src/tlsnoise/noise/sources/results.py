@@ -1,5 +1,6 @@
-"""The source fit's result: the derived ``sigma, R, H``, their standard errors (delta method) and
-the identifiability rule, the estimation covariance."""
+"""The source fit's result: the derived ``sigma, R, H`` with standard errors (delta method on the
+cluster-robust covariance), the identifiability rule judged in the full model at its optimum, the
+confounding of the angles with the range model, and the estimation covariance."""
 
 from __future__ import annotations
 
@@ -10,7 +11,22 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .params import GEOMETRY_HINT, H_HI, H_LO, NAMES, REL_SE_SIGMA, RHO_MAX, SE_SHAPE, SOURCES, UNITS
+from .params import (
+    ANGLE_MAX,
+    CONFOUND_CORR,
+    CONFOUNDED_HINT,
+    GEOMETRY_HINT,
+    H_HI,
+    H_LO,
+    IDX,
+    NAMES,
+    REL_SE_SIGMA,
+    RHO_MAX,
+    SE_SHAPE,
+    SOURCES,
+    UNITS,
+    Theta,
+)
 
 # ---------------------------------------------------------------- results
 
@@ -20,9 +36,13 @@ class SourceFit:
     """The instrument's noise per observation, estimated from the misclosures.
 
     ``params[s]`` holds ``sigma`` [m or rad], ``R`` (flicker share of the model variance) and ``H``
-    with ``se``, ``identified``, ``at_bound`` and ``origin`` (``"estimate"`` or ``"prior"``) per
-    parameter; ``cross`` holds ``rho`` likewise (or ``None`` without the cross term);
-    ``range_model`` the range noise's dependence on incidence and intensity.
+    with ``se`` (cluster-robust), ``se_model`` (inverse Fisher information), ``identified``,
+    ``at_bound`` and ``origin`` (``"estimate"``, ``"bound"`` or ``"prior"``) per parameter; a source
+    that is not identified holds the prior (``origin`` "prior", with a ``note`` saying why);
+    ``cross`` holds ``rho`` likewise (or ``None`` without the cross term); ``range_model`` the range
+    noise's dependence on incidence and intensity; ``across`` the test of independent lines
+    (:class:`~tlsnoise.noise.sources.across.AcrossLines`); ``optima`` every local optimum the starts
+    reached within :data:`~tlsnoise.noise.sources.params.MULTIMODAL_DL` of the best.
     """
 
     params: dict[str, dict[str, Any]]
@@ -40,6 +60,10 @@ class SourceFit:
     theta: NDArray[np.float64] | None = None
     cov: NDArray[np.float64] | None = None
     estimation: dict[str, Any] | None = None
+    across: Any = None
+    likelihood: str = "within-line spectra and line means"
+    optima: list[dict[str, Any]] = field(default_factory=list)
+    cov_model: NDArray[np.float64] | None = None
 
     def value(self, source: str, name: str) -> float:
         """``params[source][name]`` as a float."""
@@ -49,15 +73,22 @@ class SourceFit:
         """Whether the geometry identifies ``name`` of ``source`` (the rule of the package docstring)."""
         return bool(self.params[source]["identified"][name])
 
+    @property
+    def multimodal(self) -> bool:
+        """Whether another start reached an optimum within a few likelihood units whose identified
+        parameters differ from the best by more than one standard error."""
+        return any(o.get("distinct") for o in self.optima[1:])
+
     def to_dict(self) -> dict[str, Any]:
         """The fit as ``result.json``'s ``sources`` (estimates, SEs, flags, the range-model comparison)."""
         return {
-            "estimator": "maximum Whittle likelihood of the misclosures, white + fGn per source "
-            "(locally stationary, per-segment effective coefficients)",
+            "estimator": "maximum likelihood (Whittle form) of the misclosures, white + fGn per "
+            f"source, every segment's exact expected periodogram; data: {self.likelihood}; "
+            "several starts, the best kept",
             "sources": {s: jsonable(v) for s, v in self.params.items()},
             "cross": jsonable(self.cross) if self.cross else None,
             "range_model": jsonable(self.range_model),
-            "neg2loglik_whittle": self.neg2loglik,
+            "neg2loglik": self.neg2loglik,
             "n_frequencies": self.n_frequencies,
             "n_points": self.n_points,
             "n_segments": self.n_segments,
@@ -66,10 +97,16 @@ class SourceFit:
             "converged": self.converged,
             "comparison": jsonable(self.comparison),
             "estimation": jsonable(self.estimation),
+            "across_lines": self.across.to_dict() if self.across is not None else None,
+            "optima": jsonable(self.optima),
+            "multimodal": self.multimodal,
             "notes": list(self.notes),
             "rule": {
                 "sigma": f"identified when SE / sigma <= {REL_SE_SIGMA}",
                 "R, H, rho": f"identified when SE <= {SE_SHAPE} and sigma is identified",
+                "SE": "cluster-robust (lines the units); the rule judges by the larger of it and the "
+                "model-based standard error",
+                "confounded": f"an angle whose variance correlates with kappa or b beyond {CONFOUND_CORR}",
             },
         }
 
@@ -87,11 +124,13 @@ def jsonable(x: Any) -> Any:
         return int(x)
     if isinstance(x, np.bool_):
         return bool(x)
+    if isinstance(x, np.ndarray):
+        return jsonable(x.tolist())
     return x
 
 
 def inverse_information(F: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Inverse of the information, directions without information at infinite variance."""
+    """Inverse of the information, directions without information at (practically) infinite variance."""
     if F.size == 0:
         return F.copy()
     sc = np.sqrt(np.diag(F))
@@ -102,25 +141,163 @@ def inverse_information(F: NDArray[np.float64]) -> NDArray[np.float64]:
     return (V / ev) @ V.T / np.outer(sc, sc)
 
 
-def derived_parameters(theta, cov, active, fixed_prior: dict[str, float], fixed_cross: bool, range_kind: str):
-    """``sigma, R, H`` per source and ``rho`` with delta-method SEs and the identifiability rule."""
-    full = np.full((len(NAMES), len(NAMES)), 0.0)
-    act = np.flatnonzero(active)
-    full[np.ix_(act, act)] = cov
+# ---------------------------------------------------------------- covariance at the optimum
 
-    def se_of(grad: NDArray[np.float64]) -> float:
-        with np.errstate(over="ignore", invalid="ignore"):
-            v = float(grad @ full @ grad)
-        return math.sqrt(v) if v >= 0 and math.isfinite(v) else math.inf
 
+def interior_mask(
+    theta: NDArray[np.float64], free: NDArray[np.bool_], nuisances: tuple[str, ...] = ()
+) -> NDArray[np.bool_]:
+    """The free parameters not at a bound of the box: the information describes those; one at its
+    bound is held there (a variance at 0, H at a bound, ``kappa``/``b`` at their range's end, ``c_x``
+    at the coherence limit), and a source without flicker variance has no H.  The parameters of the
+    sources in ``nuisances`` (not identified) stay in wherever they are: they are integrated over
+    their plausible range, a bound of which the data do not establish."""
+    from .params import ANGLE_MAX, B_RANGE, KAPPA_RANGE
+    from .spectral import rho_bound
+
+    th = Theta(theta)
+    m = free.copy()
+    for s in SOURCES:
+        v = th.variance(s)
+        ia, ic, ih = IDX[f"a_{s}"], IDX[f"c_{s}"], IDX[f"H_{s}"]
+        if s != "r" and v >= ANGLE_MAX**2 * (1 - 1e-6):
+            m[ia] = m[ic] = m[ih] = False  # at the plausible range's end: held there
+        if th.a(s) <= 1e-9 * v:
+            m[ia] = False
+        if th.c(s) <= 1e-9 * v:
+            m[ic] = m[ih] = False
+        if not (H_LO + 1e-6 < th.H(s) < H_HI - 1e-6):
+            m[ih] = False
+    lim = rho_bound(theta)
+    if m[IDX["c_x"]] and (lim <= 0 or abs(theta[IDX["c_x"]]) >= lim * (1 - 1e-6)):
+        m[IDX["c_x"]] = False
+    if not (KAPPA_RANGE[0] + 1e-6 < th.kappa < KAPPA_RANGE[1] - 1e-6):
+        m[IDX["kappa"]] = False
+    if not (B_RANGE[0] + 1e-6 < th.b < B_RANGE[1] - 1e-6):
+        m[IDX["b"]] = False
+    for s in nuisances:
+        for v in ("a", "c", "H"):
+            m[IDX[f"{v}_{s}"]] = free[IDX[f"{v}_{s}"]]
+    return m
+
+
+@dataclass(frozen=True)
+class Covariance:
+    """The covariance of ``theta`` at an optimum, ``(12, 12)`` with zeros for the parameters held
+    (fixed or at a bound): model-based (inverse of the Fisher information plus the plausible ranges'
+    precision, :func:`~tlsnoise.noise.sources.spectral.plausible_widths`) and cluster-robust (the
+    sandwich ``F^-1 (sum_lines g g^T) F^-1`` of the per-line scores: lines are the independent units;
+    it carries what the Whittle form and the one scale per line leave out of the model, Liang &
+    Zeger 1986; both with the plausible ranges' precision ``P``, the sandwich as
+    ``(F + P)^-1 (sum g g^T + P) (F + P)^-1``).  The standard errors are the robust ones; the rule
+    judges a parameter by the larger of the two."""
+
+    model: NDArray[np.float64]
+    robust: NDArray[np.float64]
+    interior: NDArray[np.bool_]
+
+    @property
+    def reported(self) -> NDArray[np.float64]:
+        """The covariance the standard errors come from: the cluster-robust one."""
+        return self.robust
+
+
+def covariance_at(
+    model: Any, theta: NDArray[np.float64], E, D, free: NDArray[np.bool_], nuisances: tuple[str, ...] = ()
+) -> Covariance:
+    """:class:`Covariance` of the fit ``theta`` (``E``, ``D`` its expected periodogram and
+    derivatives); ``nuisances``: sources integrated over their plausible range (:func:`interior_mask`)."""
+    m = interior_mask(theta, free, nuisances)
+    act = np.flatnonzero(m)
+    p = len(NAMES)
+    Fm = np.zeros((p, p))
+    Rb = np.zeros((p, p))
+    if act.size:
+        Da = D[:, act]
+        # the plausible ranges' precision (spectral.plausible_widths): nuisances integrated over them,
+        # in the information and in the meat of the sandwich (so that a direction the data do not
+        # determine keeps its plausible range in both)
+        prec = np.diag(12.0 / model.plausible[act] ** 2)
+        F = model.information(E, Da) + prec
+        Finv = inverse_information(F)
+        g = model.cluster_scores(E, Da)
+        meat = g.T @ g + prec
+        Fm[np.ix_(act, act)] = Finv
+        Rb[np.ix_(act, act)] = Finv @ meat @ Finv
+    return Covariance(Fm, Rb, m)
+
+
+def _se(grad: NDArray[np.float64], C: NDArray[np.float64]) -> float:
+    with np.errstate(over="ignore", invalid="ignore"):
+        v = float(grad @ C @ grad)
+    return math.sqrt(v) if v >= 0 and math.isfinite(v) else math.inf
+
+
+def confounding(theta: NDArray[np.float64], C: NDArray[np.float64]) -> dict[str, float]:
+    """Per angle: the largest ``|correlation|`` of its variance ``a + c`` with ``kappa`` or ``b``."""
+    out = {}
+    for s in ("phi", "lam"):
+        g = np.zeros(len(NAMES))
+        g[IDX[f"a_{s}"]] = g[IDX[f"c_{s}"]] = 1.0
+        vs = float(g @ C @ g)
+        worst = 0.0
+        for k in ("kappa", "b"):
+            i = IDX[k]
+            if C[i, i] > 0 and vs > 0:
+                worst = max(worst, abs(float(g @ C[:, i])) / math.sqrt(vs * C[i, i]))
+        out[s] = worst
+    return out
+
+
+def derived_parameters(
+    theta: NDArray[np.float64],
+    cov: Covariance,
+    prior: dict[str, float],
+    cross_fitted: bool,
+    range_kind: str,
+    confounded: dict[str, bool] | None = None,
+    forced: dict[str, str] | None = None,
+):
+    """``sigma, R, H`` per source and ``rho`` with delta-method SEs and the identifiability rule.
+
+    A source whose sigma is not identified (or an angle ``confounded`` with the range model, or a
+    source in ``forced``, whose value is the note that says why) holds the prior in the returned
+    entries (``origin`` "prior"); the fit itself kept it free (a nuisance whose uncertainty the other
+    sources' covariance carries)."""
+    th = Theta(theta)
+    C = cov.reported
     params: dict[str, dict[str, Any]] = {}
-    for k, s in enumerate(SOURCES):
-        ia, ic, ih = 3 * k, 3 * k + 1, 3 * k + 2
-        a, c, H = theta[ia], theta[ic], theta[ih]
-        var = a + c
-        if s in fixed_prior:
+    for s in SOURCES:
+        grads = th.gradients(s)
+        se = {k: _se(g, C) for k, g in grads.items()}
+        se_m = {k: _se(g, cov.model) for k, g in grads.items()}
+        ih = IDX[f"H_{s}"]
+        if not cov.interior[ih]:
+            se["H"] = se_m["H"] = math.inf
+        sigma, R, H = th.sigma(s), th.R(s), th.H(s)
+        at_max = s != "r" and not (cov.interior[IDX[f"a_{s}"]] or cov.interior[IDX[f"c_{s}"]]) and sigma > 0
+        if at_max:
+            se["sigma"] = se_m["sigma"] = math.inf
+        no_flicker = th.c(s) <= 1e-9 * max(th.variance(s), 1e-300)
+        se_id = {k: max(se[k], se_m[k]) for k in se}  # the rule: the larger of robust and model SE
+        sig_id = bool(sigma > 0 and se_id["sigma"] <= REL_SE_SIGMA * sigma)
+        conf = bool(confounded and confounded.get(s))
+        why_forced = (forced or {}).get(s)
+        if conf or why_forced is not None:
+            sig_id = False
+        R_id = bool(sig_id and not no_flicker and se_id["R"] <= SE_SHAPE)
+        H_at = not (H_LO + 1e-6 < H < H_HI - 1e-6)
+        H_id = bool(R_id and R > 0.02 and not H_at and se_id["H"] <= SE_SHAPE)
+        if not sig_id:
+            why = CONFOUNDED_HINT if conf else f"{GEOMETRY_HINT[s]} would identify it"
+            if at_max and not conf and why_forced is None:
+                why_forced = (
+                    "not identified: its estimate runs to the end of its plausible range "
+                    f"({ANGLE_MAX / 4.84813681109536e-06:.1f} arcsec), where the data leave it; "
+                    f"{GEOMETRY_HINT[s]} would identify it"
+                )
             params[s] = {
-                "sigma": fixed_prior[s],
+                "sigma": prior[s],
                 "R": 0.0,
                 "H": 0.5,
                 "se": {"sigma": None, "R": None, "H": None},
@@ -128,60 +305,53 @@ def derived_parameters(theta, cov, active, fixed_prior: dict[str, float], fixed_
                 "at_bound": {"sigma": False, "R": False, "H": False},
                 "origin": {"sigma": "prior", "R": "prior", "H": "prior"},
                 "unit": UNITS[s],
-                "note": f"not identified by this geometry: {GEOMETRY_HINT[s]} would identify it",
+                "confounded": conf,
+                "relative_se": se_id["sigma"] / sigma if sigma > 0 else math.inf,
+                "note": why_forced
+                if why_forced is not None and not conf
+                else ("not identified: " if conf else "not identified by this geometry: ") + why,
             }
             continue
-        sigma = math.sqrt(max(var, 0.0))
-        g_sig = np.zeros(len(NAMES))
-        g_R = np.zeros(len(NAMES))
-        g_H = np.zeros(len(NAMES))
-        if var > 0:
-            g_sig[ia] = g_sig[ic] = 0.5 / sigma
-            g_R[ia] = -c / var**2
-            g_R[ic] = a / var**2
-        g_H[ih] = 1.0
-        se_sig, se_R = se_of(g_sig), se_of(g_R)
-        se_H = se_of(g_H) if active[ih] else math.inf
-        R = c / var if var > 0 else 0.0
-        sig_id = bool(sigma > 0 and se_sig <= REL_SE_SIGMA * sigma)
-        R_id = bool(sig_id and se_R <= SE_SHAPE)
-        H_id = bool(sig_id and R_id and R > 0.02 and se_H <= SE_SHAPE)
-        params[s] = {
+        ent: dict[str, Any] = {
             "sigma": sigma,
             "R": R,
-            "H": float(H),
-            "se": {"sigma": se_sig, "R": se_R, "H": se_H},
+            "H": H,
+            "se": dict(se),
+            "se_model": dict(se_m),
             "identified": {"sigma": sig_id, "R": R_id, "H": H_id},
             "at_bound": {
-                "sigma": bool(var <= 0),
-                "R": bool(a <= 0 or c <= 0),
-                "H": bool(H <= H_LO + 1e-9 or H >= H_HI - 1e-9),
+                "sigma": False,
+                "R": bool(no_flicker or th.a(s) <= 1e-9 * th.variance(s)),
+                "H": H_at,
             },
-            "origin": {"sigma": "estimate", "R": "estimate", "H": "estimate" if H_id else "prior"},
+            "origin": {"sigma": "estimate", "R": "estimate" if R_id else "prior", "H": "estimate"},
             "unit": UNITS[s],
+            "confounded": False,
         }
-        if sig_id:
-            lo, hi = log_interval(sigma, se_sig)
-            params[s]["ci95"] = {"sigma": [lo, hi]}
-            if R_id:
-                params[s]["ci95"]["R"] = [max(0.0, R - 1.96 * se_R), min(1.0, R + 1.96 * se_R)]
-            if H_id:
-                params[s]["ci95"]["H"] = [max(0.0, H - 1.96 * se_H), min(1.0, H + 1.96 * se_H)]
+        lo, hi = log_interval(sigma, se["sigma"])
+        ent["ci95"] = {"sigma": [lo, hi]}
+        if no_flicker:
+            ent["flicker"] = "not detected (the flicker variance is at 0)"
+            ent["se"]["R"] = None
+        elif R_id:
+            ent["ci95"]["R"] = [max(0.0, R - 1.96 * se["R"]), min(1.0, R + 1.96 * se["R"])]
+        if H_id:
+            ent["ci95"]["H"] = [max(0.0, H - 1.96 * se["H"]), min(1.0, H + 1.96 * se["H"])]
+        elif R_id and H >= H_HI - 1e-6:
+            ent["origin"]["H"] = "bound"
+            ent["H"] = H_HI
+            ent["H_note"] = (
+                f"at the upper bound {H_HI}: the data put H there; sigma and R are conditional on it "
+                "(the most correlated model the box allows, conservative for a deformation test)"
+            )
         else:
-            params[s]["note"] = f"not identified by this geometry: {GEOMETRY_HINT[s]} would identify it"
-        if not H_id:
-            params[s]["H_estimate"] = float(H)
+            ent["origin"]["H"] = "prior"
+            ent["H_estimate"] = H
+        params[s] = ent
     cross = None
-    if not fixed_cross:
-        cp, cl, cx = theta[4], theta[7], theta[9]
-        den = math.sqrt(cp * cl) if cp > 0 and cl > 0 else 0.0
-        rho = cx / den if den > 0 else 0.0
-        g = np.zeros(len(NAMES))
-        if den > 0:
-            g[9] = 1.0 / den
-            g[4] = -0.5 * rho / cp
-            g[7] = -0.5 * rho / cl
-        se_rho = se_of(g)
+    if cross_fitted:
+        rho = th.rho
+        se_rho = _se(th.rho_gradient(), C)
         ident = bool(
             params["phi"]["identified"]["R"] and params["lam"]["identified"]["R"] and se_rho <= SE_SHAPE
         )
@@ -189,16 +359,16 @@ def derived_parameters(theta, cov, active, fixed_prior: dict[str, float], fixed_
             "rho": rho,
             "se": {"rho": se_rho},
             "identified": {"rho": ident},
-            "at_bound": {"rho": bool(abs(rho) >= RHO_MAX - 1e-9)},
-            "H": 0.5 * (theta[5] + theta[8]),
+            "at_bound": {"rho": not cov.interior[IDX["c_x"]]},
+            "H": 0.5 * (th.H("phi") + th.H("lam")),
             "r_c": None,
             "note_r_c": "Eq. 5's r_c describes the residual series (result.json summary.r_c); the "
             "source model correlates the phi and lam flicker parts by rho",
         }
-    rm = {"kind": range_kind, "kappa": float(theta[10]), "b": float(theta[11])}
+    rm = {"kind": range_kind, "kappa": th.kappa, "b": th.b}
     rm["se"] = {
-        "kappa": se_of(np.eye(len(NAMES))[10]) if active[10] else None,
-        "b": se_of(np.eye(len(NAMES))[11]) if active[11] else None,
+        "kappa": _se(np.eye(len(NAMES))[IDX["kappa"]], C) if "incidence" in range_kind else None,
+        "b": _se(np.eye(len(NAMES))[IDX["b"]], C) if "intensity" in range_kind else None,
     }
     return params, cross, rm
 
@@ -211,45 +381,43 @@ def log_interval(x: float, se: float) -> tuple[float, float]:
     return (x / f, x * f)
 
 
-def estimation_covariance(
-    theta: NDArray[np.float64], cov: NDArray[np.float64], active: NDArray[np.bool_], params: dict
-) -> dict[str, Any]:
+def estimation_covariance(theta: NDArray[np.float64], C: NDArray[np.float64], params: dict) -> dict[str, Any]:
     """The joint covariance of the estimated ``sigma, R, H`` of every source (delta method).
 
     Only the parameters the model file takes from the estimate are listed (``origin`` "estimate",
     with a standard error): ``names`` like ``"r.sigma"``, ``"r.R"``, ``"r.H"``, and ``cov`` their
-    covariance (from the inverse Fisher information, as the standard errors).  The deformation test
-    draws models from it to carry the model's uncertainty into its critical value
+    covariance (the covariance the standard errors come from).  The deformation test draws models
+    from it to carry the model's uncertainty into its critical value
     (:mod:`tlsnoise.adjustment.deformation`).
     """
-    full = np.zeros((len(NAMES), len(NAMES)))
-    act = np.flatnonzero(active)
-    full[np.ix_(act, act)] = cov
+    th = Theta(theta)
     names: list[str] = []
     grads: list[NDArray[np.float64]] = []
-    for k, s in enumerate(SOURCES):
+    for s in SOURCES:
         p = params[s]
         idf, se = p["identified"], p["se"]
-        ia, ic, ih = 3 * k, 3 * k + 1, 3 * k + 2
-        a, c = theta[ia], theta[ic]
-        var = a + c
-        if not idf["sigma"] or var <= 0:
+        if not idf["sigma"] or th.variance(s) <= 0:
             continue
-        sigma = math.sqrt(var)
-        g = np.zeros(len(NAMES))
-        g[ia] = g[ic] = 0.5 / sigma
+        g = th.gradients(s)
         names.append(f"{s}.sigma")
-        grads.append(g)
+        grads.append(g["sigma"])
         if idf["R"] and se["R"] is not None:
-            g = np.zeros(len(NAMES))
-            g[ia], g[ic] = -c / var**2, a / var**2
             names.append(f"{s}.R")
-            grads.append(g)
-            if idf["H"] and active[ih]:
-                g = np.zeros(len(NAMES))
-                g[ih] = 1.0
+            grads.append(g["R"])
+            if idf["H"]:
                 names.append(f"{s}.H")
-                grads.append(g)
+                grads.append(g["H"])
     J = np.array(grads).reshape(len(grads), len(NAMES))
-    C = J @ full @ J.T
-    return {"names": names, "cov": C.tolist()}
+    cov = J @ C @ J.T
+    cov = 0.5 * (cov + cov.T)
+    return {"names": names, "cov": cov.tolist()}
+
+
+__all__ = [
+    "RHO_MAX",
+    "Covariance",
+    "SourceFit",
+    "covariance_at",
+    "derived_parameters",
+    "estimation_covariance",
+]

@@ -1,314 +1,425 @@
-"""The locally stationary spectral model of the misclosures, the Whittle objective and its
-Fisher scoring (damped, with box constraints)."""
+"""The misclosures' likelihood: every segment's exact expected periodogram (its Jacobians'
+modulation, its gaps, :mod:`~tlsnoise.noise.sources.modulation`), the Whittle form of ``-2 log L``
+with the segments' means, its Fisher information and per-line scores, and the bounded Fisher
+scoring that maximises it.
+
+``-2 log L = sum_rows 2 u_row [log E_row + I_row / E_row]`` (up to a constant), with ``u = 1`` at the
+frequencies ``k >= 1`` of every segment (a complex ordinate: ``I / E`` about Exp(1)) and ``u = 1/2`` at
+``k = 0``, the segment's mean (a real ordinate: ``I / E`` about chi-square(1)), or ``u = 0`` there when
+the means are left out (lines not independent, :mod:`~tlsnoise.noise.sources.across`).  The plane
+fitted to the same points takes a level and a slope across the lines of each target out of the
+means: their expectation carries the factor ``1 - h`` of the leverage of each line in that fit
+(:func:`mean_leverage`).  Without the means this is the debiased Whittle likelihood of Sykulski et
+al. (2019) for modulated series.
+"""
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from numpy.typing import NDArray
 
 from ...errors import TlsnoiseError
-from ..spectra import fgn_basis, fgn_sd_and_dH
+from ..acvf import fgn_acvf, fgn_acvf_dH
 from .data import SourceData
-from .params import B_RANGE, DEBIAS_MAX_ENTRIES, DEBIAS_MAX_N, H_HI, H_LO, KAPPA_RANGE, NAMES, RHO_MAX, TWO_PI
+from .modulation import Design, _xcorr, pair_coefficients
+from .params import ANGLE_MAX, B_RANGE, H_HI, H_LO, IDX, KAPPA_RANGE, NAMES, RHO_MAX, TWO_PI
 
-# ---------------------------------------------------------------- spectral set-up
-
-
-@dataclass
-class Spectral:
-    """Frequency rows: one per Fourier frequency of every segment."""
-
-    omega: NDArray[np.float64]
-    I: NDArray[np.float64]
-    fseg: NDArray[np.int64]
-    basis: dict[str, NDArray[np.float64]]
-    beta_const: NDArray[np.float64]  # (k, 3): mean B_phi^2, B_lam^2, B_phi B_lam per segment
-    data: SourceData
-    groups: list[tuple[int, int, int, int]]  # (n, first row, segments, frequencies per segment)
-    debiased: bool = True
-    M: NDArray[np.float64] | None = None  # expected-periodogram weights, one row per (length, k)
-    uidx: NDArray[np.int64] | None = None  # row of M of every debiased frequency row
-    short_rows: NDArray[np.int64] | None = None  # the debiased frequency rows
-    long_rows: NDArray[np.int64] | None = None  # the rows evaluated with the spectral density
-    # segments with missing samples, by length: (their frequency rows, their masks); their rows get
-    # the exact expected periodogram of the masked, centred segment (tlsnoise.noise.missing)
-    gap_groups: tuple = ()
-
-    def shape(self, H: float, deriv: bool = True) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
-        """Unit-variance fGn(H) at every frequency row, and its H-derivative: the expected periodogram
-        of the segment's length (debiased Whittle, Sykulski et al. 2019) for the segments of at most
-        :data:`DEBIAS_MAX_N` samples, the spectral density for longer ones (where the leakage the
-        debiasing corrects is small) and for ``debiased=False``; a segment with missing samples
-        always gets its exact expected periodogram
-        (:func:`tlsnoise.noise.missing.masked_expected_periodogram`), which the density does not
-        approximate."""
-        g = np.empty(self.omega.size)
-        dg = np.empty(self.omega.size) if deriv else None
-        long = self.long_rows
-        if long.size:
-            gl, dgl = fgn_sd_and_dH(self.omega[long], H, self.basis, deriv=deriv)
-            g[long] = gl
-            if deriv:
-                dg[long] = dgl
-        if self.M is not None:
-            from ..acvf import fgn_acvf, fgn_acvf_dH
-
-            lags = np.arange(self.M.shape[1])
-            u = self.M @ fgn_acvf(H, lags)
-            g[self.short_rows] = u[self.uidx]
-            if deriv:
-                dg[self.short_rows] = (self.M @ fgn_acvf_dH(H, lags))[self.uidx]
-        if self.gap_groups:
-            from ..acvf import fgn_acvf, fgn_acvf_dH
-            from ..missing import masked_expected_periodogram
-
-            for rows, grp in self.gap_groups:
-                lags = np.arange(grp.n)
-                g[rows] = masked_expected_periodogram(grp, np.atleast_2d(fgn_acvf(H, lags))).ravel()
-                if deriv:
-                    dg[rows] = masked_expected_periodogram(grp, np.atleast_2d(fgn_acvf_dH(H, lags))).ravel()
-        return g, dg
-
-    @classmethod
-    def build(cls, data: SourceData, with_periodogram: bool = True, debiased: bool = True) -> Spectral:
-        """The spectral set-up of ``data``: frequencies, periodograms (or only the coefficients
-        when ``with_periodogram`` is false) and, ``debiased``, the expected-periodogram weights per
-        segment length."""
-        om, I, fs = [], [], []
-        groups = []
-        row = 0
-        cont = data.span == data.lengths  # segments without missing samples
-        for n in np.unique(data.lengths[cont]):
-            segs = np.flatnonzero(cont & (data.lengths == n))
-            nf = (int(n) - 1) // 2
-            if nf < 1:
-                continue
-            groups.append((int(n), row, int(segs.size), nf))
-            row += int(segs.size) * nf
-            w = TWO_PI * np.arange(1, nf + 1) / n
-            om.append(np.tile(w, segs.size))
-            fs.append(np.repeat(segs, nf))
-            if with_periodogram:
-                X = data.w[data.starts[segs][:, None] + np.arange(n)[None, :]]
-                F = np.fft.rfft(X, axis=-1)[:, 1 : nf + 1]
-                I.append(((F.real**2 + F.imag**2) / (TWO_PI * n)).ravel())
-        gap_groups, gap_rows = [], []
-        if not cont.all():
-            from ..missing import mask_group
-
-            pos = data.pos
-            for n in np.unique(data.span[~cont]):
-                segs = np.flatnonzero(~cont & (data.span == n))
-                nf = (int(n) - 1) // 2
-                if nf < 1:
-                    continue
-                obs = np.zeros((segs.size, int(n)))
-                X = np.zeros((segs.size, int(n)))
-                for j, sg in enumerate(segs):
-                    sl = slice(data.starts[sg], data.starts[sg] + data.lengths[sg])
-                    obs[j, pos[sl]] = 1.0
-                    X[j, pos[sl]] = data.w[sl] - data.w[sl].mean()  # centred on the observed mean
-                rows = np.arange(row, row + segs.size * nf)
-                row += segs.size * nf
-                gap_groups.append((rows, mask_group(obs)))
-                om.append(np.tile(TWO_PI * np.arange(1, nf + 1) / n, segs.size))
-                fs.append(np.repeat(segs, nf))
-                if with_periodogram:
-                    F = np.fft.rfft(X, axis=-1)[:, 1 : nf + 1]
-                    I.append(((F.real**2 + F.imag**2) / (TWO_PI * obs.sum(axis=1)[:, None])).ravel())
-        omega = np.concatenate(om)
-        fseg = np.concatenate(fs)
-        Iv = np.concatenate(I) if with_periodogram else np.zeros_like(omega)
-        seg = data.seg
-        inv_n = 1.0 / data.lengths
-        Bp, Bl = data.B[:, 1], data.B[:, 2]
-        beta_c = np.stack(
-            [
-                np.bincount(seg, Bp * Bp, data.lengths.size) * inv_n,
-                np.bincount(seg, Bl * Bl, data.lengths.size) * inv_n,
-                np.bincount(seg, Bp * Bl, data.lengths.size) * inv_n,
-            ],
-            axis=1,
-        )
-        # debiased Whittle: Ibar(w_k) = (1/2pi)[c(0) + 2 sum_tau (1 - tau/n) c(tau) cos(w_k tau)] is
-        # linear in the autocovariance c: one weight row per (length, k), shared by every segment
-        # of that length; lengths above DEBIAS_MAX_N (or beyond the size cap) use the density
-        short, uidx, blocks, n_u, entries = [], [], [], 0, 0
-        nmax = 1
-        # segments with missing samples get the exact expectation of their masked, centred
-        # periodogram (tlsnoise.noise.missing): a length few segments share as weight rows (a product
-        # costs less than the FFTs' overhead), within the size cap; the others by FFT, all segments of
-        # a length at once
-        from ..estimators.joint import SMALL_GROUP
-        from ..missing import periodogram_weights
-
-        fft_groups = []
-        for rows, grp in gap_groups:
-            n, k = grp.n, grp.obs.shape[0]
-            nf = (n - 1) // 2
-            if k * nf * n > SMALL_GROUP or entries + k * nf * n > DEBIAS_MAX_ENTRIES:
-                fft_groups.append((rows, grp))
-                gap_rows.append(rows)
-                continue
-            entries += k * nf * n
-            nmax = max(nmax, n)
-            blocks.append((n, periodogram_weights(grp).reshape(k * nf, n)))
-            short.append(rows)
-            uidx.append(np.arange(n_u, n_u + k * nf))
-            n_u += k * nf
-        gap_groups = fft_groups
-        if debiased:
-            for n, a, k, nf in groups:
-                if n > DEBIAS_MAX_N or entries + nf * n > DEBIAS_MAX_ENTRIES:
-                    continue
-                entries += nf * n
-                nmax = max(nmax, n)
-                tau = np.arange(n)
-                w = TWO_PI * np.arange(1, nf + 1) / n
-                blk = 2.0 * (1.0 - tau / n)[None, :] * np.cos(np.outer(w, tau))
-                blk[:, 0] = 1.0
-                blocks.append((n, blk / TWO_PI))
-                short.append(np.arange(a, a + k * nf))
-                uidx.append(np.tile(np.arange(n_u, n_u + nf), k))
-                n_u += nf
-        M = None
-        if blocks:
-            M = np.zeros((n_u, nmax))
-            r0 = 0
-            for n, blk in blocks:
-                M[r0 : r0 + blk.shape[0], :n] = blk
-                r0 += blk.shape[0]
-        short_rows = np.concatenate(short) if short else np.zeros(0, np.int64)
-        mask = np.ones(omega.size, bool)
-        mask[short_rows] = False
-        for rows in gap_rows:
-            mask[rows] = False
-        long_rows = np.flatnonzero(mask)
-        basis = fgn_basis(omega[long_rows])
-        return cls(
-            omega,
-            Iv,
-            fseg,
-            basis,
-            beta_c,
-            data,
-            groups,
-            debiased,
-            M,
-            np.concatenate(uidx) if uidx else np.zeros(0, np.int64),
-            short_rows,
-            long_rows,
-            tuple(gap_groups),
-        )
-
-    def beta_r(self, kappa: float, b: float) -> tuple[NDArray, NDArray, NDArray]:
-        """Mean of ``B_r^2 g`` per segment and its derivatives in ``kappa`` and ``b``."""
-        d = self.data
-        v = d.B_r2
-        if kappa or b:
-            expo = 2.0 * kappa * d.log_inc
-            if d.log_int is not None:
-                expo = expo + 2.0 * b * d.log_int
-            v = v * np.exp(expo)
-        seg = d.seg
-        k = d.lengths.size
-        inv_n = 1.0 / d.lengths
-        br = np.bincount(seg, v, k) * inv_n
-        dk = np.bincount(seg, 2.0 * d.log_inc * v, k) * inv_n
-        db = np.bincount(seg, 2.0 * d.log_int * v, k) * inv_n if d.log_int is not None else np.zeros(k)
-        return br, dk, db
+P = len(NAMES)
 
 
-def spectrum(theta: NDArray[np.float64], sp: Spectral, deriv: bool = True):
-    """Model density ``S`` at every frequency row and ``dS/dtheta`` ``(F, 12)``."""
-    a_r, c_r, H_r, a_p, c_p, H_p, a_l, c_l, H_l, c_x, kappa, b = theta
-    br, dbk, dbb = sp.beta_r(kappa, b)
-    f = sp.fseg
-    bR = br[f]
-    bP = sp.beta_const[f, 0]
-    bL = sp.beta_const[f, 1]
-    bX = sp.beta_const[f, 2]
-    Hx = 0.5 * (H_p + H_l)
-    out = {}
-    for key, H in (("r", H_r), ("phi", H_p), ("lam", H_l), ("x", Hx)):
-        if key == "x" and theta[9] == 0.0 and not deriv:  # not needed for S; dS/dc_x needs it
-            out[key] = (np.zeros(sp.omega.size), None)
-            continue
-        out[key] = sp.shape(H, deriv)
-    gR, dgR = out["r"]
-    gP, dgP = out["phi"]
-    gL, dgL = out["lam"]
-    gX, dgX = out["x"]
-    srcR = a_r / TWO_PI + c_r * gR
-    S = bR * srcR + bP * (a_p / TWO_PI + c_p * gP) + bL * (a_l / TWO_PI + c_l * gL) + 2.0 * bX * c_x * gX
-    if not deriv:
-        return S, None
-    D = np.empty((S.size, len(NAMES)))
-    D[:, 0] = bR / TWO_PI
-    D[:, 1] = bR * gR
-    D[:, 2] = bR * c_r * dgR
-    D[:, 3] = bP / TWO_PI
-    D[:, 4] = bP * gP
-    D[:, 5] = bP * c_p * dgP + bX * c_x * dgX
-    D[:, 6] = bL / TWO_PI
-    D[:, 7] = bL * gL
-    D[:, 8] = bL * c_l * dgL + bX * c_x * dgX
-    D[:, 9] = 2.0 * bX * gX
-    D[:, 10] = dbk[f] * srcR
-    D[:, 11] = dbb[f] * srcR
-    return S, D
+def mean_leverage(data: SourceData) -> NDArray[np.float64]:
+    """Leverage ``h`` of every segment's mean in a fit of a level and a slope across the lines of its
+    target (the plane's share of the means): ``1/L + (col - mean)^2 / sum (col - mean)^2``."""
+    h = np.zeros(data.lengths.size)
+    for t in np.unique(data.target):
+        j = np.flatnonzero(data.target == t)
+        c = data.col[j].astype(float)
+        dc = c - c.mean()
+        ss = float(dc @ dc)
+        h[j] = 1.0 / j.size + (dc * dc / ss if ss > 0 else 0.0)
+    return np.clip(h, 0.0, 0.9)
 
 
-def objective(S: NDArray[np.float64], I: NDArray[np.float64]) -> float:
-    """Whittle ``-2 log L`` up to a constant: ``sum log S + I / S``."""
-    return float(np.sum(np.log(S) + I / S))
+@lru_cache(maxsize=4096)
+def coherence_limit(h1: float, h2: float) -> float:
+    """Largest ``|rho|`` for which the flicker cross spectrum ``rho f_Hx`` (``Hx`` the mean of the two
+    H) keeps the two angles' flicker spectral matrix positive semi-definite at every frequency:
+    ``min_w sqrt(f_H1 f_H2) / f_Hx`` of the unit fGn densities (1 when ``H1 = H2``)."""
+    from ..spectra import fgn_sd
+
+    if abs(h1 - h2) < 1e-12:
+        return 1.0
+    w = np.geomspace(1e-7, math.pi, 200)
+    hx = 0.5 * (h1 + h2)
+    f1, f2, fx = (fgn_sd(w, np.full(1, h)).ravel() for h in (h1, h2, hx))
+    return float(min(1.0, np.min(np.sqrt(f1 * f2) / fx)))
 
 
-def project(theta: NDArray[np.float64], active: NDArray[np.bool_]) -> NDArray[np.float64]:
-    """``theta`` clipped to the box of its free parameters (``active``)."""
+def rho_bound(theta: NDArray[np.float64]) -> float:
+    """``|c_x|`` allowed at ``theta``: :data:`RHO_MAX` times the coherence limit times
+    ``sqrt(c_phi c_lam)``."""
+    cp, cl = max(theta[IDX["c_phi"]], 0.0), max(theta[IDX["c_lam"]], 0.0)
+    lim = coherence_limit(round(float(theta[IDX["H_phi"]]), 6), round(float(theta[IDX["H_lam"]]), 6))
+    return RHO_MAX * lim * math.sqrt(cp * cl)
+
+
+def project(theta: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``theta`` clipped to the parameter box: variances >= 0, an angle's sigma at most
+    :data:`~tlsnoise.noise.sources.params.ANGLE_MAX`, H in [H_LO, H_HI], ``c_x`` within the coherence
+    limit, ``kappa`` and ``b`` in their ranges."""
     t = theta.copy()
-    for i in (0, 1, 3, 4, 6, 7):
-        t[i] = max(t[i], 0.0)
-    for i in (2, 5, 8):
+    for s in ("r", "phi", "lam"):
+        for v in ("a", "c"):
+            i = IDX[f"{v}_{s}"]
+            t[i] = max(t[i], 0.0)
+        i = IDX[f"H_{s}"]
         t[i] = min(max(t[i], H_LO), H_HI)
-    lim = RHO_MAX * math.sqrt(t[4] * t[7])
-    t[9] = min(max(t[9], -lim), lim)
-    t[10] = min(max(t[10], KAPPA_RANGE[0]), KAPPA_RANGE[1])
-    t[11] = min(max(t[11], B_RANGE[0]), B_RANGE[1])
+        if s != "r":
+            ia, ic = IDX[f"a_{s}"], IDX[f"c_{s}"]
+            v = t[ia] + t[ic]
+            if v > ANGLE_MAX**2:
+                t[ia] *= ANGLE_MAX**2 / v
+                t[ic] *= ANGLE_MAX**2 / v
+    lim = rho_bound(t)
+    t[IDX["c_x"]] = min(max(t[IDX["c_x"]], -lim), lim)
+    t[IDX["kappa"]] = min(max(t[IDX["kappa"]], KAPPA_RANGE[0]), KAPPA_RANGE[1])
+    t[IDX["b"]] = min(max(t[IDX["b"]], B_RANGE[0]), B_RANGE[1])
     return t
 
 
-def information(D: NDArray[np.float64], S: NDArray[np.float64], block: int = 1 << 16) -> NDArray:
-    """Whittle Fisher information ``sum_k dS dS^T / S^2`` (in blocks of frequencies)."""
-    p = D.shape[1]
-    F = np.zeros((p, p))
-    for a in range(0, S.size, block):
-        Z = D[a : a + block] / S[a : a + block, None]
-        F += Z.T @ Z
-    return F
+def plausible_widths(data: SourceData, range_variance: float | None = None) -> NDArray[np.float64]:
+    """Width of each parameter's plausible range: an angle's variances ``[0, ANGLE_MAX^2]``; the
+    range's ``[0, 10 v]`` with ``v`` its variance from the misclosures' second moments (no prior;
+    ``range_variance`` where there are no misclosures, as in a plan);
+    H over its box; ``c_x`` over the coherence limit of those variances; ``kappa``, ``b`` their ranges.
+    The covariance of an estimate adds the precision of a uniform distribution over these
+    (``12 / width^2``) to the information: a parameter the data do not identify is a nuisance
+    integrated over its plausible range (the Laplace approximation), so that the identified
+    parameters' standard errors carry it; where the data identify a parameter it changes nothing."""
+    from .fit import moment_variances
+
+    v = float(moment_variances(data)[0]) if range_variance is None else float(range_variance)
+    v_r = 10.0 * max(v, 1e-30)
+    out = np.empty(P)
+    out[[IDX["a_r"], IDX["c_r"]]] = v_r
+    for s in ("phi", "lam"):
+        out[[IDX[f"a_{s}"], IDX[f"c_{s}"]]] = ANGLE_MAX**2
+    for s in ("r", "phi", "lam"):
+        out[IDX[f"H_{s}"]] = H_HI - H_LO
+    out[IDX["c_x"]] = 2.0 * ANGLE_MAX**2
+    out[IDX["kappa"]] = KAPPA_RANGE[1] - KAPPA_RANGE[0]
+    out[IDX["b"]] = B_RANGE[1] - B_RANGE[0]
+    return out
 
 
-def fisher_scoring(theta0, active, sp: Spectral, max_iter: int = 200, tol: float = 1e-3):
-    """Damped Fisher scoring on the active parameters (Levenberg-Marquardt in the coordinates scaled
-    by the information's diagonal, steps projected on the bounds); stops when ``-2 log L`` falls by
-    less than ``tol`` (absolute: likelihood units) in a step.  Returns ``theta, L, iterations,
-    converged, S, dS``."""
-    theta = project(theta0, active)
-    S, D = spectrum(theta, sp)
-    if not np.all(S > 0):
+@dataclass
+class SpectralModel:
+    """The likelihood of one data set (see the module docstring).
+
+    Attributes
+    ----------
+    design
+        The segments' modulation and frequency rows.
+    I
+        Periodogram of every row.
+    u
+        Weight of every row in ``log L`` (1, 1/2 at ``k = 0`` with the means, 0 without).
+    lever
+        ``1 - h`` at the ``k = 0`` rows, 1 elsewhere.
+    cluster
+        Line of every row (the independent units of the per-line scores).
+    """
+
+    design: Design
+    I: NDArray[np.float64]
+    u: NDArray[np.float64]
+    lever: NDArray[np.float64]
+    cluster: NDArray[np.int64]
+    n_clusters: int
+    with_means: bool
+    W: dict[str, NDArray[np.float64]]
+    coef: dict[str, NDArray[np.float64]]
+    delta: dict[str, NDArray[np.float64]]
+    n_max: int
+    plausible: NDArray[np.float64]  # (12,) width of each parameter's plausible range
+
+    @property
+    def data(self) -> SourceData:
+        return self.design.data
+
+    @property
+    def n_frequencies(self) -> int:
+        """Rows that enter the likelihood."""
+        return int(np.count_nonzero(self.u))
+
+    @classmethod
+    def build(
+        cls, data: SourceData, with_means: bool = True, design: Design | None = None, periodogram: bool = True
+    ) -> SpectralModel:
+        """The likelihood of ``data``; ``with_means``: the segments' means enter it (lines
+        independent); ``periodogram`` false: the Jacobians only (the Cramer-Rao bound of a plan)."""
+        des = design if design is not None else Design.build(data)
+        if des.n_rows == 0:
+            raise TlsnoiseError("no segment for the source fit", field="region")
+        k0 = des.k0
+        I = des.periodogram() if periodogram else np.zeros(des.n_rows)
+        u = np.where(k0, 0.5 if with_means else 0.0, 1.0)
+        h = mean_leverage(data) if data.projected else np.zeros(data.lengths.size)
+        lever = np.where(k0, 1.0 - h[des.row_seg], 1.0)
+        line_ids = data.line_id
+        cluster = line_ids[des.row_seg]
+        _, cluster = np.unique(cluster, return_inverse=True)
+        nrm = TWO_PI * des.n_obs
+        W = {s: (des.A0[s] / nrm)[des.row_seg] for s in ("r", "phi", "lam")}
+        coef = {
+            "r": pair_coefficients(des.beta["r"]),
+            "phi": pair_coefficients(des.beta["phi"]),
+            "lam": pair_coefficients(des.beta["lam"]),
+            "x": pair_coefficients(des.beta["phi"], des.beta["lam"]),
+        }
+        delta = {}
+        for s in ("r", "phi", "lam", "x"):
+            delta[s] = _poly_delta(des, coef[s], des.A0[s])
+        return cls(
+            des,
+            I,
+            u,
+            lever,
+            cluster.astype(np.int64),
+            int(cluster.max()) + 1 if cluster.size else 0,
+            with_means,
+            W,
+            coef,
+            delta,
+            int(max(data.span.max(), 2)),
+            plausible_widths(data),
+        )
+
+    def with_means_weight(self, with_means: bool) -> SpectralModel:
+        """The same model with the means in or out of the likelihood."""
+        from dataclasses import replace
+
+        return replace(
+            self, u=np.where(self.design.k0, 0.5 if with_means else 0.0, 1.0), with_means=with_means
+        )
+
+    # ------------------------------------------------------------------ evaluation
+
+    def evaluate(self, theta: NDArray[np.float64], deriv: bool = True):
+        """Expected periodogram ``E`` of every row at ``theta`` and, ``deriv``, ``dE/dtheta``
+        ``(rows, 12)``."""
+        des = self.design
+        th = theta
+        H = {"r": th[IDX["H_r"]], "phi": th[IDX["H_phi"]], "lam": th[IDX["H_lam"]]}
+        H["x"] = 0.5 * (H["phi"] + H["lam"])
+        kappa, b = th[IDX["kappa"]], th[IDX["b"]]
+        cx = th[IDX["c_x"]]
+        need_x = deriv or cx != 0.0
+        varying_r = bool(kappa or b) or (deriv and self._range_free)
+        srcs = ("r", "phi", "lam", "x")
+        lags = np.arange(self.n_max)
+        acv = np.stack([fgn_acvf(H[s], lags) for s in srcs])
+        dacv = np.stack([fgn_acvf_dH(H[s], lags) for s in srcs]) if deriv else None
+
+        # range modulation (depends on kappa, b)
+        if varying_r:
+            beta_r, A0_r, dr = des.range_modulation(kappa, b, deriv)
+            coef_r = pair_coefficients(beta_r)
+            W_r = (A0_r / (TWO_PI * des.n_obs))[des.row_seg]
+            delta_r = _poly_delta(des, coef_r, A0_r)
+        else:
+            coef_r, W_r, delta_r, dr = self.coef["r"], self.W["r"], self.delta["r"], None
+        coefs = {"r": coef_r, "phi": self.coef["phi"], "lam": self.coef["lam"], "x": self.coef["x"]}
+        deltas = {"r": delta_r, "phi": self.delta["phi"], "lam": self.delta["lam"], "x": self.delta["x"]}
+        nrow = des.n_rows
+        G = {s: np.empty(nrow) for s in srcs}
+        dG = {s: np.empty(nrow) for s in srcs} if deriv else None
+        dGr = None
+        if deriv and dr is not None:
+            (dbk, dbb), (dAk, dAb), v_r = dr
+            # d(beta beta^T)/dkappa as pair weights: products of beta with its derivative
+            dcoef_k = _pair_derivative(beta_r, dbk)
+            dcoef_b = _pair_derivative(beta_r, dbb)
+            ddelta_k = _poly_delta(des, dcoef_k, dAk)
+            ddelta_b = _poly_delta(des, dcoef_b, dAb)
+            dGr = {"k": np.empty(nrow), "b": np.empty(nrow)}
+        # the polynomial segments: one batched product per length of every coefficient set with its
+        # table (values, H-derivatives, and the range's kappa/b derivatives)
+        tabs = {s: des.htab.evaluate(float(H[s]), deriv) for s in srcs if s != "x" or need_x}
+        keys = [(s, coefs[s], tabs[s][0]) for s in tabs]
+        if deriv:
+            keys += [("d" + s, coefs[s], tabs[s][1]) for s in tabs]
+        if dGr is not None:
+            keys += [("dk", dcoef_k, tabs["r"][0]), ("db", dcoef_b, tabs["r"][0])]
+        Cst = np.stack([k[1] for k in keys])  # (q, segments, 6)
+        Tst = np.stack([k[2] for k in keys])  # (q, 6, table columns)
+        Gall = np.empty((len(keys), nrow))
+        for g, off in zip(des.poly, des.htab.offsets[:-1], strict=True):
+            out = np.matmul(Cst[:, g.segs, :], Tst[:, :, off : off + g.nf + 1])
+            Gall[:, g.rows] = out.reshape(len(keys), -1)
+        for i, (name, _, _) in enumerate(keys):
+            if name in G:
+                G[name] = Gall[i]
+            elif name[1:] in G:
+                dG[name[1:]] = Gall[i]
+            else:
+                dGr["k" if name == "dk" else "b"] = Gall[i]
+        for g in des.lag:
+            if varying_r:
+                mod = np.where(g.mask > 0, (des.data.B[:, 0] * _range_factor(des.data, kappa, b))[g.idx], 0.0)
+                A_r = _xcorr(mod, mod) / 2.0
+            else:
+                A_r = g.A["r"]
+            prods = {"r": A_r, "phi": g.A["phi"], "lam": g.A["lam"], "x": g.A["x"]}
+            for i, s in enumerate(srcs):
+                if s == "x" and not need_x:
+                    continue
+                G[s][g.rows] = g.expected(prods[s], acv[i]).ravel()
+                if deriv:
+                    dG[s][g.rows] = g.expected(prods[s], dacv[i]).ravel()
+            if dGr is not None:
+                mod = np.where(g.mask > 0, v_r[g.idx], 0.0)
+                li = des.data.log_int if des.data.log_int is not None else np.zeros(des.data.m)
+                dGr["k"][g.rows] = g.expected(
+                    _xcorr(mod, np.where(g.mask > 0, (v_r * des.data.log_inc)[g.idx], 0.0)), acv[0]
+                ).ravel()
+                dGr["b"][g.rows] = g.expected(
+                    _xcorr(mod, np.where(g.mask > 0, (v_r * li)[g.idx], 0.0)), acv[0]
+                ).ravel()
+        for s in srcs:
+            if s == "x" and not need_x:
+                G[s] = np.zeros(nrow)
+                continue
+            G[s] += deltas[s][des.row_seg]
+        if dGr is not None:
+            dGr["k"] += ddelta_k[des.row_seg]
+            dGr["b"] += ddelta_b[des.row_seg]
+        a = {s: th[IDX[f"a_{s}"]] for s in ("r", "phi", "lam")}
+        c = {s: th[IDX[f"c_{s}"]] for s in ("r", "phi", "lam")}
+        Wd = {"r": W_r, "phi": self.W["phi"], "lam": self.W["lam"]}
+        E = sum(a[s] * Wd[s] + c[s] * G[s] for s in ("r", "phi", "lam")) + cx * G["x"]
+        E = E * self.lever
+        if not deriv:
+            return E, None
+        D = np.zeros((nrow, P))
+        for s in ("r", "phi", "lam"):
+            D[:, IDX[f"a_{s}"]] = Wd[s]
+            D[:, IDX[f"c_{s}"]] = G[s]
+            D[:, IDX[f"H_{s}"]] = c[s] * dG[s]
+        D[:, IDX["H_phi"]] += 0.5 * cx * dG["x"]
+        D[:, IDX["H_lam"]] += 0.5 * cx * dG["x"]
+        D[:, IDX["c_x"]] = G["x"]
+        if dGr is not None:
+            nrm = TWO_PI * des.n_obs
+            dWk = (dAk / nrm)[des.row_seg]
+            dWb = (dAb / nrm)[des.row_seg]
+            D[:, IDX["kappa"]] = a["r"] * dWk + c["r"] * dGr["k"]
+            D[:, IDX["b"]] = a["r"] * dWb + c["r"] * dGr["b"]
+        D *= self.lever[:, None]
+        return E, D
+
+    _range_free: bool = False  # set by the fit: derivatives in kappa and b wanted
+
+    # ------------------------------------------------------------------ likelihood
+
+    def neg2loglik(self, E: NDArray[np.float64]) -> float:
+        """``-2 log L`` (Whittle form, up to a constant) at the expected periodogram ``E``."""
+        return float(2.0 * np.sum(self.u * (np.log(E) + self.I / E)))
+
+    def score(self, E: NDArray[np.float64], D: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Gradient of ``log L``."""
+        return D.T @ (self.u * (self.I - E) / (E * E))
+
+    def information(self, E: NDArray[np.float64], D: NDArray[np.float64], block: int = 1 << 16) -> NDArray:
+        """Expected information of ``log L``: ``sum u dE dE^T / E^2`` (in blocks of rows)."""
+        p = D.shape[1]
+        F = np.zeros((p, p))
+        sw = np.sqrt(self.u)
+        for a in range(0, E.size, block):
+            Z = D[a : a + block] * (sw[a : a + block] / E[a : a + block])[:, None]
+            F += Z.T @ Z
+        return F
+
+    def cluster_scores(self, E: NDArray[np.float64], D: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``(lines, p)``: each line's share of the score of ``log L`` (its rows summed)."""
+        r = self.u * (self.I - E) / (E * E)
+        out = np.empty((self.n_clusters, D.shape[1]))
+        for i in range(D.shape[1]):
+            out[:, i] = np.bincount(self.cluster, D[:, i] * r, self.n_clusters)
+        return out
+
+
+def _range_factor(data: SourceData, kappa: float, b: float) -> NDArray[np.float64]:
+    expo = kappa * data.log_inc
+    if data.log_int is not None:
+        expo = expo + b * data.log_int
+    return np.exp(expo)
+
+
+def _pair_derivative(beta: NDArray[np.float64], dbeta: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Pair weights of ``d(b b)`` = ``db b + b db``: the symmetric cross product of ``beta`` and
+    ``dbeta`` (:func:`pair_coefficients`)."""
+    return pair_coefficients(beta, dbeta)
+
+
+def _poly_delta(des: Design, coef: NDArray[np.float64], A0: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Per segment: ``(A0_exact - A0_quadratic) / (2 pi n)`` for the polynomial segments, the lag-0
+    share of the modulation its quadratic leaves out (flat in frequency); 0 for the others."""
+    out = np.zeros(des.data.lengths.size)
+    for g in des.poly:
+        p0 = g.P[:, 0]  # lag 0 of the tables (lag weight 1, divided by 2 pi n)
+        out[g.segs] = A0[g.segs] / (TWO_PI * g.n) - coef[g.segs] @ p0
+    return out
+
+
+# ---------------------------------------------------------------------- optimiser
+
+
+@dataclass(frozen=True)
+class Optimum:
+    """Where the bounded Fisher scoring stopped."""
+
+    theta: NDArray[np.float64]
+    neg2loglik: float
+    iterations: int
+    converged: bool
+    E: NDArray[np.float64]
+    D: NDArray[np.float64]
+
+
+def fisher_scoring(
+    model: SpectralModel,
+    theta0: NDArray[np.float64],
+    free: NDArray[np.bool_],
+    max_iter: int = 300,
+    tol: float = 2e-3,
+    stall_after: int = 30,
+    stall_gain: float = 0.05,
+) -> Optimum:
+    """Maximise ``log L`` over the ``free`` parameters from ``theta0``: damped Fisher scoring
+    (Levenberg-Marquardt in coordinates scaled by the information's diagonal, each step projected on
+    the parameter box, :func:`project`); stops when ``-2 log L`` falls by less than ``tol`` in a step,
+    when after ``stall_after`` steps the last ten together gained less than ``stall_gain`` (a crawl
+    along a ridge the data hardly determine: an unidentified nuisance), or when no step descends."""
+    model._range_free = bool(free[IDX["kappa"]] or free[IDX["b"]])
+    theta = project(theta0)
+    E, D = model.evaluate(theta)
+    if not np.all(E > 0):
         raise TlsnoiseError("the start of the source fit gives a non-positive spectrum", field="sources")
-    L = objective(S, sp.I)
+    L = model.neg2loglik(E)
     lam = 1e-3
-    act = np.flatnonzero(active)
+    act = np.flatnonzero(free)
     it = 0
     converged = act.size == 0
-    for it in range(1, max_iter + 1 if act.size else 1):  # noqa: B007 (returned)
+    gains: list[float] = []
+    for it in range(1, max_iter + 1 if act.size else 1):
         Da = D[:, act]
-        G = Da.T @ ((S - sp.I) / (S * S))
-        F = information(Da, S)
+        G = model.score(E, Da)
+        F = model.information(E, Da)
         sc = np.sqrt(np.diag(F))
         sc[sc == 0] = 1.0
         Fs = F / np.outer(sc, sc)
@@ -316,16 +427,16 @@ def fisher_scoring(theta0, active, sp: Spectral, max_iter: int = 200, tol: float
         improved = False
         while lam < 1e12:
             try:
-                step = -np.linalg.solve(Fs + lam * np.eye(act.size), Gs)
+                step = np.linalg.solve(Fs + lam * np.eye(act.size), Gs)
             except np.linalg.LinAlgError:
                 lam *= 10
                 continue
             t_new = theta.copy()
             t_new[act] += step / sc
-            t_new = project(t_new, active)
-            S_new, _ = spectrum(t_new, sp, deriv=False)
-            if np.all(S_new > 0):
-                L_new = objective(S_new, sp.I)
+            t_new = project(t_new)
+            E_new, _ = model.evaluate(t_new, deriv=False)
+            if np.all(E_new > 0):
+                L_new = model.neg2loglik(E_new)
                 if L_new <= L:
                     improved = True
                     break
@@ -337,8 +448,10 @@ def fisher_scoring(theta0, active, sp: Spectral, max_iter: int = 200, tol: float
         theta = t_new
         L = L_new
         lam = max(lam / 3.0, 1e-10)
-        S, D = spectrum(theta, sp)
-        if dL <= tol:
+        E, D = model.evaluate(theta)
+        gains.append(dL)
+        if dL <= tol or (it >= stall_after and sum(gains[-10:]) <= stall_gain):
+            # converged, or crawling along a flat ridge (a direction the data hardly determine)
             converged = True
             break
-    return theta, L, it, converged, S, D
+    return Optimum(theta, L, it, converged, E, D)

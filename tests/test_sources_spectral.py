@@ -1,0 +1,173 @@
+"""The source model's likelihood (tlsnoise.noise.sources.spectral, .modulation) against independent
+references: the dense quadratic form of every segment's expected periodogram, finite differences of
+its derivatives, the exact Gaussian likelihood's differences, and the coherence limit of the cross
+term evaluated on the spectral matrix itself."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from _source_cases import SMALL, _exact_values, _small_data
+from tlsnoise.noise import sources as S
+from tlsnoise.noise.acvf import fgn_acvf
+from tlsnoise.noise.sources.data import normalise_intensity
+from tlsnoise.noise.sources.params import IDX, Theta
+from tlsnoise.noise.sources.spectral import SpectralModel, coherence_limit
+
+
+def _ragged_data(seed: int = 3, rough: bool = False) -> S.SourceData:
+    """Six segments: contiguous and gapped, Jacobians linear, quadratic, oscillating, one crossing
+    zero; intensities that scatter (``rough``) or vary smoothly."""
+    rng = np.random.default_rng(seed)
+    cols, rows, B, ints = [], [], [], []
+    for j, n in enumerate((40, 40, 57, 57, 33, 64)):
+        t = np.arange(n)
+        if j in (1, 3):
+            t = np.delete(t, [5, 17, 18])
+        x = t / n
+        b = np.stack(
+            [
+                0.9 + 0.05 * x,
+                (3 if j % 2 else 40) * (x - 0.5) + 0.3 * np.sin(3 * x * j),
+                20 + 5 * x**2 + (0.5 * np.cos(7 * x) if j == 5 else 0.0),
+            ],
+            axis=1,
+        )
+        cols += [j] * t.size
+        rows += list(t)
+        B.append(b)
+        ints.append(0.4 + (0.1 * rng.random(t.size) if rough else 0.05 * x))
+    w = rng.standard_normal(len(cols))
+    data = S.source_data(
+        np.array(cols), np.array(rows), w, np.concatenate(B), np.concatenate(ints), 8, max_gap=3
+    )
+    return normalise_intensity(data)
+
+
+THETA = Theta.from_sources(
+    {"r": (1.0, 0.4, 0.8), "phi": (0.02, 0.6, 0.9), "lam": (0.03, 0.5, 0.7)}, rho=0.3, kappa=0.7, b=-0.4
+).values
+
+
+def _dense_expected(data: S.SourceData, theta: np.ndarray, model: SpectralModel) -> np.ndarray:
+    """``a^H Cov(w) a / (2 pi n_o)`` at every row: the covariance of the segment built densely."""
+    th = Theta(theta)
+    out = np.empty(model.design.n_rows)
+    for j in range(data.lengths.size):
+        sl = slice(data.starts[j], data.starts[j] + data.lengths[j])
+        t = data.pos[sl] if data.pos is not None else np.arange(data.lengths[j])
+        span = int(data.span[j])
+        li = data.log_int[sl] if data.log_int is not None else 0.0
+        g = np.exp(th.kappa * data.log_inc[sl] + th.b * li)
+        bs = {"r": data.B[sl, 0] * g, "phi": data.B[sl, 1], "lam": data.B[sl, 2]}
+        lag = np.abs(t[:, None] - t[None, :])
+        C = np.zeros((t.size, t.size))
+        for s in S.SOURCES:
+            col = th.c(s) * fgn_acvf(th.H(s), np.arange(span))
+            col[0] += th.a(s)
+            C += bs[s][:, None] * col[lag] * bs[s][None, :]
+        Tx = theta[IDX["c_x"]] * fgn_acvf(0.5 * (th.H("phi") + th.H("lam")), np.arange(span))[lag]
+        C += bs["phi"][:, None] * Tx * bs["lam"][None, :] + bs["lam"][:, None] * Tx * bs["phi"][None, :]
+        for r in np.flatnonzero(model.design.row_seg == j):
+            a = np.exp(-2j * np.pi * model.design.row_k[r] * t / span)
+            out[r] = (np.conj(a) @ C @ a).real / (2 * np.pi * t.size)
+    return out
+
+
+def test_expected_periodogram_equals_the_dense_quadratic_form():
+    """Both exact forms (the quadratic tables for smooth contiguous segments, lag products for gapped
+    or non-quadratic ones) against the dense quadratic form, with the range model's factor and the
+    cross term: to 1e-6 (the smooth intensities make the range factor slightly non-quadratic)."""
+    data = _ragged_data(rough=False)
+    model = SpectralModel.build(data)
+    model.lever[:] = 1.0  # the plane's share of the means is not part of the quadratic form
+    assert model.design.poly and model.design.lag  # both forms are exercised
+    E, _ = model.evaluate(THETA)
+    ref = _dense_expected(data, THETA, model)
+    np.testing.assert_allclose(E, ref, rtol=1e-6)  # measured 3e-8: exp(b log I) is not quite quadratic
+
+
+def test_point_to_point_scatter_of_the_modulation_is_an_approximation_of_a_tenth_of_a_percent():
+    """Intensities that scatter from point to point (range model b != 0): the quadratic tables take
+    the scatter's lag-0 energy exactly and leave its lag products out (measured 5e-4 here)."""
+    data = _ragged_data(rough=True)
+    model = SpectralModel.build(data)
+    model.lever[:] = 1.0
+    E, _ = model.evaluate(THETA)
+    ref = _dense_expected(data, THETA, model)
+    assert np.max(np.abs(E / ref - 1)) < 2e-3
+
+
+@pytest.mark.parametrize(
+    "name", ["a_r", "c_r", "H_r", "a_phi", "H_phi", "H_lam", "c_lam", "c_x", "kappa", "b"]
+)
+def test_derivatives_equal_central_differences(name):
+    data = _ragged_data(rough=True)
+    model = SpectralModel.build(data)
+    model._range_free = True
+    _, D = model.evaluate(THETA)
+    i = IDX[name]
+    h = 1e-6 * max(abs(THETA[i]), 1e-3)
+    tp, tm = THETA.copy(), THETA.copy()
+    tp[i] += h
+    tm[i] -= h
+    fd = (model.evaluate(tp, False)[0] - model.evaluate(tm, False)[0]) / (2 * h)
+    assert np.max(np.abs(fd - D[:, i])) <= 1e-6 * np.max(np.abs(D[:, i]))
+
+
+def test_neg2loglik_differences_agree_with_the_exact_likelihood():
+    """The Whittle form's ``-2 log L`` is on the exact Gaussian likelihood's scale (the objective
+    before was -log L, half of it): its differences between parameter values (sigma x 1.1, R + 0.25,
+    H + 0.12 of each source in turn), summed over 8 seeded data sets of 60 segments, agree with those
+    of :func:`exact_neg2loglik` within 5 % (measured within 4 %); with 3 % of the samples missing
+    within 8 % (measured 6.7 %: the masked periodogram's ordinates are correlated, which the Whittle
+    form leaves out)."""
+    changes = {"sigma": lambda v: (1.1 * v[0], v[1], v[2]), "R": lambda v: (v[0], v[1] + 0.25, v[2])}
+    changes["H"] = lambda v: (v[0], v[1], v[2] + 0.12)
+    base = Theta.from_sources(SMALL).values
+    for missing, tol in ((0.0, 0.05), (0.03, 0.08)):
+        tot: dict[tuple[str, str], list[float]] = {}
+        for seed in range(11, 19):
+            data = _small_data(seed, k=60, missing=missing)
+            model = SpectralModel.build(data)
+            w0 = model.neg2loglik(model.evaluate(base, False)[0])
+            x0 = S.exact_neg2loglik(_exact_values(base), data)
+            for s in S.SOURCES:
+                for name, change in changes.items():
+                    th = Theta.from_sources({**SMALL, s: change(SMALL[s])}).values
+                    acc = tot.setdefault((s, name), [0.0, 0.0])
+                    acc[0] += model.neg2loglik(model.evaluate(th, False)[0]) - w0
+                    acc[1] += S.exact_neg2loglik(_exact_values(th), data) - x0
+        for key, (dw, dx) in tot.items():
+            assert dx > 100.0  # changes the data notice
+            assert dw == pytest.approx(dx, rel=tol), (missing, key, dw, dx)
+
+
+def test_coherence_limit_keeps_the_flicker_spectral_matrix_positive():
+    """|rho| up to the limit keeps det [[f1, rho fx], [rho fx, f2]] >= 0 at every frequency, beyond it
+    some frequency fails; the issue's values (0.86 for H 0.85/0.95, 0.57 for 0.9/0.99, 0.38 for
+    0.75/0.99) within 0.01."""
+    from tlsnoise.noise.spectra import fgn_sd
+
+    for (h1, h2), lim in (((0.85, 0.95), 0.86), ((0.9, 0.99), 0.57), ((0.75, 0.99), 0.38)):
+        rho = coherence_limit(h1, h2)
+        assert rho == pytest.approx(lim, abs=0.01)
+        w = np.geomspace(1e-9, math.pi, 4000)
+        f1, f2, fx = (fgn_sd(w, np.full(1, h)).ravel() for h in (h1, h2, 0.5 * (h1 + h2)))
+        assert np.all(f1 * f2 - (rho * fx) ** 2 >= -1e-12 * f1 * f2)
+        assert np.any(f1 * f2 - (1.02 * rho * fx) ** 2 < 0)
+    assert coherence_limit(0.9, 0.9) == 1.0
+
+
+def test_the_fit_never_leaves_the_coherence_limit():
+    from tlsnoise.noise.sources.spectral import project, rho_bound
+
+    th = THETA.copy()
+    th[IDX["H_phi"]], th[IDX["H_lam"]] = 0.75, 0.99
+    th[IDX["c_x"]] = 10.0
+    p = project(th)
+    assert abs(p[IDX["c_x"]]) == pytest.approx(rho_bound(p))
+    assert Theta(p).rho <= 0.38 + 0.01
