@@ -16,8 +16,9 @@ Two exact forms:
 
 - **polynomial** (contiguous segments whose Jacobians a quartic describes no better than a
   quadratic, to within :data:`POLY_TOL` of ``sum b^2``: every plane seen over a few degrees):
-  ``b = sum_p beta_p x^p`` on ``x`` in ``[-1, 1]`` makes ``A(tau) = sum_pq beta_p beta_q P_pq(n, tau)`` with lag products ``P_pq`` fixed per
-  length, so one table per (length, H) of six rows serves every segment of that length; ``A(0)``
+  ``b = sum_p beta_p x^p`` on ``x`` in ``[-1, 1]`` makes ``A(tau) = sum_pq beta_p beta_q
+  P_pq(n, tau)`` with lag products ``P_pq`` fixed per length, so one table per (length, H) of six
+  rows serves every segment of that length; ``A(0)``
   is taken exactly (``sum b^2``), so a rough modulation (intensities that scatter from point to
   point) keeps its exact white part;
 - **lag products** (segments with missing samples, or Jacobians that are not quadratic): ``A(tau)``
