@@ -64,6 +64,41 @@ def test_size_under_the_model_and_verdict_adequate():
     assert ad["verdict"] == "adequate" and ad["problems"] == [] and ad["flicker_detected"]
 
 
+def test_verdict_refers_to_the_tests_real_size():
+    """Each line's own fit follows its lowest frequencies, so the low-band test rejects far fewer
+    model-true lines than its nominal 5 % (none of the 1,000 simulated at the pooled model here).  A
+    ramp along every line (random slope, the lines otherwise white + fGn, R 0.5, H 0.85) makes 17 of
+    300 lines reject: against the nominal 5 % that stays 'adequate' (binomial p 0.33), against the
+    simulated null rate (at least 3 / 1,000) it is 'not adequate'.  On the same lines without the
+    ramp, both say 'adequate'."""
+    from tlsnoise.noise.bias import line_bias
+
+    rng = np.random.default_rng(5)
+    N, n = 300, 256
+    x = mixed_noise(1.0, 0.5, n, N, rng, H=0.85)
+    t = np.arange(n) / n - 0.5
+    null = line_bias(0.5, 0.5, 0.85, np.full(N, n)).null_rates
+    assert null["low_band"] < 0.005 and 0.02 < null["milhoj"] < 0.08
+    ramp = x + 2.0 * t * rng.standard_normal((N, 1))
+    for data, calibrated in ((x, "adequate"), (ramp, "not adequate")):
+        f, w = _fits(data - data.mean(axis=1, keepdims=True))
+        assert channel_adequacy(f, w)["verdict"] == "adequate"
+        ad = channel_adequacy(f, w, null_rates=null)
+        assert ad["verdict"] == calibrated, ad
+    assert ad["low_band"]["lines_rejecting"] >= 10
+
+
+def test_the_pooled_fit_disagreeing_is_said():
+    """Lines that pass their own tests while the pooled fit's p is below 0.001: the verdict says the
+    pooled fit disagrees and which of its tests, instead of a bare 'adequate'."""
+    rng = np.random.default_rng(11)
+    f, w = _fits(mixed_noise(1.0, 0.5, 256, 200, rng, H=0.85))
+    ad = channel_adequacy(f, w, pooled_gof={"milhoj_p": 1e-6, "low_band_p": 0.4})
+    assert ad["verdict"] == "adequate line by line; the pooled fit disagrees"
+    assert any("Milhoj p = 1e-06" in n for n in ad["problems"])
+    assert channel_adequacy(f, w, pooled_gof={"milhoj_p": 0.2, "low_band_p": 0.4})["verdict"] == "adequate"
+
+
 def test_white_noise_no_flicker_detected():
     """On white noise the likelihood-ratio test (chi^2(2) at 95 %) is conservative: at most its level."""
     rng = np.random.default_rng(12)

@@ -231,6 +231,7 @@ def test_plan_bound_matches_the_fit_and_flags_facing_panels(three):
         ],
         _noise(),
         preset="EH",
+        range_model="constant",  # as the fit it is compared with
     )
     for s in S.SOURCES:
         q = plan["sources"][s]
@@ -238,6 +239,22 @@ def test_plan_bound_matches_the_fit_and_flags_facing_panels(three):
         # the fit's SE (at the estimate, robust) and the bound at the truth agree within a factor
         ratio = three.params[s]["se"]["sigma"] / q["se"]["sigma"]
         assert 0.67 < ratio < 1.5, (s, ratio)
+    # the same targets without asserting the range model: at one distance the angles are confounded
+    # with incidence-dependent range noise, as the fit says (test above); two distances separate them
+    auto = plan_targets(
+        [PlannedTarget(20.0, 0.5, 0.5), PlannedTarget(20.0, 0.6, 0.6, yaw=70 * DEG)], _noise(), preset="EH"
+    )
+    assert auto["sources"]["lam"]["confounded"] and not auto["sources"]["lam"]["identified"]["sigma"]
+    two = plan_targets(
+        [
+            PlannedTarget(20.0, 0.5, 0.5),
+            PlannedTarget(10.0, 0.3, 0.3, yaw=70 * DEG),
+            PlannedTarget(20.0, 0.6, 0.6, yaw=70 * DEG),
+        ],
+        _noise(),
+        preset="EH",
+    )
+    assert two["sources"]["lam"]["identified"]["sigma"] and not two["sources"]["lam"]["confounded"]
     facing = plan_targets([PlannedTarget(20.0, 0.5, 0.5)], _noise(), preset="EH")
     assert facing["sources"]["r"]["identified"]["sigma"]
     assert not facing["sources"]["phi"]["identified"]["sigma"]

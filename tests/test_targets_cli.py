@@ -133,6 +133,25 @@ def test_plan_cli(tmp_path):
     )
     assert res.returncode == 0, res.stderr
     plan = json.loads(p.read_text())
+    # at one distance lam is confounded with range noise growing with incidence (as analyze judges)
+    assert plan["sources"]["lam"]["identified"]["sigma"] is False and plan["sources"]["lam"]["confounded"]
+    assert "another distance" in res.stdout
+    # asserting a constant range noise, the yawed panel identifies lam; phi needs a pitched one
+    res = run_cli(
+        "plan",
+        "--preset",
+        "EH",
+        "--target",
+        "20,0.5,0.5,0,0",
+        "--target",
+        "20,0.6,0.6,70,0",
+        "--range-model",
+        "constant",
+        "--json",
+        str(p),
+    )
+    assert res.returncode == 0, res.stderr
+    plan = json.loads(p.read_text())
     assert plan["sources"]["lam"]["identified"]["sigma"] is True
     assert plan["sources"]["phi"]["identified"]["sigma"] is False
     assert "NOT identified" in res.stdout and "pitched" in res.stdout
@@ -169,3 +188,47 @@ def test_calibrate_fits_source_lines(tmp_path):
     assert ln["slope"] == pytest.approx((r1 - r0) / 273438.0, rel=1e-9)
     assert "source r: sigma [m]" in res.stdout
     assert cal["sources"]["phi"]["sigma"]["slope"] is None  # not identified at either setting
+
+
+def test_a_target_with_short_lines_feeds_the_source_model_and_is_named(tmp_path):
+    """The issue's UH case: facing, yawed 70 and pitched 60 panels at 15 m; the pitched panel's
+    lines hold 125 samples, fewer than the default --min-length of 128.  The run does not stop: the
+    pitched target's misclosures feed the source model (phi is identified through them), a warning
+    names the target whose residual statistics are left out, and its entry in result.json says so.
+    At one distance the angles are confounded with incidence-dependent range noise unless the range
+    model is given as constant (what the test asserts, to see phi identified through the pitched
+    target).  An error inside one target names that target."""
+    noise = {c: ChannelNoise(s, 0.5, 0.9) for c, s in (("r", 0.3e-3), ("phi", 1.5 * A), ("lam", A))}
+    paths = []
+    for name, kw in (
+        ("facing", dict(width=0.5, height=0.5)),
+        ("yawed", dict(width=0.6, height=0.6, yaw=70 * DEG)),
+        ("pitched", dict(width=0.6, height=0.6, pitch=60 * DEG)),
+    ):
+        sim = simulate_panel(PanelScenario(preset="UH", distance=15.0, noise=noise, seed=len(paths), **kw))
+        paths.append(write_simulation(sim, tmp_path / name)["ptx"])
+    out = tmp_path / "D"
+    res = run_cli(
+        "analyze",
+        *map(str, paths),
+        "--out",
+        str(out),
+        "--preset",
+        "UH",
+        "--quiet",
+        "--no-report",
+        "--range-model",
+        "constant",
+    )
+    assert res.returncode == 0, res.stderr
+    assert "target 'pitched.ptx#2'" in res.stderr and "residual statistics are left out" in res.stderr
+    doc = json.loads((out / "result.json").read_text())
+    entry = next(t for t in doc["targets"] if t["name"] == "pitched.ptx#2")
+    assert entry["n_series"] == 0 and entry["residual_statistics"] is None
+    assert doc["sources"]["n_targets"] == 3
+    phi = doc["sources"]["sources"]["phi"]
+    assert phi["identified"]["sigma"]
+    assert abs(phi["sigma"] - 1.5 * A) <= 3 * phi["se"]["sigma"]
+    # an error of one target names it
+    bad = run_cli("analyze", str(paths[0]), str(paths[1]), "--cols", "0:2", "--out", str(tmp_path / "E"))
+    expect_error(bad, "target 'facing.ptx#0'")

@@ -1,24 +1,18 @@
 """Validation of the source model (the noise of range, phi and lam from the misclosures).
 
-    python validation/sources.py [--reps 50] [--workers 2] [--out docs/validation_sources.md]
+    python validation/sources.py [--reps 20] [--workers 2] [--cases a,b] [--out docs/validation_sources.md]
 
 Seeded simulations with known truth (tlsnoise's simulator), analysed as ``tlsnoise analyze`` does
-(LMedS, Gauss-Helmert plane with the prior, misclosures at 4 robust scales, source fit):
-
-- ``facing``: one 0.5 m panel facing the scanner at 20 m, EH;
-- ``three``: facing 0.5 m + yaw 70 + pitch 60 (0.6 m panels), all at 20 m, EH (the issue's case);
-- ``sh_yaw75``: one 0.5 m panel yawed 75 degrees at 5 m, SH;
-- ``incidence``: range noise growing as 1/cos(incidence) (kappa = 1), facing at 20 m and yaw 70 /
-  pitch 60 at 10 m (0.3 m panels) and at 20 m (0.6 m), EH;
-- ``intensity``: the same targets, range noise ``sigma_r (I / 0.43)^-0.5`` (Wujanz et al. 2017)
-  with a Lambertian intensity ``0.43 cos(incidence)``: the intensity and incidence models describe it
-  alike (``log I`` is ``log cos`` plus a constant here), either may be chosen; a fitted intensity
-  model's sigma_r (at the median intensity) is converted to normal incidence for the table.
-
-Truth: sigma_r 0.3 mm, angle noise 1e-5 rad (2.06"), every source R = 0.6, H = 0.9.  Per parameter:
-mean and bias, the spread of the estimates against the mean reported SE and the Cramer-Rao bound of
-``tlsnoise plan`` for the same geometry, the coverage of the reported 95 % intervals (over the runs
-that call the parameter identified), and the share of runs that call it identified.
+(LMedS, Gauss-Helmert plane with the prior, misclosures at 4 robust scales, the source fit with the
+default range models), over a grid that leaves the path the estimator was first validated on:
+distinct truths per source (sigma_phi != sigma_lam, R and H different per source, H 0.8-0.97),
+priors off by 0.3x and 3x, SH, UH and EH, 5-20 m, range noise growing with incidence at one and at
+two distances, lines of 60-400 samples, and a target of more than a million points.  Each section
+says its set-up.  Per parameter: mean and bias, the spread of the estimates against the mean
+reported SE and the Cramer-Rao bound of ``tlsnoise plan`` for the same geometry, the coverage of the
+reported 95 % intervals over the runs that call the parameter identified (with its binomial SE),
+and the share of runs that call it identified.  A parameter called identified should cover its
+truth in at least 90 % of the runs (the check column), or the case's notes say why not.
 """
 
 from __future__ import annotations
@@ -41,118 +35,237 @@ from tlsnoise.simulation.plan import PlannedTarget, plan_targets
 
 A = 1e-5
 DEG = math.pi / 180
-TRUTH = {"r": (0.3e-3, 0.6, 0.9), "phi": (A, 0.6, 0.9), "lam": (A, 0.6, 0.9)}
-# facing at 20 m; yawed 70 and pitched 60 degrees at 10 m (0.3 m panels) and at 20 m (0.6 m)
+ARCSEC = math.pi / 180 / 3600
+# the validation of before: one truth for every source
+SAME = {"r": (0.3e-3, 0.6, 0.9), "phi": (A, 0.6, 0.9), "lam": (A, 0.6, 0.9)}
+# distinct truths per source (the hall of the issue "Calibration from the scene")
+DISTINCT = {"r": (0.3e-3, 0.5, 0.9), "phi": (1.5e-5, 0.7, 0.95), "lam": (8e-6, 0.4, 0.85)}
+# the issue's SH case (the simulator's defaults)
+SH_TRUTH = {"r": (0.3e-3, 0.5, 0.95), "phi": (A, 0.6, 0.95), "lam": (A, 0.55, 0.95)}
+HIGH_H = {"r": (0.5e-3, 0.3, 0.97), "phi": (2e-5, 0.8, 0.8), "lam": (1.2e-5, 0.6, 0.97)}
+
+
+def _t(d, w, h=None, yaw=0.0, pitch=0.0):
+    return dict(distance=d, width=w, height=w if h is None else h, yaw=yaw * DEG, pitch=pitch * DEG)
+
+
+THREE_20 = [_t(20, 0.5), _t(20, 0.6, yaw=70), _t(20, 0.6, pitch=60)]
 TWO_DISTANCES = [
-    dict(distance=20.0, width=0.5, height=0.5),
-    dict(distance=10.0, width=0.3, height=0.3, yaw=70 * DEG),
-    dict(distance=20.0, width=0.6, height=0.6, yaw=70 * DEG),
-    dict(distance=10.0, width=0.3, height=0.3, pitch=60 * DEG),
-    dict(distance=20.0, width=0.6, height=0.6, pitch=60 * DEG),
+    _t(20, 0.5),
+    _t(10, 0.3, yaw=70),
+    _t(20, 0.6, yaw=70),
+    _t(10, 0.3, pitch=60),
+    _t(20, 0.6, pitch=60),
 ]
+SH_10 = [_t(10, 0.5), _t(10, 1.0, yaw=70), _t(10, 1.0, pitch=60)]
+
+# name: preset, targets, truth, simulator options, fit options, prior scale, description
 CASES = {
-    "facing": ("EH", [dict(distance=20.0, width=0.5, height=0.5)], {}),
+    "facing": ("EH", [_t(20, 0.5)], SAME, {}, {}, 1.0, "one 0.5 m panel facing the scanner at 20 m, EH"),
     "three": (
         "EH",
-        [
-            dict(distance=20.0, width=0.5, height=0.5),
-            dict(distance=20.0, width=0.6, height=0.6, yaw=70 * DEG),
-            dict(distance=20.0, width=0.6, height=0.6, pitch=60 * DEG),
-        ],
+        THREE_20,
+        SAME,
         {},
+        {},
+        1.0,
+        "facing 0.5 m + yaw 70 + pitch 60 (0.6 m panels), all at 20 m, EH",
     ),
-    "sh_yaw75": ("SH", [dict(distance=5.0, width=0.5, height=0.5, yaw=75 * DEG)], {}),
-    "incidence": ("EH", TWO_DISTANCES, {"range_incidence_kappa": 1.0}),
-    "intensity": ("EH", TWO_DISTANCES, {"range_intensity_b": -0.5, "intensity_lambertian": True}),
+    "three_constant": (
+        "EH",
+        THREE_20,
+        SAME,
+        {},
+        {"range_models": "constant"},
+        1.0,
+        "the same with --range-model constant (the range noise asserted not to depend on incidence)",
+    ),
+    "sh_yaw75": (
+        "SH",
+        [_t(5, 0.5, yaw=75)],
+        SAME,
+        {},
+        {},
+        1.0,
+        "one 0.5 m panel yawed 75 degrees at 5 m, SH",
+    ),
+    "sh10": (
+        "SH",
+        SH_10,
+        SH_TRUTH,
+        {},
+        {},
+        1.0,
+        "the issue's case: facing 0.5 m, yaw 70 and pitch 60 on 1 m panels at 10 m, SH",
+    ),
+    "sh10_prior_0.3": ("SH", SH_10, SH_TRUTH, {}, {}, 0.3, "the same, the prior 0.3 times the truth"),
+    "sh10_prior_3": ("SH", SH_10, SH_TRUTH, {}, {}, 3.0, "the same, the prior 3 times the truth"),
+    "distinct_two_distances": (
+        "EH",
+        TWO_DISTANCES,
+        DISTINCT,
+        {},
+        {},
+        3.0,
+        "distinct truths; facing at 20 m, yaw 70 and pitch 60 at 10 m (0.3 m) and 20 m (0.6 m), EH; prior 3x",
+    ),
+    "incidence_two_distances": (
+        "EH",
+        TWO_DISTANCES,
+        SAME,
+        {"range_incidence_kappa": 1.0},
+        {},
+        1.0,
+        "range noise growing as 1/cos(incidence) (kappa = 1), the two-distance targets, EH",
+    ),
+    "incidence_one_distance": (
+        "EH",
+        THREE_20,
+        SAME,
+        {"range_incidence_kappa": 0.6},
+        {},
+        1.0,
+        "range noise growing as cos(incidence)^-0.6 at one distance (the three targets at 20 m): the "
+        "angles are confounded with it",
+    ),
+    "uh_short_lines": (
+        "UH",
+        [_t(15, 0.5), _t(15, 0.6, yaw=70), _t(15, 0.6, pitch=60), _t(7, 0.4, yaw=70), _t(7, 0.12, pitch=60)],
+        HIGH_H,
+        {},
+        {},
+        0.3,
+        "high and distinct H (0.8-0.97); UH, 15 m and 7 m, the pitched panels with lines of 125 and 60 "
+        "samples; prior 0.3x",
+    ),
+    "large": (
+        "EH",
+        [_t(10, 1.0), _t(12, 1.0, yaw=65)],
+        DISTINCT,
+        {},
+        {},
+        1.0,
+        "a facing 1 m panel at 10 m (1.5 M points) and a yawed one at 12 m, EH",
+    ),
 }
 
 
-def _noise() -> dict[str, ChannelNoise]:
-    return {c: ChannelNoise(*v) for c, v in TRUTH.items()}
+def _noise(truth) -> dict[str, ChannelNoise]:
+    return {c: ChannelNoise(*v) for c, v in truth.items()}
 
 
 def one(args: tuple[str, int]) -> dict:
     case, seed = args
-    preset, targets, extra = CASES[case]
+    preset, targets, truth, extra, fit_kw, scale, _ = CASES[case]
     parts = []
+    prior_s = {s: truth[s][0] * scale for s in S.SOURCES}
     for i, t in enumerate(targets):
         base = 1000 * seed + 100 * list(CASES).index(case)  # independent seeds per case and run
-        sim = simulate_panel(PanelScenario(preset=preset, noise=_noise(), seed=base + i, **t, **extra))
-        pa = fit_points(Points.from_mask(sim.scan, sim.scan.valid), PolarPrior(0.3e-3, 0.0, A, A), seed=seed)
+        sim = simulate_panel(PanelScenario(preset=preset, noise=_noise(truth), seed=base + i, **t, **extra))
+        pa = fit_points(
+            Points.from_mask(sim.scan, sim.scan.valid),
+            PolarPrior(prior_s["r"], 0.0, prior_s["phi"], prior_s["lam"]),
+            seed=seed,
+        )
         parts.append(S.plane_source_data(pa, name=str(i)))
     t0 = time.perf_counter()
     data = S.combine(parts)
-    fit = S.fit_sources(data, prior={"r": 0.3e-3, "phi": A, "lam": A})
-    rm = fit.range_model
-    if "intensity" in rm["kind"]:
-        # the fit's sigma_r is at the median intensity of the points, the simulator's at normal
-        # incidence (I = 0.43): sigma_r(0.43) = sigma_r(I_median) (0.43 / I_median)^b
-        f = (0.43 / float(np.exp(np.median(data.log_int)))) ** rm["b"]
-        p = fit.params["r"]
-        p["sigma"] *= f
-        p["se"]["sigma"] *= f
-        if "ci95" in p:
-            p["ci95"]["sigma"] = [v * f for v in p["ci95"]["sigma"]]
+    fit = S.fit_sources(data, prior=prior_s, **fit_kw)
     return {
         "seconds": time.perf_counter() - t0,
         "params": fit.params,
         "range_model": fit.range_model,
         "n_points": fit.n_points,
+        "likelihood": fit.likelihood,
+        "p_independent": fit.across.p_independent,
+        "multimodal": fit.multimodal,
+        "lengths": (int(np.min(data.lengths)), int(np.max(data.lengths))),
     }
 
 
 def crb(case: str) -> dict:
-    preset, targets, extra = CASES[case]
-    planned = [
-        PlannedTarget(t["distance"], t["width"], t["height"], t.get("yaw", 0.0), t.get("pitch", 0.0))
-        for t in targets
-    ]
-    return plan_targets(planned, _noise(), preset=preset, kappa=extra.get("range_incidence_kappa", 0.0))
+    preset, targets, truth, extra, fit_kw, _, _ = CASES[case]
+    planned = [PlannedTarget(t["distance"], t["width"], t["height"], t["yaw"], t["pitch"]) for t in targets]
+    return plan_targets(
+        planned,
+        _noise(truth),
+        preset=preset,
+        kappa=extra.get("range_incidence_kappa", 0.0),
+        range_model=fit_kw.get("range_models", "auto"),
+    )
 
 
-def summarize(case: str, runs: list[dict]) -> list[str]:
+def _plan_word(q: dict) -> str:
+    if q.get("confounded"):
+        return "confounded"
+    return "identified" if q["identified"]["sigma"] else "not identified"
+
+
+def summarize(case: str, runs: list[dict]) -> tuple[list[str], list[str]]:
+    """The case's section and its failed checks."""
+    truth, desc = CASES[case][2], CASES[case][6]
     plan = crb(case)
+    lo = min(r["lengths"][0] for r in runs)
+    hi = max(r["lengths"][1] for r in runs)
+    indep = np.mean([r["likelihood"] == "within-line spectra and line means" for r in runs])
     lines = [
         f"### `{case}`",
         "",
-        f"{len(runs)} runs, {runs[0]['n_points']} points per run; source fit "
-        f"{np.median([r['seconds'] for r in runs]):.2f} s (median).",
+        f"{desc}. Truth: "
+        + "; ".join(
+            f"{s} sigma {truth[s][0] / (1e-3 if s == 'r' else ARCSEC):.3g} {'mm' if s == 'r' else 'arcsec'}, "
+            f"R {truth[s][1]}, H {truth[s][2]}"
+            for s in S.SOURCES
+        )
+        + f". {len(runs)} runs, {runs[0]['n_points']} points and segments of {lo}-{hi} samples per run; "
+        f"source fit {np.median([r['seconds'] for r in runs]):.2f} s (median); the line means used "
+        f"(independence not rejected) in {100 * indep:.0f} % of the runs.",
         "",
         "| source | parameter | truth | mean estimate | bias | SD of estimates | mean SE | CRB (plan) "
-        "| 95 % coverage | identified |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| 95 % coverage | check | identified |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
+    failed = []
     for s in S.SOURCES:
         for k, name in enumerate(("sigma", "R", "H")):
-            truth = TRUTH[s][k]
+            tr = truth[s][k]
             ident = [r for r in runs if r["params"][s]["identified"][name]]
             share = len(ident) / len(runs)
             bound = plan["sources"][s]["se"][name]
-            bound_txt = f"{bound:.3g}" if bound is not None and bound < 1e3 * max(truth, 1e-3) else "∞"
+            bound_txt = f"{bound:.3g}" if bound is not None and bound < 1e3 * max(tr, 1e-3) else "∞"
             if not ident:
                 lines.append(
-                    f"| {s} | {name} | {truth:.3g} | – | – | – | – | {bound_txt} | – | {100 * share:.0f} % |"
+                    f"| {s} | {name} | {tr:.3g} | – | – | – | – | {bound_txt} | – | – | {100 * share:.0f} % |"
                 )
                 continue
             est = np.array([r["params"][s][name] for r in ident])
-            se = np.array([r["params"][s]["se"][name] for r in ident], dtype=float)  # None -> nan
+            se = np.array([r["params"][s]["se"][name] for r in ident], dtype=float)
             cover = []
             for r in ident:
                 ci = r["params"][s].get("ci95", {}).get(name)
                 if ci is not None:
-                    cover.append(ci[0] <= truth <= ci[1])
-            bias = est.mean() - truth
-            bias_txt = f"{100 * bias / truth:+.1f} %" if name == "sigma" else f"{bias:+.3f}"
+                    cover.append(ci[0] <= tr <= ci[1])
+            bias = est.mean() - tr
+            bias_txt = f"{100 * bias / tr:+.1f} %" if name == "sigma" else f"{bias:+.3f}"
             sd = est.std(ddof=1) if len(est) > 1 else 0.0
             mean_se = np.nanmean(se) if np.isfinite(se).any() else float("nan")
-            cov_txt = f"{100 * np.mean(cover):.0f} %" if cover else "–"
+            if cover:
+                c = float(np.mean(cover))
+                cse = math.sqrt(max(c * (1 - c), 0.05 * 0.95) / len(cover))
+                cov_txt = f"{100 * c:.0f} % ± {100 * cse:.0f}"
+                ok = c + 2 * cse >= 0.90  # at least 90 %, within two binomial SE
+                check = "ok" if ok else "**low**"
+                if not ok:
+                    failed.append(f"{case}: {s} {name} coverage {100 * c:.0f} % of {len(cover)}")
+            else:
+                cov_txt, check = "–", "–"
             lines.append(
-                f"| {s} | {name} | {truth:.3g} | {est.mean():.4g} | {bias_txt} | {sd:.3g} "
-                f"| {mean_se:.3g} | {bound_txt} | {cov_txt} | {100 * share:.0f} % |"
+                f"| {s} | {name} | {tr:.3g} | {est.mean():.4g} | {bias_txt} | {sd:.3g} "
+                f"| {mean_se:.3g} | {bound_txt} | {cov_txt} | {check} | {100 * share:.0f} % |"
             )
     kinds = [r["range_model"]["kind"] for r in runs]
     kap = [r["range_model"]["kappa"] for r in runs if "incidence" in r["range_model"]["kind"]]
-    bb = [r["range_model"]["b"] for r in runs if "intensity" in r["range_model"]["kind"]]
+    conf = {s: np.mean([bool(r["params"][s].get("confounded")) for r in runs]) for s in ("phi", "lam")}
     lines += [
         "",
         "Range model chosen (BIC): "
@@ -162,17 +275,19 @@ def summarize(case: str, runs: list[dict]) -> list[str]:
             if kap
             else ""
         )
-        + (f"; b mean {np.mean(bb):.3f}, SD {np.std(bb, ddof=1) if len(bb) > 1 else 0:.3f}" if bb else "")
-        + ".",
+        + f". Angles called confounded with the range model: phi {100 * conf['phi']:.0f} %, lam "
+        f"{100 * conf['lam']:.0f} % of the runs; plan calls them "
+        + ", ".join(f"{s} {_plan_word(plan['sources'][s])}" for s in ("phi", "lam"))
+        + f". Multimodal likelihood reported in {sum(r['multimodal'] for r in runs)} runs.",
         "",
     ]
-    return lines
+    return lines, failed
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--reps", type=int, default=50)
-    ap.add_argument("--reps-incidence", type=int, default=20)
+    ap.add_argument("--reps", type=int, default=20)
+    ap.add_argument("--reps-large", type=int, default=6)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--cases", default=",".join(CASES))
     ap.add_argument("--out", default="docs/validation_sources.md")
@@ -182,26 +297,41 @@ def main(argv: list[str] | None = None) -> int:
         "# Validation of the source model",
         "",
         "The noise of the observations themselves (range, phi, lam), estimated from the misclosures "
-        "of one or several planes (docs/method.md, *Source model*). Written by "
-        f"`python validation/sources.py --reps {a.reps} --reps-incidence {a.reps_incidence}` "
+        "of one or several planes (docs/method.md, step 9). Written by "
+        f"`python validation/sources.py --reps {a.reps} --reps-large {a.reps_large}` "
         f"(tlsnoise {__version__}, Python {platform.python_version()}, NumPy {np.__version__}).",
         "",
-        __doc__.split("\n\n", 2)[2].split("\n\nTruth")[0].strip(),
+        __doc__.split("\n\n", 2)[2].strip(),
         "",
-        "Truth: sigma_r 0.3 mm, angle noise 1e-5 rad (2.06 arcsec), every source R = 0.6, H = 0.9. "
         "'identified' is the share of runs in which the rule of `tlsnoise.noise.sources` (relative SE "
-        "of sigma <= 0.3; SE of R, H <= 0.15) calls the parameter identified; the other columns are "
-        "over those runs. Coverage: share of the reported 95 % intervals that hold the truth. CRB: "
-        "the Cramer-Rao bound `tlsnoise plan` prints for the geometry, at the truth.",
+        "of sigma <= 0.3; SE of R, H <= 0.15; an angle not confounded with the range model) calls the "
+        "parameter identified; the other columns are over those runs. Coverage: share of the reported "
+        "95 % intervals that hold the truth, ± its binomial SE; 'check' is ok when it reaches 90 % "
+        "within two SE. CRB: the Cramer-Rao bound `tlsnoise plan` prints for the geometry, at the "
+        "truth (with the line means).",
         "",
     ]
+    failed_all = []
     with ProcessPoolExecutor(a.workers) as pool:
         for case in a.cases.split(","):
-            reps = a.reps_incidence if case in ("incidence", "intensity") else a.reps
+            reps = a.reps_large if case == "large" else a.reps
             runs = list(pool.map(one, [(case, s) for s in range(1, reps + 1)]))
-            out += summarize(case, runs)
+            body, failed = summarize(case, runs)
+            out += body
+            failed_all += failed
             print(f"{case}: {reps} runs done ({time.time() - t0:.0f} s)", file=sys.stderr)
-    out.append(f"Total run time {time.time() - t0:.0f} s on {a.workers} worker processes.")
+    out += [
+        "## Checks",
+        "",
+        (
+            "Every parameter called identified covers its truth in at least 90 % of the runs (within two "
+            "binomial SE)."
+            if not failed_all
+            else "Below 90 % coverage: " + "; ".join(failed_all) + "."
+        ),
+        "",
+        f"Total run time {time.time() - t0:.0f} s on {a.workers} worker processes.",
+    ]
     Path(a.out).write_text("\n".join(out) + "\n")
     print(f"written {a.out}")
     return 0

@@ -66,6 +66,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="assume range noise growing as (cos incidence)^-KAPPA, estimated with the rest (default 0: "
         "constant range noise)",
     )
+    p.add_argument(
+        "--range-model",
+        choices=["auto", "constant"],
+        default="auto",
+        help="auto (default): as analyze, angles are confounded where range noise growing with "
+        "incidence would take their place; constant: the range noise does not depend on incidence",
+    )
     p.add_argument("--json", dest="json_out", help="also write the plan to this JSON file")
 
 
@@ -87,6 +94,7 @@ def run(args: argparse.Namespace) -> int:
         args.f_laser,
         args.rho,
         kappa=args.range_incidence,
+        range_model=args.range_model,
     )
     if args.json_out:
         write_json(args.json_out, plan)

@@ -113,15 +113,30 @@ def _binom_sf(k: int, n: int, p: float) -> float:
     return float(betainc(k, n - k + 1, p))
 
 
-def channel_adequacy(fit: Any, white: Any, alpha: float = ALPHA) -> dict[str, Any]:
+POOLED_ALPHA = 0.001  # the pooled fit's tests: a p below this is said beside the verdict
+
+
+def channel_adequacy(
+    fit: Any,
+    white: Any,
+    alpha: float = ALPHA,
+    null_rates: dict[str, float] | None = None,
+    pooled_gof: dict[str, float | None] | None = None,
+) -> dict[str, Any]:
     """The verdict on one channel's joint white + fGn fits over its lines.
 
     ``fit`` is the ``wn+fgn`` :class:`~tlsnoise.noise.estimators.WhittleFit` of the channel's lines
     (with the ``gof_*`` entries of the engine), ``white`` the ``wn`` fit of the same lines.  Under the
-    model, each line rejects at level ``alpha`` with probability ``alpha``; the channel's test is the
-    binomial tail of the number of rejecting lines (Milhoj, low band).  Lines at the H bound are
-    counted.  Returns a JSON-ready dict: ``verdict`` (``"adequate"`` or ``"not adequate"``),
-    ``problems`` and ``advice`` (lists of sentences), and the counts and p-values behind them.
+    model each line rejects at level ``alpha`` with the test's real size: each line's own fit follows
+    its low frequencies, so the low-band test rejects far fewer model-true lines than ``alpha``
+    (0.1 % at 5 % measured); ``null_rates`` gives the rates on lines simulated from the pooled model
+    and fitted alike (``null_rates`` of :class:`tlsnoise.noise.bias.LineBias`; without it, ``alpha``).  The
+    channel's test is the binomial tail of the number of rejecting lines against that rate.  Lines at
+    the H bound are counted.  ``pooled_gof`` (the pooled fit's ``milhoj_p``, ``low_band_p``): where
+    one is below :data:`POOLED_ALPHA` while the lines pass, the verdict says that the pooled fit
+    disagrees and which of its tests.  Returns a JSON-ready dict: ``verdict`` (``"adequate"``,
+    ``"adequate line by line; the pooled fit disagrees"`` or ``"not adequate"``), ``problems`` and
+    ``advice`` (lists of sentences), and the counts and p-values behind them.
     """
     from .estimators.results import Flag
 
@@ -141,18 +156,35 @@ def channel_adequacy(fit: Any, white: Any, alpha: float = ALPHA) -> dict[str, An
     k_low_hi = int(np.sum((p_low < alpha) & (b_low > L_exp)))
     k_low = int(np.sum(p_low < alpha))
     k_flicker = int(np.sum(lr > LR_WHITE_95))
-    p_binom_t = _binom_sf(k_t, n, alpha)
-    p_binom_low = _binom_sf(k_low, n, alpha)
+    # the tests' real size on model-true lines, at least 3 / n_sim (the 95 % upper bound of a rate
+    # with no rejection among n_sim simulated lines: the Monte Carlo error errs on the safe side)
+    rates = {"milhoj": alpha, "low_band": alpha}
+    n_sim = float((null_rates or {}).get("n_sim") or 1000.0)
+    for key in rates:
+        r = (null_rates or {}).get(key)
+        if r is not None and np.isfinite(r):
+            rates[key] = float(min(max(r, 3.0 / n_sim), 1.0))
+    p_binom_t = _binom_sf(k_t, n, rates["milhoj"])
+    p_binom_low = _binom_sf(k_low, n, rates["low_band"])
     H = fit.estimates["H"][ok]
     upper = float(fit.options.get("bounds", [0.5, 0.99])[1])
     out.update(
         {
-            "milhoj": {"lines_rejecting": k_t, "p_binomial": p_binom_t, "median_p": float(np.median(p_t))},
+            "milhoj": {
+                "lines_rejecting": k_t,
+                "p_binomial": p_binom_t,
+                "median_p": float(np.median(p_t)),
+                "null_rate": rates["milhoj"],
+            },
             "low_band": {
                 "lines_rejecting": k_low,
                 "lines_with_excess_low_power": k_low_hi,
                 "p_binomial": p_binom_low,
+                "null_rate": rates["low_band"],
             },
+            "reference": "the tests' rejection rates on lines simulated from the pooled model"
+            if null_rates
+            else f"the nominal level {alpha:g}",
             "flicker_lr": {"lines_detecting_flicker": k_flicker, "threshold": LR_WHITE_95},
             "H_at_upper_bound": {"lines": int(at_hi.sum()), "bound": upper},
         }
@@ -161,14 +193,14 @@ def channel_adequacy(fit: Any, white: Any, alpha: float = ALPHA) -> dict[str, An
     if p_binom_t < alpha:
         problems.append(
             f"the periodogram scatters around the fitted white + fGn spectrum more than the model "
-            f"allows in {k_t} of {n} lines (Milhoj's test at {alpha:g}; {alpha * n:.1f} expected by "
-            f"chance, binomial p = {p_binom_t:.2g})"
+            f"allows in {k_t} of {n} lines (Milhoj's test at {alpha:g}; {rates['milhoj'] * n:.1f} expected "
+            f"by chance, binomial p = {p_binom_t:.2g})"
         )
     if p_binom_low < alpha:
         side = "more" if k_low_hi >= k_low - k_low_hi else "less"
         problems.append(
             f"the lowest frequencies hold {side} power than the model in {k_low} of {n} lines "
-            f"(binomial p = {p_binom_low:.2g})"
+            f"({rates['low_band'] * n:.1f} expected by chance, binomial p = {p_binom_low:.2g})"
         )
         if side == "more":
             advice.append(
@@ -199,6 +231,24 @@ def channel_adequacy(fit: Any, white: Any, alpha: float = ALPHA) -> dict[str, An
             f"{k_flicker} of {n} lines (no more than chance); R and H describe nothing here"
         )
     out["verdict"] = "not adequate" if problems else "adequate"
+    if pooled_gof is not None:
+        bad = [
+            f"{name} p = {p:.2g}"
+            for name, p in (
+                ("Milhoj", pooled_gof.get("milhoj_p")),
+                ("low band", pooled_gof.get("low_band_p")),
+            )
+            if p is not None and p < POOLED_ALPHA
+        ]
+        out["pooled"] = {"milhoj_p": pooled_gof.get("milhoj_p"), "low_band_p": pooled_gof.get("low_band_p")}
+        if bad and not problems:
+            out["verdict"] = "adequate line by line; the pooled fit disagrees"
+            problems.append(
+                "the lines pass their tests, but the one model pooled over them does not ("
+                + ", ".join(bad)
+                + "): the lines differ from each other more than one white + fGn model allows (a "
+                "scale or shape that varies along the target); the pooled R and H are an average"
+            )
     out["notes"] = notes
     out["flicker_detected"] = k_flicker > chance
     out["median_H"] = float(np.median(H))

@@ -57,6 +57,9 @@ class LineBias:
     at_bound: NDArray[np.float64]
     n_sim: int
     options: dict[str, Any] = field(default_factory=dict)
+    # share of the simulated lines (the model true) whose per-line adequacy tests reject at 5 %:
+    # the tests' real size, the reference of the channel's verdict (tlsnoise.noise.adequacy)
+    null_rates: dict[str, float] = field(default_factory=dict)
 
     def classes(self, lengths: ArrayLike) -> NDArray[np.int64]:
         """The length class of each line (``edges[k] <= n < edges[k + 1]``; beyond the ends: the nearest)."""
@@ -81,6 +84,7 @@ class LineBias:
             "method": "parametric bootstrap at the pooled estimate (Efron & Tibshirani 1993, 10.6)",
             "pooled": dict(self.pooled),
             "n_sim": self.n_sim,
+            "null_rates": dict(self.null_rates),
             "classes": [
                 {
                     "n_min": int(self.edges[k]),
@@ -152,6 +156,7 @@ def line_bias(
     if missing.shape != lengths.shape:
         raise TlsnoiseError("missing needs one count per line", field="missing")
     ns, bR, sR, bH, sH, ab = [], [], [], [], [], []
+    rej = {"milhoj": [0, 0], "low_band": [0, 0]}  # per test: rejections, lines
     for k in range(k_max):
         inside = lengths[cls == k]
         # an empty class borrows the length of its lower edge (it corrects no line)
@@ -172,6 +177,15 @@ def line_bias(
         f = fit_wn_fgn(x, debiased=debiased, gap_weights=False)
         R_hat, H_hat = np.asarray(f["R_model"], float), np.asarray(f["H"], float)
         ok = np.isfinite(R_hat) & np.isfinite(H_hat)
+        # the adequacy tests on lines the model describes: their real rejection rate at 5 %,
+        # weighted like the bias by the classes' numbers of real lines
+        w_cls = inside.size / lengths.size
+        for key, pk in (("milhoj", "gof_p"), ("low_band", "gof_low_p")):
+            pv = np.asarray(f.estimates[pk], float)
+            good = np.isfinite(pv)
+            if good.any():
+                rej[key][0] += w_cls * float(np.mean(pv[good] < 0.05))
+                rej[key][1] += w_cls
         inner = ok & (H_hat < H_BOUNDS[1] - BOUND_TOL)
         ns.append(n)
         bR.append(R_hat[ok].mean() - R0)
@@ -194,4 +208,5 @@ def line_bias(
         np.array(ab),
         int(n_sim),
         {"detrend": detrend, "debiased": debiased, "seed": seed},
+        {k: (r / w if w > 0 else float("nan")) for k, (r, w) in rej.items()} | {"n_sim": float(n_sim)},
     )

@@ -122,6 +122,7 @@ def analyze_points(
     sources: bool = True,
     range_model: str = "auto",
     rescale_prior: bool = False,
+    series_required: bool = True,
 ) -> AnalysisResult:
     """The pipeline from the region's points on: plane, series, noise, aggregation.
 
@@ -163,6 +164,9 @@ def analyze_points(
     del points
     say("series")
     series = plane.series(gaps, min_length, detrend, max_gap)
+    if not series.segments and not series_required:
+        opts = {"region": (region or Region()).to_dict(), "min_length": min_length, "gaps": gaps}
+        return AnalysisResult(dict(info, f_laser_hz=f_laser), plane, series, None, f_laser, opts)
     if not series.segments:
         sk = series.skipped
         raise TlsnoiseError(
@@ -351,12 +355,54 @@ def analyze_targets(
     """
     if not targets:
         raise TlsnoiseError("no target given", field="targets")
+    import warnings
+
+    from ..errors import TlsnoiseWarning
+
+    names = [t.name or f"{Path(t.path).name}#{i}" for i, t in enumerate(targets)]
     results = []
-    for t in targets:
-        results.append(
-            analyze_file(
-                t.path, t.scan_index, region=t.region, origin=origin, progress=progress, sources=False, **kw
+    for t, nm in zip(targets, names, strict=True):
+        # each target's errors and warnings name it (file and name); a target whose lines are all
+        # shorter than min_length still feeds the source model (min_length is the residual
+        # statistics' limit), with a warning
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                res = analyze_file(
+                    t.path,
+                    t.scan_index,
+                    region=t.region,
+                    origin=origin,
+                    progress=progress,
+                    sources=False,
+                    series_required=False,
+                    **kw,
+                )
+            except TlsnoiseError as exc:
+                raise TlsnoiseError(
+                    f"target '{nm}': {exc.message}", path=exc.path or t.path, line=exc.line, field=exc.field
+                ) from exc
+        for w in caught:
+            cat = w.category if issubclass(w.category, Warning) else TlsnoiseWarning
+            warnings.warn(f"target '{nm}' ({t.path}): {w.message}", cat, stacklevel=2)
+        if res.noise is None:
+            sk = res.series.skipped
+            warnings.warn(
+                f"target '{nm}' ({t.path}): no residual series of at least {kw.get('min_length', 128)} "
+                f"samples (lines with inliers: {res.series.n_lines}, short runs: {sk.get('short_runs', 0)}); "
+                "its misclosures feed the source model, its residual statistics are left out "
+                "(--min-length sets the residual statistics' limit only)",
+                TlsnoiseWarning,
+                stacklevel=2,
             )
+        results.append(res)
+    with_series = [r for r in results if r.noise is not None]
+    if not with_series:
+        raise TlsnoiseError(
+            f"no target has a residual series of at least {kw.get('min_length', 128)} samples ("
+            + "; ".join(f"'{nm}': {r.series.n_lines} lines" for nm, r in zip(names, results, strict=True))
+            + "): lower --min-length, use --gaps concat or enlarge the regions",
+            field="min_length",
         )
     fl = [r.f_laser for r in results]
     steps = [r.scan_info.get("vertical_step_rad") for r in results]
@@ -377,7 +423,6 @@ def analyze_targets(
             "setting on its own (tlsnoise calibrate compares them)",
             field="f_laser",
         )
-    names = [t.name or f"{Path(t.path).name}#{i}" for i, t in enumerate(targets)]
     (progress or (lambda _m: None))("sources")
     prior = kw.get("prior") or PolarPrior()
     if kw.get("rescale_prior"):
@@ -388,7 +433,7 @@ def analyze_targets(
     gap = source_gap(kw.get("gaps", "keep"), kw.get("max_gap", MAX_GAP))
     fit, err = source_fit([r.plane for r in results], prior, range_model, names, gap)
     summaries = tuple(r.target_summary(nm) for r, nm in zip(results, names, strict=True))
-    first = results[0]
+    first = with_series[0]  # the residual statistics of the result: the first target that has series
     options = dict(
         first.options,
         range_model=range_model,

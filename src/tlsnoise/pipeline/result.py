@@ -150,7 +150,7 @@ class AnalysisResult:
     scan_info: dict[str, Any]
     plane: PlaneAnalysis
     series: LineSeries
-    noise: Characterization
+    noise: Characterization | None  # None: a target without residual series (its plane only)
     f_laser: float | None
     options: dict[str, Any]
     sources: Any = None  # SourceFit of the instrument's noise (tlsnoise.noise.sources), or None
@@ -224,7 +224,12 @@ class AnalysisResult:
                 "d_joint_powerlaw": aggregate(jp["d"], lens),
                 "sigma": aggregate(np.sqrt(jf["sigma2_wn"] + jf["sigma2_fn"]), lens),
                 "flag_counts": _flag_counts(ch),
-                "adequacy": channel_adequacy(jf, ch.models.fits["wn"]),
+                "adequacy": channel_adequacy(
+                    jf,
+                    ch.models.fits["wn"],
+                    null_rates=lb.null_rates if (lb := self.line_bias(c)) is not None else None,
+                    pooled_gof=self._pooled_gof(c),
+                ),
                 "best_model_counts": {
                     m: int(np.sum(ch.models.best_bic == m))
                     for m in ("wn", "fgn", "powerlaw", "wn+fgn", "wn+powerlaw")
@@ -237,6 +242,18 @@ class AnalysisResult:
             out["corr0_phi_lam"] = aggregate(cr.corr0, lens)
         return out
 
+    def _pooled_gof(self, channel: str) -> dict[str, float | None] | None:
+        """The pooled fit's goodness-of-fit p-values of ``channel`` (``None`` without a pooled fit)."""
+        if self.pooled is None:
+            return None
+        pf = self.pooled[channel]
+
+        def fin(v: Any) -> float | None:
+            v = float(v)
+            return v if np.isfinite(v) else None
+
+        return {"milhoj_p": fin(pf["gof_p"][0]), "low_band_p": fin(pf["gof_low_p"][0])}
+
     def to_targets(self, summary: dict[str, Any] | None = None) -> list[dict[str, Any]]:
         """Every target of the source fit (:meth:`target_summary` of this one alone; ``summary``:
         this target's :meth:`summary` when already computed)."""
@@ -248,7 +265,10 @@ class AnalysisResult:
         """This target in ``result.json``'s ``targets`` list: file, region, plane and the residual
         statistics (the paper's Table 2 view) of its lines."""
         f = self.plane.fit
-        summ = summary if summary is not None else self.summary()
+        if self.noise is None:
+            summ = None
+        else:
+            summ = summary if summary is not None else self.summary()
         return {
             "name": name or str(self.scan_info.get("source") or ""),
             "file": self.scan_info.get("source"),
@@ -261,14 +281,16 @@ class AnalysisResult:
                 "n_outliers": self.plane.n_outliers,
             },
             "n_series": len(self.series.segments),
-            "residual_statistics": {
+            "residual_statistics": None
+            if summ is None
+            else {
                 c: {
                     k: summ[c][k]["mean"]
                     for k in ("R_fn_tot", "fc_hz", "fc_cycles_per_sample", "H", "R_joint", "sigma")
                 }
                 for c in CHANNELS
             },
-            "residual_r_c": summ["r_c"]["mean"] if "r_c" in summ else None,
+            "residual_r_c": summ["r_c"]["mean"] if summ is not None and "r_c" in summ else None,
             "identifiability": self.plane.identifiability.to_dict(),
         }
 

@@ -64,8 +64,8 @@ def residual_channels_view(doc: dict[str, Any]) -> list[dict[str, Any]]:
         raw = cs.get("R_model_joint") or {}
         if rcs.get("mean") is not None:
             R_lines = (
-                f"mean {rcs['mean']:.1f} % of {rcs.get('n', '-')} (bias-corrected; "
-                f"{_num(raw.get('mean'), '.1f')} % uncorrected)"
+                f"mean {rcs['mean']:.1f} % of {rcs.get('n', '-')} (bias-corrected, which puts the "
+                f"mean near the pooled R by construction; {_num(raw.get('mean'), '.1f')} % uncorrected)"
             )
         else:
             R_lines = f"mean {_num(raw.get('mean'), '.1f')} % (not bias-corrected)"

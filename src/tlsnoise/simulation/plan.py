@@ -56,6 +56,7 @@ def plan_targets(
     rho: float = 0.0,
     min_length: int = 64,
     kappa: float = 0.0,
+    range_model: str = "auto",
 ) -> dict[str, Any]:
     """Expected standard errors of the source parameters for the planned ``targets``.
 
@@ -75,6 +76,10 @@ def plan_targets(
     kappa
         Assumed incidence exponent of the range noise (``sigma_r (cos alpha)^-kappa``), estimated
         with the rest when not 0.
+    range_model
+        ``"auto"``: as the fit, an angle is confounded where freeing the incidence term multiplies its
+        SE more than five-fold; ``"constant"``: the range noise asserted not to depend on the
+        incidence (``analyze --range-model constant``).
 
     Returns
     -------
@@ -118,13 +123,13 @@ def plan_targets(
     for c, v in values.items():
         if not v["sigma"] > 0:
             raise TlsnoiseError(f"the assumed {c} noise must be positive", field=f"sigma_{c}")
-    info = source_information(data, values, rho=rho, kappa=kappa)
+    info = source_information(data, values, rho=rho, kappa=kappa, range_model=range_model)
     return {
         "schema": "tlsnoise.plan/1",
         "preset": preset if f_laser_hz is None else None,
         "f_laser_hz": f_laser_hz,
         "targets": rows_out,
-        "assumed": {**values, "rho": rho, "kappa": kappa},
+        "assumed": {**values, "rho": rho, "kappa": kappa, "range_model": range_model},
         **info,
         "units": "metres, radians",
         "note": "Cramer-Rao standard errors of the Whittle likelihood of the source model at the assumed "

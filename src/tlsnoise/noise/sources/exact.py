@@ -20,43 +20,72 @@ def source_information(
     rho: float = 0.0,
     kappa: float = 0.0,
     with_means: bool = True,
+    range_model: str = "auto",
 ) -> dict[str, Any]:
     """Expected standard errors (Cramer-Rao bound of the likelihood the fit maximises) of the source
     parameters for a planned geometry: ``data`` holds the Jacobians (its misclosures are not used),
     ``values`` the assumed ``{"r"|"phi"|"lam": {"sigma", "R", "H"}}``; ``with_means``: lines
     independent, so that their means enter the likelihood (as in the fit when the across-line test
     does not reject it).  Returns :meth:`SourceFit.to_dict`-like ``sources`` entries with ``se`` and
-    ``identified`` (by the rule of the module docstring, in the full model)."""
+    ``identified`` (by the rule of the module docstring, in the full model; an angle is
+    ``confounded`` when freeing the incidence term of the range noise, where the incidence varies,
+    multiplies its SE more than five-fold, as the fit judges it; ``range_model`` "constant": the
+    range noise asserted not to depend on the incidence, no such check)."""
     from dataclasses import replace
 
+    from .fit import CONFOUND_SE_RATIO
+    from .params import INCIDENCE_SPREAD_MIN
     from .spectral import plausible_widths
 
     model = SpectralModel.build(data, with_means=with_means, periodogram=False)
     model = replace(model, plausible=plausible_widths(data, values["r"]["sigma"] ** 2))
     th = Theta.from_sources({s: (v["sigma"], v["R"], v["H"]) for s, v in values.items()}, rho, kappa).values
-    free = Theta(th).free_mask("incidence" if kappa else "constant", rho != 0.0)
-    model._range_free = bool(kappa)
-    E, D = model.evaluate(th)
-    m = interior_mask(th, free)
-    act = np.flatnonzero(m)
+    kind = "incidence" if kappa else "constant"
     p = len(NAMES)
-    C = np.zeros((p, p))
-    C[np.ix_(act, act)] = inverse_information(
-        model.information(E, D[:, act]) + np.diag(12.0 / model.plausible[act] ** 2)
-    )
-    cov = Covariance(C, C, m)
+
+    def bound(free):
+        model._range_free = bool(free[IDX["kappa"]])
+        E, D = model.evaluate(th)
+        m = interior_mask(th, free)
+        act = np.flatnonzero(m)
+        C = np.zeros((p, p))
+        C[np.ix_(act, act)] = inverse_information(
+            model.information(E, D[:, act]) + np.diag(12.0 / model.plausible[act] ** 2)
+        )
+        return Covariance(C, C, m)
+
+    free = Theta(th).free_mask(kind, rho != 0.0)
+    cov = bound(free)
+    # as the fit does: with the incidence term free (where the incidence varies), an angle whose SE
+    # grows more than CONFOUND_SE_RATIO-fold is confounded with incidence-dependent range noise
+    confounded = {"phi": False, "lam": False}
+    if (
+        kind == "constant"
+        and range_model != "constant"
+        and float(np.std(data.log_inc)) > INCIDENCE_SPREAD_MIN
+    ):
+        general = bound(Theta(th).free_mask("incidence", rho != 0.0))
+        tv = Theta(th)
+        for s in ("phi", "lam"):
+            g = tv.gradients(s)["sigma"]
+            se_c = math.sqrt(max(float(g @ cov.model @ g), 0.0))
+            se_g = math.sqrt(max(float(g @ general.model @ g), 0.0))
+            confounded[s] = bool(se_c > 0 and se_g > CONFOUND_SE_RATIO * se_c)
     prior = {s: values[s]["sigma"] for s in SOURCES}
-    params, crs, _ = derived_parameters(th, cov, prior, rho != 0.0, "incidence" if kappa else "constant")
+    params, crs, _ = derived_parameters(th, cov, prior, rho != 0.0, kind, confounded)
     # the bound of every parameter, also where the rule does not call it identified
     tv = Theta(th)
     for s in SOURCES:
         g = tv.gradients(s)
         se = {
-            k: math.sqrt(max(float(v @ C @ v), 0.0)) if m[IDX[f"H_{s}"]] or k != "H" else math.inf
+            k: math.sqrt(max(float(v @ cov.model @ v), 0.0))
+            if cov.interior[IDX[f"H_{s}"]] or k != "H"
+            else math.inf
             for k, v in g.items()
         }
         params[s]["se"] = se
         params[s]["sigma"], params[s]["R"], params[s]["H"] = tv.sigma(s), tv.R(s), tv.H(s)
+        params[s]["confounded"] = bool(confounded.get(s, False))
     return {
         "sources": jsonable(params),
         "cross": jsonable(crs),

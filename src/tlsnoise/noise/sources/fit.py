@@ -166,11 +166,21 @@ def _with(theta: NDArray[np.float64], **kw: float) -> NDArray[np.float64]:
     return t
 
 
+AGREE = 3  # starts that reached the best optimum (within AGREE_DL) before the others are skipped
+AGREE_DL = 0.05
+
+
 def multistart(model: SpectralModel, kind: str, begin: list[Start], cross: bool = False) -> MultiStart:
-    """Fit the range model ``kind`` from every start in ``begin``; optima sorted by ``-2 log L``."""
+    """Fit the range model ``kind`` from the starts in ``begin``, in order, until :data:`AGREE` of them
+    have reached the best optimum so far (within :data:`AGREE_DL` of ``-2 log L``); optima sorted by
+    ``-2 log L``.  A likelihood whose starts disagree is fitted from all of them."""
     free = Theta(np.zeros(12)).free_mask(kind, cross)
     opts = []
     for st in begin:
+        if len(opts) >= AGREE:
+            best = min(o.neg2loglik for _, o in opts)
+            if sum(o.neg2loglik - best <= AGREE_DL for _, o in opts) >= AGREE:
+                break
         th = st.theta.copy()
         if not cross:
             th[IDX["c_x"]] = 0.0

@@ -47,7 +47,8 @@ GEOMETRY_HINT = {
 }
 CONFOUNDED_HINT = (
     "confounded with incidence-dependent range noise (at one distance the two add the same "
-    "variance to a tilted target's misclosures): add a target at another distance"
+    "variance to a tilted target's misclosures): add a target at another distance, or give "
+    "--range-model constant if the range noise does not depend on the incidence angle"
 )
 
 __all__ = [

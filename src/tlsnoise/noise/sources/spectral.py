@@ -240,7 +240,7 @@ class SpectralModel:
         dG = {s: np.empty(nrow) for s in srcs} if deriv else None
         dGr = None
         if deriv and dr is not None:
-            (dbk, dbb), (dAk, dAb), v_r = dr
+            (dbk, dbb), (dAk, dAb), _ = dr
             # d(beta beta^T)/dkappa as pair weights: products of beta with its derivative
             dcoef_k = _pair_derivative(beta_r, dbk)
             dcoef_b = _pair_derivative(beta_r, dbb)
@@ -268,28 +268,42 @@ class SpectralModel:
                 dG[name[1:]] = Gall[i]
             else:
                 dGr["k" if name == "dk" else "b"] = Gall[i]
-        for g in des.lag:
+        if des.lag:
+            d = des.data
             if varying_r:
-                mod = np.where(g.mask > 0, (des.data.B[:, 0] * _range_factor(des.data, kappa, b))[g.idx], 0.0)
-                A_r = _xcorr(mod, mod) / 2.0
-            else:
-                A_r = g.A["r"]
-            prods = {"r": A_r, "phi": g.A["phi"], "lam": g.A["lam"], "x": g.A["x"]}
-            for i, s in enumerate(srcs):
-                if s == "x" and not need_x:
-                    continue
-                G[s][g.rows] = g.expected(prods[s], acv[i]).ravel()
+                v_all = d.B[:, 0] * _range_factor(d, kappa, b)  # once per evaluation
+                li = d.log_int if d.log_int is not None else np.zeros(d.m)
+            names = [s for s in srcs if s != "x" or need_x]
+            for g in des.lag:
+                if varying_r:
+                    mod = np.where(g.mask > 0, v_all[g.idx], 0.0)
+                    A_r = _xcorr(mod, mod) / 2.0
+                else:
+                    A_r = g.A["r"]
+                prods = {"r": A_r, "phi": g.A["phi"], "lam": g.A["lam"], "x": g.A["x"]}
+                # every source's value (and H-derivative) of this group in one FFT
+                P_st = [prods[s] for s in names]
+                C_st = [acv[srcs.index(s)] for s in names]
                 if deriv:
-                    dG[s][g.rows] = g.expected(prods[s], dacv[i]).ravel()
-            if dGr is not None:
-                mod = np.where(g.mask > 0, v_r[g.idx], 0.0)
-                li = des.data.log_int if des.data.log_int is not None else np.zeros(des.data.m)
-                dGr["k"][g.rows] = g.expected(
-                    _xcorr(mod, np.where(g.mask > 0, (v_r * des.data.log_inc)[g.idx], 0.0)), acv[0]
-                ).ravel()
-                dGr["b"][g.rows] = g.expected(
-                    _xcorr(mod, np.where(g.mask > 0, (v_r * li)[g.idx], 0.0)), acv[0]
-                ).ravel()
+                    P_st += [prods[s] for s in names]
+                    C_st += [dacv[srcs.index(s)] for s in names]
+                if dGr is not None:
+                    mod_k = np.where(g.mask > 0, (v_all * d.log_inc)[g.idx], 0.0)
+                    mod_b = np.where(g.mask > 0, (v_all * li)[g.idx], 0.0)
+                    P_st += [_xcorr(mod, mod_k), _xcorr(mod, mod_b)]
+                    C_st += [acv[0], acv[0]]
+                out = g.expected(np.stack(P_st), np.stack(C_st))  # (q, k, nf + 1)
+                q = 0
+                for s in names:
+                    G[s][g.rows] = out[q].ravel()
+                    q += 1
+                if deriv:
+                    for s in names:
+                        dG[s][g.rows] = out[q].ravel()
+                        q += 1
+                if dGr is not None:
+                    dGr["k"][g.rows] = out[q].ravel()
+                    dGr["b"][g.rows] = out[q + 1].ravel()
         for s in srcs:
             if s == "x" and not need_x:
                 G[s] = np.zeros(nrow)
@@ -379,6 +393,35 @@ def _poly_delta(des: Design, coef: NDArray[np.float64], A0: NDArray[np.float64])
 # ---------------------------------------------------------------------- optimiser
 
 
+def _binding(theta: NDArray[np.float64], act: NDArray[np.int64], score: NDArray[np.float64]):
+    """Which of the parameters ``act`` sit at a bound of the box with the score of ``log L`` pointing
+    out of it: variances at 0 that would decrease, an angle's variance at its plausible maximum that
+    would grow, H, ``kappa``, ``b`` at an end of their range pushing beyond it."""
+    out = np.zeros(act.size, bool)
+    names = [NAMES[i] for i in act]
+    pos = {n: k for k, n in enumerate(names)}
+    eps = 1e-9
+    for k, n in enumerate(names):
+        v, g = theta[act[k]], score[k]
+        if n.startswith(("a_", "c_")) and v <= 0.0 and g < 0:
+            out[k] = True
+        elif n.startswith("H_") and ((v <= H_LO + eps and g < 0) or (v >= H_HI - eps and g > 0)):
+            out[k] = True
+        elif n == "kappa" and (
+            (v <= KAPPA_RANGE[0] + eps and g < 0) or (v >= KAPPA_RANGE[1] - eps and g > 0)
+        ):
+            out[k] = True
+        elif n == "b" and ((v <= B_RANGE[0] + eps and g < 0) or (v >= B_RANGE[1] - eps and g > 0)):
+            out[k] = True
+    for s in ("phi", "lam"):
+        ia, ic = IDX[f"a_{s}"], IDX[f"c_{s}"]
+        if theta[ia] + theta[ic] >= ANGLE_MAX**2 * (1 - 1e-9):
+            for n in (f"a_{s}", f"c_{s}"):
+                if n in pos and score[pos[n]] > 0:
+                    out[pos[n]] = True
+    return out
+
+
 @dataclass(frozen=True)
 class Optimum:
     """Where the bounded Fisher scoring stopped."""
@@ -418,8 +461,16 @@ def fisher_scoring(
     gains: list[float] = []
     for it in range(1, max_iter + 1 if act.size else 1):
         Da = D[:, act]
-        G = model.score(E, Da)
-        F = model.information(E, Da)
+        G_all = model.score(E, Da)
+        # active set: a parameter at a bound whose score points out of the box is held for this
+        # step (a projected step would push against the bound and move the others little)
+        keep = ~_binding(theta, act, G_all)
+        if not keep.any():
+            converged = True
+            break
+        step_idx = act[keep]
+        G = G_all[keep]
+        F = model.information(E, Da[:, keep])
         sc = np.sqrt(np.diag(F))
         sc[sc == 0] = 1.0
         Fs = F / np.outer(sc, sc)
@@ -427,12 +478,12 @@ def fisher_scoring(
         improved = False
         while lam < 1e12:
             try:
-                step = np.linalg.solve(Fs + lam * np.eye(act.size), Gs)
+                step = np.linalg.solve(Fs + lam * np.eye(step_idx.size), Gs)
             except np.linalg.LinAlgError:
                 lam *= 10
                 continue
             t_new = theta.copy()
-            t_new[act] += step / sc
+            t_new[step_idx] += step / sc
             t_new = project(t_new)
             E_new, _ = model.evaluate(t_new, deriv=False)
             if np.all(E_new > 0):
