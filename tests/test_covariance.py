@@ -174,3 +174,25 @@ def test_model_files_are_always_usable():
     assert "shrunk" in fixed["notes"][0]
     weak = dict(doc, cross={"sigma2_phi_lam": 1e-12, "r_c": 0.2})
     assert usable_model(weak, n) is weak
+
+
+@pytest.mark.parametrize(("h1", "h2"), [(0.85, 0.95), (0.9, 0.99), (0.75, 0.99)])
+def test_source_cross_block_within_the_coherence_limit_is_always_positive_definite(h1, h2):
+    """The source model bounds rho by the coherence limit of the two H
+    (tlsnoise.noise.sources.spectral.coherence_limit), which keeps the flicker spectral matrix
+    positive semi-definite at every frequency; the VCM of a fitted model then passes the check even
+    with no white noise to help (R = 1) and rho at the limit, for short and long lines.  Beyond the
+    limit (1.3 times it) the check fails: the bound is the one that matters."""
+    from tlsnoise.model.stochastic import ChannelModel
+    from tlsnoise.noise.sources.spectral import coherence_limit
+
+    lim = 0.999 * coherence_limit(h1, h2)
+    chans = {
+        "r": ChannelModel(3e-4, 0.5, 0.9),
+        "phi": ChannelModel(1e-5, 1.0, h1),
+        "lam": ChannelModel(2e-5, 1.0, h2),
+    }
+    for n in (64, 311, 1200):
+        StochasticModel(chans, rho=lim).check_spd(n, ("phi", "lam"))
+    with pytest.raises(TlsnoiseError, match="not positive definite"):
+        StochasticModel(chans, rho=min(1.3 * lim, 0.999)).check_spd(300, ("phi", "lam"))
