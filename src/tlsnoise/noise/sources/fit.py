@@ -287,138 +287,192 @@ def fit_sources(
     data = normalise_intensity(thin(data, max_points))
     kinds = range_candidates(data, range_models)
     with threadpool_limits(1):
-        design = Design.build(data)
-        within = SpectralModel.build(data, with_means=False, design=design)
-        if within.n_frequencies < 20:
-            raise TlsnoiseError("too few frequencies for the source fit (enlarge the region)", field="region")
-        # the within-line fit is the across-line test's reference (scale-free: one start is enough)
-        # and the first start of the fit with the line means
-        first = starts(within, prior, "constant")
-        base = multistart(within, "constant", first if across == "within" else first[:1])
-        test = across_line_test(within, base.best.E, data.names)
-        use_means = across == "independent" or (across == "auto" and test.independent is not False)
-        model = within.with_means_weight(True) if use_means and data.lengths.size > 3 else within
-        use_means = model.with_means
-        fits = []
-        if use_means:
-            begin = [Start("within-line optimum", base.best.theta), *starts(model, prior, "constant")]
-            fits.append(multistart(model, "constant", begin))
-        elif across == "within":
-            fits.append(base)
-        else:
-            fits.append(multistart(model, "constant", [Start("first optimum", base.best.theta), *first[1:]]))
-        const = fits[0].best.theta
-        for kind in (k for k in kinds if k != "constant"):
-            begin = [
-                Start("constant model, kappa 0", const),
-                Start("constant model, kappa 1", _with(const, kappa=1.0)),
-            ]
-            if "incidence" not in kind:
-                begin = begin[:1]
-            fits.append(multistart(model, kind, begin))
-        choice = choose_range_model(model, [f for f in fits if f.kind in kinds], criterion)
-        chosen = choice.chosen
-        opt, free = chosen.best, chosen.free
-        cov = covariance_at(model, opt.theta, opt.E, opt.D, free)
-        notes: list[str] = []
-        # the cross term where the information at rho = 0 says it would be identified
-        cross_fitted = False
-        if cross:
-            opt, free, cov, cross_fitted, note = _cross_term(model, chosen, opt, free, cov, prior)
-            if note:
-                notes.append(note)
-    conf = _confounded(model, choice, cov, opt.theta)
-
-    def judge(opt, cov, free, forced):
-        return derived_parameters(opt.theta, cov, prior, cross_fitted, chosen.kind, conf, forced)
-
-    params, crs, rm = judge(opt, cov, free, {})
-    # the sources the rule does not identify are nuisances: their parameters, also where the fit left
-    # them at a bound of their plausible range, are integrated over that range in the others'
-    # covariance; they stay unidentified (forced), whatever the integrated covariance says of them
-    forced = {s: params[s]["note"] for s in SOURCES if not params[s]["identified"]["sigma"]}
-    with threadpool_limits(1):
-        held = _hold_h_at_bound(model, opt, free, params, prior, cross_fitted, chosen.kind, conf)
-    if held is not None:
-        opt, free, cov, params, crs, rm, note, won = held
-        notes.append(note)
-        forced = {s: v for s, v in forced.items() if s not in won}
-    nuis = tuple(forced)
-    if nuis:
-        cov = covariance_at(model, opt.theta, opt.E, opt.D, free, nuis)
-        params, crs, rm = judge(opt, cov, free, forced)
-    with threadpool_limits(1):
-        absent = _presence(model, opt, free, params)
-    if absent:
-        for s_, lr in absent.items():
-            forced[s_] = (
-                f"not identified: its presence is not established (likelihood ratio {lr:.1f} against no "
-                f"{s_} noise, below the chi-square(3) 95 % quantile {LR_PRESENT:.1f}); "
-                f"{GEOMETRY_HINT[s_]} would identify it"
-            )
-        cov = covariance_at(model, opt.theta, opt.E, opt.D, free, tuple(forced))
-        params, crs, rm = judge(opt, cov, free, forced)
-    with threadpool_limits(1):
-        white = _flicker_test(model, opt, free, params)
-    if white:
-        # the sources whose flicker the likelihood ratio does not establish: white noise (the simpler
-        # model the data do not reject), fitted as such
-        t2 = opt.theta.copy()
-        fr = free.copy()
-        for s in white:
-            t2[IDX[f"a_{s}"]] += t2[IDX[f"c_{s}"]]
-            t2[IDX[f"c_{s}"]], t2[IDX[f"H_{s}"]] = 0.0, 0.5
-            fr[[IDX[f"c_{s}"], IDX[f"H_{s}"]]] = False
-            if s != "r":
-                t2[IDX["c_x"]], fr[IDX["c_x"]] = 0.0, False
-        opt = fisher_scoring(model, t2, fr)
-        free = fr
-        cov = covariance_at(model, opt.theta, opt.E, opt.D, free, tuple(forced))
-        params, crs, rm = judge(opt, cov, free, forced)
-        for s, lr in white.items():
-            if not params[s]["identified"]["sigma"]:
-                continue
-            params[s]["flicker"] = (
-                f"not detected (likelihood ratio {lr:.2f} against white noise, below the 95 % quantile "
-                f"{LR_WHITE:.2f} of chi-square(2)): fitted as white noise"
-            )
-            params[s]["se"]["R"] = None
-            params[s]["identified"]["R"] = params[s]["identified"]["H"] = False
-            params[s].get("ci95", {}).pop("R", None)
-            notes.append(
-                f"no flicker detected in the {s} noise (likelihood ratio {lr:.2f} against white noise): "
-                "fitted as white noise"
-            )
-    notes = _notes(params, test, use_means, across, chosen, opt) + notes
-    C = cov.reported
-    optima = _optima(chosen, params, C)
+        lik = build_likelihood(data, prior, across)
+        choice = fit_range_models(lik, prior, kinds, criterion)
+        state = judge_at_optimum(lik.model, choice, prior, cross)
+    notes = _notes(state.params, lik.test, lik.use_means, across, choice.chosen, state.opt) + state.notes
+    C = state.cov.reported
+    optima = _optima(choice.chosen, state.params, C)
     if any(o["distinct"] for o in optima[1:]):
         notes.append(
             "another start reached an optimum within "
             f"{MULTIMODAL_DL:g} units of -2 log L with estimates more than one standard error away "
             "(result.json sources.optima): the likelihood is multimodal for this geometry"
         )
+    opt = state.opt
     return SourceFit(
-        params,
-        crs,
-        rm,
+        state.params,
+        state.cross,
+        state.range_model,
         opt.neg2loglik,
-        model.n_frequencies,
+        lik.model.n_frequencies,
         data.m,
         int(data.lengths.size),
         len(set(data.target.tolist())),
-        sum(f.iterations for f in fits),
+        sum(f.iterations for f in choice.fits),
         opt.converged,
         choice.table,
         notes,
         opt.theta,
         C,
-        estimation_covariance(opt.theta, C, params),
-        test,
-        "within-line spectra and line means" if use_means else "within-line spectra",
+        estimation_covariance(opt.theta, C, state.params),
+        lik.test,
+        "within-line spectra and line means" if lik.use_means else "within-line spectra",
         optima,
-        cov.model,
+        state.cov.model,
     )
+
+
+# ---------------------------------------------------------------------- stages
+
+
+@dataclass(frozen=True)
+class Likelihood:
+    """Stages 1-3: the likelihood the fit maximises (with the line means where the across-line test
+    does not reject independent lines), the test, and the within-line fit it was judged at."""
+
+    model: SpectralModel
+    test: Any  # AcrossLines
+    base: MultiStart
+    first: list[Start]
+
+    @property
+    def use_means(self) -> bool:
+        return self.model.with_means
+
+
+def build_likelihood(data: SourceData, prior: dict[str, float], across: str) -> Likelihood:
+    """The within-line fit (one start: the across-line test is scale-free), the test of independent
+    lines at it, and the likelihood the fit then maximises."""
+    design = Design.build(data)
+    within = SpectralModel.build(data, with_means=False, design=design)
+    if within.n_frequencies < 20:
+        raise TlsnoiseError("too few frequencies for the source fit (enlarge the region)", field="region")
+    first = starts(within, prior, "constant")
+    base = multistart(within, "constant", first if across == "within" else first[:1])
+    test = across_line_test(within, base.best.E, data.names)
+    use_means = across == "independent" or (across == "auto" and test.independent is not False)
+    model = within.with_means_weight(True) if use_means and data.lengths.size > 3 else within
+    return Likelihood(model, test, base, first)
+
+
+def fit_range_models(
+    lik: Likelihood, prior: dict[str, float], kinds: tuple[str, ...], criterion: str
+) -> ModelChoice:
+    """Stage 4: the constant range model from several starts, the others from its optimum (kappa 0
+    and 1), the one with the smallest criterion chosen."""
+    model, base = lik.model, lik.base
+    if lik.use_means:
+        begin = [Start("within-line optimum", base.best.theta), *starts(model, prior, "constant")]
+        fits = [multistart(model, "constant", begin)]
+    elif len(base.optima) > 1:
+        fits = [base]  # the within-line fit already ran from every start
+    else:
+        fits = [multistart(model, "constant", [Start("first optimum", base.best.theta), *lik.first[1:]])]
+    const = fits[0].best.theta
+    for kind in (k for k in kinds if k != "constant"):
+        begin = [Start("constant model, kappa 0", const)]
+        if "incidence" in kind:
+            begin.append(Start("constant model, kappa 1", _with(const, kappa=1.0)))
+        fits.append(multistart(model, kind, begin))
+    return choose_range_model(model, [f for f in fits if f.kind in kinds], criterion)
+
+
+@dataclass
+class Judgement:
+    """Stage 5-6: where the fit ends and what the rule says of it.  ``forced`` holds the sources
+    that are not identified (their note): nuisances integrated over their plausible range."""
+
+    opt: Optimum
+    free: NDArray[np.bool_]
+    cov: Covariance
+    params: dict[str, dict[str, Any]]
+    cross: dict[str, Any] | None
+    range_model: dict[str, Any]
+    forced: dict[str, str] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+    cross_fitted: bool = False
+    confounded: dict[str, bool] = field(default_factory=dict)
+
+
+def judge_at_optimum(
+    model: SpectralModel, choice: ModelChoice, prior: dict[str, float], cross: bool
+) -> Judgement:
+    """Stages 5 and 6 in order: the cross term, confounding with the range model, the rule at the
+    optimum, H held at its bound where that identifies a source, the nuisances integrated, the
+    likelihood-ratio tests of presence and of flicker.  Each step refits only what it must."""
+    chosen = choice.chosen
+    opt, free = chosen.best, chosen.free
+    cov = covariance_at(model, opt.theta, opt.E, opt.D, free)
+    st = Judgement(opt, free, cov, {}, None, {})
+    if cross:
+        st.opt, st.free, st.cov, st.cross_fitted, note = _cross_term(model, chosen, opt, free, cov, prior)
+        if note:
+            st.notes.append(note)
+    st.confounded = _confounded(model, choice, st.cov, st.opt.theta)
+    _rejudge(st, model, prior, chosen.kind, integrate=False)
+    st.forced = {s: st.params[s]["note"] for s in SOURCES if not st.params[s]["identified"]["sigma"]}
+    held = _hold_h_at_bound(
+        model, st.opt, st.free, st.params, prior, st.cross_fitted, chosen.kind, st.confounded
+    )
+    if held is not None:
+        st.opt, st.free, st.cov, st.params, st.cross, st.range_model, note, won = held
+        st.notes.append(note)
+        st.forced = {s: v for s, v in st.forced.items() if s not in won}
+    if st.forced:
+        _rejudge(st, model, prior, chosen.kind)
+    absent = _presence(model, st.opt, st.free, st.params)
+    if absent:
+        for s_, lr in absent.items():
+            st.forced[s_] = (
+                f"not identified: its presence is not established (likelihood ratio {lr:.1f} against no "
+                f"{s_} noise, below the chi-square(3) 95 % quantile {LR_PRESENT:.1f}); "
+                f"{GEOMETRY_HINT[s_]} would identify it"
+            )
+        _rejudge(st, model, prior, chosen.kind)
+    white = _flicker_test(model, st.opt, st.free, st.params)
+    if white:
+        _fit_white(st, model, prior, chosen.kind, white)
+    return st
+
+
+def _rejudge(st: Judgement, model: SpectralModel, prior, kind: str, integrate: bool = True) -> None:
+    """The covariance (the forced sources integrated over their plausible range) and the rule again."""
+    if integrate:
+        st.cov = covariance_at(model, st.opt.theta, st.opt.E, st.opt.D, st.free, tuple(st.forced))
+    st.params, st.cross, st.range_model = derived_parameters(
+        st.opt.theta, st.cov, prior, st.cross_fitted, kind, st.confounded, st.forced
+    )
+
+
+def _fit_white(st: Judgement, model: SpectralModel, prior, kind: str, white: dict[str, float]) -> None:
+    """The sources whose flicker the likelihood ratio does not establish: white noise (the simpler
+    model the data do not reject), fitted as such."""
+    t2 = st.opt.theta.copy()
+    fr = st.free.copy()
+    for s in white:
+        t2[IDX[f"a_{s}"]] += t2[IDX[f"c_{s}"]]
+        t2[IDX[f"c_{s}"]], t2[IDX[f"H_{s}"]] = 0.0, 0.5
+        fr[[IDX[f"c_{s}"], IDX[f"H_{s}"]]] = False
+        if s != "r":
+            t2[IDX["c_x"]], fr[IDX["c_x"]] = 0.0, False
+    st.opt, st.free = fisher_scoring(model, t2, fr), fr
+    _rejudge(st, model, prior, kind)
+    for s, lr in white.items():
+        p = st.params[s]
+        if not p["identified"]["sigma"]:
+            continue
+        p["flicker"] = (
+            f"not detected (likelihood ratio {lr:.2f} against white noise, below the 95 % quantile "
+            f"{LR_WHITE:.2f} of chi-square(2)): fitted as white noise"
+        )
+        p["se"]["R"] = None
+        p["identified"]["R"] = p["identified"]["H"] = False
+        p.get("ci95", {}).pop("R", None)
+        st.notes.append(
+            f"no flicker detected in the {s} noise (likelihood ratio {lr:.2f} against white noise): "
+            "fitted as white noise"
+        )
 
 
 def _cross_term(model, chosen: MultiStart, opt: Optimum, free, cov: Covariance, prior):
@@ -654,4 +708,14 @@ def _notes(params, test, use_means: bool, across: str, chosen: MultiStart, opt: 
     return notes
 
 
-__all__ = ["fit_sources", "moment_variances", "multistart", "starts"]
+__all__ = [
+    "Judgement",
+    "Likelihood",
+    "build_likelihood",
+    "fit_range_models",
+    "fit_sources",
+    "judge_at_optimum",
+    "moment_variances",
+    "multistart",
+    "starts",
+]
