@@ -208,7 +208,18 @@ def test_real_floor_plane_report(tmp_path):
     d = json.loads((tmp_path / "floor" / "result.json").read_text())
     assert abs(d["plane"]["normal"][2]) > 0.999
     assert len(d["lines"]) >= 40
+    # the floor's line means are correlated across lines (lag 1 about 0.9): the test says so, in
+    # result.json, model.json and on the terminal before the source numbers
+    al = d["across_lines"]
+    assert al["p_independent"] < 0.01 and al["independent"] is False and al["line_mean_acf"][0] > 0.5
+    assert al["verdict"].startswith("lines not independent")
+    model = json.loads((tmp_path / "floor" / "model.json").read_text())
+    assert model["across_lines"]["verdict"] == al["verdict"]
+    assert list(model).index("across_lines") < list(model).index("sources")
+    out = res.stdout
+    assert out.index("across lines: lines not independent") < out.index("noise of the observations")
     html = (tmp_path / "floor" / "report.html").read_text()
+    assert "Across lines: lines not independent" in html
     assert html.count("data:image/png;base64,") == 4  # no cross-covariance: rho is not identified
 
 

@@ -62,6 +62,8 @@ def _print_sources(res: Any) -> None:
     if fit is None:
         print(f"  noise of the observations: no source fit ({res.source_error})")
         return
+    if fit.across is not None:
+        print(f"  across lines: {fit.across.verdict}")
     print(
         f"  noise of the observations (source model, {fit.n_points} points of {n_t} target(s), "
         f"{fit.n_segments} segments):"

@@ -16,7 +16,11 @@ Schema ``tlsnoise.model/2`` (written since 0.4; :data:`SCHEMA`)::
                "origin": "estimate" | "prior", "r_c": null} | null,
      "range_model": {"kind": "constant" | "incidence" | ..., "kappa": float, "b": float, ...},
      "estimation": {"names": ["r.sigma", "r.R", "r.H", ...], "cov": [[...]]} | null,
-                                      # joint covariance of the estimated parameters (optional)
+                                      # joint covariance of the estimated parameters (cluster-robust,
+                                      # optional)
+     "across_lines": {"verdict": str, "p_independent": float | null, "independent": bool | null,
+                      "time_model": "lines_independent"} | null,   # (optional) the test of
+                                      # independent lines; the covariance treats lines as independent
      "targets": [{"name", "file"}, ...],
      "residual_channels": {...schema 1's "channels": statistics of the residual series...},
      "residual_cross": {...schema 1's "cross"...} | null,
@@ -260,6 +264,10 @@ def build_model(result: Any, source_file: str = "", command: list[str] | None = 
             "target (tlsnoise.noise.sources); residual statistics: joint white + fGn Whittle, pooled "
             "over lines",
         },
+        # the across-line verdict before the numbers: the covariance below treats lines as
+        # independent; where the test rejects that, the model does not describe the correlation
+        # across lines
+        "across_lines": _across_summary(result),
         **model_sources(result.sources, result.plane.prior),
         "targets": [{"name": t.get("name"), "file": t.get("file")} for t in result.to_targets()],
         "residual_channels": chans,
@@ -273,6 +281,20 @@ def build_model(result: Any, source_file: str = "", command: list[str] | None = 
 
 
 PRIOR_R, PRIOR_H = 0.0, 0.5  # a source whose flicker is not identified: white noise
+
+
+def _across_summary(result: Any) -> dict[str, Any] | None:
+    """The across-line test in the model file: verdict, p-value, and the time model the covariance
+    assumes (lines independent: each line's noise starts afresh)."""
+    a = result.across_lines() if hasattr(result, "across_lines") else None
+    if a is None:
+        return None
+    return {
+        "verdict": a["verdict"],
+        "p_independent": a["p_independent"],
+        "independent": a["independent"],
+        "time_model": "lines_independent",
+    }
 
 
 def model_sources(fit: Any, prior: Any) -> dict[str, Any]:

@@ -350,6 +350,14 @@ class AnalysisResult:
             "identifiability_per_line": per_line,
         }
 
+    def across_lines(self) -> dict[str, Any] | None:
+        """The test of independent lines (the line means of the misclosures against the model,
+        :mod:`tlsnoise.noise.sources.across`): ``line_mean_acf``, ``p_independent``, ``verdict``;
+        ``None`` without a source fit."""
+        if self.sources is None or self.sources.across is None:
+            return None
+        return self.sources.across.to_dict()
+
     def to_dict(self, per_line: bool = True) -> dict[str, Any]:
         """The ``result.json`` document; ``per_line=False`` leaves the per-line records out (they
         are in ``lines.csv``: for scans of very many lines)."""
@@ -377,6 +385,7 @@ class AnalysisResult:
                 "prior": self.plane.prior.to_dict(),
             },
             "identifiability": self.plane.identifiability.to_dict(),
+            "across_lines": self.across_lines(),
             "sources": self.sources.to_dict() if self.sources is not None else {"error": self.source_error},
             "targets": self.to_targets(summ),
             "series": self.series.summary(),

@@ -59,11 +59,16 @@ def sources_section(doc: dict[str, Any]) -> list[str]:
         )
         return out
     tg = doc.get("targets") or []
+    al = doc.get("across_lines") or src.get("across_lines")
+    if al:
+        cls = "verdict ok" if al.get("independent") else "warn verdict"
+        out.append(f"<p class='{cls}'>Across lines: {html.escape(str(al.get('verdict')))}.</p>")
     out.append(
         f"<p>Estimated from the misclosures of {src.get('n_points')} points in {src.get('n_segments')} "
         f"line segments of {len(tg)} target(s) ({html.escape(', '.join(str(t.get('name')) for t in tg))}); "
-        "maximum Whittle likelihood, white + flicker (fGn) noise per source, standard errors from the "
-        "Fisher information. A parameter is printed only when the geometry identifies it "
+        "maximum likelihood (Whittle form, each segment's exact expected periodogram), white + flicker "
+        "(fGn) noise per source, cluster-robust standard errors. A parameter is printed only when the "
+        "geometry identifies it "
         f"({html.escape(src.get('rule', {}).get('sigma', ''))}; "
         f"{html.escape(src.get('rule', {}).get('R, H, rho', ''))}).</p>"
     )
