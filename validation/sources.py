@@ -2,6 +2,8 @@
 
     python validation/sources.py [--reps 20] [--workers 2] [--cases a,b] [--out docs/validation_sources.md]
 
+(one section per case, rewritten by each run that names it)
+
 Seeded simulations with known truth (tlsnoise's simulator), analysed as ``tlsnoise analyze`` does
 (LMedS, Gauss-Helmert plane with the prior, misclosures at 4 robust scales, the source fit with the
 default range models), over a grid that leaves the path the estimator was first validated on:
@@ -292,47 +294,49 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cases", default=",".join(CASES))
     ap.add_argument("--out", default="docs/validation_sources.md")
     a = ap.parse_args(argv)
-    t0 = time.time()
-    out = [
-        "# Validation of the source model",
-        "",
-        "The noise of the observations themselves (range, phi, lam), estimated from the misclosures "
-        "of one or several planes (docs/method.md, step 9). Written by "
-        f"`python validation/sources.py --reps {a.reps} --reps-large {a.reps_large}` "
-        f"(tlsnoise {__version__}, Python {platform.python_version()}, NumPy {np.__version__}).",
-        "",
-        __doc__.split("\n\n", 2)[2].strip(),
-        "",
-        "'identified' is the share of runs in which the rule of `tlsnoise.noise.sources` (relative SE "
-        "of sigma <= 0.3; SE of R, H <= 0.15; an angle not confounded with the range model) calls the "
-        "parameter identified; the other columns are over those runs. Coverage: share of the reported "
-        "95 % intervals that hold the truth, ± its binomial SE; 'check' is ok when it reaches 90 % "
-        "within two SE. CRB: the Cramer-Rao bound `tlsnoise plan` prints for the geometry, at the "
-        "truth (with the line means).",
-        "",
-    ]
-    failed_all = []
+    from _sections import write_section
+
+    title = "\n".join(
+        [
+            "# Validation of the source model",
+            "",
+            "The noise of the observations themselves (range, phi, lam), estimated from the misclosures "
+            "of one or several planes (docs/method.md, step 9). Each section is written by "
+            "`python validation/sources.py --cases NAME` (its command, the versions and the run time "
+            "are at its end).",
+            "",
+            __doc__.split("\n\n", 2)[2].strip(),
+            "",
+            "'identified' is the share of runs in which the rule of `tlsnoise.noise.sources` (relative "
+            "SE of sigma <= 0.3; SE of R, H <= 0.15; an angle not confounded with the range model) calls "
+            "the parameter identified; the other columns are over those runs. Coverage: share of the "
+            "reported 95 % intervals that hold the truth, ± its binomial SE; 'check' is ok when it "
+            "reaches 90 % within two SE. CRB: the Cramer-Rao bound `tlsnoise plan` prints for the "
+            "geometry, at the truth (with the line means).",
+        ]
+    )
     with ProcessPoolExecutor(a.workers) as pool:
         for case in a.cases.split(","):
+            t0 = time.time()
             reps = a.reps_large if case == "large" else a.reps
             runs = list(pool.map(one, [(case, s) for s in range(1, reps + 1)]))
             body, failed = summarize(case, runs)
-            out += body
-            failed_all += failed
+            body = body[2:]  # the heading is the section's
+            body += [
+                "Checks: "
+                + (
+                    "every parameter called identified covers its truth in at least 90 % of the runs "
+                    "(within two binomial SE)."
+                    if not failed
+                    else "below 90 % coverage: " + "; ".join(failed) + "."
+                ),
+                "",
+                f"`python validation/sources.py --cases {case} --reps {reps}`: {time.time() - t0:.0f} s on "
+                f"{a.workers} worker processes (tlsnoise {__version__}, Python {platform.python_version()}, "
+                f"NumPy {np.__version__}).",
+            ]
+            write_section(a.out, title, f"## `{case}`", "\n".join(body))
             print(f"{case}: {reps} runs done ({time.time() - t0:.0f} s)", file=sys.stderr)
-    out += [
-        "## Checks",
-        "",
-        (
-            "Every parameter called identified covers its truth in at least 90 % of the runs (within two "
-            "binomial SE)."
-            if not failed_all
-            else "Below 90 % coverage: " + "; ".join(failed_all) + "."
-        ),
-        "",
-        f"Total run time {time.time() - t0:.0f} s on {a.workers} worker processes.",
-    ]
-    Path(a.out).write_text("\n".join(out) + "\n")
     print(f"written {a.out}")
     return 0
 

@@ -54,7 +54,7 @@ def plan_targets(
     preset: str | None = "SH",
     f_laser_hz: float | None = None,
     rho: float = 0.0,
-    min_length: int = 64,
+    min_length: int = 32,
     kappa: float = 0.0,
     range_model: str = "auto",
 ) -> dict[str, Any]:

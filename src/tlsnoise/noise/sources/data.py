@@ -11,7 +11,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ...errors import TlsnoiseError
-from .params import MAX_POINTS
+from .params import MAX_POINTS, MIN_SEGMENT
 
 
 @dataclass(frozen=True)
@@ -133,7 +133,7 @@ def source_data(
     w: ArrayLike,
     B: ArrayLike,
     intensity: ArrayLike | None = None,
-    min_length: int = 64,
+    min_length: int = MIN_SEGMENT,
     name: str = "",
     max_gap: int = 0,
     scan_key: str | None = None,
@@ -214,7 +214,11 @@ def source_data(
 
 
 def plane_source_data(
-    plane: Any, min_length: int = 64, name: str = "", max_gap: int = 0, scan_key: str | None = None
+    plane: Any,
+    min_length: int = MIN_SEGMENT,
+    name: str = "",
+    max_gap: int = 0,
+    scan_key: str | None = None,
 ) -> SourceData:
     """The misclosures of a :class:`~tlsnoise.extraction.target.PlaneAnalysis` as segments for the
     source model (:func:`source_data`)."""

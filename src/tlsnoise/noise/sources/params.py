@@ -37,6 +37,7 @@ SE_SHAPE = 0.15  # identified: SE of R, H, rho at most this
 CONFOUND_CORR = 0.9  # an angle variance correlated this much with kappa or b is confounded with them
 MULTIMODAL_DL = 6.0  # other optima within this many units of -2 log L are reported
 INCIDENCE_SPREAD_MIN = 0.02  # SD of log(1/cos incidence) below which "auto" leaves the incidence term out
+MIN_SEGMENT = 32  # fewest observed samples of a segment the source model uses (its mean and 15 frequencies)
 MAX_POINTS = 4_000_000  # points used by the fit (whole segments, evenly spread, above this)
 P_INDEPENDENT = 0.01  # the line means enter the likelihood while the across-line test's p is at least this
 TWO_PI = 2.0 * math.pi
