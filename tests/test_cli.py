@@ -41,23 +41,30 @@ def test_simulate_then_info(tmp_path):
 
 
 def test_demo(tmp_path):
+    """The demo shows the product: three simulated panels (facing with the paper's overexposed
+    disc, yawed, pitched) identify all three sources, each printed against its truth (within 3 SE
+    here), the across-line verdict before them, the paper's residual statistics after."""
     res = run_cli("demo", "--out", str(tmp_path / "demo"))
     assert res.returncode == 0, res.stderr
     assert "tlsnoise demo" in res.stdout
     result = json.loads((tmp_path / "demo" / "result.json").read_text())
     assert result["scan"]["likely_preset"] == "SH"
-    assert result["plane"]["n_outliers"] >= result["truth"]["n_outliers"] * 0.95
-    assert len(result["lines"]) == result["series"]["n_segments"] > 100
+    truths = result["truth"]["targets"]
+    assert set(truths) == {"facing", "yawed", "pitched"}
+    assert result["plane"]["n_outliers"] >= truths["facing"]["n_outliers"] * 0.95
+    assert len(result["targets"]) == 3 and result["sources"]["n_targets"] == 3
     for c in ("r", "phi", "lam"):
         assert 0 < result["summary"][c]["R_fn_tot"]["mean"] < 100
-    assert "paper R_FN/tot" in res.stdout
-    # the noise of the observations first, against the truth: range found, angles not identified
-    assert res.stdout.index("noise of the observations") < res.stdout.index("paper R_FN/tot")
-    r = result["sources"]["sources"]["r"]
-    truth = result["truth"]["scenario"]["noise"]["r"]
-    assert abs(r["sigma"] - truth["sigma"]) <= 3 * r["se"]["sigma"]
-    assert abs(r["R"] - truth["R"]) <= 3 * r["se"]["R"] and abs(r["H"] - truth["H"]) <= 3 * r["se"]["H"]
-    assert "phi    not identified by this geometry" in res.stdout
+    out = res.stdout
+    assert out.index("across lines:") < out.index("noise of the observations") < out.index("paper R_FN/tot")
+    noise = truths["facing"]["scenario"]["noise"]
+    for c in ("r", "phi", "lam"):
+        p = result["sources"]["sources"][c]
+        assert all(p["identified"].values()), (c, p)
+        for k in ("sigma", "R", "H"):
+            assert abs(p[k] - noise[c][k]) <= 3 * p["se"][k], (c, k, p)
+    assert "of the 9 identified estimates lie within 2 SE of the truth" in out
+    assert len(out.splitlines()) <= 25
 
 
 @pytest.mark.parametrize(

@@ -81,10 +81,26 @@ def analyze_file(
     ``origin`` (scanner position in the file's coordinates) is given; other formats are read whole.
     The numbers are the same either way.
     """
+    (progress or (lambda _m: None))("read")
+    points, info, meta, roi = read_points(
+        path, scan_index, region=region, stream=stream, origin=origin, seed=kw.get("seed", 0)
+    )
+    return analyze_points(points, info, meta, region=region, progress=progress, roi=roi, **kw)
+
+
+def read_points(
+    path: str | Path,
+    scan_index: int = 0,
+    *,
+    region: Region | None = None,
+    stream: bool | None = None,
+    origin: Any = None,
+    seed: int = 0,
+) -> tuple[Points, dict[str, Any], ScanMeta, np.ndarray | None]:
+    """The region's points of a scan file: ``(points, scan summary, metadata, region mask)`` (the
+    mask ``None`` when the PTX file is streamed in blocks of columns; see :func:`analyze_file`)."""
     from ..io import check_file, detect_format, read_scan
 
-    say = progress or (lambda _m: None)
-    say("read")
     check_file(path)
     auto = region is not None and region.auto_plane
     if stream is None:
@@ -93,8 +109,17 @@ def analyze_file(
         from .stream import stream_points
 
         points, info, meta = stream_points(path, scan_index, region)
-        return analyze_points(points, info, meta, region=region, progress=progress, **kw)
-    return analyze_scan(read_scan(path, scan_index, origin=origin), region=region, progress=progress, **kw)
+        return points, info, meta, None
+    scan = read_scan(path, scan_index, origin=origin)
+    if scan.meta.line_structure == "lost":
+        raise TlsnoiseError(
+            "the file has no scan-line structure (no rowIndex/columnIndex grid); the noise analysis needs "
+            "the points of each line in time order: export a structured scan (PTX, structured E57)",
+            path=scan.meta.source,
+            field="rowIndex",
+        )
+    roi = region_mask(scan, region, seed)
+    return Points.from_mask(scan, roi), summarize(scan), scan.meta, roi
 
 
 def analyze_points(
@@ -123,6 +148,8 @@ def analyze_points(
     range_model: str = "auto",
     rescale_prior: bool = False,
     series_required: bool = True,
+    pooled: bool = True,
+    plane: PlaneAnalysis | None = None,
 ) -> AnalysisResult:
     """The pipeline from the region's points on: plane, series, noise, aggregation.
 
@@ -142,8 +169,9 @@ def analyze_points(
     say = progress or (lambda _msg: None)
     f_laser = f_laser if f_laser is not None else meta.f_laser_hz
     say("plane")
-    plane = fit_points(points, prior, observations, seed=seed, roi=roi)
-    check_not_rounding(points.xyz, plane.fit.normal, plane.fit.d, meta.source)
+    if plane is None:
+        plane = fit_points(points, prior, observations, seed=seed, roi=roi)
+        check_not_rounding(points.xyz, plane.fit.normal, plane.fit.d, meta.source)
     rescale = None
     if rescale_prior:
         given = prior or PolarPrior()
@@ -179,7 +207,7 @@ def analyze_points(
     # beside the per-line work (a forked process where there are several CPUs)
     from .executors import SideJob
 
-    calls = [(pooled_fits, (series,), {"debiased_lines": debiased})]
+    calls = [(pooled_fits, (series,), {"debiased_lines": debiased})] if pooled else []
     if sources:
         calls.append(
             (
@@ -223,9 +251,10 @@ def analyze_points(
         "prior_rescale": rescale,
     }
     say("sources")
-    pooled, *rest = side.results()
-    fit, err = rest[0] if rest else (None, None)
-    res = AnalysisResult(info, plane, series, noise, f_laser, options, fit, err, pooled=pooled)
+    done = side.results()
+    pooled_res = done.pop(0) if pooled else None
+    fit, err = done[0] if done else (None, None)
+    res = AnalysisResult(info, plane, series, noise, f_laser, options, fit, err, pooled=pooled_res)
     # the figures' data too, so that the writers only serialise
     return replace(res, plots=res.plot_data())
 
@@ -360,78 +389,105 @@ def analyze_targets(
     from ..errors import TlsnoiseWarning
 
     names = [t.name or f"{Path(t.path).name}#{i}" for i, t in enumerate(targets)]
-    results = []
-    for t, nm in zip(targets, names, strict=True):
-        # each target's errors and warnings name it (file and name); a target whose lines are all
-        # shorter than min_length still feeds the source model (min_length is the residual
-        # statistics' limit), with a warning
+    say = progress or (lambda _m: None)
+    prior = kw.get("prior") or PolarPrior()
+    gap = source_gap(kw.get("gaps", "keep"), kw.get("max_gap", MAX_GAP))
+
+    def named(nm: str, t: TargetSpec, fn: Callable[[], Any]) -> Any:
+        """``fn()`` with its errors and warnings naming the target (file and name)."""
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             try:
-                res = analyze_file(
-                    t.path,
-                    t.scan_index,
-                    region=t.region,
-                    origin=origin,
-                    progress=progress,
-                    sources=False,
-                    series_required=False,
-                    **kw,
-                )
+                out = fn()
             except TlsnoiseError as exc:
                 raise TlsnoiseError(
                     f"target '{nm}': {exc.message}", path=exc.path or t.path, line=exc.line, field=exc.field
                 ) from exc
         for w in caught:
-            cat = w.category if issubclass(w.category, Warning) else TlsnoiseWarning
-            warnings.warn(f"target '{nm}' ({t.path}): {w.message}", cat, stacklevel=2)
-        if res.noise is None:
-            sk = res.series.skipped
-            warnings.warn(
-                f"target '{nm}' ({t.path}): no residual series of at least {kw.get('min_length', 128)} "
-                f"samples (lines with inliers: {res.series.n_lines}, short runs: {sk.get('short_runs', 0)}); "
-                "its misclosures feed the source model, its residual statistics are left out "
-                "(--min-length sets the residual statistics' limit only)",
-                TlsnoiseWarning,
-                stacklevel=2,
+            warnings.warn(f"target '{nm}' ({t.path}): {w.message}", w.category, stacklevel=3)
+        return out
+
+    # 1. every target's points and plane (and the laser frequency checked before any fit)
+    read = []
+    for t, nm in zip(targets, names, strict=True):
+        say("read")
+        read.append(
+            named(
+                nm,
+                t,
+                lambda t=t: read_points(
+                    t.path, t.scan_index, region=t.region, origin=origin, seed=kw.get("seed", 0)
+                ),
             )
-        results.append(res)
+        )
+    _check_one_setting(targets, [(info, meta) for _, info, meta, _ in read], kw.get("f_laser"))
+    planes: list[PlaneAnalysis | None] = [None] * len(targets)
+    side = None
+    if not kw.get("rescale_prior"):
+        say("plane")
+        for i, ((pts, _info, meta, roi), t, nm) in enumerate(zip(read, targets, names, strict=True)):
+            planes[i] = named(nm, t, lambda pts=pts, meta=meta, roi=roi: _plane(pts, meta, roi, prior, kw))
+        # 2. the source model beside the per-line work of the targets
+        from .executors import SideJob
+
+        side = SideJob([(source_fit, (planes, prior, range_model, names, gap), {})])
+    # 3. each target's residual series and statistics; the pooled fits and their bootstrap only for
+    # the target whose residual statistics the result carries (the first with series)
+    results = []
+    try:
+        for i, ((pts, info, meta, roi), t, nm) in enumerate(zip(read, targets, names, strict=True)):
+            first_yet = not any(r.noise is not None for r in results)
+            res = named(
+                nm,
+                t,
+                lambda pts=pts, info=info, meta=meta, roi=roi, i=i, first_yet=first_yet, t=t: analyze_points(
+                    pts,
+                    info,
+                    meta,
+                    region=t.region,
+                    progress=progress,
+                    roi=roi,
+                    sources=False,
+                    series_required=False,
+                    pooled=first_yet,
+                    plane=planes[i],
+                    **kw,
+                ),
+            )
+            if res.noise is None:
+                sk = res.series.skipped
+                warnings.warn(
+                    f"target '{nm}' ({t.path}): no residual series of at least {kw.get('min_length', 128)} "
+                    f"samples (lines with inliers: {res.series.n_lines}, short runs: "
+                    f"{sk.get('short_runs', 0)}); its misclosures feed the source model, its residual "
+                    "statistics are left out (--min-length sets the residual statistics' limit only)",
+                    TlsnoiseWarning,
+                    stacklevel=2,
+                )
+            results.append(res)
+    except BaseException:
+        if side is not None:
+            side.close()
+        raise
     with_series = [r for r in results if r.noise is not None]
     if not with_series:
+        if side is not None:
+            side.close()
         raise TlsnoiseError(
             f"no target has a residual series of at least {kw.get('min_length', 128)} samples ("
             + "; ".join(f"'{nm}': {r.series.n_lines} lines" for nm, r in zip(names, results, strict=True))
             + "): lower --min-length, use --gaps concat or enlarge the regions",
             field="min_length",
         )
-    fl = [r.f_laser for r in results]
-    steps = [r.scan_info.get("vertical_step_rad") for r in results]
-    known = [a for a in fl if a is not None]
-    differ = any(abs(a - known[0]) > 1e-6 * abs(known[0]) for a in known)
-    st = [v for v in steps if v is not None and np.isfinite(v)]
-    differ = differ or (len(st) > 1 and (max(st) - min(st)) > 0.02 * min(st))
-    if kw.get("f_laser") is None and differ:
-        listing = "; ".join(
-            f"{Path(t.path).name}: "
-            + (f"{a:.0f} Hz" if a is not None else f"likely {r.scan_info.get('likely_preset')}")
-            + f", step {v:.3g} rad"
-            for t, a, v, r in zip(targets, fl, steps, results, strict=True)
-        )
-        raise TlsnoiseError(
-            f"the targets were scanned at different laser measuring frequencies ({listing}): one "
-            "instrument model needs one setting; give --f-laser if they share one, else analyse each "
-            "setting on its own (tlsnoise calibrate compares them)",
-            field="f_laser",
-        )
-    (progress or (lambda _m: None))("sources")
-    prior = kw.get("prior") or PolarPrior()
-    if kw.get("rescale_prior"):
+    say("sources")
+    if side is not None:
+        fit, err = side.results()[0]
+    else:
         # one scale for all targets: the points-weighted mean of their sigma0^2
         f2 = [r.options["prior_rescale"]["factor"] ** 2 for r in results]
         n = [r.plane.n_points for r in results]
         prior = prior.scaled(float(np.sqrt(np.average(f2, weights=n))))
-    gap = source_gap(kw.get("gaps", "keep"), kw.get("max_gap", MAX_GAP))
-    fit, err = source_fit([r.plane for r in results], prior, range_model, names, gap)
+        fit, err = source_fit([r.plane for r in results], prior, range_model, names, gap)
     summaries = tuple(r.target_summary(nm) for r, nm in zip(results, names, strict=True))
     first = with_series[0]  # the residual statistics of the result: the first target that has series
     options = dict(
@@ -449,6 +505,41 @@ def analyze_targets(
     )
 
     return replace(first, options=options, sources=fit, source_error=err, targets=summaries)
+
+
+def _plane(points: Points, meta: ScanMeta, roi: Any, prior: PolarPrior, kw: dict[str, Any]) -> PlaneAnalysis:
+    """A target's plane as :func:`analyze_points` fits it."""
+    plane = fit_points(points, prior, kw.get("observations", "polar"), seed=kw.get("seed", 0), roi=roi)
+    check_not_rounding(points.xyz, plane.fit.normal, plane.fit.d, meta.source)
+    return plane
+
+
+def _check_one_setting(
+    targets: list[TargetSpec], scans: list[tuple[dict, ScanMeta]], f_laser: float | None
+) -> None:
+    """One instrument model needs one laser measuring frequency: the targets' files must agree
+    (their stated frequency, or their angular step) unless ``f_laser`` is given."""
+    if f_laser is not None:
+        return
+    fl = [meta.f_laser_hz for _, meta in scans]
+    steps = [info.get("vertical_step_rad") for info, _ in scans]
+    known = [a for a in fl if a is not None]
+    differ = any(abs(a - known[0]) > 1e-6 * abs(known[0]) for a in known)
+    st = [v for v in steps if v is not None and np.isfinite(v)]
+    differ = differ or (len(st) > 1 and (max(st) - min(st)) > 0.02 * min(st))
+    if differ:
+        listing = "; ".join(
+            f"{Path(t.path).name}: "
+            + (f"{a:.0f} Hz" if a is not None else f"likely {info.get('likely_preset')}")
+            + f", step {v:.3g} rad"
+            for t, a, v, (info, _) in zip(targets, fl, steps, scans, strict=True)
+        )
+        raise TlsnoiseError(
+            f"the targets were scanned at different laser measuring frequencies ({listing}): one "
+            "instrument model needs one setting; give --f-laser if they share one, else analyse each "
+            "setting on its own (tlsnoise calibrate compares them)",
+            field="f_laser",
+        )
 
 
 def coordinate_step(xyz: np.ndarray, sample: int = 200_000) -> float:

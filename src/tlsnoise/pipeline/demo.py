@@ -1,147 +1,151 @@
-"""``tlsnoise demo``: the whole pipeline on a bundled, seeded simulated scan.
+"""``tlsnoise demo``: the whole pipeline on bundled, seeded simulated scans that show the product.
 
-The default scenario: SH preset (273,438 Hz), a 0.5 x 0.5 m panel facing the scanner at 5 m, an
-overexposed disc of 5 cm radius in the middle, range noise 0.3 mm (50 % flicker), angle noise 2"
-(60 % / 55 % flicker, H = 0.95), phi/lam flicker parts correlated by 0.4, seed 2021.
+The default scenario: three panels scanned at the SH preset (273,438 Hz) from 10 m, as a user would
+set up a calibration: a 0.5 x 0.5 m panel facing the scanner (with an overexposed disc of 5 cm radius
+in the middle, the paper's outliers), a 1 x 1 m panel yawed by 70 degrees and one pitched by 60
+degrees.  The yawed panel lets the horizontal-angle (lam) noise into the misclosures, the pitched one
+the vertical-angle (phi) noise: all three sources are identified (``tlsnoise plan`` says so before
+scanning).  Noise: range 0.3 mm (50 % flicker), phi and lam 2" (60 % and 55 % flicker), H = 0.95,
+seeds 2021-2023.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import time
 from pathlib import Path
 from typing import Any
 
-from ..io import read_scan
 from ..report.outputs import ANALYZE_OUTPUTS, output_folder, write_output_files
 from ..report.residuals import residual_channels_view
 from ..simulation import PanelScenario, simulate_panel, write_simulation
 from ..units import ARCSEC
-from .analysis import analyze_scan
+from .analysis import TargetSpec, analyze_targets
+
+DEG = math.pi / 180
 
 
-def demo_scenario() -> PanelScenario:
-    """The bundled default scenario."""
-    return PanelScenario(preset="SH", outlier_radius=0.05, rho_phi_lam=0.4, seed=2021)
+def demo_targets() -> list[tuple[str, PanelScenario]]:
+    """The bundled scenario: ``(name, scenario)`` of each panel (module docstring)."""
+    return [
+        ("facing", PanelScenario(preset="SH", distance=10.0, outlier_radius=0.05, seed=2021)),
+        ("yawed", PanelScenario(preset="SH", distance=10.0, width=1.0, height=1.0, yaw=70 * DEG, seed=2022)),
+        (
+            "pitched",
+            PanelScenario(preset="SH", distance=10.0, width=1.0, height=1.0, pitch=60 * DEG, seed=2023),
+        ),
+    ]
 
 
-def _pct(v: Any) -> str:
-    return "-" if v is None else f"{v:5.1f} %"
-
-
-def _source_lines(src: dict, sc: PanelScenario) -> list[str]:
-    """The noise of the observations against the simulated truth: the verdict first."""
+def _source_lines(src: dict, sc: PanelScenario) -> tuple[list[str], int, int]:
+    """The noise of the observations against the simulated truth, and how many estimates lie
+    within 2 SE of it (of how many identified)."""
     if "sources" not in src:
-        return [f"  noise of the observations: no source fit ({src.get('error')})"]
-    out = ["  noise of the observations (source model), against the simulated truth:"]
-    for c, unit, scale in (("r", "mm", 1e3), ("phi", "arcsec", 1 / ARCSEC), ("lam", "arcsec", 1 / ARCSEC)):
+        return [f"  noise of the observations: no source fit ({src.get('error')})"], 0, 0
+    out = ["  noise of the observations (the source model), against the simulated truth:"]
+    hits = total = 0
+    for c, label, unit, scale in (
+        ("r", "range", " mm", 1e3),
+        ("phi", "phi", '"', 1 / ARCSEC),
+        ("lam", "lam", '"', 1 / ARCSEC),
+    ):
         p = src["sources"][c]
         nz = sc.noise[c]
-        truth = f"(true {nz.sigma * scale:.3g} {unit}, R {100 * nz.R:.0f} %, H {nz.H:.2f})"
+        truth = f"(true {nz.sigma * scale:.3g}{unit}, R {100 * nz.R:.0f} %, H {nz.H:.2f})"
         if not p["identified"]["sigma"]:
-            out.append(f"  {c:<5}  not identified by this geometry (a facing panel) {truth}")
+            out.append(f"    {label:<6} {p.get('note', 'not identified')} {truth}")
             continue
-        if "flicker" in p:
-            R = "no flicker detected"
-        elif p["identified"]["R"]:
-            R = f"R {100 * p['R']:.1f} +- {100 * p['se']['R']:.1f} %"
-        else:
-            R = "R not identified"
-        H = f"H {p['H']:.3f} +- {p['se']['H']:.3f}" if p["identified"]["H"] else "H not identified"
-        if p.get("origin", {}).get("H") == "bound":
-            H = f"H held at the upper bound {p['H']:.2f} (sigma and R conditional on it)"
-        sig = f"sigma {p['sigma'] * scale:.4g} +- {p['se']['sigma'] * scale:.2g} {unit}"
-        out.append(f"  {c:<5}  {sig}, {R}, {H} {truth}")
-    return out
+        cells = [f"{p['sigma'] * scale:.4g} +- {p['se']['sigma'] * scale:.2g}{unit}"]
+        for name, true, fmt, f in (
+            ("sigma", nz.sigma, None, 1.0),
+            ("R", nz.R, ".1f", 100.0),
+            ("H", nz.H, ".3f", 1.0),
+        ):
+            if p["identified"][name] and p["se"].get(name):
+                total += 1
+                hits += abs(p[name] - true) <= 2 * p["se"][name]
+                if fmt:
+                    pct = " %" if name == "R" else ""
+                    cells.append(f"{name} {f * p[name]:{fmt}} +- {f * p['se'][name]:{fmt}}{pct}")
+            elif name != "sigma":
+                cells.append(f"{name} not identified")
+        out.append(f"    {label:<6} {cells[0]:<20} {'   '.join(cells[1:])}   {truth}")
+    return out, hits, total
 
 
 def run_demo(
     out: str | Path, command: list[str] | None = None, force: bool = False, svg: bool = False
 ) -> dict[str, Any]:
-    """Simulate the default scenario into ``out/scan`` and run ``analyze`` on it into ``out``.
+    """Simulate the default scenario into ``out/scan`` and run ``analyze`` of its three targets into
+    ``out``.
 
     The folder is written as a whole (:func:`tlsnoise.report.outputs.output_folder`); an existing file there
     that tlsnoise did not write is replaced only with ``force``."""
     t0 = time.perf_counter()
     out = Path(out)
     folder = output_folder(out, force, namespace=(*ANALYZE_OUTPUTS, "scan"))
+    targets = demo_targets()
     with folder:
         stage = folder.path
-        sc = demo_scenario()
-        sim = simulate_panel(sc)
-        paths = write_simulation(sim, stage / "scan" / "demo_scan")
-        scan = read_scan(paths["ptx"])
-        scan.meta.source = str(out / "scan" / "demo_scan.ptx")  # where it lives once committed
-        res = analyze_scan(scan, f_laser=sim.truth["f_laser_hz"], seed=sc.seed)
+        sims, specs, paths = [], [], {}
+        for name, sc in targets:
+            sim = simulate_panel(sc)
+            p = write_simulation(sim, stage / "scan" / name)
+            sims.append(sim)
+            paths.update({f"{name}_{k}": v for k, v in p.items()})
+            specs.append(TargetSpec(str(p["ptx"]), name=name))
+        f_laser = sims[0].truth["f_laser_hz"]
+        res = analyze_targets(specs, f_laser=f_laser, seed=targets[0][1].seed)
         outs = write_output_files(
             res,
             stage,
-            str(out / "scan" / "demo_scan.ptx"),
+            ", ".join(str(out / "scan" / f"{n}.ptx") for n, _ in targets),
             command or ["tlsnoise", "demo", "--out", str(out)],
             svg=svg,
-            extra={"truth": sim.truth},
+            extra={"truth": {"targets": {n: s.truth for (n, _), s in zip(targets, sims, strict=True)}}},
         )
         result = json.loads(outs["result"].read_text())
     paths = {k: folder.final(v) for k, v in paths.items()}
     outs = {k: folder.final(v) for k, v in outs.items()}
     s = result["summary"]
-    p = result["plane"]
-    t = sim.truth
+    src = result.get("sources") or {}
+    sc0 = targets[0][1]
+    n_pts = sum(t.truth["n_valid"] for t in sims)
+    source_lines, hits, total = _source_lines(src, sc0)
+    al = result.get("across_lines") or {}
     lines = [
-        f"tlsnoise demo: simulated {t['grid']['n_cols']} scanning lines, {t['n_valid']} points "
-        f"({t['n_outliers']} in the overexposed disc), preset SH (f_laser {t['f_laser_hz']:.0f} Hz)",
-        f"  plane: {p['n_points']} inliers, {p['n_outliers']} outliers (LMedS, then re-admitted within "
-        f"4 robust scales), sigma0 = {p['sigma0']:.3f}",
-        f"  residual series: {result['series']['n_segments']} lines, median length "
-        f"{result['series']['length_median']:.0f}"
-        + (
-            f", {result['series']['n_missing']} missing samples kept as gaps inside "
-            f"{result['series']['n_segments_with_gaps']} of them"
-            if result["series"].get("n_missing")
-            else ""
-        ),
+        f"tlsnoise demo: three simulated SH panels at 10 m, {n_pts} points (f_laser {f_laser:.0f} Hz): "
+        "facing with an overexposed disc, yawed 70 deg, pitched 60 deg",
+        f"  across lines: {al.get('verdict', 'not tested')}",
+        *source_lines,
+        f"  {hits} of the {total} identified estimates lie within 2 SE of the truth",
         "",
-        *_source_lines(result.get("sources") or {}, sc),
-        "",
-        "  statistics of the residual series (the paper's Table 2; they describe the misclosure;",
-        "  R and H of one white + fGn fit pooled over the lines, the lines' H beside it):",
-        f"  {'':5}  {'true R':>6}  {'paper R_FN/tot':>14}  {'R (pooled)':<22} {'H (pooled)':<32} "
-        f"{'fc [kHz]':>8}  H of the lines",
+        "  residual series of the facing panel (the paper's Table 2 view; they describe the misclosure):",
+        f"    {'':5} {'paper R_FN/tot':>14}  {'R (pooled)':<18} {'H (pooled)':<32} {'fc [kHz]':>8}  verdict",
     ]
-    view = residual_channels_view(result)
-    for v in view:
+    for v in residual_channels_view(result):
         c = v["channel"]
         fc = s[c]["fc_hz"]["mean"]
-        lines.append(
-            f"  {c:<5}  {100 * sc.noise[c].R:5.1f} %  {v['R_paper']:>12} %  {v['R']:<22} {v['H']:<32} "
-            f"{'-' if fc is None else f'{fc / 1e3:.1f}':>8}  {v['H_lines']}"
+        verdict = {"adequate": "adequate", "not adequate": "NOT adequate"}.get(
+            v["verdict"], "adequate per line, not pooled"
         )
-    lines.append("  R of the lines: " + "; ".join(f"{v['channel']} {v['R_lines']}" for v in view))
-    for v in view:
-        if v["verdict"] != "adequate":
-            lines.append(
-                f"  {v['channel']}: the white + fGn model is {v['verdict']}: " + "; ".join(v["problems"])
-            )
-    if "r_c" in s:
         lines.append(
-            f"  r_c (phi, lam): {s['r_c']['mean']:.3f}   lag-0 correlation {s['corr0_phi_lam']['mean']:.3f}"
+            f"    {c:<5} {v['R_paper']:>12} %  {v['R']:<18} {v['H']:<32} "
+            f"{'-' if fc is None else f'{fc / 1e3:.1f}':>8}  {verdict}"
         )
-    for w in result["identifiability"]["warnings"]:
-        lines.append(f"  warning: {w}")
     lines += [
-        "",
-        "  R (pooled): the flicker share of the model variance, comparable with the simulated R; H at",
-        "  the bound 0.99 is given as its one-sided 95 % profile bound.  The paper's R_FN/tot is biased",
-        "  up (docs/method.md).  Facing the scanner, the angle residuals carry the range noise (see the",
-        f'  warnings); simulated angle noise {sc.noise["phi"].sigma / ARCSEC:.1f}".',
-        f"  scan: {paths['ptx']} (truth: {paths['truth']})",
+        "  (R_FN/tot of the paper's method is biased up, docs/method.md; facing the scanner the angle",
+        "  residuals carry the range noise rescaled by geometry: the source model above separates them)",
+        f"  scans: {out / 'scan'} (facing, yawed, pitched .ptx with their truth)",
         f"  report: {outs.get('report')}  (open it in a browser)",
-        f"  result: {outs['result']}, model: {outs['model']}, lines: {outs['lines']}",
+        f"  result: {outs['result']}, model: {outs['model']}",
     ]
     summary = {
         "result": str(outs["result"]),
         "report": str(outs.get("report")),
         "files": {k: str(v) for k, v in {**paths, **outs}.items()},
+        "within_2se": [hits, total],
     }
     summary["runtime_s"] = time.perf_counter() - t0
     summary["text"] = "\n".join([*lines, f"  runtime: {summary['runtime_s']:.1f} s"])

@@ -169,6 +169,9 @@ class SideJob:
         self._pool: Any = None
         self._async: Any = None
         self._thread: Any = None
+        self._futures: list[Any] = []
+        if not calls:
+            return  # nothing to run beside: no process forked
         if fork is None:
             fork = (
                 "fork" in multiprocessing.get_all_start_methods()

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.stats import chi2
+from scipy.special import chdtrc  # chi-square tail (scipy.stats takes half a second to import)
 
 from .params import P_INDEPENDENT, TWO_PI
 
@@ -133,7 +133,7 @@ def across_line_test(model: Any, E: NDArray[np.float64], names: tuple[str, ...] 
                 "acf_lag1": float(r[0]),
                 "ljung_box": q,
                 "lags": K,
-                "p": float(chi2.sf(q, K)),
+                "p": float(chdtrc(K, q)),
             }
         )
     acf = [float(a / w) if w > 0 else math.nan for a, w in zip(acf_sum, acf_w, strict=True)]
@@ -148,7 +148,7 @@ def across_line_test(model: Any, E: NDArray[np.float64], names: tuple[str, ...] 
             vr,
             per,
         )
-    p = float(chi2.sf(Q, dof))
+    p = float(chdtrc(dof, Q))
     if p >= P_INDEPENDENT:
         verdict = (
             f"lines independent (p = {p:.2g}; lag-1 autocorrelation of the line means {acf[0]:+.2f}): "
