@@ -58,6 +58,7 @@ from .spectral import Optimum, SpectralModel, fisher_scoring
 
 SHAPES = ((0.2, 0.6), (0.5, 0.85), (0.8, 0.97))  # (R, H) per source screened for the starts
 N_SCREENED = 2  # best screened starts fitted
+SOURCE_CONFOUND_CORR = 0.95  # an angle's variance this correlated with the range's: confounded with it
 H_HOLD = 0.9  # a source not identified with its flicker's H above this: H held at the upper bound
 LR_WHITE = 5.991  # chi-square(2) 95 %: a source's flicker (c, H) against white noise
 PRESENCE_SE = 0.1  # relative SE of sigma above which a source's presence is tested by likelihood ratio
@@ -412,6 +413,20 @@ def judge_at_optimum(
     st.confounded = _confounded(model, choice, st.cov, st.opt.theta)
     _rejudge(st, model, prior, chosen.kind, integrate=False)
     st.forced = {s: st.params[s]["note"] for s in SOURCES if not st.params[s]["identified"]["sigma"]}
+    for s, c in _with_range(st.opt.theta, st.cov).items():
+        if c > SOURCE_CONFOUND_CORR:
+            # the targets modulate this angle's noise and the range noise alike: their sum is
+            # determined, their split is not; neither is identified
+            st.forced.setdefault(
+                s,
+                f"not identified: confounded with the range noise (the targets modulate the two alike: "
+                f"correlation of their variances {c:.2f}); add a target facing the scanner",
+            )
+            st.forced.setdefault(
+                "r",
+                f"not identified: confounded with the {s} noise (the targets modulate the two alike: "
+                f"correlation of their variances {c:.2f}); add a target facing the scanner",
+            )
     held = _hold_h_at_bound(
         model, st.opt, st.free, st.params, prior, st.cross_fitted, chosen.kind, st.confounded
     )
@@ -594,6 +609,21 @@ def _flicker_test(model: SpectralModel, opt: Optimum, free, params: dict) -> dic
         lr = max(o.neg2loglik - opt.neg2loglik, 0.0)
         if lr <= LR_WHITE:
             out[s] = float(lr)
+    return out
+
+
+def _with_range(theta, cov: Covariance) -> dict[str, float]:
+    """Per angle: ``|correlation|`` of its variance with the range's in the model-based covariance."""
+    out = {}
+    C = cov.model
+    g_r = np.zeros(12)
+    g_r[[IDX["a_r"], IDX["c_r"]]] = 1.0
+    v_r = float(g_r @ C @ g_r)
+    for s in ("phi", "lam"):
+        g = np.zeros(12)
+        g[[IDX[f"a_{s}"], IDX[f"c_{s}"]]] = 1.0
+        v = float(g @ C @ g)
+        out[s] = abs(float(g_r @ C @ g)) / math.sqrt(v_r * v) if v > 0 and v_r > 0 else 0.0
     return out
 
 

@@ -285,7 +285,9 @@ def derived_parameters(
         why_forced = (forced or {}).get(s)
         if conf or why_forced is not None:
             sig_id = False
-        R_id = bool(sig_id and not no_flicker and se_id["R"] <= SE_SHAPE)
+        # R at a bound (no white part, or no flicker) is a value of the box, not an estimate
+        R_at = no_flicker or th.a(s) <= 1e-9 * max(th.variance(s), 1e-300)
+        R_id = bool(sig_id and not R_at and se_id["R"] <= SE_SHAPE)
         H_at = not (H_LO + 1e-6 < H < H_HI - 1e-6)
         H_id = bool(R_id and R > 0.02 and not H_at and se_id["H"] <= SE_SHAPE)
         if not sig_id:
