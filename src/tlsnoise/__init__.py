@@ -1,7 +1,10 @@
 """tlsnoise: how noisy and how correlated is your terrestrial laser scanner?
 
-Library first: :mod:`tlsnoise.io` (scan readers/writers), :mod:`tlsnoise.simulation` (digital twin),
-:mod:`tlsnoise.geometry` (plane fits), :mod:`tlsnoise.noise` (noise characterisation).  Radians,
+``tlsnoise.analyze(path, preset="SH")`` runs what ``tlsnoise analyze`` does and returns typed
+results.  Library first: :mod:`tlsnoise.io` (scan readers/writers), :mod:`tlsnoise.simulation`
+(digital twin), :mod:`tlsnoise.geometry` (plane fits), :mod:`tlsnoise.noise` (noise
+characterisation), :mod:`tlsnoise.pipeline` (whole jobs; the options as
+:class:`~tlsnoise.pipeline.options.AnalysisOptions`).  Radians,
 metres and seconds everywhere inside; other units only at the CLI and in reports.
 """
 
@@ -10,6 +13,16 @@ from .errors import TlsnoiseError, TlsnoiseWarning
 from .presets import Preset, get_preset, list_presets, register_preset
 from .scan import Scan, ScanMeta
 
+
+def analyze(*scans, options=None, **overrides):
+    """Analyse scans of planar targets (:func:`tlsnoise.pipeline.api.analyze`): one plane per target,
+    the noise of range, phi and lam, typed results (``result.sources["r"]``, ``result.model``,
+    ``result.save(dir)``)."""
+    from .pipeline.api import analyze as _analyze
+
+    return _analyze(*scans, options=options, **overrides)
+
+
 __all__ = [
     "Preset",
     "Scan",
@@ -17,6 +30,7 @@ __all__ = [
     "TlsnoiseError",
     "TlsnoiseWarning",
     "__version__",
+    "analyze",
     "get_preset",
     "list_presets",
     "register_preset",

@@ -39,6 +39,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-report", action="store_true", help="skip figures and report.html")
     p.add_argument("--svg", action="store_true", help="write each figure as SVG too (PNG always)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument(
+        "--verbose",
+        action="store_true",
+        help="also print the notes, the residual tests behind each verdict, the flags of the per-line "
+        "fits and the identifiability warnings",
+    )
     p.add_argument("--json", action="store_true", help="print result.json to stdout too")
 
 
@@ -69,25 +75,12 @@ def _print_sources(res: Any) -> None:
         f"{fit.n_segments} segments):"
     )
     for s, label in (("r", "range"), ("phi", "phi"), ("lam", "lam")):
-        p = fit.params[s]
-        idf = p["identified"]
-        if not idf["sigma"]:
-            print(f"    {label:6} {p.get('note', 'not identified')}; the VCM uses the prior")
+        est = fit[s]
+        if not est.identified["sigma"]:
+            print(f"    {label:6} {est.note or 'not identified'}; the VCM uses the prior")
             continue
-        if s == "r":
-            sig = f"{p['sigma'] / MM:.4g} +- {p['se']['sigma'] / MM:.2g} mm"
-        else:
-            sig = f"{p['sigma'] / ARCSEC:.4g} +- {p['se']['sigma'] / ARCSEC:.2g} arcsec"
-        if "flicker" in p:
-            R = "no flicker detected (white noise)"
-        elif idf["R"]:
-            R = f"R = {100 * p['R']:.1f} +- {100 * p['se']['R']:.1f} %"
-        else:
-            R = "R not identified"
-        H = f"H = {p['H']:.3f} +- {p['se']['H']:.3f}" if idf["H"] else "H not identified"
-        if p.get("origin", {}).get("H") == "bound":
-            H = f"H held at the upper bound {p['H']:.2f} (sigma and R are conditional on it)"
-        print(f"    {label:6} sigma = {sig}, {R}, {H}")
+        c = est.cells()
+        print(f"    {label:6} sigma {c['sigma']:<20} R {c['R']:<18} H {c['H']}")
     if fit.cross is not None and fit.cross["identified"]["rho"]:
         print(f"    rho (phi, lam flicker) = {fit.cross['rho']:.3f} +- {fit.cross['se']['rho']:.3f}")
     rm = fit.range_model
@@ -96,6 +89,46 @@ def _print_sources(res: Any) -> None:
             f"    range model {rm['kind']}: kappa = {rm['kappa']:.3f}, b = {rm['b']:.3f} "
             "(sigma_r at normal incidence)"
         )
+
+
+def _unique_notes(res: Any) -> list[str]:
+    """The source fit's notes, each once, without what the source lines above already say."""
+    out: list[str] = []
+    for note in res.sources.notes if res.sources is not None else []:
+        if note.startswith("across lines:") or " noise is not identified" in note or note in out:
+            continue
+        out.append(note)
+    return out
+
+
+def _print_details(view: list[dict], doc: dict, res: Any, notes: list[str], warns: list[str]) -> None:
+    """``--verbose``: the notes, the residual tests behind each verdict, the lines' R, r_c, the
+    flags of the per-line fits and the identifiability warnings."""
+    for note in notes:
+        print(f"  note: {note}")
+    print("  white + fGn model of the residual series, per channel (verdict first):")
+    for v in view:
+        if v["verdict"] == "adequate":
+            print(f"    {v['channel']:5} adequate: {v['evidence']}")
+        else:
+            print(f"    {v['channel']:5} {v['verdict']}:")
+            for p_ in v["problems"]:
+                print(f"          {p_}")
+        print(f"          {v['pooled_evidence']}")
+        for a_ in v["advice"]:
+            print(f"          try: {a_}")
+    for v in view:
+        print(f"    {v['channel']:5} H of the lines: {v['H_lines']}; R of the lines: {v['R_lines']}")
+    if "r_c" in doc:
+        print(f"  r_c (phi, lam) = {fmt(doc['r_c']['mean'], '.3f')}")
+    n_lines = len(res.series.segments)
+    for c in ("r", "phi", "lam"):
+        for est, counts in doc[c]["flag_counts"].items():
+            if counts:
+                txt = ", ".join(f"{k} in {v} of {n_lines} lines" for k, v in sorted(counts.items()))
+                print(f"  flags {c} {est}: {txt}")
+    for w in warns:
+        print(f"  warning: {w}")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -110,12 +143,10 @@ def run(args: argparse.Namespace) -> int:
     prog = reporter()
     with folder:
         if len(specs) == 1 and not args.targets:
-            res = analyze_file(
-                specs[0].path, args.scan_index, progress=prog, range_model=args.range_model, **kw
-            )
+            res = analyze_file(specs[0].path, args.scan_index, progress=prog, **kw)
         else:
             kw.pop("region")
-            res = analyze_targets(specs, progress=prog, range_model=args.range_model, **kw)
+            res = analyze_targets(specs, progress=prog, **kw)
         prog("write")
         paths = write_output_files(
             res,
@@ -132,17 +163,21 @@ def run(args: argparse.Namespace) -> int:
         return 0
     doc = res.summary()
     ser = res.series.summary()
-    print(
-        f"{specs[0].path}: {res.plane.n_points} points on the plane, {res.plane.n_outliers} outliers, "
-        f"{len(res.series.segments)} residual series from {ser['n_lines_used']} of {ser['n_lines']} lines "
-        f"(median length {ser['length_median']:.0f}"
-        + (
-            f"; {ser['n_missing']} missing samples kept as gaps inside {ser['n_segments_with_gaps']} of them"
-            if ser.get("n_missing")
-            else ""
+    tg = res.to_targets(doc)
+    n_pts = sum(t["plane"]["n_points"] for t in tg)
+    f_l = f"f_laser {res.f_laser:.0f} Hz" if res.f_laser else "f_laser unknown"
+    src = res.options.get("f_laser_source", "")
+    if src not in ("given", "file", ""):
+        f_l += f" ({src})"
+    print(f"{len(tg)} target(s), {n_pts} points on the plane(s), {f_l}")
+    _print_sources(res)
+    # the planes, one line each
+    for t in tg:
+        pl = t["plane"]
+        print(
+            f"  plane {t['name']}: {pl['n_points']} points, {pl['n_outliers']} outliers, sigma0 "
+            f"{pl['sigma0']:.3f}, {t['n_series']} residual series"
         )
-        + f"), sigma0 = {res.plane.fit.sigma0:.3f}"
-    )
     pc = res.plane.prior_check()
     rs = res.options.get("prior_rescale")
     if rs:
@@ -170,45 +205,32 @@ def run(args: argparse.Namespace) -> int:
             "--min-length (8 at the least; shorter series give larger standard errors), use --gaps "
             "concat, or choose a region with longer lines (tlsnoise preview shows them)"
         )
-    _print_sources(res)
-    for note in res.sources.notes if res.sources is not None else []:
-        if " noise is not identified by this geometry" not in note:  # said per source above
-            print(f"  note: {note}")
-    if len(specs) > 1:
-        print("  the residual statistics below are the first target's; every target's are in result.json")
     from ..report.outputs import load_result
     from ..report.residuals import residual_channels_view
 
     view = residual_channels_view(load_result(paths["result"]))
-    print("  white + fGn model of the residual series, per channel (verdict first):")
+    first = tg[0]["name"] if len(tg) > 1 else specs[0].path
+    print(f"  residual series of {first} (the paper's Table 2 view; they describe the misclosure):")
+    print(f"    {'':5} {'R_FN/tot':>9} {'fc [kHz]':>9}  {'R (pooled)':<18} {'H (pooled)':<32} verdict")
     for v in view:
-        if v["verdict"] == "adequate":
-            print(f"    {v['channel']:5} adequate: {v['evidence']}")
-        else:
-            print(f"    {v['channel']:5} {v['verdict'].upper()}:")
-            for p_ in v["problems"]:
-                print(f"          {p_}")
-        print(f"          {v['pooled_evidence']}")
-        for a_ in v["advice"]:
-            print(f"          try: {a_}")
-    print("  statistics of the residual series (the paper's Table 2; they describe the misclosure;")
-    print("  R and H of one white + fGn fit pooled over the lines):")
-    head = f"  {'channel':8} {'R_FN/tot (paper)':>17} {'fc [Hz]':>10}   {'R (pooled)':<26}"
-    print(head + f" {'H (pooled)':<32} H (lines)")
-    for v in view:
-        row = f"  {v['channel']:8} {v['R_paper']:>15} % {v['fc_hz']:>10}   {v['R']:<26}"
-        print(row + f" {v['H']:<32} {v['H_lines']}")
-    print("  R of the lines: " + "; ".join(f"{v['channel']} {v['R_lines']}" for v in view))
-    if "r_c" in doc:
-        print(f"  r_c (phi, lam) = {fmt(doc['r_c']['mean'], '.3f')}")
-    n_lines = len(res.series.segments)
-    for c in ("r", "phi", "lam"):
-        for est, counts in doc[c]["flag_counts"].items():
-            if counts:
-                txt = ", ".join(f"{k} in {v} of {n_lines} lines" for k, v in sorted(counts.items()))
-                print(f"  flags {c} {est}: {txt}")
-    for w in res.plane.identifiability.warnings:
-        print(f"  warning: {w}")
-    for k, v in paths.items():
-        print(f"  {k}: {v}")
+        fc = doc[v["channel"]]["fc_hz"]["mean"]
+        verdict = {"adequate": "adequate", "not adequate": "NOT adequate"}.get(
+            v["verdict"], "adequate per line, not pooled"
+        )
+        print(
+            f"    {v['channel']:5} {v['R_paper']:>7} % {fmt(None if fc is None else fc / 1e3, '.1f'):>9}  "
+            f"{v['R']:<18} {v['H']:<32} {verdict}"
+        )
+    notes = _unique_notes(res)
+    warns = list(res.plane.identifiability.warnings)
+    n_flags = sum(bool(c) for ch in ("r", "phi", "lam") for c in doc[ch]["flag_counts"].values())
+    if args.verbose:
+        _print_details(view, doc, res, notes, warns)
+    elif notes or warns or n_flags:
+        print(
+            f"  {len(notes)} note(s), {len(warns)} warning(s), the residual tests' details and the flags of "
+            "the per-line fits: --verbose (all in result.json and the report)"
+        )
+    out_dir = paths["result"].parent
+    print(f"  written: {out_dir}/ ({', '.join(p.name for p in paths.values())})")
     return 0

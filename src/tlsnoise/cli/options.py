@@ -273,8 +273,9 @@ def region_from_args(args: argparse.Namespace) -> Any:
 
 
 def analysis_kwargs(args: argparse.Namespace) -> dict[str, Any]:
-    from ..extraction.target import PolarPrior
-    from ..presets import resolve_f_laser
+    """The pipeline's keyword arguments from the command line: the region and origin, and the
+    options through :class:`~tlsnoise.pipeline.options.AnalysisOptions` (validated there, SI units)."""
+    from ..pipeline.options import AnalysisOptions
 
     region = region_from_args(args)
     if args.scheduler:
@@ -283,27 +284,32 @@ def analysis_kwargs(args: argparse.Namespace) -> dict[str, Any]:
 
         resolve_executor(args.executor, 0, args.scheduler)
         check_scheduler(args.scheduler)  # before any work
-    s_phi, s_lam = angle_sds(args)
-    prior = PolarPrior(args.sigma_range * MM, args.sigma_range_ppm * 1e-6, s_phi * ARCSEC, s_lam * ARCSEC)
-    return {
-        "region": region,
-        "prior": prior,
-        "f_laser": resolve_f_laser(args.preset, args.f_laser),
-        "gaps": args.gaps,
-        "max_gap": args.max_gap,
-        "min_length": args.min_length,
-        "detrend": args.detrend,
-        "observations": args.observations,
-        "seed": args.seed,
-        "paper_method": args.paper_method,
-        "zero_phase": args.zero_phase,
-        "debiased": args.debiased,
-        "rescale_prior": args.rescale_prior,
-        "executor": args.executor,
-        "scheduler": args.scheduler,
-        "chunk_lines": args.chunk_lines,
-        "origin": args.origin,
-    }
+    opts = AnalysisOptions.from_cli_units(
+        {
+            "sigma_range": args.sigma_range,
+            "sigma_range_ppm": args.sigma_range_ppm,
+            "sigma_angle": args.sigma_angle,
+            "sigma_phi": args.sigma_phi,
+            "sigma_lam": args.sigma_lam,
+            "f_laser": args.f_laser,
+            "preset": args.preset if args.f_laser is None else None,
+            "gaps": args.gaps,
+            "max_gap": args.max_gap,
+            "min_length": args.min_length,
+            "detrend": args.detrend,
+            "observations": args.observations,
+            "seed": args.seed,
+            "paper_method": args.paper_method,
+            "zero_phase": args.zero_phase,
+            "debiased": args.debiased,
+            "rescale_prior": args.rescale_prior,
+            "range_model": getattr(args, "range_model", "auto"),
+            "executor": args.executor,
+            "scheduler": args.scheduler,
+            "chunk_lines": args.chunk_lines,
+        }
+    )
+    return {"region": region, "origin": args.origin, **opts.pipeline_kwargs()}
 
 
 def progress_reporter(quiet: bool) -> Any:

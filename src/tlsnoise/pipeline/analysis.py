@@ -167,7 +167,7 @@ def analyze_points(
     identify hold it, and ``sigma0`` then tests the rest of the stochastic model.
     """
     say = progress or (lambda _msg: None)
-    f_laser = f_laser if f_laser is not None else meta.f_laser_hz
+    f_laser, f_source = laser_frequency(f_laser, meta, info)
     say("plane")
     if plane is None:
         plane = fit_points(points, prior, observations, seed=seed, roi=roi)
@@ -249,6 +249,7 @@ def analyze_points(
         "executor": executor,
         "range_model": range_model,
         "prior_rescale": rescale,
+        "f_laser_source": f_source,
     }
     say("sources")
     done = side.results()
@@ -505,6 +506,22 @@ def analyze_targets(
     )
 
     return replace(first, options=options, sources=fit, source_error=err, targets=summaries)
+
+
+def laser_frequency(f_laser: float | None, meta: ScanMeta, info: dict[str, Any]) -> tuple[float | None, str]:
+    """The laser measuring frequency of an analysis and where it comes from: given (``--f-laser`` or
+    a preset), the file's, or the preset the scan's angular step points to (as ``tlsnoise info``
+    says), else unknown."""
+    if f_laser is not None:
+        return f_laser, "given"
+    if meta.f_laser_hz is not None:
+        return meta.f_laser_hz, "file"
+    name = info.get("likely_preset")
+    if name:
+        from ..presets import get_preset
+
+        return get_preset(name).f_laser_hz, f"detected preset {name} from the angular step, --preset sets it"
+    return None, "unknown (give --preset or --f-laser)"
 
 
 def _plane(points: Points, meta: ScanMeta, roi: Any, prior: PolarPrior, kw: dict[str, Any]) -> PlaneAnalysis:

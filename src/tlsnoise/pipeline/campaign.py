@@ -43,7 +43,6 @@ from typing import Any
 
 from .._version import __version__
 from ..errors import TlsnoiseError
-from ..units import ARCSEC, MM
 
 __all__ = ["SCHEMA", "Campaign", "Setting", "read_campaign", "run_campaign", "setting_kwargs"]
 
@@ -217,29 +216,13 @@ def read_campaign(path: str | Path) -> Campaign:
 
 
 def setting_kwargs(setting: Setting) -> dict[str, Any]:
-    """The keyword arguments of :func:`tlsnoise.pipeline.analysis.analyze_targets` for a setting (units
-    converted here: mm, arcsec and ppm to metres, radians and fractions)."""
-    from ..extraction.target import PolarPrior
+    """The keyword arguments of :func:`tlsnoise.pipeline.analysis.analyze_targets` for a setting,
+    through :class:`~tlsnoise.pipeline.options.AnalysisOptions` (units converted there: mm, arcsec
+    and ppm to metres, radians and fractions)."""
+    from .options import AnalysisOptions
 
-    o = setting.options
-    s_phi = o["sigma_phi"] if o["sigma_phi"] is not None else o["sigma_angle"]
-    s_lam = o["sigma_lam"] if o["sigma_lam"] is not None else o["sigma_angle"]
-    prior = PolarPrior(o["sigma_range"] * MM, o["sigma_range_ppm"] * 1e-6, s_phi * ARCSEC, s_lam * ARCSEC)
-    return {
-        "prior": prior,
-        "f_laser": setting.f_laser,
-        "gaps": o["gaps"],
-        "max_gap": o["max_gap"],
-        "min_length": o["min_length"],
-        "detrend": o["detrend"],
-        "observations": o["observations"],
-        "seed": o["seed"],
-        "paper_method": o["paper_method"],
-        "zero_phase": o["zero_phase"],
-        "debiased": o["debiased"],
-        "range_model": o["range_model"],
-        "rescale_prior": o["rescale_prior"],
-    }
+    o = {k: v for k, v in setting.options.items() if k not in ("report", "auto_threshold")}
+    return AnalysisOptions.from_cli_units({**o, "f_laser": setting.f_laser}).pipeline_kwargs()
 
 
 def task_hash(setting: Setting) -> str:
@@ -292,9 +275,9 @@ def _analyze_into(
     with folder:
         if len(specs) == 1:
             t = specs[0]
-            res = analyze_file(t.path, t.scan_index, region=t.region, executor=inner, **kw)
+            res = analyze_file(t.path, t.scan_index, region=t.region, **{**kw, "executor": inner})
         else:
-            res = analyze_targets(specs, executor=inner, **kw)
+            res = analyze_targets(specs, **{**kw, "executor": inner})
         write_output_files(
             res,
             folder.path,

@@ -41,6 +41,8 @@ def demo_targets() -> list[tuple[str, PanelScenario]]:
 def _source_lines(src: dict, sc: PanelScenario) -> tuple[list[str], int, int]:
     """The noise of the observations against the simulated truth, and how many estimates lie
     within 2 SE of it (of how many identified)."""
+    from ..noise.sources.results import SourceEstimate
+
     if "sources" not in src:
         return [f"  noise of the observations: no source fit ({src.get('error')})"], 0, 0
     out = ["  noise of the observations (the source model), against the simulated truth:"]
@@ -50,27 +52,18 @@ def _source_lines(src: dict, sc: PanelScenario) -> tuple[list[str], int, int]:
         ("phi", "phi", '"', 1 / ARCSEC),
         ("lam", "lam", '"', 1 / ARCSEC),
     ):
-        p = src["sources"][c]
+        est = SourceEstimate.from_params(c, src["sources"][c])
         nz = sc.noise[c]
         truth = f"(true {nz.sigma * scale:.3g}{unit}, R {100 * nz.R:.0f} %, H {nz.H:.2f})"
-        if not p["identified"]["sigma"]:
-            out.append(f"    {label:<6} {p.get('note', 'not identified')} {truth}")
+        if not est.identified["sigma"]:
+            out.append(f"    {label:<6} {est.note or 'not identified'} {truth}")
             continue
-        cells = [f"{p['sigma'] * scale:.4g} +- {p['se']['sigma'] * scale:.2g}{unit}"]
-        for name, true, fmt, f in (
-            ("sigma", nz.sigma, None, 1.0),
-            ("R", nz.R, ".1f", 100.0),
-            ("H", nz.H, ".3f", 1.0),
-        ):
-            if p["identified"][name] and p["se"].get(name):
+        for name, true in (("sigma", nz.sigma), ("R", nz.R), ("H", nz.H)):
+            if est.identified[name] and est.se.get(name):
                 total += 1
-                hits += abs(p[name] - true) <= 2 * p["se"][name]
-                if fmt:
-                    pct = " %" if name == "R" else ""
-                    cells.append(f"{name} {f * p[name]:{fmt}} +- {f * p['se'][name]:{fmt}}{pct}")
-            elif name != "sigma":
-                cells.append(f"{name} not identified")
-        out.append(f"    {label:<6} {cells[0]:<20} {'   '.join(cells[1:])}   {truth}")
+                hits += abs(getattr(est, name) - true) <= 2 * est.se[name]
+        cl = est.cells()
+        out.append(f"    {label:<6} {cl['sigma']:<18} R {cl['R']:<16} H {cl['H']:<16} {truth}")
     return out, hits, total
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -349,6 +350,23 @@ class AnalysisResult:
             "along_scan": along,
             "identifiability_per_line": per_line,
         }
+
+    @property
+    def model(self) -> Any:
+        """The stochastic model of this analysis (:class:`~tlsnoise.model.stochastic.StochasticModel`,
+        what ``model.json`` holds)."""
+        from ..model.schema import build_model
+        from ..model.stochastic import StochasticModel
+
+        return StochasticModel.from_dict(build_model(self, str(self.scan_info.get("source") or "")))
+
+    def save(self, out: str | Path, force: bool = False, figures: bool = True) -> dict[str, Path]:
+        """Write what ``tlsnoise analyze`` writes into the folder ``out`` (as a whole; an existing file
+        there that tlsnoise did not write is replaced only with ``force``); returns the paths."""
+        from ..report.outputs import write_outputs
+
+        src = ", ".join(t.get("file") or "" for t in self.to_targets()) or str(self.scan_info.get("source"))
+        return write_outputs(self, out, src, ["tlsnoise.analyze (Python)"], figures=figures, force=force)
 
     def across_lines(self) -> dict[str, Any] | None:
         """The test of independent lines (the line means of the misclosures against the model,

@@ -72,41 +72,26 @@ def sources_section(doc: dict[str, Any]) -> list[str]:
         f"({html.escape(src.get('rule', {}).get('sigma', ''))}; "
         f"{html.escape(src.get('rule', {}).get('R, H, rho', ''))}).</p>"
     )
+    from ..noise.sources.results import SourceEstimate
+
     names = {"r": "range", "phi": "vertical angle phi", "lam": "horizontal angle lam"}
     rows = []
     for s_ in ("r", "phi", "lam"):
-        p = src["sources"][s_]
-        idf = p["identified"]
-        if not idf["sigma"]:
+        est = SourceEstimate.from_params(s_, src["sources"][s_])
+        if not est.identified["sigma"]:
             rows.append(
                 [
                     names[s_],
                     "<b>not identified</b>",
                     "–",
                     "–",
-                    html.escape(p.get("note", "")) + " (the VCM uses the prior)",
+                    html.escape(est.note or "") + " (the VCM uses the prior)",
                 ]
             )
             continue
-        R = (
-            f"{100 * p['R']:.1f} &plusmn; {fnum(p['se']['R'], '.1f', 100)} %"
-            if idf["R"]
-            else "not identified"
-        )
-        if "flicker" in p:
-            R = "0: no flicker detected (likelihood-ratio test)"
-        H = f"{p['H']:.3f} &plusmn; {fnum(p['se']['H'], '.3f')}" if idf["H"] else "not identified"
-        if p.get("origin", {}).get("H") == "bound":
-            H = f"held at the upper bound {p['H']:.2f} (sigma and R conditional on it)"
-        bound = [k for k, v in p.get("at_bound", {}).items() if v and idf.get(k)]
+        c = est.cells()
         rows.append(
-            [
-                names[s_],
-                "identified",
-                _value(s_, p["sigma"], p["se"]["sigma"]),
-                R,
-                H + (" (at a bound: " + ", ".join(bound) + ")" if bound else ""),
-            ]
+            [names[s_], "identified", html.escape(c["sigma"]), html.escape(c["R"]), html.escape(c["H"])]
         )
     out.append(htable(["source", "verdict", "sigma", "flicker share R", "Hurst H"], rows, "sources"))
     cr = src.get("cross")

@@ -55,7 +55,7 @@ from .data import SourceData, combine, normalise_intensity, plane_source_data, s
 from .exact import exact_neg2loglik, source_information
 from .fit import fit_sources, moment_variances
 from .params import GEOMETRY_HINT, H_HI, H_LO, NAMES, RANGE_MODELS, SOURCES, Theta
-from .results import SourceFit, estimation_covariance  # noqa: F401
+from .results import Origin, SourceEstimate, SourceFit, estimation_covariance  # noqa: F401
 
 __all__ = [
     "GEOMETRY_HINT",
@@ -65,7 +65,9 @@ __all__ = [
     "RANGE_MODELS",
     "SOURCES",
     "AcrossLines",
+    "Origin",
     "SourceData",
+    "SourceEstimate",
     "SourceFit",
     "Theta",
     "across_line_test",

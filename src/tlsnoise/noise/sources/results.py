@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from enum import StrEnum
 from typing import Any
 
 import numpy as np
@@ -29,6 +30,89 @@ from .params import (
 )
 
 # ---------------------------------------------------------------- results
+
+
+class Origin(StrEnum):
+    """Where a value of the model comes from."""
+
+    ESTIMATE = "estimate"  # the fit, with its standard error
+    PRIOR = "prior"  # not identified: the prior the analysis was given
+    BOUND = "bound"  # H at the upper bound of its box (sigma and R conditional on it)
+
+
+UNIT_SCALE = {
+    "r": (1e3, " mm"),
+    "phi": (1 / 4.84813681109536e-06, '"'),
+    "lam": (1 / 4.84813681109536e-06, '"'),
+}
+
+
+@dataclass(frozen=True)
+class SourceEstimate:
+    """The noise of one observation (``source`` "r", "phi" or "lam"), typed: what the VCM uses.
+
+    ``sigma`` [m or rad], ``R`` (flicker share of the variance), ``H``; ``se``, ``identified`` and
+    ``origin`` (:class:`Origin`) per parameter; ``note`` says why a source is not identified (and
+    what geometry would identify it), ``flicker`` why its R is 0 where no flicker was detected.
+    """
+
+    source: str
+    sigma: float
+    R: float
+    H: float
+    se: dict[str, float | None]
+    identified: dict[str, bool]
+    origin: dict[str, Origin]
+    unit: str
+    note: str | None = None
+    flicker: str | None = None
+    confounded: bool = False
+
+    @classmethod
+    def from_params(cls, source: str, p: dict[str, Any]) -> SourceEstimate:
+        """From a ``params`` entry of :class:`SourceFit` (or its JSON)."""
+        return cls(
+            source,
+            float(p["sigma"]),
+            float(p["R"]),
+            float(p["H"]),
+            {k: (None if v is None else float(v)) for k, v in p["se"].items()},
+            {k: bool(v) for k, v in p["identified"].items()},
+            {k: Origin(v) for k, v in p["origin"].items()},
+            p.get("unit", UNITS[source]),
+            p.get("note"),
+            p.get("flicker"),
+            bool(p.get("confounded", False)),
+        )
+
+    def cells(self) -> dict[str, str]:
+        """``sigma``, ``R``, ``H`` as text with their SEs (mm or arcseconds), or why not: the one
+        view of a source that the terminal, the demo and the report print."""
+        if not self.identified["sigma"]:
+            return {"sigma": "not identified", "R": "–", "H": "–"}
+        f, u = UNIT_SCALE[self.source]
+        se = self.se
+        out = {"sigma": f"{self.sigma * f:.4g} ± {se['sigma'] * f:.2g}{u}"}
+        if self.flicker:
+            out["R"] = "0: no flicker detected"
+        elif self.identified["R"] and se.get("R") is not None:
+            out["R"] = f"{100 * self.R:.1f} ± {100 * se['R']:.1f} %"
+        else:
+            out["R"] = "not identified"
+        if self.origin["H"] == Origin.BOUND:
+            out["H"] = f"at the bound {self.H:.2f} (sigma, R conditional on it)"
+        elif self.identified["H"] and se.get("H") is not None:
+            out["H"] = f"{self.H:.3f} ± {se['H']:.3f}"
+        else:
+            out["H"] = "not identified"
+        return out
+
+    def verdict(self) -> str:
+        """One line: the estimate with its SEs, or "not identified" and why."""
+        if not self.identified["sigma"]:
+            return self.note or "not identified"
+        c = self.cells()
+        return f"sigma {c['sigma']}, R {c['R']}, H {c['H']}"
 
 
 @dataclass(frozen=True)
@@ -68,6 +152,12 @@ class SourceFit:
     def value(self, source: str, name: str) -> float:
         """``params[source][name]`` as a float."""
         return float(self.params[source][name])
+
+    def __getitem__(self, source: str) -> SourceEstimate:
+        """The typed estimate of ``source`` ("r", "phi", "lam")."""
+        if source not in self.params:
+            raise KeyError(f"unknown source {source!r} (expected r, phi, lam)")
+        return SourceEstimate.from_params(source, self.params[source])
 
     def identified(self, source: str, name: str = "sigma") -> bool:
         """Whether the geometry identifies ``name`` of ``source`` (the rule of the package docstring)."""

@@ -1,0 +1,70 @@
+"""The Python entry point: ``tlsnoise.analyze(...)``, what ``tlsnoise analyze`` does, returning typed
+results."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from ..extraction.roi import Region
+from .analysis import TargetSpec, analyze_file, analyze_targets
+from .options import AnalysisOptions
+from .result import AnalysisResult
+
+__all__ = ["analyze"]
+
+
+def analyze(
+    *scans: str | Path | TargetSpec,
+    options: AnalysisOptions | None = None,
+    region: Region | None = None,
+    origin: Any = None,
+    **overrides: Any,
+) -> AnalysisResult:
+    """Analyse one or several targets: one plane each, one source model for all (``tlsnoise analyze``).
+
+    Parameters
+    ----------
+    *scans
+        Scan files (PTX, E57, LAS/LAZ, CSV, NPZ), each one target with ``region``, or
+        :class:`~tlsnoise.pipeline.analysis.TargetSpec` for a region of their own.
+    options
+        The analysis options (:class:`~tlsnoise.pipeline.options.AnalysisOptions`, SI units).
+    region, origin
+        The region of interest of the scans given as paths; the scanner position of georeferenced files.
+    **overrides
+        Options by name on top of ``options`` (e.g. ``preset="SH"``, ``min_length=64``); an unknown or
+        invalid one fails here, before any file is read, naming it.
+
+    Returns
+    -------
+    AnalysisResult
+        ``result.sources["r"]`` is a :class:`~tlsnoise.noise.sources.SourceEstimate`, ``result.model``
+        the stochastic model, ``result.save(dir)`` writes what the command writes.
+
+    Examples
+    --------
+    >>> import tlsnoise
+    >>> from tlsnoise.simulation import PanelScenario, simulate_panel, write_simulation
+    >>> import tempfile, pathlib
+    >>> tmp = pathlib.Path(tempfile.mkdtemp())
+    >>> ptx = write_simulation(simulate_panel(PanelScenario(seed=1)), tmp / "panel")["ptx"]
+    >>> res = tlsnoise.analyze(ptx, preset="SH")
+    >>> res.sources["r"].identified["sigma"], res.sources["phi"].identified["sigma"]
+    (True, False)
+    >>> round(res.sources["r"].sigma * 1e3, 1)  # the range noise [mm], simulated 0.3
+    0.3
+    """
+    opts = options or AnalysisOptions()
+    if overrides:
+        opts = opts.replace(**overrides)
+    if not scans:
+        from ..errors import TlsnoiseError
+
+        raise TlsnoiseError("give one or more scans", field="scans")
+    specs = [s if isinstance(s, TargetSpec) else TargetSpec(str(s), region) for s in scans]
+    kw = opts.pipeline_kwargs()
+    if len(specs) == 1:
+        t = specs[0]
+        return analyze_file(t.path, t.scan_index, region=t.region, origin=origin, **kw)
+    return analyze_targets(specs, origin=origin, **kw)

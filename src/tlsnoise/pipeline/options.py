@@ -1,0 +1,170 @@
+"""The options of an analysis: one frozen, validated object that the CLI, the campaign and the
+Python API build and the pipeline reads.
+
+Inside: SI units (metres, radians, hertz).  Its :meth:`AnalysisOptions.to_dict` is ``result.json``'s
+``options`` view of them; :meth:`AnalysisOptions.from_cli_units` reads the units a user types
+(millimetres, arcseconds, ppm), as the command line and a campaign file give them.  A misspelt or
+invalid option fails on construction, naming it, before any file is read.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Any
+
+from ..errors import TlsnoiseError
+from ..extraction.target import PolarPrior
+from ..units import ARCSEC, MM
+
+__all__ = ["CLI_DEFAULTS", "AnalysisOptions"]
+
+CHOICES = {
+    "gaps": ("keep", "split", "concat"),
+    "detrend": ("constant", "linear"),
+    "observations": ("polar", "cartesian"),
+    "paper_method": ("time", "frequency"),
+    "executor": ("auto", "serial", "processes", "dask"),
+    "range_model": ("auto", "constant", "incidence", "intensity", "incidence+intensity"),
+}
+
+
+@dataclass(frozen=True)
+class AnalysisOptions:
+    """Every option of ``tlsnoise analyze`` (the CLI help says what each does).
+
+    Attributes
+    ----------
+    prior
+        Prior standard deviations of the observations (metres, radians): the Gauss-Helmert plane's
+        weights, one start of the source fit, and what a source the geometry does not identify holds.
+    f_laser, preset
+        Laser measuring frequency [Hz], or the preset that gives it (at most one of the two; neither:
+        the file's, and the preset the scan's angular step points to).
+    gaps, max_gap, min_length, detrend
+        The residual series (docs/method.md, step 5).
+    observations, seed
+        Polar or Cartesian observations of the plane fit; the seed of LMedS.
+    paper_method, zero_phase, debiased
+        The paper's separation on the series or its periodogram, its filter, the debiased Whittle fits.
+    rescale_prior
+        Scale the prior by ``sigma0`` of a first plane fit.
+    range_model
+        The range noise's dependence on incidence and intensity (``"auto"``: chosen by BIC).
+    executor, scheduler, chunk_lines
+        Where the per-line work runs (the numbers are the same on each).
+    """
+
+    prior: PolarPrior = field(default_factory=PolarPrior)
+    f_laser: float | None = None
+    preset: str | None = None
+    gaps: str = "keep"
+    max_gap: int = 3
+    min_length: int = 128
+    detrend: str = "constant"
+    observations: str = "polar"
+    seed: int = 0
+    paper_method: str = "time"
+    zero_phase: bool = False
+    debiased: bool = False
+    rescale_prior: bool = False
+    range_model: str = "auto"
+    executor: str = "auto"
+    scheduler: str | None = None
+    chunk_lines: int | None = None
+
+    def __post_init__(self) -> None:
+        for name, allowed in CHOICES.items():
+            v = getattr(self, name)
+            if v not in allowed:
+                raise TlsnoiseError(f"must be one of {', '.join(allowed)}, got {v!r}", field=name)
+        for name in ("zero_phase", "debiased", "rescale_prior"):
+            if not isinstance(getattr(self, name), bool):
+                raise TlsnoiseError(f"must be true or false, got {getattr(self, name)!r}", field=name)
+        for name, lo in (("max_gap", 0), ("min_length", 8), ("seed", 0)):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and not isinstance(v, bool) and v >= lo):
+                raise TlsnoiseError(f"must be an integer >= {lo}, got {v!r}", field=name)
+        if self.chunk_lines is not None and not (isinstance(self.chunk_lines, int) and self.chunk_lines >= 1):
+            raise TlsnoiseError(f"must be an integer >= 1, got {self.chunk_lines!r}", field="chunk_lines")
+        if self.f_laser is not None and not (
+            isinstance(self.f_laser, (int, float)) and math.isfinite(self.f_laser) and self.f_laser > 0
+        ):
+            raise TlsnoiseError(f"must be a positive frequency in Hz, got {self.f_laser!r}", field="f_laser")
+        if self.preset is not None:
+            if self.f_laser is not None:
+                raise TlsnoiseError("give either a preset or f_laser, not both", field="preset")
+            from ..presets import get_preset
+
+            get_preset(self.preset)  # an unknown preset names the known ones
+        if not isinstance(self.prior, PolarPrior):
+            raise TlsnoiseError("must be a PolarPrior (metres, radians)", field="prior")
+        if self.scheduler is not None and self.executor != "dask":
+            raise TlsnoiseError("a scheduler address needs executor 'dask'", field="scheduler")
+
+    # ------------------------------------------------------------------ construction
+
+    @classmethod
+    def build(cls, **options: Any) -> AnalysisOptions:
+        """From keyword arguments in SI units; an unknown name is an error naming it."""
+        known = {f.name for f in fields(cls)}
+        for k in options:
+            if k not in known:
+                raise TlsnoiseError(f"unknown option (expected one of {', '.join(sorted(known))})", field=k)
+        return cls(**options)
+
+    @classmethod
+    def from_cli_units(cls, values: dict[str, Any]) -> AnalysisOptions:
+        """From the names and units of the command line and campaign files (``sigma_range`` in mm,
+        ``sigma_range_ppm`` in ppm, ``sigma_angle``, ``sigma_phi``, ``sigma_lam`` in arcseconds, the
+        rest as :class:`AnalysisOptions`); missing names take their defaults."""
+        v = {**CLI_DEFAULTS, **values}
+        s_phi = v["sigma_phi"] if v.get("sigma_phi") is not None else v["sigma_angle"]
+        s_lam = v["sigma_lam"] if v.get("sigma_lam") is not None else v["sigma_angle"]
+        for name, val in (("sigma_range", v["sigma_range"]), ("sigma_phi", s_phi), ("sigma_lam", s_lam)):
+            if not (isinstance(val, (int, float)) and math.isfinite(val) and val > 0):
+                raise TlsnoiseError(f"must be a positive number, got {val!r}", field=name)
+        if not (isinstance(v["sigma_range_ppm"], (int, float)) and v["sigma_range_ppm"] >= 0):
+            raise TlsnoiseError(
+                f"must be a number >= 0, got {v['sigma_range_ppm']!r}", field="sigma_range_ppm"
+            )
+        prior = PolarPrior(v["sigma_range"] * MM, v["sigma_range_ppm"] * 1e-6, s_phi * ARCSEC, s_lam * ARCSEC)
+        rest = {k: val for k, val in v.items() if k not in CLI_ONLY}
+        return cls.build(prior=prior, **rest)
+
+    def replace(self, **changes: Any) -> AnalysisOptions:
+        """A copy with ``changes`` (validated)."""
+        known = {f.name for f in fields(self)}
+        for k in changes:
+            if k not in known:
+                raise TlsnoiseError(f"unknown option (expected one of {', '.join(sorted(known))})", field=k)
+        return replace(self, **changes)
+
+    # ------------------------------------------------------------------ use
+
+    def pipeline_kwargs(self) -> dict[str, Any]:
+        """The keyword arguments of :func:`tlsnoise.pipeline.analysis.analyze_points` and
+        :func:`~tlsnoise.pipeline.analysis.analyze_targets` (the region and origin come with the
+        targets)."""
+        from ..presets import resolve_f_laser
+
+        d = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "preset"}
+        d["f_laser"] = resolve_f_laser(self.preset, self.f_laser)
+        return d
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON view (SI units; the prior as :meth:`PolarPrior.to_dict`)."""
+        d = asdict(self)
+        d["prior"] = self.prior.to_dict()
+        return d
+
+
+# the command line's and campaign files' names and defaults, in their units
+CLI_DEFAULTS: dict[str, Any] = {
+    "sigma_range": 0.3,
+    "sigma_range_ppm": 0.0,
+    "sigma_angle": 2.0,
+    "sigma_phi": None,
+    "sigma_lam": None,
+}
+CLI_ONLY = set(CLI_DEFAULTS)
