@@ -193,15 +193,17 @@ def test_real_floor_says_the_model_does_not_fit(tmp_path):
     out = tmp_path / "floor"
     res = run_cli(
         "analyze", str(e57), "--out", str(out), "--quiet", "--cols", "0:128",
-        "--box=-10:10,-10:10,-1.95:-1.75", "--sigma-range", "1",
+        "--box=-10:10,-10:10,-1.95:-1.75", "--sigma-range", "1", "--verbose",
     )  # fmt: skip
     assert res.returncode == 0, res.stderr
     txt = res.stdout
+    table = txt.split("residual series of")[1].split("white + fGn model of the residual series")[0]
     for c in ("r", "phi", "lam"):
-        assert f"{c:5} NOT ADEQUATE" in txt
+        assert f"{c:5} not adequate:" in txt  # the details (--verbose)
+        row = next(ln for ln in table.splitlines() if ln.strip().startswith(c + " "))
+        assert row.rstrip().endswith("NOT adequate")
     assert "binomial p = " in txt and "H >= " in txt
-    table = txt.split("statistics of the residual series")[1].split("r_c (phi, lam)")[0]
-    assert "0.990 +-" not in table and "0.99 +-" not in table  # no H at the bound as a result
+    assert "0.990 ±" not in table and "0.99 ±" not in table  # no H at the bound as a result
     page = (out / "report.html").read_text()
     assert page.index("the white + fGn model is not adequate") < page.index("<h2>Scan</h2>")
     model = json.loads((out / "model.json").read_text())
@@ -211,7 +213,7 @@ def test_real_floor_says_the_model_does_not_fit(tmp_path):
         assert ch["bounds"]["H_lower"]["kind"] == "H >="
     # the range flicker sits at the H bound: H held there, said as such (not printed as an estimate)
     assert model["sources"]["r"]["origin"]["H"] == "bound"
-    assert "H held at the upper bound 0.99 (sigma and R are conditional on it)" in txt
+    assert "at the bound 0.99 (sigma, R conditional on it)" in txt
     # the model of the real floor passes vcm (issue 17, done-when)
     v = run_cli("vcm", str(out / "model.json"), "--n", "300", "--out", str(tmp_path / "v.npz"))
     assert v.returncode == 0, v.stderr

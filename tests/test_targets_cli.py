@@ -38,7 +38,7 @@ def test_three_scans_one_source_model(three, tmp_path):
     )
     assert res.returncode == 0, res.stderr
     assert "noise of the observations (source model" in res.stdout
-    assert res.stdout.index("noise of the observations") < res.stdout.index("statistics of the residual")
+    assert res.stdout.index("noise of the observations") < res.stdout.index("residual series of")
     doc = json.loads((out / "result.json").read_text())
     assert [t["file"] for t in doc["targets"]] == [str(p) for p in three]
     assert doc["sources"]["n_targets"] == 3

@@ -165,19 +165,31 @@ def run(args: argparse.Namespace) -> int:
     ser = res.series.summary()
     tg = res.to_targets(doc)
     n_pts = sum(t["plane"]["n_points"] for t in tg)
-    f_l = f"f_laser {res.f_laser:.0f} Hz" if res.f_laser else "f_laser unknown"
     src = res.options.get("f_laser_source", "")
-    if src not in ("given", "file", ""):
-        f_l += f" ({src})"
+    if res.f_laser:
+        f_l = f"f_laser {res.f_laser:.0f} Hz" + ("" if src in ("given", "file", "") else f" ({src})")
+    else:
+        f_l = "f_laser unknown (give --preset or --f-laser)"
     print(f"{len(tg)} target(s), {n_pts} points on the plane(s), {f_l}")
     _print_sources(res)
-    # the planes, one line each
-    for t in tg:
+    # the planes, one line each; the series of the target whose statistics are shown below
+    for i, t in enumerate(tg):
         pl = t["plane"]
-        print(
-            f"  plane {t['name']}: {pl['n_points']} points, {pl['n_outliers']} outliers, sigma0 "
+        line = (
+            f"  plane {t['name']}: {pl['n_points']} points, {pl['n_outliers']} outliers, sigma0 = "
             f"{pl['sigma0']:.3f}, {t['n_series']} residual series"
         )
+        if i == 0:
+            line += (
+                f" from {ser['n_lines_used']} of {ser['n_lines']} lines (median length "
+                f"{ser['length_median']:.0f}"
+            )
+            if ser.get("n_missing"):
+                line += (
+                    f"; {ser['n_missing']} missing samples kept as gaps inside {ser['n_segments_with_gaps']}"
+                )
+            line += ")"
+        print(line)
     pc = res.plane.prior_check()
     rs = res.options.get("prior_rescale")
     if rs:

@@ -38,7 +38,10 @@ CONFOUND_CORR = 0.9  # an angle variance correlated this much with kappa or b is
 MULTIMODAL_DL = 6.0  # other optima within this many units of -2 log L are reported
 INCIDENCE_SPREAD_MIN = 0.02  # SD of log(1/cos incidence) below which "auto" leaves the incidence term out
 MIN_SEGMENT = 32  # fewest observed samples of a segment the source model uses (its mean and 15 frequencies)
-MAX_POINTS = 4_000_000  # points used by the fit (whole segments, evenly spread, above this)
+# points the fit uses at most (whole segments, evenly spread): above this the standard errors fall
+# below the approximation's own bias (2 M points of a 1 m panel at 10 m, EH: the range's H 0.0037
+# high against an SE of 0.0018, docs/validation_sources.md) while the cost grows (155 s at 2 M)
+MAX_POINTS = 600_000
 P_INDEPENDENT = 0.01  # the line means enter the likelihood while the across-line test's p is at least this
 TWO_PI = 2.0 * math.pi
 GEOMETRY_HINT = {
