@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import math
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -90,6 +91,21 @@ def run_demo(
             specs.append(TargetSpec(str(p["ptx"]), name=name))
         f_laser = sims[0].truth["f_laser_hz"]
         res = analyze_targets(specs, f_laser=f_laser, seed=targets[0][1].seed)
+        # the scans' paths once the folder is committed (they were read from the staging folder)
+        final = {str(p): str(out / "scan" / Path(p).name) for p in (s.path for s in specs)}
+        res = replace(
+            res,
+            scan_info=dict(
+                res.scan_info, source=final.get(str(res.scan_info.get("source")), res.scan_info.get("source"))
+            ),
+            targets=tuple(dict(t, file=final.get(str(t.get("file")), t.get("file"))) for t in res.targets),
+            options=dict(
+                res.options,
+                targets=[
+                    dict(t, file=final.get(str(t["file"]), t["file"])) for t in res.options.get("targets", [])
+                ],
+            ),
+        )
         outs = write_output_files(
             res,
             stage,

@@ -16,9 +16,12 @@ __all__ = ["render_html", "write_report"]
 
 ARCSEC = math.pi / 180 / 3600
 STYLE = (
-    "body{font-family:sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;color:#222}"
-    "table{border-collapse:collapse;margin:0.5em 0 1.5em}td,th{border:1px solid #bbb;padding:3px 8px;"
-    "text-align:right}th{background:#eee}td:first-child{text-align:left}"
+    "body{font-family:sans-serif;max-width:1300px;margin:1em auto;padding:0 1em;color:#222}"
+    "table{border-collapse:collapse;margin:0.5em 0 1.5em;max-width:100%;display:block;overflow-x:auto}"
+    "td,th{border:1px solid #bbb;padding:3px 8px;text-align:right;overflow-wrap:anywhere}"
+    "th{background:#eee}td:first-child{text-align:left}td.nowrap{white-space:nowrap}"
+    "#answer table td{white-space:nowrap}#answer td.why{white-space:normal;text-align:left}"
+    ".line{margin:0.2em 0}"
     ".warn{background:#fff3cd;border:1px solid #e0c060;padding:0.6em 1em;margin:1em 0}"
     "img{max-width:100%;border:1px solid #ddd}figure{margin:1em 0}code{background:#f4f4f4}"
 )
@@ -51,7 +54,7 @@ def sources_section(doc: dict[str, Any]) -> list[str]:
     """The noise of the observations (``result.json`` ``sources``): the verdict per parameter first,
     numbers only where the geometry identifies them."""
     src = doc.get("sources") or {}
-    out = ["<h2>Noise of the observations (source model)</h2>"]
+    out = ["<h2>Noise of the observations (source model): how it was estimated</h2>"]
     if "error" in src:
         out.append(
             f"<div class='warn'>No source model: {html.escape(str(src['error']))}. Every source holds "
@@ -59,10 +62,6 @@ def sources_section(doc: dict[str, Any]) -> list[str]:
         )
         return out
     tg = doc.get("targets") or []
-    al = doc.get("across_lines") or src.get("across_lines")
-    if al:
-        cls = "verdict ok" if al.get("independent") else "warn verdict"
-        out.append(f"<p class='{cls}'>Across lines: {html.escape(str(al.get('verdict')))}.</p>")
     out.append(
         f"<p>Estimated from the misclosures of {src.get('n_points')} points in {src.get('n_segments')} "
         f"line segments of {len(tg)} target(s) ({html.escape(', '.join(str(t.get('name')) for t in tg))}); "
@@ -72,28 +71,7 @@ def sources_section(doc: dict[str, Any]) -> list[str]:
         f"({html.escape(src.get('rule', {}).get('sigma', ''))}; "
         f"{html.escape(src.get('rule', {}).get('R, H, rho', ''))}).</p>"
     )
-    from ..noise.sources.results import SourceEstimate
-
-    names = {"r": "range", "phi": "vertical angle phi", "lam": "horizontal angle lam"}
-    rows = []
-    for s_ in ("r", "phi", "lam"):
-        est = SourceEstimate.from_params(s_, src["sources"][s_])
-        if not est.identified["sigma"]:
-            rows.append(
-                [
-                    names[s_],
-                    "<b>not identified</b>",
-                    "–",
-                    "–",
-                    html.escape(est.note or "") + " (the VCM uses the prior)",
-                ]
-            )
-            continue
-        c = est.cells()
-        rows.append(
-            [names[s_], "identified", html.escape(c["sigma"]), html.escape(c["R"]), html.escape(c["H"])]
-        )
-    out.append(htable(["source", "verdict", "sigma", "flicker share R", "Hurst H"], rows, "sources"))
+    out.append("<p>The values are in the answer at the top.</p>")
     cr = src.get("cross")
     if cr and cr["identified"]["rho"]:
         out.append(
@@ -107,15 +85,61 @@ def sources_section(doc: dict[str, Any]) -> list[str]:
             f"b = {fnum(rm.get('b'), '.3f')}): sigma_r is the range noise at normal incidence and median "
             "intensity.</p>"
         )
-    for n in src.get("notes", []):
+    for n in (n for n in src.get("notes", []) if not n.startswith("across lines:")):
         out.append(f"<div class='warn'>{html.escape(n)}</div>")
+    return out
+
+
+def answer_section(doc: dict[str, Any]) -> list[str]:
+    """The first screen: the noise of each observation (sigma, R, H with their SEs, or why not
+    identified), the across-line verdict and one line per residual channel's verdict."""
+    from ..noise.sources.results import SourceEstimate
+
+    out = ["<section id='answer'><h2>Answer: the noise of the observations</h2>"]
+    src = doc.get("sources") or {}
+    if "sources" not in src:
+        out.append(f"<div class='warn'>No source model: {html.escape(str(src.get('error')))}.</div>")
+    else:
+        names = {"r": "range", "phi": "vertical angle phi", "lam": "horizontal angle lam"}
+        rows = []
+        for s_ in ("r", "phi", "lam"):
+            est = SourceEstimate.from_params(s_, src["sources"][s_])
+            if not est.identified["sigma"]:
+                rows.append(
+                    [
+                        names[s_],
+                        "<b>not identified</b>",
+                        "–",
+                        "–",
+                        "<td class='why'>" + html.escape((est.note or "") + "; the VCM uses the prior"),
+                    ]
+                )
+                continue
+            c = est.cells()
+            rows.append([names[s_], html.escape(c["sigma"]), html.escape(c["R"]), html.escape(c["H"]), ""])
+        body = "".join(
+            "<tr>" + "".join(x if x.startswith("<td") else f"<td>{x}</td>" for x in r) + "</tr>" for r in rows
+        )
+        head = "".join(f"<th>{h}</th>" for h in ("source", "sigma", "flicker share R", "Hurst H", ""))
+        out.append(f"<table class='sources'><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>")
+    al = doc.get("across_lines") or src.get("across_lines")
+    if al:
+        cls = "line verdict ok" if al.get("independent") else "line warn verdict"
+        out.append(f"<p class='{cls}'>Across lines: {html.escape(str(al.get('verdict')))}.</p>")
+    for v in residual_channels_view(doc):
+        why = "" if v["verdict"] == "adequate" else " (" + html.escape("; ".join(v["problems"][:1])) + ")"
+        out.append(
+            f"<p class='line'>Residual series, {html.escape(v['channel'])}: white + fGn model "
+            f"<b>{html.escape(v['verdict'])}</b>{why}.</p>"
+        )
+    out.append("</section>")
     return out
 
 
 def verdict_section(doc: dict[str, Any]) -> list[str]:
     """What to know before reading a number: the prior's scale, the adequacy of the white + fGn
     model per residual channel, and the identifiability warnings."""
-    out = ["<h2>Verdict</h2>"]
+    out = ["<h2>Verdict on the residual series and the prior</h2>"]
     pc = (doc.get("plane") or {}).get("prior_check") or {}
     rs = (doc.get("options") or {}).get("prior_rescale")
     if rs:
@@ -152,9 +176,37 @@ def verdict_section(doc: dict[str, Any]) -> list[str]:
             )
         for n in v["notes"]:
             out.append(f"<p class='note'>{c}: {html.escape(n)}</p>")
-    for w in (doc.get("identifiability") or {}).get("warnings", []):
-        out.append(f"<div class='warn'>Warning: {html.escape(w)}</div>")
     return out
+
+
+def targets_section(doc: dict[str, Any]) -> list[str]:
+    """Every target: its file, plane and residual statistics (the means over its lines)."""
+    tg = doc.get("targets") or []
+    if len(tg) <= 1:
+        return []
+    rows = []
+    for t in tg:
+        pl = t.get("plane") or {}
+        rs = t.get("residual_statistics")
+        cells = [
+            html.escape(str(t.get("name"))),
+            html.escape(str(t.get("file"))),
+            fnum(pl.get("sigma0"), ".3f"),
+            str(pl.get("n_points")),
+            str(pl.get("n_outliers")),
+            str(t.get("n_series")),
+        ]
+        for c in ("r", "phi", "lam"):
+            cells.append(fnum((rs or {}).get(c, {}).get("R_fn_tot"), ".1f") if rs else "–")
+        rows.append(cells)
+    head = ["target", "file", "sigma0", "points", "outliers", "residual series"]
+    head += [f"R_FN/tot {c} [%]" for c in ("r", "phi", "lam")]
+    return [
+        "<h2>Targets</h2>",
+        "<p>One plane per target, one source model for all of them. The residual statistics below "
+        "are the first target's; every target's are in <code>result.json</code> (<code>targets</code>).</p>",
+        htable(head, rows, "targets"),
+    ]
 
 
 def render_html(doc: dict[str, Any], figures: dict[str, dict[str, str]], model: dict | None = None) -> str:
@@ -170,6 +222,9 @@ def render_html(doc: dict[str, Any], figures: dict[str, dict[str, str]], model: 
         "<h1>tlsnoise report</h1>",
         f"<p id='provenance'>tlsnoise {html.escape(str(doc.get('tlsnoise_version')))} &middot; "
         f"command: <code>{cmd}</code></p>",
+        *answer_section(doc),
+        *targets_section(doc),
+        *sources_section(doc),
         *verdict_section(doc),
         "<h2>Scan</h2>",
         htable(
@@ -211,7 +266,6 @@ def render_html(doc: dict[str, Any], figures: dict[str, dict[str, str]], model: 
             else ""
         )
         + ").</p>",
-        *sources_section(doc),
         "<h2>Statistics of the residual series per channel (the paper's Table 2 layout)</h2>",
         "<p>These describe the misclosure as each residual channel shows it (with one condition per "
         "point the three residuals of a point are multiples of one misclosure), not the noise of the "
@@ -262,7 +316,7 @@ def render_html(doc: dict[str, Any], figures: dict[str, dict[str, str]], model: 
     if "r_c" in s:
         parts.append(
             htable(
-                ["", "r_c", "sigma_phi_lam^2 [arcsec^2]", "lag-0 correlation"],
+                ["", "r_c", "phi/lam cross-covariance at lag 0 [arcsec^2]", "lag-0 correlation"],
                 [
                     [
                         "phi, lam",
@@ -286,7 +340,8 @@ def render_html(doc: dict[str, Any], figures: dict[str, dict[str, str]], model: 
             "ident",
         )
     )
-    parts.append("<p>The warnings for these shares are in the verdict at the top.</p>")
+    for w in idf.get("warnings", []):
+        parts.append(f"<div class='warn'>Warning: {html.escape(w)}</div>")
     parts.append("<h2>Figures</h2>")
     for name, title in FIGURES.items():
         if name not in figures:  # not drawn for this document (figure_names)

@@ -42,6 +42,10 @@ MIN_SEGMENT = 32  # fewest observed samples of a segment the source model uses (
 # below the approximation's own bias (2 M points of a 1 m panel at 10 m, EH: the range's H 0.0037
 # high against an SE of 0.0018, docs/validation_sources.md) while the cost grows (155 s at 2 M)
 MAX_POINTS = 600_000
+# the approximation's own bias where the statistical SE no longer hides it, added to the reported SE
+# in quadrature (a systematic uncertainty): the range's H was 0.004 above the truth at 0.6 and 2 M
+# points (1.5-2 of its SE; docs/validation_sources.md, case large); sigma and R stayed within theirs
+SYSTEMATIC_SE = {"H": 0.004}
 P_INDEPENDENT = 0.01  # the line means enter the likelihood while the across-line test's p is at least this
 TWO_PI = 2.0 * math.pi
 GEOMETRY_HINT = {

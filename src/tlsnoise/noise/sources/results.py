@@ -25,6 +25,7 @@ from .params import (
     RHO_MAX,
     SE_SHAPE,
     SOURCES,
+    SYSTEMATIC_SE,
     UNITS,
     Theta,
 )
@@ -362,6 +363,8 @@ def derived_parameters(
         se = {k: _se(g, C) for k, g in grads.items()}
         se_m = {k: _se(g, cov.model) for k, g in grads.items()}
         ih = IDX[f"H_{s}"]
+        for k, sys_se in SYSTEMATIC_SE.items():  # the approximation's own bias, measured
+            se[k] = math.hypot(se[k], sys_se)
         if not cov.interior[ih]:
             se["H"] = se_m["H"] = math.inf
         sigma, R, H = th.sigma(s), th.R(s), th.H(s)
@@ -480,7 +483,8 @@ def estimation_covariance(theta: NDArray[np.float64], C: NDArray[np.float64], pa
     with a standard error): ``names`` like ``"r.sigma"``, ``"r.R"``, ``"r.H"``, and ``cov`` their
     covariance (the covariance the standard errors come from).  The deformation test draws models
     from it to carry the model's uncertainty into its critical value
-    (:mod:`tlsnoise.adjustment.deformation`).
+    (:mod:`tlsnoise.adjustment.deformation`).  The systematic part of the SEs
+    (:data:`~tlsnoise.noise.sources.params.SYSTEMATIC_SE`) is on the diagonal.
     """
     th = Theta(theta)
     names: list[str] = []
@@ -502,6 +506,8 @@ def estimation_covariance(theta: NDArray[np.float64], C: NDArray[np.float64], pa
     J = np.array(grads).reshape(len(grads), len(NAMES))
     cov = J @ C @ J.T
     cov = 0.5 * (cov + cov.T)
+    for i, nm in enumerate(names):  # the systematic part of the SE, as in the reported SEs
+        cov[i, i] += SYSTEMATIC_SE.get(nm.split(".")[1], 0.0) ** 2
     return {"names": names, "cov": cov.tolist()}
 
 
