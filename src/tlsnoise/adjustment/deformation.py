@@ -86,6 +86,9 @@ def congruence_test(
     out.update(
         k=kp,
         p=pp,
+        # no drawn T reached the observed one: p is below the Monte Carlo resolution, not equal to it
+        p_below_resolution=bool(np.count_nonzero(Ts >= T) == 0),
+        p_resolution=1.0 / (Ts.size + 1),
         reject=bool(T > kp),
         k_known_model=k,
         p_known_model=p,

@@ -92,9 +92,14 @@ def run(args: argparse.Namespace) -> int:
             if "k_known_model" in t
             else f"chi2, {t['df']} dof, the model taken as known"
         )
+        pv = (
+            f"p < {t['p_resolution']:.2g} (no drawn T reached it)"
+            if t.get("p_below_resolution")
+            else f"p = {t['p']:.3g}"
+        )
         print(
             f"  {label:20}: {verdict}: T = {t['T']:.3f} {'>' if t['reject'] else '<='} k = {t['k']:.3f} "
-            f"({how}; alpha {t['alpha']}), p = {t['p']:.3g}"
+            f"({how}; alpha {t['alpha']}), {pv}"
         )
     if d["full"]["reject"] != d["diagonal"]["reject"]:
         print(

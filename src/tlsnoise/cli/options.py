@@ -35,6 +35,13 @@ def add_simulation_options(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument("--yaw", type=finite_float, default=0.0, help="tilt about the vertical axis [deg]")
     g.add_argument("--pitch", type=finite_float, default=0.0, help="tilt about the horizontal axis [deg]")
+    g.add_argument(
+        "--shift",
+        type=finite_float,
+        default=0.0,
+        metavar="MM",
+        help="move the panel along its normal by MM millimetres (a second epoch for tlsnoise deform)",
+    )
     n = p.add_argument_group("noise: sigma (sqrt(R) FN + sqrt(1-R) WN) per channel")
     n.add_argument("--sigma-range", type=nonneg_float, default=0.3, help="range sd [mm] (default 0.3)")
     n.add_argument("--sigma-angle", type=nonneg_float, default=2.0, help="angle sd [arcsec] (default 2)")
@@ -111,6 +118,7 @@ def scenario_from_args(args: argparse.Namespace) -> Any:
         distance=args.distance,
         yaw=args.yaw * DEG,
         pitch=args.pitch * DEG,
+        shift=args.shift * MM,
         noise=noise,
         rho_phi_lam=args.rho,
         range_incidence_kappa=args.range_incidence,

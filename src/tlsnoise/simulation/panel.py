@@ -82,6 +82,7 @@ class PanelScenario:
     distance: float = 5.0
     yaw: float = 0.0
     pitch: float = 0.0
+    shift: float = 0.0  # the panel moved along its normal [m] (a second epoch of a deformation test)
     noise: dict[str, ChannelNoise] = field(default_factory=_default_noise)
     rho_phi_lam: float = 0.0
     range_incidence_kappa: float = 0.0
@@ -110,6 +111,10 @@ class PanelScenario:
             v = getattr(self, k)
             if not abs(v) < math.radians(80):
                 raise TlsnoiseError(f"tilt must be within +-80 degrees, got {math.degrees(v):.1f}", field=k)
+        if not (math.isfinite(self.shift) and abs(self.shift) < 0.5 * self.distance):
+            raise TlsnoiseError(
+                f"must be a finite shift smaller than half the distance, got {self.shift}", field="shift"
+            )
         if not -1.0 <= self.rho_phi_lam <= 1.0:
             raise TlsnoiseError(f"must lie in [-1, 1], got {self.rho_phi_lam}", field="rho_phi_lam")
         if set(self.noise) != set(CHANNELS):
@@ -173,7 +178,7 @@ def simulate_panel(sc: PanelScenario) -> SimulatedScan:
     n_vec = rot @ np.array([1.0, 0.0, 0.0])
     e_u = rot @ np.array([0.0, 1.0, 0.0])
     e_v = rot @ np.array([0.0, 0.0, 1.0])
-    centre = np.array([sc.distance, 0.0, 0.0])
+    centre = np.array([sc.distance, 0.0, 0.0]) + sc.shift * n_vec
     d = float(n_vec @ centre)
 
     corners = np.array(
