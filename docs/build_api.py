@@ -52,6 +52,11 @@ def build(out: str | Path) -> list[Path]:
     import pdoc
     import pdoc.render
 
+    import tlsnoise
+
+    # the package root loads its names on first use (PEP 562); pdoc reads the module's dict
+    for name in tlsnoise.__all__:
+        getattr(tlsnoise, name)
     pdoc.render.configure(docformat="numpy", show_source=False, search=True)
     with warnings.catch_warnings():
         warnings.simplefilter("error")

@@ -25,9 +25,9 @@ LAYERS = [
     "cli",
     "api",  # the package root re-exports the public names
 ]
-CORE = {"_version", "errors", "units", "observations", "presets", "progress", "signals", "memory"}
+CORE = {"_version", "choices", "errors", "units", "observations", "presets", "progress", "signals", "memory"}
 # what the writers may use of the noise package: result types and flags, no estimator
-WRITER_NOISE = {"tlsnoise.noise.estimators.results"}
+WRITER_NOISE = {"tlsnoise.noise.estimators.results", "tlsnoise.noise.sources.results"}
 
 
 def layer(module: str) -> str:

@@ -174,14 +174,16 @@ def test_model_json_carries_the_estimation_covariance(tmp_path):
     run_cli("demo", "--out", str(out), "--quiet")
     doc = json.loads((out / "model.json").read_text())
     est = doc["estimation"]
-    assert est["names"] == ["r.sigma", "r.R", "r.H"]
+    # the demo's three panels identify all three sources
+    names = [f"{s}.{p}" for s in ("r", "phi", "lam") for p in ("sigma", "R", "H")]
+    assert est["names"] == names
     C = np.array(est["cov"])
-    se = doc["sources"]["r"]["se"]
-    np.testing.assert_allclose(np.sqrt(np.diag(C)), [se["sigma"], se["R"], se["H"]], rtol=1e-9)
+    se = [doc["sources"][s]["se"][p] for s in ("r", "phi", "lam") for p in ("sigma", "R", "H")]
+    np.testing.assert_allclose(np.sqrt(np.diag(C)), se, rtol=1e-9)
     assert np.all(np.linalg.eigvalsh(C) > 0)
     validate_model(doc)
     m = StochasticModel.from_dict(doc)
-    assert parameter_distribution(m).names == ("r.sigma", "r.R", "r.H")
+    assert parameter_distribution(m).names == tuple(names)
 
 
 @pytest.mark.parametrize(

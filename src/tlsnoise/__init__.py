@@ -10,8 +10,26 @@ metres and seconds everywhere inside; other units only at the CLI and in reports
 
 from ._version import __version__
 from .errors import TlsnoiseError, TlsnoiseWarning
-from .presets import Preset, get_preset, list_presets, register_preset
-from .scan import Scan, ScanMeta
+
+# the rest on first use (PEP 562): `tlsnoise --help` needs no NumPy
+_LAZY = {
+    "Preset": "presets",
+    "get_preset": "presets",
+    "list_presets": "presets",
+    "register_preset": "presets",
+    "Scan": "scan",
+    "ScanMeta": "scan",
+}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'tlsnoise' has no attribute {name!r}")
 
 
 def analyze(*scans, options=None, **overrides):

@@ -14,7 +14,7 @@ HELP = "scan -> plane -> residual series per line -> noise model, figures and re
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from ..noise.sources import RANGE_MODELS
+    from ..choices import RANGE_MODELS
 
     p.add_argument(
         "scan",

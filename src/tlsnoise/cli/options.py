@@ -9,12 +9,13 @@ import sys
 from typing import Any
 
 from ..errors import TlsnoiseError
-from ..io.atomic import dumps
 from ..units import ARCSEC, DEG, MM
 from .types import finite_float, int_at_least, nonneg_float, open_fraction, positive_float, scheduler_address
 
 
 def print_json(obj: Any) -> None:
+    from ..io.atomic import dumps  # here: importing tlsnoise.io loads NumPy, which --help does not need
+
     sys.stdout.write(dumps(obj) + "\n")
 
 

@@ -13,6 +13,7 @@ import math
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
+from ..choices import RANGE_MODELS
 from ..errors import TlsnoiseError
 from ..extraction.target import PolarPrior
 from ..units import ARCSEC, MM
@@ -25,7 +26,7 @@ CHOICES = {
     "observations": ("polar", "cartesian"),
     "paper_method": ("time", "frequency"),
     "executor": ("auto", "serial", "processes", "dask"),
-    "range_model": ("auto", "constant", "incidence", "intensity", "incidence+intensity"),
+    "range_model": ("auto", *RANGE_MODELS),
 }
 
 

@@ -18,7 +18,8 @@ from numpy.typing import NDArray
 from ...observations import CHANNELS as SOURCES  # the sources are the observation channels
 
 UNITS = {"r": "m", "phi": "rad", "lam": "rad"}
-RANGE_MODELS = ("constant", "incidence", "intensity", "incidence+intensity")
+from ...choices import RANGE_MODELS  # noqa: E402 - the names, in a module without NumPy
+
 NAMES = ("a_r", "c_r", "H_r", "a_phi", "c_phi", "H_phi", "a_lam", "c_lam", "H_lam", "c_x", "kappa", "b")
 IDX = {n: i for i, n in enumerate(NAMES)}
 # the flicker of a source is persistent (H in [0.5, 1): white at 0.5); anti-persistent fGn, whose
