@@ -165,6 +165,8 @@ def test_adjust_and_vcm_cli(epochs, tmp_path):
     z = np.load(tmp_path / "v.npz")
     S = z["covariance"]
     assert S.shape == (150, 150) and np.allclose(S, S.T) and np.linalg.eigvalsh(S)[0] > 0
+    assert list(z["channel_units"]) == ["m", "rad", "rad"] and "SI" in str(z["units"])
+    assert 1e-9 < S[0, 0] < 1e-5 and S[50, 50] < 1e-8  # range variance in m^2, angles' in rad^2
     r = run_cli("vcm", str(model), "--n", "50", "--out", str(tmp_path / "v.mat"), "--ordering", "point")
     from scipy.io import loadmat
 

@@ -153,3 +153,30 @@ def test_model_of_the_real_floor_is_usable(tmp_path):
     assert model["cross"] is None and model["residual_cross"]["r_c"] > 0.9
     r = run_cli("vcm", str(out / "model.json"), "--n", str(n), "--out", str(tmp_path / "v.npz"))
     assert r.returncode == 0, r.stderr
+
+
+@pytest.mark.parametrize("row0_at_zenith", [True, False])
+def test_preview_draws_up_up(row0_at_zenith):
+    """Whichever way a file orders the rows, the rows nearest the zenith (small phi) are drawn at the
+    top of the preview (the issue: the real pump scan showed its floor at the top)."""
+    from tlsnoise.extraction.roi import RegionOverview
+    from tlsnoise.report.figures import preview_figure
+
+    n_cols, n_rows = 6, 10
+    phi = np.linspace(0.6, 2.2, n_rows)  # from the zenith [rad]
+    if not row0_at_zenith:
+        phi = phi[::-1]
+    ov = RegionOverview(
+        image=np.ones((n_cols, n_rows)),
+        quantity="range",
+        lam_of_col=np.linspace(0, 0.1, n_cols),
+        phi_of_row=phi,
+        region=None,
+        candidates=[],
+    )
+    ax = preview_figure(ov).axes[0]
+    to_screen = ax.transData.transform
+    y_of = {r: to_screen((0.0, r))[1] for r in (0, n_rows - 1)}  # display y grows upwards
+    top_row = 0 if row0_at_zenith else n_rows - 1
+    bottom_row = n_rows - 1 - top_row
+    assert y_of[top_row] > y_of[bottom_row]

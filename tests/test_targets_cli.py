@@ -128,7 +128,7 @@ def test_plan_cli(tmp_path):
         "20,0.5,0.5,0,0",
         "--target",
         "20,0.6,0.6,70,0",
-        "--json",
+        "--json-out",
         str(p),
     )
     assert res.returncode == 0, res.stderr
@@ -148,13 +148,12 @@ def test_plan_cli(tmp_path):
         "--range-model",
         "constant",
         "--json",
-        str(p),
     )
     assert res.returncode == 0, res.stderr
-    plan = json.loads(p.read_text())
+    plan = json.loads(res.stdout)  # --json prints the plan
     assert plan["sources"]["lam"]["identified"]["sigma"] is True
     assert plan["sources"]["phi"]["identified"]["sigma"] is False
-    assert "NOT identified" in res.stdout and "pitched" in res.stdout
+    assert "pitched" in plan["sources"]["phi"]["note"]
     expect_error(run_cli("plan", "--target", "20,0.5,0.5,0"), "DISTANCE,WIDTH,HEIGHT,YAW,PITCH")
 
 
@@ -186,6 +185,9 @@ def test_calibrate_fits_source_lines(tmp_path):
     src = json.loads(docs[0].read_text())["sources"]["sources"]["r"]
     assert "not detected" in src["flicker"] and src["R"] == 0.0 and src["se"]["R"] is None
     assert ln["slope"] == pytest.approx((r1 - r0) / 273438.0, rel=1e-9)
+    se0, se1 = (json.loads(d.read_text())["sources"]["sources"]["r"]["se"]["sigma"] for d in docs)
+    assert ln["slope_se"] == pytest.approx(math.hypot(se0, se1) / 273438.0, rel=1e-9)
+    assert "two settings" in ln["warning"] and "note: two settings" in res.stdout
     assert "source r: sigma [m]" in res.stdout
     assert cal["sources"]["phi"]["sigma"]["slope"] is None  # not identified at either setting
 
@@ -232,3 +234,36 @@ def test_a_target_with_short_lines_feeds_the_source_model_and_is_named(tmp_path)
     # an error of one target names it
     bad = run_cli("analyze", str(paths[0]), str(paths[1]), "--cols", "0:2", "--out", str(tmp_path / "E"))
     expect_error(bad, "target 'facing.ptx#0'")
+
+
+def test_plan_keeps_a_file_it_did_not_write(tmp_path):
+    notes = tmp_path / "notes.json"
+    notes.write_text('{"mine": 1}')
+    res = run_cli("plan", "--target", "20,0.5,0.5,0,0", "--json-out", str(notes))
+    expect_error(res, "notes.json", "exists", "--force")
+    assert notes.read_text() == '{"mine": 1}'
+    res = run_cli("plan", "--target", "20,0.5,0.5,0,0", "--json-out", str(notes), "--force")
+    assert res.returncode == 0 and "sources" in json.loads(notes.read_text())
+
+
+def test_plan_and_simulate_share_noise_names_and_defaults(tmp_path):
+    """What plan assumes when told nothing is what simulate draws when told nothing, and both read the
+    same options the same way (--fn-share for all channels, --fn-share-* for one)."""
+    plan = json.loads(run_cli("plan", "--target", "20,0.5,0.5,0,0", "--json").stdout)["assumed"]
+    sim = run_cli("simulate", "--out", str(tmp_path / "s"), "--width", "0.1", "--height", "0.1", "--json")
+    truth = json.loads(sim.stdout)["scenario"]["noise"]
+    for ch in ("r", "phi", "lam"):
+        for key in ("sigma", "R", "H"):
+            assert plan[ch][key] == pytest.approx(truth[ch][key], rel=1e-12), (ch, key)
+    opts = ("--fn-share", "0.7", "--fn-share-lam", "0.2", "--hurst", "0.8", "--sigma-phi", "3")
+    plan = json.loads(run_cli("plan", "--target", "20,0.5,0.5,0,0", "--json", *opts).stdout)["assumed"]
+    sim = run_cli(
+        "simulate", "--out", str(tmp_path / "t"), "--width", "0.1", "--height", "0.1", "--json", *opts
+    )
+    truth = json.loads(sim.stdout)["scenario"]["noise"]
+    assert [plan[c]["R"] for c in ("r", "phi", "lam")] == [0.7, 0.7, 0.2]
+    for ch in ("r", "phi", "lam"):
+        for key in ("sigma", "R", "H"):
+            assert plan[ch][key] == pytest.approx(truth[ch][key], rel=1e-12), (ch, key)
+    expect_error(run_cli("plan", "--target", "20,0.5,0.5,0,0", "--fn-share", "1.5"), "--fn-share", "[0, 1]")
+    expect_error(run_cli("plan", "--target", "20,0.5,0.5,0,0", "--rho", "1.5"), "--rho", "[-1, 1]")

@@ -86,14 +86,17 @@ def run(args: argparse.Namespace) -> int:
         f"  r_c = {fmt(ln['intercept'], '.4g')} + {fmt(ln['slope'], '.4g')} * f_laser "
         f"(R^2 {fmt(ln['r2'], '.3f')})"
     )
+    if "warning" in ln:
+        print(f"  note: {ln['warning']}")
     for c, qs in cal.get("sources", {}).items():
         ln = qs["sigma"]
         unit = "m" if c == "r" else "rad"
         if ln["slope"] is None:
             print(f"  source {c}: sigma identified in {ln['n']} setting(s): no line")
             continue
+        fit = "" if ln.get("p_line") is None else f", straight line p = {fmt(ln['p_line'], '.2g')}"
         print(
-            f"  source {c}: sigma [{unit}] = {fmt(ln['intercept'], '.4g')} + {fmt(ln['slope'], '.4g')} "
-            f"* f_laser ({ln['n']} settings)"
+            f"  source {c}: sigma [{unit}] = {fmt(ln['intercept'], '.4g')} + ({fmt(ln['slope'], '.4g')} "
+            f"+- {fmt(ln['slope_se'], '.2g')}) * f_laser ({ln['n']} settings, weighted by their SEs{fit})"
         )
     return 0

@@ -85,6 +85,8 @@ def run(args: argparse.Namespace) -> int:
                 f"  {c} fc [Hz] = {fmt(ln['intercept'], '.4g')} + {fmt(ln['slope'], '.4g')} * f_laser"
                 f"  (R^2 {fmt(ln['r2'], '.3f')}, {ln['n']} settings)"
             )
+        if "warning" in cal["r_c"]:
+            print(f"  note: {cal['r_c']['warning']}")
     for n in doc["notes"]:
         print(f"  note: {n}")
     print(f"  report: {Path(args.out) / 'campaign.html'}")

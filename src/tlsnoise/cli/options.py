@@ -43,24 +43,7 @@ def add_simulation_options(p: argparse.ArgumentParser) -> None:
         metavar="MM",
         help="move the panel along its normal by MM millimetres (a second epoch for tlsnoise deform)",
     )
-    n = p.add_argument_group("noise: sigma (sqrt(R) FN + sqrt(1-R) WN) per channel")
-    n.add_argument("--sigma-range", type=nonneg_float, default=0.3, help="range sd [mm] (default 0.3)")
-    n.add_argument("--sigma-angle", type=nonneg_float, default=2.0, help="angle sd [arcsec] (default 2)")
-    n.add_argument("--sigma-phi", type=nonneg_float, default=None, help="vertical-angle sd [arcsec]")
-    n.add_argument("--sigma-lam", type=nonneg_float, default=None, help="horizontal-angle sd [arcsec]")
-    # one naming scheme: --sigma-*, --fn-share-*, --hurst; the first names (--R-*, --H, --d) still work
-    for ch, name, default in (("range", "R_range", 0.5), ("phi", "R_phi", 0.6), ("lam", "R_lam", 0.55)):
-        n.add_argument(
-            f"--fn-share-{ch}",
-            f"--R-{ch}",
-            dest=name,
-            type=finite_float,
-            default=default,
-            help=f"flicker share of the {ch} noise variance (0..1, default {default})",
-        )
-    n.add_argument(
-        "--hurst", "--H", dest="H", type=open_fraction, default=0.95, help="Hurst exponent of the fGn"
-    )
+    n = add_noise_options(p, "noise: sigma (sqrt(R) FN + sqrt(1-R) WN) per channel", nonneg_float)
     n.add_argument(
         "--fn-d",
         "--d",
@@ -68,14 +51,6 @@ def add_simulation_options(p: argparse.ArgumentParser) -> None:
         type=finite_float,
         default=None,
         help="use power-law FN with this d instead",
-    )
-    n.add_argument("--rho", type=finite_float, default=0.0, help="correlation of the phi/lam FN parts")
-    n.add_argument(
-        "--range-incidence",
-        type=finite_float,
-        default=0.0,
-        metavar="KAPPA",
-        help="range noise grows as (cos incidence)^-KAPPA (default 0; 1 = Soudarissanane's 1/cos)",
     )
     n.add_argument(
         "--range-intensity",
@@ -95,6 +70,97 @@ def add_simulation_options(p: argparse.ArgumentParser) -> None:
     o.add_argument("--seed", type=int_at_least(0), default=0, help="random seed (default 0)")
 
 
+# the noise simulate draws and plan assumes unless told otherwise (one set of defaults for both)
+NOISE_DEFAULTS = {"sigma_range_mm": 0.3, "sigma_angle_arcsec": 2.0, "H": 0.95}
+FN_SHARE_DEFAULTS = {"range": 0.5, "phi": 0.6, "lam": 0.55}
+
+
+def add_noise_options(p: argparse.ArgumentParser, title: str, sigma_type: Any) -> Any:
+    """The noise of the three channels, spelt the same in ``simulate`` and ``plan``: ``--sigma-*``,
+    ``--fn-share`` (all channels) and ``--fn-share-*``, ``--hurst``, ``--rho``, ``--range-incidence``.
+    The first names (``--R-*``, ``--H``) still work.  Returns the argument group."""
+    n = p.add_argument_group(title)
+    d = NOISE_DEFAULTS
+    n.add_argument(
+        "--sigma-range", type=sigma_type, default=d["sigma_range_mm"], help="range sd [mm] (default 0.3)"
+    )
+    n.add_argument(
+        "--sigma-angle",
+        type=sigma_type,
+        default=d["sigma_angle_arcsec"],
+        help="sd of both angles [arcsec] (default 2)",
+    )
+    n.add_argument("--sigma-phi", type=sigma_type, default=None, help="vertical-angle sd [arcsec]")
+    n.add_argument("--sigma-lam", type=sigma_type, default=None, help="horizontal-angle sd [arcsec]")
+    n.add_argument(
+        "--fn-share",
+        dest="fn_share",
+        type=finite_float,
+        default=None,
+        help="flicker share of the noise variance of every channel (0..1); --fn-share-* override it",
+    )
+    for ch, default in FN_SHARE_DEFAULTS.items():
+        n.add_argument(
+            f"--fn-share-{ch}",
+            f"--R-{ch}",
+            dest=f"R_{ch}",
+            type=finite_float,
+            default=None,
+            help=f"flicker share of the {ch} noise variance (0..1, default {default})",
+        )
+    n.add_argument(
+        "--hurst",
+        "--H",
+        dest="H",
+        type=open_fraction,
+        default=d["H"],
+        help=f"Hurst exponent of the fGn (default {d['H']})",
+    )
+    n.add_argument(
+        "--rho", type=finite_float, default=0.0, help="correlation of the phi/lam FN parts (-1..1, default 0)"
+    )
+    n.add_argument(
+        "--range-incidence",
+        type=finite_float,
+        default=0.0,
+        metavar="KAPPA",
+        help="range noise grows as (cos incidence)^-KAPPA (default 0; 1 = Soudarissanane's 1/cos)",
+    )
+    return n
+
+
+def fn_shares(args: argparse.Namespace) -> dict[str, float]:
+    """Flicker share per channel: ``--fn-share-*``, else ``--fn-share``, else the default."""
+    out = {}
+    for ch, default in FN_SHARE_DEFAULTS.items():
+        v, option = getattr(args, f"R_{ch}"), f"--fn-share-{ch}"
+        if v is None:
+            v, option = (default, "") if args.fn_share is None else (args.fn_share, "--fn-share")
+        if not 0.0 <= v <= 1.0:
+            raise TlsnoiseError(f"the flicker share R must lie in [0, 1], got {v}", field=option)
+        out[ch] = v
+    return out
+
+
+def channel_noise(args: argparse.Namespace, d: float | None = None) -> dict[str, Any]:
+    """The three channels' :class:`~tlsnoise.simulation.ChannelNoise` from the noise options, each
+    checked (a share outside [0, 1] names its field)."""
+    from ..simulation import ChannelNoise
+
+    s_phi, s_lam = angle_sds(args)
+    R = fn_shares(args)
+    noise = {
+        "r": ChannelNoise(args.sigma_range * MM, R["range"], args.H, d),
+        "phi": ChannelNoise(s_phi * ARCSEC, R["phi"], args.H, d),
+        "lam": ChannelNoise(s_lam * ARCSEC, R["lam"], args.H, d),
+    }
+    for name, c in noise.items():
+        c.validate(name)
+    if not -1.0 <= args.rho <= 1.0:
+        raise TlsnoiseError(f"must lie in [-1, 1], got {args.rho}", field="--rho")
+    return noise
+
+
 def angle_sds(args: argparse.Namespace) -> tuple[float, float]:
     """``--sigma-phi`` and ``--sigma-lam`` [arcsec], each ``--sigma-angle`` when not given."""
     s_phi = args.sigma_angle if args.sigma_phi is None else args.sigma_phi
@@ -103,14 +169,9 @@ def angle_sds(args: argparse.Namespace) -> tuple[float, float]:
 
 
 def scenario_from_args(args: argparse.Namespace) -> Any:
-    from ..simulation import ChannelNoise, PanelScenario
+    from ..simulation import PanelScenario
 
-    s_phi, s_lam = angle_sds(args)
-    noise = {
-        "r": ChannelNoise(args.sigma_range * MM, args.R_range, args.H, args.d),
-        "phi": ChannelNoise(s_phi * ARCSEC, args.R_phi, args.H, args.d),
-        "lam": ChannelNoise(s_lam * ARCSEC, args.R_lam, args.H, args.d),
-    }
+    noise = channel_noise(args, args.d)
     return PanelScenario(
         preset=None if args.f_laser is not None else args.preset,
         f_laser_hz=args.f_laser,

@@ -10,8 +10,8 @@ import math
 from typing import Any
 
 from ..units import ARCSEC, DEG, MM
-from .options import angle_sds, fmt
-from .types import finite_float, fraction, open_fraction, positive_float
+from .options import add_noise_options, channel_noise, fmt, print_json
+from .types import positive_float
 
 HELP = "which targets identify the range and encoder noise: expected standard errors before scanning"
 
@@ -45,27 +45,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="D,W,H,YAW,PITCH",
         help="a planned target: distance, width, height [m], yaw, pitch [deg]; repeat for several",
     )
-    p.add_argument(
-        "--sigma-range", type=positive_float, default=0.3, help="assumed range sd [mm] (default 0.3)"
-    )
-    p.add_argument(
-        "--sigma-angle", type=positive_float, default=2.0, help="assumed angle sd [arcsec] (default 2)"
-    )
-    p.add_argument("--sigma-phi", type=positive_float, help="assumed vertical-angle sd [arcsec]")
-    p.add_argument("--sigma-lam", type=positive_float, help="assumed horizontal-angle sd [arcsec]")
-    p.add_argument(
-        "--fn-share", type=fraction, default=0.5, help="assumed flicker share of every source (default 0.5)"
-    )
-    p.add_argument("--hurst", type=open_fraction, default=0.9, help="assumed Hurst exponent (default 0.9)")
-    p.add_argument("--rho", type=finite_float, default=0.0, help="assumed phi/lam flicker correlation")
-    p.add_argument(
-        "--range-incidence",
-        type=finite_float,
-        default=0.0,
-        metavar="KAPPA",
-        help="assume range noise growing as (cos incidence)^-KAPPA, estimated with the rest (default 0: "
-        "constant range noise)",
-    )
+    add_noise_options(p, "assumed noise (the same names and defaults as tlsnoise simulate)", positive_float)
     p.add_argument(
         "--range-model",
         choices=["auto", "constant"],
@@ -73,20 +53,24 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="auto (default): as analyze, angles are confounded where range noise growing with "
         "incidence would take their place; constant: the range noise does not depend on incidence",
     )
-    p.add_argument("--json", dest="json_out", help="also write the plan to this JSON file")
+    p.add_argument("--json", action="store_true", help="print the plan as JSON instead of text")
+    p.add_argument("--json-out", metavar="FILE", help="also write the plan to this JSON file")
+    p.add_argument("--force", action="store_true", help="replace an existing --json-out file")
 
 
 def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from ..errors import TlsnoiseError
     from ..io.atomic import write_json
-    from ..simulation import ChannelNoise
     from ..simulation.plan import plan_targets
 
-    s_phi, s_lam = angle_sds(args)
-    noise = {
-        "r": ChannelNoise(args.sigma_range * MM, args.fn_share, args.hurst),
-        "phi": ChannelNoise(s_phi * ARCSEC, args.fn_share, args.hurst),
-        "lam": ChannelNoise(s_lam * ARCSEC, args.fn_share, args.hurst),
-    }
+    noise = channel_noise(args)
+    if args.json_out and Path(args.json_out).exists() and not args.force:
+        raise TlsnoiseError(
+            "exists; tlsnoise plan does not replace a file it may not have written (--force replaces it)",
+            path=args.json_out,
+        )
     plan = plan_targets(
         args.target,
         noise,
@@ -98,6 +82,9 @@ def run(args: argparse.Namespace) -> int:
     )
     if args.json_out:
         write_json(args.json_out, plan)
+    if args.json:
+        print_json(plan)
+        return 0
     setting = f"f_laser = {args.f_laser:.0f} Hz" if args.f_laser else f"preset {args.preset}"
     print(f"plan at {setting}: {plan['n_points']} points in {plan['n_segments']} line segments")
     for i, t in enumerate(plan["targets"], 1):

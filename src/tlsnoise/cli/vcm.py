@@ -69,6 +69,11 @@ def run(args: argparse.Namespace) -> int:
     if not all(np.isfinite(v).all() for v in data.values()):
         raise TlsnoiseError("the covariance has non-finite entries (a sigma out of range?)", path=args.model)
     data["channels"] = np.array(chans)
+    # SI inside and in the file: the range in metres, the angles in radians
+    data["channel_units"] = np.array(["m" if c == "r" else "rad" for c in chans])
+    data["units"] = np.array(
+        "SI: entry (i, j) in unit_i * unit_j of channel_units (m^2 for range, rad^2 for angles, m rad across)"
+    )
     data["ordering"] = np.array(args.ordering if dense else "blocks (k, k, n): first columns")
     with files, open(files.tmp(out), "wb") as fh:
         if out.suffix.lower() == ".npz":

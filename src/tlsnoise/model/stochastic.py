@@ -190,7 +190,22 @@ class StochasticModel:
         self, n: int, channels: tuple[str, ...] = CHANNELS, ordering: str = "channel"
     ) -> NDArray[np.float64]:
         """The full matrix, ordered by channel (all r, then all phi, ...) or by point (r, phi, lam of
-        each point in turn)."""
+        each point in turn).
+
+        Examples
+        --------
+        Range noise 0.3 mm, half of it fGn with H 0.9 (corrected Eq. 7): the lag-1 correlation is
+        ``R gamma_H(1) = 0.5 * (2^(2H) - 2) / 2``.
+
+        >>> m = StochasticModel.from_dict(
+        ...     {"schema": "tlsnoise.model/2", "sources": {"r": {"sigma": 3e-4, "R": 0.5, "H": 0.9}}}
+        ... )
+        >>> S = m.dense(4, ("r",))
+        >>> S.shape, round(float(S[0, 0]) * 1e6 / 9e-2, 12)  # variance [m^2]: 0.3 mm squared
+        ((4, 4), 1.0)
+        >>> round(float(S[0, 1] / S[0, 0]), 5), round(0.5 * (2**1.8 - 2) / 2, 5)
+        (0.37055, 0.37055)
+        """
         S = self.operator(n, channels).dense()
         if ordering == "channel":
             return S

@@ -150,6 +150,7 @@ def analyze_points(
     series_required: bool = True,
     pooled: bool = True,
     plane: PlaneAnalysis | None = None,
+    options_record: dict[str, Any] | None = None,
 ) -> AnalysisResult:
     """The pipeline from the region's points on: plane, series, noise, aggregation.
 
@@ -250,6 +251,9 @@ def analyze_points(
         "range_model": range_model,
         "prior_rescale": rescale,
         "f_laser_source": f_source,
+        # the options as asked (AnalysisOptions.to_dict, from pipeline_kwargs): result.json's
+        # options read back with AnalysisOptions.from_dict
+        **(options_record or {}),
     }
     say("sources")
     done = side.results()

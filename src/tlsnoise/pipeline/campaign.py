@@ -37,12 +37,13 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 from .._version import __version__
 from ..errors import TlsnoiseError
+from .options import CLI_DEFAULTS, AnalysisOptions
 
 __all__ = ["SCHEMA", "Campaign", "Setting", "read_campaign", "run_campaign", "setting_kwargs"]
 
@@ -73,25 +74,12 @@ OPTIONS: dict[str, tuple[tuple[type, ...], Any, str]] = {
     "report": ((bool,), lambda v: True, "true or false"),
     "rescale_prior": ((bool,), lambda v: True, "true or false"),
 }
+# the defaults: those of AnalysisOptions (one definition), in the CLI's units, and the campaign's own
 DEFAULTS: dict[str, Any] = {
-    "sigma_range": 0.3,
-    "sigma_range_ppm": 0.0,
-    "sigma_angle": 2.0,
-    "sigma_phi": None,
-    "sigma_lam": None,
-    "observations": "polar",
-    "gaps": "keep",
-    "max_gap": 3,
-    "min_length": 128,
-    "detrend": "constant",
-    "paper_method": "time",
-    "zero_phase": False,
-    "debiased": False,
-    "range_model": "auto",
-    "seed": 0,
+    **CLI_DEFAULTS,
+    **{f.name: f.default for f in fields(AnalysisOptions) if f.name in OPTIONS},
     "auto_threshold": 5.0,
     "report": True,
-    "rescale_prior": False,
 }
 SETTING_KEYS = {"name", "preset", "f_laser", "scans", "target", "options"}
 TOP_KEYS = {"title", "options", "setting"}
@@ -219,7 +207,6 @@ def setting_kwargs(setting: Setting) -> dict[str, Any]:
     """The keyword arguments of :func:`tlsnoise.pipeline.analysis.analyze_targets` for a setting,
     through :class:`~tlsnoise.pipeline.options.AnalysisOptions` (units converted there: mm, arcsec
     and ppm to metres, radians and fractions)."""
-    from .options import AnalysisOptions
 
     o = {k: v for k, v in setting.options.items() if k not in ("report", "auto_threshold")}
     return AnalysisOptions.from_cli_units({**o, "f_laser": setting.f_laser}).pipeline_kwargs()

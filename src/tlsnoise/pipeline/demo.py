@@ -23,6 +23,7 @@ from ..report.residuals import residual_channels_view
 from ..simulation import PanelScenario, simulate_panel, write_simulation
 from ..units import ARCSEC
 from .analysis import TargetSpec, analyze_targets
+from .options import AnalysisOptions
 
 DEG = math.pi / 180
 
@@ -90,7 +91,8 @@ def run_demo(
             paths.update({f"{name}_{k}": v for k, v in p.items()})
             specs.append(TargetSpec(str(p["ptx"]), name=name))
         f_laser = sims[0].truth["f_laser_hz"]
-        res = analyze_targets(specs, f_laser=f_laser, seed=targets[0][1].seed)
+        opts = AnalysisOptions(f_laser=f_laser, seed=targets[0][1].seed)
+        res = analyze_targets(specs, **opts.pipeline_kwargs())
         # the scans' paths once the folder is committed (they were read from the staging folder)
         final = {str(p): str(out / "scan" / Path(p).name) for p in (s.path for s in specs)}
         res = replace(

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, field, fields, replace
+from pathlib import Path
 from typing import Any
 
 from ..choices import RANGE_MODELS
@@ -18,7 +19,7 @@ from ..errors import TlsnoiseError
 from ..extraction.target import PolarPrior
 from ..units import ARCSEC, MM
 
-__all__ = ["CLI_DEFAULTS", "AnalysisOptions"]
+__all__ = ["CLI_DEFAULTS", "RUN_RECORD", "AnalysisOptions"]
 
 CHOICES = {
     "gaps": ("keep", "split", "concat"),
@@ -118,7 +119,18 @@ class AnalysisOptions:
     def from_cli_units(cls, values: dict[str, Any]) -> AnalysisOptions:
         """From the names and units of the command line and campaign files (``sigma_range`` in mm,
         ``sigma_range_ppm`` in ppm, ``sigma_angle``, ``sigma_phi``, ``sigma_lam`` in arcseconds, the
-        rest as :class:`AnalysisOptions`); missing names take their defaults."""
+        rest as :class:`AnalysisOptions`); missing names take their defaults.
+
+        Examples
+        --------
+        >>> o = AnalysisOptions.from_cli_units({"sigma_range": 0.5, "sigma_angle": 2.0, "preset": "SH"})
+        >>> round(o.prior.range_a * 1e3, 6), round(o.prior.phi * 206264.806, 4)  # mm, arcsec
+        (0.5, 2.0)
+        >>> AnalysisOptions.from_cli_units({"min_lenght": 64})
+        Traceback (most recent call last):
+        ...
+        tlsnoise.errors.TlsnoiseError: field 'min_lenght': unknown option (expected one of ...)
+        """
         v = {**CLI_DEFAULTS, **values}
         s_phi = v["sigma_phi"] if v.get("sigma_phi") is not None else v["sigma_angle"]
         s_lam = v["sigma_lam"] if v.get("sigma_lam") is not None else v["sigma_angle"]
@@ -151,13 +163,48 @@ class AnalysisOptions:
 
         d = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "preset"}
         d["f_laser"] = resolve_f_laser(self.preset, self.f_laser)
+        d["options_record"] = self.to_dict()  # what result.json's options hold
         return d
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON view (SI units; the prior as :meth:`PolarPrior.to_dict`)."""
+        """JSON view (SI units; the prior as :meth:`PolarPrior.to_dict`): the keys of
+        ``result.json``'s ``options`` besides what the run records (:data:`RUN_RECORD`)."""
         d = asdict(self)
         d["prior"] = self.prior.to_dict()
         return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> AnalysisOptions:
+        """The inverse of :meth:`to_dict`; also reads ``result.json``'s ``options`` (whose
+        :data:`RUN_RECORD` keys, what the run found, are skipped).  An unknown key is an error."""
+        if not isinstance(d, dict):
+            raise TlsnoiseError("expected a table of options", field="options")
+        known = {f.name for f in fields(cls)}
+        for k in d:
+            if k not in known and k not in RUN_RECORD:
+                raise TlsnoiseError(f"unknown option (expected one of {', '.join(sorted(known))})", field=k)
+        kw = {k: v for k, v in d.items() if k in known}
+        if "prior" in kw:
+            p, keys = kw["prior"], ("range_a_m", "range_b", "phi_rad", "lam_rad")
+            if not (isinstance(p, dict) and all(k in p for k in keys)):
+                raise TlsnoiseError(f"expected a table with {', '.join(keys)}", field="prior")
+            kw["prior"] = PolarPrior(*(p[k] for k in keys))
+        return cls(**kw)
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> AnalysisOptions:
+        """From a TOML file of options in the command line's names and units (the ``[options]``
+        table of a campaign file, at the top level: ``sigma_range = 0.3`` [mm], ``sigma_angle`` [arcsec],
+        ``min_length = 64``, ``preset = "SH"``, ...); a dash in a name is read as an underscore.
+        Errors name the file and the option."""
+        from .targets import read_toml
+
+        doc = read_toml(Path(path), "the options file")
+        values = {k.replace("-", "_"): v for k, v in doc.items()}
+        try:
+            return cls.from_cli_units(values)
+        except TlsnoiseError as exc:
+            raise TlsnoiseError(exc.message, path=str(path), field=exc.field) from exc
 
 
 # the command line's and campaign files' names and defaults, in their units
@@ -169,3 +216,6 @@ CLI_DEFAULTS: dict[str, Any] = {
     "sigma_lam": None,
 }
 CLI_ONLY = set(CLI_DEFAULTS)
+# what result.json's options hold besides AnalysisOptions.to_dict: what the run found or was given
+# with the scans
+RUN_RECORD = frozenset({"region", "prior_rescale", "f_laser_source", "targets"})

@@ -161,10 +161,16 @@ def render_campaign(doc: dict[str, Any], figure_png: bytes | None = None) -> str
                 if ln and ln.get("slope") is not None:
                     rows.append(_line_row(f"source {c} {q}", ln, u, sc))
         parts.append(
-            "<p>Straight lines a + b f_laser by ordinary least squares over the settings "
-            "(source parameters over the settings that identify them; <code>n</code> settings per "
-            "line). <code>tlsnoise calibrate --predict</code> evaluates them at another setting.</p>"
+            "<p>Straight lines a + b f_laser over the settings: ordinary least squares for the "
+            "per-line statistics; for the source parameters (over the settings that identify them) "
+            "weighted least squares with each setting's SE, the SEs of a and b propagated from "
+            "them and widened where the scatter exceeds them. <code>n</code> settings per "
+            "line; <code>tlsnoise calibrate --predict</code> evaluates them at another setting.</p>"
         )
+        lines = [cal["r_c"], *(ln for qs in cal["channels"].values() for ln in qs.values())]
+        lines += [ln for qs in (cal.get("sources") or {}).values() for ln in qs.values()]
+        for w in dict.fromkeys(ln["warning"] for ln in lines if ln and ln.get("warning")):
+            parts.append(f"<div class='warn'>{html.escape(w)}.</div>")
         parts.append(htable(["quantity", "intercept a", "slope b", "R^2", "n"], rows, "calibration"))
     parts.append("</body></html>")
     return "\n".join(parts)

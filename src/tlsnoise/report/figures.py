@@ -392,9 +392,10 @@ def calibration_figure(cal: dict[str, Any]) -> Figure:
 
 
 def preview_figure(ov: Any, title: str = "") -> Figure:
-    """The grid of a scan as an image (columns across, rows down as the mirror turns), the region
-    outlined in white and the candidate planes numbered, with angle ticks in degrees on the top
-    (lam of each column) and right (phi of each row) axes; from a
+    """The grid of a scan as an image (columns across, rows along the line), up in the image up in
+    the scene (the rows nearest the zenith at the top, whichever way the file orders them), the
+    region outlined in white and the candidate planes numbered, with angle ticks in degrees on the
+    top (lam of each column) and right (phi of each row) axes; from a
     :class:`~tlsnoise.extraction.roi.RegionOverview`."""
     n_cols, n_rows = ov.image.shape
     fig = _figure(figsize=(11, 7))
@@ -418,6 +419,10 @@ def preview_figure(ov: Any, title: str = "") -> Figure:
         (c0, c1), (r0, r1) = c.cols, c.rows
         ax.add_patch(_rectangle((c0 - 0.5, r0 - 0.5), c1 - c0, r1 - r0))
         ax.text(c0, r0, f" {i}", color="red", fontsize=14, fontweight="bold", va="top")
+    phi = np.asarray(ov.phi_of_row, float)
+    ok = np.flatnonzero(np.isfinite(phi))
+    if ok.size >= 2 and phi[ok[-1]] < phi[ok[0]]:  # row 0 farthest from the zenith: draw it at the bottom
+        ax.set_ylim(-0.5, n_rows - 0.5)
     ax.set_xlabel("column (scanning line)")
     ax.set_ylabel("row (time index within the line)")
     ax.set_title(title or "candidate planes numbered; region outlined in white", fontsize=10)

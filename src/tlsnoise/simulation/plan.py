@@ -86,6 +86,17 @@ def plan_targets(
     dict
         ``targets`` (with their point counts), ``sources`` (``se``, ``identified`` per parameter at
         the assumed values), ``cross``, ``assumed``.
+
+    Examples
+    --------
+    One facing panel at 10 m identifies the range noise; the angles need tilted targets.
+
+    >>> from tlsnoise.simulation import ChannelNoise
+    >>> from tlsnoise.simulation.plan import PlannedTarget, plan_targets
+    >>> noise = {c: ChannelNoise(s, 0.5, 0.95) for c, s in (("r", 3e-4), ("phi", 1e-5), ("lam", 1e-5))}
+    >>> plan = plan_targets([PlannedTarget(10.0, 0.5, 0.5, 0.0, 0.0)], noise, "SH")
+    >>> [plan["sources"][c]["identified"]["sigma"] for c in ("r", "phi", "lam")]
+    [True, False, False]
     """
     if not targets:
         raise TlsnoiseError("plan needs at least one target", field="target")
