@@ -186,6 +186,7 @@ def test_series_cli_on_white_noise(tmp_path):
         assert doc["adequacy"][c]["flicker_detected"] is False
 
 
+@pytest.mark.slow
 def test_real_floor_says_the_model_does_not_fit(tmp_path):
     """The guide's real-floor example: the CLI and the report say that white + fGn does not fit, with
     the test's p-value, and print no H at the bound as a result."""

@@ -190,6 +190,7 @@ def test_out_folder_protection(tmp_path, analyzed):
     assert (d / "thesis.docx").read_text() == "precious"
 
 
+@pytest.mark.slow
 def test_real_floor_plane_report(tmp_path):
     path = shared_file("pumpAVisualReferenceImage.e57")
     res = run_cli(

@@ -541,3 +541,220 @@ def test_library_validates_its_input():
     assert fit_wn_fgn(x).n.tolist() == [256]  # a plain list of numbers is one series
     assert paper_separation(x).R_fn_tot.shape == (1,)
     assert cross_correlation(x, x).r_c.shape == (1,)
+
+
+# ------------------------------------------------------------------ the third catalogue (issue 29)
+@pytest.fixture(scope="module")
+def third(tmp_path_factory):
+    """Two small panels of one H scan setting, their model, and one EH scan."""
+    tmp = tmp_path_factory.mktemp("third")
+    paths = write_simulation(
+        simulate_panel(PanelScenario(preset="H", width=0.3, height=0.3, seed=3)), tmp / "s"
+    )
+    eh = write_simulation(
+        simulate_panel(PanelScenario(preset="EH", width=0.1, height=0.1, seed=4)), tmp / "eh"
+    )
+    res = run_cli(
+        "analyze", str(paths["ptx"]), "--out", str(tmp / "m"), "--quiet", "--no-report", "--min-length", "64"
+    )
+    assert res.returncode == 0, res.stderr
+    return paths["ptx"], eh["ptx"], tmp / "m" / "model.json"
+
+
+def test_plan_never_replaces_a_file_and_refuses_what_it_cannot_plan(tmp_path):
+    """Items 1, 10, 14: an existing --json-out is kept; H 0.5, rho 1.5, targets at the scanner,
+    absurd noise and frequencies give one line naming the option, no traceback."""
+    notes = tmp_path / "notes.txt"
+    notes.write_text("mine")
+    expect_error(run_cli("plan", "--target=20,0.5,0.5,0,0", "--json-out", str(notes)), "exists", "--force")
+    expect_error(run_cli("plan", "--target=20,0.5,0.5,0,0", "--json-out", str(tmp_path)), "exists")
+    assert notes.read_text() == "mine"
+    cases = [
+        (["--hurst", "0.5"], "--hurst"),
+        (["--rho", "1.5"], "--rho"),
+        (["--range-incidence", "1e6"], "--range-incidence"),
+        (["--sigma-range", "1e300"], "--sigma-range"),
+        (["--sigma-angle", "1e-300"], "--sigma-phi"),
+        (["--f-laser", "1e300"], "grid cells"),
+        (["--target=1e-9,0.5,0.5,0,0"], "within 10 % of the scanner"),
+        (["--target=0.5,5,5,0,0"], "within 10 % of the scanner"),
+    ]
+    for extra, needle in cases:
+        expect_error(run_cli("plan", "--target=20,0.5,0.5,0,0", *extra), needle)
+
+
+def test_targets_file_refuses_unknown_tables_fifos_and_non_booleans(tmp_path, third):
+    """Items 6, 8, 15: an unknown top-level table, auto_plane = "no", and a FIFO as the targets file."""
+    scan = third[0]
+    t = tmp_path / "t.toml"
+    t.write_text(f'[[tagret]]\nscan = "{scan}"\n[[target]]\nscan = "{scan}"\n')
+    expect_error(run_cli("analyze", "--targets", str(t), "--out", str(tmp_path / "o")), "tagret", str(t))
+    t.write_text(f'[[target]]\nscan = "{scan}"\nauto_plane = "no"\n')
+    expect_error(
+        run_cli("analyze", "--targets", str(t), "--out", str(tmp_path / "o")), "auto_plane", "true or false"
+    )
+    fifo = tmp_path / "fifo.toml"
+    os.mkfifo(fifo)
+    res = subprocess.run(
+        [*tlsnoise_exe(), "analyze", "--targets", str(fifo), "--out", str(tmp_path / "o")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    expect_error(res, "not a regular file")
+    res = subprocess.run(
+        [*tlsnoise_exe(), "campaign", str(fifo), "--out", str(tmp_path / "c")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    expect_error(res, "not a regular file")
+    assert not (tmp_path / "o").exists() and not (tmp_path / "c").exists()
+
+
+@pytest.mark.parametrize(
+    ("setting", "needle"),
+    [
+        ("f_laser = inf", "positive frequency"),
+        ('preset = "H"\n[setting.options]\nmin-length = 64\nmin_length = 32', "given twice"),
+    ],
+)
+def test_campaign_values(tmp_path, third, setting, needle):
+    c = tmp_path / "c.toml"
+    c.write_text(f'[[setting]]\nname = "a"\nscans = ["{third[0]}"]\n{setting}\n')
+    expect_error(run_cli("campaign", str(c), "--out", str(tmp_path / "K")), needle, str(c))
+
+
+def test_the_same_points_twice_are_refused(tmp_path, third):
+    """Item 4: the same file twice, a copy, overlapping regions of one scan; disjoint regions run."""
+    scan = third[0]
+    copy = tmp_path / "copy.ptx"
+    copy.write_bytes(Path(scan).read_bytes())
+    for args in ([str(scan), str(scan)], [str(scan), str(copy)]):
+        expect_error(
+            run_cli("analyze", *args, "--out", str(tmp_path / "o"), "--min-length", "64"), "share", "points"
+        )
+    t = tmp_path / "t.toml"
+    t.write_text(
+        f'[[target]]\nscan = "{scan}"\ncols = "0:60"\n[[target]]\nscan = "{scan}"\ncols = "40:120"\n'
+    )
+    expect_error(
+        run_cli("analyze", "--targets", str(t), "--out", str(tmp_path / "o"), "--min-length", "64"),
+        "share",
+        "do not overlap",
+    )
+    c = tmp_path / "c.toml"
+    c.write_text(f'[[setting]]\nname = "a"\npreset = "H"\nscans = ["{scan}", "{copy}"]\n')
+    expect_error(run_cli("campaign", str(c), "--out", str(tmp_path / "K")), "share")
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_region_of_one_line_is_refused(tmp_path, third):
+    """Item 5: one column determines no plane (it gave a plane 90 degrees off with exit 0)."""
+    res, out = analyze(tmp_path, third[0], "--cols", "5:6", "--min-length", "64")
+    expect_error(res, "1 scanning line", "does not determine a plane")
+    assert not out.exists()
+
+
+def test_mixed_settings_are_refused(tmp_path, third):
+    """Item 11: an H and an EH scan in one model even with --preset, and as the two epochs of deform."""
+    h, eh, model = third
+    t = tmp_path / "t.toml"
+    t.write_text(f'[[target]]\nscan = "{h}"\n[[target]]\nscan = "{eh}"\n')
+    res = run_cli("analyze", "--targets", str(t), "--out", str(tmp_path / "o"), "--preset", "H")
+    expect_error(res, "different settings")
+    expect_error(run_cli("deform", str(h), str(eh), "--model", str(model)), "different settings")
+
+
+def test_deform_model_checks(tmp_path, third):
+    """Items 9 and 14: estimation.cov not positive semi-definite or with a name twice; a model without
+    the angles; an origin that is not a table of origins."""
+    h, _, model = third
+    doc = json.loads(Path(model).read_text())
+    names = doc["estimation"]["names"]
+    k = len(names)
+    bad = []
+    d = json.loads(json.dumps(doc))
+    d["estimation"]["cov"] = [[1.0 if i == j else 2.0 for j in range(k)] for i in range(k)]
+    bad.append((d, ("estimation.cov", "not positive semi-definite")))
+    d = json.loads(json.dumps(doc))
+    d["estimation"]["names"] = [names[0], *names[:-1]]
+    bad.append((d, ("estimation.names", "more than once")))
+    d = json.loads(json.dumps(doc))
+    for c in ("phi", "lam"):
+        d["sources"].pop(c)
+    d["estimation"] = None
+    bad.append((d, ("has no phi, lam",)))
+    d = json.loads(json.dumps(doc))
+    d["sources"]["r"]["origin"] = "bogus"
+    bad.append((d, ("sources.r.origin",)))
+    for i, (d, needles) in enumerate(bad):
+        p = tmp_path / f"m{i}.json"
+        p.write_text(json.dumps(d))
+        for cmd in (["deform", str(h), str(h)], ["adjust", str(h)]):
+            expect_error(run_cli(*cmd, "--model", str(p)), str(p), *needles)
+
+
+def test_deform_draws_are_checked_against_the_memory_budget(third):
+    """Item 13: --draws 100000000 is refused before the draws are allocated."""
+    h, _, model = third
+    expect_error(
+        run_cli("deform", str(h), str(h), "--model", str(model), "--draws", "100000000"),
+        "memory budget",
+        "--draws",
+    )
+
+
+@pytest.mark.parametrize("scale", [1e300, 1e-300])
+def test_series_out_of_floating_point_range(tmp_path, scale):
+    """Item 14: a series scaled by 1e300 or 1e-300 gave KeyError 'milhoj_p' (and exit 0 with --json)."""
+    p = tmp_path / "s.csv"
+    x = np.random.default_rng(3).standard_normal((200, 1)) * scale
+    np.savetxt(p, x, delimiter=",", header="r", comments="")
+    for extra in ([], ["--json"]):
+        expect_error(run_cli("series", str(p), *extra), str(p), "'r'", "unit")
+
+
+def test_series_answer_does_not_depend_on_the_unit(tmp_path):
+    """The reason the range above is safe: the same series at 1e-90 and 1e90 gives the same answer."""
+    from tlsnoise.noise.generators import fgn
+
+    rng = np.random.default_rng(3)
+    x = (0.8 * fgn(0.9, 500, 1, rng) + 0.6 * rng.standard_normal((1, 500))).T
+    out = []
+    for s in (1e-90, 1.0, 1e90):
+        p = tmp_path / f"s{s:g}.csv"
+        np.savetxt(p, x * s, delimiter=",", header="r", comments="")
+        res = run_cli("series", str(p), "--json")
+        assert res.returncode == 0, res.stderr
+        jf = json.loads(res.stdout)["channels"]["r"]["joint_wn_fgn"]
+        out.append([jf["R_fn_tot"], jf["H"], jf["sigma2_wn"] / s**2, jf["sigma2_fn"] / s**2])
+    assert out[1][1] is not None and 0.6 < out[1][1] < 1  # the flicker is seen
+    for o in (out[0], out[2]):  # within the optimiser's tolerance (1e-6 seen), far inside the SEs
+        assert o == pytest.approx(out[1], rel=1e-4)
+
+
+def test_a_scan_that_changes_while_read_is_refused(tmp_path, third, monkeypatch):
+    """Item 3: the file's size, time or inode before and after the read differ: an error, not a plane
+    from two versions."""
+    from tlsnoise.errors import TlsnoiseError
+    from tlsnoise.pipeline import analysis, stream
+
+    scan = tmp_path / "s.ptx"
+    scan.write_bytes(Path(third[0]).read_bytes())
+    real = stream.stream_points
+
+    def writer_meanwhile(path, *a, **k):
+        out = real(path, *a, **k)
+        with open(path, "ab") as fh:  # another program appends while we read
+            fh.write(b"\n")
+        return out
+
+    monkeypatch.setattr(stream, "stream_points", writer_meanwhile)
+    with pytest.raises(TlsnoiseError, match="changed while it was read"):
+        analysis.read_points(scan)
+    from tlsnoise.io import read_scan, unchanged_while_read
+
+    read_scan(scan)  # unchanged: reads
+    with pytest.raises(TlsnoiseError, match="changed while it was read"), unchanged_while_read(scan):
+        scan.write_bytes(scan.read_bytes() + b"\n")

@@ -100,6 +100,31 @@ def test_unchanged_settings_are_reused_and_changed_ones_rerun(done, scans, tmp_p
     assert (out / "H" / "result.json").stat().st_mtime_ns != stamps["H"]
 
 
+def test_a_setting_missing_an_output_is_analysed_again(done, scans):
+    """A setting is reused only when every file its manifest lists is there unchanged (a deleted
+    model.json was "reused unchanged", and campaign.html linked to what was gone)."""
+    out, _ = done
+    (out / "EH" / "model.json").unlink()
+    stamp = (out / "UH" / "result.json").stat().st_mtime_ns
+    camp = read_campaign(scans / "campaign.toml")
+    again = {s["name"]: s["reused"] for s in run_campaign(camp, out, executor="serial")["settings"]}
+    assert again["EH"] is False and again["UH"] is True and again["SH"] is True
+    assert (out / "EH" / "model.json").is_file()
+    assert (out / "UH" / "result.json").stat().st_mtime_ns == stamp
+
+
+def test_one_campaign_at_a_time_per_out(scans, tmp_path):
+    """Two campaigns on one --out mixed their outputs; the second now stops at once naming the first."""
+    from tlsnoise.io.transaction import exclusive_run
+
+    out = tmp_path / "K"
+    with exclusive_run(out, "tlsnoise campaign"):
+        res = run_cli("campaign", str(scans / "campaign.toml"), "--out", str(out))
+        expect_error(res, "another tlsnoise campaign", f"process {os.getpid()}")
+    assert not out.exists()
+    assert not list(tmp_path.glob(".K.tlsnoise-lock"))  # removed when the run ends
+
+
 def test_hash_follows_file_contents(scans, tmp_path):
     camp = read_campaign(scans / "campaign.toml")
     h = task_hash(camp.settings[0])
@@ -175,3 +200,15 @@ def test_foreign_files_are_refused_before_any_work(scans, tmp_path):
     assert (out / "SH" / "result.json").read_text() == "my own notes"
     assert not (out / "EH").exists()
     assert Path(out / "SH").is_dir()
+
+
+def test_an_error_inside_a_setting_names_it(scans, tmp_path):
+    c = tmp_path / "c.toml"
+    c.write_text(
+        f'[[setting]]\nname = "wide"\npreset = "EH"\n[[setting.target]]\nscan = "{scans / "EH.ptx"}"\n'
+        'cols = "0:2"\n'
+    )
+    line = expect_error(
+        run_cli("campaign", str(c), "--out", str(tmp_path / "K")), "setting 'wide': ", "region"
+    )
+    assert line.startswith("tlsnoise: error: setting 'wide': "), line

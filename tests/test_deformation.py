@@ -47,6 +47,7 @@ def test_congruence_test_exact_case():
     assert t["reject"] is False
 
 
+@pytest.mark.slow
 def test_false_alarms_full_versus_diagonal():
     """No movement, correlated range noise (R = 0.6, H = 0.95, 0.3 mm): the diagonal model rejects H0
     far more often than alpha, the full VCM at about alpha (docs/validation_deformation.md: larger run)."""

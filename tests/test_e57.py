@@ -81,6 +81,7 @@ def test_not_an_e57(tmp_path):
         read_scans(p)
 
 
+@pytest.mark.slow
 def test_preview_and_info_help_choose_the_floor(tmp_path):
     """From the real scan to a region with preview/info alone: the largest candidate is the floor,
     and its flags give an analysis that runs."""
@@ -124,6 +125,7 @@ def test_preview_and_info_help_choose_the_floor(tmp_path):
     assert bad.returncode == 2 and ".png" in bad.stderr
 
 
+@pytest.mark.slow
 def test_model_of_the_real_floor_is_usable(tmp_path):
     """The floor (a horizontal target below the scanner) does not let the angle noise into the
     misclosures: the model says so, holds the prior for them, and vcm accepts it.  (The residual

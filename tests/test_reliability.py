@@ -68,6 +68,7 @@ def test_inputs_never_modified(scan_file, tmp_path):
     assert (scan_file.parent / "result.json").is_file()
 
 
+@pytest.mark.slow
 def test_interrupted_run_leaves_old_or_new_outputs(scan_file, tmp_path):
     out = tmp_path / "o"
     base = ["analyze", str(scan_file), "--out", str(out), "--preset", "SH", "--quiet"]

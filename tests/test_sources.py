@@ -200,6 +200,7 @@ def test_incidence_dependent_range_noise_is_not_taken_for_angle_noise():
         assert const.params[s]["sigma"] > 1.5 * A  # what a constant sigma_r would report
 
 
+@pytest.mark.slow
 def test_whittle_estimate_is_near_the_exact_likelihood_maximum():
     """The exact Gaussian likelihood (dense per segment), maximised from the Whittle estimate: the
     estimate lies inside the exact likelihood's 95 % confidence region and each source's sigma

@@ -109,8 +109,12 @@ def test_targets_at_different_laser_frequencies_are_refused(three, tmp_path):
     out = tmp_path / "D"
     res = run_cli("analyze", str(three[0]), str(eh), "--out", str(out), "--quiet")
     expect_error(
-        res, "different laser measuring frequencies", "f.ptx: likely SH", "eh.ptx: likely EH", "--f-laser"
+        res, "different settings", "f.ptx: likely SH", "eh.ptx: likely EH", "each setting on its own"
     )
+    assert not out.exists()
+    # a different angular step is a different setting: --preset (or --f-laser) does not make it one
+    res = run_cli("analyze", str(three[0]), str(eh), "--out", str(out), "--quiet", "--preset", "SH")
+    expect_error(res, "different settings", "eh.ptx: likely EH")
     assert not out.exists()
 
 

@@ -48,6 +48,9 @@ class TlsnoiseError(ValueError):
         self.field = field
         super().__init__(self._format())
 
+    def __reduce__(self):  # across processes with its fields (BaseException pickles args only)
+        return _rebuild, (type(self), self.message, self.path, self.line, self.field)
+
     def _format(self) -> str:
         where = []
         if self.path is not None:
@@ -58,6 +61,10 @@ class TlsnoiseError(ValueError):
             where.append(f"field '{self.field}'")
         prefix = ", ".join(where)
         return f"{prefix}: {self.message}" if prefix else self.message
+
+
+def _rebuild(cls: type, message: str, path: str | None, line: int | None, field: str | None):
+    return cls(message, path=path, line=line, field=field)
 
 
 class TlsnoiseWarning(UserWarning):

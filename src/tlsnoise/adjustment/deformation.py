@@ -159,6 +159,19 @@ def _check_same_target(p1: np.ndarray, p2: np.ndarray, n: np.ndarray) -> None:
             )
 
 
+def _check_same_setting(scan1: Scan, scan2: Scan) -> None:
+    """Two epochs of one test: the same scanner setting (angular step within 2 %), else their noise
+    and its correlation differ and one model cannot describe both."""
+    steps = [s.angular_steps()[0] for s in (scan1, scan2)]
+    if all(v is not None and np.isfinite(v) for v in steps) and abs(steps[0] - steps[1]) > 0.02 * min(steps):
+        raise TlsnoiseError(
+            f"the epochs were scanned at different settings (angular step {steps[0]:.3g} and "
+            f"{steps[1]:.3g} rad: {scan1.meta.source} and {scan2.meta.source}); scan both epochs at "
+            "the same setting",
+            field="epochs",
+        )
+
+
 def compare_epochs(
     scan1: Scan,
     scan2: Scan,
@@ -179,6 +192,7 @@ def compare_epochs(
     """
     from ..model.propagation import FitSensitivity, parameter_distribution
 
+    _check_same_setting(scan1, scan2)
     models = model if isinstance(model, list) else [model, model]
     shared = models[0] is models[1]
     fits = []
@@ -205,6 +219,15 @@ def compare_epochs(
     S_draws = None
     mu = None
     if any(x is not None for x in sens):
+        from ..memory import check_allocation
+
+        span = max(x.span for x in sens if x is not None)
+        check_allocation(
+            draws * (2 * span * 8 + 6 * 16 * 8 + 2 * 12 * 8),  # fGn lags, 4 x 4 blocks, parameters
+            f"{draws} draws of the model (lines of up to {span} samples)",
+            "choose fewer --draws (2,000 put the critical value within about 1 %)",
+            field="draws",
+        )
         rng = np.random.default_rng(seed + 7919)
         theta = [d.sample(draws, rng) if d is not None else None for d in dists]
         if shared and theta[0] is not None:

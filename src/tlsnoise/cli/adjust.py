@@ -21,7 +21,7 @@ def run(args: argparse.Namespace) -> int:
     from ..adjustment.weighted import weighted_plane_fit
     from ..io import read_scan
 
-    model = load_stochastic_model(args.model)
+    model = load_stochastic_model(args.model, need=("r", "phi", "lam"), command="tlsnoise adjust")
     scan = read_scan(args.scan, args.scan_index, origin=args.origin)
     res = weighted_plane_fit(scan, model, region_from_args(args), seed=args.seed)
     d = res.to_dict()

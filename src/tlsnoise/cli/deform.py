@@ -53,9 +53,14 @@ def run(args: argparse.Namespace) -> int:
         )
     kw = analysis_kwargs(args)
     origin = kw.pop("origin")
+    model = (
+        load_stochastic_model(args.model, need=("r", "phi", "lam"), command="tlsnoise deform")
+        if args.model
+        else None
+    )  # checked before the scans are read
     scans = [read_scan(p, args.scan_index, origin=origin) for p in (args.epoch1, args.epoch2)]
-    if args.model:
-        models = load_stochastic_model(args.model)
+    if model is not None:
+        models = model
     else:
         models = [
             estimate_model(s, path, **kw) for s, path in zip(scans, (args.epoch1, args.epoch2), strict=True)

@@ -392,11 +392,22 @@ def progress_reporter(quiet: bool) -> Any:
 DENSE_EXPORT_MAX = 6000  # rows of the largest dense matrix `tlsnoise vcm` writes
 
 
-def load_stochastic_model(path: str, shrink: float | None = None) -> Any:
+def load_stochastic_model(
+    path: str, shrink: float | None = None, need: tuple[str, ...] = (), command: str = ""
+) -> Any:
+    """The model file as a :class:`~tlsnoise.model.stochastic.StochasticModel`; ``need``: the channels
+    the command cannot do without (an error naming the file and the missing ones)."""
     from ..model.schema import load_model
     from ..model.stochastic import StochasticModel
 
     m = StochasticModel.from_dict(load_model(path))
+    missing = [c for c in need if c not in m.channels]
+    if missing:
+        raise TlsnoiseError(
+            f"the model has no {', '.join(missing)}: {command} needs the noise of {', '.join(need)}",
+            path=path,
+            field="sources",
+        )
     if shrink is not None:
         m = m.shrink_cross(shrink)
     return m

@@ -58,6 +58,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--force", action="store_true", help="replace an existing --json-out file")
 
 
+OPTION_OF = {
+    "sigma_r": "--sigma-range",
+    "sigma_phi": "--sigma-phi/--sigma-angle",
+    "sigma_lam": "--sigma-lam/--sigma-angle",
+    "H_r": "--hurst",
+    "H_phi": "--hurst",
+    "H_lam": "--hurst",
+    "range_incidence": "--range-incidence",
+    "rho": "--rho",
+    "target": "--target",
+}
+
+
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -71,15 +84,20 @@ def run(args: argparse.Namespace) -> int:
             "exists; tlsnoise plan does not replace a file it may not have written (--force replaces it)",
             path=args.json_out,
         )
-    plan = plan_targets(
-        args.target,
-        noise,
-        None if args.f_laser else args.preset,
-        args.f_laser,
-        args.rho,
-        kappa=args.range_incidence,
-        range_model=args.range_model,
-    )
+    try:
+        plan = plan_targets(
+            args.target,
+            noise,
+            None if args.f_laser else args.preset,
+            args.f_laser,
+            args.rho,
+            kappa=args.range_incidence,
+            range_model=args.range_model,
+        )
+    except TlsnoiseError as exc:  # the library's field names as the options that set them
+        raise TlsnoiseError(
+            exc.message, path=exc.path, field=OPTION_OF.get(exc.field or "", exc.field)
+        ) from None
     if args.json_out:
         write_json(args.json_out, plan)
     if args.json:

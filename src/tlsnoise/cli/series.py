@@ -50,8 +50,8 @@ def run(args: argparse.Namespace) -> int:
             "white + fGn model adequate" if ad["verdict"] == "adequate" else "white + fGn model NOT adequate"
         )
         print(
-            f"  verdict: {verdict} (Milhoj p = {fmt(ad['milhoj_p'], '.2g')}, low band p = "
-            f"{fmt(ad['low_band_p'], '.2g')})" + "".join(f"; {p_}" for p_ in ad["problems"])
+            f"  verdict: {verdict} (Milhoj p = {fmt(ad.get('milhoj_p'), '.2g')}, low band p = "
+            f"{fmt(ad.get('low_band_p'), '.2g')})" + "".join(f"; {p_}" for p_ in ad["problems"])
         )
         for a_ in ad["advice"]:
             print(f"  try: {a_}")

@@ -299,6 +299,10 @@ def extract_plane(
     )
 
 
+# the fewest scanning lines and rows a region must span: one line (or row) is one curve on the plane
+MIN_SPAN = 3
+
+
 def fit_points(
     points: Points,
     prior: PolarPrior | None = None,
@@ -357,6 +361,14 @@ def fit_points(
     lm = None
     x0 = None
     cols, rows = points.cols, points.rows
+    n_lines, n_rows = np.unique(cols).size, np.unique(rows).size
+    if min(n_lines, n_rows) < MIN_SPAN:
+        raise TlsnoiseError(
+            f"the region spans {n_lines} scanning line(s) and {n_rows} row(s): its points lie (nearly) "
+            f"on one curve, which does not determine a plane; it needs at least {MIN_SPAN} of each "
+            "(widen --cols/--rows, --lam/--phi or --box)",
+            field="region",
+        )
     if reject_outliers:
         lm = lmeds_plane(pts, eps=outlier_share, seed=seed)
         sub = pts[:: max(1, m0 // 200_000)]

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import os
 import stat
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -20,9 +22,11 @@ __all__ = [
     "atomic_write",
     "check_file",
     "detect_format",
+    "file_state",
     "iter_ptx_columns",
     "read_scan",
     "read_scans",
+    "unchanged_while_read",
     "write_json",
     "write_ptx",
 ]
@@ -104,9 +108,34 @@ def read_scans(path: str | Path, format: str | None = None, origin: Any = None) 
     raise TlsnoiseError(f"unknown format '{fmt}'", path=path, field="format")
 
 
+def file_state(path: str | Path) -> tuple[int, int, int]:
+    """``(size, modification time [ns], inode)`` of a file: what changes when it is written."""
+    st = os.stat(path)
+    return st.st_size, st.st_mtime_ns, st.st_ino
+
+
+@contextmanager
+def unchanged_while_read(path: str | Path) -> Iterator[None]:
+    """Raise on leaving when the file's size, modification time or inode changed inside: another
+    program wrote it while it was read, and the points read may mix two versions."""
+    before = file_state(path)
+    yield
+    try:
+        after = file_state(path)
+    except OSError:
+        after = None
+    if after != before:
+        raise TlsnoiseError(
+            "the file changed while it was read (its size, modification time or inode differ before "
+            "and after): the points may mix two versions; run again when nothing writes to it",
+            path=path,
+        )
+
+
 def read_scan(path: str | Path, index: int = 0, format: str | None = None, origin: Any = None) -> Scan:
-    """Read scan number ``index`` of a file."""
-    scans = read_scans(path, format, origin)
+    """Read scan number ``index`` of a file (:func:`unchanged_while_read`)."""
+    with unchanged_while_read(path):
+        scans = read_scans(path, format, origin)
     if not 0 <= index < len(scans):
         raise TlsnoiseError(f"scan index {index} out of range (file holds {len(scans)})", path=path)
     return scans[index]

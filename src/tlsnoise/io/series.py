@@ -107,4 +107,18 @@ def _check(cols: dict[str, NDArray[np.float64]], p: Path, line_nos: list[int] | 
                 field=name,
                 **where,
             )
+        fin = np.abs(v[np.isfinite(v)])
+        top = float(fin.max()) if fin.size else 0.0
+        if top > SCALE_RANGE[1] or 0.0 < top < SCALE_RANGE[0]:
+            raise TlsnoiseError(
+                f"its values reach {top:.3g}: the estimators work with their squares and products, "
+                f"which leave the range of floating point; give the series in a unit that keeps them "
+                f"between {SCALE_RANGE[0]:g} and {SCALE_RANGE[1]:g} (e.g. metres or millimetres, radians)",
+                path=p,
+                field=name,
+            )
     return {k: np.ascontiguousarray(v) for k, v in cols.items()}
+
+
+# the magnitudes a residual series may take (its periodogram holds products of n values)
+SCALE_RANGE = (1e-100, 1e100)

@@ -44,8 +44,10 @@ __all__ = [
     "OutputFiles",
     "OutputFolder",
     "default_permissions",
+    "exclusive_run",
     "file_sha256",
     "is_owned",
+    "listed_files",
     "owned_files",
     "remove_stale",
     "temporary_name",
@@ -86,6 +88,11 @@ def _write_manifest(folder: Path, files: dict[str, str]) -> None:
         fh.write(json.dumps(doc, indent=1, sort_keys=True) + "\n")
 
 
+def listed_files(folder: str | Path) -> set[str]:
+    """Relative paths of the files the manifest of ``folder`` lists (present or not)."""
+    return set(_read_manifest(Path(folder)))
+
+
 def owned_files(folder: str | Path) -> set[str]:
     """Relative paths of the files in ``folder`` that tlsnoise wrote and nobody changed since."""
     folder = Path(folder)
@@ -117,7 +124,9 @@ def is_owned(path: str | Path, levels: int = 4) -> bool:
     return False
 
 
-def _pid_alive(pid: int) -> bool:
+def _pid_alive(pid: int, since: float | None = None) -> bool:
+    """Process ``pid`` runs (and, with ``since``, has run since that time: a process started later
+    holds a reused number).  A zombie (killed, not yet reaped) is not alive."""
     if pid == os.getpid():
         return True
     try:
@@ -126,7 +135,28 @@ def _pid_alive(pid: int) -> bool:
         return False
     except PermissionError:
         return True
-    return True
+    start = _proc_start(pid)
+    if start is None:
+        return True  # no /proc: trust kill(0)
+    state, started = start
+    if state == "Z":
+        return False
+    return since is None or started <= since + 1.0
+
+
+def _proc_start(pid: int) -> tuple[str, float] | None:
+    """``(state, start time [s since the epoch])`` of a process from Linux's /proc, or None."""
+    try:
+        stat_ = Path(f"/proc/{pid}/stat").read_text()
+        fields = stat_[stat_.rindex(")") + 2 :].split()  # after "pid (comm) "
+        btime = next(
+            float(ln.split()[1])
+            for ln in Path("/proc/stat").read_text().splitlines()
+            if ln.startswith("btime")
+        )
+        return fields[0], btime + int(fields[19]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError, StopIteration):
+        return None
 
 
 def remove_stale(parent: str | Path, names: Iterable[str] | None = None) -> list[Path]:
@@ -144,10 +174,11 @@ def remove_stale(parent: str | Path, names: Iterable[str] | None = None) -> list
         if not m or (wanted is not None and m["name"] not in wanted):
             continue
         try:
-            old = now - e.stat(follow_symlinks=False).st_mtime > STALE_AGE_S
+            mtime = e.stat(follow_symlinks=False).st_mtime
         except OSError:
             continue
-        if _pid_alive(int(m["pid"])) and not old:
+        old = now - mtime > STALE_AGE_S
+        if _pid_alive(int(m["pid"]), since=mtime) and not old:
             continue
         with contextlib.suppress(OSError):
             if e.is_dir(follow_symlinks=False):
@@ -156,6 +187,48 @@ def remove_stale(parent: str | Path, names: Iterable[str] | None = None) -> list
                 os.unlink(e.path)
             removed.append(Path(e.path))
     return removed
+
+
+@contextlib.contextmanager
+def exclusive_run(out: str | Path, what: str) -> Iterator[None]:
+    """Hold an exclusive lock on the output ``out`` while the block runs: a second run into the same
+    ``out`` fails at once naming the first's process, instead of mixing its outputs with the first's.
+
+    The lock is ``flock`` on a hidden file beside ``out`` (released by the kernel when the process
+    ends, also on SIGKILL) and removed on leaving."""
+    import fcntl
+
+    out = Path(os.path.abspath(out))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    lock = out.parent / f".{out.name}.tlsnoise-lock"
+    while True:
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.read(fd, 32).decode(errors="replace").strip() or "?"
+            os.close(fd)
+            raise TlsnoiseError(
+                f"another {what} is writing into it (process {holder}): wait for it to end, or choose "
+                "another --out",
+                path=out,
+                field="out",
+            ) from None
+        try:
+            same = os.fstat(fd).st_ino == os.stat(lock).st_ino  # not a lock file removed meanwhile
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)
+    try:
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        yield
+    finally:
+        with contextlib.suppress(OSError):
+            os.unlink(lock)
+        os.close(fd)
 
 
 def default_permissions(path: str | Path) -> None:

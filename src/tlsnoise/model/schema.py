@@ -138,6 +138,8 @@ def validate_model(doc: Any, path: str | None = None) -> dict[str, Any]:
             _num(ch, "H", where, path, 0.0, 1.0)
         else:
             _num(ch, "d", where, path, -0.5, 1.5)
+        if key == "sources":
+            _check_flags(ch, where, path)
     cross = doc.get("cross")
     if cross is not None:
         if not isinstance(cross, dict):
@@ -155,6 +157,28 @@ def validate_model(doc: Any, path: str | None = None) -> dict[str, Any]:
 
 
 PARAMETERS = ("sigma", "R", "H")
+ORIGINS = ("estimate", "prior", "bound")
+
+
+def _check_flags(ch: dict[str, Any], where: str, path: str | None) -> None:
+    """A source's ``origin`` (per parameter "estimate", "prior" or "bound") and ``identified`` (per
+    parameter true or false), where present."""
+    for key, ok, what in (
+        ("origin", lambda v: v in ORIGINS, f"one of {', '.join(ORIGINS)}"),
+        ("identified", lambda v: isinstance(v, bool), "true or false"),
+    ):
+        if key not in ch:
+            continue
+        v = ch[key]
+        if not isinstance(v, dict) or not set(v) <= set(PARAMETERS):
+            raise TlsnoiseError(
+                f"expected an object with keys among {', '.join(PARAMETERS)}",
+                path=path,
+                field=f"{where}.{key}",
+            )
+        for par, x in v.items():
+            if not ok(x):
+                raise TlsnoiseError(f"expected {what}, got {x!r}", path=path, field=f"{where}.{key}.{par}")
 
 
 def _check_estimation(est: Any, path: str | None) -> None:
@@ -171,6 +195,9 @@ def _check_estimation(est: Any, path: str | None) -> None:
                 path=path,
                 field="estimation.names",
             )
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise TlsnoiseError(f"names given more than once: {dup}", path=path, field="estimation.names")
     try:
         C = [[float(x) for x in row] for row in cov]
     except (TypeError, ValueError):
@@ -188,6 +215,25 @@ def _check_estimation(est: Any, path: str | None) -> None:
         for j in range(i):
             if abs(C[i][j] - C[j][i]) > 1e-9 * math.sqrt(C[i][i] * C[j][j]) + 1e-300:
                 raise TlsnoiseError("the matrix must be symmetric", path=path, field="estimation.cov")
+    # positive semi-definite, judged scale-free on the correlation matrix (a sigma in metres beside an
+    # H of order 1 would make an absolute tolerance meaningless)
+    import numpy as np
+
+    A = np.array(C, float).reshape(k, k)
+    d = np.sqrt(np.diag(A))
+    pos = d > 0
+    if np.any(np.abs(A[~pos]) > 0):
+        raise TlsnoiseError(
+            "a parameter with variance 0 has non-zero covariances", path=path, field="estimation.cov"
+        )
+    Rm = A[np.ix_(pos, pos)] / np.outer(d[pos], d[pos])
+    if Rm.size and float(np.linalg.eigvalsh(Rm)[0]) < -1e-8:
+        raise TlsnoiseError(
+            f"not positive semi-definite (smallest eigenvalue of its correlation matrix "
+            f"{float(np.linalg.eigvalsh(Rm)[0]):.3g}): not a covariance",
+            path=path,
+            field="estimation.cov",
+        )
 
 
 def load_model(path: str | Path) -> dict[str, Any]:

@@ -99,7 +99,7 @@ def read_points(
 ) -> tuple[Points, dict[str, Any], ScanMeta, np.ndarray | None]:
     """The region's points of a scan file: ``(points, scan summary, metadata, region mask)`` (the
     mask ``None`` when the PTX file is streamed in blocks of columns; see :func:`analyze_file`)."""
-    from ..io import check_file, detect_format, read_scan
+    from ..io import check_file, detect_format, read_scan, unchanged_while_read
 
     check_file(path)
     auto = region is not None and region.auto_plane
@@ -108,7 +108,8 @@ def read_points(
     if stream:
         from .stream import stream_points
 
-        points, info, meta = stream_points(path, scan_index, region)
+        with unchanged_while_read(path):
+            points, info, meta = stream_points(path, scan_index, region)
         return points, info, meta, None
     scan = read_scan(path, scan_index, origin=origin)
     if scan.meta.line_structure == "lost":
@@ -426,6 +427,7 @@ def analyze_targets(
             )
         )
     _check_one_setting(targets, [(info, meta) for _, info, meta, _ in read], kw.get("f_laser"))
+    _check_no_shared_points(targets, names, [pts for pts, _, _, _ in read])
     planes: list[PlaneAnalysis | None] = [None] * len(targets)
     side = None
     if not kw.get("rescale_prior"):
@@ -535,30 +537,83 @@ def _plane(points: Points, meta: ScanMeta, roi: Any, prior: PolarPrior, kw: dict
     return plane
 
 
+def same_content(a: str | Path, b: str | Path) -> bool:
+    """The two files hold the same bytes: the same file (path or inode), or a copy (same size and
+    SHA-256; hashed only when the sizes agree)."""
+    import hashlib
+    import os
+
+    pa, pb = Path(a), Path(b)
+    try:
+        if pa.resolve() == pb.resolve() or os.path.samefile(pa, pb):
+            return True
+        if pa.stat().st_size != pb.stat().st_size:
+            return False
+    except OSError:
+        return False
+
+    def digest(p: Path) -> bytes:
+        h = hashlib.sha256()
+        with open(p, "rb") as fh:
+            for block in iter(lambda: fh.read(1 << 22), b""):
+                h.update(block)
+        return h.digest()
+
+    return digest(pa) == digest(pb)
+
+
+def _check_no_shared_points(targets: list[TargetSpec], names: list[str], points: list[Points]) -> None:
+    """No point may enter the source model twice: two targets of the same scan (the same file, or a
+    copy of it, and the same scan index) must not share a grid cell."""
+    for i in range(len(targets)):
+        for j in range(i):
+            ti, tj = targets[i], targets[j]
+            if ti.scan_index != tj.scan_index or points[i].shape != points[j].shape:
+                continue
+            if not same_content(ti.path, tj.path):
+                continue
+            n_rows = points[i].shape[1]
+            ci = points[i].cols.astype(np.int64) * n_rows + points[i].rows
+            cj = points[j].cols.astype(np.int64) * n_rows + points[j].rows
+            shared = np.intersect1d(ci, cj, assume_unique=True).size
+            if shared:
+                same = "the same file" if Path(ti.path).resolve() == Path(tj.path).resolve() else "copies"
+                raise TlsnoiseError(
+                    f"targets '{names[j]}' and '{names[i]}' share {shared} points of one scan ({same}: "
+                    f"{tj.path}, {ti.path}): each would count twice and the standard errors shrink as if "
+                    "there were twice the data; give each scan once, with regions that do not overlap",
+                    field="targets",
+                )
+
+
 def _check_one_setting(
     targets: list[TargetSpec], scans: list[tuple[dict, ScanMeta]], f_laser: float | None
 ) -> None:
-    """One instrument model needs one laser measuring frequency: the targets' files must agree
-    (their stated frequency, or their angular step) unless ``f_laser`` is given."""
-    if f_laser is not None:
-        return
+    """One instrument model needs one laser measuring frequency: the targets' files must agree on
+    their angular step (always: a different step is a different setting, whatever ``f_laser`` says)
+    and on their stated frequency (unless ``f_laser`` is given)."""
     fl = [meta.f_laser_hz for _, meta in scans]
     steps = [info.get("vertical_step_rad") for info, _ in scans]
     known = [a for a in fl if a is not None]
-    differ = any(abs(a - known[0]) > 1e-6 * abs(known[0]) for a in known)
     st = [v for v in steps if v is not None and np.isfinite(v)]
-    differ = differ or (len(st) > 1 and (max(st) - min(st)) > 0.02 * min(st))
-    if differ:
+    step_differs = len(st) > 1 and (max(st) - min(st)) > 0.02 * min(st)
+    f_differs = any(abs(a - known[0]) > 1e-6 * abs(known[0]) for a in known)
+    if step_differs or (f_differs and f_laser is None):
         listing = "; ".join(
             f"{Path(t.path).name}: "
             + (f"{a:.0f} Hz" if a is not None else f"likely {info.get('likely_preset')}")
             + f", step {v:.3g} rad"
             for t, a, v, (info, _) in zip(targets, fl, steps, scans, strict=True)
         )
+        remedy = (
+            "analyse each setting on its own (tlsnoise calibrate compares them)"
+            if step_differs
+            else "give --f-laser if they share one, else analyse each setting on its own (tlsnoise "
+            "calibrate compares them)"
+        )
         raise TlsnoiseError(
-            f"the targets were scanned at different laser measuring frequencies ({listing}): one "
-            "instrument model needs one setting; give --f-laser if they share one, else analyse each "
-            "setting on its own (tlsnoise calibrate compares them)",
+            f"the targets were scanned at different settings ({listing}): one instrument model needs "
+            f"one setting; {remedy}",
             field="f_laser",
         )
 

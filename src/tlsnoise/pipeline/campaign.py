@@ -111,8 +111,14 @@ def _options(doc: Any, path: Path, where: str) -> dict[str, Any]:
     if not isinstance(doc, dict):
         raise TlsnoiseError("expected a table of options", path=str(path), field=where)
     out = {}
+    spelt: dict[str, str] = {}
     for k, v in doc.items():
         key = k.replace("-", "_")
+        if key in spelt:
+            raise TlsnoiseError(
+                f"given twice, as {spelt[key]!r} and {k!r}", path=str(path), field=f"{where}.{k}"
+            )
+        spelt[key] = k
         if key not in OPTIONS:
             raise TlsnoiseError(
                 f"unknown option {k!r} (expected one of {sorted(OPTIONS)})",
@@ -172,7 +178,11 @@ def read_campaign(path: str | Path) -> Campaign:
                 raise TlsnoiseError(exc.message, path=str(p), field=f"{where}.preset") from None
         else:
             f_laser = s["f_laser"]
-            if not isinstance(f_laser, (int, float)) or isinstance(f_laser, bool) or not f_laser > 0:
+            if (
+                not isinstance(f_laser, (int, float))
+                or isinstance(f_laser, bool)
+                or not (math.isfinite(f_laser) and f_laser > 0)
+            ):
                 raise TlsnoiseError(
                     f"expected a positive frequency [Hz], got {f_laser!r}",
                     path=str(p),
@@ -245,8 +255,11 @@ def _analyze_setting(task: tuple[Setting, str, str, bool, str, list[str]]) -> st
     # beside other tasks (inner "serial") BLAS on one thread: its threads would busy-wait against the
     # other workers (measured: 4 settings on 2 processes 243 s with them, 8.8 s without)
     limit = threadpool_limits(1) if inner == "serial" else contextlib.nullcontext()
-    with limit:
-        return _analyze_into(setting, out, digest, force, inner, command)
+    try:
+        with limit:
+            return _analyze_into(setting, out, digest, force, inner, command)
+    except TlsnoiseError as exc:  # the error names its setting
+        raise TlsnoiseError(f"setting '{setting.name}': {exc}") from exc
 
 
 def _analyze_into(
@@ -276,13 +289,17 @@ def _analyze_into(
     return out
 
 
-def _reusable(folder: Path, digest: str) -> bool:
-    """A setting's folder holds an unchanged analysis made with this hash."""
+def _reusable(folder: Path, digest: str, report: bool = True) -> bool:
+    """A setting's folder holds an unchanged analysis made with this hash: every output there, each
+    file its manifest lists present with its hash (a deleted model.json, report or figure means
+    the setting is analysed again)."""
     from ..io.atomic import read_json
-    from ..io.transaction import is_owned
+    from ..io.transaction import listed_files, owned_files
 
-    task, result = folder / TASK_FILE, folder / "result.json"
-    if not (task.is_file() and result.is_file() and is_owned(task) and is_owned(result)):
+    task = folder / TASK_FILE
+    listed, owned = listed_files(folder), owned_files(folder)
+    required = {TASK_FILE, "result.json", "model.json", "lines.csv"} | ({"report.html"} if report else set())
+    if not required <= owned or listed - owned:
         return False
     try:
         return read_json(task).get("hash") == digest
@@ -310,13 +327,28 @@ def run_campaign(
 
     Every output is checked before any work (an existing file that tlsnoise did not write is
     replaced only with ``force``); each setting's folder is written as a whole when its task ends.
+    One campaign at a time writes into ``out`` (:func:`~tlsnoise.io.transaction.exclusive_run`).
     """
+    from ..io.transaction import exclusive_run
+
+    with exclusive_run(out, "tlsnoise campaign"):
+        return _run_campaign(campaign, Path(out), executor, workers, scheduler, force, command)
+
+
+def _run_campaign(
+    campaign: Campaign,
+    out: Path,
+    executor: str,
+    workers: int | None,
+    scheduler: str | None,
+    force: bool,
+    command: list[str] | None,
+) -> dict[str, Any]:
     from ..io.transaction import OutputFiles
     from ..progress import reporter
     from ..report.outputs import load_result, output_folder
     from .executors import run_chunks
 
-    out = Path(out)
     command = command or ["tlsnoise", "campaign", str(campaign.path)]
     files = OutputFiles([out / f for f in CAMPAIGN_OUTPUTS], force=force)
     folders = {s.name: out / s.name for s in campaign.settings}
@@ -328,7 +360,11 @@ def run_campaign(
     for s in campaign.settings:
         digests[s.name] = task_hash(s)
         rep.advance(1)
-    todo = [s for s in campaign.settings if not _reusable(folders[s.name], digests[s.name])]
+    todo = [
+        s
+        for s in campaign.settings
+        if not _reusable(folders[s.name], digests[s.name], bool(s.options.get("report", True)))
+    ]
     # the settings run in parallel; inside a task the lines run serially (no nested pools)
     inner = "auto" if executor == "serial" else "serial"
     tasks = [(s, str(folders[s.name]), digests[s.name], force, inner, list(command)) for s in todo]

@@ -43,9 +43,17 @@ def _pair(text: Any, where: str, path: str, cast=float) -> tuple:
     return lo, hi
 
 
+def _bool(v: Any, path: str, where: str) -> bool:
+    if not isinstance(v, bool):
+        raise TlsnoiseError(f"expected true or false, got {v!r}", path=path, field=where)
+    return v
+
+
 def read_toml(path: str | Path, what: str) -> dict[str, Any]:
     """A TOML file as a dict; unreadable or invalid TOML is a :class:`TlsnoiseError` naming the file."""
     p = Path(path)
+    if p.exists() and not p.is_file():  # a FIFO or a device would block or never end
+        raise TlsnoiseError(f"{what} is not a regular file", path=str(p))
     try:
         return tomllib.loads(p.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
@@ -71,7 +79,13 @@ def read_targets(path: str | Path) -> list[Any]:
     """The :class:`~tlsnoise.pipeline.analysis.TargetSpec` list of a targets file (see the module
     docstring)."""
     p = Path(path)
-    items = read_toml(p, "the targets file").get("target")
+    doc = read_toml(p, "the targets file")
+    unknown = set(doc) - {"target"}
+    if unknown:
+        raise TlsnoiseError(
+            f"unknown key(s) or table(s) {sorted(unknown)} (expected [[target]])", path=str(p)
+        )
+    items = doc.get("target")
     if not isinstance(items, list) or not items:
         raise TlsnoiseError("expected one or more [[target]] tables", path=str(p), field="target")
     return parse_targets(items, p)
@@ -116,7 +130,7 @@ def parse_targets(items: list[Any], path: Path, prefix: str = "") -> list[Any]:
             lam=tuple(v * DEG for v in _pair(t["lam"], f"{where}.lam", str(p))) if "lam" in t else None,
             phi=tuple(v * DEG for v in _pair(t["phi"], f"{where}.phi", str(p))) if "phi" in t else None,
             box=box,
-            auto_plane=bool(t.get("auto_plane", False)),
+            auto_plane=_bool(t.get("auto_plane", False), str(p), f"{where}.auto_plane"),
         )
         name = t.get("name")
         if name is not None and not isinstance(name, str):

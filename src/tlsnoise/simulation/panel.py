@@ -25,6 +25,7 @@ from ..errors import TlsnoiseError
 from ..geometry.polar import polar_to_cartesian
 from ..io.atomic import write_json
 from ..io.ptx import write_ptx
+from ..memory import check_allocation
 from ..noise.generators import fgn, mixed_noise, powerlaw_noise
 from ..presets import angular_step, get_preset
 from ..scan import Scan, ScanMeta
@@ -169,6 +170,10 @@ def _rotation(yaw: float, pitch: float) -> NDArray[np.float64]:
     return rz @ ry
 
 
+# peak memory of a simulation per grid cell (measured with tracemalloc: 218 B on a 1 m panel at 5 m)
+BYTES_PER_CELL = 240
+
+
 def simulate_panel(sc: PanelScenario) -> SimulatedScan:
     """Simulate one scan of the panel (see module docstring)."""
     sc.validate()
@@ -191,6 +196,12 @@ def simulate_panel(sc: PanelScenario) -> SimulatedScan:
     phi0 = (math.floor(phi_c.min() / step) - m) * step
     n_cols = math.ceil((lam_c.max() - lam0) / step) + m + 1
     n_rows = math.ceil((phi_c.max() - phi0) / step) + m + 1
+    check_allocation(
+        n_cols * n_rows * BYTES_PER_CELL,
+        f"the simulated grid of {n_cols} x {n_rows} cells",
+        "a smaller or farther panel, or a coarser preset",
+        field="panel",
+    )
     lam_grid = lam0 + step * np.arange(n_cols)
     phi_grid = phi0 + step * np.arange(n_rows)
     lam_t, phi_t = np.meshgrid(lam_grid, phi_grid, indexing="ij")  # (n_cols, n_rows)

@@ -19,7 +19,8 @@ import numpy as np
 
 from ..errors import TlsnoiseError
 from ..geometry.ghm import condition_rows
-from ..noise.sources import combine, source_data, source_information
+from ..noise.sources import H_HI, H_LO, combine, source_data, source_information
+from ..noise.sources.params import ANGLE_MAX, KAPPA_RANGE
 from .panel import ChannelNoise, PanelScenario, simulate_panel
 
 __all__ = ["PlannedTarget", "plan_targets"]
@@ -46,6 +47,66 @@ class PlannedTarget:
             "yaw_deg": math.degrees(self.yaw),
             "pitch_deg": math.degrees(self.pitch),
         }
+
+
+# the largest target plan simulates (grid cells, bounded from its size and distance: EH 1.9 x 1.9 m
+# at 5 m; the source fit uses at most 600,000 points anyway)
+MAX_PLAN_CELLS = 50_000_000
+
+
+# what the source model can be asked about: a range noise of 10 nm to 10 cm, an angle's up to the fit's
+# bound ANGLE_MAX, H in the model's range (at 0.5 the flicker is white, its share not identifiable)
+SIGMA_RANGE = {"r": (1e-8, 0.1), "phi": (1e-9, ANGLE_MAX), "lam": (1e-9, ANGLE_MAX)}
+
+
+def _check_assumed(noise: dict[str, ChannelNoise], kappa: float, rho: float) -> None:
+    """Refuse an assumed noise the source model has no likelihood for (before any simulation)."""
+    for c, (lo, hi) in SIGMA_RANGE.items():
+        n = noise[c]
+        if not lo <= n.sigma <= hi:
+            raise TlsnoiseError(
+                f"the assumed {c} noise {n.sigma:.3g} {'m' if c == 'r' else 'rad'} is outside "
+                f"[{lo:g}, {hi:g}], the range of the source model",
+                field=f"sigma_{c}",
+            )
+        if not H_LO < n.H <= H_HI:
+            raise TlsnoiseError(
+                f"the assumed Hurst exponent {n.H} of {c} is outside ({H_LO}, {H_HI}]: at 0.5 the "
+                "flicker is white noise and its share cannot be told from the white part",
+                field=f"H_{c}",
+            )
+        if not 0.0 <= n.R <= 1.0:
+            raise TlsnoiseError(f"the assumed flicker share {n.R} of {c} is outside [0, 1]", field=f"R_{c}")
+    if not KAPPA_RANGE[0] <= kappa <= KAPPA_RANGE[1]:
+        raise TlsnoiseError(
+            f"the incidence exponent {kappa} is outside {list(KAPPA_RANGE)}, the range of the source model",
+            field="range_incidence",
+        )
+    if not -1.0 <= rho <= 1.0:
+        raise TlsnoiseError(f"must lie in [-1, 1], got {rho}", field="rho")
+
+
+def _check_size(sc: PanelScenario, i: int) -> None:
+    """Refuse, before simulating, a target that reaches the scanner or spans an enormous grid."""
+    from ..presets import angular_step
+
+    rad = 0.5 * math.hypot(sc.width, sc.height)  # every point of the panel within rad of its centre
+    if rad >= 0.9 * sc.distance:
+        raise TlsnoiseError(
+            f"target {i} ({sc.width:g} x {sc.height:g} m at {sc.distance:g} m) reaches to within 10 % of "
+            "the scanner: plan a smaller or farther target",
+            field="target",
+        )
+    step = angular_step(sc.resolved_f_laser(), sc.mirror_rev_per_s)
+    n = 2.0 * math.asin(rad / sc.distance) / step
+    cells = n * n  # inf rather than OverflowError at an absurd frequency
+    if cells > MAX_PLAN_CELLS:
+        raise TlsnoiseError(
+            f"target {i} spans up to {cells:.3g} grid cells at this setting (plan simulates at most "
+            f"{MAX_PLAN_CELLS:.3g}; the source fit uses 600,000 points anyway): plan a smaller or "
+            "farther target, or a coarser setting",
+            field="target",
+        )
 
 
 def plan_targets(
@@ -100,6 +161,7 @@ def plan_targets(
     """
     if not targets:
         raise TlsnoiseError("plan needs at least one target", field="target")
+    _check_assumed(noise, kappa, rho)
     parts = []
     rows_out = []
     for i, t in enumerate(targets):
@@ -114,6 +176,7 @@ def plan_targets(
             pitch=t.pitch,
             noise=zero,
         )
+        _check_size(sc, i + 1)
         sim = simulate_panel(sc)
         valid = sim.scan.valid
         cols, rws = np.nonzero(valid)
