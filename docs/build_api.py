@@ -49,6 +49,9 @@ MODULES = [
 
 def build(out: str | Path) -> list[Path]:
     """Write the reference into ``out``; returns the pages written.  Warnings raise."""
+    # NumPy 1.26's numpy.testing (which SciPy imports) runs lscpu when first imported, which pdoc
+    # refuses while it imports the documented modules: import it before
+    import numpy.testing  # noqa: F401
     import pdoc
     import pdoc.render
 

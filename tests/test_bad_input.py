@@ -758,3 +758,64 @@ def test_a_scan_that_changes_while_read_is_refused(tmp_path, third, monkeypatch)
     read_scan(scan)  # unchanged: reads
     with pytest.raises(TlsnoiseError, match="changed while it was read"), unchanged_while_read(scan):
         scan.write_bytes(scan.read_bytes() + b"\n")
+
+
+def test_series_memory_is_checked_and_the_grid_kept_within_the_budget(tmp_path):
+    """Item 13: 10^6 samples took 4.7 GB whatever --max-memory said (the whole start-grid table of
+    the Whittle fits at once); now the grid goes block by block within a quarter of the budget, and a
+    series too long for the budget is refused before any estimator runs."""
+    from tlsnoise.memory import budget, set_budget
+    from tlsnoise.noise.estimators import fit_wn_fgn
+
+    p = tmp_path / "s.npy"
+    np.save(p, np.random.default_rng(1).standard_normal((20_000, 3)))
+    line = expect_error(run_cli("--max-memory", "1M", "series", str(p)), str(p), "--max-memory", "shorter")
+    assert "60000 samples" in line
+    # the start values do not depend on the block size the budget gives
+    x = np.random.default_rng(2).standard_normal(4096)
+    before = budget()
+    try:
+        starts = []
+        for b in (1 << 20, 1 << 34):
+            set_budget(b)
+            f = fit_wn_fgn(x)
+            starts.append([float(f.estimates[k][0]) for k in ("sigma2_wn", "sigma2_fn", "H")])
+    finally:
+        set_budget(before)
+    assert starts[0] == pytest.approx(starts[1], rel=1e-9)
+
+
+def test_campaign_names_outputs_and_failures(tmp_path, third):
+    """Item 18: a setting named like a campaign output; a failed first campaign leaves no empty --out;
+    an absurd prior is refused naming the option, not as a singular plane fit."""
+    c = tmp_path / "c.toml"
+    c.write_text(f'[[setting]]\nname = "campaign.json"\npreset = "H"\nscans = ["{third[0]}"]\n')
+    expect_error(run_cli("campaign", str(c), "--out", str(tmp_path / "K")), "campaign output", "name")
+    assert not (tmp_path / "K").exists()
+    c.write_text(
+        f'[[setting]]\nname = "a"\npreset = "H"\n[[setting.target]]\nscan = "{third[0]}"\ncols = "0:2"\n'
+    )
+    expect_error(run_cli("campaign", str(c), "--out", str(tmp_path / "K")), "setting 'a'")
+    assert not (tmp_path / "K").exists()
+    c.write_text(
+        f'[options]\nsigma_range = 1e300\n[[setting]]\nname = "a"\npreset = "H"\nscans = ["{third[0]}"]\n'
+    )
+    expect_error(
+        run_cli("campaign", str(c), "--out", str(tmp_path / "K")), "sigma_range", "range of the source model"
+    )
+    expect_error(
+        run_cli("analyze", str(third[0]), "--out", str(tmp_path / "o"), "--sigma-angle", "1e-9"),
+        "sigma_angle",
+        "arcsec",
+    )
+
+
+def test_memory_remedy_names_the_commands_own_options():
+    """Item 18: "choose --cols/--rows/--box or a smaller --n" was printed by commands without them."""
+    from tlsnoise.cli.main import _describe
+
+    assert "--n" in _describe(MemoryError(), "vcm") and "--cols" not in _describe(MemoryError(), "vcm")
+    assert "shorter series" in _describe(MemoryError(), "series")
+    assert "--cols" in _describe(MemoryError(), "analyze") and "--n" not in _describe(
+        MemoryError(), "analyze"
+    )

@@ -8,6 +8,7 @@ import os
 from pathlib import Path
 
 import pytest
+from threadpoolctl import threadpool_limits
 
 from conftest import expect_error, run_cli
 from tlsnoise.pipeline.calibration import calibrate
@@ -111,6 +112,44 @@ def test_a_setting_missing_an_output_is_analysed_again(done, scans):
     assert again["EH"] is False and again["UH"] is True and again["SH"] is True
     assert (out / "EH" / "model.json").is_file()
     assert (out / "UH" / "result.json").stat().st_mtime_ns == stamp
+
+
+def _numbers(d, out, pre=""):
+    if isinstance(d, dict):
+        for k, v in d.items():
+            _numbers(v, out, f"{pre}/{k}")
+    elif isinstance(d, list):
+        for i, v in enumerate(d):
+            _numbers(v, out, f"{pre}/{i}")
+    elif isinstance(d, float):
+        out[pre] = d
+    return out
+
+
+def test_serial_and_processes_give_the_same_bits(tmp_path):
+    """Item 12: a setting is one task, run with BLAS on one thread on every executor, so its numbers
+    are the same bits (this EH panel's plane covariance differed by 1e-16 relative when a serial
+    campaign let BLAS use every core)."""
+    for i, (name, size) in enumerate((("EH", 0.12), ("SH", 0.3))):
+        sc = PanelScenario(preset=name, distance=10.0, width=size, height=size, seed=i)
+        write_simulation(simulate_panel(sc), tmp_path / name)
+    (tmp_path / "c.toml").write_text(
+        "[options]\nmin_length = 48\nreport = false\n"
+        + "".join(f'[[setting]]\nname = "{n}"\npreset = "{n}"\nscans = ["{n}.ptx"]\n' for n in ("EH", "SH"))
+    )
+    camp = read_campaign(tmp_path / "c.toml")
+    # as outside the test suite (conftest.py holds BLAS to one thread): BLAS may use every core
+    with threadpool_limits(limits=max(2, os.cpu_count() or 1), user_api="blas"):
+        for ex in ("serial", "processes"):
+            run_campaign(camp, tmp_path / ex, executor=ex, workers=2)
+    for n in ("EH", "SH"):
+        a, b = (json.loads((tmp_path / ex / n / "result.json").read_text()) for ex in ("serial", "processes"))
+        for d in (a, b):
+            d["options"].pop("executor", None), d["options"].pop("command", None)
+        na, nb = _numbers(a, {}), _numbers(b, {})
+        assert na.keys() == nb.keys() and len(na) > 100
+        differ = [k for k in na if not (na[k] == nb[k] or (math.isnan(na[k]) and math.isnan(nb[k])))]
+        assert not differ, [(k, na[k], nb[k]) for k in differ[:5]]
 
 
 def test_one_campaign_at_a_time_per_out(scans, tmp_path):

@@ -1,4 +1,5 @@
-"""Fuzzing of the text readers and the model-file loader (Hypothesis).
+"""Fuzzing of the text readers, the targets and campaign files and the model-file loader, schema 1
+and 2 (Hypothesis).
 
 Structured mutations of valid files (dropped, duplicated and corrupted lines, random bytes, huge
 numbers): only TlsnoiseError may escape, never an IndexError, a NumPy ValueError or a hang.
@@ -18,11 +19,15 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from tlsnoise.cli.options import load_stochastic_model
 from tlsnoise.errors import TlsnoiseError
 from tlsnoise.io import read_scans, write_ptx
 from tlsnoise.io.series import read_series
 from tlsnoise.io.text import write_text
+from tlsnoise.model.propagation import parameter_distribution
 from tlsnoise.model.schema import load_model
+from tlsnoise.pipeline.campaign import read_campaign
+from tlsnoise.pipeline.targets import read_targets
 from tlsnoise.scan import Scan
 
 EXAMPLES = int(os.environ.get("TLSNOISE_FUZZ_EXAMPLES", "60"))
@@ -61,7 +66,55 @@ def _valid_files() -> dict[str, bytes]:
         "f_laser_hz": 273438.0,
     }
     out["model"] = json.dumps(model, indent=1).encode()
+    out["model2"] = json.dumps(MODEL2, indent=1).encode()
+    scan = (TMP / "v.ptx").as_posix()
+    out["targets"] = (
+        f'[[target]]\nname = "wall"\nscan = "{scan}"\ncols = "0:3"\nrows = "0:4"\n'
+        f'[[target]]\nname = "floor"\nscan = "{scan}"\nscan_index = 1\nbox = "-9:9,-9:9,-9:9"\n'
+        "auto_plane = false\n"
+    ).encode()
+    out["campaign"] = (
+        'title = "t"\n[options]\nmin_length = 48\nreport = false\nsigma_range = 0.3\n'
+        f'[[setting]]\nname = "A"\npreset = "SH"\nscans = ["{scan}"]\n'
+        f'[[setting]]\nname = "B"\nf_laser = 1.0e6\n[[setting.target]]\nscan = "{scan}"\n'
+        'cols = "0:2"\n'
+    ).encode()
     return out
+
+
+def _source(sigma: float, R: float, H: float, unit: str) -> dict:
+    est = {"sigma": "estimate", "R": "estimate", "H": "estimate"}
+    return {
+        "sigma": sigma,
+        "R": R,
+        "H": H,
+        "se": {"sigma": sigma / 50, "R": 0.05, "H": 0.01},
+        "identified": {"sigma": True, "R": True, "H": True},
+        "origin": est,
+        "unit": unit,
+    }
+
+
+NAMES2 = ["r.sigma", "r.R", "r.H", "phi.sigma", "lam.sigma"]
+MODEL2 = {
+    "schema": "tlsnoise.model/2",
+    "units": "metres, radians, seconds",
+    "f_laser_hz": 273438.0,
+    "preset": "SH",
+    "sources": {
+        "r": _source(3e-4, 0.5, 0.9, "m"),
+        "phi": _source(1e-5, 0.6, 0.95, "rad"),
+        "lam": _source(1e-5, 0.55, 0.95, "rad"),
+    },
+    "cross": {"rho": 0.1, "H": 0.9, "se": {"rho": 0.05}, "identified": {"rho": True}, "origin": "estimate"},
+    "range_model": {"kind": "constant"},
+    "estimation": {
+        "names": NAMES2,
+        "cov": np.diag([(3e-4 / 50) ** 2, 0.05**2, 0.01**2, (1e-5 / 50) ** 2, (1e-5 / 50) ** 2]).tolist(),
+    },
+    "targets": [{"name": "wall", "file": "v.ptx"}],
+    "notes": [],
+}
 
 
 VALID = _valid_files()
@@ -154,6 +207,31 @@ def test_fuzz_model_loader_text(data):
     _check(load_model, data, ".json")
 
 
+def _use_model(p: Path) -> None:
+    """What vcm, adjust and deform do with a model file: load it, build the model, draw from its
+    estimation distribution."""
+    m = load_stochastic_model(str(p), need=("r", "phi", "lam"), command="deform")
+    parameter_distribution(m)
+
+
+@FUZZ
+@given(mutated("model2"))
+def test_fuzz_model_schema_2_text(data):
+    _check(_use_model, data, ".json")
+
+
+@FUZZ
+@given(mutated("targets"))
+def test_fuzz_targets_file(data):
+    _check(read_targets, data, ".toml")
+
+
+@FUZZ
+@given(mutated("campaign"))
+def test_fuzz_campaign_file(data):
+    _check(read_campaign, data, ".toml")
+
+
 SCALAR = st.none() | st.booleans() | st.floats(allow_nan=True) | st.integers() | st.text(max_size=8)
 JSON = SCALAR | st.lists(SCALAR, max_size=3) | st.dictionaries(st.text(max_size=8), SCALAR, max_size=3)
 
@@ -192,7 +270,34 @@ def test_fuzz_model_loader_structure(key, value, nested):
         pass
 
 
+KEYS2 = ["sigma", "R", "H", "se", "identified", "origin", "unit", "rho", "names", "cov", "kind", "schema"]
+
+
+@FUZZ
+@given(
+    st.sampled_from(["top", "r", "phi", "cross", "estimation", "range_model"]),
+    st.sampled_from(KEYS2),
+    JSON | st.lists(st.lists(st.floats(allow_nan=True), max_size=6), max_size=6),
+)
+def test_fuzz_model_schema_2_structure(where, key, value):
+    doc = json.loads(VALID["model2"])
+    target = {"top": doc, "cross": doc["cross"], "estimation": doc["estimation"]}.get(where)
+    if target is None:
+        target = doc["range_model"] if where == "range_model" else doc["sources"][where]
+    target[key] = value
+    p = TMP / "structure2.json"
+    p.write_text(json.dumps(doc, allow_nan=True))
+    try:
+        _use_model(p)
+    except TlsnoiseError:
+        pass
+
+
 def test_valid_files_read():
+    m = load_stochastic_model(str(_write("ok2.json", VALID["model2"])), need=("r", "phi", "lam"))
+    assert parameter_distribution(m).names == tuple(NAMES2)
+    assert [t.name for t in read_targets(_write("ok.toml", VALID["targets"]))] == ["wall", "floor"]
+    assert [s.name for s in read_campaign(_write("okc.toml", VALID["campaign"])).settings] == ["A", "B"]
     assert len(read_scans(_write("ok.ptx", VALID["ptx"]))) == 2
     assert read_scans(_write("ok.csv", VALID["csv"]))[0].n_valid == 11
     assert set(read_series(_write("ok_s.csv", VALID["series"]))) == {"r", "phi", "lam"}

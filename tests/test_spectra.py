@@ -147,3 +147,38 @@ def test_welch_white_level(rng):
     assert np.median(p) == pytest.approx(1 / (2 * np.pi), rel=0.05)
     _f, q = signal.welch(x[0], nperseg=256)
     np.testing.assert_allclose(welch(x[0], nperseg=256)[1], q[1:] / (4 * np.pi))
+
+
+def test_fgn_acvf_at_long_lags_against_high_precision_arithmetic():
+    """The second difference of t^2H cancels three nearly equal powers: directly computed it lost a
+    relative eps t^2 (7e-3 at lag 8 million), and a Toeplitz matrix of 2^20 lags with H 0.99 was no
+    longer positive definite (``vcm --n 8388608`` refused a valid model).  Reference: the same formula
+    in 60-digit decimal arithmetic."""
+    from decimal import Decimal, getcontext
+
+    from tlsnoise.noise.acvf import fgn_acvf, fgn_acvf_dH
+
+    getcontext().prec = 60
+
+    def pw(x, a):
+        return Decimal(x) ** a if x > 0 else Decimal(0)
+
+    def ln(x):
+        return Decimal(x).ln()
+
+    for H in (0.5, 0.55, 0.75, 0.95, 0.99):
+        a = Decimal(2 * H)
+        for t in (1, 2, 63, 64, 65, 1000, 10**5, 8 * 10**6):
+            ex = (pw(t + 1, a) - 2 * pw(t, a) + pw(t - 1, a)) / 2
+            dex = ln(t + 1) * pw(t + 1, a) - 2 * ln(t) * pw(t, a) + (ln(t - 1) * pw(t - 1, a) if t > 1 else 0)
+            v, dv = float(fgn_acvf(H, t)), float(fgn_acvf_dH(H, t))
+            # eps t^2 below lag 64 (4e-13), the series' own rounding beyond
+            assert abs(Decimal(v) - ex) <= Decimal("1e-11") * abs(ex) + Decimal("1e-300"), (H, t)
+            if dex != 0:
+                assert abs(Decimal(dv) - dex) <= Decimal("1e-10") * abs(dex), (H, t)
+    # T. Chan's circulant of the Toeplitz matrix: eigenvalues are Rayleigh quotients, so positive
+    n = 1 << 20
+    g = fgn_acvf(0.99, np.arange(n))
+    k = np.arange(n)
+    ev = np.fft.fft(((n - k) * g + k * np.r_[g[:1], g[:0:-1]]) / n).real
+    assert ev.min() > 0.01

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
 import sys
 import traceback
 import warnings
@@ -58,8 +57,22 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _describe(exc: BaseException) -> str:
-    """The one-line message of an error that ends a run."""
+# what to do when a command runs out of memory, in the command's own options
+MEMORY_REMEDY = {
+    "vcm": "a smaller --n",
+    "series": "a shorter series (fewer rows in the file)",
+    "plan": "fewer or smaller --target panels, or a coarser --preset",
+    "simulate": "a smaller panel (--width/--height) or a coarser --preset",
+    "campaign": "smaller regions (cols, rows, box) in the campaign file",
+    "calibrate": "fewer result files",
+    "report": "a smaller analysis (the report reads result.json and lines.csv)",
+}
+DEFAULT_MEMORY_REMEDY = "a smaller region (--cols/--rows/--box)"
+
+
+def _describe(exc: BaseException, command: str | None = None) -> str:
+    """The one-line message of an error that ends a run (``command`` names the remedy of a
+    MemoryError in that command's own options)."""
     if isinstance(exc, TlsnoiseError):
         return str(exc)
     if isinstance(exc, BrokenPipeError):
@@ -71,9 +84,8 @@ def _describe(exc: BaseException) -> str:
         what = exc.strerror or str(exc) or exc.__class__.__name__
         return f"{exc.filename}: {what}" if exc.filename is not None else what
     if isinstance(exc, MemoryError):
-        return (
-            "not enough memory for this input; choose a smaller region (--cols/--rows/--box) or a smaller --n"
-        )
+        remedy = MEMORY_REMEDY.get(command or "", DEFAULT_MEMORY_REMEDY)
+        return f"not enough memory for this input; choose {remedy}"
     return "the input is nested too deeply to be read"
 
 
@@ -101,6 +113,10 @@ def _join_negative_values(argv: list[str]) -> list[str]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """The command line.  Called without ``argv`` (the ``tlsnoise`` program) a signal ends the process
+    within :data:`~tlsnoise.signals.GRACE_S` seconds, forced if need be; called with ``argv`` from
+    Python, the signal handlers are put back on return and the caller's process is never forced."""
+    in_process = argv is not None
     argv = _join_negative_values(list(sys.argv[1:] if argv is None else argv))
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -110,12 +126,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     args.argv = ["tlsnoise", *argv]
     _, run = commands.COMMANDS[args.command]
 
-    def _terminate(signum: int, _frame: object) -> None:
-        # turn SIGTERM/SIGHUP into an exception so that staged outputs are removed
-        raise KeyboardInterrupt(f"signal {signum}")
+    from ..io.transaction import remove_own_temporaries
+    from ..signals import install_termination_handler, restore_handlers
 
-    signal.signal(signal.SIGTERM, _terminate)
-    signal.signal(signal.SIGHUP, _terminate)
+    # SIGTERM/SIGHUP/Ctrl-C become an exception so that staged outputs are removed; a watchdog ends
+    # the process if unwinding blocks
+    old = install_termination_handler(remove_own_temporaries)
+    try:
+        return _run(args, run)
+    finally:
+        if in_process:
+            restore_handlers(old)
+
+
+def _run(args: argparse.Namespace, run) -> int:
     error = None
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -133,7 +157,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         except (TlsnoiseError, OSError, MemoryError, RecursionError) as exc:
             if args.debug:
                 traceback.print_exc()
-            error = _describe(exc)
+            error = _describe(exc, args.command)
     for w in caught:
         if issubclass(w.category, TlsnoiseWarning):
             if error is None:

@@ -22,11 +22,12 @@ def atomic_write(path: str | Path, mode: str = "w", **kwargs: Any) -> Iterator[I
     sees a half-written file.  The temporary is named ``.<name>.tlsnoise-new.<pid>.<token>``; one left
     by a killed run is removed by the next write of the same file (:func:`~.transaction.remove_stale`).
     """
-    from .transaction import default_permissions, remove_stale, temporary_name
+    from .transaction import default_permissions, note_parent, remove_stale, temporary_name
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     remove_stale(path.parent, [path.name])
+    note_parent(path.parent)
     tmp = str(path.parent / temporary_name(path.name))
     fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
     default_permissions(tmp)  # created 0600; outputs get the usual permissions

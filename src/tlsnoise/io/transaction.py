@@ -49,6 +49,7 @@ __all__ = [
     "is_owned",
     "listed_files",
     "owned_files",
+    "remove_own_temporaries",
     "remove_stale",
     "temporary_name",
 ]
@@ -58,6 +59,7 @@ _TMP = re.compile(r"^\.(?P<name>.+)\.tlsnoise-(?:new|old)\.(?P<pid>\d+)\.[0-9a-f
 _LEGACY_TMP = re.compile(r"^\..+\.[A-Za-z0-9_]{8}\.tmp$")  # temporaries of tlsnoise 0.1.0 (mkstemp)
 STALE_AGE_S = 24 * 3600  # a temporary older than this is stale even if its process number is in use
 MAX_CARRIED = 10_000  # an --out folder with more foreign files than this is refused
+_PARENTS: set[str] = set()  # folders this process staged temporaries in
 
 
 def file_sha256(path: str | Path) -> str:
@@ -157,6 +159,34 @@ def _proc_start(pid: int) -> tuple[str, float] | None:
         return fields[0], btime + int(fields[19]) / os.sysconf("SC_CLK_TCK")
     except (OSError, ValueError, IndexError, StopIteration):
         return None
+
+
+def note_parent(parent: str | Path) -> None:
+    """Record that this process writes temporaries in ``parent`` (for :func:`remove_own_temporaries`)."""
+    _PARENTS.add(os.path.abspath(parent))
+
+
+def remove_own_temporaries() -> list[Path]:
+    """Remove the staging temporaries (``tlsnoise-new``) of this process: the last step of a run forced
+    to end (:mod:`tlsnoise.signals`).  A ``tlsnoise-old`` folder is left alone: between the two renames
+    of a swap it holds the previous output."""
+    pid, removed = str(os.getpid()), []
+    for parent in list(_PARENTS):
+        try:
+            entries = list(os.scandir(parent))
+        except OSError:
+            continue
+        for e in entries:
+            m = _TMP.match(e.name)
+            if not m or m["pid"] != pid or ".tlsnoise-new." not in e.name:
+                continue
+            with contextlib.suppress(OSError):
+                if e.is_dir(follow_symlinks=False):
+                    shutil.rmtree(e.path)
+                else:
+                    os.unlink(e.path)
+                removed.append(Path(e.path))
+    return removed
 
 
 def remove_stale(parent: str | Path, names: Iterable[str] | None = None) -> list[Path]:
@@ -409,6 +439,7 @@ class OutputFolder:
         parent = Path(os.path.abspath(self.out)).parent
         parent.mkdir(parents=True, exist_ok=True)
         remove_stale(parent, [self.out.name])
+        note_parent(parent)
         self.path = parent / temporary_name(self.out.name)
         self.path.mkdir()
         return self
@@ -507,6 +538,7 @@ class OutputFiles:
         for t in self.targets:
             t.parent.mkdir(parents=True, exist_ok=True)
             remove_stale(t.parent, [t.name])
+            note_parent(t.parent)
             self._tmp[t] = t.parent / temporary_name(t.name)
         # an unwritable folder is an error now, before any work
         for tmp in self._tmp.values():

@@ -280,11 +280,19 @@ class StochasticModel:
             if np.all(ev > 0):
                 return
             lam = float(ev.min())
+        crossed = "phi" in channels and "lam" in channels and (self.sigma2_phi_lam != 0.0 or self.rho != 0.0)
+        if crossed:
+            raise TlsnoiseError(
+                f"the covariance matrix is not positive definite (smallest eigenvalue of the correlation "
+                f"matrix {lam:.3g}); the phi/lam cross block is too strong for the channel blocks: "
+                "shrink it (shrink_cross / --shrink-cross)",
+                field="cross",
+            )
         raise TlsnoiseError(
-            f"the covariance matrix is not positive definite (smallest eigenvalue of the correlation matrix "
-            f"{lam:.3g}); the phi/lam cross block is too strong for the channel blocks: "
-            "shrink it (shrink_cross / --shrink-cross)",
-            field="cross",
+            f"the covariance of channel(s) {', '.join(channels)} is not positive definite at n = {n} "
+            f"(smallest eigenvalue of the correlation matrix {lam:.3g}): the model's autocovariance is "
+            "not a valid one at this length; choose a smaller --n",
+            field="n",
         )
 
     def to_dict(self) -> dict[str, Any]:

@@ -34,9 +34,11 @@ inputs (file contents), options and tlsnoise version hash as recorded is not ana
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import math
+import os
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -49,6 +51,7 @@ __all__ = ["SCHEMA", "Campaign", "Setting", "read_campaign", "run_campaign", "se
 
 SCHEMA = "tlsnoise.campaign/1"
 TASK_FILE = "task.json"
+CAMPAIGN_OUTPUTS = ("campaign.json", "campaign.html", "calibration.json", "calibration.png")
 SETTING_OUTPUTS = ("result.json", "model.json", "lines.csv", "report.html", "figures", TASK_FILE)
 
 # option -> (accepted Python types, check, description): the analyze flags, in the CLI's units
@@ -165,6 +168,13 @@ def read_campaign(path: str | Path) -> Campaign:
             )
         if name in names:
             raise TlsnoiseError(f"two settings are named {name!r}", path=str(p), field=f"{where}.name")
+        if name.lower() in CAMPAIGN_OUTPUTS:
+            raise TlsnoiseError(
+                f"{name!r} is the name of a campaign output ({', '.join(CAMPAIGN_OUTPUTS)}); choose "
+                "another setting name",
+                path=str(p),
+                field=f"{where}.name",
+            )
         names.add(name)
         preset = s.get("preset")
         if ("preset" in s) == ("f_laser" in s):
@@ -247,16 +257,15 @@ def task_hash(setting: Setting) -> str:
 
 def _analyze_setting(task: tuple[Setting, str, str, bool, str, list[str]]) -> str:
     """One task (in a worker): analyse a setting into its folder; returns the folder."""
-    import contextlib
-
     from threadpoolctl import threadpool_limits
 
     setting, out, digest, force, inner, command = task
-    # beside other tasks (inner "serial") BLAS on one thread: its threads would busy-wait against the
-    # other workers (measured: 4 settings on 2 processes 243 s with them, 8.8 s without)
-    limit = threadpool_limits(1) if inner == "serial" else contextlib.nullcontext()
+    # BLAS on one thread: beside other tasks its threads would busy-wait against the other workers
+    # (measured: 4 settings on 2 processes 243 s with them, 8.8 s without); and on every executor, so
+    # that the numbers are the same bits whichever executor ran the task (a multi-threaded matrix
+    # product sums in another order: the plane's covariance differed by 1e-16 relative)
     try:
-        with limit:
+        with threadpool_limits(1):
             return _analyze_into(setting, out, digest, force, inner, command)
     except TlsnoiseError as exc:  # the error names its setting
         raise TlsnoiseError(f"setting '{setting.name}': {exc}") from exc
@@ -307,9 +316,6 @@ def _reusable(folder: Path, digest: str, report: bool = True) -> bool:
         return False
 
 
-CAMPAIGN_OUTPUTS = ("campaign.json", "campaign.html", "calibration.json", "calibration.png")
-
-
 def run_campaign(
     campaign: Campaign,
     out: str | Path,
@@ -331,8 +337,15 @@ def run_campaign(
     """
     from ..io.transaction import exclusive_run
 
-    with exclusive_run(out, "tlsnoise campaign"):
-        return _run_campaign(campaign, Path(out), executor, workers, scheduler, force, command)
+    existed = os.path.lexists(out)
+    try:
+        with exclusive_run(out, "tlsnoise campaign"):
+            return _run_campaign(campaign, Path(out), executor, workers, scheduler, force, command)
+    except BaseException:
+        if not existed:  # a failed first run leaves no empty folder (settings already done stay)
+            with contextlib.suppress(OSError):
+                os.rmdir(out)
+        raise
 
 
 def _run_campaign(

@@ -141,6 +141,25 @@ class AnalysisOptions:
             raise TlsnoiseError(
                 f"must be a number >= 0, got {v['sigma_range_ppm']!r}", field="sigma_range_ppm"
             )
+        from ..noise.sources.params import SIGMA_RANGE
+
+        for name, val, c, unit, scale in (
+            ("sigma_range", v["sigma_range"], "r", "mm", MM),
+            ("sigma_phi", s_phi, "phi", "arcsec", ARCSEC),
+            ("sigma_lam", s_lam, "lam", "arcsec", ARCSEC),
+        ):
+            lo, hi = SIGMA_RANGE[c]
+            if not lo <= val * scale <= hi:
+                raise TlsnoiseError(
+                    f"the prior {val:g} {unit} is outside [{lo / scale:.3g}, {hi / scale:.3g}] {unit}, "
+                    "the range of the source model",
+                    field=name if c == "r" or values.get(name) is not None else "sigma_angle",
+                )
+        if v["sigma_range_ppm"] > 1000:
+            raise TlsnoiseError(
+                f"expected at most 1000 ppm (1 mm per metre), got {v['sigma_range_ppm']:g}",
+                field="sigma_range_ppm",
+            )
         prior = PolarPrior(v["sigma_range"] * MM, v["sigma_range_ppm"] * 1e-6, s_phi * ARCSEC, s_lam * ARCSEC)
         rest = {k: val for k, val in v.items() if k not in CLI_ONLY}
         return cls.build(prior=prior, **rest)

@@ -17,7 +17,12 @@ from ..noise.adequacy import series_adequacy
 from ..noise.characterize import characterize
 from ..noise.intervals import edge_bounds
 
-__all__ = ["characterize_columns", "characterize_file"]
+__all__ = ["BYTES_PER_SAMPLE", "characterize_columns", "characterize_file"]
+
+# memory of the estimators per sample of a channel, beside the start-grid blocks (which take at most
+# a quarter of the budget, tlsnoise.noise.estimators.optimiser.grid_start): measured 720 MB peak for
+# 10^6 samples of 3 channels under a 1 GiB budget (BENCHMARKS.md), i.e. about 125 bytes a sample
+BYTES_PER_SAMPLE = 160
 
 
 def characterize_file(
@@ -56,6 +61,16 @@ def characterize_columns(
     fGn model per channel (:func:`tlsnoise.noise.adequacy.series_adequacy`), ``bounds`` the one-sided
     profile bounds where an estimate sits at a bound (:func:`tlsnoise.noise.intervals.edge_bounds`).
     """
+    from ..memory import budget, check_allocation, format_bytes
+
+    n_samples = sum(int(np.size(v)) for v in columns.values())
+    check_allocation(
+        n_samples * BYTES_PER_SAMPLE / 0.75,
+        f"characterising {n_samples} samples ({len(columns)} channel(s); {BYTES_PER_SAMPLE} bytes a "
+        f"sample and a quarter of the budget, {format_bytes(budget() / 4)}, for the start grid)",
+        "give a shorter series (fewer rows), fewer columns, or raise --max-memory",
+        path=source,
+    )
     for k, v in columns.items():
         n_obs = int(np.sum(~np.isnan(v)))
         if n_obs < 8:

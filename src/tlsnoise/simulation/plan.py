@@ -20,7 +20,7 @@ import numpy as np
 from ..errors import TlsnoiseError
 from ..geometry.ghm import condition_rows
 from ..noise.sources import H_HI, H_LO, combine, source_data, source_information
-from ..noise.sources.params import ANGLE_MAX, KAPPA_RANGE
+from ..noise.sources.params import KAPPA_RANGE, SIGMA_RANGE
 from .panel import ChannelNoise, PanelScenario, simulate_panel
 
 __all__ = ["PlannedTarget", "plan_targets"]
@@ -54,9 +54,8 @@ class PlannedTarget:
 MAX_PLAN_CELLS = 50_000_000
 
 
-# what the source model can be asked about: a range noise of 10 nm to 10 cm, an angle's up to the fit's
-# bound ANGLE_MAX, H in the model's range (at 0.5 the flicker is white, its share not identifiable)
-SIGMA_RANGE = {"r": (1e-8, 0.1), "phi": (1e-9, ANGLE_MAX), "lam": (1e-9, ANGLE_MAX)}
+# what the source model can be asked about: SIGMA_RANGE, H in the model's range (at 0.5 the flicker is
+# white, its share not identifiable)
 
 
 def _check_assumed(noise: dict[str, ChannelNoise], kappa: float, rho: float) -> None:

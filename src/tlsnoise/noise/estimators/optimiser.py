@@ -91,7 +91,10 @@ def fit_coloured(
     )
 
 
-def grid_start(S: Spectra, shape: Shape, mixture: bool, max_elements: int = 20_000_000):
+GRID_ARRAYS = 5  # float64 arrays of a block of the start-grid table alive at once (s, log s, 1/s, ...)
+
+
+def grid_start(S: Spectra, shape: Shape, mixture: bool, max_elements: int | None = None):
     """Best point of the start grid for every series.
 
     The table of shapes is evaluated once per batch at ``S.w_ref``: exactly the series' frequencies
@@ -112,6 +115,10 @@ def grid_start(S: Spectra, shape: Shape, mixture: bool, max_elements: int = 20_0
     exact = S.w_ref is S.w and S.mask is None
     # objective at every grid point for all series: one matrix product per block of grid points,
     # blocks small enough that the (points x frequencies) table stays bounded (pooled fits are long)
+    if max_elements is None:  # 20 M elements, or what a quarter of the memory budget holds
+        from ...memory import budget
+
+        max_elements = min(20_000_000, budget() // (4 * 8 * GRID_ARRAYS))
     per = max(1, max_elements // max(M, 1))
     for ks, inv_sT, logs in _grid_table(S, shape, mixture, rhos, per, exact):
         logsum = logs[None, :] if exact else logs[:, mi].T
@@ -142,16 +149,23 @@ def _grid_table(S: Spectra, shape: Shape, mixture: bool, rhos, per: int, exact: 
     P = shape.grid
     G, _ = shape.values(S.w_ref, S.n_shared, P[:, None])  # (n_p, M)
     K = rhos.size * P.size
-    blocks = []
+    blocks = _grid_blocks(G, P, rhos, per, exact)
+    if K * G.shape[-1] <= 1 << 21:
+        S.cache[key] = list(blocks)
+        return S.cache[key]
+    # a long series: the blocks are made one at a time as they are used (the whole table of a pooled
+    # fit of 10^6 samples took 5 GB)
+    return blocks
+
+
+def _grid_blocks(G, P, rhos, per: int, exact: bool):
+    K = rhos.size * P.size
     for k0 in range(0, K, per):
         ks = np.arange(k0, min(K, k0 + per))
         ir, ip = np.divmod(ks, P.size)
         s = (1.0 - rhos[ir])[:, None] * U + rhos[ir][:, None] * G[ip]
         logs = np.log(s).sum(axis=-1) if exact else np.cumsum(np.log(s), axis=-1)
-        blocks.append((ks, np.ascontiguousarray((1.0 / s).T), logs))
-    if K * G.shape[-1] <= 1 << 21:
-        S.cache[key] = blocks
-    return blocks
+        yield ks, np.ascontiguousarray((1.0 / s).T), logs
 
 
 def levenberg_marquardt(S: Spectra, shape: Shape, mixture: bool, rho, p, tol, max_iter):

@@ -33,6 +33,9 @@ RHO_MAX = 0.999
 # of survey-grade scanners).  An angle the geometry does not identify stays free within it (a nuisance
 # whose effect on the other sources is bounded by it); an estimate at the bound is not identified.
 ANGLE_MAX = 1e-4
+# the noise the source model can be asked about or start from [m, rad]: a range noise of 10 nm to 10 cm,
+# an angle's up to ANGLE_MAX
+SIGMA_RANGE = {"r": (1e-8, 0.1), "phi": (1e-9, ANGLE_MAX), "lam": (1e-9, ANGLE_MAX)}
 REL_SE_SIGMA = 0.3  # identified: relative SE of sigma at most this
 SE_SHAPE = 0.15  # identified: SE of R, H, rho at most this
 CONFOUND_CORR = 0.9  # an angle variance correlated this much with kappa or b is confounded with them
