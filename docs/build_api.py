@@ -25,6 +25,7 @@ MODULES = [
     "tlsnoise.extraction.roi",
     "tlsnoise.extraction.target",
     "tlsnoise.extraction.residuals",
+    "tlsnoise.extraction.timing",
     "tlsnoise.noise.characterize",
     "tlsnoise.noise.butterworth",
     "tlsnoise.noise.estimators",

@@ -101,6 +101,7 @@ DOCTEST_MODULES = [
     "tlsnoise.pipeline.options",
     "tlsnoise.simulation.plan",
     "tlsnoise.model.stochastic",
+    "tlsnoise.extraction.timing",
 ]
 
 

@@ -1,10 +1,12 @@
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
 import pytest
 
+from conftest import expect_error, run_cli
 from tlsnoise.errors import TlsnoiseError
 from tlsnoise.io import read_scans
 from tlsnoise.noise.acvf import fgn_acvf, hosking_acvf
@@ -154,3 +156,50 @@ def test_invalid_scenarios():
         simulate_panel(PanelScenario(noise=nz, rho_phi_lam=0.5))
     with pytest.raises(TlsnoiseError, match="unknown preset"):
         simulate_panel(PanelScenario(preset="XX"))
+
+
+def test_continuous_flicker_is_one_process_in_time():
+    """Cell (j, i) is sample j * P + i of one fGn: the correlation of the same row in neighbouring
+    lines is the fGn's at lag P, within a line at lag 1 (averaged over seeded repetitions; the
+    tolerance is 4 standard errors of that mean)."""
+    from tlsnoise.noise.acvf import fgn_acvf
+    from tlsnoise.simulation.panel import continuous_flicker
+
+    H, P, n_cols, n_rows = 0.9, 40, 60, 16
+    across, within = [], []
+    for seed in range(60):
+        x = continuous_flicker(H, None, n_cols, n_rows, P, np.random.default_rng(seed))
+        assert x.shape == (n_cols, n_rows)
+        across.append(np.mean(x[1:] * x[:-1]))
+        within.append(np.mean(x[:, 1:] * x[:, :-1]))
+    for vals, lag in ((across, P), (within, 1)):
+        m, se = np.mean(vals), np.std(vals, ddof=1) / np.sqrt(len(vals))
+        assert abs(m - fgn_acvf(H, lag)) < 4 * se + 0.01, (lag, m, fgn_acvf(H, lag), se)
+    # the simulator records its time model
+    sc = PanelScenario(preset="H", width=0.3, height=0.3, seed=3)
+    ind = simulate_panel(sc)
+    assert ind.truth["time"]["model"] == "lines_independent"
+    con = simulate_panel(PanelScenario(preset="H", width=0.3, height=0.3, seed=3, time_model="continuous"))
+    t = con.truth["time"]
+    assert t["model"] == "continuous" and t["T_line_s"] == pytest.approx(1 / 14)
+    assert t["samples_per_line"] == round(136719 / 14)
+
+
+def test_simulate_cli_time_option(tmp_path):
+    res = run_cli(
+        "simulate",
+        "--out",
+        str(tmp_path / "c"),
+        "--preset",
+        "H",
+        "--width",
+        "0.2",
+        "--height",
+        "0.2",
+        "--time",
+        "continuous",
+    )
+    assert res.returncode == 0, res.stderr
+    truth = json.loads((tmp_path / "c.truth.json").read_text())
+    assert truth["scenario"]["time_model"] == "continuous" and truth["time"]["model"] == "continuous"
+    expect_error(run_cli("simulate", "--out", str(tmp_path / "d"), "--time", "sometimes"), "--time")

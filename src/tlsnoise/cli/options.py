@@ -43,6 +43,13 @@ def add_simulation_options(p: argparse.ArgumentParser) -> None:
         metavar="MM",
         help="move the panel along its normal by MM millimetres (a second epoch for tlsnoise deform)",
     )
+    g.add_argument(
+        "--time",
+        choices=["lines_independent", "continuous"],
+        default="lines_independent",
+        help="the flicker of each line starts afresh (default), or is one process in time over the "
+        "scan with the lines one mirror revolution (f_laser / 14 samples) apart",
+    )
     n = add_noise_options(p, "noise: sigma (sqrt(R) FN + sqrt(1-R) WN) per channel", nonneg_float)
     n.add_argument(
         "--fn-d",
@@ -188,6 +195,7 @@ def scenario_from_args(args: argparse.Namespace) -> Any:
         intensity_lambertian=args.range_intensity is not None,
         outlier_radius=args.outlier_radius,
         seed=args.seed,
+        time_model=getattr(args, "time", "lines_independent"),
     )
 
 
@@ -248,6 +256,12 @@ def add_estimation_options(p: argparse.ArgumentParser) -> None:
     g = s.add_mutually_exclusive_group()
     g.add_argument("--preset", help="resolution preset (EH, UH, SH, H) giving f_laser")
     g.add_argument("--f-laser", type=positive_float, help="laser measuring frequency [Hz]")
+    s.add_argument(
+        "--line-period",
+        type=positive_float,
+        help="time of one scanning line (mirror revolution) [s] (default: the file's time stamps, the "
+        "preset's mirror speed, or the angular step with f_laser)",
+    )
     s.add_argument(
         "--sigma-range", type=positive_float, default=0.3, help="prior range sd a [mm] (default 0.3)"
     )
@@ -377,6 +391,7 @@ def analysis_kwargs(args: argparse.Namespace) -> dict[str, Any]:
             "executor": args.executor,
             "scheduler": args.scheduler,
             "chunk_lines": args.chunk_lines,
+            "line_period": getattr(args, "line_period", None),
         }
     )
     return {"region": region, "origin": args.origin, **opts.pipeline_kwargs()}

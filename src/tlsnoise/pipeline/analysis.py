@@ -20,6 +20,7 @@ from ..errors import TlsnoiseError
 from ..extraction.residuals import CHANNELS, MAX_GAP, LineSeries
 from ..extraction.roi import Region, region_mask
 from ..extraction.target import PlaneAnalysis, Points, PolarPrior, fit_points
+from ..extraction.timing import line_timing
 from ..noise.characterize import Characterization, characterize
 from ..scan import Scan, ScanMeta, summarize
 
@@ -152,6 +153,7 @@ def analyze_points(
     pooled: bool = True,
     plane: PlaneAnalysis | None = None,
     options_record: dict[str, Any] | None = None,
+    line_period: float | None = None,
 ) -> AnalysisResult:
     """The pipeline from the region's points on: plane, series, noise, aggregation.
 
@@ -170,6 +172,13 @@ def analyze_points(
     """
     say = progress or (lambda _msg: None)
     f_laser, f_source = laser_frequency(f_laser, meta, info)
+    timing = line_timing(
+        f_laser,
+        line_period=line_period,
+        preset=(options_record or {}).get("preset"),
+        vertical_step=info.get("vertical_step_rad"),
+        stamps=meta.time_stamps,
+    )
     say("plane")
     if plane is None:
         plane = fit_points(points, prior, observations, seed=seed, roi=roi)
@@ -192,11 +201,14 @@ def analyze_points(
             "sigma0_after": float(plane.fit.sigma0),
         }
     del points
+    time_doc = timing.to_dict(timing.times(plane.cols, plane.rows, meta.time_stamps))
     say("series")
     series = plane.series(gaps, min_length, detrend, max_gap)
     if not series.segments and not series_required:
         opts = {"region": (region or Region()).to_dict(), "min_length": min_length, "gaps": gaps}
-        return AnalysisResult(dict(info, f_laser_hz=f_laser), plane, series, None, f_laser, opts)
+        return AnalysisResult(
+            dict(info, f_laser_hz=f_laser), plane, series, None, f_laser, opts, timing=time_doc
+        )
     if not series.segments:
         sk = series.skipped
         raise TlsnoiseError(
@@ -260,7 +272,9 @@ def analyze_points(
     done = side.results()
     pooled_res = done.pop(0) if pooled else None
     fit, err = done[0] if done else (None, None)
-    res = AnalysisResult(info, plane, series, noise, f_laser, options, fit, err, pooled=pooled_res)
+    res = AnalysisResult(
+        info, plane, series, noise, f_laser, options, fit, err, pooled=pooled_res, timing=time_doc
+    )
     # the figures' data too, so that the writers only serialise
     return replace(res, plots=res.plot_data())
 

@@ -76,6 +76,7 @@ OPTIONS: dict[str, tuple[tuple[type, ...], Any, str]] = {
     "auto_threshold": ((int, float), *_POS),
     "report": ((bool,), lambda v: True, "true or false"),
     "rescale_prior": ((bool,), lambda v: True, "true or false"),
+    "line_period": ((int, float), *_POS),
 }
 # the defaults: those of AnalysisOptions (one definition), in the CLI's units, and the campaign's own
 DEFAULTS: dict[str, Any] = {

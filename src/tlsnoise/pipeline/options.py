@@ -55,6 +55,9 @@ class AnalysisOptions:
         The range noise's dependence on incidence and intensity (``"auto"``: chosen by BIC).
     executor, scheduler, chunk_lines
         Where the per-line work runs (the numbers are the same on each).
+    line_period
+        The time of one line (mirror revolution) [s]; ``None``: the file's time stamps, the preset's
+        mirror speed or the angular step with ``f_laser`` (:mod:`tlsnoise.extraction.timing`).
     """
 
     prior: PolarPrior = field(default_factory=PolarPrior)
@@ -74,6 +77,7 @@ class AnalysisOptions:
     executor: str = "auto"
     scheduler: str | None = None
     chunk_lines: int | None = None
+    line_period: float | None = None
 
     def __post_init__(self) -> None:
         for name, allowed in CHOICES.items():
@@ -93,6 +97,16 @@ class AnalysisOptions:
             isinstance(self.f_laser, (int, float)) and math.isfinite(self.f_laser) and self.f_laser > 0
         ):
             raise TlsnoiseError(f"must be a positive frequency in Hz, got {self.f_laser!r}", field="f_laser")
+        if self.line_period is not None and not (
+            isinstance(self.line_period, (int, float))
+            and not isinstance(self.line_period, bool)
+            and math.isfinite(self.line_period)
+            and 0 < self.line_period <= 3600
+        ):
+            raise TlsnoiseError(
+                f"must be a line period in seconds, in (0, 3600], got {self.line_period!r}",
+                field="line_period",
+            )
         if self.preset is not None:
             if self.f_laser is not None:
                 raise TlsnoiseError("give either a preset or f_laser, not both", field="preset")

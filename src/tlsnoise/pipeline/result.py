@@ -159,6 +159,8 @@ class AnalysisResult:
     targets: tuple[dict[str, Any], ...] = ()  # every target of the source fit (this one first)
     pooled: dict[str, Any] | None = None  # per channel the pooled residual fit (pooled_fits)
     plots: dict[str, Any] | None = None  # the figures' data (plot_data), computed by the analysis
+    # when the region's points were measured (tlsnoise.extraction.timing.LineTiming.to_dict)
+    timing: dict[str, Any] | None = None
 
     def line_bias(self, channel: str) -> Any:
         """The bias of the per-line ``R`` at the pooled model (:class:`tlsnoise.noise.bias.LineBias`),
@@ -282,6 +284,7 @@ class AnalysisResult:
                 "n_outliers": self.plane.n_outliers,
             },
             "n_series": len(self.series.segments),
+            "time": self.timing,
             "residual_statistics": None
             if summ is None
             else {
@@ -404,6 +407,7 @@ class AnalysisResult:
             },
             "identifiability": self.plane.identifiability.to_dict(),
             "across_lines": self.across_lines(),
+            "time": self.timing,
             "sources": self.sources.to_dict() if self.sources is not None else {"error": self.source_error},
             "targets": self.to_targets(summ),
             "series": self.series.summary(),

@@ -62,6 +62,10 @@ class ChannelNoise:
             raise TlsnoiseError(f"d must be > -0.5, got {self.d}", field=f"{name}.d")
 
 
+TIME_MODELS = ("lines_independent", "continuous")
+CONTINUOUS_BYTES_PER_SAMPLE = 100  # the Davies-Harte embedding of the whole time axis (complex, 2n)
+
+
 def _default_noise() -> dict[str, ChannelNoise]:
     arcsec = math.pi / 180 / 3600
     return {
@@ -93,6 +97,10 @@ class PanelScenario:
     outlier_offset: tuple[float, float] = (0.005, 0.03)
     margin_cells: int = 2
     seed: int = 0
+    # "lines_independent": each line's flicker starts afresh (the per-line model); "continuous": the
+    # flicker of each channel is one process in time over the scan, the lines one mirror revolution
+    # (f_laser / mirror_rev_per_s samples) apart
+    time_model: str = "lines_independent"
 
     def resolved_f_laser(self) -> float:
         """The laser measuring frequency [Hz]: given, or the preset's."""
@@ -138,6 +146,14 @@ class PanelScenario:
                 "intensities carry no information)",
                 field="range_intensity_b",
             )
+        if self.time_model not in TIME_MODELS:
+            raise TlsnoiseError(
+                f"must be one of {', '.join(TIME_MODELS)}, got {self.time_model!r}", field="time_model"
+            )
+        if self.time_model == "continuous" and not (
+            math.isfinite(self.mirror_rev_per_s) and self.mirror_rev_per_s > 0
+        ):
+            raise TlsnoiseError("must be a positive speed [rev/s]", field="mirror_rev_per_s")
         if self.outlier_radius < 0:
             raise TlsnoiseError("must be >= 0", field="outlier_radius")
         lo, hi = self.outlier_offset
@@ -172,6 +188,30 @@ def _rotation(yaw: float, pitch: float) -> NDArray[np.float64]:
 
 # peak memory of a simulation per grid cell (measured with tracemalloc: 218 B on a 1 m panel at 5 m)
 BYTES_PER_CELL = 240
+
+
+def samples_per_line(f_laser: float, mirror_rev_per_s: float) -> int:
+    """Laser samples in one mirror revolution, ``round(f_laser / mirror_rev_per_s)`` (the time from one
+    line to the next in samples)."""
+    return max(1, round(f_laser / mirror_rev_per_s))
+
+
+def continuous_flicker(
+    H: float | None, d: float | None, n_cols: int, n_rows: int, per_line: int, rng: np.random.Generator
+) -> NDArray[np.float64]:
+    """Unit-variance flicker noise as one process in time, sampled where the grid's cells are: cell
+    ``(j, i)`` is sample ``j * per_line + i`` of one fGn (``H``) or stationary power-law (``d``) series
+    (Davies-Harte over the whole scan).  Shape ``(n_cols, n_rows)``."""
+    from scipy.fft import next_fast_len
+
+    n = (n_cols - 1) * per_line + n_rows
+    m = next_fast_len(2 * n)  # the circulant of 2 n' samples: a length the FFT is fast at
+    while m % 2:
+        m = next_fast_len(m + 1)
+    n_fast = m // 2
+    x = fgn(H, n_fast, 1, rng)[0] if d is None else powerlaw_noise(d, n_fast, 1, rng)[0]
+    idx = np.arange(n_cols)[:, None] * per_line + np.arange(n_rows)[None, :]
+    return x[idx]
 
 
 def simulate_panel(sc: PanelScenario) -> SimulatedScan:
@@ -219,20 +259,31 @@ def simulate_panel(sc: PanelScenario) -> SimulatedScan:
     rng = np.random.default_rng(sc.seed)
     noise: dict[str, NDArray[np.float64]] = {}
     nz = sc.noise
-    fn_phi = fn_lam = None
-    if sc.rho_phi_lam != 0.0 and (nz["phi"].R > 0 or nz["lam"].R > 0):
-        ph = nz["phi"]
-        gen = (
-            (lambda: fgn(ph.H, n_rows, n_cols, rng))
-            if ph.d is None
-            else (lambda: powerlaw_noise(ph.d, n_rows, n_cols, rng))
+    per_line = samples_per_line(f_laser, sc.mirror_rev_per_s)
+    if sc.time_model == "continuous":
+        check_allocation(
+            (n_cols - 1) * per_line * CONTINUOUS_BYTES_PER_SAMPLE,
+            f"a flicker process over {n_cols} lines of {per_line} samples",
+            "a narrower panel (fewer lines) or time_model 'lines_independent'",
+            field="time_model",
         )
-        f1, f2 = gen(), gen()
+
+    def flicker(ch: ChannelNoise) -> NDArray[np.float64]:
+        """A unit-variance FN part of the grid's shape ``(n_cols, n_rows)``."""
+        if sc.time_model == "continuous":
+            return continuous_flicker(ch.H, ch.d, n_cols, n_rows, per_line, rng)
+        return fgn(ch.H, n_rows, n_cols, rng) if ch.d is None else powerlaw_noise(ch.d, n_rows, n_cols, rng)
+
+    fn: dict[str, NDArray[np.float64] | None] = {c: None for c in CHANNELS}
+    if sc.rho_phi_lam != 0.0 and (nz["phi"].R > 0 or nz["lam"].R > 0):
+        f1, f2 = flicker(nz["phi"]), flicker(nz["phi"])
         rho = sc.rho_phi_lam
-        fn_phi, fn_lam = f1, rho * f1 + math.sqrt(1.0 - rho * rho) * f2
-    for c, fn in (("r", None), ("phi", fn_phi), ("lam", fn_lam)):
+        fn["phi"], fn["lam"] = f1, rho * f1 + math.sqrt(1.0 - rho * rho) * f2
+    for c in CHANNELS:
         ch = nz[c]
-        noise[c] = mixed_noise(ch.sigma, ch.R, n_rows, n_cols, rng, H=ch.H, d=ch.d, fn=fn)
+        if fn[c] is None and ch.R > 0 and sc.time_model == "continuous":
+            fn[c] = flicker(ch)
+        noise[c] = mixed_noise(ch.sigma, ch.R, n_rows, n_cols, rng, H=ch.H, d=ch.d, fn=fn[c])
 
     # range noise that grows with incidence and falls with intensity (docs/method.md, step 9):
     # sigma_r,i = sigma_r (cos alpha_i)^-kappa (I_i / 0.43)^b, intensity I = 0.43 cos alpha
@@ -273,6 +324,12 @@ def simulate_panel(sc: PanelScenario) -> SimulatedScan:
             "step_rad": step,
             "lam0": float(lam0),
             "phi0": float(phi0),
+        },
+        "time": {
+            "model": sc.time_model,
+            "T_line_s": 1.0 / sc.mirror_rev_per_s,
+            "samples_per_line": per_line,
+            "formula": "t = line * T_line + row / f_laser",
         },
         "n_valid": int(inside.sum()),
         "n_outliers": int(outlier.sum()),
