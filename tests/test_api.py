@@ -102,6 +102,7 @@ DOCTEST_MODULES = [
     "tlsnoise.simulation.plan",
     "tlsnoise.model.stochastic",
     "tlsnoise.extraction.timing",
+    "tlsnoise.extraction.target",
 ]
 
 

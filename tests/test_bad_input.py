@@ -654,6 +654,14 @@ def test_a_region_of_one_line_is_refused(tmp_path, third):
     res, out = analyze(tmp_path, third[0], "--cols", "5:6", "--min-length", "64")
     expect_error(res, "1 scanning line", "does not determine a plane")
     assert not out.exists()
+    # a strip of 4 lines is accepted, and result.json reports how badly its tilts are conditioned
+    # (the spread along the lines against across them; a square region is near 1)
+    conds = {}
+    for cols in ("5:9", "0:200"):
+        res, out = analyze(tmp_path, third[0], "--cols", cols, "--min-length", "64", "--no-report")
+        assert res.returncode == 0, res.stderr
+        conds[cols] = json.loads((out / "result.json").read_text())["plane"]["tilt_condition"]
+    assert conds["5:9"] > 100 * conds["0:200"] and 0.5 < conds["0:200"] < 2, conds
 
 
 def test_mixed_settings_are_refused(tmp_path, third):
@@ -819,3 +827,26 @@ def test_memory_remedy_names_the_commands_own_options():
     assert "--cols" in _describe(MemoryError(), "analyze") and "--n" not in _describe(
         MemoryError(), "analyze"
     )
+
+
+def test_model_messages_name_the_file_early(tmp_path, third):
+    """Item 18: H = 0 and a schema-2 model without phi were refused late, naming a field but no file."""
+    model = json.loads(Path(third[2]).read_text())
+    h0 = dict(model, sources={**model["sources"], "r": {**model["sources"]["r"], "H": 0.0}})
+    p = tmp_path / "h0.json"
+    p.write_text(json.dumps(h0))
+    expect_error(
+        run_cli("vcm", str(p), "--n", "100", "--out", str(tmp_path / "v.npz")),
+        str(p),
+        "sources.r.H",
+        "(0, 1)",
+    )
+    nophi = dict(model, sources={c: v for c, v in model["sources"].items() if c != "phi"})
+    nophi["estimation"] = None
+    q = tmp_path / "nophi.json"
+    q.write_text(json.dumps(nophi))
+    expect_error(
+        run_cli("vcm", str(q), "--n", "100", "--out", str(tmp_path / "v.npz")), str(q), "no phi", "r, lam"
+    )
+    res = run_cli("vcm", str(q), "--n", "100", "--channels", "r,lam", "--out", str(tmp_path / "v.npz"))
+    assert res.returncode == 0, res.stderr

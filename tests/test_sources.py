@@ -363,3 +363,18 @@ def test_robust_standard_errors_carry_a_scale_that_varies_between_lines():
     sd = float(np.std(est, ddof=1))
     assert 0.7 < float(np.mean(se)) / sd < 1.4, (np.mean(se), sd)
     assert float(np.mean(se_m)) < 0.8 * sd, (np.mean(se_m), sd)
+
+
+def test_holding_h_at_the_bound_returns_the_refit():
+    """A scan whose range flicker runs towards H = 1 (here continuous in time over the scan, so the
+    lines are not independent): the refit with H held at its bound used to fail on unpacking its
+    result (ValueError) and the run lost its source model; now the refit is kept and says so."""
+    from tlsnoise.pipeline.analysis import analyze_scan
+    from tlsnoise.pipeline.options import AnalysisOptions
+
+    sc = PanelScenario(preset="H", width=0.5, height=0.5, distance=5.0, seed=1002, time_model="continuous")
+    d = analyze_scan(simulate_panel(sc).scan, **AnalysisOptions(preset="H").pipeline_kwargs()).to_dict()
+    src = d["sources"]
+    assert "error" not in src or src["error"] is None
+    assert any("runs towards H = 1" in n for n in src["notes"])
+    assert any(s["origin"]["H"] == "bound" for s in src["sources"].values())

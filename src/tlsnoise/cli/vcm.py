@@ -47,6 +47,14 @@ def run(args: argparse.Namespace) -> int:
             field="channels",
         )
     m = load_stochastic_model(args.model, args.shrink_cross)
+    missing = [c for c in chans if c not in m.channels]
+    if missing:
+        raise TlsnoiseError(
+            f"the model has no {', '.join(missing)}; choose --channels among "
+            f"{', '.join(c for c in ('r', 'phi', 'lam') if c in m.channels)}",
+            path=args.model,
+            field="channels",
+        )
     out = Path(args.out)
     if out.suffix.lower() not in (".npz", ".mat"):
         raise TlsnoiseError("expected an output file ending in .npz or .mat", path=out, field="out")

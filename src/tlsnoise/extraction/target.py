@@ -208,6 +208,7 @@ class PlaneAnalysis:
     observations: str
     roi: NDArray[np.bool_] | None = None
     misclosures: Misclosures | None = None
+    tilt_condition: float = float("nan")  # of the normal equations of the tilts (tilt_condition)
 
     @property
     def inliers(self) -> NDArray[np.bool_]:
@@ -425,4 +426,49 @@ def fit_points(
         if keep_misclosures
         else None
     )
-    return PlaneAnalysis(points.shape, cols, rows, m0, lm, fit, vpol, ident, prior, observations, roi, mc)
+    sel = keep if reject_outliers else None
+    return PlaneAnalysis(
+        points.shape,
+        cols,
+        rows,
+        m0,
+        lm,
+        fit,
+        vpol,
+        ident,
+        prior,
+        observations,
+        roi,
+        mc,
+        tilt_condition=tilt_condition(points.xyz, fit.normal, sel, chunk),
+    )
+
+
+def tilt_condition(
+    xyz: NDArray[np.float64],
+    normal: NDArray[np.float64],
+    keep: NDArray[np.bool_] | None = None,
+    chunk: int = 1 << 20,
+) -> float:
+    """The condition number of a plane's normal equations for its two tilts, the points centred and
+    unweighted: the ratio of the larger to the smaller spread of the points in the plane (the two
+    non-zero eigenvalues of their scatter projected on the plane).  1 for a round patch; the ratio of
+    the squared side lengths for a rectangle; infinite for collinear points.
+
+    >>> g = np.stack(np.meshgrid(np.arange(4.0), np.arange(2.0), indexing="ij"), -1).reshape(-1, 2)
+    >>> round(tilt_condition(np.c_[np.full(8, 5.0), g], np.array([1.0, 0, 0])), 6)
+    5.0
+    """
+    m, s1, s2 = 0, np.zeros(3), np.zeros((3, 3))
+    for a in range(0, xyz.shape[0], chunk):
+        x = xyz[a : a + chunk] if keep is None else xyz[a : a + chunk][keep[a : a + chunk]]
+        m += x.shape[0]
+        s1 += x.sum(axis=0)
+        s2 += x.T @ x
+    if m < 3:
+        return float("inf")
+    c = s1 / m
+    S = s2 / m - np.outer(c, c)
+    T = np.eye(3) - np.outer(normal, normal)
+    ev = np.sort(np.linalg.eigvalsh(T @ S @ T))[::-1]  # two spreads, then ~0 along the normal
+    return float(ev[0] / ev[1]) if ev[1] > 1e-15 * max(ev[0], 1e-300) else float("inf")

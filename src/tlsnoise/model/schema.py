@@ -135,7 +135,7 @@ def validate_model(doc: Any, path: str | None = None) -> dict[str, Any]:
                 f"expected 'fgn' or 'powerlaw', got {fm!r}", path=path, field=f"{where}.fn_model"
             )
         if fm == "fgn":
-            _num(ch, "H", where, path, 0.0, 1.0)
+            _open_unit(_num(ch, "H", where, path, 0.0, 1.0), path, f"{where}.H")
         else:
             _num(ch, "d", where, path, -0.5, 1.5)
         if key == "sources":
@@ -146,7 +146,7 @@ def validate_model(doc: Any, path: str | None = None) -> dict[str, Any]:
             raise TlsnoiseError("expected an object or null", path=path, field="cross")
         if key == "sources":
             _num(cross, "rho", "cross", path, -1.0, 1.0)
-            _num(cross, "H", "cross", path, 0.0, 1.0)
+            _open_unit(_num(cross, "H", "cross", path, 0.0, 1.0), path, "cross.H")
         else:
             _num(cross, "sigma2_phi_lam", "cross", path)
             _num(cross, "r_c", "cross", path, 0.0, 1.0)
@@ -154,6 +154,12 @@ def validate_model(doc: Any, path: str | None = None) -> dict[str, Any]:
     if doc.get("estimation") is not None:
         _check_estimation(doc["estimation"], path)
     return doc
+
+
+def _open_unit(v: float | None, path: str | None, field: str) -> None:
+    """A Hurst exponent of fGn lies strictly between 0 and 1."""
+    if v is not None and not 0.0 < v < 1.0:
+        raise TlsnoiseError(f"a Hurst exponent of fGn must lie in (0, 1), got {v:g}", path=path, field=field)
 
 
 PARAMETERS = ("sigma", "R", "H")

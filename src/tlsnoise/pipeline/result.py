@@ -400,6 +400,7 @@ class AnalysisResult:
                 "n_points": self.plane.n_points,
                 "n_outliers": self.plane.n_outliers,
                 "n_roi": self.plane.n_roi,
+                "tilt_condition": self.plane.tilt_condition,
                 "iterations": f.iterations,
                 "converged": f.converged,
                 "observations": self.plane.observations,

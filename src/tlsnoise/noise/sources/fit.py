@@ -577,7 +577,7 @@ def _hold_h_at_bound(model, opt: Optimum, free, params, prior, cross_fitted, kin
         f"the {', '.join(won)} flicker runs towards H = 1, where on lines this short its variance is hardly "
         f"separable from a level: H is held at the upper bound {H_HI} and sigma, R fitted with it"
     )
-    return o2, fr, c2, p2, crs2, rm2, note
+    return o2, fr, c2, p2, crs2, rm2, note, won
 
 
 def _flicker_test(model: SpectralModel, opt: Optimum, free, params: dict) -> dict[str, float]:
