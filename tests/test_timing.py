@@ -94,6 +94,9 @@ def test_result_json_records_the_time(tmp_path):
     )
     assert t["formula"] == "t = line * T_line + row / f_laser" and t["f_laser_hz"] == F
     assert t["span_s"] > 0 and d["options"]["line_period"] is None
+    m = json.loads((tmp_path / "o" / "model.json").read_text())["across_lines"]
+    assert m["time_model"] == "lines_independent" and m["T_line_s"] == t["T_line_s"]
+    assert m["T_line_source"] == "preset"
     res = run_cli(
         "analyze",
         str(p),

@@ -85,7 +85,7 @@ def main() -> None:
             f"Command: `python validation/across_lines.py --seeds {args.seeds}`; tlsnoise {__version__}, "
             f"Python {platform.python_version()}, NumPy {np.__version__}; {time.time() - t0:.0f} s.",
             "",
-            "The scene: " + " ".join(__doc__.split("\n\n")[1].split()),
+            "The scene: " + " ".join(__doc__.split("\n\n")[2].split()),
             "",
             "| noise | time model of the truth | rejected at 0.01 | rejected at 0.05 | median p | "
             "mean lag-1 acf of the line means |",

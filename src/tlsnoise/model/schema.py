@@ -19,8 +19,10 @@ Schema ``tlsnoise.model/2`` (written since 0.4; :data:`SCHEMA`)::
                                       # joint covariance of the estimated parameters (cluster-robust,
                                       # optional)
      "across_lines": {"verdict": str, "p_independent": float | null, "independent": bool | null,
-                      "time_model": "lines_independent"} | null,   # (optional) the test of
-                                      # independent lines; the covariance treats lines as independent
+                      "time_model": "lines_independent",
+                      "T_line_s": float | null, "T_line_source": str | null} | null,
+                                      # (optional) the test of independent lines; the covariance
+                                      # treats lines as independent; T_line: one line's time
      "targets": [{"name", "file"}, ...],
      "residual_channels": {...schema 1's "channels": statistics of the residual series...},
      "residual_cross": {...schema 1's "cross"...} | null,
@@ -341,11 +343,14 @@ def _across_summary(result: Any) -> dict[str, Any] | None:
     a = result.across_lines() if hasattr(result, "across_lines") else None
     if a is None:
         return None
+    timing = getattr(result, "timing", None) or {}
     return {
         "verdict": a["verdict"],
         "p_independent": a["p_independent"],
         "independent": a["independent"],
         "time_model": "lines_independent",
+        "T_line_s": timing.get("T_line_s"),
+        "T_line_source": timing.get("T_line_source"),
     }
 
 
