@@ -151,8 +151,8 @@ def across_line_test(model: Any, E: NDArray[np.float64], names: tuple[str, ...] 
     p = float(chdtrc(dof, Q))
     if p >= P_INDEPENDENT:
         verdict = (
-            f"lines independent (p = {p:.2g}; lag-1 autocorrelation of the line means {acf[0]:+.2f}): "
-            "the line means enter the source fit"
+            f"lines independent not rejected (p = {p:.2g}; lag-1 autocorrelation of the line means "
+            f"{acf[0]:+.2f}; {n_all} lines: fewer lines test less): the line means enter the source fit"
         )
     else:
         verdict = (
