@@ -1,11 +1,15 @@
 """False alarms and power of the deformation test, fully populated vs diagonal VCM.
 
     python validation/false_alarms.py [--pairs 200] [--out docs/validation_deformation.md]
+    python validation/false_alarms.py --time continuous [--pairs 100] [--out ...]
 
 Pairs of simulated epochs of a 5 x 25 cm panel at 5 m (SH preset, 37 lines x 161 rows, about 4,800
 points), range noise 0.3 mm with the given flicker share (H = 0.95), angle noise 2" white; the true
 stochastic model is given to both fits.  No movement: the rejection rate is the false-alarm rate
 (alpha = 0.05); a movement of k standard deviations of the full-VCM normal offset: the power.
+With ``--time continuous`` the range flicker of each epoch is one process in time over the scan (the
+lines one mirror revolution apart) while the test is given the same per-line model: what happens
+when the scan is not what the model assumes.
 """
 
 from __future__ import annotations
@@ -29,7 +33,9 @@ from tlsnoise.simulation import ChannelNoise, PanelScenario, simulate_panel
 from tlsnoise.units import ARCSEC
 
 
-def run(R: float, pairs: int, shift_sd: float, seed0: int) -> tuple[float, float, float, float]:
+def run(
+    R: float, pairs: int, shift_sd: float, seed0: int, time_model: str = "lines_independent"
+) -> tuple[float, float, float, float]:
     nz = {
         "r": ChannelNoise(0.3e-3, R, 0.95),
         "phi": ChannelNoise(2 * ARCSEC),
@@ -45,7 +51,15 @@ def run(R: float, pairs: int, shift_sd: float, seed0: int) -> tuple[float, float
 
     def ep(seed: int, dist: float = 5.0):
         return simulate_panel(
-            PanelScenario(preset="SH", width=0.05, height=0.25, noise=nz, distance=dist, seed=seed)
+            PanelScenario(
+                preset="SH",
+                width=0.05,
+                height=0.25,
+                noise=nz,
+                distance=dist,
+                seed=seed,
+                time_model=time_model,
+            )
         ).scan
 
     sd = compare_epochs(ep(seed0 - 1), ep(seed0 - 2), model).normal_offset["sd"]
@@ -63,7 +77,10 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--pairs", type=int, default=200)
     ap.add_argument("--out")
+    ap.add_argument("--time", choices=["lines_independent", "continuous"], default="lines_independent")
     a = ap.parse_args()
+    if a.time == "continuous":
+        return continuous(a)
     rows = [
         "| range FN share R | movement | pairs | rejected, full VCM | rejected, diagonal VCM | "
         "sd of offset: full-VCM prediction | empirical |",
@@ -92,6 +109,43 @@ def main() -> int:
     if a.out:
         write_section(
             a.out, "# Validation of the deformation test", "## The true model given to the test", text
+        )
+    sys.stdout.write(text)
+    return 0
+
+
+def continuous(a: argparse.Namespace) -> int:
+    rows = [
+        "| range FN share R | movement | pairs | rejected, full VCM | rejected, diagonal VCM | "
+        "sd of offset: full-VCM prediction | empirical |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    t0 = time.perf_counter()
+    for R, shift, seed in ((0.6, 0.0, 50_000), (0.6, 3.0, 60_000)):
+        f, d, sd, emp = run(R, a.pairs, shift, seed, "continuous")
+        rows.append(
+            f"| {R} | {shift:g} sd ({1e3 * shift * sd:.3f} mm) | {a.pairs} | {100 * f:.1f} % | "
+            f"{100 * d:.1f} % | {1e3 * sd:.4f} mm | {1e3 * emp:.4f} mm |"
+        )
+    lines = [
+        f"Produced by `python validation/false_alarms.py --time continuous --pairs {a.pairs}` (tlsnoise "
+        f"{__version__}, Python {platform.python_version()}, {platform.machine()}, "
+        f"{time.perf_counter() - t0:.0f} s); seeded.",
+        "",
+        "The epochs' range flicker (R 0.6, H 0.95) runs on in time across the lines (one mirror",
+        "revolution, 19,531 samples at SH, apart); the test is given the true per-line model, which",
+        "treats the lines as independent. The sd columns compare the offset's standard deviation the",
+        "full VCM predicts with the one seen over the pairs.",
+        "",
+        *rows,
+    ]
+    text = "\n".join(lines) + "\n"
+    if a.out:
+        write_section(
+            a.out,
+            "# Validation of the deformation test",
+            "## Flicker continuous in time, the per-line model given",
+            text,
         )
     sys.stdout.write(text)
     return 0
