@@ -80,3 +80,16 @@ def expect_error(res, *needles: str) -> str:
     for n in needles:
         assert n in lines[0], (n, lines[0])
     return lines[0]
+
+
+def flat(d, out, pre=""):
+    """Every number of a JSON document, ``{"/path/to/it": value}`` (booleans left out)."""
+    if isinstance(d, dict):
+        for k, v in d.items():
+            flat(v, out, f"{pre}/{k}")
+    elif isinstance(d, list):
+        for i, v in enumerate(d):
+            flat(v, out, f"{pre}/{i}")
+    elif isinstance(d, (int, float)) and not isinstance(d, bool):
+        out[pre] = float(d)
+    return out

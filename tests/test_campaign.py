@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 from threadpoolctl import threadpool_limits
 
-from conftest import expect_error, run_cli
+from conftest import expect_error, flat, run_cli
 from tlsnoise.pipeline.calibration import calibrate
 from tlsnoise.pipeline.campaign import read_campaign, run_campaign, task_hash
 from tlsnoise.report.outputs import load_result
@@ -114,18 +114,6 @@ def test_a_setting_missing_an_output_is_analysed_again(done, scans):
     assert (out / "UH" / "result.json").stat().st_mtime_ns == stamp
 
 
-def _numbers(d, out, pre=""):
-    if isinstance(d, dict):
-        for k, v in d.items():
-            _numbers(v, out, f"{pre}/{k}")
-    elif isinstance(d, list):
-        for i, v in enumerate(d):
-            _numbers(v, out, f"{pre}/{i}")
-    elif isinstance(d, float):
-        out[pre] = d
-    return out
-
-
 def test_serial_and_processes_give_the_same_bits(tmp_path):
     """Item 12: a setting is one task, run with BLAS on one thread on every executor, so its numbers
     are the same bits (this EH panel's plane covariance differed by 1e-16 relative when a serial
@@ -146,7 +134,7 @@ def test_serial_and_processes_give_the_same_bits(tmp_path):
         a, b = (json.loads((tmp_path / ex / n / "result.json").read_text()) for ex in ("serial", "processes"))
         for d in (a, b):
             d["options"].pop("executor", None), d["options"].pop("command", None)
-        na, nb = _numbers(a, {}), _numbers(b, {})
+        na, nb = flat(a, {}), flat(b, {})
         assert na.keys() == nb.keys() and len(na) > 100
         differ = [k for k in na if not (na[k] == nb[k] or (math.isnan(na[k]) and math.isnan(nb[k])))]
         assert not differ, [(k, na[k], nb[k]) for k in differ[:5]]

@@ -7,22 +7,10 @@ import json
 import numpy as np
 import pytest
 
-from conftest import run_cli
+from conftest import flat, run_cli
 from tlsnoise.errors import TlsnoiseError
 from tlsnoise.pipeline.analysis import analyze_scan
 from tlsnoise.simulation import PanelScenario, simulate_panel, write_simulation
-
-
-def flat(d, out, pre=""):
-    if isinstance(d, dict):
-        for k, v in d.items():
-            flat(v, out, f"{pre}/{k}")
-    elif isinstance(d, list):
-        for i, v in enumerate(d):
-            flat(v, out, f"{pre}/{i}")
-    elif isinstance(d, (int, float)) and not isinstance(d, bool):
-        out[pre] = float(d)
-    return out
 
 
 def max_difference(a: dict, b: dict) -> float:

@@ -281,16 +281,9 @@ KEYS2 = ["sigma", "R", "H", "se", "identified", "origin", "unit", "rho", "names"
 )
 def test_fuzz_model_schema_2_structure(where, key, value):
     doc = json.loads(VALID["model2"])
-    target = {"top": doc, "cross": doc["cross"], "estimation": doc["estimation"]}.get(where)
-    if target is None:
-        target = doc["range_model"] if where == "range_model" else doc["sources"][where]
+    target = doc if where == "top" else doc["sources"].get(where) or doc[where]
     target[key] = value
-    p = TMP / "structure2.json"
-    p.write_text(json.dumps(doc, allow_nan=True))
-    try:
-        _use_model(p)
-    except TlsnoiseError:
-        pass
+    _check(_use_model, json.dumps(doc, allow_nan=True).encode(), "_structure2.json")
 
 
 def test_valid_files_read():

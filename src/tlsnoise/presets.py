@@ -17,6 +17,7 @@ from pathlib import Path
 from .errors import TlsnoiseError
 
 __all__ = [
+    "SETTING_STEP_TOLERANCE",
     "Preset",
     "angular_step",
     "get_preset",
@@ -24,6 +25,7 @@ __all__ = [
     "list_presets",
     "register_preset",
     "resolve_f_laser",
+    "steps_differ",
 ]
 
 
@@ -65,6 +67,16 @@ def angular_step(f_laser_hz: float, mirror_rev_per_s: float = 14.0) -> float:
 
 
 _REGISTRY: dict[str, Preset] = {}
+
+
+SETTING_STEP_TOLERANCE = 0.02  # angular steps further apart than this (relative) are two settings
+
+
+def steps_differ(steps: list[float | None]) -> bool:
+    """The known angular steps [rad] of several scans are those of different scan settings (more than
+    :data:`SETTING_STEP_TOLERANCE` apart)."""
+    st = [v for v in steps if v is not None and math.isfinite(v)]
+    return len(st) > 1 and (max(st) - min(st)) > SETTING_STEP_TOLERANCE * min(st)
 
 
 def _load_file(text: str, origin: str) -> None:

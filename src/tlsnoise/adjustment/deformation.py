@@ -162,8 +162,10 @@ def _check_same_target(p1: np.ndarray, p2: np.ndarray, n: np.ndarray) -> None:
 def _check_same_setting(scan1: Scan, scan2: Scan) -> None:
     """Two epochs of one test: the same scanner setting (angular step within 2 %), else their noise
     and its correlation differ and one model cannot describe both."""
+    from ..presets import steps_differ
+
     steps = [s.angular_steps()[0] for s in (scan1, scan2)]
-    if all(v is not None and np.isfinite(v) for v in steps) and abs(steps[0] - steps[1]) > 0.02 * min(steps):
+    if steps_differ(steps):
         raise TlsnoiseError(
             f"the epochs were scanned at different settings (angular step {steps[0]:.3g} and "
             f"{steps[1]:.3g} rad: {scan1.meta.source} and {scan2.meta.source}); scan both epochs at "

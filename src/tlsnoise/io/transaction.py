@@ -55,7 +55,7 @@ __all__ = [
 ]
 
 MANIFEST = ".tlsnoise-manifest.json"
-_TMP = re.compile(r"^\.(?P<name>.+)\.tlsnoise-(?:new|old)\.(?P<pid>\d+)\.[0-9a-f]+$")
+_TMP = re.compile(r"^\.(?P<name>.+)\.tlsnoise-(?P<kind>new|old)\.(?P<pid>\d+)\.[0-9a-f]+$")
 _LEGACY_TMP = re.compile(r"^\..+\.[A-Za-z0-9_]{8}\.tmp$")  # temporaries of tlsnoise 0.1.0 (mkstemp)
 STALE_AGE_S = 24 * 3600  # a temporary older than this is stale even if its process number is in use
 MAX_CARRIED = 10_000  # an --out folder with more foreign files than this is refused
@@ -166,42 +166,47 @@ def note_parent(parent: str | Path) -> None:
     _PARENTS.add(os.path.abspath(parent))
 
 
+def _temporaries(parent: str | Path) -> list[tuple[os.DirEntry, re.Match]]:
+    """The tlsnoise temporaries in ``parent`` with their name's parts (none if it cannot be read)."""
+    try:
+        entries = list(os.scandir(parent))
+    except OSError:
+        return []
+    return [(e, m) for e in entries if (m := _TMP.match(e.name))]
+
+
+def _remove(e: os.DirEntry) -> bool:
+    """Remove a temporary file or folder; False if it could not be."""
+    try:
+        if e.is_dir(follow_symlinks=False):
+            shutil.rmtree(e.path)
+        else:
+            os.unlink(e.path)
+    except OSError:
+        return False
+    return True
+
+
 def remove_own_temporaries() -> list[Path]:
     """Remove the staging temporaries (``tlsnoise-new``) of this process: the last step of a run forced
     to end (:mod:`tlsnoise.signals`).  A ``tlsnoise-old`` folder is left alone: between the two renames
     of a swap it holds the previous output."""
-    pid, removed = str(os.getpid()), []
-    for parent in list(_PARENTS):
-        try:
-            entries = list(os.scandir(parent))
-        except OSError:
-            continue
-        for e in entries:
-            m = _TMP.match(e.name)
-            if not m or m["pid"] != pid or ".tlsnoise-new." not in e.name:
-                continue
-            with contextlib.suppress(OSError):
-                if e.is_dir(follow_symlinks=False):
-                    shutil.rmtree(e.path)
-                else:
-                    os.unlink(e.path)
-                removed.append(Path(e.path))
-    return removed
+    pid = str(os.getpid())
+    return [
+        Path(e.path)
+        for parent in list(_PARENTS)
+        for e, m in _temporaries(parent)
+        if m["pid"] == pid and m["kind"] == "new" and _remove(e)
+    ]
 
 
 def remove_stale(parent: str | Path, names: Iterable[str] | None = None) -> list[Path]:
     """Remove the temporaries of dead tlsnoise runs in ``parent`` (for ``names`` only, if given)."""
-    parent = Path(parent)
     wanted = None if names is None else set(names)
     removed = []
-    try:
-        entries = list(os.scandir(parent))
-    except OSError:
-        return removed
     now = time.time()
-    for e in entries:
-        m = _TMP.match(e.name)
-        if not m or (wanted is not None and m["name"] not in wanted):
+    for e, m in _temporaries(parent):
+        if wanted is not None and m["name"] not in wanted:
             continue
         try:
             mtime = e.stat(follow_symlinks=False).st_mtime
@@ -210,11 +215,7 @@ def remove_stale(parent: str | Path, names: Iterable[str] | None = None) -> list
         old = now - mtime > STALE_AGE_S
         if _pid_alive(int(m["pid"]), since=mtime) and not old:
             continue
-        with contextlib.suppress(OSError):
-            if e.is_dir(follow_symlinks=False):
-                shutil.rmtree(e.path)
-            else:
-                os.unlink(e.path)
+        if _remove(e):
             removed.append(Path(e.path))
     return removed
 

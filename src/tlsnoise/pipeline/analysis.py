@@ -22,6 +22,7 @@ from ..extraction.roi import Region, region_mask
 from ..extraction.target import PlaneAnalysis, Points, PolarPrior, fit_points
 from ..extraction.timing import line_timing
 from ..noise.characterize import Characterization, characterize
+from ..presets import steps_differ
 from ..scan import Scan, ScanMeta, summarize
 
 __all__ = [
@@ -50,6 +51,16 @@ def analyze_scan(
     **kw: Any,
 ) -> AnalysisResult:
     """Run the pipeline on one scan in memory (see the module docstring and :func:`analyze_points`)."""
+    (progress or (lambda _m: None))("plane")
+    points, info, meta, roi = scan_points(scan, region, seed)
+    return analyze_points(points, info, meta, region=region, seed=seed, progress=progress, roi=roi, **kw)
+
+
+def scan_points(
+    scan: Scan, region: Region | None = None, seed: int = 0
+) -> tuple[Points, dict[str, Any], ScanMeta, np.ndarray]:
+    """The region's points of a scan in memory: ``(points, scan summary, metadata, region mask)``;
+    a scan without line structure is refused (the series need each line's points in time order)."""
     if scan.meta.line_structure == "lost":
         raise TlsnoiseError(
             "the file has no scan-line structure (no rowIndex/columnIndex grid); the noise analysis needs "
@@ -57,12 +68,8 @@ def analyze_scan(
             path=scan.meta.source,
             field="rowIndex",
         )
-    (progress or (lambda _m: None))("plane")
     roi = region_mask(scan, region, seed)
-    points = Points.from_mask(scan, roi)
-    return analyze_points(
-        points, summarize(scan), scan.meta, region=region, seed=seed, progress=progress, roi=roi, **kw
-    )
+    return Points.from_mask(scan, roi), summarize(scan), scan.meta, roi
 
 
 def analyze_file(
@@ -112,16 +119,7 @@ def read_points(
         with unchanged_while_read(path):
             points, info, meta = stream_points(path, scan_index, region)
         return points, info, meta, None
-    scan = read_scan(path, scan_index, origin=origin)
-    if scan.meta.line_structure == "lost":
-        raise TlsnoiseError(
-            "the file has no scan-line structure (no rowIndex/columnIndex grid); the noise analysis needs "
-            "the points of each line in time order: export a structured scan (PTX, structured E57)",
-            path=scan.meta.source,
-            field="rowIndex",
-        )
-    roi = region_mask(scan, region, seed)
-    return Points.from_mask(scan, roi), summarize(scan), scan.meta, roi
+    return scan_points(read_scan(path, scan_index, origin=origin), region, seed)
 
 
 def analyze_points(
@@ -609,8 +607,7 @@ def _check_one_setting(
     fl = [meta.f_laser_hz for _, meta in scans]
     steps = [info.get("vertical_step_rad") for info, _ in scans]
     known = [a for a in fl if a is not None]
-    st = [v for v in steps if v is not None and np.isfinite(v)]
-    step_differs = len(st) > 1 and (max(st) - min(st)) > 0.02 * min(st)
+    step_differs = steps_differ(steps)
     f_differs = any(abs(a - known[0]) > 1e-6 * abs(known[0]) for a in known)
     if step_differs or (f_differs and f_laser is None):
         listing = "; ".join(
