@@ -106,7 +106,7 @@ def test_plane_and_identifiability_match_truth(analyzed):
 def test_strong_flicker_share_recovered_in_the_model(analyzed):
     out, _, _ = analyzed
     m = json.loads((out / "model.json").read_text())
-    assert m["schema"] == "tlsnoise.model/2"
+    assert m["schema"] == "tlsnoise.model/3"
     r = m["sources"]["r"]  # the range noise itself, from the misclosures
     assert r["identified"] == {"sigma": True, "R": True, "H": True}
     assert abs(r["R"] - 0.8) <= 3 * r["se"]["R"], r

@@ -373,7 +373,9 @@ def test_holding_h_at_the_bound_returns_the_refit():
     from tlsnoise.pipeline.options import AnalysisOptions
 
     sc = PanelScenario(preset="H", width=0.5, height=0.5, distance=5.0, seed=1002, time_model="continuous")
-    d = analyze_scan(simulate_panel(sc).scan, **AnalysisOptions(preset="H").pipeline_kwargs()).to_dict()
+    # lines taken as independent (the model this scan is not): the per-line likelihood runs to H = 1
+    opts = AnalysisOptions(preset="H", time_model="lines_independent")
+    d = analyze_scan(simulate_panel(sc).scan, **opts.pipeline_kwargs()).to_dict()
     src = d["sources"]
     assert "error" not in src or src["error"] is None
     assert any("runs towards H = 1" in n for n in src["notes"])

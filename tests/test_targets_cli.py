@@ -45,7 +45,7 @@ def test_three_scans_one_source_model(three, tmp_path):
     for t in doc["targets"]:
         assert set(t["residual_statistics"]) == {"r", "phi", "lam"}
     model = json.loads((out / "model.json").read_text())
-    assert model["schema"] == "tlsnoise.model/2" and len(model["targets"]) == 3
+    assert model["schema"] == "tlsnoise.model/3" and len(model["targets"]) == 3
     r = model["sources"]["r"]
     assert r["identified"]["sigma"] and abs(r["sigma"] - 0.3e-3) <= 3 * r["se"]["sigma"]
     for c in ("phi", "lam"):  # either estimated (and then near the truth) or held at the prior

@@ -1,9 +1,12 @@
 """Weighted adjustment with the fully populated covariance per line (docs/method.md, step 10).
 
 The plane is fitted twice on the same inliers: with the fully populated ``Q`` of the stochastic model
-(lines independent, :class:`~tlsnoise.model.observation.LineBlockCovariance`) and with its
-diagonal (the same variances, no correlation).  The ratio of their parameter standard deviations says
-how much the diagonal model overstates the precision.
+(per line, :class:`~tlsnoise.model.observation.LineBlockCovariance`) and with its diagonal (the same
+variances, no correlation).  Under the continuous time model the full fit keeps the per-line weights
+and its covariance adds the correlation across lines
+(:func:`~tlsnoise.model.propagation.continuous_covariance`, the sandwich of
+:mod:`tlsnoise.model.propagation`).  The ratio of their parameter standard deviations says how much
+the diagonal model overstates the precision.
 """
 
 from __future__ import annotations
@@ -89,6 +92,14 @@ def fit_with_model(plane: PlaneAnalysis, scan: Scan, model: StochasticModel) -> 
     # cores (and with any other load on them), so BLAS runs on one thread here
     with threadpool_limits(1):
         full = fit_plane_ghm(obs, LineBlockCovariance(model, cols, rows), "polar", x0=x0)
+        if model.time.continuous:
+            # the same estimate; its covariance under flicker continuous in time across lines
+            from dataclasses import replace
+
+            from ..model.propagation import continuous_covariance
+
+            S = continuous_covariance(full, obs, cols, rows, model)
+            full = replace(full, cov_apriori=S, cov_aposteriori=full.sigma0_2 * S, cov_lines=full.cov_apriori)
     return full, diag
 
 

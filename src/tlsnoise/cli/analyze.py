@@ -34,6 +34,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default="auto",
         help="range noise against incidence angle and intensity (default auto: chosen by BIC)",
     )
+    p.add_argument(
+        "--time-model",
+        choices=["auto", "continuous", "lines_independent"],
+        default="auto",
+        help="how the noise runs across lines: flicker continuous in time over the scan, lines "
+        "independent, or auto (default: chosen by the likelihood of the line sums)",
+    )
     add_analysis_options(p)
     p.add_argument("--force", action="store_true", help="replace files in --out that tlsnoise did not write")
     p.add_argument("--no-report", action="store_true", help="skip figures and report.html")

@@ -392,6 +392,7 @@ def analysis_kwargs(args: argparse.Namespace) -> dict[str, Any]:
             "scheduler": args.scheduler,
             "chunk_lines": args.chunk_lines,
             "line_period": getattr(args, "line_period", None),
+            "time_model": getattr(args, "time_model", "auto"),
         }
     )
     return {"region": region, "origin": args.origin, **opts.pipeline_kwargs()}

@@ -83,6 +83,13 @@ class LineTiming:
     notes: tuple[str, ...] = ()
 
     @property
+    def samples_per_line(self) -> float | None:
+        """``P = T_line f_laser``: laser samples from one line to the next (``None`` if unknown)."""
+        if self.T_line_s is None or self.f_laser_hz is None:
+            return None
+        return float(self.T_line_s * self.f_laser_hz)
+
+    @property
     def known(self) -> bool:
         """The points' times can be given: time stamps, or ``T_line`` and ``f_laser``."""
         return self.time_stamps or (self.T_line_s is not None and self.f_laser_hz is not None)

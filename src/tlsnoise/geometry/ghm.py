@@ -59,6 +59,13 @@ class PlaneFit:
     cov_aposteriori: NDArray[np.float64]
     iterations: int
     converged: bool
+    cov_lines: NDArray[np.float64] | None = None  # N of the per-line weights when cov_apriori adds
+    # the covariance across lines (the continuous time model, tlsnoise.model.across)
+
+    @property
+    def N_lines(self) -> NDArray[np.float64]:
+        """The inverse normal matrix of the fit's weights (``cov_apriori`` under lines independent)."""
+        return self.cov_lines if self.cov_lines is not None else self.cov_apriori
 
     @property
     def sigma0(self) -> float:

@@ -34,10 +34,69 @@ from ..errors import TlsnoiseError
 from ..geometry.ghm import PlaneFit, condition_rows
 from ..noise.acvf import fgn_acvf
 from ..observations import CHANNELS
+from .across import AcrossLineMoments
 from .observation import LineBlockCovariance
 from .stochastic import H_MAX, StochasticModel
 
-__all__ = ["FitSensitivity", "ParameterDistribution", "parameter_distribution"]
+__all__ = [
+    "FitSensitivity",
+    "ParameterDistribution",
+    "across_channel_term",
+    "across_cross_term",
+    "continuous_covariance",
+    "influence",
+    "parameter_distribution",
+]
+
+ACROSS_CHUNK = 64  # draws per batch of the across-line sum (its lags times the draws in memory)
+
+
+def influence(fit: PlaneFit, observations, columns, rows, model: StochasticModel):
+    """``B`` ``(m, 3)``, ``G = M_hat^-1 A`` ``(m, 4)`` and the per-line covariance of a fit made with
+    ``model``'s weights: the rows ``E_c = diag(B_c) G`` of the estimate's influence, per channel."""
+    lt = np.asarray(observations, float) + fit.residuals
+    P, B = condition_rows("polar", lt, fit.normal)
+    A = np.hstack([P, -np.ones((P.shape[0], 1))])
+    cov = LineBlockCovariance(model, columns, rows)
+    return B, cov.solve_M(B, A), cov
+
+
+def across_channel_term(model: StochasticModel, c: str, mom: AcrossLineMoments) -> NDArray[np.float64]:
+    """Channel ``c``'s across-line sum ``sigma^2 R sum gamma_H K_cc`` (:mod:`tlsnoise.model.across`)."""
+    ch = model.channels[c]
+    if ch.R == 0.0:
+        return np.zeros((4, 4))
+    if ch.fn_model != "fgn":
+        raise TlsnoiseError(
+            f"the continuous time model needs the fGn flicker model, not {ch.fn_model!r} ({c})", field="model"
+        )
+    k = CHANNELS.index(c)
+    return ch.sigma**2 * ch.R * mom.fgn_sum(k, k, min(float(ch.H), H_MAX))
+
+
+def across_cross_term(model: StochasticModel, mom: AcrossLineMoments) -> NDArray[np.float64]:
+    """The phi/lam flicker cross term across lines: ``rho sigma_phi sigma_lam sqrt(R_phi R_lam)``
+    times ``sum gamma_Hx (K + K^T)``."""
+    p, q = model.channels["phi"], model.channels["lam"]
+    if model.rho == 0.0 or p.R == 0.0 or q.R == 0.0:
+        return np.zeros((4, 4))
+    Hx = min(0.5 * ((p.H or 0.5) + (q.H or 0.5)), H_MAX)
+    X = mom.fgn_sum(1, 2, Hx)
+    return model.rho * p.sigma * q.sigma * np.sqrt(p.R * q.R) * (X + X.T)
+
+
+def continuous_covariance(
+    fit: PlaneFit, observations, columns, rows, model: StochasticModel
+) -> NDArray[np.float64]:
+    """The covariance of a fit's ``(n, d)`` under the continuous time model: ``N + N X N`` with ``N``
+    the per-line covariance and ``X`` the across-line sum (:mod:`tlsnoise.model.across`)."""
+    B, G, _ = influence(fit, observations, columns, rows, model)
+    E = B[:, :, None] * G[:, None, :]
+    mom = AcrossLineMoments.build(E, columns, rows, float(model.time.samples_per_line))
+    X = sum(across_channel_term(model, c, mom) for c in CHANNELS) + across_cross_term(model, mom)
+    N = fit.N_lines
+    return N + N @ X @ N
+
 
 H_MIN = 0.01  # the fGn exponents drawn stay in [H_MIN, H_MAX]
 
@@ -140,12 +199,8 @@ class FitSensitivity:
         model: StochasticModel,
         distribution: ParameterDistribution | None,
     ) -> None:
-        lt = np.asarray(observations, float) + fit.residuals
-        P, B = condition_rows("polar", lt, fit.normal)
-        A = np.hstack([P, -np.ones((P.shape[0], 1))])
-        cov = LineBlockCovariance(model, columns, rows)
-        G = cov.solve_M(B, A)  # M_hat^-1 A
-        self.N = fit.cov_apriori
+        B, G, cov = influence(fit, observations, columns, rows, model)
+        self.N = fit.N_lines
         self.model = model
         self.names = distribution.names if distribution is not None else ()
         varying = {n.split(".")[0] for n in self.names}
@@ -175,6 +230,14 @@ class FitSensitivity:
                 Kl[0] = X[0]
                 K[(c, d)][:n] += Kl
         self.K = K
+        # the continuous time model: the across-line moments of the same rows (model.across)
+        self.across = None
+        if model.time.continuous:
+            E = B[:, :, None] * G[:, None, :]
+            self.across = AcrossLineMoments.build(E, columns, rows, float(model.time.samples_per_line))
+            self.fixed_across = np.zeros((4, 4))
+            if model.rho != 0.0:
+                self.fixed_across += across_cross_term(model, self.across)
 
         def quad(c: int, d: int, acvf: NDArray[np.float64]) -> NDArray[np.float64]:
             q = np.tensordot(acvf[:span], K[(min(c, d), max(c, d))], axes=(0, 0))
@@ -217,5 +280,14 @@ class FitSensitivity:
             gam = fgn_acvf(H[:, None], tau[None, :])  # (b, span)
             F = (gam @ Kc).reshape(-1, 4, 4)
             inner += (s2 * (1.0 - R))[:, None, None] * Kc[0].reshape(4, 4) + (s2 * R)[:, None, None] * F
+            if self.across is not None:
+                for a in range(0, v.shape[0], ACROSS_CHUNK):
+                    sl = slice(a, a + ACROSS_CHUNK)
+                    inner[sl] += (s2[sl] * R[sl])[:, None, None] * self.across.fgn_sum(k, k, H[sl])
+        if self.across is not None:
+            inner += self.fixed_across
+            for c in CHANNELS:
+                if c not in self.varying:
+                    inner += across_channel_term(self.model, c, self.across)
         out = self.N @ inner @ self.N
         return out[0] if np.ndim(values) == 1 else out

@@ -70,9 +70,11 @@ from ..observations import CHANNELS
 
 __all__ = ["SCHEMA", "load_model", "validate_model"]
 
-SCHEMA = "tlsnoise.model/2"
+SCHEMA = "tlsnoise.model/3"
+SCHEMA_2 = "tlsnoise.model/2"
 SCHEMA_1 = "tlsnoise.model/1"
-SCHEMAS = (SCHEMA_1, SCHEMA)
+SCHEMAS = (SCHEMA_1, SCHEMA_2, SCHEMA)
+SOURCE_SCHEMAS = (SCHEMA_2, SCHEMA)  # the observation noise as "sources"
 
 # plausible standard deviations: below the rounding of float coordinates, above a metre or a radian
 # there is no scanner noise (and the squares stay far from float overflow and underflow)
@@ -103,16 +105,18 @@ def _num(
 
 
 def validate_model(doc: Any, path: str | None = None) -> dict[str, Any]:
-    """Check a model document against schema ``tlsnoise.model/2`` or ``/1``; returns it or raises."""
+    """Check a model document against schema ``tlsnoise.model/3``, ``/2`` or ``/1``; returns it or
+    raises."""
     if not isinstance(doc, dict):
         raise TlsnoiseError("expected a JSON object", path=path)
     if doc.get("schema") not in SCHEMAS:
         raise TlsnoiseError(
-            f"expected schema {SCHEMA!r} or {SCHEMA_1!r}, found {doc.get('schema')!r}",
+            f"expected schema {SCHEMA!r} (or the older {SCHEMA_2!r}, {SCHEMA_1!r}), "
+            f"found {doc.get('schema')!r}",
             path=path,
             field="schema",
         )
-    key = "sources" if doc["schema"] == SCHEMA else "channels"
+    key = "sources" if doc["schema"] in SOURCE_SCHEMAS else "channels"
     chans = doc.get(key)
     if not isinstance(chans, dict) or not chans:
         raise TlsnoiseError(f"expected an object of {key}", path=path, field=key)
@@ -155,7 +159,24 @@ def validate_model(doc: Any, path: str | None = None) -> dict[str, Any]:
     _num(doc, "f_laser_hz", "model", path, 0.0, optional=True)
     if doc.get("estimation") is not None:
         _check_estimation(doc["estimation"], path)
+    if doc["schema"] == SCHEMA:
+        _check_time(doc.get("time"), path)
     return doc
+
+
+def _check_time(t: Any, path: str | None) -> None:
+    """Schema 3's ``time``: the time model and, for ``"continuous"``, the samples of a line period."""
+    from .stochastic import TIME_MODELS
+
+    if not isinstance(t, dict):
+        raise TlsnoiseError("expected an object with 'model' (the time model)", path=path, field="time")
+    if t.get("model") not in TIME_MODELS:
+        raise TlsnoiseError(
+            f"expected one of {', '.join(TIME_MODELS)}, got {t.get('model')!r}", path=path, field="time.model"
+        )
+    cont = t["model"] == "continuous"
+    _num(t, "samples_per_line", "time", path, 1.0, optional=not cont)
+    _num(t, "T_line_s", "time", path, 0.0, optional=True)
 
 
 def _open_unit(v: float | None, path: str | None, field: str) -> None:
@@ -322,6 +343,7 @@ def build_model(result: Any, source_file: str = "", command: list[str] | None = 
         # independent; where the test rejects that, the model does not describe the correlation
         # across lines
         "across_lines": _across_summary(result),
+        "time": time_entry(result),
         **model_sources(result.sources, result.plane.prior),
         "targets": [{"name": t.get("name"), "file": t.get("file")} for t in result.to_targets()],
         "residual_channels": chans,
@@ -337,6 +359,31 @@ def build_model(result: Any, source_file: str = "", command: list[str] | None = 
 PRIOR_R, PRIOR_H = 0.0, 0.5  # a source whose flicker is not identified: white noise
 
 
+def time_entry(result: Any) -> dict[str, Any]:
+    """Schema 3's ``time``: the time model the source fit chose (``"lines_independent"`` where it
+    could not judge: the line period unknown or too few lines) with the samples of a line period."""
+    fit = getattr(result, "sources", None)
+    tm = getattr(getattr(fit, "across", None), "time", None) if fit is not None else None
+    timing = getattr(result, "timing", None) or {}
+    out = {
+        "model": "lines_independent",
+        "samples_per_line": None,
+        "T_line_s": timing.get("T_line_s"),
+        "T_line_source": timing.get("T_line_source"),
+        "chosen_by": "not judged: the line period is unknown or no target has 10 lines",
+    }
+    if tm:
+        out.update(
+            model=tm["model"],
+            samples_per_line=tm["samples_per_line"],
+            chosen_by=tm["note"],
+            neg2loglik_line_sums=tm["neg2loglik_line_sums"],
+        )
+        if "adequacy" in tm:
+            out["adequacy"] = tm["adequacy"]
+    return out
+
+
 def _across_summary(result: Any) -> dict[str, Any] | None:
     """The across-line test in the model file: verdict, p-value, and the time model the covariance
     assumes (lines independent: each line's noise starts afresh)."""
@@ -348,7 +395,7 @@ def _across_summary(result: Any) -> dict[str, Any] | None:
         "verdict": a["verdict"],
         "p_independent": a["p_independent"],
         "independent": a["independent"],
-        "time_model": "lines_independent",
+        "time_model": time_entry(result)["model"],
         "T_line_s": timing.get("T_line_s"),
         "T_line_source": timing.get("T_line_source"),
     }
@@ -413,7 +460,7 @@ def usable_model(doc: dict[str, Any], n: int, steps: int = 10) -> dict[str, Any]
     from .stochastic import StochasticModel
 
     cross = doc.get("cross")
-    key = "rho" if doc.get("schema") == SCHEMA else "sigma2_phi_lam"
+    key = "rho" if doc.get("schema") in SOURCE_SCHEMAS else "sigma2_phi_lam"
     if not cross or not cross.get(key):
         return doc
     model = StochasticModel.from_dict(doc)

@@ -16,6 +16,7 @@ angles unless given).
 
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -27,7 +28,7 @@ from ..errors import TlsnoiseError, TlsnoiseWarning
 from ..noise.acvf import fgn_acvf, hosking_acvf, williams_filter
 from .linalg import BlockToeplitz
 
-__all__ = ["ChannelModel", "StochasticModel", "channel_first_column", "cross_first_column"]
+__all__ = ["ChannelModel", "StochasticModel", "TimeModel", "channel_first_column", "cross_first_column"]
 
 from ..observations import CHANNELS
 
@@ -107,6 +108,48 @@ class ChannelModel:
         return channel_first_column(self.sigma, self.R, n, self.H, self.d, self.fn_model)
 
 
+TIME_MODELS = ("lines_independent", "continuous")
+
+
+@dataclass(frozen=True)
+class TimeModel:
+    """How the noise runs in time (``model.json`` schema 3's ``time``).
+
+    ``"lines_independent"``: each line's noise starts afresh (the paper's per-line VCM);
+    ``"continuous"``: each channel's flicker part is one process in time over the scan, the point in
+    line ``j``, row ``i`` its sample ``j P + i`` (``P`` = :attr:`samples_per_line`, one line period
+    ``T_line`` times ``f_laser``; :mod:`tlsnoise.model.across`).
+    """
+
+    kind: str = "lines_independent"
+    samples_per_line: float | None = None
+    T_line_s: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.kind not in TIME_MODELS:
+            raise TlsnoiseError(
+                f"the time model must be one of {', '.join(TIME_MODELS)}, got {self.kind!r}",
+                field="time.model",
+            )
+        if self.kind == "continuous" and not (
+            self.samples_per_line is not None
+            and math.isfinite(self.samples_per_line)
+            and self.samples_per_line >= 1
+        ):
+            raise TlsnoiseError(
+                "the continuous time model needs the samples of one line period (T_line * f_laser >= 1), "
+                f"got {self.samples_per_line!r}",
+                field="time.samples_per_line",
+            )
+
+    @property
+    def continuous(self) -> bool:
+        return self.kind == "continuous"
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"model": self.kind, "samples_per_line": self.samples_per_line, "T_line_s": self.T_line_s}
+
+
 @dataclass(frozen=True)
 class StochasticModel:
     """The three channels and the phi/lam cross term; build blocks, dense matrices or operators."""
@@ -116,13 +159,15 @@ class StochasticModel:
     r_c: float = 0.0
     meta: dict[str, Any] = field(default_factory=dict)
     rho: float = 0.0  # correlation of the phi and lam flicker parts (the source model's cross term)
+    time: TimeModel = field(default_factory=TimeModel)
 
     @classmethod
     def from_dict(cls, doc: dict[str, Any]) -> StochasticModel:
-        """From a validated ``model.json`` document (:func:`tlsnoise.model.schema.load_model`): schema 2's
-        ``sources`` (the observation noise; the flicker cross term ``rho``), or schema 1's
-        ``channels`` (Eq. 5 cross block)."""
-        two = doc.get("schema") == "tlsnoise.model/2"
+        """From a validated ``model.json`` document (:func:`tlsnoise.model.schema.load_model`): schema 3's
+        and 2's ``sources`` (the observation noise; the flicker cross term ``rho``; schema 3's
+        ``time``, lines independent for the others), or schema 1's ``channels`` (Eq. 5 cross
+        block)."""
+        two = doc.get("schema") in ("tlsnoise.model/2", "tlsnoise.model/3")
         chans = {}
         for c, ch in doc["sources" if two else "channels"].items():
             chans[c] = ChannelModel(
@@ -132,8 +177,10 @@ class StochasticModel:
         meta = {k: doc.get(k) for k in ("f_laser_hz", "preset", "source", "schema", "estimation")}
         meta["se"] = {c: ch.get("se") for c, ch in doc["sources" if two else "channels"].items()}
         meta["origin"] = {c: ch.get("origin") for c, ch in doc["sources" if two else "channels"].items()}
+        t = doc.get("time") or {}
+        time = TimeModel(t.get("model", "lines_independent"), t.get("samples_per_line"), t.get("T_line_s"))
         if two:
-            return cls(chans, 0.0, 0.0, meta, float(cross.get("rho") or 0.0))
+            return cls(chans, 0.0, 0.0, meta, float(cross.get("rho") or 0.0), time)
         return cls(
             chans,
             float(cross.get("sigma2_phi_lam") or 0.0),
@@ -303,4 +350,5 @@ class StochasticModel:
                 for c, m in self.channels.items()
             },
             "cross": {"sigma2_phi_lam": self.sigma2_phi_lam, "r_c": self.r_c, "rho": self.rho},
+            "time": self.time.to_dict(),
         }

@@ -152,6 +152,7 @@ def analyze_points(
     plane: PlaneAnalysis | None = None,
     options_record: dict[str, Any] | None = None,
     line_period: float | None = None,
+    time_model: str = "auto",
 ) -> AnalysisResult:
     """The pipeline from the region's points on: plane, series, noise, aggregation.
 
@@ -225,7 +226,11 @@ def analyze_points(
             (
                 source_fit,
                 ([plane], prior or PolarPrior(), range_model),
-                {"max_gap": source_gap(gaps, max_gap)},
+                {
+                    "max_gap": source_gap(gaps, max_gap),
+                    "samples_per_line": timing.samples_per_line,
+                    "time_model": time_model,
+                },
             )
         )
     executor = resolve_executor(executor, int(series.lengths.sum()), scheduler, len(series.segments))
@@ -354,6 +359,8 @@ def source_fit(
     range_model: str = "auto",
     names: list[str] | None = None,
     max_gap: int = 0,
+    samples_per_line: float | None = None,
+    time_model: str = "auto",
 ) -> tuple[Any, str | None]:
     """The source model of one or several targets (:mod:`tlsnoise.noise.sources`): ``(fit, None)``
     or ``(None, reason)`` when the targets hold no usable segment; ``max_gap`` as for
@@ -370,7 +377,16 @@ def source_fit(
         pr = {"r": prior.range_a, "phi": prior.phi, "lam": prior.lam}
         # BLAS on one thread: its threads would busy-wait against the per-line work beside this fit
         with threadpool_limits(1, user_api="blas"):
-            return fit_sources(data, prior=pr, range_models=range_model), None
+            return (
+                fit_sources(
+                    data,
+                    prior=pr,
+                    range_models=range_model,
+                    samples_per_line=samples_per_line,
+                    time_model=time_model,
+                ),
+                None,
+            )
     except TlsnoiseError as exc:
         return None, str(exc)
 
@@ -441,6 +457,16 @@ def analyze_targets(
     _check_one_setting(targets, [(info, meta) for _, info, meta, _ in read], kw.get("f_laser"))
     _check_no_shared_points(targets, names, [pts for pts, _, _, _ in read])
     planes: list[PlaneAnalysis | None] = [None] * len(targets)
+    # one setting (checked above): the line period of the first target's scan is every target's
+    _, info0, meta0, _ = read[0]
+    f0, _ = laser_frequency(kw.get("f_laser"), meta0, info0)
+    period = line_timing(
+        f0,
+        line_period=kw.get("line_period"),
+        preset=(kw.get("options_record") or {}).get("preset"),
+        vertical_step=info0.get("vertical_step_rad"),
+        stamps=meta0.time_stamps,
+    ).samples_per_line
     side = None
     if not kw.get("rescale_prior"):
         say("plane")
@@ -449,7 +475,15 @@ def analyze_targets(
         # 2. the source model beside the per-line work of the targets
         from .executors import SideJob
 
-        side = SideJob([(source_fit, (planes, prior, range_model, names, gap), {})])
+        side = SideJob(
+            [
+                (
+                    source_fit,
+                    (planes, prior, range_model, names, gap),
+                    {"samples_per_line": period, "time_model": kw.get("time_model", "auto")},
+                )
+            ]
+        )
     # 3. each target's residual series and statistics; the pooled fits and their bootstrap only for
     # the target whose residual statistics the result carries (the first with series)
     results = []
@@ -506,7 +540,9 @@ def analyze_targets(
         f2 = [r.options["prior_rescale"]["factor"] ** 2 for r in results]
         n = [r.plane.n_points for r in results]
         prior = prior.scaled(float(np.sqrt(np.average(f2, weights=n))))
-        fit, err = source_fit([r.plane for r in results], prior, range_model, names, gap)
+        fit, err = source_fit(
+            [r.plane for r in results], prior, range_model, names, gap, period, kw.get("time_model", "auto")
+        )
     summaries = tuple(r.target_summary(nm) for r, nm in zip(results, names, strict=True))
     first = with_series[0]  # the residual statistics of the result: the first target that has series
     options = dict(

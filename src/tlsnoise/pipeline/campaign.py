@@ -77,6 +77,11 @@ OPTIONS: dict[str, tuple[tuple[type, ...], Any, str]] = {
     "report": ((bool,), lambda v: True, "true or false"),
     "rescale_prior": ((bool,), lambda v: True, "true or false"),
     "line_period": ((int, float), *_POS),
+    "time_model": (
+        (str,),
+        lambda v: v in ("auto", "continuous", "lines_independent"),
+        "'auto', 'continuous' or 'lines_independent'",
+    ),
 }
 # the defaults: those of AnalysisOptions (one definition), in the CLI's units, and the campaign's own
 DEFAULTS: dict[str, Any] = {

@@ -28,6 +28,7 @@ CHOICES = {
     "paper_method": ("time", "frequency"),
     "executor": ("auto", "serial", "processes", "dask"),
     "range_model": ("auto", *RANGE_MODELS),
+    "time_model": ("auto", "continuous", "lines_independent"),
 }
 
 
@@ -58,6 +59,10 @@ class AnalysisOptions:
     line_period
         The time of one line (mirror revolution) [s]; ``None``: the file's time stamps, the preset's
         mirror speed or the angular step with ``f_laser`` (:mod:`tlsnoise.extraction.timing`).
+    time_model
+        How the noise runs across lines: ``"auto"`` (chosen by the likelihood of the line sums),
+        ``"continuous"`` (flicker one process in time over the scan) or ``"lines_independent"``
+        (:mod:`tlsnoise.noise.sources.continuous`).
     """
 
     prior: PolarPrior = field(default_factory=PolarPrior)
@@ -78,6 +83,7 @@ class AnalysisOptions:
     scheduler: str | None = None
     chunk_lines: int | None = None
     line_period: float | None = None
+    time_model: str = "auto"
 
     def __post_init__(self) -> None:
         for name, allowed in CHOICES.items():

@@ -57,6 +57,7 @@ class AcrossLines:
     n_lines: int
     variance_ratio: float
     per_target: list[dict[str, Any]] = field(default_factory=list)
+    time: dict[str, Any] | None = None  # the time model chosen (noise.sources.continuous)
 
     def to_dict(self) -> dict[str, Any]:
         """The test as ``result.json``'s ``across_lines``."""
@@ -70,6 +71,7 @@ class AcrossLines:
             "variance_ratio": f(self.variance_ratio),
             "test": "Ljung-Box of the line means standardised by the model, summed over targets",
             "per_target": self.per_target,
+            "time_model": self.time,
         }
 
 

@@ -32,6 +32,8 @@ from numpy.typing import NDArray
 
 from ...errors import TlsnoiseError
 from .across import across_line_test
+from .continuous import MIN_LINES as CONTINUOUS_MIN_LINES
+from .continuous import MeansTerm, TimeChoice
 from .data import SourceData, normalise_intensity, thin
 from .modulation import Design
 from .params import (
@@ -41,6 +43,7 @@ from .params import (
     INCIDENCE_SPREAD_MIN,
     MAX_POINTS,
     MULTIMODAL_DL,
+    P_INDEPENDENT,
     RANGE_MODELS,
     SE_SHAPE,
     SOURCES,
@@ -251,6 +254,8 @@ def fit_sources(
     criterion: str = "bic",
     max_points: int = MAX_POINTS,
     across: str = "auto",
+    samples_per_line: float | None = None,
+    time_model: str = "auto",
 ) -> SourceFit:
     """Maximum-likelihood estimate of the range, phi and lam noise (see the module docstring).
 
@@ -275,6 +280,14 @@ def fit_sources(
         ``"auto"``: the line means join the likelihood unless the across-line test rejects
         independent lines; ``"independent"``: always; ``"within"``: never (the within-line spectra
         only).
+    samples_per_line
+        ``P = T_line f_laser``, the samples of one line period (the time from one line to the next);
+        ``None``: unknown, the time model cannot be judged and lines are taken as independent.
+    time_model
+        ``"auto"``: the time model whose likelihood of the line sums is larger at the within-line
+        estimate (:mod:`~tlsnoise.noise.sources.continuous`); ``"continuous"`` or
+        ``"lines_independent"``: that one.  With ``"continuous"`` the fit maximises the within-line
+        likelihood plus the exact likelihood of the line sums.
     """
     from threadpoolctl import threadpool_limits
 
@@ -285,13 +298,19 @@ def fit_sources(
         raise TlsnoiseError(
             f"across must be 'auto', 'independent' or 'within', got {across!r}", field="across"
         )
+    if time_model not in ("auto", "continuous", "lines_independent"):
+        raise TlsnoiseError(
+            f"time_model must be 'auto', 'continuous' or 'lines_independent', got {time_model!r}",
+            field="time_model",
+        )
     data = normalise_intensity(thin(data, max_points))
     kinds = range_candidates(data, range_models)
     with threadpool_limits(1):
-        lik = build_likelihood(data, prior, across)
+        lik = build_likelihood(data, prior, across, samples_per_line, time_model)
         choice = fit_range_models(lik, prior, kinds, criterion)
         state = judge_at_optimum(lik.model, choice, prior, cross)
-    notes = _notes(state.params, lik.test, lik.use_means, across, choice.chosen, state.opt) + state.notes
+        test = _time_verdict(lik, state.opt)
+    notes = _notes(state.params, test, lik.use_means, across, choice.chosen, state.opt) + state.notes
     C = state.cov.reported
     optima = _optima(choice.chosen, state.params, C)
     if any(o["distinct"] for o in optima[1:]):
@@ -317,8 +336,14 @@ def fit_sources(
         opt.theta,
         C,
         estimation_covariance(opt.theta, C, state.params),
-        lik.test,
-        "within-line spectra and line means" if lik.use_means else "within-line spectra",
+        test,
+        (
+            "within-line spectra and the exact likelihood of the line sums, flicker continuous in time"
+            if lik.time is not None and lik.time.continuous
+            else "within-line spectra and line means"
+            if lik.use_means
+            else "within-line spectra"
+        ),
         optima,
         state.cov.model,
     )
@@ -336,15 +361,24 @@ class Likelihood:
     test: Any  # AcrossLines
     base: MultiStart
     first: list[Start]
+    time: TimeChoice | None = None
+    terms: dict[str, MeansTerm] = field(default_factory=dict)
 
     @property
     def use_means(self) -> bool:
         return self.model.with_means
 
 
-def build_likelihood(data: SourceData, prior: dict[str, float], across: str) -> Likelihood:
+def build_likelihood(
+    data: SourceData,
+    prior: dict[str, float],
+    across: str,
+    samples_per_line: float | None = None,
+    time_model: str = "auto",
+) -> Likelihood:
     """The within-line fit (one start: the across-line test is scale-free), the test of independent
-    lines at it, and the likelihood the fit then maximises."""
+    lines at it, the time model (the likelihood of the line sums under each, at the within-line
+    estimate) and the likelihood the fit then maximises."""
     design = Design.build(data)
     within = SpectralModel.build(data, with_means=False, design=design)
     if within.n_frequencies < 20:
@@ -352,9 +386,103 @@ def build_likelihood(data: SourceData, prior: dict[str, float], across: str) -> 
     first = starts(within, prior, "constant")
     base = multistart(within, "constant", first if across == "within" else first[:1])
     test = across_line_test(within, base.best.E, data.names)
+    time, terms = choose_time_model(within, base.best, samples_per_line, time_model)
+    if time is not None and time.continuous:
+        return Likelihood(within.with_time_term(terms["continuous"]), test, base, first, time, terms)
     use_means = across == "independent" or (across == "auto" and test.independent is not False)
     model = within.with_means_weight(True) if use_means and data.lengths.size > 3 else within
-    return Likelihood(model, test, base, first)
+    return Likelihood(model, test, base, first, time, terms)
+
+
+def choose_time_model(
+    within: SpectralModel, opt: Optimum, samples_per_line: float | None, time_model: str
+) -> tuple[TimeChoice | None, dict[str, MeansTerm]]:
+    """The time model whose exact likelihood of the line sums is the larger at the within-line
+    optimum ``opt`` (both have the same parameters: the likelihood ratio decides), or the one asked
+    for; ``None`` when the line period is unknown or no target has enough lines."""
+    if samples_per_line is None or not math.isfinite(samples_per_line) or samples_per_line < 1:
+        if time_model == "continuous":
+            raise TlsnoiseError(
+                "the continuous time model needs the line period (--line-period, time stamps or a "
+                "preset with its mirror speed)",
+                field="time_model",
+            )
+        return None, {}
+    span = int(within.data.span.max())
+    if samples_per_line < span:
+        raise TlsnoiseError(
+            f"one line period of {samples_per_line:g} samples is shorter than the lines' {span} samples: "
+            "the line period or the laser frequency is wrong",
+            field="line_period",
+        )
+    terms = {
+        "continuous": MeansTerm.build(within, samples_per_line, True),
+        "lines_independent": MeansTerm.build(within, samples_per_line, False),
+    }
+    n_lines = terms["continuous"].n_lines
+    if n_lines == 0:
+        if time_model == "continuous":
+            raise TlsnoiseError(
+                f"the continuous time model needs a target of at least {CONTINUOUS_MIN_LINES} lines",
+                field="time_model",
+            )
+        return None, {}
+    n2 = {k: t.evaluate(opt.theta, opt.E)[0] for k, t in terms.items()}
+    if time_model == "auto":
+        kind = "continuous" if n2["continuous"] < n2["lines_independent"] else "lines_independent"
+        note = (
+            f"chosen by the likelihood of the line sums at the within-line estimate: -2 log L "
+            f"{n2['continuous']:.1f} continuous, {n2['lines_independent']:.1f} lines independent"
+        )
+    else:
+        kind, note = time_model, "given (time_model)"
+    return TimeChoice(kind, n2, float(samples_per_line), n_lines, note), terms
+
+
+def _time_verdict(lik: Likelihood, opt: Optimum):
+    """The across-line test with the time model: its choice and, for the continuous model, its
+    adequacy at the final estimate (the Ljung-Box test of the standardised line sums)."""
+    from dataclasses import replace
+
+    test = lik.test
+    if lik.time is None:
+        return test
+    extra: dict[str, Any] = {"time_model": lik.time.to_dict()}
+    verdict = test.verdict
+    p_ind = test.p_independent
+    ind = (
+        f"lines independent {'rejected' if test.independent is False else 'not rejected'} "
+        f"(p = {p_ind:.2g}, lag-1 autocorrelation of the line means {test.line_mean_acf[0]:+.2f})"
+        if test.independent is not None
+        else "lines independent not tested"
+    )
+    lr = lik.time.neg2loglik["lines_independent"] - lik.time.neg2loglik["continuous"]
+    if lik.time.continuous:
+        ad = lik.terms["continuous"].adequacy(opt.theta, opt.E)
+        extra["time_model"]["adequacy"] = ad
+        n2 = {k: t.evaluate(opt.theta, opt.E)[0] for k, t in lik.terms.items()}
+        extra["time_model"]["neg2loglik_line_sums_at_fit"] = n2
+        if ad["p"] >= P_INDEPENDENT:
+            verdict = (
+                f"flicker continuous in time across lines: {ind}; the line sums' likelihood prefers "
+                f"continuous flicker by {lr:.1f} units of -2 log L, and under it the line sums are "
+                f"white (p = {ad['p']:.2g}): the source fit and the covariance model use it"
+            )
+        else:
+            verdict = (
+                f"lines not independent and not described by flicker continuous in time: {ind}; "
+                f"continuous flicker is preferred by {lr:.1f} units of -2 log L but leaves the line "
+                f"sums correlated (p = {ad['p']:.2g}): an uneven target, scanner systematics or a "
+                "surface term; without repeated scans of the target the across-line correlation "
+                "cannot be attributed. The covariance model uses continuous flicker, which describes "
+                "part of it"
+            )
+    elif test.independent is False:
+        verdict = (
+            f"{test.verdict}; flicker continuous in time does not explain it either (its likelihood of "
+            f"the line sums is {-lr:.1f} units of -2 log L worse than independent lines')"
+        )
+    return replace(test, verdict=verdict, time=extra["time_model"])
 
 
 def fit_range_models(
@@ -363,7 +491,11 @@ def fit_range_models(
     """Stage 4: the constant range model from several starts, the others from its optimum (kappa 0
     and 1), the one with the smallest criterion chosen."""
     model, base = lik.model, lik.base
-    if lik.use_means:
+    if model.across_term is not None:
+        # the within-line optimum and the other starts, now in the likelihood with the line sums
+        begin = [Start("within-line optimum", base.best.theta), *lik.first[1:]]
+        fits = [multistart(model, "constant", begin)]
+    elif lik.use_means:
         begin = [Start("within-line optimum", base.best.theta), *starts(model, prior, "constant")]
         fits = [multistart(model, "constant", begin)]
     elif len(base.optima) > 1:

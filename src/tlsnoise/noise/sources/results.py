@@ -310,9 +310,15 @@ def covariance_at(
         # determine keeps its plausible range in both)
         prec = np.diag(12.0 / model.plausible[act] ** 2)
         F = model.information(E, Da) + prec
-        Finv = inverse_information(F)
         g = model.cluster_scores(E, Da)
         meat = g.T @ g + prec
+        # the line sums' exact likelihood of a time model: its information enters bread and meat
+        # alike (its lines are not independent units)
+        x_info = model.extra(theta, E, D)[2] if hasattr(model, "extra") else None
+        if x_info is not None:
+            F = F + x_info[np.ix_(act, act)]
+            meat = meat + x_info[np.ix_(act, act)]
+        Finv = inverse_information(F)
         Fm[np.ix_(act, act)] = Finv
         Rb[np.ix_(act, act)] = Finv @ meat @ Finv
     return Covariance(Fm, Rb, m)

@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -146,6 +147,7 @@ class SpectralModel:
     delta: dict[str, NDArray[np.float64]]
     n_max: int
     plausible: NDArray[np.float64]  # (12,) width of each parameter's plausible range
+    across_term: Any = None  # the line sums' likelihood of a time model (continuous.MeansTerm)
 
     @property
     def data(self) -> SourceData:
@@ -198,6 +200,19 @@ class SpectralModel:
             int(max(data.span.max(), 2)),
             plausible_widths(data),
         )
+
+    def with_time_term(self, term: Any) -> SpectralModel:
+        """The within-line likelihood plus the exact likelihood of the line sums ``term``
+        (:class:`~tlsnoise.noise.sources.continuous.MeansTerm`) in place of the means' rows."""
+        from dataclasses import replace
+
+        return replace(self, u=np.where(self.design.k0, 0.0, 1.0), with_means=False, across_term=term)
+
+    def extra(self, theta: NDArray[np.float64], E: NDArray[np.float64], D: NDArray[np.float64] | None = None):
+        """``(-2 log L, score, information)`` of the line sums' term (0, ``None``, ``None`` without one)."""
+        if self.across_term is None:
+            return 0.0, None, None
+        return self.across_term.evaluate(theta, E, D)
 
     def with_means_weight(self, with_means: bool) -> SpectralModel:
         """The same model with the means in or out of the likelihood."""
@@ -453,7 +468,8 @@ def fisher_scoring(
     E, D = model.evaluate(theta)
     if not np.all(E > 0):
         raise TlsnoiseError("the start of the source fit gives a non-positive spectrum", field="sources")
-    L = model.neg2loglik(E)
+    x_n2, x_score, x_info = model.extra(theta, E, D)
+    L = model.neg2loglik(E) + x_n2
     lam = 1e-3
     act = np.flatnonzero(free)
     it = 0
@@ -462,6 +478,8 @@ def fisher_scoring(
     for it in range(1, max_iter + 1 if act.size else 1):
         Da = D[:, act]
         G_all = model.score(E, Da)
+        if x_score is not None:
+            G_all = G_all + x_score[act]
         # active set: a parameter at a bound whose score points out of the box is held for this
         # step (a projected step would push against the bound and move the others little)
         keep = ~_binding(theta, act, G_all)
@@ -471,6 +489,8 @@ def fisher_scoring(
         step_idx = act[keep]
         G = G_all[keep]
         F = model.information(E, Da[:, keep])
+        if x_info is not None:
+            F = F + x_info[np.ix_(step_idx, step_idx)]
         sc = np.sqrt(np.diag(F))
         sc[sc == 0] = 1.0
         Fs = F / np.outer(sc, sc)
@@ -487,7 +507,7 @@ def fisher_scoring(
             t_new = project(t_new)
             E_new, _ = model.evaluate(t_new, deriv=False)
             if np.all(E_new > 0):
-                L_new = model.neg2loglik(E_new)
+                L_new = model.neg2loglik(E_new) + model.extra(t_new, E_new)[0]
                 if L_new <= L:
                     improved = True
                     break
@@ -500,6 +520,7 @@ def fisher_scoring(
         L = L_new
         lam = max(lam / 3.0, 1e-10)
         E, D = model.evaluate(theta)
+        x_n2, x_score, x_info = model.extra(theta, E, D)
         gains.append(dL)
         if dL <= tol or (it >= stall_after and sum(gains[-10:]) <= stall_gain):
             # converged, or crawling along a flat ridge (a direction the data hardly determine)
