@@ -377,7 +377,7 @@ def time_entry(result: Any) -> dict[str, Any]:
             model=tm["model"],
             samples_per_line=tm["samples_per_line"],
             chosen_by=tm["note"],
-            neg2loglik_line_sums=tm["neg2loglik_line_sums"],
+            neg2loglik=tm["neg2loglik"],
         )
         if "adequacy" in tm:
             out["adequacy"] = tm["adequacy"]

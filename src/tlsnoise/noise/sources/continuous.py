@@ -20,8 +20,9 @@ likelihood is that of ``z = Q^T S``, ``Q`` an orthonormal basis of the sums that
 combination of each line's point count and its sums of columns and rows) reaches, ``z ~ N(0,
 Q^T Sigma Q)``: ``-2 log L = log det + z^T (Q^T Sigma Q)^-1 z`` (up to a constant).  Targets are
 independent of each other (they are seconds apart at most, but their modulations differ).
-Targets of more than :data:`MAX_LINES` lines keep every ``g``-th line (the likelihood of those
-lines, exact; the within-line likelihood still uses them all).
+Targets of more than :data:`MAX_LINES` lines keep every ``g``-th line, and a line cut into
+segments by gaps its longest segment (the likelihood of those sums, exact; the within-line
+likelihood still uses every segment).
 
 The time model is chosen by this likelihood at the within-line estimate (both models have the same
 parameters), and the continuous model is then fitted with the within-line Whittle likelihood and
@@ -33,7 +34,7 @@ Ljung-Box statistic tests the chosen model's adequacy across lines.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -94,7 +95,12 @@ def line_sums(data: SourceData, samples_per_line: float, projected: bool = True)
             continue
         g = max(1, math.ceil(order.size / MAX_LINES))
         kept = order[::g]
-        segs = [segs_t[lid == k] for k in kept]
+        # one segment per line, its longest: the variance of its sum is the within-line model's own
+        # (two segments of one line would need their covariance at short lags)
+        segs = []
+        for k in kept:
+            sg = segs_t[lid == k]
+            segs.append(sg[[int(np.argmax(data.lengths[sg]))]])
         cols = np.array([int(data.lines[s[0]]) for s in segs])
         scans = np.array([int(data.scans[s[0]]) for s in segs])
         if np.unique(scans).size > 1:
@@ -308,6 +314,7 @@ class TimeChoice:
     samples_per_line: float | None
     n_lines: int
     note: str = ""
+    optima: dict = field(default_factory=dict)  # each model's optimum (spectral.Optimum) when chosen
 
     @property
     def continuous(self) -> bool:
@@ -318,8 +325,9 @@ class TimeChoice:
         return {
             "model": self.model,
             "samples_per_line": self.samples_per_line,
-            "neg2loglik_line_sums": {k: f(v) for k, v in self.neg2loglik.items()},
+            "neg2loglik": {k: f(v) for k, v in self.neg2loglik.items()},
             "n_lines": self.n_lines,
-            "chosen_by": "likelihood of the line sums (the same parameters in both models)",
+            "chosen_by": "likelihood: within-line spectra and line sums, each time model at its optimum "
+            "(the same parameters in both)",
             "note": self.note,
         }

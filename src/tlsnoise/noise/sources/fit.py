@@ -427,16 +427,26 @@ def choose_time_model(
                 field="time_model",
             )
         return None, {}
-    n2 = {k: t.evaluate(opt.theta, opt.E)[0] for k, t in terms.items()}
+    n2: dict[str, float] = {}
+    optima: dict[str, Optimum] = {}
     if time_model == "auto":
+        # each time model at its own optimum of the within-line likelihood plus its line sums' term
+        # (the within-line optimum alone extrapolates the flicker to the line sums poorly)
+        free = Theta(np.zeros(12)).free_mask("constant", False)
+        th = opt.theta.copy()
+        th[IDX["c_x"]] = th[IDX["kappa"]] = th[IDX["b"]] = 0.0
+        for k, term in terms.items():
+            optima[k] = fisher_scoring(within.with_time_term(term), th, free)
+            n2[k] = optima[k].neg2loglik
         kind = "continuous" if n2["continuous"] < n2["lines_independent"] else "lines_independent"
         note = (
-            f"chosen by the likelihood of the line sums at the within-line estimate: -2 log L "
-            f"{n2['continuous']:.1f} continuous, {n2['lines_independent']:.1f} lines independent"
+            f"chosen by the likelihood (within-line spectra and the line sums, each time model at its own "
+            f"optimum): -2 log L {n2['continuous']:.1f} continuous, {n2['lines_independent']:.1f} lines "
+            "independent"
         )
     else:
         kind, note = time_model, "given (time_model)"
-    return TimeChoice(kind, n2, float(samples_per_line), n_lines, note), terms
+    return TimeChoice(kind, n2, float(samples_per_line), n_lines, note, optima), terms
 
 
 def _time_verdict(lik: Likelihood, opt: Optimum):
@@ -446,6 +456,12 @@ def _time_verdict(lik: Likelihood, opt: Optimum):
 
     test = lik.test
     if lik.time is None:
+        if test.independent is False:
+            return replace(
+                test,
+                verdict=test.verdict + "; the continuous time model was not judged: the line period is "
+                "unknown (give --preset, or --f-laser with --line-period)",
+            )
         return test
     extra: dict[str, Any] = {"time_model": lik.time.to_dict()}
     verdict = test.verdict
@@ -456,7 +472,8 @@ def _time_verdict(lik: Likelihood, opt: Optimum):
         if test.independent is not None
         else "lines independent not tested"
     )
-    lr = lik.time.neg2loglik["lines_independent"] - lik.time.neg2loglik["continuous"]
+    n2c = lik.time.neg2loglik
+    lr = n2c["lines_independent"] - n2c["continuous"] if n2c else math.nan
     if lik.time.continuous:
         ad = lik.terms["continuous"].adequacy(opt.theta, opt.E)
         extra["time_model"]["adequacy"] = ad
@@ -464,7 +481,7 @@ def _time_verdict(lik: Likelihood, opt: Optimum):
         extra["time_model"]["neg2loglik_line_sums_at_fit"] = n2
         if ad["p"] >= P_INDEPENDENT:
             verdict = (
-                f"flicker continuous in time across lines: {ind}; the line sums' likelihood prefers "
+                f"flicker continuous in time across lines: {ind}; the likelihood prefers "
                 f"continuous flicker by {lr:.1f} units of -2 log L, and under it the line sums are "
                 f"white (p = {ad['p']:.2g}): the source fit and the covariance model use it"
             )
@@ -477,11 +494,20 @@ def _time_verdict(lik: Likelihood, opt: Optimum):
                 "cannot be attributed. The covariance model uses continuous flicker, which describes "
                 "part of it"
             )
-    elif test.independent is False:
+    elif test.independent is not False:
         verdict = (
-            f"{test.verdict}; flicker continuous in time does not explain it either (its likelihood of "
-            f"the line sums is {-lr:.1f} units of -2 log L worse than independent lines')"
+            f"{test.verdict}; time model: lines independent (the likelihood prefers them to "
+            f"flicker continuous in time by {-lr:.1f} units of -2 log L)"
         )
+    else:
+        verdict = (
+            f"{test.verdict}; flicker continuous in time does not explain it either (its likelihood is "
+            f"{-lr:.1f} units of -2 log L worse than that of independent lines)"
+        )
+    if not n2c:  # the time model given, not chosen
+        verdict = f"{ind}; time model {lik.time.model.replace('_', ' ')}, as given"
+        if lik.time.continuous:
+            verdict += f" (under it the line sums give p = {extra['time_model']['adequacy']['p']:.2g})"
     return replace(test, verdict=verdict, time=extra["time_model"])
 
 
@@ -494,6 +520,8 @@ def fit_range_models(
     if model.across_term is not None:
         # the within-line optimum and the other starts, now in the likelihood with the line sums
         begin = [Start("within-line optimum", base.best.theta), *lik.first[1:]]
+        if lik.time is not None and "continuous" in lik.time.optima:
+            begin.insert(0, Start("time-model optimum", lik.time.optima["continuous"].theta))
         fits = [multistart(model, "constant", begin)]
     elif lik.use_means:
         begin = [Start("within-line optimum", base.best.theta), *starts(model, prior, "constant")]
