@@ -1,6 +1,7 @@
 """``tlsnoise vcm``.
 
-Export the covariance matrix of a model (dense below a size limit, else first columns).
+Export the covariance matrix of a model (dense below a size limit, else first columns); with
+``--lines`` several consecutive lines, the blocks across lines those of the model's time model.
 """
 
 from __future__ import annotations
@@ -27,6 +28,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         choices=["channel", "point"],
         default="channel",
         help="rows by channel (all r, then phi, ...) or by point (r, phi, lam of each point)",
+    )
+    p.add_argument(
+        "--lines",
+        type=int_at_least(1),
+        default=1,
+        help="consecutive lines (mirror revolutions) of --n observations each: with the continuous time "
+        "model the blocks across lines too (default 1)",
     )
     p.add_argument("--shrink-cross", type=fraction, default=None, help="scale the phi/lam cross block (0..1)")
     p.add_argument("--structured", action="store_true", help="write first columns even when dense would fit")
@@ -59,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
     if out.suffix.lower() not in (".npz", ".mat"):
         raise TlsnoiseError("expected an output file ending in .npz or .mat", path=out, field="out")
     files = OutputFiles([out], force=args.force)  # checked before any work
-    size = len(chans) * args.n
+    size = len(chans) * args.n * args.lines
     dense = size <= DENSE_EXPORT_MAX and not args.structured
     k = len(chans)
     check_allocation(
@@ -71,12 +79,34 @@ def run(args: argparse.Namespace) -> int:
     )
     m.check_spd(args.n, chans)
     if dense:
-        data = {"covariance": m.dense(args.n, chans, args.ordering)}
+        data = {
+            "covariance": m.dense(args.n, chans, args.ordering)
+            if args.lines == 1
+            else m.dense_lines(args.n, args.lines, chans, args.ordering)
+        }
     else:
         data = {"first_columns": m.blocks(args.n, chans)}
+        if args.lines > 1:
+            # (lines - 1, k, k, 2 n - 1): the Toeplitz generators of the blocks across lines
+            data["across_lines"] = np.stack(
+                [m.across_blocks(args.n, ell, chans) for ell in range(1, args.lines)]
+            )
+    if dense and args.lines > 1:
+        C = data["covariance"]
+        d = np.sqrt(np.diag(C))
+        try:
+            np.linalg.cholesky(C / np.outer(d, d))
+        except np.linalg.LinAlgError:
+            raise TlsnoiseError(
+                f"the covariance of {args.lines} lines of {args.n} observations is not positive definite",
+                path=args.model,
+                field="lines",
+            ) from None
     if not all(np.isfinite(v).all() for v in data.values()):
         raise TlsnoiseError("the covariance has non-finite entries (a sigma out of range?)", path=args.model)
     data["channels"] = np.array(chans)
+    data["time_model"] = np.array(m.time.kind)
+    data["lines"] = np.array(args.lines)
     # SI inside and in the file: the range in metres, the angles in radians
     data["channel_units"] = np.array(["m" if c == "r" else "rad" for c in chans])
     data["units"] = np.array(
@@ -92,6 +122,18 @@ def run(args: argparse.Namespace) -> int:
         f"dense {size} x {size}"
         if dense
         else f"structured: (k, k, n) = ({len(chans)}, {len(chans)}, {args.n}) first columns"
+        + (
+            f" and (L - 1, k, k, 2 n - 1) = ({args.lines - 1}, {len(chans)}, {len(chans)}, {2 * args.n - 1}) "
+            "across lines"
+            if args.lines > 1
+            else ""
+        )
     )
-    print(f"{out}: {kind} covariance of channels {', '.join(chans)}")
+    per = f"{args.lines} lines of " if args.lines > 1 else ""
+    tm = (
+        "flicker continuous in time: the lines are correlated"
+        if m.time.continuous
+        else "lines independent: the blocks across lines are zero"
+    )
+    print(f"{out}: {kind} covariance of channels {', '.join(chans)} ({per}{args.n} observations; {tm})")
     return 0
