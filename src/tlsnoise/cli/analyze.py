@@ -35,6 +35,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="range noise against incidence angle and intensity (default auto: chosen by BIC)",
     )
     p.add_argument(
+        "--repeat",
+        action="store_true",
+        help="the scans are repeated scans of one unmoved target from one scanner position: the noise is "
+        "fitted to their differences and a repeatable surface term (unevenness) is estimated beside it",
+    )
+    p.add_argument(
         "--time-model",
         choices=["auto", "continuous", "lines_independent"],
         default="auto",
@@ -77,6 +83,9 @@ def _print_sources(res: Any) -> None:
         return
     if fit.across is not None:
         print(f"  across lines: {fit.across.verdict}")
+    if fit.surface is not None:
+        print(f"  repeated scans: {fit.surface['note']}")
+        print(f"  {fit.surface['attribution']['verdict']}")
     print(
         f"  noise of the observations (source model, {fit.n_points} points of {n_t} target(s), "
         f"{fit.n_segments} segments):"
@@ -144,6 +153,8 @@ def run(args: argparse.Namespace) -> int:
 
     kw = analysis_kwargs(args)
     specs = target_specs(args, kw["region"])
+    if args.repeat and len(specs) < 2:
+        raise TlsnoiseError("--repeat needs two or more scans of the target", field="repeat")
     folder = output_folder(args.out, args.force, [t.path for t in specs])  # checked before any work
     from ..progress import reporter
 
@@ -153,7 +164,7 @@ def run(args: argparse.Namespace) -> int:
             res = analyze_file(specs[0].path, args.scan_index, progress=prog, **kw)
         else:
             kw.pop("region")
-            res = analyze_targets(specs, progress=prog, **kw)
+            res = analyze_targets(specs, progress=prog, repeat=args.repeat, **kw)
         prog("write")
         paths = write_output_files(
             res,

@@ -50,6 +50,16 @@ def add_simulation_options(p: argparse.ArgumentParser) -> None:
         help="the flicker of each line starts afresh (default), or is one process in time over the "
         "scan with the lines one mirror revolution (f_laser / 14 samples) apart",
     )
+    g.add_argument(
+        "--surface",
+        type=str,
+        default=None,
+        metavar="SD_MM,LENGTH_MM",
+        help="a repeatable surface on the panel: a Gaussian process along its normal, sd SD_MM and "
+        "correlation length LENGTH_MM (covariance sd^2 exp(-d^2 / (2 length^2))); the same in every "
+        "scan with the same --surface-seed",
+    )
+    g.add_argument("--surface-seed", type=int_at_least(0), default=0, help="seed of the surface (default 0)")
     n = add_noise_options(p, "noise: sigma (sqrt(R) FN + sqrt(1-R) WN) per channel", nonneg_float)
     n.add_argument(
         "--fn-d",
@@ -75,6 +85,22 @@ def add_simulation_options(p: argparse.ArgumentParser) -> None:
         help="radius of the overexposed disc in the panel centre [m] (0 = none)",
     )
     o.add_argument("--seed", type=int_at_least(0), default=0, help="random seed (default 0)")
+
+
+def surface_option(text: str | None, seed: int) -> dict[str, Any]:
+    """``--surface SD_MM,LENGTH_MM`` as the scenario's ``surface_sigma``, ``surface_length`` [m]."""
+    if text is None:
+        return {}
+    parts = text.split(",")
+    try:
+        sd, length = (float(x) for x in parts)
+    except ValueError:
+        raise TlsnoiseError(
+            f"expected SD_MM,LENGTH_MM (two numbers in millimetres), got {text!r}", field="surface"
+        ) from None
+    if not (math.isfinite(sd) and math.isfinite(length) and sd >= 0 and length > 0):
+        raise TlsnoiseError(f"expected an sd >= 0 and a length > 0 [mm], got {text!r}", field="surface")
+    return {"surface_sigma": sd * MM, "surface_length": length * MM, "surface_seed": seed}
 
 
 # the noise simulate draws and plan assumes unless told otherwise (one set of defaults for both)
@@ -196,6 +222,7 @@ def scenario_from_args(args: argparse.Namespace) -> Any:
         outlier_radius=args.outlier_radius,
         seed=args.seed,
         time_model=getattr(args, "time", "lines_independent"),
+        **surface_option(getattr(args, "surface", None), getattr(args, "surface_seed", 0)),
     )
 
 

@@ -131,6 +131,17 @@ class Misclosures:
     w: NDArray[np.float64]
     intensity: NDArray[np.float64] | None
     scale: float
+    steps: NDArray[np.float64] | None = None  # (2, 3): the mean step on the target per line, per row [m]
+
+
+def grid_steps(cols: NDArray, rows: NDArray, xyz: NDArray[np.float64]) -> NDArray[np.float64] | None:
+    """``(2, 3)``: the mean step on the target from one line to the next and from one row to the next
+    (least squares of the points on their cells; ``None`` with fewer than three points)."""
+    if cols.size < 3:
+        return None
+    X = np.stack([np.ones(cols.size), np.asarray(cols, float), np.asarray(rows, float)], 1)
+    coef, *_ = np.linalg.lstsq(X, np.asarray(xyz, float), rcond=None)
+    return coef[1:3]
 
 
 READMIT = 4.0  # points within 4 robust scales of the rigorous fit stay (Gaussian: all but 6e-5)
@@ -163,7 +174,8 @@ def misclosures(
     l = np.stack(cartesian_to_polar(points.xyz[keep]), axis=1)
     _, B = condition_rows("polar", l, normal)
     inten = None if points.intensity is None else points.intensity[keep]
-    return Misclosures(points.cols[keep], points.rows[keep], B, w[keep], inten, scale)
+    steps = grid_steps(points.cols[keep], points.rows[keep], points.xyz[keep])
+    return Misclosures(points.cols[keep], points.rows[keep], B, w[keep], inten, scale, steps)
 
 
 @dataclass(frozen=True)

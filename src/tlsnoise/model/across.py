@@ -14,7 +14,7 @@ carry, besides the per-line covariance ``N``, the across-line sum
 
     ``X = sum_c f_c sum_(j != k) sum_(i, i') E_c,ji gamma((k - j) P + i' - i) E_c,ki'^T``,
 
-computed without any ``m x m`` matrix: the rows of a line are summed in bins of :attr:`width` rows,
+computed without any ``m x m`` matrix: the rows of a line are summed in bins of ``width`` rows,
 and the lag-resolved moments ``K_c(dj, db) = sum_(j, b) E_c[j, b] E_c[j + dj, b + db]^T`` come from
 one two-dimensional FFT cross-correlation over (line, bin).  ``X`` is then a sum over
 ``(2 L - 1)(2 n_b - 1) / 2`` lags of ``gamma`` times ``4 x 4`` matrices: exact for bins of one row,
@@ -116,7 +116,7 @@ class AcrossLineMoments:
         return cls(lag.astype(float), K, float(samples_per_line), width)
 
     def sum(self, c: int, d: int, acvf: NDArray[np.float64]) -> NDArray[np.float64]:
-        """``sum_lags acvf * K_cd``: ``acvf`` ``(n,)`` or ``(b, n)`` values at :attr:`lags`."""
+        """``sum_lags acvf * K_cd``: ``acvf`` ``(n,)`` or ``(b, n)`` values at ``lags``."""
         return np.tensordot(np.asarray(acvf, float), self.K[(c, d)], axes=(-1, 0))
 
     def fgn_sum(self, c: int, d: int, H: float | NDArray[np.float64]) -> NDArray[np.float64]:

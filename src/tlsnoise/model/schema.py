@@ -1,7 +1,8 @@
 """The stochastic model file (docs/method.md, step 10): versioned JSON, written by ``analyze``, read
 by ``vcm``, ``adjust`` and ``deform``.
 
-Schema ``tlsnoise.model/2`` (written since 0.4; :data:`SCHEMA`)::
+Schema ``tlsnoise.model/3`` (:data:`SCHEMA`) is schema 2 with ``time`` (the time model, required)
+and ``surface``; schema 2 files still read, their lines independent.  Schema 2::
 
     {"schema": "tlsnoise.model/2",
      "units": "metres, radians, seconds", "f_laser_hz": float | null, "preset": str | null,
@@ -23,6 +24,13 @@ Schema ``tlsnoise.model/2`` (written since 0.4; :data:`SCHEMA`)::
                       "T_line_s": float | null, "T_line_source": str | null} | null,
                                       # (optional) the test of independent lines; the covariance
                                       # treats lines as independent; T_line: one line's time
+     "time": {"model": "continuous" | "lines_independent", "samples_per_line": float | null,
+              "T_line_s": float | null, "T_line_source": str | null, "chosen_by": str,
+              "neg2loglik": {...}, "adequacy": {...}},     # schema 3: the time model (required)
+     "surface": {"sigma_m", "se_sigma_m", "length_m", "detected", "n_repeats", ...} | null,
+                                      # schema 3, from repeated scans (analyze --repeat): the
+                                      # repeatable surface term; it cancels in deform between epochs
+                                      # seen on the same cells
      "targets": [{"name", "file"}, ...],
      "residual_channels": {...schema 1's "channels": statistics of the residual series...},
      "residual_cross": {...schema 1's "cross"...} | null,
@@ -344,6 +352,7 @@ def build_model(result: Any, source_file: str = "", command: list[str] | None = 
         # across lines
         "across_lines": _across_summary(result),
         "time": time_entry(result),
+        "surface": getattr(result.sources, "surface", None) if result.sources is not None else None,
         **model_sources(result.sources, result.plane.prior),
         "targets": [{"name": t.get("name"), "file": t.get("file")} for t in result.to_targets()],
         "residual_channels": chans,

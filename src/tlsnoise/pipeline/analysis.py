@@ -361,6 +361,7 @@ def source_fit(
     max_gap: int = 0,
     samples_per_line: float | None = None,
     time_model: str = "auto",
+    repeat: bool = False,
 ) -> tuple[Any, str | None]:
     """The source model of one or several targets (:mod:`tlsnoise.noise.sources`): ``(fit, None)``
     or ``(None, reason)`` when the targets hold no usable segment; ``max_gap`` as for
@@ -370,6 +371,8 @@ def source_fit(
     from ..noise.sources import combine, fit_sources, plane_source_data
 
     names = names or [str(i) for i in range(len(planes))]
+    if repeat:
+        return repeat_source_fit(planes, prior, range_model, names, max_gap, samples_per_line, time_model)
     try:
         data = combine(
             [plane_source_data(p, name=nm, max_gap=max_gap) for p, nm in zip(planes, names, strict=True)]
@@ -391,6 +394,65 @@ def source_fit(
         return None, str(exc)
 
 
+def repeat_source_fit(
+    planes: list[PlaneAnalysis],
+    prior: PolarPrior,
+    range_model: str,
+    names: list[str],
+    max_gap: int,
+    samples_per_line: float | None,
+    time_model: str,
+) -> tuple[Any, str | None]:
+    """The source model of repeated scans of one unmoved target (:mod:`tlsnoise.noise.surface`): the
+    noise fitted to the Helmert contrasts of the repeats on their shared cells (free of a repeatable
+    surface), the surface term from the products of different repeats, and the attribution of the
+    across-line correlation."""
+    from dataclasses import replace
+
+    from threadpoolctl import threadpool_limits
+
+    from ..noise.sources import combine, fit_sources
+    from ..noise.sources.data import source_data
+    from ..noise.surface import attribution, common_cells, fit_surface, helmert
+
+    try:
+        rep = common_cells([p.misclosures for p in planes], tuple(names))
+        Z = helmert(rep.W)
+        parts = [
+            source_data(
+                rep.cols,
+                rep.rows,
+                Z[k],
+                rep.B,
+                rep.intensity,
+                name=f"contrast {k + 1} of the repeats",
+                max_gap=max_gap,
+                scan_key=f"contrast {k + 1}",
+            )
+            for k in range(Z.shape[0])
+        ]
+        pr = {"r": prior.range_a, "phi": prior.phi, "lam": prior.lam}
+        with threadpool_limits(1, user_api="blas"):
+            fit = fit_sources(
+                combine(parts),
+                prior=pr,
+                range_models=range_model,
+                samples_per_line=samples_per_line,
+                time_model=time_model,
+            )
+            surface = fit_surface(rep)
+        att = attribution(rep, fit.across)
+        notes = [
+            f"repeated scans: the noise fitted to the {Z.shape[0]} Helmert contrast(s) of {rep.K} repeats on "
+            f"their {rep.cols.size} shared cells (a repeatable surface cancels in them)",
+            surface.note,
+            att["verdict"],
+        ]
+        return replace(fit, surface={**surface.to_dict(), "attribution": att}, notes=notes + fit.notes), None
+    except TlsnoiseError as exc:
+        return None, str(exc)
+
+
 @dataclass(frozen=True)
 class TargetSpec:
     """One target of a multi-target analysis: a scan file, its scan index and region."""
@@ -407,9 +469,14 @@ def analyze_targets(
     origin: Any = None,
     progress: Callable[[str], None] | None = None,
     range_model: str = "auto",
+    repeat: bool = False,
     **kw: Any,
 ) -> AnalysisResult:
     """One plane per target, one instrument noise model for all of them (docs/method.md, step 9).
+
+    ``repeat``: the targets are repeated scans of one unmoved target from one scanner position (the
+    same region in each): the noise is fitted to their contrasts and a repeatable surface term is
+    estimated beside it (:mod:`tlsnoise.noise.surface`).
 
     Each target is analysed as by :func:`analyze_file` (its residual statistics are kept in
     ``targets``); the source model is fitted to the misclosures of all targets jointly.  The
@@ -418,6 +485,8 @@ def analyze_targets(
     """
     if not targets:
         raise TlsnoiseError("no target given", field="targets")
+    if repeat and len(targets) < 2:
+        raise TlsnoiseError("--repeat needs two or more scans of the target", field="repeat")
     import warnings
 
     from ..errors import TlsnoiseWarning
@@ -480,7 +549,11 @@ def analyze_targets(
                 (
                     source_fit,
                     (planes, prior, range_model, names, gap),
-                    {"samples_per_line": period, "time_model": kw.get("time_model", "auto")},
+                    {
+                        "samples_per_line": period,
+                        "time_model": kw.get("time_model", "auto"),
+                        "repeat": repeat,
+                    },
                 )
             ]
         )
@@ -541,7 +614,14 @@ def analyze_targets(
         n = [r.plane.n_points for r in results]
         prior = prior.scaled(float(np.sqrt(np.average(f2, weights=n))))
         fit, err = source_fit(
-            [r.plane for r in results], prior, range_model, names, gap, period, kw.get("time_model", "auto")
+            [r.plane for r in results],
+            prior,
+            range_model,
+            names,
+            gap,
+            period,
+            kw.get("time_model", "auto"),
+            repeat,
         )
     summaries = tuple(r.target_summary(nm) for r, nm in zip(results, names, strict=True))
     first = with_series[0]  # the residual statistics of the result: the first target that has series

@@ -101,6 +101,12 @@ class PanelScenario:
     # flicker of each channel is one process in time over the scan, the lines one mirror revolution
     # (f_laser / mirror_rev_per_s samples) apart
     time_model: str = "lines_independent"
+    # a repeatable surface on the panel (unevenness): a Gaussian process along the normal in the
+    # panel's coordinates, covariance surface_sigma^2 exp(-d^2 / (2 surface_length^2)); drawn from
+    # surface_seed, not seed, so that repeated scans (other seeds) see the same surface
+    surface_sigma: float = 0.0
+    surface_length: float = 0.05
+    surface_seed: int = 0
 
     def resolved_f_laser(self) -> float:
         """The laser measuring frequency [Hz]: given, or the preset's."""
@@ -154,6 +160,12 @@ class PanelScenario:
             math.isfinite(self.mirror_rev_per_s) and self.mirror_rev_per_s > 0
         ):
             raise TlsnoiseError("must be a positive speed [rev/s]", field="mirror_rev_per_s")
+        if not (math.isfinite(self.surface_sigma) and 0 <= self.surface_sigma < 0.01):
+            raise TlsnoiseError(f"must lie in [0, 0.01) m, got {self.surface_sigma}", field="surface_sigma")
+        if not (math.isfinite(self.surface_length) and 1e-4 <= self.surface_length <= 10.0):
+            raise TlsnoiseError(
+                f"must lie in [0.1 mm, 10 m], got {self.surface_length} m", field="surface_length"
+            )
         if self.outlier_radius < 0:
             raise TlsnoiseError("must be >= 0", field="outlier_radius")
         lo, hi = self.outlier_offset
@@ -214,6 +226,31 @@ def continuous_flicker(
     return x[idx]
 
 
+def surface_field(
+    width: float, height: float, sigma: float, length: float, seed: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """A Gaussian-process surface on the panel: node coordinates ``a`` (across), ``b`` (up) [m] and
+    heights ``(len(a), len(b))`` [m] of covariance ``sigma^2 exp(-d^2 / (2 length^2))`` (white noise
+    smoothed by a Gaussian kernel of standard deviation ``length / sqrt(2)``, scaled to unit
+    variance; nodes ``length / 4`` apart, at least 1/1000 of the panel)."""
+    from scipy.ndimage import gaussian_filter
+
+    step = max(length / 4.0, max(width, height) / 1000.0)
+    kappa = length / math.sqrt(2.0) / step  # kernel sd in nodes
+    pad = math.ceil(4 * kappa) + 1
+    na = math.ceil(width / step) + 1
+    nb = math.ceil(height / step) + 1
+    rng = np.random.default_rng([seed, 7717])
+    white = rng.standard_normal((na + 2 * pad, nb + 2 * pad))
+    f = gaussian_filter(white, kappa, mode="constant", truncate=4.0)[pad : pad + na, pad : pad + nb]
+    delta = np.zeros((2 * pad + 1, 2 * pad + 1))
+    delta[pad, pad] = 1.0
+    norm = math.sqrt(float(np.sum(gaussian_filter(delta, kappa, mode="constant", truncate=4.0) ** 2)))
+    a = -width / 2 + step * np.arange(na)
+    b = -height / 2 + step * np.arange(nb)
+    return a, b, sigma * f / norm
+
+
 def simulate_panel(sc: PanelScenario) -> SimulatedScan:
     """Simulate one scan of the panel (see module docstring)."""
     sc.validate()
@@ -255,6 +292,17 @@ def simulate_panel(sc: PanelScenario) -> SimulatedScan:
     b = (p - centre) @ e_v
     inside = np.isfinite(r_t) & (np.abs(a) <= sc.width / 2) & (np.abs(b) <= sc.height / 2)
     r_t = np.where(inside, r_t, sc.distance)
+    if sc.surface_sigma > 0:
+        from scipy.interpolate import RegularGridInterpolator
+
+        ga, gb, hgt = surface_field(sc.width, sc.height, sc.surface_sigma, sc.surface_length, sc.surface_seed)
+        interp = RegularGridInterpolator((ga, gb), hgt, bounds_error=False, fill_value=0.0)
+        h = np.where(
+            inside, interp(np.stack([np.clip(a, ga[0], ga[-1]), np.clip(b, gb[0], gb[-1])], -1)), 0.0
+        )
+        # the surface moves the point along the normal by h: along the ray by h / cos(incidence)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r_t = np.where(inside, r_t + h / cosang, r_t)
 
     rng = np.random.default_rng(sc.seed)
     noise: dict[str, NDArray[np.float64]] = {}
@@ -331,6 +379,14 @@ def simulate_panel(sc: PanelScenario) -> SimulatedScan:
             "samples_per_line": per_line,
             "formula": "t = line * T_line + row / f_laser",
         },
+        "surface": {
+            "sigma_m": sc.surface_sigma,
+            "length_m": sc.surface_length,
+            "covariance": "gaussian: sigma^2 exp(-d^2 / (2 length^2)) in the panel's coordinates",
+            "seed": sc.surface_seed,
+        }
+        if sc.surface_sigma > 0
+        else None,
         "n_valid": int(inside.sum()),
         "n_outliers": int(outlier.sum()),
         "f_laser_hz": f_laser,

@@ -149,6 +149,7 @@ class SourceFit:
     likelihood: str = "within-line spectra and line means"
     optima: list[dict[str, Any]] = field(default_factory=list)
     cov_model: NDArray[np.float64] | None = None
+    surface: dict[str, Any] | None = None  # repeated scans: the surface term (tlsnoise.noise.surface)
 
     def value(self, source: str, name: str) -> float:
         """``params[source][name]`` as a float."""
@@ -189,6 +190,7 @@ class SourceFit:
             "comparison": jsonable(self.comparison),
             "estimation": jsonable(self.estimation),
             "across_lines": self.across.to_dict() if self.across is not None else None,
+            "surface": jsonable(self.surface),
             "optima": jsonable(self.optima),
             "multimodal": self.multimodal,
             "notes": list(self.notes),
