@@ -4,7 +4,6 @@ and correlation length against the simulated surface, and ``analyze --repeat`` e
 from __future__ import annotations
 
 import json
-import math
 
 import numpy as np
 import pytest
@@ -90,7 +89,7 @@ def test_repeats_from_another_position_are_refused():
         None,
         PRIOR,
     )
-    with pytest.raises(TlsnoiseError, match="shares .* of its .* cells") as e:
+    with pytest.raises(TlsnoiseError, match=r"shares .* of its .* cells") as e:
         common_cells([a.misclosures, b.misclosures], ("one.ptx", "two.ptx"))
     assert e.value.field == "repeat"
 
