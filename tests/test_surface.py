@@ -164,3 +164,43 @@ def test_analyze_repeat_end_to_end(tmp_path):
     assert d1["sources"]["surface"] is None
     assert main(["analyze", str(tmp_path / "s1.ptx"), "--repeat", "--out", str(tmp_path / "x")]) == 2
     assert not (tmp_path / "x").exists()  # refused before any work
+
+
+def test_surface_covariance_of_a_fit_is_the_dense_product():
+    """``N G^T C_h G N`` by the 2-D FFT against the dense m x m product; adjust carries it, deform not."""
+    from dataclasses import replace
+
+    from tlsnoise.adjustment.weighted import fit_with_model, inlier_observations
+    from tlsnoise.extraction.target import grid_steps
+    from tlsnoise.geometry.ghm import condition_rows
+    from tlsnoise.model.observation import LineBlockCovariance
+    from tlsnoise.model.propagation import surface_covariance
+    from tlsnoise.model.stochastic import ChannelModel, StochasticModel, SurfaceModel
+
+    scan = simulate_panel(PanelScenario(preset="SH", width=0.04, height=0.06, seed=3)).scan
+    plane = extract_plane(scan, None, PRIOR)
+    m = StochasticModel(
+        {
+            "r": ChannelModel(0.3e-3, 0.5, 0.9),
+            "phi": ChannelModel(2 * ARCSEC),
+            "lam": ChannelModel(2 * ARCSEC),
+        },
+        surface=SurfaceModel(0.2e-3, 0.01),
+    )
+    cols, rows, obs = inlier_observations(plane, scan)
+    plain, _ = fit_with_model(plane, scan, replace(m, surface=None))
+    steps = grid_steps(cols, rows, scan.xyz[cols, rows])
+    got = surface_covariance(plain, obs, cols, rows, m, steps)
+    P, B = condition_rows("polar", obs + plain.residuals, plain.normal)
+    A = np.hstack([P, -np.ones((P.shape[0], 1))])
+    G = LineBlockCovariance(m, cols, rows).solve_M(B, A)
+    X = cols[:, None, None] - cols[None, :, None]
+    D = X * steps[0] + (rows[:, None, None] - rows[None, :, None]) * steps[1]
+    C = 0.2e-3**2 * np.exp(-0.5 * np.sum(D * D, -1) / 0.01**2)
+    N = plain.cov_apriori
+    ref = N @ G.T @ C @ G @ N
+    assert np.abs(got - ref).max() <= 1e-9 * np.abs(ref).max()
+    full, _ = fit_with_model(plane, scan, m)
+    np.testing.assert_allclose(full.cov_apriori, plain.cov_apriori + got, rtol=1e-10)
+    nos, _ = fit_with_model(plane, scan, m, surface=False)
+    np.testing.assert_allclose(nos.cov_apriori, plain.cov_apriori, rtol=1e-12)

@@ -202,7 +202,8 @@ def compare_epochs(
     sens: list[FitSensitivity | None] = []
     dists = []
     for scan, m in zip((scan1, scan2), models, strict=True):
-        wf = weighted_plane_fit(scan, m, region, seed=seed)  # the one weighted fit (adjust's)
+        # the one weighted fit (adjust's); a repeatable surface is common to both epochs: out of it
+        wf = weighted_plane_fit(scan, m, region, seed=seed, surface=False)
         plane, full, diag = wf.plane, wf.full, wf.diagonal
         fits.append((full, diag))
         pts.append(scan.xyz[plane.inliers])

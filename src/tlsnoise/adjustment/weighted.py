@@ -82,8 +82,12 @@ def inlier_observations(plane: PlaneAnalysis, scan: Scan) -> tuple[NDArray, NDAr
     return cols, rows, obs
 
 
-def fit_with_model(plane: PlaneAnalysis, scan: Scan, model: StochasticModel) -> tuple[PlaneFit, PlaneFit]:
-    """Full and diagonal fits of the inliers of ``plane`` with the covariance of ``model``."""
+def fit_with_model(
+    plane: PlaneAnalysis, scan: Scan, model: StochasticModel, surface: bool = True
+) -> tuple[PlaneFit, PlaneFit]:
+    """Full and diagonal fits of the inliers of ``plane`` with the covariance of ``model``;
+    ``surface``: the full fit's covariance carries the model's repeatable surface term too (``adjust``;
+    ``deform`` leaves it out: it is common to the two epochs and cancels in their difference)."""
     cols, rows, obs = inlier_observations(plane, scan)
     x0 = (plane.fit.normal, plane.fit.d)
     var = np.array([model.channels[c].sigma ** 2 for c in ("r", "phi", "lam")])
@@ -100,6 +104,15 @@ def fit_with_model(plane: PlaneAnalysis, scan: Scan, model: StochasticModel) -> 
 
             S = continuous_covariance(full, obs, cols, rows, model)
             full = replace(full, cov_apriori=S, cov_aposteriori=full.sigma0_2 * S, cov_lines=full.cov_apriori)
+        if surface and model.surface is not None:
+            from dataclasses import replace
+
+            from ..extraction.target import grid_steps
+            from ..model.propagation import surface_covariance
+
+            steps = grid_steps(cols, rows, scan.xyz[cols, rows])
+            S = full.cov_apriori + surface_covariance(full, obs, cols, rows, model, steps)
+            full = replace(full, cov_apriori=S, cov_aposteriori=full.sigma0_2 * S, cov_lines=full.N_lines)
     return full, diag
 
 
@@ -109,12 +122,13 @@ def weighted_plane_fit(
     region: Region | None = None,
     seed: int = 0,
     reject_outliers: bool = True,
+    surface: bool = True,
 ) -> WeightedFit:
     """Region -> LMedS -> full and diagonal Gauss-Helmert fits with the model's covariance."""
     prior = PolarPrior(
         model.channels["r"].sigma, 0.0, model.channels["phi"].sigma, model.channels["lam"].sigma
     )
     plane = extract_plane(scan, region, prior, seed=seed, reject_outliers=reject_outliers)
-    full, diag = fit_with_model(plane, scan, model)
+    full, diag = fit_with_model(plane, scan, model, surface)
     centroid = scan.xyz[plane.inliers].mean(axis=0)
     return WeightedFit(full, diag, plane, centroid)

@@ -85,6 +85,33 @@ def across_cross_term(model: StochasticModel, mom: AcrossLineMoments) -> NDArray
     return model.rho * p.sigma * q.sigma * np.sqrt(p.R * q.R) * (X + X.T)
 
 
+def surface_covariance(
+    fit: PlaneFit, observations, columns, rows, model: StochasticModel, steps: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """The covariance a repeatable surface adds to a fit's ``(n, d)``: ``N G^T C_h G N`` with ``G =
+    M^-1 A`` and ``C_h`` the surface's Gaussian covariance between the cells, on the distance ``|dc
+    u_c + dr u_r|`` of the grid's mean steps ``steps`` ``(2, 3)`` (stationary on the grid: one
+    two-dimensional FFT of ``G`` over (line, row), no ``m x m`` matrix).  Zero without a surface."""
+    if model.surface is None:
+        return np.zeros((4, 4))
+    _, G, _ = influence(fit, observations, columns, rows, model)
+    c0 = np.asarray(columns) - np.min(columns)
+    r0 = np.asarray(rows) - np.min(rows)
+    L, n = int(c0.max()) + 1, int(r0.max()) + 1
+    shape = (2 * L, 2 * n)
+    Gg = np.zeros((L, n, 4))
+    Gg[c0, r0] = G
+    F = np.fft.rfft2(Gg, s=shape, axes=(0, 1))
+    K = np.fft.irfft2(np.conj(F)[..., :, None] * F[..., None, :], s=shape, axes=(0, 1))  # (2L, 2n, 4, 4)
+    dc = np.fft.fftfreq(shape[0], 1.0 / shape[0])
+    dr = np.fft.fftfreq(shape[1], 1.0 / shape[1])
+    D = dc[:, None, None] * steps[0] + dr[None, :, None] * steps[1]
+    C = model.surface.sigma**2 * np.exp(-0.5 * np.sum(D * D, axis=-1) / model.surface.length**2)
+    X = np.tensordot(C, K, axes=([0, 1], [0, 1]))
+    N = fit.N_lines
+    return N @ (0.5 * (X + X.T)) @ N
+
+
 def continuous_covariance(
     fit: PlaneFit, observations, columns, rows, model: StochasticModel
 ) -> NDArray[np.float64]:

@@ -28,7 +28,14 @@ from ..errors import TlsnoiseError, TlsnoiseWarning
 from ..noise.acvf import fgn_acvf, hosking_acvf, williams_filter
 from .linalg import BlockToeplitz
 
-__all__ = ["ChannelModel", "StochasticModel", "TimeModel", "channel_first_column", "cross_first_column"]
+__all__ = [
+    "ChannelModel",
+    "StochasticModel",
+    "SurfaceModel",
+    "TimeModel",
+    "channel_first_column",
+    "cross_first_column",
+]
 
 from ..observations import CHANNELS
 
@@ -151,6 +158,16 @@ class TimeModel:
 
 
 @dataclass(frozen=True)
+class SurfaceModel:
+    """A repeatable surface on the target (``model.json`` ``surface``, from repeated scans): a Gaussian
+    process along the normal, covariance ``sigma^2 exp(-d^2 / (2 length^2))`` [m]
+    (:mod:`tlsnoise.noise.surface`)."""
+
+    sigma: float
+    length: float
+
+
+@dataclass(frozen=True)
 class StochasticModel:
     """The three channels and the phi/lam cross term; build blocks, dense matrices or operators."""
 
@@ -160,6 +177,7 @@ class StochasticModel:
     meta: dict[str, Any] = field(default_factory=dict)
     rho: float = 0.0  # correlation of the phi and lam flicker parts (the source model's cross term)
     time: TimeModel = field(default_factory=TimeModel)
+    surface: SurfaceModel | None = None
 
     @classmethod
     def from_dict(cls, doc: dict[str, Any]) -> StochasticModel:
@@ -179,8 +197,14 @@ class StochasticModel:
         meta["origin"] = {c: ch.get("origin") for c, ch in doc["sources" if two else "channels"].items()}
         t = doc.get("time") or {}
         time = TimeModel(t.get("model", "lines_independent"), t.get("samples_per_line"), t.get("T_line_s"))
+        sf = doc.get("surface") or {}
+        surface = (
+            SurfaceModel(float(sf["sigma_m"]), float(sf["length_m"]))
+            if sf.get("detected") and sf.get("sigma_m") and sf.get("length_m")
+            else None
+        )
         if two:
-            return cls(chans, 0.0, 0.0, meta, float(cross.get("rho") or 0.0), time)
+            return cls(chans, 0.0, 0.0, meta, float(cross.get("rho") or 0.0), time, surface)
         return cls(
             chans,
             float(cross.get("sigma2_phi_lam") or 0.0),
