@@ -42,14 +42,16 @@ NOISE = {
 ALPHAS = (0.01, 0.05)
 
 
-def one(time_model: str, noise: dict | None, seed: int) -> tuple[float, float]:
+def one(time_model: str, noise: dict | None, seed: int) -> tuple[float, float, str, float, float]:
     kw = {} if noise is None else {"noise": noise}
     sc = PanelScenario(
         preset="H", width=0.5, height=0.5, distance=5.0, seed=seed, time_model=time_model, **kw
     )
     res = analyze_scan(simulate_panel(sc).scan, **AnalysisOptions(preset="H").pipeline_kwargs())
     a = res.to_dict()["across_lines"]
-    return float(a["p_independent"]), float(a["line_mean_acf"][0])
+    r = res.sources.params["r"]
+    chosen = (a.get("time_model") or {}).get("model", "not judged")
+    return float(a["p_independent"]), float(a["line_mean_acf"][0]), chosen, r["sigma"], r["se"]["sigma"]
 
 
 def rate(k: int, n: int) -> str:
@@ -68,17 +70,23 @@ def main() -> None:
     rows = []
     for label, noise in NOISE.items():
         for tm in ("lines_independent", "continuous"):
-            ps, acfs = [], []
+            ps, acfs, chosen, zs, rs = [], [], [], [], []
             for s in range(args.seeds):
-                p, acf = one(tm, noise, 1000 + s)
+                p, acf, ch, r, se = one(tm, noise, 1000 + s)
                 ps.append(p)
                 acfs.append(acf)
-                print(label, tm, s, f"p={p:.3g} acf1={acf:+.2f}", flush=True)
+                chosen.append(ch)
+                rs.append(r)
+                zs.append((r - 0.3e-3) / se)
+                print(label, tm, s, f"p={p:.3g} acf1={acf:+.2f} time model {ch} r {1e3 * r:.4f}", flush=True)
             ps_a = np.array(ps)
+            right = sum(c == tm for c in chosen)
+            cover = int(np.sum(np.abs(zs) <= 2))
             rows.append(
                 f"| {label} | {tm} | "
                 + " | ".join(rate(int((ps_a < a).sum()), ps_a.size) for a in ALPHAS)
-                + f" | {np.median(ps_a):.2g} | {np.mean(acfs):+.2f} |"
+                + f" | {np.median(ps_a):.2g} | {np.mean(acfs):+.2f} | {rate(right, len(chosen))} | "
+                f"{1e3 * np.mean(rs):.4f} | {cover}/{len(zs)} |"
             )
     body = "\n".join(
         [
@@ -88,12 +96,15 @@ def main() -> None:
             "The scene: " + " ".join(__doc__.split("\n\n")[2].split()),
             "",
             "| noise | time model of the truth | rejected at 0.01 | rejected at 0.05 | median p | "
-            "mean lag-1 acf of the line means |",
-            "|---|---|---|---|---|---|",
+            "mean lag-1 acf of the line means | time model chosen right | mean range sigma [mm] | "
+            "range within 2 SE of 0.3 mm |",
+            "|---|---|---|---|---|---|---|---|---|",
             *rows,
             "",
             "With independent lines the rejection rate is the false-alarm rate (its interval should hold "
-            "alpha); with flicker continuous in time it is the power.",
+            "alpha); with flicker continuous in time it is the power. The time model is chosen by the "
+            "likelihood (within-line spectra and line sums, each model at its optimum); the range noise "
+            "is the source fit's under the chosen model (true 0.3 mm).",
         ]
     )
     write_section(args.out, "# Validation: the test of independent lines", "## Rejection rates", body)

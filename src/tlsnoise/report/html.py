@@ -124,8 +124,20 @@ def answer_section(doc: dict[str, Any]) -> list[str]:
         out.append(f"<table class='sources'><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>")
     al = doc.get("across_lines") or src.get("across_lines")
     if al:
-        cls = "line verdict ok" if al.get("independent") else "line warn verdict"
+        tm = al.get("time_model") or {}
+        described = tm.get("model") == "continuous" and ((tm.get("adequacy") or {}).get("p") or 0.0) >= 0.01
+        cls = (
+            "line verdict ok"
+            if (al.get("independent") and tm.get("model") != "continuous") or described
+            else "line warn verdict"
+        )
         out.append(f"<p class='{cls}'>Across lines: {html.escape(str(al.get('verdict')))}.</p>")
+    sf = src.get("surface")
+    if sf:
+        out.append(f"<p class='line'>Repeated scans: {html.escape(str(sf.get('note')))}.</p>")
+        att = (sf.get("attribution") or {}).get("verdict")
+        if att:
+            out.append(f"<p class='line'>{html.escape(str(att))}.</p>")
     for v in residual_channels_view(doc):
         why = "" if v["verdict"] == "adequate" else " (" + html.escape("; ".join(v["problems"][:1])) + ")"
         out.append(
