@@ -345,3 +345,16 @@ def test_vcm_writes_the_blocks_across_lines(tmp_path):
     s = np.load(out)
     assert s["across_lines"].shape == (2, 3, 3, 7)
     np.testing.assert_allclose(s["across_lines"][1], m.across_blocks(4, 2))
+
+
+def test_the_restricted_form_is_the_likelihood_of_the_projected_sums(line_sums_model):
+    """``-2 log L`` of ``z = Q^T S`` computed directly (``Q^T Sigma Q``) equals the restricted form
+    the fit evaluates (log det Sigma + log det(U^T Sigma^-1 U) + S^T P S)."""
+    within, term, _ = line_sums_model
+    th = _theta()
+    E, _ = within.evaluate(th, deriv=False)
+    t = term.targets[0]
+    Sig, _ = term._sigma(t, th, E / term.lever, None, term._modulations(th), False)
+    Sq = t.Q.T @ Sig @ t.Q
+    direct = float(np.linalg.slogdet(Sq)[1] + t.z @ np.linalg.solve(Sq, t.z))
+    assert term.evaluate(th, E)[0] == pytest.approx(direct, rel=1e-9, abs=1e-7)

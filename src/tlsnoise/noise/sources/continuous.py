@@ -62,6 +62,7 @@ class LineSums:
     segs: list[NDArray[np.int64]]  # segments of each line kept
     S: NDArray[np.float64]  # (L,) sums of the misclosures
     Q: NDArray[np.float64]  # (L, L - 3) orthonormal complement of the plane's reach
+    U: NDArray[np.float64]  # (L, 3) orthonormal basis of the plane's reach
     z: NDArray[np.float64]  # Q^T S
     point_bin: NDArray[np.int64]  # (m_t,) flat (line, bin) index of every point used
     point_idx: NDArray[np.int64]  # (m_t,) the points used (into data.w)
@@ -71,11 +72,12 @@ class LineSums:
     n_lines: int
 
 
-def _complement(X: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Orthonormal basis of the complement of the columns of ``X`` (``(L, L - rank)``)."""
+def _complement(X: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Orthonormal bases of the columns of ``X`` and of their complement (``(L, rank)``,
+    ``(L, L - rank)``)."""
     U, sv, _ = np.linalg.svd(X, full_matrices=True)
     rank = int(np.sum(sv > 1e-10 * sv.max())) if sv.size else 0
-    return U[:, rank:]
+    return U[:, :rank], U[:, rank:]
 
 
 def line_sums(data: SourceData, samples_per_line: float, projected: bool = True) -> list[LineSums]:
@@ -128,7 +130,7 @@ def line_sums(data: SourceData, samples_per_line: float, projected: bool = True)
         n = np.array([p.size for p in pts], float)
         X = np.stack([n, n * cols, np.array([float(rows[p].sum()) for p in pts])], axis=1)
         X = X / np.maximum(np.abs(X).max(axis=0), 1e-300)
-        Q = _complement(X) if projected else np.eye(L)
+        U, Q = _complement(X) if projected else (np.zeros((L, 0)), np.eye(L))
         dc = (cols[None, :] - cols[:, None]).astype(float) * P  # (L, L): col_k - col_j
         dbin = (np.arange(nb)[None, :] - np.arange(nb)[:, None]) * width  # (b, b'): b' - b
         lagm = np.abs(dc[None, None, :, :] + dbin[:, :, None, None])
@@ -138,7 +140,7 @@ def line_sums(data: SourceData, samples_per_line: float, projected: bool = True)
         if lags[0] < 0:
             inv = inv - 1  # -1 marks the same line
             lags = lags[1:]
-        out.append(LineSums(int(t), segs, S, Q, Q.T @ S, point_bin, allp, nb, inv, lags, L))
+        out.append(LineSums(int(t), segs, S, Q, U, Q.T @ S, point_bin, allp, nb, inv, lags, L))
     return out
 
 
@@ -259,28 +261,43 @@ class MeansTerm:
         D0 = D / self.lever[:, None] if deriv else None
         for t in self.targets:
             Sig, dS = self._sigma(t, theta, E0, D0, mods, deriv)
-            Sq = t.Q.T @ Sig @ t.Q
+            # the likelihood of z = Q^T S in its restricted (REML) form: log det(Q^T Sigma Q) = log det
+            # Sigma + log det(U^T Sigma^-1 U) and z^T (Q^T Sigma Q)^-1 z = S^T P S with P = Sigma^-1 -
+            # Sigma^-1 U (U^T Sigma^-1 U)^-1 U^T Sigma^-1 (U, Q orthonormal bases of the plane's reach
+            # and of its complement; Harville 1974), without forming Q^T Sigma Q
             try:
-                C = sla.cholesky(Sq, lower=True, check_finite=False)
+                C = sla.cho_factor(Sig, lower=True, check_finite=False)
+                SiU = sla.cho_solve(C, t.U, check_finite=False)
+                A = t.U.T @ SiU
+                CA = sla.cho_factor(A, lower=True, check_finite=False) if A.size else None
             except (np.linalg.LinAlgError, ValueError):
                 return math.inf, score, info
-            y = sla.solve_triangular(C, t.z, lower=True, check_finite=False)
-            n2 += 2.0 * float(np.sum(np.log(np.diag(C)))) + float(y @ y)
+            Sis = sla.cho_solve(C, t.S, check_finite=False)
+            Ps = Sis - (SiU @ sla.cho_solve(CA, t.U.T @ Sis, check_finite=False) if CA is not None else 0.0)
+            logdet = 2.0 * float(np.sum(np.log(np.diag(C[0]))))
+            if CA is not None:
+                logdet += 2.0 * float(np.sum(np.log(np.diag(CA[0]))))
+            n2 += logdet + float(t.S @ Ps)
             if deriv:
-                Sinv = sla.cho_solve((C, True), np.eye(Sq.shape[0]), check_finite=False)
-                a = Sinv @ t.z
-                ks = [k for k in range(p) if np.any(dS[k] != 0.0)]
-                dq = {k: t.Q.T @ dS[k] @ t.Q for k in ks}
-                Ms = {k: Sinv @ dq[k] for k in ks}
-                for k in ks:
-                    score[k] += -0.5 * float(np.trace(Ms[k])) + 0.5 * float(a @ dq[k] @ a)
-                for i in ks:
-                    for j in ks:
-                        if j >= i:
-                            v = 0.5 * float(np.sum(Ms[i] * Ms[j].T))
-                            info[i, j] += v
-                            if j != i:
-                                info[j, i] += v
+                Pm = sla.cho_solve(C, np.eye(t.n_lines), check_finite=False)
+                if CA is not None:
+                    Pm -= SiU @ sla.cho_solve(CA, SiU.T, check_finite=False)
+                Ms = {}
+                for k in range(p):
+                    dk = dS[k]
+                    dd = np.diag(dk)
+                    if not np.any(dk != 0.0):
+                        continue
+                    # white variances move the diagonal only: P diag(d) without a matrix product
+                    Ms[k] = Pm * dd[None, :] if not np.any(dk - np.diag(dd)) else Pm @ dk
+                    score[k] += -0.5 * float(np.trace(Ms[k])) + 0.5 * float(Ps @ dk @ Ps)
+                ks = list(Ms)
+                for a_, i in enumerate(ks):
+                    for j in ks[a_:]:
+                        v = 0.5 * float(np.sum(Ms[i] * Ms[j].T))
+                        info[i, j] += v
+                        if j != i:
+                            info[j, i] += v
         return n2, score, info
 
     def standardised(self, theta, E) -> list[NDArray[np.float64]]:
