@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -49,7 +50,7 @@ __all__ = ["MAX_LINES", "LineSums", "MeansTerm", "TimeChoice"]
 
 MAX_BINS = 4
 BIN_FRACTION = 0.02  # a bin spans at most this share of a line period
-MAX_LINES = 400
+MAX_LINES = 256
 MIN_LINES = 10
 SOURCES4 = ("r", "phi", "lam", "x")
 
@@ -70,6 +71,12 @@ class LineSums:
     lag_index: NDArray[np.int64]  # (nb, nb, L, L) index into ``lags`` (-1: the same line)
     lags: NDArray[np.float64]  # distinct lags in samples
     n_lines: int
+
+    @cached_property
+    def gather(self) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+        """``lag_index`` with 0 for the same line, and the off-diagonal mask ``(L, L)``."""
+        same = self.lag_index[0, 0] < 0
+        return np.where(self.lag_index < 0, 0, self.lag_index), (~same).astype(float)
 
 
 def _complement(X: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -144,6 +151,17 @@ def line_sums(data: SourceData, samples_per_line: float, projected: bool = True)
     return out
 
 
+def _binned_sum(Ga, Gc, acvf, idx, off) -> NDArray[np.float64]:
+    """``U[j, k] = sum_(b, c) Ga[j, b] Gc[k, c] acvf[idx[b, c, j, k]]`` for ``j != k`` (0 on the
+    diagonal: ``off``)."""
+    nb = Ga.shape[1]
+    U = np.zeros((Ga.shape[0], Gc.shape[0]))
+    for b in range(nb):
+        for c in range(nb):
+            U += np.outer(Ga[:, b], Gc[:, c]) * acvf[idx[b, c]]
+    return U * off
+
+
 def _ljung_box(e: NDArray[np.float64]) -> tuple[float, int, float]:
     L = e.size
     K = max(2, min(10, L // 20))
@@ -199,19 +217,14 @@ class MeansTerm:
     def _sigma(self, t: LineSums, theta, E, D, mods, deriv: bool):
         """``Sigma`` of one target's sums and (``deriv``) ``dSigma/dtheta`` ``(12, L, L)``."""
         L = t.n_lines
-        # the diagonal: the within-line variances of the sums (segments of a line added)
-        var_seg = np.zeros(self.data.lengths.size)
-        rows = self.k0_rows
-        segs_all = np.concatenate(t.segs)
-        var_seg[segs_all] = TWO_PI * self.n_obs[segs_all] * E[rows[segs_all]]
-        diag = np.array([var_seg[s].sum() for s in t.segs])
-        Sig = np.diag(diag)
+        # the diagonal: the within-line variances of the sums (one segment per line)
+        seg = np.array([s[0] for s in t.segs])
+        rows = self.k0_rows[seg]
+        w = TWO_PI * self.n_obs[seg]
+        Sig = np.diag(w * E[rows])
         dS = np.zeros((theta.size, L, L)) if deriv else None
         if deriv:
-            for k in range(theta.size):
-                dv = np.zeros(self.data.lengths.size)
-                dv[segs_all] = TWO_PI * self.n_obs[segs_all] * D[rows[segs_all], k]
-                dS[k][np.diag_indices(L)] = [dv[s].sum() for s in t.segs]
+            dS[:, np.arange(L), np.arange(L)] = (w[:, None] * D[rows, :]).T
         if not self.continuous:
             return Sig, dS
         nb = t.nb
@@ -223,20 +236,17 @@ class MeansTerm:
         H["x"] = 0.5 * (H["phi"] + H["lam"])
         cvar = {s: float(theta[IDX[f"c_{s}"]]) for s in ("r", "phi", "lam")}
         cvar["x"] = float(theta[IDX["c_x"]])
-        mask = t.lag_index < 0
-        idx = np.where(mask, 0, t.lag_index)
+        idx, off = t.gather
         for s in SOURCES4:
             if s == "x" and cvar["x"] == 0.0 and not deriv:
                 continue
-            gam = np.where(mask, 0.0, fgn_acvf(H[s], t.lags)[idx])  # (nb, nb, L, L)
             a, c = ("phi", "lam") if s == "x" else (s, s)
-            U = np.einsum("jb,kc,bcjk->jk", G[a], G[c], gam, optimize=True)
+            U = _binned_sum(G[a], G[c], fgn_acvf(H[s], t.lags), idx, off)
             if s == "x":
                 U = U + U.T
             Sig = Sig + cvar[s] * U
             if deriv:
-                dg = np.where(mask, 0.0, fgn_acvf_dH(H[s], t.lags)[idx])
-                dU = np.einsum("jb,kc,bcjk->jk", G[a], G[c], dg, optimize=True)
+                dU = _binned_sum(G[a], G[c], fgn_acvf_dH(H[s], t.lags), idx, off)
                 if s == "x":
                     dU = dU + dU.T
                     dS[IDX["H_phi"]] += 0.5 * cvar[s] * dU
