@@ -216,7 +216,7 @@ def compare_epochs(
         else:
             sens.append(None)
     _check_same_target(pts[0], pts[1], fits[0][0].normal)
-    notes = prior_notes(models)
+    notes = prior_notes(models) + time_notes(models)
     (f1, d1), (f2, d2) = fits
     c = pts[0].mean(axis=0)
     S_draws = None
@@ -273,6 +273,23 @@ def compare_epochs(
         mu,
         notes,
     )
+
+
+def time_notes(models: list[StochasticModel]) -> list[str]:
+    """The time model each epoch's covariance uses (lines independent, or flicker continuous in time
+    with its covariance across lines)."""
+    kinds = [m.time.kind for m in models]
+    if all(k == "lines_independent" for k in kinds) and all(
+        m.meta.get("schema") != "tlsnoise.model/3" for m in models
+    ):
+        return []
+    say = {
+        "continuous": "flicker continuous in time (the covariance across lines included)",
+        "lines_independent": "lines independent",
+    }
+    if models[0] is models[-1] or kinds[0] == kinds[1]:
+        return [f"time model: {say[kinds[0]]}"]
+    return [f"time model: epoch 1 {say[kinds[0]]}, epoch 2 {say[kinds[1]]}"]
 
 
 def prior_notes(models: list[StochasticModel]) -> list[str]:

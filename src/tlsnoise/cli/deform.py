@@ -81,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
         print_json(d)
         return moved
     for note in d["notes"]:
-        print(f"warning: {note}")
+        print(note if note.startswith("time model:") else f"warning: {note}")
     off = d["normal_offset"]
     print(
         f"offset along the normal: {1e3 * off['value']:+.4f} mm "
