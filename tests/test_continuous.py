@@ -358,3 +358,34 @@ def test_the_restricted_form_is_the_likelihood_of_the_projected_sums(line_sums_m
     Sq = t.Q.T @ Sig @ t.Q
     direct = float(np.linalg.slogdet(Sq)[1] + t.z @ np.linalg.solve(Sq, t.z))
     assert term.evaluate(th, E)[0] == pytest.approx(direct, rel=1e-9, abs=1e-7)
+
+
+def test_the_continuous_fit_does_not_depend_on_the_prior(line_sums_model):
+    """The same data under the continuous time model, the prior scaled by 0.3 and 3: the estimates
+    agree within 0.2 SE (the prior is one start of several, not an anchor)."""
+    from tlsnoise.noise.sources import SOURCES, fit_sources
+
+    _, _, data = line_sums_model
+    A = 2 * ARCSEC
+    fits = {
+        sc: fit_sources(
+            data,
+            prior={"r": 0.3e-3 * sc, "phi": A * sc, "lam": A * sc},
+            samples_per_line=P_SH,
+            time_model="continuous",
+        )
+        for sc in (0.3, 1.0, 3.0)
+    }
+    ref = fits[1.0]
+    assert ref.likelihood.endswith("flicker continuous in time")
+    assert ref.params["r"]["identified"]["sigma"] and ref.params["r"]["identified"]["H"]
+    for fit in fits.values():
+        for s in SOURCES:
+            if not ref.params[s]["identified"]["sigma"]:
+                continue
+            for name in ("sigma", "R", "H"):
+                se = ref.params[s]["se"][name]
+                if se is None:
+                    continue
+                a, b = fit.params[s][name], ref.params[s][name]
+                assert abs(a - b) <= 0.2 * se, (s, name, a, b, se)

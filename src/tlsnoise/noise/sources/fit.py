@@ -483,7 +483,8 @@ def _time_verdict(lik: Likelihood, opt: Optimum):
             verdict = (
                 f"flicker continuous in time across lines: {ind}; the likelihood prefers "
                 f"continuous flicker by {lr:.1f} units of -2 log L, and under it the line sums are "
-                f"white (p = {ad['p']:.2g}): the source fit and the covariance model use it"
+                f"white (p = {ad['p']:.2g}): the source fit and the covariance model use it (one scan "
+                "cannot tell it from a repeatable surface: repeated scans can, analyze --repeat)"
             )
         else:
             verdict = (
