@@ -360,18 +360,22 @@ def test_the_restricted_form_is_the_likelihood_of_the_projected_sums(line_sums_m
     assert term.evaluate(th, E)[0] == pytest.approx(direct, rel=1e-9, abs=1e-7)
 
 
-def test_the_continuous_fit_does_not_depend_on_the_prior(line_sums_model):
-    """The same data under the continuous time model, the prior scaled by 0.3 and 3: the estimates
-    agree within 0.2 SE (the prior is one start of several, not an anchor)."""
-    from tlsnoise.noise.sources import SOURCES, fit_sources
+def test_the_continuous_fit_does_not_depend_on_the_prior():
+    """The same data under the continuous time model (a 0.5 m panel at 5 m, H preset, flicker
+    continuous in time), the prior scaled by 0.3 and 3: the estimates agree within 0.2 SE (the prior
+    is one start of several, not an anchor)."""
+    from tlsnoise.noise.sources import SOURCES, fit_sources, plane_source_data
 
-    _, _, data = line_sums_model
+    scen = PanelScenario(preset="H", width=0.5, height=0.5, seed=80_001, time_model="continuous")
+    data = plane_source_data(
+        extract_plane(simulate_panel(scen).scan, None, PolarPrior(0.3e-3, 0.0, 2 * ARCSEC, 2 * ARCSEC))
+    )
     A = 2 * ARCSEC
     fits = {
         sc: fit_sources(
             data,
             prior={"r": 0.3e-3 * sc, "phi": A * sc, "lam": A * sc},
-            samples_per_line=P_SH,
+            samples_per_line=9765.6,
             time_model="continuous",
         )
         for sc in (0.3, 1.0, 3.0)
