@@ -28,13 +28,19 @@ from _sections import write_section
 
 from tlsnoise import __version__
 from tlsnoise.adjustment.deformation import compare_epochs
-from tlsnoise.model.stochastic import ChannelModel, StochasticModel
+from tlsnoise.model.stochastic import ChannelModel, StochasticModel, TimeModel
 from tlsnoise.simulation import ChannelNoise, PanelScenario, simulate_panel
+from tlsnoise.simulation.panel import samples_per_line
 from tlsnoise.units import ARCSEC
 
 
 def run(
-    R: float, pairs: int, shift_sd: float, seed0: int, time_model: str = "lines_independent"
+    R: float,
+    pairs: int,
+    shift_sd: float,
+    seed0: int,
+    time_model: str = "lines_independent",
+    given_time: str = "lines_independent",
 ) -> tuple[float, float, float, float]:
     nz = {
         "r": ChannelNoise(0.3e-3, R, 0.95),
@@ -46,7 +52,8 @@ def run(
             "r": ChannelModel(0.3e-3, R, 0.95),
             "phi": ChannelModel(2 * ARCSEC, 0.0, 0.5),
             "lam": ChannelModel(2 * ARCSEC, 0.0, 0.5),
-        }
+        },
+        time=TimeModel(given_time, samples_per_line(273438.0, 14.0) if given_time == "continuous" else None),
     )
 
     def ep(seed: int, dist: float = 5.0):
@@ -116,26 +123,28 @@ def main() -> int:
 
 def continuous(a: argparse.Namespace) -> int:
     rows = [
-        "| range FN share R | movement | pairs | rejected, full VCM | rejected, diagonal VCM | "
+        "| model given | range FN share R | movement | pairs | rejected, full VCM | rejected, diagonal VCM | "
         "sd of offset: full-VCM prediction | empirical |",
-        "|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|",
     ]
     t0 = time.perf_counter()
-    for R, shift, seed in ((0.6, 0.0, 50_000), (0.6, 3.0, 60_000)):
-        f, d, sd, emp = run(R, a.pairs, shift, seed, "continuous")
-        rows.append(
-            f"| {R} | {shift:g} sd ({1e3 * shift * sd:.3f} mm) | {a.pairs} | {100 * f:.1f} % | "
-            f"{100 * d:.1f} % | {1e3 * sd:.4f} mm | {1e3 * emp:.4f} mm |"
-        )
+    for given in ("lines_independent", "continuous"):
+        for R, shift, seed in ((0.6, 0.0, 50_000), (0.6, 3.0, 60_000)):
+            f, d, sd, emp = run(R, a.pairs, shift, seed, "continuous", given)
+            rows.append(
+                f"| {given.replace('_', ' ')} | {R} | {shift:g} sd ({1e3 * shift * sd:.3f} mm) | {a.pairs} | "
+                f"{100 * f:.1f} % | {100 * d:.1f} % | {1e3 * sd:.4f} mm | {1e3 * emp:.4f} mm |"
+            )
     lines = [
         f"Produced by `python validation/false_alarms.py --time continuous --pairs {a.pairs}` (tlsnoise "
         f"{__version__}, Python {platform.python_version()}, {platform.machine()}, "
         f"{time.perf_counter() - t0:.0f} s); seeded.",
         "",
         "The epochs' range flicker (R 0.6, H 0.95) runs on in time across the lines (one mirror",
-        "revolution, 19,531 samples at SH, apart); the test is given the true per-line model, which",
-        "treats the lines as independent. The sd columns compare the offset's standard deviation the",
-        "full VCM predicts with the one seen over the pairs.",
+        "revolution, 19,531 samples at SH, apart); the test is given the true noise parameters, once",
+        "with lines taken as independent (the per-line model) and once with the true time model,",
+        "continuous (its covariance across lines included). The sd columns compare the offset's",
+        "standard deviation the full VCM predicts with the one seen over the pairs.",
         "",
         *rows,
     ]
@@ -144,7 +153,7 @@ def continuous(a: argparse.Namespace) -> int:
         write_section(
             a.out,
             "# Validation of the deformation test",
-            "## Flicker continuous in time, the per-line model given",
+            "## Flicker continuous in time, the true parameters given",
             text,
         )
     sys.stdout.write(text)
