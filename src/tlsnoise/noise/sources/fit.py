@@ -59,6 +59,11 @@ from .results import (
 )
 from .spectral import Optimum, SpectralModel, fisher_scoring
 
+# the time model's choice: each model's optimum to within a few hundredths of a unit of -2 log L
+# (the choice needs about one unit; the full fit of the chosen model follows)
+CHOICE_ITER = 25
+CHOICE_TOL = 0.02
+CHOICE_POINTS = 40_000
 SHAPES = ((0.2, 0.6), (0.5, 0.85), (0.8, 0.97))  # (R, H) per source screened for the starts
 N_SCREENED = 2  # best screened starts fitted
 SOURCE_CONFOUND_CORR = 0.95  # an angle's variance this correlated with the range's: confounded with it
@@ -397,9 +402,10 @@ def build_likelihood(
 def choose_time_model(
     within: SpectralModel, opt: Optimum, samples_per_line: float | None, time_model: str
 ) -> tuple[TimeChoice | None, dict[str, MeansTerm]]:
-    """The time model whose exact likelihood of the line sums is the larger at the within-line
-    optimum ``opt`` (both have the same parameters: the likelihood ratio decides), or the one asked
-    for; ``None`` when the line period is unknown or no target has enough lines."""
+    """The time model with the larger likelihood, each at its own optimum of the within-line
+    likelihood plus its line sums' term (both have the same parameters: the likelihood ratio
+    decides; on at most :data:`CHOICE_POINTS` samples, whole segments evenly spread), or the one
+    asked for; ``None`` when the line period is unknown or no target has enough lines."""
     if samples_per_line is None or not math.isfinite(samples_per_line) or samples_per_line < 1:
         if time_model == "continuous":
             raise TlsnoiseError(
@@ -435,8 +441,16 @@ def choose_time_model(
         free = Theta(np.zeros(12)).free_mask("constant", False)
         th = opt.theta.copy()
         th[IDX["c_x"]] = th[IDX["kappa"]] = th[IDX["b"]] = 0.0
-        for k, term in terms.items():
-            optima[k] = fisher_scoring(within.with_time_term(term), th, free)
+        small, small_terms = within, terms
+        if within.data.m > CHOICE_POINTS:
+            small = SpectralModel.build(thin(within.data, CHOICE_POINTS), with_means=False)
+            small_terms = {k: MeansTerm.build(small, samples_per_line, k == "continuous") for k in terms}
+            if small_terms["continuous"].n_lines == 0:
+                small, small_terms = within, terms
+        for k, term in small_terms.items():
+            optima[k] = fisher_scoring(
+                small.with_time_term(term), th, free, max_iter=CHOICE_ITER, tol=CHOICE_TOL
+            )
             n2[k] = optima[k].neg2loglik
         kind = "continuous" if n2["continuous"] < n2["lines_independent"] else "lines_independent"
         note = (
