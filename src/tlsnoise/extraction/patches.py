@@ -1,0 +1,319 @@
+"""Planar patches found on the organised scan grid (region growing on local normals).
+
+A scan is a grid: neighbouring cells are neighbouring points on the surface unless an edge lies
+between them.  The patches are grown on that grid, not in 3-D space (Holz & Behnke 2012, Trevor et
+al. 2013, PCL's organised multi-plane segmentation, work alike):
+
+1. *Local planes*: for every cell, the plane of the valid points in a ``window x window``
+   neighbourhood (moments by box filters, the coordinates centred on the scan's centroid against
+   cancellation): its normal (the smallest eigenvector of the local covariance), its surface
+   variation ``lambda_0 / (lambda_0 + lambda_1 + lambda_2)`` (0 on a plane, 1/3 for isotropic
+   scatter; Pauly et al. 2002) and its rms ``sqrt(lambda_0)``, the local noise across the surface.
+2. *Growing*: two 4-neighbouring planar cells (surface variation at most ``max_variation``) belong to
+   one patch when their normals differ by at most ``max_angle_deg`` and each point lies within
+   ``distance_k`` local rms of the other's local plane; the patches are the connected components of
+   that graph (:func:`scipy.sparse.csgraph.connected_components`).
+3. *Checks* (what is not a plane is rejected, with the reason): too few points or lines; a strip
+   narrower than ``min_width_m`` across its smaller extent; a curved surface, whose rms about its
+   best plane exceeds ``rms_factor`` times its median local rms (a cylinder's stripe: smooth
+   locally, bent over its width).
+4. *Merging*: patches whose planes agree (normals within ``merge_angle_deg``, each patch's points
+   within ``distance_k`` rms of the other's plane on average) are one plane seen in several parts
+   (a wall behind a pillar), merged.
+
+Each :class:`Patch` carries its plane, cells, lines, incidence and range spans and planarity
+statistics; :func:`find_patches` returns them largest first, with the rejected candidates.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import TlsnoiseError
+from ..scan import Scan
+
+__all__ = ["Patch", "PatchOptions", "PatchSearch", "find_patches", "local_planes"]
+
+
+@dataclass(frozen=True)
+class PatchOptions:
+    """The thresholds of :func:`find_patches` (module docstring)."""
+
+    window: int = 5
+    max_variation: float = 0.01
+    max_angle_deg: float = 3.0
+    distance_k: float = 4.0
+    min_points: int = 1000
+    min_lines: int = 10
+    min_width_m: float = 0.05
+    rms_factor: float = 3.0
+    merge_angle_deg: float = 2.0
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.window, int) and self.window >= 3 and self.window % 2 == 1):
+            raise TlsnoiseError(f"must be an odd integer >= 3, got {self.window!r}", field="window")
+        for name in (
+            "max_variation",
+            "max_angle_deg",
+            "distance_k",
+            "min_width_m",
+            "rms_factor",
+            "merge_angle_deg",
+        ):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise TlsnoiseError(f"must be a positive number, got {v!r}", field=name)
+        for name in ("min_points", "min_lines"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 1):
+                raise TlsnoiseError(f"must be an integer >= 1, got {v!r}", field=name)
+
+
+@dataclass(frozen=True)
+class Patch:
+    """One planar patch: the plane ``n^T x = d`` (``d >= 0``), its cells and their statistics."""
+
+    normal: NDArray[np.float64]
+    d: float
+    cols: NDArray[np.int64]
+    rows: NDArray[np.int64]
+    rms_m: float  # about its best plane
+    local_rms_m: float  # the median local rms of its cells (noise across the surface)
+    extent_m: tuple[float, float]  # along its two principal directions in the plane
+    incidence_deg: tuple[float, float]
+    range_m: tuple[float, float]
+    merged_from: int = 1
+
+    @property
+    def n_points(self) -> int:
+        return int(self.cols.size)
+
+    @property
+    def n_lines(self) -> int:
+        return int(np.unique(self.cols).size)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "normal": self.normal.tolist(),
+            "d": self.d,
+            "n_points": self.n_points,
+            "n_lines": self.n_lines,
+            "cols": [int(self.cols.min()), int(self.cols.max())],
+            "rows": [int(self.rows.min()), int(self.rows.max())],
+            "rms_m": self.rms_m,
+            "local_rms_m": self.local_rms_m,
+            "extent_m": list(self.extent_m),
+            "incidence_deg": list(self.incidence_deg),
+            "range_m": list(self.range_m),
+            "merged_from": self.merged_from,
+        }
+
+
+@dataclass(frozen=True)
+class PatchSearch:
+    """The patches, largest first, and the rejected candidates with their reasons."""
+
+    patches: list[Patch]
+    rejected: list[dict[str, Any]] = field(default_factory=list)
+
+
+def local_planes(
+    xyz: NDArray[np.float64], valid: NDArray[np.bool_], window: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+    """Per cell: the local plane's unit normal ``(n_cols, n_rows, 3)``, surface variation, rms [m]
+    and whether the window held enough valid points (at least half)."""
+    from scipy.ndimage import uniform_filter
+
+    v = valid.astype(float)
+    c = xyz[valid].mean(axis=0) if valid.any() else np.zeros(3)
+    X = np.where(valid[..., None], xyz - c, 0.0)
+    cnt = uniform_filter(v, window, mode="constant")
+    ok = valid & (cnt * window * window >= 0.5 * window * window)
+    safe = np.maximum(cnt, 1e-12)
+    mean = (
+        np.stack([uniform_filter(X[..., i], window, mode="constant") for i in range(3)], -1) / safe[..., None]
+    )
+    C = np.empty((*valid.shape, 3, 3))
+    for i in range(3):
+        for j in range(i, 3):
+            m = uniform_filter(X[..., i] * X[..., j], window, mode="constant") / safe
+            C[..., i, j] = C[..., j, i] = m - mean[..., i] * mean[..., j]
+    C[~ok] = np.eye(3)
+    ev, vec = np.linalg.eigh(C)
+    ev = np.clip(ev, 0.0, None)
+    normal = vec[..., :, 0]
+    # the normal points away from the scanner (x . n >= 0)
+    flip = np.sum(normal * xyz, axis=-1) < 0
+    normal = np.where(flip[..., None], -normal, normal)
+    var = ev[..., 0] / np.maximum(ev.sum(axis=-1), 1e-300)
+    rms = np.sqrt(ev[..., 0])
+    return normal, var, rms, ok
+
+
+def _plane(P: NDArray[np.float64]) -> tuple[NDArray[np.float64], float, float, NDArray[np.float64], NDArray]:
+    c = P.mean(axis=0)
+    _, vec = np.linalg.eigh(np.cov((P - c).T))
+    n = vec[:, 0]
+    if n @ c < 0:
+        n = -n
+    d = float(n @ c)
+    dist = P @ n - d
+    return n, d, float(np.sqrt(np.mean(dist**2))), vec, c
+
+
+def find_patches(scan: Scan, options: PatchOptions | None = None) -> PatchSearch:
+    """The planar patches of ``scan`` (module docstring)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    o = options or PatchOptions()
+    xyz, valid = scan.xyz, scan.valid
+    n_c, n_r = valid.shape
+    normal, var, rms, ok = local_planes(xyz, valid, o.window)
+    planar = ok & (var <= o.max_variation)
+    idx = np.full(valid.shape, -1, np.int64)
+    idx[planar] = np.arange(int(planar.sum()))
+    cos_max = math.cos(math.radians(o.max_angle_deg))
+    rows_e, cols_e = [], []
+    for da, db in ((1, 0), (0, 1)):
+        a = planar[: n_c - da, : n_r - db] & planar[da:, db:]
+        ia = np.argwhere(a)
+        ib = ia + np.array([da, db])
+        na = normal[ia[:, 0], ia[:, 1]]
+        nb = normal[ib[:, 0], ib[:, 1]]
+        pa = xyz[ia[:, 0], ia[:, 1]]
+        pb = xyz[ib[:, 0], ib[:, 1]]
+        tol = o.distance_k * np.maximum(rms[ia[:, 0], ia[:, 1]], rms[ib[:, 0], ib[:, 1]]) + 1e-9
+        same = (
+            (np.sum(na * nb, axis=1) >= cos_max)
+            & (np.abs(np.sum(na * (pb - pa), 1)) <= tol)
+            & (np.abs(np.sum(nb * (pa - pb), 1)) <= tol)
+        )
+        rows_e.append(idx[ia[same, 0], ia[same, 1]])
+        cols_e.append(idx[ib[same, 0], ib[same, 1]])
+    m = int(planar.sum())
+    r_e = np.concatenate(rows_e) if rows_e else np.zeros(0, np.int64)
+    c_e = np.concatenate(cols_e) if cols_e else np.zeros(0, np.int64)
+    g = coo_matrix((np.ones(r_e.size), (r_e, c_e)), shape=(m, m))
+    _, label = connected_components(g, directed=False)
+    cells = np.argwhere(planar)
+    order = np.argsort(label, kind="stable")
+    cuts = np.flatnonzero(np.diff(label[order])) + 1
+    cand = []
+    rejected: list[dict[str, Any]] = []
+    for grp in np.split(order, cuts):
+        if grp.size < o.min_points:
+            continue
+        cc, rr = cells[grp, 0], cells[grp, 1]
+        cand.append(_candidate(scan, cc, rr, rms, o, rejected))
+    cand = [p for p in cand if p is not None]
+    patches = _merge(scan, cand, rms, o)
+    patches.sort(key=lambda p: -p.n_points)
+    return PatchSearch(patches, rejected)
+
+
+def _candidate(scan: Scan, cc, rr, rms, o: PatchOptions, rejected: list) -> Patch | None:
+    P = scan.xyz[cc, rr]
+    n, d, prms, vec, c = _plane(P)
+    lrms = float(np.median(rms[cc, rr]))
+    u = (P - c) @ vec[:, 2]
+    w = (P - c) @ vec[:, 1]
+    extent = (float(np.ptp(u)), float(np.ptp(w)))
+    n_lines = int(np.unique(cc).size)
+    where = {
+        "cols": [int(cc.min()), int(cc.max())],
+        "rows": [int(rr.min()), int(rr.max())],
+        "n_points": int(cc.size),
+    }
+    if n_lines < o.min_lines:
+        rejected.append({**where, "reason": f"{n_lines} lines, fewer than {o.min_lines}"})
+        return None
+    if min(extent) < o.min_width_m:
+        rejected.append(
+            {
+                **where,
+                "reason": f"a strip {1e3 * min(extent):.0f} mm wide (at least {1e3 * o.min_width_m:.0f} mm)",
+            }
+        )
+        return None
+    if prms > o.rms_factor * max(lrms, 1e-12):
+        rejected.append(
+            {
+                **where,
+                "reason": f"curved: rms {1e3 * prms:.2f} mm about its best plane against {1e3 * lrms:.2f} mm "
+                f"locally (more than {o.rms_factor:g} times)",
+            }
+        )
+        return None
+    return _patch(scan, cc, rr, n, d, prms, lrms, extent, 1)
+
+
+def _patch(scan: Scan, cc, rr, n, d, prms, lrms, extent, merged: int) -> Patch:
+    P = scan.xyz[cc, rr]
+    r = np.linalg.norm(P, axis=1)
+    cosi = np.clip(np.abs(P @ n) / np.maximum(r, 1e-12), 0.0, 1.0)
+    inc = np.degrees(np.arccos(cosi))
+    order = np.lexsort((rr, cc))
+    return Patch(
+        n,
+        d,
+        cc[order].astype(np.int64),
+        rr[order].astype(np.int64),
+        prms,
+        lrms,
+        extent,
+        (float(inc.min()), float(inc.max())),
+        (float(r.min()), float(r.max())),
+        merged,
+    )
+
+
+def _merge(scan: Scan, cand: list[Patch], rms, o: PatchOptions) -> list[Patch]:
+    """Merge patches of one plane (module docstring), until none agree."""
+    cos_m = math.cos(math.radians(o.merge_angle_deg))
+    out = list(cand)
+    changed = True
+    while changed:
+        changed = False
+        for i in range(len(out)):
+            for j in range(i + 1, len(out)):
+                a, b = out[i], out[j]
+                if float(a.normal @ b.normal) < cos_m:
+                    continue
+                Pb = scan.xyz[b.cols, b.rows]
+                Pa = scan.xyz[a.cols, a.rows]
+                if abs(float(np.mean(Pb @ a.normal)) - a.d) > o.distance_k * max(a.rms_m, 1e-9):
+                    continue
+                if abs(float(np.mean(Pa @ b.normal)) - b.d) > o.distance_k * max(b.rms_m, 1e-9):
+                    continue
+                cc = np.concatenate([a.cols, b.cols])
+                rr = np.concatenate([a.rows, b.rows])
+                P = scan.xyz[cc, rr]
+                n, d, prms, vec, c = _plane(P)
+                if prms > o.rms_factor * max(a.local_rms_m, b.local_rms_m, 1e-12):
+                    continue
+                u = (P - c) @ vec[:, 2]
+                w = (P - c) @ vec[:, 1]
+                lrms = float(np.median(rms[cc, rr]))
+                out[i] = _patch(
+                    scan,
+                    cc,
+                    rr,
+                    n,
+                    d,
+                    prms,
+                    lrms,
+                    (float(np.ptp(u)), float(np.ptp(w))),
+                    a.merged_from + b.merged_from,
+                )
+                del out[j]
+                changed = True
+                break
+            if changed:
+                break
+    return out

@@ -1,0 +1,80 @@
+"""Planar patches on the scan grid (tlsnoise.extraction.patches): a synthetic room with a pillar."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tlsnoise.errors import TlsnoiseError
+from tlsnoise.extraction.patches import PatchOptions, find_patches
+from tlsnoise.geometry.polar import polar_to_cartesian
+from tlsnoise.scan import Scan, ScanMeta
+
+
+def room(step_deg: float = 0.2, seed: int = 0, sigma_r: float = 0.3e-3) -> Scan:
+    """A scanner 1.5 m above a floor, a front wall at x = 4 m, a side wall at y = 3 m and a pillar
+    (a vertical cylinder of radius 0.3 m at (2.5, -0.8)) in front of the front wall."""
+    lam = np.radians(np.arange(-40.0, 60.0, step_deg))
+    phi = np.radians(np.arange(60.0, 130.0, step_deg))
+    L, P = np.meshgrid(lam, phi, indexing="ij")
+    u = polar_to_cartesian(1.0, P, L)
+    t = np.full(L.shape, np.inf)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for tt in (-1.5 / u[..., 2], 4.0 / u[..., 0], 3.0 / u[..., 1]):
+            t = np.where((tt > 0) & (tt < t), tt, t)
+        # the pillar: |(t u_xy) - c| = R
+        cx, cy, R = 2.5, -0.8, 0.3
+        a = u[..., 0] ** 2 + u[..., 1] ** 2
+        b = -2 * (u[..., 0] * cx + u[..., 1] * cy)
+        c = cx * cx + cy * cy - R * R
+        disc = b * b - 4 * a * c
+        tc = (-b - np.sqrt(np.maximum(disc, 0))) / (2 * a)
+        t = np.where((disc > 0) & (tc > 0) & (tc < t), tc, t)
+    valid = np.isfinite(t) & (t < 50)
+    rng = np.random.default_rng(seed)
+    r = np.where(valid, t, 1.0) + sigma_r * rng.standard_normal(t.shape)
+    xyz = polar_to_cartesian(r, P, L)
+    xyz[~valid] = 0.0
+    return Scan(xyz, valid, np.full(valid.shape, 0.5), None, ScanMeta(source="room", format="simulated"))
+
+
+@pytest.fixture(scope="module")
+def found():
+    return find_patches(room())
+
+
+def _match(patches, normal, d):
+    return [p for p in patches if float(p.normal @ normal) > 0.999 and abs(p.d - d) < 0.01]
+
+
+def test_the_room_planes_are_found_and_the_pillar_is_not(found):
+    pats = found.patches
+    floor = _match(pats, np.array([0.0, 0.0, -1.0]), 1.5)
+    front = _match(pats, np.array([1.0, 0.0, 0.0]), 4.0)
+    side = _match(pats, np.array([0.0, 1.0, 0.0]), 3.0)
+    assert len(floor) == 1 and len(front) == 1 and len(side) == 1, [p.to_dict() for p in pats]
+    # the front wall is seen in two parts beside the pillar: merged into one patch
+    assert front[0].merged_from >= 2
+    # nothing else: no patch on the pillar (a curved surface, smooth locally)
+    assert len(pats) == 3
+    assert any("curved" in r["reason"] or "strip" in r["reason"] for r in found.rejected)
+    for p in pats:
+        assert p.rms_m < 1e-3 and p.n_lines >= 10
+        # the rms about its plane is the noise across the surface (0.3 mm in range, times cos)
+        assert p.rms_m < 3 * p.local_rms_m
+
+
+def test_patch_statistics(found):
+    floor = _match(found.patches, np.array([0.0, 0.0, -1.0]), 1.5)[0]
+    d = floor.to_dict()
+    assert d["incidence_deg"][0] > 30 and d["incidence_deg"][1] < 90
+    assert d["range_m"][0] >= 1.5 and d["n_points"] == floor.cols.size
+
+
+def test_bad_options_name_the_field():
+    with pytest.raises(TlsnoiseError) as e:
+        PatchOptions(window=4)
+    assert e.value.field == "window"
+    with pytest.raises(TlsnoiseError) as e:
+        PatchOptions(max_angle_deg=-1.0)
+    assert e.value.field == "max_angle_deg"
