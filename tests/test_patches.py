@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -78,3 +80,42 @@ def test_bad_options_name_the_field():
     with pytest.raises(TlsnoiseError) as e:
         PatchOptions(max_angle_deg=-1.0)
     assert e.value.field == "max_angle_deg"
+
+
+def test_analyze_scene_uses_the_patches_and_writes_targets_toml(tmp_path):
+    """``analyze --scene`` on the room: its three planes become the targets of one source model, the
+    pillar is not among them, and targets.toml re-runs as --targets with the same targets."""
+    from tlsnoise.cli.main import main
+    from tlsnoise.io.ptx import write_ptx
+    from tlsnoise.pipeline.targets import read_targets
+
+    scan = room(step_deg=0.25)
+    write_ptx(tmp_path / "room.ptx", scan)
+    out = tmp_path / "out"
+    args = ["analyze", str(tmp_path / "room.ptx"), "--scene", "--f-laser", "273438", "--min-length", "64"]
+    assert main([*args, "--out", str(out), "--no-report", "--quiet"]) == 0
+    d = json.loads((out / "result.json").read_text())
+    chosen = [p for p in d["scene"]["patches"] if p["chosen"]]
+    assert len(chosen) == 3 and len(d["sources"]["sources"]) == 3
+    assert any("curved" in p.get("reason", "") for p in d["scene"]["patches"] if not p["chosen"])
+    specs = read_targets(out / "targets.toml")
+    assert len(specs) == 3 and all(s.region.plane is not None for s in specs)
+    assert {t["name"] for t in d["targets"]} == {s.name for s in specs}
+    # --scene finds its targets itself
+    assert main([*args, "--cols", "0:10", "--out", str(tmp_path / "x")]) == 2
+
+
+def test_a_bad_plane_in_a_targets_file_names_its_field(tmp_path):
+    from tlsnoise.pipeline.targets import read_targets
+
+    (tmp_path / "s.ptx").write_text("")
+    f = tmp_path / "t.toml"
+    for bad in ('"0,0,2,1.5,0.004"', '"0,0,1,1.5"', '"0,0,1,1.5,-1"', '"a,b,c,d,e"'):
+        f.write_text(f'[[target]]\nscan = "s.ptx"\nplane = {bad}\n')
+        with pytest.raises(TlsnoiseError) as e:
+            read_targets(f)
+        assert e.value.field == "target[1].plane" and "NX,NY,NZ,D,TOL" in str(e.value)
+    f.write_text('[[target]]\nscan = "s.ptx"\nexclude = "0,0,1,1.5,0.004"\n')
+    with pytest.raises(TlsnoiseError) as e:
+        read_targets(f)
+    assert e.value.field == "target[1].exclude"

@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 from typing import Any
 
 from ..errors import TlsnoiseError
 from ..units import ARCSEC, MM
 from .options import add_analysis_options, analysis_kwargs, fmt
+from .types import int_at_least
 
 HELP = "scan -> plane -> residual series per line -> noise model, figures and report"
 
@@ -33,6 +35,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         choices=["auto", *RANGE_MODELS],
         default="auto",
         help="range noise against incidence angle and intensity (default auto: chosen by BIC)",
+    )
+    p.add_argument(
+        "--scene",
+        action="store_true",
+        help="find the planar patches of the scan(s) on the grid and use them as the targets of one source "
+        "model (written as targets.toml in --out, re-runnable with --targets)",
+    )
+    p.add_argument(
+        "--max-patches",
+        type=int_at_least(1),
+        default=6,
+        help="with --scene: the largest patches used at most (default 6)",
     )
     p.add_argument(
         "--repeat",
@@ -152,7 +166,21 @@ def run(args: argparse.Namespace) -> int:
     from ..report.outputs import output_folder, write_output_files
 
     kw = analysis_kwargs(args)
-    specs = target_specs(args, kw["region"])
+    scene_records = None
+    if args.scene:
+        from ..pipeline.targets import scene_targets
+
+        if args.targets or not kw["region"].is_empty() or args.repeat:
+            raise TlsnoiseError(
+                "--scene finds the targets itself: give no --targets, region options or --repeat with it",
+                field="scene",
+            )
+        if not args.scan:
+            raise TlsnoiseError("--scene needs one or more scans", field="scan")
+        output_folder(args.out, args.force, list(args.scan))  # checked before any work
+        specs, scene_records = scene_targets(list(args.scan), args.scan_index, args.max_patches, kw["origin"])
+    else:
+        specs = target_specs(args, kw["region"])
     if args.repeat and len(specs) < 2:
         raise TlsnoiseError("--repeat needs two or more scans of the target", field="repeat")
     folder = output_folder(args.out, args.force, [t.path for t in specs])  # checked before any work
@@ -160,12 +188,20 @@ def run(args: argparse.Namespace) -> int:
 
     prog = reporter()
     with folder:
-        if len(specs) == 1 and not args.targets:
+        if len(specs) == 1 and not args.targets and not args.scene:
             res = analyze_file(specs[0].path, args.scan_index, progress=prog, **kw)
         else:
             kw.pop("region")
             res = analyze_targets(specs, progress=prog, repeat=args.repeat, **kw)
         prog("write")
+        extra = None
+        if scene_records is not None:
+            from ..io.atomic import atomic_write
+            from ..pipeline.targets import targets_toml
+
+            with atomic_write(folder.path / "targets.toml", "w", encoding="utf-8") as fh:
+                fh.write(targets_toml(specs, Path(args.out)))
+            extra = {"scene": {"patches": scene_records, "targets_file": "targets.toml"}}
         paths = write_output_files(
             res,
             folder.path,
@@ -173,6 +209,7 @@ def run(args: argparse.Namespace) -> int:
             args.argv,
             figures=not args.no_report,
             svg=args.svg,
+            extra=extra,
         )
     paths = {k: folder.final(v) for k, v in paths.items()}
     prog.close()

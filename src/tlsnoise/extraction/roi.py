@@ -37,6 +37,12 @@ class Region:
         ``((xmin, xmax), (ymin, ymax), (zmin, zmax))`` in the scanner frame.
     auto_plane
         Keep only the points near the largest plane (RANSAC, threshold ``auto_threshold`` [m]).
+    plane
+        ``((nx, ny, nz), d, tol)``: only the points within ``tol`` [m] of the plane ``n^T x = d``
+        (a patch found on the grid, :mod:`tlsnoise.extraction.patches`).
+    exclude
+        Planes ``((nx, ny, nz), d, tol)`` whose points are left out (the other patches of a scene,
+        so that no point near two planes' intersection belongs to two targets).
     """
 
     cols: tuple[int, int] | None = None
@@ -46,11 +52,13 @@ class Region:
     box: tuple[Interval, Interval, Interval] | None = None
     auto_plane: bool = False
     auto_threshold: float = 0.005
+    plane: tuple[tuple[float, float, float], float, float] | None = None
+    exclude: tuple[tuple[tuple[float, float, float], float, float], ...] = ()
 
     def is_empty(self) -> bool:
         """True when no bound of the region is set (the whole scan)."""
         return (
-            all(v is None for v in (self.cols, self.rows, self.lam, self.phi, self.box))
+            all(v is None for v in (self.cols, self.rows, self.lam, self.phi, self.box, self.plane))
             and not self.auto_plane
         )
 
@@ -64,6 +72,10 @@ class Region:
             "box_m": self.box,
             "auto_plane": self.auto_plane,
             "auto_threshold_m": self.auto_threshold,
+            "plane": None
+            if self.plane is None
+            else {"normal": list(self.plane[0]), "d_m": self.plane[1], "tolerance_m": self.plane[2]},
+            "exclude": [{"normal": list(n), "d_m": d, "tolerance_m": t} for n, d, t in self.exclude],
         }
 
 
@@ -116,6 +128,16 @@ def criteria_mask(scan: Scan, region: Region | None = None, col0: int = 0) -> ND
                     raise TlsnoiseError(f"box limits must satisfy min < max, got {(lo, hi)}", field="box")
                 c = scan.xyz[..., axis]
                 mask &= (c >= lo) & (c <= hi)
+        if region.plane is not None:
+            n, d, tol = region.plane
+            n = np.asarray(n, float)
+            if not (n.shape == (3,) and abs(float(np.linalg.norm(n)) - 1.0) < 1e-6 and tol > 0):
+                raise TlsnoiseError(
+                    f"expected a unit normal and a tolerance > 0, got {region.plane}", field="plane"
+                )
+            mask &= np.abs(scan.xyz @ n - d) <= tol
+        for n, d, tol in region.exclude:
+            mask &= np.abs(scan.xyz @ np.asarray(n, float) - d) > tol
     return mask
 
 

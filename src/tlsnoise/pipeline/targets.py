@@ -13,6 +13,10 @@ and lengths in metres, as on the command line::
     [[target]]
     scan = "site.ptx"
     lam = "30:40"
+    plane = "0.0,0.0,-1.0,1.5,0.004"   # optional: within 4 mm of the plane n.x = d (NX,NY,NZ,D,TOL)
+
+:func:`scene_targets` finds the planar patches of scans (``analyze --scene``) and
+:func:`targets_toml` writes them as such a file, re-runnable with ``--targets``.
 """
 
 from __future__ import annotations
@@ -25,9 +29,11 @@ from typing import Any
 from ..errors import TlsnoiseError
 from ..units import DEG
 
-__all__ = ["check_table", "parse_targets", "read_targets", "read_toml"]
+__all__ = ["check_table", "parse_targets", "read_targets", "read_toml", "scene_targets", "targets_toml"]
 
-KEYS = {"scan", "name", "cols", "rows", "lam", "phi", "box", "scan_index", "auto_plane"}
+SCENE_TOLERANCE_K = 6.0  # a patch's region: within this many of its rms of its plane (at least 2 mm)
+
+KEYS = {"scan", "name", "cols", "rows", "lam", "phi", "box", "scan_index", "auto_plane", "plane", "exclude"}
 
 
 def _pair(text: Any, where: str, path: str, cast=float) -> tuple:
@@ -119,6 +125,17 @@ def parse_targets(items: list[Any], path: Path, prefix: str = "") -> list[Any]:
                     field=f"{where}.box",
                 )
             box = tuple(_pair(q, f"{where}.box", str(p)) for q in parts)
+        plane = _plane(t["plane"], str(p), f"{where}.plane") if "plane" in t else None
+        exclude = ()
+        if "exclude" in t:
+            ex = t["exclude"]
+            if not isinstance(ex, list):
+                raise TlsnoiseError(
+                    f"expected a list of planes NX,NY,NZ,D,TOL, got {ex!r}",
+                    path=str(p),
+                    field=f"{where}.exclude",
+                )
+            exclude = tuple(_plane(x, str(p), f"{where}.exclude[{i + 1}]") for i, x in enumerate(ex))
         idx = t.get("scan_index", 0)
         if not isinstance(idx, int) or isinstance(idx, bool) or idx < 0:
             raise TlsnoiseError(
@@ -131,9 +148,108 @@ def parse_targets(items: list[Any], path: Path, prefix: str = "") -> list[Any]:
             phi=tuple(v * DEG for v in _pair(t["phi"], f"{where}.phi", str(p))) if "phi" in t else None,
             box=box,
             auto_plane=_bool(t.get("auto_plane", False), str(p), f"{where}.auto_plane"),
+            plane=plane,
+            exclude=exclude,
         )
         name = t.get("name")
         if name is not None and not isinstance(name, str):
             raise TlsnoiseError(f"expected a string, got {name!r}", path=str(p), field=f"{where}.name")
         out.append(TargetSpec(str(sp), region, idx, name))
     return out
+
+
+def _plane(text: Any, path: str, where: str) -> tuple[tuple[float, float, float], float, float]:
+    """``"NX,NY,NZ,D,TOL"``: a unit normal, the plane's distance and a tolerance > 0 [m]."""
+    parts = text.split(",") if isinstance(text, str) else []
+    try:
+        vals = [float(x) for x in parts]
+    except ValueError:
+        vals = []
+    if len(vals) != 5 or abs(math.hypot(*vals[:3]) - 1.0) > 1e-6 or not vals[4] > 0:
+        raise TlsnoiseError(
+            "expected NX,NY,NZ,D,TOL (a unit normal, the distance and a tolerance > 0 in metres), "
+            f"got {text!r}",
+            path=path,
+            field=where,
+        )
+    return (vals[0], vals[1], vals[2]), vals[3], vals[4]
+
+
+def scene_targets(
+    paths: list[str], scan_index: int = 0, max_patches: int = 6, origin: Any = None, options: Any = None
+) -> tuple[list[Any], list[dict[str, Any]]]:
+    """The planar patches of the scans at ``paths`` as targets (largest first, at most ``max_patches``
+    over all scans): each the cells' column and row window and the points within
+    :data:`SCENE_TOLERANCE_K` rms (at least 2 mm) of its plane; with a record per patch (the chosen
+    and the rejected, with the reason) for ``result.json``."""
+    from ..extraction.patches import find_patches
+    from ..extraction.roi import Region
+    from ..io import read_scan
+    from .analysis import TargetSpec
+
+    found = []
+    records: list[dict[str, Any]] = []
+    for path in paths:
+        scan = read_scan(path, scan_index, origin=origin)
+        search = find_patches(scan, options)
+        for p in search.patches:
+            found.append((path, p))
+        for r in search.rejected:
+            records.append({"scan": str(path), "chosen": False, **r})
+    if not found:
+        raise TlsnoiseError(
+            "no planar patch found in the scan(s): give the targets (--targets, or a region)", field="scene"
+        )
+    found.sort(key=lambda x: -x[1].n_points)
+    planes = [
+        (tuple(float(x) for x in p.normal), float(p.d), max(SCENE_TOLERANCE_K * p.rms_m, 0.002))
+        for _, p in found[:max_patches]
+    ]
+    specs = []
+    for k, (path, p) in enumerate(found):
+        chosen = k < max_patches
+        rec = {"scan": str(path), "chosen": chosen, "patch": k + 1, **p.to_dict()}
+        if not chosen:
+            rec["reason"] = f"beyond --max-patches {max_patches} (smaller)"
+        records.append(rec)
+        if not chosen:
+            continue
+        region = Region(
+            cols=(int(p.cols.min()), int(p.cols.max()) + 1),
+            rows=(int(p.rows.min()), int(p.rows.max()) + 1),
+            plane=planes[k],
+            # the other patches of the same scan: no point near two planes in two targets
+            exclude=tuple(q for j, q in enumerate(planes) if j != k and found[j][0] == path),
+        )
+        specs.append(TargetSpec(str(path), region, scan_index, f"{Path(path).name} patch {k + 1}"))
+    return specs, records
+
+
+def targets_toml(specs: list[Any], folder: Path) -> str:
+    """The targets as a ``--targets`` file whose scan paths are relative to ``folder`` where they can
+    be (absolute otherwise)."""
+    import os
+
+    out = ["# written by tlsnoise analyze --scene: the planar patches it used (re-run with --targets)", ""]
+    for t in specs:
+        try:
+            scan = os.path.relpath(Path(t.path).resolve(), Path(folder).resolve())
+        except ValueError:
+            scan = str(Path(t.path).resolve())
+        r = t.region
+        out.append("[[target]]")
+        out.append(f"scan = {scan!r}".replace("'", '"'))
+        out.append(f'name = "{t.name}"')
+        if r.cols is not None:
+            out.append(f'cols = "{r.cols[0]}:{r.cols[1]}"')
+        if r.rows is not None:
+            out.append(f'rows = "{r.rows[0]}:{r.rows[1]}"')
+        fmt = lambda q: f"{q[0][0]:.12g},{q[0][1]:.12g},{q[0][2]:.12g},{q[1]:.12g},{q[2]:.6g}"  # noqa: E731
+        if r.plane is not None:
+            out.append(f'plane = "{fmt(r.plane)}"')
+        if r.exclude:
+            out.append("exclude = [" + ", ".join(f'"{fmt(q)}"' for q in r.exclude) + "]")
+        if t.scan_index:
+            out.append(f"scan_index = {t.scan_index}")
+        out.append("")
+    return "\n".join(out)

@@ -33,7 +33,7 @@ __all__ = [
 ]
 
 REPORT_OUTPUTS = ("report.html", "figures")
-ANALYZE_OUTPUTS = ("result.json", "model.json", "lines.csv", *REPORT_OUTPUTS)
+ANALYZE_OUTPUTS = ("result.json", "model.json", "lines.csv", "targets.toml", *REPORT_OUTPUTS)
 
 
 def output_folder(

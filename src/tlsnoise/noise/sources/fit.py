@@ -64,6 +64,7 @@ from .spectral import Optimum, SpectralModel, fisher_scoring
 CHOICE_ITER = 25
 CHOICE_TOL = 0.02
 CHOICE_POINTS = 40_000
+TIME_TIE = 2.0  # units of -2 log L below which the verdict says the time models are not told apart
 SHAPES = ((0.2, 0.6), (0.5, 0.85), (0.8, 0.97))  # (R, H) per source screened for the starts
 N_SCREENED = 2  # best screened starts fitted
 SOURCE_CONFOUND_CORR = 0.95  # an angle's variance this correlated with the range's: confounded with it
@@ -493,7 +494,14 @@ def _time_verdict(lik: Likelihood, opt: Optimum):
         extra["time_model"]["adequacy"] = ad
         n2 = {k: t.evaluate(opt.theta, opt.E)[0] for k, t in lik.terms.items()}
         extra["time_model"]["neg2loglik_line_sums_at_fit"] = n2
-        if ad["p"] >= P_INDEPENDENT:
+        if ad["p"] >= P_INDEPENDENT and abs(lr) < TIME_TIE:
+            verdict = (
+                f"the two time models describe the lines alike: {ind}; continuous flicker and independent "
+                f"lines differ by {lr:.1f} units of -2 log L (under the continuous model the line sums "
+                f"are white, p = {ad['p']:.2g}); the covariance uses the continuous model, the more "
+                "cautious across lines"
+            )
+        elif ad["p"] >= P_INDEPENDENT:
             verdict = (
                 f"flicker continuous in time across lines: {ind}; the likelihood prefers "
                 f"continuous flicker by {lr:.1f} units of -2 log L, and under it the line sums are "
