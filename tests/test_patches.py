@@ -119,3 +119,23 @@ def test_a_bad_plane_in_a_targets_file_names_its_field(tmp_path):
     with pytest.raises(TlsnoiseError) as e:
         read_targets(f)
     assert e.value.field == "target[1].exclude"
+
+
+def test_simulate_scene_writes_a_room_whose_planes_the_finder_sees(tmp_path):
+    """``simulate --scene room``: a scan with the room's planes at their places, distinct noise per
+    source; the patch finder sees the front wall and the floor and rejects the pillar."""
+    from tlsnoise.cli.main import main
+    from tlsnoise.io import read_scan
+
+    out = tmp_path / "room"
+    args = ["simulate", "--scene", "room", "--window=-22:8,85:112", "--preset", "H", "--out", str(out)]
+    assert main([*args, "--sigma-range", "0.4", "--seed", "2"]) == 0
+    truth = json.loads((tmp_path / "room.truth.json").read_text())
+    assert truth["scenario"]["scene"] == "room" and truth["scenario"]["noise"]["r"]["sigma"] == pytest.approx(
+        4e-4
+    )
+    found = find_patches(read_scan(str(out) + ".ptx"))
+    assert _match(found.patches, np.array([1.0, 0.0, 0.0]), 4.0)
+    assert _match(found.patches, np.array([0.0, 0.0, -1.0]), 1.5)
+    assert any("curved" in r["reason"] for r in found.rejected)
+    assert main([*args[:3], "--window", "10:-10,85:112", "--out", str(tmp_path / "x")]) == 2

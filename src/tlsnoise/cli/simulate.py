@@ -13,6 +13,20 @@ HELP = "write a simulated scan of a planar panel (PTX + NPZ + truth JSON)"
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="output prefix (writes PREFIX.ptx, .npz, .truth.json)")
     add_simulation_options(p)
+    sc = p.add_argument_group("a scene instead of a panel")
+    sc.add_argument(
+        "--scene",
+        choices=["room", "hall"],
+        default=None,
+        help="several planes in one scan: a room (8 x 6 x 3 m, a pillar) or a hall (18 x 12 x 9.5 m); "
+        "the panel options are then ignored, the noise options apply",
+    )
+    sc.add_argument(
+        "--window",
+        default="-20:20,70:125",
+        metavar="LAM0:LAM1,PHI0:PHI1",
+        help="with --scene: the horizontal and zenith angles scanned [deg] (default -20:20,70:125)",
+    )
     p.add_argument(
         "--precision", type=int_at_least(0, 12), default=6, help="decimals in the PTX file (default 6)"
     )
@@ -23,6 +37,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from ..simulation import simulate_panel, write_simulation
 
+    if args.scene is not None:
+        return run_scene(args)
     sim = simulate_panel(scenario_from_args(args))
     paths = write_simulation(sim, args.out, precision=args.precision, force=args.force)
     if args.json:
@@ -32,6 +48,45 @@ def run(args: argparse.Namespace) -> int:
         print(
             f"simulated {t['grid']['n_cols']} lines x {t['grid']['n_rows']} rows, "
             f"{t['n_valid']} points on the panel, {t['n_outliers']} outliers"
+        )
+        for k, v in paths.items():
+            print(f"  {k}: {v}")
+    return 0
+
+
+def run_scene(args: argparse.Namespace) -> int:
+    """``simulate --scene``: the scene's scan with the noise options (tlsnoise.simulation.scene)."""
+    from ..errors import TlsnoiseError
+    from ..simulation import write_simulation
+    from ..simulation.scene import SceneScenario, simulate_scene
+    from .options import channel_noise
+
+    try:
+        lam, phi = (tuple(float(x) for x in part.split(":")) for part in args.window.split(","))
+        if len(lam) != 2 or len(phi) != 2:
+            raise ValueError
+    except ValueError:
+        raise TlsnoiseError(
+            f"expected LAM0:LAM1,PHI0:PHI1 in degrees, got {args.window!r}", field="window"
+        ) from None
+    sc = SceneScenario(
+        args.scene,
+        args.preset,
+        lam,
+        phi,
+        channel_noise(args, args.d),
+        args.range_incidence,
+        args.seed,
+    )
+    sim = simulate_scene(sc)
+    paths = write_simulation(sim, args.out, precision=args.precision, force=args.force)
+    if args.json:
+        print_json({**sim.truth, "files": {k: str(v) for k, v in paths.items()}})
+    else:
+        g = sim.truth["grid"]
+        print(
+            f"simulated the {args.scene}: {g['n_cols']} lines x {g['n_rows']} rows, "
+            f"{sim.truth['n_valid']} points"
         )
         for k, v in paths.items():
             print(f"  {k}: {v}")
