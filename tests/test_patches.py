@@ -139,3 +139,16 @@ def test_simulate_scene_writes_a_room_whose_planes_the_finder_sees(tmp_path):
     assert _match(found.patches, np.array([0.0, 0.0, -1.0]), 1.5)
     assert any("curved" in r["reason"] for r in found.rejected)
     assert main([*args[:3], "--window", "10:-10,85:112", "--out", str(tmp_path / "x")]) == 2
+
+
+def test_preview_scene_draws_the_patches(tmp_path, capsys):
+    from tlsnoise.cli.main import main
+    from tlsnoise.io.ptx import write_ptx
+
+    write_ptx(tmp_path / "room.ptx", room(step_deg=0.25))
+    out = tmp_path / "p.png"
+    assert main(["preview", str(tmp_path / "room.ptx"), "--scene", "--out", str(out), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert out.stat().st_size > 10_000 and out.read_bytes()[:4] == b"\x89PNG"
+    assert len(doc["candidates"]) == 3 and any("curved" in r["reason"] for r in doc["rejected"])
+    assert all(c["flags"].startswith("analyze --scene") for c in doc["candidates"])

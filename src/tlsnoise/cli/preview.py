@@ -26,6 +26,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--min-points", type=int_at_least(3), default=1000, help="smallest candidate plane (default 1000)"
     )
+    p.add_argument(
+        "--scene",
+        action="store_true",
+        help="draw the planar patches analyze --scene would use (found on the grid) instead of the "
+        "RANSAC candidates",
+    )
     p.add_argument("--force", action="store_true", help="replace a picture tlsnoise did not write")
     p.add_argument("--json", action="store_true", help="print the candidates as JSON")
 
@@ -42,6 +48,15 @@ def run(args: argparse.Namespace) -> int:
     files = OutputFiles([out], force=args.force)  # checked before any work
     scan = read_scan(args.scan, args.scan_index, origin=args.origin)
     region = region_from_args(args)
+    search = None
+    if args.scene:
+        from ..extraction.patches import find_patches
+
+        if not region.is_empty():
+            raise TlsnoiseError(
+                "--scene finds the patches itself: give no region options with it", field="scene"
+            )
+        search = find_patches(scan)
     ov = region_overview(
         scan,
         region,
@@ -50,9 +65,15 @@ def run(args: argparse.Namespace) -> int:
         max_planes=args.planes,
         min_points=args.min_points,
         seed=args.seed,
+        scene=search,
+    )
+    title = (
+        f"{args.scan}: planar patches numbered (largest first), their cells outlined in white"
+        if search is not None
+        else f"{args.scan}: candidate planes numbered"
     )
     with files:
-        save_figure(preview_figure(ov, f"{args.scan}: candidate planes numbered"), files.tmp(out), "png")
+        save_figure(preview_figure(ov, title), files.tmp(out), "png")
     cands = [
         {
             "index": i,
@@ -65,10 +86,20 @@ def run(args: argparse.Namespace) -> int:
         }
         for i, c in enumerate(ov.candidates, start=1)
     ]
+    if search is not None:
+        for c, p in zip(cands, search.patches, strict=True):
+            c.update(
+                flags=f"analyze --scene (patch {c['index']})",
+                incidence_deg=list(p.incidence_deg),
+                range_m=list(p.range_m),
+                rms_m=p.rms_m,
+            )
+    rejected = search.rejected if search is not None else []
     if args.json:
-        print_json({"file": args.scan, "picture": str(out), "candidates": cands})
+        print_json({"file": args.scan, "picture": str(out), "candidates": cands, "rejected": rejected})
         return 0
-    print(f"{out}: {scan.n_cols} columns x {scan.n_rows} rows, {len(cands)} candidate plane(s)")
+    kind = "planar patch(es)" if search is not None else "candidate plane(s)"
+    print(f"{out}: {scan.n_cols} columns x {scan.n_rows} rows, {len(cands)} {kind}")
     for c in cands:
         short = (
             " (lines shorter than the default --min-length 128)" if c["median_points_per_line"] < 128 else ""
@@ -77,4 +108,6 @@ def run(args: argparse.Namespace) -> int:
             f"  {c['index']}: {c['n_points']} points on {c['n_lines']} lines, median "
             f"{c['median_points_per_line']:.0f} per line{short}; region: {c['flags']}"
         )
+    for r in rejected:
+        print(f"  not a target: columns {r['cols'][0]}-{r['cols'][1]}, {r['n_points']} points: {r['reason']}")
     return 0

@@ -4,6 +4,7 @@ plane found automatically (docs/method.md, steps 2-6)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -273,9 +274,12 @@ def region_overview(
     max_planes: int = 5,
     min_points: int = 1000,
     seed: int = 0,
+    scene: Any = None,
 ) -> RegionOverview:
     """The data of a preview: image, angle axes, region cells, and the candidate planes inside the
-    region (the whole scan without one)."""
+    region (the whole scan without one); with ``scene`` (a
+    :class:`~tlsnoise.extraction.patches.PatchSearch`) its patches instead, their cells as the
+    region."""
     if quantity not in ("range", "intensity"):
         raise TlsnoiseError(f"quantity must be 'range' or 'intensity', got {quantity!r}", field="quantity")
     img = np.where(scan.valid, scan.r if quantity == "range" else scan.intensity, np.nan)
@@ -288,5 +292,23 @@ def region_overview(
         lam_c[~empty_c] = np.nanmedian(lam[~empty_c], axis=1)
         phi_r[~empty_r] = np.nanmedian(phi[:, ~empty_r], axis=0)
     mask = None if region is None or region.is_empty() else region_mask(scan, region, seed)
+    if scene is not None:
+        cands = []
+        mask = np.zeros(scan.shape, bool)
+        for p in scene.patches:
+            mask[p.cols, p.rows] = True
+            per_line = np.bincount(np.unique(p.cols, return_inverse=True)[1])
+            cands.append(
+                CandidatePlane(
+                    tuple(float(x) for x in p.normal),
+                    float(p.d),
+                    p.n_points,
+                    (int(p.cols.min()), int(p.cols.max()) + 1),
+                    (int(p.rows.min()), int(p.rows.max()) + 1),
+                    p.n_lines,
+                    float(np.median(per_line)),
+                )
+            )
+        return RegionOverview(img, quantity, lam_c, phi_r, mask, cands)
     cands = candidate_planes(scan, mask, threshold, max_planes, min_points, seed)
     return RegionOverview(img, quantity, lam_c, phi_r, mask, cands)
