@@ -208,8 +208,8 @@ def test_line_sums_covariance_is_the_dense_double_sum(line_sums_model):
     rows_all = data.row0[data.seg] + pos
     cols_all = data.lines[data.seg]
     ref = np.zeros_like(Sig)
-    lines = [int(data.lines[s[0]]) for s in t.segs]
-    idx = [np.flatnonzero(np.isin(data.seg, s)) for s in t.segs]
+    lines = [int(data.lines[s]) for s in t.seg]
+    idx = [np.flatnonzero(data.seg == s) for s in t.seg]
     for a in range(len(lines)):
         for b in range(len(lines)):
             if a == b:

@@ -2,6 +2,7 @@
 (flicker continuous in time, lines one mirror revolution apart).
 
     python validation/across_lines.py [--seeds 15] [--out docs/validation_across_lines.md]
+    python validation/across_lines.py --given-continuous 8   # the SE under the continuous model
 
 A 0.5 x 0.5 m panel facing the scanner at 5 m, H preset (161 lines x 161 rows, about 26,000
 points); the source model and its test of independent lines as ``tlsnoise analyze --preset H`` runs
@@ -59,13 +60,66 @@ def rate(k: int, n: int) -> str:
     return f"{k}/{n} = {k / n:.2f} [{ci.low:.2f}, {ci.high:.2f}]"
 
 
+def given_continuous(args: argparse.Namespace) -> None:
+    """The range sigma's standardised errors under the continuous model given (seeds 1000 ...)."""
+    t0 = time.time()
+    rows = ["| seed | sigma [mm] | SE [mm] | H | z |", "|---|---|---|---|---|"]
+    zs = []
+    for s in range(args.given_continuous):
+        sc = PanelScenario(
+            preset="H", width=0.5, height=0.5, distance=5.0, seed=1000 + s, time_model="continuous"
+        )
+        opts = AnalysisOptions(preset="H", time_model="continuous")
+        r = analyze_scan(simulate_panel(sc).scan, **opts.pipeline_kwargs()).sources.params["r"]
+        z = (r["sigma"] - 0.3e-3) / r["se"]["sigma"]
+        zs.append(z)
+        rows.append(
+            f"| {1000 + s} | {1e3 * r['sigma']:.4f} | {1e3 * r['se']['sigma']:.4f} | "
+            f"{r['H']:.3f} | {z:+.2f} |"
+        )
+        print(rows[-1], flush=True)
+    body = "\n".join(
+        [
+            f"Command: `python validation/across_lines.py --given-continuous {args.given_continuous}`; "
+            f"tlsnoise {__version__}, Python {platform.python_version()}, NumPy {np.__version__}; "
+            f"{time.time() - t0:.0f} s.",
+            "",
+            "The panel of the section above with flicker continuous in time (default noise), analysed "
+            "with `--time-model continuous` (the true time model given): the range sigma against its "
+            "reported SE.",
+            "",
+            *rows,
+            "",
+            f"Mean z {np.mean(zs):+.2f}, SD {np.std(zs, ddof=1):.2f}; within 2 SE in "
+            f"{int(np.sum(np.abs(zs) <= 2))} of {len(zs)}.",
+        ]
+    )
+    write_section(
+        args.out,
+        "# Validation: the test of independent lines",
+        "## The range noise's SE under the continuous model",
+        body,
+    )
+    print(body)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=15)
     ap.add_argument(
         "--out", default=str(Path(__file__).resolve().parents[1] / "docs" / "validation_across_lines.md")
     )
+    ap.add_argument(
+        "--given-continuous",
+        type=int,
+        default=0,
+        metavar="N",
+        help="instead: N continuous scans (default noise) analysed with --time-model continuous, the "
+        "range sigma's standardised errors (sigma - 0.3 mm) / SE",
+    )
     args = ap.parse_args()
+    if args.given_continuous:
+        return given_continuous(args)
     t0 = time.time()
     rows = []
     for label, noise in NOISE.items():

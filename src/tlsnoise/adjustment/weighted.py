@@ -4,23 +4,24 @@ The plane is fitted twice on the same inliers: with the fully populated ``Q`` of
 (per line, :class:`~tlsnoise.model.observation.LineBlockCovariance`) and with its diagonal (the same
 variances, no correlation).  Under the continuous time model the full fit keeps the per-line weights
 and its covariance adds the correlation across lines
-(:func:`~tlsnoise.model.propagation.continuous_covariance`, the sandwich of
+(:func:`~tlsnoise.model.propagation.fit_covariance`, the sandwich of
 :mod:`tlsnoise.model.propagation`).  The ratio of their parameter standard deviations says how much
 the diagonal model overstates the precision.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
 from threadpoolctl import threadpool_limits
 
 from ..extraction.roi import Region
-from ..extraction.target import PlaneAnalysis, PolarPrior, extract_plane
+from ..extraction.target import PlaneAnalysis, PolarPrior, extract_plane, grid_steps
 from ..geometry.ghm import PlaneFit, fit_plane_ghm
 from ..model.observation import LineBlockCovariance
+from ..model.propagation import fit_covariance
 from ..model.stochastic import StochasticModel
 from ..scan import Scan
 
@@ -96,23 +97,13 @@ def fit_with_model(
     # cores (and with any other load on them), so BLAS runs on one thread here
     with threadpool_limits(1):
         full = fit_plane_ghm(obs, LineBlockCovariance(model, cols, rows), "polar", x0=x0)
-        if model.time.continuous:
-            # the same estimate; its covariance under flicker continuous in time across lines
-            from dataclasses import replace
-
-            from ..model.propagation import continuous_covariance
-
-            S = continuous_covariance(full, obs, cols, rows, model)
+        steps = (
+            grid_steps(cols, rows, scan.xyz[cols, rows]) if surface and model.surface is not None else None
+        )
+        if model.time.continuous or steps is not None:
+            # the same estimate; its covariance across lines (continuous time) and of the surface
+            S = fit_covariance(full, obs, cols, rows, model, steps)
             full = replace(full, cov_apriori=S, cov_aposteriori=full.sigma0_2 * S, cov_lines=full.cov_apriori)
-        if surface and model.surface is not None:
-            from dataclasses import replace
-
-            from ..extraction.target import grid_steps
-            from ..model.propagation import surface_covariance
-
-            steps = grid_steps(cols, rows, scan.xyz[cols, rows])
-            S = full.cov_apriori + surface_covariance(full, obs, cols, rows, model, steps)
-            full = replace(full, cov_apriori=S, cov_aposteriori=full.sigma0_2 * S, cov_lines=full.N_lines)
     return full, diag
 
 

@@ -35,20 +35,29 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..simulation import simulate_panel, write_simulation
+    from ..simulation import simulate_panel
 
     if args.scene is not None:
         return run_scene(args)
     sim = simulate_panel(scenario_from_args(args))
+    t = sim.truth
+    return _write(
+        args,
+        sim,
+        f"simulated {t['grid']['n_cols']} lines x {t['grid']['n_rows']} rows, "
+        f"{t['n_valid']} points on the panel, {t['n_outliers']} outliers",
+    )
+
+
+def _write(args: argparse.Namespace, sim, summary: str) -> int:
+    """Write the simulation's files and print the truth (``--json``) or the summary and the files."""
+    from ..simulation import write_simulation
+
     paths = write_simulation(sim, args.out, precision=args.precision, force=args.force)
     if args.json:
         print_json({**sim.truth, "files": {k: str(v) for k, v in paths.items()}})
     else:
-        t = sim.truth
-        print(
-            f"simulated {t['grid']['n_cols']} lines x {t['grid']['n_rows']} rows, "
-            f"{t['n_valid']} points on the panel, {t['n_outliers']} outliers"
-        )
+        print(summary)
         for k, v in paths.items():
             print(f"  {k}: {v}")
     return 0
@@ -57,7 +66,6 @@ def run(args: argparse.Namespace) -> int:
 def run_scene(args: argparse.Namespace) -> int:
     """``simulate --scene``: the scene's scan with the noise options (tlsnoise.simulation.scene)."""
     from ..errors import TlsnoiseError
-    from ..simulation import write_simulation
     from ..simulation.scene import SceneScenario, simulate_scene
     from .options import channel_noise
 
@@ -79,15 +87,10 @@ def run_scene(args: argparse.Namespace) -> int:
         args.seed,
     )
     sim = simulate_scene(sc)
-    paths = write_simulation(sim, args.out, precision=args.precision, force=args.force)
-    if args.json:
-        print_json({**sim.truth, "files": {k: str(v) for k, v in paths.items()}})
-    else:
-        g = sim.truth["grid"]
-        print(
-            f"simulated the {args.scene}: {g['n_cols']} lines x {g['n_rows']} rows, "
-            f"{sim.truth['n_valid']} points"
-        )
-        for k, v in paths.items():
-            print(f"  {k}: {v}")
-    return 0
+    g = sim.truth["grid"]
+    return _write(
+        args,
+        sim,
+        f"simulated the {args.scene}: {g['n_cols']} lines x {g['n_rows']} rows, "
+        f"{sim.truth['n_valid']} points",
+    )

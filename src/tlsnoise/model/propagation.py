@@ -44,6 +44,7 @@ __all__ = [
     "across_channel_term",
     "across_cross_term",
     "continuous_covariance",
+    "fit_covariance",
     "influence",
     "parameter_distribution",
 ]
@@ -85,16 +86,12 @@ def across_cross_term(model: StochasticModel, mom: AcrossLineMoments) -> NDArray
     return model.rho * p.sigma * q.sigma * np.sqrt(p.R * q.R) * (X + X.T)
 
 
-def surface_covariance(
-    fit: PlaneFit, observations, columns, rows, model: StochasticModel, steps: NDArray[np.float64]
+def _surface_inner(
+    G: NDArray[np.float64], columns, rows, model: StochasticModel, steps
 ) -> NDArray[np.float64]:
-    """The covariance a repeatable surface adds to a fit's ``(n, d)``: ``N G^T C_h G N`` with ``G =
-    M^-1 A`` and ``C_h`` the surface's Gaussian covariance between the cells, on the distance ``|dc
-    u_c + dr u_r|`` of the grid's mean steps ``steps`` ``(2, 3)`` (stationary on the grid: one
-    two-dimensional FFT of ``G`` over (line, row), no ``m x m`` matrix).  Zero without a surface."""
-    if model.surface is None:
-        return np.zeros((4, 4))
-    _, G, _ = influence(fit, observations, columns, rows, model)
+    """``G^T C_h G`` (``G = M^-1 A`` per point): the surface's Gaussian covariance between the cells
+    on the distance ``|dc u_c + dr u_r|`` of the grid's mean steps ``steps`` ``(2, 3)``; stationary
+    on the grid, so one two-dimensional FFT of ``G`` over (line, row), no ``m x m`` matrix."""
     c0 = np.asarray(columns) - np.min(columns)
     r0 = np.asarray(rows) - np.min(rows)
     L, n = int(c0.max()) + 1, int(r0.max()) + 1
@@ -108,21 +105,59 @@ def surface_covariance(
     D = dc[:, None, None] * steps[0] + dr[None, :, None] * steps[1]
     C = model.surface.sigma**2 * np.exp(-0.5 * np.sum(D * D, axis=-1) / model.surface.length**2)
     X = np.tensordot(C, K, axes=([0, 1], [0, 1]))
+    return 0.5 * (X + X.T)
+
+
+def _across_inner(B, G, columns, rows, model: StochasticModel) -> NDArray[np.float64]:
+    """The across-line sum ``X`` of the continuous time model (:mod:`tlsnoise.model.across`)."""
+    E = B[:, :, None] * G[:, None, :]
+    mom = AcrossLineMoments.build(E, columns, rows, float(model.time.samples_per_line))
+    return sum(across_channel_term(model, c, mom) for c in CHANNELS) + across_cross_term(model, mom)
+
+
+def fit_covariance(
+    fit: PlaneFit,
+    observations,
+    columns,
+    rows,
+    model: StochasticModel,
+    steps: NDArray[np.float64] | None = None,
+) -> NDArray[np.float64]:
+    """The covariance of a fit's ``(n, d)`` beyond the per-line model: ``N + N X N`` with ``N`` the
+    per-line covariance, ``X`` the across-line sum under the continuous time model and, with the
+    grid's mean ``steps``, the surface term ``G^T C_h G`` (both from the same influence rows)."""
     N = fit.N_lines
-    return N @ (0.5 * (X + X.T)) @ N
+    if not model.time.continuous and (steps is None or model.surface is None):
+        return N
+    B, G, _ = influence(fit, observations, columns, rows, model)
+    X = np.zeros((4, 4))
+    if model.time.continuous:
+        X += _across_inner(B, G, columns, rows, model)
+    if steps is not None and model.surface is not None:
+        X += _surface_inner(G, columns, rows, model, steps)
+    return N + N @ X @ N
+
+
+def surface_covariance(
+    fit: PlaneFit, observations, columns, rows, model: StochasticModel, steps: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """The covariance a repeatable surface adds to a fit's ``(n, d)``: ``N G^T C_h G N``
+    (:func:`_surface_inner`); zero without a surface."""
+    if model.surface is None:
+        return np.zeros((4, 4))
+    _, G, _ = influence(fit, observations, columns, rows, model)
+    N = fit.N_lines
+    return N @ _surface_inner(G, columns, rows, model, steps) @ N
 
 
 def continuous_covariance(
     fit: PlaneFit, observations, columns, rows, model: StochasticModel
 ) -> NDArray[np.float64]:
-    """The covariance of a fit's ``(n, d)`` under the continuous time model: ``N + N X N`` with ``N``
-    the per-line covariance and ``X`` the across-line sum (:mod:`tlsnoise.model.across`)."""
+    """The covariance of a fit's ``(n, d)`` under the continuous time model: ``N + N X N``
+    (:func:`fit_covariance` without a surface)."""
     B, G, _ = influence(fit, observations, columns, rows, model)
-    E = B[:, :, None] * G[:, None, :]
-    mom = AcrossLineMoments.build(E, columns, rows, float(model.time.samples_per_line))
-    X = sum(across_channel_term(model, c, mom) for c in CHANNELS) + across_cross_term(model, mom)
     N = fit.N_lines
-    return N + N @ X @ N
+    return N + N @ _across_inner(B, G, columns, rows, model) @ N
 
 
 H_MIN = 0.01  # the fGn exponents drawn stay in [H_MIN, H_MAX]

@@ -259,7 +259,7 @@ def fit_surface(rep: Repeats, d_max: float | None = None) -> SurfaceTerm:
 def _line_mean_p(cols: NDArray[np.int64], w: NDArray[np.float64]) -> tuple[float, float]:
     """Ljung-Box p and lag-1 autocorrelation of the line means of ``w`` (a level and a slope across
     the lines removed, as the plane does; scale-free)."""
-    from scipy.special import chdtrc
+    from .sources.across import ljung_box
 
     u, inv = np.unique(cols, return_inverse=True)
     m = np.bincount(inv, w) / np.bincount(inv)
@@ -268,11 +268,8 @@ def _line_mean_p(cols: NDArray[np.int64], w: NDArray[np.float64]) -> tuple[float
         return math.nan, math.nan
     X = np.stack([np.ones(L), u - u.mean()], 1)
     e = m - X @ np.linalg.lstsq(X, m, rcond=None)[0]
-    den = float(e @ e)
-    K = max(2, min(10, L // 20))
-    r = np.array([float(e[: L - k] @ e[k:]) / den for k in range(1, K + 1)]) if den > 0 else np.zeros(K)
-    q = L * (L + 2) * float(np.sum(r**2 / (L - np.arange(1, K + 1))))
-    return float(chdtrc(K, q)), float(r[0])
+    _, _, p, r = ljung_box(e)
+    return p, float(r[0])
 
 
 def attribution(rep: Repeats, across: Any) -> dict[str, Any]:

@@ -105,6 +105,22 @@ def _acf(z: NDArray[np.float64], K: int) -> NDArray[np.float64]:
     return np.array([float(zc[: z.size - k] @ zc[k:]) / den for k in range(1, K + 1)])
 
 
+def lags_tested(L: int) -> int:
+    """The Ljung-Box lags for a series of ``L`` lines: ``min(10, L / 20)``, at least 2 (module
+    docstring)."""
+    return max(2, min(MAX_LAG, L // 20))
+
+
+def ljung_box(z: NDArray[np.float64], K: int | None = None) -> tuple[float, int, float, NDArray[np.float64]]:
+    """``(Q, K, p, acf)``: the Ljung-Box statistic of ``z`` over lags ``1 .. K`` (default
+    :func:`lags_tested`), its chi-square(K) p-value and the autocorrelations."""
+    L = z.size
+    K = lags_tested(L) if K is None else K
+    r = _acf(z, K)
+    q = L * (L + 2) * float(np.sum(r**2 / (L - np.arange(1, K + 1))))
+    return q, K, float(chdtrc(K, q)), r
+
+
 def across_line_test(model: Any, E: NDArray[np.float64], names: tuple[str, ...] = ()) -> AcrossLines:
     """The across-line test (module docstring) at the expected periodogram ``E`` of a fit."""
     per, Q, dof = [], 0.0, 0
@@ -119,9 +135,9 @@ def across_line_test(model: Any, E: NDArray[np.float64], names: tuple[str, ...] 
         if L < MIN_LINES:
             per.append({"target": name, "n_lines": L, "tested": False})
             continue
-        K = max(2, min(MAX_LAG, L // 20))
+        K = lags_tested(L)
         r = _acf(z, MAX_LAG if L > MAX_LAG + 1 else K)
-        q = L * (L + 2) * float(np.sum(r[:K] ** 2 / (L - np.arange(1, K + 1))))
+        q, _, _, _ = ljung_box(z, K)
         Q += q
         dof += K
         m = r.size

@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -43,6 +42,7 @@ from scipy import linalg as sla
 from scipy.special import chdtrc
 
 from ..acvf import fgn_acvf, fgn_acvf_dH
+from .across import ljung_box
 from .data import SourceData
 from .params import IDX, TWO_PI
 
@@ -60,7 +60,7 @@ class LineSums:
     """One target's lines: their sums, the plane's complement, the binned modulations, the lags."""
 
     target: int
-    segs: list[NDArray[np.int64]]  # segments of each line kept
+    seg: NDArray[np.int64]  # (L,) the segment kept of each line (its longest)
     S: NDArray[np.float64]  # (L,) sums of the misclosures
     Q: NDArray[np.float64]  # (L, L - 3) orthonormal complement of the plane's reach
     U: NDArray[np.float64]  # (L, 3) orthonormal basis of the plane's reach
@@ -68,15 +68,10 @@ class LineSums:
     point_bin: NDArray[np.int64]  # (m_t,) flat (line, bin) index of every point used
     point_idx: NDArray[np.int64]  # (m_t,) the points used (into data.w)
     nb: int
-    lag_index: NDArray[np.int64]  # (nb, nb, L, L) index into ``lags`` (-1: the same line)
+    lag_index: NDArray[np.int64]  # (nb, nb, L, L) index into ``lags`` (any for the same line)
+    off: NDArray[np.float64]  # (L, L): 0 for a line with itself, 1 between lines
     lags: NDArray[np.float64]  # distinct lags in samples
     n_lines: int
-
-    @cached_property
-    def gather(self) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
-        """``lag_index`` with 0 for the same line, and the off-diagonal mask ``(L, L)``."""
-        same = self.lag_index[0, 0] < 0
-        return np.where(self.lag_index < 0, 0, self.lag_index), (~same).astype(float)
 
 
 def _complement(X: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -106,24 +101,17 @@ def line_sums(data: SourceData, samples_per_line: float, projected: bool = True)
         kept = order[::g]
         # one segment per line, its longest: the variance of its sum is the within-line model's own
         # (two segments of one line would need their covariance at short lags)
-        segs = []
-        for k in kept:
-            sg = segs_t[lid == k]
-            segs.append(sg[[int(np.argmax(data.lengths[sg]))]])
-        cols = np.array([int(data.lines[s[0]]) for s in segs])
-        scans = np.array([int(data.scans[s[0]]) for s in segs])
+        seg = np.array([(c := segs_t[lid == k])[int(np.argmax(data.lengths[c]))] for k in kept])
+        cols = data.lines[seg].astype(np.int64)
+        scans = data.scans[seg]
         if np.unique(scans).size > 1:
             # one target seen in several scans: the scans are independent; keep the first scan's lines
             first = scans == scans[0]
-            segs = [s for s, f in zip(segs, first, strict=True) if f]
-            cols = cols[first]
-            if len(segs) < MIN_LINES:
+            seg, cols = seg[first], cols[first]
+            if seg.size < MIN_LINES:
                 continue
-        L = len(segs)
-        pts = [
-            np.concatenate([np.arange(data.starts[s], data.starts[s] + data.lengths[s]) for s in sg])
-            for sg in segs
-        ]
+        L = seg.size
+        pts = [np.arange(data.starts[s], data.starts[s] + data.lengths[s]) for s in seg]
         S = np.array([float(data.w[p].sum()) for p in pts])
         allp = np.concatenate(pts)
         r = rows[allp]
@@ -142,12 +130,11 @@ def line_sums(data: SourceData, samples_per_line: float, projected: bool = True)
         dbin = (np.arange(nb)[None, :] - np.arange(nb)[:, None]) * width  # (b, b'): b' - b
         lagm = np.abs(dc[None, None, :, :] + dbin[:, :, None, None])
         same = cols[:, None] == cols[None, :]
-        lags, inv = np.unique(np.where(same[None, None], -1.0, lagm), return_inverse=True)
+        # the distinct lags between different lines (a line with itself: index 0, masked by ``off``)
+        lags, inv = np.unique(np.where(same[None, None], lagm.max(), lagm), return_inverse=True)
         inv = inv.reshape(lagm.shape)
-        if lags[0] < 0:
-            inv = inv - 1  # -1 marks the same line
-            lags = lags[1:]
-        out.append(LineSums(int(t), segs, S, Q, U, Q.T @ S, point_bin, allp, nb, inv, lags, L))
+        off = (~same).astype(float)
+        out.append(LineSums(int(t), seg, S, Q, U, Q.T @ S, point_bin, allp, nb, inv, off, lags, L))
     return out
 
 
@@ -160,18 +147,6 @@ def _binned_sum(Ga, Gc, acvf, idx, off) -> NDArray[np.float64]:
         for c in range(nb):
             U += np.outer(Ga[:, b], Gc[:, c]) * acvf[idx[b, c]]
     return U * off
-
-
-def _ljung_box(e: NDArray[np.float64]) -> tuple[float, int, float]:
-    L = e.size
-    K = max(2, min(10, L // 20))
-    ec = e - e.mean()
-    den = float(ec @ ec)
-    if den <= 0:
-        return 0.0, K, 1.0
-    r = np.array([float(ec[: L - k] @ ec[k:]) / den for k in range(1, K + 1)])
-    q = L * (L + 2) * float(np.sum(r**2 / (L - np.arange(1, K + 1))))
-    return q, K, float(chdtrc(K, q))
 
 
 @dataclass
@@ -218,7 +193,7 @@ class MeansTerm:
         """``Sigma`` of one target's sums and (``deriv``) ``dSigma/dtheta`` ``(12, L, L)``."""
         L = t.n_lines
         # the diagonal: the within-line variances of the sums (one segment per line)
-        seg = np.array([s[0] for s in t.segs])
+        seg = t.seg
         rows = self.k0_rows[seg]
         w = TWO_PI * self.n_obs[seg]
         Sig = np.diag(w * E[rows])
@@ -236,7 +211,7 @@ class MeansTerm:
         H["x"] = 0.5 * (H["phi"] + H["lam"])
         cvar = {s: float(theta[IDX[f"c_{s}"]]) for s in ("r", "phi", "lam")}
         cvar["x"] = float(theta[IDX["c_x"]])
-        idx, off = t.gather
+        idx, off = t.lag_index, t.off
         for s in SOURCES4:
             if s == "x" and cvar["x"] == 0.0 and not deriv:
                 continue
@@ -326,7 +301,7 @@ class MeansTerm:
         """Ljung-Box of the standardised sums, summed over the targets: ``{"q", "lags", "p"}``."""
         Q, dof = 0.0, 0
         for e in self.standardised(theta, E):
-            q, K, _ = _ljung_box(e)
+            q, K, _, _ = ljung_box(e)
             Q += q
             dof += K
         return {"ljung_box": Q, "lags": dof, "p": float(chdtrc(dof, Q)) if dof else math.nan}

@@ -478,8 +478,7 @@ def _time_verdict(lik: Likelihood, opt: Optimum):
                 "unknown (give --preset, or --f-laser with --line-period)",
             )
         return test
-    extra: dict[str, Any] = {"time_model": lik.time.to_dict()}
-    verdict = test.verdict
+    tm = lik.time.to_dict()
     p_ind = test.p_independent
     ind = (
         f"lines independent {'rejected' if test.independent is False else 'not rejected'} "
@@ -487,36 +486,40 @@ def _time_verdict(lik: Likelihood, opt: Optimum):
         if test.independent is not None
         else "lines independent not tested"
     )
-    n2c = lik.time.neg2loglik
-    lr = n2c["lines_independent"] - n2c["continuous"] if n2c else math.nan
     if lik.time.continuous:
         ad = lik.terms["continuous"].adequacy(opt.theta, opt.E)
-        extra["time_model"]["adequacy"] = ad
-        n2 = {k: t.evaluate(opt.theta, opt.E)[0] for k, t in lik.terms.items()}
-        extra["time_model"]["neg2loglik_line_sums_at_fit"] = n2
-        if ad["p"] >= P_INDEPENDENT and abs(lr) < TIME_TIE:
-            verdict = (
-                f"the two time models describe the lines alike: {ind}; continuous flicker and independent "
-                f"lines differ by {lr:.1f} units of -2 log L (under the continuous model the line sums "
-                f"are white, p = {ad['p']:.2g}); the covariance uses the continuous model, the more "
-                "cautious across lines"
-            )
-        elif ad["p"] >= P_INDEPENDENT:
-            verdict = (
-                f"flicker continuous in time across lines: {ind}; the likelihood prefers "
-                f"continuous flicker by {lr:.1f} units of -2 log L, and under it the line sums are "
-                f"white (p = {ad['p']:.2g}): the source fit and the covariance model use it (one scan "
-                "cannot tell it from a repeatable surface: repeated scans can, analyze --repeat)"
-            )
-        else:
-            verdict = (
-                f"lines not independent and not described by flicker continuous in time: {ind}; "
-                f"continuous flicker is preferred by {lr:.1f} units of -2 log L but leaves the line "
-                f"sums correlated (p = {ad['p']:.2g}): an uneven target, scanner systematics or a "
-                "surface term; without repeated scans of the target the across-line correlation "
-                "cannot be attributed. The covariance model uses continuous flicker, which describes "
-                "part of it"
-            )
+        tm["adequacy"] = ad
+        tm["neg2loglik_line_sums_at_fit"] = {k: t.evaluate(opt.theta, opt.E)[0] for k, t in lik.terms.items()}
+    n2c = lik.time.neg2loglik
+    if not n2c:  # the time model given, not chosen
+        verdict = f"{ind}; time model {lik.time.model.replace('_', ' ')}, as given"
+        if lik.time.continuous:
+            verdict += f" (under it the line sums give p = {tm['adequacy']['p']:.2g})"
+        return replace(test, verdict=verdict, time=tm)
+    lr = n2c["lines_independent"] - n2c["continuous"]
+    if lik.time.continuous and ad["p"] >= P_INDEPENDENT and abs(lr) < TIME_TIE:
+        verdict = (
+            f"the two time models describe the lines alike: {ind}; continuous flicker and independent "
+            f"lines differ by {lr:.1f} units of -2 log L (under the continuous model the line sums "
+            f"are white, p = {ad['p']:.2g}); the covariance uses the continuous model, the more "
+            "cautious across lines"
+        )
+    elif lik.time.continuous and ad["p"] >= P_INDEPENDENT:
+        verdict = (
+            f"flicker continuous in time across lines: {ind}; the likelihood prefers "
+            f"continuous flicker by {lr:.1f} units of -2 log L, and under it the line sums are "
+            f"white (p = {ad['p']:.2g}): the source fit and the covariance model use it (one scan "
+            "cannot tell it from a repeatable surface: repeated scans can, analyze --repeat)"
+        )
+    elif lik.time.continuous:
+        verdict = (
+            f"lines not independent and not described by flicker continuous in time: {ind}; "
+            f"continuous flicker is preferred by {lr:.1f} units of -2 log L but leaves the line "
+            f"sums correlated (p = {ad['p']:.2g}): an uneven target, scanner systematics or a "
+            "surface term; without repeated scans of the target the across-line correlation "
+            "cannot be attributed. The covariance model uses continuous flicker, which describes "
+            "part of it"
+        )
     elif test.independent is not False:
         verdict = (
             f"{test.verdict}; time model: lines independent (the likelihood prefers them to "
@@ -527,11 +530,7 @@ def _time_verdict(lik: Likelihood, opt: Optimum):
             f"{test.verdict}; flicker continuous in time does not explain it either (its likelihood is "
             f"{-lr:.1f} units of -2 log L worse than that of independent lines)"
         )
-    if not n2c:  # the time model given, not chosen
-        verdict = f"{ind}; time model {lik.time.model.replace('_', ' ')}, as given"
-        if lik.time.continuous:
-            verdict += f" (under it the line sums give p = {extra['time_model']['adequacy']['p']:.2g})"
-    return replace(test, verdict=verdict, time=extra["time_model"])
+    return replace(test, verdict=verdict, time=tm)
 
 
 def fit_range_models(
