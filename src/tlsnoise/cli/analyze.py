@@ -177,13 +177,13 @@ def run(args: argparse.Namespace) -> int:
             )
         if not args.scan:
             raise TlsnoiseError("--scene needs one or more scans", field="scan")
-        output_folder(args.out, args.force, list(args.scan))  # checked before any work
+        folder = output_folder(args.out, args.force, list(args.scan))  # checked before any work
         specs, scene_records = scene_targets(list(args.scan), args.scan_index, args.max_patches, kw["origin"])
     else:
         specs = target_specs(args, kw["region"])
-    if args.repeat and len(specs) < 2:
-        raise TlsnoiseError("--repeat needs two or more scans of the target", field="repeat")
-    folder = output_folder(args.out, args.force, [t.path for t in specs])  # checked before any work
+        if args.repeat and len(specs) < 2:
+            raise TlsnoiseError("--repeat needs two or more scans of the target", field="repeat")
+        folder = output_folder(args.out, args.force, [t.path for t in specs])  # checked before any work
     from ..progress import reporter
 
     prog = reporter()

@@ -171,13 +171,7 @@ def analyze_points(
     """
     say = progress or (lambda _msg: None)
     f_laser, f_source = laser_frequency(f_laser, meta, info)
-    timing = line_timing(
-        f_laser,
-        line_period=line_period,
-        preset=(options_record or {}).get("preset"),
-        vertical_step=info.get("vertical_step_rad"),
-        stamps=meta.time_stamps,
-    )
+    timing = scan_timing(f_laser, info, meta, line_period, options_record)
     say("plane")
     if plane is None:
         plane = fit_points(points, prior, observations, seed=seed, roi=roi)
@@ -280,6 +274,20 @@ def analyze_points(
     )
     # the figures' data too, so that the writers only serialise
     return replace(res, plots=res.plot_data())
+
+
+def scan_timing(
+    f_laser: float | None, info: dict[str, Any], meta: Any, line_period: float | None, options_record: Any
+) -> Any:
+    """The :class:`~tlsnoise.extraction.timing.LineTiming` of a scan: the option, its time stamps,
+    the preset's mirror speed or its angular step."""
+    return line_timing(
+        f_laser,
+        line_period=line_period,
+        preset=(options_record or {}).get("preset"),
+        vertical_step=info.get("vertical_step_rad"),
+        stamps=meta.time_stamps,
+    )
 
 
 def estimate_model(scan: Scan, source: str = "", **kw: Any) -> Any:
@@ -529,13 +537,7 @@ def analyze_targets(
     # one setting (checked above): the line period of the first target's scan is every target's
     _, info0, meta0, _ = read[0]
     f0, _ = laser_frequency(kw.get("f_laser"), meta0, info0)
-    period = line_timing(
-        f0,
-        line_period=kw.get("line_period"),
-        preset=(kw.get("options_record") or {}).get("preset"),
-        vertical_step=info0.get("vertical_step_rad"),
-        stamps=meta0.time_stamps,
-    ).samples_per_line
+    period = scan_timing(f0, info0, meta0, kw.get("line_period"), kw.get("options_record")).samples_per_line
     side = None
     if not kw.get("rescale_prior"):
         say("plane")
