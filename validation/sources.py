@@ -9,7 +9,9 @@ Seeded simulations with known truth (tlsnoise's simulator), analysed as ``tlsnoi
 default range models), over a grid that leaves the path the estimator was first validated on:
 distinct truths per source (sigma_phi != sigma_lam, R and H different per source, H 0.8-0.97),
 priors off by 0.3x and 3x, SH, UH and EH, 5-20 m, range noise growing with incidence at one and at
-two distances, lines of 60-400 samples, and a target of more than a million points.  Each section
+two distances, lines of 60-400 samples, flicker continuous in time across lines, and a target of
+more than a million points.  The line period is the preset's (one mirror revolution), so the time
+model is chosen as in ``tlsnoise analyze``.  Each section
 says its set-up.  Per parameter: mean and bias, the spread of the estimates against the mean
 reported SE and the Cramer-Rao bound of ``tlsnoise plan`` for the same geometry, the coverage of the
 reported 95 % intervals over the runs that call the parameter identified (with its binomial SE),
@@ -31,7 +33,9 @@ import numpy as np
 from tlsnoise import __version__
 from tlsnoise.extraction.target import Points, PolarPrior, fit_points
 from tlsnoise.noise import sources as S
+from tlsnoise.presets import get_preset
 from tlsnoise.simulation import ChannelNoise, PanelScenario, simulate_panel
+from tlsnoise.simulation.panel import samples_per_line
 from tlsnoise.simulation.plan import PlannedTarget, plan_targets
 
 A = 1e-5
@@ -139,6 +143,16 @@ CASES = {
         "high and distinct H (0.8-0.97); UH, 15 m and 7 m, the pitched panels with lines of 125 and 60 "
         "samples; prior 0.3x",
     ),
+    "continuous_distinct": (
+        "SH",
+        SH_10,
+        DISTINCT,
+        {"time_model": "continuous"},
+        {},
+        0.3,
+        "off the estimator's path: distinct truths per source, the flicker of every source continuous "
+        "in time across the lines, the SH targets at 10 m, prior 0.3x",
+    ),
     "large": (
         "EH",
         [_t(10, 1.0), _t(12, 1.0, yaw=65)],
@@ -171,7 +185,10 @@ def one(args: tuple[str, int]) -> dict:
         parts.append(S.plane_source_data(pa, name=str(i)))
     t0 = time.perf_counter()
     data = S.combine(parts)
-    fit = S.fit_sources(data, prior=prior_s, **fit_kw)
+    # the line period as analyze knows it from the preset (one mirror revolution, 1/14 s): the time
+    # model is judged as in a real run
+    P = samples_per_line(get_preset(preset).f_laser_hz, 14.0)
+    fit = S.fit_sources(data, prior=prior_s, samples_per_line=P, **fit_kw)
     return {
         "seconds": time.perf_counter() - t0,
         "params": fit.params,
@@ -179,6 +196,7 @@ def one(args: tuple[str, int]) -> dict:
         "n_points": fit.n_points,
         "likelihood": fit.likelihood,
         "p_independent": fit.across.p_independent,
+        "time_model": (fit.across.time or {}).get("model", "not judged"),
         "multimodal": fit.multimodal,
         "lengths": (int(np.min(data.lengths)), int(np.max(data.lengths))),
     }
@@ -209,6 +227,7 @@ def summarize(case: str, runs: list[dict]) -> tuple[list[str], list[str]]:
     lo = min(r["lengths"][0] for r in runs)
     hi = max(r["lengths"][1] for r in runs)
     indep = np.mean([r["likelihood"] == "within-line spectra and line means" for r in runs])
+    cont = np.mean([r.get("time_model") == "continuous" for r in runs])
     lines = [
         f"### `{case}`",
         "",
@@ -220,7 +239,8 @@ def summarize(case: str, runs: list[dict]) -> tuple[list[str], list[str]]:
         )
         + f". {len(runs)} runs, {runs[0]['n_points']} points and segments of {lo}-{hi} samples per run; "
         f"source fit {np.median([r['seconds'] for r in runs]):.2f} s (median); the line means used "
-        f"(independence not rejected) in {100 * indep:.0f} % of the runs.",
+        f"(independence not rejected) in {100 * indep:.0f} % of the runs; the time model chosen "
+        f"continuous in {100 * cont:.0f} %.",
         "",
         "| source | parameter | truth | mean estimate | bias | SD of estimates | mean SE | CRB (plan) "
         "| 95 % coverage | check | identified |",

@@ -64,7 +64,7 @@ from .spectral import Optimum, SpectralModel, fisher_scoring
 CHOICE_ITER = 25
 CHOICE_TOL = 0.02
 CHOICE_POINTS = 40_000
-TIME_TIE = 2.0  # units of -2 log L below which the verdict says the time models are not told apart
+TIME_TIE = 2.0  # units of -2 log L the continuous model must gain to be chosen
 SHAPES = ((0.2, 0.6), (0.5, 0.85), (0.8, 0.97))  # (R, H) per source screened for the starts
 N_SCREENED = 2  # best screened starts fitted
 SOURCE_CONFOUND_CORR = 0.95  # an angle's variance this correlated with the range's: confounded with it
@@ -453,7 +453,11 @@ def choose_time_model(
                 small.with_time_term(term), th, free, max_iter=CHOICE_ITER, tol=CHOICE_TOL
             )
             n2[k] = optima[k].neg2loglik
-        kind = "continuous" if n2["continuous"] < n2["lines_independent"] else "lines_independent"
+        # continuous only where the data say so: within TIME_TIE units the two models describe the
+        # lines alike, and the per-line model keeps every line's mean (the continuous term thins
+        # targets of more than 256 lines: on EH targets of 345 lines a near-tie chose continuous in
+        # a third of the runs and phi's spread grew tenfold, docs/validation_sources.md)
+        kind = "continuous" if n2["continuous"] < n2["lines_independent"] - TIME_TIE else "lines_independent"
         note = (
             f"chosen by the likelihood (within-line spectra and the line sums, each time model at its own "
             f"optimum): -2 log L {n2['continuous']:.1f} continuous, {n2['lines_independent']:.1f} lines "
@@ -497,14 +501,7 @@ def _time_verdict(lik: Likelihood, opt: Optimum):
             verdict += f" (under it the line sums give p = {tm['adequacy']['p']:.2g})"
         return replace(test, verdict=verdict, time=tm)
     lr = n2c["lines_independent"] - n2c["continuous"]
-    if lik.time.continuous and ad["p"] >= P_INDEPENDENT and abs(lr) < TIME_TIE:
-        verdict = (
-            f"the two time models describe the lines alike: {ind}; continuous flicker and independent "
-            f"lines differ by {lr:.1f} units of -2 log L (under the continuous model the line sums "
-            f"are white, p = {ad['p']:.2g}); the covariance uses the continuous model, the more "
-            "cautious across lines"
-        )
-    elif lik.time.continuous and ad["p"] >= P_INDEPENDENT:
+    if lik.time.continuous and ad["p"] >= P_INDEPENDENT:
         verdict = (
             f"flicker continuous in time across lines: {ind}; the likelihood prefers "
             f"continuous flicker by {lr:.1f} units of -2 log L, and under it the line sums are "
@@ -521,14 +518,16 @@ def _time_verdict(lik: Likelihood, opt: Optimum):
             "part of it"
         )
     elif test.independent is not False:
-        verdict = (
-            f"{test.verdict}; time model: lines independent (the likelihood prefers them to "
-            f"flicker continuous in time by {-lr:.1f} units of -2 log L)"
+        verdict = f"{test.verdict}; time model: lines independent " + (
+            f"(the likelihood prefers them to flicker continuous in time by {-lr:.1f} units of -2 log L)"
+            if lr <= 0
+            else f"(continuous flicker gains only {lr:.1f} units of -2 log L, less than {TIME_TIE:g})"
         )
     else:
-        verdict = (
-            f"{test.verdict}; flicker continuous in time does not explain it either (its likelihood is "
-            f"{-lr:.1f} units of -2 log L worse than that of independent lines)"
+        verdict = f"{test.verdict}; flicker continuous in time does not explain it either " + (
+            f"(its likelihood is {-lr:.1f} units of -2 log L worse than that of independent lines)"
+            if lr <= 0
+            else f"(it gains only {lr:.1f} units of -2 log L, less than {TIME_TIE:g})"
         )
     return replace(test, verdict=verdict, time=tm)
 
