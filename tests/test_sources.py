@@ -380,3 +380,29 @@ def test_holding_h_at_the_bound_returns_the_refit():
     assert "error" not in src or src["error"] is None
     assert any("runs towards H = 1" in n for n in src["notes"])
     assert any(s["origin"]["H"] == "bound" for s in src["sources"].values())
+
+
+def test_the_coarse_multistart_reaches_the_optimum_of_the_full_one(monkeypatch):
+    """The starts fitted on a thinned likelihood and only its best optima refined on all the data
+    (fit.coarse_model) end where the multistart on all the data ends: -2 log L within 0.01 (the
+    scoring's tolerance is 2e-3 a step) and every identified estimate within 0.1 of its standard
+    error."""
+    from tlsnoise.noise.sources import fit as F
+
+    data = _small_data(11, k=150)
+    full = S.fit_sources(data, range_models="constant")
+    monkeypatch.setattr(F, "COARSE_POINTS", data.m // 5)
+    built = []
+    make = F.coarse_model
+    monkeypatch.setattr(F, "coarse_model", lambda m: built.append(make(m)) or built[-1])
+    coarse = S.fit_sources(data, range_models="constant")
+    assert built and all(c is not None and c.data.m <= data.m // 5 for c in built)  # the coarse path ran
+    assert abs(coarse.neg2loglik - full.neg2loglik) < 0.01
+    checked = 0
+    for s in S.SOURCES:
+        a, b = full[s], coarse[s]
+        for name in ("sigma", "R", "H"):
+            if a.identified[name]:
+                assert abs(getattr(a, name) - getattr(b, name)) < 0.1 * a.se[name], (s, name)
+                checked += 1
+    assert checked >= 6

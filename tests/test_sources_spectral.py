@@ -171,3 +171,54 @@ def test_the_fit_never_leaves_the_coherence_limit():
     p = project(th)
     assert abs(p[IDX["c_x"]]) == pytest.approx(rho_bound(p))
     assert Theta(p).rho <= 0.38 + 0.01
+
+
+def test_a_smooth_modulation_within_the_polynomial_tolerance_changes_the_likelihood_little():
+    """A segment whose Jacobians a quadratic leaves up to POLY_TOL of ``sum b^2`` (a plane seen over
+    tens of degrees: the range Jacobian of a floor from 75 to 85 degrees incidence) takes the
+    quadratic tables: against the dense quadratic form its expected periodogram stays within 0.5 % at
+    every row (measured 0.11 % for shares up to 8e-5) and its -2 log L (``I = E`` of the dense form)
+    exceeds its minimum by less than 1e-7 per row (measured 2e-9).  On the simulated hall of
+    docs/validation_scene.md, POLY_TOL 1e-4 against 1e-6 moved every estimate by at most 0.014
+    standard errors."""
+    from tlsnoise.noise.sources.modulation import POLY_TOL, Design
+
+    rng = np.random.default_rng(5)
+    n = 301
+    cols, rows, B = [], [], []
+    shares = []
+    for j, curve in enumerate((0.02, 0.035, 0.045, 0.08)):
+        x = np.linspace(-1, 1, n)
+        inc = np.radians(80 + 5 * x)  # incidence along the line
+        b_r = np.cos(inc) ** (-curve * 10)  # a strongly curved, smooth modulation
+        b = np.stack([b_r, 30 + 3 * x + curve * 40 * x**3, 25 - 2 * x], axis=1)
+
+        # the share a quartic explains beyond a quadratic, per source
+        def explained(V, bb):
+            return np.sum((V @ np.linalg.lstsq(V, bb, rcond=None)[0]) ** 2)
+
+        V2, V4 = np.vander(x, 3), np.vander(x, 5)
+        sh = max((explained(V4, bb) - explained(V2, bb)) / np.sum(bb**2) for bb in b.T)
+        shares.append(sh)
+        cols += [j] * n
+        rows += list(range(n))
+        B.append(b)
+    w = rng.standard_normal(len(cols))
+    data = S.source_data(np.array(cols), np.array(rows), w, np.concatenate(B), None, 8)
+    model = SpectralModel.build(data)
+    model.lever[:] = 1.0
+    inside = np.array(shares) <= POLY_TOL
+    assert inside.any() and (np.array(shares) > 1e-6).any()  # some segments only the new tolerance admits
+    in_poly = np.concatenate([g.segs for g in model.design.poly]) if model.design.poly else np.zeros(0, int)
+    assert set(np.flatnonzero(inside)) <= set(in_poly.tolist())
+    th = THETA.copy()
+    th[IDX["kappa"]] = th[IDX["b"]] = 0.0
+    E, _ = model.evaluate(th)
+    ref = _dense_expected(data, th, model)
+    rows_in = np.isin(model.design.row_seg, np.flatnonzero(inside))
+    rel = np.abs(E / ref - 1)[rows_in]
+    assert rel.max() < 5e-3
+    # -2 log L per row at I = E_ref: log E + E_ref / E against its minimum log E_ref + 1
+    excess = (np.log(E) + ref / E - np.log(ref) - 1)[rows_in]
+    assert excess.mean() < 1e-7
+    assert Design.build(data, poly_tol=1e-12).poly == []  # and the exact form is still there for them

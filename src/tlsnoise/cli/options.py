@@ -147,8 +147,16 @@ def add_noise_options(p: argparse.ArgumentParser, title: str, sigma_type: Any) -
         dest="H",
         type=open_fraction,
         default=d["H"],
-        help=f"Hurst exponent of the fGn (default {d['H']})",
+        help=f"Hurst exponent of the fGn of every channel (default {d['H']}); --hurst-* override it",
     )
+    for ch in FN_SHARE_DEFAULTS:
+        n.add_argument(
+            f"--hurst-{ch}",
+            dest=f"H_{ch}",
+            type=open_fraction,
+            default=None,
+            help=f"Hurst exponent of the {ch} fGn (default --hurst)",
+        )
     n.add_argument(
         "--rho", type=finite_float, default=0.0, help="correlation of the phi/lam FN parts (-1..1, default 0)"
     )
@@ -182,10 +190,11 @@ def channel_noise(args: argparse.Namespace, d: float | None = None) -> dict[str,
 
     s_phi, s_lam = angle_sds(args)
     R = fn_shares(args)
+    H = {ch: args.H if getattr(args, f"H_{ch}", None) is None else getattr(args, f"H_{ch}") for ch in R}
     noise = {
-        "r": ChannelNoise(args.sigma_range * MM, R["range"], args.H, d),
-        "phi": ChannelNoise(s_phi * ARCSEC, R["phi"], args.H, d),
-        "lam": ChannelNoise(s_lam * ARCSEC, R["lam"], args.H, d),
+        "r": ChannelNoise(args.sigma_range * MM, R["range"], H["range"], d),
+        "phi": ChannelNoise(s_phi * ARCSEC, R["phi"], H["phi"], d),
+        "lam": ChannelNoise(s_lam * ARCSEC, R["lam"], H["lam"], d),
     }
     for name, c in noise.items():
         c.validate(name)

@@ -23,9 +23,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     sc.add_argument(
         "--window",
-        default="-20:20,70:125",
+        default=None,
         metavar="LAM0:LAM1,PHI0:PHI1",
-        help="with --scene: the horizontal and zenith angles scanned [deg] (default -20:20,70:125)",
+        help="with --scene: the horizontal and zenith angles scanned [deg] (default: room -20:20,70:125; "
+        "hall 18:30,50:105, the front wall at 15.8-18 m, a side wall at 60-71 degrees incidence, floor "
+        "and ceiling)",
     )
     p.add_argument(
         "--precision", type=int_at_least(0, 12), default=6, help="decimals in the PTX file (default 6)"
@@ -66,17 +68,20 @@ def _write(args: argparse.Namespace, sim, summary: str) -> int:
 def run_scene(args: argparse.Namespace) -> int:
     """``simulate --scene``: the scene's scan with the noise options (tlsnoise.simulation.scene)."""
     from ..errors import TlsnoiseError
-    from ..simulation.scene import SceneScenario, simulate_scene
+    from ..simulation.scene import WINDOWS, SceneScenario, simulate_scene
     from .options import channel_noise
 
-    try:
-        lam, phi = (tuple(float(x) for x in part.split(":")) for part in args.window.split(","))
-        if len(lam) != 2 or len(phi) != 2:
-            raise ValueError
-    except ValueError:
-        raise TlsnoiseError(
-            f"expected LAM0:LAM1,PHI0:PHI1 in degrees, got {args.window!r}", field="window"
-        ) from None
+    if args.window is None:
+        lam, phi = WINDOWS[args.scene]
+    else:
+        try:
+            lam, phi = (tuple(float(x) for x in part.split(":")) for part in args.window.split(","))
+            if len(lam) != 2 or len(phi) != 2:
+                raise ValueError
+        except ValueError:
+            raise TlsnoiseError(
+                f"expected LAM0:LAM1,PHI0:PHI1 in degrees, got {args.window!r}", field="window"
+            ) from None
     sc = SceneScenario(
         args.scene,
         args.preset,

@@ -2,7 +2,8 @@
 
 The scanner stands at the origin of a room (``"room"``: a 8 x 6 m box, 1.5 m above its floor, 1.5 m
 below its ceiling, a pillar of radius 0.3 m in front of the front wall) or a hall (``"hall"``: a
-18 x 12 x 9.5 m box, the scanner 1.5 m above the floor, no pillar).  The grid covers a window of
+18 x 12 x 9.5 m box, the scanner 1.5 m above the floor, 3 m from the back wall, on the centre line, no
+pillar).  The grid covers a window of
 horizontal angles ``lam`` and zenith angles ``phi`` at the preset's angular step; every ray hits the
 nearest surface; each channel's noise is white + fGn per line as :func:`tlsnoise.simulation.
 simulate_panel` draws it (distinct truth per source), the range noise optionally growing with the
@@ -26,13 +27,20 @@ from ..presets import angular_step, get_preset
 from ..scan import Scan, ScanMeta
 from .panel import ChannelNoise, SimulatedScan, _default_noise
 
-__all__ = ["SCENES", "SceneScenario", "simulate_scene"]
+__all__ = ["SCENES", "WINDOWS", "SceneScenario", "simulate_scene"]
 
 # the boxes: (x_min, x_max, y_min, y_max, z_min, z_max) around the scanner [m], and the pillars
 # (x, y, radius)
 SCENES: dict[str, dict[str, Any]] = {
     "room": {"box": (-4.0, 4.0, -3.0, 3.0, -1.5, 1.5), "pillars": ((2.5, -0.8, 0.3),)},
-    "hall": {"box": (-9.0, 9.0, -6.0, 6.0, -1.5, 8.0), "pillars": ()},
+    "hall": {"box": (-3.0, 15.0, -6.0, 6.0, -1.5, 8.0), "pillars": ()},
+}
+# the window scanned when none is given: (lam0, lam1), (phi0, phi1) [deg]; the hall's sees the front wall
+# at 15.8-18 m, the side wall at 12-18 m and 60-71 degrees incidence, the floor at 75-85 and the ceiling at
+# 50-64 degrees
+WINDOWS: dict[str, tuple[tuple[float, float], tuple[float, float]]] = {
+    "room": ((-20.0, 20.0), (70.0, 125.0)),
+    "hall": ((18.0, 30.0), (50.0, 105.0)),
 }
 BYTES_PER_CELL = 400
 

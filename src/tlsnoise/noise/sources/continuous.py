@@ -161,6 +161,7 @@ class MeansTerm:
     k0_rows: NDArray[np.int64]  # the design's k = 0 row of every segment
     n_obs: NDArray[np.float64]  # observed samples per segment
     lever: NDArray[np.float64]  # the within-line model's leverage factor of every row (1 - h at k = 0)
+    samples_per_line: float = float("nan")  # the line period the sums were formed with [samples]
 
     @classmethod
     def build(cls, model, samples_per_line: float, continuous: bool) -> MeansTerm:
@@ -175,6 +176,7 @@ class MeansTerm:
             rows_of_seg,
             des.n_obs,
             model.lever,
+            float(samples_per_line),
         )
 
     @property

@@ -176,15 +176,59 @@ def _with(theta: NDArray[np.float64], **kw: float) -> NDArray[np.float64]:
     return t
 
 
+COARSE_POINTS = 80_000  # samples of the coarse likelihood the starts are fitted on (whole segments)
+COARSE_KEEP = 6.0  # coarse optima within this many units of -2 log L of the best are refined on all data
+
+
+def coarse_model(model: SpectralModel) -> SpectralModel | None:
+    """The same likelihood on at most :data:`COARSE_POINTS` samples (whole segments, evenly spread,
+    :func:`thin`; the line sums' term rebuilt on them), or ``None`` when the data are not more than
+    twice that.  The multistart runs on it and only its best optima are refined on all the data: the
+    optima of the two lie close (the thinned data are a sample of the same segments), so that the
+    refinement takes a few steps where every start would take tens."""
+    if model.data.m <= 2 * COARSE_POINTS:
+        return None
+    small = SpectralModel.build(thin(model.data, COARSE_POINTS), with_means=model.with_means)
+    if model.across_term is not None:
+        t = model.across_term
+        term = MeansTerm.build(small, t.samples_per_line, t.continuous)
+        if term.n_lines == 0:
+            return None
+        small = small.with_time_term(term)
+    return small
+
+
 AGREE = 3  # starts that reached the best optimum (within AGREE_DL) before the others are skipped
 AGREE_DL = 0.05
 
 
-def multistart(model: SpectralModel, kind: str, begin: list[Start], cross: bool = False) -> MultiStart:
+def multistart(
+    model: SpectralModel,
+    kind: str,
+    begin: list[Start],
+    cross: bool = False,
+    coarse: SpectralModel | None = None,
+) -> MultiStart:
     """Fit the range model ``kind`` from the starts in ``begin``, in order, until :data:`AGREE` of them
     have reached the best optimum so far (within :data:`AGREE_DL` of ``-2 log L``); optima sorted by
-    ``-2 log L``.  A likelihood whose starts disagree is fitted from all of them."""
+    ``-2 log L``.  A likelihood whose starts disagree is fitted from all of them.
+
+    ``coarse`` (:func:`coarse_model`): the starts are fitted on it, and its distinct optima within
+    :data:`COARSE_KEEP` of its best are refined on ``model``; the result holds the refined optima."""
     free = Theta(np.zeros(12)).free_mask(kind, cross)
+    if coarse is not None:
+        first = multistart(coarse, kind, begin, cross)
+        best = first.best.neg2loglik
+        keep: list[tuple[str, Optimum]] = []
+        for label, o in first.optima:
+            if o.neg2loglik - best > COARSE_KEEP:
+                break
+            if any(abs(o.neg2loglik - k.neg2loglik) <= AGREE_DL for _, k in keep):
+                continue  # the same optimum reached from another start
+            keep.append((label, o))
+        refined = [(label, fisher_scoring(model, o.theta, free)) for label, o in keep]
+        refined.sort(key=lambda z: z[1].neg2loglik)
+        return MultiStart(kind, free, refined)
     opts = []
     for st in begin:
         if len(opts) >= AGREE:
@@ -369,6 +413,7 @@ class Likelihood:
     first: list[Start]
     time: TimeChoice | None = None
     terms: dict[str, MeansTerm] = field(default_factory=dict)
+    coarse: SpectralModel | None = None  # the same likelihood on fewer samples (coarse_model)
 
     @property
     def use_means(self) -> bool:
@@ -389,15 +434,18 @@ def build_likelihood(
     within = SpectralModel.build(data, with_means=False, design=design)
     if within.n_frequencies < 20:
         raise TlsnoiseError("too few frequencies for the source fit (enlarge the region)", field="region")
-    first = starts(within, prior, "constant")
-    base = multistart(within, "constant", first if across == "within" else first[:1])
+    small = coarse_model(within)
+    first = starts(small or within, prior, "constant")
+    base = multistart(within, "constant", first if across == "within" else first[:1], coarse=small)
     test = across_line_test(within, base.best.E, data.names)
     time, terms = choose_time_model(within, base.best, samples_per_line, time_model)
     if time is not None and time.continuous:
-        return Likelihood(within.with_time_term(terms["continuous"]), test, base, first, time, terms)
+        model = within.with_time_term(terms["continuous"])
+        return Likelihood(model, test, base, first, time, terms, coarse_model(model))
     use_means = across == "independent" or (across == "auto" and test.independent is not False)
     model = within.with_means_weight(True) if use_means and data.lengths.size > 3 else within
-    return Likelihood(model, test, base, first, time, terms)
+    coarse = None if small is None else small.with_means_weight(model.with_means)
+    return Likelihood(model, test, base, first, time, terms, coarse)
 
 
 def choose_time_model(
@@ -543,20 +591,24 @@ def fit_range_models(
         begin = [Start("within-line optimum", base.best.theta), *lik.first[1:]]
         if lik.time is not None and "continuous" in lik.time.optima:
             begin.insert(0, Start("time-model optimum", lik.time.optima["continuous"].theta))
-        fits = [multistart(model, "constant", begin)]
+        fits = [multistart(model, "constant", begin, coarse=lik.coarse)]
     elif lik.use_means:
-        begin = [Start("within-line optimum", base.best.theta), *starts(model, prior, "constant")]
-        fits = [multistart(model, "constant", begin)]
+        begin = [
+            Start("within-line optimum", base.best.theta),
+            *starts(lik.coarse or model, prior, "constant"),
+        ]
+        fits = [multistart(model, "constant", begin, coarse=lik.coarse)]
     elif len(base.optima) > 1:
         fits = [base]  # the within-line fit already ran from every start
     else:
-        fits = [multistart(model, "constant", [Start("first optimum", base.best.theta), *lik.first[1:]])]
+        begin = [Start("first optimum", base.best.theta), *lik.first[1:]]
+        fits = [multistart(model, "constant", begin, coarse=lik.coarse)]
     const = fits[0].best.theta
     for kind in (k for k in kinds if k != "constant"):
         begin = [Start("constant model, kappa 0", const)]
         if "incidence" in kind:
             begin.append(Start("constant model, kappa 1", _with(const, kappa=1.0)))
-        fits.append(multistart(model, kind, begin))
+        fits.append(multistart(model, kind, begin, coarse=lik.coarse))
     return choose_range_model(model, [f for f in fits if f.kind in kinds], criterion)
 
 

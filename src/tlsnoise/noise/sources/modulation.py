@@ -31,6 +31,7 @@ Both are tested against the dense quadratic form ``a^H Cov(w) a / (2 pi n_o)``
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -38,7 +39,7 @@ from numpy.typing import NDArray
 from .data import SourceData
 
 TWO_PI = 2.0 * np.pi
-POLY_TOL = 1e-6  # largest share of sum b^2 beyond a quadratic that a quartic explains (else exact)
+POLY_TOL = 1e-4  # largest share of sum b^2 beyond a quadratic that a quartic explains (else exact)
 PAIRS = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))  # the six lag-product tables
 
 
@@ -115,20 +116,33 @@ class HTables:
     def evaluate(self, H: float, deriv: bool):
         """``(T, dT/dH)`` of every length at ``H``: ``(6, sum (nf + 1))`` each (``dT`` None unless
         ``deriv``)."""
-        i = int(np.clip(np.searchsorted(H_EDGES, H, side="right") - 1, 0, len(H_EDGES) - 2))
-        c = self.coef.get(i)
-        if c is None:
-            c = self._build(i)
-        a, b = H_EDGES[i], H_EDGES[i + 1]
-        x = 2.0 * (H - a) / (b - a) - 1.0
-        t = np.polynomial.chebyshev.chebvander(np.array([x]), H_DEGREE)[0]
-        T = c @ t
-        if not deriv:
-            return T, None
-        # d T_j / dx = j U_{j-1}(x)
-        u = np.zeros(H_DEGREE + 1)
-        u[1:] = np.arange(1, H_DEGREE + 1) * _chebu(x, H_DEGREE - 1)
-        return T, (c @ u) * (2.0 / (b - a))
+        return self.evaluate_many([H], deriv)[0]
+
+    def evaluate_many(self, Hs: list[float], deriv: bool) -> list[tuple[Any, Any]]:
+        """:meth:`evaluate` at each of ``Hs``: the values of one interval of H in one pass over its
+        table (a matrix product with all their Chebyshev vectors)."""
+        out: list[tuple[Any, Any]] = [(None, None)] * len(Hs)
+        where = [int(np.clip(np.searchsorted(H_EDGES, H, side="right") - 1, 0, len(H_EDGES) - 2)) for H in Hs]
+        for i in sorted(set(where)):
+            c = self.coef.get(i)
+            if c is None:
+                c = self._build(i)
+            a, b = H_EDGES[i], H_EDGES[i + 1]
+            js = [j for j, w in enumerate(where) if w == i]
+            vecs = []
+            for j in js:
+                x = 2.0 * (Hs[j] - a) / (b - a) - 1.0
+                vecs.append(np.polynomial.chebyshev.chebvander(np.array([x]), H_DEGREE)[0])
+                if deriv:
+                    # d T_j / dx = j U_{j-1}(x)
+                    u = np.zeros(H_DEGREE + 1)
+                    u[1:] = np.arange(1, H_DEGREE + 1) * _chebu(x, H_DEGREE - 1)
+                    vecs.append(u * (2.0 / (b - a)))
+            R = c @ np.stack(vecs, axis=1)  # (6, columns, vectors)
+            step = 2 if deriv else 1
+            for q, j in enumerate(js):
+                out[j] = (R[:, :, step * q], R[:, :, step * q + 1] if deriv else None)
+        return out
 
 
 def _chebu(x: float, n: int) -> NDArray[np.float64]:
@@ -303,22 +317,30 @@ class Design:
         if d.log_int is not None:
             expo = expo + b * d.log_int
         v = d.B[:, 0] * np.exp(expo)
-        seg = d.seg
-        k = d.lengths.size
-        pw = (np.ones(d.m), self.x, self.x * self.x)
-
-        def coef(u):
-            m_ = np.stack([np.bincount(seg, u * p, k) for p in pw], axis=1)
-            return np.einsum("jpq,jq->jp", self.ginv, m_)
-
-        beta = coef(v)
-        A0 = np.bincount(seg, v * v, k)
-        if not deriv:
-            return beta, A0, None
         li = d.log_int if d.log_int is not None else np.zeros(d.m)
-        dbeta = (coef(v * d.log_inc), coef(v * li))
-        dA0 = (np.bincount(seg, 2.0 * v * v * d.log_inc, k), np.bincount(seg, 2.0 * v * v * li, k))
-        return beta, A0, (dbeta, dA0, v)
+        # every per-segment sum in one pass: the columns v x^p (and v log_inc x^p, v log_int x^p), v^2
+        # (and 2 v^2 log_inc, 2 v^2 log_int), summed over the contiguous segments
+        us = [v, v * d.log_inc, v * li] if deriv else [v]
+        cols = [u * p for u in us for p in (1.0, self.x, self.x * self.x)]
+        vv = v * v
+        cols += [vv] + ([2.0 * vv * d.log_inc, 2.0 * vv * li] if deriv else [])
+        S = segment_sums(np.stack(cols), d.starts, d.lengths)
+        beta_all = [np.einsum("jpq,jq->jp", self.ginv, S[:, 3 * i : 3 * i + 3]) for i in range(len(us))]
+        A0 = S[:, 3 * len(us)]
+        if not deriv:
+            return beta_all[0], A0, None
+        dA0 = (S[:, 3 * len(us) + 1], S[:, 3 * len(us) + 2])
+        return beta_all[0], A0, ((beta_all[1], beta_all[2]), dA0, v)
+
+
+def segment_sums(X: NDArray[np.float64], starts: NDArray[np.int64], lengths: NDArray[np.int64]):
+    """``(k, q)``: the sums of each row of ``X`` ``(q, m)`` over each contiguous segment (``starts``,
+    ``lengths``; segments follow each other without gaps, as in a
+    :class:`~tlsnoise.noise.sources.data.SourceData`)."""
+    if lengths.size and lengths.min() > 0:
+        return np.add.reduceat(X, starts, axis=1).T
+    seg = np.repeat(np.arange(lengths.size), lengths)
+    return np.stack([np.bincount(seg, x, lengths.size) for x in X], axis=1)
 
 
 def pair_coefficients(b1: NDArray[np.float64], b2: NDArray[np.float64] | None = None) -> NDArray[np.float64]:

@@ -264,7 +264,8 @@ class SpectralModel:
             dGr = {"k": np.empty(nrow), "b": np.empty(nrow)}
         # the polynomial segments: one batched product per length of every coefficient set with its
         # table (values, H-derivatives, and the range's kappa/b derivatives)
-        tabs = {s: des.htab.evaluate(float(H[s]), deriv) for s in srcs if s != "x" or need_x}
+        tab_src = [s for s in srcs if s != "x" or need_x]
+        tabs = dict(zip(tab_src, des.htab.evaluate_many([float(H[s]) for s in tab_src], deriv), strict=True))
         keys = [(s, coefs[s], tabs[s][0]) for s in tabs]
         if deriv:
             keys += [("d" + s, coefs[s], tabs[s][1]) for s in tabs]
@@ -289,6 +290,8 @@ class SpectralModel:
                 v_all = d.B[:, 0] * _range_factor(d, kappa, b)  # once per evaluation
                 li = d.log_int if d.log_int is not None else np.zeros(d.m)
             names = [s for s in srcs if s != "x" or need_x]
+            if dGr is not None:  # the modulation's kappa and b derivatives, once per evaluation
+                v_inc, v_li = v_all * d.log_inc, v_all * li
             for g in des.lag:
                 if varying_r:
                     mod = np.where(g.mask > 0, v_all[g.idx], 0.0)
@@ -303,8 +306,8 @@ class SpectralModel:
                     P_st += [prods[s] for s in names]
                     C_st += [dacv[srcs.index(s)] for s in names]
                 if dGr is not None:
-                    mod_k = np.where(g.mask > 0, (v_all * d.log_inc)[g.idx], 0.0)
-                    mod_b = np.where(g.mask > 0, (v_all * li)[g.idx], 0.0)
+                    mod_k = np.where(g.mask > 0, v_inc[g.idx], 0.0)
+                    mod_b = np.where(g.mask > 0, v_li[g.idx], 0.0)
                     P_st += [_xcorr(mod, mod_k), _xcorr(mod, mod_b)]
                     C_st += [acv[0], acv[0]]
                 out = g.expected(np.stack(P_st), np.stack(C_st))  # (q, k, nf + 1)
