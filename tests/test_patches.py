@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -93,10 +94,15 @@ def test_analyze_scene_uses_the_patches_and_writes_targets_toml(tmp_path):
     write_ptx(tmp_path / "room.ptx", scan)
     out = tmp_path / "out"
     args = ["analyze", str(tmp_path / "room.ptx"), "--scene", "--f-laser", "273438", "--min-length", "64"]
-    assert main([*args, "--out", str(out), "--no-report", "--quiet"]) == 0
+    assert main([*args, "--out", str(out), "--quiet"]) == 0
     d = json.loads((out / "result.json").read_text())
     chosen = [p for p in d["scene"]["patches"] if p["chosen"]]
     assert len(chosen) == 3 and len(d["sources"]["sources"]) == 3
+    assert sorted(p["order"] for p in chosen) == [1, 2, 3] and all(p["information_gain"] > 0 for p in chosen)
+    assert d["scene"]["crb_relative_se"]["r"] < 0.3  # the room's walls identify the range noise
+    # the report shows the scan with its patches numbered
+    assert (out / "figures" / "scene.png").stat().st_size > 10_000
+    assert "id='fig-scene'" in (out / "report.html").read_text()
     assert any("curved" in p.get("reason", "") for p in d["scene"]["patches"] if not p["chosen"])
     specs = read_targets(out / "targets.toml")
     assert len(specs) == 3 and all(s.region.plane is not None for s in specs)
@@ -152,3 +158,115 @@ def test_preview_scene_draws_the_patches(tmp_path, capsys):
     assert out.stat().st_size > 10_000 and out.read_bytes()[:4] == b"\x89PNG"
     assert len(doc["candidates"]) == 3 and any("curved" in r["reason"] for r in doc["rejected"])
     assert all(c["flags"].startswith("analyze --scene") for c in doc["candidates"])
+    # what each would identify and which analyze --scene would use (the same choice)
+    assert all(set(c["identifies_alone"]) == {"r", "phi", "lam"} for c in doc["candidates"])
+    assert [c["order"] for c in doc["candidates"] if c["chosen"]] and set(doc["crb_relative_se"]) == {
+        "r",
+        "phi",
+        "lam",
+    }
+    assert (
+        main(
+            [
+                "preview",
+                str(tmp_path / "room.ptx"),
+                "--scene",
+                "--out",
+                str(out),
+                "--force",
+                "--max-patches",
+                "1",
+                "--json",
+            ]
+        )
+        == 0
+    )
+    one = json.loads(capsys.readouterr().out)
+    assert sum(c["chosen"] for c in one["candidates"]) == 1
+    assert any("max-patches 1" in (c["reason"] or "") for c in one["candidates"] if not c["chosen"])
+
+
+ASSUMED = {"r": 0.3e-3, "phi": 1e-5, "lam": 1e-5}
+
+
+def test_the_choice_by_information_agrees_with_the_cramer_rao_bound_of_plan(found):
+    """The patches' informations add (lines independent) and a patch's, computed on every g-th line,
+    scales with the share kept: the chosen set's relative SEs equal the bound source_information
+    (plan's machinery) gives for all the chosen patches' points at once, to 2 %."""
+    from tlsnoise.extraction.choice import choose_patches, patch_data
+    from tlsnoise.noise.sources import combine
+    from tlsnoise.noise.sources.exact import source_information
+
+    scan = room()
+    pats = found.patches
+    ch = choose_patches([(scan, p) for p in pats], ASSUMED, 3)
+    assert sorted(ch.chosen) == [0, 1, 2] and all(ch.gain[i] > 0 for i in ch.chosen)
+    data = combine([patch_data(scan, pats[i], max_points=10**9)[0] for i in ch.chosen])
+    vals = {s: {"sigma": v, "R": 0.5, "H": 0.9} for s, v in ASSUMED.items()}
+    ref = source_information(data, vals)["sources"]
+    for s, v in ASSUMED.items():
+        assert ch.se[s] == pytest.approx(ref[s]["se"]["sigma"] / v, rel=0.02), s  # measured 0.2 %
+
+
+def test_the_first_patch_chosen_is_the_one_that_alone_lowers_the_sigmas_se_most(found):
+    """Greedy: the first choice is the single patch of smallest J (sum of log relative SEs), the
+    order stops at max_patches, and a patch left out says why."""
+    import math
+
+    from tlsnoise.extraction.choice import _relative_se, choose_patches, patch_data, patch_information
+    from tlsnoise.noise.sources.spectral import plausible_widths
+
+    scan = room()
+    pats = found.patches
+    J = []
+    for p in pats:
+        data, share = patch_data(scan, p)
+        F = patch_information(data, ASSUMED, share)
+        se = _relative_se(F, ASSUMED, plausible_widths(data, ASSUMED["r"] ** 2))
+        J.append(sum(math.log(v) for v in se.values()))
+    ch = choose_patches([(scan, p) for p in pats], ASSUMED, 2)
+    assert ch.chosen[0] == int(np.argmin(J)) and len(ch.chosen) == 2
+    left = next(i for i in range(len(pats)) if i not in ch.chosen)
+    assert "max-patches 2" in ch.reasons[left]
+    with pytest.raises(TlsnoiseError) as e:
+        choose_patches([(scan, p) for p in pats], ASSUMED, 0)
+    assert e.value.field == "max_patches"
+
+
+def _curvature_radius(P: np.ndarray) -> float:
+    """The smallest radius of curvature of a quadratic surface fitted to the points ``P`` in their
+    own plane's coordinates (a cylinder of radius R: about R across its axis)."""
+    Q = P - P.mean(axis=0)
+    u = np.linalg.svd(Q, full_matrices=False)[2]
+    a, b, h = Q @ u[0], Q @ u[1], Q @ u[2]
+    A = np.stack([np.ones_like(a), a, b, a * a, a * b, b * b], axis=1)
+    c = np.linalg.lstsq(A, h, rcond=None)[0]
+    K = np.array([[2 * c[3], c[4]], [c[4], 2 * c[5]]])
+    return float(1.0 / np.max(np.abs(np.linalg.eigvalsh(K))))
+
+
+def test_the_real_pump_scan_with_scene_uses_no_cylinder_stripe(tmp_path):
+    """The pump scan (tests/data/e57, written by other software): analyze --scene runs, writes a
+    targets.toml that reads back, and every patch it uses is flat by an independent measure - a
+    quadratic surface fitted to its cells bends with a radius above 2 m (measured 5-126 m; the pump's
+    pipes and casings: 0.07-0.5 m, a pipe's cells give 0.07 m)."""
+    from tlsnoise.cli.main import main
+    from tlsnoise.io import read_scan
+    from tlsnoise.pipeline.targets import read_targets
+
+    e57 = str(Path(__file__).parent / "data" / "e57" / "pumpAVisualReferenceImage.e57")
+    scan = read_scan(e57, 0)
+    pats = find_patches(scan).patches
+    pipe = scan.valid[200:240, 700:900]
+    cc, rr = np.nonzero(pipe)
+    assert _curvature_radius(scan.xyz[cc + 200, rr + 700]) < 0.5  # the measure sees a pipe
+    out = tmp_path / "out"
+    assert main(["analyze", e57, "--scene", "--out", str(out), "--no-report", "--quiet"]) == 0
+    d = json.loads((out / "result.json").read_text())
+    used = [p["patch"] for p in d["scene"]["patches"] if p.get("chosen")]
+    assert used and len(read_targets(out / "targets.toml")) == len(used)
+    for k in used:
+        p = pats[k - 1]
+        assert _curvature_radius(scan.xyz[p.cols, p.rows]) > 2.0, k
+    # and the curved candidates are named with their reason
+    assert any("curved" in p.get("reason", "") for p in d["scene"]["patches"] if not p["chosen"])

@@ -9,7 +9,7 @@ from typing import Any
 
 from ..errors import TlsnoiseError
 from ..units import ARCSEC, MM
-from .options import add_analysis_options, analysis_kwargs, fmt
+from .options import add_analysis_options, analysis_kwargs, fmt, relative_se_text
 from .types import int_at_least
 
 HELP = "scan -> plane -> residual series per line -> noise model, figures and report"
@@ -46,7 +46,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--max-patches",
         type=int_at_least(1),
         default=6,
-        help="with --scene: the largest patches used at most (default 6)",
+        help="with --scene: the patches used at most (default 6), chosen by what each adds to the "
+        "information of the source sigmas at the prior (the Cramer-Rao bound of tlsnoise plan)",
     )
     p.add_argument(
         "--repeat",
@@ -161,12 +162,25 @@ def _print_details(view: list[dict], doc: dict, res: Any, notes: list[str], warn
         print(f"  warning: {w}")
 
 
+def _print_scene(scene: dict) -> None:
+    """One line: the patches found, those chosen (in the order chosen) and the bound at the prior."""
+    pats = [p for p in scene["patches"] if "patch" in p]
+    chosen = sorted((p for p in pats if p["chosen"]), key=lambda p: p["order"])
+    se = scene["crb_relative_se"]
+    print(
+        f"  scene: {len(pats)} planar patch(es) found, {len(chosen)} chosen by the information they add "
+        f"(patch {', '.join(str(p['patch']) for p in chosen)}; targets.toml); Cramer-Rao bound at the "
+        f"prior: relative SE of the sigmas range {relative_se_text(se['r'])}, phi "
+        f"{relative_se_text(se['phi'])}, lam {relative_se_text(se['lam'])}"
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     from ..pipeline.analysis import analyze_file, analyze_targets
     from ..report.outputs import output_folder, write_output_files
 
     kw = analysis_kwargs(args)
-    scene_records = None
+    scene = None
     if args.scene:
         from ..pipeline.targets import scene_targets
 
@@ -178,7 +192,9 @@ def run(args: argparse.Namespace) -> int:
         if not args.scan:
             raise TlsnoiseError("--scene needs one or more scans", field="scan")
         folder = output_folder(args.out, args.force, list(args.scan))  # checked before any work
-        specs, scene_records = scene_targets(list(args.scan), args.scan_index, args.max_patches, kw["origin"])
+        specs, scene, pictures = scene_targets(
+            list(args.scan), args.scan_index, args.max_patches, kw["origin"], prior=kw.get("prior")
+        )
     else:
         specs = target_specs(args, kw["region"])
         if args.repeat and len(specs) < 2:
@@ -194,14 +210,18 @@ def run(args: argparse.Namespace) -> int:
             kw.pop("region")
             res = analyze_targets(specs, progress=prog, repeat=args.repeat, **kw)
         prog("write")
-        extra = None
-        if scene_records is not None:
+        extra = figs = None
+        if scene is not None:
             from ..io.atomic import atomic_write
             from ..pipeline.targets import targets_toml
 
             with atomic_write(folder.path / "targets.toml", "w", encoding="utf-8") as fh:
                 fh.write(targets_toml(specs, Path(args.out)))
-            extra = {"scene": {"patches": scene_records, "targets_file": "targets.toml"}}
+            extra = {"scene": scene}
+            if not args.no_report:
+                from ..report.figures import scene_figures
+
+                figs = scene_figures(pictures, folder.path / "figures")
         paths = write_output_files(
             res,
             folder.path,
@@ -210,6 +230,7 @@ def run(args: argparse.Namespace) -> int:
             figures=not args.no_report,
             svg=args.svg,
             extra=extra,
+            extra_figures=figs,
         )
     paths = {k: folder.final(v) for k, v in paths.items()}
     prog.close()
@@ -226,6 +247,8 @@ def run(args: argparse.Namespace) -> int:
     else:
         f_l = "f_laser unknown (give --preset or --f-laser)"
     print(f"{len(tg)} target(s), {n_pts} points on the plane(s), {f_l}")
+    if scene is not None:
+        _print_scene(scene)
     _print_sources(res)
     # the planes, one line each; the series of the target whose statistics are shown below
     for i, t in enumerate(tg):

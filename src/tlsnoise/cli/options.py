@@ -25,6 +25,11 @@ def fmt(v: Any, spec: str = ".6g") -> str:
     return format(v, spec) if isinstance(v, (int, float)) else str(v)
 
 
+def relative_se_text(v: float) -> str:
+    """A relative standard error as the scene's lines print it: ``0.71 %``, ``> 100 %``."""
+    return "> 100 %" if not v < 1.0 else f"{100 * v:.2g} %"
+
+
 def add_simulation_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("panel and scanner")
     g.add_argument("--preset", default="SH", help="resolution preset (EH, UH, SH, H; default SH)")

@@ -15,7 +15,8 @@ and lengths in metres, as on the command line::
     lam = "30:40"
     plane = "0.0,0.0,-1.0,1.5,0.004"   # optional: within 4 mm of the plane n.x = d (NX,NY,NZ,D,TOL)
 
-:func:`scene_targets` finds the planar patches of scans (``analyze --scene``) and
+:func:`scene_targets` finds the planar patches of scans (``analyze --scene``), chooses among them by
+the information they add to the source parameters (:mod:`tlsnoise.extraction.choice`), and
 :func:`targets_toml` writes them as such a file, re-runnable with ``--targets``.
 """
 
@@ -23,13 +24,22 @@ from __future__ import annotations
 
 import math
 import tomllib
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from ..errors import TlsnoiseError
 from ..units import DEG
 
-__all__ = ["check_table", "parse_targets", "read_targets", "read_toml", "scene_targets", "targets_toml"]
+__all__ = [
+    "check_table",
+    "parse_targets",
+    "read_targets",
+    "read_toml",
+    "scene_patches",
+    "scene_targets",
+    "targets_toml",
+]
 
 SCENE_TOLERANCE_K = 6.0  # a patch's region: within this many of its rms of its plane (at least 2 mm)
 
@@ -175,54 +185,124 @@ def _plane(text: Any, path: str, where: str) -> tuple[tuple[float, float, float]
     return (vals[0], vals[1], vals[2]), vals[3], vals[4]
 
 
-def scene_targets(
-    paths: list[str], scan_index: int = 0, max_patches: int = 6, origin: Any = None, options: Any = None
-) -> tuple[list[Any], list[dict[str, Any]]]:
-    """The planar patches of the scans at ``paths`` as targets (largest first, at most ``max_patches``
-    over all scans): each the cells' column and row window and the points within
-    :data:`SCENE_TOLERANCE_K` rms (at least 2 mm) of its plane; with a record per patch (the chosen
-    and the rejected, with the reason) for ``result.json``."""
+@dataclass(frozen=True)
+class ScenePicture:
+    """What the picture of one scan's patches shows (:func:`tlsnoise.report.figures.preview_figure`):
+    its overview (image, patch cells), each patch's number over all scans and whether it was chosen."""
+
+    path: str
+    overview: Any
+    labels: list[str]
+    chosen: list[bool]
+
+
+def scene_patches(
+    paths: list[str],
+    scan_index: int = 0,
+    max_patches: int = 6,
+    origin: Any = None,
+    options: Any = None,
+    prior: Any = None,
+) -> tuple[list[tuple[str, Any]], Any, list[dict[str, Any]], list[ScenePicture]]:
+    """The planar patches of the scans at ``paths`` (largest first, numbered so over all scans), the
+    choice among them by the information they add to the source parameters at the prior's sigmas
+    (:func:`tlsnoise.extraction.choice.choose_patches`, at most ``max_patches``), the rejected
+    candidates' records and what the picture of each scan shows."""
+    from ..extraction.choice import choose_patches
     from ..extraction.patches import find_patches
-    from ..extraction.roi import Region
+    from ..extraction.roi import region_overview
+    from ..extraction.target import PolarPrior
     from ..io import read_scan
-    from .analysis import TargetSpec
 
     found = []
-    records: list[dict[str, Any]] = []
+    rejected: list[dict[str, Any]] = []
+    views = []
     for path in paths:
         scan = read_scan(path, scan_index, origin=origin)
         search = find_patches(scan, options)
         for p in search.patches:
-            found.append((path, p))
+            found.append((path, scan, p))
         for r in search.rejected:
-            records.append({"scan": str(path), "chosen": False, **r})
+            rejected.append({"scan": str(path), "chosen": False, **r})
+        views.append((str(path), region_overview(scan, scene=search), search.patches))
     if not found:
         raise TlsnoiseError(
             "no planar patch found in the scan(s): give the targets (--targets, or a region)", field="scene"
         )
-    found.sort(key=lambda x: -x[1].n_points)
-    planes = [
-        (tuple(float(x) for x in p.normal), float(p.d), max(SCENE_TOLERANCE_K * p.rms_m, 0.002))
-        for _, p in found[:max_patches]
+    found.sort(key=lambda x: -x[2].n_points)
+    pr = prior or PolarPrior()
+    choice = choose_patches(
+        [(s, p) for _, s, p in found], {"r": pr.range_a, "phi": pr.phi, "lam": pr.lam}, max_patches
+    )
+    number = {id(p): k for k, (_, _, p) in enumerate(found)}
+    pictures = [
+        ScenePicture(
+            path,
+            ov,
+            [str(number[id(p)] + 1) for p in pats],
+            [number[id(p)] in choice.chosen for p in pats],
+        )
+        for path, ov, pats in views
     ]
-    specs = []
+    return [(path, p) for path, _, p in found], choice, rejected, pictures
+
+
+def scene_targets(
+    paths: list[str],
+    scan_index: int = 0,
+    max_patches: int = 6,
+    origin: Any = None,
+    options: Any = None,
+    prior: Any = None,
+) -> tuple[list[Any], dict[str, Any], list[ScenePicture]]:
+    """The planar patches of the scans at ``paths`` chosen as targets (:func:`scene_patches`): each
+    the cells' column and row window and the points within :data:`SCENE_TOLERANCE_K` rms (at least
+    2 mm) of its plane, in the order chosen; and the ``scene`` entry of ``result.json``: a record per
+    patch (the chosen with what they add and identify, the others with the reason), the Cramer-Rao
+    relative SE of each sigma with the chosen set at the assumed noise, the targets file's name; and
+    the pictures of the scans' patches."""
+    from ..extraction.choice import ASSUMED_SHAPE
+    from ..extraction.roi import Region
+    from .analysis import TargetSpec
+
+    found, choice, records, pictures = scene_patches(paths, scan_index, max_patches, origin, options, prior)
+    planes = {
+        k: (tuple(float(x) for x in p.normal), float(p.d), max(SCENE_TOLERANCE_K * p.rms_m, 0.002))
+        for k, (_, p) in enumerate(found)
+        if k in choice.chosen
+    }
     for k, (path, p) in enumerate(found):
-        chosen = k < max_patches
-        rec = {"scan": str(path), "chosen": chosen, "patch": k + 1, **p.to_dict()}
-        if not chosen:
-            rec["reason"] = f"beyond --max-patches {max_patches} (smaller)"
+        rec = {
+            "scan": str(path),
+            "chosen": k in choice.chosen,
+            "patch": k + 1,
+            **p.to_dict(),
+            "identifies_alone": choice.alone[k],
+            "information_gain": choice.gain[k],
+        }
+        if k in choice.chosen:
+            rec["order"] = choice.chosen.index(k) + 1
+        else:
+            rec["reason"] = choice.reasons.get(k, "not chosen")
         records.append(rec)
-        if not chosen:
-            continue
+    specs = []
+    for k in choice.chosen:
+        path, p = found[k]
         region = Region(
             cols=(int(p.cols.min()), int(p.cols.max()) + 1),
             rows=(int(p.rows.min()), int(p.rows.max()) + 1),
             plane=planes[k],
-            # the other patches of the same scan: no point near two planes in two targets
-            exclude=tuple(q for j, q in enumerate(planes) if j != k and found[j][0] == path),
+            # the other chosen patches of the same scan: no point near two planes in two targets
+            exclude=tuple(q for j, q in planes.items() if j != k and found[j][0] == path),
         )
         specs.append(TargetSpec(str(path), region, scan_index, f"{Path(path).name} patch {k + 1}"))
-    return specs, records
+    scene = {
+        "patches": records,
+        "crb_relative_se": choice.se,
+        "assumed": {**choice.assumed, "R": ASSUMED_SHAPE[0], "H": ASSUMED_SHAPE[1]},
+        "targets_file": "targets.toml",
+    }
+    return specs, scene, pictures
 
 
 def targets_toml(specs: list[Any], folder: Path) -> str:

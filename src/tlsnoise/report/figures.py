@@ -36,6 +36,8 @@ EDGE_UNIT = {
 }
 
 FIGURES = {
+    "scene": "The scan with its planar patches numbered (largest first): the ones analyze --scene "
+    "chose in red, the others dashed grey; their cells outlined in white",
     "psd": "Power spectral density of the residuals with the pooled white + fGn fit (log-log)",
     "series": "Residual series of the first lines",
     "along_scan": "R_FN/tot and cut-off frequency along the scan",
@@ -391,12 +393,16 @@ def calibration_figure(cal: dict[str, Any]) -> Figure:
     return fig
 
 
-def preview_figure(ov: Any, title: str = "") -> Figure:
+def preview_figure(
+    ov: Any, title: str = "", labels: list[str] | None = None, chosen: list[bool] | None = None
+) -> Figure:
     """The grid of a scan as an image (columns across, rows along the line), up in the image up in
     the scene (the rows nearest the zenith at the top, whichever way the file orders them), the
     region outlined in white and the candidate planes numbered, with angle ticks in degrees on the
     top (lam of each column) and right (phi of each row) axes; from a
-    :class:`~tlsnoise.extraction.roi.RegionOverview`."""
+    :class:`~tlsnoise.extraction.roi.RegionOverview`.  ``labels``: the candidates' numbers (default
+    1, 2, ...); ``chosen``: per candidate, drawn in red where true, dashed grey where not (the patches
+    ``analyze --scene`` used and left out)."""
     n_cols, n_rows = ov.image.shape
     fig = _figure(figsize=(11, 7))
     ax = fig.subplots()
@@ -415,10 +421,13 @@ def preview_figure(ov: Any, title: str = "") -> Figure:
     fig.colorbar(im, ax=ax, pad=0.13, label="range [m]" if ov.quantity == "range" else "intensity")
     if ov.region is not None and ov.region.any():
         ax.contour(ov.region.T.astype(float), levels=[0.5], colors="white", linewidths=1.2)
-    for i, c in enumerate(ov.candidates, start=1):
+    for i, c in enumerate(ov.candidates):
         (c0, c1), (r0, r1) = c.cols, c.rows
-        ax.add_patch(_rectangle((c0 - 0.5, r0 - 0.5), c1 - c0, r1 - r0))
-        ax.text(c0, r0, f" {i}", color="red", fontsize=14, fontweight="bold", va="top")
+        used = chosen is None or chosen[i]
+        color = "red" if used else "0.55"
+        ax.add_patch(_rectangle((c0 - 0.5, r0 - 0.5), c1 - c0, r1 - r0, color, "-" if used else "--"))
+        label = labels[i] if labels is not None else str(i + 1)
+        ax.text(c0, r0, f" {label}", color=color, fontsize=14, fontweight="bold", va="top")
     phi = np.asarray(ov.phi_of_row, float)
     ok = np.flatnonzero(np.isfinite(phi))
     if ok.size >= 2 and phi[ok[-1]] < phi[ok[0]]:  # row 0 farthest from the zenith: draw it at the bottom
@@ -441,7 +450,24 @@ def preview_figure(ov: Any, title: str = "") -> Figure:
     return fig
 
 
-def _rectangle(xy: tuple[float, float], w: float, h: float) -> Any:
+def scene_figures(pictures: list[Any], out: str | Path) -> dict[str, dict[str, str]]:
+    """The picture of each scan's planar patches (a :class:`~tlsnoise.pipeline.targets.ScenePicture`
+    each) as ``out/scene.png`` (``scene-2.png`` ... for further scans): the figures entry of the
+    report."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    figs = {}
+    for i, pic in enumerate(pictures):
+        name = "scene" if i == 0 else f"scene-{i + 1}"
+        chosen = [lab for lab, c in zip(pic.labels, pic.chosen, strict=True) if c]
+        title = f"{Path(pic.path).name}: planar patches, chosen " + (", ".join(chosen) or "none")
+        fig = preview_figure(pic.overview, title, pic.labels, pic.chosen)
+        save_figure(fig, out / f"{name}.png", "png")
+        figs[name] = {"png": str(out / f"{name}.png")}
+    return figs
+
+
+def _rectangle(xy: tuple[float, float], w: float, h: float, color: str = "red", style: str = "-") -> Any:
     from matplotlib.patches import Rectangle
 
-    return Rectangle(xy, w, h, fill=False, edgecolor="red", linewidth=1.5)
+    return Rectangle(xy, w, h, fill=False, edgecolor=color, linewidth=1.5, linestyle=style)

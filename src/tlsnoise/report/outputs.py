@@ -195,9 +195,12 @@ def write_output_files(
     figures: bool = True,
     svg: bool = False,
     extra: dict[str, Any] | None = None,
+    extra_figures: dict[str, dict[str, str]] | None = None,
 ) -> dict[str, Path]:
     """Write the output files into the folder ``out`` (a staging folder of :func:`output_folder`):
-    ``extra`` keys are added to ``result.json`` (the demo's truth); ``svg`` adds SVG figures."""
+    ``extra`` keys are added to ``result.json`` (the demo's truth); ``svg`` adds SVG figures;
+    ``extra_figures`` are figures already drawn into ``out/figures`` (the scene's patches) that the
+    report shows with its own."""
     from . import write_report
     from .figures import start_figures
 
@@ -216,7 +219,8 @@ def write_output_files(
     try:
         paths = _write_files(result, out, doc, source, command, extra)
         if job is not None:
-            paths["report"] = write_report(doc, out, doc["model"], svg, figures=job.wait())
+            figs = {**(extra_figures or {}), **job.wait()}
+            paths["report"] = write_report(doc, out, doc["model"], svg, figures=figs)
     finally:
         if job is not None:
             job.close()
