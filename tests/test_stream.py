@@ -69,3 +69,21 @@ def test_stream_errors(ptx):
         stream_points(ptx, 0, Region(box=((50.0, 60.0), (0.0, 1.0), (0.0, 1.0))))
     with pytest.raises(TlsnoiseError, match="cannot be streamed"):
         stream_points(ptx, 0, Region(auto_plane=True))
+
+
+def test_several_regions_in_one_pass_are_each_region_streamed_alone(ptx):
+    """stream_regions (the targets of one scan read together): each region's points, summary and
+    metadata equal stream_points of that region alone; a region without a point gives None."""
+    from tlsnoise.pipeline.stream import stream_regions
+
+    regions = [Region(cols=(3, 60)), None, Region(rows=(10, 40), cols=(50, 90)), Region(cols=(5000, 5001))]
+    together = stream_regions(ptx, 0, regions, chunk=16)
+    assert together[3] is None
+    for region, got in zip(regions[:3], together[:3], strict=True):
+        pts, info, meta = stream_points(ptx, 0, region, chunk=16)
+        np.testing.assert_array_equal(got[0].cols, pts.cols)
+        np.testing.assert_array_equal(got[0].rows, pts.rows)
+        np.testing.assert_array_equal(got[0].xyz, pts.xyz)
+        assert got[1] == info and repr(got[2]) == repr(meta)
+    with pytest.raises(TlsnoiseError):
+        stream_points(ptx, 0, regions[3])

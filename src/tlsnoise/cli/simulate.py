@@ -16,10 +16,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     sc = p.add_argument_group("a scene instead of a panel")
     sc.add_argument(
         "--scene",
-        choices=["room", "hall"],
+        choices=["room", "hall", "facade"],
         default=None,
-        help="several planes in one scan: a room (8 x 6 x 3 m, a pillar) or a hall (18 x 12 x 9.5 m); "
-        "the panel options are then ignored, the noise options apply",
+        help="several planes in one scan: a room (8 x 6 x 3 m, a pillar), a hall (18 x 12 x 9.5 m) or a "
+        "facade (25 m away, recessed windows, the ground); the panel options are then ignored, the "
+        "noise options apply",
     )
     sc.add_argument(
         "--window",
@@ -27,7 +28,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="LAM0:LAM1,PHI0:PHI1",
         help="with --scene: the horizontal and zenith angles scanned [deg] (default: room -20:20,70:125; "
         "hall 18:30,50:105, the front wall at 15.8-18 m, a side wall at 60-71 degrees incidence, floor "
-        "and ceiling)",
+        "and ceiling; facade -10:10,70:95)",
     )
     p.add_argument(
         "--precision", type=int_at_least(0, 12), default=6, help="decimals in the PTX file (default 6)"

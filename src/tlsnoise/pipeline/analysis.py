@@ -518,10 +518,18 @@ def analyze_targets(
             warnings.warn(f"target '{nm}' ({t.path}): {w.message}", w.category, stacklevel=3)
         return out
 
-    # 1. every target's points and plane (and the laser frequency checked before any fit)
+    # 1. every target's points and plane (and the laser frequency checked before any fit); the
+    # targets of one PTX scan in one pass over the file
+    say("read")
+    shared = _streamed_together(targets, origin)
     read = []
-    for t, nm in zip(targets, names, strict=True):
-        say("read")
+    for i, (t, nm) in enumerate(zip(targets, names, strict=True)):
+        if i in shared:
+            got = shared[i]
+            if got is None:
+                named(nm, t, lambda: _raise_empty())
+            read.append((*got, None))
+            continue
         read.append(
             named(
                 nm,
@@ -642,6 +650,38 @@ def analyze_targets(
     )
 
     return replace(first, options=options, sources=fit, source_error=err, targets=summaries)
+
+
+def _raise_empty() -> None:
+    raise TlsnoiseError("the region of interest holds no valid point", field="region")
+
+
+def _streamed_together(targets: list[TargetSpec], origin: Any) -> dict[int, Any]:
+    """The points of the targets that share a PTX scan with another target, each scan streamed once
+    (:func:`~tlsnoise.pipeline.stream.stream_regions`): ``{target index: (points, summary, meta) or
+    None}``; targets alone on their scan, of other formats or with an automatic region are read by
+    :func:`read_points`."""
+    from ..io import check_file, detect_format, unchanged_while_read
+    from .stream import stream_regions
+
+    if origin is not None:
+        return {}
+    groups: dict[tuple[str, int], list[int]] = {}
+    for i, t in enumerate(targets):
+        if t.region is not None and t.region.auto_plane:
+            continue
+        groups.setdefault((str(Path(t.path).resolve()), t.scan_index), []).append(i)
+    out: dict[int, Any] = {}
+    for (path, index), idx in groups.items():
+        if len(idx) < 2:
+            continue
+        check_file(path)
+        if detect_format(path) != "ptx":
+            continue
+        with unchanged_while_read(path):
+            got = stream_regions(path, index, [targets[i].region for i in idx])
+        out.update(zip(idx, got, strict=True))
+    return out
 
 
 def laser_frequency(f_laser: float | None, meta: ScanMeta, info: dict[str, Any]) -> tuple[float | None, str]:

@@ -19,7 +19,7 @@ from ..extraction.target import Points
 from ..io.ptx import iter_ptx_columns
 from ..scan import ScanMeta, extent_dict, extents, merge_extents, summary_dict
 
-__all__ = ["stream_points"]
+__all__ = ["stream_points", "stream_regions"]
 
 
 def stream_points(
@@ -44,11 +44,25 @@ def stream_points(
         :class:`~tlsnoise.extraction.target.Points`, the dict of :func:`tlsnoise.scan.summarize`, the
         :class:`~tlsnoise.scan.ScanMeta` of the scan.
     """
-    if region is not None and region.auto_plane:
-        raise TlsnoiseError("the automatic plane region cannot be streamed", field="auto_plane")
-    cols: list[np.ndarray] = []
-    rows: list[np.ndarray] = []
-    xyz: list[np.ndarray] = []
+    out = stream_regions(path, scan_index, [region], chunk)[0]
+    if out is None:
+        raise TlsnoiseError("the region of interest holds no valid point", field="region")
+    return out
+
+
+def stream_regions(
+    path: str | Path, scan_index: int, regions: list[Region | None], chunk: int = 256
+) -> list[tuple[Points, dict[str, Any], ScanMeta] | None]:
+    """:func:`stream_points` for several regions of one scan in one pass over the file (the targets
+    of ``analyze --scene`` or of a targets file on one scan): one ``(points, summary, meta)`` per
+    region, in order, ``None`` for a region that holds no valid point."""
+    for region in regions:
+        if region is not None and region.auto_plane:
+            raise TlsnoiseError("the automatic plane region cannot be streamed", field="auto_plane")
+    k = len(regions)
+    cols: list[list[np.ndarray]] = [[] for _ in range(k)]
+    rows: list[list[np.ndarray]] = [[] for _ in range(k)]
+    xyz: list[list[np.ndarray]] = [[] for _ in range(k)]
     meta = None
     n_cols = n_rows = n_valid = 0
     steps = (float("nan"), float("nan"))
@@ -75,22 +89,24 @@ def stream_points(
         if r.size:
             rmin, rmax = min(rmin, float(r.min())), max(rmax, float(r.max()))
         ext = merge_extents(ext, extents(block))
-        mask = criteria_mask(block, region, col0)
-        c, rw = np.nonzero(mask)
-        cols.append((c + col0).astype(np.int32))
-        rows.append(rw.astype(np.int32))
-        xyz.append(block.xyz[c, rw])
+        for j, region in enumerate(regions):
+            mask = criteria_mask(block, region, col0)
+            c, rw = np.nonzero(mask)
+            cols[j].append((c + col0).astype(np.int32))
+            rows[j].append(rw.astype(np.int32))
+            xyz[j].append(block.xyz[c, rw])
     if meta is None:
         raise TlsnoiseError(f"scan index {scan_index} out of range (file holds {n_scans})", path=path)
-    pts = Points(
-        (n_cols, n_rows),
-        np.concatenate(cols),
-        np.concatenate(rows),
-        np.concatenate(xyz) if xyz else np.zeros((0, 3)),
-    )
-    if pts.size == 0:
-        raise TlsnoiseError("the region of interest holds no valid point", field="region")
     rng = (rmin, rmax) if n_valid else (None, None)
     info = summary_dict(meta, n_cols, n_rows, n_valid, steps[0], steps[1], rng)
     info.update(extent_dict(ext))
-    return pts, info, meta
+    out = []
+    for j in range(k):
+        pts = Points(
+            (n_cols, n_rows),
+            np.concatenate(cols[j]),
+            np.concatenate(rows[j]),
+            np.concatenate(xyz[j]) if xyz[j] else np.zeros((0, 3)),
+        )
+        out.append((pts, dict(info), meta) if pts.size else None)
+    return out

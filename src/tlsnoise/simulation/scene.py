@@ -1,7 +1,9 @@
 """Simulated scenes: several planes (and a pillar) in one scan, for the patch finder and ``--scene``.
 
 The scanner stands at the origin of a room (``"room"``: a 8 x 6 m box, 1.5 m above its floor, 1.5 m
-below its ceiling, a pillar of radius 0.3 m in front of the front wall) or a hall (``"hall"``: a
+below its ceiling, a pillar of radius 0.3 m in front of the front wall), a facade (``"facade"``: a
+wall 25 m away, 30 m wide, with two rows of six windows recessed by 0.25 m, and the ground before
+it; open sky beside and above) or a hall (``"hall"``: a
 18 x 12 x 9.5 m box, the scanner 1.5 m above the floor, 3 m from the back wall, on the centre line, no
 pillar).  The grid covers a window of
 horizontal angles ``lam`` and zenith angles ``phi`` at the preset's angular step; every ray hits the
@@ -34,6 +36,22 @@ __all__ = ["SCENES", "WINDOWS", "SceneScenario", "simulate_scene"]
 SCENES: dict[str, dict[str, Any]] = {
     "room": {"box": (-4.0, 4.0, -3.0, 3.0, -1.5, 1.5), "pillars": ((2.5, -0.8, 0.3),)},
     "hall": {"box": (-3.0, 15.0, -6.0, 6.0, -1.5, 8.0), "pillars": ()},
+    # a facade 25 m away (30 m wide, 13.6 m high) with two rows of windows recessed by 0.25 m, the
+    # ground in front of it; open sky above and beside (no return)
+    "facade": {
+        "box": None,
+        "pillars": (),
+        "quads": (
+            # (axis, position, (first other axis, lo, hi), (second other axis, lo, hi))
+            (2, -1.6, (0, 0.0, 25.0), (1, -20.0, 20.0)),
+            (0, 25.0, (1, -15.0, 15.0), (2, -1.6, 12.0)),
+        ),
+        "holes": tuple(  # the windows: holes in the wall, their panes 0.25 m behind it
+            (0, 25.0, 25.25, (1, y, y + 2.0), (2, z, z + 2.0))
+            for y in (-13.0, -8.0, -3.0, 2.0, 7.0, 12.0)
+            for z in (1.0, 6.0)
+        ),
+    },
 }
 # the window scanned when none is given: (lam0, lam1), (phi0, phi1) [deg]; the hall's sees the front wall
 # at 15.8-18 m, the side wall at 12-18 m and 60-71 degrees incidence, the floor at 75-85 and the ceiling at
@@ -41,6 +59,7 @@ SCENES: dict[str, dict[str, Any]] = {
 WINDOWS: dict[str, tuple[tuple[float, float], tuple[float, float]]] = {
     "room": ((-20.0, 20.0), (70.0, 125.0)),
     "hall": ((18.0, 30.0), (50.0, 105.0)),
+    "facade": ((-10.0, 10.0), (70.0, 95.0)),
 }
 BYTES_PER_CELL = 400
 
@@ -76,18 +95,36 @@ class SceneScenario:
 
 def _hits(u: NDArray[np.float64], scene: dict[str, Any]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Distance along every unit ray ``u`` to the nearest surface, and that surface's unit normal."""
-    x0, x1, y0, y1, z0, z1 = scene["box"]
     t = np.full(u.shape[:-1], np.inf)
     nrm = np.zeros(u.shape)
+
+    def plane_hit(axis, pos, *bounds, outside=()):
+        nonlocal t, nrm
+        tt = pos / u[..., axis]
+        hit = (tt > 0) & (tt < t)
+        for ax, lo, hi in bounds:
+            c = tt * u[..., ax]
+            hit &= (c >= lo) & (c <= hi)
+        for ax1, lo1, hi1, ax2, lo2, hi2 in outside:  # holes in the plane
+            c1, c2 = tt * u[..., ax1], tt * u[..., ax2]
+            hit &= ~((c1 > lo1) & (c1 < hi1) & (c2 > lo2) & (c2 < hi2))
+        t = np.where(hit, tt, t)
+        e = np.zeros(3)
+        e[axis] = 1.0 if pos > 0 else -1.0
+        nrm = np.where(hit[..., None], e, nrm)
+
     with np.errstate(divide="ignore", invalid="ignore"):
-        for axis, lo, hi in ((0, x0, x1), (1, y0, y1), (2, z0, z1)):
-            for wall, sign in ((hi, 1.0), (lo, -1.0)):
-                tt = wall / u[..., axis]
-                hit = (tt > 0) & (tt < t)
-                t = np.where(hit, tt, t)
-                e = np.zeros(3)
-                e[axis] = sign
-                nrm = np.where(hit[..., None], e, nrm)
+        if scene.get("box") is not None:
+            x0, x1, y0, y1, z0, z1 = scene["box"]
+            for axis, lo, hi in ((0, x0, x1), (1, y0, y1), (2, z0, z1)):
+                for wall in (hi, lo):
+                    plane_hit(axis, wall)
+        holes = scene.get("holes", ())
+        for axis, pos, b1, b2 in scene.get("quads", ()):
+            cut = tuple((*h[3], *h[4]) for h in holes if h[0] == axis and h[1] == pos)
+            plane_hit(axis, pos, b1, b2, outside=cut)
+        for axis, _, pane, b1, b2 in holes:  # the window panes behind the holes
+            plane_hit(axis, pane, b1, b2)
         for cx, cy, R in scene["pillars"]:
             a = u[..., 0] ** 2 + u[..., 1] ** 2
             b = -2 * (u[..., 0] * cx + u[..., 1] * cy)
