@@ -61,7 +61,7 @@ SCENES = {
         "facade",
         "SH",
         [],
-        "a facade 25 m away with two rows of recessed windows and the ground before it, -10:10 x "
+        "a facade 25 m away with three rows of recessed windows and the ground before it, -10:10 x "
         "70:95 degrees, SH",
     ),
 }

@@ -2,8 +2,8 @@
 
 The scanner stands at the origin of a room (``"room"``: a 8 x 6 m box, 1.5 m above its floor, 1.5 m
 below its ceiling, a pillar of radius 0.3 m in front of the front wall), a facade (``"facade"``: a
-wall 25 m away, 30 m wide, with two rows of six windows recessed by 0.25 m, and the ground before
-it; open sky beside and above) or a hall (``"hall"``: a
+wall 25 m away, 30 m wide, with three rows of six windows, each recessed by its own depth (0.15 to
+0.49 m), and the ground before it; open sky beside and above) or a hall (``"hall"``: a
 18 x 12 x 9.5 m box, the scanner 1.5 m above the floor, 3 m from the back wall, on the centre line, no
 pillar).  The grid covers a window of
 horizontal angles ``lam`` and zenith angles ``phi`` at the preset's angular step; every ray hits the
@@ -36,8 +36,8 @@ __all__ = ["SCENES", "WINDOWS", "SceneScenario", "simulate_scene"]
 SCENES: dict[str, dict[str, Any]] = {
     "room": {"box": (-4.0, 4.0, -3.0, 3.0, -1.5, 1.5), "pillars": ((2.5, -0.8, 0.3),)},
     "hall": {"box": (-3.0, 15.0, -6.0, 6.0, -1.5, 8.0), "pillars": ()},
-    # a facade 25 m away (30 m wide, 13.6 m high) with two rows of windows recessed by 0.25 m, the
-    # ground in front of it; open sky above and beside (no return)
+    # a facade 25 m away (30 m wide, 13.6 m high) with three rows of six windows, each recessed by its
+    # own depth (0.15-0.49 m: eighteen planes), the ground in front of it; open sky above and beside
     "facade": {
         "box": None,
         "pillars": (),
@@ -46,10 +46,10 @@ SCENES: dict[str, dict[str, Any]] = {
             (2, -1.6, (0, 0.0, 25.0), (1, -20.0, 20.0)),
             (0, 25.0, (1, -15.0, 15.0), (2, -1.6, 12.0)),
         ),
-        "holes": tuple(  # the windows: holes in the wall, their panes 0.25 m behind it
-            (0, 25.0, 25.25, (1, y, y + 2.0), (2, z, z + 2.0))
-            for y in (-13.0, -8.0, -3.0, 2.0, 7.0, 12.0)
-            for z in (1.0, 6.0)
+        "holes": tuple(  # the windows: holes in the wall, their panes behind it
+            (0, 25.0, 25.15 + 0.02 * (6 * k + j), (1, y, y + 2.0), (2, z, z + 2.0))
+            for k, z in enumerate((1.0, 5.0, 9.0))
+            for j, y in enumerate((-13.0, -8.0, -3.0, 2.0, 7.0, 12.0))
         ),
     },
 }
