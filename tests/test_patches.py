@@ -270,3 +270,30 @@ def test_the_real_pump_scan_with_scene_uses_no_cylinder_stripe(tmp_path):
         assert _curvature_radius(scan.xyz[p.cols, p.rows]) > 2.0, k
     # and the curved candidates are named with their reason
     assert any("curved" in p.get("reason", "") for p in d["scene"]["patches"] if not p["chosen"])
+
+
+def test_the_closed_form_eigenpair_equals_eigh():
+    """local_planes' smallest eigenvalue and its eigenvector in closed form against numpy's eigh, on
+    random, nearly planar (eigenvalues 1e-7 against 1e-4) and degenerate (isotropic, line-like)
+    covariances: eigenvalues to 1e-12 of the largest, vectors to 1e-9 (up to sign)."""
+    from tlsnoise.extraction.patches import smallest_eigenpair
+
+    rng = np.random.default_rng(3)
+    A = rng.standard_normal((5000, 3, 3))
+    U = np.linalg.qr(rng.standard_normal((5000, 3, 3)))[0]
+    D = np.zeros((5000, 3, 3))
+    D[:, 0, 0] = 1e-7
+    D[:, 1, 1], D[:, 2, 2] = rng.uniform(1e-4, 1e-3, (2, 5000))
+    line = np.zeros((3, 3, 3))
+    line[:, 0, 0] = 1.0  # one direction only: the two smallest eigenvalues equal (0)
+    mats = np.concatenate(
+        [A @ A.transpose(0, 2, 1), U @ D @ U.transpose(0, 2, 1), np.eye(3)[None] * [[[1.0]]], line]
+    )
+    lam, tr, vec = smallest_eigenpair(mats)
+    ev, v = np.linalg.eigh(mats)
+    np.testing.assert_allclose(lam, np.clip(ev[:, 0], 0, None), atol=1e-12 * float(ev[:, -1].max()), rtol=0)
+    np.testing.assert_allclose(tr, ev.sum(axis=1), rtol=1e-12)
+    simple = (ev[:, 1] - ev[:, 0]) > 1e-6 * (ev[:, -1] - ev[:, 0] + 1e-300)
+    assert simple.sum() >= 10_000 - 10
+    np.testing.assert_allclose(np.abs(np.sum(vec * v[:, :, 0], axis=1))[simple], 1.0, atol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(vec, axis=1), 1.0, atol=1e-12)

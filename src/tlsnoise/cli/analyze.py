@@ -180,7 +180,7 @@ def run(args: argparse.Namespace) -> int:
     from ..report.outputs import output_folder, write_output_files
 
     kw = analysis_kwargs(args)
-    scene = None
+    scene = scans = None
     if args.scene:
         from ..pipeline.targets import scene_targets
 
@@ -192,7 +192,7 @@ def run(args: argparse.Namespace) -> int:
         if not args.scan:
             raise TlsnoiseError("--scene needs one or more scans", field="scan")
         folder = output_folder(args.out, args.force, list(args.scan))  # checked before any work
-        specs, scene, pictures = scene_targets(
+        specs, scene, pictures, scans = scene_targets(
             list(args.scan), args.scan_index, args.max_patches, kw["origin"], prior=kw.get("prior")
         )
     else:
@@ -208,7 +208,7 @@ def run(args: argparse.Namespace) -> int:
             res = analyze_file(specs[0].path, args.scan_index, progress=prog, **kw)
         else:
             kw.pop("region")
-            res = analyze_targets(specs, progress=prog, repeat=args.repeat, **kw)
+            res = analyze_targets(specs, progress=prog, repeat=args.repeat, scans=scans, **kw)
         prog("write")
         extra = figs = None
         if scene is not None:

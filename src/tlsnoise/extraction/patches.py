@@ -37,7 +37,9 @@ from numpy.typing import NDArray
 from ..errors import TlsnoiseError
 from ..scan import Scan
 
-__all__ = ["Patch", "PatchOptions", "PatchSearch", "find_patches", "local_planes"]
+__all__ = ["Patch", "PatchOptions", "PatchSearch", "find_patches", "local_planes", "smallest_eigenpair"]
+
+EIGEN_BLOCK = 1 << 20  # cells per block of the local planes' eigenpairs
 
 
 @dataclass(frozen=True)
@@ -143,16 +145,63 @@ def local_planes(
         for j in range(i, 3):
             m = uniform_filter(X[..., i] * X[..., j], window, mode="constant") / safe
             C[..., i, j] = C[..., j, i] = m - mean[..., i] * mean[..., j]
-    C[~ok] = np.eye(3)
-    ev, vec = np.linalg.eigh(C)
-    ev = np.clip(ev, 0.0, None)
-    normal = vec[..., :, 0]
+    del X, mean
+    # the eigenpairs of the cells with a local plane, in blocks (the closed form's temporaries stay
+    # small); elsewhere no plane: surface variation 1/3 (isotropic), rms 0, no normal
+    lam0 = np.zeros(valid.shape)
+    trace = np.ones(valid.shape)
+    normal = np.zeros((*valid.shape, 3))
+    where = np.flatnonzero(ok.ravel())
+    Cf = C.reshape(-1, 3, 3)
+    l0, tr, nv = lam0.reshape(-1), trace.reshape(-1), normal.reshape(-1, 3)
+    for a in range(0, where.size, EIGEN_BLOCK):
+        idx = where[a : a + EIGEN_BLOCK]
+        l0[idx], tr[idx], nv[idx] = smallest_eigenpair(Cf[idx])
+    l0[~ok.ravel()] = 1.0 / 3.0
+    del C, Cf
     # the normal points away from the scanner (x . n >= 0)
     flip = np.sum(normal * xyz, axis=-1) < 0
     normal = np.where(flip[..., None], -normal, normal)
-    var = ev[..., 0] / np.maximum(ev.sum(axis=-1), 1e-300)
-    rms = np.sqrt(ev[..., 0])
+    var = lam0 / np.maximum(trace, 1e-300)
+    rms = np.where(ok, np.sqrt(lam0), 0.0)
     return normal, var, rms, ok
+
+
+def smallest_eigenpair(C: NDArray[np.float64]) -> tuple[NDArray, NDArray, NDArray]:
+    """Smallest eigenvalue (clipped at 0), trace and unit eigenvector of symmetric 3 x 3 matrices
+    ``C`` ``(..., 3, 3)``, in closed form (the trigonometric solution of the characteristic cubic,
+    Smith 1961; the eigenvector as the largest cross product of two rows of ``C - lambda I``);
+    where the smallest eigenvalue is not simple (isotropic or line-like windows, no plane), the
+    vector is that of :func:`numpy.linalg.eigh`.  Tested against ``eigh``."""
+    c00, c11, c22 = C[..., 0, 0], C[..., 1, 1], C[..., 2, 2]
+    c01, c02, c12 = C[..., 0, 1], C[..., 0, 2], C[..., 1, 2]
+    q = (c00 + c11 + c22) / 3.0
+    p1 = c01 * c01 + c02 * c02 + c12 * c12
+    p2 = (c00 - q) ** 2 + (c11 - q) ** 2 + (c22 - q) ** 2 + 2.0 * p1
+    p = np.sqrt(p2 / 6.0)
+    safe = np.where(p > 0, p, 1.0)
+    b00, b11, b22 = (c00 - q) / safe, (c11 - q) / safe, (c22 - q) / safe
+    b01, b02, b12 = c01 / safe, c02 / safe, c12 / safe
+    det = b00 * (b11 * b22 - b12 * b12) - b01 * (b01 * b22 - b12 * b02) + b02 * (b01 * b12 - b11 * b02)
+    ang = np.arccos(np.clip(det / 2.0, -1.0, 1.0)) / 3.0
+    lam_min = np.where(p > 0, q + 2.0 * p * np.cos(ang + 2.0 * np.pi / 3.0), q)
+    lam_mid = np.where(p > 0, q + 2.0 * p * np.cos(ang - 2.0 * np.pi / 3.0), q)
+    # rows of C - lambda I; the eigenvector is orthogonal to all of them
+    r0 = np.stack([c00 - lam_min, c01, c02], -1)
+    r1 = np.stack([c01, c11 - lam_min, c12], -1)
+    r2 = np.stack([c02, c12, c22 - lam_min], -1)
+    cands = [np.cross(r0, r1), np.cross(r0, r2), np.cross(r1, r2)]
+    norms = np.stack([np.linalg.norm(v, axis=-1) for v in cands], -1)
+    best = np.argmax(norms, axis=-1)
+    vec = np.choose(best[..., None], cands)
+    nb = np.take_along_axis(norms, best[..., None], -1)[..., 0]
+    vec = vec / np.where(nb > 0, nb, 1.0)[..., None]
+    # not simple (the two smallest eigenvalues within 1e-6 of the spread), or no cross product: eigh
+    bad = ~((lam_mid - lam_min) > 1e-6 * np.maximum(2.0 * p, 1e-300)) | ~(nb > 0)
+    if bad.any():
+        _, v = np.linalg.eigh(C[bad])
+        vec[bad] = v[..., :, 0]
+    return np.clip(lam_min, 0.0, None), 3.0 * q, vec
 
 
 def _plane(P: NDArray[np.float64]) -> tuple[NDArray[np.float64], float, float, NDArray[np.float64], NDArray]:

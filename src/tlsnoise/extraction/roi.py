@@ -10,6 +10,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import TlsnoiseError
+from ..geometry.polar import cartesian_to_polar
 from ..scan import Scan
 
 __all__ = [
@@ -92,43 +93,48 @@ def region_mask(scan: Scan, region: Region | None = None, seed: int = 0) -> NDAr
 
 def criteria_mask(scan: Scan, region: Region | None = None, col0: int = 0) -> NDArray[np.bool_]:
     """Valid cells that meet the windows and the box of ``region`` (not the automatic plane), for a
-    scan or a block of columns starting at column ``col0`` (as streamed); may be empty."""
+    scan or a block of columns starting at column ``col0`` (as streamed); may be empty.  The angle,
+    box and plane criteria are evaluated inside the column and row windows only (a patch's region
+    costs its window, not the scan)."""
     mask = scan.valid.copy()
     if region is None or region.is_empty():
         return mask
+    cs, rs = slice(0, scan.n_cols), slice(0, scan.n_rows)
     if region.cols is not None:
         a, b = region.cols
         if not (0 <= a < b):
             raise TlsnoiseError(
                 f"column window must satisfy 0 <= start < stop, got {region.cols}", field="cols"
             )
-        c = np.arange(col0, col0 + scan.n_cols)
-        mask &= ((c >= a) & (c < b))[:, None]
+        cs = slice(min(max(a - col0, 0), scan.n_cols), min(max(b - col0, 0), scan.n_cols))
     if region.rows is not None:
         a, b = region.rows
         if not (0 <= a < b):
             raise TlsnoiseError(f"row window must satisfy 0 <= start < stop, got {region.rows}", field="rows")
-        keep = np.zeros(scan.n_rows, bool)
-        keep[a:b] = True
-        mask &= keep[None, :]
+        rs = slice(min(a, scan.n_rows), min(b, scan.n_rows))
+    out = np.zeros_like(mask)
+    sub = mask[cs, rs]
+    if sub.size == 0:
+        return out
+    xyz = scan.xyz[cs, rs]
     with np.errstate(invalid="ignore"):
+        if region.phi is not None or region.lam is not None:
+            _, phi, lam = cartesian_to_polar(xyz)
         if region.phi is not None:
             lo, hi = region.phi
-            mask &= (scan.phi >= lo) & (scan.phi <= hi)
+            sub &= (phi >= lo) & (phi <= hi)
         if region.lam is not None:
             lo, hi = region.lam
-            lam = scan.lam
             if lo <= hi:
-                mask &= (lam >= lo) & (lam <= hi)
+                sub &= (lam >= lo) & (lam <= hi)
             else:  # window through +-pi
-                mask &= (lam >= lo) | (lam <= hi)
-            del lam
+                sub &= (lam >= lo) | (lam <= hi)
         if region.box is not None:
             for axis, (lo, hi) in enumerate(region.box):
                 if not lo < hi:
                     raise TlsnoiseError(f"box limits must satisfy min < max, got {(lo, hi)}", field="box")
-                c = scan.xyz[..., axis]
-                mask &= (c >= lo) & (c <= hi)
+                c = xyz[..., axis]
+                sub &= (c >= lo) & (c <= hi)
         if region.plane is not None:
             n, d, tol = region.plane
             n = np.asarray(n, float)
@@ -136,10 +142,11 @@ def criteria_mask(scan: Scan, region: Region | None = None, col0: int = 0) -> ND
                 raise TlsnoiseError(
                     f"expected a unit normal and a tolerance > 0, got {region.plane}", field="plane"
                 )
-            mask &= np.abs(scan.xyz @ n - d) <= tol
+            sub &= np.abs(xyz @ n - d) <= tol
         for n, d, tol in region.exclude:
-            mask &= np.abs(scan.xyz @ np.asarray(n, float) - d) > tol
-    return mask
+            sub &= np.abs(xyz @ np.asarray(n, float) - d) > tol
+    out[cs, rs] = sub
+    return out
 
 
 def largest_plane_mask(

@@ -18,7 +18,7 @@ import numpy as np
 
 from ..errors import TlsnoiseError
 from ..extraction.residuals import CHANNELS, MAX_GAP, LineSeries
-from ..extraction.roi import Region, region_mask
+from ..extraction.roi import Region, criteria_mask, region_mask
 from ..extraction.target import PlaneAnalysis, Points, PolarPrior, fit_points
 from ..extraction.timing import line_timing
 from ..noise.characterize import Characterization, characterize
@@ -478,9 +478,14 @@ def analyze_targets(
     progress: Callable[[str], None] | None = None,
     range_model: str = "auto",
     repeat: bool = False,
+    scans: dict[tuple[str, int], Scan] | None = None,
     **kw: Any,
 ) -> AnalysisResult:
     """One plane per target, one instrument noise model for all of them (docs/method.md, step 9).
+
+    ``scans``: scans already in memory, by :func:`scan_key` (``analyze --scene`` read them to find
+    the patches): their targets' points are taken from them instead of reading the files again; the
+    dict is emptied once the points are taken (its memory goes before the fits).
 
     ``repeat``: the targets are repeated scans of one unmoved target from one scanner position (the
     same region in each): the noise is fitted to their contrasts and a repeatable surface term is
@@ -521,7 +526,10 @@ def analyze_targets(
     # 1. every target's points and plane (and the laser frequency checked before any fit); the
     # targets of one PTX scan in one pass over the file
     say("read")
-    shared = _streamed_together(targets, origin)
+    held = scans if scans is not None else {}
+    shared = _in_memory(targets, held, kw.get("seed", 0)) if held else {}
+    shared.update(_streamed_together([t for i, t in enumerate(targets) if i not in shared], origin, shared))
+    held.clear()  # the scans are read: their memory goes before the fits
     read = []
     for i, (t, nm) in enumerate(zip(targets, names, strict=True)):
         if i in shared:
@@ -656,21 +664,47 @@ def _raise_empty() -> None:
     raise TlsnoiseError("the region of interest holds no valid point", field="region")
 
 
-def _streamed_together(targets: list[TargetSpec], origin: Any) -> dict[int, Any]:
+def scan_key(path: str | Path, scan_index: int) -> tuple[str, int]:
+    """The key of a scan in the ``scans`` given to :func:`analyze_targets`."""
+    return str(Path(path).resolve()), int(scan_index)
+
+
+def _in_memory(targets: list[TargetSpec], scans: dict[tuple[str, int], Scan], seed: int) -> dict[int, Any]:
+    """The points of the targets whose scan is held in memory (``analyze --scene`` read it to find
+    the patches): ``{target index: (points, summary, meta) or None}``, the summary computed once per
+    scan."""
+    out: dict[int, Any] = {}
+    info: dict[tuple[str, int], dict[str, Any]] = {}
+    for i, t in enumerate(targets):
+        key = scan_key(t.path, t.scan_index)
+        if key not in scans or (t.region is not None and t.region.auto_plane):
+            continue
+        scan = scans[key]
+        if key not in info:
+            info[key] = summarize(scan)
+        mask = criteria_mask(scan, t.region)
+        out[i] = (Points.from_mask(scan, mask), dict(info[key]), scan.meta) if mask.any() else None
+    return out
+
+
+def _streamed_together(targets: list[TargetSpec], origin: Any, skip: Any = ()) -> dict[int, Any]:
     """The points of the targets that share a PTX scan with another target, each scan streamed once
     (:func:`~tlsnoise.pipeline.stream.stream_regions`): ``{target index: (points, summary, meta) or
     None}``; targets alone on their scan, of other formats or with an automatic region are read by
-    :func:`read_points`."""
+    :func:`read_points`.  ``targets`` are those left after ``skip`` (indices of the full list already
+    read), and the indices returned are of the full list."""
     from ..io import check_file, detect_format, unchanged_while_read
     from .stream import stream_regions
 
     if origin is not None:
         return {}
+    full = [i for i in range(len(targets) + len(skip)) if i not in skip]
     groups: dict[tuple[str, int], list[int]] = {}
-    for i, t in enumerate(targets):
+    for j, t in enumerate(targets):
         if t.region is not None and t.region.auto_plane:
             continue
-        groups.setdefault((str(Path(t.path).resolve()), t.scan_index), []).append(i)
+        groups.setdefault(scan_key(t.path, t.scan_index), []).append(full[j])
+    targets = {full[j]: t for j, t in enumerate(targets)}
     out: dict[int, Any] = {}
     for (path, index), idx in groups.items():
         if len(idx) < 2:

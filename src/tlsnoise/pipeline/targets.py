@@ -203,22 +203,27 @@ def scene_patches(
     origin: Any = None,
     options: Any = None,
     prior: Any = None,
-) -> tuple[list[tuple[str, Any]], Any, list[dict[str, Any]], list[ScenePicture]]:
+) -> tuple[list[tuple[str, Any]], Any, list[dict[str, Any]], list[ScenePicture], dict]:
     """The planar patches of the scans at ``paths`` (largest first, numbered so over all scans), the
     choice among them by the information they add to the source parameters at the prior's sigmas
     (:func:`tlsnoise.extraction.choice.choose_patches`, at most ``max_patches``), the rejected
-    candidates' records and what the picture of each scan shows."""
+    candidates' records, what the picture of each scan shows, and the scans read (by
+    :func:`~tlsnoise.pipeline.analysis.scan_key`: ``analyze_targets`` takes the targets' points from
+    them instead of reading the files again)."""
     from ..extraction.choice import choose_patches
     from ..extraction.patches import find_patches
     from ..extraction.roi import region_overview
     from ..extraction.target import PolarPrior
     from ..io import read_scan
+    from .analysis import scan_key
 
     found = []
     rejected: list[dict[str, Any]] = []
     views = []
+    scans = {}
     for path in paths:
         scan = read_scan(path, scan_index, origin=origin)
+        scans[scan_key(path, scan_index)] = scan
         search = find_patches(scan, options)
         for p in search.patches:
             found.append((path, scan, p))
@@ -244,7 +249,7 @@ def scene_patches(
         )
         for path, ov, pats in views
     ]
-    return [(path, p) for path, _, p in found], choice, rejected, pictures
+    return [(path, p) for path, _, p in found], choice, rejected, pictures, scans
 
 
 def scene_targets(
@@ -254,18 +259,20 @@ def scene_targets(
     origin: Any = None,
     options: Any = None,
     prior: Any = None,
-) -> tuple[list[Any], dict[str, Any], list[ScenePicture]]:
+) -> tuple[list[Any], dict[str, Any], list[ScenePicture], dict]:
     """The planar patches of the scans at ``paths`` chosen as targets (:func:`scene_patches`): each
     the cells' column and row window and the points within :data:`SCENE_TOLERANCE_K` rms (at least
     2 mm) of its plane, in the order chosen; and the ``scene`` entry of ``result.json``: a record per
     patch (the chosen with what they add and identify, the others with the reason), the Cramer-Rao
-    relative SE of each sigma with the chosen set at the assumed noise, the targets file's name; and
-    the pictures of the scans' patches."""
+    relative SE of each sigma with the chosen set at the assumed noise, the targets file's name; the
+    pictures of the scans' patches; and the scans read (for ``analyze_targets(scans=...)``)."""
     from ..extraction.choice import ASSUMED_SHAPE
     from ..extraction.roi import Region
     from .analysis import TargetSpec
 
-    found, choice, records, pictures = scene_patches(paths, scan_index, max_patches, origin, options, prior)
+    found, choice, records, pictures, scans = scene_patches(
+        paths, scan_index, max_patches, origin, options, prior
+    )
     planes = {
         k: (tuple(float(x) for x in p.normal), float(p.d), max(SCENE_TOLERANCE_K * p.rms_m, 0.002))
         for k, (_, p) in enumerate(found)
@@ -302,7 +309,7 @@ def scene_targets(
         "assumed": {**choice.assumed, "R": ASSUMED_SHAPE[0], "H": ASSUMED_SHAPE[1]},
         "targets_file": "targets.toml",
     }
-    return specs, scene, pictures
+    return specs, scene, pictures, scans
 
 
 def targets_toml(specs: list[Any], folder: Path) -> str:
