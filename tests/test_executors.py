@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 
 import numpy as np
@@ -106,3 +107,31 @@ def test_chunks_and_auto_executor(scan):
                 )
         np.testing.assert_array_equal(one.channels[c].paper.R_fn_tot, many.channels[c].paper.R_fn_tot)
     np.testing.assert_array_equal(one.cross["phi,lam"].r_c, many.cross["phi,lam"].r_c)
+
+
+def test_the_targets_planes_on_each_executor_give_the_same_numbers(tmp_path):
+    """analyze_targets fits the targets' planes on the executor (analyze --scene's patches in
+    parallel): serially, in local processes and on a Dask cluster the planes, the source model and
+    the residual statistics agree to 1e-12; an error in a target's plane still names the target."""
+    from tlsnoise.extraction.roi import Region
+    from tlsnoise.pipeline.analysis import TargetSpec, analyze_targets
+
+    paths = []
+    for i, kw in enumerate(({}, {"yaw": 1.2}, {"pitch": 1.0})):
+        sc = PanelScenario(preset="SH", width=0.2, height=0.25, distance=6.0, seed=20 + i, **kw)
+        sim = simulate_panel(sc)
+        paths.append(str(write_simulation(sim, tmp_path / f"t{i}")["ptx"]))
+    specs = [TargetSpec(p, None, 0, f"t{i}") for i, p in enumerate(paths)]
+    docs = {}
+    executors = ("serial", "processes") + (("dask",) if importlib.util.find_spec("distributed") else ())
+    for ex in executors:
+        res = analyze_targets(specs, f_laser=273438, executor=ex, min_length=32)
+        docs[ex] = res.to_dict()
+        docs[ex]["options"].pop("executor")
+    for ex in executors[1:]:
+        assert max_difference(docs["serial"], docs[ex]) <= 1e-12, ex
+    # a target whose region holds one line: its plane fails on a worker, and the error names it
+    bad = [*specs[:2], TargetSpec(paths[2], Region(cols=(3, 4)), 0, "one line")]
+    with pytest.raises(TlsnoiseError) as e:
+        analyze_targets(bad, f_laser=273438, executor="processes", min_length=32)
+    assert "one line" in e.value.message

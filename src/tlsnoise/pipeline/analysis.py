@@ -370,10 +370,13 @@ def source_fit(
     samples_per_line: float | None = None,
     time_model: str = "auto",
     repeat: bool = False,
+    scans: list[str] | None = None,
 ) -> tuple[Any, str | None]:
     """The source model of one or several targets (:mod:`tlsnoise.noise.sources`): ``(fit, None)``
     or ``(None, reason)`` when the targets hold no usable segment; ``max_gap`` as for
-    :func:`tlsnoise.noise.sources.source_data`."""
+    :func:`tlsnoise.noise.sources.source_data`.  ``scans``: each target's scan (file and index):
+    the segments of targets on one scan's line are one line, the unit of the cluster-robust standard
+    errors (a line's noise runs on from one patch to the next: its segments are not independent)."""
     from threadpoolctl import threadpool_limits
 
     from ..noise.sources import combine, fit_sources, plane_source_data
@@ -382,8 +385,12 @@ def source_fit(
     if repeat:
         return repeat_source_fit(planes, prior, range_model, names, max_gap, samples_per_line, time_model)
     try:
+        keys = scans or [None] * len(planes)
         data = combine(
-            [plane_source_data(p, name=nm, max_gap=max_gap) for p, nm in zip(planes, names, strict=True)]
+            [
+                plane_source_data(p, name=nm, max_gap=max_gap, scan_key=k)
+                for p, nm, k in zip(planes, names, keys, strict=True)
+            ]
         )
         pr = {"r": prior.range_a, "phi": prior.phi, "lam": prior.lam}
         # BLAS on one thread: its threads would busy-wait against the per-line work beside this fit
@@ -557,8 +564,7 @@ def analyze_targets(
     side = None
     if not kw.get("rescale_prior"):
         say("plane")
-        for i, ((pts, _info, meta, roi), t, nm) in enumerate(zip(read, targets, names, strict=True)):
-            planes[i] = named(nm, t, lambda pts=pts, meta=meta, roi=roi: _plane(pts, meta, roi, prior, kw))
+        planes[:] = _planes(read, targets, names, prior, kw, named)
         # 2. the source model beside the per-line work of the targets
         from .executors import SideJob
 
@@ -571,6 +577,7 @@ def analyze_targets(
                         "samples_per_line": period,
                         "time_model": kw.get("time_model", "auto"),
                         "repeat": repeat,
+                        "scans": ["#".join(map(str, scan_key(t.path, t.scan_index))) for t in targets],
                     },
                 )
             ]
@@ -640,6 +647,7 @@ def analyze_targets(
             period,
             kw.get("time_model", "auto"),
             repeat,
+            ["#".join(map(str, scan_key(t.path, t.scan_index))) for t in targets],
         )
     summaries = tuple(r.target_summary(nm) for r, nm in zip(results, names, strict=True))
     first = with_series[0]  # the residual statistics of the result: the first target that has series
@@ -732,6 +740,59 @@ def laser_frequency(f_laser: float | None, meta: ScanMeta, info: dict[str, Any])
 
         return get_preset(name).f_laser_hz, f"detected preset {name} from the angular step, --preset sets it"
     return None, "unknown (give --preset or --f-laser)"
+
+
+PLANES_PARALLEL_POINTS = 200_000  # targets holding more points than this together: planes on the executor
+
+
+def _plane_job(job: tuple) -> tuple[Any, list[tuple[type, str]]]:
+    """One target's plane on an executor: ``(plane or the TlsnoiseError, the warnings raised)``."""
+    import warnings
+
+    points, meta, roi, prior, kw = job
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            out: Any = _plane(points, meta, roi, prior, kw)
+        except TlsnoiseError as exc:
+            out = exc
+    return out, [(w.category, str(w.message)) for w in caught]
+
+
+def _planes(read: list, targets: list, names: list[str], prior: PolarPrior, kw: dict, named) -> list:
+    """Every target's plane: on the executor (``kw["executor"]``, ``auto``: local processes where the
+    targets hold more than :data:`PLANES_PARALLEL_POINTS` points together and there are several CPUs),
+    each plane fitted by the same code whichever executor (the same numbers); errors and warnings
+    name their target as in a serial run."""
+    import warnings
+
+    from .executors import run_chunks
+
+    n = sum(pts.size for pts, _, _, _ in read)
+    executor = kw.get("executor", "auto")
+    if executor == "auto":
+        many = len(read) > 1 and n > PLANES_PARALLEL_POINTS and (os.cpu_count() or 1) > 1
+        executor = "dask" if kw.get("scheduler") else "processes" if many else "serial"
+    plane_kw = {"observations": kw.get("observations", "polar"), "seed": kw.get("seed", 0)}
+    if executor == "serial":
+        return [
+            named(nm, t, lambda pts=pts, meta=meta, roi=roi: _plane(pts, meta, roi, prior, plane_kw))
+            for (pts, _info, meta, roi), t, nm in zip(read, targets, names, strict=True)
+        ]
+    jobs = [(pts, meta, roi, prior, plane_kw) for pts, _info, meta, roi in read]
+    done = run_chunks(_plane_job, jobs, executor, kw.get("scheduler"))
+    out = []
+    for (res, caught), t, nm in zip(done, targets, names, strict=True):
+
+        def replay(res=res, caught=caught):
+            for category, message in caught:
+                warnings.warn(message, category, stacklevel=2)
+            if isinstance(res, TlsnoiseError):
+                raise res
+            return res
+
+        out.append(named(nm, t, replay))
+    return out
 
 
 def _plane(points: Points, meta: ScanMeta, roi: Any, prior: PolarPrior, kw: dict[str, Any]) -> PlaneAnalysis:
