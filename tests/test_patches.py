@@ -107,6 +107,15 @@ def test_analyze_scene_uses_the_patches_and_writes_targets_toml(tmp_path):
     specs = read_targets(out / "targets.toml")
     assert len(specs) == 3 and all(s.region.plane is not None for s in specs)
     assert {t["name"] for t in d["targets"]} == {s.name for s in specs}
+    # re-run as --targets (the PTX file streamed, not the scan --scene held): the same numbers
+    again = tmp_path / "again"
+    rerun = ["analyze", "--targets", str(out / "targets.toml"), "--f-laser", "273438", "--min-length", "64"]
+    assert main([*rerun, "--out", str(again), "--no-report", "--quiet"]) == 0
+    d2 = json.loads((again / "result.json").read_text())
+    for c in ("r", "phi", "lam"):
+        a, b = d["sources"]["sources"][c], d2["sources"]["sources"][c]
+        assert a["sigma"] == pytest.approx(b["sigma"], rel=1e-9), c
+    assert [t["plane"]["n_points"] for t in d["targets"]] == [t["plane"]["n_points"] for t in d2["targets"]]
     # --scene finds its targets itself
     assert main([*args, "--cols", "0:10", "--out", str(tmp_path / "x")]) == 2
 

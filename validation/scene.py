@@ -95,9 +95,12 @@ def one(name: str, seed: int) -> dict:
         doc = json.loads((d / "out" / "result.json").read_text())
     src = doc["sources"]["sources"]
     pats = [p for p in doc["scene"]["patches"] if "patch" in p]
+    tm = ((doc["sources"].get("across_lines") or {}).get("time_model") or {}).get("model", "not judged")
     return {
         "seed": seed,
         "wall_s": wall,
+        "time_model": tm,
+        "range_model": (doc["sources"].get("range_model") or {}).get("kind", "?"),
         "n_points": doc["sources"]["n_points"],
         "found": len(pats),
         "chosen": sum(bool(p["chosen"]) for p in pats),
@@ -149,6 +152,20 @@ def section(name: str, runs: list[dict], argv: list[str], elapsed: float) -> str
         lines.append(
             f"| {s} | {sig / f:.4g} {u} | " + " | ".join(row) + f" | {100 * len(ident) / len(runs):.0f} % | "
             f"{100 * within:.0f} % |"
+        )
+    lines += ["", "Per seed (sigma +- SE; the time and range models chosen):", ""]
+    lines += ["| seed | range [mm] | phi [arcsec] | lam [arcsec] | time model | range model | s |"]
+    lines += ["|---|---|---|---|---|---|---|"]
+    for r in runs:
+        cells = []
+        for s in TRUTH:
+            f = unit[s][0]
+            e = r["sources"][s]
+            se = "-" if e["se"] is None else f"{e['se'] / f:.3g}"
+            cells.append(f"{e['sigma'] / f:.4g} ± {se}" + ("" if e["identified"] else " (not identified)"))
+        lines.append(
+            f"| {r['seed']} | " + " | ".join(cells) + f" | {r['time_model']} | {r['range_model']} | "
+            f"{r['wall_s']:.1f} |"
         )
     lines += [
         "",

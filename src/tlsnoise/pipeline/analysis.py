@@ -681,6 +681,8 @@ def _in_memory(targets: list[TargetSpec], scans: dict[tuple[str, int], Scan], se
     """The points of the targets whose scan is held in memory (``analyze --scene`` read it to find
     the patches): ``{target index: (points, summary, meta) or None}``, the summary computed once per
     scan."""
+    from ..io import detect_format
+
     out: dict[int, Any] = {}
     info: dict[tuple[str, int], dict[str, Any]] = {}
     for i, t in enumerate(targets):
@@ -691,7 +693,15 @@ def _in_memory(targets: list[TargetSpec], scans: dict[tuple[str, int], Scan], se
         if key not in info:
             info[key] = summarize(scan)
         mask = criteria_mask(scan, t.region)
-        out[i] = (Points.from_mask(scan, mask), dict(info[key]), scan.meta) if mask.any() else None
+        if not mask.any():
+            out[i] = None
+            continue
+        pts = Points.from_mask(scan, mask)
+        if detect_format(t.path) == "ptx":
+            # as the PTX file is streamed when these targets are given with --targets (the streamed
+            # points carry no intensities): the same targets give the same numbers either way
+            pts = Points(pts.shape, pts.cols, pts.rows, pts.xyz)
+        out[i] = (pts, dict(info[key]), scan.meta)
     return out
 
 
