@@ -202,8 +202,8 @@ def test_the_choice_by_information_agrees_with_the_cramer_rao_bound_of_plan(foun
     """The patches' informations add (lines independent) and a patch's, computed on every g-th line,
     scales with the share kept: the chosen set's relative SEs equal the bound source_information
     (plan's machinery) gives for all the chosen patches' points at once, to 2 %."""
-    from tlsnoise.extraction.choice import choose_patches, patch_data
     from tlsnoise.noise.sources import combine
+    from tlsnoise.noise.sources.choice import choose_patches, patch_data
     from tlsnoise.noise.sources.exact import source_information
 
     scan = room()
@@ -222,7 +222,7 @@ def test_the_first_patch_chosen_is_the_one_that_alone_lowers_the_sigmas_se_most(
     order stops at max_patches, and a patch left out says why."""
     import math
 
-    from tlsnoise.extraction.choice import _relative_se, choose_patches, patch_data, patch_information
+    from tlsnoise.noise.sources.choice import _relative_se, choose_patches, patch_data, patch_information
     from tlsnoise.noise.sources.spectral import plausible_widths
 
     scan = room()

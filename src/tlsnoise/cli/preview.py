@@ -64,8 +64,8 @@ def run(args: argparse.Namespace) -> int:
             )
         search = find_patches(scan)
         if search.patches:
-            from ..extraction.choice import choose_patches
             from ..extraction.target import PolarPrior
+            from ..noise.sources.choice import choose_patches
 
             pr = PolarPrior()
             choice = choose_patches(

@@ -16,7 +16,7 @@ and lengths in metres, as on the command line::
     plane = "0.0,0.0,-1.0,1.5,0.004"   # optional: within 4 mm of the plane n.x = d (NX,NY,NZ,D,TOL)
 
 :func:`scene_targets` finds the planar patches of scans (``analyze --scene``), chooses among them by
-the information they add to the source parameters (:mod:`tlsnoise.extraction.choice`), and
+the information they add to the source parameters (:mod:`tlsnoise.noise.sources.choice`), and
 :func:`targets_toml` writes them as such a file, re-runnable with ``--targets``.
 """
 
@@ -206,15 +206,15 @@ def scene_patches(
 ) -> tuple[list[tuple[str, Any]], Any, list[dict[str, Any]], list[ScenePicture], dict]:
     """The planar patches of the scans at ``paths`` (largest first, numbered so over all scans), the
     choice among them by the information they add to the source parameters at the prior's sigmas
-    (:func:`tlsnoise.extraction.choice.choose_patches`, at most ``max_patches``), the rejected
+    (:func:`tlsnoise.noise.sources.choice.choose_patches`, at most ``max_patches``), the rejected
     candidates' records, what the picture of each scan shows, and the scans read (by
     :func:`~tlsnoise.pipeline.analysis.scan_key`: ``analyze_targets`` takes the targets' points from
     them instead of reading the files again)."""
-    from ..extraction.choice import choose_patches
     from ..extraction.patches import find_patches
     from ..extraction.roi import region_overview
     from ..extraction.target import PolarPrior
     from ..io import read_scan
+    from ..noise.sources.choice import choose_patches
     from .analysis import scan_key
 
     found = []
@@ -266,8 +266,8 @@ def scene_targets(
     patch (the chosen with what they add and identify, the others with the reason), the Cramer-Rao
     relative SE of each sigma with the chosen set at the assumed noise, the targets file's name; the
     pictures of the scans' patches; and the scans read (for ``analyze_targets(scans=...)``)."""
-    from ..extraction.choice import ASSUMED_SHAPE
     from ..extraction.roi import Region
+    from ..noise.sources.choice import ASSUMED_SHAPE
     from .analysis import TargetSpec
 
     found, choice, records, pictures, scans = scene_patches(

@@ -26,13 +26,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..errors import TlsnoiseError
-from ..geometry.ghm import condition_rows
-from ..geometry.polar import cartesian_to_polar
-from ..noise.sources import SOURCES, source_data
-from ..noise.sources.params import MIN_SEGMENT, Theta
-from ..scan import Scan
-from .patches import Patch
+from ...errors import TlsnoiseError
+from ...extraction.patches import Patch
+from ...geometry.ghm import condition_rows
+from ...geometry.polar import cartesian_to_polar
+from ...scan import Scan
+from .data import source_data
+from .params import MIN_SEGMENT, SOURCES, Theta
 
 __all__ = ["ASSUMED_SHAPE", "PatchChoice", "choose_patches", "patch_data", "patch_information"]
 
@@ -77,7 +77,7 @@ def patch_information(data: Any, assumed: dict[str, float], share: float = 1.0) 
     """``(12, 12)``: the Fisher information of the source model (constant range model, lines
     independent) at the assumed sigmas ``{"r": m, "phi": rad, "lam": rad}``, divided by ``share``
     (the share of the patch's samples ``data`` holds)."""
-    from ..noise.sources.spectral import SpectralModel
+    from .spectral import SpectralModel
 
     model = SpectralModel.build(data, with_means=True, periodogram=False)
     E, D = model.evaluate(_theta(assumed))
@@ -108,8 +108,8 @@ def choose_patches(
 ) -> PatchChoice:
     """The patches to use (module docstring): ``scan_patches`` the candidates with their scans,
     ``assumed`` the sigmas the information is computed at (e.g. the prior)."""
-    from ..noise.sources.exact import source_information
-    from ..noise.sources.spectral import plausible_widths
+    from .exact import source_information
+    from .spectral import plausible_widths
 
     if max_patches < 1:
         raise TlsnoiseError(f"must be at least 1, got {max_patches}", field="max_patches")
