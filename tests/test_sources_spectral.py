@@ -222,3 +222,26 @@ def test_a_smooth_modulation_within_the_polynomial_tolerance_changes_the_likelih
     excess = (np.log(E) + ref / E - np.log(ref) - 1)[rows_in]
     assert excess.mean() < 1e-7
     assert Design.build(data, poly_tol=1e-12).poly == []  # and the exact form is still there for them
+
+
+def test_the_tables_in_h_equal_the_exact_tables():
+    """The quadratic tables as Chebyshev series in H (modulation.HTables) against the tables computed
+    exactly at the same H (FFTs of the fGn autocovariance and its H-derivative), for lengths 64-4000
+    and H in several intervals at once: values to 1e-9 of the largest entry, derivatives to 1e-6 of
+    the largest derivative (the docstring's measured 4e-11 and 1e-8)."""
+    from tlsnoise.noise.acvf import fgn_acvf_dH
+    from tlsnoise.noise.sources.modulation import HTables, PolyLength, _poly_lag_products
+
+    poly, row = [], 0
+    for n in (64, 311, 1000, 4000):
+        nf = (n - 1) // 2
+        poly.append(PolyLength(n, np.arange(1), slice(row, row + nf + 1), _poly_lag_products(n), nf))
+        row += nf + 1
+    tab = HTables(poly)
+    Hs = [0.42, 0.77, 0.905, 0.93, 0.987]
+    got = tab.evaluate_many(Hs, True)
+    for H, (T, dT) in zip(Hs, got, strict=True):
+        exact = np.concatenate([g.table(fgn_acvf(H, np.arange(g.n))) for g in poly], axis=-1)
+        dexact = np.concatenate([g.table(fgn_acvf_dH(H, np.arange(g.n))) for g in poly], axis=-1)
+        assert np.max(np.abs(T - exact)) <= 1e-9 * np.max(np.abs(exact)), H
+        assert np.max(np.abs(dT - dexact)) <= 1e-6 * np.max(np.abs(dexact)), H

@@ -153,6 +153,17 @@ CASES = {
         "off the estimator's path: distinct truths per source, the flicker of every source continuous "
         "in time across the lines, the SH targets at 10 m, prior 0.3x",
     ),
+    "h_mixed_prior_2": (
+        "H",
+        [_t(12, 1.0), _t(6, 1.2, yaw=60), _t(8, 1.5, pitch=55)],
+        {"r": (0.5e-3, 0.3, 0.85), "phi": (2.5e-5, 0.5, 0.9), "lam": (1.2e-5, 0.7, 0.95)},
+        {},
+        {},
+        2.0,
+        "off the estimator's path (added with the coarse multistart): the H preset, truths unlike the "
+        "others (range 0.5 mm R 0.3 H 0.85, phi 5.16 arcsec R 0.5 H 0.9, lam 2.48 arcsec R 0.7 H 0.95), "
+        "targets at 6, 8 and 12 m, prior 2x",
+    ),
     "large": (
         "EH",
         [_t(10, 1.0), _t(12, 1.0, yaw=65)],

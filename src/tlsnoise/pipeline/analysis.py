@@ -535,7 +535,7 @@ def analyze_targets(
     say("read")
     held = scans if scans is not None else {}
     shared = _in_memory(targets, held, kw.get("seed", 0)) if held else {}
-    shared.update(_streamed_together([t for i, t in enumerate(targets) if i not in shared], origin, shared))
+    shared.update(_streamed_together(targets, origin, skip=shared))
     held.clear()  # the scans are read: their memory goes before the fits
     read = []
     for i, (t, nm) in enumerate(zip(targets, names, strict=True)):
@@ -708,21 +708,18 @@ def _in_memory(targets: list[TargetSpec], scans: dict[tuple[str, int], Scan], se
 def _streamed_together(targets: list[TargetSpec], origin: Any, skip: Any = ()) -> dict[int, Any]:
     """The points of the targets that share a PTX scan with another target, each scan streamed once
     (:func:`~tlsnoise.pipeline.stream.stream_regions`): ``{target index: (points, summary, meta) or
-    None}``; targets alone on their scan, of other formats or with an automatic region are read by
-    :func:`read_points`.  ``targets`` are those left after ``skip`` (indices of the full list already
-    read), and the indices returned are of the full list."""
+    None}``; targets alone on their scan, of other formats, with an automatic region or whose index
+    is in ``skip`` (read already) are left to :func:`read_points`."""
     from ..io import check_file, detect_format, unchanged_while_read
     from .stream import stream_regions
 
     if origin is not None:
         return {}
-    full = [i for i in range(len(targets) + len(skip)) if i not in skip]
     groups: dict[tuple[str, int], list[int]] = {}
-    for j, t in enumerate(targets):
-        if t.region is not None and t.region.auto_plane:
+    for i, t in enumerate(targets):
+        if i in skip or (t.region is not None and t.region.auto_plane):
             continue
-        groups.setdefault(scan_key(t.path, t.scan_index), []).append(full[j])
-    targets = {full[j]: t for j, t in enumerate(targets)}
+        groups.setdefault(scan_key(t.path, t.scan_index), []).append(i)
     out: dict[int, Any] = {}
     for (path, index), idx in groups.items():
         if len(idx) < 2:

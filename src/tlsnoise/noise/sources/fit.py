@@ -436,18 +436,7 @@ def build_likelihood(
         raise TlsnoiseError("too few frequencies for the source fit (enlarge the region)", field="region")
     small = coarse_model(within)
     first = starts(small or within, prior, "constant")
-    if small is not None and across != "within":
-        # the within-line fit serves the across-line test and the start of the time model's choice
-        # (which fits each model itself): its coarse optimum, evaluated on all the data, is enough;
-        # the fit that is reported is refined on all the data later (fit_range_models)
-        cbase = multistart(small, "constant", first[:1])
-        th = cbase.best.theta
-        within._range_free = False
-        E, D = within.evaluate(th)
-        opt = Optimum(th, within.neg2loglik(E), cbase.best.iterations, cbase.best.converged, E, D)
-        base = MultiStart("constant", cbase.free, [("coarse within-line optimum", opt)])
-    else:
-        base = multistart(within, "constant", first if across == "within" else first[:1], coarse=small)
+    base = multistart(within, "constant", first if across == "within" else first[:1], coarse=small)
     test = across_line_test(within, base.best.E, data.names)
     time, terms = choose_time_model(within, base.best, samples_per_line, time_model)
     if time is not None and time.continuous:

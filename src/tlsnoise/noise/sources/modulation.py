@@ -113,14 +113,10 @@ class HTables:
         self.coef[i] = out
         return out
 
-    def evaluate(self, H: float, deriv: bool):
-        """``(T, dT/dH)`` of every length at ``H``: ``(6, sum (nf + 1))`` each (``dT`` None unless
-        ``deriv``)."""
-        return self.evaluate_many([H], deriv)[0]
-
     def evaluate_many(self, Hs: list[float], deriv: bool) -> list[tuple[Any, Any]]:
-        """:meth:`evaluate` at each of ``Hs``: the values of one interval of H in one pass over its
-        table (a matrix product with all their Chebyshev vectors)."""
+        """``(T, dT/dH)`` of every length at each of ``Hs``: ``(6, sum (nf + 1))`` each (``dT`` None
+        unless ``deriv``); the values of one interval of H in one pass over its table (a matrix
+        product with all their Chebyshev vectors)."""
         out: list[tuple[Any, Any]] = [(None, None)] * len(Hs)
         where = [int(np.clip(np.searchsorted(H_EDGES, H, side="right") - 1, 0, len(H_EDGES) - 2)) for H in Hs]
         for i in sorted(set(where)):
