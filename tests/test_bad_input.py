@@ -850,3 +850,26 @@ def test_model_messages_name_the_file_early(tmp_path, third):
     )
     res = run_cli("vcm", str(q), "--n", "100", "--channels", "r,lam", "--out", str(tmp_path / "v.npz"))
     assert res.returncode == 0, res.stderr
+
+
+def test_shared_cells_are_counted_and_named(tmp_path):
+    """The check of shared cells (one grid of owners per scan): the first owner is named with the
+    number of cells the two share; targets of different scans or disjoint cells pass."""
+    from tlsnoise.errors import TlsnoiseError
+    from tlsnoise.extraction.target import Points
+    from tlsnoise.pipeline.analysis import TargetSpec, _check_no_shared_points
+
+    scan = tmp_path / "s.ptx"
+    scan.write_text("x")
+
+    def pts(c0, c1, r0=0, r1=10):
+        c, r = (a.ravel() for a in np.meshgrid(np.arange(c0, c1), np.arange(r0, r1), indexing="ij"))
+        return Points((50, 10), c, r, np.ones((c.size, 3)))
+
+    specs = [TargetSpec(str(scan), None, 0, n) for n in ("a", "b", "c")]
+    _check_no_shared_points(specs, ["a", "b", "c"], [pts(0, 10), pts(10, 20), pts(20, 30)])
+    other = [TargetSpec(str(scan), None, 0, "a"), TargetSpec(str(scan), None, 1, "b")]
+    _check_no_shared_points(other, ["a", "b"], [pts(0, 10), pts(0, 10)])  # another scan index
+    with pytest.raises(TlsnoiseError) as e:
+        _check_no_shared_points(specs, ["a", "b", "c"], [pts(0, 10), pts(10, 20), pts(15, 30, 5, 10)])
+    assert "'b' and 'c' share 25 points" in e.value.message  # cols 15-19 x rows 5-9

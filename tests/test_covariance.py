@@ -8,6 +8,7 @@ from scipy.linalg import toeplitz
 
 from tlsnoise.errors import TlsnoiseError, TlsnoiseWarning
 from tlsnoise.model import StochasticModel, toeplitz_logdet, toeplitz_matvec, toeplitz_solve
+from tlsnoise.model.linalg import BlockToeplitz
 from tlsnoise.model.observation import LineBlockCovariance
 from tlsnoise.model.stochastic import (
     ChannelModel,
@@ -108,6 +109,22 @@ def test_spd_check_and_shrink():
         bad.check_spd(50)
     bad.shrink_cross(0.1).check_spd(50)
     model().check_spd(50)
+
+
+def test_spd_check_by_groups_of_coupled_channels_is_the_whole_matrix_check():
+    """check_spd factorises the range block and the coupled angle blocks separately: the smallest
+    eigenvalue it finds is that of the whole matrix (block diagonal after a permutation)."""
+    from tlsnoise.model.stochastic import _coupled, _smallest_if_not_pd
+
+    for cross, expect_pd in ((2e-10, False), (2e-11, True)):
+        C = model(cross=cross, r_c=0.9).correlation_blocks(60)
+        assert _coupled(C) == [[0], [1, 2]]
+        whole = np.linalg.eigvalsh(BlockToeplitz(C).dense())[0]
+        by_group = min(_smallest_if_not_pd(C[np.ix_(g, g)]) for g in _coupled(C))
+        if expect_pd:
+            assert whole > 0 and by_group == np.inf
+        else:
+            assert whole < 0 and by_group == pytest.approx(whole, rel=1e-9, abs=1e-12)
 
 
 def test_from_model_file_dict():

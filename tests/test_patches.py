@@ -74,6 +74,47 @@ def test_patch_statistics(found):
     assert d["range_m"][0] >= 1.5 and d["n_points"] == floor.cols.size
 
 
+def test_a_large_grid_searched_on_every_other_cell_finds_the_same_planes(found):
+    """Above ``max_cells`` the grid is searched on every k-th cell and the patches are given their
+    full-grid cells back: the same planes as the full search, nearly the same cells."""
+    scan = room()
+    coarse = find_patches(scan, PatchOptions(max_cells=scan.valid.size // 3))  # k = 2
+    assert all(r.get("searched_every") == 2 for r in coarse.rejected)
+    assert len(coarse.patches) == len(found.patches) == 3
+    for p in found.patches:
+        (q,) = _match(coarse.patches, p.normal, p.d)
+        assert float(p.normal @ q.normal) > np.cos(np.radians(0.05))
+        assert abs(p.d - q.d) < 2e-4
+        # every cell a full-grid cell, valid and near the plane (within 4 rms of the plane found on
+        # the coarse cells, refitted to the full ones: 5 rms of the refit); the rims may differ
+        assert scan.valid[q.cols, q.rows].all()
+        assert np.abs(scan.xyz[q.cols, q.rows] @ q.normal - q.d).max() <= 5 * q.rms_m
+        shared = np.intersect1d(p.cols * 10_000 + p.rows, q.cols * 10_000 + q.rows).size
+        assert shared >= 0.97 * p.n_points and q.n_points <= 1.03 * p.n_points
+        assert abs(q.rms_m - p.rms_m) < 0.1 * p.rms_m
+
+
+def test_cells_grown_in_across_an_edge_are_trimmed():
+    """A plane with a few cells of another surface attached (as where two surfaces meet) keeps its
+    plane: the far cells are not the patch's, and the rms about the plane is the plane's."""
+    from tlsnoise.extraction.patches import _candidate
+
+    rng = np.random.default_rng(3)
+    cc, rr = (a.ravel() for a in np.meshgrid(np.arange(200), np.arange(100), indexing="ij"))
+    xyz = np.zeros((200, 100, 3))
+    xyz[..., 0] = 5.0 + 0.2e-3 * rng.standard_normal((200, 100))
+    xyz[..., 1] = np.linspace(-1, 1, 200)[:, None]
+    xyz[..., 2] = np.linspace(-0.5, 0.5, 100)[None, :]
+    xyz[:3, :10, 0] += 0.01  # 30 cells 10 mm off the plane
+    scan = Scan(xyz, np.ones((200, 100), bool), np.full((200, 100), 0.5), None, ScanMeta(source="t"))
+    rms = np.full((200, 100), 0.2e-3)
+    rejected: list = []
+    p = _candidate(scan, cc, rr, rms, PatchOptions(), rejected)
+    assert p is not None and not rejected
+    assert p.n_points == 20_000 - 30
+    assert abs(p.rms_m - 0.2e-3) < 0.02e-3
+
+
 def test_bad_options_name_the_field():
     with pytest.raises(TlsnoiseError) as e:
         PatchOptions(window=4)

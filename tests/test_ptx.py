@@ -209,3 +209,41 @@ def test_direct_parse_errors_name_their_line(tmp_path):
     p.write_text("\n".join(lines) + "\n")
     with pytest.raises(TlsnoiseError, match=r"line 28\b"):
         read_scans(p)
+
+
+def test_a_large_block_parsed_in_two_halves_reads_the_same(tmp_path, monkeypatch):
+    """Blocks of PARALLEL_PARSE_LINES lines or more are parsed in two halves at once (the second
+    in a forked process): the same numbers, the second scan of the file read from the right place,
+    and a bad line in either half still named at its own line."""
+    import tlsnoise.io.ptx as ptx
+
+    a, b = grid_scan(7, 5, seed=3), grid_scan(4, 3, seed=4)
+    p = tmp_path / "two.ptx"
+    pa, pb = tmp_path / "a.ptx", tmp_path / "b.ptx"
+    write_ptx(pa, a)
+    write_ptx(pb, b)
+    p.write_bytes(pa.read_bytes() + pb.read_bytes())
+    serial = read_scans(p)
+    calls = []
+    halves = ptx._parse_halves
+
+    def spy(*args):
+        out = halves(*args)
+        calls.append((args[-1], out is not None))
+        return out
+
+    monkeypatch.setattr(ptx, "_parse_halves", spy)
+    monkeypatch.setattr(ptx, "PARALLEL_PARSE_LINES", 10)
+    first, second = read_scans(p)
+    assert calls == [(35, True), (12, True)]  # both scans' blocks parsed in halves
+    for got, want in zip((first, second), serial, strict=True):
+        np.testing.assert_array_equal(got.xyz, want.xyz)
+        np.testing.assert_array_equal(got.intensity, want.intensity)
+    lines = p.read_text().splitlines()
+    for bad in (10 + 3, 10 + 30):  # in the first half, in the second
+        broken = list(lines)
+        broken[bad] = "1.0 abc 3.0 0.5"
+        p.write_text("\n".join(broken) + "\n")
+        with pytest.raises(TlsnoiseError) as ei:
+            read_scans(p)
+        assert ei.value.line == bad + 1

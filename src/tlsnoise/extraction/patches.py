@@ -13,13 +13,22 @@ al. 2013, PCL's organised multi-plane segmentation, work alike):
    one patch when their normals differ by at most ``max_angle_deg`` and each point lies within
    ``distance_k`` local rms of the other's local plane; the patches are the connected components of
    that graph (:func:`scipy.sparse.csgraph.connected_components`).
-3. *Checks* (what is not a plane is rejected, with the reason): too few points or lines; a strip
+3. *Checks* (what is not a plane is rejected, with the reason), after the cells farther than
+   ``TRIM_K`` robust scales from the candidate's plane are trimmed (cells grown in across an
+   edge): too few points or lines; a strip
    narrower than ``min_width_m`` across its smaller extent; a curved surface, whose rms about its
    best plane exceeds ``rms_factor`` times its median local rms (a cylinder's stripe: smooth
    locally, bent over its width).
 4. *Merging*: patches whose planes agree (normals within ``merge_angle_deg``, each patch's points
    within ``distance_k`` rms of the other's plane on average) are one plane seen in several parts
    (a wall behind a pillar), merged.
+
+A grid of more than ``max_cells`` cells is searched on every ``k``-th column and row (``k`` the
+smallest that brings it within ``max_cells``): the scan as a ``k`` times coarser scan would see it,
+the local windows ``k`` times wider on the surface.  Each patch found there is then given every
+valid cell of the full grid in the ``k x k`` blocks of its coarse cells whose point lies within
+``distance_k`` rms of the patch's plane, and its statistics are those of the full cells (the
+search of an 11.4 M-cell grid takes a quarter of the time; tests/test_patches.py compares the two).
 
 Each :class:`Patch` carries its plane, cells, lines, incidence and range spans and planarity
 statistics; :func:`find_patches` returns them largest first, with the rejected candidates.
@@ -55,6 +64,7 @@ class PatchOptions:
     min_width_m: float = 0.05
     rms_factor: float = 3.0
     merge_angle_deg: float = 2.0
+    max_cells: int = 3_000_000
 
     def __post_init__(self) -> None:
         if not (isinstance(self.window, int) and self.window >= 3 and self.window % 2 == 1):
@@ -70,7 +80,7 @@ class PatchOptions:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise TlsnoiseError(f"must be a positive number, got {v!r}", field=name)
-        for name in ("min_points", "min_lines"):
+        for name in ("min_points", "min_lines", "max_cells"):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 1):
                 raise TlsnoiseError(f"must be an integer >= 1, got {v!r}", field=name)
@@ -221,7 +231,9 @@ def find_patches(scan: Scan, options: PatchOptions | None = None) -> PatchSearch
     from scipy.sparse.csgraph import connected_components
 
     o = options or PatchOptions()
-    xyz, valid = scan.xyz, scan.valid
+    k = max(1, math.ceil(math.sqrt(scan.valid.size / o.max_cells)))
+    # the grid searched: every k-th column and row (the full grid where it is within max_cells)
+    xyz, valid = (scan.xyz, scan.valid) if k == 1 else (scan.xyz[::k, ::k], scan.valid[::k, ::k])
     n_c, n_r = valid.shape
     normal, var, rms, ok = local_planes(xyz, valid, o.window)
     planar = ok & (var <= o.max_variation)
@@ -253,22 +265,78 @@ def find_patches(scan: Scan, options: PatchOptions | None = None) -> PatchSearch
     cells = np.argwhere(planar)
     order = np.argsort(label, kind="stable")
     cuts = np.flatnonzero(np.diff(label[order])) + 1
+    # the local rms by full-grid cell (the searched cells' own where k > 1)
+    local = _Local(rms, k)
     cand = []
     rejected: list[dict[str, Any]] = []
     for grp in np.split(order, cuts):
-        if grp.size < o.min_points:
+        if grp.size * k * k < o.min_points:
             continue
-        cc, rr = cells[grp, 0], cells[grp, 1]
-        cand.append(_candidate(scan, cc, rr, rms, o, rejected))
+        cc, rr = k * cells[grp, 0], k * cells[grp, 1]
+        cand.append(_candidate(scan, cc, rr, local, o, rejected))
     cand = [p for p in cand if p is not None]
-    patches = _merge(scan, cand, rms, o)
+    patches = _merge(scan, cand, local, o)
+    if k > 1:
+        patches = [_full_cells(scan, p, k, o) for p in patches]
+        for r in rejected:  # their points are those of the grid searched
+            r["searched_every"] = k
     patches.sort(key=lambda p: -p.n_points)
     return PatchSearch(patches, rejected)
+
+
+class _Local:
+    """The local rms of the searched grid looked up by full-grid cells (every ``k``-th)."""
+
+    def __init__(self, rms: NDArray[np.float64], k: int) -> None:
+        self.rms, self.k = rms, k
+
+    def __getitem__(self, key: tuple[NDArray, NDArray]) -> NDArray[np.float64]:
+        cc, rr = key
+        return self.rms[cc // self.k, rr // self.k]
+
+
+def _full_cells(scan: Scan, p: Patch, k: int, o: PatchOptions) -> Patch:
+    """The patch ``p`` found on every ``k``-th cell, given the valid full-grid cells of its blocks
+    within ``distance_k`` rms of its plane (module docstring); its statistics from those cells.
+
+    A coarse cell ``(i, j)`` stands for the full cells within ``k - 1`` of ``(k i, k j)`` on
+    either side (the cells between two coarse ones belong to both; at the patch's rim the plane
+    test decides)."""
+    from scipy.ndimage import binary_dilation
+
+    n_c, n_r = scan.valid.shape
+    c0, r0 = max(int(p.cols.min()) - k, 0), max(int(p.rows.min()) - k, 0)
+    c1, r1 = min(int(p.cols.max()) + k + 1, n_c), min(int(p.rows.max()) + k + 1, n_r)
+    box = np.zeros((c1 - c0, r1 - r0), bool)
+    box[p.cols - c0, p.rows - r0] = True
+    box = binary_dilation(box, np.ones((2 * k - 1, 2 * k - 1), bool)) & scan.valid[c0:c1, r0:r1]
+    cc, rr = np.nonzero(box)
+    cc, rr = cc + c0, rr + r0
+    keep = np.abs(scan.xyz[cc, rr] @ p.normal - p.d) <= o.distance_k * max(p.rms_m, 1e-9)
+    cc, rr = cc[keep], rr[keep]
+    P = scan.xyz[cc, rr]
+    n, d, prms, vec, c = _plane(P)
+    u = (P - c) @ vec[:, 2]
+    w = (P - c) @ vec[:, 1]
+    extent = (float(np.ptp(u)), float(np.ptp(w)))
+    return _patch(scan, cc, rr, n, d, prms, p.local_rms_m, extent, p.merged_from)
+
+
+TRIM_K = 5.0  # cells farther from a candidate's plane than this many robust scales are not its own
 
 
 def _candidate(scan: Scan, cc, rr, rms, o: PatchOptions, rejected: list) -> Patch | None:
     P = scan.xyz[cc, rr]
     n, d, prms, vec, c = _plane(P)
+    # the few cells grown in across an edge (where two surfaces meet, their local windows agree with
+    # both) are trimmed: farther than TRIM_K robust scales (1.4826 MAD) from the plane, then refitted
+    dist = P @ n - d
+    scale = 1.4826 * float(np.median(np.abs(dist - np.median(dist))))
+    far = np.abs(dist) > TRIM_K * scale
+    if scale > 0 and far.any() and not far.all():
+        cc, rr = cc[~far], rr[~far]
+        P = P[~far]
+        n, d, prms, vec, c = _plane(P)
     lrms = float(np.median(rms[cc, rr]))
     u = (P - c) @ vec[:, 2]
     w = (P - c) @ vec[:, 1]

@@ -147,7 +147,9 @@ def grid_steps(cols: NDArray, rows: NDArray, xyz: NDArray[np.float64]) -> NDArra
 READMIT = 4.0  # points within 4 robust scales of the rigorous fit stay (Gaussian: all but 6e-5)
 
 
-def _readmitted(points: Points, fit: PlaneFit, prior: PolarPrior, chunk: int = 1 << 18) -> NDArray[np.bool_]:
+def _readmitted(
+    points: Points, fit: PlaneFit, prior: PolarPrior, chunk: int = 1 << 18, polar: NDArray | None = None
+) -> NDArray[np.bool_]:
     """The region's points whose misclosure ``n^T x - d`` at the Gauss-Helmert plane lies within
     ``READMIT`` robust scales: each misclosure standardised by its prior standard deviation
     ``sqrt(sum_j B_j^2 var_j)``, the scale 1.4826 times the median of their absolute values (not
@@ -157,7 +159,7 @@ def _readmitted(points: Points, fit: PlaneFit, prior: PolarPrior, chunk: int = 1
     for a in range(0, xyz.shape[0], chunk):
         b = min(xyz.shape[0], a + chunk)
         w = xyz[a:b] @ fit.normal - fit.d
-        lp = np.stack(cartesian_to_polar(xyz[a:b]), axis=1)
+        lp = polar[a:b] if polar is not None else np.stack(cartesian_to_polar(xyz[a:b]), axis=1)
         _, B = condition_rows("polar", lp, fit.normal)
         u[a:b] = w / np.sqrt(np.sum(B * B * prior.variances(lp[:, 0]), axis=1))
     scale = 1.4826 * float(np.median(np.abs(u)))
@@ -165,13 +167,18 @@ def _readmitted(points: Points, fit: PlaneFit, prior: PolarPrior, chunk: int = 1
 
 
 def misclosures(
-    points: Points, normal: NDArray[np.float64], d: float, cut: float | None = SOURCE_CUT
+    points: Points,
+    normal: NDArray[np.float64],
+    d: float,
+    cut: float | None = SOURCE_CUT,
+    polar: NDArray[np.float64] | None = None,
 ) -> Misclosures:
-    """The :class:`Misclosures` of the region's points at the plane ``(normal, d)`` (``cut=None``: all)."""
+    """The :class:`Misclosures` of the region's points at the plane ``(normal, d)`` (``cut=None``: all;
+    ``polar``: the points' polar coordinates ``(m, 3)`` where already computed)."""
     w = points.xyz @ normal - d
     scale = 1.4826 * float(np.median(np.abs(w))) if w.size else 0.0
     keep = np.abs(w) <= cut * scale if cut is not None else np.ones(w.size, bool)
-    l = np.stack(cartesian_to_polar(points.xyz[keep]), axis=1)
+    l = polar[keep] if polar is not None else np.stack(cartesian_to_polar(points.xyz[keep]), axis=1)
     _, B = condition_rows("polar", l, normal)
     inten = None if points.intensity is None else points.intensity[keep]
     steps = grid_steps(points.cols[keep], points.rows[keep], points.xyz[keep])
@@ -373,6 +380,7 @@ def fit_points(
         )
     lm = None
     x0 = None
+    keep = None
     cols, rows = points.cols, points.rows
     n_lines, n_rows = np.unique(cols).size, np.unique(rows).size
     if min(n_lines, n_rows) < MIN_SPAN:
@@ -399,7 +407,13 @@ def fit_points(
         keep = lm.inliers
         x0 = (lm.normal, lm.d)
         cols, rows, pts = cols[keep], rows[keep], pts[keep]
-    l = np.stack(cartesian_to_polar(pts), axis=1)
+    # the polar coordinates of every point of the region, once (the fit, the re-admission, the refit
+    # and the misclosures take theirs from it)
+    l_all = np.stack(cartesian_to_polar(points.xyz), axis=1) if observations == "polar" else None
+    if l_all is None:
+        l = np.stack(cartesian_to_polar(pts), axis=1)
+    else:
+        l = l_all if keep is None else l_all[keep]
     # constant prior (range_b = 0): one (3,) block for every point instead of an (m, 3) table
     var = prior.variances(l[:, 0]) if prior.range_b else prior.variances(l[:1, 0])[0]
     if observations == "polar":
@@ -410,11 +424,11 @@ def fit_points(
             # 1-2 % of good points and cuts the lines there; keep every point of the region whose
             # standardised misclosure at the Gauss-Helmert plane lies within READMIT robust scales,
             # and refit once if the set changed
-            keep2 = _readmitted(points, fit, prior)
+            keep2 = _readmitted(points, fit, prior, polar=l_all)
             if not np.array_equal(keep2, keep):
                 keep = keep2
                 cols, rows = points.cols[keep], points.rows[keep]
-                l = np.stack(cartesian_to_polar(points.xyz[keep]), axis=1)
+                l = l_all[keep]
                 var = prior.variances(l[:, 0]) if prior.range_b else prior.variances(l[:1, 0])[0]
                 fit = fit_plane_ghm(l, var, "polar", x0=(fit.normal, fit.d), chunk=chunk)
         vpol = fit.residuals
@@ -434,10 +448,11 @@ def fit_points(
         acc.add(B, var if var.ndim == 1 else var[a:b], cols[a:b])
     ident = acc.result()
     mc = (
-        misclosures(points, fit.normal, fit.d, SOURCE_CUT if reject_outliers else None)
+        misclosures(points, fit.normal, fit.d, SOURCE_CUT if reject_outliers else None, polar=l_all)
         if keep_misclosures
         else None
     )
+    del l_all
     sel = keep if reject_outliers else None
     return PlaneAnalysis(
         points.shape,

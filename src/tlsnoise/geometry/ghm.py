@@ -140,7 +140,8 @@ def _fit_independent(l, var, kind, n, d, tol, max_iter, chunk):
 
     ``M`` is diagonal, so the normal equations are sums over points: each iteration accumulates
     ``A^T M^-1 A`` and ``A^T M^-1 w`` block by block, then updates the residuals block by block.
-    Memory: the observations, their residuals and one block of temporaries.
+    Memory: the observations, their residuals and the blocks' linearisation (8 numbers per point,
+    computed once per iteration for both passes).
     """
     m = l.shape[0]
     v = np.zeros_like(l)
@@ -165,8 +166,11 @@ def _fit_independent(l, var, kind, n, d, tol, max_iter, chunk):
     for it in range(1, max_iter + 1):  # noqa: B007 - reported
         N = np.zeros((4, 4))
         u = np.zeros(4)
+        # the linearisation of each block, kept for the residuals' update at the same point
+        lin = []
         for a, b, q in blocks():
             P, B, w, M = linearise(a, b, q, n, d)
+            lin.append((P, B, w, M))
             A = np.hstack([P, -np.ones((b - a, 1))])
             MiA = A / M[:, None]
             N += A.T @ MiA
@@ -181,8 +185,7 @@ def _fit_independent(l, var, kind, n, d, tol, max_iter, chunk):
             raise TlsnoiseError("singular normal equations: the points do not define a plane") from None
         dx = sol[:4]
         s02_num = 0.0
-        for a, b, q in blocks():
-            P, B, w, M = linearise(a, b, q, n, d)
+        for (a, b, q), (P, B, w, M) in zip(blocks(), lin, strict=True):
             Adxw = P @ dx[:3] - dx[3] + w
             k = Adxw / M
             v[a:b] = -np.broadcast_to(q, B.shape) * B * k[:, None]

@@ -136,14 +136,10 @@ class _LineReader:
             return None
         start = self.offset()
         self.fh.seek(start)
-        try:
-            with warnings.catch_warnings():  # no point line at all: diagnosed below, not warned
-                warnings.filterwarnings("ignore", "loadtxt: input contained no data", UserWarning)
-                pts = np.loadtxt(
-                    itertools.islice(self.fh, k), dtype=float, ndmin=2, comments=None, encoding="latin1"
-                )
-        except ValueError:
-            pts = None
+        pts = _parse_halves(self.fh, self.path, start, k) if k >= PARALLEL_PARSE_LINES else None
+        if pts is None:
+            self.fh.seek(start)
+            pts = _loadtxt(self.fh, k)
         if pts is None or pts.shape[0] != k:
             self.fh.seek(start)
             self.buf, self.pos, self.eof = b"", 0, False
@@ -164,6 +160,80 @@ class _LineReader:
                 return True
             self.pos = i + 1
             self.line_no += 1
+
+
+PARALLEL_PARSE_LINES = 2_000_000  # point lines from which a block is parsed in two halves at once
+
+
+def _loadtxt(fh: BinaryIO, k: int) -> NDArray[np.float64] | None:
+    """The next ``k`` lines of ``fh`` as numbers (NumPy's tokenizer), or None where they do not parse."""
+    try:
+        with warnings.catch_warnings():  # no point line at all: diagnosed by the caller, not warned
+            warnings.filterwarnings("ignore", "loadtxt: input contained no data", UserWarning)
+            return np.loadtxt(itertools.islice(fh, k), dtype=float, ndmin=2, comments=None, encoding="latin1")
+    except ValueError:
+        return None
+
+
+def _parse_file_lines(job: tuple[str, int, int]) -> NDArray[np.float64] | None:
+    """``k`` lines of the file at ``path`` from byte ``offset`` (the second half, in a forked process)."""
+    path, offset, k = job
+    with open(path, "rb") as fh:
+        fh.seek(offset)
+        return _loadtxt(fh, k)
+
+
+def _parse_halves(fh: BinaryIO, path: str, start: int, k: int) -> NDArray[np.float64] | None:
+    """The ``k`` lines from byte ``start`` parsed in two halves at once, the second by a forked
+    process reading the same file (NumPy's tokenizer holds one core: a large PTX block is parsed in
+    about half the time).  None where that cannot be done (not a plain file, no fork, one CPU, the
+    file shorter than ``k`` lines) or the lines do not parse; ``fh`` is then left anywhere (the
+    caller seeks back).  On success ``fh`` stands after the ``k`` lines, as after one parse."""
+    import multiprocessing
+    import os
+
+    from ..signals import ignore_sigint
+
+    if (
+        (os.cpu_count() or 1) < 2
+        or "fork" not in multiprocessing.get_all_start_methods()
+        or multiprocessing.current_process().daemon
+        or not isinstance(fh, io.BufferedReader)
+        or not Path(path).is_file()
+        or Path(getattr(fh, "name", "")).resolve() != Path(path).resolve()
+    ):
+        return None
+    # the byte offsets of the half's first line and of the end of the k-th line
+    half = k // 2
+    fh.seek(start)
+    seen, pos, mid, end = 0, start, None, None
+    while end is None:
+        data = fh.read(1 << 24)
+        if not data:
+            return None  # fewer than k lines
+        n = data.count(b"\n")
+        if mid is None and seen + n >= half:
+            nl = np.flatnonzero(np.frombuffer(data, np.uint8) == 10)
+            mid = pos + int(nl[half - seen - 1]) + 1
+        if seen + n >= k:
+            nl = np.flatnonzero(np.frombuffer(data, np.uint8) == 10)
+            end = pos + int(nl[k - seen - 1]) + 1
+        seen += n
+        pos += len(data)
+    with multiprocessing.get_context("fork").Pool(1, initializer=ignore_sigint) as pool:
+        second = pool.apply_async(_parse_file_lines, ((path, mid, k - half),))
+        fh.seek(start)
+        first = _loadtxt(fh, half)
+        try:
+            rest = second.get()
+        except Exception:  # the caller parses the block again and names what is wrong
+            return None
+    if first is None or rest is None or first.shape[0] != half or rest.shape[0] != k - half:
+        return None
+    if first.shape[1] != rest.shape[1]:
+        return None
+    fh.seek(end)
+    return np.concatenate([first, rest])
 
 
 _SPECIAL = (b"nan", b"inf", b"infinity")

@@ -395,20 +395,13 @@ class StochasticModel:
                 "channel blocks): shrink it (shrink_cross / --shrink-cross)",
                 field="cross",
             )
-        op = BlockToeplitz(C)
-        if op.size <= 6000:
-            S = op.dense()
-            try:
-                np.linalg.cholesky(S)
-                return
-            except np.linalg.LinAlgError:
-                lam = float(np.linalg.eigvalsh(S)[0])
-        else:
-            _, inv = op._preconditioner()
-            ev = np.linalg.eigvalsh(np.linalg.inv(inv))
-            if np.all(ev > 0):
-                return
-            lam = float(ev.min())
+        # channels without a cross block to the others (the range) form blocks of their own: the
+        # matrix is positive definite when each group of coupled channels is, checked on its own
+        lam = math.inf
+        for group in _coupled(C):
+            lam = min(lam, _smallest_if_not_pd(C[np.ix_(group, group)]))
+        if lam == math.inf:
+            return
         crossed = "phi" in channels and "lam" in channels and (self.sigma2_phi_lam != 0.0 or self.rho != 0.0)
         if crossed:
             raise TlsnoiseError(
@@ -434,3 +427,42 @@ class StochasticModel:
             "cross": {"sigma2_phi_lam": self.sigma2_phi_lam, "r_c": self.r_c, "rho": self.rho},
             "time": self.time.to_dict(),
         }
+
+
+def _coupled(C: NDArray[np.float64]) -> list[list[int]]:
+    """The groups of channels joined by non-zero cross blocks of ``C`` ``(k, k, n)`` (the connected
+    components of that graph), each in channel order."""
+    k = C.shape[0]
+    link = np.array([[i == j or bool(np.any(C[i, j])) for j in range(k)] for i in range(k)])
+    groups: list[list[int]] = []
+    seen: set[int] = set()
+    for i in range(k):
+        if i in seen:
+            continue
+        grp, todo = set(), [i]
+        while todo:
+            a = todo.pop()
+            if a in grp:
+                continue
+            grp.add(a)
+            todo += [b for b in range(k) if link[a, b] or link[b, a]]
+        seen |= grp
+        groups.append(sorted(grp))
+    return groups
+
+
+def _smallest_if_not_pd(C: NDArray[np.float64]) -> float:
+    """``inf`` when the block Toeplitz matrix of first columns ``C`` is positive definite, else its
+    smallest eigenvalue: up to 6,000 rows the dense matrix (a Cholesky factorisation, then the
+    eigenvalue), above that the block-circulant approximation (T. Chan's) frequency by frequency."""
+    op = BlockToeplitz(C)
+    if op.size <= 6000:
+        S = op.dense()
+        try:
+            np.linalg.cholesky(S)
+            return math.inf
+        except np.linalg.LinAlgError:
+            return float(np.linalg.eigvalsh(S)[0])
+    _, inv = op._preconditioner()
+    ev = np.linalg.eigvalsh(np.linalg.inv(inv))
+    return math.inf if np.all(ev > 0) else float(ev.min())

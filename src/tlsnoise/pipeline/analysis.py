@@ -149,6 +149,7 @@ def analyze_points(
     rescale_prior: bool = False,
     series_required: bool = True,
     pooled: bool = True,
+    max_series: int | None = None,
     plane: PlaneAnalysis | None = None,
     options_record: dict[str, Any] | None = None,
     line_period: float | None = None,
@@ -168,6 +169,10 @@ def analyze_points(
     priors are recorded in ``options["prior_rescale"]``.  The plane itself does not change (its weights
     are relative); what uses the prior's absolute scale does: the sources the geometry does not
     identify hold it, and ``sigma0`` then tests the rest of the stochastic model.
+    ``max_series``: characterise at most this many residual series, evenly spread over the target's
+    series in scan order (a systematic sample; ``analyze_targets`` for the targets whose lines only
+    feed their summary); the result's ``series`` is then that sample and ``options["series_sample"]``
+    says so (``n_series``: all of them).
     """
     say = progress or (lambda _msg: None)
     f_laser, f_source = laser_frequency(f_laser, meta, info)
@@ -210,6 +215,11 @@ def analyze_points(
             "lower --min-length, use --gaps concat or enlarge the region",
             field="min_length",
         )
+    sample = None
+    if max_series is not None and len(series.segments) > max_series:
+        pick = np.unique(np.linspace(0, len(series.segments) - 1, max_series).round().astype(np.int64))
+        sample = {"n_series": len(series.segments), "n_characterised": int(pick.size), "method": "systematic"}
+        series = replace(series, segments=[series.segments[i] for i in pick])
     # the source model (one fit over the misclosures) and the pooled residual fits of model.json run
     # beside the per-line work (a forked process where there are several CPUs)
     from .executors import SideJob
@@ -261,6 +271,7 @@ def analyze_points(
         "range_model": range_model,
         "prior_rescale": rescale,
         "f_laser_source": f_source,
+        "series_sample": sample,
         # the options as asked (AnalysisOptions.to_dict, from pipeline_kwargs): result.json's
         # options read back with AnalysisOptions.from_dict
         **(options_record or {}),
@@ -478,6 +489,9 @@ class TargetSpec:
     name: str | None = None
 
 
+SUMMARY_SERIES = 300  # series characterised at most for a target whose lines feed its summary only
+
+
 def analyze_targets(
     targets: list[TargetSpec],
     *,
@@ -582,16 +596,42 @@ def analyze_targets(
                 )
             ]
         )
+
     # 3. each target's residual series and statistics; the pooled fits and their bootstrap only for
-    # the target whose residual statistics the result carries (the first with series)
-    results = []
+    # the target whose residual statistics the result carries (the first with series), the targets
+    # after it (their lines feed their summaries only) on the executor, one target per job.  Where
+    # the source fit still has one of two CPUs (a forked side job), those targets take the other
+    # (``auto``: serial; the source fit, the longest job, is the last to finish)
+    line_kw = kw
+    if (
+        side is not None
+        and side.forked
+        and kw.get("executor", "auto") == "auto"
+        and not kw.get("scheduler")
+        and (os.cpu_count() or 1) <= 2
+    ):
+        line_kw = dict(kw, executor="serial")
+
+    def no_series(res: AnalysisResult, t: TargetSpec, nm: str) -> None:
+        sk = res.series.skipped
+        warnings.warn(
+            f"target '{nm}' ({t.path}): no residual series of at least {kw.get('min_length', 128)} "
+            f"samples (lines with inliers: {res.series.n_lines}, short runs: "
+            f"{sk.get('short_runs', 0)}); its misclosures feed the source model, its residual "
+            "statistics are left out (--min-length sets the residual statistics' limit only)",
+            TlsnoiseWarning,
+            stacklevel=3,
+        )
+
+    results: list[AnalysisResult] = []
     try:
         for i, ((pts, info, meta, roi), t, nm) in enumerate(zip(read, targets, names, strict=True)):
-            first_yet = not any(r.noise is not None for r in results)
+            if any(r.noise is not None for r in results):
+                break
             res = named(
                 nm,
                 t,
-                lambda pts=pts, info=info, meta=meta, roi=roi, i=i, first_yet=first_yet, t=t: analyze_points(
+                lambda pts=pts, info=info, meta=meta, roi=roi, i=i, t=t: analyze_points(
                     pts,
                     info,
                     meta,
@@ -600,22 +640,21 @@ def analyze_targets(
                     roi=roi,
                     sources=False,
                     series_required=False,
-                    pooled=first_yet,
                     plane=planes[i],
                     **kw,
                 ),
             )
             if res.noise is None:
-                sk = res.series.skipped
-                warnings.warn(
-                    f"target '{nm}' ({t.path}): no residual series of at least {kw.get('min_length', 128)} "
-                    f"samples (lines with inliers: {res.series.n_lines}, short runs: "
-                    f"{sk.get('short_runs', 0)}); its misclosures feed the source model, its residual "
-                    "statistics are left out (--min-length sets the residual statistics' limit only)",
-                    TlsnoiseWarning,
-                    stacklevel=2,
-                )
+                no_series(res, t, nm)
             results.append(res)
+        rest = list(range(len(results), len(targets)))
+        if rest:
+            say("targets")
+            done = _summary_targets(read, targets, planes, rest, line_kw, names, named)
+            for i, res in zip(rest, done, strict=True):
+                if res.noise is None:
+                    no_series(res, targets[i], names[i])
+                results.append(res)
     except BaseException:
         if side is not None:
             side.close()
@@ -752,44 +791,54 @@ def laser_frequency(f_laser: float | None, meta: ScanMeta, info: dict[str, Any])
 PLANES_PARALLEL_POINTS = 200_000  # targets holding more points than this together: planes on the executor
 
 
-def _plane_job(job: tuple) -> tuple[Any, list[tuple[type, str]]]:
-    """One target's plane on an executor: ``(plane or the TlsnoiseError, the warnings raised)``."""
+def _target_job(job: tuple[Callable[..., Any], tuple, dict]) -> tuple[Any, list[tuple[type, str]]]:
+    """One target's work on an executor, ``fn(*args, **kw)``: ``(its result or the TlsnoiseError,
+    the warnings raised)``, replayed in the caller by :func:`_per_target` (they name the target)."""
     import warnings
 
-    points, meta, roi, prior, kw = job
-    with warnings.catch_warnings(record=True) as caught:
+    from threadpoolctl import threadpool_limits
+
+    fn, args, kw = job
+    # one BLAS thread per job: the jobs are the parallelism (two workers of two threads each on two
+    # cores made every plane 1.7 times slower)
+    with warnings.catch_warnings(record=True) as caught, threadpool_limits(1, user_api="blas"):
         warnings.simplefilter("always")
         try:
-            out: Any = _plane(points, meta, roi, prior, kw)
+            out: Any = fn(*args, **kw)
         except TlsnoiseError as exc:
             out = exc
     return out, [(w.category, str(w.message)) for w in caught]
 
 
-def _planes(read: list, targets: list, names: list[str], prior: PolarPrior, kw: dict, named) -> list:
-    """Every target's plane: on the executor (``kw["executor"]``, ``auto``: local processes where the
-    targets hold more than :data:`PLANES_PARALLEL_POINTS` points together and there are several CPUs),
-    each plane fitted by the same code whichever executor (the same numbers); errors and warnings
-    name their target as in a serial run."""
+def _per_target(
+    calls: list[tuple[Callable[..., Any], tuple, dict]],
+    which: list[int],
+    targets: list,
+    names: list[str],
+    kw: dict,
+    named: Callable,
+    parallel: bool,
+) -> list:
+    """``fn(*args, **kw)`` of each call, for the targets ``which``: on the executor (``kw["executor"]``;
+    ``auto``: local processes where ``parallel`` and there are several CPUs and calls, else serial),
+    each by the same code whichever executor (the same numbers); errors and warnings name their
+    target as in a serial run."""
     import warnings
 
     from .executors import run_chunks
 
-    n = sum(pts.size for pts, _, _, _ in read)
     executor = kw.get("executor", "auto")
     if executor == "auto":
-        many = len(read) > 1 and n > PLANES_PARALLEL_POINTS and (os.cpu_count() or 1) > 1
+        many = parallel and len(calls) > 1 and (os.cpu_count() or 1) > 1
         executor = "dask" if kw.get("scheduler") else "processes" if many else "serial"
-    plane_kw = {"observations": kw.get("observations", "polar"), "seed": kw.get("seed", 0)}
     if executor == "serial":
         return [
-            named(nm, t, lambda pts=pts, meta=meta, roi=roi: _plane(pts, meta, roi, prior, plane_kw))
-            for (pts, _info, meta, roi), t, nm in zip(read, targets, names, strict=True)
+            named(names[i], targets[i], lambda c=c: c[0](*c[1], **c[2]))
+            for c, i in zip(calls, which, strict=True)
         ]
-    jobs = [(pts, meta, roi, prior, plane_kw) for pts, _info, meta, roi in read]
-    done = run_chunks(_plane_job, jobs, executor, kw.get("scheduler"))
+    done = run_chunks(_target_job, calls, executor, kw.get("scheduler"))
     out = []
-    for (res, caught), t, nm in zip(done, targets, names, strict=True):
+    for (res, caught), i in zip(done, which, strict=True):
 
         def replay(res=res, caught=caught):
             for category, message in caught:
@@ -798,8 +847,17 @@ def _planes(read: list, targets: list, names: list[str], prior: PolarPrior, kw: 
                 raise res
             return res
 
-        out.append(named(nm, t, replay))
+        out.append(named(names[i], targets[i], replay))
     return out
+
+
+def _planes(read: list, targets: list, names: list[str], prior: PolarPrior, kw: dict, named) -> list:
+    """Every target's plane (:func:`_per_target`; ``auto``: on local processes where the targets
+    hold more than :data:`PLANES_PARALLEL_POINTS` points together)."""
+    n = sum(pts.size for pts, _, _, _ in read)
+    plane_kw = {"observations": kw.get("observations", "polar"), "seed": kw.get("seed", 0)}
+    calls = [(_plane, (pts, meta, roi, prior, plane_kw), {}) for pts, _info, meta, roi in read]
+    return _per_target(calls, list(range(len(read))), targets, names, kw, named, n > PLANES_PARALLEL_POINTS)
 
 
 def _plane(points: Points, meta: ScanMeta, roi: Any, prior: PolarPrior, kw: dict[str, Any]) -> PlaneAnalysis:
@@ -807,6 +865,33 @@ def _plane(points: Points, meta: ScanMeta, roi: Any, prior: PolarPrior, kw: dict
     plane = fit_points(points, prior, kw.get("observations", "polar"), seed=kw.get("seed", 0), roi=roi)
     check_not_rounding(points.xyz, plane.fit.normal, plane.fit.d, meta.source)
     return plane
+
+
+def _summary_targets(
+    read: list, targets: list, planes: list, which: list[int], kw: dict, names: list[str], named: Callable
+) -> list:
+    """The targets ``which`` (after the first with series: their lines feed their summaries only, at
+    most :data:`SUMMARY_SERIES` of them) analysed by :func:`analyze_points`, one target per job
+    (:func:`_per_target`), each serially inside its job."""
+    inner = dict(kw, executor="serial", scheduler=None)
+    calls = [
+        (
+            analyze_points,
+            read[i][:3],
+            dict(
+                inner,
+                region=targets[i].region,
+                roi=read[i][3],
+                sources=False,
+                series_required=False,
+                pooled=False,
+                max_series=SUMMARY_SERIES,
+                plane=planes[i],
+            ),
+        )
+        for i in which
+    ]
+    return _per_target(calls, which, targets, names, kw, named, True)
 
 
 def same_content(a: str | Path, b: str | Path) -> bool:
@@ -836,26 +921,37 @@ def same_content(a: str | Path, b: str | Path) -> bool:
 
 def _check_no_shared_points(targets: list[TargetSpec], names: list[str], points: list[Points]) -> None:
     """No point may enter the source model twice: two targets of the same scan (the same file, or a
-    copy of it, and the same scan index) must not share a grid cell."""
-    for i in range(len(targets)):
-        for j in range(i):
-            ti, tj = targets[i], targets[j]
-            if ti.scan_index != tj.scan_index or points[i].shape != points[j].shape:
-                continue
-            if not same_content(ti.path, tj.path):
-                continue
-            n_rows = points[i].shape[1]
-            ci = points[i].cols.astype(np.int64) * n_rows + points[i].rows
-            cj = points[j].cols.astype(np.int64) * n_rows + points[j].rows
-            shared = np.intersect1d(ci, cj, assume_unique=True).size
-            if shared:
-                same = "the same file" if Path(ti.path).resolve() == Path(tj.path).resolve() else "copies"
-                raise TlsnoiseError(
-                    f"targets '{names[j]}' and '{names[i]}' share {shared} points of one scan ({same}: "
-                    f"{tj.path}, {ti.path}): each would count twice and the standard errors shrink as if "
-                    "there were twice the data; give each scan once, with regions that do not overlap",
-                    field="targets",
-                )
+    copy of it, and the same scan index) must not share a grid cell.  The targets of one scan mark
+    their cells on one grid of owners, in order: a cell already owned is shared."""
+    groups: list[tuple[int, np.ndarray]] = []  # (first target of the scan, its grid of owners)
+    for i, t in enumerate(targets):
+        owner = None
+        for k, grid in groups:
+            tk = targets[k]
+            if (
+                t.scan_index == tk.scan_index
+                and points[i].shape == points[k].shape
+                and same_content(t.path, tk.path)
+            ):
+                owner = grid
+                break
+        if owner is None:
+            owner = np.zeros(points[i].shape, np.int32)
+            groups.append((i, owner))
+        prev = owner[points[i].cols, points[i].rows]
+        taken = np.flatnonzero(prev)
+        if taken.size:
+            j = int(prev[taken].min()) - 1
+            shared = int(np.count_nonzero(prev == j + 1))
+            tj = targets[j]
+            same = "the same file" if Path(t.path).resolve() == Path(tj.path).resolve() else "copies"
+            raise TlsnoiseError(
+                f"targets '{names[j]}' and '{names[i]}' share {shared} points of one scan ({same}: "
+                f"{tj.path}, {t.path}): each would count twice and the standard errors shrink as if "
+                "there were twice the data; give each scan once, with regions that do not overlap",
+                field="targets",
+            )
+        owner[points[i].cols, points[i].rows] = i + 1
 
 
 def _check_one_setting(

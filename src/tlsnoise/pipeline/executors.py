@@ -54,14 +54,25 @@ def run_chunks(
         # multiprocessing.Pool rather than concurrent.futures: on an interruption (Ctrl-C, or SIGTERM
         # turned into KeyboardInterrupt by the CLI) leaving the block terminates the workers at once
         # instead of waiting for their running chunks (see ignore_sigint)
-        with multiprocessing.get_context().Pool(
-            min(n, max(1, len(chunks))), initializer=ignore_sigint
-        ) as pool:
-            out = []
-            for r in pool.imap(fn, chunks, chunksize=1):  # in chunk order, as each is done
-                out.append(r)
-                rep.advance(1)
-            return out
+        ctx = multiprocessing.get_context()
+        forked = ctx.get_start_method() == "fork"
+        token = object()
+        if forked:  # the workers inherit the chunks: only their indices are sent (no pickling of data)
+            _INHERITED[id(token)] = (fn, chunks)
+        try:
+            with ctx.Pool(min(n, max(1, len(chunks))), initializer=ignore_sigint) as pool:
+                jobs = (
+                    pool.imap(_inherited, [(id(token), i) for i in range(len(chunks))], chunksize=1)
+                    if forked
+                    else pool.imap(fn, chunks, chunksize=1)
+                )
+                out = []
+                for r in jobs:  # in chunk order, as each is done
+                    out.append(r)
+                    rep.advance(1)
+                return out
+        finally:
+            _INHERITED.pop(id(token), None)
     if executor == "dask":
         try:
             from distributed import Client, LocalCluster
@@ -88,6 +99,16 @@ def run_chunks(
         ):
             return client.gather(client.map(fn, list(chunks), pure=False))
     raise TlsnoiseError(f"executor must be one of {EXECUTORS}, got {executor!r}", field="executor")
+
+
+_INHERITED: dict[int, tuple[Callable[[Any], Any], Sequence[Any]]] = {}
+
+
+def _inherited(job: tuple[int, int]) -> Any:
+    """In a forked worker: the function and chunk its parent left in :data:`_INHERITED`."""
+    key, i = job
+    fn, chunks = _INHERITED[key]
+    return fn(chunks[i])
 
 
 SCHEDULER_SCHEMES = ("tcp", "tls", "inproc", "ucx", "ws", "wss")
@@ -192,6 +213,11 @@ class SideJob:
 
             self._thread = ThreadPoolExecutor(1)
             self._futures = [self._thread.submit(fn, *a, **kw) for fn, a, kw in calls]
+
+    @property
+    def forked(self) -> bool:
+        """True when the calls run in a forked process (they take a CPU of their own)."""
+        return self._pool is not None
 
     def results(self) -> list[Any]:
         """The calls' results, in order (waits for them)."""

@@ -257,4 +257,4 @@ CLI_DEFAULTS: dict[str, Any] = {
 CLI_ONLY = set(CLI_DEFAULTS)
 # what result.json's options hold besides AnalysisOptions.to_dict: what the run found or was given
 # with the scans
-RUN_RECORD = frozenset({"region", "prior_rescale", "f_laser_source", "targets"})
+RUN_RECORD = frozenset({"region", "prior_rescale", "f_laser_source", "targets", "series_sample"})

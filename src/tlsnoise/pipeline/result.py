@@ -283,7 +283,10 @@ class AnalysisResult:
                 "n_points": self.plane.n_points,
                 "n_outliers": self.plane.n_outliers,
             },
-            "n_series": len(self.series.segments),
+            "n_series": (self.options.get("series_sample") or {}).get("n_series", len(self.series.segments)),
+            # the residual statistics below: the means over a systematic sample of the series where
+            # the target had more than analyze_targets characterises (SUMMARY_SERIES)
+            "n_series_characterised": len(self.series.segments),
             "time": self.timing,
             "residual_statistics": None
             if summ is None

@@ -393,6 +393,9 @@ def calibration_figure(cal: dict[str, Any]) -> Figure:
     return fig
 
 
+PREVIEW_PIXELS = 2_000_000  # cells drawn at most in a scan's picture
+
+
 def preview_figure(
     ov: Any, title: str = "", labels: list[str] | None = None, chosen: list[bool] | None = None
 ) -> Figure:
@@ -406,21 +409,27 @@ def preview_figure(
     n_cols, n_rows = ov.image.shape
     fig = _figure(figsize=(11, 7))
     ax = fig.subplots()
-    vals = ov.image[np.isfinite(ov.image)]
+    # a grid of more cells than PREVIEW_PIXELS is drawn on every s-th column and row (the figure
+    # has fewer pixels than that; the axes stay in the full grid's columns and rows)
+    s = max(1, math.ceil(math.sqrt(ov.image.size / PREVIEW_PIXELS)))
+    img = ov.image[::s, ::s]
+    vals = img[np.isfinite(img)]
     lo, hi = np.quantile(vals, [0.02, 0.98]) if vals.size else (0.0, 1.0)
     im = ax.imshow(
-        ov.image.T,
+        img.T,
         origin="upper",
         aspect="auto",
         cmap="viridis",
         vmin=lo,
         vmax=hi,
         interpolation="nearest",
-        extent=(-0.5, n_cols - 0.5, n_rows - 0.5, -0.5),
+        extent=(-0.5, s * img.shape[0] - 0.5, s * img.shape[1] - 0.5, -0.5),
     )
     fig.colorbar(im, ax=ax, pad=0.13, label="range [m]" if ov.quantity == "range" else "intensity")
     if ov.region is not None and ov.region.any():
-        ax.contour(ov.region.T.astype(float), levels=[0.5], colors="white", linewidths=1.2)
+        reg = ov.region[::s, ::s]
+        x, y = s * np.arange(reg.shape[0]), s * np.arange(reg.shape[1])
+        ax.contour(x, y, reg.T.astype(float), levels=[0.5], colors="white", linewidths=1.2)
     for i, c in enumerate(ov.candidates):
         (c0, c1), (r0, r1) = c.cols, c.rows
         used = chosen is None or chosen[i]
