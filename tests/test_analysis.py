@@ -103,3 +103,35 @@ def test_many_lines_keep_result_json_compact(tmp_path, monkeypatch):
     buf = io.StringIO()
     outputs.write_lines_csv(res, buf, block=7)
     assert buf.getvalue() == small["lines"].read_text()
+
+
+def test_a_target_characterised_for_its_summary_only_reports_the_same_means():
+    """The targets after the first (analyze_targets) are characterised on at most max_series
+    series, evenly spread, with only the fits their summary reports: the same means as the full
+    characterisation of those series, and the sample recorded."""
+    from tlsnoise.extraction.target import Points
+    from tlsnoise.pipeline.analysis import analyze_points
+    from tlsnoise.scan import summarize
+
+    sim = simulate_panel(PanelScenario(preset="SH", width=0.2, height=0.3, seed=5))
+    pts = Points.from_mask(sim.scan, sim.scan.valid)
+    info = summarize(sim.scan)
+    full = analyze_points(pts, info, sim.scan.meta, seed=1, sources=False, pooled=False)
+    n = len(full.series.segments)
+    k = n // 3
+    light = analyze_points(
+        pts, info, sim.scan.meta, seed=1, sources=False, pooled=False, max_series=k, summary_only=True
+    )
+    assert light.options["series_sample"] == {"n_series": n, "n_characterised": k, "method": "systematic"}
+    assert light.plots is None and set(light.noise.channels["r"].models.fits) == {"wn+fgn"}
+    pick = np.unique(np.linspace(0, n - 1, k).round().astype(int))
+    sampled = analyze_points(pts, info, sim.scan.meta, seed=1, sources=False, pooled=False, max_series=k)
+    assert [s.column for s in sampled.series.segments] == [full.series.segments[i].column for i in pick]
+    a, b = light.target_summary("t"), sampled.target_summary("t")
+    assert a["n_series"] == n and a["n_series_characterised"] == k
+    assert a["residual_statistics"] == b["residual_statistics"] and a["residual_r_c"] == b["residual_r_c"]
+    # the means the summary reports are those of summary() (the same aggregates)
+    s = sampled.summary()
+    for c in ("r", "phi", "lam"):
+        for q in ("R_fn_tot", "fc_hz", "H", "R_joint", "sigma"):
+            assert b["residual_statistics"][c][q] == s[c][q]["mean"]

@@ -92,6 +92,11 @@ def test_a_large_grid_searched_on_every_other_cell_finds_the_same_planes(found):
         shared = np.intersect1d(p.cols * 10_000 + p.rows, q.cols * 10_000 + q.rows).size
         assert shared >= 0.97 * p.n_points and q.n_points <= 1.03 * p.n_points
         assert abs(q.rms_m - p.rms_m) < 0.1 * p.rms_m
+    # the full-grid cells given on local processes: the same patches
+    from tlsnoise.pipeline.targets import _map_jobs
+
+    par = find_patches(scan, PatchOptions(max_cells=scan.valid.size // 3), _map_jobs)
+    assert [p.to_dict() for p in par.patches] == [p.to_dict() for p in coarse.patches]
 
 
 def test_cells_grown_in_across_an_edge_are_trimmed():

@@ -176,11 +176,10 @@ def _print_scene(scene: dict) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..pipeline.analysis import analyze_file, analyze_targets
-    from ..report.outputs import output_folder, write_output_files
+    from ..report.outputs import output_folder
 
     kw = analysis_kwargs(args)
-    scene = scans = None
+    scene = scans = drawing = drawn = None
     if args.scene:
         from ..pipeline.targets import scene_targets
 
@@ -195,6 +194,14 @@ def run(args: argparse.Namespace) -> int:
         specs, scene, pictures, scans = scene_targets(
             list(args.scan), args.scan_index, args.max_patches, kw["origin"], prior=kw.get("prior")
         )
+        if not args.no_report:  # the scan's picture drawn beside the analysis (a forked process)
+            import tempfile
+
+            from ..pipeline.executors import SideJob
+            from ..report.figures import scene_figures
+
+            drawn = tempfile.TemporaryDirectory(prefix="tlsnoise-scene-")
+            drawing = SideJob([(scene_figures, (pictures, drawn.name), {})])
     else:
         specs = target_specs(args, kw["region"])
         if args.repeat and len(specs) < 2:
@@ -203,37 +210,78 @@ def run(args: argparse.Namespace) -> int:
     from ..progress import reporter
 
     prog = reporter()
-    with folder:
-        if len(specs) == 1 and not args.targets and not args.scene:
-            res = analyze_file(specs[0].path, args.scan_index, progress=prog, **kw)
-        else:
-            kw.pop("region")
-            res = analyze_targets(specs, progress=prog, repeat=args.repeat, scans=scans, **kw)
-        prog("write")
-        extra = figs = None
-        if scene is not None:
-            from ..io.atomic import atomic_write
-            from ..pipeline.targets import targets_toml
-
-            with atomic_write(folder.path / "targets.toml", "w", encoding="utf-8") as fh:
-                fh.write(targets_toml(specs, Path(args.out)))
-            extra = {"scene": scene}
-            if not args.no_report:
-                from ..report.figures import scene_figures
-
-                figs = scene_figures(pictures, folder.path / "figures")
-        paths = write_output_files(
-            res,
-            folder.path,
-            ", ".join(t.path for t in specs),
-            args.argv,
-            figures=not args.no_report,
-            svg=args.svg,
-            extra=extra,
-            extra_figures=figs,
-        )
+    try:
+        with folder:
+            res, paths = _analyse(args, kw, specs, scene, scans, folder, prog, drawing)
+    finally:
+        if drawing is not None:
+            drawing.close()
+            drawn.cleanup()
     paths = {k: folder.final(v) for k, v in paths.items()}
     prog.close()
+    return _print_run(args, res, paths, specs, scene)
+
+
+def _analyse(
+    args: argparse.Namespace,
+    kw: dict,
+    specs: list,
+    scene: Any,
+    scans: Any,
+    folder: Any,
+    prog: Any,
+    drawing: Any,
+) -> tuple[Any, dict[str, Path]]:
+    """The analysis and its files in the staged ``folder``: ``(result, paths)``."""
+    from ..pipeline.analysis import analyze_file, analyze_targets
+    from ..report.outputs import write_output_files
+
+    if len(specs) == 1 and not args.targets and not args.scene:
+        res = analyze_file(specs[0].path, args.scan_index, progress=prog, **kw)
+    else:
+        kw.pop("region")
+        res = analyze_targets(specs, progress=prog, repeat=args.repeat, scans=scans, **kw)
+    prog("write")
+    extra = figs = None
+    if scene is not None:
+        from ..io.atomic import atomic_write
+        from ..pipeline.targets import targets_toml
+
+        with atomic_write(folder.path / "targets.toml", "w", encoding="utf-8") as fh:
+            fh.write(targets_toml(specs, Path(args.out)))
+        extra = {"scene": scene}
+        if drawing is not None:
+            figs = _moved(drawing.results()[0], folder.path / "figures")
+    paths = write_output_files(
+        res,
+        folder.path,
+        ", ".join(t.path for t in specs),
+        args.argv,
+        figures=not args.no_report,
+        svg=args.svg,
+        extra=extra,
+        extra_figures=figs,
+    )
+    return res, paths
+
+
+def _moved(figs: dict[str, dict[str, str]], dest: Path) -> dict[str, dict[str, str]]:
+    """The figure files ``figs`` (``{name: {format: path}}``) moved into ``dest``."""
+    import shutil
+
+    dest.mkdir(parents=True, exist_ok=True)
+    out: dict[str, dict[str, str]] = {}
+    for name, files in figs.items():
+        out[name] = {}
+        for kind, src in files.items():
+            target = dest / Path(src).name
+            shutil.move(src, target)
+            out[name][kind] = str(target)
+    return out
+
+
+def _print_run(args: argparse.Namespace, res: Any, paths: dict[str, Path], specs: list, scene: Any) -> int:
+    """What the terminal shows of the run (or result.json with --json)."""
     if args.json:
         sys.stdout.write(paths["result"].read_text())
         return 0

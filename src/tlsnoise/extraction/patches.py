@@ -37,6 +37,7 @@ statistics; :func:`find_patches` returns them largest first, with the rejected c
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -225,8 +226,12 @@ def _plane(P: NDArray[np.float64]) -> tuple[NDArray[np.float64], float, float, N
     return n, d, float(np.sqrt(np.mean(dist**2))), vec, c
 
 
-def find_patches(scan: Scan, options: PatchOptions | None = None) -> PatchSearch:
-    """The planar patches of ``scan`` (module docstring)."""
+def find_patches(
+    scan: Scan, options: PatchOptions | None = None, map_jobs: Callable[[Callable, list], list] | None = None
+) -> PatchSearch:
+    """The planar patches of ``scan`` (module docstring).  ``map_jobs(fn, jobs)``: how the patches
+    of a coarse search get their full-grid cells, ``[fn(j) for j in jobs]`` in order (default
+    serial; e.g. :func:`tlsnoise.pipeline.executors.run_chunks` on processes: the same patches)."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
@@ -277,7 +282,8 @@ def find_patches(scan: Scan, options: PatchOptions | None = None) -> PatchSearch
     cand = [p for p in cand if p is not None]
     patches = _merge(scan, cand, local, o)
     if k > 1:
-        patches = [_full_cells(scan, p, k, o) for p in patches]
+        jobs = [(scan, p, k, o) for p in patches]
+        patches = (map_jobs or (lambda fn, js: [fn(j) for j in js]))(_full_cells_job, jobs)
         for r in rejected:  # their points are those of the grid searched
             r["searched_every"] = k
     patches.sort(key=lambda p: -p.n_points)
@@ -293,6 +299,10 @@ class _Local:
     def __getitem__(self, key: tuple[NDArray, NDArray]) -> NDArray[np.float64]:
         cc, rr = key
         return self.rms[cc // self.k, rr // self.k]
+
+
+def _full_cells_job(job: tuple[Scan, Patch, int, PatchOptions]) -> Patch:
+    return _full_cells(*job)
 
 
 def _full_cells(scan: Scan, p: Patch, k: int, o: PatchOptions) -> Patch:
@@ -375,12 +385,16 @@ def _patch(scan: Scan, cc, rr, n, d, prms, lrms, extent, merged: int) -> Patch:
     r = np.linalg.norm(P, axis=1)
     cosi = np.clip(np.abs(P @ n) / np.maximum(r, 1e-12), 0.0, 1.0)
     inc = np.degrees(np.arccos(cosi))
-    order = np.lexsort((rr, cc))
+    # in line-major order (the cells of one search already are; merged parts are not)
+    key = cc.astype(np.int64) * scan.valid.shape[1] + rr
+    if key.size > 1 and not np.all(key[1:] > key[:-1]):
+        order = np.lexsort((rr, cc))
+        cc, rr = cc[order], rr[order]
     return Patch(
         n,
         d,
-        cc[order].astype(np.int64),
-        rr[order].astype(np.int64),
+        cc.astype(np.int64),
+        rr.astype(np.int64),
         prms,
         lrms,
         extent,

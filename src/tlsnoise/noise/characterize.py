@@ -21,9 +21,12 @@ from threadpoolctl import threadpool_limits
 from .butterworth import PaperResult, paper_separation
 from .crosscorr import CrossResult, cross_correlation
 from .estimators import ModelComparison, compare_models
+from .estimators.compare import MODELS
 from .estimators.results import finite_or_none, flag_names
 
-__all__ = ["Characterization", "characterize"]
+__all__ = ["SUMMARY_MODELS", "Characterization", "characterize"]
+
+SUMMARY_MODELS = ("wn+fgn",)  # what a target's summary reports besides the paper's method (and r_c)
 
 
 _f = finite_or_none
@@ -136,6 +139,7 @@ def characterize(
     debiased: bool = False,
     max_lag: int = 50,
     threads: int = 1,
+    models: Sequence[str] = MODELS,
 ) -> Characterization:
     """Characterise the noise of every channel.
 
@@ -156,12 +160,15 @@ def characterize(
         Channels characterised at once on threads (default 1; 0: the number of CPUs); results do not
         depend on it.  For parallel work use processes
         (:func:`tlsnoise.pipeline.analysis.characterize_lines`).
+    models
+        The models of :func:`~tlsnoise.noise.estimators.compare_models` to fit (default all five;
+        :data:`SUMMARY_MODELS` for the means a target's summary reports).
     """
 
     def one(x: ArrayLike | Sequence[ArrayLike]) -> ChannelResult:
         return ChannelResult(
             paper_separation(x, f_laser, method=paper_method, zero_phase=zero_phase),
-            compare_models(x, debiased=debiased),
+            compare_models(x, debiased=debiased, models=models),
         )
 
     # channels are independent and may run on threads; on ragged sets of short series the Python work

@@ -21,7 +21,7 @@ from ..extraction.residuals import CHANNELS, MAX_GAP, LineSeries
 from ..extraction.roi import Region, criteria_mask, region_mask
 from ..extraction.target import PlaneAnalysis, Points, PolarPrior, fit_points
 from ..extraction.timing import line_timing
-from ..noise.characterize import Characterization, characterize
+from ..noise.characterize import SUMMARY_MODELS, Characterization, characterize
 from ..presets import steps_differ
 from ..scan import Scan, ScanMeta, summarize
 
@@ -150,6 +150,7 @@ def analyze_points(
     series_required: bool = True,
     pooled: bool = True,
     max_series: int | None = None,
+    summary_only: bool = False,
     plane: PlaneAnalysis | None = None,
     options_record: dict[str, Any] | None = None,
     line_period: float | None = None,
@@ -172,7 +173,9 @@ def analyze_points(
     ``max_series``: characterise at most this many residual series, evenly spread over the target's
     series in scan order (a systematic sample; ``analyze_targets`` for the targets whose lines only
     feed their summary); the result's ``series`` is then that sample and ``options["series_sample"]``
-    says so (``n_series``: all of them).
+    says so (``n_series``: all of them).  ``summary_only``: only what the target's summary reports
+    (the paper's method, the joint WN + fGn fit and r_c: :data:`~tlsnoise.noise.characterize.SUMMARY_MODELS`;
+    no figures' data): :meth:`AnalysisResult.target_summary` is then all the result serves.
     """
     say = progress or (lambda _msg: None)
     f_laser, f_source = laser_frequency(f_laser, meta, info)
@@ -250,6 +253,7 @@ def analyze_points(
             paper_method=paper_method,
             zero_phase=zero_phase,
             debiased=debiased,
+            **({"models": SUMMARY_MODELS} if summary_only else {}),
         )
     except BaseException:
         side.close()
@@ -284,7 +288,7 @@ def analyze_points(
         info, plane, series, noise, f_laser, options, fit, err, pooled=pooled_res, timing=time_doc
     )
     # the figures' data too, so that the writers only serialise
-    return replace(res, plots=res.plot_data())
+    return res if summary_only else replace(res, plots=res.plot_data())
 
 
 def scan_timing(
@@ -499,14 +503,14 @@ def analyze_targets(
     progress: Callable[[str], None] | None = None,
     range_model: str = "auto",
     repeat: bool = False,
-    scans: dict[tuple[str, int], Scan] | None = None,
+    scans: dict[tuple[str, int], HeldScan] | None = None,
     **kw: Any,
 ) -> AnalysisResult:
     """One plane per target, one instrument noise model for all of them (docs/method.md, step 9).
 
-    ``scans``: scans already in memory, by :func:`scan_key` (``analyze --scene`` read them to find
-    the patches): their targets' points are taken from them instead of reading the files again; the
-    dict is emptied once the points are taken (its memory goes before the fits).
+    ``scans``: scans already in memory (:class:`HeldScan`), by :func:`scan_key` (``analyze --scene``
+    read them to find the patches): their targets' points are taken from them instead of reading the
+    files again; the dict is emptied once the points are taken (its memory goes before the fits).
 
     ``repeat``: the targets are repeated scans of one unmoved target from one scanner position (the
     same region in each): the noise is fitted to their contrasts and a repeatable surface term is
@@ -716,10 +720,21 @@ def scan_key(path: str | Path, scan_index: int) -> tuple[str, int]:
     return str(Path(path).resolve()), int(scan_index)
 
 
-def _in_memory(targets: list[TargetSpec], scans: dict[tuple[str, int], Scan], seed: int) -> dict[int, Any]:
+@dataclass(frozen=True)
+class HeldScan:
+    """A scan held in memory for :func:`analyze_targets` (``analyze --scene`` read it to find the
+    patches) and its summary (:func:`tlsnoise.scan.summarize`; None: computed when needed)."""
+
+    scan: Scan
+    summary: dict[str, Any] | None = None
+
+
+def _in_memory(
+    targets: list[TargetSpec], scans: dict[tuple[str, int], HeldScan], seed: int
+) -> dict[int, Any]:
     """The points of the targets whose scan is held in memory (``analyze --scene`` read it to find
     the patches): ``{target index: (points, summary, meta) or None}``, the summary computed once per
-    scan."""
+    scan (where the held scan does not carry it)."""
     from ..io import detect_format
 
     out: dict[int, Any] = {}
@@ -728,9 +743,9 @@ def _in_memory(targets: list[TargetSpec], scans: dict[tuple[str, int], Scan], se
         key = scan_key(t.path, t.scan_index)
         if key not in scans or (t.region is not None and t.region.auto_plane):
             continue
-        scan = scans[key]
+        scan = scans[key].scan
         if key not in info:
-            info[key] = summarize(scan)
+            info[key] = scans[key].summary or summarize(scan)
         mask = criteria_mask(scan, t.region)
         if not mask.any():
             out[i] = None
@@ -886,6 +901,7 @@ def _summary_targets(
                 series_required=False,
                 pooled=False,
                 max_series=SUMMARY_SERIES,
+                summary_only=True,
                 plane=planes[i],
             ),
         )

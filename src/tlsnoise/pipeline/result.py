@@ -207,17 +207,13 @@ class AnalysisResult:
         """Per channel the aggregates over the lines (:func:`aggregate`, :func:`aggregate_bounded` for H),
         the flag counts, the adequacy verdict and the line-bias record; the phi/lam cross terms."""
         lens = self.series.lengths
-        out: dict[str, Any] = {}
+        out: dict[str, Any] = self.residual_means()
         for c in CHANNELS:
             ch = self.noise.channels[c]
             jf = ch.models.fits["wn+fgn"]
             jp = ch.models.fits["wn+powerlaw"]
             out[c] = {
-                "R_fn_tot": aggregate(ch.paper.R_fn_tot, lens),
-                "fc_hz": aggregate(ch.paper.fc_hz, lens),
-                "fc_cycles_per_sample": aggregate(ch.paper.fc_cycles_per_sample, lens),
-                "H": aggregate_bounded(jf["H"], jf.flags, lens),
-                "R_joint": aggregate(100 * jf["R"], lens),
+                **out[c],
                 "R_model_joint": aggregate(100 * jf["R_model"], lens),
                 "R_model_joint_corrected": (
                     aggregate(100 * rc, lens) if (rc := self.corrected_R(c)) is not None else None
@@ -225,7 +221,6 @@ class AnalysisResult:
                 "line_bias": lb.to_dict() if (lb := self.line_bias(c)) is not None else None,
                 "R_joint_powerlaw": aggregate(100 * jp["R"], lens),
                 "d_joint_powerlaw": aggregate(jp["d"], lens),
-                "sigma": aggregate(np.sqrt(jf["sigma2_wn"] + jf["sigma2_fn"]), lens),
                 "flag_counts": _flag_counts(ch),
                 "adequacy": channel_adequacy(
                     jf,
@@ -240,7 +235,6 @@ class AnalysisResult:
             }
         cr = self.noise.cross.get("phi,lam")
         if cr is not None:
-            out["r_c"] = aggregate(cr.r_c, lens)
             out["sigma2_phi_lam"] = aggregate(cr.sigma2, lens)
             out["corr0_phi_lam"] = aggregate(cr.corr0, lens)
         return out
@@ -262,6 +256,28 @@ class AnalysisResult:
         this target's :meth:`summary` when already computed)."""
         return list(self.targets) or [self.target_summary(summary=summary)]
 
+    def residual_means(self) -> dict[str, Any]:
+        """The aggregates of :meth:`summary` that :meth:`target_summary` reports (the same numbers),
+        from the paper's method, the joint WN + fGn fit and r_c alone (what a target characterised
+        with ``summary_only`` holds)."""
+        lens = self.series.lengths
+        out: dict[str, Any] = {}
+        for c in CHANNELS:
+            ch = self.noise.channels[c]
+            jf = ch.models.fits["wn+fgn"]
+            out[c] = {
+                "R_fn_tot": aggregate(ch.paper.R_fn_tot, lens),
+                "fc_hz": aggregate(ch.paper.fc_hz, lens),
+                "fc_cycles_per_sample": aggregate(ch.paper.fc_cycles_per_sample, lens),
+                "H": aggregate_bounded(jf["H"], jf.flags, lens),
+                "R_joint": aggregate(100 * jf["R"], lens),
+                "sigma": aggregate(np.sqrt(jf["sigma2_wn"] + jf["sigma2_fn"]), lens),
+            }
+        cr = self.noise.cross.get("phi,lam")
+        if cr is not None:
+            out["r_c"] = aggregate(cr.r_c, lens)
+        return out
+
     def target_summary(
         self, name: str | None = None, summary: dict[str, Any] | None = None
     ) -> dict[str, Any]:
@@ -271,7 +287,7 @@ class AnalysisResult:
         if self.noise is None:
             summ = None
         else:
-            summ = summary if summary is not None else self.summary()
+            summ = summary if summary is not None else self.residual_means()
         return {
             "name": name or str(self.scan_info.get("source") or ""),
             "file": self.scan_info.get("source"),

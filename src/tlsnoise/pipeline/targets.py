@@ -196,6 +196,16 @@ class ScenePicture:
     chosen: list[bool]
 
 
+def _map_jobs(fn: Any, jobs: list) -> list:
+    """``[fn(j) for j in jobs]`` on local processes where there are several CPUs and jobs."""
+    import os
+
+    from .executors import run_chunks
+
+    many = len(jobs) > 1 and (os.cpu_count() or 1) > 1
+    return run_chunks(fn, jobs, "processes" if many else "serial")
+
+
 def scene_patches(
     paths: list[str],
     scan_index: int = 0,
@@ -215,30 +225,45 @@ def scene_patches(
     from ..extraction.target import PolarPrior
     from ..io import read_scan
     from ..noise.sources.choice import choose_patches
-    from .analysis import scan_key
+    from ..scan import summarize
+    from .analysis import HeldScan, scan_key
+    from .executors import SideJob
 
     found = []
     rejected: list[dict[str, Any]] = []
     views = []
     scans = {}
-    for path in paths:
-        scan = read_scan(path, scan_index, origin=origin)
-        scans[scan_key(path, scan_index)] = scan
-        search = find_patches(scan, options)
-        for p in search.patches:
-            found.append((path, scan, p))
-        for r in search.rejected:
-            rejected.append({"scan": str(path), "chosen": False, **r})
-        views.append((str(path), region_overview(scan, scene=search), search.patches))
-    if not found:
-        raise TlsnoiseError(
-            "no planar patch found in the scan(s): give the targets (--targets, or a region)", field="scene"
+    beside: list[Any] = []  # each scan's summary and picture, computed beside the search (forked)
+    held = []
+    try:
+        for path in paths:
+            scan = read_scan(path, scan_index, origin=origin)
+            beside.append(SideJob([(summarize, (scan,), {})]))
+            search = find_patches(scan, options, _map_jobs)
+            beside.append(SideJob([(region_overview, (scan,), {"scene": search})]))
+            held.append((scan_key(path, scan_index), scan))
+            for p in search.patches:
+                found.append((path, scan, p))
+            for r in search.rejected:
+                rejected.append({"scan": str(path), "chosen": False, **r})
+            views.append((str(path), search.patches))
+        if not found:
+            raise TlsnoiseError(
+                "no planar patch found in the scan(s): give the targets (--targets, or a region)",
+                field="scene",
+            )
+        found.sort(key=lambda x: -x[2].n_points)
+        pr = prior or PolarPrior()
+        choice = choose_patches(
+            [(s, p) for _, s, p in found], {"r": pr.range_a, "phi": pr.phi, "lam": pr.lam}, max_patches
         )
-    found.sort(key=lambda x: -x[2].n_points)
-    pr = prior or PolarPrior()
-    choice = choose_patches(
-        [(s, p) for _, s, p in found], {"r": pr.range_a, "phi": pr.phi, "lam": pr.lam}, max_patches
-    )
+        done = [job.results()[0] for job in beside]
+    finally:
+        for job in beside:
+            job.close()
+    overviews = done[1::2]
+    for (key, scan), summary in zip(held, done[0::2], strict=True):
+        scans[key] = HeldScan(scan, summary)
     number = {id(p): k for k, (_, _, p) in enumerate(found)}
     pictures = [
         ScenePicture(
@@ -247,7 +272,7 @@ def scene_patches(
             [str(number[id(p)] + 1) for p in pats],
             [number[id(p)] in choice.chosen for p in pats],
         )
-        for path, ov, pats in views
+        for (path, pats), ov in zip(views, overviews, strict=True)
     ]
     return [(path, p) for path, _, p in found], choice, rejected, pictures, scans
 

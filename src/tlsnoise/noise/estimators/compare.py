@@ -44,16 +44,22 @@ class ModelComparison:
         return self._best("aic")
 
 
-def compare_models(x: ArrayLike | Sequence[ArrayLike], debiased: bool = False) -> ModelComparison:
-    """Fit the five models of docs/method.md, step 7 to each series (periodograms computed once)."""
+def compare_models(
+    x: ArrayLike | Sequence[ArrayLike], debiased: bool = False, models: Sequence[str] = MODELS
+) -> ModelComparison:
+    """Fit the five models of docs/method.md, step 7 to each series (periodograms computed once);
+    ``models``: only those (each fit is the same as among all five; the best-model choice then needs
+    all five)."""
+    unknown = set(models) - set(MODELS)
+    if unknown:
+        raise ValueError(f"unknown models {sorted(unknown)}; expected some of {MODELS}")
     prep = prepare_spectra(x)
     fgn_prep = prepare_spectra(x, exact=True) if debiased else prep
-    return ModelComparison(
-        {
-            "wn": merge([(i, fit_white_spectra(S)) for i, S in prep.groups], prep.total),
-            "fgn": fit_whittle_fgn(fgn_prep, debiased=debiased),
-            "powerlaw": fit_whittle_powerlaw(prep),
-            "wn+fgn": fit_wn_fgn(fgn_prep, debiased=debiased),
-            "wn+powerlaw": fit_wn_powerlaw(prep),
-        }
-    )
+    fitters = {
+        "wn": lambda: merge([(i, fit_white_spectra(S)) for i, S in prep.groups], prep.total),
+        "fgn": lambda: fit_whittle_fgn(fgn_prep, debiased=debiased),
+        "powerlaw": lambda: fit_whittle_powerlaw(prep),
+        "wn+fgn": lambda: fit_wn_fgn(fgn_prep, debiased=debiased),
+        "wn+powerlaw": lambda: fit_wn_powerlaw(prep),
+    }
+    return ModelComparison({m: fitters[m]() for m in MODELS if m in models})
