@@ -191,10 +191,7 @@ def test_direct_parse_errors_name_their_line(tmp_path):
     at its own line, and a second scan after the first is read from the right place."""
     a, b = grid_scan(6, 5, seed=1), grid_scan(4, 3, seed=2)
     p = tmp_path / "two.ptx"
-    pa, pb = tmp_path / "a.ptx", tmp_path / "b.ptx"
-    write_ptx(pa, a)
-    write_ptx(pb, b)
-    p.write_bytes(pa.read_bytes() + pb.read_bytes())
+    write_ptx(p, [a, b])
     first, second = read_scans(p)
     np.testing.assert_array_equal(first.xyz, a.xyz)
     np.testing.assert_array_equal(second.xyz, b.xyz)
@@ -219,10 +216,7 @@ def test_a_large_block_parsed_in_two_halves_reads_the_same(tmp_path, monkeypatch
 
     a, b = grid_scan(7, 5, seed=3), grid_scan(4, 3, seed=4)
     p = tmp_path / "two.ptx"
-    pa, pb = tmp_path / "a.ptx", tmp_path / "b.ptx"
-    write_ptx(pa, a)
-    write_ptx(pb, b)
-    p.write_bytes(pa.read_bytes() + pb.read_bytes())
+    write_ptx(p, [a, b])
     serial = read_scans(p)
     calls = []
     halves = ptx._parse_halves

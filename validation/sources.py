@@ -164,6 +164,17 @@ CASES = {
         "others (range 0.5 mm R 0.3 H 0.85, phi 5.16 arcsec R 0.5 H 0.9, lam 2.48 arcsec R 0.7 H 0.95), "
         "targets at 6, 8 and 12 m, prior 2x",
     ),
+    "eh_prior_half": (
+        "EH",
+        [_t(15, 0.6), _t(12, 0.8, yaw=65), _t(18, 0.8, pitch=60)],
+        {"r": (0.4e-3, 0.4, 0.92), "phi": (1.2e-5, 0.65, 0.88), "lam": (7e-6, 0.5, 0.93)},
+        {},
+        {},
+        0.5,
+        "off the estimator's path (added with the large-scan work): the EH preset, other truths "
+        "(range 0.4 mm R 0.4 H 0.92, phi 2.48 arcsec R 0.65 H 0.88, lam 1.44 arcsec R 0.5 H 0.93), "
+        "targets at 12, 15 and 18 m, prior half the truth",
+    ),
     "large": (
         "EH",
         [_t(10, 1.0), _t(12, 1.0, yaw=65)],

@@ -27,8 +27,8 @@ A grid of more than ``max_cells`` cells is searched on every ``k``-th column and
 smallest that brings it within ``max_cells``): the scan as a ``k`` times coarser scan would see it,
 the local windows ``k`` times wider on the surface.  Each patch found there is then given every
 valid cell of the full grid in the ``k x k`` blocks of its coarse cells whose point lies within
-``distance_k`` rms of the patch's plane, and its statistics are those of the full cells (the
-search of an 11.4 M-cell grid takes a quarter of the time; tests/test_patches.py compares the two).
+``distance_k`` rms of the patch's plane, and its statistics are those of the full cells
+(tests/test_patches.py compares the two searches).
 
 Each :class:`Patch` carries its plane, cells, lines, incidence and range spans and planarity
 statistics; :func:`find_patches` returns them largest first, with the rejected candidates.
@@ -226,6 +226,12 @@ def _plane(P: NDArray[np.float64]) -> tuple[NDArray[np.float64], float, float, N
     return n, d, float(np.sqrt(np.mean(dist**2))), vec, c
 
 
+def _extent(P: NDArray[np.float64], vec: NDArray[np.float64], c: NDArray[np.float64]) -> tuple[float, float]:
+    """The extent of the points ``P`` along the two principal directions of their plane (``vec``
+    from :func:`_plane`, centred on ``c``)."""
+    return float(np.ptp((P - c) @ vec[:, 2])), float(np.ptp((P - c) @ vec[:, 1]))
+
+
 def find_patches(
     scan: Scan, options: PatchOptions | None = None, map_jobs: Callable[[Callable, list], list] | None = None
 ) -> PatchSearch:
@@ -326,9 +332,7 @@ def _full_cells(scan: Scan, p: Patch, k: int, o: PatchOptions) -> Patch:
     cc, rr = cc[keep], rr[keep]
     P = scan.xyz[cc, rr]
     n, d, prms, vec, c = _plane(P)
-    u = (P - c) @ vec[:, 2]
-    w = (P - c) @ vec[:, 1]
-    extent = (float(np.ptp(u)), float(np.ptp(w)))
+    extent = _extent(P, vec, c)
     return _patch(scan, cc, rr, n, d, prms, p.local_rms_m, extent, p.merged_from)
 
 
@@ -348,9 +352,7 @@ def _candidate(scan: Scan, cc, rr, rms, o: PatchOptions, rejected: list) -> Patc
         P = P[~far]
         n, d, prms, vec, c = _plane(P)
     lrms = float(np.median(rms[cc, rr]))
-    u = (P - c) @ vec[:, 2]
-    w = (P - c) @ vec[:, 1]
-    extent = (float(np.ptp(u)), float(np.ptp(w)))
+    extent = _extent(P, vec, c)
     n_lines = int(np.unique(cc).size)
     where = {
         "cols": [int(cc.min()), int(cc.max())],
@@ -428,8 +430,6 @@ def _merge(scan: Scan, cand: list[Patch], rms, o: PatchOptions) -> list[Patch]:
                 n, d, prms, vec, c = _plane(P)
                 if prms > o.rms_factor * max(a.local_rms_m, b.local_rms_m, 1e-12):
                     continue
-                u = (P - c) @ vec[:, 2]
-                w = (P - c) @ vec[:, 1]
                 lrms = float(np.median(rms[cc, rr]))
                 out[i] = _patch(
                     scan,
@@ -439,7 +439,7 @@ def _merge(scan: Scan, cand: list[Patch], rms, o: PatchOptions) -> list[Patch]:
                     d,
                     prms,
                     lrms,
-                    (float(np.ptp(u)), float(np.ptp(w))),
+                    _extent(P, vec, c),
                     a.merged_from + b.merged_from,
                 )
                 del out[j]

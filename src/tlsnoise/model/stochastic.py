@@ -431,24 +431,13 @@ class StochasticModel:
 
 def _coupled(C: NDArray[np.float64]) -> list[list[int]]:
     """The groups of channels joined by non-zero cross blocks of ``C`` ``(k, k, n)`` (the connected
-    components of that graph), each in channel order."""
-    k = C.shape[0]
-    link = np.array([[i == j or bool(np.any(C[i, j])) for j in range(k)] for i in range(k)])
-    groups: list[list[int]] = []
-    seen: set[int] = set()
-    for i in range(k):
-        if i in seen:
-            continue
-        grp, todo = set(), [i]
-        while todo:
-            a = todo.pop()
-            if a in grp:
-                continue
-            grp.add(a)
-            todo += [b for b in range(k) if link[a, b] or link[b, a]]
-        seen |= grp
-        groups.append(sorted(grp))
-    return groups
+    components of that graph), each in channel order, in the order of their first channel."""
+    from scipy.sparse.csgraph import connected_components
+
+    link = np.array([[bool(np.any(C[i, j])) for j in range(C.shape[1])] for i in range(C.shape[0])])
+    n, label = connected_components(link, directed=False)
+    groups = [[int(i) for i in np.flatnonzero(label == g)] for g in range(n)]
+    return sorted(groups, key=lambda g: g[0])
 
 
 def _smallest_if_not_pd(C: NDArray[np.float64]) -> float:

@@ -815,7 +815,7 @@ def _target_job(job: tuple[Callable[..., Any], tuple, dict]) -> tuple[Any, list[
 
     fn, args, kw = job
     # one BLAS thread per job: the jobs are the parallelism (two workers of two threads each on two
-    # cores made every plane 1.7 times slower)
+    # cores oversubscribed them)
     with warnings.catch_warnings(record=True) as caught, threadpool_limits(1, user_api="blas"):
         warnings.simplefilter("always")
         try:
