@@ -406,3 +406,50 @@ def test_the_coarse_multistart_reaches_the_optimum_of_the_full_one(monkeypatch):
                 assert abs(getattr(a, name) - getattr(b, name)) < 0.1 * a.se[name], (s, name)
                 checked += 1
     assert checked >= 6
+
+
+# distinct truths per source (the hall of the issue "Calibration from the scene")
+DISTINCT = {"r": (0.3e-3, 0.5, 0.9), "phi": (1.5e-5, 0.7, 0.95), "lam": (8e-6, 0.4, 0.85)}
+TWO_DISTANCES = [
+    dict(distance=20.0, width=0.5, height=0.5),
+    dict(distance=10.0, width=0.3, height=0.3, yaw=70 * DEG),
+    dict(distance=20.0, width=0.6, height=0.6, yaw=70 * DEG),
+    dict(distance=10.0, width=0.3, height=0.3, pitch=60 * DEG),
+    dict(distance=20.0, width=0.6, height=0.6, pitch=60 * DEG),
+]
+
+
+def test_the_time_model_choice_does_not_depend_on_the_start():
+    """The likelihoods that choose the time model from two starts: the within-line optimum on the
+    coarse likelihood and refined on all the data (five EH panels at 10 and 20 m, distinct truths,
+    lines independent: run 4 of ``validation/sources.py --cases distinct_two_distances``).  Each
+    model's optimum is the same within 0.05 units of -2 log L; stopped at 0.02 per step (before),
+    the continuous model's ended 1.1 units apart, more than half the 2-unit margin the choice
+    decides by."""
+    from tlsnoise.noise.sources import fit as F
+    from tlsnoise.noise.sources.spectral import SpectralModel
+    from tlsnoise.presets import get_preset
+    from tlsnoise.simulation.panel import samples_per_line
+
+    prior = {s: DISTINCT[s][0] * 3.0 for s in S.SOURCES}
+    parts = []
+    for i, t in enumerate(TWO_DISTANCES):
+        sc = PanelScenario(preset="EH", noise=_noise(DISTINCT), seed=4700 + i, **t)
+        sim = simulate_panel(sc)
+        pa = fit_points(
+            Points.from_mask(sim.scan, sim.scan.valid),
+            PolarPrior(prior["r"], 0.0, prior["phi"], prior["lam"]),
+            seed=4,
+        )
+        parts.append(S.plane_source_data(pa, name=str(i)))
+    data = S.thin(S.combine(parts), F.MAX_POINTS)
+    within = SpectralModel.build(data, with_means=False)
+    small = F.coarse_model(within)
+    assert small is not None
+    begin = F.starts(small, dict(F.DEFAULT_PRIOR, **prior), "constant")
+    coarse = F.multistart(small, "constant", begin[:1]).best.theta
+    refined = F.multistart(within, "constant", begin[:1], coarse=small).best.theta
+    P = samples_per_line(get_preset("EH").f_laser_hz, 14.0)
+    n2 = [F.choose_time_model(within, at, P, "auto")[0].neg2loglik for at in (coarse, refined)]
+    for k in ("continuous", "lines_independent"):
+        assert abs(n2[0][k] - n2[1][k]) <= 0.05, (k, n2)

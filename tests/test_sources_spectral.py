@@ -107,7 +107,7 @@ def test_point_to_point_scatter_of_the_modulation_is_an_approximation_of_a_tenth
 def test_derivatives_equal_central_differences(name):
     data = _ragged_data(rough=True)
     model = SpectralModel.build(data)
-    model._range_free = True
+    model._range_free = ("kappa", "b")
     _, D = model.evaluate(THETA)
     i = IDX[name]
     h = 1e-6 * max(abs(THETA[i]), 1e-3)
@@ -116,6 +116,22 @@ def test_derivatives_equal_central_differences(name):
     tm[i] -= h
     fd = (model.evaluate(tp, False)[0] - model.evaluate(tm, False)[0]) / (2 * h)
     assert np.max(np.abs(fd - D[:, i])) <= 1e-6 * np.max(np.abs(D[:, i]))
+
+
+def test_only_the_free_range_parameters_are_differentiated():
+    """A fit of the incidence model asks the kappa derivative only: its column is the one of both,
+    b's is 0 and every other column is the same (to rounding: the FFTs are batched differently)."""
+    data = _ragged_data(rough=True)
+    model = SpectralModel.build(data)
+    model._range_free = ("kappa", "b")
+    E2, D2 = model.evaluate(THETA)
+    model._range_free = ("kappa",)
+    E1, D1 = model.evaluate(THETA)
+    assert np.allclose(E1, E2, rtol=1e-12, atol=0)
+    assert np.all(D1[:, IDX["b"]] == 0.0) and np.any(D2[:, IDX["b"]] != 0.0)
+    cols = [i for i in range(D1.shape[1]) if i != IDX["b"]]
+    scale = np.max(np.abs(D2[:, cols]), axis=0)
+    assert np.all(np.max(np.abs(D1[:, cols] - D2[:, cols]), axis=0) <= 1e-12 * np.maximum(scale, 1e-300))
 
 
 def test_neg2loglik_differences_agree_with_the_exact_likelihood():

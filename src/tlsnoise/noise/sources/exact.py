@@ -44,7 +44,7 @@ def source_information(
     p = len(NAMES)
 
     def bound(free):
-        model._range_free = bool(free[IDX["kappa"]])
+        model._range_free = ("kappa",) if free[IDX["kappa"]] else ()
         E, D = model.evaluate(th)
         m = interior_mask(th, free)
         act = np.flatnonzero(m)

@@ -59,10 +59,11 @@ from .results import (
 )
 from .spectral import Optimum, SpectralModel, fisher_scoring
 
-# the time model's choice: each model's optimum to within a few hundredths of a unit of -2 log L
-# (the choice needs about one unit; the full fit of the chosen model follows)
-CHOICE_ITER = 25
-CHOICE_TOL = 0.02
+# the time model's choice: each model's optimum to the fit's own tolerance.  Stopped at 0.02 per
+# step the continuous model's optimum depended on the start by up to 1.1 units of -2 log L (the
+# choice decides at TIME_TIE = 2; tests/test_sources.py), so the choice depended on the start
+CHOICE_ITER = 300
+CHOICE_TOL = 2e-3
 CHOICE_POINTS = 40_000
 TIME_TIE = 2.0  # units of -2 log L the continuous model must gain to be chosen
 SHAPES = ((0.2, 0.6), (0.5, 0.85), (0.8, 0.97))  # (R, H) per source screened for the starts
@@ -436,9 +437,18 @@ def build_likelihood(
         raise TlsnoiseError("too few frequencies for the source fit (enlarge the region)", field="region")
     small = coarse_model(within)
     first = starts(small or within, prior, "constant")
-    base = multistart(within, "constant", first if across == "within" else first[:1], coarse=small)
-    test = across_line_test(within, base.best.E, data.names)
-    time, terms = choose_time_model(within, base.best, samples_per_line, time_model)
+    if small is not None and across != "within":
+        # the within-line fit is a start and the point the test is judged at, not a result: its
+        # optimum on the coarse likelihood (refined on all data it crawls along the H of an angle
+        # that the within-line spectra hardly determine, to the same test and the same final fit)
+        base = multistart(small, "constant", first[:1])
+        at = base.best.theta
+        E_base = within.evaluate(at, deriv=False)[0]
+    else:
+        base = multistart(within, "constant", first if across == "within" else first[:1], coarse=small)
+        at, E_base = base.best.theta, base.best.E
+    test = across_line_test(within, E_base, data.names)
+    time, terms = choose_time_model(within, at, samples_per_line, time_model)
     if time is not None and time.continuous:
         model = within.with_time_term(terms["continuous"])
         return Likelihood(model, test, base, first, time, terms, coarse_model(model))
@@ -449,7 +459,7 @@ def build_likelihood(
 
 
 def choose_time_model(
-    within: SpectralModel, opt: Optimum, samples_per_line: float | None, time_model: str
+    within: SpectralModel, at: NDArray[np.float64], samples_per_line: float | None, time_model: str
 ) -> tuple[TimeChoice | None, dict[str, MeansTerm]]:
     """The time model with the larger likelihood, each at its own optimum of the within-line
     likelihood plus its line sums' term (both have the same parameters: the likelihood ratio
@@ -488,7 +498,7 @@ def choose_time_model(
         # each time model at its own optimum of the within-line likelihood plus its line sums' term
         # (the within-line optimum alone extrapolates the flicker to the line sums poorly)
         free = Theta(np.zeros(12)).free_mask("constant", False)
-        th = opt.theta.copy()
+        th = at.copy()
         th[IDX["c_x"]] = th[IDX["kappa"]] = th[IDX["b"]] = 0.0
         small, small_terms = within, terms
         if within.data.m > CHOICE_POINTS:

@@ -60,6 +60,19 @@ def _xcorr(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64
     return np.fft.irfft(2.0 * prod.real, m, axis=-1)[..., :n]
 
 
+def _xcorr_many(a: NDArray[np.float64], bs: list[NDArray[np.float64]]) -> list[NDArray[np.float64]]:
+    """``[_xcorr(a, a), _xcorr(a, b) for b in bs]`` with one FFT of ``a`` for all of them."""
+    n = a.shape[-1]
+    m = 2 * n
+    fa = np.fft.rfft(a, m, axis=-1)
+    prods = [fa * np.conj(fa)]
+    if bs:
+        fb = np.fft.rfft(np.stack(bs), m, axis=-1)
+        prods += [fa * np.conj(f) for f in fb]
+    out = np.fft.irfft(2.0 * np.stack(prods).real, m, axis=-1)[..., :n]
+    return list(out)
+
+
 @dataclass
 class PolyLength:
     """The contiguous, quadratically modulated segments of one length ``n``."""

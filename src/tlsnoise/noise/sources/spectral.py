@@ -26,7 +26,7 @@ from numpy.typing import NDArray
 from ...errors import TlsnoiseError
 from ..acvf import fgn_acvf, fgn_acvf_dH
 from .data import SourceData
-from .modulation import Design, _xcorr, pair_coefficients
+from .modulation import Design, _xcorr_many, pair_coefficients
 from .params import ANGLE_MAX, B_RANGE, H_HI, H_LO, IDX, KAPPA_RANGE, NAMES, RHO_MAX, TWO_PI
 
 P = len(NAMES)
@@ -234,7 +234,7 @@ class SpectralModel:
         kappa, b = th[IDX["kappa"]], th[IDX["b"]]
         cx = th[IDX["c_x"]]
         need_x = deriv or cx != 0.0
-        varying_r = bool(kappa or b) or (deriv and self._range_free)
+        varying_r = bool(kappa or b) or (deriv and bool(self._range_free))
         srcs = ("r", "phi", "lam", "x")
         lags = np.arange(self.n_max)
         acv = np.stack([fgn_acvf(H[s], lags) for s in srcs])
@@ -254,14 +254,15 @@ class SpectralModel:
         G = {s: np.empty(nrow) for s in srcs}
         dG = {s: np.empty(nrow) for s in srcs} if deriv else None
         dGr = None
-        if deriv and dr is not None:
+        if deriv and dr is not None and self._range_free:
+            # the derivatives of the range model's free parameters only (kappa "k", b "b")
             (dbk, dbb), (dAk, dAb), _ = dr
+            dbeta, dA0 = {"k": dbk, "b": dbb}, {"k": dAk, "b": dAb}
+            wanted = [n[0] for n in self._range_free]
             # d(beta beta^T)/dkappa as pair weights: products of beta with its derivative
-            dcoef_k = _pair_derivative(beta_r, dbk)
-            dcoef_b = _pair_derivative(beta_r, dbb)
-            ddelta_k = _poly_delta(des, dcoef_k, dAk)
-            ddelta_b = _poly_delta(des, dcoef_b, dAb)
-            dGr = {"k": np.empty(nrow), "b": np.empty(nrow)}
+            dcoef = {n: _pair_derivative(beta_r, dbeta[n]) for n in wanted}
+            ddelta = {n: _poly_delta(des, dcoef[n], dA0[n]) for n in wanted}
+            dGr = {n: np.empty(nrow) for n in wanted}
         # the polynomial segments: one batched product per length of every coefficient set with its
         # table (values, H-derivatives, and the range's kappa/b derivatives)
         tab_src = [s for s in srcs if s != "x" or need_x]
@@ -270,7 +271,7 @@ class SpectralModel:
         if deriv:
             keys += [("d" + s, coefs[s], tabs[s][1]) for s in tabs]
         if dGr is not None:
-            keys += [("dk", dcoef_k, tabs["r"][0]), ("db", dcoef_b, tabs["r"][0])]
+            keys += [("d" + n, dcoef[n], tabs["r"][0]) for n in dGr]
         Cst = np.stack([k[1] for k in keys])  # (q, segments, 6)
         Tst = np.stack([k[2] for k in keys])  # (q, 6, table columns)
         Gall = np.empty((len(keys), nrow))
@@ -283,7 +284,7 @@ class SpectralModel:
             elif name[1:] in G:
                 dG[name[1:]] = Gall[i]
             else:
-                dGr["k" if name == "dk" else "b"] = Gall[i]
+                dGr[name[1:]] = Gall[i]
         if des.lag:
             d = des.data
             if varying_r:
@@ -291,11 +292,15 @@ class SpectralModel:
                 li = d.log_int if d.log_int is not None else np.zeros(d.m)
             names = [s for s in srcs if s != "x" or need_x]
             if dGr is not None:  # the modulation's kappa and b derivatives, once per evaluation
-                v_inc, v_li = v_all * d.log_inc, v_all * li
+                v_d = {"k": v_all * d.log_inc, "b": v_all * li}
             for g in des.lag:
                 if varying_r:
                     mod = np.where(g.mask > 0, v_all[g.idx], 0.0)
-                    A_r = _xcorr(mod, mod) / 2.0
+                    # the auto product and the products with the modulation's derivatives: one FFT of
+                    # the modulation for all of them
+                    mods_d = [np.where(g.mask > 0, v_d[n][g.idx], 0.0) for n in dGr or ()]
+                    A_r, *A_d = _xcorr_many(mod, mods_d)
+                    A_r = A_r / 2.0
                 else:
                     A_r = g.A["r"]
                 prods = {"r": A_r, "phi": g.A["phi"], "lam": g.A["lam"], "x": g.A["x"]}
@@ -306,10 +311,8 @@ class SpectralModel:
                     P_st += [prods[s] for s in names]
                     C_st += [dacv[srcs.index(s)] for s in names]
                 if dGr is not None:
-                    mod_k = np.where(g.mask > 0, v_inc[g.idx], 0.0)
-                    mod_b = np.where(g.mask > 0, v_li[g.idx], 0.0)
-                    P_st += [_xcorr(mod, mod_k), _xcorr(mod, mod_b)]
-                    C_st += [acv[0], acv[0]]
+                    P_st += A_d
+                    C_st += [acv[0]] * len(A_d)
                 out = g.expected(np.stack(P_st), np.stack(C_st))  # (q, k, nf + 1)
                 q = 0
                 for s in names:
@@ -320,16 +323,17 @@ class SpectralModel:
                         dG[s][g.rows] = out[q].ravel()
                         q += 1
                 if dGr is not None:
-                    dGr["k"][g.rows] = out[q].ravel()
-                    dGr["b"][g.rows] = out[q + 1].ravel()
+                    for n in dGr:
+                        dGr[n][g.rows] = out[q].ravel()
+                        q += 1
         for s in srcs:
             if s == "x" and not need_x:
                 G[s] = np.zeros(nrow)
                 continue
             G[s] += deltas[s][des.row_seg]
         if dGr is not None:
-            dGr["k"] += ddelta_k[des.row_seg]
-            dGr["b"] += ddelta_b[des.row_seg]
+            for n in dGr:
+                dGr[n] += ddelta[n][des.row_seg]
         a = {s: th[IDX[f"a_{s}"]] for s in ("r", "phi", "lam")}
         c = {s: th[IDX[f"c_{s}"]] for s in ("r", "phi", "lam")}
         Wd = {"r": W_r, "phi": self.W["phi"], "lam": self.W["lam"]}
@@ -347,14 +351,15 @@ class SpectralModel:
         D[:, IDX["c_x"]] = G["x"]
         if dGr is not None:
             nrm = TWO_PI * des.n_obs
-            dWk = (dAk / nrm)[des.row_seg]
-            dWb = (dAb / nrm)[des.row_seg]
-            D[:, IDX["kappa"]] = a["r"] * dWk + c["r"] * dGr["k"]
-            D[:, IDX["b"]] = a["r"] * dWb + c["r"] * dGr["b"]
+            for n in dGr:
+                col = IDX["kappa" if n == "k" else "b"]
+                D[:, col] = a["r"] * (dA0[n] / nrm)[des.row_seg] + c["r"] * dGr[n]
         D *= self.lever[:, None]
         return E, D
 
-    _range_free: bool = False  # set by the fit: derivatives in kappa and b wanted
+    # set by the fit: the range model's parameters whose derivatives are wanted ("kappa", "b"); the
+    # columns of the others stay 0
+    _range_free: tuple[str, ...] = ()
 
     # ------------------------------------------------------------------ likelihood
 
@@ -466,7 +471,7 @@ def fisher_scoring(
     the parameter box, :func:`project`); stops when ``-2 log L`` falls by less than ``tol`` in a step,
     when after ``stall_after`` steps the last ten together gained less than ``stall_gain`` (a crawl
     along a ridge the data hardly determine: an unidentified nuisance), or when no step descends."""
-    model._range_free = bool(free[IDX["kappa"]] or free[IDX["b"]])
+    model._range_free = tuple(n for n in ("kappa", "b") if free[IDX[n]])
     theta = project(theta0)
     E, D = model.evaluate(theta)
     if not np.all(E > 0):
@@ -499,6 +504,7 @@ def fisher_scoring(
         Fs = F / np.outer(sc, sc)
         Gs = G / sc
         improved = False
+        tries = 0
         while lam < 1e12:
             try:
                 step = np.linalg.solve(Fs + lam * np.eye(step_idx.size), Gs)
@@ -508,7 +514,10 @@ def fisher_scoring(
             t_new = theta.copy()
             t_new[step_idx] += step / sc
             t_new = project(t_new)
-            E_new, _ = model.evaluate(t_new, deriv=False)
+            # the first try of a step also takes the derivatives (most steps are taken at the first
+            # try; the values are those of an evaluation without them, to rounding)
+            E_new, D_new = model.evaluate(t_new, deriv=tries == 0)
+            tries += 1
             if np.all(E_new > 0):
                 L_new = model.neg2loglik(E_new) + model.extra(t_new, E_new)[0]
                 if L_new <= L:
@@ -522,7 +531,10 @@ def fisher_scoring(
         theta = t_new
         L = L_new
         lam = max(lam / 3.0, 1e-10)
-        E, D = model.evaluate(theta)
+        if D_new is not None:
+            E, D = E_new, D_new
+        else:
+            E, D = model.evaluate(theta)
         x_n2, x_score, x_info = model.extra(theta, E, D)
         gains.append(dL)
         if dL <= tol or (it >= stall_after and sum(gains[-10:]) <= stall_gain):
