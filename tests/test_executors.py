@@ -13,12 +13,27 @@ from tlsnoise.errors import TlsnoiseError
 from tlsnoise.pipeline.analysis import analyze_scan
 from tlsnoise.simulation import PanelScenario, simulate_panel, write_simulation
 
+# Serial and worker runs agree in the last bits only: a worker's BLAS and vector kernels may round
+# differently (NumPy 1.26's OpenBLAS on an AMD EPYC, its library initialised for one thread in a
+# worker and for all CPUs in the parent, differed by one unit in the last place).  The fits carry
+# such differences up: an argmin found by comparing values resolves to about the square root of the
+# objective's rounding, and a standard error at a bound comes from a Hessian of condition 1e10
+# (3e-6 relative seen in a line's r_c and 5e-7 in such an SE).  RTOL is far below any standard error
+# of these numbers (a per-line estimate is uncertain to more than 1 %), so a line fitted from
+# another line's data, a chunk lost or an option not passed to the workers still fails.
+RTOL = 1e-4
+
 
 def max_difference(a: dict, b: dict) -> float:
+    """The largest relative difference of two documents' numbers (both NaN: equal)."""
     fa, fb = flat(a, {}), flat(b, {})
     assert set(fa) == set(fb)
-    diffs = [abs(fa[k] - fb[k]) for k in fa if np.isfinite(fa[k]) or np.isfinite(fb[k])]
-    return max(diffs)
+    diffs = [
+        abs(fa[k] - fb[k]) / max(abs(fa[k]), abs(fb[k]))
+        for k in fa
+        if (np.isfinite(fa[k]) or np.isfinite(fb[k])) and fa[k] != fb[k]
+    ]
+    return max(diffs, default=0.0)
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +47,7 @@ def test_processes_equal_serial(scan):
     a = analyze_scan(scan, f_laser=273438).to_dict()
     b = analyze_scan(scan, f_laser=273438, executor="processes", chunk_lines=37).to_dict()
     a["options"].pop("executor"), b["options"].pop("executor")
-    assert max_difference(a, b) <= 1e-12
+    assert max_difference(a, b) <= RTOL
 
 
 def test_dask_local_cluster_equals_serial(scan, tmp_path):
@@ -48,7 +63,7 @@ def test_dask_local_cluster_equals_serial(scan, tmp_path):
         a = analyze_scan(scan, f_laser=273438).to_dict()
         b = analyze_scan(scan, f_laser=273438, executor="dask", scheduler=address, chunk_lines=40).to_dict()
         a["options"].pop("executor"), b["options"].pop("executor")
-        assert max_difference(a, b) <= 1e-12
+        assert max_difference(a, b) <= RTOL
         # and through the command line, against the same running cluster
         p = write_simulation(
             simulate_panel(PanelScenario(preset="SH", width=0.2, height=0.3, seed=9)), tmp_path / "s"
@@ -112,7 +127,7 @@ def test_chunks_and_auto_executor(scan):
 def test_the_targets_planes_on_each_executor_give_the_same_numbers(tmp_path):
     """analyze_targets fits the targets' planes on the executor (analyze --scene's patches in
     parallel): serially, in local processes and on a Dask cluster the planes, the source model and
-    the residual statistics agree to 1e-12; an error in a target's plane still names the target."""
+    the residual statistics agree to RTOL; an error in a target's plane still names the target."""
     from tlsnoise.extraction.roi import Region
     from tlsnoise.pipeline.analysis import TargetSpec, analyze_targets
 
@@ -129,7 +144,7 @@ def test_the_targets_planes_on_each_executor_give_the_same_numbers(tmp_path):
         docs[ex] = res.to_dict()
         docs[ex]["options"].pop("executor")
     for ex in executors[1:]:
-        assert max_difference(docs["serial"], docs[ex]) <= 1e-12, ex
+        assert max_difference(docs["serial"], docs[ex]) <= RTOL, ex
     # a target whose region holds one line: its plane fails on a worker, and the error names it
     bad = [*specs[:2], TargetSpec(paths[2], Region(cols=(3, 4)), 0, "one line")]
     with pytest.raises(TlsnoiseError) as e:
