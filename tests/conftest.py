@@ -93,3 +93,32 @@ def flat(d, out, pre=""):
     elif isinstance(d, (int, float)) and not isinstance(d, bool):
         out[pre] = float(d)
     return out
+
+
+# Two paths to one number (streamed or read whole, serial or on workers) agree in the last bits
+# only: NumPy's vector kernels may round by the arrays' alignment and a worker's BLAS differently
+# from the parent's (NumPy 1.26 on an AMD EPYC: the plane's normal one unit in the last place apart
+# from run to run, and its OpenBLAS initialised for one thread in a worker, for all CPUs in the
+# parent).  The fits carry that up: an argmin found by comparing values resolves to about the square
+# root of the objective's rounding, a standard error at a bound comes from a Hessian of condition
+# 1e10 (seen: 3e-6 relative in a line's r_c, 5e-7 in such an SE).  RTOL is far below any standard
+# error of these numbers (a per-line estimate is uncertain to more than 1 %), so a line fitted from
+# another line's data, a lost chunk or block, or an option not passed on still fails.
+RTOL = 1e-4
+# differences of -2 log L, between two optima ("delta") or two models (a line's "flicker_lr", 0 where
+# the flicker fit ends at white noise: 0.0 against 9e-13 seen), are differences of numbers of up to
+# 1e6: they are compared in units of -2 log L (RTOL of a unit; two optima within 0.05 are one)
+UNIT_FLOOR = {"delta": 1.0, "flicker_lr": 1.0}
+
+
+def max_difference(a: dict, b: dict) -> float:
+    """The largest relative difference of two JSON documents' numbers (:func:`flat`; both NaN:
+    equal; the keys of :data:`UNIT_FLOOR` relative to at least that floor)."""
+    fa, fb = flat(a, {}), flat(b, {})
+    assert set(fa) == set(fb)
+    diffs = [
+        abs(fa[k] - fb[k]) / max(abs(fa[k]), abs(fb[k]), UNIT_FLOOR.get(k.rsplit("/", 1)[-1], 0.0))
+        for k in fa
+        if (np.isfinite(fa[k]) or np.isfinite(fb[k])) and fa[k] != fb[k]
+    ]
+    return max(diffs, default=0.0)

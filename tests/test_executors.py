@@ -8,32 +8,10 @@ import json
 import numpy as np
 import pytest
 
-from conftest import flat, run_cli
+from conftest import RTOL, max_difference, run_cli
 from tlsnoise.errors import TlsnoiseError
 from tlsnoise.pipeline.analysis import analyze_scan
 from tlsnoise.simulation import PanelScenario, simulate_panel, write_simulation
-
-# Serial and worker runs agree in the last bits only: a worker's BLAS and vector kernels may round
-# differently (NumPy 1.26's OpenBLAS on an AMD EPYC, its library initialised for one thread in a
-# worker and for all CPUs in the parent, differed by one unit in the last place).  The fits carry
-# such differences up: an argmin found by comparing values resolves to about the square root of the
-# objective's rounding, and a standard error at a bound comes from a Hessian of condition 1e10
-# (3e-6 relative seen in a line's r_c and 5e-7 in such an SE).  RTOL is far below any standard error
-# of these numbers (a per-line estimate is uncertain to more than 1 %), so a line fitted from
-# another line's data, a chunk lost or an option not passed to the workers still fails.
-RTOL = 1e-4
-
-
-def max_difference(a: dict, b: dict) -> float:
-    """The largest relative difference of two documents' numbers (both NaN: equal)."""
-    fa, fb = flat(a, {}), flat(b, {})
-    assert set(fa) == set(fb)
-    diffs = [
-        abs(fa[k] - fb[k]) / max(abs(fa[k]), abs(fb[k]))
-        for k in fa
-        if (np.isfinite(fa[k]) or np.isfinite(fb[k])) and fa[k] != fb[k]
-    ]
-    return max(diffs, default=0.0)
 
 
 @pytest.fixture(scope="module")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from conftest import RTOL, max_difference
 from tlsnoise.errors import TlsnoiseError
 from tlsnoise.extraction.roi import Region, criteria_mask, region_mask
 from tlsnoise.extraction.target import Points
@@ -40,9 +41,16 @@ def _diff(x, y, path=""):
     "region", [None, Region(cols=(3, 150), box=((-10.0, 10.0), (-10.0, 10.0), (-10.0, 10.0)))]
 )
 def test_streamed_equals_in_memory(ptx, region):
+    """Streamed and read whole: the same texts, flags and counts, the numbers to RTOL (bit for bit
+    in most runs; conftest.py says why not in all)."""
     a = analyze_file(ptx, region=region, stream=True).to_dict()
     b = analyze_file(ptx, region=region, stream=False).to_dict()
-    assert _diff(a, b) == []
+
+    def number(v):
+        return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+    assert [d for d in _diff(a, b) if not (number(d[1]) and number(d[2]))] == []
+    assert max_difference(a, b) <= RTOL
     assert a["plane"]["n_points"] > 10_000
 
 
@@ -71,6 +79,18 @@ def test_stream_errors(ptx):
         stream_points(ptx, 0, Region(auto_plane=True))
 
 
+def assert_summaries_agree(a: dict, b: dict) -> None:
+    """Two scan summaries: the same keys, texts, counts and flags; their floats to 1e-9 relative (a
+    pass over several regions sums a summary's statistics over other blocks than a pass over one:
+    the last bits may differ, NumPy 1.26 gave 7e-13 in ``vertical_step_rad``)."""
+    assert a.keys() == b.keys()
+    for k, v in b.items():
+        if isinstance(v, float) or (isinstance(v, list) and v and all(isinstance(x, float) for x in v)):
+            assert a[k] == pytest.approx(v, rel=1e-9, abs=0), k
+        else:
+            assert a[k] == v, k
+
+
 def test_several_regions_in_one_pass_are_each_region_streamed_alone(ptx):
     """stream_regions (the targets of one scan read together): each region's points, summary and
     metadata equal stream_points of that region alone; a region without a point gives None."""
@@ -84,6 +104,7 @@ def test_several_regions_in_one_pass_are_each_region_streamed_alone(ptx):
         np.testing.assert_array_equal(got[0].cols, pts.cols)
         np.testing.assert_array_equal(got[0].rows, pts.rows)
         np.testing.assert_array_equal(got[0].xyz, pts.xyz)
-        assert got[1] == info and repr(got[2]) == repr(meta)
+        assert_summaries_agree(got[1], info)
+        assert repr(got[2]) == repr(meta)
     with pytest.raises(TlsnoiseError):
         stream_points(ptx, 0, regions[3])
