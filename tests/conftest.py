@@ -82,16 +82,17 @@ def expect_error(res, *needles: str) -> str:
     return lines[0]
 
 
-def flat(d, out, pre=""):
-    """Every number of a JSON document, ``{"/path/to/it": value}`` (booleans left out)."""
+def flat(d, out, pre="", kind=(int, float)):
+    """Every number of a JSON document, ``{"/path/to/it": value}`` (booleans left out; ``kind=int``:
+    the integers only, as integers)."""
     if isinstance(d, dict):
         for k, v in d.items():
-            flat(v, out, f"{pre}/{k}")
+            flat(v, out, f"{pre}/{k}", kind)
     elif isinstance(d, list):
         for i, v in enumerate(d):
-            flat(v, out, f"{pre}/{i}")
-    elif isinstance(d, (int, float)) and not isinstance(d, bool):
-        out[pre] = float(d)
+            flat(v, out, f"{pre}/{i}", kind)
+    elif isinstance(d, kind) and not isinstance(d, bool):
+        out[pre] = d if kind is int else float(d)
     return out
 
 
@@ -113,7 +114,9 @@ UNIT_FLOOR = {"delta": 1.0, "flicker_lr": 1.0}
 
 def max_difference(a: dict, b: dict) -> float:
     """The largest relative difference of two JSON documents' numbers (:func:`flat`; both NaN:
-    equal; the keys of :data:`UNIT_FLOOR` relative to at least that floor)."""
+    equal; the keys of :data:`UNIT_FLOOR` relative to at least that floor); their integers (counts,
+    flags, indices) must be equal."""
+    assert flat(a, {}, kind=int) == flat(b, {}, kind=int)
     fa, fb = flat(a, {}), flat(b, {})
     assert set(fa) == set(fb)
     diffs = [

@@ -45,11 +45,7 @@ def test_streamed_equals_in_memory(ptx, region):
     in most runs; conftest.py says why not in all)."""
     a = analyze_file(ptx, region=region, stream=True).to_dict()
     b = analyze_file(ptx, region=region, stream=False).to_dict()
-
-    def number(v):
-        return isinstance(v, (int, float)) and not isinstance(v, bool)
-
-    assert [d for d in _diff(a, b) if not (number(d[1]) and number(d[2]))] == []
+    assert [d for d in _diff(a, b) if not (isinstance(d[1], float) and isinstance(d[2], float))] == []
     assert max_difference(a, b) <= RTOL
     assert a["plane"]["n_points"] > 10_000
 
