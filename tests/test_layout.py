@@ -21,6 +21,7 @@ LAYERS = [
     "adjustment",
     "simulation",
     "report",
+    "change",  # change detection: M3C2 (py4dgeo) with the model's LoD, writes its own outputs
     "pipeline",
     "cli",
     "api",  # the package root re-exports the public names

@@ -7,6 +7,7 @@ from . import (
     analyze,
     calibrate,
     campaign,
+    change,
     deform,
     demo,
     info,
@@ -33,6 +34,7 @@ _MODULES = {
     "vcm": vcm,
     "adjust": adjust,
     "deform": deform,
+    "change": change,
     "plan": plan,
     "campaign": campaign,
 }
@@ -81,5 +83,9 @@ EXAMPLES = {
     "deform": [
         "tlsnoise deform epoch1.ptx epoch2.ptx --preset SH --cols 100:400",
         "tlsnoise deform e1.ptx e2.ptx --model result/model.json --json > test.json  # exit 1: moved",
+    ],
+    "change": [
+        "tlsnoise change e1.ptx e2.ptx --model result/model.json --out change  # exit 1: changed",
+        "tlsnoise change e1.ptx e2.ptx --sigma-range 0.3 --sigma-angle 2 --fn-share 0.6 --preset SH",
     ],
 }

@@ -65,6 +65,27 @@ def add_simulation_options(p: argparse.ArgumentParser) -> None:
         "scan with the same --surface-seed",
     )
     g.add_argument("--surface-seed", type=int_at_least(0), default=0, help="seed of the surface (default 0)")
+    g.add_argument(
+        "--cylinder",
+        type=finite_float,
+        default=None,
+        metavar="RADIUS_M",
+        help="a section of a vertical cylinder instead of the plane (a tunnel wall: RADIUS_M > 0, "
+        "concave towards the scanner; a dam face or pillar: < 0, convex)",
+    )
+    g.add_argument(
+        "--bump",
+        default=None,
+        metavar="HEIGHT_MM,RADIUS_MM[,A_MM,B_MM]",
+        help="a Gaussian bump towards the scanner (sd RADIUS_MM), at the centre or at A_MM across and "
+        "B_MM up from it (a local deformation for tlsnoise change)",
+    )
+    g.add_argument(
+        "--step",
+        default=None,
+        metavar="HEIGHT_MM[,A_MM]",
+        help="the part of the target beyond A_MM across (default 0) moved HEIGHT_MM towards the scanner",
+    )
     n = add_noise_options(p, "noise: sigma (sqrt(R) FN + sqrt(1-R) WN) per channel", nonneg_float)
     n.add_argument(
         "--fn-d",
@@ -90,6 +111,36 @@ def add_simulation_options(p: argparse.ArgumentParser) -> None:
         help="radius of the overexposed disc in the panel centre [m] (0 = none)",
     )
     o.add_argument("--seed", type=int_at_least(0), default=0, help="random seed (default 0)")
+
+
+def freeform_option(args: argparse.Namespace) -> Any:
+    """``--cylinder``, ``--bump`` and ``--step`` as a :class:`~tlsnoise.simulation.freeform.FreeForm`
+    (None without any)."""
+    from ..simulation.freeform import FreeForm
+
+    cyl, bump, step = (getattr(args, k, None) for k in ("cylinder", "bump", "step"))
+    if cyl is None and bump is None and step is None:
+        return None
+    kw: dict[str, float] = {"cylinder_radius": cyl or 0.0}
+    if bump is not None:
+        v = _numbers(bump, "--bump", (2, 4), "HEIGHT_MM,RADIUS_MM[,A_MM,B_MM]")
+        kw.update(bump_height=v[0] * MM, bump_radius=v[1] * MM)
+        if len(v) == 4:
+            kw.update(bump_a=v[2] * MM, bump_b=v[3] * MM)
+    if step is not None:
+        v = _numbers(step, "--step", (1, 2), "HEIGHT_MM[,A_MM]")
+        kw.update(step_height=v[0] * MM, step_a=(v[1] if len(v) == 2 else 0.0) * MM)
+    return FreeForm(**kw)
+
+
+def _numbers(text: str, option: str, counts: tuple[int, ...], form: str) -> list[float]:
+    try:
+        v = [float(x) for x in text.split(",")]
+    except ValueError:
+        v = []
+    if len(v) not in counts or not all(math.isfinite(x) for x in v):
+        raise TlsnoiseError(f"expected {form} (numbers in millimetres), got {text!r}", field=option)
+    return v
 
 
 def surface_option(text: str | None, seed: int) -> dict[str, Any]:
@@ -236,6 +287,7 @@ def scenario_from_args(args: argparse.Namespace) -> Any:
         outlier_radius=args.outlier_radius,
         seed=args.seed,
         time_model=getattr(args, "time", "lines_independent"),
+        freeform=freeform_option(args),
         **surface_option(getattr(args, "surface", None), getattr(args, "surface_seed", 0)),
     )
 

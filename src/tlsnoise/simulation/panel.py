@@ -29,6 +29,7 @@ from ..memory import check_allocation
 from ..noise.generators import fgn, mixed_noise, powerlaw_noise
 from ..presets import angular_step, get_preset
 from ..scan import Scan, ScanMeta
+from .freeform import FreeForm, intersect
 
 __all__ = ["ChannelNoise", "PanelScenario", "SimulatedScan", "simulate_panel", "write_simulation"]
 
@@ -107,6 +108,8 @@ class PanelScenario:
     surface_sigma: float = 0.0
     surface_length: float = 0.05
     surface_seed: int = 0
+    # a free-form target (a cylinder section) and its deformations (a bump, a step): tlsnoise change
+    freeform: FreeForm | None = None
 
     def resolved_f_laser(self) -> float:
         """The laser measuring frequency [Hz]: given, or the preset's."""
@@ -166,6 +169,8 @@ class PanelScenario:
             raise TlsnoiseError(
                 f"must lie in [0.1 mm, 10 m], got {self.surface_length} m", field="surface_length"
             )
+        if self.freeform is not None:
+            self.freeform.validate(self.width)
         if self.outlier_radius < 0:
             raise TlsnoiseError("must be >= 0", field="outlier_radius")
         lo, hi = self.outlier_offset
@@ -292,15 +297,26 @@ def simulate_panel(sc: PanelScenario) -> SimulatedScan:
     b = (p - centre) @ e_v
     inside = np.isfinite(r_t) & (np.abs(a) <= sc.width / 2) & (np.abs(b) <= sc.height / 2)
     r_t = np.where(inside, r_t, sc.distance)
+    gp = None
     if sc.surface_sigma > 0:
         from scipy.interpolate import RegularGridInterpolator
 
         ga, gb, hgt = surface_field(sc.width, sc.height, sc.surface_sigma, sc.surface_length, sc.surface_seed)
         interp = RegularGridInterpolator((ga, gb), hgt, bounds_error=False, fill_value=0.0)
-        h = np.where(
-            inside, interp(np.stack([np.clip(a, ga[0], ga[-1]), np.clip(b, gb[0], gb[-1])], -1)), 0.0
-        )
+
+        def gp(a, b):
+            return interp(np.stack([np.clip(a, ga[0], ga[-1]), np.clip(b, gb[0], gb[-1])], -1))
+
+    if sc.freeform is not None:
+        ff = sc.freeform
+
+        def away(a, b):
+            return (0.0 if gp is None else gp(a, b)) - ff.towards(a, b)
+
+        r_t = np.where(inside, intersect(u, n_vec, centre, e_u, e_v, away), r_t)
+    elif gp is not None:
         # the surface moves the point along the normal by h: along the ray by h / cos(incidence)
+        h = np.where(inside, gp(a, b), 0.0)
         with np.errstate(divide="ignore", invalid="ignore"):
             r_t = np.where(inside, r_t + h / cosang, r_t)
 
@@ -387,6 +403,7 @@ def simulate_panel(sc: PanelScenario) -> SimulatedScan:
         }
         if sc.surface_sigma > 0
         else None,
+        "freeform": None if sc.freeform is None else asdict(sc.freeform),
         "n_valid": int(inside.sum()),
         "n_outliers": int(outlier.sum()),
         "f_laser_hz": f_laser,

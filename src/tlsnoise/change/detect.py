@@ -1,0 +1,306 @@
+"""Change between two epochs of any surface: M3C2 distances (py4dgeo) with a level of detection
+from the fully populated stochastic model (:mod:`tlsnoise.change.lod`), beside py4dgeo's own and
+the one of independent points (M3C2-EP's assumption), and the statistics of many tests."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import TlsnoiseError
+from ..model.stochastic import StochasticModel
+from .cylinders import cylinder_members
+from .epoch import EpochPoints, grid_corepoints
+from .lod import cylinder_weights, independent_mean_variance, mean_variance
+from .m3c2 import m3c2_distances
+from .multiple import FDR_METHODS, fdr_reject, two_sided_p
+
+__all__ = ["ChangeOptions", "ChangeResult", "RangeModel", "detect_change", "given_model"]
+
+
+@dataclass(frozen=True)
+class RangeModel:
+    """The range noise's dependence on the point (``model.json`` ``range_model``): its standard
+    deviation times ``(cos incidence)^-kappa (I / I_median)^b``, the incidence on the core point's
+    normal, ``I_median`` the median intensity of the epoch's points (the calibration's own reference
+    is not in the model)."""
+
+    kappa: float = 0.0
+    b: float = 0.0
+
+    @classmethod
+    def from_dict(cls, doc: dict[str, Any] | None) -> RangeModel:
+        doc = doc or {}
+        return cls(float(doc.get("kappa") or 0.0), float(doc.get("b") or 0.0))
+
+
+@dataclass(frozen=True)
+class ChangeOptions:
+    """How the change is computed; lengths in metres.
+
+    Attributes
+    ----------
+    radius
+        Cylinder radius of M3C2.
+    normal_radii
+        Radii of py4dgeo's multi-scale normals (the one of least roughness is used).
+    max_distance
+        Half-length of the cylinder along the normal (the largest change it can find).
+    spacing
+        Edge of the grid cubes of the core points (when no core points are given).
+    alpha
+        Level of each test (and the false-discovery rate with ``fdr``).
+    fdr
+        ``"none"`` (each core point at ``alpha``), ``"bh"`` (Benjamini-Hochberg) or ``"by"``
+        (Benjamini-Yekutieli, valid under any dependence).
+    min_points
+        Fewest points a cylinder of each epoch needs for its core point to be tested.
+    """
+
+    radius: float = 0.025
+    normal_radii: tuple[float, ...] = (0.05,)
+    max_distance: float = 0.05
+    spacing: float = 0.02
+    alpha: float = 0.05
+    fdr: str = "none"
+    min_points: int = 5
+
+    def validate(self) -> None:
+        """Raise, naming the field, on an impossible option."""
+        for name in ("radius", "max_distance", "spacing"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise TlsnoiseError(f"must be a number > 0 [m], got {v!r}", field=name)
+        if not self.normal_radii or not all(
+            isinstance(v, int | float) and math.isfinite(v) and v > 0 for v in self.normal_radii
+        ):
+            raise TlsnoiseError(f"expected radii > 0 [m], got {self.normal_radii!r}", field="normal_radii")
+        if not (isinstance(self.alpha, float) and 0.0 < self.alpha < 1.0):
+            raise TlsnoiseError(f"must lie in (0, 1), got {self.alpha!r}", field="alpha")
+        if self.fdr not in FDR_METHODS:
+            raise TlsnoiseError(f"expected one of {', '.join(FDR_METHODS)}, got {self.fdr!r}", field="fdr")
+        if not (isinstance(self.min_points, int) and self.min_points >= 1):
+            raise TlsnoiseError(f"must be an integer >= 1, got {self.min_points!r}", field="min_points")
+
+
+@dataclass
+class ChangeResult:
+    """Per core point (arrays of ``k``; metres): ``core`` and ``normals`` ``(k, 3)``, py4dgeo's
+    ``distance``, the model's ``sd`` of the distance, ``lod`` (``z sd``), ``p`` (two-sided),
+    ``significant`` (the chosen rule), py4dgeo's ``lod_m3c2``, ``lod_independent`` (the same
+    variances without correlation), ``n1``, ``n2`` (points per cylinder), ``tested`` (both
+    cylinders hold ``min_points``), ``line``, ``row`` (the epoch-1 grid cell nearest each core
+    point); ``summary`` the counts and the expected false alarms."""
+
+    core: NDArray[np.float64]
+    normals: NDArray[np.float64]
+    distance: NDArray[np.float64]
+    sd: NDArray[np.float64]
+    lod: NDArray[np.float64]
+    p: NDArray[np.float64]
+    significant: NDArray[np.bool_]
+    lod_m3c2: NDArray[np.float64]
+    lod_independent: NDArray[np.float64]
+    n1: NDArray[np.int64]
+    n2: NDArray[np.int64]
+    tested: NDArray[np.bool_]
+    line: NDArray[np.int64]
+    row: NDArray[np.int64]
+    summary: dict[str, Any] = field(default_factory=dict)
+
+    def __repr__(self) -> str:
+        s = self.summary
+        return (
+            f"ChangeResult({s.get('n_tested')} core points tested, {s.get('n_significant')} significant, "
+            f"{s.get('expected_false_alarms', float('nan')):.1f} false alarms expected)"
+        )
+
+    def columns(self) -> dict[str, NDArray]:
+        """The per-core-point table (``change.csv``'s columns, SI units)."""
+        return {
+            "x": self.core[:, 0],
+            "y": self.core[:, 1],
+            "z": self.core[:, 2],
+            "nx": self.normals[:, 0],
+            "ny": self.normals[:, 1],
+            "nz": self.normals[:, 2],
+            "distance_m": self.distance,
+            "sd_m": self.sd,
+            "lod_m": self.lod,
+            "p": self.p,
+            "significant": self.significant.astype(np.int64),
+            "lod_m3c2_m": self.lod_m3c2,
+            "lod_independent_m": self.lod_independent,
+            "n1": self.n1,
+            "n2": self.n2,
+            "line": self.line,
+            "row": self.row,
+        }
+
+
+def _epoch_variance(
+    model: StochasticModel, rm: RangeModel, ep: EpochPoints, core, normals, opts: ChangeOptions, tree
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
+    """``(Var(mean), Var(mean) of independent points, counts)`` of every core point's cylinder."""
+    cyl = cylinder_members(ep.xyz, core, normals, opts.radius, opts.max_distance, tree)
+    inten = None
+    if rm.b:
+        i = ep.intensity
+        if not (np.all(np.isfinite(i)) and np.all(i > 0)):
+            raise TlsnoiseError(
+                "the model's range noise depends on the intensity, but the scan has points without "
+                "a positive intensity",
+                path=ep.source,
+                field="range_model.b",
+            )
+        inten = (i / np.median(i)) ** rm.b
+    g = cylinder_weights(cyl, ep.jacobians(), normals, rm.kappa, inten)
+    return (
+        mean_variance(model, cyl, g, ep.line, ep.row),
+        independent_mean_variance(model, cyl, g),
+        cyl.counts,
+    )
+
+
+def detect_change(
+    e1: EpochPoints,
+    e2: EpochPoints,
+    models: tuple[StochasticModel, StochasticModel],
+    options: ChangeOptions | None = None,
+    corepoints: NDArray[np.float64] | None = None,
+    range_models: tuple[RangeModel, RangeModel] = (RangeModel(), RangeModel()),
+) -> ChangeResult:
+    """M3C2 of two epochs with the level of detection of the fully populated stochastic model.
+
+    Parameters
+    ----------
+    e1, e2
+        The epochs' points (:func:`~tlsnoise.change.epoch.epoch_points`), in one registered frame.
+    models
+        The stochastic model of each epoch (:class:`~tlsnoise.model.stochastic.StochasticModel`:
+        the noise of range, phi and lam along and across scanning lines).
+    options
+        :class:`ChangeOptions`.
+    corepoints
+        ``(k, 3)`` core points [m]; default a grid (``options.spacing``) on the first epoch.
+    range_models
+        The range noise's dependence on incidence and intensity per epoch (:class:`RangeModel`).
+
+    Returns
+    -------
+    ChangeResult
+        Per core point the distance, its standard deviation and LoD under the model, p-value and
+        verdict, py4dgeo's LoD and that of independent points.
+    """
+    from scipy.spatial import cKDTree
+    from scipy.special import ndtri
+
+    opts = options or ChangeOptions()
+    opts.validate()
+    core = grid_corepoints(e1.xyz, opts.spacing) if corepoints is None else np.asarray(corepoints, float)
+    if core.ndim != 2 or core.shape[1] != 3 or core.shape[0] == 0 or not np.isfinite(core).all():
+        raise TlsnoiseError(
+            f"expected core points as (k, 3) finite coordinates, got {core.shape}", field="corepoints"
+        )
+    m = m3c2_distances(e1.xyz, e2.xyz, core, opts.radius, opts.normal_radii, opts.max_distance, e1.origin)
+    t1, t2 = cKDTree(e1.xyz), cKDTree(e2.xyz)
+    v1, i1, n1 = _epoch_variance(models[0], range_models[0], e1, core, m.normals, opts, t1)
+    v2, i2, n2 = _epoch_variance(models[1], range_models[1], e2, core, m.normals, opts, t2)
+    tested = (n1 >= opts.min_points) & (n2 >= opts.min_points) & np.isfinite(m.distance)
+    z = float(ndtri(1.0 - opts.alpha / 2.0))
+    sd = np.where(tested, np.sqrt(v1 + v2), np.nan)
+    p = np.where(tested, two_sided_p(m.distance, sd), np.nan)
+    significant = fdr_reject(p, opts.alpha, opts.fdr)
+    _, near = t1.query(core)
+    k = int(tested.sum())
+    res = ChangeResult(
+        core,
+        m.normals,
+        np.where(tested, m.distance, np.nan),
+        sd,
+        z * sd,
+        p,
+        significant,
+        np.where(tested, m.lod, np.nan),
+        np.where(tested, z * np.sqrt(i1 + i2), np.nan),
+        n1,
+        n2,
+        tested,
+        e1.line[near],
+        e1.row[near],
+    )
+    mismatch = int(np.sum((n1 != m.n1) | (n2 != m.n2)))
+    res.summary = {
+        "n_core": int(core.shape[0]),
+        "n_tested": k,
+        "n_significant": int(significant.sum()),
+        "n_exceeding_lod": int(np.sum(np.abs(res.distance) > res.lod)),
+        "n_exceeding_lod_m3c2": int(np.sum(np.abs(res.distance) > res.lod_m3c2)),
+        "n_exceeding_lod_independent": int(np.sum(np.abs(res.distance) > res.lod_independent)),
+        "expected_false_alarms": opts.alpha * k if opts.fdr == "none" else None,
+        "alpha": opts.alpha,
+        "fdr": opts.fdr,
+        "z": z,
+        "median_lod_m": _median(res.lod),
+        "median_lod_m3c2_m": _median(res.lod_m3c2),
+        "median_lod_independent_m": _median(res.lod_independent),
+        "max_abs_distance_significant_m": float(np.nanmax(np.abs(res.distance[significant])))
+        if significant.any()
+        else None,
+        "cylinder_count_mismatch": mismatch,
+        "time_models": [mm.time.kind for mm in models],
+        "options": {
+            "radius_m": opts.radius,
+            "normal_radii_m": list(opts.normal_radii),
+            "max_distance_m": opts.max_distance,
+            "spacing_m": opts.spacing if corepoints is None else None,
+            "min_points": opts.min_points,
+        },
+    }
+    return res
+
+
+def _median(a: NDArray[np.float64]) -> float | None:
+    a = a[np.isfinite(a)]
+    return float(np.median(a)) if a.size else None
+
+
+def given_model(
+    sigma_range: float,
+    sigma_phi: float,
+    sigma_lam: float,
+    R: float = 0.0,
+    H: float = 0.95,
+    time_model: str = "continuous",
+    samples_per_line: float | None = None,
+) -> StochasticModel:
+    """A stochastic model from given standard deviations [m, rad] (a specification sheet or a
+    calibration): every channel ``sigma^2 [(1 - R) delta + R gamma_H]`` (the corrected Eq. 7),
+    flicker continuous in time over the scan (``samples_per_line`` apart) or lines independent."""
+    from ..model.stochastic import ChannelModel, TimeModel
+
+    for name, v in (("sigma_range", sigma_range), ("sigma_phi", sigma_phi), ("sigma_lam", sigma_lam)):
+        if not (math.isfinite(v) and v > 0):
+            raise TlsnoiseError(f"must be a number > 0, got {v}", field=name)
+    if not 0.0 <= R <= 1.0:
+        raise TlsnoiseError(f"the flicker share must lie in [0, 1], got {R}", field="fn_share")
+    if not 0.0 < H < 1.0:
+        raise TlsnoiseError(f"the Hurst exponent must lie in (0, 1), got {H}", field="hurst")
+    if time_model == "continuous" and R > 0 and samples_per_line is None:
+        raise TlsnoiseError(
+            "flicker continuous in time needs the samples of one line period: give --preset or "
+            "--f-laser (or --time-model lines_independent)",
+            field="time_model",
+        )
+    spl = samples_per_line if time_model == "continuous" else None
+    kind = time_model if (time_model != "continuous" or spl is not None) else "lines_independent"
+    chans = {
+        "r": ChannelModel(sigma_range, R, H),
+        "phi": ChannelModel(sigma_phi, R, H),
+        "lam": ChannelModel(sigma_lam, R, H),
+    }
+    return StochasticModel(chans, meta={"source": "given"}, time=TimeModel(kind, spl))

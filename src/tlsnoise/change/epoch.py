@@ -1,0 +1,163 @@
+"""An epoch's points as change detection needs them: coordinates in the common (registered) frame,
+the polar observations in the scanner's frame, each point's scanning line and time index, and the
+pose's rotation (:mod:`tlsnoise.model.cartesian`); core points on a grid."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import TlsnoiseError
+from ..geometry.polar import polar_jacobian
+from ..scan import Scan
+
+__all__ = ["EpochPoints", "epoch_points", "grid_corepoints", "read_corepoints"]
+
+
+@dataclass(frozen=True)
+class EpochPoints:
+    """The valid points of one scan.
+
+    Attributes
+    ----------
+    xyz
+        ``(m, 3)`` coordinates in the registered frame (the file's pose applied) [m].
+    r, phi, lam
+        ``(m,)`` polar observations in the scanner's own frame [m, rad].
+    line, row
+        ``(m,)`` scanning line (column of the grid) and time index within it (row).
+    intensity
+        ``(m,)`` intensity as in the file (NaN where unknown).
+    rotation, origin
+        The pose: ``(3, 3)`` rotation and ``(3,)`` scanner position in the registered frame.
+    source
+        Where the scan comes from (file name).
+    """
+
+    xyz: NDArray[np.float64]
+    r: NDArray[np.float64]
+    phi: NDArray[np.float64]
+    lam: NDArray[np.float64]
+    line: NDArray[np.int64]
+    row: NDArray[np.int64]
+    intensity: NDArray[np.float64]
+    rotation: NDArray[np.float64]
+    origin: NDArray[np.float64]
+    source: str = ""
+
+    @property
+    def m(self) -> int:
+        return int(self.r.size)
+
+    def jacobians(self) -> NDArray[np.float64]:
+        """``(m, 3, 3)``: ``R dP / d(r, phi, lam)`` of every point in the registered frame."""
+        return self.rotation @ polar_jacobian(self.r, self.phi, self.lam)
+
+
+def epoch_points(scan: Scan) -> EpochPoints:
+    """The valid points of ``scan`` in its registered frame (``meta.transform``)."""
+    if scan.n_valid < 3:
+        raise TlsnoiseError("the scan holds fewer than 3 valid points", path=scan.meta.source, field="scan")
+    T = np.asarray(scan.meta.transform, float)
+    R, t = T[:3, :3], T[:3, 3]
+    if not np.allclose(R @ R.T, np.eye(3), atol=1e-6):
+        raise TlsnoiseError(
+            "the scan's pose is not a rotation and a translation (its 3 x 3 part is not orthonormal)",
+            path=scan.meta.source,
+            field="transform",
+        )
+    line, row = np.nonzero(scan.valid)
+    p = scan.xyz[line, row]
+    return EpochPoints(
+        p @ R.T + t,
+        scan.r[line, row],
+        scan.phi[line, row],
+        scan.lam[line, row],
+        line.astype(np.int64),
+        row.astype(np.int64),
+        scan.intensity[line, row],
+        R,
+        t.copy(),
+        scan.meta.source,
+    )
+
+
+def grid_corepoints(xyz: NDArray[np.float64], spacing: float) -> NDArray[np.float64]:
+    """Core points on a grid: the centroid of the points in each cube of edge ``spacing`` [m] (in
+    the order of the cubes; deterministic).  A centroid is not itself a point of the cloud, so no
+    point lies exactly on the boundary of two of py4dgeo's cylinder slabs
+    (:mod:`tlsnoise.change.cylinders`)."""
+    if not (np.isfinite(spacing) and spacing > 0):
+        raise TlsnoiseError(
+            f"the core-point spacing must be a number > 0 [m], got {spacing}", field="spacing"
+        )
+    lo = xyz.min(axis=0)
+    cell = np.floor((xyz - lo) / spacing).astype(np.int64)
+    _, inverse, counts = np.unique(cell, axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.ravel()
+    out = np.zeros((counts.size, 3))
+    for k in range(3):
+        out[:, k] = np.bincount(inverse, xyz[:, k], minlength=counts.size)
+    return out / counts[:, None]
+
+
+def read_corepoints(path: str) -> NDArray[np.float64]:
+    """Core points from a file: ``.npz`` (an ``xyz`` array ``(k, 3)`` or ``x``, ``y``, ``z``),
+    ``.las``/``.laz`` (their coordinates) or text (the first three numeric columns; lines starting
+    with ``#`` or ``//`` and a header line of names are skipped)."""
+    from pathlib import Path
+
+    from ..io import check_file
+
+    check_file(path, "a core-point file")
+    ext = Path(path).suffix.lower()
+    try:
+        if ext == ".npz":
+            with np.load(path) as z:
+                if "xyz" in z:
+                    p = np.asarray(z["xyz"], float)
+                elif all(k in z for k in "xyz"):
+                    p = np.stack([np.asarray(z[k], float).ravel() for k in "xyz"], axis=1)
+                else:
+                    raise TlsnoiseError(
+                        "expected an array 'xyz' (k, 3) or arrays x, y, z", path=path, field="xyz"
+                    )
+        elif ext in (".las", ".laz"):
+            import laspy
+
+            las = laspy.read(path)
+            p = np.stack([np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)], axis=1)
+        else:
+            rows = []
+            with open(path, encoding="utf-8", errors="replace") as fh:
+                for no, text in enumerate(fh, 1):
+                    t = text.strip()
+                    if not t or t.startswith(("#", "//")):
+                        continue
+                    parts = t.replace(",", " ").replace(";", " ").split()
+                    try:
+                        rows.append([float(v) for v in parts[:3]])
+                    except ValueError:
+                        if rows:
+                            raise TlsnoiseError(
+                                f"line {no}: expected three numbers x y z, got {t[:60]!r}",
+                                path=path,
+                                field="xyz",
+                            ) from None
+                        continue  # a header line of names
+                    if len(rows[-1]) < 3:
+                        raise TlsnoiseError(
+                            f"line {no}: expected three numbers x y z", path=path, field="xyz"
+                        )
+            p = np.array(rows, float).reshape(-1, 3)
+    except (OSError, ValueError) as e:
+        raise TlsnoiseError(f"cannot read the core points: {e}", path=path) from None
+    if p.ndim != 2 or p.shape[1] != 3 or p.shape[0] == 0 or not np.isfinite(p).all():
+        raise TlsnoiseError(
+            f"expected at least one core point of three finite coordinates, got shape {p.shape}",
+            path=path,
+            field="xyz",
+        )
+    return p

@@ -1,0 +1,273 @@
+"""``tlsnoise change``: M3C2 distances between two epochs of any surface (py4dgeo) with a level of
+detection from the fully populated stochastic model (tlsnoise.change)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+from ..errors import TlsnoiseError
+from ..units import ARCSEC, MM
+from .options import EXIT_MOVED, print_json
+from .types import finite_float, int_at_least, open_fraction, positive_float
+
+HELP = "did a free-form surface change? M3C2 distances with a LoD from the stochastic model"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("epoch1", help="scan of the first epoch (PTX, E57, LAS, NPZ, ...)")
+    p.add_argument("epoch2", help="scan of the second epoch (in the same registered frame)")
+    m = p.add_argument_group("the stochastic model (one of --model or --sigma-range)")
+    m.add_argument(
+        "--model",
+        nargs="+",
+        metavar="MODEL_JSON",
+        help="model.json of tlsnoise analyze, for both epochs, or one for each",
+    )
+    m.add_argument("--sigma-range", type=positive_float, help="given range sd [mm]")
+    m.add_argument("--sigma-angle", type=positive_float, help="given sd of both angles [arcsec]")
+    m.add_argument("--sigma-phi", type=positive_float, help="given vertical-angle sd [arcsec]")
+    m.add_argument("--sigma-lam", type=positive_float, help="given horizontal-angle sd [arcsec]")
+    m.add_argument(
+        "--fn-share",
+        type=finite_float,
+        default=0.0,
+        help="flicker share of the given noise (0..1, default 0)",
+    )
+    m.add_argument(
+        "--hurst", type=open_fraction, default=0.95, help="Hurst exponent of the flicker (default 0.95)"
+    )
+    m.add_argument(
+        "--time-model",
+        choices=["continuous", "lines_independent"],
+        default="continuous",
+        help="with given sigmas: the flicker one process in time over the scan (default) or each line afresh",
+    )
+    m.add_argument(
+        "--preset", help="resolution preset giving f_laser (default: from the scan's angular step)"
+    )
+    m.add_argument("--f-laser", type=positive_float, help="laser measuring frequency [Hz]")
+    g = p.add_argument_group("M3C2 (lengths in metres)")
+    g.add_argument("--corepoints", help="core points file (.npz xyz, .las, or text x y z); default: a grid")
+    g.add_argument("--spacing", type=positive_float, default=0.02, help="core-point grid [m] (default 0.02)")
+    g.add_argument("--radius", type=positive_float, default=0.025, help="cylinder radius [m] (default 0.025)")
+    g.add_argument(
+        "--normal-radius",
+        default="0.05",
+        metavar="R[,R...]",
+        help="radii of the multi-scale normals [m] (default 0.05)",
+    )
+    g.add_argument(
+        "--max-distance", type=positive_float, default=0.05, help="cylinder half-length [m] (default 0.05)"
+    )
+    g.add_argument(
+        "--min-points", type=int_at_least(1), default=5, help="fewest points per cylinder tested (default 5)"
+    )
+    t = p.add_argument_group("tests")
+    t.add_argument("--alpha", type=open_fraction, default=0.05, help="level of each test (default 0.05)")
+    t.add_argument(
+        "--fdr",
+        choices=["none", "bh", "by"],
+        default="none",
+        help="none: each core point at alpha (default); bh: Benjamini-Hochberg false-discovery rate; "
+        "by: Benjamini-Yekutieli (holds under any dependence)",
+    )
+    p.add_argument("--scan-index", type=int_at_least(0), default=0, help="scan number in a multi-scan file")
+    p.add_argument("--out", default="change", help="output folder (default change)")
+    p.add_argument("--force", action="store_true", help="replace files tlsnoise did not write")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+
+
+def _radii(text: str) -> tuple[float, ...]:
+    try:
+        v = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        v = ()
+    if not v or not all(x > 0 and x < float("inf") for x in v):
+        raise TlsnoiseError(
+            f"expected radii > 0 in metres, comma separated, got {text!r}", field="--normal-radius"
+        )
+    return v
+
+
+def _models(args: argparse.Namespace, scan: Any) -> tuple[tuple[Any, Any], tuple[Any, Any], dict[str, Any]]:
+    """The two epochs' models and range models, and what the report says of them."""
+    from ..change import RangeModel, given_model
+    from ..model.schema import load_model
+    from ..model.stochastic import StochasticModel
+    from ..presets import get_preset, guess_preset
+
+    given = args.sigma_range is not None
+    if bool(args.model) == given:
+        raise TlsnoiseError(
+            "give the stochastic model: --model model.json (from tlsnoise analyze) or the noise with "
+            "--sigma-range MM and --sigma-angle ARCSEC (not both)",
+            field="model",
+        )
+    if args.model:
+        if len(args.model) > 2:
+            raise TlsnoiseError("expected one model for both epochs or one for each", field="--model")
+        docs = [load_model(p) for p in args.model]
+        ms = [StochasticModel.from_dict(d) for d in docs]
+        for p, mm in zip(args.model, ms, strict=True):
+            missing = [c for c in ("r", "phi", "lam") if c not in mm.channels]
+            if missing:
+                raise TlsnoiseError(
+                    f"the model has no {', '.join(missing)}: change needs the noise of r, phi and lam",
+                    path=p,
+                    field="sources",
+                )
+        rms = [RangeModel.from_dict(d.get("range_model")) for d in docs]
+        if len(ms) == 1:
+            ms, rms = ms * 2, rms * 2
+        desc = f"from {', '.join(args.model)}"
+    else:
+        ang = args.sigma_angle
+        s_phi = args.sigma_phi if args.sigma_phi is not None else ang
+        s_lam = args.sigma_lam if args.sigma_lam is not None else ang
+        if s_phi is None or s_lam is None:
+            raise TlsnoiseError(
+                "give the angles' noise: --sigma-angle ARCSEC (or --sigma-phi and --sigma-lam)",
+                field="sigma_angle",
+            )
+        spl = None
+        pr = get_preset(args.preset) if args.preset else None
+        if args.f_laser is not None:
+            spl = args.f_laser / (pr.mirror_rev_per_s if pr else 14.0)
+        elif pr is not None:
+            spl = pr.f_laser_hz / pr.mirror_rev_per_s
+        else:
+            gp = guess_preset(scan.angular_steps()[0])
+            spl = None if gp is None else gp.f_laser_hz / gp.mirror_rev_per_s
+        mm = given_model(
+            args.sigma_range * MM,
+            s_phi * ARCSEC,
+            s_lam * ARCSEC,
+            args.fn_share,
+            args.hurst,
+            args.time_model,
+            spl,
+        )
+        ms, rms = [mm, mm], [RangeModel(), RangeModel()]
+        desc = "given on the command line"
+    return (ms[0], ms[1]), (rms[0], rms[1]), {"description": desc}
+
+
+def _model_doc(model: Any, rm: Any, desc: dict[str, Any]) -> dict[str, Any]:
+    src = {}
+    for c, ch in model.channels.items():
+        text = f"{ch.sigma / MM:.4g} mm" if c == "r" else f'{ch.sigma / ARCSEC:.4g}"'
+        src[c] = {
+            "sigma": ch.sigma,
+            "R": ch.R,
+            "H": ch.H,
+            "sigma_text": text,
+            "unit": "m" if c == "r" else "rad",
+        }
+    tm = "flicker continuous in time over the scan" if model.time.continuous else "lines independent"
+    return {
+        "description": f"{desc['description']}; {tm}",
+        "sources": src,
+        "time": model.time.to_dict(),
+        "range_model": {"kappa": rm.kappa, "b": rm.b},
+    }
+
+
+def run(args: argparse.Namespace) -> int:
+    from .._version import __version__
+    from ..change import ChangeOptions, detect_change, epoch_points
+    from ..change.epoch import read_corepoints
+    from ..change.output import CHANGE_OUTPUTS, write_change_outputs
+    from ..io import read_scan
+    from ..report.outputs import output_folder
+
+    opts = ChangeOptions(
+        radius=args.radius,
+        normal_radii=_radii(args.normal_radius),
+        max_distance=args.max_distance,
+        spacing=args.spacing,
+        alpha=args.alpha,
+        fdr=args.fdr,
+        min_points=args.min_points,
+    )
+    opts.validate()
+    if not 0.0 <= args.fn_share <= 1.0:
+        raise TlsnoiseError(f"must lie in [0, 1], got {args.fn_share}", field="--fn-share")
+    inputs = [args.epoch1, args.epoch2, *(args.model or []), *([args.corepoints] if args.corepoints else [])]
+    folder = output_folder(args.out, args.force, inputs, namespace=CHANGE_OUTPUTS)  # checked before any work
+    core = read_corepoints(args.corepoints) if args.corepoints else None
+    scans = [read_scan(p, args.scan_index) for p in (args.epoch1, args.epoch2)]
+    models, rms, desc = _models(args, scans[0])
+    eps = [epoch_points(s) for s in scans]
+    res = detect_change(eps[0], eps[1], models, opts, core, rms)
+    s = res.summary
+    changed = s["n_significant"] > 0
+    verdict = (
+        f"{s['n_significant']} of {s['n_tested']} core points changed significantly"
+        if changed
+        else f"no significant change at any of {s['n_tested']} core points"
+    )
+    doc = {
+        "schema": "tlsnoise.change/1",
+        "tlsnoise_version": __version__,
+        "command": ["tlsnoise", *sys.argv[1:]],
+        "epochs": [args.epoch1, args.epoch2],
+        "verdict": verdict,
+        "summary": s,
+        "model": _model_doc(models[0], rms[0], desc),
+        "model_epoch2": _model_doc(models[1], rms[1], desc),
+        "units": "metres, radians",
+    }
+    with folder:
+        write_change_outputs(res, doc, folder.path)
+    if args.json:
+        print_json(doc)
+    else:
+        for line in summary_lines(doc, args.out):
+            print(line)
+    return EXIT_MOVED if changed else 0
+
+
+def summary_lines(doc: dict[str, Any], out: str) -> list[str]:
+    """What ``tlsnoise change`` prints (from its document)."""
+    s = doc["summary"]
+    o = s["options"]
+    n = s["n_tested"]
+
+    def mm(v: float | None) -> str:
+        return "–" if v is None else f"{v * 1e3:.3f} mm"
+
+    grid = f"a {o['spacing_m'] * 100:g} cm grid" if o["spacing_m"] else "given"
+    exp = s["expected_false_alarms"]
+    rule = (
+        f"each core point at alpha {s['alpha']:g}: {exp:.1f} expected if nothing moved"
+        if exp is not None
+        else f"false-discovery rate {s['alpha']:g} ({s['fdr']})"
+    )
+    share = f"{100 * s['n_significant'] / n:.1f} %" if n else "–"
+    lines = [
+        f"change {doc['epochs'][0]} -> {doc['epochs'][1]}: {s['n_core']} core points ({grid}), "
+        f"cylinders {o['radius_m'] * 100:g} cm, {n} tested (>= {o['min_points']} points in each epoch)",
+        f"  model: {doc['model']['description']}: "
+        + ", ".join(
+            f"{c} {v['sigma_text']} (R {v['R']:.2f}, H {v['H']:.3f})"
+            for c, v in doc["model"]["sources"].items()
+        ),
+        f"  {doc['verdict']} ({share}; {rule})",
+        f"  median LoD: {mm(s['median_lod_m'])} with the fully populated model; "
+        f"{mm(s['median_lod_independent_m'])} with independent points (M3C2-EP's assumption), "
+        f"{mm(s['median_lod_m3c2_m'])} py4dgeo's (roughness)",
+        f"  beyond each LoD: {s['n_exceeding_lod']} (full model), {s['n_exceeding_lod_independent']} "
+        f"(independent points), {s['n_exceeding_lod_m3c2']} (py4dgeo)",
+    ]
+    if s["max_abs_distance_significant_m"] is not None:
+        lines.append(f"  largest significant |distance|: {mm(s['max_abs_distance_significant_m'])}")
+    if s["cylinder_count_mismatch"]:
+        lines.append(
+            f"  note: {s['cylinder_count_mismatch']} cylinder(s) hold other point counts than py4dgeo's "
+            "(a point exactly on the boundary of two of py4dgeo's cylinder slabs, e.g. a core point "
+            "that is a point of the cloud)"
+        )
+    lines.append(f"  written: {out}/ (change.csv, change.npz, change.las, change.json, report.html)")
+    return lines

@@ -1,0 +1,304 @@
+"""Change detection (tlsnoise.change): the cylinder mean's variance against the dense double sum and
+against simulated noise, the cylinders against py4dgeo's, the many-tests rules, the free-form
+simulator and the command end to end."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from conftest import run_cli
+from tlsnoise.change import ChangeOptions, detect_change, epoch_points, fdr_reject, given_model, two_sided_p
+from tlsnoise.change.cylinders import Cylinders, cylinder_members
+from tlsnoise.change.lod import (
+    cylinder_weights,
+    independent_mean_variance,
+    mean_variance,
+    mean_variance_dense,
+)
+from tlsnoise.geometry.polar import polar_jacobian, polar_to_cartesian
+from tlsnoise.model.cartesian import lag_covariance
+from tlsnoise.model.stochastic import StochasticModel, TimeModel
+from tlsnoise.noise.generators import fgn
+from tlsnoise.simulation import PanelScenario, simulate_panel
+from tlsnoise.simulation.freeform import FreeForm
+
+ARCSEC = math.pi / 180 / 3600
+
+
+def _model(continuous: bool, P: float = 19531.0, rho: float = 0.0) -> StochasticModel:
+    m = StochasticModel.from_dict(
+        {
+            "schema": "tlsnoise.model/2",
+            "sources": {
+                "r": {"sigma": 3e-4, "R": 0.6, "H": 0.95},
+                "phi": {"sigma": 1e-5, "R": 0.6, "H": 0.9},
+                "lam": {"sigma": 1.5e-5, "R": 0.5, "H": 0.9},
+            },
+        }
+    )
+    return replace(m, rho=rho, time=TimeModel("continuous", P) if continuous else TimeModel())
+
+
+def _patch(seed: int = 0, L: int = 50, R: int = 50, drop: float = 0.1):
+    """A curved patch at 10 m on a grid of L lines x R rows with missing cells."""
+    step = 3.2e-4
+    lam = (np.arange(L) - L / 2) * step
+    phi = np.pi / 2 + (np.arange(R) - R / 2) * step
+    LL, PP = np.meshgrid(lam, phi, indexing="ij")
+    line, row = np.meshgrid(np.arange(L) + 7, np.arange(R) + 100, indexing="ij")
+    r = 10 / np.cos(LL) / np.sin(PP) * (1 + 0.002 * np.sin(LL * 300) * np.cos(PP * 200))
+    keep = np.random.default_rng(seed).random(r.shape) > drop
+    return r[keep], PP[keep], LL[keep], line[keep], row[keep]
+
+
+@pytest.mark.parametrize("continuous", [False, True])
+def test_the_variance_by_windows_equals_the_dense_double_sum(continuous):
+    r, phi, lam, line, row = _patch()
+    xyz = polar_to_cartesian(r, phi, lam)
+    core = xyz[::53]
+    normals = np.tile([-1.0, 0.0, 0.0], (core.shape[0], 1))
+    normals[::2] = [-0.99, 0.1, np.sqrt(1 - 0.99**2 - 0.01)]  # tilted axes too
+    m = _model(continuous, rho=0.4)
+    cyl = cylinder_members(xyz, core, normals, 0.02, 0.05)
+    g = cylinder_weights(cyl, polar_jacobian(r, phi, lam), normals, kappa=0.7)
+    v = mean_variance(m, cyl, g, line, row)
+    dense = np.array([mean_variance_dense(m, cyl, g, line, row, k) for k in range(cyl.counts.size)])
+    assert cyl.counts.min() > 10 and np.ptp(cyl.counts) > 20  # windows of several sizes, partly empty cells
+    np.testing.assert_allclose(v, dense, rtol=1e-10)
+    # the white part alone is the independent-points variance; with correlation the variance is larger
+    ind = independent_mean_variance(m, cyl, g)
+    assert np.all(v > ind)
+
+
+def test_the_variance_of_an_empty_cylinder_is_nan():
+    cyl = Cylinders(np.array([0, 0, 2]), np.array([0, 1]), np.zeros(2))
+    g = np.full((2, 3), 0.5)
+    v = mean_variance(_model(False), cyl, g, np.array([0, 0]), np.array([0, 1]))
+    assert math.isnan(v[0]) and v[1] > 0
+
+
+@pytest.mark.parametrize("continuous", [False, True])
+def test_the_variance_matches_the_scatter_of_simulated_means(continuous):
+    """Noise drawn by Davies-Harte (the simulator's generator), in time order over the lines: the
+    scatter of a weighted mean over 3000 draws against the analytic variance (its SE sqrt(2 / 3000) =
+    2.6 % of it; the tolerance 4 SE)."""
+    L, R, P, draws = 10, 24, 40.0, 3000
+    H, sig, share = 0.9, 1.0, 0.7
+    m = StochasticModel.from_dict(
+        {
+            "schema": "tlsnoise.model/2",
+            "sources": {c: {"sigma": sig, "R": share, "H": H} for c in ("r", "phi", "lam")},
+        }
+    )
+    m = replace(m, time=TimeModel("continuous", P) if continuous else TimeModel())
+    rng = np.random.default_rng(5)
+    line, row = (a.ravel() for a in np.meshgrid(np.arange(L), np.arange(R), indexing="ij"))
+    inside = (line - 4.5) ** 2 / 20 + (row - 11.5) ** 2 / 100 < 1
+    line, row = line[inside], row[inside]
+    g = rng.normal(size=(line.size, 3)) * [1.0, 0.5, 0.3] + [1.0, 0.2, 0.0]
+    cyl = Cylinders(np.array([0, line.size]), np.arange(line.size), np.zeros(line.size))
+    v = mean_variance(m, cyl, g, line, row)[0]
+    t = line * int(P) + row
+    n_time = L * int(P)
+    means = np.empty(draws)
+    for k in range(draws):
+        e = np.empty((line.size, 3))
+        for c in range(3):
+            if continuous:
+                fn = fgn(H, n_time, 1, rng)[0][t]
+            else:
+                fn = fgn(H, R, L, rng)[line, row]
+            e[:, c] = sig * (math.sqrt(share) * fn + math.sqrt(1 - share) * rng.standard_normal(line.size))
+        means[k] = np.sum(g * e)
+    emp = float(np.var(means))
+    assert abs(emp / v - 1) < 4 * math.sqrt(2 / draws), (emp, v)
+
+
+def test_the_cylinders_are_py4dgeos_and_the_distance_is_the_difference_of_their_means():
+    from tlsnoise.change.m3c2 import m3c2_distances
+
+    sc = PanelScenario(width=0.3, height=0.3, distance=5.0, seed=1, surface_sigma=0.002, surface_length=0.1)
+    e1 = epoch_points(simulate_panel(sc).scan)
+    e2 = epoch_points(simulate_panel(replace(sc, seed=2)).scan)
+    from tlsnoise.change import grid_corepoints
+
+    core = grid_corepoints(e1.xyz, 0.03)
+    for radius, half in ((0.02, 0.05), (0.02, 0.01), (0.01, 0.035)):  # two slabs, a short one, four
+        m = m3c2_distances(e1.xyz, e2.xyz, core, radius, (0.04,), half, e1.origin)
+        c1 = cylinder_members(e1.xyz, core, m.normals, radius, half)
+        c2 = cylinder_members(e2.xyz, core, m.normals, radius, half)
+        assert np.array_equal(c1.counts, m.n1) and np.array_equal(c2.counts, m.n2)
+        np.testing.assert_allclose(c2.means() - c1.means(), m.distance, atol=1e-12)
+    assert np.all(np.einsum("ij,ij->i", m.normals, -core) > 0)  # the normals face the scanner
+
+
+def test_the_cylinder_excludes_points_on_a_slab_boundary_as_py4dgeo_does():
+    pts = np.array([[0.0, 0.0, 0.0], [0.0, 0.001, 0.0002], [0.0, 0.0, 0.03]])
+    core = np.zeros((1, 3))
+    n = np.array([[0.0, 0.0, 1.0]])
+    # half-length 0.04 and radius 0.02: two slabs meeting at the core point itself
+    assert cylinder_members(pts, core, n, 0.02, 0.04).counts.tolist() == [2]
+    # half-length 0.06: three slabs, the core point in the middle one
+    assert cylinder_members(pts, core, n, 0.02, 0.06).counts.tolist() == [3]
+    # a half-length below the radius is the radius (py4dgeo): the point 3 cm up is outside
+    assert cylinder_members(pts, core, n, 0.02, 0.001).counts.tolist() == [2 + 0]
+
+
+def test_the_many_tests_rules_on_worked_examples():
+    p = np.array([0.01, 0.04, 0.03, 0.005, np.nan])
+    # BH: sorted 0.005 0.01 0.03 0.04 against 0.0125 0.025 0.0375 0.05: all four
+    assert fdr_reject(p, 0.05, "bh").tolist() == [True, True, True, True, False]
+    # BY: thresholds divided by 1 + 1/2 + 1/3 + 1/4 = 2.083: 0.006, 0.012, 0.018, 0.024
+    assert fdr_reject(p, 0.05, "by").tolist() == [True, False, False, True, False]
+    assert fdr_reject(p, 0.05, "none").tolist() == [True, True, True, True, False]
+    assert fdr_reject(np.array([0.2, 0.9]), 0.05, "bh").tolist() == [False, False]
+    np.testing.assert_allclose(
+        two_sided_p(np.array([1.959963984540054, -1.0]), np.ones(2)), [0.05, 0.3173105]
+    )
+
+
+def test_lag_covariance_of_the_two_time_models():
+    m = _model(True, P=100.0, rho=0.5)
+    same = lag_covariance(m, 0, np.arange(4))
+    np.testing.assert_allclose(same[:, 0, 0], m.blocks(4)[0, 0])
+    np.testing.assert_allclose(same[:, 1, 2], m.blocks(4)[1, 2])
+    across = lag_covariance(m, 2, -3)  # 2 lines later, 3 rows earlier: lag 197 samples
+    np.testing.assert_allclose(across, m.flicker_across(np.array([197.0]))[..., 0])
+    assert across[0, 0] > 0 and across[0, 1] == 0.0
+    assert np.all(lag_covariance(_model(False), 1, 0) == 0.0)
+
+
+def test_the_freeform_target_lies_on_its_heights():
+    ff = FreeForm(cylinder_radius=3.0, bump_height=0.002, bump_radius=0.05, bump_a=0.05, step_height=0.001)
+    sc = PanelScenario(width=0.4, height=0.3, distance=6.0, yaw=0.3, freeform=ff, seed=3)
+    sim = simulate_panel(sc)
+    t = sim.truth
+    v = sim.scan.valid
+    p = polar_to_cartesian(*(sim.polar_true[c][v] for c in ("r", "phi", "lam")))
+    n, u, w_ = (
+        np.array(t["plane"]["normal"]),
+        np.array(t["panel_axes"]["u"]),
+        np.array(t["panel_axes"]["v"]),
+    )
+    rel = p - np.array(t["panel_axes"]["centre"])
+    a, b, w = rel @ u, rel @ w_, rel @ n
+    np.testing.assert_allclose(-w, ff.towards(a, b), atol=1e-9)  # heights towards the scanner
+    assert t["freeform"]["bump_height"] == 0.002
+
+
+def _pair(tmp_path, bump: str | None, seed2: int = 12):
+    common = ["--width", "0.3", "--height", "0.3", "--distance", "5", "--surface", "3,100"]
+    common += ["--fn-share", "0.6", "--hurst", "0.95"]
+    r1 = run_cli("simulate", "--out", str(tmp_path / "e1"), "--seed", "11", *common)
+    extra = ["--bump", bump] if bump else []
+    r2 = run_cli("simulate", "--out", str(tmp_path / "e2"), "--seed", str(seed2), *common, *extra)
+    assert r1.returncode == 0 and r2.returncode == 0, r1.stderr + r2.stderr
+    return tmp_path / "e1.ptx", tmp_path / "e2.ptx"
+
+
+GIVEN = [
+    "--sigma-range",
+    "0.3",
+    "--sigma-angle",
+    "2",
+    "--fn-share",
+    "0.6",
+    "--hurst",
+    "0.95",
+    "--preset",
+    "SH",
+]
+
+
+def test_change_finds_a_bump_and_writes_its_outputs(tmp_path):
+    e1, e2 = _pair(tmp_path, "1.5,40")
+    out = tmp_path / "c"
+    r = run_cli("change", str(e1), str(e2), *GIVEN, "--time-model", "lines_independent", "--out", str(out))
+    assert r.returncode == 1, r.stderr  # changed
+    assert "changed significantly" in r.stdout and "expected if nothing moved" in r.stdout
+    for f in ("change.csv", "change.npz", "change.las", "change.json", "report.html", "figures/change.png"):
+        assert (out / f).is_file(), f
+    z = np.load(out / "change.npz")
+    doc = json.loads((out / "change.json").read_text())
+    assert doc["summary"]["n_significant"] == int(z["significant"].sum()) > 0
+    d = np.hypot(z["y"], z["z"])  # the bump sits on the scanner's x axis
+    centre = int(np.argmin(d))
+    assert z["significant"][centre] == 1 and abs(z["distance_m"][centre] - 1.5e-3) < 0.3e-3
+    assert z["significant"][d < 0.03].mean() > 0.8
+    np.testing.assert_allclose(z["lod_m"], 1.959963984540054 * z["sd_m"], rtol=1e-12)
+    import laspy
+
+    las = laspy.read(out / "change.las")
+    np.testing.assert_allclose(np.asarray(las["distance_m"]), z["distance_m"], equal_nan=True)
+    header = (out / "change.csv").read_text().splitlines()[0].split(",")
+    assert header[:12] == [
+        "x",
+        "y",
+        "z",
+        "nx",
+        "ny",
+        "nz",
+        "distance_m",
+        "sd_m",
+        "lod_m",
+        "p",
+        "significant",
+        "lod_m3c2_m",
+    ]
+
+
+def test_change_of_an_unmoved_surface_with_flicker(tmp_path):
+    """Unmoved, flicker R 0.6: the model's LoD flags few core points (the tests are correlated, so one
+    pair's share scatters about alpha), the LoD of independent points many."""
+    e1, e2 = _pair(tmp_path, None)
+    out = tmp_path / "c"
+    r = run_cli(
+        "change", str(e1), str(e2), *GIVEN, "--time-model", "lines_independent", "--out", str(out), "--json"
+    )
+    assert r.returncode in (0, 1), r.stderr
+    s = json.loads(r.stdout)["summary"]
+    assert s["n_significant"] <= 0.15 * s["n_tested"]
+    assert s["n_exceeding_lod_independent"] > 0.25 * s["n_tested"]
+    assert s["median_lod_m"] > 2 * s["median_lod_independent_m"]
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        ([], "give the stochastic model"),
+        (["--sigma-range", "0.3", "--model", "m.json"], "not both"),
+        (["--sigma-range", "0.3"], "--sigma-angle"),
+        (["--sigma-range", "0.3", "--sigma-angle", "2", "--corepoints", "missing.txt"], "missing.txt"),
+        (["--sigma-range", "0.3", "--sigma-angle", "2", "--normal-radius", "0.05,x"], "--normal-radius"),
+        (["--sigma-range", "0.3", "--sigma-angle", "2", "--fn-share", "1.5"], "--fn-share"),
+    ],
+)
+def test_change_refuses_bad_input_in_one_line(tmp_path, args, message):
+    sc = PanelScenario(width=0.1, height=0.1, distance=3.0)
+    from tlsnoise.simulation import write_simulation
+
+    write_simulation(simulate_panel(sc), tmp_path / "e")
+    r = run_cli("change", "e.ptx", "e.ptx", *args, "--out", "c", cwd=tmp_path)
+    assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert not (tmp_path / "c").exists()
+
+
+def test_detect_change_with_given_core_points_and_a_continuous_model():
+    sc = PanelScenario(width=0.2, height=0.2, distance=4.0, seed=4)
+    e1 = epoch_points(simulate_panel(sc).scan)
+    e2 = epoch_points(simulate_panel(replace(sc, seed=5)).scan)
+    core = np.array([[4.0, 0.0, 0.0], [4.0, 0.05, 0.02], [4.0, 2.0, 0.0]])  # the last one off the target
+    ind = given_model(3e-4, 2 * ARCSEC, 2 * ARCSEC, 0.6, 0.95, "lines_independent")
+    cont = given_model(3e-4, 2 * ARCSEC, 2 * ARCSEC, 0.6, 0.95, "continuous", 19531.0)
+    a = detect_change(e1, e2, (ind, ind), ChangeOptions(radius=0.02), core)
+    b = detect_change(e1, e2, (cont, cont), ChangeOptions(radius=0.02), core)
+    assert a.tested.tolist() == [True, True, False] and math.isnan(a.distance[2])
+    # flicker that runs on across the lines does not average out over them: a larger LoD
+    assert np.all(b.lod[:2] > 1.5 * a.lod[:2])
+    np.testing.assert_array_equal(a.distance[:2], b.distance[:2])
+    assert "3 core points" not in repr(a) and "2 core points tested" in repr(a)
