@@ -218,8 +218,11 @@ GIVEN = [
 def test_change_finds_a_bump_and_writes_its_outputs(tmp_path):
     e1, e2 = _pair(tmp_path, "1.5,40")
     out = tmp_path / "c"
-    r = run_cli("change", str(e1), str(e2), *GIVEN, "--time-model", "lines_independent", "--out", str(out))
+    r = run_cli(
+        "change", str(e1), str(e2), *GIVEN, "--time-model", "lines_independent", "--out", "c", cwd=tmp_path
+    )
     assert r.returncode == 1, r.stderr  # changed
+    assert not (tmp_path / "py4dgeo.log").exists()  # py4dgeo's own log file is not written
     assert "changed significantly" in r.stdout and "expected if nothing moved" in r.stdout
     for f in ("change.csv", "change.npz", "change.las", "change.json", "report.html", "figures/change.png"):
         assert (out / f).is_file(), f
@@ -302,3 +305,85 @@ def test_detect_change_with_given_core_points_and_a_continuous_model():
     assert np.all(b.lod[:2] > 1.5 * a.lod[:2])
     np.testing.assert_array_equal(a.distance[:2], b.distance[:2])
     assert "3 core points" not in repr(a) and "2 core points tested" in repr(a)
+
+
+def _fd_jacobian(r, phi, lam, h=1e-6):
+    """``dP / d(r, phi, lam)`` by central differences (steps relative to each observation's scale)."""
+    obs = np.stack([r, phi, lam], axis=-1)
+    J = np.empty((r.size, 3, 3))
+    for k, scale in enumerate((1.0, 1e-3, 1e-3)):
+        d = np.zeros(3)
+        d[k] = h * scale
+        J[:, :, k] = (polar_to_cartesian(*(obs + d).T) - polar_to_cartesian(*(obs - d).T)) / (2 * h * scale)
+    return J
+
+
+def test_vcm_frame_xyz_is_the_finite_difference_propagation_of_the_polar_covariance(tmp_path):
+    """``vcm --frame xyz`` against an independent path: the dense polar covariance of whole lines
+    (``StochasticModel.dense_lines``, flicker continuous in time) carried through the Jacobian by
+    finite differences, block by block, for a 4 x 6 window of the grid."""
+    from tlsnoise.io import read_scan
+    from tlsnoise.simulation import write_simulation
+
+    write_simulation(
+        simulate_panel(PanelScenario(width=0.1, height=0.1, distance=4.0, yaw=0.4, seed=2)), tmp_path / "s"
+    )
+    doc = {
+        "schema": "tlsnoise.model/3",
+        "sources": {
+            "r": {"sigma": 3e-4, "R": 0.6, "H": 0.95},
+            "phi": {"sigma": 1e-5, "R": 0.6, "H": 0.9},
+            "lam": {"sigma": 1.5e-5, "R": 0.5, "H": 0.9},
+        },
+        "cross": {"rho": 0.3, "H": 0.9},
+        "time": {"model": "continuous", "samples_per_line": 50.0},
+    }
+    (tmp_path / "m.json").write_text(json.dumps(doc))
+    r = run_cli(
+        "vcm",
+        "m.json",
+        "--frame",
+        "xyz",
+        "--scan",
+        "s.ptx",
+        "--cols",
+        "10:14",
+        "--rows",
+        "20:26",
+        "--out",
+        "x.npz",
+        cwd=tmp_path,
+    )
+    assert r.returncode == 0, r.stderr
+    z = np.load(tmp_path / "x.npz")
+    scan = read_scan(tmp_path / "s.ptx")
+    sub = scan.subset(slice(10, 14), slice(20, 26))
+    assert sub.valid.all()
+    rr, pp, ll = (a.ravel() for a in (sub.r, sub.phi, sub.lam))  # line after line, row after row
+    m = StochasticModel.from_dict(doc)
+    polar = m.dense_lines(6, 4, ordering="point")  # (72, 72)
+    J = _fd_jacobian(rr, pp, ll)
+    Jb = np.zeros((72, 72))
+    for i in range(24):
+        Jb[3 * i : 3 * i + 3, 3 * i : 3 * i + 3] = J[i]
+    ref = Jb @ polar @ Jb.T
+    np.testing.assert_allclose(z["covariance"], ref, rtol=1e-6, atol=1e-6 * np.abs(ref).max())
+    np.testing.assert_allclose(z["point_covariance"][5], ref[15:18, 15:18], rtol=1e-6, atol=1e-16)
+    assert np.abs(ref[0:3, 18:21]).max() > 0.1 * np.abs(ref[0:3, 0:3]).max()  # lines correlated
+    np.testing.assert_allclose(z["points"], polar_to_cartesian(rr, pp, ll), atol=1e-12)
+
+
+def test_xyz_covariance_carries_the_pose():
+    from tlsnoise.model.cartesian import point_covariance, xyz_cross_covariance
+
+    m = _model(True, P=30.0)
+    c, s = math.cos(0.7), math.sin(0.7)
+    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    obs = (np.array([5.0]), np.array([1.4]), np.array([0.2]))
+    S0 = point_covariance(m, *obs)[0]
+    np.testing.assert_allclose(point_covariance(m, *obs, rotation=R)[0], R @ S0 @ R.T, rtol=1e-12)
+    a = (*obs, np.array([3]), np.array([10]))
+    b = (np.array([5.01]), np.array([1.401]), np.array([0.2003]), np.array([4]), np.array([8]))
+    X = xyz_cross_covariance(m, a, b)[0]
+    Ja, Jb = polar_jacobian(*a[:3])[0], polar_jacobian(*b[:3])[0]
+    np.testing.assert_allclose(X, Ja @ lag_covariance(m, 1, -2) @ Jb.T, rtol=1e-12)

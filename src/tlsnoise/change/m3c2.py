@@ -41,7 +41,12 @@ def _py4dgeo():
         raise TlsnoiseError(
             "change detection needs py4dgeo: pip install 'tlsnoise[change]'", field="py4dgeo"
         ) from None
-    logging.getLogger("py4dgeo").setLevel(logging.WARNING)
+    log = logging.getLogger("py4dgeo")
+    log.setLevel(logging.WARNING)
+    for h in list(log.handlers):  # py4dgeo logs into py4dgeo.log in the current folder: not ours to write
+        if isinstance(h, logging.FileHandler):
+            log.removeHandler(h)
+            h.close()
     return py4dgeo
 
 

@@ -12,6 +12,7 @@ from pathlib import Path
 from ..errors import TlsnoiseError
 from .options import DENSE_EXPORT_MAX, load_stochastic_model
 from .types import fraction, int_at_least
+from .vcm_xyz import add_xyz_arguments, run_xyz
 
 HELP = "export the covariance matrix of a model (dense below a size limit, else first columns)"
 
@@ -19,7 +20,7 @@ HELP = "export the covariance matrix of a model (dense below a size limit, else 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("model", help="model.json written by tlsnoise analyze")
     p.add_argument(
-        "--n", type=int_at_least(1), required=True, help="observations per channel (points of one line)"
+        "--n", type=int_at_least(1), default=None, help="observations per channel (points of one line)"
     )
     p.add_argument("--out", required=True, help="output file: .npz or .mat")
     p.add_argument("--channels", default="r,phi,lam", help="channels, comma separated (default r,phi,lam)")
@@ -39,6 +40,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--shrink-cross", type=fraction, default=None, help="scale the phi/lam cross block (0..1)")
     p.add_argument("--structured", action="store_true", help="write first columns even when dense would fit")
     p.add_argument("--force", action="store_true", help="replace an output file tlsnoise did not write")
+    p.add_argument(
+        "--frame",
+        choices=["polar", "xyz"],
+        default="polar",
+        help="polar: the observations r, phi, lam of lines of --n (default); xyz: the x, y, z of the "
+        "points of --scan in its registered frame",
+    )
+    add_xyz_arguments(p)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -47,6 +56,11 @@ def run(args: argparse.Namespace) -> int:
 
     from ..io.transaction import OutputFiles
     from ..memory import check_allocation
+
+    if args.frame == "xyz":
+        return run_xyz(args)
+    if args.n is None:
+        raise TlsnoiseError("give --n, the observations per channel (points of one line)", field="n")
 
     chans = tuple(c.strip() for c in args.channels.split(","))
     if not all(chans) or len(set(chans)) != len(chans) or not set(chans) <= {"r", "phi", "lam"}:
