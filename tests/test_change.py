@@ -387,3 +387,33 @@ def test_xyz_covariance_carries_the_pose():
     X = xyz_cross_covariance(m, a, b)[0]
     Ja, Jb = polar_jacobian(*a[:3])[0], polar_jacobian(*b[:3])[0]
     np.testing.assert_allclose(X, Ja @ lag_covariance(m, 1, -2) @ Jb.T, rtol=1e-12)
+
+
+@pytest.mark.slow  # py4dgeo's M3C2EP starts its worker processes with a polling loop of 1 s
+def test_m3c2ep_lod_is_the_mean_point_covariance_as_documented():
+    """py4dgeo's M3C2EP (1.2.0), as docs/method.md step 12 describes it: the LoD
+    ``sqrt(chi2_3(0.95) / n^T (C1 + C2)^-1 n)`` with ``C`` the *mean* per-point covariance of a
+    cylinder's points (no division by their number) and ``sigma_range^2 + sigma_range 1e-6 r^2``
+    as the range variance; recomputed here from tlsnoise's per-point covariances."""
+    from scipy.stats import chi2
+
+    from tlsnoise.change.cylinders import cylinder_members
+    from tlsnoise.model.cartesian import point_covariance
+
+    sc = PanelScenario(width=0.1, height=0.1, distance=4.0, yaw=0.5, seed=4)
+    e1 = epoch_points(simulate_panel(sc).scan)
+    e2 = epoch_points(simulate_panel(replace(sc, seed=5)).scan)
+    core = np.array([[3.98, 0.0, 0.0], [3.99, 0.02, 0.01]])
+    mm = given_model(3e-4, 2 * ARCSEC, 3 * ARCSEC, 0.0, 0.95, "lines_independent")
+    res = detect_change(e1, e2, (mm, mm), ChangeOptions(radius=0.02, m3c2ep=True), core)
+    assert res.lod_m3c2ep is not None and "lod_m3c2ep_m" in res.columns()
+    for k in range(2):
+        n = res.normals[k : k + 1]
+        C = []
+        for e in (e1, e2):
+            idx = cylinder_members(e.xyz, core[k : k + 1], n, 0.02, 0.05).index
+            quirk = np.sqrt(3e-4**2 + 3e-4 * 1e-6 * e.r[idx] ** 2) / 3e-4
+            C.append(point_covariance(mm, e.r[idx], e.phi[idx], e.lam[idx], range_scale=quirk).mean(axis=0))
+        lod = math.sqrt(chi2.ppf(0.95, 3) / float(n[0] @ np.linalg.inv(C[0] + C[1]) @ n[0]))
+        assert res.lod_m3c2ep[k] == pytest.approx(lod, rel=1e-6)
+        assert res.lod_m3c2ep[k] > 5 * res.lod[k]  # no averaging over the cylinder's points

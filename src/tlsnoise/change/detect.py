@@ -59,6 +59,8 @@ class ChangeOptions:
         (Benjamini-Yekutieli, valid under any dependence).
     min_points
         Fewest points a cylinder of each epoch needs for its core point to be tested.
+    m3c2ep
+        Also run py4dgeo's M3C2EP with the models' standard deviations (``lod_m3c2ep``; slow).
     """
 
     radius: float = 0.025
@@ -68,6 +70,7 @@ class ChangeOptions:
     alpha: float = 0.05
     fdr: str = "none"
     min_points: int = 5
+    m3c2ep: bool = False
 
     def validate(self) -> None:
         """Raise, naming the field, on an impossible option."""
@@ -94,7 +97,8 @@ class ChangeResult:
     ``significant`` (the chosen rule), py4dgeo's ``lod_m3c2``, ``lod_independent`` (the same
     variances without correlation), ``n1``, ``n2`` (points per cylinder), ``tested`` (both
     cylinders hold ``min_points``), ``line``, ``row`` (the epoch-1 grid cell nearest each core
-    point); ``summary`` the counts and the expected false alarms."""
+    point); ``summary`` the counts and the expected false alarms; ``lod_m3c2ep`` py4dgeo's M3C2EP
+    LoD when asked for."""
 
     core: NDArray[np.float64]
     normals: NDArray[np.float64]
@@ -111,6 +115,7 @@ class ChangeResult:
     line: NDArray[np.int64]
     row: NDArray[np.int64]
     summary: dict[str, Any] = field(default_factory=dict)
+    lod_m3c2ep: NDArray[np.float64] | None = None
 
     def __repr__(self) -> str:
         s = self.summary
@@ -121,6 +126,7 @@ class ChangeResult:
 
     def columns(self) -> dict[str, NDArray]:
         """The per-core-point table (``change.csv``'s columns, SI units)."""
+        extra = {} if self.lod_m3c2ep is None else {"lod_m3c2ep_m": self.lod_m3c2ep}
         return {
             "x": self.core[:, 0],
             "y": self.core[:, 1],
@@ -139,6 +145,7 @@ class ChangeResult:
             "n2": self.n2,
             "line": self.line,
             "row": self.row,
+            **extra,
         }
 
 
@@ -233,6 +240,14 @@ def detect_change(
         e1.line[near],
         e1.row[near],
     )
+    if opts.m3c2ep:
+        from .m3c2 import m3c2ep_lod
+
+        sig = tuple(tuple(mm.channels[c].sigma for c in ("r", "phi", "lam")) for mm in models)
+        ep = m3c2ep_lod(
+            e1.xyz, e2.xyz, core, m.normals, opts.radius, opts.max_distance, sig, (e1.origin, e2.origin)
+        )
+        res.lod_m3c2ep = np.where(tested, ep, np.nan)
     mismatch = int(np.sum((n1 != m.n1) | (n2 != m.n2)))
     res.summary = {
         "n_core": int(core.shape[0]),
@@ -241,6 +256,9 @@ def detect_change(
         "n_exceeding_lod": int(np.sum(np.abs(res.distance) > res.lod)),
         "n_exceeding_lod_m3c2": int(np.sum(np.abs(res.distance) > res.lod_m3c2)),
         "n_exceeding_lod_independent": int(np.sum(np.abs(res.distance) > res.lod_independent)),
+        "n_exceeding_lod_m3c2ep": None
+        if res.lod_m3c2ep is None
+        else int(np.sum(np.abs(res.distance) > res.lod_m3c2ep)),
         "expected_false_alarms": opts.alpha * k if opts.fdr == "none" else None,
         "alpha": opts.alpha,
         "fdr": opts.fdr,
@@ -248,6 +266,7 @@ def detect_change(
         "median_lod_m": _median(res.lod),
         "median_lod_m3c2_m": _median(res.lod_m3c2),
         "median_lod_independent_m": _median(res.lod_independent),
+        "median_lod_m3c2ep_m": None if res.lod_m3c2ep is None else _median(res.lod_m3c2ep),
         "max_abs_distance_significant_m": float(np.nanmax(np.abs(res.distance[significant])))
         if significant.any()
         else None,

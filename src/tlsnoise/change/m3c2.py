@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from ..errors import TlsnoiseError
 
-__all__ = ["M3C2Distances", "m3c2_distances"]
+__all__ = ["M3C2Distances", "m3c2_distances", "m3c2ep_lod"]
 
 
 @dataclass(frozen=True)
@@ -90,3 +90,61 @@ def m3c2_distances(
         np.asarray(u["num_samples1"], np.int64),
         np.asarray(u["num_samples2"], np.int64),
     )
+
+
+def m3c2ep_lod(
+    p1: NDArray[np.float64],
+    p2: NDArray[np.float64],
+    core: NDArray[np.float64],
+    normals: NDArray[np.float64],
+    radius: float,
+    max_distance: float,
+    sigmas: tuple[tuple[float, float, float], tuple[float, float, float]],
+    origins: tuple[NDArray[np.float64], NDArray[np.float64]],
+) -> NDArray[np.float64]:
+    """py4dgeo's M3C2EP level of detection (Winiwarter et al. 2021) at ``core`` with the given
+    ``normals``: per-point covariances from the scanner's standard deviations ``sigmas`` (range [m],
+    vertical and horizontal angle [rad]; the whole variance of each channel, as a specification sheet
+    gives it; one triple per epoch), no registration error, the scanners at ``origins`` (the
+    registered frame).
+
+    py4dgeo 1.2.0 reads ``sigma_scan`` into the horizontal angle's derivatives and ``sigma_yaw`` into
+    the vertical's: they are passed so that each angle gets its own; it also adds ``sigma_range *
+    1e-6 r^2`` to the range variance (its ppm term fed with the range's sd), left as it is.  Its
+    output (progress bars, prints of its worker processes) is silenced."""
+    import os
+
+    py4dgeo = _py4dgeo()
+    eps = []
+    for p, o, sg in zip((p1, p2), origins, sigmas, strict=True):
+        s_r, s_phi, s_lam = (float(v) for v in sg)
+        sp = [{"origin": [float(v) for v in o], "sigma_range": s_r, "sigma_scan": s_lam, "sigma_yaw": s_phi}]
+        e = py4dgeo.Epoch(np.ascontiguousarray(p, dtype=np.float64), scanpos_info=sp)
+        e.scanpos_id = np.ones(p.shape[0], dtype=np.int32)
+        eps.append(e)
+    m = py4dgeo.M3C2EP(
+        epochs=tuple(eps),
+        corepoints=np.ascontiguousarray(core, dtype=np.float64),
+        corepoint_normals=np.ascontiguousarray(normals, dtype=np.float64),
+        cyl_radius=float(radius),
+        max_distance=float(max_distance),
+        perform_trans=False,
+    )
+    import sys
+
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = os.dup(1), os.dup(2)
+    null = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(null, 1)
+        os.dup2(null, 2)
+        _, u, _ = m.run()
+    finally:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        for fd in (*saved, null):
+            os.close(fd)
+    return np.asarray(u["lodetection"], float)

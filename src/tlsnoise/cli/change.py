@@ -64,6 +64,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--min-points", type=int_at_least(1), default=5, help="fewest points per cylinder tested (default 5)"
     )
+    g.add_argument(
+        "--m3c2ep",
+        action="store_true",
+        help="also py4dgeo's M3C2EP LoD from the model's sigmas (lod_m3c2ep_m; slow: about 7 ms per "
+        "core point)",
+    )
     t = p.add_argument_group("tests")
     t.add_argument("--alpha", type=open_fraction, default=0.05, help="level of each test (default 0.05)")
     t.add_argument(
@@ -190,6 +196,7 @@ def run(args: argparse.Namespace) -> int:
         alpha=args.alpha,
         fdr=args.fdr,
         min_points=args.min_points,
+        m3c2ep=args.m3c2ep,
     )
     opts.validate()
     if not 0.0 <= args.fn_share <= 1.0:
@@ -261,6 +268,11 @@ def summary_lines(doc: dict[str, Any], out: str) -> list[str]:
         f"  beyond each LoD: {s['n_exceeding_lod']} (full model), {s['n_exceeding_lod_independent']} "
         f"(independent points), {s['n_exceeding_lod_m3c2']} (py4dgeo)",
     ]
+    if s.get("median_lod_m3c2ep_m") is not None:
+        lines.append(
+            f"  py4dgeo's M3C2EP: median LoD {mm(s['median_lod_m3c2ep_m'])}, "
+            f"{s['n_exceeding_lod_m3c2ep']} core points beyond it"
+        )
     if s["max_abs_distance_significant_m"] is not None:
         lines.append(f"  largest significant |distance|: {mm(s['max_abs_distance_significant_m'])}")
     if s["cylinder_count_mismatch"]:
