@@ -60,8 +60,12 @@ def main() -> None:
     work = Path(tempfile.mkdtemp(prefix="tlsnoise-bench-change-"))
     sim = ["--width", str(a.side), "--height", str(a.side), "--distance", "10", "--surface", "4,150"]
     for k, seed in (("e1", 1), ("e2", 2)):
-        subprocess.run([exe, "simulate", "--out", k, "--seed", str(seed), *sim], cwd=work, check=True,
-                       capture_output=True)
+        subprocess.run(
+            [exe, "simulate", "--out", k, "--seed", str(seed), *sim],
+            cwd=work,
+            check=True,
+            capture_output=True,
+        )
     import numpy as np
 
     from tlsnoise.change import epoch_points, grid_corepoints
@@ -71,11 +75,30 @@ def main() -> None:
     core = grid_corepoints(e1.xyz, a.spacing)
     np.savez(work / "core.npz", xyz=core)
     print(f"epochs of {e1.m} points, {core.shape[0]} core points ({work})", flush=True)
-    alone = [timed([sys.executable, "-c", ALONE, "e1.ptx", "e2.ptx", "core.npz"], work) for _ in range(a.repeat)]
+    alone = [
+        timed([sys.executable, "-c", ALONE, "e1.ptx", "e2.ptx", "core.npz"], work) for _ in range(a.repeat)
+    ]
     change = [
         timed(
-            [exe, "change", "e1.ptx", "e2.ptx", "--corepoints", "core.npz", "--sigma-range", "0.3",
-             "--sigma-angle", "2", "--fn-share", "0.6", "--preset", "SH", "--out", "c", "--force"],
+            [
+                exe,
+                "change",
+                "e1.ptx",
+                "e2.ptx",
+                "--corepoints",
+                "core.npz",
+                "--sigma-range",
+                "0.3",
+                "--sigma-angle",
+                "2",
+                "--fn-share",
+                "0.6",
+                "--preset",
+                "SH",
+                "--out",
+                "c",
+                "--force",
+            ],
             work,
         )
         for _ in range(a.repeat)

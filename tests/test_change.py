@@ -417,3 +417,30 @@ def test_m3c2ep_lod_is_the_mean_point_covariance_as_documented():
         lod = math.sqrt(chi2.ppf(0.95, 3) / float(n[0] @ np.linalg.inv(C[0] + C[1]) @ n[0]))
         assert res.lod_m3c2ep[k] == pytest.approx(lod, rel=1e-6)
         assert res.lod_m3c2ep[k] > 5 * res.lod[k]  # no averaging over the cylinder's points
+
+
+def test_the_readme_change_example_prints_what_the_readme_shows(tmp_path):
+    """README's "Change on any surface" commands, run as written: the printed numbers as in the README
+    (counts within 1 %, millimetres within 2 um: the last digits of another machine's BLAS and FFT)."""
+    import re
+    import shlex
+
+    from conftest import ROOT
+
+    text = (ROOT / "README.md").read_text()
+    part = text[text.index("**Change on any surface**") :]
+    blocks = re.findall(r"```(?:bash)?\n(.*?)```", part, re.S)[:2]
+    commands = [ln for ln in blocks[0].splitlines() if ln.startswith("tlsnoise ")]
+    shown = blocks[1].rstrip("\n").splitlines()
+    assert len(commands) == 3 and commands[-1].startswith("tlsnoise change")
+    for c in commands:
+        r = run_cli(*shlex.split(c)[1:], cwd=tmp_path)
+    assert r.returncode == 1, r.stderr
+    printed = r.stdout.rstrip("\n").splitlines()
+    assert len(printed) == len(shown)
+    number = re.compile(r"[-+]?\d+(?:\.\d+)?")
+    for a, b in zip(printed, shown, strict=True):
+        assert number.sub("#", a) == number.sub("#", b), (a, b)
+        for x, y in zip(number.findall(a), number.findall(b), strict=True):
+            fx, fy = float(x), float(y)
+            assert abs(fx - fy) <= max(0.01 * abs(fy), 0.002), (a, b)

@@ -25,7 +25,6 @@ import math
 import platform
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _sections import write_section
 
 from tlsnoise import __version__
-from tlsnoise.change import ChangeOptions, detect_change, epoch_points, given_model
+from tlsnoise.change import ChangeOptions, detect_change, epoch_points, fdr_reject, given_model
 from tlsnoise.simulation import ChannelNoise, PanelScenario, simulate_panel
 from tlsnoise.simulation.freeform import FreeForm
 from tlsnoise.units import ARCSEC
@@ -49,7 +48,9 @@ TRUTHS = {
 }
 
 
-def scenario(R: float, time_model: str, seed: int, bump: float = 0.0) -> PanelScenario:
+def scenario(
+    R: float, time_model: str, seed: int, bump: float = 0.0, cylinder: float = 0.0, step: float = 0.0
+) -> PanelScenario:
     noise = {c: ChannelNoise(SIG_R if c == "r" else SIG_A, R, H) for c in ("r", "phi", "lam")}
     return PanelScenario(
         preset="SH",
@@ -62,7 +63,9 @@ def scenario(R: float, time_model: str, seed: int, bump: float = 0.0) -> PanelSc
         surface_sigma=4e-3,
         surface_length=0.15,
         surface_seed=7,
-        freeform=FreeForm(bump_height=bump, bump_radius=0.08) if bump else None,
+        freeform=FreeForm(cylinder_radius=cylinder, bump_height=bump, bump_radius=0.08, step_height=step)
+        if (bump or cylinder or step)
+        else None,
     )
 
 
@@ -102,7 +105,7 @@ def m3c2ep_share(e1, e2, normals, core) -> tuple[float, float]:
 
 def unmoved(seeds: int, with_ep: bool) -> list[str]:
     rows = [
-        "| truth | LoD model | pairs | flagged (mean) | flagged (range) | median LoD [mm] | SD of d / sd |",
+        "| truth | LoD model | pairs | flagged (mean) | flagged (range) | median LoD [mm] | SD of d / sd (FDR: pairs flagging any) |",
         "|---|---|---|---|---|---|---|",
     ]
     ep_rows = []
@@ -123,6 +126,15 @@ def unmoved(seeds: int, with_ep: bool) -> list[str]:
                     (np.mean(res.significant[t]), np.median(res.lod[t]), float(np.std(z)))
                 )
                 if label.startswith("truth"):
+                    for lab, rule in (("BH", "bh"), ("BY", "by")):
+                        any_flag = bool(fdr_reject(res.p, 0.05, rule).any())
+                        stats.setdefault(f"truth, false-discovery rate 5 % ({lab})", []).append(
+                            (
+                                float(np.mean(fdr_reject(res.p, 0.05, rule)[t])),
+                                np.median(res.lod[t]),
+                                float(any_flag),
+                            )
+                        )
                     for lab, lod in (
                         ("independent points (same variances)", res.lod_independent),
                         ("py4dgeo (roughness and counts)", res.lod_m3c2),
@@ -136,6 +148,8 @@ def unmoved(seeds: int, with_ep: bool) -> list[str]:
         for label, v in stats.items():
             a = np.array(v)
             sdz = f"{np.mean(a[:, 2]):.2f}" if np.isfinite(a[:, 2]).all() else "–"
+            if "false-discovery" in label:  # the last column: pairs with any core point flagged
+                sdz = f"{int(a[:, 2].sum())} of {len(a)} pairs flag any"
             rows.append(
                 f"| {name} | {label} | {len(a)} | {100 * a[:, 0].mean():.1f} % | "
                 f"{100 * a[:, 0].min():.1f}-{100 * a[:, 0].max():.1f} % | {1e3 * np.median(a[:, 1]):.3f} | {sdz} |"
@@ -189,18 +203,59 @@ def bumps(seeds: int) -> list[str]:
     return rows
 
 
+def shapes(seeds: int) -> list[str]:
+    """A section of a vertical cylinder of radius 3 m (a tunnel wall seen from inside: concave; a dam
+    face or pillar: convex), flicker lines independent: unmoved, and with a 1 mm step (the half
+    beyond the centre line moved towards the scanner)."""
+    rows = [
+        "| shape | second epoch | pairs | flagged, moved side (> 5 cm from the edge) | flagged, unmoved side (> 5 cm) |"
+        " distance, moved side [mm] |",
+        "|---|---|---|---|---|---|",
+    ]
+    R, tm = TRUTHS["flicker, lines independent"]
+    mm = model(R, tm)
+    for name, cyl in (("tunnel wall (concave, radius 3 m)", 3.0), ("dam face (convex, radius 3 m)", -3.0)):
+        for step in (0.0, 1e-3):
+            acc = []
+            for s in range(1, seeds + 1):
+                e1 = epoch_points(simulate_panel(scenario(R, tm, 2 * s + 500, cylinder=cyl)).scan)
+                e2 = epoch_points(simulate_panel(scenario(R, tm, 2 * s + 501, cylinder=cyl, step=step)).scan)
+                res = detect_change(e1, e2, (mm, mm), ChangeOptions())
+                t = res.tested
+                # the step's edge is the target's vertical centre line (a = 0): y = 0 at lam = 0
+                moved, still = t & (res.core[:, 1] < -0.05), t & (res.core[:, 1] > 0.05)
+                acc.append(
+                    (
+                        np.mean(res.significant[moved]),
+                        np.mean(res.significant[still]),
+                        np.median(res.distance[moved]),
+                    )
+                )
+            a = np.array(acc)
+            second = "1 mm step" if step else "unmoved"
+            rows.append(
+                f"| {name} | {second} | {len(a)} | {100 * a[:, 0].mean():.1f} % | {100 * a[:, 1].mean():.1f} % | "
+                f"{1e3 * a[:, 2].mean():.3f} |"
+            )
+            print(rows[-1], flush=True)
+    return rows
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seeds", type=int, default=6)
     ap.add_argument("--bump-seeds", type=int, default=3)
     ap.add_argument("--m3c2ep", action="store_true")
+    ap.add_argument("--shape-seeds", type=int, default=2)
     ap.add_argument("--out")
     a = ap.parse_args()
     t0 = time.perf_counter()
     u = unmoved(a.seeds, a.m3c2ep)
     b = bumps(a.bump_seeds)
-    cmd = f"python validation/change.py --seeds {a.seeds} --bump-seeds {a.bump_seeds}" + (
-        " --m3c2ep" if a.m3c2ep else ""
+    sh = shapes(a.shape_seeds)
+    cmd = (
+        f"python validation/change.py --seeds {a.seeds} --bump-seeds {a.bump_seeds} --shape-seeds {a.shape_seeds}"
+        + (" --m3c2ep" if a.m3c2ep else "")
     )
     text = "\n".join(
         [
@@ -209,7 +264,7 @@ def main() -> int:
             "",
             "A wavy surface (sd 4 mm, correlation length 0.15 m) 1 m wide at 10 m, SH; range 0.3 mm and",
             'angles 2.06", white or flicker R 0.6, H 0.95 (lines independent or continuous in time); core',
-            "points on a 2 cm grid, cylinders 2.5 cm, alpha 0.05 per core point. \"SD of d / sd\": the",
+            'points on a 2 cm grid, cylinders 2.5 cm, alpha 0.05 per core point. "SD of d / sd": the',
             "spread of the distances in units of the model's standard deviation (1 when the LoD is right).",
             "",
             "### Unmoved pairs",
@@ -220,10 +275,16 @@ def main() -> int:
             "",
             *b,
             "",
+            "### Free-form shapes",
+            "",
+            *sh,
+            "",
         ]
     )
     if a.out:
-        write_section(a.out, "# Validation: change detection on a free-form surface", "## Free-form surface", text)
+        write_section(
+            a.out, "# Validation: change detection on a free-form surface", "## Free-form surface", text
+        )
     sys.stdout.write(text)
     return 0
 

@@ -1,6 +1,6 @@
 """Change between two epochs of any surface: M3C2 distances (py4dgeo) with a level of detection
 from the fully populated stochastic model (:mod:`tlsnoise.change.lod`), beside py4dgeo's own and
-the one of independent points (M3C2-EP's assumption), and the statistics of many tests."""
+the one of independent points, and the statistics of many tests."""
 
 from __future__ import annotations
 
@@ -268,6 +268,13 @@ def detect_change(
         "median_lod_independent_m": _median(res.lod_independent),
         "median_lod_m3c2ep_m": None if res.lod_m3c2ep is None else _median(res.lod_m3c2ep),
         "max_abs_distance_significant_m": float(np.nanmax(np.abs(res.distance[significant])))
+        if significant.any()
+        else None,
+        "significant_distance_m": {
+            "median": float(np.median(res.distance[significant])),
+            "min": float(np.min(res.distance[significant])),
+            "max": float(np.max(res.distance[significant])),
+        }
         if significant.any()
         else None,
         "cylinder_count_mismatch": mismatch,

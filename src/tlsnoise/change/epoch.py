@@ -85,9 +85,9 @@ def epoch_points(scan: Scan) -> EpochPoints:
 
 
 def grid_corepoints(xyz: NDArray[np.float64], spacing: float) -> NDArray[np.float64]:
-    """Core points on a grid: the centroid of the points in each cube of edge ``spacing`` [m] (in
-    the order of the cubes; deterministic).  A centroid is not itself a point of the cloud, so no
-    point lies exactly on the boundary of two of py4dgeo's cylinder slabs
+    """Core points on a grid: the centroid of the points in each cube of edge ``spacing`` [m] that
+    holds at least two (in the order of the cubes; deterministic).  Such a centroid is not itself a
+    point of the cloud, so no point lies exactly on the boundary of two of py4dgeo's cylinder slabs
     (:mod:`tlsnoise.change.cylinders`)."""
     if not (np.isfinite(spacing) and spacing > 0):
         raise TlsnoiseError(
@@ -100,7 +100,7 @@ def grid_corepoints(xyz: NDArray[np.float64], spacing: float) -> NDArray[np.floa
     out = np.zeros((counts.size, 3))
     for k in range(3):
         out[:, k] = np.bincount(inverse, xyz[:, k], minlength=counts.size)
-    return out / counts[:, None]
+    return (out / counts[:, None])[counts > 1]  # a cube of one point: its centroid is that point
 
 
 def read_corepoints(path: str) -> NDArray[np.float64]:

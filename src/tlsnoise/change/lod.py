@@ -132,7 +132,7 @@ def mean_variance(
 
 def independent_mean_variance(model: StochasticModel, cyl: Cylinders, g: NDArray[np.float64]) -> NDArray:
     """``(k,)``: ``Var(mean)`` [m^2] with every point's noise independent of the others' (the same
-    variances, no correlation: what M3C2-EP propagates; NaN for an empty cylinder)."""
+    variances, no correlation; NaN for an empty cylinder)."""
     C0 = lag_covariance(model, 0, 0)
     q = np.einsum("ei,ij,ej->e", g, C0, g)
     v = np.bincount(cyl.owner, q, minlength=cyl.counts.size)

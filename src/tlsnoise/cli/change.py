@@ -263,7 +263,7 @@ def summary_lines(doc: dict[str, Any], out: str) -> list[str]:
         ),
         f"  {doc['verdict']} ({share}; {rule})",
         f"  median LoD: {mm(s['median_lod_m'])} with the fully populated model; "
-        f"{mm(s['median_lod_independent_m'])} with independent points (M3C2-EP's assumption), "
+        f"{mm(s['median_lod_independent_m'])} with every point independent, "
         f"{mm(s['median_lod_m3c2_m'])} py4dgeo's (roughness)",
         f"  beyond each LoD: {s['n_exceeding_lod']} (full model), {s['n_exceeding_lod_independent']} "
         f"(independent points), {s['n_exceeding_lod_m3c2']} (py4dgeo)",
@@ -273,8 +273,12 @@ def summary_lines(doc: dict[str, Any], out: str) -> list[str]:
             f"  py4dgeo's M3C2EP: median LoD {mm(s['median_lod_m3c2ep_m'])}, "
             f"{s['n_exceeding_lod_m3c2ep']} core points beyond it"
         )
-    if s["max_abs_distance_significant_m"] is not None:
-        lines.append(f"  largest significant |distance|: {mm(s['max_abs_distance_significant_m'])}")
+    if s["significant_distance_m"] is not None:
+        q = s["significant_distance_m"]
+        lines.append(
+            f"  significant distances: median {q['median'] * 1e3:+.3f} mm, from {q['min'] * 1e3:+.3f} to "
+            f"{q['max'] * 1e3:+.3f} mm (+: towards the scanner)"
+        )
     if s["cylinder_count_mismatch"]:
         lines.append(
             f"  note: {s['cylinder_count_mismatch']} cylinder(s) hold other point counts than py4dgeo's "

@@ -21,7 +21,7 @@ def change_figure(res: Any, path: str | Path) -> None:
     """Three panels: the distance [mm] of every tested core point on the first epoch's scan grid
     (line across, row up), which of them are significant, and the core points in 3-D coloured by
     distance."""
-    fig = _figure(figsize=(15, 4.8))
+    fig = _figure(figsize=(16, 5.2), layout="constrained")
     t = res.tested
     d = res.distance * 1e3
     lim = float(np.nanpercentile(np.abs(d[t]), 99)) if t.any() else 1.0
@@ -39,15 +39,25 @@ def change_figure(res: Any, path: str | Path) -> None:
     a2.scatter(res.line[~t], res.row[~t], c="k", s=2, marker="x", label="not tested")
     a2.legend(loc="upper right", fontsize=8, markerscale=2)
     a2.set_xlabel("scanning line (column)")
-    a2.set_title(f"significant at alpha {res.summary['alpha']:g} ({res.summary['fdr']})")
+    rule = {"none": "each core point", "bh": "FDR, Benjamini-Hochberg", "by": "FDR, Benjamini-Yekutieli"}
+    a2.set_title(f"significant at alpha {res.summary['alpha']:g} ({rule.get(res.summary['fdr'], '')})")
     a3 = fig.add_subplot(1, 3, 3, projection="3d")
     p = res.core[t]
     a3.scatter(p[:, 0], p[:, 1], p[:, 2], c=d[t], cmap="RdBu_r", vmin=-lim, vmax=lim, s=3)
+    if p.shape[0] > 1:  # true proportions, seen from the scanner's side
+        a3.set_box_aspect(np.maximum(np.ptp(p, axis=0), 1e-3 * np.ptp(p, axis=0).max()))
+        c = p.mean(axis=0)
+        a3.view_init(elev=20, azim=float(np.degrees(np.arctan2(-c[1], -c[0]))) + 30)
+    from matplotlib.ticker import MaxNLocator
+
+    for ax in (a3.xaxis, a3.yaxis, a3.zaxis):
+        ax.set_major_locator(MaxNLocator(3))
+        ax.get_major_formatter().set_useOffset(False)
     a3.set_xlabel("x [m]")
     a3.set_ylabel("y [m]")
     a3.set_zlabel("z [m]")
     a3.set_title("core points in 3-D")
-    save_figure(fig, path, "png", tight=True)
+    save_figure(fig, path, "png", tight=False)
 
 
 def _mm(v: float | None) -> str:
@@ -71,13 +81,17 @@ def write_change_report(doc: dict[str, Any], figure: str | Path, path: str | Pat
             else "FDR controlled",
         ],
         ["median LoD, fully populated model [mm]", _mm(s["median_lod_m"])],
-        ["median LoD, independent points (M3C2-EP's assumption) [mm]", _mm(s["median_lod_independent_m"])],
+        ["median LoD, every point independent [mm]", _mm(s["median_lod_independent_m"])],
         ["median LoD, py4dgeo's (roughness and counts) [mm]", _mm(s["median_lod_m3c2_m"])],
         [
             "core points beyond each LoD: full / independent / py4dgeo",
             f"{s['n_exceeding_lod']} / {s['n_exceeding_lod_independent']} / {s['n_exceeding_lod_m3c2']}",
         ],
         ["largest significant |distance| [mm]", _mm(s["max_abs_distance_significant_m"])],
+        [
+            "significant distances: median, min, max [mm] (+: towards the scanner)",
+            ", ".join(_mm(v) for v in (s["significant_distance_m"] or {}).values()) or "–",
+        ],
     ]
     model = doc.get("model", {})
     mrows = [
