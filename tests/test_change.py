@@ -276,6 +276,8 @@ def test_change_of_an_unmoved_surface_with_flicker(tmp_path):
         ([], "give the stochastic model"),
         (["--sigma-range", "0.3", "--model", "m.json"], "not both"),
         (["--sigma-range", "0.3"], "--sigma-angle"),
+        (["--model", "m.json", "--fn-share", "0.5"], "with --model the model file sets it"),
+        (["--model", "m.json"], "m.json"),
         (["--sigma-range", "0.3", "--sigma-angle", "2", "--corepoints", "missing.txt"], "missing.txt"),
         (["--sigma-range", "0.3", "--sigma-angle", "2", "--normal-radius", "0.05,x"], "--normal-radius"),
         (["--sigma-range", "0.3", "--sigma-angle", "2", "--fn-share", "1.5"], "--fn-share"),

@@ -12,6 +12,7 @@ core point taken from the first epoch itself when ``N`` is even).
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -72,9 +73,9 @@ def cylinder_members(
     total = 0
     for a in range(0, core.shape[0], block):
         c, n = core[a : a + block], normals[a : a + block]
-        hits = tree.query_ball_point(c, reach, workers=-1)
-        counts = np.fromiter((len(h) for h in hits), np.int64, len(hits))
-        idx = np.fromiter((i for h in hits for i in sorted(h)), np.int64, int(counts.sum()))
+        hits = tree.query_ball_point(c, reach, workers=-1, return_sorted=False)
+        counts = np.fromiter(map(len, hits), np.int64, len(hits))
+        idx = np.fromiter(itertools.chain.from_iterable(hits), np.int64, int(counts.sum()))
         own = np.repeat(np.arange(len(hits)), counts)
         d = points[idx] - c[own]
         t = np.einsum("ij,ij->i", d, n[own])

@@ -206,8 +206,16 @@ def detect_change(
     from scipy.spatial import cKDTree
     from scipy.special import ndtri
 
+    from ..memory import check_allocation
+
     opts = options or ChangeOptions()
     opts.validate()
+    check_allocation(
+        (e1.m + e2.m) * 200,  # per point: the Jacobians, the search trees, the cylinders' entries
+        f"change detection of two epochs of {e1.m} and {e2.m} points",
+        "crop the epochs to the surface of interest, or choose fewer core points (--spacing)",
+        field="epochs",
+    )
     core = grid_corepoints(e1.xyz, opts.spacing) if corepoints is None else np.asarray(corepoints, float)
     if core.ndim != 2 or core.shape[1] != 3 or core.shape[0] == 0 or not np.isfinite(core).all():
         raise TlsnoiseError(

@@ -9,7 +9,7 @@ from typing import Any
 
 from ..errors import TlsnoiseError
 from ..units import ARCSEC, MM
-from .options import EXIT_MOVED, print_json
+from .options import EXIT_MOVED, _origin, print_json
 from .types import finite_float, int_at_least, open_fraction, positive_float
 
 HELP = "did a free-form surface change? M3C2 distances with a LoD from the stochastic model"
@@ -32,16 +32,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     m.add_argument(
         "--fn-share",
         type=finite_float,
-        default=0.0,
+        default=None,
         help="flicker share of the given noise (0..1, default 0)",
     )
     m.add_argument(
-        "--hurst", type=open_fraction, default=0.95, help="Hurst exponent of the flicker (default 0.95)"
+        "--hurst", type=open_fraction, default=None, help="Hurst exponent of the flicker (default 0.95)"
     )
     m.add_argument(
         "--time-model",
         choices=["continuous", "lines_independent"],
-        default="continuous",
+        default=None,
         help="with given sigmas: the flicker one process in time over the scan (default) or each line afresh",
     )
     m.add_argument(
@@ -80,6 +80,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "by: Benjamini-Yekutieli (holds under any dependence)",
     )
     p.add_argument("--scan-index", type=int_at_least(0), default=0, help="scan number in a multi-scan file")
+    p.add_argument("--origin", help="scanner position X,Y,Z of LAS files without a grid [m]")
     p.add_argument("--out", default="change", help="output folder (default change)")
     p.add_argument("--force", action="store_true", help="replace files tlsnoise did not write")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -109,6 +110,14 @@ def _models(args: argparse.Namespace, scan: Any) -> tuple[tuple[Any, Any], tuple
         raise TlsnoiseError(
             "give the stochastic model: --model model.json (from tlsnoise analyze) or the noise with "
             "--sigma-range MM and --sigma-angle ARCSEC (not both)",
+            field="model",
+        )
+    noise = ("sigma_angle", "sigma_phi", "sigma_lam", "fn_share", "hurst", "time_model", "preset", "f_laser")
+    unused = [f"--{k.replace('_', '-')}" for k in noise if getattr(args, k) is not None]
+    if args.model and unused:
+        raise TlsnoiseError(
+            f"{', '.join(unused)} describe given noise; with --model the model file sets it: leave them "
+            "out, or leave out --model",
             field="model",
         )
     if args.model:
@@ -150,9 +159,9 @@ def _models(args: argparse.Namespace, scan: Any) -> tuple[tuple[Any, Any], tuple
             args.sigma_range * MM,
             s_phi * ARCSEC,
             s_lam * ARCSEC,
-            args.fn_share,
-            args.hurst,
-            args.time_model,
+            0.0 if args.fn_share is None else args.fn_share,
+            0.95 if args.hurst is None else args.hurst,
+            args.time_model or "continuous",
             spl,
         )
         ms, rms = [mm, mm], [RangeModel(), RangeModel()]
@@ -199,12 +208,13 @@ def run(args: argparse.Namespace) -> int:
         m3c2ep=args.m3c2ep,
     )
     opts.validate()
-    if not 0.0 <= args.fn_share <= 1.0:
+    if args.fn_share is not None and not 0.0 <= args.fn_share <= 1.0:
         raise TlsnoiseError(f"must lie in [0, 1], got {args.fn_share}", field="--fn-share")
     inputs = [args.epoch1, args.epoch2, *(args.model or []), *([args.corepoints] if args.corepoints else [])]
     folder = output_folder(args.out, args.force, inputs, namespace=CHANGE_OUTPUTS)  # checked before any work
     core = read_corepoints(args.corepoints) if args.corepoints else None
-    scans = [read_scan(p, args.scan_index) for p in (args.epoch1, args.epoch2)]
+    origin = _origin(args.origin) if args.origin else None
+    scans = [read_scan(p, args.scan_index, origin=origin) for p in (args.epoch1, args.epoch2)]
     models, rms, desc = _models(args, scans[0])
     eps = [epoch_points(s) for s in scans]
     res = detect_change(eps[0], eps[1], models, opts, core, rms)
