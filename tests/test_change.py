@@ -446,3 +446,19 @@ def test_the_readme_change_example_prints_what_the_readme_shows(tmp_path):
         for x, y in zip(number.findall(a), number.findall(b), strict=True):
             fx, fy = float(x), float(y)
             assert abs(fx - fy) <= max(0.01 * abs(fy), 0.002), (a, b)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--bump", "1"], "HEIGHT_MM,RADIUS_MM"),
+        (["--bump", "1,0"], "bump_radius"),
+        (["--step", "x"], "HEIGHT_MM[,A_MM]"),
+        (["--cylinder", "0.1"], "half the target's width"),
+        (["--bump", "200,80"], "smaller than 0.1 m"),
+    ],
+)
+def test_simulate_refuses_impossible_free_forms(tmp_path, args, message):
+    r = run_cli("simulate", "--out", "s", *args, cwd=tmp_path)
+    assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert not list(tmp_path.iterdir())
