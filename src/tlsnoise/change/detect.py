@@ -229,24 +229,22 @@ def detect_change(
     z = float(ndtri(1.0 - opts.alpha / 2.0))
     sd = np.where(tested, np.sqrt(v1 + v2), np.nan)
     p = np.where(tested, two_sided_p(m.distance, sd), np.nan)
-    significant = fdr_reject(p, opts.alpha, opts.fdr)
     _, near = t1.query(core)
-    k = int(tested.sum())
     res = ChangeResult(
-        core,
-        m.normals,
-        np.where(tested, m.distance, np.nan),
-        sd,
-        z * sd,
-        p,
-        significant,
-        np.where(tested, m.lod, np.nan),
-        np.where(tested, z * np.sqrt(i1 + i2), np.nan),
-        n1,
-        n2,
-        tested,
-        e1.line[near],
-        e1.row[near],
+        core=core,
+        normals=m.normals,
+        distance=np.where(tested, m.distance, np.nan),
+        sd=sd,
+        lod=z * sd,
+        p=p,
+        significant=fdr_reject(p, opts.alpha, opts.fdr),
+        lod_m3c2=np.where(tested, m.lod, np.nan),
+        lod_independent=np.where(tested, z * np.sqrt(i1 + i2), np.nan),
+        n1=n1,
+        n2=n2,
+        tested=tested,
+        line=e1.line[near],
+        row=e1.row[near],
     )
     if opts.m3c2ep:
         from .m3c2 import m3c2ep_lod
@@ -256,17 +254,24 @@ def detect_change(
             e1.xyz, e2.xyz, core, m.normals, opts.radius, opts.max_distance, sig, (e1.origin, e2.origin)
         )
         res.lod_m3c2ep = np.where(tested, ep, np.nan)
-    mismatch = int(np.sum((n1 != m.n1) | (n2 != m.n2)))
-    res.summary = {
-        "n_core": int(core.shape[0]),
+    res.summary = _summary(res, opts, z, int(np.sum((n1 != m.n1) | (n2 != m.n2))), corepoints is None)
+    res.summary["time_models"] = [mm.time.kind for mm in models]
+    return res
+
+
+def _summary(res: ChangeResult, opts: ChangeOptions, z: float, mismatch: int, grid: bool) -> dict[str, Any]:
+    """The counts, the medians of the LoDs, the significant distances and the options."""
+    k = int(res.tested.sum())
+    sig = res.significant
+    d = np.abs(res.distance)
+    return {
+        "n_core": int(res.core.shape[0]),
         "n_tested": k,
-        "n_significant": int(significant.sum()),
-        "n_exceeding_lod": int(np.sum(np.abs(res.distance) > res.lod)),
-        "n_exceeding_lod_m3c2": int(np.sum(np.abs(res.distance) > res.lod_m3c2)),
-        "n_exceeding_lod_independent": int(np.sum(np.abs(res.distance) > res.lod_independent)),
-        "n_exceeding_lod_m3c2ep": None
-        if res.lod_m3c2ep is None
-        else int(np.sum(np.abs(res.distance) > res.lod_m3c2ep)),
+        "n_significant": int(sig.sum()),
+        "n_exceeding_lod": int(np.sum(d > res.lod)),
+        "n_exceeding_lod_m3c2": int(np.sum(d > res.lod_m3c2)),
+        "n_exceeding_lod_independent": int(np.sum(d > res.lod_independent)),
+        "n_exceeding_lod_m3c2ep": None if res.lod_m3c2ep is None else int(np.sum(d > res.lod_m3c2ep)),
         "expected_false_alarms": opts.alpha * k if opts.fdr == "none" else None,
         "alpha": opts.alpha,
         "fdr": opts.fdr,
@@ -275,27 +280,23 @@ def detect_change(
         "median_lod_m3c2_m": _median(res.lod_m3c2),
         "median_lod_independent_m": _median(res.lod_independent),
         "median_lod_m3c2ep_m": None if res.lod_m3c2ep is None else _median(res.lod_m3c2ep),
-        "max_abs_distance_significant_m": float(np.nanmax(np.abs(res.distance[significant])))
-        if significant.any()
-        else None,
+        "max_abs_distance_significant_m": float(np.max(d[sig])) if sig.any() else None,
         "significant_distance_m": {
-            "median": float(np.median(res.distance[significant])),
-            "min": float(np.min(res.distance[significant])),
-            "max": float(np.max(res.distance[significant])),
+            "median": float(np.median(res.distance[sig])),
+            "min": float(np.min(res.distance[sig])),
+            "max": float(np.max(res.distance[sig])),
         }
-        if significant.any()
+        if sig.any()
         else None,
         "cylinder_count_mismatch": mismatch,
-        "time_models": [mm.time.kind for mm in models],
         "options": {
             "radius_m": opts.radius,
             "normal_radii_m": list(opts.normal_radii),
             "max_distance_m": opts.max_distance,
-            "spacing_m": opts.spacing if corepoints is None else None,
+            "spacing_m": opts.spacing if grid else None,
             "min_points": opts.min_points,
         },
     }
-    return res
 
 
 def _median(a: NDArray[np.float64]) -> float | None:

@@ -110,13 +110,47 @@ def m3c2ep_lod(
 
     py4dgeo 1.2.0 reads ``sigma_scan`` into the horizontal angle's derivatives and ``sigma_yaw`` into
     the vertical's: they are passed so that each angle gets its own; it also adds ``sigma_range *
-    1e-6 r^2`` to the range variance (its ppm term fed with the range's sd), left as it is.  Its
-    output (progress bars, prints of its worker processes) is silenced."""
-    import os
+    1e-6 r^2`` to the range variance (its ppm term fed with the range's sd), left as it is.  M3C2EP
+    forks worker processes from the process it runs in and prints progress: it runs in a fresh
+    interpreter of its own (:mod:`tlsnoise.change.m3c2ep_worker`), its output discarded."""
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
 
+    with tempfile.TemporaryDirectory(prefix="tlsnoise-m3c2ep-") as tmp:
+        src, dst = Path(tmp) / "in.npz", Path(tmp) / "out.npz"
+        np.savez(
+            src,
+            p1=p1,
+            p2=p2,
+            core=core,
+            normals=normals,
+            radius=radius,
+            max_distance=max_distance,
+            sigmas=np.asarray(sigmas, float),
+            origins=np.asarray(origins, float),
+        )
+        r = subprocess.run(
+            [sys.executable, "-m", "tlsnoise.change.m3c2ep_worker", str(src), str(dst)],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        if r.returncode != 0 or not dst.is_file():
+            last = (r.stderr.strip().splitlines() or ["no message"])[-1]
+            raise TlsnoiseError(f"py4dgeo's M3C2EP failed: {last}", field="m3c2ep")
+        with np.load(dst) as z:
+            return np.asarray(z["lod"], float)
+
+
+def run_m3c2ep(src: str, dst: str) -> None:
+    """Run py4dgeo's M3C2EP on the arrays of ``src`` (:func:`m3c2ep_lod`), its LoD into ``dst``."""
     py4dgeo = _py4dgeo()
+    with np.load(src) as z:
+        a = {k: z[k] for k in z.files}
     eps = []
-    for p, o, sg in zip((p1, p2), origins, sigmas, strict=True):
+    for p, o, sg in zip((a["p1"], a["p2"]), a["origins"], a["sigmas"], strict=True):
         s_r, s_phi, s_lam = (float(v) for v in sg)
         sp = [{"origin": [float(v) for v in o], "sigma_range": s_r, "sigma_scan": s_lam, "sigma_yaw": s_phi}]
         e = py4dgeo.Epoch(np.ascontiguousarray(p, dtype=np.float64), scanpos_info=sp)
@@ -124,27 +158,11 @@ def m3c2ep_lod(
         eps.append(e)
     m = py4dgeo.M3C2EP(
         epochs=tuple(eps),
-        corepoints=np.ascontiguousarray(core, dtype=np.float64),
-        corepoint_normals=np.ascontiguousarray(normals, dtype=np.float64),
-        cyl_radius=float(radius),
-        max_distance=float(max_distance),
+        corepoints=np.ascontiguousarray(a["core"], dtype=np.float64),
+        corepoint_normals=np.ascontiguousarray(a["normals"], dtype=np.float64),
+        cyl_radius=float(a["radius"]),
+        max_distance=float(a["max_distance"]),
         perform_trans=False,
     )
-    import sys
-
-    sys.stdout.flush()
-    sys.stderr.flush()
-    saved = os.dup(1), os.dup(2)
-    null = os.open(os.devnull, os.O_WRONLY)
-    try:
-        os.dup2(null, 1)
-        os.dup2(null, 2)
-        _, u, _ = m.run()
-    finally:
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os.dup2(saved[0], 1)
-        os.dup2(saved[1], 2)
-        for fd in (*saved, null):
-            os.close(fd)
-    return np.asarray(u["lodetection"], float)
+    _, u, _ = m.run()
+    np.savez(dst, lod=np.asarray(u["lodetection"], float))
