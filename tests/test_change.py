@@ -265,7 +265,8 @@ def test_change_of_an_unmoved_surface_with_flicker(tmp_path):
     )
     assert r.returncode in (0, 1), r.stderr
     s = json.loads(r.stdout)["summary"]
-    assert s["n_significant"] <= 0.15 * s["n_tested"]
+    assert s["fdr"] == "bh" and s["n_significant"] <= 0.01 * s["n_tested"]  # the default: BH
+    assert s["n_exceeding_lod"] <= 0.15 * s["n_tested"]  # each core point at alpha
     assert s["n_exceeding_lod_independent"] > 0.25 * s["n_tested"]
     assert s["median_lod_m"] > 2 * s["median_lod_independent_m"]
 
@@ -462,3 +463,20 @@ def test_simulate_refuses_impossible_free_forms(tmp_path, args, message):
     r = run_cli("simulate", "--out", "s", *args, cwd=tmp_path)
     assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr, r.stderr
     assert not list(tmp_path.iterdir())
+
+
+def test_an_internal_error_is_not_exit_code_1(monkeypatch, capsys):
+    """A bug (an unexpected exception) exits with 3, never with 1, which ``change`` and ``deform``
+    use for "changed" and "moved"."""
+    from tlsnoise.cli import commands
+    from tlsnoise.cli.main import EXIT_INTERNAL, main
+
+    def broken(args):
+        raise ValueError("something the code did not expect")
+
+    monkeypatch.setitem(commands.COMMANDS, "change", (commands.COMMANDS["change"][0], broken))
+    code = main(["change", "a.ptx", "b.ptx", "--sigma-range", "0.3", "--sigma-angle", "2"])
+    err = capsys.readouterr().err
+    assert code == EXIT_INTERNAL == 3
+    assert "internal error in change: ValueError: something the code did not expect" in err
+    assert "Traceback" not in err

@@ -119,7 +119,7 @@ def unmoved(seeds: int, with_ep: bool) -> list[str]:
             if R > 0:
                 cases[f"other time model ({other})"] = model(R, other)
             for label, mm in cases.items():
-                res = detect_change(e1, e2, (mm, mm), ChangeOptions())
+                res = detect_change(e1, e2, (mm, mm), ChangeOptions(fdr="none"))
                 t = res.tested
                 z = res.distance[t] / res.sd[t]
                 stats.setdefault(label, []).append(
@@ -180,13 +180,14 @@ def bumps(seeds: int) -> list[str]:
             for s in range(1, seeds + 1):
                 e1 = epoch_points(simulate_panel(scenario(R, tm, 2 * s + 300)).scan)
                 e2 = epoch_points(simulate_panel(scenario(R, tm, 2 * s + 301, bump=h)).scan)
-                res = detect_change(e1, e2, (mm, mm), ChangeOptions())
+                res = detect_change(e1, e2, (mm, mm), ChangeOptions(fdr="none"))
                 t = res.tested
                 rad = np.hypot(res.core[:, 1], res.core[:, 2])  # the bump sits on the scanner's x axis
                 near, far = t & (rad < 0.05), t & (rad > 0.30)
                 centre = int(np.argmin(np.where(t, rad, np.inf)))
                 for lab, flag in (
                     ("tlsnoise (truth)", res.significant),
+                    ("tlsnoise (truth), FDR 5 % (BH)", fdr_reject(res.p, 0.05, "bh")),
                     ("independent points", np.abs(res.distance) > res.lod_independent),
                     ("py4dgeo", np.abs(res.distance) > res.lod_m3c2),
                 ):
@@ -220,10 +221,10 @@ def shapes(seeds: int) -> list[str]:
             for s in range(1, seeds + 1):
                 e1 = epoch_points(simulate_panel(scenario(R, tm, 2 * s + 500, cylinder=cyl)).scan)
                 e2 = epoch_points(simulate_panel(scenario(R, tm, 2 * s + 501, cylinder=cyl, step=step)).scan)
-                res = detect_change(e1, e2, (mm, mm), ChangeOptions())
+                res = detect_change(e1, e2, (mm, mm), ChangeOptions(fdr="none"))
                 t = res.tested
-                # the step's edge is the target's vertical centre line (a = 0): y = 0 at lam = 0
-                moved, still = t & (res.core[:, 1] < -0.05), t & (res.core[:, 1] > 0.05)
+                # the step's edge is the target's vertical centre line (a = 0, y = 0); a > 0 is y > 0
+                moved, still = t & (res.core[:, 1] > 0.05), t & (res.core[:, 1] < -0.05)
                 acc.append(
                     (
                         np.mean(res.significant[moved]),

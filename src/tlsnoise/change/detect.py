@@ -55,8 +55,10 @@ class ChangeOptions:
     alpha
         Level of each test (and the false-discovery rate with ``fdr``).
     fdr
-        ``"none"`` (each core point at ``alpha``), ``"bh"`` (Benjamini-Hochberg) or ``"by"``
-        (Benjamini-Yekutieli, valid under any dependence).
+        ``"bh"`` (Benjamini-Hochberg: the false-discovery rate at ``alpha``, the default), ``"by"``
+        (Benjamini-Yekutieli, valid under any dependence) or ``"none"`` (each core point at
+        ``alpha``: on an unmoved surface ``alpha`` of them are flagged on average, and with
+        correlated noise they come in clusters whose size varies from scan to scan).
     min_points
         Fewest points a cylinder of each epoch needs for its core point to be tested.
     m3c2ep
@@ -68,7 +70,7 @@ class ChangeOptions:
     max_distance: float = 0.05
     spacing: float = 0.02
     alpha: float = 0.05
-    fdr: str = "none"
+    fdr: str = "bh"
     min_points: int = 5
     m3c2ep: bool = False
 
@@ -272,7 +274,7 @@ def _summary(res: ChangeResult, opts: ChangeOptions, z: float, mismatch: int, gr
         "n_exceeding_lod_m3c2": int(np.sum(d > res.lod_m3c2)),
         "n_exceeding_lod_independent": int(np.sum(d > res.lod_independent)),
         "n_exceeding_lod_m3c2ep": None if res.lod_m3c2ep is None else int(np.sum(d > res.lod_m3c2ep)),
-        "expected_false_alarms": opts.alpha * k if opts.fdr == "none" else None,
+        "expected_false_alarms": opts.alpha * k,  # beyond the LoD of each core point, if nothing moved
         "alpha": opts.alpha,
         "fdr": opts.fdr,
         "z": z,

@@ -75,9 +75,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     t.add_argument(
         "--fdr",
         choices=["none", "bh", "by"],
-        default="none",
-        help="none: each core point at alpha (default); bh: Benjamini-Hochberg false-discovery rate; "
-        "by: Benjamini-Yekutieli (holds under any dependence)",
+        default="bh",
+        help="which core points are significant (and the exit code): bh, the Benjamini-Hochberg "
+        "false-discovery rate at --alpha (default); by, Benjamini-Yekutieli (holds under any "
+        "dependence); none, each core point at --alpha (alpha of an unmoved surface's core points are "
+        "flagged on average)",
     )
     p.add_argument("--scan-index", type=int_at_least(0), default=0, help="scan number in a multi-scan file")
     p.add_argument("--origin", help="scanner position X,Y,Z of LAS files without a grid [m]")
@@ -256,12 +258,11 @@ def summary_lines(doc: dict[str, Any], out: str) -> list[str]:
         return "–" if v is None else f"{v * 1e3:.3f} mm"
 
     grid = f"a {o['spacing_m'] * 100:g} cm grid" if o["spacing_m"] else "given"
-    exp = s["expected_false_alarms"]
-    rule = (
-        f"each core point at alpha {s['alpha']:g}: {exp:.1f} expected if nothing moved"
-        if exp is not None
-        else f"false-discovery rate {s['alpha']:g} ({s['fdr']})"
-    )
+    rules = {
+        "none": f"each core point at alpha {s['alpha']:g}",
+        "bh": f"false-discovery rate {s['alpha']:g}, Benjamini-Hochberg",
+        "by": f"false-discovery rate {s['alpha']:g}, Benjamini-Yekutieli",
+    }
     share = f"{100 * s['n_significant'] / n:.1f} %" if n else "–"
     lines = [
         f"change {doc['epochs'][0]} -> {doc['epochs'][1]}: {s['n_core']} core points ({grid}), "
@@ -271,12 +272,13 @@ def summary_lines(doc: dict[str, Any], out: str) -> list[str]:
             f"{c} {v['sigma_text']} (R {v['R']:.2f}, H {v['H']:.3f})"
             for c, v in doc["model"]["sources"].items()
         ),
-        f"  {doc['verdict']} ({share}; {rule})",
+        f"  {doc['verdict']} ({share}; {rules[s['fdr']]})",
         f"  median LoD: {mm(s['median_lod_m'])} with the fully populated model; "
         f"{mm(s['median_lod_independent_m'])} with every point independent, "
         f"{mm(s['median_lod_m3c2_m'])} py4dgeo's (roughness)",
-        f"  beyond each LoD: {s['n_exceeding_lod']} (full model), {s['n_exceeding_lod_independent']} "
-        f"(independent points), {s['n_exceeding_lod_m3c2']} (py4dgeo)",
+        f"  beyond each LoD (each core point at alpha {s['alpha']:g}): {s['n_exceeding_lod']} (full model; "
+        f"{s['expected_false_alarms']:.1f} expected if nothing moved, in clusters with correlated noise), "
+        f"{s['n_exceeding_lod_independent']} (independent points), {s['n_exceeding_lod_m3c2']} (py4dgeo)",
     ]
     if s.get("median_lod_m3c2ep_m") is not None:
         lines.append(

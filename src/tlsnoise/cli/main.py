@@ -24,6 +24,7 @@ from ..errors import TlsnoiseError, TlsnoiseWarning, one_line
 from . import commands
 
 EXIT_USAGE = 2
+EXIT_INTERNAL = 3  # an unexpected exception: a bug (1 means 'moved' / 'changed' in deform and change)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -158,6 +159,17 @@ def _run(args: argparse.Namespace, run) -> int:
             if args.debug:
                 traceback.print_exc()
             error = _describe(exc, args.command)
+        except Exception as exc:
+            # a bug, not bad input: its own exit code, never 1 (which deform and change use for
+            # "moved" and "changed")
+            if args.debug:
+                traceback.print_exc()
+            print(
+                f"tlsnoise: internal error in {args.command}: {type(exc).__name__}: {one_line(str(exc))} "
+                "(a bug: --debug prints the traceback; please report it)",
+                file=sys.stderr,
+            )
+            return EXIT_INTERNAL
     for w in caught:
         if issubclass(w.category, TlsnoiseWarning):
             if error is None:

@@ -75,10 +75,9 @@ def write_change_report(doc: dict[str, Any], figure: str | Path, path: str | Pat
         ["tested (enough points in both cylinders)", str(n)],
         [f"significant ({html.escape(s['fdr'])}, alpha {s['alpha']:g})", f"{s['n_significant']} ({share})"],
         [
-            "expected false alarms if nothing moved",
-            fnum(s["expected_false_alarms"], ".1f")
-            if s["expected_false_alarms"] is not None
-            else "FDR controlled",
+            "beyond the LoD of each core point, expected if nothing moved (in clusters with "
+            "correlated noise)",
+            fnum(s["expected_false_alarms"], ".1f"),
         ],
         ["median LoD, fully populated model [mm]", _mm(s["median_lod_m"])],
         ["median LoD, every point independent [mm]", _mm(s["median_lod_independent_m"])],
