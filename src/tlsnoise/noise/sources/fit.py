@@ -49,7 +49,9 @@ from .params import (
     SOURCES,
     UNITS,
     Theta,
+    with_values,
 )
+from .presence import LR_PRESENT, presence_test
 from .results import (
     Covariance,
     SourceFit,
@@ -71,8 +73,6 @@ N_SCREENED = 2  # best screened starts fitted
 SOURCE_CONFOUND_CORR = 0.95  # an angle's variance this correlated with the range's: confounded with it
 H_HOLD = 0.9  # a source not identified with its flicker's H above this: H held at the upper bound
 LR_WHITE = 5.991  # chi-square(2) 95 %: a source's flicker (c, H) against white noise
-PRESENCE_SE = 0.1  # relative SE of sigma above which a source's presence is tested by likelihood ratio
-LR_PRESENT = 7.815  # chi-square(3) 95 %: a source's three parameters against its absence
 CONFOUND_SE_RATIO = 5.0  # angle SE in the general range model over the chosen one's: confounded
 DEFAULT_PRIOR = {"r": 0.3e-3, "phi": 9.696273622190722e-06, "lam": 9.696273622190722e-06}  # 2"
 
@@ -166,15 +166,8 @@ def starts(model: SpectralModel, prior: dict[str, float], kind: str) -> list[Sta
     ).values
     out.append(Start("prior", pr))
     if kappa:
-        out = [Start(s.label, _with(s.theta, kappa=kappa)) for s in out]
+        out = [Start(s.label, with_values(s.theta, kappa=kappa)) for s in out]
     return out
-
-
-def _with(theta: NDArray[np.float64], **kw: float) -> NDArray[np.float64]:
-    t = theta.copy()
-    for k, v in kw.items():
-        t[IDX[k]] = v
-    return t
 
 
 COARSE_POINTS = 80_000  # samples of the coarse likelihood the starts are fitted on (whole segments)
@@ -617,7 +610,7 @@ def fit_range_models(
     for kind in (k for k in kinds if k != "constant"):
         begin = [Start("constant model, kappa 0", const)]
         if "incidence" in kind:
-            begin.append(Start("constant model, kappa 1", _with(const, kappa=1.0)))
+            begin.append(Start("constant model, kappa 1", with_values(const, kappa=1.0)))
         fits.append(multistart(model, kind, begin, coarse=lik.coarse))
     return choose_range_model(model, [f for f in fits if f.kind in kinds], criterion)
 
@@ -679,12 +672,12 @@ def judge_at_optimum(
         st.forced = {s: v for s, v in st.forced.items() if s not in won}
     if st.forced:
         _rejudge(st, model, prior, chosen.kind)
-    absent = _presence(model, st.opt, st.free, st.params)
+    absent = presence_test(model, st.opt, st.free, st.params)
     if absent:
         for s_, lr in absent.items():
             st.forced[s_] = (
-                f"not identified: its presence is not established (likelihood ratio {lr:.1f} against no "
-                f"{s_} noise, below the chi-square(3) 95 % quantile {LR_PRESENT:.1f}); "
+                f"not identified: its presence is not established (likelihood ratio at most {lr:.1f} "
+                f"against no {s_} noise, below the chi-square(3) 95 % quantile {LR_PRESENT:.1f}); "
                 f"{GEOMETRY_HINT[s_]} would identify it"
             )
         _rejudge(st, model, prior, chosen.kind)
@@ -867,33 +860,6 @@ def _with_range(theta, cov: Covariance) -> dict[str, float]:
         g[[IDX[f"a_{s}"], IDX[f"c_{s}"]]] = 1.0
         v = float(g @ C @ g)
         out[s] = abs(float(g_r @ C @ g)) / math.sqrt(v_r * v) if v > 0 and v_r > 0 else 0.0
-    return out
-
-
-def _presence(model: SpectralModel, opt: Optimum, free, params: dict) -> dict[str, float]:
-    """The likelihood-ratio test of each source that the rule calls identified with a relative SE
-    above :data:`PRESENCE_SE` (closer to the rule's limit, where the Wald SE of a variance near 0 is
-    not reliable): ``-2 log L`` of the fit without that source, the others refitted, against the
-    best.  Returns the sources whose ratio stays below :data:`LR_PRESENT` with their ratios."""
-    out = {}
-    for s in SOURCES:
-        p = params[s]
-        if not p["identified"]["sigma"] or p["se"]["sigma"] <= PRESENCE_SE * p["sigma"]:
-            continue
-        th = _with(
-            opt.theta, **{f"a_{s}": 0.0, f"c_{s}": 0.0, "c_x": 0.0 if s != "r" else opt.theta[IDX["c_x"]]}
-        )
-        fr = free.copy()
-        fr[[IDX[f"a_{s}"], IDX[f"c_{s}"], IDX[f"H_{s}"]]] = False
-        if s != "r":
-            fr[IDX["c_x"]] = False
-        try:
-            o = fisher_scoring(model, th, fr)
-        except TlsnoiseError:
-            continue
-        lr = o.neg2loglik - opt.neg2loglik
-        if lr < LR_PRESENT:
-            out[s] = float(lr)
     return out
 
 

@@ -174,3 +174,11 @@ class Theta:
         m[IDX["kappa"]] = "incidence" in kind
         m[IDX["b"]] = "intensity" in kind
         return m
+
+
+def with_values(theta: NDArray[np.float64], **kw: float) -> NDArray[np.float64]:
+    """A copy of ``theta`` with the named parameters (:data:`IDX`) set."""
+    t = theta.copy()
+    for k, v in kw.items():
+        t[IDX[k]] = v
+    return t

@@ -16,6 +16,7 @@ al. (2019) for modulated series.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
@@ -465,12 +466,16 @@ def fisher_scoring(
     tol: float = 2e-3,
     stall_after: int = 30,
     stall_gain: float = 0.05,
+    decided: Callable[[float, list[float], int], bool] | None = None,
 ) -> Optimum:
     """Maximise ``log L`` over the ``free`` parameters from ``theta0``: damped Fisher scoring
     (Levenberg-Marquardt in coordinates scaled by the information's diagonal, each step projected on
     the parameter box, :func:`project`); stops when ``-2 log L`` falls by less than ``tol`` in a step,
     when after ``stall_after`` steps the last ten together gained less than ``stall_gain`` (a crawl
-    along a ridge the data hardly determine: an unidentified nuisance), or when no step descends."""
+    along a ridge the data hardly determine: an unidentified nuisance), or when no step descends.
+    ``decided(-2 log L, gains, iteration)``, called after every step, stops it early (not converged)
+    when what the caller asks of the fit is settled (a likelihood-ratio test against a threshold:
+    ``-2 log L`` only falls from step to step)."""
     model._range_free = tuple(n for n in ("kappa", "b") if free[IDX[n]])
     theta = project(theta0)
     E, D = model.evaluate(theta)
@@ -540,5 +545,7 @@ def fisher_scoring(
         if dL <= tol or (it >= stall_after and sum(gains[-10:]) <= stall_gain):
             # converged, or crawling along a flat ridge (a direction the data hardly determine)
             converged = True
+            break
+        if decided is not None and decided(L, gains, it):
             break
     return Optimum(theta, L, it, converged, E, D)
