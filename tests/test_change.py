@@ -480,3 +480,22 @@ def test_an_internal_error_is_not_exit_code_1(monkeypatch, capsys):
     assert code == EXIT_INTERNAL == 3
     assert "internal error in change: ValueError: something the code did not expect" in err
     assert "Traceback" not in err
+
+
+def test_epoch_points_carry_the_scans_pose():
+    from tlsnoise.change.epoch import EpochPoints
+
+    sim = simulate_panel(PanelScenario(width=0.1, height=0.1, distance=3.0, seed=1))
+    scan = sim.scan
+    own = epoch_points(scan)
+    c, s = math.cos(0.3), math.sin(0.3)
+    T = np.eye(4)
+    T[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+    T[:3, 3] = [100.0, 200.0, 5.0]
+    scan.meta.transform = T
+    posed = epoch_points(scan)
+    assert isinstance(posed, EpochPoints) and posed.m == own.m == scan.n_valid
+    np.testing.assert_allclose(posed.xyz, own.xyz @ T[:3, :3].T + T[:3, 3], atol=1e-12)
+    np.testing.assert_allclose(posed.jacobians(), T[:3, :3] @ own.jacobians(), atol=1e-12)
+    np.testing.assert_array_equal(posed.r, own.r)
+    assert np.array_equal(own.line, np.nonzero(scan.valid)[0])

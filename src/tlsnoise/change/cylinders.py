@@ -60,36 +60,38 @@ def cylinder_members(
 ) -> Cylinders:
     """The points of ``points`` ``(m, 3)`` in the cylinder of each core point ``core`` ``(k, 3)``
     with unit ``normals`` ``(k, 3)`` (see the module docstring); ``tree`` a
-    :class:`scipy.spatial.cKDTree` of ``points`` to reuse."""
+    :class:`scipy.spatial.cKDTree` of ``points`` to reuse.  As py4dgeo does, each slab's points are
+    looked for in the sphere around its centre that holds it (radius ``sqrt(radius^2 + w^2)``, ``w``
+    the slab's half-length): a surface crossing the cylinder meets each sphere in a disc not much
+    wider than the cylinder, far fewer candidates than one sphere around the whole cylinder."""
     from scipy.spatial import cKDTree
 
     tree = cKDTree(points) if tree is None else tree
     half = max(float(max_distance), float(radius))
     slabs = int(np.ceil(half / radius)) if max_distance >= radius else 1
     w = half / slabs  # half-length of a slab
-    reach = float(np.hypot(radius, half))
-    offsets = [np.zeros(1, np.int64)]
-    index, along = [], []
-    total = 0
+    reach = float(np.hypot(radius, w))
+    own_parts, index, along = [], [], []
     for a in range(0, core.shape[0], block):
         c, n = core[a : a + block], normals[a : a + block]
-        hits = tree.query_ball_point(c, reach, workers=-1, return_sorted=False)
-        counts = np.fromiter(map(len, hits), np.int64, len(hits))
-        idx = np.fromiter(itertools.chain.from_iterable(hits), np.int64, int(counts.sum()))
-        own = np.repeat(np.arange(len(hits)), counts)
-        d = points[idx] - c[own]
-        t = np.einsum("ij,ij->i", d, n[own])
-        across2 = np.einsum("ij,ij->i", d, d) - t * t
-        i = np.clip(np.floor((t + half) / (2.0 * w)), 0, slabs - 1)
-        centre = (2.0 * i - slabs + 1.0) / slabs * half  # as py4dgeo writes it (the same rounding)
-        keep = (np.abs(t - centre) < w) & (across2 <= radius * radius)
-        kept = np.bincount(own[keep], minlength=len(hits))
-        index.append(idx[keep])
-        along.append(t[keep])
-        offsets.append(total + np.cumsum(kept))
-        total += int(kept.sum())
+        for i in range(slabs):
+            centre = (2.0 * i - slabs + 1.0) / slabs * half  # as py4dgeo writes it (the same rounding)
+            hits = tree.query_ball_point(c + centre * n, reach, workers=-1, return_sorted=False)
+            counts = np.fromiter(map(len, hits), np.int64, len(hits))
+            idx = np.fromiter(itertools.chain.from_iterable(hits), np.int64, int(counts.sum()))
+            own = np.repeat(np.arange(len(hits)), counts)
+            d = points[idx] - c[own]
+            t = np.einsum("ij,ij->i", d, n[own])
+            across2 = np.einsum("ij,ij->i", d, d) - t * t
+            keep = (np.abs(t - centre) < w) & (across2 <= radius * radius)
+            own_parts.append(own[keep] + a)
+            index.append(idx[keep])
+            along.append(t[keep])
+    own = np.concatenate(own_parts) if own_parts else np.zeros(0, np.int64)
+    order = np.argsort(own, kind="stable")  # grouped by core point (the slabs' points are disjoint)
+    counts = np.bincount(own, minlength=core.shape[0])
     return Cylinders(
-        np.concatenate(offsets).astype(np.int64),
-        np.concatenate(index) if index else np.zeros(0, np.int64),
-        np.concatenate(along) if along else np.zeros(0),
+        np.r_[0, np.cumsum(counts)].astype(np.int64),
+        (np.concatenate(index) if index else np.zeros(0, np.int64))[order],
+        (np.concatenate(along) if along else np.zeros(0))[order],
     )

@@ -53,7 +53,8 @@ class EpochPoints:
 
     def jacobians(self) -> NDArray[np.float64]:
         """``(m, 3, 3)``: ``R dP / d(r, phi, lam)`` of every point in the registered frame."""
-        return self.rotation @ polar_jacobian(self.r, self.phi, self.lam)
+        J = polar_jacobian(self.r, self.phi, self.lam)
+        return J if np.array_equal(self.rotation, np.eye(3)) else self.rotation @ J
 
 
 def epoch_points(scan: Scan) -> EpochPoints:
@@ -68,20 +69,25 @@ def epoch_points(scan: Scan) -> EpochPoints:
             path=scan.meta.source,
             field="transform",
         )
-    line, row = np.nonzero(scan.valid)
-    p = scan.xyz[line, row]
+    v = scan.valid
+    line, row = np.nonzero(v)  # the order of the boolean selections below: line after line
+    p = scan.xyz[v]
     return EpochPoints(
-        p @ R.T + t,
-        scan.r[line, row],
-        scan.phi[line, row],
-        scan.lam[line, row],
+        p if _identity(R, t) else p @ R.T + t,
+        scan.r[v],
+        scan.phi[v],
+        scan.lam[v],
         line.astype(np.int64),
         row.astype(np.int64),
-        scan.intensity[line, row],
+        scan.intensity[v],
         R,
         t.copy(),
         scan.meta.source,
     )
+
+
+def _identity(R: NDArray[np.float64], t: NDArray[np.float64]) -> bool:
+    return bool(np.array_equal(R, np.eye(3)) and not np.any(t))
 
 
 def grid_corepoints(xyz: NDArray[np.float64], spacing: float) -> NDArray[np.float64]:
