@@ -65,7 +65,7 @@ def test_the_variance_by_windows_equals_the_dense_double_sum(continuous):
     normals[::2] = [-0.99, 0.1, np.sqrt(1 - 0.99**2 - 0.01)]  # tilted axes too
     m = _model(continuous, rho=0.4)
     cyl = cylinder_members(xyz, core, normals, 0.02, 0.05)
-    g = cylinder_weights(cyl, polar_jacobian(r, phi, lam), normals, kappa=0.7)
+    g = cylinder_weights(cyl, (r, phi, lam), normals, kappa=0.7)
     v = mean_variance(m, cyl, g, line, row)
     dense = np.array([mean_variance_dense(m, cyl, g, line, row, k) for k in range(cyl.counts.size)])
     assert cyl.counts.min() > 10 and np.ptp(cyl.counts) > 20  # windows of several sizes, partly empty cells
@@ -496,6 +496,23 @@ def test_epoch_points_carry_the_scans_pose():
     posed = epoch_points(scan)
     assert isinstance(posed, EpochPoints) and posed.m == own.m == scan.n_valid
     np.testing.assert_allclose(posed.xyz, own.xyz @ T[:3, :3].T + T[:3, 3], atol=1e-12)
-    np.testing.assert_allclose(posed.jacobians(), T[:3, :3] @ own.jacobians(), atol=1e-12)
+    np.testing.assert_array_equal(posed.rotation, T[:3, :3])
     np.testing.assert_array_equal(posed.r, own.r)
     assert np.array_equal(own.line, np.nonzero(scan.valid)[0])
+
+
+def test_the_weights_are_the_jacobian_carried_to_the_normal():
+    """``cylinder_weights`` writes ``J^T (R^T n) / N`` out: against the Jacobian of Eq. 2 in the
+    registered frame, ``(R J)^T n / N``, with a pose and the range model's incidence factor."""
+    r, phi, lam, _, _ = _patch(drop=0.0)
+    c, s = math.cos(0.4), math.sin(0.4)
+    R = np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+    xyz = polar_to_cartesian(r, phi, lam) @ R.T
+    core = xyz[::97]
+    normals = np.tile(R @ [-1.0, 0.0, 0.0], (core.shape[0], 1))
+    cyl = cylinder_members(xyz, core, normals, 0.02, 0.05)
+    g = cylinder_weights(cyl, (r, phi, lam), normals, R, kappa=0.8)
+    RJ = R @ polar_jacobian(r, phi, lam)
+    ref = np.einsum("eij,ei->ej", RJ[cyl.index], normals[cyl.owner])
+    ref[:, 0] *= np.abs(ref[:, 0]) ** -0.8
+    np.testing.assert_allclose(g, ref / cyl.counts[cyl.owner][:, None], rtol=1e-12, atol=1e-18)

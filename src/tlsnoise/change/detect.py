@@ -167,7 +167,7 @@ def _epoch_variance(
                 field="range_model.b",
             )
         inten = (i / np.median(i)) ** rm.b
-    g = cylinder_weights(cyl, ep.jacobians(), normals, rm.kappa, inten)
+    g = cylinder_weights(cyl, (ep.r, ep.phi, ep.lam), normals, ep.rotation, rm.kappa, inten)
     return (
         mean_variance(model, cyl, g, ep.line, ep.row),
         independent_mean_variance(model, cyl, g),

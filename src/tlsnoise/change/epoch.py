@@ -10,7 +10,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import TlsnoiseError
-from ..geometry.polar import polar_jacobian
 from ..scan import Scan
 
 __all__ = ["EpochPoints", "epoch_points", "grid_corepoints", "read_corepoints"]
@@ -50,11 +49,6 @@ class EpochPoints:
     @property
     def m(self) -> int:
         return int(self.r.size)
-
-    def jacobians(self) -> NDArray[np.float64]:
-        """``(m, 3, 3)``: ``R dP / d(r, phi, lam)`` of every point in the registered frame."""
-        J = polar_jacobian(self.r, self.phi, self.lam)
-        return J if np.array_equal(self.rotation, np.eye(3)) else self.rotation @ J
 
 
 def epoch_points(scan: Scan) -> EpochPoints:

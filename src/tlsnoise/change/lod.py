@@ -38,23 +38,32 @@ _PAIRS = ((0, 0, 1.0), (1, 1, 1.0), (2, 2, 1.0), (1, 2, 2.0))  # (c, d, multipli
 
 def cylinder_weights(
     cyl: Cylinders,
-    RJ: NDArray[np.float64],
+    polar: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]],
     normals: NDArray[np.float64],
+    rotation: NDArray[np.float64] | None = None,
     kappa: float = 0.0,
     intensity_factor: NDArray[np.float64] | None = None,
 ) -> NDArray[np.float64]:
     """``(len(cyl.index), 3)``: the weights ``g_i`` of every cylinder entry (see the module
-    docstring): ``(R J_i)^T n / N`` per channel ``r, phi, lam`` [1, m/rad, m/rad], the range's
-    times the range model's factor ``|cos incidence|^-kappa`` (the incidence on the core point's
-    normal) and ``intensity_factor`` of the point when given."""
-    own = cyl.owner
-    g = np.einsum("eij,ei->ej", RJ[cyl.index], normals[own])
+    docstring): ``(R J_i)^T n / N = J_i^T (R^T n) / N`` per channel ``r, phi, lam`` [1, m/rad,
+    m/rad] from the points' ``polar`` observations ``(r, phi, lam)`` (the scanner's frame; ``J``
+    of Eq. 2 written out, no 3 x 3 matrix per point), the range's times the range model's factor
+    ``|cos incidence|^-kappa`` (the incidence on the core point's normal) and ``intensity_factor``
+    of the point when given."""
+    r, phi, lam = polar
+    idx, own = cyl.index, cyl.owner
+    n = normals[own] if rotation is None else normals[own] @ np.asarray(rotation, float)
+    sp, cp, sl, cl = np.sin(phi[idx]), np.cos(phi[idx]), np.sin(lam[idx]), np.cos(lam[idx])
+    nx, ny, nz = n[:, 0], n[:, 1], n[:, 2]
+    g = np.empty((idx.size, 3))
+    g[:, 0] = sp * (cl * nx + sl * ny) + cp * nz
+    g[:, 1] = r[idx] * (cp * (cl * nx + sl * ny) - sp * nz)
+    g[:, 2] = r[idx] * sp * (cl * ny - sl * nx)
     if kappa:
         g[:, 0] *= np.clip(np.abs(g[:, 0]), 1e-3, 1.0) ** (-kappa)
     if intensity_factor is not None:
-        g[:, 0] *= intensity_factor[cyl.index]
-    n = cyl.counts[own].astype(float)
-    return g / n[:, None]
+        g[:, 0] *= intensity_factor[idx]
+    return g / cyl.counts[own].astype(float)[:, None]
 
 
 def _bucket(n: NDArray[np.int64]) -> NDArray[np.int64]:
@@ -118,9 +127,10 @@ def mean_variance(
             slot[part] = np.arange(part.size)
             sel = np.flatnonzero(slot[own] >= 0) if part.size < full.size else np.arange(own.size)
             s = slot[own[sel]]
-            W = np.zeros((part.size, 3, L, R))
-            for c in range(3):
-                np.add.at(W[:, c], (s, l_e[sel] - l0[own[sel]], r_e[sel] - r0[own[sel]]), g[sel, c])
+            W = np.zeros((part.size, L, R, 3))
+            # one entry per cell: a cylinder holds each point of the scan grid once
+            W[s, l_e[sel] - l0[own[sel]], r_e[sel] - r0[own[sel]]] = g[sel]
+            W = np.moveaxis(W, -1, 1)
             F = np.fft.rfft2(W, s=(2 * L, 2 * R))
             v = np.zeros(part.size)
             for t, (c, d, mult) in enumerate(_PAIRS):
