@@ -5,7 +5,7 @@ points (issue: the whole command within 2x of it).
 
 Two epochs of a wavy surface ``--side`` metres square at 10 m (SH: about 1 M points each for 3.2 m),
 core points on a ``--spacing`` grid (about 10,000 for 3.2 cm), flicker continuous in time in the
-model.  Timed, each the median of ``--repeat`` runs in fresh processes:
+model.  Timed, each the median of ``--repeat`` runs in fresh processes, the two alternately:
 
 - ``py4dgeo M3C2 alone``: a Python process that reads the two PTX files with tlsnoise's reader,
   imports py4dgeo, builds its epochs and runs M3C2 (normals and distances) on the core points;
@@ -75,34 +75,14 @@ def main() -> None:
     core = grid_corepoints(e1.xyz, a.spacing)
     np.savez(work / "core.npz", xyz=core)
     print(f"epochs of {e1.m} points, {core.shape[0]} core points ({work})", flush=True)
-    alone = [
-        timed([sys.executable, "-c", ALONE, "e1.ptx", "e2.ptx", "core.npz"], work) for _ in range(a.repeat)
-    ]
-    change = [
-        timed(
-            [
-                exe,
-                "change",
-                "e1.ptx",
-                "e2.ptx",
-                "--corepoints",
-                "core.npz",
-                "--sigma-range",
-                "0.3",
-                "--sigma-angle",
-                "2",
-                "--fn-share",
-                "0.6",
-                "--preset",
-                "SH",
-                "--out",
-                "c",
-                "--force",
-            ],
-            work,
-        )
-        for _ in range(a.repeat)
-    ]
+    change_cmd = [
+        exe, "change", "e1.ptx", "e2.ptx", "--corepoints", "core.npz", "--sigma-range", "0.3",
+        "--sigma-angle", "2", "--fn-share", "0.6", "--preset", "SH", "--out", "c", "--force",
+    ]  # fmt: skip
+    alone, change = [], []
+    for _ in range(a.repeat):  # alternately, so that a change in the machine's load hits both alike
+        alone.append(timed([sys.executable, "-c", ALONE, "e1.ptx", "e2.ptx", "core.npz"], work))
+        change.append(timed(change_cmd, work))
     ta, tc = statistics.median(alone), statistics.median(change)
     print(f"py4dgeo M3C2 alone (read + M3C2): median {ta:.2f} s  {[round(t, 2) for t in alone]}")
     print(f"tlsnoise change (whole command):  median {tc:.2f} s  {[round(t, 2) for t in change]}")

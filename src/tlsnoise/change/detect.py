@@ -224,9 +224,16 @@ def detect_change(
             f"expected core points as (k, 3) finite coordinates, got {core.shape}", field="corepoints"
         )
     m = m3c2_distances(e1.xyz, e2.xyz, core, opts.radius, opts.normal_radii, opts.max_distance, e1.origin)
-    t1, t2 = cKDTree(e1.xyz), cKDTree(e2.xyz)
-    v1, i1, n1 = _epoch_variance(models[0], range_models[0], e1, core, m.normals, opts, t1)
-    v2, i2, n2 = _epoch_variance(models[1], range_models[1], e2, core, m.normals, opts, t2)
+    from concurrent.futures import ThreadPoolExecutor
+
+    def one(k: int) -> tuple[Any, ...]:
+        ep = (e1, e2)[k]
+        tree = cKDTree(ep.xyz)
+        return (tree, *_epoch_variance(models[k], range_models[k], ep, core, m.normals, opts, tree))
+
+    # the two epochs side by side: NumPy, SciPy's trees and FFTs release the GIL in their loops
+    with ThreadPoolExecutor(2) as pool:
+        (t1, v1, i1, n1), (_, v2, i2, n2) = pool.map(one, (0, 1))
     tested = (n1 >= opts.min_points) & (n2 >= opts.min_points) & np.isfinite(m.distance)
     z = float(ndtri(1.0 - opts.alpha / 2.0))
     sd = np.where(tested, np.sqrt(v1 + v2), np.nan)
