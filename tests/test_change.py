@@ -516,3 +516,20 @@ def test_the_weights_are_the_jacobian_carried_to_the_normal():
     ref = np.einsum("eij,ei->ej", RJ[cyl.index], normals[cyl.owner])
     ref[:, 0] *= np.abs(ref[:, 0]) ** -0.8
     np.testing.assert_allclose(g, ref / cyl.counts[cyl.owner][:, None], rtol=1e-12, atol=1e-18)
+
+
+def test_change_of_a_real_scan_with_itself_says_so_and_finds_nothing(tmp_path):
+    """The real pump scan (E57, written by other software) read as two epochs: every distance 0, no
+    change (exit 0), and a warning that the epochs are one file."""
+    from conftest import shared_file
+
+    p = shared_file("pumpAVisualReferenceImage.e57")
+    r = run_cli(
+        "change", str(p), str(p), "--sigma-range", "1", "--sigma-angle", "10", "--time-model",
+        "lines_independent", "--spacing", "0.1", "--out", "c", "--json", cwd=tmp_path,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert "compared with itself" in r.stderr
+    z = np.load(tmp_path / "c" / "change.npz")
+    t = np.isfinite(z["distance_m"])
+    assert t.sum() > 1000 and np.all(z["distance_m"][t] == 0.0) and not z["significant"].any()

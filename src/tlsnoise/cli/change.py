@@ -4,10 +4,12 @@ detection from the fully populated stochastic model (tlsnoise.change)."""
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+import warnings
 from typing import Any
 
-from ..errors import TlsnoiseError
+from ..errors import TlsnoiseError, TlsnoiseWarning
 from ..units import ARCSEC, MM
 from .options import EXIT_MOVED, _origin, print_json
 from .types import finite_float, int_at_least, open_fraction, positive_float
@@ -215,6 +217,17 @@ def run(args: argparse.Namespace) -> int:
     inputs = [args.epoch1, args.epoch2, *(args.model or []), *([args.corepoints] if args.corepoints else [])]
     folder = output_folder(args.out, args.force, inputs, namespace=CHANGE_OUTPUTS)  # checked before any work
     core = read_corepoints(args.corepoints) if args.corepoints else None
+    if (
+        os.path.exists(args.epoch1)
+        and os.path.exists(args.epoch2)
+        and os.path.samefile(args.epoch1, args.epoch2)
+    ):
+        warnings.warn(
+            f"{args.epoch1} is compared with itself: every distance is 0 (a test of the set-up, not "
+            "a change)",
+            TlsnoiseWarning,
+            stacklevel=2,
+        )
     origin = _origin(args.origin) if args.origin else None
     scans = [read_scan(p, args.scan_index, origin=origin) for p in (args.epoch1, args.epoch2)]
     models, rms, desc = _models(args, scans[0])
