@@ -1,15 +1,21 @@
-"""Whole commands as a user runs them (issue 18), against the code of a baseline commit in the same run.
+"""Whole commands as a user runs them (issues 18 and 42), against the code of a baseline commit in the
+same run.
 
-    python benchmarks/commands.py [--baseline 853afd5] [--repeat 3] [--out BENCHMARKS.md]
+    python benchmarks/commands.py [--baseline 95773c6] [--repeat 3] [--out BENCHMARKS.md]
 
 The baseline commit and the current one (HEAD; commit your changes first) are each checked out into
 a temporary git worktree and installed into a virtual environment of their own, as a user installs
 them (compiled bytecode, no editable install); every command then runs ``--repeat`` times with each version, alternately, in fresh
 output folders, and the medians of the wall times are compared.  Commands (targets of issue 18):
 
-* ``tlsnoise demo`` (<= 4 s), ``tlsnoise report`` of the demo folder (<= 1.5 s);
-* ``tlsnoise analyze`` of the real floor of ``pumpAVisualReferenceImage.e57`` (<= 5 s; the file is
-  in ``tests/data/e57``, else ``$TLSNOISE_SHARED/data``; the row is left out without it);
+* ``tlsnoise demo`` (<= 2 s, issue 42), ``tlsnoise report`` of the demo folder (<= 1.5 s);
+* ``tlsnoise analyze`` of the real floor of ``pumpAVisualReferenceImage.e57`` (no slower than the
+  baseline; the default baseline 95773c6 is the release of 2026-12-17; the file is in
+  ``tests/data/e57``, else ``$TLSNOISE_SHARED/data``; the row is left out without it);
+* ``tlsnoise analyze`` of a small target: a simulated stand-in of a real 10,652-point export, 143
+  lines x 75 rows at 20 m, EH, ``--min-length 64`` (<= 2 s, issue 42);
+* ``tlsnoise analyze --scene`` of the simulated hall of the README (<= 10 s; a baseline without
+  ``--scene`` shows a dash);
 * ``tlsnoise adjust`` of the demo scan with its model (<= 10 s);
 * ``tlsnoise deform`` of two simulated 35,000-point SH epochs (<= 5 s), and the same with the other
   core kept busy by a second process (<= 1.5 x the idle time).
@@ -56,6 +62,14 @@ def timed(cmd: list[str], cwd: Path) -> float:
     return time.perf_counter() - t
 
 
+def timed_or_nan(cmd: list[str], cwd: Path) -> float:
+    """:func:`timed`, or NaN when the command fails (a baseline without the option)."""
+    try:
+        return timed(cmd, cwd)
+    except subprocess.CalledProcessError:
+        return float("nan")
+
+
 def floor_file() -> Path | None:
     p = ROOT / "tests" / "data" / "e57" / "pumpAVisualReferenceImage.e57"
     if p.is_file():
@@ -75,6 +89,12 @@ def run_commands(exe: Path, work: Path, k: int, epochs: list[str]) -> dict[str, 
     floor = floor_file()
     if floor is not None:
         out["analyze (real floor)"] = timed([x, "analyze", str(floor), "--out", "f", "--quiet", *FLOOR], w)
+    out["analyze (small target, 143 x 75 at 20 m)"] = timed(
+        [x, "analyze", str(work.parent / "small.ptx"), "--out", "s", "--quiet", "--min-length", "64"], w
+    )
+    out["analyze --scene (hall)"] = timed_or_nan(
+        [x, "analyze", str(work.parent / "hall.ptx"), "--scene", "--out", "h", "--quiet"], w
+    )
     out["adjust (demo scan)"] = timed([x, "adjust", "d/scan/demo_scan.ptx", "--model", "d/model.json"], w)
     ep = epochs
     out["deform (2 x 35,000 points)"] = timed([x, "deform", *ep], w)
@@ -88,18 +108,22 @@ def run_commands(exe: Path, work: Path, k: int, epochs: list[str]) -> dict[str, 
 
 
 TARGETS = {
-    "demo": "<= 4 s",
+    "demo": "<= 2 s",
     "report": "<= 1.5 s",
-    "analyze (real floor)": "<= 5 s",
+    "analyze (real floor)": "<= baseline",
+    "analyze (small target, 143 x 75 at 20 m)": "<= 2 s",
+    "analyze --scene (hall)": "<= 10 s",
     "adjust (demo scan)": "<= 10 s",
     "deform (2 x 35,000 points)": "<= 5 s",
     "deform, other core busy": "<= 1.5 x idle",
 }
 
 
-def met(name: str, v: float, res: dict[str, float]) -> bool:
+def met(name: str, v: float, res: dict[str, float], base: dict[str, float]) -> bool:
     if name == "deform, other core busy":
         return v <= 1.5 * res["deform (2 x 35,000 points)"]
+    if TARGETS[name] == "<= baseline":
+        return v <= base[name]
     return v <= float(TARGETS[name].split()[1])
 
 
@@ -125,7 +149,11 @@ def time_suite(tmp: Path, n: int) -> list[float]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--baseline", default="853afd5", help="commit to compare with (default 853afd5)")
+    ap.add_argument(
+        "--baseline",
+        default="95773c6",
+        help="commit to compare with (default 95773c6, the release of 2026-12-17)",
+    )
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--out", default=str(ROOT / "BENCHMARKS.md"))
     ap.add_argument("--suite", type=int, default=0, help="also time the test suite N times on a fresh clone")
@@ -136,6 +164,11 @@ def main() -> None:
         try:
             base = install(a.baseline, tmp)
             current = install(head, tmp)
+            # the small target and the hall, written by the current code
+            sh([str(current), "simulate", "--out", str(tmp / "small"), "--preset", "EH", "--distance", "20",
+                "--width", "0.23", "--height", "0.12", "--seed", "1"])  # fmt: skip
+            sh([str(current), "simulate", "--scene", "hall", "--preset", "H", "--sigma-phi", "3.094",
+                "--sigma-lam", "1.65", "--seed", "1", "--out", str(tmp / "hall")])  # fmt: skip
             for i in (1, 2):  # the two epochs of the deformation test, written by the current code
                 sh(
                     [
@@ -173,11 +206,13 @@ def main() -> None:
         "|---|---|---|---|---|---|---|",
     ]
     cur = med["current"]
+    base = med["baseline"]
     for n, v in cur.items():
-        b = med["baseline"][n]
-        k = sum(met(n, r[n], r) for r in runs["current"])
+        b = base[n]
+        k = sum(met(n, r[n], r, base) for r in runs["current"])
+        bs, sp = ("–", "–") if b != b else (f"{b:.2f}", f"{b / v:.2f}x")
         rows.append(
-            f"| {n} | {b:.2f} | {v:.2f} | {b / v:.2f}x | {TARGETS[n]} | {'yes' if met(n, v, cur) else 'NO'} "
+            f"| {n} | {bs} | {v:.2f} | {sp} | {TARGETS[n]} | {'yes' if met(n, v, cur, base) else 'NO'} "
             f"| {k} of {len(runs['current'])} |"
         )
     if suite:
