@@ -533,3 +533,20 @@ def test_change_of_a_real_scan_with_itself_says_so_and_finds_nothing(tmp_path):
     z = np.load(tmp_path / "c" / "change.npz")
     t = np.isfinite(z["distance_m"])
     assert t.sum() > 1000 and np.all(z["distance_m"][t] == 0.0) and not z["significant"].any()
+
+
+@pytest.mark.parametrize(
+    "name", ["tlsnoise.change.detect", "tlsnoise.change.multiple", "tlsnoise.model.cartesian"]
+)
+def test_the_change_modules_examples_run_as_doctests(name):
+    import doctest
+    import importlib
+
+    mod = importlib.import_module(name)
+    runner = doctest.DocTestRunner(optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
+    tests = [t for t in doctest.DocTestFinder().find(mod, name) if t.examples]
+    assert tests, f"{name} has no Examples"
+    for t in tests:
+        runner.run(t)
+    res = runner.summarize(verbose=False)
+    assert res.failed == 0 and res.attempted > 0

@@ -204,6 +204,24 @@ def detect_change(
     ChangeResult
         Per core point the distance, its standard deviation and LoD under the model, p-value and
         verdict, py4dgeo's LoD and that of independent points.
+
+    Examples
+    --------
+    Two simulated scans of an unmoved 0.2 m panel at 4 m, the second moved by 1 mm towards the
+    scanner; the noise given (0.3 mm, 2", flicker R 0.6, H 0.95 starting afresh at every line):
+
+    >>> from dataclasses import replace
+    >>> from tlsnoise.change import epoch_points
+    >>> from tlsnoise.simulation import PanelScenario, simulate_panel
+    >>> sc = PanelScenario(width=0.2, height=0.2, distance=4.0, seed=1)
+    >>> e1 = epoch_points(simulate_panel(sc).scan)
+    >>> e2 = epoch_points(simulate_panel(replace(sc, seed=2, shift=-1e-3)).scan)
+    >>> m = given_model(3e-4, 9.7e-6, 9.7e-6, R=0.6, H=0.95, time_model="lines_independent")
+    >>> res = detect_change(e1, e2, (m, m), ChangeOptions(spacing=0.05))
+    >>> res.summary["n_tested"], res.summary["n_significant"]
+    (16, 16)
+    >>> bool(abs(float(np.median(res.distance)) - 1e-3) < 3 * float(np.median(res.sd)))
+    True
     """
     from scipy.spatial import cKDTree
     from scipy.special import ndtri
