@@ -307,7 +307,11 @@ def test_detect_change_with_given_core_points_and_a_continuous_model():
     # flicker that runs on across the lines does not average out over them: a larger LoD
     assert np.all(b.lod[:2] > 1.5 * a.lod[:2])
     np.testing.assert_array_equal(a.distance[:2], b.distance[:2])
-    assert "3 core points" not in repr(a) and "2 core points tested" in repr(a)
+    import re
+
+    assert re.fullmatch(
+        r"ChangeResult\(2 core points tested, [0-2] significant \(alpha 0.05, fdr 'bh'\)\)", repr(a)
+    )
 
 
 def _fd_jacobian(r, phi, lam, h=1e-6):

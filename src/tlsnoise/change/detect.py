@@ -122,8 +122,8 @@ class ChangeResult:
     def __repr__(self) -> str:
         s = self.summary
         return (
-            f"ChangeResult({s.get('n_tested')} core points tested, {s.get('n_significant')} significant, "
-            f"{s.get('expected_false_alarms', float('nan')):.1f} false alarms expected)"
+            f"ChangeResult({s.get('n_tested')} core points tested, {s.get('n_significant')} significant "
+            f"(alpha {s.get('alpha')}, fdr {s.get('fdr')!r}))"
         )
 
     def columns(self) -> dict[str, NDArray]:
