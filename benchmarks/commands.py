@@ -95,7 +95,9 @@ def run_commands(exe: Path, work: Path, k: int, epochs: list[str]) -> dict[str, 
     out["analyze --scene (hall)"] = timed_or_nan(
         [x, "analyze", str(work.parent / "hall.ptx"), "--scene", "--out", "h", "--quiet"], w
     )
-    out["adjust (demo scan)"] = timed([x, "adjust", "d/scan/demo_scan.ptx", "--model", "d/model.json"], w)
+    # the demo's scan: one panel in older versions, three (the facing one adjusted here) since
+    scan = "d/scan/facing.ptx" if (w / "d" / "scan" / "facing.ptx").exists() else "d/scan/demo_scan.ptx"
+    out["adjust (demo scan)"] = timed([x, "adjust", scan, "--model", "d/model.json"], w)
     ep = epochs
     out["deform (2 x 35,000 points)"] = timed([x, "deform", *ep], w)
     busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
