@@ -873,3 +873,57 @@ def test_shared_cells_are_counted_and_named(tmp_path):
     with pytest.raises(TlsnoiseError) as e:
         _check_no_shared_points(specs, ["a", "b", "c"], [pts(0, 10), pts(10, 20), pts(15, 30, 5, 10)])
     assert "'b' and 'c' share 25 points" in e.value.message  # cols 15-19 x rows 5-9
+
+
+# ------------------------------------------------------------------ the fourth catalogue (issue 40)
+SURFACE = {"sigma_m": 2e-4, "se_sigma_m": 2e-5, "length_m": 0.05, "detected": True, "n_repeats": 3}
+
+
+@pytest.mark.parametrize(
+    ("surface", "time_entry", "needles"),
+    [
+        ({"sigma_m": 1e10}, None, ("surface.sigma_m", "<= 1")),
+        ({"sigma_m": -1e-4}, None, ("surface.sigma_m", ">= 0")),
+        ({"length_m": 1e-300}, None, ("surface.length_m", ">= 1e-06")),
+        ({"length_m": 0}, None, ("surface.length_m", ">= 1e-06")),
+        ({"length_m": None}, None, ("surface.length_m", "finite number")),
+        ({"sigma_m": "0.2 mm"}, None, ("surface.sigma_m", "finite number")),
+        ({"sigma_m": True}, None, ("surface.sigma_m", "finite number")),
+        ({"detected": "yes"}, None, ("surface.detected", "true or false")),
+        ({"n_repeats": 2.5}, None, ("surface.n_repeats", "integer")),
+        ({"se_sigma_m": -1.0}, None, ("surface.se_sigma_m", ">= 0")),
+        ([1, 2], None, ("surface", "object or null")),
+        (None, {"model": "continuous", "samples_per_line": 1e300}, ("time.samples_per_line", "1000000000")),
+        (None, {"model": "continuous", "samples_per_line": "many"}, ("time.samples_per_line", "finite")),
+        (None, {"model": "lines_independent", "T_line_s": 1e300}, ("time.T_line_s", "<=")),
+        (None, {"model": "lines_independent", "T_line_source": 5}, ("time.T_line_source", "string")),
+    ],
+)
+def test_model_surface_and_time_fields_are_validated(tmp_path, third, surface, time_entry, needles):
+    """Items 11, 17, 24: every field of model.json's ``surface`` and ``time`` is checked on load (type,
+    finite, range) and named: sigma_m = 1e10 gave sd(d) = 2e12 mm, length_m = 1e-300 nan, a string a
+    ValueError traceback in vcm, adjust and deform; samples_per_line = 1e300 passed."""
+    h, _, model = third
+    doc = json.loads(Path(model).read_text())
+    if surface is not None:
+        doc["surface"] = {**SURFACE, **surface} if isinstance(surface, dict) else surface
+    if time_entry is not None:
+        doc["time"] = {**doc["time"], **time_entry}
+    p = tmp_path / "m.json"
+    p.write_text(json.dumps(doc))
+    out = tmp_path / "v.npz"
+    expect_error(run_cli("vcm", str(p), "--n", "10", "--out", str(out)), str(p), *needles)
+    assert not out.exists()
+    if isinstance(surface, dict) and isinstance(next(iter(surface.values())), str):
+        for cmd in (["deform", str(h), str(h)], ["adjust", str(h)]):
+            expect_error(run_cli(*cmd, "--model", str(p)), str(p), *needles)
+
+
+def test_a_valid_surface_entry_still_loads(tmp_path, third):
+    """The bounds of the surface and time entries leave a real model's values alone."""
+    doc = json.loads(Path(third[2]).read_text())
+    doc["surface"] = dict(SURFACE, covariogram=[], note="a repeatable surface")
+    p = tmp_path / "m.json"
+    p.write_text(json.dumps(doc))
+    res = run_cli("vcm", str(p), "--n", "10", "--out", str(tmp_path / "v.npz"))
+    assert res.returncode == 0, res.stderr

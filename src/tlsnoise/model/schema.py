@@ -169,6 +169,7 @@ def validate_model(doc: Any, path: str | None = None) -> dict[str, Any]:
         _check_estimation(doc["estimation"], path)
     if doc["schema"] == SCHEMA:
         _check_time(doc.get("time"), path)
+        _check_surface(doc.get("surface"), path)
     return doc
 
 
@@ -183,8 +184,55 @@ def _check_time(t: Any, path: str | None) -> None:
             f"expected one of {', '.join(TIME_MODELS)}, got {t.get('model')!r}", path=path, field="time.model"
         )
     cont = t["model"] == "continuous"
-    _num(t, "samples_per_line", "time", path, 1.0, optional=not cont)
-    _num(t, "T_line_s", "time", path, 0.0, optional=True)
+    _num(t, "samples_per_line", "time", path, 1.0, MAX_SAMPLES_PER_LINE, optional=not cont)
+    _num(t, "T_line_s", "time", path, 0.0, MAX_T_LINE_S, optional=True)
+    for key in ("T_line_source", "chosen_by"):
+        _kind(t, key, str, "a string or null", "time", path)
+    for key in ("neg2loglik", "adequacy"):
+        _kind(t, key, dict, "an object or null", "time", path)
+
+
+# a line of more than 1e9 samples or lasting more than a day is no scanner's (and 1e300 samples per
+# line gave lags beyond floating point); a repeatable surface of more than 1 m sd is not a target's,
+# one correlated over less than a micrometre is below every scanner's footprint
+MAX_SAMPLES_PER_LINE = 1e9
+MAX_T_LINE_S = 86400.0
+SURFACE_SIGMA_MAX = 1.0
+SURFACE_LENGTH = (1e-6, 1e4)
+
+
+def _kind(doc: dict, key: str, types: type | tuple, what: str, where: str, path: str | None) -> None:
+    """``doc[key]``, where present and not null, is of ``types``."""
+    v = doc.get(key)
+    if v is not None and not isinstance(v, types):
+        raise TlsnoiseError(f"expected {what}, got {v!r}", path=path, field=f"{where}.{key}")
+
+
+def _check_surface(sf: Any, path: str | None) -> None:
+    """Schema 3's ``surface`` (null, or the repeatable surface term of repeated scans): ``detected``
+    a boolean, ``sigma_m`` in [0, 1] m, ``length_m`` in [1e-6, 1e4] m, both required when
+    ``detected``; ``se_sigma_m`` >= 0; the counts non-negative integers."""
+    if sf is None:
+        return
+    if not isinstance(sf, dict):
+        raise TlsnoiseError("expected an object or null", path=path, field="surface")
+    det = sf.get("detected", False)
+    if not isinstance(det, bool):
+        raise TlsnoiseError(f"expected true or false, got {det!r}", path=path, field="surface.detected")
+    _num(sf, "sigma_m", "surface", path, 0.0, SURFACE_SIGMA_MAX, optional=not det)
+    _num(sf, "se_sigma_m", "surface", path, 0.0, optional=True)
+    lo, hi = SURFACE_LENGTH
+    _num(sf, "length_m", "surface", path, lo, hi, optional=not det)
+    for key in ("n_repeats", "n_cells"):
+        v = sf.get(key)
+        if v is not None and (not isinstance(v, int) or isinstance(v, bool) or not 0 <= v <= 1e15):
+            raise TlsnoiseError(
+                f"expected a non-negative integer, got {v!r}", path=path, field=f"surface.{key}"
+            )
+    for key in ("note", "covariance", "method"):
+        _kind(sf, key, str, "a string or null", "surface", path)
+    _kind(sf, "covariogram", list, "a list or null", "surface", path)
+    _kind(sf, "attribution", dict, "an object or null", "surface", path)
 
 
 def _open_unit(v: float | None, path: str | None, field: str) -> None:
