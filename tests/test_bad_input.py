@@ -927,3 +927,50 @@ def test_a_valid_surface_entry_still_loads(tmp_path, third):
     p.write_text(json.dumps(doc))
     res = run_cli("vcm", str(p), "--n", "10", "--out", str(tmp_path / "v.npz"))
     assert res.returncode == 0, res.stderr
+
+
+def continuous_model(tmp_path: Path, model: Path, samples_per_line: float) -> Path:
+    """``model`` with flicker continuous in time, ``samples_per_line`` samples per line period."""
+    doc = json.loads(Path(model).read_text())
+    doc["time"] = {**doc["time"], "model": "continuous", "samples_per_line": samples_per_line}
+    for c in ("r", "phi", "lam"):
+        doc["sources"][c].update(R=0.5, H=0.9)
+    p = tmp_path / "continuous.json"
+    p.write_text(json.dumps(doc))
+    return p
+
+
+def test_vcm_lines_shorter_than_n_are_refused(tmp_path, third):
+    """Item 10: a line period of 500 samples with --n 1000 made lines overlap in time (exit 0)."""
+    p = continuous_model(tmp_path, third[2], 500.0)
+    out = tmp_path / "v.npz"
+    for extra in ([], ["--structured"]):
+        expect_error(
+            run_cli("vcm", str(p), "--n", "1000", "--lines", "3", "--out", str(out), *extra),
+            str(p),
+            "'n'",
+            "500 samples",
+            "overlap",
+        )
+    assert not out.exists()
+    res = run_cli("vcm", str(p), "--n", "500", "--lines", "3", "--out", str(out))
+    assert res.returncode == 0, res.stderr
+    from tlsnoise.errors import TlsnoiseError
+    from tlsnoise.model.schema import load_model
+    from tlsnoise.model.stochastic import StochasticModel
+
+    with pytest.raises(TlsnoiseError, match="overlap"):
+        StochasticModel.from_dict(load_model(p)).dense_lines(501, 2)
+
+
+def test_vcm_lines_count_the_across_line_arrays(tmp_path, third):
+    """Item 15: --max-memory 10M with --n 2001 --lines 200 wrote 57 MB of across-line generators
+    after checking only the first columns (288 kB)."""
+    p = continuous_model(tmp_path, third[2], 5000.0)
+    out = tmp_path / "v.npz"
+    expect_error(
+        run_cli("--max-memory", "10M", "vcm", str(p), "--n", "2001", "--lines", "200", "--out", str(out)),
+        "memory budget",
+        "--lines",
+    )
+    assert not out.exists()

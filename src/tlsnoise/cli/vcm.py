@@ -70,12 +70,18 @@ def run(args: argparse.Namespace) -> int:
     size = len(chans) * args.n * args.lines
     dense = size <= DENSE_EXPORT_MAX and not args.structured
     k = len(chans)
+    m.check_line_period(args.n, args.lines, args.model)
+    # structured: the first columns and, for --lines, the (lines - 1, k, k, 2 n - 1) generators across
+    # lines (built as a list, then stacked: twice)
+    across = 0 if dense else (args.lines - 1) * k * k * (2 * args.n - 1)
     check_allocation(
-        (size * size if dense else k * k * args.n) * 8 * 2,
-        f"the covariance of {k} channel(s) x {args.n} observations",
-        "choose a smaller --n (the blocks are Toeplitz: the first columns of n observations describe "
-        "every shorter line too)",
-        field="n",
+        (size * size if dense else k * k * args.n + across) * 8 * 2,
+        f"the covariance of {k} channel(s) x {args.n} observations"
+        + (f" x {args.lines} lines" if args.lines > 1 else ""),
+        "choose a smaller --n"
+        + (" or fewer --lines" if args.lines > 1 else "")
+        + " (the blocks are Toeplitz: the first columns of n observations describe every shorter line too)",
+        field="lines" if across > k * k * args.n else "n",
     )
     m.check_spd(args.n, chans)
     if dense:

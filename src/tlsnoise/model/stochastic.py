@@ -314,12 +314,27 @@ class StochasticModel:
             out[i, j] = out[j, i] = x
         return out
 
+    def check_line_period(self, n: int, lines: int, path: str | None = None) -> None:
+        """Refuse ``lines`` > 1 consecutive lines of ``n`` observations when a line period of the
+        model (file ``path``, for the message) holds fewer samples: consecutive lines would overlap
+        in time."""
+        P = self.time.samples_per_line
+        if lines > 1 and P is not None and P < n:
+            raise TlsnoiseError(
+                f"the model's line period holds {P:g} samples (time.samples_per_line), fewer than the "
+                f"{n} observations asked per line: consecutive lines would overlap in time; choose --n "
+                f"of at most {math.floor(P)} (or --lines 1)",
+                path=path,
+                field="n",
+            )
+
     def dense_lines(
         self, n: int, lines: int, channels: tuple[str, ...] = CHANNELS, ordering: str = "channel"
     ) -> NDArray[np.float64]:
         """The full matrix of ``lines`` consecutive lines of ``n`` observations each (line after line,
         each ordered as :meth:`dense`): the per-line blocks on the diagonal, :meth:`across_blocks`
         off it."""
+        self.check_line_period(n, lines)
         k = len(channels)
         D = self.dense(n, channels, ordering)
         size = k * n
