@@ -575,7 +575,8 @@ def test_plan_never_replaces_a_file_and_refuses_what_it_cannot_plan(tmp_path):
         (["--range-incidence", "1e6"], "--range-incidence"),
         (["--sigma-range", "1e300"], "--sigma-range"),
         (["--sigma-angle", "1e-300"], "--sigma-phi"),
-        (["--f-laser", "1e300"], "grid cells"),
+        (["--f-laser", "1e300"], "[1, 1e+08] Hz"),
+        (["--f-laser", "1e8", "--target=20,30,30,0,0"], "grid cells"),
         (["--target=1e-9,0.5,0.5,0,0"], "within 10 % of the scanner"),
         (["--target=0.5,5,5,0,0"], "within 10 % of the scanner"),
     ]
@@ -615,7 +616,7 @@ def test_targets_file_refuses_unknown_tables_fifos_and_non_booleans(tmp_path, th
 @pytest.mark.parametrize(
     ("setting", "needle"),
     [
-        ("f_laser = inf", "positive frequency"),
+        ("f_laser = inf", "laser measuring frequency in [1, 1e+08] Hz"),
         ('preset = "H"\n[setting.options]\nmin-length = 64\nmin_length = 32', "given twice"),
     ],
 )
@@ -974,3 +975,70 @@ def test_vcm_lines_count_the_across_line_arrays(tmp_path, third):
         "--lines",
     )
     assert not out.exists()
+
+
+@pytest.mark.parametrize("period", ["1e-6", "0.0005"])
+def test_a_line_period_shorter_than_a_line_is_refused(tmp_path, panel, period):
+    """Item 8: --line-period 1e-6 (0.27 samples per line) was silently "unknown" and 0.0005 s (137
+    samples for 316 rows) ended as a model of priors with exit 0; both are refused with the remedy."""
+    res, out = analyze(tmp_path, panel[0], "--line-period", period)
+    expect_error(res, str(panel[0]), "line_period", "rows", "one mirror revolution", "--line-period out")
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ("simulate", "--out", "S", "--f-laser", "1e-300"),
+        ("simulate", "--out", "S", "--f-laser", "1e300"),
+        ("analyze", "SCAN", "--out", "O", "--f-laser", "1e-300"),
+        ("analyze", "SCAN", "--out", "O", "--f-laser", "1e300"),
+        ("plan", "--target=20,0.5,0.5,0,0", "--f-laser", "0.5"),
+        ("series", "SCAN", "--f-laser", "2e8"),
+    ],
+)
+def test_implausible_laser_frequencies_are_refused(tmp_path, panel, args):
+    """Item 12: --f-laser 1e-300 gave a line period of 1e304 s, 1e300 numbers of 300 digits."""
+    subst = {"S": str(tmp_path / "s"), "SCAN": str(panel[0]), "O": str(tmp_path / "o")}
+    expect_error(run_cli(*[subst.get(a, a) for a in args]), "--f-laser", "[1, 1e+08] Hz")
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+def test_laser_frequency_bounds_in_the_library_and_campaigns(tmp_path, third):
+    """Item 12 (and 18): the same bounds in AnalysisOptions and a campaign's f_laser; True is no
+    frequency."""
+    from tlsnoise.errors import TlsnoiseError
+    from tlsnoise.pipeline.options import AnalysisOptions
+
+    for bad in (1e-300, 1e300, True):
+        with pytest.raises(TlsnoiseError, match=r"f_laser.*\[1, 1e\+08\] Hz"):
+            AnalysisOptions(f_laser=bad)
+    c = tmp_path / "c.toml"
+    c.write_text(f'[[setting]]\nname = "a"\nf_laser = 1e-300\nscans = ["{third[0]}"]\n')
+    expect_error(run_cli("campaign", str(c), "--out", str(tmp_path / "K")), str(c), "f_laser", "1e+08")
+
+
+def test_simulate_refuses_a_scan_without_points(tmp_path):
+    """Item 12: simulate --f-laser 1 wrote a PTX of 0 points with exit 0."""
+    res = run_cli("simulate", "--out", str(tmp_path / "s"), "--f-laser", "1")
+    expect_error(res, "--f-laser", "no point falls on the panel")
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+def test_constant_las_time_stamps_are_not_taken_as_times(tmp_path):
+    """Item 12: a LAS whose gps_time is one value was "file time stamps" with a span of 0 s."""
+    laspy = pytest.importorskip("laspy")
+    sim = simulate_panel(PanelScenario(preset="H", width=0.2, height=0.2, seed=4))
+    col, row = np.nonzero(sim.scan.valid)
+    hdr = laspy.LasHeader(point_format=1, version="1.4")
+    hdr.scales, hdr.offsets = np.array([1e-6] * 3), np.zeros(3)
+    las = laspy.LasData(hdr)
+    las.x, las.y, las.z = sim.scan.xyz[col, row].T
+    las.gps_time = np.full(col.size, 1234.5)
+    p = tmp_path / "const.las"
+    las.write(str(p))
+    res = run_cli("info", str(p), "--json")
+    assert res.returncode == 0, res.stderr
+    s = json.loads(res.stdout)["scans"][0]
+    assert s["time_source"] != "time stamps", s
+    assert any("gps_time is the same" in n for n in s["notes"]), s["notes"]

@@ -17,9 +17,11 @@ from pathlib import Path
 from .errors import TlsnoiseError
 
 __all__ = [
+    "F_LASER_RANGE",
     "SETTING_STEP_TOLERANCE",
     "Preset",
     "angular_step",
+    "check_f_laser",
     "get_preset",
     "guess_preset",
     "list_presets",
@@ -67,6 +69,25 @@ def angular_step(f_laser_hz: float, mirror_rev_per_s: float = 14.0) -> float:
 
 
 _REGISTRY: dict[str, Preset] = {}
+
+
+# a laser measuring frequency a scanner can have [Hz]: outside, 1e-300 gave a line period of 1e304 s
+# and 1e300 numbers of 300 digits
+F_LASER_RANGE = (1.0, 1e8)
+
+
+def check_f_laser(value: object, field: str = "f_laser", path: str | None = None) -> float:
+    """``value`` as a laser measuring frequency [Hz] within :data:`F_LASER_RANGE`, or an error naming
+    ``field``."""
+    lo, hi = F_LASER_RANGE
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    if not (ok and lo <= value <= hi):  # type: ignore[operator]
+        raise TlsnoiseError(
+            f"expected a laser measuring frequency in [{lo:g}, {hi:g}] Hz, got {value!r}",
+            path=path,
+            field=field,
+        )
+    return float(value)  # type: ignore[arg-type]
 
 
 SETTING_STEP_TOLERANCE = 0.02  # angular steps further apart than this (relative) are two settings
@@ -142,9 +163,7 @@ def get_preset(key: str) -> Preset:
 def resolve_f_laser(preset: str | None = None, f_laser: float | None = None) -> float | None:
     """Laser measuring frequency from an explicit value or a preset key (explicit wins)."""
     if f_laser is not None:
-        if not (f_laser > 0 and math.isfinite(f_laser)):
-            raise TlsnoiseError(f"must be a positive frequency in Hz, got {f_laser}", field="f_laser")
-        return float(f_laser)
+        return check_f_laser(f_laser)
     if preset is not None:
         return get_preset(preset).f_laser_hz
     return None

@@ -10,7 +10,15 @@ from typing import Any
 
 from ..errors import TlsnoiseError
 from ..units import ARCSEC, DEG, MM
-from .types import finite_float, int_at_least, nonneg_float, open_fraction, positive_float, scheduler_address
+from .types import (
+    finite_float,
+    int_at_least,
+    laser_frequency,
+    nonneg_float,
+    open_fraction,
+    positive_float,
+    scheduler_address,
+)
 
 
 def print_json(obj: Any) -> None:
@@ -33,7 +41,7 @@ def relative_se_text(v: float) -> str:
 def add_simulation_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("panel and scanner")
     g.add_argument("--preset", default="SH", help="resolution preset (EH, UH, SH, H; default SH)")
-    g.add_argument("--f-laser", type=positive_float, default=None, help="laser measuring frequency [Hz]")
+    g.add_argument("--f-laser", type=laser_frequency, default=None, help="laser measuring frequency [Hz]")
     g.add_argument("--width", type=positive_float, default=0.5, help="panel width [m] (default 0.5)")
     g.add_argument("--height", type=positive_float, default=0.5, help="panel height [m] (default 0.5)")
     g.add_argument(
@@ -296,7 +304,7 @@ def add_estimation_options(p: argparse.ArgumentParser) -> None:
     s = p.add_argument_group("instrument and prior model")
     g = s.add_mutually_exclusive_group()
     g.add_argument("--preset", help="resolution preset (EH, UH, SH, H) giving f_laser")
-    g.add_argument("--f-laser", type=positive_float, help="laser measuring frequency [Hz]")
+    g.add_argument("--f-laser", type=laser_frequency, help="laser measuring frequency [Hz]")
     s.add_argument(
         "--line-period",
         type=positive_float,

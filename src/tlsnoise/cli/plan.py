@@ -11,7 +11,7 @@ from typing import Any
 
 from ..units import ARCSEC, DEG, MM
 from .options import add_noise_options, channel_noise, fmt, print_json
-from .types import positive_float
+from .types import laser_frequency, positive_float
 
 HELP = "which targets identify the range and encoder noise: expected standard errors before scanning"
 
@@ -36,7 +36,7 @@ def _planned_target(text: str) -> Any:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     g = p.add_mutually_exclusive_group()
     g.add_argument("--preset", default="SH", help="resolution preset (EH, UH, SH, H; default SH)")
-    g.add_argument("--f-laser", type=positive_float, help="laser measuring frequency [Hz]")
+    g.add_argument("--f-laser", type=laser_frequency, help="laser measuring frequency [Hz]")
     p.add_argument(
         "--target",
         type=_planned_target,

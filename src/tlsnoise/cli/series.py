@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from .options import fmt, print_json
-from .types import positive_float
+from .types import laser_frequency
 
 HELP = "characterise residual series you already have (one column per channel)"
 
@@ -13,7 +13,7 @@ HELP = "characterise residual series you already have (one column per channel)"
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("file", help="text/CSV (one column per channel, optional header) or .npy")
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--f-laser", type=positive_float, default=None, help="laser measuring frequency [Hz]")
+    g.add_argument("--f-laser", type=laser_frequency, default=None, help="laser measuring frequency [Hz]")
     g.add_argument("--preset", default=None, help="preset giving f_laser (EH, UH, SH, H)")
     p.add_argument(
         "--detrend",

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 
 from .options import add_simulation_options, print_json, scenario_from_args
 from .types import int_at_least
@@ -44,6 +45,16 @@ def run(args: argparse.Namespace) -> int:
         return run_scene(args)
     sim = simulate_panel(scenario_from_args(args))
     t = sim.truth
+    if t["n_valid"] == 0:
+        from ..errors import TlsnoiseError
+
+        step = t["grid"]["step_rad"]
+        raise TlsnoiseError(
+            f"no point falls on the panel at the angular step of {math.degrees(step):.3g} deg "
+            f"(f_laser {t['f_laser_hz']:g} Hz): choose a higher --f-laser (or a --preset), or a larger "
+            "or nearer panel (--width, --height, --distance)",
+            field="f_laser" if args.f_laser is not None else "panel",
+        )
     return _write(
         args,
         sim,

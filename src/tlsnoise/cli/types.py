@@ -15,6 +15,7 @@ __all__ = [
     "finite_float",
     "fraction",
     "int_at_least",
+    "laser_frequency",
     "nonneg_float",
     "open_fraction",
     "positive_float",
@@ -42,6 +43,18 @@ def positive_float(text: str) -> float:
     v = _float(text)
     if not v > 0:
         raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
+    return v
+
+
+def laser_frequency(text: str) -> float:
+    """A laser measuring frequency [Hz] a scanner can have (:data:`tlsnoise.presets.F_LASER_RANGE`)."""
+    from ..presets import F_LASER_RANGE
+
+    v, (lo, hi) = _float(text), F_LASER_RANGE
+    if not lo <= v <= hi:
+        raise argparse.ArgumentTypeError(
+            f"expected a laser measuring frequency in [{lo:g}, {hi:g}] Hz, got {text!r}"
+        )
     return v
 
 

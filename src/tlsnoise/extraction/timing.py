@@ -26,7 +26,14 @@ from numpy.typing import NDArray
 
 from ..errors import TlsnoiseError
 
-__all__ = ["STAMP_TOLERANCE", "LineTiming", "line_period_from_stamps", "line_timing", "point_times"]
+__all__ = [
+    "STAMP_TOLERANCE",
+    "LineTiming",
+    "line_period_from_stamps",
+    "line_timing",
+    "point_times",
+    "scan_timing",
+]
 
 STAMP_TOLERANCE = 0.05  # relative difference of two line periods reported as a disagreement
 SOURCES = ("option", "time_stamps", "preset", "angular_step", "unknown")
@@ -191,3 +198,35 @@ def line_timing(
                 f"({from_stamps:.6g} s per line)"
             )
     return LineTiming(T, source, f_laser, has_stamps, from_stamps, tuple(notes))
+
+
+def scan_timing(
+    f_laser: float | None, info: dict[str, Any], meta: Any, line_period: float | None, options_record: Any
+) -> LineTiming:
+    """The :class:`LineTiming` of a scan (``info`` its summary, :func:`tlsnoise.scan.summarize`): the
+    option, its time stamps, the preset's mirror speed or its angular step.  A ``line_period`` given
+    that holds fewer laser samples than the rows of the scan's lines is refused: one line period
+    holds a whole line."""
+    timing = line_timing(
+        f_laser,
+        line_period=line_period,
+        preset=(options_record or {}).get("preset"),
+        vertical_step=info.get("vertical_step_rad"),
+        stamps=meta.time_stamps,
+    )
+    P, rows = timing.samples_per_line, info.get("n_rows")
+    if timing.source == "option" and P is not None and rows and P < rows:
+        step = info.get("vertical_step_rad")
+        hint = (
+            f" (the scan's angular step gives {2.0 * math.pi / (step * f_laser):.4g} s)"
+            if step and f_laser and math.isfinite(step) and step > 0
+            else ""
+        )
+        raise TlsnoiseError(
+            f"a line period of {line_period:g} s holds {P:.3g} laser samples at {f_laser:g} Hz, fewer "
+            f"than the {rows} rows of the scan's lines: one line period holds a whole line; give the time "
+            f"of one mirror revolution in seconds{hint}, or leave --line-period out",
+            path=getattr(meta, "source", None),
+            field="line_period",
+        )
+    return timing

@@ -15,7 +15,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..errors import TlsnoiseError
 
-__all__ = ["MAX_COORD", "MAX_RANGE", "check_coordinates", "parse_origin"]
+__all__ = ["MAX_COORD", "MAX_RANGE", "check_coordinates", "parse_origin", "time_stamps_or_note"]
 
 MAX_COORD = 1e7  # metres
 MAX_RANGE = 1e4  # metres: no terrestrial laser scanner measures further than about 6 km
@@ -71,3 +71,18 @@ def check_coordinates(
                 field="origin",
             )
     return xyz
+
+
+def time_stamps_or_note(stamps: NDArray[np.float64], name: str, notes: list[str]) -> NDArray | None:
+    """The per-cell time stamps ``stamps`` of a reader (NaN where none), or ``None`` with a note in
+    ``notes`` where they are all equal: a constant ``name`` (``gps_time``, ``timeStamp``) is no
+    point's time (a span of 0 s)."""
+    ts = np.asarray(stamps, float)
+    fin = ts[np.isfinite(ts)]
+    if fin.size > 1 and float(fin.max()) == float(fin.min()):
+        notes.append(
+            f"{name} is the same ({float(fin[0]):.10g}) for every point: not taken as the points' time "
+            "stamps; their times follow the line period (--line-period, --preset or the angular step)"
+        )
+        return None
+    return ts

@@ -18,7 +18,7 @@ from ..errors import TlsnoiseError, one_line
 from ..geometry.polar import polar_to_cartesian
 from ..memory import check_allocation, check_grid
 from ..scan import Scan, ScanMeta
-from .checks import check_coordinates
+from .checks import check_coordinates, time_stamps_or_note
 
 __all__ = ["read_e57"]
 
@@ -202,7 +202,7 @@ def _read_one(e: Any, i: int, path: str, require_grid: bool, origin: Any = None)
     if ts is not None:
         g_ts = np.full(n_cols * n_rows, np.nan)
         g_ts[flat] = ts
-        meta.time_stamps = g_ts.reshape(n_cols, n_rows)
+        meta.time_stamps = time_stamps_or_note(g_ts.reshape(n_cols, n_rows), "timeStamp", meta.notes)
     return Scan(
         g_xyz.reshape(n_cols, n_rows, 3),
         g_valid.reshape(n_cols, n_rows),

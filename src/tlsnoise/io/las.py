@@ -18,7 +18,7 @@ from ..errors import TlsnoiseError
 from ..geometry.polar import cartesian_to_polar, wrap_angle
 from ..memory import check_grid
 from ..scan import Scan, ScanMeta
-from .checks import check_coordinates
+from .checks import check_coordinates, time_stamps_or_note
 
 __all__ = ["read_las", "split_lines"]
 
@@ -146,7 +146,7 @@ def read_las(path: str | Path, origin: ArrayLike | None = None, lam_tol: float |
     g_valid[flat[keep]] = True
     g_int[flat[keep]] = inten[keep]
     g_ts[flat[keep]] = t[keep]
-    meta.time_stamps = g_ts.reshape(n_cols, n_rows)
+    meta.time_stamps = time_stamps_or_note(g_ts.reshape(n_cols, n_rows), "gps_time", meta.notes)
     return [
         Scan(
             g_xyz.reshape(n_cols, n_rows, 3),

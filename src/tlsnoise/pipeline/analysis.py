@@ -20,7 +20,7 @@ from ..errors import TlsnoiseError
 from ..extraction.residuals import CHANNELS, MAX_GAP, LineSeries
 from ..extraction.roi import Region, criteria_mask, region_mask
 from ..extraction.target import PlaneAnalysis, Points, PolarPrior, fit_points
-from ..extraction.timing import line_timing
+from ..extraction.timing import scan_timing
 from ..noise.characterize import SUMMARY_MODELS, Characterization, characterize
 from ..presets import steps_differ
 from ..scan import Scan, ScanMeta, summarize
@@ -289,20 +289,6 @@ def analyze_points(
     )
     # the figures' data too, so that the writers only serialise
     return res if summary_only else replace(res, plots=res.plot_data())
-
-
-def scan_timing(
-    f_laser: float | None, info: dict[str, Any], meta: Any, line_period: float | None, options_record: Any
-) -> Any:
-    """The :class:`~tlsnoise.extraction.timing.LineTiming` of a scan: the option, its time stamps,
-    the preset's mirror speed or its angular step."""
-    return line_timing(
-        f_laser,
-        line_period=line_period,
-        preset=(options_record or {}).get("preset"),
-        vertical_step=info.get("vertical_step_rad"),
-        stamps=meta.time_stamps,
-    )
 
 
 def estimate_model(scan: Scan, source: str = "", **kw: Any) -> Any:

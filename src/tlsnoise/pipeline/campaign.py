@@ -193,17 +193,9 @@ def read_campaign(path: str | Path) -> Campaign:
             except TlsnoiseError as exc:
                 raise TlsnoiseError(exc.message, path=str(p), field=f"{where}.preset") from None
         else:
-            f_laser = s["f_laser"]
-            if (
-                not isinstance(f_laser, (int, float))
-                or isinstance(f_laser, bool)
-                or not (math.isfinite(f_laser) and f_laser > 0)
-            ):
-                raise TlsnoiseError(
-                    f"expected a positive frequency [Hz], got {f_laser!r}",
-                    path=str(p),
-                    field=f"{where}.f_laser",
-                )
+            from ..presets import check_f_laser
+
+            f_laser = check_f_laser(s["f_laser"], f"{where}.f_laser", str(p))
         scans = s.get("scans", [])
         if not isinstance(scans, list) or not all(isinstance(x, str) and x for x in scans):
             raise TlsnoiseError("expected a list of scan files", path=str(p), field=f"{where}.scans")

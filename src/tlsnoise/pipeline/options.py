@@ -99,10 +99,10 @@ class AnalysisOptions:
                 raise TlsnoiseError(f"must be an integer >= {lo}, got {v!r}", field=name)
         if self.chunk_lines is not None and not (isinstance(self.chunk_lines, int) and self.chunk_lines >= 1):
             raise TlsnoiseError(f"must be an integer >= 1, got {self.chunk_lines!r}", field="chunk_lines")
-        if self.f_laser is not None and not (
-            isinstance(self.f_laser, (int, float)) and math.isfinite(self.f_laser) and self.f_laser > 0
-        ):
-            raise TlsnoiseError(f"must be a positive frequency in Hz, got {self.f_laser!r}", field="f_laser")
+        if self.f_laser is not None:
+            from ..presets import check_f_laser
+
+            check_f_laser(self.f_laser)
         if self.line_period is not None and not (
             isinstance(self.line_period, (int, float))
             and not isinstance(self.line_period, bool)
