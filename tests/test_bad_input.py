@@ -1042,3 +1042,59 @@ def test_constant_las_time_stamps_are_not_taken_as_times(tmp_path):
     s = json.loads(res.stdout)["scans"][0]
     assert s["time_source"] != "time stamps", s
     assert any("gps_time is the same" in n for n in s["notes"]), s["notes"]
+
+
+@pytest.mark.parametrize(
+    ("args", "needles"),
+    [
+        (("analyze", "SCAN", "--out", "O", "--max-patches", "3"), ("max_patches", "with --scene")),
+        (("preview", "SCAN", "--out", "O.png", "--max-patches", "6"), ("max_patches", "with --scene")),
+        (("simulate", "--out", "S", "--window", "-5:5,80:100"), ("window", "with --scene")),
+        (("simulate", "--out", "S", "--window=5:9,80:100"), ("window", "with --scene")),
+        (("simulate", "--out", "S", "--scene", "room", "--rho", "0.5"), ("simulate --scene", "--rho")),
+        (("simulate", "--out", "S", "--scene", "room", "--range-intensity", "1"), ("--range-intensity",)),
+        (("simulate", "--out", "S", "--scene", "room", "--time", "continuous"), ("--time",)),
+        (("simulate", "--out", "S", "--scene", "room", "--surface", "0.1,20"), ("--surface",)),
+        (("simulate", "--out", "S", "--scene", "room", "--f-laser", "50000"), ("--f-laser",)),
+        (("simulate", "--out", "S", "--scene", "room", "--width", "0.5", "--yaw", "3"), ("--width, --yaw",)),
+    ],
+)
+def test_options_a_command_does_not_use_are_refused(tmp_path, small, args, needles):
+    """Items 6 and 26: --max-patches and --window without --scene, and simulate --scene's panel and
+    time options, were accepted and ignored (simulate --scene wrote byte-identical files)."""
+    paths, _, _ = small
+    subst = {"S": str(tmp_path / "s"), "SCAN": str(paths["ptx"]), "O": str(tmp_path / "o")}
+    subst["O.png"] = str(tmp_path / "o.png")
+    expect_error(run_cli(*[subst.get(a, a) for a in args]), *needles)
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+def test_scene_memory_remedy_names_its_own_options(tmp_path):
+    """Item 23: simulate --scene's memory refusal suggested --lam, --phi (it has --window)."""
+    line = expect_error(
+        run_cli("--max-memory", "1M", "simulate", "--scene", "hall", "--out", str(tmp_path / "h")),
+        "memory budget",
+        "--window",
+        "--preset",
+    )
+    assert "--lam" not in line
+
+
+def test_an_all_zero_scan_names_its_file(tmp_path):
+    """Item 22: an all-zero scan gave "field 'region': ... no valid point" without the file."""
+    p = ptx(tmp_path, [*HEADER, *(["0 0 0 0.5"] * 4)])
+    expect_error(
+        run_cli("analyze", str(p), "--out", str(tmp_path / "o")), str(p), "scan holds no valid point"
+    )
+    assert not (tmp_path / "o").exists()
+
+
+def test_scene_of_the_same_scan_twice_is_refused_as_the_same_points(tmp_path, small):
+    """Item 20: analyze X X --scene was refused as "the region holds no valid point"."""
+    paths, _, _ = small
+    copy = tmp_path / "copy.ptx"
+    copy.write_bytes(paths["ptx"].read_bytes())
+    for other in (paths["ptx"], copy):
+        res = run_cli("analyze", str(paths["ptx"]), str(other), "--scene", "--out", str(tmp_path / "o"))
+        expect_error(res, "same points", "give each scan once")
+    assert not (tmp_path / "o").exists()

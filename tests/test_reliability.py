@@ -259,3 +259,23 @@ def test_single_file_outputs_are_not_replaced_unless_written_by_tlsnoise(tmp_pat
     cal.write_text("{}")
     r = run_cli("calibrate", str(tmp_path), "--out", str(cal))
     assert r.returncode == 2 and "--force" in r.stderr and cal.read_text() == "{}"
+
+
+def test_stale_scene_scratch_folders_are_removed(scan_file, tmp_path):
+    """Issue 40 item 26: an analyze --scene killed with SIGKILL left an empty tlsnoise-scene-*
+    folder in the temporary folder that no later run removed; now the folder carries its process
+    number and the next --scene run removes those of dead processes (a live one's stays)."""
+    tmp = tmp_path / "tmp"
+    dead = tmp / "tlsnoise-scene-999999999-abc123"  # above every pid_max: no such process
+    live = tmp / f"tlsnoise-scene-{os.getpid()}-def456"
+    dead.mkdir(parents=True)
+    live.mkdir()
+    res = subprocess.run(
+        [*tlsnoise_exe(), "analyze", str(scan_file), "--scene", "--out", str(tmp_path / "o"), "--quiet"],
+        env={**os.environ, "TMPDIR": str(tmp)},
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert res.returncode == 0, res.stderr
+    assert sorted(p.name for p in tmp.iterdir()) == [live.name]

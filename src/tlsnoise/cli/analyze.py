@@ -175,11 +175,18 @@ def _print_scene(scene: dict) -> None:
     )
 
 
+SCENE_SCRATCH = "tlsnoise-scene-"  # the scene's picture is drawn in a scratch folder of this prefix
+
+
 def run(args: argparse.Namespace) -> int:
     from ..report.outputs import output_folder
 
     kw = analysis_kwargs(args)
     scene = scans = drawing = drawn = None
+    if not args.scene and "max_patches" in getattr(args, "given", {}):
+        raise TlsnoiseError(
+            "--max-patches chooses among the patches of --scene: give it with --scene", field="max_patches"
+        )
     if args.scene:
         from ..pipeline.targets import scene_targets
 
@@ -190,17 +197,18 @@ def run(args: argparse.Namespace) -> int:
             )
         if not args.scan:
             raise TlsnoiseError("--scene needs one or more scans", field="scan")
+        from ..io.scratch import remove_stale_scratch, scratch_folder
+
+        remove_stale_scratch(SCENE_SCRATCH)  # left by runs killed with SIGKILL
         folder = output_folder(args.out, args.force, list(args.scan))  # checked before any work
         specs, scene, pictures, scans = scene_targets(
             list(args.scan), args.scan_index, args.max_patches, kw["origin"], prior=kw.get("prior")
         )
         if not args.no_report:  # the scan's picture drawn beside the analysis (a forked process)
-            import tempfile
-
             from ..pipeline.executors import SideJob
             from ..report.figures import scene_figures
 
-            drawn = tempfile.TemporaryDirectory(prefix="tlsnoise-scene-")
+            drawn = scratch_folder(SCENE_SCRATCH)
             drawing = SideJob([(scene_figures, (pictures, drawn.name), {})])
     else:
         specs = target_specs(args, kw["region"])

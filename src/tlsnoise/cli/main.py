@@ -90,7 +90,7 @@ def _describe(exc: BaseException, command: str | None = None) -> str:
 
 
 # options whose values may start with "-" (negative numbers): "--box -1:1,..." is read as "--box=-1:1,..."
-VALUE_OPTIONS = ("--box", "--lam", "--phi", "--cols", "--rows", "--origin", "--yaw", "--pitch")
+VALUE_OPTIONS = ("--box", "--lam", "--phi", "--cols", "--rows", "--origin", "--yaw", "--pitch", "--window")
 
 
 def _join_negative_values(argv: list[str]) -> list[str]:
@@ -124,6 +124,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return EXIT_USAGE
     args.argv = ["tlsnoise", *argv]
+    from .given import explicit_options
+
+    args.given = explicit_options(parser, argv, args.command)
     _, run = commands.COMMANDS[args.command]
 
     from ..io.transaction import remove_own_temporaries

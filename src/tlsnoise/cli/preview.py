@@ -48,6 +48,10 @@ def run(args: argparse.Namespace) -> int:
     from ..io.transaction import OutputFiles
     from ..report.figures import preview_figure, save_figure
 
+    if not args.scene and "max_patches" in getattr(args, "given", {}):
+        raise TlsnoiseError(
+            "--max-patches chooses among the patches of --scene: give it with --scene", field="max_patches"
+        )
     out = Path(args.out)
     if out.suffix.lower() != ".png":
         raise TlsnoiseError("expected a picture file ending in .png", path=out, field="out")

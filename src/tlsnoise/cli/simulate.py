@@ -43,6 +43,12 @@ def run(args: argparse.Namespace) -> int:
 
     if args.scene is not None:
         return run_scene(args)
+    if "window" in getattr(args, "given", {}):
+        from ..errors import TlsnoiseError
+
+        raise TlsnoiseError(
+            "--window is the scanned window of a --scene: give it with --scene", field="window"
+        )
     sim = simulate_panel(scenario_from_args(args))
     t = sim.truth
     if t["n_valid"] == 0:
@@ -77,12 +83,24 @@ def _write(args: argparse.Namespace, sim, summary: str) -> int:
     return 0
 
 
+# what simulate --scene uses: the scene, its window and preset, the noise of the channels (sigma,
+# flicker share, H, d), the range's incidence exponent, the seed and the writing options
+SCENE_OPTIONS = frozenset(
+    {"out", "scene", "window", "preset", "seed", "precision", "force", "json", "range_incidence", "d"}
+    | {"sigma_range", "sigma_angle", "sigma_phi", "sigma_lam", "fn_share", "H"}
+    | {f"{k}_{c}" for k in ("R", "H") for c in ("range", "phi", "lam")}
+)
+
+
 def run_scene(args: argparse.Namespace) -> int:
     """``simulate --scene``: the scene's scan with the noise options (tlsnoise.simulation.scene)."""
     from ..errors import TlsnoiseError
     from ..simulation.scene import WINDOWS, SceneScenario, simulate_scene
+    from .given import refuse_unused
     from .options import channel_noise
 
+    # the panel's options and the ones the scene's simulation does not model are refused, not ignored
+    refuse_unused(args, SCENE_OPTIONS, "simulate --scene", "scene")
     if args.window is None:
         lam, phi = WINDOWS[args.scene]
     else:

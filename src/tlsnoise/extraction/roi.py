@@ -87,7 +87,14 @@ def region_mask(scan: Scan, region: Region | None = None, seed: int = 0) -> NDAr
     if region is not None and region.auto_plane:
         mask &= largest_plane_mask(scan, mask, region.auto_threshold, seed)
     if not mask.any():
-        raise TlsnoiseError("the region of interest holds no valid point", field="region")
+        whole = not scan.valid.any()
+        raise TlsnoiseError(
+            "the scan holds no valid point (every cell is a no-return)"
+            if whole
+            else "the region of interest holds no valid point",
+            path=scan.meta.source,
+            field="region",
+        )
     return mask
 
 

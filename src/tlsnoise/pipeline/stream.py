@@ -46,7 +46,14 @@ def stream_points(
     """
     out = stream_regions(path, scan_index, [region], chunk)[0]
     if out is None:
-        raise TlsnoiseError("the region of interest holds no valid point", field="region")
+        whole = region is None or region.is_empty()
+        raise TlsnoiseError(
+            "the scan holds no valid point (every cell is a no-return)"
+            if whole
+            else "the region of interest holds no valid point",
+            path=str(path),
+            field="region",
+        )
     return out
 
 

@@ -226,9 +226,19 @@ def scene_patches(
     from ..io import read_scan
     from ..noise.sources.choice import choose_patches
     from ..scan import summarize
-    from .analysis import HeldScan, scan_key
+    from .analysis import HeldScan, same_content, scan_key
     from .executors import SideJob
 
+    for i, a in enumerate(paths):  # the same points twice would enter the source model twice
+        for b in paths[:i]:
+            if same_content(a, b):
+                raise TlsnoiseError(
+                    f"the scans {b} and {a} are the same points "
+                    f"({'the same file' if Path(a).resolve() == Path(b).resolve() else 'copies'}): each "
+                    "would count twice and the standard errors shrink as if there were twice the data; "
+                    "give each scan once",
+                    field="scan",
+                )
     found = []
     rejected: list[dict[str, Any]] = []
     views = []

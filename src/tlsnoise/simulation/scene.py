@@ -154,7 +154,7 @@ def simulate_scene(sc: SceneScenario) -> SimulatedScan:
     check_allocation(
         n_cols * n_rows * BYTES_PER_CELL,
         f"the simulated scene of {n_cols} x {n_rows} cells",
-        "a smaller window (--lam, --phi) or a coarser preset",
+        "choose a smaller --window or a coarser --preset",
         field="scene",
     )
     L, P = np.meshgrid(lam, phi, indexing="ij")
