@@ -1098,3 +1098,15 @@ def test_scene_of_the_same_scan_twice_is_refused_as_the_same_points(tmp_path, sm
         res = run_cli("analyze", str(paths["ptx"]), str(other), "--scene", "--out", str(tmp_path / "o"))
         expect_error(res, "same points", "give each scan once")
     assert not (tmp_path / "o").exists()
+
+
+def test_a_preset_of_another_angular_step_is_warned_about(tmp_path, third):
+    """Item 7: --preset SH on an H scan (f_laser doubled, 19531 samples per line for a grid of
+    9766) was accepted without a word; the matching preset gives no such warning."""
+    args = ("--out", str(tmp_path / "o"), "--no-report", "--min-length", "64")
+    res = run_cli("analyze", str(third[0]), "--preset", "SH", *args)
+    assert res.returncode == 0, res.stderr
+    line = next((ln for ln in res.stderr.splitlines() if "--preset SH" in ln), "")
+    assert line.startswith("tlsnoise: warning:") and "preset H's" in line and "2 times" in line, res.stderr
+    res = run_cli("analyze", str(third[0]), "--preset", "H", *args)
+    assert res.returncode == 0 and "--preset" not in res.stderr, res.stderr

@@ -214,6 +214,7 @@ def scan_timing(
         vertical_step=info.get("vertical_step_rad"),
         stamps=meta.time_stamps,
     )
+    _check_preset_step((options_record or {}).get("preset"), info.get("vertical_step_rad"), meta)
     P, rows = timing.samples_per_line, info.get("n_rows")
     if timing.source == "option" and P is not None and rows and P < rows:
         step = info.get("vertical_step_rad")
@@ -230,3 +231,28 @@ def scan_timing(
             field="line_period",
         )
     return timing
+
+
+def _check_preset_step(preset: str | None, step: float | None, meta: Any) -> None:
+    """Warn when the preset given (``--preset``) has another angular step than the scan: its laser
+    frequency (and every time and frequency from it) is then not the scan's."""
+    if not preset or step is None or not (math.isfinite(step) and step > 0):
+        return
+    import warnings
+
+    from ..errors import TlsnoiseWarning
+    from ..presets import get_preset, guess_preset, steps_differ
+
+    p = get_preset(preset)
+    if not steps_differ([p.step, step]):
+        return
+    other = guess_preset(step)
+    says = f"preset {other.key}'s" if other is not None else "no preset's"
+    warnings.warn(
+        f"{getattr(meta, 'source', None) or 'the scan'}: --preset {p.key} scans at an angular step of "
+        f"{math.degrees(p.step):.5f} deg, the scan's vertical step is {math.degrees(step):.5f} deg "
+        f"({says}): its f_laser {p.f_laser_hz:g} Hz is {step / p.step:.3g} times the scan's; check "
+        "--preset (or give --f-laser)",
+        TlsnoiseWarning,
+        stacklevel=3,
+    )
