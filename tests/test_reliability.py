@@ -279,3 +279,45 @@ def test_stale_scene_scratch_folders_are_removed(scan_file, tmp_path):
     )
     assert res.returncode == 0, res.stderr
     assert sorted(p.name for p in tmp.iterdir()) == [live.name]
+
+
+def test_a_targets_file_the_run_does_not_write_is_kept(scan_file, tmp_path):
+    """Issue 40 item 13: the documented re-run ``analyze --targets D/targets.toml --out D`` deleted
+    D/targets.toml (its own input), with --force a hand-edited one was read and then deleted, and a
+    user's own targets.toml made an unrelated run refuse ("would replace")."""
+    d = tmp_path / "D"
+    res = run_cli("analyze", str(scan_file), "--scene", "--out", str(d), "--quiet", "--no-report")
+    assert res.returncode == 0, res.stderr
+    toml = d / "targets.toml"
+    before = toml.read_bytes()
+    for extra in ([], ["--force"]):
+        res = run_cli("analyze", "--targets", str(toml), "--out", str(d), "--quiet", "--no-report", *extra)
+        assert res.returncode == 0, res.stderr
+        assert toml.read_bytes() == before
+        assert_one_set(d)
+    toml.write_bytes(before + b"# my note\n")  # hand-edited: no longer tlsnoise's
+    res = run_cli("analyze", "--targets", str(toml), "--out", str(d), "--quiet", "--no-report", "--force")
+    assert res.returncode == 0, res.stderr
+    assert toml.read_bytes() == before + b"# my note\n"
+    e = tmp_path / "E"
+    e.mkdir()
+    (e / "targets.toml").write_text("# the user's own\n")
+    res = run_cli("analyze", str(scan_file), "--out", str(e), "--quiet", "--no-report")
+    assert res.returncode == 0, res.stderr
+    assert (e / "targets.toml").read_text() == "# the user's own\n"
+
+
+def test_report_keeps_the_scene_picture(scan_file, tmp_path):
+    """Issue 40 item 14: ``tlsnoise report DIR`` on an analyze --scene folder deleted
+    figures/scene.png, which cannot be drawn again from result.json; it is kept and still shown."""
+    d = tmp_path / "D"
+    res = run_cli("analyze", str(scan_file), "--scene", "--out", str(d), "--quiet")
+    assert res.returncode == 0, res.stderr
+    pic = d / "figures" / "scene.png"
+    before = digest(pic)
+    assert "id='fig-scene'" in (d / "report.html").read_text()
+    res = run_cli("report", str(d))
+    assert res.returncode == 0, res.stderr
+    assert digest(pic) == before
+    assert "id='fig-scene'" in (d / "report.html").read_text()
+    assert_one_set(d)

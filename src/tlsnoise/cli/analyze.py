@@ -179,7 +179,7 @@ SCENE_SCRATCH = "tlsnoise-scene-"  # the scene's picture is drawn in a scratch f
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..report.outputs import output_folder
+    from ..report.outputs import SCENE_OUTPUTS, output_folder
 
     kw = analysis_kwargs(args)
     scene = scans = drawing = drawn = None
@@ -200,7 +200,8 @@ def run(args: argparse.Namespace) -> int:
         from ..io.scratch import remove_stale_scratch, scratch_folder
 
         remove_stale_scratch(SCENE_SCRATCH)  # left by runs killed with SIGKILL
-        folder = output_folder(args.out, args.force, list(args.scan))  # checked before any work
+        # checked before any work
+        folder = output_folder(args.out, args.force, list(args.scan), namespace=SCENE_OUTPUTS)
         specs, scene, pictures, scans = scene_targets(
             list(args.scan), args.scan_index, args.max_patches, kw["origin"], prior=kw.get("prior")
         )
@@ -214,7 +215,8 @@ def run(args: argparse.Namespace) -> int:
         specs = target_specs(args, kw["region"])
         if args.repeat and len(specs) < 2:
             raise TlsnoiseError("--repeat needs two or more scans of the target", field="repeat")
-        folder = output_folder(args.out, args.force, [t.path for t in specs])  # checked before any work
+        inputs = [t.path for t in specs] + ([args.targets] if args.targets else [])
+        folder = output_folder(args.out, args.force, inputs)  # checked before any work
     from ..progress import reporter
 
     prog = reporter()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import re
 from pathlib import Path
 
 from ..errors import TlsnoiseError
@@ -21,6 +22,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from ..model.schema import validate_model
     from ..report import write_report
+    from ..report.figures import make_figures
     from ..report.outputs import REPORT_OUTPUTS, load_result, output_folder
 
     doc = load_result(args.dir)
@@ -28,10 +30,16 @@ def run(args: argparse.Namespace) -> int:
     model = doc.get("model")
     if model is not None:
         validate_model(model, str(folder / "result.json"))
-    out = output_folder(folder, args.force, namespace=REPORT_OUTPUTS)
+    # the pictures of analyze --scene's patches cannot be drawn again from result.json: kept, and shown
+    kept = sorted(
+        f for f in (folder / "figures").glob("scene*") if re.fullmatch(r"scene(-\d+)?\.(png|svg)", f.name)
+    )
+    out = output_folder(folder, args.force, kept, namespace=REPORT_OUTPUTS)
     with out:
         try:
-            p = out.final(write_report(doc, out.path, model, args.svg))
+            figs = make_figures(doc, out.path / "figures", args.svg)
+            figs.update({f.stem: {"png": str(f)} for f in kept if f.suffix == ".png"})
+            p = out.final(write_report(doc, out.path, model, args.svg, figures=figs))
         except TlsnoiseError:
             raise
         except (KeyError, TypeError, IndexError, ValueError, AttributeError) as exc:

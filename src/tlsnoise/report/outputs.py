@@ -24,6 +24,7 @@ from ..model.schema import build_model
 __all__ = [
     "ANALYZE_OUTPUTS",
     "REPORT_OUTPUTS",
+    "SCENE_OUTPUTS",
     "lines_csv",
     "load_result",
     "output_folder",
@@ -33,7 +34,10 @@ __all__ = [
 ]
 
 REPORT_OUTPUTS = ("report.html", "figures")
-ANALYZE_OUTPUTS = ("result.json", "model.json", "lines.csv", "targets.toml", *REPORT_OUTPUTS)
+ANALYZE_OUTPUTS = ("result.json", "model.json", "lines.csv", *REPORT_OUTPUTS)
+# analyze --scene writes its targets too; a run that does not write targets.toml leaves one alone (it
+# may be the run's own --targets input, or the user's)
+SCENE_OUTPUTS = (*ANALYZE_OUTPUTS, "targets.toml")
 
 
 def output_folder(
