@@ -1110,3 +1110,42 @@ def test_a_preset_of_another_angular_step_is_warned_about(tmp_path, third):
     assert line.startswith("tlsnoise: warning:") and "preset H's" in line and "2 times" in line, res.stderr
     res = run_cli("analyze", str(third[0]), "--preset", "H", *args)
     assert res.returncode == 0 and "--preset" not in res.stderr, res.stderr
+
+
+def test_a_source_fit_that_cannot_run_is_an_error_unless_partial_is_asked_for(tmp_path, third):
+    """Item 2: an error inside the source fit (here the continuous time model on a target of too few
+    lines) gave exit 0 and a model whose every source held its white prior; deform then judged with
+    it.  Now: exit 2 naming the cause and --allow-partial, nothing written; with --allow-partial the
+    model is written and vcm and adjust warn on it; the Python API raises SourceFitError."""
+    scan = third[0]
+    bad = ("--cols", "0:6", "--time-model", "continuous", "--min-length", "64")
+    res, out = analyze(tmp_path, scan, *bad)
+    expect_error(res, "no source fit", "time_model", "at least 10 lines", "--allow-partial")
+    assert not out.exists()
+    res, out = analyze(tmp_path, scan, *bad, "--allow-partial", "--no-report")
+    assert res.returncode == 0, res.stderr
+    model = out / "model.json"
+    for cmd in (["vcm", str(model), "--n", "10", "--out", str(tmp_path / "v.npz")], ["adjust", str(scan)]):
+        res = run_cli(*cmd, *(["--model", str(model)] if cmd[0] == "adjust" else []))
+        assert res.returncode == 0, res.stderr
+        assert "tlsnoise: warning:" in res.stderr and "every source holds its prior" in res.stderr, res.stderr
+    import tlsnoise
+    from tlsnoise.errors import TlsnoiseError
+    from tlsnoise.extraction.roi import Region
+    from tlsnoise.pipeline.partial import SourceFitError
+
+    assert issubclass(SourceFitError, TlsnoiseError)
+    kw = {"region": Region(cols=(0, 6)), "time_model": "continuous", "min_length": 64}
+    with pytest.raises(SourceFitError, match="allow_partial"):
+        tlsnoise.analyze(scan, **kw)
+    assert tlsnoise.analyze(scan, allow_partial=True, **kw).sources is None
+    # deform's models of its epochs (estimate_model) alike
+    from tlsnoise.io import read_scan
+    from tlsnoise.pipeline.analysis import estimate_model
+
+    s = read_scan(scan)
+    kw = {"region": Region(cols=(0, 6)), "time_model": "continuous", "min_length": 64}
+    with pytest.raises(SourceFitError, match="allow-partial"):
+        estimate_model(s, str(scan), **kw)
+    with pytest.warns(tlsnoise.TlsnoiseWarning, match="every source holds its prior"):
+        estimate_model(s, str(scan), allow_partial=True, **kw)

@@ -244,6 +244,7 @@ def _analyse(
 ) -> tuple[Any, dict[str, Path]]:
     """The analysis and its files in the staged ``folder``: ``(result, paths)``."""
     from ..pipeline.analysis import analyze_file, analyze_targets
+    from ..pipeline.partial import require_sources
     from ..report.outputs import write_output_files
 
     if len(specs) == 1 and not args.targets and not args.scene:
@@ -251,6 +252,7 @@ def _analyse(
     else:
         kw.pop("region")
         res = analyze_targets(specs, progress=prog, repeat=args.repeat, scans=scans, **kw)
+    require_sources(res, args.allow_partial)  # before any file is written
     prog("write")
     extra = figs = None
     if scene is not None:

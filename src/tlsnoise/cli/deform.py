@@ -63,7 +63,8 @@ def run(args: argparse.Namespace) -> int:
         models = model
     else:
         models = [
-            estimate_model(s, path, **kw) for s, path in zip(scans, (args.epoch1, args.epoch2), strict=True)
+            estimate_model(s, path, args.allow_partial, **kw)
+            for s, path in zip(scans, (args.epoch1, args.epoch2), strict=True)
         ]
     res = compare_epochs(
         scans[0],

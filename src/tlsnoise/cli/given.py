@@ -17,15 +17,18 @@ def explicit_options(parser: argparse.ArgumentParser, argv: list[str], command: 
     marker."""
     sub = next(a.choices[command] for a in parser._actions if isinstance(a, argparse._SubParsersAction))
     saved = [(a, a.default) for a in sub._actions if a.default is not argparse.SUPPRESS]
+    # actions that add to their default (append, count) start from None: given when no longer None
+    adding = (argparse._AppendAction, argparse._AppendConstAction, argparse._CountAction)
+    marker = {a.dest: None if isinstance(a, adding) else _NOT_GIVEN for a, _ in saved}
     try:
         for a, _ in saved:
-            a.default = _NOT_GIVEN
+            a.default = marker[a.dest]
         ns = parser.parse_args(argv)
     finally:
         for a, d in saved:
             a.default = d
     names = {a.dest: (a.option_strings[0] if a.option_strings else a.dest) for a, _ in saved}
-    return {k: names[k] for k, v in vars(ns).items() if v is not _NOT_GIVEN and k in names}
+    return {k: names[k] for k, v in vars(ns).items() if k in names and v is not marker[k]}
 
 
 def refuse_unused(args: argparse.Namespace, used: Iterable[str], what: str, field: str) -> None:

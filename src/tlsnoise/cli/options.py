@@ -327,6 +327,12 @@ def add_estimation_options(p: argparse.ArgumentParser) -> None:
         "sd times it; recorded in result.json (options.prior_rescale)",
     )
     s.add_argument(
+        "--allow-partial",
+        action="store_true",
+        help="when the source fit cannot run, write a model whose sources hold the prior (white noise) "
+        "instead of stopping with the error (commands that read such a model warn)",
+    )
+    s.add_argument(
         "--observations",
         choices=["polar", "cartesian"],
         default="polar",
@@ -442,6 +448,7 @@ def analysis_kwargs(args: argparse.Namespace) -> dict[str, Any]:
             "chunk_lines": args.chunk_lines,
             "line_period": getattr(args, "line_period", None),
             "time_model": getattr(args, "time_model", "auto"),
+            "allow_partial": getattr(args, "allow_partial", False),
         }
     )
     return {"region": region, "origin": args.origin, **opts.pipeline_kwargs()}
@@ -464,8 +471,11 @@ def load_stochastic_model(
     the command cannot do without (an error naming the file and the missing ones)."""
     from ..model.schema import load_model
     from ..model.stochastic import StochasticModel
+    from ..pipeline.partial import warn_if_priors
 
-    m = StochasticModel.from_dict(load_model(path))
+    doc = load_model(path)
+    warn_if_priors(doc, path)
+    m = StochasticModel.from_dict(doc)
     missing = [c for c in need if c not in m.channels]
     if missing:
         raise TlsnoiseError(

@@ -39,6 +39,7 @@ __all__ = [
 ]
 
 
+from .partial import estimate_model
 from .result import AnalysisResult, aggregate, aggregate_bounded  # noqa: F401 - re-exported
 
 
@@ -289,17 +290,6 @@ def analyze_points(
     )
     # the figures' data too, so that the writers only serialise
     return res if summary_only else replace(res, plots=res.plot_data())
-
-
-def estimate_model(scan: Scan, source: str = "", **kw: Any) -> Any:
-    """The stochastic model of one scan as a :class:`~tlsnoise.model.stochastic.StochasticModel`,
-    without writing files: :func:`analyze_scan` (``kw`` its options), then the model document
-    ``analyze`` writes to ``model.json`` (:func:`tlsnoise.model.schema.build_model`; ``source`` its file
-    name).  What ``deform`` uses for the models of its epochs."""
-    from ..model.schema import build_model
-    from ..model.stochastic import StochasticModel
-
-    return StochasticModel.from_dict(build_model(analyze_scan(scan, **kw), source))
 
 
 def pooled_fits(series: LineSeries, debiased_lines: bool = False) -> dict[str, Any]:

@@ -9,6 +9,7 @@ from typing import Any
 from ..extraction.roi import Region
 from .analysis import TargetSpec, analyze_file, analyze_targets
 from .options import AnalysisOptions
+from .partial import require_sources
 from .result import AnalysisResult
 
 __all__ = ["analyze"]
@@ -66,5 +67,7 @@ def analyze(
     kw = opts.pipeline_kwargs()
     if len(specs) == 1:
         t = specs[0]
-        return analyze_file(t.path, t.scan_index, region=t.region, origin=origin, **kw)
-    return analyze_targets(specs, origin=origin, **kw)
+        res = analyze_file(t.path, t.scan_index, region=t.region, origin=origin, **kw)
+    else:
+        res = analyze_targets(specs, origin=origin, **kw)
+    return require_sources(res, opts.allow_partial)

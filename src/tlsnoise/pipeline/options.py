@@ -63,6 +63,9 @@ class AnalysisOptions:
         How the noise runs across lines: ``"auto"`` (chosen by the likelihood of the line sums),
         ``"continuous"`` (flicker one process in time over the scan) or ``"lines_independent"``
         (:mod:`tlsnoise.noise.sources.continuous`).
+    allow_partial
+        A source fit that cannot run gives a result whose sources hold the prior, instead of
+        :class:`~tlsnoise.pipeline.partial.SourceFitError`.
     """
 
     prior: PolarPrior = field(default_factory=PolarPrior)
@@ -84,13 +87,14 @@ class AnalysisOptions:
     chunk_lines: int | None = None
     line_period: float | None = None
     time_model: str = "auto"
+    allow_partial: bool = False
 
     def __post_init__(self) -> None:
         for name, allowed in CHOICES.items():
             v = getattr(self, name)
             if v not in allowed:
                 raise TlsnoiseError(f"must be one of {', '.join(allowed)}, got {v!r}", field=name)
-        for name in ("zero_phase", "debiased", "rescale_prior"):
+        for name in ("zero_phase", "debiased", "rescale_prior", "allow_partial"):
             if not isinstance(getattr(self, name), bool):
                 raise TlsnoiseError(f"must be true or false, got {getattr(self, name)!r}", field=name)
         for name, lo in (("max_gap", 0), ("min_length", 8), ("seed", 0)):
@@ -200,7 +204,8 @@ class AnalysisOptions:
         targets)."""
         from ..presets import resolve_f_laser
 
-        d = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "preset"}
+        # allow_partial is the front doors' (tlsnoise.pipeline.partial.require_sources)
+        d = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("preset", "allow_partial")}
         d["f_laser"] = resolve_f_laser(self.preset, self.f_laser)
         d["options_record"] = self.to_dict()  # what result.json's options hold
         return d

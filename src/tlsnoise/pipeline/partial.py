@@ -1,0 +1,59 @@
+"""No silent fallback: an analysis whose source fit could not run is an error unless the user asked
+for a partial result (``--allow-partial``, ``AnalysisOptions(allow_partial=True)``); a model whose
+sources all hold the prior is warned about by the commands that use it."""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any
+
+from ..errors import TlsnoiseError, TlsnoiseWarning
+
+__all__ = ["SourceFitError", "estimate_model", "require_sources", "warn_if_priors"]
+
+REMEDY = "fix that, or give --allow-partial (allow_partial=True) for a model whose sources hold the prior"
+
+
+class SourceFitError(TlsnoiseError):
+    """The source fit (the noise of the observations) could not run, and no partial result was asked
+    for: the message says why and what to do."""
+
+
+def require_sources(result: Any, allow_partial: bool = False) -> Any:
+    """``result`` (an :class:`~tlsnoise.pipeline.analysis.AnalysisResult`), or
+    :class:`SourceFitError` when its source fit failed and ``allow_partial`` is false."""
+    err = getattr(result, "source_error", None)
+    if err and getattr(result, "sources", None) is None and not allow_partial:
+        raise SourceFitError(f"no source fit: {err}; {REMEDY}")
+    return result
+
+
+def warn_if_priors(doc: dict[str, Any], what: str) -> None:
+    """Warn when every source of the model document ``doc`` (``what``: the file or epoch, for the
+    message) holds its prior: its covariance is the prior's, not an estimate."""
+    srcs = doc.get("sources") if isinstance(doc, dict) else None
+    if not isinstance(srcs, dict) or not srcs:
+        return
+    origins = [(s.get("origin") or {}).get("sigma") for s in srcs.values() if isinstance(s, dict)]
+    if origins and all(o == "prior" for o in origins):
+        warnings.warn(
+            f"{what}: every source holds its prior (white noise at the analysis' prior; no source was "
+            "estimated, e.g. a run with --allow-partial): the covariance is the prior's, not the scanner's",
+            TlsnoiseWarning,
+            stacklevel=3,
+        )
+
+
+def estimate_model(scan: Any, source: str = "", allow_partial: bool = False, **kw: Any) -> Any:
+    """The stochastic model of one scan as a :class:`~tlsnoise.model.stochastic.StochasticModel`,
+    without writing files: :func:`~tlsnoise.pipeline.analysis.analyze_scan` (``kw`` its options;
+    its source fit required unless ``allow_partial``), then the model document ``analyze`` writes to
+    ``model.json`` (:func:`tlsnoise.model.schema.build_model`; ``source`` its file name).  What
+    ``deform`` uses for the models of its epochs."""
+    from ..model.schema import build_model
+    from ..model.stochastic import StochasticModel
+    from .analysis import analyze_scan
+
+    doc = build_model(require_sources(analyze_scan(scan, **kw), allow_partial), source)
+    warn_if_priors(doc, source or "the scan's model")
+    return StochasticModel.from_dict(doc)
