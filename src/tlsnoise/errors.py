@@ -67,5 +67,10 @@ def _rebuild(cls: type, message: str, path: str | None, line: int | None, field:
     return cls(message, path=path, line=line, field=field)
 
 
+class SourceFitError(TlsnoiseError):
+    """The source fit (the noise of the observations) could not run and no partial result was asked
+    for (``--allow-partial``, ``allow_partial=True``): the message says why and what to do."""
+
+
 class TlsnoiseWarning(UserWarning):
     """Something the user should know about, which does not stop the computation."""

@@ -7,16 +7,11 @@ from __future__ import annotations
 import warnings
 from typing import Any
 
-from ..errors import TlsnoiseError, TlsnoiseWarning
+from ..errors import SourceFitError, TlsnoiseWarning
 
 __all__ = ["SourceFitError", "estimate_model", "require_sources", "warn_if_priors"]
 
 REMEDY = "fix that, or give --allow-partial (allow_partial=True) for a model whose sources hold the prior"
-
-
-class SourceFitError(TlsnoiseError):
-    """The source fit (the noise of the observations) could not run, and no partial result was asked
-    for: the message says why and what to do."""
 
 
 def require_sources(result: Any, allow_partial: bool = False) -> Any:
