@@ -321,3 +321,28 @@ def test_report_keeps_the_scene_picture(scan_file, tmp_path):
     assert digest(pic) == before
     assert "id='fig-scene'" in (d / "report.html").read_text()
     assert_one_set(d)
+
+
+def test_targets_file_escapes_scan_names(scan_file, tmp_path):
+    """Issue 40 item 19: targets.toml did not escape file names: a quote made it invalid TOML, a tab
+    changed on the re-run.  Names with a quote, a tab and a backslash round-trip."""
+    import tomllib
+
+    from tlsnoise.extraction.roi import Region
+    from tlsnoise.pipeline.analysis import TargetSpec
+    from tlsnoise.pipeline.targets import targets_toml
+
+    odd = tmp_path / 'it\'s "a"\tb\\c.ptx'
+    odd.write_bytes(scan_file.read_bytes())
+    d = tmp_path / "D"
+    res = run_cli("analyze", str(odd), "--scene", "--out", str(d), "--quiet", "--no-report")
+    assert res.returncode == 0, res.stderr
+    doc = tomllib.loads((d / "targets.toml").read_text(encoding="utf-8"))
+    assert [(d / t["scan"]).resolve() for t in doc["target"]] == [odd.resolve()] * len(doc["target"])
+    assert all(t["name"].startswith(odd.name) for t in doc["target"])
+    res = run_cli("analyze", "--targets", str(d / "targets.toml"), "--out", str(d), "--quiet", "--no-report")
+    assert res.returncode == 0, res.stderr
+    # control characters too, in the library's writer
+    spec = TargetSpec(str(tmp_path / "x\x01y.ptx"), Region(cols=(0, 5)), 0, "x\x01y.ptx patch 1")
+    got = tomllib.loads(targets_toml([spec], tmp_path))["target"][0]
+    assert (got["scan"], got["name"]) == ("x\x01y.ptx", "x\x01y.ptx patch 1")

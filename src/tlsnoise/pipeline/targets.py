@@ -347,6 +347,24 @@ def scene_targets(
     return specs, scene, pictures, scans
 
 
+def toml_string(text: str) -> str:
+    r"""``text`` as a TOML basic string: quote, backslash and control characters escaped.
+
+    >>> toml_string('it\'s "a"\tb.ptx')
+    '"it\'s \\"a\\"\\tb.ptx"'
+    """
+    short = {'"': '\\"', "\\": "\\\\", "\b": "\\b", "\t": "\\t", "\n": "\\n", "\f": "\\f", "\r": "\\r"}
+    out = []
+    for ch in str(text):
+        if ch in short:
+            out.append(short[ch])
+        elif ord(ch) < 0x20 or ord(ch) == 0x7F:
+            out.append(f"\\u{ord(ch):04X}")
+        else:
+            out.append(ch)
+    return '"' + "".join(out) + '"'
+
+
 def targets_toml(specs: list[Any], folder: Path) -> str:
     """The targets as a ``--targets`` file whose scan paths are relative to ``folder`` where they can
     be (absolute otherwise)."""
@@ -360,8 +378,8 @@ def targets_toml(specs: list[Any], folder: Path) -> str:
             scan = str(Path(t.path).resolve())
         r = t.region
         out.append("[[target]]")
-        out.append(f"scan = {scan!r}".replace("'", '"'))
-        out.append(f'name = "{t.name}"')
+        out.append(f"scan = {toml_string(scan)}")
+        out.append(f"name = {toml_string(t.name)}")
         if r.cols is not None:
             out.append(f'cols = "{r.cols[0]}:{r.cols[1]}"')
         if r.rows is not None:
