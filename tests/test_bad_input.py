@@ -1149,3 +1149,42 @@ def test_a_source_fit_that_cannot_run_is_an_error_unless_partial_is_asked_for(tm
         estimate_model(s, str(scan), **kw)
     with pytest.warns(tlsnoise.TlsnoiseWarning, match="every source holds its prior"):
         estimate_model(s, str(scan), allow_partial=True, **kw)
+
+
+def test_the_python_api_checks_its_arguments_at_the_front_door(third):
+    """Item 18: wrong argument types raised from deep inside (a string region, cols='0:50', float
+    rows, a string prior) or were accepted (a box of two pairs, f_laser=True); a bytes path was "no
+    such file".  Each is a TlsnoiseError naming the field, before any file is read."""
+    import tlsnoise
+    from tlsnoise.errors import TlsnoiseError
+    from tlsnoise.extraction.roi import Region
+    from tlsnoise.pipeline.analysis import TargetSpec
+    from tlsnoise.pipeline.options import AnalysisOptions
+
+    scan = str(third[0])
+    prior = {"range_a_m": "0.3", "range_b": 0.0, "phi_rad": 1e-5, "lam_rad": 1e-5}
+    cases = [
+        (lambda: tlsnoise.analyze(scan, options="SH"), "options"),
+        (lambda: tlsnoise.analyze(scan, options={"min_lenght": 64}), "min_lenght"),
+        (lambda: tlsnoise.analyze(scan, region="0:10"), "region"),
+        (lambda: tlsnoise.analyze(3.5), "scans"),
+        (lambda: Region(cols="0:50"), "cols"),
+        (lambda: Region(rows=(0.5, 50.5)), "rows"),
+        (lambda: Region(box=((0, 1), (0, 1))), "box"),
+        (lambda: Region(lam=("a", "b")), "lam"),
+        (lambda: Region(auto_plane="yes"), "auto_plane"),
+        (lambda: TargetSpec(scan, "cols=0:10"), "region"),
+        (lambda: TargetSpec(scan, None, -1), "scan_index"),
+        (lambda: AnalysisOptions.from_dict({"prior": prior}), "prior.range_a"),
+        (lambda: AnalysisOptions(prior="0.3 mm"), "prior"),
+        (lambda: AnalysisOptions(f_laser=True), "f_laser"),
+        (lambda: AnalysisOptions(chunk_lines=True), "chunk_lines"),
+    ]
+    for call, field in cases:
+        with pytest.raises(TlsnoiseError) as e:
+            call()
+        assert e.value.field == field, (field, e.value)
+    # what is well-typed still works: lists and NumPy integers for windows, a bytes path, a dict
+    assert Region(cols=[np.int64(0), 50]).cols == (0, 50)
+    res = tlsnoise.analyze(os.fsencode(scan), options={"min_length": 64})
+    assert res.sources is not None

@@ -57,6 +57,30 @@ class Region:
     plane: tuple[tuple[float, float, float], float, float] | None = None
     exclude: tuple[tuple[tuple[float, float, float], float, float], ...] = ()
 
+    def __post_init__(self) -> None:
+        # checked when made, with the fields the command line names: a string '0:50' or a float row
+        # raised from deep inside the analysis
+        for name in ("cols", "rows"):
+            v = getattr(self, name)
+            if v is not None:
+                object.__setattr__(self, name, _index_window(v, name))
+        for name in ("lam", "phi"):
+            v = getattr(self, name)
+            if v is not None:
+                object.__setattr__(self, name, _number_pair(v, name, "LO, HI [rad]"))
+        if self.box is not None:
+            if not _sequence(self.box, 3):
+                raise TlsnoiseError(
+                    f"expected three (MIN, MAX) pairs for x, y, z [m], got {self.box!r}", field="box"
+                )
+            box = tuple(_number_pair(b, "box", "MIN, MAX [m] per axis") for b in self.box)
+            object.__setattr__(self, "box", box)
+        if not isinstance(self.auto_plane, bool):
+            raise TlsnoiseError(f"expected true or false, got {self.auto_plane!r}", field="auto_plane")
+        t = self.auto_threshold
+        if not (_real(t) and t > 0):
+            raise TlsnoiseError(f"expected a distance > 0 [m], got {t!r}", field="auto_threshold")
+
     def is_empty(self) -> bool:
         """True when no bound of the region is set (the whole scan)."""
         return (
@@ -79,6 +103,31 @@ class Region:
             else {"normal": list(self.plane[0]), "d_m": self.plane[1], "tolerance_m": self.plane[2]},
             "exclude": [{"normal": list(n), "d_m": d, "tolerance_m": t} for n, d, t in self.exclude],
         }
+
+
+def _real(v: Any) -> bool:
+    """A finite real number (not a bool)."""
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) and np.isfinite(v)
+
+
+def _sequence(v: Any, n: int) -> bool:
+    return isinstance(v, (tuple, list, np.ndarray)) and len(v) == n
+
+
+def _index_window(v: Any, name: str) -> tuple[int, int]:
+    """``(START, STOP)``: two integers, ``0 <= START``."""
+    ok = _sequence(v, 2) and all(
+        isinstance(x, (int, np.integer)) and not isinstance(x, bool) and x >= 0 for x in v
+    )
+    if not ok:
+        raise TlsnoiseError(f"expected (START, STOP), two integers >= 0, got {v!r}", field=name)
+    return int(v[0]), int(v[1])
+
+
+def _number_pair(v: Any, name: str, what: str) -> tuple[float, float]:
+    if not (_sequence(v, 2) and all(_real(x) for x in v)):
+        raise TlsnoiseError(f"expected ({what}), two finite numbers, got {v!r}", field=name)
+    return float(v[0]), float(v[1])
 
 
 def region_mask(scan: Scan, region: Region | None = None, seed: int = 0) -> NDArray[np.bool_]:

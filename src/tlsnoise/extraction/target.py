@@ -7,6 +7,7 @@ identifiability shares``.  Per-line residual series follow with
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -39,6 +40,10 @@ class PolarPrior:
     lam: float = 2.0 * ARCSEC
 
     def __post_init__(self) -> None:
+        for name in ("range_a", "range_b", "phi", "lam"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise TlsnoiseError(f"expected a finite number [m or rad], got {v!r}", field=f"prior.{name}")
         if not (self.range_a > 0 and self.range_b >= 0 and self.phi > 0 and self.lam > 0):
             raise TlsnoiseError("prior standard deviations must be positive", field="sigma")
 

@@ -41,6 +41,7 @@ __all__ = [
 
 from .partial import estimate_model
 from .result import AnalysisResult, aggregate, aggregate_bounded  # noqa: F401 - re-exported
+from .spec import TargetSpec
 
 
 def analyze_scan(
@@ -457,16 +458,6 @@ def repeat_source_fit(
         return replace(fit, surface={**surface.to_dict(), "attribution": att}, notes=notes + fit.notes), None
     except TlsnoiseError as exc:
         return None, str(exc)
-
-
-@dataclass(frozen=True)
-class TargetSpec:
-    """One target of a multi-target analysis: a scan file, its scan index and region."""
-
-    path: str
-    region: Region | None = None
-    scan_index: int = 0
-    name: str | None = None
 
 
 SUMMARY_SERIES = 300  # series characterised at most for a target whose lines feed its summary only

@@ -11,6 +11,7 @@ from .analysis import TargetSpec, analyze_file, analyze_targets
 from .options import AnalysisOptions
 from .partial import require_sources
 from .result import AnalysisResult
+from .spec import scan_path
 
 __all__ = ["analyze"]
 
@@ -56,14 +57,26 @@ def analyze(
     >>> round(res.sources["r"].sigma * 1e3, 1)  # the range noise [mm], simulated 0.3
     0.3
     """
+    from ..errors import TlsnoiseError
+
+    # the arguments checked here, with the fields the command line names, before any file is read
+    if isinstance(options, dict):
+        options = AnalysisOptions.from_dict(options)
+    elif options is not None and not isinstance(options, AnalysisOptions):
+        raise TlsnoiseError(
+            f"expected an AnalysisOptions (or a dict for AnalysisOptions.from_dict), got {options!r}",
+            field="options",
+        )
+    if region is not None and not isinstance(region, Region):
+        raise TlsnoiseError(
+            f"expected a Region (tlsnoise.extraction.roi.Region) or None, got {region!r}", field="region"
+        )
     opts = options or AnalysisOptions()
     if overrides:
         opts = opts.replace(**overrides)
     if not scans:
-        from ..errors import TlsnoiseError
-
         raise TlsnoiseError("give one or more scans", field="scans")
-    specs = [s if isinstance(s, TargetSpec) else TargetSpec(str(s), region) for s in scans]
+    specs = [s if isinstance(s, TargetSpec) else TargetSpec(scan_path(s, "scans"), region) for s in scans]
     kw = opts.pipeline_kwargs()
     if len(specs) == 1:
         t = specs[0]

@@ -90,6 +90,11 @@ class AnalysisOptions:
     allow_partial: bool = False
 
     def __post_init__(self) -> None:
+        if not isinstance(self.prior, PolarPrior):
+            raise TlsnoiseError(
+                f"expected a PolarPrior (tlsnoise.extraction.target.PolarPrior), got {self.prior!r}",
+                field="prior",
+            )
         for name, allowed in CHOICES.items():
             v = getattr(self, name)
             if v not in allowed:
@@ -101,7 +106,11 @@ class AnalysisOptions:
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= lo):
                 raise TlsnoiseError(f"must be an integer >= {lo}, got {v!r}", field=name)
-        if self.chunk_lines is not None and not (isinstance(self.chunk_lines, int) and self.chunk_lines >= 1):
+        if self.chunk_lines is not None and not (
+            isinstance(self.chunk_lines, int)
+            and not isinstance(self.chunk_lines, bool)
+            and self.chunk_lines >= 1
+        ):
             raise TlsnoiseError(f"must be an integer >= 1, got {self.chunk_lines!r}", field="chunk_lines")
         if self.f_laser is not None:
             from ..presets import check_f_laser
