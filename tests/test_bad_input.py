@@ -1188,3 +1188,68 @@ def test_the_python_api_checks_its_arguments_at_the_front_door(third):
     assert Region(cols=[np.int64(0), 50]).cols == (0, 50)
     res = tlsnoise.analyze(os.fsencode(scan), options={"min_length": 64})
     assert res.sources is not None
+
+
+def write_e57_with_time(path: Path, data: dict) -> None:
+    """A structured E57 with the fields of ``data`` (pye57's writer has no timeStamp): libE57 direct."""
+    import uuid
+
+    pye57 = pytest.importorskip("pye57")
+    from pye57 import libe57
+
+    e = pye57.E57(str(path), mode="w")
+    img = e.image_file
+    scan = libe57.StructureNode(img)
+    scan.set("guid", libe57.StringNode(img, f"{{{uuid.uuid4()}}}"))
+    proto = libe57.StructureNode(img)
+    arrays = {}
+    for name, v in data.items():
+        v = np.asarray(v)
+        lo, hi = v.min().item(), v.max().item()
+        if name in ("rowIndex", "columnIndex"):
+            proto.set(name, libe57.IntegerNode(img, 0, 0, int(hi)))
+        else:
+            proto.set(name, libe57.FloatNode(img, float(lo), libe57.E57_DOUBLE, float(lo), float(hi)))
+        arrays[name] = np.ascontiguousarray(v, np.float64)
+    points = libe57.CompressedVectorNode(img, proto, libe57.VectorNode(img, True))
+    scan.set("points", points)
+    e.data3d.append(scan)
+    bufs = libe57.VectorSourceDestBuffer()
+    for name, arr in arrays.items():
+        bufs.append(libe57.SourceDestBuffer(img, name, arr, arr.size, True, True))
+    w = points.writer(bufs)
+    w.write(len(data["cartesianX"]))
+    w.close()
+    e.close()
+
+
+def test_e57_time_stamps_are_read(tmp_path):
+    """Item 4: E57 timeStamp was never read (pye57's fields lack it): a scan stamped at 1 s per line
+    was timed from the preset (1/14 s per line) without a note."""
+    sim = simulate_panel(PanelScenario(preset="H", width=0.2, height=0.2, seed=4))
+    col, row = np.nonzero(sim.scan.valid)
+    xyz = sim.scan.xyz[col, row]
+    p = tmp_path / "stamped.e57"
+    write_e57_with_time(
+        p,
+        {
+            "cartesianX": xyz[:, 0],
+            "cartesianY": xyz[:, 1],
+            "cartesianZ": xyz[:, 2],
+            "rowIndex": row,
+            "columnIndex": col,
+            "timeStamp": col * 1.0 + row / 136719.0,  # 1 s per line
+        },
+    )
+    res = run_cli("info", str(p), "--json")
+    assert res.returncode == 0, res.stderr
+    s = json.loads(res.stdout)["scans"][0]
+    assert s["time_source"] == "time stamps", s
+    span = col.max() - col.min() + (row[col == col.max()].max() - row[col == col.min()].min()) / 136719.0
+    assert s["time_span_s"] == pytest.approx(span, rel=1e-6)
+    from tlsnoise.io import read_scan
+    from tlsnoise.pipeline.analysis import scan_timing
+
+    scan = read_scan(p)
+    t = scan_timing(136719.0, {"vertical_step_rad": None}, scan.meta, None, {})
+    assert (t.source, t.T_line_s) == ("time_stamps", pytest.approx(1.0))

@@ -65,6 +65,7 @@ def read_e57(path: str | Path, require_grid: bool = False, origin: Any = None) -
 
 
 UINT16_MAX = 65535  # pye57 reads rowIndex/columnIndex into 16-bit buffers
+TIME_FIELDS = ("timeStamp", "isTimeStampInvalid")  # read by tlsnoise itself (pye57 leaves them out)
 
 
 def _read_raw(e: Any, header: Any, n: int) -> tuple[dict[str, np.ndarray], list[str]]:
@@ -83,9 +84,10 @@ def _read_raw(e: Any, header: Any, n: int) -> tuple[dict[str, np.ndarray], list[
     data = {}
     bufs = libe57.VectorSourceDestBuffer()
     for name in header.point_fields:
-        if name not in SUPPORTED_POINT_FIELDS:
+        # timeStamp is not among pye57's fields: read into a float64 buffer of its own
+        if name not in SUPPORTED_POINT_FIELDS and name not in TIME_FIELDS:
             continue
-        if name in wide:
+        if name in wide or name in TIME_FIELDS:
             arr = np.zeros(n, np.float64)
             buf = libe57.SourceDestBuffer(e.image_file, name, arr, n, True, True)
         else:
@@ -133,6 +135,8 @@ def _read_one(e: Any, i: int, path: str, require_grid: bool, origin: Any = None)
         rgb = np.stack([raw["colorRed"], raw["colorGreen"], raw["colorBlue"]], axis=-1)
         rgb = np.clip(rgb, 0, 255).astype(np.uint8)
     ts = np.asarray(raw["timeStamp"], float) if "timeStamp" in raw else None
+    if ts is not None and "isTimeStampInvalid" in raw:
+        ts = np.where(np.asarray(raw["isTimeStampInvalid"]) == 0, ts, np.nan)
 
     meta = ScanMeta(source=path, format="e57", index=i)
     try:
