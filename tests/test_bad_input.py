@@ -1253,3 +1253,30 @@ def test_e57_time_stamps_are_read(tmp_path):
     scan = read_scan(p)
     t = scan_timing(136719.0, {"vertical_step_rad": None}, scan.meta, None, {})
     assert (t.source, t.T_line_s) == ("time_stamps", pytest.approx(1.0))
+
+
+def test_the_same_points_in_two_formats_are_refused(tmp_path, small):
+    """Item 3: a PTX and its NPZ (simulate writes both; the NPZ's grid is numbered otherwise) were two
+    targets: 4 targets instead of 2 with --scene and an SE smaller by sqrt(2); only byte-identical
+    files were caught.  Independent scans of the same panel are not the same points."""
+    from tlsnoise.pipeline.sameness import same_points
+
+    paths, _, sim = small
+    for extra in ([], ["--scene"]):
+        res = run_cli(
+            "analyze",
+            str(paths["ptx"]),
+            str(paths["npz"]),
+            *extra,
+            "--out",
+            str(tmp_path / "o"),
+            "--quiet",
+            "--min-length",
+            "32",
+            "--no-report",
+        )
+        expect_error(res, "hold the same points", "give each scan once")
+    assert not (tmp_path / "o").exists()
+    other = simulate_panel(PanelScenario(preset="H", width=0.15, height=0.15, seed=3))
+    a, b = (s.scan.xyz[s.scan.valid] for s in (sim, other))
+    assert same_points(a, b) < 0.3 and same_points(a, np.round(a, 6)[::-1]) == 1.0

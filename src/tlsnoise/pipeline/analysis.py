@@ -41,6 +41,7 @@ __all__ = [
 
 from .partial import estimate_model
 from .result import AnalysisResult, aggregate, aggregate_bounded  # noqa: F401 - re-exported
+from .sameness import _check_no_shared_points, same_content  # noqa: F401 - re-exported
 from .spec import TargetSpec
 
 
@@ -875,66 +876,6 @@ def _summary_targets(
         for i in which
     ]
     return _per_target(calls, which, targets, names, kw, named, True)
-
-
-def same_content(a: str | Path, b: str | Path) -> bool:
-    """The two files hold the same bytes: the same file (path or inode), or a copy (same size and
-    SHA-256; hashed only when the sizes agree)."""
-    import hashlib
-    import os
-
-    pa, pb = Path(a), Path(b)
-    try:
-        if pa.resolve() == pb.resolve() or os.path.samefile(pa, pb):
-            return True
-        if pa.stat().st_size != pb.stat().st_size:
-            return False
-    except OSError:
-        return False
-
-    def digest(p: Path) -> bytes:
-        h = hashlib.sha256()
-        with open(p, "rb") as fh:
-            for block in iter(lambda: fh.read(1 << 22), b""):
-                h.update(block)
-        return h.digest()
-
-    return digest(pa) == digest(pb)
-
-
-def _check_no_shared_points(targets: list[TargetSpec], names: list[str], points: list[Points]) -> None:
-    """No point may enter the source model twice: two targets of the same scan (the same file, or a
-    copy of it, and the same scan index) must not share a grid cell.  The targets of one scan mark
-    their cells on one grid of owners, in order: a cell already owned is shared."""
-    groups: list[tuple[int, np.ndarray]] = []  # (first target of the scan, its grid of owners)
-    for i, t in enumerate(targets):
-        owner = None
-        for k, grid in groups:
-            tk = targets[k]
-            if (
-                t.scan_index == tk.scan_index
-                and points[i].shape == points[k].shape
-                and same_content(t.path, tk.path)
-            ):
-                owner = grid
-                break
-        if owner is None:
-            owner = np.zeros(points[i].shape, np.int32)
-            groups.append((i, owner))
-        prev = owner[points[i].cols, points[i].rows]
-        taken = np.flatnonzero(prev)
-        if taken.size:
-            j = int(prev[taken].min()) - 1
-            shared = int(np.count_nonzero(prev == j + 1))
-            tj = targets[j]
-            same = "the same file" if Path(t.path).resolve() == Path(tj.path).resolve() else "copies"
-            raise TlsnoiseError(
-                f"targets '{names[j]}' and '{names[i]}' share {shared} points of one scan ({same}: "
-                f"{tj.path}, {t.path}): each would count twice and the standard errors shrink as if "
-                "there were twice the data; give each scan once, with regions that do not overlap",
-                field="targets",
-            )
-        owner[points[i].cols, points[i].rows] = i + 1
 
 
 def _check_one_setting(
