@@ -1280,3 +1280,43 @@ def test_the_same_points_in_two_formats_are_refused(tmp_path, small):
     other = simulate_panel(PanelScenario(preset="H", width=0.15, height=0.15, seed=3))
     a, b = (s.scan.xyz[s.scan.valid] for s in (sim, other))
     assert same_points(a, b) < 0.3 and same_points(a, np.round(a, 6)[::-1]) == 1.0
+
+
+def test_repeats_are_paired_by_direction_and_other_targets_refused(tmp_path):
+    """Item 1: --repeat paired cells by grid index: a panel yawed 40 deg as the "repeat" gave range
+    0.57 mm (truth 0.3) with exit 0; a repeat whose first 25 columns were cut (the same directions,
+    other column numbers) gave 0.65 mm (the aligned repeat 0.30) on a target with a surface.  Now
+    the cells are paired by direction, the overlap reported, and a different plane is refused."""
+    from tlsnoise.pipeline.analysis import TargetSpec, analyze_targets
+
+    # a repeatable surface (sd 0.2 mm, correlation length 30 mm): pairing the wrong cells leaves it in
+    # the contrasts (0.82 mm for the cut repeat before)
+    sc = {"preset": "H", "width": 0.4, "height": 0.4, "surface_sigma": 0.2e-3, "surface_length": 0.03}
+    a = simulate_panel(PanelScenario(seed=1, **sc)).scan
+    b = simulate_panel(PanelScenario(seed=2, **sc)).scan
+    yawed = simulate_panel(PanelScenario(seed=2, yaw=np.radians(40.0), **sc)).scan
+    files = {}
+    for name, s in (("a", a), ("b", b), ("cut", b.subset(cols=slice(25, None))), ("yawed", yawed)):
+        files[name] = tmp_path / f"{name}.ptx"
+        write_ptx(files[name], s)
+    res = run_cli(
+        "analyze",
+        str(files["a"]),
+        str(files["yawed"]),
+        "--repeat",
+        "--out",
+        str(tmp_path / "o"),
+        "--min-length",
+        "64",
+    )
+    expect_error(res, "yawed.ptx", "plane lies 39.99 deg", "not repeated scans of one unmoved target")
+    assert not (tmp_path / "o").exists()
+    sig = {}
+    for other in ("b", "cut"):
+        res = analyze_targets(
+            [TargetSpec(str(files["a"])), TargetSpec(str(files[other]))], repeat=True, min_length=64
+        )
+        sig[other] = res.sources.params["r"]["sigma"]
+        assert "paired by direction" in res.sources.surface["note"]
+    assert sig["b"] == pytest.approx(0.3e-3, rel=0.1)
+    assert sig["cut"] == pytest.approx(sig["b"], rel=0.05)

@@ -128,6 +128,11 @@ class Misclosures:
         ``(m,)`` intensities or ``None``.
     scale
         The robust scale ``1.4826 med |w|`` of the region's misclosures [m].
+    steps, directions
+        The mean step on the target per line and per row [m]; each point's ``phi, lam`` [rad]
+        (repeated scans are paired by direction, :func:`tlsnoise.noise.surface.common_cells`).
+    normal, d
+        The plane the misclosures are taken at.
     """
 
     cols: NDArray[np.int32]
@@ -137,6 +142,9 @@ class Misclosures:
     intensity: NDArray[np.float64] | None
     scale: float
     steps: NDArray[np.float64] | None = None  # (2, 3): the mean step on the target per line, per row [m]
+    directions: NDArray[np.float64] | None = None  # (m, 2): phi, lam of each point [rad]
+    normal: NDArray[np.float64] | None = None  # the plane the misclosures are taken at
+    d: float | None = None
 
 
 def grid_steps(cols: NDArray, rows: NDArray, xyz: NDArray[np.float64]) -> NDArray[np.float64] | None:
@@ -187,7 +195,9 @@ def misclosures(
     _, B = condition_rows("polar", l, normal)
     inten = None if points.intensity is None else points.intensity[keep]
     steps = grid_steps(points.cols[keep], points.rows[keep], points.xyz[keep])
-    return Misclosures(points.cols[keep], points.rows[keep], B, w[keep], inten, scale, steps)
+    return Misclosures(
+        points.cols[keep], points.rows[keep], B, w[keep], inten, scale, steps, l[:, 1:3].copy(), normal, d
+    )
 
 
 @dataclass(frozen=True)

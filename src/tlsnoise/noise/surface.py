@@ -52,6 +52,8 @@ class Repeats:
     intensity: NDArray[np.float64] | None
     steps: NDArray[np.float64]  # (2, 3): the mean step on the target per line and per row [m]
     names: tuple[str, ...] = ()
+    overlap: tuple[float, ...] = ()  # each repeat's share of its cells that the repeats share
+    misalignment: float = 0.0  # median angular distance of the paired cells [angular steps]
 
     @property
     def K(self) -> int:
@@ -59,45 +61,119 @@ class Repeats:
 
 
 def common_cells(misclosures: list[Any], names: tuple[str, ...] = ()) -> Repeats:
-    """The cells every repeat has (``misclosures[k]``: ``cols, rows, w, B, intensity, steps`` of one
-    scan's inliers, :class:`~tlsnoise.extraction.target.Misclosures`).  Raises when a repeat shares
-    less than :data:`MIN_SHARED` of its cells with the others: then they are not repeated scans of
-    one unmoved target."""
+    """The cells every repeat has (``misclosures[k]``: ``cols, rows, w, B, intensity, steps`` and
+    ``directions`` of one scan's inliers, :class:`~tlsnoise.extraction.target.Misclosures`), paired
+    by direction: each cell of the first repeat with the point of every other repeat nearest to its
+    direction, within half an angular step (by grid index where the directions are not known).
+    Raises when a repeat shares less than :data:`MIN_SHARED` of its cells with the others, or when
+    the repeats' planes differ (by more than :data:`MAX_TILT_RAD` or :data:`MAX_OFFSET_M`): then
+    they are not repeated scans of one unmoved target.  ``Repeats.overlap`` and
+    ``Repeats.misalignment`` say how much the repeats share and how far the paired directions lie
+    apart."""
     if len(misclosures) < 2:
         raise TlsnoiseError("a surface term needs at least two repeated scans", field="repeat")
-    keys = []
-    for mc in misclosures:
-        keys.append(np.asarray(mc.cols, np.int64) * (1 << 32) + np.asarray(mc.rows, np.int64))
-    common = keys[0]
-    for k in keys[1:]:
-        common = np.intersect1d(common, k)
-    for i, k in enumerate(keys):
-        share = common.size / max(k.size, 1)
+    who = [names[i] if i < len(names) else f"repeat {i + 1}" for i in range(len(misclosures))]
+    by_direction = all(getattr(mc, "directions", None) is not None for mc in misclosures)
+    pos, mis = _pair_by_direction(misclosures) if by_direction else (_pair_by_index(misclosures), 0.0)
+    m = pos[0].size
+    overlap = tuple(m / max(len(mc.w), 1) for mc in misclosures)
+    for i, share in enumerate(overlap):
         if share < MIN_SHARED:
-            who = names[i] if i < len(names) else f"repeat {i + 1}"
             raise TlsnoiseError(
-                f"{who} shares {100 * share:.0f} % of its {k.size} cells with the other repeats (at least "
-                f"{100 * MIN_SHARED:.0f} % expected): not repeated scans of one unmoved target from one "
-                "scanner position",
+                f"{who[i]} shares {100 * share:.0f} % of its {len(misclosures[i].w)} cells with the other "
+                f"repeats (at least {100 * MIN_SHARED:.0f} % expected): not repeated scans of one unmoved "
+                "target from one scanner position",
                 field="repeat",
             )
-    W, B = [], []
-    inten = None
-    for i, (mc, k) in enumerate(zip(misclosures, keys, strict=True)):
-        pos = np.searchsorted(k, common) if np.all(np.diff(k) > 0) else None
-        if pos is None:
-            order = np.argsort(k)
-            pos = order[np.searchsorted(k[order], common)]
-        W.append(np.asarray(mc.w, float)[pos])
-        B.append(np.asarray(mc.B, float)[pos])
-        if i == 0 and mc.intensity is not None:
-            inten = np.asarray(mc.intensity, float)[pos]
-    cols = (common >> 32).astype(np.int64)
-    rows = (common & ((1 << 32) - 1)).astype(np.int64)
+    _check_same_plane(misclosures, who)
+    W = [np.asarray(mc.w, float)[p] for mc, p in zip(misclosures, pos, strict=True)]
+    B = [np.asarray(mc.B, float)[p] for mc, p in zip(misclosures, pos, strict=True)]
+    mc0 = misclosures[0]
+    inten = None if mc0.intensity is None else np.asarray(mc0.intensity, float)[pos[0]]
+    cols = np.asarray(mc0.cols, np.int64)[pos[0]]
+    rows = np.asarray(mc0.rows, np.int64)[pos[0]]
     steps = [mc.steps for mc in misclosures if getattr(mc, "steps", None) is not None]
     if not steps:
         raise TlsnoiseError("the repeats' misclosures carry no grid steps", field="repeat")
-    return Repeats(cols, rows, np.array(W), np.mean(B, axis=0), inten, np.mean(steps, axis=0), tuple(names))
+    return Repeats(
+        cols, rows, np.array(W), np.mean(B, axis=0), inten, np.mean(steps, axis=0), tuple(names), overlap, mis
+    )
+
+
+MAX_TILT_RAD = math.radians(1.0)  # repeats' planes further apart than this are different targets
+MAX_OFFSET_M = 0.01
+
+
+def _check_same_plane(misclosures: list[Any], who: list[str]) -> None:
+    """The repeats' planes agree: one unmoved target, not another one seen in the same directions."""
+    n0, d0 = getattr(misclosures[0], "normal", None), getattr(misclosures[0], "d", None)
+    if n0 is None or d0 is None:
+        return
+    for i, mc in enumerate(misclosures[1:], start=1):
+        if mc.normal is None or mc.d is None:
+            continue
+        tilt = math.acos(min(1.0, abs(float(np.dot(n0, mc.normal)))))
+        off = abs(float(mc.d) - float(d0))
+        if tilt > MAX_TILT_RAD or off > MAX_OFFSET_M:
+            raise TlsnoiseError(
+                f"{who[i]}'s plane lies {math.degrees(tilt):.2f} deg and {1e3 * off:.1f} mm from {who[0]}'s "
+                f"(at most {math.degrees(MAX_TILT_RAD):g} deg and {1e3 * MAX_OFFSET_M:g} mm expected): not "
+                "repeated scans of one unmoved target (analyse them as targets of their own, or with "
+                "tlsnoise deform)",
+                field="repeat",
+            )
+
+
+def _pair_by_index(misclosures: list[Any]) -> list[NDArray[np.int64]]:
+    """Each repeat's indices of the cells (column, row) all of them have, in the first's order."""
+    keys = [np.asarray(mc.cols, np.int64) * (1 << 32) + np.asarray(mc.rows, np.int64) for mc in misclosures]
+    common = keys[0]
+    for k in keys[1:]:
+        common = np.intersect1d(common, k)
+    out = []
+    for k in keys:
+        order = np.argsort(k, kind="stable")
+        out.append(order[np.searchsorted(k[order], common)])
+    return out
+
+
+def _pair_by_direction(misclosures: list[Any]) -> tuple[list[NDArray[np.int64]], float]:
+    """Each repeat's indices of the points paired with the first repeat's cells by direction (the
+    nearest within half the first's angular step), for the cells every repeat pairs; and the median
+    angular distance of the pairs in units of that step."""
+    from scipy.spatial import cKDTree
+
+    def plane_coords(dirs: NDArray[np.float64], s: float) -> NDArray[np.float64]:
+        return np.column_stack([dirs[:, 0], dirs[:, 1] * s])  # lam scaled to an angle on the sphere
+
+    ref = np.asarray(misclosures[0].directions, float)
+    s = math.sin(float(np.median(ref[:, 0]))) if ref.size else 1.0
+    tree = cKDTree(plane_coords(ref, s))
+    probe = plane_coords(ref[:: max(1, ref.shape[0] // 2000)], s)
+    step = float(np.median(tree.query(probe, k=2)[0][:, 1])) if ref.shape[0] > 1 else 0.0
+    if not step > 0:
+        return _pair_by_index(misclosures), 0.0
+    common = np.arange(ref.shape[0])
+    pairs = []
+    for mc in misclosures[1:]:
+        dist, j = tree.query(
+            plane_coords(np.asarray(mc.directions, float), s), distance_upper_bound=0.5 * step
+        )
+        ok = np.flatnonzero(np.isfinite(dist))
+        ri, di = j[ok], dist[ok]
+        order = np.lexsort((di, ri))  # one point per cell of the first repeat: the nearest
+        ri, ki, di = ri[order], ok[order], di[order]
+        first = np.r_[True, ri[1:] != ri[:-1]] if ri.size else np.zeros(0, bool)
+        pairs.append((ri[first], ki[first], di[first]))
+        common = np.intersect1d(common, ri[first])
+    pos = [common]
+    dists = []
+    for ri, ki, di in pairs:
+        at = np.searchsorted(ri, common)
+        pos.append(ki[at])
+        dists.append(di[at])
+    mis = float(np.median(np.concatenate(dists))) / step if common.size else 0.0
+    return pos, mis
 
 
 def helmert(W: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -253,6 +329,11 @@ def fit_surface(rep: Repeats, d_max: float | None = None) -> SurfaceTerm:
         else f"no repeatable surface detected (sd {1e3 * sigma:.3f} +- {1e3 * se_sigma:.3f} mm from {rep.K} "
         f"repeats; the cross-repeat covariance at offset 0 is {s0:.3g} m^2)"
     )
+    if rep.overlap:
+        note += (
+            f"; cells paired by direction: the repeats share {100 * min(rep.overlap):.0f} % or more of "
+            f"their cells, paired directions {rep.misalignment:.2f} angular steps apart (median)"
+        )
     return SurfaceTerm(sigma, se_sigma, ell, detected, rep.K, int(rep.cols.size), gram, note)
 
 
