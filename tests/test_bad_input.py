@@ -1320,3 +1320,16 @@ def test_repeats_are_paired_by_direction_and_other_targets_refused(tmp_path):
         assert "paired by direction" in res.sources.surface["note"]
     assert sig["b"] == pytest.approx(0.3e-3, rel=0.1)
     assert sig["cut"] == pytest.approx(sig["b"], rel=0.05)
+
+
+def test_scene_on_a_ptx_counts_the_grid_against_the_budget(tmp_path):
+    """Item 16: analyze --scene on a PTX read the whole scan into memory whatever --max-memory said
+    (a 5M budget, 284-291 MB resident; the NPZ was refused)."""
+    from tlsnoise.simulation.scene import SceneScenario, simulate_scene
+
+    sim = simulate_scene(SceneScenario("room", "H", (-10.0, 10.0), (80.0, 100.0), seed=1))
+    p = tmp_path / "room.ptx"
+    write_ptx(p, sim.scan)
+    res = run_cli("--max-memory", "1M", "analyze", str(p), "--scene", "--out", str(tmp_path / "o"))
+    expect_error(res, str(p), "memory budget", "raise --max-memory", "without --scene streams")
+    assert not (tmp_path / "o").exists()

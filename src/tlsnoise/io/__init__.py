@@ -82,6 +82,7 @@ def read_scans(path: str | Path, format: str | None = None, origin: Any = None) 
     fmt = format or detect_format(path)
     check_file(path)
     if fmt == "ptx":
+        _check_ptx_grid(path)
         scans = read_ptx(path)
         if origin is not None:
             for s in scans:
@@ -106,6 +107,28 @@ def read_scans(path: str | Path, format: str | None = None, origin: Any = None) 
 
         return read_npz(path, origin)
     raise TlsnoiseError(f"unknown format '{fmt}'", path=path, field="format")
+
+
+def _check_ptx_grid(path: Path) -> None:
+    """The grid of a PTX file's first scan (its header: columns, rows) against the memory budget,
+    before the whole file is read into memory (``analyze`` without ``--scene`` streams PTX files)."""
+    from ..memory import BYTES_PER_CELL, check_allocation
+
+    try:
+        with open(path, "rb") as fh:
+            head = [ln.strip() for ln in fh.read(256).splitlines() if ln.strip()][:2]
+        n_cols, n_rows = (int(x) for x in head)
+    except (OSError, ValueError):
+        return  # the reader names what is wrong with the header
+    if n_cols > 0 and n_rows > 0:
+        check_allocation(
+            n_cols * n_rows * BYTES_PER_CELL,
+            f"reading the scan's grid of {n_cols} x {n_rows} cells into memory",
+            "raise --max-memory (analyze without --scene streams a PTX; --scene, info, preview, adjust and "
+            "deform read it whole)",
+            str(path),
+            "max-memory",
+        )
 
 
 def file_state(path: str | Path) -> tuple[int, int, int]:
