@@ -1333,3 +1333,23 @@ def test_scene_on_a_ptx_counts_the_grid_against_the_budget(tmp_path):
     res = run_cli("--max-memory", "1M", "analyze", str(p), "--scene", "--out", str(tmp_path / "o"))
     expect_error(res, str(p), "memory budget", "raise --max-memory", "without --scene streams")
     assert not (tmp_path / "o").exists()
+
+
+def test_the_scene_targets_file_records_the_origin(tmp_path, small):
+    """Item 9 (the origin): targets.toml of analyze --scene --origin X did not record the origin, so
+    that its re-run found "no valid point" (the planes are in the coordinates with X subtracted)."""
+    paths, _, _ = small
+    common = ("--quiet", "--no-report", "--min-length", "32")
+    d = tmp_path / "D"
+    res = run_cli("analyze", str(paths["ptx"]), "--scene", "--origin", "0.01,0,0", "--out", str(d), *common)
+    assert res.returncode == 0, res.stderr
+    assert 'origin = "0.01,0,0"' in (d / "targets.toml").read_text()
+    e = tmp_path / "E"
+    res = run_cli("analyze", "--targets", str(d / "targets.toml"), "--out", str(e), *common)
+    assert res.returncode == 0, res.stderr
+    first, again = (json.loads((f / "model.json").read_text())["sources"]["r"] for f in (d, e))
+    assert again["sigma"] == pytest.approx(first["sigma"], rel=1e-6)
+    res = run_cli(
+        "analyze", "--targets", str(d / "targets.toml"), "--origin", "0,0,0", "--out", str(e), *common
+    )
+    expect_error(res, "targets.toml", "origin", "differs")

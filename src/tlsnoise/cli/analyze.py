@@ -89,6 +89,26 @@ def target_specs(args: argparse.Namespace, region: Any) -> list[Any]:
     return specs
 
 
+def _targets_origin(path: str, given: Any) -> Any:
+    """The scanner position of a run with ``--targets``: the one the file records (``analyze --scene
+    --origin`` wrote it), the same as ``--origin`` if that is given too."""
+    import numpy as np
+
+    from ..pipeline.targets import targets_origin
+
+    recorded = targets_origin(path)
+    if recorded is None:
+        return given
+    if given is not None and not np.allclose(given, recorded, rtol=0, atol=1e-9):
+        raise TlsnoiseError(
+            f"--origin {given} differs from the origin {recorded} the targets file records (its planes "
+            "are in those coordinates): leave --origin out",
+            path=path,
+            field="origin",
+        )
+    return recorded
+
+
 def _print_sources(res: Any) -> None:
     """The noise of the observations: the verdict per source first, numbers only where identified."""
     fit = res.sources
@@ -213,6 +233,8 @@ def run(args: argparse.Namespace) -> int:
             drawing = SideJob([(scene_figures, (pictures, drawn.name), {})])
     else:
         specs = target_specs(args, kw["region"])
+        if args.targets:
+            kw["origin"] = _targets_origin(args.targets, kw["origin"])
         if args.repeat and len(specs) < 2:
             raise TlsnoiseError("--repeat needs two or more scans of the target", field="repeat")
         inputs = [t.path for t in specs] + ([args.targets] if args.targets else [])
@@ -260,7 +282,7 @@ def _analyse(
         from ..pipeline.targets import targets_toml
 
         with atomic_write(folder.path / "targets.toml", "w", encoding="utf-8") as fh:
-            fh.write(targets_toml(specs, Path(args.out)))
+            fh.write(targets_toml(specs, Path(args.out), kw.get("origin")))
         extra = {"scene": scene}
         if drawing is not None:
             figs = _moved(drawing.results()[0], folder.path / "figures")

@@ -38,6 +38,7 @@ __all__ = [
     "read_toml",
     "scene_patches",
     "scene_targets",
+    "targets_origin",
     "targets_toml",
 ]
 
@@ -96,15 +97,32 @@ def read_targets(path: str | Path) -> list[Any]:
     docstring)."""
     p = Path(path)
     doc = read_toml(p, "the targets file")
-    unknown = set(doc) - {"target"}
+    unknown = set(doc) - {"target", "origin"}
     if unknown:
         raise TlsnoiseError(
-            f"unknown key(s) or table(s) {sorted(unknown)} (expected [[target]])", path=str(p)
+            f"unknown key(s) or table(s) {sorted(unknown)} (expected [[target]] and origin)", path=str(p)
         )
     items = doc.get("target")
     if not isinstance(items, list) or not items:
         raise TlsnoiseError("expected one or more [[target]] tables", path=str(p), field="target")
     return parse_targets(items, p)
+
+
+def targets_origin(path: str | Path) -> tuple[float, float, float] | None:
+    """The scanner position ``origin = "X,Y,Z"`` [m] of a targets file (``analyze --scene --origin``
+    records it: its planes are in the coordinates with the origin subtracted), or ``None``."""
+    from ..io.checks import parse_origin
+
+    p = Path(path)
+    o = read_toml(p, "the targets file").get("origin")
+    if o is None:
+        return None
+    if not isinstance(o, str):
+        raise TlsnoiseError(f'expected origin = "X,Y,Z" in metres, got {o!r}', path=str(p), field="origin")
+    try:
+        return tuple(float(v) for v in parse_origin(o))  # type: ignore[union-attr]
+    except TlsnoiseError as exc:
+        raise TlsnoiseError(exc.message, path=str(p), field="origin") from None
 
 
 def parse_targets(items: list[Any], path: Path, prefix: str = "") -> list[Any]:
@@ -365,12 +383,15 @@ def toml_string(text: str) -> str:
     return '"' + "".join(out) + '"'
 
 
-def targets_toml(specs: list[Any], folder: Path) -> str:
+def targets_toml(specs: list[Any], folder: Path, origin: Any = None) -> str:
     """The targets as a ``--targets`` file whose scan paths are relative to ``folder`` where they can
-    be (absolute otherwise)."""
+    be (absolute otherwise); ``origin``: the scanner position subtracted from the points (recorded:
+    the planes are in those coordinates)."""
     import os
 
     out = ["# written by tlsnoise analyze --scene: the planar patches it used (re-run with --targets)", ""]
+    if origin is not None:
+        out[1:1] = [f'origin = "{",".join(f"{float(v):.17g}" for v in origin)}"', ""]
     for t in specs:
         try:
             scan = os.path.relpath(Path(t.path).resolve(), Path(folder).resolve())
