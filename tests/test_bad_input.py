@@ -1353,3 +1353,15 @@ def test_the_scene_targets_file_records_the_origin(tmp_path, small):
         "analyze", "--targets", str(d / "targets.toml"), "--origin", "0,0,0", "--out", str(e), *common
     )
     expect_error(res, "targets.toml", "origin", "differs")
+
+
+def test_repeats_with_the_same_noise_are_refused(tmp_path):
+    """Item 21: two "repeats" with the same noise (one simulation, written with 6 and with 4
+    decimals) were not recognised; their contrasts held the rounding only."""
+    sim = simulate_panel(PanelScenario(preset="H", width=0.4, height=0.4, seed=1))
+    files = [write_simulation(sim, tmp_path / f"p{k}", precision=k)["ptx"] for k in (6, 4)]
+    res = run_cli(
+        *("analyze", *map(str, files), "--repeat", "--min-length", "64", "--out", str(tmp_path / "o"))
+    )
+    expect_error(res, "carry the same noise", "re-rounded", "give each scan once")
+    assert not (tmp_path / "o").exists()

@@ -92,12 +92,32 @@ def common_cells(misclosures: list[Any], names: tuple[str, ...] = ()) -> Repeats
     inten = None if mc0.intensity is None else np.asarray(mc0.intensity, float)[pos[0]]
     cols = np.asarray(mc0.cols, np.int64)[pos[0]]
     rows = np.asarray(mc0.rows, np.int64)[pos[0]]
+    _check_independent(np.array(W), who)
     steps = [mc.steps for mc in misclosures if getattr(mc, "steps", None) is not None]
     if not steps:
         raise TlsnoiseError("the repeats' misclosures carry no grid steps", field="repeat")
     return Repeats(
         cols, rows, np.array(W), np.mean(B, axis=0), inten, np.mean(steps, axis=0), tuple(names), overlap, mis
     )
+
+
+SAME_NOISE = 0.1  # contrasts' robust scale below this share of the misclosures': the same noise twice
+
+
+def _check_independent(W: NDArray[np.float64], who: list[str]) -> None:
+    """Repeats whose paired misclosures hardly differ carry the same noise (one scan written twice,
+    re-rounded): their contrasts would hold the rounding, not the noise."""
+    scale = lambda x: 1.4826 * float(np.median(np.abs(x - np.median(x))))  # noqa: E731
+    ref = scale(W[0])
+    for i in range(1, W.shape[0]):
+        c = scale((W[i] - W[0]) / math.sqrt(2.0))
+        if ref > 0 and c < SAME_NOISE * ref:
+            raise TlsnoiseError(
+                f"{who[i]} and {who[0]} carry the same noise (the scale of their difference is "
+                f"{100 * c / ref:.2g} % of their misclosures'): one scan written twice (re-rounded?), not "
+                "independent repeats; give each scan once",
+                field="repeat",
+            )
 
 
 MAX_TILT_RAD = math.radians(1.0)  # repeats' planes further apart than this are different targets
