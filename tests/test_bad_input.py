@@ -1365,3 +1365,28 @@ def test_repeats_with_the_same_noise_are_refused(tmp_path):
     )
     expect_error(res, "carry the same noise", "re-rounded", "give each scan once")
     assert not (tmp_path / "o").exists()
+
+
+def test_no_patch_found_says_why_and_what_to_relax(tmp_path):
+    """Item 25: a flat room with 3 mm noise: "no planar patch found" with no rejected candidate
+    listed and no setting to relax.  Now the message says why (no window locally planar) and names
+    --patch-window / --patch-variation, with which the patches are found."""
+    from tlsnoise.simulation import ChannelNoise
+    from tlsnoise.simulation.scene import SceneScenario, simulate_scene
+
+    noise = {
+        "r": ChannelNoise(3e-3, 0.0, 0.9),
+        "phi": ChannelNoise(1e-5, 0.0, 0.9),
+        "lam": ChannelNoise(1e-5, 0.0, 0.9),
+    }
+    sim = simulate_scene(SceneScenario("room", "H", (-10.0, 10.0), (80.0, 100.0), noise, seed=1))
+    p = tmp_path / "room.ptx"
+    write_ptx(p, sim.scan)
+    out = tmp_path / "o"
+    res = run_cli("analyze", str(p), "--scene", "--out", str(out), "--no-report")
+    expect_error(res, "no planar patch", "locally planar", "median surface variation", "--patch-window")
+    res = run_cli("analyze", str(p), "--out", str(out), "--patch-window", "31")
+    expect_error(res, "--patch-window", "with --scene")
+    assert not out.exists()
+    res = run_cli("preview", str(p), "--scene", "--patch-window", "31", "--out", str(tmp_path / "p.png"))
+    assert res.returncode == 0 and "1 planar patch(es)" in res.stdout, res.stdout + res.stderr

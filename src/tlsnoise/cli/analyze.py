@@ -9,7 +9,14 @@ from typing import Any
 
 from ..errors import TlsnoiseError
 from ..units import ARCSEC, MM
-from .options import add_analysis_options, analysis_kwargs, fmt, relative_se_text
+from .options import (
+    add_analysis_options,
+    add_patch_options,
+    analysis_kwargs,
+    fmt,
+    patch_options,
+    relative_se_text,
+)
 from .types import int_at_least
 
 HELP = "scan -> plane -> residual series per line -> noise model, figures and report"
@@ -49,6 +56,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="with --scene: the patches used at most (default 6), chosen by what each adds to the "
         "information of the source sigmas at the prior (the Cramer-Rao bound of tlsnoise plan)",
     )
+    add_patch_options(p)
     p.add_argument(
         "--repeat",
         action="store_true",
@@ -203,6 +211,7 @@ def run(args: argparse.Namespace) -> int:
 
     kw = analysis_kwargs(args)
     scene = scans = drawing = drawn = None
+    patches = patch_options(args)
     if not args.scene and "max_patches" in getattr(args, "given", {}):
         raise TlsnoiseError(
             "--max-patches chooses among the patches of --scene: give it with --scene", field="max_patches"
@@ -223,7 +232,7 @@ def run(args: argparse.Namespace) -> int:
         # checked before any work
         folder = output_folder(args.out, args.force, list(args.scan), namespace=SCENE_OUTPUTS)
         specs, scene, pictures, scans = scene_targets(
-            list(args.scan), args.scan_index, args.max_patches, kw["origin"], prior=kw.get("prior")
+            list(args.scan), args.scan_index, args.max_patches, kw["origin"], patches, kw.get("prior")
         )
         if not args.no_report:  # the scan's picture drawn beside the analysis (a forked process)
             from ..pipeline.executors import SideJob

@@ -272,6 +272,42 @@ def _box(text: str) -> tuple:
     return tuple(_pair(p, "box") for p in parts)
 
 
+def add_patch_options(p: argparse.ArgumentParser) -> None:
+    """How ``--scene`` finds planar patches: the local planarity test (noisy scans need a larger
+    window or a looser threshold)."""
+    p.add_argument(
+        "--patch-window",
+        type=int_at_least(3),
+        default=None,
+        help="with --scene: the window of the local planes, an odd number of cells (default 5; larger "
+        "for noisy scans)",
+    )
+    p.add_argument(
+        "--patch-variation",
+        type=positive_float,
+        default=None,
+        help="with --scene: the largest surface variation of a locally planar window (default 0.01)",
+    )
+
+
+def patch_options(args: argparse.Namespace) -> Any:
+    """The :class:`~tlsnoise.extraction.patches.PatchOptions` of the command line (``None``: the
+    defaults); refused without ``--scene``."""
+    given = [f"--patch-{k}" for k in ("window", "variation") if getattr(args, f"patch_{k}", None) is not None]
+    if not given:
+        return None
+    if not args.scene:
+        raise TlsnoiseError(
+            f"{', '.join(given)} tune the patch search of --scene: give it with --scene", field="scene"
+        )
+    from ..extraction.patches import PatchOptions
+
+    d = PatchOptions()
+    return PatchOptions(
+        window=args.patch_window or d.window, max_variation=args.patch_variation or d.max_variation
+    )
+
+
 def add_analysis_options(p: argparse.ArgumentParser) -> None:
     """The options of analyze (and of deform, which estimates a model from each epoch)."""
     add_region_options(p)

@@ -9,7 +9,14 @@ import argparse
 from pathlib import Path
 
 from ..errors import TlsnoiseError
-from .options import add_region_options, print_json, region_from_args, relative_se_text
+from .options import (
+    add_patch_options,
+    add_region_options,
+    patch_options,
+    print_json,
+    region_from_args,
+    relative_se_text,
+)
 from .types import int_at_least
 
 HELP = "a picture of the scan grid with the region and numbered candidate planes, and their region flags"
@@ -38,6 +45,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=6,
         help="with --scene: the patches analyze --scene would use at most (default 6)",
     )
+    add_patch_options(p)
     p.add_argument("--force", action="store_true", help="replace a picture tlsnoise did not write")
     p.add_argument("--json", action="store_true", help="print the candidates as JSON")
 
@@ -52,6 +60,7 @@ def run(args: argparse.Namespace) -> int:
         raise TlsnoiseError(
             "--max-patches chooses among the patches of --scene: give it with --scene", field="max_patches"
         )
+    patches = patch_options(args)
     out = Path(args.out)
     if out.suffix.lower() != ".png":
         raise TlsnoiseError("expected a picture file ending in .png", path=out, field="out")
@@ -66,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
             raise TlsnoiseError(
                 "--scene finds the patches itself: give no region options with it", field="scene"
             )
-        search = find_patches(scan)
+        search = find_patches(scan, patches)
         if search.patches:
             from ..extraction.target import PolarPrior
             from ..noise.sources.choice import choose_patches

@@ -133,6 +133,24 @@ class PatchSearch:
 
     patches: list[Patch]
     rejected: list[dict[str, Any]] = field(default_factory=list)
+    planar_share: float = math.nan  # of the cells with a local plane: those planar enough
+    median_variation: float = math.nan  # the local planes' median surface variation
+    options: PatchOptions | None = None  # the thresholds used
+
+    def why_none(self) -> str:
+        """What to change when no patch was found: the rejected candidates, or the local planarity
+        test that no cell passed, with the options that relax it."""
+        o = self.options or PatchOptions()
+        if self.rejected:
+            reasons = "; ".join(str(r.get("reason")) for r in self.rejected[:3])
+            more = f" and {len(self.rejected) - 3} more" if len(self.rejected) > 3 else ""
+            return f"{len(self.rejected)} candidate(s) rejected ({reasons}{more})"
+        return (
+            f"{100 * self.planar_share:.0f} % of the cells are locally planar (median surface variation "
+            f"{self.median_variation:.3g} in {o.window} x {o.window} windows, at most {o.max_variation:g} "
+            "taken as planar: the noise is large for the window); try a larger --patch-window (e.g. 21) "
+            "or --patch-variation"
+        )
 
 
 def local_planes(
@@ -293,7 +311,9 @@ def find_patches(
         for r in rejected:  # their points are those of the grid searched
             r["searched_every"] = k
     patches.sort(key=lambda p: -p.n_points)
-    return PatchSearch(patches, rejected)
+    share = float(planar.sum()) / max(int(ok.sum()), 1)
+    med = float(np.median(var[ok])) if ok.any() else math.nan
+    return PatchSearch(patches, rejected, share, med, o)
 
 
 class _Local:

@@ -259,6 +259,7 @@ def scene_patches(
                 )
     found = []
     rejected: list[dict[str, Any]] = []
+    why = []
     views = []
     scans = {}
     beside: list[Any] = []  # each scan's summary and picture, computed beside the search (forked)
@@ -275,9 +276,11 @@ def scene_patches(
             for r in search.rejected:
                 rejected.append({"scan": str(path), "chosen": False, **r})
             views.append((str(path), search.patches))
+            why.append(f"{Path(path).name}: {search.why_none()}")
         if not found:
             raise TlsnoiseError(
-                "no planar patch found in the scan(s): give the targets (--targets, or a region)",
+                f"no planar patch found in the scan(s) ({'; '.join(why)}); or give the targets (--targets, "
+                "or a region)",
                 field="scene",
             )
         found.sort(key=lambda x: -x[2].n_points)
