@@ -1390,3 +1390,28 @@ def test_no_patch_found_says_why_and_what_to_relax(tmp_path):
     assert not out.exists()
     res = run_cli("preview", str(p), "--scene", "--patch-window", "31", "--out", str(tmp_path / "p.png"))
     assert res.returncode == 0 and "1 planar patch(es)" in res.stdout, res.stdout + res.stderr
+
+
+def test_a_region_of_two_planes_is_warned_about(tmp_path):
+    """Item 5: a scan of a wall and the floor analysed as one plane gave numbers with exit 0 and
+    only a "multimodal" note hidden without --verbose; now a warning says that the region holds
+    more than one plane (half its points outliers of the plane kept), in the CLI and the API."""
+    import tlsnoise
+    from tlsnoise.simulation.scene import SceneScenario, simulate_scene
+
+    sim = simulate_scene(SceneScenario("room", "H", (-8.0, 8.0), (95.0, 125.0), seed=1))
+    p = tmp_path / "two.ptx"
+    write_ptx(p, sim.scan)
+    res = run_cli("analyze", str(p), "--out", str(tmp_path / "o"), "--quiet", "--no-report")
+    assert res.returncode == 0, res.stderr
+    line = next((ln for ln in res.stderr.splitlines() if "outliers of its plane" in ln), "")
+    assert line.startswith("tlsnoise: warning:") and "more than one plane" in line, res.stderr
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        tlsnoise.analyze(p)
+    assert any(
+        issubclass(w.category, tlsnoise.TlsnoiseWarning) and "more than one plane" in str(w.message)
+        for w in caught
+    ), [str(w.message) for w in caught]
