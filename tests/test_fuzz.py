@@ -286,6 +286,60 @@ def test_fuzz_model_schema_2_structure(where, key, value):
     _check(_use_model, json.dumps(doc, allow_nan=True).encode(), "_structure2.json")
 
 
+MODEL3 = {
+    **MODEL2,
+    "schema": "tlsnoise.model/3",
+    "time": {
+        "model": "continuous",
+        "samples_per_line": 19531.0,
+        "T_line_s": 1 / 14,
+        "T_line_source": "preset",
+        "chosen_by": "given (time_model)",
+    },
+    "surface": {
+        "sigma_m": 2e-4,
+        "se_sigma_m": 2e-5,
+        "length_m": 0.05,
+        "detected": True,
+        "n_repeats": 2,
+        "n_cells": 1000,
+        "note": "a repeatable surface",
+    },
+}
+KEYS3 = {
+    "time": ["model", "samples_per_line", "T_line_s", "T_line_source", "chosen_by", "adequacy"],
+    "surface": [
+        "sigma_m",
+        "se_sigma_m",
+        "length_m",
+        "detected",
+        "n_repeats",
+        "n_cells",
+        "note",
+        "covariogram",
+    ],
+}
+
+
+def _use_model3(p: Path) -> None:
+    """What vcm --lines and adjust use of schema 3: the time model across lines, the surface."""
+    m = load_stochastic_model(str(p), need=("r", "phi", "lam"), command="adjust")
+    parameter_distribution(m)
+    m.dense_lines(4, 2)
+    if m.surface is not None:
+        assert np.isfinite(m.surface.sigma**2 * np.exp(-1.0 / (2 * m.surface.length**2)))
+
+
+@FUZZ
+@given(st.sampled_from(["time", "surface"]), st.data(), JSON | st.floats(min_value=-1e300, max_value=1e300))
+def test_fuzz_model_schema_3_time_and_surface(entry, data, value):
+    """Issue 40 items 11, 17, 24: every field of schema 3's time and surface entries, any JSON value:
+    only TlsnoiseError escapes (a string sigma_m was a ValueError traceback in vcm, adjust, deform)."""
+    doc = json.loads(json.dumps(MODEL3))
+    doc[entry][data.draw(st.sampled_from(KEYS3[entry]))] = value
+    _check(_use_model3, json.dumps(doc, allow_nan=True).encode(), "_structure3.json")
+
+
 def test_valid_files_read():
     m = load_stochastic_model(str(_write("ok2.json", VALID["model2"])), need=("r", "phi", "lam"))
     assert parameter_distribution(m).names == tuple(NAMES2)
@@ -295,6 +349,7 @@ def test_valid_files_read():
     assert read_scans(_write("ok.csv", VALID["csv"]))[0].n_valid == 11
     assert set(read_series(_write("ok_s.csv", VALID["series"]))) == {"r", "phi", "lam"}
     assert load_model(_write("ok.json", VALID["model"]))["channels"]["r"]["R"] == 0.5
+    _use_model3(_write("ok3.json", json.dumps(MODEL3).encode()))
 
 
 def _write(name: str, data: bytes) -> Path:
