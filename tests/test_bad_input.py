@@ -1335,20 +1335,25 @@ def test_scene_on_a_ptx_counts_the_grid_against_the_budget(tmp_path):
     assert not (tmp_path / "o").exists()
 
 
-def test_the_scene_targets_file_records_the_origin(tmp_path, small):
-    """Item 9 (the origin): targets.toml of analyze --scene --origin X did not record the origin, so
-    that its re-run found "no valid point" (the planes are in the coordinates with X subtracted)."""
-    paths, _, _ = small
-    common = ("--quiet", "--no-report", "--min-length", "32")
+def test_the_scene_targets_file_records_the_origin(tmp_path):
+    """Item 9: targets.toml of analyze --scene --origin X did not record the origin, so that its
+    re-run found "no valid point" (the planes are in the coordinates with X subtracted); and the scene
+    run dropped the PTX's intensities, which the re-run (read whole with --origin) kept: 1 range
+    model tried against 2, other numbers."""
+    ptx = tmp_path / "ri"
+    res = run_cli("simulate", "--out", str(ptx), "--yaw", "40", "--range-intensity", "0.5", "--seed", "3")
+    assert res.returncode == 0, res.stderr
+    common = ("--quiet", "--no-report")
     d = tmp_path / "D"
-    res = run_cli("analyze", str(paths["ptx"]), "--scene", "--origin", "0.01,0,0", "--out", str(d), *common)
+    res = run_cli("analyze", f"{ptx}.ptx", "--scene", "--origin", "0.01,0,0", "--out", str(d), *common)
     assert res.returncode == 0, res.stderr
     assert 'origin = "0.01,0,0"' in (d / "targets.toml").read_text()
     e = tmp_path / "E"
     res = run_cli("analyze", "--targets", str(d / "targets.toml"), "--out", str(e), *common)
     assert res.returncode == 0, res.stderr
-    first, again = (json.loads((f / "model.json").read_text())["sources"]["r"] for f in (d, e))
-    assert again["sigma"] == pytest.approx(first["sigma"], rel=1e-6)
+    first, again = (json.loads((f / "result.json").read_text())["sources"] for f in (d, e))
+    assert [c["range_model"] for c in first["comparison"]] == [c["range_model"] for c in again["comparison"]]
+    assert again["sources"]["r"]["sigma"] == pytest.approx(first["sources"]["r"]["sigma"], rel=1e-6)
     res = run_cli(
         "analyze", "--targets", str(d / "targets.toml"), "--origin", "0,0,0", "--out", str(e), *common
     )

@@ -520,7 +520,7 @@ def analyze_targets(
     # targets of one PTX scan in one pass over the file
     say("read")
     held = scans if scans is not None else {}
-    shared = _in_memory(targets, held, kw.get("seed", 0)) if held else {}
+    shared = _in_memory(targets, held, kw.get("seed", 0), origin) if held else {}
     shared.update(_streamed_together(targets, origin, skip=shared))
     held.clear()  # the scans are read: their memory goes before the fits
     read = []
@@ -698,7 +698,7 @@ class HeldScan:
 
 
 def _in_memory(
-    targets: list[TargetSpec], scans: dict[tuple[str, int], HeldScan], seed: int
+    targets: list[TargetSpec], scans: dict[tuple[str, int], HeldScan], seed: int, origin: Any = None
 ) -> dict[int, Any]:
     """The points of the targets whose scan is held in memory (``analyze --scene`` read it to find
     the patches): ``{target index: (points, summary, meta) or None}``, the summary computed once per
@@ -719,9 +719,9 @@ def _in_memory(
             out[i] = None
             continue
         pts = Points.from_mask(scan, mask)
-        if detect_format(t.path) == "ptx":
-            # as the PTX file is streamed when these targets are given with --targets (the streamed
-            # points carry no intensities): the same targets give the same numbers either way
+        if detect_format(t.path) == "ptx" and origin is None:
+            # as the PTX is streamed when these targets are given with --targets (without --origin; the
+            # streamed points carry no intensities): the same targets give the same numbers either way
             pts = Points(pts.shape, pts.cols, pts.rows, pts.xyz)
         out[i] = (pts, dict(info[key]), scan.meta)
     return out
