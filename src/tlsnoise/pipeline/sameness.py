@@ -42,13 +42,14 @@ def same_points(a: NDArray[np.float64], b: NDArray[np.float64], tol: float = SAM
     return float(np.count_nonzero(np.isfinite(d))) / sample.shape[0]
 
 
-def same_points_message(what_a: str, what_b: str, share: float) -> str:
-    """The error line of two sets of points that are one."""
+def same_points_message(what_a: str, what_b: str, share: float, files: str = "") -> str:
+    """The error line of two sets of points that are one (the remedy before the files, which may be
+    long: the line is cut at 400 characters)."""
     return (
-        f"{what_a} and {what_b} hold the same points ({100 * share:.0f} % of the points looked up lie "
-        f"within {1e3 * SAME_POINT_TOL:g} mm of each other: one scan in two files, e.g. a PTX and its NPZ): "
-        "each would count twice and the standard errors shrink as if there were twice the data; give each "
-        "scan once"
+        f"{what_a} and {what_b} hold the same points ({100 * share:.0f} % of those looked up lie "
+        f"within {1e3 * SAME_POINT_TOL:g} mm of each other: one scan in two files, e.g. a PTX and its "
+        "NPZ): give each scan once (each point would count twice, the standard errors shrink as if "
+        f"there were twice the data){files}"
     )
 
 
@@ -119,7 +120,7 @@ def _check_no_shared_points(targets: list[TargetSpec], names: list[str], points:
             if share > SAME_SHARE:
                 raise TlsnoiseError(
                     same_points_message(
-                        f"targets '{names[j]}' ({targets[j].path})", f"'{names[i]}' ({t.path})", share
+                        f"targets '{names[j]}'", f"'{names[i]}'", share, f"; {targets[j].path}, {t.path}"
                     ),
                     field="targets",
                 )
