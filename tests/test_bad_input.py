@@ -1420,3 +1420,18 @@ def test_a_region_of_two_planes_is_warned_about(tmp_path):
         issubclass(w.category, tlsnoise.TlsnoiseWarning) and "more than one plane" in str(w.message)
         for w in caught
     ), [str(w.message) for w in caught]
+
+
+def test_repeat_on_disjoint_regions_is_an_error(tmp_path, third):
+    """Item 2 (--repeat): two disjoint regions given as repeats ended as exit 0 with a model of
+    priors ("no source fit" on stdout); the guide promises an error."""
+    scan = third[0]
+    t = tmp_path / "t.toml"
+    t.write_text(
+        f'[[target]]\nscan = "{scan}"\ncols = "0:60"\n[[target]]\nscan = "{scan}"\ncols = "80:140"\n'
+    )
+    res = run_cli(
+        "analyze", "--targets", str(t), "--repeat", "--out", str(tmp_path / "o"), "--min-length", "64"
+    )
+    expect_error(res, "no source fit", "repeat", "not repeated scans", "--allow-partial")
+    assert not (tmp_path / "o").exists()
