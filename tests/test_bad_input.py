@@ -575,7 +575,8 @@ def test_plan_never_replaces_a_file_and_refuses_what_it_cannot_plan(tmp_path):
         (["--range-incidence", "1e6"], "--range-incidence"),
         (["--sigma-range", "1e300"], "--sigma-range"),
         (["--sigma-angle", "1e-300"], "--sigma-phi"),
-        (["--f-laser", "1e300"], "grid cells"),
+        (["--f-laser", "1e300"], "[1, 1e+08] Hz"),
+        (["--f-laser", "1e8", "--target=20,30,30,0,0"], "grid cells"),
         (["--target=1e-9,0.5,0.5,0,0"], "within 10 % of the scanner"),
         (["--target=0.5,5,5,0,0"], "within 10 % of the scanner"),
     ]
@@ -615,7 +616,7 @@ def test_targets_file_refuses_unknown_tables_fifos_and_non_booleans(tmp_path, th
 @pytest.mark.parametrize(
     ("setting", "needle"),
     [
-        ("f_laser = inf", "positive frequency"),
+        ("f_laser = inf", "laser measuring frequency in [1, 1e+08] Hz"),
         ('preset = "H"\n[setting.options]\nmin-length = 64\nmin_length = 32', "given twice"),
     ],
 )
@@ -873,3 +874,564 @@ def test_shared_cells_are_counted_and_named(tmp_path):
     with pytest.raises(TlsnoiseError) as e:
         _check_no_shared_points(specs, ["a", "b", "c"], [pts(0, 10), pts(10, 20), pts(15, 30, 5, 10)])
     assert "'b' and 'c' share 25 points" in e.value.message  # cols 15-19 x rows 5-9
+
+
+# ------------------------------------------------------------------ the fourth catalogue (issue 40)
+SURFACE = {"sigma_m": 2e-4, "se_sigma_m": 2e-5, "length_m": 0.05, "detected": True, "n_repeats": 3}
+
+
+@pytest.mark.parametrize(
+    ("surface", "time_entry", "needles"),
+    [
+        ({"sigma_m": 1e10}, None, ("surface.sigma_m", "<= 1")),
+        ({"sigma_m": -1e-4}, None, ("surface.sigma_m", ">= 0")),
+        ({"length_m": 1e-300}, None, ("surface.length_m", ">= 1e-06")),
+        ({"length_m": 0}, None, ("surface.length_m", ">= 1e-06")),
+        ({"length_m": None}, None, ("surface.length_m", "finite number")),
+        ({"sigma_m": "0.2 mm"}, None, ("surface.sigma_m", "finite number")),
+        ({"sigma_m": True}, None, ("surface.sigma_m", "finite number")),
+        ({"detected": "yes"}, None, ("surface.detected", "true or false")),
+        ({"n_repeats": 2.5}, None, ("surface.n_repeats", "integer")),
+        ({"se_sigma_m": -1.0}, None, ("surface.se_sigma_m", ">= 0")),
+        ([1, 2], None, ("surface", "object or null")),
+        (None, {"model": "continuous", "samples_per_line": 1e300}, ("time.samples_per_line", "1000000000")),
+        (None, {"model": "continuous", "samples_per_line": "many"}, ("time.samples_per_line", "finite")),
+        (None, {"model": "lines_independent", "T_line_s": 1e300}, ("time.T_line_s", "<=")),
+        (None, {"model": "lines_independent", "T_line_source": 5}, ("time.T_line_source", "string")),
+    ],
+)
+def test_model_surface_and_time_fields_are_validated(tmp_path, third, surface, time_entry, needles):
+    """Items 11, 17, 24: every field of model.json's ``surface`` and ``time`` is checked on load (type,
+    finite, range) and named: sigma_m = 1e10 gave sd(d) = 2e12 mm, length_m = 1e-300 nan, a string a
+    ValueError traceback in vcm, adjust and deform; samples_per_line = 1e300 passed."""
+    h, _, model = third
+    doc = json.loads(Path(model).read_text())
+    if surface is not None:
+        doc["surface"] = {**SURFACE, **surface} if isinstance(surface, dict) else surface
+    if time_entry is not None:
+        doc["time"] = {**doc["time"], **time_entry}
+    p = tmp_path / "m.json"
+    p.write_text(json.dumps(doc))
+    out = tmp_path / "v.npz"
+    expect_error(run_cli("vcm", str(p), "--n", "10", "--out", str(out)), str(p), *needles)
+    assert not out.exists()
+    if isinstance(surface, dict) and isinstance(next(iter(surface.values())), str):
+        for cmd in (["deform", str(h), str(h)], ["adjust", str(h)]):
+            expect_error(run_cli(*cmd, "--model", str(p)), str(p), *needles)
+
+
+def test_a_valid_surface_entry_still_loads(tmp_path, third):
+    """The bounds of the surface and time entries leave a real model's values alone."""
+    doc = json.loads(Path(third[2]).read_text())
+    doc["surface"] = dict(SURFACE, covariogram=[], note="a repeatable surface")
+    p = tmp_path / "m.json"
+    p.write_text(json.dumps(doc))
+    res = run_cli("vcm", str(p), "--n", "10", "--out", str(tmp_path / "v.npz"))
+    assert res.returncode == 0, res.stderr
+
+
+def continuous_model(tmp_path: Path, model: Path, samples_per_line: float) -> Path:
+    """``model`` with flicker continuous in time, ``samples_per_line`` samples per line period."""
+    doc = json.loads(Path(model).read_text())
+    doc["time"] = {**doc["time"], "model": "continuous", "samples_per_line": samples_per_line}
+    for c in ("r", "phi", "lam"):
+        doc["sources"][c].update(R=0.5, H=0.9)
+    p = tmp_path / "continuous.json"
+    p.write_text(json.dumps(doc))
+    return p
+
+
+def test_vcm_lines_shorter_than_n_are_refused(tmp_path, third):
+    """Item 10: a line period of 500 samples with --n 1000 made lines overlap in time (exit 0)."""
+    p = continuous_model(tmp_path, third[2], 500.0)
+    out = tmp_path / "v.npz"
+    for extra in ([], ["--structured"]):
+        expect_error(
+            run_cli("vcm", str(p), "--n", "1000", "--lines", "3", "--out", str(out), *extra),
+            str(p),
+            "'n'",
+            "500 samples",
+            "overlap",
+        )
+    assert not out.exists()
+    res = run_cli("vcm", str(p), "--n", "500", "--lines", "3", "--out", str(out))
+    assert res.returncode == 0, res.stderr
+    from tlsnoise.errors import TlsnoiseError
+    from tlsnoise.model.schema import load_model
+    from tlsnoise.model.stochastic import StochasticModel
+
+    with pytest.raises(TlsnoiseError, match="overlap"):
+        StochasticModel.from_dict(load_model(p)).dense_lines(501, 2)
+
+
+def test_vcm_lines_count_the_across_line_arrays(tmp_path, third):
+    """Item 15: --max-memory 10M with --n 2001 --lines 200 wrote 57 MB of across-line generators
+    after checking only the first columns (288 kB)."""
+    p = continuous_model(tmp_path, third[2], 5000.0)
+    out = tmp_path / "v.npz"
+    expect_error(
+        run_cli("--max-memory", "10M", "vcm", str(p), "--n", "2001", "--lines", "200", "--out", str(out)),
+        "memory budget",
+        "--lines",
+    )
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("period", ["1e-6", "0.0005"])
+def test_a_line_period_shorter_than_a_line_is_refused(tmp_path, panel, period):
+    """Item 8: --line-period 1e-6 (0.27 samples per line) was silently "unknown" and 0.0005 s (137
+    samples for 316 rows) ended as a model of priors with exit 0; both are refused with the remedy."""
+    res, out = analyze(tmp_path, panel[0], "--line-period", period)
+    expect_error(res, str(panel[0]), "line_period", "rows", "one mirror revolution", "--line-period out")
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ("simulate", "--out", "S", "--f-laser", "1e-300"),
+        ("simulate", "--out", "S", "--f-laser", "1e300"),
+        ("analyze", "SCAN", "--out", "O", "--f-laser", "1e-300"),
+        ("analyze", "SCAN", "--out", "O", "--f-laser", "1e300"),
+        ("plan", "--target=20,0.5,0.5,0,0", "--f-laser", "0.5"),
+        ("series", "SCAN", "--f-laser", "2e8"),
+    ],
+)
+def test_implausible_laser_frequencies_are_refused(tmp_path, panel, args):
+    """Item 12: --f-laser 1e-300 gave a line period of 1e304 s, 1e300 numbers of 300 digits."""
+    subst = {"S": str(tmp_path / "s"), "SCAN": str(panel[0]), "O": str(tmp_path / "o")}
+    expect_error(run_cli(*[subst.get(a, a) for a in args]), "--f-laser", "[1, 1e+08] Hz")
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+def test_laser_frequency_bounds_in_the_library_and_campaigns(tmp_path, third):
+    """Item 12 (and 18): the same bounds in AnalysisOptions and a campaign's f_laser; True is no
+    frequency."""
+    from tlsnoise.errors import TlsnoiseError
+    from tlsnoise.pipeline.options import AnalysisOptions
+
+    for bad in (1e-300, 1e300, True):
+        with pytest.raises(TlsnoiseError, match=r"f_laser.*\[1, 1e\+08\] Hz"):
+            AnalysisOptions(f_laser=bad)
+    c = tmp_path / "c.toml"
+    c.write_text(f'[[setting]]\nname = "a"\nf_laser = 1e-300\nscans = ["{third[0]}"]\n')
+    expect_error(run_cli("campaign", str(c), "--out", str(tmp_path / "K")), str(c), "f_laser", "1e+08")
+
+
+def test_simulate_refuses_a_scan_without_points(tmp_path):
+    """Item 12: simulate --f-laser 1 wrote a PTX of 0 points with exit 0."""
+    res = run_cli("simulate", "--out", str(tmp_path / "s"), "--f-laser", "1")
+    expect_error(res, "--f-laser", "no point falls on the panel")
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+def test_constant_las_time_stamps_are_not_taken_as_times(tmp_path):
+    """Item 12: a LAS whose gps_time is one value was "file time stamps" with a span of 0 s."""
+    laspy = pytest.importorskip("laspy")
+    sim = simulate_panel(PanelScenario(preset="H", width=0.2, height=0.2, seed=4))
+    col, row = np.nonzero(sim.scan.valid)
+    hdr = laspy.LasHeader(point_format=1, version="1.4")
+    hdr.scales, hdr.offsets = np.array([1e-6] * 3), np.zeros(3)
+    las = laspy.LasData(hdr)
+    las.x, las.y, las.z = sim.scan.xyz[col, row].T
+    las.gps_time = np.full(col.size, 1234.5)
+    p = tmp_path / "const.las"
+    las.write(str(p))
+    res = run_cli("info", str(p), "--json")
+    assert res.returncode == 0, res.stderr
+    s = json.loads(res.stdout)["scans"][0]
+    assert s["time_source"] != "time stamps", s
+    assert any("gps_time is the same" in n for n in s["notes"]), s["notes"]
+
+
+@pytest.mark.parametrize(
+    ("args", "needles"),
+    [
+        (("analyze", "SCAN", "--out", "O", "--max-patches", "3"), ("max_patches", "with --scene")),
+        (("preview", "SCAN", "--out", "O.png", "--max-patches", "6"), ("max_patches", "with --scene")),
+        (("simulate", "--out", "S", "--window", "-5:5,80:100"), ("window", "with --scene")),
+        (("simulate", "--out", "S", "--window=5:9,80:100"), ("window", "with --scene")),
+        (("simulate", "--out", "S", "--scene", "room", "--rho", "0.5"), ("simulate --scene", "--rho")),
+        (("simulate", "--out", "S", "--scene", "room", "--range-intensity", "1"), ("--range-intensity",)),
+        (("simulate", "--out", "S", "--scene", "room", "--time", "continuous"), ("--time",)),
+        (("simulate", "--out", "S", "--scene", "room", "--surface", "0.1,20"), ("--surface",)),
+        (("simulate", "--out", "S", "--scene", "room", "--f-laser", "50000"), ("--f-laser",)),
+        (("simulate", "--out", "S", "--scene", "room", "--width", "0.5", "--yaw", "3"), ("--width, --yaw",)),
+    ],
+)
+def test_options_a_command_does_not_use_are_refused(tmp_path, small, args, needles):
+    """Items 6 and 26: --max-patches and --window without --scene, and simulate --scene's panel and
+    time options, were accepted and ignored (simulate --scene wrote byte-identical files)."""
+    paths, _, _ = small
+    subst = {"S": str(tmp_path / "s"), "SCAN": str(paths["ptx"]), "O": str(tmp_path / "o")}
+    subst["O.png"] = str(tmp_path / "o.png")
+    expect_error(run_cli(*[subst.get(a, a) for a in args]), *needles)
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+def test_scene_memory_remedy_names_its_own_options(tmp_path):
+    """Item 23: simulate --scene's memory refusal suggested --lam, --phi (it has --window)."""
+    line = expect_error(
+        run_cli("--max-memory", "1M", "simulate", "--scene", "hall", "--out", str(tmp_path / "h")),
+        "memory budget",
+        "--window",
+        "--preset",
+    )
+    assert "--lam" not in line
+
+
+def test_an_all_zero_scan_names_its_file(tmp_path):
+    """Item 22: an all-zero scan gave "field 'region': ... no valid point" without the file."""
+    p = ptx(tmp_path, [*HEADER, *(["0 0 0 0.5"] * 4)])
+    expect_error(
+        run_cli("analyze", str(p), "--out", str(tmp_path / "o")), str(p), "scan holds no valid point"
+    )
+    assert not (tmp_path / "o").exists()
+
+
+def test_scene_of_the_same_scan_twice_is_refused_as_the_same_points(tmp_path, small):
+    """Item 20: analyze X X --scene was refused as "the region holds no valid point"."""
+    paths, _, _ = small
+    copy = tmp_path / "copy.ptx"
+    copy.write_bytes(paths["ptx"].read_bytes())
+    for other in (paths["ptx"], copy):
+        res = run_cli("analyze", str(paths["ptx"]), str(other), "--scene", "--out", str(tmp_path / "o"))
+        expect_error(res, "same points", "give each scan once")
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_preset_of_another_angular_step_is_warned_about(tmp_path, third):
+    """Item 7: --preset SH on an H scan (f_laser doubled, 19531 samples per line for a grid of
+    9766) was accepted without a word; the matching preset gives no such warning."""
+    args = ("--out", str(tmp_path / "o"), "--no-report", "--min-length", "64")
+    res = run_cli("analyze", str(third[0]), "--preset", "SH", *args)
+    assert res.returncode == 0, res.stderr
+    line = next((ln for ln in res.stderr.splitlines() if "--preset SH" in ln), "")
+    assert line.startswith("tlsnoise: warning:") and "preset H's" in line and "2 times" in line, res.stderr
+    res = run_cli("analyze", str(third[0]), "--preset", "H", *args)
+    assert res.returncode == 0 and "--preset" not in res.stderr, res.stderr
+
+
+def test_a_source_fit_that_cannot_run_is_an_error_unless_partial_is_asked_for(tmp_path, third):
+    """Item 2: an error inside the source fit (here the continuous time model on a target of too few
+    lines) gave exit 0 and a model whose every source held its white prior; deform then judged with
+    it.  Now: exit 2 naming the cause and --allow-partial, nothing written; with --allow-partial the
+    model is written and vcm and adjust warn on it; the Python API raises SourceFitError."""
+    scan = third[0]
+    bad = ("--cols", "0:6", "--time-model", "continuous", "--min-length", "64")
+    res, out = analyze(tmp_path, scan, *bad)
+    expect_error(res, "no source fit", "time_model", "at least 10 lines", "--allow-partial")
+    assert not out.exists()
+    res, out = analyze(tmp_path, scan, *bad, "--allow-partial", "--no-report")
+    assert res.returncode == 0, res.stderr
+    model = out / "model.json"
+    for cmd in (["vcm", str(model), "--n", "10", "--out", str(tmp_path / "v.npz")], ["adjust", str(scan)]):
+        res = run_cli(*cmd, *(["--model", str(model)] if cmd[0] == "adjust" else []))
+        assert res.returncode == 0, res.stderr
+        assert "tlsnoise: warning:" in res.stderr and "every source holds its prior" in res.stderr, res.stderr
+    import tlsnoise
+    from tlsnoise.errors import TlsnoiseError
+    from tlsnoise.extraction.roi import Region
+    from tlsnoise.pipeline.partial import SourceFitError
+
+    assert issubclass(SourceFitError, TlsnoiseError)
+    kw = {"region": Region(cols=(0, 6)), "time_model": "continuous", "min_length": 64}
+    with pytest.raises(SourceFitError, match="allow_partial"):
+        tlsnoise.analyze(scan, **kw)
+    assert tlsnoise.analyze(scan, allow_partial=True, **kw).sources is None
+    # deform's models of its epochs (estimate_model) alike
+    from tlsnoise.io import read_scan
+    from tlsnoise.pipeline.analysis import estimate_model
+
+    s = read_scan(scan)
+    kw = {"region": Region(cols=(0, 6)), "time_model": "continuous", "min_length": 64}
+    with pytest.raises(SourceFitError, match="allow-partial"):
+        estimate_model(s, str(scan), **kw)
+    with pytest.warns(tlsnoise.TlsnoiseWarning, match="every source holds its prior"):
+        estimate_model(s, str(scan), allow_partial=True, **kw)
+
+
+def test_the_python_api_checks_its_arguments_at_the_front_door(third):
+    """Item 18: wrong argument types raised from deep inside (a string region, cols='0:50', float
+    rows, a string prior) or were accepted (a box of two pairs, f_laser=True); a bytes path was "no
+    such file".  Each is a TlsnoiseError naming the field, before any file is read."""
+    import tlsnoise
+    from tlsnoise.errors import TlsnoiseError
+    from tlsnoise.extraction.roi import Region
+    from tlsnoise.pipeline.analysis import TargetSpec
+    from tlsnoise.pipeline.options import AnalysisOptions
+
+    scan = str(third[0])
+    prior = {"range_a_m": "0.3", "range_b": 0.0, "phi_rad": 1e-5, "lam_rad": 1e-5}
+    cases = [
+        (lambda: tlsnoise.analyze(scan, options="SH"), "options"),
+        (lambda: tlsnoise.analyze(scan, options={"min_lenght": 64}), "min_lenght"),
+        (lambda: tlsnoise.analyze(scan, region="0:10"), "region"),
+        (lambda: tlsnoise.analyze(3.5), "scans"),
+        (lambda: Region(cols="0:50"), "cols"),
+        (lambda: Region(rows=(0.5, 50.5)), "rows"),
+        (lambda: Region(box=((0, 1), (0, 1))), "box"),
+        (lambda: Region(lam=("a", "b")), "lam"),
+        (lambda: Region(auto_plane="yes"), "auto_plane"),
+        (lambda: TargetSpec(scan, "cols=0:10"), "region"),
+        (lambda: TargetSpec(scan, None, -1), "scan_index"),
+        (lambda: AnalysisOptions.from_dict({"prior": prior}), "prior.range_a"),
+        (lambda: AnalysisOptions(prior="0.3 mm"), "prior"),
+        (lambda: AnalysisOptions(f_laser=True), "f_laser"),
+        (lambda: AnalysisOptions(chunk_lines=True), "chunk_lines"),
+    ]
+    for call, field in cases:
+        with pytest.raises(TlsnoiseError) as e:
+            call()
+        assert e.value.field == field, (field, e.value)
+    # what is well-typed still works: lists and NumPy integers for windows, a bytes path, a dict
+    assert Region(cols=[np.int64(0), 50]).cols == (0, 50)
+    res = tlsnoise.analyze(os.fsencode(scan), options={"min_length": 64})
+    assert res.sources is not None
+
+
+def write_e57_with_time(path: Path, data: dict) -> None:
+    """A structured E57 with the fields of ``data`` (pye57's writer has no timeStamp): libE57 direct."""
+    import uuid
+
+    pye57 = pytest.importorskip("pye57")
+    from pye57 import libe57
+
+    e = pye57.E57(str(path), mode="w")
+    img = e.image_file
+    scan = libe57.StructureNode(img)
+    scan.set("guid", libe57.StringNode(img, f"{{{uuid.uuid4()}}}"))
+    proto = libe57.StructureNode(img)
+    arrays = {}
+    for name, v in data.items():
+        v = np.asarray(v)
+        lo, hi = v.min().item(), v.max().item()
+        if name in ("rowIndex", "columnIndex"):
+            proto.set(name, libe57.IntegerNode(img, 0, 0, int(hi)))
+        else:
+            proto.set(name, libe57.FloatNode(img, float(lo), libe57.E57_DOUBLE, float(lo), float(hi)))
+        arrays[name] = np.ascontiguousarray(v, np.float64)
+    points = libe57.CompressedVectorNode(img, proto, libe57.VectorNode(img, True))
+    scan.set("points", points)
+    e.data3d.append(scan)
+    bufs = libe57.VectorSourceDestBuffer()
+    for name, arr in arrays.items():
+        bufs.append(libe57.SourceDestBuffer(img, name, arr, arr.size, True, True))
+    w = points.writer(bufs)
+    w.write(len(data["cartesianX"]))
+    w.close()
+    e.close()
+
+
+def test_e57_time_stamps_are_read(tmp_path):
+    """Item 4: E57 timeStamp was never read (pye57's fields lack it): a scan stamped at 1 s per line
+    was timed from the preset (1/14 s per line) without a note."""
+    sim = simulate_panel(PanelScenario(preset="H", width=0.2, height=0.2, seed=4))
+    col, row = np.nonzero(sim.scan.valid)
+    xyz = sim.scan.xyz[col, row]
+    p = tmp_path / "stamped.e57"
+    write_e57_with_time(
+        p,
+        {
+            "cartesianX": xyz[:, 0],
+            "cartesianY": xyz[:, 1],
+            "cartesianZ": xyz[:, 2],
+            "rowIndex": row,
+            "columnIndex": col,
+            "timeStamp": col * 1.0 + row / 136719.0,  # 1 s per line
+        },
+    )
+    res = run_cli("info", str(p), "--json")
+    assert res.returncode == 0, res.stderr
+    s = json.loads(res.stdout)["scans"][0]
+    assert s["time_source"] == "time stamps", s
+    span = col.max() - col.min() + (row[col == col.max()].max() - row[col == col.min()].min()) / 136719.0
+    assert s["time_span_s"] == pytest.approx(span, rel=1e-6)
+    from tlsnoise.io import read_scan
+    from tlsnoise.pipeline.analysis import scan_timing
+
+    scan = read_scan(p)
+    t = scan_timing(136719.0, {"vertical_step_rad": None}, scan.meta, None, {})
+    assert (t.source, t.T_line_s) == ("time_stamps", pytest.approx(1.0))
+
+
+def test_the_same_points_in_two_formats_are_refused(tmp_path, small):
+    """Item 3: a PTX and its NPZ (simulate writes both; the NPZ's grid is numbered otherwise) were two
+    targets: 4 targets instead of 2 with --scene and an SE smaller by sqrt(2); only byte-identical
+    files were caught.  Independent scans of the same panel are not the same points."""
+    from tlsnoise.pipeline.sameness import same_points
+
+    paths, _, sim = small
+    for extra in ([], ["--scene"]):
+        res = run_cli(
+            "analyze",
+            str(paths["ptx"]),
+            str(paths["npz"]),
+            *extra,
+            "--out",
+            str(tmp_path / "o"),
+            "--quiet",
+            "--min-length",
+            "32",
+            "--no-report",
+        )
+        expect_error(res, "hold the same points", "give each scan once")
+    assert not (tmp_path / "o").exists()
+    other = simulate_panel(PanelScenario(preset="H", width=0.15, height=0.15, seed=3))
+    a, b = (s.scan.xyz[s.scan.valid] for s in (sim, other))
+    assert same_points(a, b) < 0.3 and same_points(a, np.round(a, 6)[::-1]) == 1.0
+
+
+def test_repeats_are_paired_by_direction_and_other_targets_refused(tmp_path):
+    """Item 1: --repeat paired cells by grid index: a panel yawed 40 deg as the "repeat" gave range
+    0.57 mm (truth 0.3) with exit 0; a repeat whose first 25 columns were cut (the same directions,
+    other column numbers) gave 0.65 mm (the aligned repeat 0.30) on a target with a surface.  Now
+    the cells are paired by direction, the overlap reported, and a different plane is refused."""
+    from tlsnoise.pipeline.analysis import TargetSpec, analyze_targets
+
+    # a repeatable surface (sd 0.2 mm, correlation length 30 mm): pairing the wrong cells leaves it in
+    # the contrasts (0.82 mm for the cut repeat before)
+    sc = {"preset": "H", "width": 0.4, "height": 0.4, "surface_sigma": 0.2e-3, "surface_length": 0.03}
+    a = simulate_panel(PanelScenario(seed=1, **sc)).scan
+    b = simulate_panel(PanelScenario(seed=2, **sc)).scan
+    yawed = simulate_panel(PanelScenario(seed=2, yaw=np.radians(40.0), **sc)).scan
+    files = {}
+    for name, s in (("a", a), ("b", b), ("cut", b.subset(cols=slice(25, None))), ("yawed", yawed)):
+        files[name] = tmp_path / f"{name}.ptx"
+        write_ptx(files[name], s)
+    res = run_cli(
+        "analyze",
+        str(files["a"]),
+        str(files["yawed"]),
+        "--repeat",
+        "--out",
+        str(tmp_path / "o"),
+        "--min-length",
+        "64",
+    )
+    expect_error(res, "yawed.ptx", "plane lies 39.99 deg", "not repeated scans of one unmoved target")
+    assert not (tmp_path / "o").exists()
+    sig = {}
+    for other in ("b", "cut"):
+        res = analyze_targets(
+            [TargetSpec(str(files["a"])), TargetSpec(str(files[other]))], repeat=True, min_length=64
+        )
+        sig[other] = res.sources.params["r"]["sigma"]
+        assert "paired by direction" in res.sources.surface["note"]
+    assert sig["b"] == pytest.approx(0.3e-3, rel=0.1)
+    assert sig["cut"] == pytest.approx(sig["b"], rel=0.05)
+
+
+def test_scene_on_a_ptx_counts_the_grid_against_the_budget(tmp_path):
+    """Item 16: analyze --scene on a PTX read the whole scan into memory whatever --max-memory said
+    (a 5M budget, 284-291 MB resident; the NPZ was refused)."""
+    from tlsnoise.simulation.scene import SceneScenario, simulate_scene
+
+    sim = simulate_scene(SceneScenario("room", "H", (-10.0, 10.0), (80.0, 100.0), seed=1))
+    p = tmp_path / "room.ptx"
+    write_ptx(p, sim.scan)
+    res = run_cli("--max-memory", "1M", "analyze", str(p), "--scene", "--out", str(tmp_path / "o"))
+    expect_error(res, str(p), "memory budget", "raise --max-memory", "without --scene streams")
+    assert not (tmp_path / "o").exists()
+
+
+def test_the_scene_targets_file_records_the_origin(tmp_path):
+    """Item 9: targets.toml of analyze --scene --origin X did not record the origin, so that its
+    re-run found "no valid point" (the planes are in the coordinates with X subtracted); and the scene
+    run dropped the PTX's intensities, which the re-run (read whole with --origin) kept: 1 range
+    model tried against 2, other numbers."""
+    ptx = tmp_path / "ri"
+    res = run_cli("simulate", "--out", str(ptx), "--yaw", "40", "--range-intensity", "0.5", "--seed", "3")
+    assert res.returncode == 0, res.stderr
+    common = ("--quiet", "--no-report")
+    d = tmp_path / "D"
+    res = run_cli("analyze", f"{ptx}.ptx", "--scene", "--origin", "0.01,0,0", "--out", str(d), *common)
+    assert res.returncode == 0, res.stderr
+    assert 'origin = "0.01,0,0"' in (d / "targets.toml").read_text()
+    e = tmp_path / "E"
+    res = run_cli("analyze", "--targets", str(d / "targets.toml"), "--out", str(e), *common)
+    assert res.returncode == 0, res.stderr
+    first, again = (json.loads((f / "result.json").read_text())["sources"] for f in (d, e))
+    assert [c["range_model"] for c in first["comparison"]] == [c["range_model"] for c in again["comparison"]]
+    assert again["sources"]["r"]["sigma"] == pytest.approx(first["sources"]["r"]["sigma"], rel=1e-6)
+    res = run_cli(
+        "analyze", "--targets", str(d / "targets.toml"), "--origin", "0,0,0", "--out", str(e), *common
+    )
+    expect_error(res, "targets.toml", "origin", "differs")
+
+
+def test_repeats_with_the_same_noise_are_refused(tmp_path):
+    """Item 21: two "repeats" with the same noise (one simulation, written with 6 and with 4
+    decimals) were not recognised; their contrasts held the rounding only."""
+    sim = simulate_panel(PanelScenario(preset="H", width=0.4, height=0.4, seed=1))
+    files = [write_simulation(sim, tmp_path / f"p{k}", precision=k)["ptx"] for k in (6, 4)]
+    res = run_cli(
+        *("analyze", *map(str, files), "--repeat", "--min-length", "64", "--out", str(tmp_path / "o"))
+    )
+    expect_error(res, "carry the same noise", "re-rounded", "give each scan once")
+    assert not (tmp_path / "o").exists()
+
+
+def test_no_patch_found_says_why_and_what_to_relax(tmp_path):
+    """Item 25: a flat room with 3 mm noise: "no planar patch found" with no rejected candidate
+    listed and no setting to relax.  Now the message says why (no window locally planar) and names
+    --patch-window / --patch-variation, with which the patches are found."""
+    from tlsnoise.simulation import ChannelNoise
+    from tlsnoise.simulation.scene import SceneScenario, simulate_scene
+
+    noise = {
+        "r": ChannelNoise(3e-3, 0.0, 0.9),
+        "phi": ChannelNoise(1e-5, 0.0, 0.9),
+        "lam": ChannelNoise(1e-5, 0.0, 0.9),
+    }
+    sim = simulate_scene(SceneScenario("room", "H", (-10.0, 10.0), (80.0, 100.0), noise, seed=1))
+    p = tmp_path / "room.ptx"
+    write_ptx(p, sim.scan)
+    out = tmp_path / "o"
+    res = run_cli("analyze", str(p), "--scene", "--out", str(out), "--no-report")
+    expect_error(res, "no planar patch", "locally planar", "median surface variation", "--patch-window")
+    res = run_cli("analyze", str(p), "--out", str(out), "--patch-window", "31")
+    expect_error(res, "--patch-window", "with --scene")
+    assert not out.exists()
+    res = run_cli("preview", str(p), "--scene", "--patch-window", "31", "--out", str(tmp_path / "p.png"))
+    assert res.returncode == 0 and "1 planar patch(es)" in res.stdout, res.stdout + res.stderr
+
+
+def test_a_region_of_two_planes_is_warned_about(tmp_path):
+    """Item 5: a scan of a wall and the floor analysed as one plane gave numbers with exit 0 and
+    only a "multimodal" note hidden without --verbose; now a warning says that the region holds
+    more than one plane (half its points outliers of the plane kept), in the CLI and the API."""
+    import tlsnoise
+    from tlsnoise.simulation.scene import SceneScenario, simulate_scene
+
+    sim = simulate_scene(SceneScenario("room", "H", (-8.0, 8.0), (95.0, 125.0), seed=1))
+    p = tmp_path / "two.ptx"
+    write_ptx(p, sim.scan)
+    res = run_cli("analyze", str(p), "--out", str(tmp_path / "o"), "--quiet", "--no-report")
+    assert res.returncode == 0, res.stderr
+    line = next((ln for ln in res.stderr.splitlines() if "outliers of its plane" in ln), "")
+    assert line.startswith("tlsnoise: warning:") and "more than one plane" in line, res.stderr
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        tlsnoise.analyze(p)
+    assert any(
+        issubclass(w.category, tlsnoise.TlsnoiseWarning) and "more than one plane" in str(w.message)
+        for w in caught
+    ), [str(w.message) for w in caught]
+
+
+def test_repeat_on_disjoint_regions_is_an_error(tmp_path, third):
+    """Item 2 (--repeat): two disjoint regions given as repeats ended as exit 0 with a model of
+    priors ("no source fit" on stdout); the guide promises an error."""
+    scan = third[0]
+    t = tmp_path / "t.toml"
+    t.write_text(
+        f'[[target]]\nscan = "{scan}"\ncols = "0:60"\n[[target]]\nscan = "{scan}"\ncols = "80:140"\n'
+    )
+    res = run_cli(
+        "analyze", "--targets", str(t), "--repeat", "--out", str(tmp_path / "o"), "--min-length", "64"
+    )
+    expect_error(res, "no source fit", "repeat", "not repeated scans", "--allow-partial")
+    assert not (tmp_path / "o").exists()

@@ -259,3 +259,90 @@ def test_single_file_outputs_are_not_replaced_unless_written_by_tlsnoise(tmp_pat
     cal.write_text("{}")
     r = run_cli("calibrate", str(tmp_path), "--out", str(cal))
     assert r.returncode == 2 and "--force" in r.stderr and cal.read_text() == "{}"
+
+
+def test_stale_scene_scratch_folders_are_removed(scan_file, tmp_path):
+    """Issue 40 item 26: an analyze --scene killed with SIGKILL left an empty tlsnoise-scene-*
+    folder in the temporary folder that no later run removed; now the folder carries its process
+    number and the next --scene run removes those of dead processes (a live one's stays)."""
+    tmp = tmp_path / "tmp"
+    dead = tmp / "tlsnoise-scene-999999999-abc123"  # above every pid_max: no such process
+    live = tmp / f"tlsnoise-scene-{os.getpid()}-def456"
+    dead.mkdir(parents=True)
+    live.mkdir()
+    res = subprocess.run(
+        [*tlsnoise_exe(), "analyze", str(scan_file), "--scene", "--out", str(tmp_path / "o"), "--quiet"],
+        env={**os.environ, "TMPDIR": str(tmp)},
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert res.returncode == 0, res.stderr
+    assert sorted(p.name for p in tmp.iterdir()) == [live.name]
+
+
+def test_a_targets_file_the_run_does_not_write_is_kept(scan_file, tmp_path):
+    """Issue 40 item 13: the documented re-run ``analyze --targets D/targets.toml --out D`` deleted
+    D/targets.toml (its own input), with --force a hand-edited one was read and then deleted, and a
+    user's own targets.toml made an unrelated run refuse ("would replace")."""
+    d = tmp_path / "D"
+    res = run_cli("analyze", str(scan_file), "--scene", "--out", str(d), "--quiet", "--no-report")
+    assert res.returncode == 0, res.stderr
+    toml = d / "targets.toml"
+    before = toml.read_bytes()
+    for extra in ([], ["--force"]):
+        res = run_cli("analyze", "--targets", str(toml), "--out", str(d), "--quiet", "--no-report", *extra)
+        assert res.returncode == 0, res.stderr
+        assert toml.read_bytes() == before
+        assert_one_set(d)
+    toml.write_bytes(before + b"# my note\n")  # hand-edited: no longer tlsnoise's
+    res = run_cli("analyze", "--targets", str(toml), "--out", str(d), "--quiet", "--no-report", "--force")
+    assert res.returncode == 0, res.stderr
+    assert toml.read_bytes() == before + b"# my note\n"
+    e = tmp_path / "E"
+    e.mkdir()
+    (e / "targets.toml").write_text("# the user's own\n")
+    res = run_cli("analyze", str(scan_file), "--out", str(e), "--quiet", "--no-report")
+    assert res.returncode == 0, res.stderr
+    assert (e / "targets.toml").read_text() == "# the user's own\n"
+
+
+def test_report_keeps_the_scene_picture(scan_file, tmp_path):
+    """Issue 40 item 14: ``tlsnoise report DIR`` on an analyze --scene folder deleted
+    figures/scene.png, which cannot be drawn again from result.json; it is kept and still shown."""
+    d = tmp_path / "D"
+    res = run_cli("analyze", str(scan_file), "--scene", "--out", str(d), "--quiet")
+    assert res.returncode == 0, res.stderr
+    pic = d / "figures" / "scene.png"
+    before = digest(pic)
+    assert "id='fig-scene'" in (d / "report.html").read_text()
+    res = run_cli("report", str(d))
+    assert res.returncode == 0, res.stderr
+    assert digest(pic) == before
+    assert "id='fig-scene'" in (d / "report.html").read_text()
+    assert_one_set(d)
+
+
+def test_targets_file_escapes_scan_names(scan_file, tmp_path):
+    """Issue 40 item 19: targets.toml did not escape file names: a quote made it invalid TOML, a tab
+    changed on the re-run.  Names with a quote, a tab and a backslash round-trip."""
+    import tomllib
+
+    from tlsnoise.extraction.roi import Region
+    from tlsnoise.pipeline.analysis import TargetSpec
+    from tlsnoise.pipeline.targets import targets_toml
+
+    odd = tmp_path / 'it\'s "a"\tb\\c.ptx'
+    odd.write_bytes(scan_file.read_bytes())
+    d = tmp_path / "D"
+    res = run_cli("analyze", str(odd), "--scene", "--out", str(d), "--quiet", "--no-report")
+    assert res.returncode == 0, res.stderr
+    doc = tomllib.loads((d / "targets.toml").read_text(encoding="utf-8"))
+    assert [(d / t["scan"]).resolve() for t in doc["target"]] == [odd.resolve()] * len(doc["target"])
+    assert all(t["name"].startswith(odd.name) for t in doc["target"])
+    res = run_cli("analyze", "--targets", str(d / "targets.toml"), "--out", str(d), "--quiet", "--no-report")
+    assert res.returncode == 0, res.stderr
+    # control characters too, in the library's writer
+    spec = TargetSpec(str(tmp_path / "x\x01y.ptx"), Region(cols=(0, 5)), 0, "x\x01y.ptx patch 1")
+    got = tomllib.loads(targets_toml([spec], tmp_path))["target"][0]
+    assert (got["scan"], got["name"]) == ("x\x01y.ptx", "x\x01y.ptx patch 1")

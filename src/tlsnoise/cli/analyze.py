@@ -9,7 +9,14 @@ from typing import Any
 
 from ..errors import TlsnoiseError
 from ..units import ARCSEC, MM
-from .options import add_analysis_options, analysis_kwargs, fmt, relative_se_text
+from .options import (
+    add_analysis_options,
+    add_patch_options,
+    analysis_kwargs,
+    fmt,
+    patch_options,
+    relative_se_text,
+)
 from .types import int_at_least
 
 HELP = "scan -> plane -> residual series per line -> noise model, figures and report"
@@ -49,6 +56,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="with --scene: the patches used at most (default 6), chosen by what each adds to the "
         "information of the source sigmas at the prior (the Cramer-Rao bound of tlsnoise plan)",
     )
+    add_patch_options(p)
     p.add_argument(
         "--repeat",
         action="store_true",
@@ -87,6 +95,26 @@ def target_specs(args: argparse.Namespace, region: Any) -> list[Any]:
     if not specs:
         raise TlsnoiseError("give one or more scans or --targets FILE", field="scan")
     return specs
+
+
+def _targets_origin(path: str, given: Any) -> Any:
+    """The scanner position of a run with ``--targets``: the one the file records (``analyze --scene
+    --origin`` wrote it), the same as ``--origin`` if that is given too."""
+    import numpy as np
+
+    from ..pipeline.targets import targets_origin
+
+    recorded = targets_origin(path)
+    if recorded is None:
+        return given
+    if given is not None and not np.allclose(given, recorded, rtol=0, atol=1e-9):
+        raise TlsnoiseError(
+            f"--origin {given} differs from the origin {recorded} the targets file records (its planes "
+            "are in those coordinates): leave --origin out",
+            path=path,
+            field="origin",
+        )
+    return recorded
 
 
 def _print_sources(res: Any) -> None:
@@ -175,11 +203,19 @@ def _print_scene(scene: dict) -> None:
     )
 
 
+SCENE_SCRATCH = "tlsnoise-scene-"  # the scene's picture is drawn in a scratch folder of this prefix
+
+
 def run(args: argparse.Namespace) -> int:
-    from ..report.outputs import output_folder
+    from ..report.outputs import SCENE_OUTPUTS, output_folder
 
     kw = analysis_kwargs(args)
     scene = scans = drawing = drawn = None
+    patches = patch_options(args)
+    if not args.scene and "max_patches" in getattr(args, "given", {}):
+        raise TlsnoiseError(
+            "--max-patches chooses among the patches of --scene: give it with --scene", field="max_patches"
+        )
     if args.scene:
         from ..pipeline.targets import scene_targets
 
@@ -190,23 +226,28 @@ def run(args: argparse.Namespace) -> int:
             )
         if not args.scan:
             raise TlsnoiseError("--scene needs one or more scans", field="scan")
-        folder = output_folder(args.out, args.force, list(args.scan))  # checked before any work
+        from ..io.scratch import remove_stale_scratch, scratch_folder
+
+        remove_stale_scratch(SCENE_SCRATCH)  # left by runs killed with SIGKILL
+        # checked before any work
+        folder = output_folder(args.out, args.force, list(args.scan), namespace=SCENE_OUTPUTS)
         specs, scene, pictures, scans = scene_targets(
-            list(args.scan), args.scan_index, args.max_patches, kw["origin"], prior=kw.get("prior")
+            list(args.scan), args.scan_index, args.max_patches, kw["origin"], patches, kw.get("prior")
         )
         if not args.no_report:  # the scan's picture drawn beside the analysis (a forked process)
-            import tempfile
-
             from ..pipeline.executors import SideJob
             from ..report.figures import scene_figures
 
-            drawn = tempfile.TemporaryDirectory(prefix="tlsnoise-scene-")
+            drawn = scratch_folder(SCENE_SCRATCH)
             drawing = SideJob([(scene_figures, (pictures, drawn.name), {})])
     else:
         specs = target_specs(args, kw["region"])
+        if args.targets:
+            kw["origin"] = _targets_origin(args.targets, kw["origin"])
         if args.repeat and len(specs) < 2:
             raise TlsnoiseError("--repeat needs two or more scans of the target", field="repeat")
-        folder = output_folder(args.out, args.force, [t.path for t in specs])  # checked before any work
+        inputs = [t.path for t in specs] + ([args.targets] if args.targets else [])
+        folder = output_folder(args.out, args.force, inputs)  # checked before any work
     from ..progress import reporter
 
     prog = reporter()
@@ -234,6 +275,7 @@ def _analyse(
 ) -> tuple[Any, dict[str, Path]]:
     """The analysis and its files in the staged ``folder``: ``(result, paths)``."""
     from ..pipeline.analysis import analyze_file, analyze_targets
+    from ..pipeline.partial import require_sources
     from ..report.outputs import write_output_files
 
     if len(specs) == 1 and not args.targets and not args.scene:
@@ -241,6 +283,7 @@ def _analyse(
     else:
         kw.pop("region")
         res = analyze_targets(specs, progress=prog, repeat=args.repeat, scans=scans, **kw)
+    require_sources(res, args.allow_partial)  # before any file is written
     prog("write")
     extra = figs = None
     if scene is not None:
@@ -248,7 +291,7 @@ def _analyse(
         from ..pipeline.targets import targets_toml
 
         with atomic_write(folder.path / "targets.toml", "w", encoding="utf-8") as fh:
-            fh.write(targets_toml(specs, Path(args.out)))
+            fh.write(targets_toml(specs, Path(args.out), kw.get("origin")))
         extra = {"scene": scene}
         if drawing is not None:
             figs = _moved(drawing.results()[0], folder.path / "figures")

@@ -10,7 +10,15 @@ from typing import Any
 
 from ..errors import TlsnoiseError
 from ..units import ARCSEC, DEG, MM
-from .types import finite_float, int_at_least, nonneg_float, open_fraction, positive_float, scheduler_address
+from .types import (
+    finite_float,
+    int_at_least,
+    laser_frequency,
+    nonneg_float,
+    open_fraction,
+    positive_float,
+    scheduler_address,
+)
 
 
 def print_json(obj: Any) -> None:
@@ -33,7 +41,7 @@ def relative_se_text(v: float) -> str:
 def add_simulation_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("panel and scanner")
     g.add_argument("--preset", default="SH", help="resolution preset (EH, UH, SH, H; default SH)")
-    g.add_argument("--f-laser", type=positive_float, default=None, help="laser measuring frequency [Hz]")
+    g.add_argument("--f-laser", type=laser_frequency, default=None, help="laser measuring frequency [Hz]")
     g.add_argument("--width", type=positive_float, default=0.5, help="panel width [m] (default 0.5)")
     g.add_argument("--height", type=positive_float, default=0.5, help="panel height [m] (default 0.5)")
     g.add_argument(
@@ -316,6 +324,42 @@ def _box(text: str) -> tuple:
     return tuple(_pair(p, "box") for p in parts)
 
 
+def add_patch_options(p: argparse.ArgumentParser) -> None:
+    """How ``--scene`` finds planar patches: the local planarity test (noisy scans need a larger
+    window or a looser threshold)."""
+    p.add_argument(
+        "--patch-window",
+        type=int_at_least(3),
+        default=None,
+        help="with --scene: the window of the local planes, an odd number of cells (default 5; larger "
+        "for noisy scans)",
+    )
+    p.add_argument(
+        "--patch-variation",
+        type=positive_float,
+        default=None,
+        help="with --scene: the largest surface variation of a locally planar window (default 0.01)",
+    )
+
+
+def patch_options(args: argparse.Namespace) -> Any:
+    """The :class:`~tlsnoise.extraction.patches.PatchOptions` of the command line (``None``: the
+    defaults); refused without ``--scene``."""
+    given = [f"--patch-{k}" for k in ("window", "variation") if getattr(args, f"patch_{k}", None) is not None]
+    if not given:
+        return None
+    if not args.scene:
+        raise TlsnoiseError(
+            f"{', '.join(given)} tune the patch search of --scene: give it with --scene", field="scene"
+        )
+    from ..extraction.patches import PatchOptions
+
+    d = PatchOptions()
+    return PatchOptions(
+        window=args.patch_window or d.window, max_variation=args.patch_variation or d.max_variation
+    )
+
+
 def add_analysis_options(p: argparse.ArgumentParser) -> None:
     """The options of analyze (and of deform, which estimates a model from each epoch)."""
     add_region_options(p)
@@ -348,7 +392,7 @@ def add_estimation_options(p: argparse.ArgumentParser) -> None:
     s = p.add_argument_group("instrument and prior model")
     g = s.add_mutually_exclusive_group()
     g.add_argument("--preset", help="resolution preset (EH, UH, SH, H) giving f_laser")
-    g.add_argument("--f-laser", type=positive_float, help="laser measuring frequency [Hz]")
+    g.add_argument("--f-laser", type=laser_frequency, help="laser measuring frequency [Hz]")
     s.add_argument(
         "--line-period",
         type=positive_float,
@@ -369,6 +413,12 @@ def add_estimation_options(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="estimate the prior's scale (sigma0 of a first plane fit) and refit with every prior "
         "sd times it; recorded in result.json (options.prior_rescale)",
+    )
+    s.add_argument(
+        "--allow-partial",
+        action="store_true",
+        help="when the source fit cannot run, write a model whose sources hold the prior (white noise) "
+        "instead of stopping with the error (commands that read such a model warn)",
     )
     s.add_argument(
         "--observations",
@@ -486,6 +536,7 @@ def analysis_kwargs(args: argparse.Namespace) -> dict[str, Any]:
             "chunk_lines": args.chunk_lines,
             "line_period": getattr(args, "line_period", None),
             "time_model": getattr(args, "time_model", "auto"),
+            "allow_partial": getattr(args, "allow_partial", False),
         }
     )
     return {"region": region, "origin": args.origin, **opts.pipeline_kwargs()}
@@ -508,8 +559,11 @@ def load_stochastic_model(
     the command cannot do without (an error naming the file and the missing ones)."""
     from ..model.schema import load_model
     from ..model.stochastic import StochasticModel
+    from ..pipeline.partial import warn_if_priors
 
-    m = StochasticModel.from_dict(load_model(path))
+    doc = load_model(path)
+    warn_if_priors(doc, path)
+    m = StochasticModel.from_dict(doc)
     missing = [c for c in need if c not in m.channels]
     if missing:
         raise TlsnoiseError(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 
 from .options import add_simulation_options, print_json, scenario_from_args
 from .types import int_at_least
@@ -42,8 +43,24 @@ def run(args: argparse.Namespace) -> int:
 
     if args.scene is not None:
         return run_scene(args)
+    if "window" in getattr(args, "given", {}):
+        from ..errors import TlsnoiseError
+
+        raise TlsnoiseError(
+            "--window is the scanned window of a --scene: give it with --scene", field="window"
+        )
     sim = simulate_panel(scenario_from_args(args))
     t = sim.truth
+    if t["n_valid"] == 0:
+        from ..errors import TlsnoiseError
+
+        step = t["grid"]["step_rad"]
+        raise TlsnoiseError(
+            f"no point falls on the panel at the angular step of {math.degrees(step):.3g} deg "
+            f"(f_laser {t['f_laser_hz']:g} Hz): choose a higher --f-laser (or a --preset), or a larger "
+            "or nearer panel (--width, --height, --distance)",
+            field="f_laser" if args.f_laser is not None else "panel",
+        )
     return _write(
         args,
         sim,
@@ -66,12 +83,24 @@ def _write(args: argparse.Namespace, sim, summary: str) -> int:
     return 0
 
 
+# what simulate --scene uses: the scene, its window and preset, the noise of the channels (sigma,
+# flicker share, H, d), the range's incidence exponent, the seed and the writing options
+SCENE_OPTIONS = frozenset(
+    {"out", "scene", "window", "preset", "seed", "precision", "force", "json", "range_incidence", "d"}
+    | {"sigma_range", "sigma_angle", "sigma_phi", "sigma_lam", "fn_share", "H"}
+    | {f"{k}_{c}" for k in ("R", "H") for c in ("range", "phi", "lam")}
+)
+
+
 def run_scene(args: argparse.Namespace) -> int:
     """``simulate --scene``: the scene's scan with the noise options (tlsnoise.simulation.scene)."""
     from ..errors import TlsnoiseError
     from ..simulation.scene import WINDOWS, SceneScenario, simulate_scene
+    from .given import refuse_unused
     from .options import channel_noise
 
+    # the panel's options and the ones the scene's simulation does not model are refused, not ignored
+    refuse_unused(args, SCENE_OPTIONS, "simulate --scene", "scene")
     if args.window is None:
         lam, phi = WINDOWS[args.scene]
     else:

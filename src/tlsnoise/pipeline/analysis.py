@@ -20,7 +20,7 @@ from ..errors import TlsnoiseError
 from ..extraction.residuals import CHANNELS, MAX_GAP, LineSeries
 from ..extraction.roi import Region, criteria_mask, region_mask
 from ..extraction.target import PlaneAnalysis, Points, PolarPrior, fit_points
-from ..extraction.timing import line_timing
+from ..extraction.timing import scan_timing
 from ..noise.characterize import SUMMARY_MODELS, Characterization, characterize
 from ..presets import steps_differ
 from ..scan import Scan, ScanMeta, summarize
@@ -39,7 +39,10 @@ __all__ = [
 ]
 
 
+from .partial import estimate_model
 from .result import AnalysisResult, aggregate, aggregate_bounded  # noqa: F401 - re-exported
+from .sameness import _check_no_shared_points, same_content  # noqa: F401 - re-exported
+from .spec import TargetSpec
 
 
 def analyze_scan(
@@ -291,31 +294,6 @@ def analyze_points(
     return res if summary_only else replace(res, plots=res.plot_data())
 
 
-def scan_timing(
-    f_laser: float | None, info: dict[str, Any], meta: Any, line_period: float | None, options_record: Any
-) -> Any:
-    """The :class:`~tlsnoise.extraction.timing.LineTiming` of a scan: the option, its time stamps,
-    the preset's mirror speed or its angular step."""
-    return line_timing(
-        f_laser,
-        line_period=line_period,
-        preset=(options_record or {}).get("preset"),
-        vertical_step=info.get("vertical_step_rad"),
-        stamps=meta.time_stamps,
-    )
-
-
-def estimate_model(scan: Scan, source: str = "", **kw: Any) -> Any:
-    """The stochastic model of one scan as a :class:`~tlsnoise.model.stochastic.StochasticModel`,
-    without writing files: :func:`analyze_scan` (``kw`` its options), then the model document
-    ``analyze`` writes to ``model.json`` (:func:`tlsnoise.model.schema.build_model`; ``source`` its file
-    name).  What ``deform`` uses for the models of its epochs."""
-    from ..model.schema import build_model
-    from ..model.stochastic import StochasticModel
-
-    return StochasticModel.from_dict(build_model(analyze_scan(scan, **kw), source))
-
-
 def pooled_fits(series: LineSeries, debiased_lines: bool = False) -> dict[str, Any]:
     """Per channel one joint white + fGn debiased Whittle fit pooled over all lines
     (:func:`tlsnoise.noise.estimators.fit_pooled`): the residual statistics of ``model.json``.
@@ -483,16 +461,6 @@ def repeat_source_fit(
         return None, str(exc)
 
 
-@dataclass(frozen=True)
-class TargetSpec:
-    """One target of a multi-target analysis: a scan file, its scan index and region."""
-
-    path: str
-    region: Region | None = None
-    scan_index: int = 0
-    name: str | None = None
-
-
 SUMMARY_SERIES = 300  # series characterised at most for a target whose lines feed its summary only
 
 
@@ -552,7 +520,7 @@ def analyze_targets(
     # targets of one PTX scan in one pass over the file
     say("read")
     held = scans if scans is not None else {}
-    shared = _in_memory(targets, held, kw.get("seed", 0)) if held else {}
+    shared = _in_memory(targets, held, kw.get("seed", 0), origin) if held else {}
     shared.update(_streamed_together(targets, origin, skip=shared))
     held.clear()  # the scans are read: their memory goes before the fits
     read = []
@@ -730,7 +698,7 @@ class HeldScan:
 
 
 def _in_memory(
-    targets: list[TargetSpec], scans: dict[tuple[str, int], HeldScan], seed: int
+    targets: list[TargetSpec], scans: dict[tuple[str, int], HeldScan], seed: int, origin: Any = None
 ) -> dict[int, Any]:
     """The points of the targets whose scan is held in memory (``analyze --scene`` read it to find
     the patches): ``{target index: (points, summary, meta) or None}``, the summary computed once per
@@ -751,9 +719,9 @@ def _in_memory(
             out[i] = None
             continue
         pts = Points.from_mask(scan, mask)
-        if detect_format(t.path) == "ptx":
-            # as the PTX file is streamed when these targets are given with --targets (the streamed
-            # points carry no intensities): the same targets give the same numbers either way
+        if detect_format(t.path) == "ptx" and origin is None:
+            # as the PTX is streamed when these targets are given with --targets (without --origin; the
+            # streamed points carry no intensities): the same targets give the same numbers either way
             pts = Points(pts.shape, pts.cols, pts.rows, pts.xyz)
         out[i] = (pts, dict(info[key]), scan.meta)
     return out
@@ -908,66 +876,6 @@ def _summary_targets(
         for i in which
     ]
     return _per_target(calls, which, targets, names, kw, named, True)
-
-
-def same_content(a: str | Path, b: str | Path) -> bool:
-    """The two files hold the same bytes: the same file (path or inode), or a copy (same size and
-    SHA-256; hashed only when the sizes agree)."""
-    import hashlib
-    import os
-
-    pa, pb = Path(a), Path(b)
-    try:
-        if pa.resolve() == pb.resolve() or os.path.samefile(pa, pb):
-            return True
-        if pa.stat().st_size != pb.stat().st_size:
-            return False
-    except OSError:
-        return False
-
-    def digest(p: Path) -> bytes:
-        h = hashlib.sha256()
-        with open(p, "rb") as fh:
-            for block in iter(lambda: fh.read(1 << 22), b""):
-                h.update(block)
-        return h.digest()
-
-    return digest(pa) == digest(pb)
-
-
-def _check_no_shared_points(targets: list[TargetSpec], names: list[str], points: list[Points]) -> None:
-    """No point may enter the source model twice: two targets of the same scan (the same file, or a
-    copy of it, and the same scan index) must not share a grid cell.  The targets of one scan mark
-    their cells on one grid of owners, in order: a cell already owned is shared."""
-    groups: list[tuple[int, np.ndarray]] = []  # (first target of the scan, its grid of owners)
-    for i, t in enumerate(targets):
-        owner = None
-        for k, grid in groups:
-            tk = targets[k]
-            if (
-                t.scan_index == tk.scan_index
-                and points[i].shape == points[k].shape
-                and same_content(t.path, tk.path)
-            ):
-                owner = grid
-                break
-        if owner is None:
-            owner = np.zeros(points[i].shape, np.int32)
-            groups.append((i, owner))
-        prev = owner[points[i].cols, points[i].rows]
-        taken = np.flatnonzero(prev)
-        if taken.size:
-            j = int(prev[taken].min()) - 1
-            shared = int(np.count_nonzero(prev == j + 1))
-            tj = targets[j]
-            same = "the same file" if Path(t.path).resolve() == Path(tj.path).resolve() else "copies"
-            raise TlsnoiseError(
-                f"targets '{names[j]}' and '{names[i]}' share {shared} points of one scan ({same}: "
-                f"{tj.path}, {t.path}): each would count twice and the standard errors shrink as if "
-                "there were twice the data; give each scan once, with regions that do not overlap",
-                field="targets",
-            )
-        owner[points[i].cols, points[i].rows] = i + 1
 
 
 def _check_one_setting(

@@ -63,6 +63,9 @@ class AnalysisOptions:
         How the noise runs across lines: ``"auto"`` (chosen by the likelihood of the line sums),
         ``"continuous"`` (flicker one process in time over the scan) or ``"lines_independent"``
         (:mod:`tlsnoise.noise.sources.continuous`).
+    allow_partial
+        A source fit that cannot run gives a result whose sources hold the prior, instead of
+        :class:`~tlsnoise.pipeline.partial.SourceFitError`.
     """
 
     prior: PolarPrior = field(default_factory=PolarPrior)
@@ -84,25 +87,35 @@ class AnalysisOptions:
     chunk_lines: int | None = None
     line_period: float | None = None
     time_model: str = "auto"
+    allow_partial: bool = False
 
     def __post_init__(self) -> None:
+        if not isinstance(self.prior, PolarPrior):
+            raise TlsnoiseError(
+                f"expected a PolarPrior (tlsnoise.extraction.target.PolarPrior), got {self.prior!r}",
+                field="prior",
+            )
         for name, allowed in CHOICES.items():
             v = getattr(self, name)
             if v not in allowed:
                 raise TlsnoiseError(f"must be one of {', '.join(allowed)}, got {v!r}", field=name)
-        for name in ("zero_phase", "debiased", "rescale_prior"):
+        for name in ("zero_phase", "debiased", "rescale_prior", "allow_partial"):
             if not isinstance(getattr(self, name), bool):
                 raise TlsnoiseError(f"must be true or false, got {getattr(self, name)!r}", field=name)
         for name, lo in (("max_gap", 0), ("min_length", 8), ("seed", 0)):
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= lo):
                 raise TlsnoiseError(f"must be an integer >= {lo}, got {v!r}", field=name)
-        if self.chunk_lines is not None and not (isinstance(self.chunk_lines, int) and self.chunk_lines >= 1):
-            raise TlsnoiseError(f"must be an integer >= 1, got {self.chunk_lines!r}", field="chunk_lines")
-        if self.f_laser is not None and not (
-            isinstance(self.f_laser, (int, float)) and math.isfinite(self.f_laser) and self.f_laser > 0
+        if self.chunk_lines is not None and not (
+            isinstance(self.chunk_lines, int)
+            and not isinstance(self.chunk_lines, bool)
+            and self.chunk_lines >= 1
         ):
-            raise TlsnoiseError(f"must be a positive frequency in Hz, got {self.f_laser!r}", field="f_laser")
+            raise TlsnoiseError(f"must be an integer >= 1, got {self.chunk_lines!r}", field="chunk_lines")
+        if self.f_laser is not None:
+            from ..presets import check_f_laser
+
+            check_f_laser(self.f_laser)
         if self.line_period is not None and not (
             isinstance(self.line_period, (int, float))
             and not isinstance(self.line_period, bool)
@@ -200,7 +213,8 @@ class AnalysisOptions:
         targets)."""
         from ..presets import resolve_f_laser
 
-        d = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "preset"}
+        # allow_partial is the front doors' (tlsnoise.pipeline.partial.require_sources)
+        d = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("preset", "allow_partial")}
         d["f_laser"] = resolve_f_laser(self.preset, self.f_laser)
         d["options_record"] = self.to_dict()  # what result.json's options hold
         return d

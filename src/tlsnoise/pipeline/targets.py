@@ -38,6 +38,7 @@ __all__ = [
     "read_toml",
     "scene_patches",
     "scene_targets",
+    "targets_origin",
     "targets_toml",
 ]
 
@@ -96,15 +97,32 @@ def read_targets(path: str | Path) -> list[Any]:
     docstring)."""
     p = Path(path)
     doc = read_toml(p, "the targets file")
-    unknown = set(doc) - {"target"}
+    unknown = set(doc) - {"target", "origin"}
     if unknown:
         raise TlsnoiseError(
-            f"unknown key(s) or table(s) {sorted(unknown)} (expected [[target]])", path=str(p)
+            f"unknown key(s) or table(s) {sorted(unknown)} (expected [[target]] and origin)", path=str(p)
         )
     items = doc.get("target")
     if not isinstance(items, list) or not items:
         raise TlsnoiseError("expected one or more [[target]] tables", path=str(p), field="target")
     return parse_targets(items, p)
+
+
+def targets_origin(path: str | Path) -> tuple[float, float, float] | None:
+    """The scanner position ``origin = "X,Y,Z"`` [m] of a targets file (``analyze --scene --origin``
+    records it: its planes are in the coordinates with the origin subtracted), or ``None``."""
+    from ..io.checks import parse_origin
+
+    p = Path(path)
+    o = read_toml(p, "the targets file").get("origin")
+    if o is None:
+        return None
+    if not isinstance(o, str):
+        raise TlsnoiseError(f'expected origin = "X,Y,Z" in metres, got {o!r}', path=str(p), field="origin")
+    try:
+        return tuple(float(v) for v in parse_origin(o))  # type: ignore[union-attr]
+    except TlsnoiseError as exc:
+        raise TlsnoiseError(exc.message, path=str(p), field="origin") from None
 
 
 def parse_targets(items: list[Any], path: Path, prefix: str = "") -> list[Any]:
@@ -226,11 +244,22 @@ def scene_patches(
     from ..io import read_scan
     from ..noise.sources.choice import choose_patches
     from ..scan import summarize
-    from .analysis import HeldScan, scan_key
+    from .analysis import HeldScan, same_content, scan_key
     from .executors import SideJob
 
+    for i, a in enumerate(paths):  # the same points twice would enter the source model twice
+        for b in paths[:i]:
+            if same_content(a, b):
+                raise TlsnoiseError(
+                    f"the scans {b} and {a} are the same points "
+                    f"({'the same file' if Path(a).resolve() == Path(b).resolve() else 'copies'}): each "
+                    "would count twice and the standard errors shrink as if there were twice the data; "
+                    "give each scan once",
+                    field="scan",
+                )
     found = []
     rejected: list[dict[str, Any]] = []
+    why = []
     views = []
     scans = {}
     beside: list[Any] = []  # each scan's summary and picture, computed beside the search (forked)
@@ -247,9 +276,11 @@ def scene_patches(
             for r in search.rejected:
                 rejected.append({"scan": str(path), "chosen": False, **r})
             views.append((str(path), search.patches))
+            why.append(f"{Path(path).name}: {search.why_none()}")
         if not found:
             raise TlsnoiseError(
-                "no planar patch found in the scan(s): give the targets (--targets, or a region)",
+                f"no planar patch found in the scan(s) ({'; '.join(why)}); or give the targets (--targets, "
+                "or a region)",
                 field="scene",
             )
         found.sort(key=lambda x: -x[2].n_points)
@@ -337,12 +368,33 @@ def scene_targets(
     return specs, scene, pictures, scans
 
 
-def targets_toml(specs: list[Any], folder: Path) -> str:
+def toml_string(text: str) -> str:
+    r"""``text`` as a TOML basic string: quote, backslash and control characters escaped.
+
+    >>> toml_string('it\'s "a"\tb.ptx')
+    '"it\'s \\"a\\"\\tb.ptx"'
+    """
+    short = {'"': '\\"', "\\": "\\\\", "\b": "\\b", "\t": "\\t", "\n": "\\n", "\f": "\\f", "\r": "\\r"}
+    out = []
+    for ch in str(text):
+        if ch in short:
+            out.append(short[ch])
+        elif ord(ch) < 0x20 or ord(ch) == 0x7F:
+            out.append(f"\\u{ord(ch):04X}")
+        else:
+            out.append(ch)
+    return '"' + "".join(out) + '"'
+
+
+def targets_toml(specs: list[Any], folder: Path, origin: Any = None) -> str:
     """The targets as a ``--targets`` file whose scan paths are relative to ``folder`` where they can
-    be (absolute otherwise)."""
+    be (absolute otherwise); ``origin``: the scanner position subtracted from the points (recorded:
+    the planes are in those coordinates)."""
     import os
 
     out = ["# written by tlsnoise analyze --scene: the planar patches it used (re-run with --targets)", ""]
+    if origin is not None:
+        out[1:1] = [f'origin = "{",".join(f"{float(v):.17g}" for v in origin)}"', ""]
     for t in specs:
         try:
             scan = os.path.relpath(Path(t.path).resolve(), Path(folder).resolve())
@@ -350,8 +402,8 @@ def targets_toml(specs: list[Any], folder: Path) -> str:
             scan = str(Path(t.path).resolve())
         r = t.region
         out.append("[[target]]")
-        out.append(f"scan = {scan!r}".replace("'", '"'))
-        out.append(f'name = "{t.name}"')
+        out.append(f"scan = {toml_string(scan)}")
+        out.append(f"name = {toml_string(t.name)}")
         if r.cols is not None:
             out.append(f'cols = "{r.cols[0]}:{r.cols[1]}"')
         if r.rows is not None:
