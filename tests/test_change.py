@@ -554,3 +554,80 @@ def test_the_change_modules_examples_run_as_doctests(name):
         runner.run(t)
     res = runner.summarize(verbose=False)
     assert res.failed == 0 and res.attempted > 0
+
+
+def test_core_points_off_the_surface_are_untested_and_none_tested_is_an_error():
+    """py4dgeo leaves the normal of a core point without neighbours uninitialised (values like
+    1e-310 or -1e228, which once overflowed the cylinder search): such core points are untested,
+    with a note; when no core point can be tested the run is an error, not "no change"."""
+    from tlsnoise.errors import TlsnoiseError
+
+    sc = PanelScenario(width=0.2, height=0.2, distance=4.0, seed=4)
+    e1 = epoch_points(simulate_panel(sc).scan)
+    e2 = epoch_points(simulate_panel(replace(sc, seed=5)).scan)
+    m = given_model(3e-4, 2 * ARCSEC, 2 * ARCSEC, 0.6, 0.95, "lines_independent")
+    core = np.array([[4.0, 0.0, 0.0], [4.0, 0.0, 0.0], [4.0, 0.05, 0.02], [40.0, 0.0, 0.0], [4.0, 2.0, 0.0]])
+    res = detect_change(e1, e2, (m, m), ChangeOptions(radius=0.02, max_distance=0.01), core)
+    assert res.tested.tolist() == [True, True, True, False, False]
+    assert np.all(np.isnan(res.normals[3:])) and np.all(np.isfinite(res.normals[:3]))
+    notes = " ".join(res.summary["notes"])
+    assert "2 core point(s) have no neighbours" in notes and "1 core point(s) given more than once" in notes
+    assert "half-length is the radius" in notes
+    with pytest.raises(TlsnoiseError, match="none of the 2 core points could be tested"):
+        detect_change(e1, e2, (m, m), ChangeOptions(radius=0.02), core[3:])
+
+
+def test_epochs_without_lines_or_with_a_short_line_period_are_refused():
+    from tlsnoise.change.epoch import check_lines, line_samples
+    from tlsnoise.errors import TlsnoiseError
+
+    scan = simulate_panel(PanelScenario(width=0.1, height=0.1, distance=3.0, preset="H")).scan
+    P, source = line_samples(scan)
+    assert source == "angular_step" and P == pytest.approx(136719 / 14, rel=1e-3)  # 2 pi / step
+    assert line_samples(scan, "H") == (pytest.approx(136719 / 14), "preset")
+    check_lines(scan, P)
+    with pytest.raises(TlsnoiseError, match="shorter than the scan's lines"):
+        check_lines(scan, scan.n_rows - 1.0)
+    scan.meta.line_structure = "lost"
+    with pytest.raises(TlsnoiseError, match="no scanning lines"):
+        check_lines(scan, None)
+
+
+def test_change_keeps_the_files_coordinates_with_an_origin_per_epoch(tmp_path):
+    """``--origin X,Y,Z;X,Y,Z``: each epoch's polar observations from its own scanner position, the
+    points, core points and outputs in the files' coordinates."""
+    from tlsnoise.simulation import write_simulation
+
+    for k, seed in (("a", 1), ("b", 2)):
+        write_simulation(
+            simulate_panel(PanelScenario(width=0.2, height=0.2, distance=3.0, seed=seed)), tmp_path / k
+        )
+    r = run_cli(
+        "change", "a.ptx", "b.ptx", "--sigma-range", "0.3", "--sigma-angle", "2", "--time-model",
+        "lines_independent", "--origin", "0.5,0,0;0.5,0,0", "--spacing", "0.05", "--out", "c", cwd=tmp_path,
+    )  # fmt: skip
+    assert r.returncode in (0, 1), r.stderr
+    z = np.load(tmp_path / "c" / "change.npz")
+    assert np.all(np.abs(z["x"] - 3.0) < 0.01)  # the file's x, not x - 0.5
+    r = run_cli("change", "a.ptx", "b.ptx", "--sigma-range", "0.3", "--sigma-angle", "2", "--scan-index", "0,1",
+                "--out", "d", cwd=tmp_path)  # fmt: skip
+    assert r.returncode == 2 and "b.ptx" in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+def test_a_model_of_another_setting_is_warned_about(tmp_path):
+    from tlsnoise.simulation import write_simulation
+
+    write_simulation(simulate_panel(PanelScenario(width=0.1, height=0.1, distance=3.0)), tmp_path / "s")
+    doc = {
+        "schema": "tlsnoise.model/3",
+        "sources": {
+            c: {"sigma": 3e-4 if c == "r" else 1e-5, "R": 0.5, "H": 0.9} for c in ("r", "phi", "lam")
+        },
+        "time": {"model": "continuous", "samples_per_line": 9766.0},
+    }
+    (tmp_path / "m.json").write_text(json.dumps(doc))
+    r = run_cli(
+        "change", "s.ptx", "s.ptx", "--model", "m.json", "--spacing", "0.05", "--out", "c", cwd=tmp_path
+    )
+    assert r.returncode == 0, r.stderr
+    assert "the model's line period of 9766 samples is not this scan's" in r.stderr

@@ -18,6 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from ..errors import TlsnoiseError
+
 __all__ = ["Cylinders", "cylinder_members"]
 
 
@@ -72,11 +74,15 @@ def cylinder_members(
     w = half / slabs  # half-length of a slab
     reach = float(np.hypot(radius, w))
     own_parts, index, along = [], [], []
-    for a in range(0, core.shape[0], block):
-        c, n = core[a : a + block], normals[a : a + block]
+    usable = np.flatnonzero(np.all(np.isfinite(core), axis=1) & np.all(np.isfinite(normals), axis=1))
+    for a in range(0, usable.size, block):
+        rows = usable[a : a + block]  # core points with a normal (the others' cylinders are empty)
+        c, n = core[rows], normals[rows]
         for i in range(slabs):
             centre = (2.0 * i - slabs + 1.0) / slabs * half  # as py4dgeo writes it (the same rounding)
             hits = tree.query_ball_point(c + centre * n, reach, workers=-1, return_sorted=False)
+            if any(h is None for h in hits):
+                raise TlsnoiseError("the search for the cylinders' points failed", field="corepoints")
             counts = np.fromiter(map(len, hits), np.int64, len(hits))
             idx = np.fromiter(itertools.chain.from_iterable(hits), np.int64, int(counts.sum()))
             own = np.repeat(np.arange(len(hits)), counts)
@@ -84,7 +90,7 @@ def cylinder_members(
             t = np.einsum("ij,ij->i", d, n[own])
             across2 = np.einsum("ij,ij->i", d, d) - t * t
             keep = (np.abs(t - centre) < w) & (across2 <= radius * radius)
-            own_parts.append(own[keep] + a)
+            own_parts.append(rows[own[keep]])
             index.append(idx[keep])
             along.append(t[keep])
     own = np.concatenate(own_parts) if own_parts else np.zeros(0, np.int64)

@@ -253,6 +253,13 @@ def detect_change(
     with ThreadPoolExecutor(2) as pool:
         (t1, v1, i1, n1), (_, v2, i2, n2) = pool.map(one, (0, 1))
     tested = (n1 >= opts.min_points) & (n2 >= opts.min_points) & np.isfinite(m.distance)
+    if not tested.any():
+        raise TlsnoiseError(
+            f"none of the {core.shape[0]} core points could be tested: no cylinder holds {opts.min_points} "
+            "points of each epoch with a normal from the first (are the epochs and the core points in one "
+            "frame, does --radius reach the neighbouring points?)",
+            field="corepoints",
+        )
     z = float(ndtri(1.0 - opts.alpha / 2.0))
     sd = np.where(tested, np.sqrt(v1 + v2), np.nan)
     p = np.where(tested, two_sided_p(m.distance, sd), np.nan)
@@ -277,11 +284,14 @@ def detect_change(
         from .m3c2 import m3c2ep_lod
 
         sig = tuple(tuple(mm.channels[c].sigma for c in ("r", "phi", "lam")) for mm in models)
-        ep = m3c2ep_lod(
-            e1.xyz, e2.xyz, core, m.normals, opts.radius, opts.max_distance, sig, (e1.origin, e2.origin)
-        )
-        res.lod_m3c2ep = np.where(tested, ep, np.nan)
+        ep = np.full(core.shape[0], np.nan)
+        ep[tested] = m3c2ep_lod(
+            e1.xyz, e2.xyz, core[tested], m.normals[tested], opts.radius, opts.max_distance, sig,
+            (e1.origin, e2.origin),
+        )  # fmt: skip
+        res.lod_m3c2ep = ep
     res.summary = _summary(res, opts, z, int(np.sum((n1 != m.n1) | (n2 != m.n2))), corepoints is None)
+    res.summary["notes"] = _notes(res, opts, m.has_normal)
     res.summary["time_models"] = [mm.time.kind for mm in models]
     return res
 
@@ -324,6 +334,32 @@ def _summary(res: ChangeResult, opts: ChangeOptions, z: float, mismatch: int, gr
             "min_points": opts.min_points,
         },
     }
+
+
+def _notes(res: ChangeResult, opts: ChangeOptions, has_normal: NDArray[np.bool_]) -> list[str]:
+    """What the user should know of the run: core points without a normal or untested, the
+    cylinder's length where py4dgeo changes it, core points given twice."""
+    notes = []
+    k, n = int(res.tested.sum()), res.core.shape[0]
+    if not has_normal.all():
+        notes.append(
+            f"{int((~has_normal).sum())} core point(s) have no neighbours of the first epoch within the "
+            "normal radius (no normal): not tested"
+        )
+    if k < 0.5 * n:
+        notes.append(
+            f"only {k} of {n} core points could be tested: are the core points on the surface, and does "
+            "--radius reach the neighbouring points?"
+        )
+    if opts.max_distance < opts.radius:
+        notes.append(
+            f"the cylinders' half-length is the radius, {opts.radius:g} m, not --max-distance "
+            f"{opts.max_distance:g} m (py4dgeo never makes it shorter)"
+        )
+    dup = n - np.unique(res.core, axis=0).shape[0]
+    if dup:
+        notes.append(f"{dup} core point(s) given more than once: each is tested (and counted) again")
+    return notes
 
 
 def _median(a: NDArray[np.float64]) -> float | None:

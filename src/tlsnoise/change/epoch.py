@@ -12,7 +12,7 @@ from numpy.typing import NDArray
 from ..errors import TlsnoiseError
 from ..scan import Scan
 
-__all__ = ["EpochPoints", "epoch_points", "grid_corepoints", "read_corepoints"]
+__all__ = ["EpochPoints", "check_lines", "epoch_points", "grid_corepoints", "line_samples", "read_corepoints"]
 
 
 @dataclass(frozen=True)
@@ -161,3 +161,47 @@ def read_corepoints(path: str) -> NDArray[np.float64]:
             field="xyz",
         )
     return p
+
+
+def line_samples(scan: Scan, preset: str | None = None) -> tuple[float, str]:
+    """``(P, source)``: the laser samples from one scanning line of ``scan`` to the next (one mirror
+    revolution), as :func:`tlsnoise.extraction.timing.line_timing` finds it: the preset's mirror
+    speed and laser frequency, the file's time stamps with its laser frequency, or the angular
+    step (``2 pi / step``: the samples of one revolution, whatever the laser frequency)."""
+    import math
+
+    from ..extraction.timing import line_timing
+    from ..presets import get_preset
+
+    step = scan.angular_steps()[0]
+    f = get_preset(preset).f_laser_hz if preset else scan.meta.f_laser_hz
+    t = line_timing(f, preset=preset, vertical_step=step, stamps=scan.meta.time_stamps)
+    if t.samples_per_line is not None and t.source != "angular_step":
+        return t.samples_per_line, t.source
+    if math.isfinite(step) and step > 0:
+        return 2.0 * math.pi / step, "angular_step"
+    raise TlsnoiseError(
+        "the samples of one line period are unknown (no preset, time stamps or angular step): give "
+        "--preset, or --time-model lines_independent",
+        path=scan.meta.source,
+        field="preset",
+    )
+
+
+def check_lines(scan: Scan, samples_per_line: float | None) -> None:
+    """Refuse a scan whose lines are not known (the LoD needs each point's line and time within it)
+    and a line period shorter than the scan's lines (lines overlapping in time)."""
+    if scan.meta.line_structure == "lost":
+        raise TlsnoiseError(
+            "the file gives no scanning lines (no grid, no time stamps): the level of detection needs "
+            "each point's line and its time within it",
+            path=scan.meta.source,
+            field="line_structure",
+        )
+    if samples_per_line is not None and samples_per_line < scan.n_rows:
+        raise TlsnoiseError(
+            f"one line period of {samples_per_line:g} samples is shorter than the scan's lines of "
+            f"{scan.n_rows} rows: the model's time (samples_per_line) or the preset does not fit this scan",
+            path=scan.meta.source,
+            field="samples_per_line",
+        )

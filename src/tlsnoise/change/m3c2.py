@@ -23,13 +23,13 @@ __all__ = ["M3C2Distances", "m3c2_distances", "m3c2ep_lod"]
 @dataclass(frozen=True)
 class M3C2Distances:
     """py4dgeo's M3C2 of ``k`` core points: ``distance``, ``lod`` [m], ``normals`` ``(k, 3)``,
-    ``spread1``, ``spread2`` [m] and the points per cylinder ``n1``, ``n2``."""
+    ``has_normal`` (False where py4dgeo found no neighbours for the normal: the other fields NaN
+    there) and the points per cylinder ``n1``, ``n2``."""
 
     distance: NDArray[np.float64]
     lod: NDArray[np.float64]
     normals: NDArray[np.float64]
-    spread1: NDArray[np.float64]
-    spread2: NDArray[np.float64]
+    has_normal: NDArray[np.bool_]
     n1: NDArray[np.int64]
     n2: NDArray[np.int64]
 
@@ -58,11 +58,10 @@ def m3c2_distances(
     normal_radii: tuple[float, ...],
     max_distance: float,
     scanner: NDArray[np.float64],
-    normals: NDArray[np.float64] | None = None,
 ) -> M3C2Distances:
     """M3C2 of the epochs ``p1``, ``p2`` ``(m, 3)`` at ``core`` ``(k, 3)`` [m]: cylinders of
-    ``radius`` and half-length ``max_distance``, normals from ``normal_radii`` (turned towards
-    ``scanner``) unless ``normals`` are given."""
+    ``radius`` and half-length ``max_distance``, normals from ``normal_radii`` turned towards
+    ``scanner``."""
     py4dgeo = _py4dgeo()
     e1 = py4dgeo.Epoch(np.ascontiguousarray(p1, dtype=np.float64))
     e2 = py4dgeo.Epoch(np.ascontiguousarray(p2, dtype=np.float64))
@@ -73,20 +72,26 @@ def m3c2_distances(
         cyl_radius=float(radius),
         normal_radii=[float(r) for r in normal_radii],
         max_distance=float(max_distance),
-        corepoint_normals=None if normals is None else np.ascontiguousarray(normals, dtype=np.float64),
     )
-    if normals is None:
-        n = np.array(m.directions(), dtype=np.float64)
-        flip = np.einsum("ij,ij->i", n, np.asarray(scanner, float)[None, :] - core) < 0
-        n[flip] *= -1.0
-        m.corepoint_normals = np.ascontiguousarray(n)
+    n = np.array(m.directions(), dtype=np.float64)
+    to_scanner = np.asarray(scanner, float)[None, :] - core
+    # py4dgeo 1.2.0 leaves the normal of a core point without neighbours within the normal radius
+    # uninitialised (values such as 1e-310 or -1e228): such core points have no normal, and get the
+    # direction to the scanner for its distance search (a unit vector; their results are dropped)
+    good = np.all(np.isfinite(n), axis=1)
+    good[good] = np.abs(np.linalg.norm(n[good], axis=1) - 1.0) < 1e-6
+    lengths = np.linalg.norm(to_scanner, axis=1)
+    n[~good] = to_scanner[~good] / np.where(lengths[~good] > 0, lengths[~good], 1.0)[:, None]
+    n[~good & (lengths == 0)] = [0.0, 0.0, 1.0]
+    flip = np.einsum("ij,ij->i", n, to_scanner) < 0
+    n[flip] *= -1.0
+    m.corepoint_normals = np.ascontiguousarray(n)
     d, u = m.run()
     return M3C2Distances(
-        np.asarray(d, float),
-        np.asarray(u["lodetection"], float),
-        np.asarray(m.corepoint_normals, float),
-        np.asarray(u["spread1"], float),
-        np.asarray(u["spread2"], float),
+        np.where(good, np.asarray(d, float), np.nan),
+        np.where(good, np.asarray(u["lodetection"], float), np.nan),
+        np.where(good[:, None], n, np.nan),
+        good,
         np.asarray(u["num_samples1"], np.int64),
         np.asarray(u["num_samples2"], np.int64),
     )

@@ -49,7 +49,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     m.add_argument(
         "--preset", help="resolution preset giving f_laser (default: from the scan's angular step)"
     )
-    m.add_argument("--f-laser", type=positive_float, help="laser measuring frequency [Hz]")
     g = p.add_argument_group("M3C2 (lengths in metres)")
     g.add_argument("--corepoints", help="core points file (.npz xyz, .las, or text x y z); default: a grid")
     g.add_argument("--spacing", type=positive_float, default=0.02, help="core-point grid [m] (default 0.02)")
@@ -83,8 +82,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "dependence); none, each core point at --alpha (alpha of an unmoved surface's core points are "
         "flagged on average)",
     )
-    p.add_argument("--scan-index", type=int_at_least(0), default=0, help="scan number in a multi-scan file")
-    p.add_argument("--origin", help="scanner position X,Y,Z of LAS files without a grid [m]")
+    p.add_argument(
+        "--scan-index", default="0", metavar="I[,J]", help="scan number in a multi-scan file (one per epoch)"
+    )
+    p.add_argument(
+        "--origin",
+        metavar="X,Y,Z[;X,Y,Z]",
+        help="scanner position in the files' coordinates (LAS files without a grid; one per epoch): the "
+        "points keep the files' coordinates",
+    )
     p.add_argument("--out", default="change", help="output folder (default change)")
     p.add_argument("--force", action="store_true", help="replace files tlsnoise did not write")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -102,12 +108,14 @@ def _radii(text: str) -> tuple[float, ...]:
     return v
 
 
-def _models(args: argparse.Namespace, scan: Any) -> tuple[tuple[Any, Any], tuple[Any, Any], dict[str, Any]]:
+def _models(
+    args: argparse.Namespace, scans: list[Any]
+) -> tuple[tuple[Any, Any], tuple[Any, Any], dict[str, Any]]:
     """The two epochs' models and range models, and what the report says of them."""
     from ..change import RangeModel, given_model
+    from ..change.epoch import line_samples
     from ..model.schema import load_model
     from ..model.stochastic import StochasticModel
-    from ..presets import get_preset, guess_preset
 
     given = args.sigma_range is not None
     if bool(args.model) == given:
@@ -116,7 +124,7 @@ def _models(args: argparse.Namespace, scan: Any) -> tuple[tuple[Any, Any], tuple
             "--sigma-range MM and --sigma-angle ARCSEC (not both)",
             field="model",
         )
-    noise = ("sigma_angle", "sigma_phi", "sigma_lam", "fn_share", "hurst", "time_model", "preset", "f_laser")
+    noise = ("sigma_angle", "sigma_phi", "sigma_lam", "fn_share", "hurst", "time_model", "preset")
     unused = [f"--{k.replace('_', '-')}" for k in noise if getattr(args, k) is not None]
     if args.model and unused:
         raise TlsnoiseError(
@@ -150,27 +158,84 @@ def _models(args: argparse.Namespace, scan: Any) -> tuple[tuple[Any, Any], tuple
                 "give the angles' noise: --sigma-angle ARCSEC (or --sigma-phi and --sigma-lam)",
                 field="sigma_angle",
             )
-        spl = None
-        pr = get_preset(args.preset) if args.preset else None
-        if args.f_laser is not None:
-            spl = args.f_laser / (pr.mirror_rev_per_s if pr else 14.0)
-        elif pr is not None:
-            spl = pr.f_laser_hz / pr.mirror_rev_per_s
-        else:
-            gp = guess_preset(scan.angular_steps()[0])
-            spl = None if gp is None else gp.f_laser_hz / gp.mirror_rev_per_s
-        mm = given_model(
-            args.sigma_range * MM,
-            s_phi * ARCSEC,
-            s_lam * ARCSEC,
-            0.0 if args.fn_share is None else args.fn_share,
-            0.95 if args.hurst is None else args.hurst,
-            args.time_model or "continuous",
-            spl,
-        )
-        ms, rms = [mm, mm], [RangeModel(), RangeModel()]
+        continuous = (args.time_model or "continuous") == "continuous"
+        # the line period of each epoch's own scan (its preset, time stamps or angular step)
+        spl = [line_samples(sc, args.preset)[0] if continuous else None for sc in scans]
+        mm = [
+            given_model(
+                args.sigma_range * MM,
+                s_phi * ARCSEC,
+                s_lam * ARCSEC,
+                0.0 if args.fn_share is None else args.fn_share,
+                0.95 if args.hurst is None else args.hurst,
+                args.time_model or "continuous",
+                p,
+            )
+            for p in spl
+        ]
+        ms, rms = mm, [RangeModel(), RangeModel()]
         desc = "given on the command line"
     return (ms[0], ms[1]), (rms[0], rms[1]), {"description": desc}
+
+
+def _per_epoch(text: str | None, option: str, parse: Any) -> list[Any]:
+    """``A`` or ``A;B`` (``,`` for integers): one value for both epochs or one for each."""
+    if text is None:
+        return [None, None]
+    parts = text.split(";") if ";" in text or option == "--origin" else text.split(",")
+    if len(parts) not in (1, 2) or not all(p.strip() for p in parts):
+        raise TlsnoiseError(f"expected one value for both epochs or one for each, got {text!r}", field=option)
+    vals = [parse(p.strip()) for p in parts]
+    return vals * 2 if len(vals) == 1 else vals
+
+
+def _index(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        v = -1
+    if v < 0:
+        raise TlsnoiseError(f"expected a scan number >= 0, got {text!r}", field="--scan-index")
+    return v
+
+
+def _read_epochs(args: argparse.Namespace) -> list[Any]:
+    """The two epochs' scans; with ``--origin`` each scan's pose carries its origin back, so that the
+    points keep the files' coordinates while their polar observations are the scanner's."""
+    import numpy as np
+
+    from ..io import read_scan
+
+    origins = _per_epoch(args.origin, "--origin", _origin)
+    index = _per_epoch(args.scan_index, "--scan-index", _index)
+    scans = []
+    for path, i, o in zip((args.epoch1, args.epoch2), index, origins, strict=True):
+        sc = read_scan(path, i, origin=o)
+        if o is not None:
+            T = np.eye(4)
+            T[:3, 3] = o
+            sc.meta.transform = np.asarray(sc.meta.transform, float) @ T
+        scans.append(sc)
+    return scans
+
+
+def _check_period(scan: Any, model: Any) -> None:
+    """Warn where a model's line period is not the scan's (its angular step gives 2 pi / step)."""
+    import math
+
+    if not model.time.continuous:
+        return
+    step = scan.angular_steps()[0]
+    if math.isfinite(step) and step > 0:
+        own = 2.0 * math.pi / step
+        P = float(model.time.samples_per_line)
+        if abs(P - own) > 0.05 * own:
+            warnings.warn(
+                f"{scan.meta.source}: the model's line period of {P:.6g} samples is not this scan's "
+                f"({own:.6g} samples per revolution from its angular step): another setting?",
+                TlsnoiseWarning,
+                stacklevel=2,
+            )
 
 
 def _model_doc(model: Any, rm: Any, desc: dict[str, Any]) -> dict[str, Any]:
@@ -196,9 +261,8 @@ def _model_doc(model: Any, rm: Any, desc: dict[str, Any]) -> dict[str, Any]:
 def run(args: argparse.Namespace) -> int:
     from .._version import __version__
     from ..change import ChangeOptions, detect_change, epoch_points
-    from ..change.epoch import read_corepoints
+    from ..change.epoch import check_lines, read_corepoints
     from ..change.output import CHANGE_OUTPUTS, write_change_outputs
-    from ..io import read_scan
     from ..report.outputs import output_folder
 
     opts = ChangeOptions(
@@ -217,8 +281,10 @@ def run(args: argparse.Namespace) -> int:
     inputs = [args.epoch1, args.epoch2, *(args.model or []), *([args.corepoints] if args.corepoints else [])]
     folder = output_folder(args.out, args.force, inputs, namespace=CHANGE_OUTPUTS)  # checked before any work
     core = read_corepoints(args.corepoints) if args.corepoints else None
+    same_index = len(set(_per_epoch(args.scan_index, "--scan-index", _index))) == 1
     if (
-        os.path.exists(args.epoch1)
+        same_index
+        and os.path.exists(args.epoch1)
         and os.path.exists(args.epoch2)
         and os.path.samefile(args.epoch1, args.epoch2)
     ):
@@ -228,9 +294,11 @@ def run(args: argparse.Namespace) -> int:
             TlsnoiseWarning,
             stacklevel=2,
         )
-    origin = _origin(args.origin) if args.origin else None
-    scans = [read_scan(p, args.scan_index, origin=origin) for p in (args.epoch1, args.epoch2)]
-    models, rms, desc = _models(args, scans[0])
+    scans = _read_epochs(args)
+    models, rms, desc = _models(args, scans)
+    for sc, mm in zip(scans, models, strict=True):
+        check_lines(sc, mm.time.samples_per_line if mm.time.continuous else None)
+        _check_period(sc, mm)
     eps = [epoch_points(s) for s in scans]
     res = detect_change(eps[0], eps[1], models, opts, core, rms)
     s = res.summary
@@ -304,6 +372,8 @@ def summary_lines(doc: dict[str, Any], out: str) -> list[str]:
             f"  significant distances: median {q['median'] * 1e3:+.3f} mm, from {q['min'] * 1e3:+.3f} to "
             f"{q['max'] * 1e3:+.3f} mm (+: towards the scanner)"
         )
+    for note in s.get("notes", []):
+        lines.append(f"  note: {note}")
     if s["cylinder_count_mismatch"]:
         lines.append(
             f"  note: {s['cylinder_count_mismatch']} cylinder(s) hold other point counts than py4dgeo's "
