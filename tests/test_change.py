@@ -609,8 +609,10 @@ def test_change_keeps_the_files_coordinates_with_an_origin_per_epoch(tmp_path):
     assert r.returncode in (0, 1), r.stderr
     z = np.load(tmp_path / "c" / "change.npz")
     assert np.all(np.abs(z["x"] - 3.0) < 0.01)  # the file's x, not x - 0.5
-    r = run_cli("change", "a.ptx", "b.ptx", "--sigma-range", "0.3", "--sigma-angle", "2", "--scan-index", "0,1",
-                "--out", "d", cwd=tmp_path)  # fmt: skip
+    r = run_cli(
+        "change", "a.ptx", "b.ptx", "--sigma-range", "0.3", "--sigma-angle", "2", "--scan-index", "0,1",
+        "--out", "d", cwd=tmp_path,
+    )  # fmt: skip
     assert r.returncode == 2 and "b.ptx" in r.stderr and "Traceback" not in r.stderr, r.stderr
 
 
