@@ -70,7 +70,8 @@ def test_the_variance_by_windows_equals_the_dense_double_sum(continuous):
     dense = np.array([mean_variance_dense(m, cyl, g, line, row, k) for k in range(cyl.counts.size)])
     assert cyl.counts.min() > 10 and np.ptp(cyl.counts) > 20  # windows of several sizes, partly empty cells
     np.testing.assert_allclose(v, dense, rtol=1e-10)
-    # the white part alone is the independent-points variance; with correlation the variance is larger
+    # the independent-points variance holds each point's whole variance (white and flicker) but no
+    # correlation between points: with positive correlations the variance is larger
     ind = independent_mean_variance(m, cyl, g)
     assert np.all(v > ind)
 
@@ -633,3 +634,30 @@ def test_a_model_of_another_setting_is_warned_about(tmp_path):
     )
     assert r.returncode == 0, r.stderr
     assert "the model's line period of 9766 samples is not this scan's" in r.stderr
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("id x y z\n7 1 2 3\n8 4 5 6\n", [[1, 2, 3], [4, 5, 6]]),  # the columns by their names
+        ("x;y;z\n1,5;2,5;3,5\n", [[1.5, 2.5, 3.5]]),  # semicolons: the comma is the decimal mark
+        ("// X Y Z\n1,2,3\n4 5 6\n", [[1, 2, 3], [4, 5, 6]]),
+    ],
+)
+def test_core_points_from_text_files(tmp_path, text, expected):
+    from tlsnoise.change.epoch import read_corepoints
+
+    p = tmp_path / "c.txt"
+    p.write_text(text)
+    np.testing.assert_array_equal(read_corepoints(str(p)), expected)
+
+
+def test_a_core_point_file_with_a_count_line_names_its_line_once(tmp_path):
+    from tlsnoise.change.epoch import read_corepoints
+    from tlsnoise.errors import TlsnoiseError
+
+    p = tmp_path / "c.xyz"
+    p.write_text("2\n1 2 3\n4 5 6\n")
+    with pytest.raises(TlsnoiseError) as e:
+        read_corepoints(str(p))
+    assert str(e.value).count("c.xyz") == 1 and "line 1: expected the columns x y z" in str(e.value)

@@ -155,7 +155,15 @@ def _epoch_variance(
     model: StochasticModel, rm: RangeModel, ep: EpochPoints, core, normals, opts: ChangeOptions, tree
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
     """``(Var(mean), Var(mean) of independent points, counts)`` of every core point's cylinder."""
+    from ..memory import check_allocation
+
     cyl = cylinder_members(ep.xyz, core, normals, opts.radius, opts.max_distance, tree)
+    check_allocation(
+        cyl.index.size * 96,  # per cylinder entry: its weights, angles, lines and rows
+        f"the {cyl.index.size} points of the cylinders of {core.shape[0]} core points",
+        "choose fewer core points (--spacing) or a smaller --radius",
+        field="corepoints",
+    )
     inten = None
     if rm.b:
         i = ep.intensity

@@ -105,8 +105,10 @@ def grid_corepoints(xyz: NDArray[np.float64], spacing: float) -> NDArray[np.floa
 
 def read_corepoints(path: str) -> NDArray[np.float64]:
     """Core points from a file: ``.npz`` (an ``xyz`` array ``(k, 3)`` or ``x``, ``y``, ``z``),
-    ``.las``/``.laz`` (their coordinates) or text (the first three numeric columns; lines starting
-    with ``#`` or ``//`` and a header line of names are skipped)."""
+    ``.las``/``.laz`` (their coordinates) or text: columns separated by spaces, tabs, commas or
+    semicolons (with semicolons a comma is the decimal mark), lines starting with ``#`` or ``//``
+    skipped; a first line of names picks the columns ``x``, ``y``, ``z`` (any case), else the
+    first three columns are x, y, z."""
     from pathlib import Path
 
     from ..io import check_file
@@ -130,29 +132,10 @@ def read_corepoints(path: str) -> NDArray[np.float64]:
             las = laspy.read(path)
             p = np.stack([np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)], axis=1)
         else:
-            rows = []
-            with open(path, encoding="utf-8", errors="replace") as fh:
-                for no, text in enumerate(fh, 1):
-                    t = text.strip()
-                    if not t or t.startswith(("#", "//")):
-                        continue
-                    parts = t.replace(",", " ").replace(";", " ").split()
-                    try:
-                        rows.append([float(v) for v in parts[:3]])
-                    except ValueError:
-                        if rows:
-                            raise TlsnoiseError(
-                                f"line {no}: expected three numbers x y z, got {t[:60]!r}",
-                                path=path,
-                                field="xyz",
-                            ) from None
-                        continue  # a header line of names
-                    if len(rows[-1]) < 3:
-                        raise TlsnoiseError(
-                            f"line {no}: expected three numbers x y z", path=path, field="xyz"
-                        )
-            p = np.array(rows, float).reshape(-1, 3)
-    except (OSError, ValueError) as e:
+            p = _text_corepoints(path)
+    except TlsnoiseError:
+        raise
+    except (OSError, ValueError, KeyError) as e:
         raise TlsnoiseError(f"cannot read the core points: {e}", path=path) from None
     if p.ndim != 2 or p.shape[1] != 3 or p.shape[0] == 0 or not np.isfinite(p).all():
         raise TlsnoiseError(
@@ -161,6 +144,39 @@ def read_corepoints(path: str) -> NDArray[np.float64]:
             field="xyz",
         )
     return p
+
+
+def _text_corepoints(path: str) -> NDArray[np.float64]:
+    """The x, y, z columns of a text file of core points (:func:`read_corepoints`)."""
+    rows: list[list[float]] = []
+    cols = (0, 1, 2)
+    with open(path, encoding="utf-8", errors="replace") as fh:
+        for no, text in enumerate(fh, 1):
+            t = text.strip()
+            if not t or t.startswith(("#", "//")):
+                continue
+            if ";" in t:  # semicolons: a comma is the decimal mark
+                parts = t.replace(",", ".").split(";")
+            else:
+                parts = t.replace(",", " ").split()
+            parts = [x.strip() for x in parts]
+            try:
+                vals = [float(x) for x in parts]
+            except ValueError:
+                if rows:  # text after the numbers
+                    raise TlsnoiseError(
+                        f"line {no}: expected numbers, got {t[:60]!r}", path=path, field="xyz"
+                    ) from None
+                names = [x.lower() for x in parts]
+                if all(k in names for k in "xyz"):
+                    cols = tuple(names.index(k) for k in "xyz")
+                continue  # a header line of names
+            if len(vals) <= max(cols):
+                raise TlsnoiseError(
+                    f"line {no}: expected the columns x y z, got {t[:60]!r}", path=path, field="xyz"
+                )
+            rows.append([vals[c] for c in cols])
+    return np.array(rows, float).reshape(-1, 3)
 
 
 def line_samples(scan: Scan, preset: str | None = None) -> tuple[float, str]:

@@ -26,6 +26,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from ..errors import TlsnoiseError
 from ..model.cartesian import lag_covariance
 from ..model.stochastic import StochasticModel
 from .cylinders import Cylinders
@@ -74,9 +75,10 @@ def _bucket(n: NDArray[np.int64]) -> NDArray[np.int64]:
 
 
 def _kernel_spectra(model: StochasticModel, L: int, R: int) -> NDArray[np.float64]:
-    """``(4, 2 L, R + 1)``: the real 2-D DFTs of ``C_cd`` on the lags of a ``L x R`` window padded to
-    ``2 L x 2 R`` (pairs r r, phi phi, lam lam, phi lam; zero at the unused lags ``L`` and ``R`` so
-    that the layout is circularly even and the spectra real)."""
+    """``(4, 2 L, R + 1)``: the real parts of the 2-D DFTs of ``C_cd`` on the lags of a ``L x R``
+    window padded to ``2 L x 2 R`` (pairs r r, phi phi, lam lam, phi lam).  The lags ``L`` and ``R``
+    never occur (the weights' cross-correlation is zero there) and are set to zero, which makes the
+    layout circularly even: only the real parts enter the Parseval sum either way."""
     il, ir = np.arange(2 * L), np.arange(2 * R)
     dl = np.where(il < L, il, il - 2 * L)
     dr = np.where(ir < R, ir, ir - 2 * R)
@@ -128,8 +130,12 @@ def mean_variance(
             sel = np.flatnonzero(slot[own] >= 0) if part.size < full.size else np.arange(own.size)
             s = slot[own[sel]]
             W = np.zeros((part.size, L, R, 3))
-            # one entry per cell: a cylinder holds each point of the scan grid once
-            W[s, l_e[sel] - l0[own[sel]], r_e[sel] - r0[own[sel]]] = g[sel]
+            # one entry per cell: a cylinder holds each point of the scan grid once (a cell twice
+            # would be summed by the dense double sum and overwritten here)
+            li, ri = l_e[sel] - l0[own[sel]], r_e[sel] - r0[own[sel]]
+            if np.bincount(s * (L * R) + li * R + ri).max(initial=0) > 1:
+                raise TlsnoiseError("a cylinder holds one cell of the scan grid twice", field="epochs")
+            W[s, li, ri] = g[sel]
             W = np.moveaxis(W, -1, 1)
             F = np.fft.rfft2(W, s=(2 * L, 2 * R))
             v = np.zeros(part.size)

@@ -329,6 +329,23 @@ def run(args: argparse.Namespace) -> int:
     return EXIT_MOVED if changed else 0
 
 
+def _model_lines(doc: dict[str, Any]) -> list[str]:
+    """The model line (one per epoch where the epochs' models differ)."""
+
+    def text(m: dict[str, Any]) -> str:
+        return ", ".join(
+            f"{c} {v['sigma_text']} (R {v['R']:.2f}, H {v['H']:.3f})" for c, v in m["sources"].items()
+        )
+
+    m1, m2 = doc["model"], doc["model_epoch2"]
+    if m1 == m2:
+        return [f"  model: {m1['description']}: {text(m1)}"]
+    return [
+        f"  model, epoch 1: {m1['description']}: {text(m1)}",
+        f"  model, epoch 2: {m2['description']}: {text(m2)}",
+    ]
+
+
 def summary_lines(doc: dict[str, Any], out: str) -> list[str]:
     """What ``tlsnoise change`` prints (from its document)."""
     s = doc["summary"]
@@ -348,11 +365,7 @@ def summary_lines(doc: dict[str, Any], out: str) -> list[str]:
     lines = [
         f"change {doc['epochs'][0]} -> {doc['epochs'][1]}: {s['n_core']} core points ({grid}), "
         f"cylinders {o['radius_m'] * 100:g} cm, {n} tested (>= {o['min_points']} points in each epoch)",
-        f"  model: {doc['model']['description']}: "
-        + ", ".join(
-            f"{c} {v['sigma_text']} (R {v['R']:.2f}, H {v['H']:.3f})"
-            for c, v in doc["model"]["sources"].items()
-        ),
+        *_model_lines(doc),
         f"  {doc['verdict']} ({share}; {rules[s['fdr']]})",
         f"  median LoD: {mm(s['median_lod_m'])} with the fully populated model; "
         f"{mm(s['median_lod_independent_m'])} with every point independent, "

@@ -212,13 +212,15 @@ class StochasticModel:
             meta,
         )
 
-    def _flicker_cross(self, n: int, unit: bool = False) -> NDArray[np.float64]:
-        """``rho sigma_phi sigma_lam sqrt(R_phi R_lam) gamma_Hx(tau)``, ``Hx`` the mean of the two
-        H (``unit``: without the sigmas, for :meth:`correlation_blocks`)."""
+    def _flicker_cross(self, n: int, unit: bool = False, lag: NDArray | None = None) -> NDArray[np.float64]:
+        """``rho sigma_phi sigma_lam sqrt(R_phi R_lam) gamma_Hx(tau)`` at the lags ``0 .. n - 1`` (or
+        ``lag``), ``Hx`` the mean of the two H (``unit``: without the sigmas, for
+        :meth:`correlation_blocks`)."""
         p, q = self.channels["phi"], self.channels["lam"]
         Hx = min(0.5 * ((p.H or 0.5) + (q.H or 0.5)), H_MAX)
         scale = 1.0 if unit else p.sigma * q.sigma
-        return self.rho * scale * np.sqrt(p.R * q.R) * fgn_acvf(Hx, np.arange(n))
+        tau = np.arange(n) if lag is None else lag
+        return self.rho * scale * np.sqrt(p.R * q.R) * fgn_acvf(Hx, tau)
 
     def diagonal(self) -> StochasticModel:
         """The same variances without any correlation (the usual diagonal model)."""
@@ -316,11 +318,8 @@ class StochasticModel:
                     )
                 out[i, i] = m.sigma**2 * m.R * fgn_acvf(min(float(m.H), H_MAX), lag)
         if "phi" in channels and "lam" in channels and self.rho != 0.0:
-            p, q = self.channels["phi"], self.channels["lam"]
-            Hx = min(0.5 * ((p.H or 0.5) + (q.H or 0.5)), H_MAX)
-            x = self.rho * p.sigma * q.sigma * np.sqrt(p.R * q.R) * fgn_acvf(Hx, lag)
             i, j = channels.index("phi"), channels.index("lam")
-            out[i, j] = out[j, i] = x
+            out[i, j] = out[j, i] = self._flicker_cross(0, lag=lag)
         return out
 
     def check_line_period(self, n: int, lines: int, path: str | None = None) -> None:
