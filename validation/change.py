@@ -73,34 +73,23 @@ def model(R: float, time_model: str):
     return given_model(SIG_R, SIG_A, SIG_A, R, H, time_model, P_SH)
 
 
-def m3c2ep_share(e1, e2, normals, core) -> tuple[float, float]:
-    """py4dgeo's M3C2EP with the scanner's sigmas (no registration error): the share of core points
-    beyond its LoD and its median LoD."""
-    import py4dgeo
+def m3c2ep_share(e1, e2, res) -> tuple[float, float]:
+    """py4dgeo's M3C2EP with the scanner's sigmas (no registration error; ``tlsnoise change
+    --m3c2ep``): the share of the tested core points beyond its LoD and its median LoD."""
+    from tlsnoise.change.m3c2 import m3c2ep_lod
 
-    from tlsnoise.change.m3c2 import _py4dgeo
-
-    _py4dgeo()
-    # py4dgeo 1.2.0 reads sigma_scan as the horizontal and sigma_yaw as the vertical angle's sd (they
-    # are equal here) and adds sigma_range * 1e-6 r^2 to the range variance
-    sp = [{"origin": [0.0, 0.0, 0.0], "sigma_range": SIG_R, "sigma_scan": SIG_A, "sigma_yaw": SIG_A}]
-    eps = []
-    for e in (e1, e2):
-        E = py4dgeo.Epoch(e.xyz, scanpos_info=sp)
-        E.scanpos_id = np.ones(e.m, dtype=np.int32)
-        eps.append(E)
-    m = py4dgeo.M3C2EP(
-        epochs=tuple(eps),
-        corepoints=core,
-        corepoint_normals=normals,
-        cyl_radius=0.025,
-        max_distance=0.05,
-        perform_trans=False,
+    t = res.tested
+    lod = m3c2ep_lod(
+        e1.xyz,
+        e2.xyz,
+        res.core[t],
+        res.normals[t],
+        0.025,
+        0.05,
+        ((SIG_R, SIG_A, SIG_A),) * 2,
+        (e1.origin, e2.origin),
     )
-    d, u, _ = m.run()
-    lod = u["lodetection"]
-    ok = np.isfinite(d) & np.isfinite(lod)
-    return float(np.mean(np.abs(d[ok]) > lod[ok])), float(np.median(lod[ok]))
+    return float(np.mean(np.abs(res.distance[t]) > lod)), float(np.median(lod))
 
 
 def unmoved(seeds: int, with_ep: bool) -> list[str]:
@@ -143,7 +132,7 @@ def unmoved(seeds: int, with_ep: bool) -> list[str]:
                             (np.mean(np.abs(res.distance[t]) > lod[t]), np.median(lod[t]), math.nan)
                         )
                     if with_ep and s == 1:
-                        share, med = m3c2ep_share(e1, e2, res.normals, res.core)
+                        share, med = m3c2ep_share(e1, e2, res)
                         ep_rows.append(f"| {name} | {100 * share:.1f} % | {1e3 * med:.3f} |")
         for label, v in stats.items():
             a = np.array(v)
