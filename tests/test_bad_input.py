@@ -1435,3 +1435,95 @@ def test_repeat_on_disjoint_regions_is_an_error(tmp_path, third):
     )
     expect_error(res, "no source fit", "repeat", "not repeated scans", "--allow-partial")
     assert not (tmp_path / "o").exists()
+
+
+# ---- round 5 (issue 40): change, vcm --frame xyz, simulate's free forms, the reliability options
+
+
+@pytest.fixture(scope="module")
+def epochs(tmp_path_factory):
+    """Two epochs of a small panel (H), a scan of another panel 20 m away, its files and a model."""
+    tmp = tmp_path_factory.mktemp("epochs")
+    sc = {"preset": "H", "width": 0.2, "height": 0.2, "distance": 4.0}
+    files = {}
+    for name, extra in (("e1", {"seed": 1}), ("e2", {"seed": 2}), ("far", {"seed": 3, "distance": 20.0})):
+        paths = write_simulation(simulate_panel(PanelScenario(**{**sc, **extra})), tmp / name)
+        files[name], files[f"{name}.npz"] = paths["ptx"], paths["npz"]
+    np.savez(tmp / "cp_far.npz", xyz=np.array([[100.0, 0.0, 0.0], [100.0, 0.1, 0.0]]))
+    files["cp_far"] = tmp / "cp_far.npz"
+    fifo = tmp / "model.json"
+    os.mkfifo(fifo)
+    files["fifo"] = fifo
+    return files
+
+
+GIVEN = ("--sigma-range", "0.3", "--sigma-angle", "2")
+
+
+@pytest.mark.parametrize(
+    ("second", "args", "needles"),
+    [
+        # epochs that do not overlap: "no significant change at any of 0 core points", exit 0
+        ("far", GIVEN, ("none of the", "nothing was tested", "one registered frame")),
+        ("e2", (*GIVEN, "--corepoints", "CP_FAR"), ("nothing was tested", "corepoints")),
+        # given noise beyond the bounds of a model file's sigma: exit 0 "no change" (1e300 mm), exit 1
+        # "every core point changed" (1e-300 mm)
+        ("e2", ("--sigma-range", "1e300", "--sigma-angle", "2"), ("--sigma-range", "mm")),
+        ("e2", ("--sigma-range", "1e5", "--sigma-angle", "2"), ("--sigma-range", "[1e-09, 1e+04] mm")),
+        ("e2", ("--sigma-range", "1e-300", "--sigma-angle", "2"), ("--sigma-range",)),
+        ("e2", ("--sigma-range", "0.3", "--sigma-angle", "1e6"), ("--sigma-angle", "arcsec")),
+        ("e2", ("--sigma-range", "0.3", "--sigma-phi", "2", "--sigma-lam", "1e300"), ("--sigma-lam",)),
+        # --f-laser without the bound of every other command (1e300 accepted)
+        ("e2", (*GIVEN, "--f-laser", "1e300"), ("--f-laser", "[1, 1e+08] Hz")),
+        ("e2", (*GIVEN, "--f-laser", "1e-300"), ("--f-laser", "[1, 1e+08] Hz")),
+        # an empty --preset was taken for none
+        ("e2", (*GIVEN, "--preset="), ("unknown preset",)),
+        # a FIFO as the model file: the run hung reading it
+        ("e2", ("--model", "FIFO"), ("FIFO", "model")),
+    ],
+)
+def test_change_refuses_what_it_cannot_test(tmp_path, epochs, second, args, needles):
+    subst = {"CP_FAR": str(epochs["cp_far"]), "FIFO": str(epochs["fifo"])}
+    out = tmp_path / "c"
+    res = run_cli(
+        "change",
+        str(epochs["e1"]),
+        str(epochs[second]),
+        *[subst.get(a, a) for a in args],
+        "--out",
+        str(out),
+        timeout=60,
+    )
+    expect_error(res, *needles)
+    assert not out.exists()
+
+
+def test_change_of_one_scan_in_two_files_says_so(tmp_path, epochs):
+    """A PTX and its NPZ (or a copy) as two epochs: no word (only the same path was warned about)."""
+    out = tmp_path / "c"
+    res = run_cli("change", str(epochs["e1"]), str(epochs["e1.npz"]), *GIVEN, "--out", str(out))
+    assert res.returncode == 0, res.stderr
+    line = next((ln for ln in res.stderr.splitlines() if "hold the same points" in ln), "")
+    assert line.startswith("tlsnoise: warning:") and "every distance is 0" in line, res.stderr
+
+
+def test_given_model_checks_its_arguments():
+    """The Python API of the given noise: a string, a bool, an absurd sigma or an unknown time model
+    raised TypeError deep inside or were accepted."""
+    from tlsnoise.change import given_model
+    from tlsnoise.errors import TlsnoiseError
+
+    ok = (3e-4, 1e-5, 1e-5)
+    for args, kw, field in [
+        (("0.3", 1e-5, 1e-5), {}, "sigma_range"),
+        ((1e300, 1e-5, 1e-5), {}, "sigma_range"),
+        ((3e-4, True, 1e-5), {}, "sigma_phi"),
+        ((3e-4, 1e-5, 5.0), {}, "sigma_lam"),
+        (ok, {"R": "0.5"}, "fn_share"),
+        (ok, {"H": None}, "hurst"),
+        (ok, {"time_model": "lines"}, "time_model"),
+    ]:
+        with pytest.raises(TlsnoiseError) as e:
+            given_model(*args, **kw)
+        assert e.value.field == field, (field, e.value)
+    assert given_model(*ok, R=0.5, time_model="lines_independent").time.kind == "lines_independent"

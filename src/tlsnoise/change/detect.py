@@ -253,6 +253,15 @@ def detect_change(
     with ThreadPoolExecutor(2) as pool:
         (t1, v1, i1, n1), (_, v2, i2, n2) = pool.map(one, (0, 1))
     tested = (n1 >= opts.min_points) & (n2 >= opts.min_points) & np.isfinite(m.distance)
+    if not tested.any():  # no verdict of "no change" from no test
+        raise TlsnoiseError(
+            f"none of the {core.shape[0]} core points has {opts.min_points} points of each epoch "
+            f"within its cylinder (radius {opts.radius:g} m, half-length {opts.max_distance:g} m): "
+            "nothing was tested; expected two epochs of one surface in one registered frame, and core "
+            "points on it (or a wider radius / max_distance)",
+            path=f"{e1.source or 'epoch 1'}, {e2.source or 'epoch 2'}",
+            field="corepoints",
+        )
     z = float(ndtri(1.0 - opts.alpha / 2.0))
     sd = np.where(tested, np.sqrt(v1 + v2), np.nan)
     p = np.where(tested, two_sided_p(m.distance, sd), np.nan)
@@ -343,15 +352,28 @@ def given_model(
     """A stochastic model from given standard deviations [m, rad] (a specification sheet or a
     calibration): every channel ``sigma^2 [(1 - R) delta + R gamma_H]`` (the corrected Eq. 7),
     flicker continuous in time over the scan (``samples_per_line`` apart) or lines independent."""
+    from ..model.schema import SIGMA_RANGE
     from ..model.stochastic import ChannelModel, TimeModel
 
-    for name, v in (("sigma_range", sigma_range), ("sigma_phi", sigma_phi), ("sigma_lam", sigma_lam)):
-        if not (math.isfinite(v) and v > 0):
-            raise TlsnoiseError(f"must be a number > 0, got {v}", field=name)
-    if not 0.0 <= R <= 1.0:
-        raise TlsnoiseError(f"the flicker share must lie in [0, 1], got {R}", field="fn_share")
-    if not 0.0 < H < 1.0:
-        raise TlsnoiseError(f"the Hurst exponent must lie in (0, 1), got {H}", field="hurst")
+    def real(v: object) -> bool:
+        return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+    for name, c, v in (
+        ("sigma_range", "r", sigma_range),
+        ("sigma_phi", "phi", sigma_phi),
+        ("sigma_lam", "lam", sigma_lam),
+    ):
+        lo, hi, unit = SIGMA_RANGE[c]  # the bounds of a model file's sigma
+        if not (real(v) and lo <= v <= hi):
+            raise TlsnoiseError(f"must be a number in [{lo:g}, {hi:g}] {unit}, got {v!r}", field=name)
+    if not (real(R) and 0.0 <= R <= 1.0):
+        raise TlsnoiseError(f"the flicker share must lie in [0, 1], got {R!r}", field="fn_share")
+    if not (real(H) and 0.0 < H < 1.0):
+        raise TlsnoiseError(f"the Hurst exponent must lie in (0, 1), got {H!r}", field="hurst")
+    if time_model not in ("continuous", "lines_independent"):
+        raise TlsnoiseError(
+            f"expected 'continuous' or 'lines_independent', got {time_model!r}", field="time_model"
+        )
     if time_model == "continuous" and R > 0 and samples_per_line is None:
         raise TlsnoiseError(
             "flicker continuous in time needs the samples of one line period: give --preset or "

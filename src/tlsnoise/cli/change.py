@@ -105,9 +105,9 @@ def _radii(text: str) -> tuple[float, ...]:
 def _models(args: argparse.Namespace, scan: Any) -> tuple[tuple[Any, Any], tuple[Any, Any], dict[str, Any]]:
     """The two epochs' models and range models, and what the report says of them."""
     from ..change import RangeModel, given_model
-    from ..model.schema import load_model
+    from ..model.schema import SIGMA_RANGE, load_model
     from ..model.stochastic import StochasticModel
-    from ..presets import get_preset, guess_preset
+    from ..presets import check_f_laser, get_preset, guess_preset
 
     given = args.sigma_range is not None
     if bool(args.model) == given:
@@ -150,9 +150,22 @@ def _models(args: argparse.Namespace, scan: Any) -> tuple[tuple[Any, Any], tuple
                 "give the angles' noise: --sigma-angle ARCSEC (or --sigma-phi and --sigma-lam)",
                 field="sigma_angle",
             )
+        for opt, v, c, unit in (
+            ("--sigma-range", args.sigma_range, "r", MM),
+            ("--sigma-phi", s_phi, "phi", ARCSEC),
+            ("--sigma-lam", s_lam, "lam", ARCSEC),
+        ):
+            lo, hi, _ = SIGMA_RANGE[c]  # the bounds of a model file's sigma, in the option's unit
+            if not lo <= v * unit <= hi:
+                name = "--sigma-angle" if c != "r" and args.sigma_angle == v else opt
+                what = "mm" if c == "r" else "arcsec"
+                raise TlsnoiseError(
+                    f"expected a noise sd in [{lo / unit:.3g}, {hi / unit:.3g}] {what}, got {v:g}", field=name
+                )
         spl = None
-        pr = get_preset(args.preset) if args.preset else None
+        pr = get_preset(args.preset) if args.preset is not None else None
         if args.f_laser is not None:
+            check_f_laser(args.f_laser, "--f-laser")
             spl = args.f_laser / (pr.mirror_rev_per_s if pr else 14.0)
         elif pr is not None:
             spl = pr.f_laser_hz / pr.mirror_rev_per_s
@@ -171,6 +184,23 @@ def _models(args: argparse.Namespace, scan: Any) -> tuple[tuple[Any, Any], tuple
         ms, rms = [mm, mm], [RangeModel(), RangeModel()]
         desc = "given on the command line"
     return (ms[0], ms[1]), (rms[0], rms[1]), {"description": desc}
+
+
+def _warn_same_points(a: str, b: str, eps: list[Any]) -> None:
+    """Two files of the same points (a PTX and its NPZ, a copy): the comparison with itself."""
+    from ..pipeline.sameness import SAME_SHARE, same_points
+
+    if os.path.samefile(a, b):
+        return  # warned about before reading
+    share = same_points(eps[0].xyz, eps[1].xyz)
+    if share > SAME_SHARE:
+        warnings.warn(
+            f"{a} and {b} hold the same points ({100 * share:.0f} % of those looked up coincide: one "
+            "scan in two files, e.g. a PTX and its NPZ): every distance is 0 (a test of the set-up, "
+            "not a change)",
+            TlsnoiseWarning,
+            stacklevel=2,
+        )
 
 
 def _model_doc(model: Any, rm: Any, desc: dict[str, Any]) -> dict[str, Any]:
@@ -232,6 +262,7 @@ def run(args: argparse.Namespace) -> int:
     scans = [read_scan(p, args.scan_index, origin=origin) for p in (args.epoch1, args.epoch2)]
     models, rms, desc = _models(args, scans[0])
     eps = [epoch_points(s) for s in scans]
+    _warn_same_points(args.epoch1, args.epoch2, eps)
     res = detect_change(eps[0], eps[1], models, opts, core, rms)
     s = res.summary
     changed = s["n_significant"] > 0

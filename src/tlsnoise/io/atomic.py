@@ -126,10 +126,16 @@ def write_json(path: str | Path, obj: Any, indent: int | None = 2) -> None:
 def read_json(path: str | Path, what: str = "a JSON file") -> Any:
     """Parse a JSON file; a missing, non-text or malformed file is a :class:`TlsnoiseError` naming
     the file (and the line for a syntax error)."""
+    import stat
+
     from ..errors import TlsnoiseError
 
     p = Path(path)
     try:
+        mode = p.stat().st_mode
+        if not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):  # a FIFO would block the read
+            kind = "a FIFO (named pipe)" if stat.S_ISFIFO(mode) else "not a regular file"
+            raise TlsnoiseError(f"is {kind}; expected {what} on disk", path=p)
         text = p.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise TlsnoiseError(f"no such file (expected {what})", path=p) from None
