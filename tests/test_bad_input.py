@@ -1465,7 +1465,7 @@ GIVEN = ("--sigma-range", "0.3", "--sigma-angle", "2")
     [
         # epochs that do not overlap: "no significant change at any of 0 core points", exit 0
         ("far", GIVEN, ("none of the", "nothing was tested", "one registered frame")),
-        ("e2", (*GIVEN, "--corepoints", "CP_FAR"), ("nothing was tested", "corepoints")),
+        ("e2", (*GIVEN, "--corepoints", "CP_FAR"), ("nothing was tested", "corepoints", "on the surface")),
         # given noise beyond the bounds of a model file's sigma: exit 0 "no change" (1e300 mm), exit 1
         # "every core point changed" (1e-300 mm)
         ("e2", ("--sigma-range", "1e300", "--sigma-angle", "2"), ("--sigma-range", "mm")),
@@ -1480,10 +1480,28 @@ GIVEN = ("--sigma-range", "0.3", "--sigma-angle", "2")
         ("e2", (*GIVEN, "--preset="), ("unknown preset",)),
         # a FIFO as the model file: the run hung reading it
         ("e2", ("--model", "FIFO"), ("FIFO", "model")),
+        # max_distance / radius of 5e7 slabs: the run hung (py4dgeo searches slab after slab)
+        ("e2", (*GIVEN, "--radius", "1e-9"), ("radius", "at most 1000")),
+        # a normal radius holding no points: exit 3 (py4dgeo's normals uninitialised, not NaN)
+        ("e2", (*GIVEN, "--normal-radius", "1e-9"), ("normal_radii", "no core point has a normal")),
+        # a spacing below the point spacing: "expected core points as (k, 3) ..., got (0, 3)"
+        ("e2", (*GIVEN, "--spacing", "1e-9"), ("spacing", "holds two points")),
+        ("e2", (*GIVEN, "--spacing", "1e-300"), ("spacing", "holds two points")),
+        # --spacing beside --corepoints was ignored
+        ("e2", (*GIVEN, "--corepoints", "CP_FAR", "--spacing", "0.01"), ("--spacing", "--corepoints")),
+        # a malformed --origin: exit 3 (ArgumentTypeError raised after parsing)
+        ("e2", (*GIVEN, "--origin", "1,2"), ("--origin", "three finite numbers")),
+        ("e2", (*GIVEN, "--origin", "nan,0,0"), ("--origin",)),
+        # a core-point file that is no NPZ / LAS: exit 3 (BadZipFile, LaspyException)
+        ("e2", (*GIVEN, "--corepoints", "GARBAGE_NPZ"), ("bad.npz", "cannot read the core points")),
+        ("e2", (*GIVEN, "--corepoints", "GARBAGE_LAS"), ("bad.las", "cannot read the core points")),
     ],
 )
 def test_change_refuses_what_it_cannot_test(tmp_path, epochs, second, args, needles):
     subst = {"CP_FAR": str(epochs["cp_far"]), "FIFO": str(epochs["fifo"])}
+    for name, data in (("GARBAGE_NPZ", b"PK\x03\x04garbage"), ("GARBAGE_LAS", b"LASF" + bytes(10))):
+        subst[name] = str(tmp_path / f"bad.{name[-3:].lower()}")
+        Path(subst[name]).write_bytes(data)
     out = tmp_path / "c"
     res = run_cli(
         "change",
@@ -1527,3 +1545,42 @@ def test_given_model_checks_its_arguments():
             given_model(*args, **kw)
         assert e.value.field == field, (field, e.value)
     assert given_model(*ok, R=0.5, time_model="lines_independent").time.kind == "lines_independent"
+
+
+@pytest.mark.parametrize(
+    ("args", "needles"),
+    [
+        # the points' options without --frame xyz were ignored (a polar matrix written, exit 0)
+        (("--scan", "SCAN", "--n", "5"), ("--scan", "--frame xyz")),
+        (("--frame", "polar", "--scan", "SCAN", "--n", "5"), ("--scan", "--frame xyz")),
+        (("--n", "5", "--cols", "0:3", "--box", "0:1,0:1,0:1"), ("--cols, --box", "--frame xyz")),
+        # an empty window was taken for none (the whole scan)
+        (("--frame", "xyz", "--scan", "SCAN", "--cols="), ("cols", "LOW:HIGH")),
+        (("--frame", "xyz", "--scan", "SCAN", "--box="), ("box",)),
+    ],
+)
+def test_vcm_points_options_are_used_or_refused(tmp_path, epochs, model_file, args, needles):
+    out = tmp_path / "v.npz"
+    res = run_cli(
+        "vcm", str(model_file), *[str(epochs["e1"]) if a == "SCAN" else a for a in args], "--out", str(out)
+    )
+    expect_error(res, *needles)
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "needles"),
+    [
+        # a deformation off the target was simulated as no deformation at all (exit 0)
+        (("--bump", "3,30,1e9,0"), ("bump_a", "on the target")),
+        (("--bump", "3,30,0,150"), ("bump_b", "on the target")),
+        (("--step", "3,1e9"), ("step_a", "cross the target")),
+        (("--step", "3,100"), ("step_a", "cross the target")),
+    ],
+)
+def test_simulate_refuses_a_deformation_off_the_target(tmp_path, args, needles):
+    res = run_cli(
+        "simulate", "--preset", "H", "--width", "0.2", "--height", "0.2", *args, "--out", "s", cwd=tmp_path
+    )
+    expect_error(res, *needles)
+    assert not list(tmp_path.iterdir())

@@ -38,6 +38,9 @@ class RangeModel:
         return cls(float(doc.get("kappa") or 0.0), float(doc.get("b") or 0.0))
 
 
+MAX_SLABS = 1000  # of max_distance / radius
+
+
 @dataclass(frozen=True)
 class ChangeOptions:
     """How the change is computed; lengths in metres.
@@ -88,6 +91,12 @@ class ChangeOptions:
             raise TlsnoiseError(f"must lie in (0, 1), got {self.alpha!r}", field="alpha")
         if self.fdr not in FDR_METHODS:
             raise TlsnoiseError(f"expected one of {', '.join(FDR_METHODS)}, got {self.fdr!r}", field="fdr")
+        if self.max_distance / self.radius > MAX_SLABS:  # py4dgeo's slabs of one cylinder: a hang
+            raise TlsnoiseError(
+                f"max_distance / radius must be at most {MAX_SLABS} (the cylinder is searched in slabs "
+                f"of its radius), got {self.max_distance:g} / {self.radius:g} m",
+                field="radius",
+            )
         if not (isinstance(self.min_points, int) and self.min_points >= 1):
             raise TlsnoiseError(f"must be an integer >= 1, got {self.min_points!r}", field="min_points")
 
@@ -244,15 +253,28 @@ def detect_change(
     m = m3c2_distances(e1.xyz, e2.xyz, core, opts.radius, opts.normal_radii, opts.max_distance, e1.origin)
     from concurrent.futures import ThreadPoolExecutor
 
+    # a normal radius holding too few points: py4dgeo leaves the normal (and distance) uninitialised
+    norm = np.linalg.norm(np.nan_to_num(m.normals, nan=0.0, posinf=0.0, neginf=0.0), axis=1)
+    normal_ok = np.isfinite(m.normals).all(axis=1) & (np.abs(norm - 1.0) < 1e-6)
+    if not normal_ok.any():
+        raise TlsnoiseError(
+            "no core point has a normal (nothing was tested): too few points of the first epoch within "
+            f"the normal radii {', '.join(f'{r:g}' for r in opts.normal_radii)} m of each; expected core "
+            "points on the surface and radii of several point spacings",
+            field="normal_radii" if corepoints is None else "corepoints",
+        )
+    # not tested (below); the cylinders need a direction
+    normals = np.where(normal_ok[:, None], m.normals, np.array([0.0, 0.0, 1.0]))
+
     def one(k: int) -> tuple[Any, ...]:
         ep = (e1, e2)[k]
         tree = cKDTree(ep.xyz)
-        return (tree, *_epoch_variance(models[k], range_models[k], ep, core, m.normals, opts, tree))
+        return (tree, *_epoch_variance(models[k], range_models[k], ep, core, normals, opts, tree))
 
     # the two epochs side by side: NumPy, SciPy's trees and FFTs release the GIL in their loops
     with ThreadPoolExecutor(2) as pool:
         (t1, v1, i1, n1), (_, v2, i2, n2) = pool.map(one, (0, 1))
-    tested = (n1 >= opts.min_points) & (n2 >= opts.min_points) & np.isfinite(m.distance)
+    tested = (n1 >= opts.min_points) & (n2 >= opts.min_points) & np.isfinite(m.distance) & normal_ok
     if not tested.any():  # no verdict of "no change" from no test
         raise TlsnoiseError(
             f"none of the {core.shape[0]} core points has {opts.min_points} points of each epoch "
@@ -287,7 +309,7 @@ def detect_change(
 
         sig = tuple(tuple(mm.channels[c].sigma for c in ("r", "phi", "lam")) for mm in models)
         ep = m3c2ep_lod(
-            e1.xyz, e2.xyz, core, m.normals, opts.radius, opts.max_distance, sig, (e1.origin, e2.origin)
+            e1.xyz, e2.xyz, core, normals, opts.radius, opts.max_distance, sig, (e1.origin, e2.origin)
         )
         res.lod_m3c2ep = np.where(tested, ep, np.nan)
     res.summary = _summary(res, opts, z, int(np.sum((n1 != m.n1) | (n2 != m.n2))), corepoints is None)

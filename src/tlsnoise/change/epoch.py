@@ -94,12 +94,21 @@ def grid_corepoints(xyz: NDArray[np.float64], spacing: float) -> NDArray[np.floa
             f"the core-point spacing must be a number > 0 [m], got {spacing}", field="spacing"
         )
     lo = xyz.min(axis=0)
-    cell = np.floor((xyz - lo) / spacing).astype(np.int64)
+    cell = np.floor((xyz - lo) / spacing)
+    if not np.all(cell < 2.0**62):  # a spacing far below the points' extent: no cube of two points
+        cell = np.zeros((0, 3))
+    cell = cell.astype(np.int64)
     _, inverse, counts = np.unique(cell, axis=0, return_inverse=True, return_counts=True)
     inverse = inverse.ravel()
     out = np.zeros((counts.size, 3))
     for k in range(3):
         out[:, k] = np.bincount(inverse, xyz[:, k], minlength=counts.size)
+    if not np.any(counts > 1):
+        raise TlsnoiseError(
+            f"no cube of {spacing:g} m holds two points of the first epoch: no core point; expected a "
+            "core-point spacing of at least the point spacing",
+            field="spacing",
+        )
     return (out / counts[:, None])[counts > 1]  # a cube of one point: its centroid is that point
 
 
@@ -152,8 +161,10 @@ def read_corepoints(path: str) -> NDArray[np.float64]:
                             f"line {no}: expected three numbers x y z", path=path, field="xyz"
                         )
             p = np.array(rows, float).reshape(-1, 3)
-    except (OSError, ValueError) as e:
-        raise TlsnoiseError(f"cannot read the core points: {e}", path=path) from None
+    except TlsnoiseError:
+        raise
+    except Exception as e:  # NumPy's and laspy's readers raise their own (BadZipFile, LaspyException)
+        raise TlsnoiseError(f"cannot read the core points ({type(e).__name__}: {e})", path=path) from None
     if p.ndim != 2 or p.shape[1] != 3 or p.shape[0] == 0 or not np.isfinite(p).all():
         raise TlsnoiseError(
             f"expected at least one core point of three finite coordinates, got shape {p.shape}",

@@ -52,7 +52,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     m.add_argument("--f-laser", type=positive_float, help="laser measuring frequency [Hz]")
     g = p.add_argument_group("M3C2 (lengths in metres)")
     g.add_argument("--corepoints", help="core points file (.npz xyz, .las, or text x y z); default: a grid")
-    g.add_argument("--spacing", type=positive_float, default=0.02, help="core-point grid [m] (default 0.02)")
+    g.add_argument("--spacing", type=positive_float, help="core-point grid [m] (default 0.02)")
     g.add_argument("--radius", type=positive_float, default=0.025, help="cylinder radius [m] (default 0.025)")
     g.add_argument(
         "--normal-radius",
@@ -84,7 +84,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "flagged on average)",
     )
     p.add_argument("--scan-index", type=int_at_least(0), default=0, help="scan number in a multi-scan file")
-    p.add_argument("--origin", help="scanner position X,Y,Z of LAS files without a grid [m]")
+    p.add_argument("--origin", type=_origin, help="scanner position X,Y,Z of LAS files without a grid [m]")
     p.add_argument("--out", default="change", help="output folder (default change)")
     p.add_argument("--force", action="store_true", help="replace files tlsnoise did not write")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -231,11 +231,16 @@ def run(args: argparse.Namespace) -> int:
     from ..io import read_scan
     from ..report.outputs import output_folder
 
+    if args.spacing is not None and args.corepoints:
+        raise TlsnoiseError(
+            "sets the grid of core points; with --corepoints the file gives them: leave one out",
+            field="--spacing",
+        )
     opts = ChangeOptions(
         radius=args.radius,
         normal_radii=_radii(args.normal_radius),
         max_distance=args.max_distance,
-        spacing=args.spacing,
+        spacing=0.02 if args.spacing is None else args.spacing,
         alpha=args.alpha,
         fdr=args.fdr,
         min_points=args.min_points,
@@ -258,8 +263,7 @@ def run(args: argparse.Namespace) -> int:
             TlsnoiseWarning,
             stacklevel=2,
         )
-    origin = _origin(args.origin) if args.origin else None
-    scans = [read_scan(p, args.scan_index, origin=origin) for p in (args.epoch1, args.epoch2)]
+    scans = [read_scan(p, args.scan_index, origin=args.origin) for p in (args.epoch1, args.epoch2)]
     models, rms, desc = _models(args, scans[0])
     eps = [epoch_points(s) for s in scans]
     _warn_same_points(args.epoch1, args.epoch2, eps)

@@ -59,6 +59,15 @@ def run(args: argparse.Namespace) -> int:
 
     if args.frame == "xyz":
         return run_xyz(args)
+    xyz_only = [
+        f"--{k.replace('_', '-')}" for k in ("scan", "cols", "rows", "box") if getattr(args, k) is not None
+    ]
+    if xyz_only or args.scan_index != 0:
+        raise TlsnoiseError(
+            f"{', '.join(xyz_only or ['--scan-index'])} select the points of --frame xyz; the polar "
+            "frame (the default) writes lines of --n observations: add --frame xyz or leave them out",
+            field="frame",
+        )
     if args.n is None:
         raise TlsnoiseError("give --n, the observations per channel (points of one line)", field="n")
 

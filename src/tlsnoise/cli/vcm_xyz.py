@@ -48,9 +48,9 @@ def run_xyz(args: argparse.Namespace) -> int:
     files = OutputFiles([out], force=args.force)
     scan = read_scan(args.scan, args.scan_index)
     region = Region(
-        cols=_pair(args.cols, "cols", int) if args.cols else None,
-        rows=_pair(args.rows, "rows", int) if args.rows else None,
-        box=_box(args.box) if args.box else None,
+        cols=_pair(args.cols, "cols", int) if args.cols is not None else None,
+        rows=_pair(args.rows, "rows", int) if args.rows is not None else None,
+        box=_box(args.box) if args.box is not None else None,
     )
     mask = region_mask(scan, region)
     sub = scan.subset()

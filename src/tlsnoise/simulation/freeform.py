@@ -46,8 +46,8 @@ class FreeForm:
     step_height: float = 0.0
     step_a: float = 0.0
 
-    def validate(self, width: float) -> None:
-        """Raise, naming the field, on an impossible shape (``width`` the target's)."""
+    def validate(self, width: float, height: float | None = None) -> None:
+        """Raise, naming the field, on an impossible shape (``width``, ``height`` the target's)."""
         for k in ("cylinder_radius", "bump_height", "bump_a", "bump_b", "step_height", "step_a"):
             if not math.isfinite(getattr(self, k)):
                 raise TlsnoiseError(f"must be a finite length [m], got {getattr(self, k)}", field=k)
@@ -62,6 +62,21 @@ class FreeForm:
         for k in ("bump_height", "step_height"):
             if abs(getattr(self, k)) >= 0.1:
                 raise TlsnoiseError(f"must be smaller than 0.1 m, got {getattr(self, k)}", field=k)
+        # a deformation off the target deforms nothing
+        half = {"bump_a": width / 2, "bump_b": None if height is None else height / 2}
+        for k, h in half.items():
+            if self.bump_height and h is not None and abs(getattr(self, k)) > h:
+                raise TlsnoiseError(
+                    f"the bump's centre must lie on the target (within {h:g} m of its centre), got "
+                    f"{getattr(self, k):g} m",
+                    field=k,
+                )
+        if self.step_height and abs(self.step_a) >= width / 2:
+            raise TlsnoiseError(
+                f"the step's edge must cross the target (within {width / 2:g} m of its centre), got "
+                f"{self.step_a:g} m",
+                field="step_a",
+            )
 
     def towards(self, a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
         """The surface's height towards the scanner at ``(a, b)`` [m]."""

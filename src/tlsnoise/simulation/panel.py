@@ -170,7 +170,7 @@ class PanelScenario:
                 f"must lie in [0.1 mm, 10 m], got {self.surface_length} m", field="surface_length"
             )
         if self.freeform is not None:
-            self.freeform.validate(self.width)
+            self.freeform.validate(self.width, self.height)
         if self.outlier_radius < 0:
             raise TlsnoiseError("must be >= 0", field="outlier_radius")
         lo, hi = self.outlier_offset
