@@ -1584,3 +1584,46 @@ def test_simulate_refuses_a_deformation_off_the_target(tmp_path, args, needles):
     )
     expect_error(res, *needles)
     assert not list(tmp_path.iterdir())
+
+
+def test_the_change_api_checks_its_arguments_at_the_front_door(epochs):
+    """The Python API of change: wrong types raised AttributeError, TypeError or IndexError from deep
+    inside (a dict of options, one model, a Scan for its points, a bytes path) or were accepted
+    (radius=True, min_points=True, m3c2ep='yes'); NumPy integers were refused."""
+    from tlsnoise.change import ChangeOptions, RangeModel, detect_change, epoch_points, given_model
+    from tlsnoise.change.epoch import read_corepoints
+    from tlsnoise.errors import TlsnoiseError
+    from tlsnoise.io import read_scan
+
+    scan = read_scan(epochs["e1"])
+    e = epoch_points(scan)
+    m = given_model(3e-4, 1e-5, 1e-5)
+    cases = [
+        (lambda: ChangeOptions(radius=True).validate(), "radius"),
+        (lambda: ChangeOptions(normal_radii=0.05).validate(), "normal_radii"),
+        (lambda: ChangeOptions(min_points=True).validate(), "min_points"),
+        (lambda: ChangeOptions(m3c2ep="yes").validate(), "m3c2ep"),
+        (lambda: detect_change(e, e, (m, m), {"radius": 0.02}), "options"),
+        (lambda: detect_change(e, e, m), "models"),
+        (lambda: detect_change(e, e, (m,)), "models"),
+        (lambda: detect_change(e, e, (None, None)), "models"),
+        (lambda: detect_change(scan, e, (m, m)), "e1"),
+        (lambda: detect_change(e, e.xyz, (m, m)), "e2"),
+        (lambda: detect_change(e, e, (m, m), corepoints="cp.npz"), "corepoints"),
+        (lambda: detect_change(e, e, (m, m), range_models=None), "range_models"),
+        (lambda: epoch_points(None), "scan"),
+        (lambda: epoch_points(str(epochs["e1"])), "scan"),
+        (lambda: read_corepoints(3), "corepoints"),
+        (lambda: given_model(3e-4, 1e-5, 1e-5, R=0.5, samples_per_line="x"), "samples_per_line"),
+    ]
+    for call, field in cases:
+        with pytest.raises(TlsnoiseError) as exc:
+            call()
+        assert exc.value.field == field, (field, exc.value)
+    # what is well-typed still works: NumPy numbers, a list of core points, a bytes path
+    opts = ChangeOptions(min_points=np.int64(5), spacing=np.float64(0.05))
+    core = e.xyz[::400].tolist()
+    res = detect_change(e, epoch_points(read_scan(epochs["e2"])), (m, m), opts, core, (RangeModel(),) * 2)
+    assert res.summary["n_tested"] > 0
+    np.savez(epochs["e1"].parent / "cp.npz", xyz=np.asarray(core))
+    assert read_corepoints(os.fsencode(epochs["e1"].parent / "cp.npz")).shape == (len(core), 3)

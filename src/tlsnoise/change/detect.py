@@ -41,6 +41,10 @@ class RangeModel:
 MAX_SLABS = 1000  # of max_distance / radius
 
 
+def _real(v: object) -> bool:
+    return isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool | np.bool_)
+
+
 @dataclass(frozen=True)
 class ChangeOptions:
     """How the change is computed; lengths in metres.
@@ -81,13 +85,20 @@ class ChangeOptions:
         """Raise, naming the field, on an impossible option."""
         for name in ("radius", "max_distance", "spacing"):
             v = getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+            if not (_real(v) and math.isfinite(v) and v > 0):
                 raise TlsnoiseError(f"must be a number > 0 [m], got {v!r}", field=name)
-        if not self.normal_radii or not all(
-            isinstance(v, int | float) and math.isfinite(v) and v > 0 for v in self.normal_radii
+        radii = self.normal_radii
+        if not (
+            isinstance(radii, tuple | list)
+            and radii
+            and all(_real(v) and math.isfinite(v) and v > 0 for v in radii)
         ):
-            raise TlsnoiseError(f"expected radii > 0 [m], got {self.normal_radii!r}", field="normal_radii")
-        if not (isinstance(self.alpha, float) and 0.0 < self.alpha < 1.0):
+            raise TlsnoiseError(
+                f"expected a tuple of radii > 0 [m], got {self.normal_radii!r}", field="normal_radii"
+            )
+        if not isinstance(self.m3c2ep, bool):
+            raise TlsnoiseError(f"expected True or False, got {self.m3c2ep!r}", field="m3c2ep")
+        if not (_real(self.alpha) and 0.0 < self.alpha < 1.0):
             raise TlsnoiseError(f"must lie in (0, 1), got {self.alpha!r}", field="alpha")
         if self.fdr not in FDR_METHODS:
             raise TlsnoiseError(f"expected one of {', '.join(FDR_METHODS)}, got {self.fdr!r}", field="fdr")
@@ -97,7 +108,9 @@ class ChangeOptions:
                 f"of its radius), got {self.max_distance:g} / {self.radius:g} m",
                 field="radius",
             )
-        if not (isinstance(self.min_points, int) and self.min_points >= 1):
+        if not (isinstance(self.min_points, int | np.integer) and not isinstance(self.min_points, bool)):
+            raise TlsnoiseError(f"must be an integer >= 1, got {self.min_points!r}", field="min_points")
+        if self.min_points < 1:
             raise TlsnoiseError(f"must be an integer >= 1, got {self.min_points!r}", field="min_points")
 
 
@@ -237,6 +250,7 @@ def detect_change(
 
     from ..memory import check_allocation
 
+    _check_arguments(e1, e2, models, options, range_models)
     opts = options or ChangeOptions()
     opts.validate()
     check_allocation(
@@ -245,7 +259,13 @@ def detect_change(
         "crop the epochs to the surface of interest, or choose fewer core points (--spacing)",
         field="epochs",
     )
-    core = grid_corepoints(e1.xyz, opts.spacing) if corepoints is None else np.asarray(corepoints, float)
+    try:
+        core = grid_corepoints(e1.xyz, opts.spacing) if corepoints is None else np.asarray(corepoints, float)
+    except (TypeError, ValueError):
+        raise TlsnoiseError(
+            f"expected core points as (k, 3) coordinates [m], got {type(corepoints).__name__}",
+            field="corepoints",
+        ) from None
     if core.ndim != 2 or core.shape[1] != 3 or core.shape[0] == 0 or not np.isfinite(core).all():
         raise TlsnoiseError(
             f"expected core points as (k, 3) finite coordinates, got {core.shape}", field="corepoints"
@@ -315,6 +335,23 @@ def detect_change(
     res.summary = _summary(res, opts, z, int(np.sum((n1 != m.n1) | (n2 != m.n2))), corepoints is None)
     res.summary["time_models"] = [mm.time.kind for mm in models]
     return res
+
+
+def _check_arguments(e1: Any, e2: Any, models: Any, options: Any, range_models: Any) -> None:
+    """The front door of :func:`detect_change`: each argument of its type, the field named."""
+    for name, e in (("e1", e1), ("e2", e2)):
+        if not isinstance(e, EpochPoints):
+            raise TlsnoiseError(
+                f"expected EpochPoints (tlsnoise.change.epoch_points(scan)), got {type(e).__name__}",
+                field=name,
+            )
+    for name, pair, kind in (("models", models, StochasticModel), ("range_models", range_models, RangeModel)):
+        if not (isinstance(pair, tuple | list) and len(pair) == 2 and all(isinstance(x, kind) for x in pair)):
+            raise TlsnoiseError(
+                f"expected a pair of {kind.__name__} (one per epoch), got {pair!r:.80}", field=name
+            )
+    if options is not None and not isinstance(options, ChangeOptions):
+        raise TlsnoiseError(f"expected ChangeOptions or None, got {type(options).__name__}", field="options")
 
 
 def _summary(res: ChangeResult, opts: ChangeOptions, z: float, mismatch: int, grid: bool) -> dict[str, Any]:
@@ -392,6 +429,8 @@ def given_model(
         raise TlsnoiseError(f"the flicker share must lie in [0, 1], got {R!r}", field="fn_share")
     if not (real(H) and 0.0 < H < 1.0):
         raise TlsnoiseError(f"the Hurst exponent must lie in (0, 1), got {H!r}", field="hurst")
+    if samples_per_line is not None and not real(samples_per_line):
+        raise TlsnoiseError(f"expected a number, got {samples_per_line!r}", field="samples_per_line")
     if time_model not in ("continuous", "lines_independent"):
         raise TlsnoiseError(
             f"expected 'continuous' or 'lines_independent', got {time_model!r}", field="time_model"

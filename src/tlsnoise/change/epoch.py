@@ -53,6 +53,10 @@ class EpochPoints:
 
 def epoch_points(scan: Scan) -> EpochPoints:
     """The valid points of ``scan`` in its registered frame (``meta.transform``)."""
+    if not isinstance(scan, Scan):
+        raise TlsnoiseError(
+            f"expected a Scan (tlsnoise.io.read_scan(path)), got {type(scan).__name__}", field="scan"
+        )
     if scan.n_valid < 3:
         raise TlsnoiseError("the scan holds fewer than 3 valid points", path=scan.meta.source, field="scan")
     T = np.asarray(scan.meta.transform, float)
@@ -116,10 +120,14 @@ def read_corepoints(path: str) -> NDArray[np.float64]:
     """Core points from a file: ``.npz`` (an ``xyz`` array ``(k, 3)`` or ``x``, ``y``, ``z``),
     ``.las``/``.laz`` (their coordinates) or text (the first three numeric columns; lines starting
     with ``#`` or ``//`` and a header line of names are skipped)."""
+    import os
     from pathlib import Path
 
     from ..io import check_file
 
+    if not isinstance(path, str | bytes | os.PathLike):
+        raise TlsnoiseError(f"expected a file name, got {type(path).__name__}", field="corepoints")
+    path = os.fsdecode(path)
     check_file(path, "a core-point file")
     ext = Path(path).suffix.lower()
     try:
