@@ -1627,3 +1627,129 @@ def test_the_change_api_checks_its_arguments_at_the_front_door(epochs):
     assert res.summary["n_tested"] > 0
     np.savez(epochs["e1"].parent / "cp.npz", xyz=np.asarray(core))
     assert read_corepoints(os.fsencode(epochs["e1"].parent / "cp.npz")).shape == (len(core), 3)
+
+
+@pytest.fixture(scope="module")
+def round5_files(tmp_path_factory, epochs, model_file):
+    """The hostile files of round 5: empty, garbage, header-only, no points, a folder named .ptx, and
+    model files edited to lack phi, the line period of continuous time, a typed surface, a time."""
+    tmp = tmp_path_factory.mktemp("round5")
+    f = {"E1": epochs["e1"], "E2": epochs["e2"], "MODEL": model_file, "FIFO": epochs["fifo"]}
+    for name, data in (
+        ("empty.ptx", b""),
+        ("garbage.npz", b"PK\x03\x04x"),
+        ("empty.txt", b""),
+        ("hdr.txt", b"x y z\n"),
+    ):
+        f[name] = tmp / name
+        f[name].write_bytes(data)
+    np.savez(tmp / "cp0.npz", xyz=np.zeros((0, 3)))
+    np.savez(tmp / "cpnan.npz", xyz=np.array([[5.0, 0.0, 0.0], [np.nan, 0.0, 0.0]]))
+    f["cp0.npz"], f["cpnan.npz"] = tmp / "cp0.npz", tmp / "cpnan.npz"
+    (tmp / "d.ptx").mkdir()
+    f["d.ptx"] = tmp / "d.ptx"
+    doc = json.loads(model_file.read_text())
+    edits = {
+        "nophi": lambda d: d["sources"].pop("phi"),
+        "nospl": lambda d: d.update(time={"model": "continuous", "T_line_s": 0.07}),
+        "surf": lambda d: d.update(surface={"sigma_m": "x", "length_m": 0.03, "detected": True}),
+        "tneg": lambda d: d.update(time={"model": "lines_independent", "T_line_s": -1}),
+    }
+    for name, edit in edits.items():
+        d = json.loads(json.dumps(doc))
+        edit(d)
+        f[name] = tmp / f"{name}.json"
+        f[name].write_text(json.dumps(d))
+    return f
+
+
+_CH = ("change", "E1", "E2")
+_G = ("--sigma-range", "0.3", "--sigma-angle", "2")
+_VX = ("vcm", "MODEL", "--frame", "xyz", "--scan", "E1")
+_SIM = ("simulate", "--preset", "H", "--width", "0.2", "--height", "0.2")
+
+
+@pytest.mark.parametrize(
+    ("args", "needles"),
+    [
+        # change: the given noise
+        ((*_CH, "--sigma-range", "nan", "--sigma-angle", "2"), ("--sigma-range", "finite")),
+        ((*_CH, "--sigma-range", "0", "--sigma-angle", "2"), ("--sigma-range", "> 0")),
+        ((*_CH, *_G, "--fn-share", "1.1"), ("--fn-share", "[0, 1]")),
+        ((*_CH, *_G, "--hurst", "1"), ("--hurst", "between 0 and 1")),
+        ((*_CH, *_G, "--time-model", "foo"), ("--time-model", "invalid choice")),
+        ((*_CH, *_G, "--preset", "XX"), ("unknown preset 'XX'",)),
+        ((*_CH, "--model", "MODEL", "--fn-share", "0.5"), ("--fn-share", "with --model")),
+        ((*_CH, "--model", "MODEL", "MODEL", "MODEL"), ("--model", "one for each")),
+        (_CH, ("give the stochastic model",)),
+        ((*_CH, "--sigma-range", "0.3", "--sigma-phi", "2"), ("--sigma-angle", "--sigma-lam")),
+        # change: M3C2 and the tests
+        ((*_CH, *_G, "--spacing", "-0.02"), ("--spacing", "> 0")),
+        ((*_CH, *_G, "--radius", "inf"), ("--radius", "finite")),
+        ((*_CH, *_G, "--normal-radius", "0.05,"), ("--normal-radius", "comma separated")),
+        ((*_CH, *_G, "--max-distance", "0"), ("--max-distance", "> 0")),
+        ((*_CH, *_G, "--min-points", "2.5"), ("--min-points", "integer")),
+        ((*_CH, *_G, "--alpha", "1"), ("--alpha", "between 0 and 1")),
+        ((*_CH, *_G, "--fdr", "BH"), ("--fdr", "invalid choice")),
+        ((*_CH, *_G, "--scan-index", "1"), ("scan index 1 out of range",)),
+        ((*_CH, *_G, "--allow-partial"), ("unrecognized arguments: --allow-partial",)),
+        (("--max-memory", "1K", *_CH, *_G), ("max-memory", "at least 1M")),
+        # change: core-point files
+        ((*_CH, *_G, "--corepoints", "empty.txt"), ("empty.txt", "empty file")),
+        ((*_CH, *_G, "--corepoints", "hdr.txt"), ("hdr.txt", "at least one core point")),
+        ((*_CH, *_G, "--corepoints", "cp0.npz"), ("cp0.npz", "at least one core point", "(0, 3)")),
+        ((*_CH, *_G, "--corepoints", "cpnan.npz"), ("cpnan.npz", "finite")),
+        ((*_CH, *_G, "--corepoints", "d.ptx"), ("d.ptx", "is a folder")),
+        ((*_CH, *_G, "--corepoints", "FIFO"), ("FIFO (named pipe)",)),
+        # change: epochs and output
+        (("change", "empty.ptx", "E2", *_G), ("empty.ptx", "empty file")),
+        (("change", "E1", "garbage.npz", *_G), ("garbage.npz", "not a readable NPZ")),
+        (("change", "d.ptx", "E2", *_G), ("d.ptx", "is a folder")),
+        (("change", "E1", "MODEL", *_G), ("model.json", "unknown file extension")),
+        # change: edited model files
+        ((*_CH, "--model", "nophi"), ("nophi.json", "has no phi")),
+        ((*_CH, "--model", "MODEL", "nospl"), ("nospl.json", "time.samples_per_line")),
+        ((*_CH, "--model", "surf"), ("surf.json", "surface.sigma_m")),
+        ((*_CH, "--model", "tneg"), ("tneg.json", "time.T_line_s")),
+        # vcm --frame xyz
+        (("vcm", "MODEL", "--frame", "xyz"), ("--scan",)),
+        ((*_VX, "--n", "5"), ("--n", "describe polar lines")),
+        ((*_VX, "--cols", "3:0"), ("cols", "start < stop")),
+        ((*_VX, "--box", "0:1,0:1"), ("box", "XMIN:XMAX,YMIN:YMAX,ZMIN:ZMAX")),
+        ((*_VX, "--box", "nan:1,0:1,0:1"), ("box", "finite")),
+        ((*_VX, "--scan-index", "1"), ("scan index 1 out of range",)),
+        (("vcm", "nophi", "--frame", "xyz", "--scan", "E1"), ("nophi.json", "has no phi")),
+        (("vcm", "surf", "--frame", "xyz", "--scan", "E1"), ("surf.json", "surface.sigma_m")),
+        # simulate's free forms
+        ((*_SIM, "--cylinder", "0.05"), ("cylinder_radius", "half the target's width")),
+        ((*_SIM, "--cylinder", "nan"), ("--cylinder", "finite")),
+        ((*_SIM, "--bump", "3"), ("--bump", "HEIGHT_MM,RADIUS_MM")),
+        ((*_SIM, "--bump", "3,0"), ("bump_radius", "> 0")),
+        ((*_SIM, "--bump", "1e300,30"), ("bump_height", "smaller than 0.1 m")),
+        ((*_SIM, "--step", "3,50,1"), ("--step", "HEIGHT_MM[,A_MM]")),
+        ((*_SIM, "--bump", "3,30", "--scene", "room"), ("--bump", "does not use")),
+        # the options of the reliability round
+        (("analyze", "E1", "--scene", "--patch-window", "4"), ("window", "odd integer")),
+        (("analyze", "E1", "--scene", "--patch-window", "2"), ("--patch-window", ">= 3")),
+        (("analyze", "E1", "--patch-variation", "0.1"), ("--patch-variation", "with --scene")),
+        (("analyze", "E1", "--scene", "--patch-variation", "nan"), ("--patch-variation", "finite")),
+        (("preview", "E1", "--patch-window", "31"), ("--patch-window", "with --scene")),
+    ],
+)
+def test_round5_refusals(tmp_path, round5_files, args, needles):
+    """Round 5 (issue 40): the attempts on the new surfaces that were refused as promised, kept: one
+    line naming the field and what was expected, exit 2, nothing written."""
+    f = {k: str(v) for k, v in round5_files.items()}
+    argv = [f.get(a, a) for a in args]
+    out = tmp_path / "o"
+    if argv[0] in ("change", "analyze") or (argv[:2] == ["--max-memory", "1K"]):
+        argv += ["--out", str(out)]
+    elif argv[0] == "vcm":
+        argv += ["--out", str(tmp_path / "v.npz")]
+    elif argv[0] == "preview":
+        argv += ["--out", str(tmp_path / "p.png")]
+    elif argv[0] == "simulate":
+        argv += ["--out", str(tmp_path / "s")]
+    res = run_cli(*argv, cwd=tmp_path, timeout=120)
+    expect_error(res, *needles)
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
