@@ -1753,3 +1753,25 @@ def test_round5_refusals(tmp_path, round5_files, args, needles):
     res = run_cli(*argv, cwd=tmp_path, timeout=120)
     expect_error(res, *needles)
     assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+def test_change_of_epochs_of_other_settings_is_warned_about(tmp_path, epochs, model_file):
+    """Epochs of other angular steps (H and SH) with one model for both: exit 1 "changed" without a
+    word; the flicker's correlation per sample belongs to one setting.  The model's own preset is
+    checked against each epoch's step too."""
+    sh = write_simulation(
+        simulate_panel(PanelScenario(preset="SH", width=0.2, height=0.2, distance=4.0, seed=5)),
+        tmp_path / "sh",
+    )["ptx"]
+    res = run_cli("change", str(epochs["e1"]), str(sh), *GIVEN, "--out", str(tmp_path / "c"))
+    assert res.returncode in (0, 1), res.stderr
+    line = next((ln for ln in res.stderr.splitlines() if "other angular steps" in ln), "")
+    assert line.startswith("tlsnoise: warning:") and "--model M1 M2" in line, res.stderr
+    # model_file is of an SH panel; epochs["e1"] an H scan
+    res = run_cli(
+        "change", str(epochs["e1"]), str(sh), "--model", str(model_file), "--out", str(tmp_path / "d")
+    )
+    assert (
+        f"the model of {epochs['e1']} was estimated at preset SH; the scan's angular step says H"
+        in res.stderr
+    )

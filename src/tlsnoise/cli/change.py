@@ -186,6 +186,30 @@ def _models(args: argparse.Namespace, scan: Any) -> tuple[tuple[Any, Any], tuple
     return (ms[0], ms[1]), (rms[0], rms[1]), {"description": desc}
 
 
+def _warn_settings(args: argparse.Namespace, scans: list[Any], models: tuple[Any, Any]) -> None:
+    """One model for two epochs of other scan settings, or a model of another setting than its epoch's:
+    the flicker's correlation per sample belongs to one angular step (f_laser)."""
+    from ..presets import guess_preset, steps_differ
+
+    steps = [s.angular_steps()[0] for s in scans]
+    if steps_differ(steps) and (not args.model or len(args.model) == 1):
+        warnings.warn(
+            f"{args.epoch1} and {args.epoch2} were scanned at other angular steps "
+            f"({steps[0] * 206264.806:.3g} and {steps[1] * 206264.806:.3g} arcsec): one model describes "
+            "only one of them; give a model for each (--model M1 M2)",
+            TlsnoiseWarning,
+            stacklevel=2,
+        )
+    for path, step, m in zip((args.epoch1, args.epoch2), steps, models, strict=True):
+        gp, mp = guess_preset(step), m.meta.get("preset")
+        if gp is not None and isinstance(mp, str) and mp.upper() != gp.key:
+            warnings.warn(
+                f"the model of {path} was estimated at preset {mp}; the scan's angular step says {gp.key}",
+                TlsnoiseWarning,
+                stacklevel=2,
+            )
+
+
 def _warn_same_points(a: str, b: str, eps: list[Any]) -> None:
     """Two files of the same points (a PTX and its NPZ, a copy): the comparison with itself."""
     from ..pipeline.sameness import SAME_SHARE, same_points
@@ -265,6 +289,7 @@ def run(args: argparse.Namespace) -> int:
         )
     scans = [read_scan(p, args.scan_index, origin=args.origin) for p in (args.epoch1, args.epoch2)]
     models, rms, desc = _models(args, scans[0])
+    _warn_settings(args, scans, models)
     eps = [epoch_points(s) for s in scans]
     _warn_same_points(args.epoch1, args.epoch2, eps)
     res = detect_change(eps[0], eps[1], models, opts, core, rms)
