@@ -1775,3 +1775,15 @@ def test_change_of_epochs_of_other_settings_is_warned_about(tmp_path, epochs, mo
         f"the model of {epochs['e1']} was estimated at preset SH; the scan's angular step says H"
         in res.stderr
     )
+
+
+def test_change_checks_its_output_folder_before_any_work(tmp_path, epochs):
+    """An --out that cannot be created (under /proc) was found only after the whole computation,
+    and the message named the hidden staging folder (/proc/.x.tlsnoise-new.PID.TOKEN)."""
+    if not Path("/proc").is_dir():
+        pytest.skip("needs /proc")
+    t0 = time.monotonic()
+    res = run_cli("change", str(epochs["e1"]), str(epochs["e2"]), *GIVEN, "--out", "/proc/tlsnoise-x")
+    line = expect_error(res, "/proc/tlsnoise-x", "field 'out'", "cannot create the output folder")
+    assert "tlsnoise-new" not in line
+    assert time.monotonic() - t0 < 60

@@ -275,43 +275,43 @@ def run(args: argparse.Namespace) -> int:
         raise TlsnoiseError(f"must lie in [0, 1], got {args.fn_share}", field="--fn-share")
     inputs = [args.epoch1, args.epoch2, *(args.model or []), *([args.corepoints] if args.corepoints else [])]
     folder = output_folder(args.out, args.force, inputs, namespace=CHANGE_OUTPUTS)  # checked before any work
-    core = read_corepoints(args.corepoints) if args.corepoints else None
-    if (
-        os.path.exists(args.epoch1)
-        and os.path.exists(args.epoch2)
-        and os.path.samefile(args.epoch1, args.epoch2)
-    ):
-        warnings.warn(
-            f"{args.epoch1} is compared with itself: every distance is 0 (a test of the set-up, not "
-            "a change)",
-            TlsnoiseWarning,
-            stacklevel=2,
+    with folder:  # staged before any work: an unwritable --out stops here
+        core = read_corepoints(args.corepoints) if args.corepoints else None
+        if (
+            os.path.exists(args.epoch1)
+            and os.path.exists(args.epoch2)
+            and os.path.samefile(args.epoch1, args.epoch2)
+        ):
+            warnings.warn(
+                f"{args.epoch1} is compared with itself: every distance is 0 (a test of the set-up, not "
+                "a change)",
+                TlsnoiseWarning,
+                stacklevel=2,
+            )
+        scans = [read_scan(p, args.scan_index, origin=args.origin) for p in (args.epoch1, args.epoch2)]
+        models, rms, desc = _models(args, scans[0])
+        _warn_settings(args, scans, models)
+        eps = [epoch_points(s) for s in scans]
+        _warn_same_points(args.epoch1, args.epoch2, eps)
+        res = detect_change(eps[0], eps[1], models, opts, core, rms)
+        s = res.summary
+        changed = s["n_significant"] > 0
+        verdict = (
+            f"{s['n_significant']} of {s['n_tested']} core points changed significantly"
+            if changed
+            else f"no significant change at any of {s['n_tested']} core points"
         )
-    scans = [read_scan(p, args.scan_index, origin=args.origin) for p in (args.epoch1, args.epoch2)]
-    models, rms, desc = _models(args, scans[0])
-    _warn_settings(args, scans, models)
-    eps = [epoch_points(s) for s in scans]
-    _warn_same_points(args.epoch1, args.epoch2, eps)
-    res = detect_change(eps[0], eps[1], models, opts, core, rms)
-    s = res.summary
-    changed = s["n_significant"] > 0
-    verdict = (
-        f"{s['n_significant']} of {s['n_tested']} core points changed significantly"
-        if changed
-        else f"no significant change at any of {s['n_tested']} core points"
-    )
-    doc = {
-        "schema": "tlsnoise.change/1",
-        "tlsnoise_version": __version__,
-        "command": ["tlsnoise", *sys.argv[1:]],
-        "epochs": [args.epoch1, args.epoch2],
-        "verdict": verdict,
-        "summary": s,
-        "model": _model_doc(models[0], rms[0], desc),
-        "model_epoch2": _model_doc(models[1], rms[1], desc),
-        "units": "metres, radians",
-    }
-    with folder:
+        doc = {
+            "schema": "tlsnoise.change/1",
+            "tlsnoise_version": __version__,
+            "command": ["tlsnoise", *sys.argv[1:]],
+            "epochs": [args.epoch1, args.epoch2],
+            "verdict": verdict,
+            "summary": s,
+            "model": _model_doc(models[0], rms[0], desc),
+            "model_epoch2": _model_doc(models[1], rms[1], desc),
+            "units": "metres, radians",
+        }
         write_change_outputs(res, doc, folder.path)
     if args.json:
         print_json(doc)

@@ -438,11 +438,18 @@ class OutputFolder:
     # ----------------------------------------------------------------------------- staging
     def __enter__(self) -> OutputFolder:
         parent = Path(os.path.abspath(self.out)).parent
-        parent.mkdir(parents=True, exist_ok=True)
-        remove_stale(parent, [self.out.name])
-        note_parent(parent)
-        self.path = parent / temporary_name(self.out.name)
-        self.path.mkdir()
+        try:
+            parent.mkdir(parents=True, exist_ok=True)
+            remove_stale(parent, [self.out.name])
+            note_parent(parent)
+            self.path = parent / temporary_name(self.out.name)
+            self.path.mkdir()
+        except OSError as exc:  # named by --out, not by the hidden staging folder beside it
+            raise TlsnoiseError(
+                f"cannot create the output folder ({exc.strerror or exc}); expected a writable place",
+                path=self.out,
+                field="out",
+            ) from None
         return self
 
     def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
