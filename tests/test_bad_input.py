@@ -1576,6 +1576,8 @@ def test_vcm_points_options_are_used_or_refused(tmp_path, epochs, model_file, ar
         (("--bump", "3,30,0,150"), ("bump_b", "on the target")),
         (("--step", "3,1e9"), ("step_a", "cross the target")),
         (("--step", "3,100"), ("step_a", "cross the target")),
+        # a bump narrower than the point spacing deformed no point (exit 0)
+        (("--bump", "3,1e-9"), ("bump_radius", "half the point spacing")),
     ],
 )
 def test_simulate_refuses_a_deformation_off_the_target(tmp_path, args, needles):

@@ -261,6 +261,14 @@ def simulate_panel(sc: PanelScenario) -> SimulatedScan:
     sc.validate()
     f_laser = sc.resolved_f_laser()
     step = angular_step(f_laser, sc.mirror_rev_per_s)
+    ff = sc.freeform
+    if ff is not None and ff.bump_height and ff.bump_radius < 0.5 * sc.distance * step:
+        raise TlsnoiseError(  # a bump between the points deforms none of them
+            f"the bump's radius must be at least half the point spacing on the target "
+            f"({0.5e3 * sc.distance * step:.3g} mm at this distance and angular step), got "
+            f"{1e3 * ff.bump_radius:.3g} mm",
+            field="bump_radius",
+        )
     rot = _rotation(sc.yaw, sc.pitch)
     n_vec = rot @ np.array([1.0, 0.0, 0.0])
     e_u = rot @ np.array([0.0, 1.0, 0.0])
