@@ -261,6 +261,8 @@ def detect_change(
     )
     try:
         core = grid_corepoints(e1.xyz, opts.spacing) if corepoints is None else np.asarray(corepoints, float)
+    except TlsnoiseError:
+        raise
     except (TypeError, ValueError):
         raise TlsnoiseError(
             f"expected core points as (k, 3) coordinates [m], got {type(corepoints).__name__}",
