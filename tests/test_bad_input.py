@@ -1435,3 +1435,357 @@ def test_repeat_on_disjoint_regions_is_an_error(tmp_path, third):
     )
     expect_error(res, "no source fit", "repeat", "not repeated scans", "--allow-partial")
     assert not (tmp_path / "o").exists()
+
+
+# ---- round 5 (issue 40): change, vcm --frame xyz, simulate's free forms, the reliability options
+
+
+@pytest.fixture(scope="module")
+def epochs(tmp_path_factory):
+    """Two epochs of a small panel (H), a scan of another panel 20 m away, its files and a model."""
+    tmp = tmp_path_factory.mktemp("epochs")
+    sc = {"preset": "H", "width": 0.2, "height": 0.2, "distance": 4.0}
+    files = {}
+    for name, extra in (("e1", {"seed": 1}), ("e2", {"seed": 2}), ("far", {"seed": 3, "distance": 20.0})):
+        paths = write_simulation(simulate_panel(PanelScenario(**{**sc, **extra})), tmp / name)
+        files[name], files[f"{name}.npz"] = paths["ptx"], paths["npz"]
+    np.savez(tmp / "cp_far.npz", xyz=np.array([[100.0, 0.0, 0.0], [100.0, 0.1, 0.0]]))
+    files["cp_far"] = tmp / "cp_far.npz"
+    fifo = tmp / "model.json"
+    os.mkfifo(fifo)
+    files["fifo"] = fifo
+    return files
+
+
+GIVEN = ("--sigma-range", "0.3", "--sigma-angle", "2")
+
+
+@pytest.mark.parametrize(
+    ("second", "args", "needles"),
+    [
+        # epochs that do not overlap: "no significant change at any of 0 core points", exit 0
+        ("far", GIVEN, ("none of the", "nothing was tested", "one registered frame")),
+        ("e2", (*GIVEN, "--corepoints", "CP_FAR"), ("nothing was tested", "corepoints", "on the surface")),
+        # given noise beyond the bounds of a model file's sigma: exit 0 "no change" (1e300 mm), exit 1
+        # "every core point changed" (1e-300 mm)
+        ("e2", ("--sigma-range", "1e300", "--sigma-angle", "2"), ("--sigma-range", "mm")),
+        ("e2", ("--sigma-range", "1e5", "--sigma-angle", "2"), ("--sigma-range", "[1e-09, 1e+04] mm")),
+        ("e2", ("--sigma-range", "1e-300", "--sigma-angle", "2"), ("--sigma-range",)),
+        ("e2", ("--sigma-range", "0.3", "--sigma-angle", "1e6"), ("--sigma-angle", "arcsec")),
+        ("e2", ("--sigma-range", "0.3", "--sigma-phi", "2", "--sigma-lam", "1e300"), ("--sigma-lam",)),
+        # --f-laser without the bound of every other command (1e300 accepted): change no longer takes
+        # it (the line period comes from the preset, the time stamps or the angular step)
+        ("e2", (*GIVEN, "--f-laser", "1e300"), ("unrecognized arguments: --f-laser",)),
+        # an empty --preset was taken for none
+        ("e2", (*GIVEN, "--preset="), ("unknown preset",)),
+        # a FIFO as the model file: the run hung reading it
+        ("e2", ("--model", "FIFO"), ("FIFO", "model")),
+        # max_distance / radius of 5e7 slabs: the run hung (py4dgeo searches slab after slab)
+        ("e2", (*GIVEN, "--radius", "1e-9"), ("radius", "at most 1000")),
+        # a normal radius holding no points: exit 3 (py4dgeo's normals uninitialised, not NaN)
+        ("e2", (*GIVEN, "--normal-radius", "1e-9"), ("normal_radii", "no core point has a normal")),
+        # a spacing below the point spacing: "expected core points as (k, 3) ..., got (0, 3)"
+        ("e2", (*GIVEN, "--spacing", "1e-9"), ("spacing", "holds two points")),
+        ("e2", (*GIVEN, "--spacing", "1e-300"), ("spacing", "holds two points")),
+        # --spacing beside --corepoints was ignored
+        ("e2", (*GIVEN, "--corepoints", "CP_FAR", "--spacing", "0.01"), ("--spacing", "--corepoints")),
+        # a malformed --origin: exit 3 (ArgumentTypeError raised after parsing)
+        ("e2", (*GIVEN, "--origin", "1,2"), ("--origin", "three finite numbers")),
+        ("e2", (*GIVEN, "--origin", "nan,0,0"), ("--origin",)),
+        # a core-point file that is no NPZ / LAS: exit 3 (BadZipFile, LaspyException)
+        ("e2", (*GIVEN, "--corepoints", "GARBAGE_NPZ"), ("bad.npz", "cannot read the core points")),
+        ("e2", (*GIVEN, "--corepoints", "GARBAGE_LAS"), ("bad.las", "cannot read the core points")),
+    ],
+)
+def test_change_refuses_what_it_cannot_test(tmp_path, epochs, second, args, needles):
+    subst = {"CP_FAR": str(epochs["cp_far"]), "FIFO": str(epochs["fifo"])}
+    for name, data in (("GARBAGE_NPZ", b"PK\x03\x04garbage"), ("GARBAGE_LAS", b"LASF" + bytes(10))):
+        subst[name] = str(tmp_path / f"bad.{name[-3:].lower()}")
+        Path(subst[name]).write_bytes(data)
+    out = tmp_path / "c"
+    res = run_cli(
+        "change",
+        str(epochs["e1"]),
+        str(epochs[second]),
+        *[subst.get(a, a) for a in args],
+        "--out",
+        str(out),
+        timeout=60,
+    )
+    expect_error(res, *needles)
+    assert not out.exists()
+
+
+def test_change_of_one_scan_in_two_files_says_so(tmp_path, epochs):
+    """A PTX and its NPZ (or a copy) as two epochs: no word (only the same path was warned about)."""
+    out = tmp_path / "c"
+    res = run_cli("change", str(epochs["e1"]), str(epochs["e1.npz"]), *GIVEN, "--out", str(out))
+    assert res.returncode == 0, res.stderr
+    line = next((ln for ln in res.stderr.splitlines() if "hold the same points" in ln), "")
+    assert line.startswith("tlsnoise: warning:") and "every distance is 0" in line, res.stderr
+
+
+def test_given_model_checks_its_arguments():
+    """The Python API of the given noise: a string, a bool, an absurd sigma or an unknown time model
+    raised TypeError deep inside or were accepted."""
+    from tlsnoise.change import given_model
+    from tlsnoise.errors import TlsnoiseError
+
+    ok = (3e-4, 1e-5, 1e-5)
+    for args, kw, field in [
+        (("0.3", 1e-5, 1e-5), {}, "sigma_range"),
+        ((1e300, 1e-5, 1e-5), {}, "sigma_range"),
+        ((3e-4, True, 1e-5), {}, "sigma_phi"),
+        ((3e-4, 1e-5, 5.0), {}, "sigma_lam"),
+        (ok, {"R": "0.5"}, "fn_share"),
+        (ok, {"H": None}, "hurst"),
+        (ok, {"time_model": "lines"}, "time_model"),
+    ]:
+        with pytest.raises(TlsnoiseError) as e:
+            given_model(*args, **kw)
+        assert e.value.field == field, (field, e.value)
+    assert given_model(*ok, R=0.5, time_model="lines_independent").time.kind == "lines_independent"
+
+
+@pytest.mark.parametrize(
+    ("args", "needles"),
+    [
+        # the points' options without --frame xyz were ignored (a polar matrix written, exit 0)
+        (("--scan", "SCAN", "--n", "5"), ("--scan", "--frame xyz")),
+        (("--frame", "polar", "--scan", "SCAN", "--n", "5"), ("--scan", "--frame xyz")),
+        (("--n", "5", "--cols", "0:3", "--box", "0:1,0:1,0:1"), ("--cols, --box", "--frame xyz")),
+        # an empty window was taken for none (the whole scan)
+        (("--frame", "xyz", "--scan", "SCAN", "--cols="), ("cols", "LOW:HIGH")),
+        (("--frame", "xyz", "--scan", "SCAN", "--box="), ("box",)),
+    ],
+)
+def test_vcm_points_options_are_used_or_refused(tmp_path, epochs, model_file, args, needles):
+    out = tmp_path / "v.npz"
+    res = run_cli(
+        "vcm", str(model_file), *[str(epochs["e1"]) if a == "SCAN" else a for a in args], "--out", str(out)
+    )
+    expect_error(res, *needles)
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "needles"),
+    [
+        # a deformation off the target was simulated as no deformation at all (exit 0)
+        (("--bump", "3,30,1e9,0"), ("bump_a", "on the target")),
+        (("--bump", "3,30,0,150"), ("bump_b", "on the target")),
+        (("--step", "3,1e9"), ("step_a", "cross the target")),
+        (("--step", "3,100"), ("step_a", "cross the target")),
+        # a bump narrower than the point spacing deformed no point (exit 0)
+        (("--bump", "3,1e-9"), ("bump_radius", "half the point spacing")),
+    ],
+)
+def test_simulate_refuses_a_deformation_off_the_target(tmp_path, args, needles):
+    res = run_cli(
+        "simulate", "--preset", "H", "--width", "0.2", "--height", "0.2", *args, "--out", "s", cwd=tmp_path
+    )
+    expect_error(res, *needles)
+    assert not list(tmp_path.iterdir())
+
+
+def test_the_change_api_checks_its_arguments_at_the_front_door(epochs):
+    """The Python API of change: wrong types raised AttributeError, TypeError or IndexError from deep
+    inside (a dict of options, one model, a Scan for its points, a bytes path) or were accepted
+    (radius=True, min_points=True, m3c2ep='yes'); NumPy integers were refused."""
+    from tlsnoise.change import ChangeOptions, RangeModel, detect_change, epoch_points, given_model
+    from tlsnoise.change.epoch import read_corepoints
+    from tlsnoise.errors import TlsnoiseError
+    from tlsnoise.io import read_scan
+
+    scan = read_scan(epochs["e1"])
+    e = epoch_points(scan)
+    m = given_model(3e-4, 1e-5, 1e-5)
+    cases = [
+        (lambda: ChangeOptions(radius=True).validate(), "radius"),
+        (lambda: ChangeOptions(normal_radii=0.05).validate(), "normal_radii"),
+        (lambda: ChangeOptions(min_points=True).validate(), "min_points"),
+        (lambda: ChangeOptions(m3c2ep="yes").validate(), "m3c2ep"),
+        (lambda: detect_change(e, e, (m, m), {"radius": 0.02}), "options"),
+        (lambda: detect_change(e, e, m), "models"),
+        (lambda: detect_change(e, e, (m,)), "models"),
+        (lambda: detect_change(e, e, (None, None)), "models"),
+        (lambda: detect_change(scan, e, (m, m)), "e1"),
+        (lambda: detect_change(e, e.xyz, (m, m)), "e2"),
+        (lambda: detect_change(e, e, (m, m), corepoints="cp.npz"), "corepoints"),
+        (lambda: detect_change(e, e, (m, m), range_models=None), "range_models"),
+        (lambda: epoch_points(None), "scan"),
+        (lambda: epoch_points(str(epochs["e1"])), "scan"),
+        (lambda: read_corepoints(3), "corepoints"),
+        (lambda: given_model(3e-4, 1e-5, 1e-5, R=0.5, samples_per_line="x"), "samples_per_line"),
+    ]
+    for call, field in cases:
+        with pytest.raises(TlsnoiseError) as exc:
+            call()
+        assert exc.value.field == field, (field, exc.value)
+    # what is well-typed still works: NumPy numbers, a list of core points, a bytes path
+    opts = ChangeOptions(min_points=np.int64(5), spacing=np.float64(0.05))
+    core = e.xyz[::400].tolist()
+    res = detect_change(e, epoch_points(read_scan(epochs["e2"])), (m, m), opts, core, (RangeModel(),) * 2)
+    assert res.summary["n_tested"] > 0
+    np.savez(epochs["e1"].parent / "cp.npz", xyz=np.asarray(core))
+    assert read_corepoints(os.fsencode(epochs["e1"].parent / "cp.npz")).shape == (len(core), 3)
+
+
+@pytest.fixture(scope="module")
+def round5_files(tmp_path_factory, epochs, model_file):
+    """The hostile files of round 5: empty, garbage, header-only, no points, a folder named .ptx, and
+    model files edited to lack phi, the line period of continuous time, a typed surface, a time."""
+    tmp = tmp_path_factory.mktemp("round5")
+    f = {"E1": epochs["e1"], "E2": epochs["e2"], "MODEL": model_file, "FIFO": epochs["fifo"]}
+    for name, data in (
+        ("empty.ptx", b""),
+        ("garbage.npz", b"PK\x03\x04x"),
+        ("empty.txt", b""),
+        ("hdr.txt", b"x y z\n"),
+    ):
+        f[name] = tmp / name
+        f[name].write_bytes(data)
+    np.savez(tmp / "cp0.npz", xyz=np.zeros((0, 3)))
+    np.savez(tmp / "cpnan.npz", xyz=np.array([[5.0, 0.0, 0.0], [np.nan, 0.0, 0.0]]))
+    f["cp0.npz"], f["cpnan.npz"] = tmp / "cp0.npz", tmp / "cpnan.npz"
+    (tmp / "d.ptx").mkdir()
+    f["d.ptx"] = tmp / "d.ptx"
+    doc = json.loads(model_file.read_text())
+    edits = {
+        "nophi": lambda d: d["sources"].pop("phi"),
+        "nospl": lambda d: d.update(time={"model": "continuous", "T_line_s": 0.07}),
+        "surf": lambda d: d.update(surface={"sigma_m": "x", "length_m": 0.03, "detected": True}),
+        "tneg": lambda d: d.update(time={"model": "lines_independent", "T_line_s": -1}),
+    }
+    for name, edit in edits.items():
+        d = json.loads(json.dumps(doc))
+        edit(d)
+        f[name] = tmp / f"{name}.json"
+        f[name].write_text(json.dumps(d))
+    return f
+
+
+_CH = ("change", "E1", "E2")
+_G = ("--sigma-range", "0.3", "--sigma-angle", "2")
+_VX = ("vcm", "MODEL", "--frame", "xyz", "--scan", "E1")
+_SIM = ("simulate", "--preset", "H", "--width", "0.2", "--height", "0.2")
+
+
+@pytest.mark.parametrize(
+    ("args", "needles"),
+    [
+        # change: the given noise
+        ((*_CH, "--sigma-range", "nan", "--sigma-angle", "2"), ("--sigma-range", "finite")),
+        ((*_CH, "--sigma-range", "0", "--sigma-angle", "2"), ("--sigma-range", "> 0")),
+        ((*_CH, *_G, "--fn-share", "1.1"), ("--fn-share", "[0, 1]")),
+        ((*_CH, *_G, "--hurst", "1"), ("--hurst", "between 0 and 1")),
+        ((*_CH, *_G, "--time-model", "foo"), ("--time-model", "invalid choice")),
+        ((*_CH, *_G, "--preset", "XX"), ("unknown preset 'XX'",)),
+        ((*_CH, "--model", "MODEL", "--fn-share", "0.5"), ("--fn-share", "with --model")),
+        ((*_CH, "--model", "MODEL", "MODEL", "MODEL"), ("--model", "one for each")),
+        (_CH, ("give the stochastic model",)),
+        ((*_CH, "--sigma-range", "0.3", "--sigma-phi", "2"), ("--sigma-angle", "--sigma-lam")),
+        # change: M3C2 and the tests
+        ((*_CH, *_G, "--spacing", "-0.02"), ("--spacing", "> 0")),
+        ((*_CH, *_G, "--radius", "inf"), ("--radius", "finite")),
+        ((*_CH, *_G, "--normal-radius", "0.05,"), ("--normal-radius", "comma separated")),
+        ((*_CH, *_G, "--max-distance", "0"), ("--max-distance", "> 0")),
+        ((*_CH, *_G, "--min-points", "2.5"), ("--min-points", "integer")),
+        ((*_CH, *_G, "--alpha", "1"), ("--alpha", "between 0 and 1")),
+        ((*_CH, *_G, "--fdr", "BH"), ("--fdr", "invalid choice")),
+        ((*_CH, *_G, "--scan-index", "1"), ("scan index 1 out of range",)),
+        ((*_CH, *_G, "--allow-partial"), ("unrecognized arguments: --allow-partial",)),
+        (("--max-memory", "1K", *_CH, *_G), ("max-memory", "at least 1M")),
+        # change: core-point files
+        ((*_CH, *_G, "--corepoints", "empty.txt"), ("empty.txt", "empty file")),
+        ((*_CH, *_G, "--corepoints", "hdr.txt"), ("hdr.txt", "at least one core point")),
+        ((*_CH, *_G, "--corepoints", "cp0.npz"), ("cp0.npz", "at least one core point", "(0, 3)")),
+        ((*_CH, *_G, "--corepoints", "cpnan.npz"), ("cpnan.npz", "finite")),
+        ((*_CH, *_G, "--corepoints", "d.ptx"), ("d.ptx", "is a folder")),
+        ((*_CH, *_G, "--corepoints", "FIFO"), ("FIFO (named pipe)",)),
+        # change: epochs and output
+        (("change", "empty.ptx", "E2", *_G), ("empty.ptx", "empty file")),
+        (("change", "E1", "garbage.npz", *_G), ("garbage.npz", "not a readable NPZ")),
+        (("change", "d.ptx", "E2", *_G), ("d.ptx", "is a folder")),
+        (("change", "E1", "MODEL", *_G), ("model.json", "unknown file extension")),
+        # change: edited model files
+        ((*_CH, "--model", "nophi"), ("nophi.json", "has no phi")),
+        ((*_CH, "--model", "MODEL", "nospl"), ("nospl.json", "time.samples_per_line")),
+        ((*_CH, "--model", "surf"), ("surf.json", "surface.sigma_m")),
+        ((*_CH, "--model", "tneg"), ("tneg.json", "time.T_line_s")),
+        # vcm --frame xyz
+        (("vcm", "MODEL", "--frame", "xyz"), ("--scan",)),
+        ((*_VX, "--n", "5"), ("--n", "describe polar lines")),
+        ((*_VX, "--cols", "3:0"), ("cols", "start < stop")),
+        ((*_VX, "--box", "0:1,0:1"), ("box", "XMIN:XMAX,YMIN:YMAX,ZMIN:ZMAX")),
+        ((*_VX, "--box", "nan:1,0:1,0:1"), ("box", "finite")),
+        ((*_VX, "--scan-index", "1"), ("scan index 1 out of range",)),
+        (("vcm", "nophi", "--frame", "xyz", "--scan", "E1"), ("nophi.json", "has no phi")),
+        (("vcm", "surf", "--frame", "xyz", "--scan", "E1"), ("surf.json", "surface.sigma_m")),
+        # simulate's free forms
+        ((*_SIM, "--cylinder", "0.05"), ("cylinder_radius", "half the target's width")),
+        ((*_SIM, "--cylinder", "nan"), ("--cylinder", "finite")),
+        ((*_SIM, "--bump", "3"), ("--bump", "HEIGHT_MM,RADIUS_MM")),
+        ((*_SIM, "--bump", "3,0"), ("bump_radius", "> 0")),
+        ((*_SIM, "--bump", "1e300,30"), ("bump_height", "smaller than 0.1 m")),
+        ((*_SIM, "--step", "3,50,1"), ("--step", "HEIGHT_MM[,A_MM]")),
+        ((*_SIM, "--bump", "3,30", "--scene", "room"), ("--bump", "does not use")),
+        # the options of the reliability round
+        (("analyze", "E1", "--scene", "--patch-window", "4"), ("window", "odd integer")),
+        (("analyze", "E1", "--scene", "--patch-window", "2"), ("--patch-window", ">= 3")),
+        (("analyze", "E1", "--patch-variation", "0.1"), ("--patch-variation", "with --scene")),
+        (("analyze", "E1", "--scene", "--patch-variation", "nan"), ("--patch-variation", "finite")),
+        (("preview", "E1", "--patch-window", "31"), ("--patch-window", "with --scene")),
+    ],
+)
+def test_round5_refusals(tmp_path, round5_files, args, needles):
+    """Round 5 (issue 40): the attempts on the new surfaces that were refused as promised, kept: one
+    line naming the field and what was expected, exit 2, nothing written."""
+    f = {k: str(v) for k, v in round5_files.items()}
+    argv = [f.get(a, a) for a in args]
+    out = tmp_path / "o"
+    if argv[0] in ("change", "analyze") or (argv[:2] == ["--max-memory", "1K"]):
+        argv += ["--out", str(out)]
+    elif argv[0] == "vcm":
+        argv += ["--out", str(tmp_path / "v.npz")]
+    elif argv[0] == "preview":
+        argv += ["--out", str(tmp_path / "p.png")]
+    elif argv[0] == "simulate":
+        argv += ["--out", str(tmp_path / "s")]
+    res = run_cli(*argv, cwd=tmp_path, timeout=120)
+    expect_error(res, *needles)
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+def test_change_of_epochs_of_other_settings_is_warned_about(tmp_path, epochs, model_file):
+    """Epochs of other angular steps (H and SH) with one model for both: exit 1 "changed" without a
+    word; the flicker's correlation per sample belongs to one setting.  The model's own preset is
+    checked against each epoch's step too."""
+    sh = write_simulation(
+        simulate_panel(PanelScenario(preset="SH", width=0.2, height=0.2, distance=4.0, seed=5)),
+        tmp_path / "sh",
+    )["ptx"]
+    res = run_cli("change", str(epochs["e1"]), str(sh), *GIVEN, "--out", str(tmp_path / "c"))
+    assert res.returncode in (0, 1), res.stderr
+    line = next((ln for ln in res.stderr.splitlines() if "other angular steps" in ln), "")
+    assert line.startswith("tlsnoise: warning:") and "--model M1 M2" in line, res.stderr
+    # model_file is of an SH panel; epochs["e1"] an H scan
+    res = run_cli(
+        "change", str(epochs["e1"]), str(sh), "--model", str(model_file), "--out", str(tmp_path / "d")
+    )
+    assert (
+        f"the model of {epochs['e1']} was estimated at preset SH; the scan's angular step says H"
+        in res.stderr
+    )
+
+
+def test_change_checks_its_output_folder_before_any_work(tmp_path, epochs):
+    """An --out that cannot be created (under /proc) was found only after the whole computation,
+    and the message named the hidden staging folder (/proc/.x.tlsnoise-new.PID.TOKEN)."""
+    if not Path("/proc").is_dir():
+        pytest.skip("needs /proc")
+    t0 = time.monotonic()
+    res = run_cli("change", str(epochs["e1"]), str(epochs["e2"]), *GIVEN, "--out", "/proc/tlsnoise-x")
+    line = expect_error(res, "/proc/tlsnoise-x", "field 'out'", "cannot create the output folder")
+    assert "tlsnoise-new" not in line
+    assert time.monotonic() - t0 < 60

@@ -574,7 +574,7 @@ def test_core_points_off_the_surface_are_untested_and_none_tested_is_an_error():
     notes = " ".join(res.summary["notes"])
     assert "2 core point(s) have no neighbours" in notes and "1 core point(s) given more than once" in notes
     assert "half-length is the radius" in notes
-    with pytest.raises(TlsnoiseError, match="none of the 2 core points could be tested"):
+    with pytest.raises(TlsnoiseError, match="no core point has a normal"):
         detect_change(e1, e2, (m, m), ChangeOptions(radius=0.02), core[3:])
 
 

@@ -38,6 +38,13 @@ class RangeModel:
         return cls(float(doc.get("kappa") or 0.0), float(doc.get("b") or 0.0))
 
 
+MAX_SLABS = 1000  # of max_distance / radius
+
+
+def _real(v: object) -> bool:
+    return isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool | np.bool_)
+
+
 @dataclass(frozen=True)
 class ChangeOptions:
     """How the change is computed; lengths in metres.
@@ -78,17 +85,32 @@ class ChangeOptions:
         """Raise, naming the field, on an impossible option."""
         for name in ("radius", "max_distance", "spacing"):
             v = getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+            if not (_real(v) and math.isfinite(v) and v > 0):
                 raise TlsnoiseError(f"must be a number > 0 [m], got {v!r}", field=name)
-        if not self.normal_radii or not all(
-            isinstance(v, int | float) and math.isfinite(v) and v > 0 for v in self.normal_radii
+        radii = self.normal_radii
+        if not (
+            isinstance(radii, tuple | list)
+            and radii
+            and all(_real(v) and math.isfinite(v) and v > 0 for v in radii)
         ):
-            raise TlsnoiseError(f"expected radii > 0 [m], got {self.normal_radii!r}", field="normal_radii")
-        if not (isinstance(self.alpha, float) and 0.0 < self.alpha < 1.0):
+            raise TlsnoiseError(
+                f"expected a tuple of radii > 0 [m], got {self.normal_radii!r}", field="normal_radii"
+            )
+        if not isinstance(self.m3c2ep, bool):
+            raise TlsnoiseError(f"expected True or False, got {self.m3c2ep!r}", field="m3c2ep")
+        if not (_real(self.alpha) and 0.0 < self.alpha < 1.0):
             raise TlsnoiseError(f"must lie in (0, 1), got {self.alpha!r}", field="alpha")
         if self.fdr not in FDR_METHODS:
             raise TlsnoiseError(f"expected one of {', '.join(FDR_METHODS)}, got {self.fdr!r}", field="fdr")
-        if not (isinstance(self.min_points, int) and self.min_points >= 1):
+        if self.max_distance / self.radius > MAX_SLABS:  # py4dgeo's slabs of one cylinder: a hang
+            raise TlsnoiseError(
+                f"max_distance / radius must be at most {MAX_SLABS} (the cylinder is searched in slabs "
+                f"of its radius), got {self.max_distance:g} / {self.radius:g} m",
+                field="radius",
+            )
+        if not (isinstance(self.min_points, int | np.integer) and not isinstance(self.min_points, bool)):
+            raise TlsnoiseError(f"must be an integer >= 1, got {self.min_points!r}", field="min_points")
+        if self.min_points < 1:
             raise TlsnoiseError(f"must be an integer >= 1, got {self.min_points!r}", field="min_points")
 
 
@@ -236,6 +258,7 @@ def detect_change(
 
     from ..memory import check_allocation
 
+    _check_arguments(e1, e2, models, options, range_models)
     opts = options or ChangeOptions()
     opts.validate()
     check_allocation(
@@ -244,7 +267,15 @@ def detect_change(
         "crop the epochs to the surface of interest, or choose fewer core points (--spacing)",
         field="epochs",
     )
-    core = grid_corepoints(e1.xyz, opts.spacing) if corepoints is None else np.asarray(corepoints, float)
+    try:
+        core = grid_corepoints(e1.xyz, opts.spacing) if corepoints is None else np.asarray(corepoints, float)
+    except TlsnoiseError:
+        raise
+    except (TypeError, ValueError):
+        raise TlsnoiseError(
+            f"expected core points as (k, 3) coordinates [m], got {type(corepoints).__name__}",
+            field="corepoints",
+        ) from None
     if core.ndim != 2 or core.shape[1] != 3 or core.shape[0] == 0 or not np.isfinite(core).all():
         raise TlsnoiseError(
             f"expected core points as (k, 3) finite coordinates, got {core.shape}", field="corepoints"
@@ -252,20 +283,35 @@ def detect_change(
     m = m3c2_distances(e1.xyz, e2.xyz, core, opts.radius, opts.normal_radii, opts.max_distance, e1.origin)
     from concurrent.futures import ThreadPoolExecutor
 
+    # a normal radius holding too few points: py4dgeo leaves the normal (and distance) uninitialised
+    norm = np.linalg.norm(np.nan_to_num(m.normals, nan=0.0, posinf=0.0, neginf=0.0), axis=1)
+    normal_ok = np.isfinite(m.normals).all(axis=1) & (np.abs(norm - 1.0) < 1e-6)
+    if not normal_ok.any():
+        raise TlsnoiseError(
+            "no core point has a normal (nothing was tested): too few points of the first epoch within "
+            f"the normal radii {', '.join(f'{r:g}' for r in opts.normal_radii)} m of each; expected core "
+            "points on the surface and radii of several point spacings",
+            field="normal_radii" if corepoints is None else "corepoints",
+        )
+    # not tested (below); the cylinders need a direction
+    normals = np.where(normal_ok[:, None], m.normals, np.array([0.0, 0.0, 1.0]))
+
     def one(k: int) -> tuple[Any, ...]:
         ep = (e1, e2)[k]
         tree = cKDTree(ep.xyz)
-        return (tree, *_epoch_variance(models[k], range_models[k], ep, core, m.normals, opts, tree))
+        return (tree, *_epoch_variance(models[k], range_models[k], ep, core, normals, opts, tree))
 
     # the two epochs side by side: NumPy, SciPy's trees and FFTs release the GIL in their loops
     with ThreadPoolExecutor(2) as pool:
         (t1, v1, i1, n1), (_, v2, i2, n2) = pool.map(one, (0, 1))
-    tested = (n1 >= opts.min_points) & (n2 >= opts.min_points) & np.isfinite(m.distance)
-    if not tested.any():
+    tested = (n1 >= opts.min_points) & (n2 >= opts.min_points) & np.isfinite(m.distance) & normal_ok
+    if not tested.any():  # no verdict of "no change" from no test
         raise TlsnoiseError(
-            f"none of the {core.shape[0]} core points could be tested: no cylinder holds {opts.min_points} "
-            "points of each epoch with a normal from the first (are the epochs and the core points in one "
-            "frame, does --radius reach the neighbouring points?)",
+            f"none of the {core.shape[0]} core points has {opts.min_points} points of each epoch "
+            f"within its cylinder (radius {opts.radius:g} m, half-length {opts.max_distance:g} m): "
+            "nothing was tested; expected two epochs of one surface in one registered frame, and core "
+            "points on it (or a wider radius / max_distance)",
+            path=f"{e1.source or 'epoch 1'}, {e2.source or 'epoch 2'}",
             field="corepoints",
         )
     z = float(ndtri(1.0 - opts.alpha / 2.0))
@@ -302,6 +348,23 @@ def detect_change(
     res.summary["notes"] = _notes(res, opts, m.has_normal)
     res.summary["time_models"] = [mm.time.kind for mm in models]
     return res
+
+
+def _check_arguments(e1: Any, e2: Any, models: Any, options: Any, range_models: Any) -> None:
+    """The front door of :func:`detect_change`: each argument of its type, the field named."""
+    for name, e in (("e1", e1), ("e2", e2)):
+        if not isinstance(e, EpochPoints):
+            raise TlsnoiseError(
+                f"expected EpochPoints (tlsnoise.change.epoch_points(scan)), got {type(e).__name__}",
+                field=name,
+            )
+    for name, pair, kind in (("models", models, StochasticModel), ("range_models", range_models, RangeModel)):
+        if not (isinstance(pair, tuple | list) and len(pair) == 2 and all(isinstance(x, kind) for x in pair)):
+            raise TlsnoiseError(
+                f"expected a pair of {kind.__name__} (one per epoch), got {pair!r:.80}", field=name
+            )
+    if options is not None and not isinstance(options, ChangeOptions):
+        raise TlsnoiseError(f"expected ChangeOptions or None, got {type(options).__name__}", field="options")
 
 
 def _summary(res: ChangeResult, opts: ChangeOptions, z: float, mismatch: int, grid: bool) -> dict[str, Any]:
@@ -387,15 +450,30 @@ def given_model(
     """A stochastic model from given standard deviations [m, rad] (a specification sheet or a
     calibration): every channel ``sigma^2 [(1 - R) delta + R gamma_H]`` (the corrected Eq. 7),
     flicker continuous in time over the scan (``samples_per_line`` apart) or lines independent."""
+    from ..model.schema import SIGMA_RANGE
     from ..model.stochastic import ChannelModel, TimeModel
 
-    for name, v in (("sigma_range", sigma_range), ("sigma_phi", sigma_phi), ("sigma_lam", sigma_lam)):
-        if not (math.isfinite(v) and v > 0):
-            raise TlsnoiseError(f"must be a number > 0, got {v}", field=name)
-    if not 0.0 <= R <= 1.0:
-        raise TlsnoiseError(f"the flicker share must lie in [0, 1], got {R}", field="fn_share")
-    if not 0.0 < H < 1.0:
-        raise TlsnoiseError(f"the Hurst exponent must lie in (0, 1), got {H}", field="hurst")
+    def real(v: object) -> bool:
+        return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+    for name, c, v in (
+        ("sigma_range", "r", sigma_range),
+        ("sigma_phi", "phi", sigma_phi),
+        ("sigma_lam", "lam", sigma_lam),
+    ):
+        lo, hi, unit = SIGMA_RANGE[c]  # the bounds of a model file's sigma
+        if not (real(v) and lo <= v <= hi):
+            raise TlsnoiseError(f"must be a number in [{lo:g}, {hi:g}] {unit}, got {v!r}", field=name)
+    if not (real(R) and 0.0 <= R <= 1.0):
+        raise TlsnoiseError(f"the flicker share must lie in [0, 1], got {R!r}", field="fn_share")
+    if not (real(H) and 0.0 < H < 1.0):
+        raise TlsnoiseError(f"the Hurst exponent must lie in (0, 1), got {H!r}", field="hurst")
+    if samples_per_line is not None and not real(samples_per_line):
+        raise TlsnoiseError(f"expected a number, got {samples_per_line!r}", field="samples_per_line")
+    if time_model not in ("continuous", "lines_independent"):
+        raise TlsnoiseError(
+            f"expected 'continuous' or 'lines_independent', got {time_model!r}", field="time_model"
+        )
     if time_model == "continuous" and R > 0 and samples_per_line is None:
         raise TlsnoiseError(
             "flicker continuous in time needs the samples of one line period: give --preset or "

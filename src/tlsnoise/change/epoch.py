@@ -53,6 +53,10 @@ class EpochPoints:
 
 def epoch_points(scan: Scan) -> EpochPoints:
     """The valid points of ``scan`` in its registered frame (``meta.transform``)."""
+    if not isinstance(scan, Scan):
+        raise TlsnoiseError(
+            f"expected a Scan (tlsnoise.io.read_scan(path)), got {type(scan).__name__}", field="scan"
+        )
     if scan.n_valid < 3:
         raise TlsnoiseError("the scan holds fewer than 3 valid points", path=scan.meta.source, field="scan")
     T = np.asarray(scan.meta.transform, float)
@@ -94,12 +98,21 @@ def grid_corepoints(xyz: NDArray[np.float64], spacing: float) -> NDArray[np.floa
             f"the core-point spacing must be a number > 0 [m], got {spacing}", field="spacing"
         )
     lo = xyz.min(axis=0)
-    cell = np.floor((xyz - lo) / spacing).astype(np.int64)
+    cell = np.floor((xyz - lo) / spacing)
+    if not np.all(cell < 2.0**62):  # a spacing far below the points' extent: no cube of two points
+        cell = np.zeros((0, 3))
+    cell = cell.astype(np.int64)
     _, inverse, counts = np.unique(cell, axis=0, return_inverse=True, return_counts=True)
     inverse = inverse.ravel()
     out = np.zeros((counts.size, 3))
     for k in range(3):
         out[:, k] = np.bincount(inverse, xyz[:, k], minlength=counts.size)
+    if not np.any(counts > 1):
+        raise TlsnoiseError(
+            f"no cube of {spacing:g} m holds two points of the first epoch: no core point; expected a "
+            "core-point spacing of at least the point spacing",
+            field="spacing",
+        )
     return (out / counts[:, None])[counts > 1]  # a cube of one point: its centroid is that point
 
 
@@ -109,10 +122,14 @@ def read_corepoints(path: str) -> NDArray[np.float64]:
     semicolons (with semicolons a comma is the decimal mark), lines starting with ``#`` or ``//``
     skipped; a first line of names picks the columns ``x``, ``y``, ``z`` (any case), else the
     first three columns are x, y, z."""
+    import os
     from pathlib import Path
 
     from ..io import check_file
 
+    if not isinstance(path, str | bytes | os.PathLike):
+        raise TlsnoiseError(f"expected a file name, got {type(path).__name__}", field="corepoints")
+    path = os.fsdecode(path)
     check_file(path, "a core-point file")
     ext = Path(path).suffix.lower()
     try:
@@ -135,8 +152,8 @@ def read_corepoints(path: str) -> NDArray[np.float64]:
             p = _text_corepoints(path)
     except TlsnoiseError:
         raise
-    except (OSError, ValueError, KeyError) as e:
-        raise TlsnoiseError(f"cannot read the core points: {e}", path=path) from None
+    except Exception as e:  # NumPy's and laspy's readers raise their own (BadZipFile, LaspyException)
+        raise TlsnoiseError(f"cannot read the core points ({type(e).__name__}: {e})", path=path) from None
     if p.ndim != 2 or p.shape[1] != 3 or p.shape[0] == 0 or not np.isfinite(p).all():
         raise TlsnoiseError(
             f"expected at least one core point of three finite coordinates, got shape {p.shape}",

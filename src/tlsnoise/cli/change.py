@@ -51,7 +51,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     g = p.add_argument_group("M3C2 (lengths in metres)")
     g.add_argument("--corepoints", help="core points file (.npz xyz, .las, or text x y z); default: a grid")
-    g.add_argument("--spacing", type=positive_float, default=0.02, help="core-point grid [m] (default 0.02)")
+    g.add_argument("--spacing", type=positive_float, help="core-point grid [m] (default 0.02)")
     g.add_argument("--radius", type=positive_float, default=0.025, help="cylinder radius [m] (default 0.025)")
     g.add_argument(
         "--normal-radius",
@@ -114,7 +114,7 @@ def _models(
     """The two epochs' models and range models, and what the report says of them."""
     from ..change import RangeModel, given_model
     from ..change.epoch import line_samples
-    from ..model.schema import load_model
+    from ..model.schema import SIGMA_RANGE, load_model
     from ..model.stochastic import StochasticModel
 
     given = args.sigma_range is not None
@@ -158,6 +158,22 @@ def _models(
                 "give the angles' noise: --sigma-angle ARCSEC (or --sigma-phi and --sigma-lam)",
                 field="sigma_angle",
             )
+        for opt, v, c, unit in (
+            ("--sigma-range", args.sigma_range, "r", MM),
+            ("--sigma-phi", s_phi, "phi", ARCSEC),
+            ("--sigma-lam", s_lam, "lam", ARCSEC),
+        ):
+            lo, hi, _ = SIGMA_RANGE[c]  # the bounds of a model file's sigma, in the option's unit
+            if not lo <= v * unit <= hi:
+                name = "--sigma-angle" if c != "r" and args.sigma_angle == v else opt
+                what = "mm" if c == "r" else "arcsec"
+                raise TlsnoiseError(
+                    f"expected a noise sd in [{lo / unit:.3g}, {hi / unit:.3g}] {what}, got {v:g}", field=name
+                )
+        if args.preset is not None:
+            from ..presets import get_preset
+
+            get_preset(args.preset)  # an unknown (or empty) preset is refused, not taken for none
         continuous = (args.time_model or "continuous") == "continuous"
         # the line period of each epoch's own scan (its preset, time stamps or angular step)
         spl = [line_samples(sc, args.preset)[0] if continuous else None for sc in scans]
@@ -185,7 +201,10 @@ def _per_epoch(text: str | None, option: str, parse: Any) -> list[Any]:
     parts = text.split(";") if ";" in text or option == "--origin" else text.split(",")
     if len(parts) not in (1, 2) or not all(p.strip() for p in parts):
         raise TlsnoiseError(f"expected one value for both epochs or one for each, got {text!r}", field=option)
-    vals = [parse(p.strip()) for p in parts]
+    try:
+        vals = [parse(p.strip()) for p in parts]
+    except argparse.ArgumentTypeError as exc:
+        raise TlsnoiseError(str(exc), field=option) from None
     return vals * 2 if len(vals) == 1 else vals
 
 
@@ -238,6 +257,47 @@ def _check_period(scan: Any, model: Any) -> None:
             )
 
 
+def _warn_settings(args: argparse.Namespace, scans: list[Any], models: tuple[Any, Any]) -> None:
+    """One model for two epochs of other scan settings, or a model of another setting than its epoch's:
+    the flicker's correlation per sample belongs to one angular step (f_laser)."""
+    from ..presets import guess_preset, steps_differ
+
+    steps = [s.angular_steps()[0] for s in scans]
+    if steps_differ(steps) and (not args.model or len(args.model) == 1):
+        warnings.warn(
+            f"{args.epoch1} and {args.epoch2} were scanned at other angular steps "
+            f"({steps[0] * 206264.806:.3g} and {steps[1] * 206264.806:.3g} arcsec): one model describes "
+            "only one of them; give a model for each (--model M1 M2)",
+            TlsnoiseWarning,
+            stacklevel=2,
+        )
+    for path, step, m in zip((args.epoch1, args.epoch2), steps, models, strict=True):
+        gp, mp = guess_preset(step), m.meta.get("preset")
+        if gp is not None and isinstance(mp, str) and mp.upper() != gp.key:
+            warnings.warn(
+                f"the model of {path} was estimated at preset {mp}; the scan's angular step says {gp.key}",
+                TlsnoiseWarning,
+                stacklevel=2,
+            )
+
+
+def _warn_same_points(a: str, b: str, eps: list[Any]) -> None:
+    """Two files of the same points (a PTX and its NPZ, a copy): the comparison with itself."""
+    from ..pipeline.sameness import SAME_SHARE, same_points
+
+    if os.path.samefile(a, b):
+        return  # warned about before reading
+    share = same_points(eps[0].xyz, eps[1].xyz)
+    if share > SAME_SHARE:
+        warnings.warn(
+            f"{a} and {b} hold the same points ({100 * share:.0f} % of those looked up coincide: one "
+            "scan in two files, e.g. a PTX and its NPZ): every distance is 0 (a test of the set-up, "
+            "not a change)",
+            TlsnoiseWarning,
+            stacklevel=2,
+        )
+
+
 def _model_doc(model: Any, rm: Any, desc: dict[str, Any]) -> dict[str, Any]:
     src = {}
     for c, ch in model.channels.items():
@@ -265,11 +325,16 @@ def run(args: argparse.Namespace) -> int:
     from ..change.output import CHANGE_OUTPUTS, write_change_outputs
     from ..report.outputs import output_folder
 
+    if args.spacing is not None and args.corepoints:
+        raise TlsnoiseError(
+            "sets the grid of core points; with --corepoints the file gives them: leave one out",
+            field="--spacing",
+        )
     opts = ChangeOptions(
         radius=args.radius,
         normal_radii=_radii(args.normal_radius),
         max_distance=args.max_distance,
-        spacing=args.spacing,
+        spacing=0.02 if args.spacing is None else args.spacing,
         alpha=args.alpha,
         fdr=args.fdr,
         min_points=args.min_points,
@@ -280,46 +345,48 @@ def run(args: argparse.Namespace) -> int:
         raise TlsnoiseError(f"must lie in [0, 1], got {args.fn_share}", field="--fn-share")
     inputs = [args.epoch1, args.epoch2, *(args.model or []), *([args.corepoints] if args.corepoints else [])]
     folder = output_folder(args.out, args.force, inputs, namespace=CHANGE_OUTPUTS)  # checked before any work
-    core = read_corepoints(args.corepoints) if args.corepoints else None
-    same_index = len(set(_per_epoch(args.scan_index, "--scan-index", _index))) == 1
-    if (
-        same_index
-        and os.path.exists(args.epoch1)
-        and os.path.exists(args.epoch2)
-        and os.path.samefile(args.epoch1, args.epoch2)
-    ):
-        warnings.warn(
-            f"{args.epoch1} is compared with itself: every distance is 0 (a test of the set-up, not "
-            "a change)",
-            TlsnoiseWarning,
-            stacklevel=2,
+    with folder:  # staged before any work: an unwritable --out stops here
+        core = read_corepoints(args.corepoints) if args.corepoints else None
+        same_index = len(set(_per_epoch(args.scan_index, "--scan-index", _index))) == 1
+        if (
+            same_index
+            and os.path.exists(args.epoch1)
+            and os.path.exists(args.epoch2)
+            and os.path.samefile(args.epoch1, args.epoch2)
+        ):
+            warnings.warn(
+                f"{args.epoch1} is compared with itself: every distance is 0 (a test of the set-up, not "
+                "a change)",
+                TlsnoiseWarning,
+                stacklevel=2,
+            )
+        scans = _read_epochs(args)
+        models, rms, desc = _models(args, scans)
+        _warn_settings(args, scans, models)
+        for sc, mm in zip(scans, models, strict=True):
+            check_lines(sc, mm.time.samples_per_line if mm.time.continuous else None)
+            _check_period(sc, mm)
+        eps = [epoch_points(s) for s in scans]
+        _warn_same_points(args.epoch1, args.epoch2, eps)
+        res = detect_change(eps[0], eps[1], models, opts, core, rms)
+        s = res.summary
+        changed = s["n_significant"] > 0
+        verdict = (
+            f"{s['n_significant']} of {s['n_tested']} core points changed significantly"
+            if changed
+            else f"no significant change at any of {s['n_tested']} core points"
         )
-    scans = _read_epochs(args)
-    models, rms, desc = _models(args, scans)
-    for sc, mm in zip(scans, models, strict=True):
-        check_lines(sc, mm.time.samples_per_line if mm.time.continuous else None)
-        _check_period(sc, mm)
-    eps = [epoch_points(s) for s in scans]
-    res = detect_change(eps[0], eps[1], models, opts, core, rms)
-    s = res.summary
-    changed = s["n_significant"] > 0
-    verdict = (
-        f"{s['n_significant']} of {s['n_tested']} core points changed significantly"
-        if changed
-        else f"no significant change at any of {s['n_tested']} core points"
-    )
-    doc = {
-        "schema": "tlsnoise.change/1",
-        "tlsnoise_version": __version__,
-        "command": ["tlsnoise", *sys.argv[1:]],
-        "epochs": [args.epoch1, args.epoch2],
-        "verdict": verdict,
-        "summary": s,
-        "model": _model_doc(models[0], rms[0], desc),
-        "model_epoch2": _model_doc(models[1], rms[1], desc),
-        "units": "metres, radians",
-    }
-    with folder:
+        doc = {
+            "schema": "tlsnoise.change/1",
+            "tlsnoise_version": __version__,
+            "command": ["tlsnoise", *sys.argv[1:]],
+            "epochs": [args.epoch1, args.epoch2],
+            "verdict": verdict,
+            "summary": s,
+            "model": _model_doc(models[0], rms[0], desc),
+            "model_epoch2": _model_doc(models[1], rms[1], desc),
+            "units": "metres, radians",
+        }
         write_change_outputs(res, doc, folder.path)
     if args.json:
         print_json(doc)
