@@ -196,17 +196,18 @@ def _text_corepoints(path: str) -> NDArray[np.float64]:
     return np.array(rows, float).reshape(-1, 3)
 
 
-def line_samples(scan: Scan, preset: str | None = None) -> tuple[float, str]:
+def line_samples(scan: Scan, preset: str | None = None, step: float | None = None) -> tuple[float, str]:
     """``(P, source)``: the laser samples from one scanning line of ``scan`` to the next (one mirror
     revolution), as :func:`tlsnoise.extraction.timing.line_timing` finds it: the preset's mirror
     speed and laser frequency, the file's time stamps with its laser frequency, or the angular
-    step (``2 pi / step``: the samples of one revolution, whatever the laser frequency)."""
+    step (``2 pi / step``: the samples of one revolution, whatever the laser frequency); ``step``
+    the scan's vertical angular step where it is known already."""
     import math
 
     from ..extraction.timing import line_timing
     from ..presets import get_preset
 
-    step = scan.angular_steps()[0]
+    step = scan.angular_steps()[0] if step is None else step
     f = get_preset(preset).f_laser_hz if preset else scan.meta.f_laser_hz
     t = line_timing(f, preset=preset, vertical_step=step, stamps=scan.meta.time_stamps)
     if t.samples_per_line is not None and t.source != "angular_step":

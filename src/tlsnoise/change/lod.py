@@ -54,7 +54,8 @@ def cylinder_weights(
     r, phi, lam = polar
     idx, own = cyl.index, cyl.owner
     n = normals[own] if rotation is None else normals[own] @ np.asarray(rotation, float)
-    sp, cp, sl, cl = np.sin(phi[idx]), np.cos(phi[idx]), np.sin(lam[idx]), np.cos(lam[idx])
+    # the sines and cosines of every point once (a point lies in about two cylinders), then gathered
+    sp, cp, sl, cl = (f(a)[idx] for f, a in ((np.sin, phi), (np.cos, phi), (np.sin, lam), (np.cos, lam)))
     nx, ny, nz = n[:, 0], n[:, 1], n[:, 2]
     g = np.empty((idx.size, 3))
     g[:, 0] = sp * (cl * nx + sl * ny) + cp * nz

@@ -109,7 +109,7 @@ def _radii(text: str) -> tuple[float, ...]:
 
 
 def _models(
-    args: argparse.Namespace, scans: list[Any]
+    args: argparse.Namespace, scans: list[Any], steps: list[float]
 ) -> tuple[tuple[Any, Any], tuple[Any, Any], dict[str, Any]]:
     """The two epochs' models and range models, and what the report says of them."""
     from ..change import RangeModel, given_model
@@ -176,7 +176,10 @@ def _models(
             get_preset(args.preset)  # an unknown (or empty) preset is refused, not taken for none
         continuous = (args.time_model or "continuous") == "continuous"
         # the line period of each epoch's own scan (its preset, time stamps or angular step)
-        spl = [line_samples(sc, args.preset)[0] if continuous else None for sc in scans]
+        spl = [
+            line_samples(sc, args.preset, st)[0] if continuous else None
+            for sc, st in zip(scans, steps, strict=True)
+        ]
         mm = [
             given_model(
                 args.sigma_range * MM,
@@ -238,13 +241,12 @@ def _read_epochs(args: argparse.Namespace) -> list[Any]:
     return scans
 
 
-def _check_period(scan: Any, model: Any) -> None:
+def _check_period(scan: Any, model: Any, step: float) -> None:
     """Warn where a model's line period is not the scan's (its angular step gives 2 pi / step)."""
     import math
 
     if not model.time.continuous:
         return
-    step = scan.angular_steps()[0]
     if math.isfinite(step) and step > 0:
         own = 2.0 * math.pi / step
         P = float(model.time.samples_per_line)
@@ -257,12 +259,11 @@ def _check_period(scan: Any, model: Any) -> None:
             )
 
 
-def _warn_settings(args: argparse.Namespace, scans: list[Any], models: tuple[Any, Any]) -> None:
+def _warn_settings(args: argparse.Namespace, steps: list[float], models: tuple[Any, Any]) -> None:
     """One model for two epochs of other scan settings, or a model of another setting than its epoch's:
     the flicker's correlation per sample belongs to one angular step (f_laser)."""
     from ..presets import guess_preset, steps_differ
 
-    steps = [s.angular_steps()[0] for s in scans]
     if steps_differ(steps) and (not args.model or len(args.model) == 1):
         warnings.warn(
             f"{args.epoch1} and {args.epoch2} were scanned at other angular steps "
@@ -361,11 +362,12 @@ def run(args: argparse.Namespace) -> int:
                 stacklevel=2,
             )
         scans = _read_epochs(args)
-        models, rms, desc = _models(args, scans)
-        _warn_settings(args, scans, models)
-        for sc, mm in zip(scans, models, strict=True):
+        steps = [sc.angular_steps()[0] for sc in scans]  # once: each is a median over the grid
+        models, rms, desc = _models(args, scans, steps)
+        _warn_settings(args, steps, models)
+        for sc, mm, st in zip(scans, models, steps, strict=True):
             check_lines(sc, mm.time.samples_per_line if mm.time.continuous else None)
-            _check_period(sc, mm)
+            _check_period(sc, mm, st)
         eps = [epoch_points(s) for s in scans]
         _warn_same_points(args.epoch1, args.epoch2, eps)
         res = detect_change(eps[0], eps[1], models, opts, core, rms)
