@@ -284,7 +284,8 @@ def detect_change(
     from concurrent.futures import ThreadPoolExecutor
 
     # a normal radius holding too few points: py4dgeo leaves the normal (and distance) uninitialised
-    norm = np.linalg.norm(np.nan_to_num(m.normals, nan=0.0, posinf=0.0, neginf=0.0), axis=1)
+    with np.errstate(over="ignore", invalid="ignore"):
+        norm = np.linalg.norm(np.nan_to_num(m.normals, nan=0.0, posinf=0.0, neginf=0.0), axis=1)
     normal_ok = np.isfinite(m.normals).all(axis=1) & (np.abs(norm - 1.0) < 1e-6)
     if not normal_ok.any():
         raise TlsnoiseError(

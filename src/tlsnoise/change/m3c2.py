@@ -79,7 +79,8 @@ def m3c2_distances(
     # uninitialised (values such as 1e-310 or -1e228): such core points have no normal, and get the
     # direction to the scanner for its distance search (a unit vector; their results are dropped)
     good = np.all(np.isfinite(n), axis=1)
-    good[good] = np.abs(np.linalg.norm(n[good], axis=1) - 1.0) < 1e-6
+    with np.errstate(over="ignore", invalid="ignore"):  # the garbage may be 1e228: its square overflows
+        good[good] = np.abs(np.linalg.norm(n[good], axis=1) - 1.0) < 1e-6
     lengths = np.linalg.norm(to_scanner, axis=1)
     n[~good] = to_scanner[~good] / np.where(lengths[~good] > 0, lengths[~good], 1.0)[:, None]
     n[~good & (lengths == 0)] = [0.0, 0.0, 1.0]
