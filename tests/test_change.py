@@ -120,6 +120,31 @@ def test_the_variance_matches_the_scatter_of_simulated_means(continuous):
     assert abs(emp / v - 1) < 4 * math.sqrt(2 / draws), (emp, v)
 
 
+def test_a_normal_is_defined_where_py4dgeos_rule_of_positive_planarity_finds_one():
+    """py4dgeo's multi-scale normal keeps a radius only where the planarity (l1 - l0) / l2 of its
+    points is above 0, and leaves the normal uninitialised otherwise (once a stale unit vector, which
+    no test of the values can catch): exact cases of that rule, and py4dgeo's normal where it holds."""
+    from tlsnoise.change.m3c2 import m3c2_distances, normal_defined
+
+    pts = np.array(
+        [[0, 0, 0], [0.01, 0, 0], [0.02, 0, 0], [0.03, 0, 0],  # four points on a line (x axis)
+         [1, 0, 0], [1.01, 0, 0],  # two points
+         [2, 0, 0], [2.01, 0, 0], [2, 0.01, 0],  # three points of the plane z = 0
+         [3, 0, 0]],  # one point
+        dtype=float,
+    )  # fmt: skip
+    core = np.array([[0.015, 0, 0], [1.005, 0, 0], [2.003, 0.003, 0], [3, 0, 0], [5, 0, 0]])
+    assert normal_defined(pts, core, (0.05,)).tolist() == [False, False, True, False, False]
+    # a larger second radius reaches the plane's three points from the two-point core
+    core2 = np.array([[1.5, 0.0, 0.0]])
+    assert normal_defined(pts, core2, (0.05,)).tolist() == [False]
+    assert normal_defined(pts, core2, (0.05, 0.7)).tolist() == [True]
+    m = m3c2_distances(pts, pts, core, 0.05, (0.05,), 0.05, np.array([2.0, 0.0, 5.0]))
+    assert m.has_normal.tolist() == [False, False, True, False, False]
+    np.testing.assert_allclose(m.normals[2], [0.0, 0.0, 1.0], atol=1e-12)  # turned to the scanner
+    assert np.isnan(m.normals[[0, 1, 3, 4]]).all() and np.isnan(m.distance[[0, 1, 3, 4]]).all()
+
+
 def test_the_cylinders_are_py4dgeos_and_the_distance_is_the_difference_of_their_means():
     from tlsnoise.change.m3c2 import m3c2_distances
 
@@ -572,7 +597,8 @@ def test_core_points_off_the_surface_are_untested_and_none_tested_is_an_error():
     assert res.tested.tolist() == [True, True, True, False, False]
     assert np.all(np.isnan(res.normals[3:])) and np.all(np.isfinite(res.normals[:3]))
     notes = " ".join(res.summary["notes"])
-    assert "2 core point(s) have no neighbours" in notes and "1 core point(s) given more than once" in notes
+    assert "2 core point(s) have fewer than 3 points" in notes
+    assert "1 core point(s) given more than once" in notes
     assert "half-length is the radius" in notes
     with pytest.raises(TlsnoiseError, match="no core point has a normal"):
         detect_change(e1, e2, (m, m), ChangeOptions(radius=0.02), core[3:])

@@ -280,13 +280,14 @@ def detect_change(
         raise TlsnoiseError(
             f"expected core points as (k, 3) finite coordinates, got {core.shape}", field="corepoints"
         )
-    m = m3c2_distances(e1.xyz, e2.xyz, core, opts.radius, opts.normal_radii, opts.max_distance, e1.origin)
+    tree1 = cKDTree(e1.xyz)
+    m = m3c2_distances(
+        e1.xyz, e2.xyz, core, opts.radius, opts.normal_radii, opts.max_distance, e1.origin, tree1
+    )
     from concurrent.futures import ThreadPoolExecutor
 
-    # a normal radius holding too few points: py4dgeo leaves the normal (and distance) uninitialised
-    with np.errstate(over="ignore", invalid="ignore"):
-        norm = np.linalg.norm(np.nan_to_num(m.normals, nan=0.0, posinf=0.0, neginf=0.0), axis=1)
-    normal_ok = np.isfinite(m.normals).all(axis=1) & (np.abs(norm - 1.0) < 1e-6)
+    # no radius of normal_radii holding 3 points off one line: py4dgeo has no normal (nor distance)
+    normal_ok = m.has_normal
     if not normal_ok.any():
         raise TlsnoiseError(
             "no core point has a normal (nothing was tested): too few points of the first epoch within "
@@ -299,7 +300,7 @@ def detect_change(
 
     def one(k: int) -> tuple[Any, ...]:
         ep = (e1, e2)[k]
-        tree = cKDTree(ep.xyz)
+        tree = tree1 if k == 0 else cKDTree(ep.xyz)
         return (tree, *_epoch_variance(models[k], range_models[k], ep, core, normals, opts, tree))
 
     # the two epochs side by side: NumPy, SciPy's trees and FFTs release the GIL in their loops
@@ -415,8 +416,8 @@ def _notes(res: ChangeResult, opts: ChangeOptions, has_normal: NDArray[np.bool_]
     k, n = int(res.tested.sum()), res.core.shape[0]
     if not has_normal.all():
         notes.append(
-            f"{int((~has_normal).sum())} core point(s) have no neighbours of the first epoch within the "
-            "normal radius (no normal): not tested"
+            f"{int((~has_normal).sum())} core point(s) have fewer than 3 points of the first epoch off "
+            "one line within every normal radius (no normal): not tested"
         )
     if k < 0.5 * n:
         notes.append(

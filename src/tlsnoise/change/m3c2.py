@@ -11,20 +11,21 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import TlsnoiseError
 
-__all__ = ["M3C2Distances", "m3c2_distances", "m3c2ep_lod"]
+__all__ = ["M3C2Distances", "m3c2_distances", "m3c2ep_lod", "normal_defined"]
 
 
 @dataclass(frozen=True)
 class M3C2Distances:
     """py4dgeo's M3C2 of ``k`` core points: ``distance``, ``lod`` [m], ``normals`` ``(k, 3)``,
-    ``has_normal`` (False where py4dgeo found no neighbours for the normal: the other fields NaN
-    there) and the points per cylinder ``n1``, ``n2``."""
+    ``has_normal`` (False where py4dgeo has no normal, see :func:`normal_defined`: the other
+    fields NaN there) and the points per cylinder ``n1``, ``n2``."""
 
     distance: NDArray[np.float64]
     lod: NDArray[np.float64]
@@ -32,6 +33,35 @@ class M3C2Distances:
     has_normal: NDArray[np.bool_]
     n1: NDArray[np.int64]
     n2: NDArray[np.int64]
+
+
+def normal_defined(
+    points: NDArray[np.float64],
+    core: NDArray[np.float64],
+    normal_radii: tuple[float, ...],
+    tree: Any = None,
+) -> NDArray[np.bool_]:
+    """Whether py4dgeo's multi-scale normal of each core point ``(k, 3)`` is defined: some radius of
+    ``normal_radii`` holds at least 3 of ``points`` whose covariance has planarity
+    ``(l1 - l0) / l2 > 0`` (its eigenvalues ``l0 <= l1 <= l2``), the rule of py4dgeo's
+    ``compute_multiscale_directions``; "above 0" is taken as ``l1 > 1e-12 l2`` (points on a line
+    give ``l1 = 0`` up to rounding)."""
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(points) if tree is None else tree
+    ok = np.zeros(core.shape[0], dtype=bool)
+    for r in sorted(normal_radii, reverse=True):
+        todo = np.flatnonzero(~ok)
+        if todo.size == 0:
+            break
+        count = np.asarray(tree.query_ball_point(core[todo], float(r), return_length=True))
+        many = count >= 16  # 16 points on one line within a normal radius: not a scan of a surface
+        ok[todo[many]] = True
+        for i in todo[(count >= 3) & ~many]:
+            sub = points[tree.query_ball_point(core[i], float(r))]
+            ev = np.linalg.eigvalsh(np.cov(sub, rowvar=False))
+            ok[i] = ev[2] > 0 and ev[1] > 1e-12 * ev[2]
+    return ok
 
 
 def _py4dgeo():
@@ -58,10 +88,11 @@ def m3c2_distances(
     normal_radii: tuple[float, ...],
     max_distance: float,
     scanner: NDArray[np.float64],
+    tree: Any = None,
 ) -> M3C2Distances:
     """M3C2 of the epochs ``p1``, ``p2`` ``(m, 3)`` at ``core`` ``(k, 3)`` [m]: cylinders of
     ``radius`` and half-length ``max_distance``, normals from ``normal_radii`` turned towards
-    ``scanner``."""
+    ``scanner``; ``tree``: a :class:`scipy.spatial.cKDTree` of ``p1`` to reuse."""
     py4dgeo = _py4dgeo()
     e1 = py4dgeo.Epoch(np.ascontiguousarray(p1, dtype=np.float64))
     e2 = py4dgeo.Epoch(np.ascontiguousarray(p2, dtype=np.float64))
@@ -75,12 +106,15 @@ def m3c2_distances(
     )
     n = np.array(m.directions(), dtype=np.float64)
     to_scanner = np.asarray(scanner, float)[None, :] - core
-    # py4dgeo 1.2.0 leaves the normal of a core point without neighbours within the normal radius
-    # uninitialised (values such as 1e-310 or -1e228): such core points have no normal, and get the
-    # direction to the scanner for its distance search (a unit vector; their results are dropped)
-    good = np.all(np.isfinite(n), axis=1)
+    # py4dgeo 1.2.0 keeps, for each core point, the eigenvector of the radius whose planarity
+    # (l1 - l0) / l2 is largest and above 0; where no radius qualifies (fewer than 3 points, or points
+    # on a line) it leaves the normal uninitialised: values such as 1e-310, -1e228, or even a stale
+    # unit vector, so no test on the values can tell. The same rule is applied here, from the points.
+    good = normal_defined(p1, core, normal_radii, tree)
     with np.errstate(over="ignore", invalid="ignore"):  # the garbage may be 1e228: its square overflows
+        good &= np.all(np.isfinite(n), axis=1)
         good[good] = np.abs(np.linalg.norm(n[good], axis=1) - 1.0) < 1e-6
+    # such core points get the direction to the scanner for the distance search (results dropped)
     lengths = np.linalg.norm(to_scanner, axis=1)
     n[~good] = to_scanner[~good] / np.where(lengths[~good] > 0, lengths[~good], 1.0)[:, None]
     n[~good & (lengths == 0)] = [0.0, 0.0, 1.0]
