@@ -91,7 +91,7 @@ def test_npz_polar(tmp_path):
         ("line,row,x,y,z\n0,0,1,2,nan\n", "non-finite"),
         ("line,row,x,y,z\n0,0.5,1,2,3\n", "expected integer indices"),
         ("line,row,x,y,z\n0,0,1,2,3\n0,0,1,2,3\n", "share one"),
-        ("1,2,3,4,5\n", "expected a header"),
+        ("1,2,3,4,5\n", "5 columns without a header: name them with --columns"),
         ("line,row,x,y,z\n0,0,a,2,3\n", "malformed record"),
     ],
 )

@@ -22,7 +22,7 @@ def run(args: argparse.Namespace) -> int:
     from ..io import read_scan
 
     model = load_stochastic_model(args.model, need=("r", "phi", "lam"), command="tlsnoise adjust")
-    scan = read_scan(args.scan, args.scan_index, origin=args.origin)
+    scan = read_scan(args.scan, args.scan_index, origin=args.origin, columns=args.columns)
     res = weighted_plane_fit(scan, model, region_from_args(args), seed=args.seed)
     d = res.to_dict()
     if args.json:

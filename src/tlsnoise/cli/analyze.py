@@ -232,7 +232,13 @@ def run(args: argparse.Namespace) -> int:
         # checked before any work
         folder = output_folder(args.out, args.force, list(args.scan), namespace=SCENE_OUTPUTS)
         specs, scene, pictures, scans = scene_targets(
-            list(args.scan), args.scan_index, args.max_patches, kw["origin"], patches, kw.get("prior")
+            list(args.scan),
+            args.scan_index,
+            args.max_patches,
+            kw["origin"],
+            patches,
+            kw.get("prior"),
+            kw.get("columns"),
         )
         if not args.no_report:  # the scan's picture drawn beside the analysis (a forked process)
             from ..pipeline.executors import SideJob

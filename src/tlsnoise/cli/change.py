@@ -11,7 +11,7 @@ from typing import Any
 
 from ..errors import TlsnoiseError, TlsnoiseWarning
 from ..units import ARCSEC, MM
-from .options import EXIT_MOVED, _origin, print_json
+from .options import COLUMNS_HELP, EXIT_MOVED, _columns, _origin, print_json
 from .types import finite_float, int_at_least, open_fraction, positive_float
 
 HELP = "did a free-form surface change? M3C2 distances with a LoD from the stochastic model"
@@ -91,6 +91,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="scanner position in the files' coordinates (LAS files without a grid; one per epoch): the "
         "points keep the files' coordinates",
     )
+    p.add_argument("--columns", type=_columns, help=COLUMNS_HELP)
     p.add_argument("--out", default="change", help="output folder (default change)")
     p.add_argument("--force", action="store_true", help="replace files tlsnoise did not write")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -232,7 +233,7 @@ def _read_epochs(args: argparse.Namespace) -> list[Any]:
     index = _per_epoch(args.scan_index, "--scan-index", _index)
     scans = []
     for path, i, o in zip((args.epoch1, args.epoch2), index, origins, strict=True):
-        sc = read_scan(path, i, origin=o)
+        sc = read_scan(path, i, origin=o, columns=args.columns)
         if o is not None:
             T = np.eye(4)
             T[:3, 3] = o

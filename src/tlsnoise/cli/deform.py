@@ -53,12 +53,15 @@ def run(args: argparse.Namespace) -> int:
         )
     kw = analysis_kwargs(args)
     origin = kw.pop("origin")
+    columns = kw.pop("columns", None)
     model = (
         load_stochastic_model(args.model, need=("r", "phi", "lam"), command="tlsnoise deform")
         if args.model
         else None
     )  # checked before the scans are read
-    scans = [read_scan(p, args.scan_index, origin=origin) for p in (args.epoch1, args.epoch2)]
+    scans = [
+        read_scan(p, args.scan_index, origin=origin, columns=columns) for p in (args.epoch1, args.epoch2)
+    ]
     if model is not None:
         models = model
     else:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 
-from .options import fmt, print_json
+from .options import COLUMNS_HELP, _columns, fmt, print_json
 
 HELP = "describe a scan file: format, grid, valid points, steps, ranges, preset, time"
 
@@ -13,13 +13,14 @@ HELP = "describe a scan file: format, grid, valid points, steps, ranges, preset,
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("scan", help="PTX, E57, LAS/LAZ, CSV/TXT or NPZ file")
     p.add_argument("--json", action="store_true", help="print JSON")
+    p.add_argument("--columns", type=_columns, help=COLUMNS_HELP)
 
 
 def run(args: argparse.Namespace) -> int:
     from ..io import read_scans
     from ..scan import summarize
 
-    scans = read_scans(args.scan)
+    scans = read_scans(args.scan, columns=args.columns)
     infos = [summarize(s) for s in scans]
     if args.json:
         print_json({"file": args.scan, "n_scans": len(infos), "scans": infos})

@@ -13,6 +13,7 @@ from ..units import ARCSEC, DEG, MM
 from .types import (
     finite_float,
     int_at_least,
+    int_or_auto,
     laser_frequency,
     nonneg_float,
     open_fraction,
@@ -366,6 +367,21 @@ def add_analysis_options(p: argparse.ArgumentParser) -> None:
     add_estimation_options(p)
 
 
+COLUMNS_HELP = (
+    "names of an ASCII export's columns, in order, _ to skip one (e.g. x,y,z,_,_,_,intensity); "
+    "default: the header (also //X Y Z ...) or, without one, x,y,z[,intensity[,red,green,blue]]"
+)
+
+
+def _columns(text: str) -> list[str]:
+    from ..io.ascii import parse_columns
+
+    try:
+        return parse_columns(text)
+    except TlsnoiseError as exc:
+        raise argparse.ArgumentTypeError(exc.message) from None
+
+
 def add_region_options(p: argparse.ArgumentParser) -> None:
     """Where the target is: the options every command that fits a plane takes."""
     r = p.add_argument_group("region of interest (all given criteria must hold)")
@@ -381,6 +397,7 @@ def add_region_options(p: argparse.ArgumentParser) -> None:
         type=_origin,
         help="scanner position X,Y,Z [m] in the file's coordinates (for georeferenced LAS/CSV)",
     )
+    r.add_argument("--columns", type=_columns, help=COLUMNS_HELP)
     r.add_argument(
         "--auto-threshold", type=positive_float, default=5.0, help="RANSAC distance threshold [mm]"
     )
@@ -441,7 +458,13 @@ def add_estimation_options(p: argparse.ArgumentParser) -> None:
         default=3,
         help="longest run of missing samples kept inside a series with --gaps keep (default 3)",
     )
-    a.add_argument("--min-length", type=int_at_least(8), default=128, help="shortest series (default 128)")
+    a.add_argument(
+        "--min-length",
+        type=int_or_auto(8),
+        default="auto",
+        help="shortest residual series [samples]: an integer >= 8, or auto (default: the largest of "
+        "128, 64, 32 that keeps 80%% of the points)",
+    )
     a.add_argument(
         "--detrend",
         choices=["constant", "linear"],
@@ -539,7 +562,12 @@ def analysis_kwargs(args: argparse.Namespace) -> dict[str, Any]:
             "allow_partial": getattr(args, "allow_partial", False),
         }
     )
-    return {"region": region, "origin": args.origin, **opts.pipeline_kwargs()}
+    return {
+        "region": region,
+        "origin": args.origin,
+        "columns": getattr(args, "columns", None),
+        **opts.pipeline_kwargs(),
+    }
 
 
 def progress_reporter(quiet: bool) -> Any:

@@ -65,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
     if out.suffix.lower() != ".png":
         raise TlsnoiseError("expected a picture file ending in .png", path=out, field="out")
     files = OutputFiles([out], force=args.force)  # checked before any work
-    scan = read_scan(args.scan, args.scan_index, origin=args.origin)
+    scan = read_scan(args.scan, args.scan_index, origin=args.origin, columns=args.columns)
     region = region_from_args(args)
     search = choice = None
     if args.scene:

@@ -82,6 +82,22 @@ def open_fraction(text: str) -> float:
     return v
 
 
+def int_or_auto(lo: int) -> Callable[[str], int | str]:
+    """``auto`` or an integer >= ``lo``."""
+    inner = int_at_least(lo)
+
+    def parse(text: str) -> int | str:
+        if text.strip().lower() == "auto":
+            return "auto"
+        try:
+            return inner(text)
+        except argparse.ArgumentTypeError:
+            raise argparse.ArgumentTypeError(f"expected auto or an integer >= {lo}, got {text!r}") from None
+
+    parse.__name__ = f"auto|int>={lo}"
+    return parse
+
+
 def int_at_least(lo: int, hi: int | None = None) -> Callable[[str], int]:
     """An integer >= ``lo`` (and <= ``hi``)."""
 

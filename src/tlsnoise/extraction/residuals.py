@@ -200,6 +200,23 @@ def line_series(
     return line_series_points(cols, rows, values, inliers.shape[0], policy, min_length, detrend_kind, max_gap)
 
 
+AUTO_LENGTHS = (128, 64, 32)  # the shortest series length chosen from the data: one of these
+
+
+def choose_min_length(lengths: NDArray[np.int64], n: NDArray[np.int64], share: float = 0.8) -> int:
+    """The shortest series length for ``min_length="auto"``: the largest of 128, 64, 32 that keeps
+    at least ``share`` of the observed samples (series of ``lengths`` on their time axis holding
+    ``n`` observed samples each; from the series of at least 32), 32 where none does.  128 samples
+    give every estimator its full band; real target exports hold ~100-point lines at 20 m, and the
+    source model needs 32 (its mean and 15 frequencies)."""
+    lengths, n = np.asarray(lengths), np.asarray(n)
+    total = float(n.sum())
+    for c in AUTO_LENGTHS:
+        if total > 0 and float(n[lengths >= c].sum()) >= share * total:
+            return c
+    return AUTO_LENGTHS[-1]
+
+
 def line_series_points(
     cols: NDArray[np.integer],
     rows: NDArray[np.integer],

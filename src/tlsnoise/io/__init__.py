@@ -39,6 +39,8 @@ FORMATS = {
     ".txt": "text",
     ".csv": "text",
     ".xyz": "text",
+    ".asc": "text",
+    ".pts": "text",
     ".npz": "npz",
 }
 
@@ -73,14 +75,24 @@ def check_file(path: str | Path, what: str = "a scan file") -> None:
         raise TlsnoiseError("empty file", path=path)
 
 
-def read_scans(path: str | Path, format: str | None = None, origin: Any = None) -> list[Scan]:
-    """Read every scan of a file (PTX, E57, LAS/LAZ, text/CSV, NPZ).
+def read_scans(
+    path: str | Path, format: str | None = None, origin: Any = None, columns: Any = None
+) -> list[Scan]:
+    """Read every scan of a file (PTX, E57, LAS/LAZ, ASCII/CSV, NPZ).
 
     ``origin``: the scanner position ``X, Y, Z`` in the file's coordinates, subtracted from every
-    point (for georeferenced files; see :func:`tlsnoise.io.checks.check_coordinates`)."""
+    point (for georeferenced files; see :func:`tlsnoise.io.checks.check_coordinates`).
+    ``columns``: the names of an ASCII export's columns (``"x,y,z,_,intensity"``, see
+    :mod:`tlsnoise.io.ascii`); an error for other formats."""
     path = Path(path)
     fmt = format or detect_format(path)
     check_file(path)
+    if columns is not None and fmt != "text":
+        raise TlsnoiseError(
+            f"--columns names the columns of an ASCII export; this is a {fmt.upper()} file",
+            path=path,
+            field="columns",
+        )
     if fmt == "ptx":
         _check_ptx_grid(path)
         scans = read_ptx(path)
@@ -101,7 +113,7 @@ def read_scans(path: str | Path, format: str | None = None, origin: Any = None) 
     if fmt == "text":
         from .text import read_text
 
-        return read_text(path, origin)
+        return read_text(path, origin, columns)
     if fmt == "npz":
         from .text import read_npz
 
@@ -155,10 +167,13 @@ def unchanged_while_read(path: str | Path) -> Iterator[None]:
         )
 
 
-def read_scan(path: str | Path, index: int = 0, format: str | None = None, origin: Any = None) -> Scan:
-    """Read scan number ``index`` of a file (:func:`unchanged_while_read`)."""
+def read_scan(
+    path: str | Path, index: int = 0, format: str | None = None, origin: Any = None, columns: Any = None
+) -> Scan:
+    """Read scan number ``index`` of a file (:func:`unchanged_while_read`; ``columns`` as for
+    :func:`read_scans`)."""
     with unchanged_while_read(path):
-        scans = read_scans(path, format, origin)
+        scans = read_scans(path, format, origin, columns)
     if not 0 <= index < len(scans):
         raise TlsnoiseError(f"scan index {index} out of range (file holds {len(scans)})", path=path)
     return scans[index]

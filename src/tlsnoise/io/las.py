@@ -1,9 +1,10 @@
 """LAS/LAZ reader through laspy (optional extra ``tlsnoise[las]``).
 
-LAS has no grid.  Points are put in scan order by ``gps_time`` and split into scanning lines where
-the horizontal angle jumps, where the vertical angle jumps back (the mirror starts a new line) or where
-the time between two points is much longer than usual (a panel-only export).  Within a line the row is
-the vertical angle in units of the vertical step, so time runs with the row index and gaps stay gaps.
+LAS has no grid.  Points are put in scan order by ``gps_time`` and the grid is rebuilt from that
+order and the angles (:func:`tlsnoise.io.grid.rebuild_grid`): a new scanning line where the vertical
+angle falls back (the mirror starts a new line), the horizontal angle jumps, or the time between two
+points is much longer than usual (a panel-only export); rows count the vertical steps, so time runs
+with the row index and gaps stay gaps, and the coordinates' rounding moves no point to another row.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from ..geometry.polar import cartesian_to_polar, wrap_angle
 from ..memory import check_grid
 from ..scan import Scan, ScanMeta
 from .checks import check_coordinates, time_stamps_or_note
+from .grid import rebuild_grid
 
 __all__ = ["read_las", "split_lines"]
 
@@ -112,32 +114,24 @@ def read_las(path: str | Path, origin: ArrayLike | None = None, lam_tol: float |
     order = np.argsort(t, kind="stable")
     xyz, t, inten = xyz[order], t[order], inten[order]
     _r, phi, lam = cartesian_to_polar(xyz)
-    line = split_lines(t, phi, lam, lam_tol)
-    dphi = np.abs(np.diff(phi)[np.diff(line) == 0])
-    dphi = dphi[dphi > 1e-12]  # repeated angles (several points per pulse) carry no step
-    step = float(np.median(dphi)) if dphi.size else 0.0
-    if not step > 0:
-        raise TlsnoiseError("cannot find a vertical angular step between points of a line", path=path)
-    direction = np.sign(np.median(np.diff(phi)[np.diff(line) == 0])) or 1.0
-    key = direction * phi
-    row = np.rint((key - key.min()) / step).astype(np.int64)
-    n_cols = int(line[-1]) + 1
-    n_rows = int(row.max()) + 1
+    g = rebuild_grid(phi, lam, t, lam_tol=lam_tol, path=path)
+    n_cols, n_rows = g.n_lines, g.n_rows
     check_grid(n_cols, n_rows, int(t.size), path, "gps_time")
-    flat = line * n_rows + row
-    keep = np.ones(flat.size, bool)
-    _, first = np.unique(flat, return_index=True)
-    keep[:] = False
-    keep[first] = True
+    keep = g.placed
+    flat = g.line * n_rows + g.row
     meta = ScanMeta(source=path, format="las", structured=False, line_structure="reconstructed")
-    meta.notes.append(
-        f"LAS has no grid: {n_cols} lines from gps_time order and angle jumps; rows from the vertical "
-        f"angle (step {np.degrees(step):.6f} deg)"
-    )
+    meta.notes.append("LAS has no grid: the points in gps_time order")
+    meta.notes.extend(g.notes)
     meta.notes.extend(notes)
-    dup = int((~keep).sum())
-    if dup:
-        meta.notes.append(f"{dup} points fell on an occupied cell and were dropped")
+    try:
+        q = float(max(las.header.scales))
+    except Exception:  # pragma: no cover - laspy always has scales
+        q = 0.0
+    if 1e-5 <= q <= 1e-3:
+        meta.notes.append(
+            f"coordinates stored in steps of {q * 1e3:g} mm: a rounding variance q^2/12 = "
+            f"({q / np.sqrt(12) * 1e3:.3g} mm)^2 per coordinate in what the noise estimates see"
+        )
     g_xyz = np.zeros((n_cols * n_rows, 3))
     g_valid = np.zeros(n_cols * n_rows, bool)
     g_int = np.full(n_cols * n_rows, np.nan)

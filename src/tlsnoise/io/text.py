@@ -1,4 +1,5 @@
-"""Plain text / CSV / NPZ scans: polar or Cartesian columns plus line and row indices.
+"""Plain text / CSV / NPZ scans with line and row indices (other ASCII exports:
+:mod:`tlsnoise.io.ascii`): polar or Cartesian columns plus line and row indices.
 
 Columns (named in a header line for text, as array names for NPZ):
 ``line, row`` and either ``x, y, z`` [m] or ``r, phi, lam`` (angles in radians; ``phi_deg`` and
@@ -118,9 +119,13 @@ def _header_names(header: str, delim: str | None, path: str, line: int) -> list[
     return names
 
 
-def read_text(path: str | Path, origin: ArrayLike | None = None) -> list[Scan]:
-    """Read a text/CSV scan with a header line naming the columns (a UTF-8 byte-order mark and
-    quoted names are accepted)."""
+def read_text(
+    path: str | Path, origin: ArrayLike | None = None, columns: str | list[str] | None = None
+) -> list[Scan]:
+    """Read a text/CSV scan.  A header naming ``line`` and ``row`` columns (a UTF-8 byte-order mark
+    and quoted names are accepted) gives the grid; every other ASCII export (no header, ``//``
+    headers, PTS count lines, no indices, ``columns`` given) is read by
+    :func:`tlsnoise.io.ascii.read_ascii`, which rebuilds the grid from the point order."""
     path = str(path)
     try:
         raw = Path(path).read_bytes()
@@ -131,15 +136,17 @@ def read_text(path: str | Path, origin: ArrayLike | None = None) -> list[Scan]:
     hdr_i = next((i for i, ln in enumerate(lines) if ln.strip() and not ln.startswith("#")), None)
     if hdr_i is None:
         raise TlsnoiseError("empty file; expected a header line naming the columns", path=path, line=1)
+    first = lines[hdr_i].strip().strip("\ufeff")
+    named = [
+        h.strip().strip("'\"").strip().lower() for h in (first.split(",") if "," in first else first.split())
+    ]
+    if columns is not None or first.startswith("//") or not ({"line", "row"} & set(named)):
+        from .ascii import read_ascii
+
+        return read_ascii(path, origin, columns)
     header = lines[hdr_i]
     delim = "," if "," in header else None
     names = _header_names(header, delim, path, hdr_i + 1)
-    if all(_is_number(h) for h in names):
-        raise TlsnoiseError(
-            "the first line holds numbers; expected a header naming the columns (e.g. 'line,row,x,y,z')",
-            path=path,
-            line=hdr_i + 1,
-        )
     body = "\n".join(ln for ln in lines[hdr_i + 1 :] if ln.strip() and not ln.startswith("#"))
     if not body:
         raise TlsnoiseError("no records after the header", path=path, line=hdr_i + 2)

@@ -82,10 +82,12 @@ def analyze_file(
     region: Region | None = None,
     stream: bool | None = None,
     origin: Any = None,
+    columns: Any = None,
     progress: Callable[[str], None] | None = None,
     **kw: Any,
 ) -> AnalysisResult:
-    """Read a scan file and run the pipeline.
+    """Read a scan file and run the pipeline (``columns``: the names of an ASCII export's columns,
+    :mod:`tlsnoise.io.ascii`).
 
     A PTX file is streamed in blocks of columns (only the region's points are kept, see
     :mod:`tlsnoise.pipeline.stream`) unless ``stream=False``, the region is the automatic largest plane or an
@@ -94,7 +96,7 @@ def analyze_file(
     """
     (progress or (lambda _m: None))("read")
     points, info, meta, roi = read_points(
-        path, scan_index, region=region, stream=stream, origin=origin, seed=kw.get("seed", 0)
+        path, scan_index, region=region, stream=stream, origin=origin, seed=kw.get("seed", 0), columns=columns
     )
     return analyze_points(points, info, meta, region=region, progress=progress, roi=roi, **kw)
 
@@ -107,6 +109,7 @@ def read_points(
     stream: bool | None = None,
     origin: Any = None,
     seed: int = 0,
+    columns: Any = None,
 ) -> tuple[Points, dict[str, Any], ScanMeta, np.ndarray | None]:
     """The region's points of a scan file: ``(points, scan summary, metadata, region mask)`` (the
     mask ``None`` when the PTX file is streamed in blocks of columns; see :func:`analyze_file`)."""
@@ -114,6 +117,8 @@ def read_points(
 
     check_file(path)
     auto = region is not None and region.auto_plane
+    if columns is not None:  # an ASCII export's columns: read whole (read_scans refuses other formats)
+        stream = False
     if stream is None:
         stream = detect_format(path) == "ptx" and not auto and origin is None
     if stream:
@@ -122,7 +127,25 @@ def read_points(
         with unchanged_while_read(path):
             points, info, meta = stream_points(path, scan_index, region)
         return points, info, meta, None
-    return scan_points(read_scan(path, scan_index, origin=origin), region, seed)
+    return scan_points(read_scan(path, scan_index, origin=origin, columns=columns), region, seed)
+
+
+def _shortest(results: list[Any]) -> str:
+    """The series length the targets asked for (one number, or their range)."""
+    ls = sorted({r.series.min_length for r in results})
+    return str(ls[0]) if len(ls) == 1 else f"{ls[0]}-{ls[-1]}"
+
+
+def _series(plane: Any, gaps: str, min_length: int | str, detrend: str, max_gap: int) -> Any:
+    """The residual series of a plane; ``min_length="auto"``: the length from the data
+    (:func:`~tlsnoise.extraction.residuals.choose_min_length`, recorded in ``series.min_length``)."""
+    if min_length != "auto":
+        return plane.series(gaps, min_length, detrend, max_gap)
+    from ..extraction.residuals import AUTO_LENGTHS, choose_min_length
+
+    low = plane.series(gaps, AUTO_LENGTHS[-1], detrend, max_gap)
+    chosen = choose_min_length(low.lengths, np.array([g.n for g in low.segments], np.int64))
+    return low if chosen == AUTO_LENGTHS[-1] else plane.series(gaps, chosen, detrend, max_gap)
 
 
 def analyze_points(
@@ -135,7 +158,7 @@ def analyze_points(
     f_laser: float | None = None,
     gaps: str = "keep",
     max_gap: int = MAX_GAP,
-    min_length: int = 128,
+    min_length: int | str = "auto",
     detrend: str = "constant",
     observations: str = "polar",
     seed: int = 0,
@@ -207,7 +230,8 @@ def analyze_points(
     del points
     time_doc = timing.to_dict(timing.times(plane.cols, plane.rows, meta.time_stamps))
     say("series")
-    series = plane.series(gaps, min_length, detrend, max_gap)
+    series = _series(plane, gaps, min_length, detrend, max_gap)
+    min_length = series.min_length
     if not series.segments and not series_required:
         opts = {"region": (region or Region()).to_dict(), "min_length": min_length, "gaps": gaps}
         return AnalysisResult(
@@ -468,6 +492,7 @@ def analyze_targets(
     targets: list[TargetSpec],
     *,
     origin: Any = None,
+    columns: Any = None,
     progress: Callable[[str], None] | None = None,
     range_model: str = "auto",
     repeat: bool = False,
@@ -536,7 +561,12 @@ def analyze_targets(
                 nm,
                 t,
                 lambda t=t: read_points(
-                    t.path, t.scan_index, region=t.region, origin=origin, seed=kw.get("seed", 0)
+                    t.path,
+                    t.scan_index,
+                    region=t.region,
+                    origin=origin,
+                    seed=kw.get("seed", 0),
+                    columns=columns,
                 ),
             )
         )
@@ -587,7 +617,7 @@ def analyze_targets(
     def no_series(res: AnalysisResult, t: TargetSpec, nm: str) -> None:
         sk = res.series.skipped
         warnings.warn(
-            f"target '{nm}' ({t.path}): no residual series of at least {kw.get('min_length', 128)} "
+            f"target '{nm}' ({t.path}): no residual series of at least {res.series.min_length} "
             f"samples (lines with inliers: {res.series.n_lines}, short runs: "
             f"{sk.get('short_runs', 0)}); its misclosures feed the source model, its residual "
             "statistics are left out (--min-length sets the residual statistics' limit only)",
@@ -636,7 +666,7 @@ def analyze_targets(
         if side is not None:
             side.close()
         raise TlsnoiseError(
-            f"no target has a residual series of at least {kw.get('min_length', 128)} samples ("
+            f"no target has a residual series of at least {_shortest(results)} samples ("
             + "; ".join(f"'{nm}': {r.series.n_lines} lines" for nm, r in zip(names, results, strict=True))
             + "): lower --min-length, use --gaps concat or enlarge the regions",
             field="min_length",

@@ -21,6 +21,7 @@ def analyze(
     options: AnalysisOptions | None = None,
     region: Region | None = None,
     origin: Any = None,
+    columns: Any = None,
     **overrides: Any,
 ) -> AnalysisResult:
     """Analyse one or several targets: one plane each, one source model for all (``tlsnoise analyze``).
@@ -34,6 +35,8 @@ def analyze(
         The analysis options (:class:`~tlsnoise.pipeline.options.AnalysisOptions`, SI units).
     region, origin
         The region of interest of the scans given as paths; the scanner position of georeferenced files.
+    columns
+        The names of an ASCII export's columns (``"x,y,z,_,intensity"``; :mod:`tlsnoise.io.ascii`).
     **overrides
         Options by name on top of ``options`` (e.g. ``preset="SH"``, ``min_length=64``); an unknown or
         invalid one fails here, before any file is read, naming it.
@@ -80,7 +83,7 @@ def analyze(
     kw = opts.pipeline_kwargs()
     if len(specs) == 1:
         t = specs[0]
-        res = analyze_file(t.path, t.scan_index, region=t.region, origin=origin, **kw)
+        res = analyze_file(t.path, t.scan_index, region=t.region, origin=origin, columns=columns, **kw)
     else:
-        res = analyze_targets(specs, origin=origin, **kw)
+        res = analyze_targets(specs, origin=origin, columns=columns, **kw)
     return require_sources(res, opts.allow_partial)

@@ -66,7 +66,11 @@ OPTIONS: dict[str, tuple[tuple[type, ...], Any, str]] = {
     "observations": ((str,), lambda v: v in ("polar", "cartesian"), "'polar' or 'cartesian'"),
     "gaps": ((str,), lambda v: v in ("keep", "split", "concat"), "'keep', 'split' or 'concat'"),
     "max_gap": ((int,), lambda v: v >= 0, "an integer >= 0"),
-    "min_length": ((int,), lambda v: v >= 8, "an integer >= 8"),
+    "min_length": (
+        (int, str),
+        lambda v: v == "auto" or (isinstance(v, int) and v >= 8),
+        'an integer >= 8 or "auto"',
+    ),
     "detrend": ((str,), lambda v: v in ("constant", "linear"), "'constant' or 'linear'"),
     "paper_method": ((str,), lambda v: v in ("time", "frequency"), "'time' or 'frequency'"),
     "zero_phase": ((bool,), lambda v: True, "true or false"),

@@ -45,7 +45,9 @@ class AnalysisOptions:
         Laser measuring frequency [Hz], or the preset that gives it (at most one of the two; neither:
         the file's, and the preset the scan's angular step points to).
     gaps, max_gap, min_length, detrend
-        The residual series (docs/method.md, step 5).
+        The residual series (docs/method.md, step 5); ``min_length="auto"``: the largest of 128, 64,
+        32 samples that keeps 80 % of the observed samples
+        (:func:`~tlsnoise.extraction.residuals.choose_min_length`), an integer >= 8 otherwise.
     observations, seed
         Polar or Cartesian observations of the plane fit; the seed of LMedS.
     paper_method, zero_phase, debiased
@@ -73,7 +75,7 @@ class AnalysisOptions:
     preset: str | None = None
     gaps: str = "keep"
     max_gap: int = 3
-    min_length: int = 128
+    min_length: int | str = "auto"
     detrend: str = "constant"
     observations: str = "polar"
     seed: int = 0
@@ -104,8 +106,11 @@ class AnalysisOptions:
                 raise TlsnoiseError(f"must be true or false, got {getattr(self, name)!r}", field=name)
         for name, lo in (("max_gap", 0), ("min_length", 8), ("seed", 0)):
             v = getattr(self, name)
+            if name == "min_length" and v == "auto":
+                continue
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= lo):
-                raise TlsnoiseError(f"must be an integer >= {lo}, got {v!r}", field=name)
+                extra = ' or "auto"' if name == "min_length" else ""
+                raise TlsnoiseError(f"must be an integer >= {lo}{extra}, got {v!r}", field=name)
         if self.chunk_lines is not None and not (
             isinstance(self.chunk_lines, int)
             and not isinstance(self.chunk_lines, bool)

@@ -231,6 +231,7 @@ def scene_patches(
     origin: Any = None,
     options: Any = None,
     prior: Any = None,
+    columns: Any = None,
 ) -> tuple[list[tuple[str, Any]], Any, list[dict[str, Any]], list[ScenePicture], dict]:
     """The planar patches of the scans at ``paths`` (largest first, numbered so over all scans), the
     choice among them by the information they add to the source parameters at the prior's sigmas
@@ -266,7 +267,7 @@ def scene_patches(
     held = []
     try:
         for path in paths:
-            scan = read_scan(path, scan_index, origin=origin)
+            scan = read_scan(path, scan_index, origin=origin, columns=columns)
             beside.append(SideJob([(summarize, (scan,), {})]))
             search = find_patches(scan, options, _map_jobs)
             beside.append(SideJob([(region_overview, (scan,), {"scene": search})]))
@@ -315,6 +316,7 @@ def scene_targets(
     origin: Any = None,
     options: Any = None,
     prior: Any = None,
+    columns: Any = None,
 ) -> tuple[list[Any], dict[str, Any], list[ScenePicture], dict]:
     """The planar patches of the scans at ``paths`` chosen as targets (:func:`scene_patches`): each
     the cells' column and row window and the points within :data:`SCENE_TOLERANCE_K` rms (at least
@@ -327,7 +329,7 @@ def scene_targets(
     from .analysis import TargetSpec
 
     found, choice, records, pictures, scans = scene_patches(
-        paths, scan_index, max_patches, origin, options, prior
+        paths, scan_index, max_patches, origin, options, prior, columns
     )
     planes = {
         k: (tuple(float(x) for x in p.normal), float(p.d), max(SCENE_TOLERANCE_K * p.rms_m, 0.002))

@@ -1,0 +1,212 @@
+"""The scan grid rebuilt from points in scan order (exports without row and column indices).
+
+Many exports (Z+F LaserControl and Leica ASCII, CloudCompare, LAS) keep the points in the order the
+scanner measured them but drop the grid.  The scanning lines and the time index within each line
+are recovered here from that order and the angles alone:
+
+1. **Lines.**  Within a line the vertical angle ``phi`` moves one vertical step per measurement in
+   the scanning direction; a new line starts where it falls back by more than 2.5 steps (the mirror
+   starts the next revolution), where the horizontal angle ``lam`` jumps by more than half a step,
+   or (with time stamps) where the time between two points exceeds ``gap_factor`` times the usual.
+2. **Rows within a line** by counting steps: each point lies ``rint(d phi / step)`` rows (at least
+   one) after the one before it, so a missing point leaves a gap.  The vertical step is refined as
+   ``sum(phi_last - phi_first) / sum(row_last - row_first)`` over the lines, and each line is placed
+   on the common row axis by the median of ``phi - step row`` (robust to the coordinates' rounding,
+   the encoder's noise and outliers).
+3. **Columns** count the horizontal steps between the lines' median ``lam`` (at least one), so a
+   line that was not exported leaves an empty column: columns stay one mirror revolution apart.
+
+Each point then takes the row nearest its own angle after its line's phase (so a miscounted step
+moves no other point).  A point on a cell already taken (a doubled point, or noise of more than half
+a step) is not placed; how many, and the steps found, go into the scan's notes (``tlsnoise info``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..errors import TlsnoiseError
+
+__all__ = ["RebuiltGrid", "rebuild_grid"]
+
+
+@dataclass(frozen=True)
+class RebuiltGrid:
+    """Where each point of a scan-ordered stream goes: ``line`` (column of the grid) and ``row``
+    (time index within the line), ``-1`` for a point that could not be placed; ``step`` and
+    ``line_step`` the vertical and horizontal angular steps [rad]; ``notes`` say how."""
+
+    line: NDArray[np.int64]
+    row: NDArray[np.int64]
+    step: float
+    line_step: float
+    n_lines: int
+    n_rows: int
+    unplaced: int
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def placed(self) -> NDArray[np.bool_]:
+        """Points with a cell."""
+        return self.row >= 0
+
+
+def _segment_starts(brk: NDArray[np.bool_], n: int) -> NDArray[np.int64]:
+    return np.concatenate([[0], np.flatnonzero(brk) + 1]).astype(np.int64) if n else np.zeros(0, np.int64)
+
+
+def _median_by_group(
+    values: NDArray[np.float64], group: NDArray[np.int64], n_groups: int
+) -> NDArray[np.float64]:
+    """The median of ``values`` in each group ``0 .. n_groups - 1`` (every group non-empty)."""
+    order = np.lexsort((values, group))
+    counts = np.bincount(group, minlength=n_groups)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    lo = values[order][starts + (counts - 1) // 2]
+    hi = values[order][starts + counts // 2]
+    return 0.5 * (lo + hi)
+
+
+def _circular_mean(x: NDArray[np.float64], period: float) -> float:
+    """The mean of ``x`` modulo ``period``, as an angle on the circle of that period."""
+    a = 2 * np.pi * x / period
+    return float(np.angle(np.mean(np.exp(1j * a))) * period / (2 * np.pi))
+
+
+def _lam_jumps(lam: NDArray[np.float64], tol: float, k: int = 5) -> NDArray[np.bool_]:
+    """Where the horizontal angle moves on between point ``i`` and ``i + 1``: the median of the ``k``
+    points from ``i + 1`` on differs from that of the ``k`` points up to ``i`` by more than ``tol``
+    (the angle encoder's noise, a good part of a step on fine resolutions, is averaged down), or the
+    single step itself exceeds ``5 tol``."""
+    from numpy.lib.stride_tricks import sliding_window_view
+
+    u = np.unwrap(lam)
+    n = u.size
+    pad = np.concatenate([np.full(k - 1, u[0]), u, np.full(k - 1, u[-1])])
+    med = np.median(sliding_window_view(pad, k), axis=-1)  # med[j] = median of pad[j:j+k]
+    before = med[: n - 1]  # u[i-k+1 .. i]
+    after = med[k : k + n - 1]  # u[i+1 .. i+k]
+    d = np.abs(np.diff(u))
+    flag = (np.abs(after - before) > tol) | (d > 5 * tol)
+    idx = np.flatnonzero(flag)
+    if idx.size == 0:
+        return flag
+    # the windows of one jump overlap: of flags closer than k points, the largest single step wins
+    run = np.concatenate([[0], np.cumsum(np.diff(idx) > k - 1)])
+    order = np.lexsort((-d[idx], run))
+    first = np.concatenate([[True], np.diff(run[order]) > 0])
+    out = np.zeros_like(flag)
+    out[idx[order][first]] = True
+    return out
+
+
+def rebuild_grid(
+    phi: ArrayLike,
+    lam: ArrayLike,
+    t: ArrayLike | None = None,
+    *,
+    lam_tol: float | None = None,
+    gap_factor: float = 3.0,
+    path: str | None = None,
+) -> RebuiltGrid:
+    """Scanning lines and rows of points given in scan order (see the module docstring).
+
+    Parameters
+    ----------
+    phi, lam
+        Vertical angle from the zenith and horizontal angle [rad] of each point, in the order the
+        scanner measured them (file order, or sorted by time).
+    t
+        Time stamps [s] in the same order, or ``None``.
+    lam_tol
+        The horizontal jump [rad] that starts a new line (default: half the vertical step).
+    gap_factor
+        A time step longer than this many times the median time step starts a new line.
+    path
+        The file, for error messages.
+
+    Returns
+    -------
+    RebuiltGrid
+    """
+    phi = np.asarray(phi, float)
+    lam = np.asarray(lam, float)
+    n = phi.size
+    if n < 3:
+        raise TlsnoiseError(f"only {n} point(s); expected a scan of lines to rebuild the grid", path=path)
+    dphi = np.diff(phi)
+    direction = float(np.sign(np.median(dphi))) or 1.0
+    fwd = dphi * direction
+    moving = fwd[fwd > 0]
+    if moving.size == 0:
+        raise TlsnoiseError(
+            "cannot find a vertical angular step between consecutive points; expected the points in "
+            "scan order (line after line, as the scanner measured them)",
+            path=path,
+        )
+    step0 = float(np.median(moving))
+    tol = 0.5 * step0 if lam_tol is None else float(lam_tol)
+    brk = fwd < -2.5 * step0
+    brk |= _lam_jumps(lam, tol)
+    if t is not None:
+        dt = np.diff(np.asarray(t, float))
+        dt_med = float(np.median(dt))
+        if dt_med > 0:
+            brk |= dt > gap_factor * dt_med
+    starts = _segment_starts(brk, n)
+    n_lines = starts.size
+    seg = np.repeat(np.arange(n_lines), np.diff(np.concatenate([starts, [n]])))
+    key = direction * phi
+    inc = np.maximum(1, np.rint(fwd / step0)).astype(np.int64)
+    inc = np.where(brk, 0, inc)
+    cum = np.concatenate([[0], np.cumsum(inc)])
+    local = cum - cum[starts][seg]  # steps counted from the first point of each line
+    ends = np.concatenate([starts[1:], [n]]) - 1
+    span_rows = local[ends].sum()
+    step = float((key[ends] - key[starts]).sum() / span_rows) if span_rows > 0 else step0
+    if not (step > 0 and 0.5 * step0 < step < 2.0 * step0):
+        step = step0
+    ref = float(key.min())
+    # each line's phase on the common row axis, robustly from its counted rows, taken within half a
+    # step of the lines' circular mean (the encoders' noise moves whole lines by a sizeable part of
+    # a step on fine resolutions: wrapped about zero, a line near half a step would flip by a row);
+    # then every point takes the row nearest its own angle: one miscounted step moves no other point
+    phase = _median_by_group(key - ref - step * local, seg, n_lines)
+    mean = _circular_mean(phase, step)
+    phase = mean + (phase - mean) - step * np.rint((phase - mean) / step)
+    row = np.rint((key - ref - phase[seg]) / step).astype(np.int64)
+    row -= row.min()
+    # columns: horizontal steps counted between the lines' median lam (one revolution each; a step
+    # of 2 or more leaves the missing lines' columns empty)
+    lam_line = _median_by_group(np.unwrap(lam), seg, n_lines)
+    if n_lines > 1:
+        dl = np.abs(np.diff(lam_line))
+        line_step = float(np.median(dl))
+        inc_col = np.maximum(1, np.rint(dl / line_step)) if line_step > 0 else np.ones(dl.size)
+        col = np.concatenate([[0], np.cumsum(inc_col)]).astype(np.int64)
+    else:
+        line_step, col = 0.0, np.zeros(1, np.int64)
+    line = col[seg].astype(np.int64)
+    n_cols = int(col.max()) + 1
+    n_rows = int(row.max()) + 1
+    # one point per cell: a later point on an occupied cell is not placed
+    flat = line * n_rows + row
+    _, first = np.unique(flat, return_index=True)
+    keep = np.zeros(n, bool)
+    keep[first] = True
+    unplaced = int(n - keep.sum())
+    row_out = np.where(keep, row, -1)
+    line_out = np.where(keep, line, -1)
+    empty = n_cols - n_lines
+    notes = [
+        f"grid rebuilt from the point order: {n_lines} lines (a new line where the vertical angle falls "
+        f"back{', the time jumps' if t is not None else ''} or the horizontal angle jumps), "
+        f"{n_rows} rows, vertical step {np.degrees(step):.6f} deg, horizontal step "
+        f"{np.degrees(line_step):.6f} deg"
+        + (f", {empty} empty column(s) where lines are missing" if empty else "")
+        + f"; {unplaced} point(s) could not be placed"
+    ]
+    return RebuiltGrid(line_out, row_out, step, line_step, n_cols, n_rows, unplaced, notes)
