@@ -308,8 +308,8 @@ def _scan(
         meta.notes.append(f"scan {k} of {n_blocks} (PTS count lines)")
     if q is not None:
         meta.notes.append(
-            f"coordinates rounded to {q * 1e3:g} mm: a rounding variance q^2/12 = ({q / np.sqrt(12) * 1e3:.3g} "
-            "mm)^2 per coordinate in what the noise estimates see"
+            f"coordinates rounded to {q * 1e3:g} mm: a rounding variance q^2/12 = "
+            f"({q / np.sqrt(12) * 1e3:.3g} mm)^2 per coordinate in what the noise estimates see"
         )
     g_rgb = None
     if rgb is not None:
