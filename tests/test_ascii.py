@@ -215,3 +215,34 @@ def test_an_ascii_export_gives_the_numbers_of_the_scan_it_came_from(tmp_path):
     assert abs(ra.sigma - rb.sigma) < 0.01 * se, (ra.sigma, rb.sigma, se)
     inflation = np.sqrt(ra.sigma**2 + 1e-8 / 12) - ra.sigma  # q = 0.1 mm
     assert 0 < rc.sigma - ra.sigma < inflation + 0.2 * se, (ra.sigma, rc.sigma, inflation, se)
+
+
+def test_a_static_las_with_rounded_coordinates_loses_no_point(tmp_path):
+    """A LAS of a static scan stored in 0.1 mm steps (as exporters write it), time-stamped at the
+    scanner's rate: every point keeps its cell (the rows count steps; rounding to the nearest angle
+    dropped 1,193 points of a real export), and the lines fit in the line period the time gives."""
+    laspy = pytest.importorskip("laspy")
+    import tlsnoise
+
+    sim = simulate_panel(PanelScenario(width=0.5, height=0.5, distance=20.0, seed=8))
+    s = sim.scan
+    col, row = np.nonzero(s.valid)
+    f_laser, per_line = 273438.0, 273438.0 / 14.0  # SH: samples of one mirror revolution
+    t = (col * per_line + row) / f_laser
+    hdr = laspy.LasHeader(point_format=1, version="1.4")
+    hdr.scales = np.array([1e-4, 1e-4, 1e-4])
+    hdr.offsets = np.zeros(3)
+    las = laspy.LasData(hdr)
+    pts = s.xyz[col, row]
+    las.x, las.y, las.z = pts[:, 0], pts[:, 1], pts[:, 2]
+    las.gps_time = t
+    p = tmp_path / "static.las"
+    las.write(str(p))
+    (scan,) = read_scans(p)
+    assert scan.n_valid == col.size
+    g = scan.valid
+    assert g.shape == (col.max() - col.min() + 1, row.max() - row.min() + 1)
+    assert "0 point(s) could not be placed" in " ".join(scan.meta.notes)
+    assert "stored in steps of 0.1 mm" in " ".join(scan.meta.notes)
+    res = tlsnoise.analyze(p, preset="SH")
+    assert res.sources is not None and res.sources["r"].identified["sigma"]

@@ -470,7 +470,8 @@ def choose_time_model(
     if samples_per_line < span:
         raise TlsnoiseError(
             f"one line period of {samples_per_line:g} samples is shorter than the lines' {span} samples: "
-            "the line period or the laser frequency is wrong",
+            "the line period or the laser frequency is wrong; give the time of one mirror revolution "
+            "with --line-period [s], or the setting with --preset or --f-laser",
             field="line_period",
         )
     terms = {
