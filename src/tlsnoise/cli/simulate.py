@@ -6,7 +6,7 @@ import argparse
 import math
 
 from .options import add_simulation_options, print_json, scenario_from_args
-from .types import int_at_least
+from .types import int_at_least, positive_float
 
 HELP = "write a simulated scan of a planar panel (PTX + NPZ + truth JSON)"
 
@@ -33,6 +33,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--precision", type=int_at_least(0, 12), default=6, help="decimals in the PTX file (default 6)"
+    )
+    p.add_argument(
+        "--ascii",
+        type=positive_float,
+        metavar="STEP_MM",
+        help="also write PREFIX.txt, the scan as Z+F LaserControl exports it (//X Y Z R G B Intensity, "
+        "points in scan order, no indices), coordinates rounded to STEP_MM (e.g. 0.1)",
     )
     p.add_argument("--force", action="store_true", help="replace output files tlsnoise did not write")
     p.add_argument("--json", action="store_true", help="print the truth as JSON")
@@ -73,7 +80,8 @@ def _write(args: argparse.Namespace, sim, summary: str) -> int:
     """Write the simulation's files and print the truth (``--json``) or the summary and the files."""
     from ..simulation import write_simulation
 
-    paths = write_simulation(sim, args.out, precision=args.precision, force=args.force)
+    step = None if getattr(args, "ascii", None) is None else args.ascii * 1e-3
+    paths = write_simulation(sim, args.out, precision=args.precision, force=args.force, ascii_step=step)
     if args.json:
         print_json({**sim.truth, "files": {k: str(v) for k, v in paths.items()}})
     else:

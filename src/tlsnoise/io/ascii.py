@@ -36,7 +36,7 @@ from ..scan import Scan, ScanMeta
 from .checks import check_coordinates, time_stamps_or_note
 from .grid import rebuild_grid
 
-__all__ = ["ALIASES", "parse_columns", "read_ascii", "rounding_step"]
+__all__ = ["ALIASES", "parse_columns", "read_ascii", "rounding_step", "write_ascii"]
 
 ALIASES = {
     "x": "x", "y": "y", "z": "z",
@@ -327,3 +327,23 @@ def _scan(
         g_rgb,
         meta,
     )
+
+
+def write_ascii(path: str | Path, scan: Scan, step: float = 1e-4) -> None:
+    """Write a scan's valid points as Z+F LaserControl exports them: a ``//X Y Z R G B Intensity``
+    header, the points line after line in scan order, no row or column indices, coordinates
+    rounded to ``step`` [m] (grey colours from the intensity), atomically."""
+    from .atomic import atomic_write
+
+    if not (isinstance(step, float | int) and 1e-6 <= step <= 1e-2):
+        raise TlsnoiseError(f"expected a rounding step of 0.001 to 10 mm, got {step!r} m", field="ascii")
+    col, row = np.nonzero(scan.valid)
+    xyz = np.round(scan.xyz[col, row] / step) * step
+    inten = scan.intensity[col, row]
+    inten = np.where(np.isfinite(inten), inten, 0.0)
+    grey = np.clip(np.rint(255 * inten / max(float(inten.max(initial=0.0)), 1e-12)), 0, 255).astype(int)
+    decimals = max(0, int(np.ceil(-np.log10(step) - 1e-9)))
+    table = np.column_stack([xyz, grey, grey, grey, inten])
+    with atomic_write(path, "w", encoding="ascii", newline="\n") as fh:
+        fh.write("//X Y Z R G B Intensity\n")
+        np.savetxt(fh, table, fmt=[f"%.{decimals}f"] * 3 + ["%d"] * 3 + ["%.4f"], delimiter=" ")

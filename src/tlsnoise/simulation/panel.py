@@ -428,13 +428,18 @@ def simulate_panel(sc: PanelScenario) -> SimulatedScan:
 
 
 def write_simulation(
-    sim: SimulatedScan, out: str | Path, precision: int = 6, force: bool = False
+    sim: SimulatedScan,
+    out: str | Path,
+    precision: int = 6,
+    force: bool = False,
+    ascii_step: float | None = None,
 ) -> dict[str, Path]:
     """Write ``<out>.ptx``, ``<out>.npz`` (noise-free and noisy polar observations, noise, masks, and
     the ``line, row, r, phi, lam`` columns of the valid cells so that it reads as a scan) and
     ``<out>.truth.json``, all together (:class:`~tlsnoise.io.transaction.OutputFiles`: an existing
     file that tlsnoise did not write is replaced only with ``force``); returns their paths.
-    ``out`` may end in ``.ptx``."""
+    ``out`` may end in ``.ptx``.  ``ascii_step`` [m]: also ``<out>.txt``, the scan as a Z+F ASCII
+    export without indices, rounded to that step (:func:`tlsnoise.io.ascii.write_ascii`)."""
     from ..io.transaction import OutputFiles
 
     if not (isinstance(precision, int) and 0 <= precision <= 12):
@@ -446,6 +451,8 @@ def write_simulation(
         "npz": base.with_name(base.name + ".npz"),
         "truth": base.with_name(base.name + ".truth.json"),
     }
+    if ascii_step is not None:
+        paths["ascii"] = base.with_name(base.name + ".txt")
     arrays = {f"grid_{k}_true": v for k, v in sim.polar_true.items()}
     arrays.update({f"grid_{k}": v for k, v in sim.polar_noisy.items()})
     arrays.update({f"noise_{k}": v for k, v in sim.noise.items()})
@@ -462,4 +469,8 @@ def write_simulation(
         with open(files.tmp(paths["npz"]), "wb") as fh:
             np.savez(fh, **arrays)
         write_json(files.tmp(paths["truth"]), truth)
+        if ascii_step is not None:
+            from ..io.ascii import write_ascii
+
+            write_ascii(files.tmp(paths["ascii"]), sim.scan, ascii_step)
     return paths
