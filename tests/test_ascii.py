@@ -246,3 +246,29 @@ def test_a_static_las_with_rounded_coordinates_loses_no_point(tmp_path):
     assert "stored in steps of 0.1 mm" in " ".join(scan.meta.notes)
     res = tlsnoise.analyze(p, preset="SH")
     assert res.sources is not None and res.sources["r"].identified["sigma"]
+
+
+def test_the_readme_ascii_example_prints_what_the_readme_shows(tmp_path):
+    """README's ASCII-export commands, run as written: the lines shown (the README elides some with
+    '...') printed as shown, numbers within 0.1 % (another machine's last digits)."""
+    import re
+    import shlex
+
+    from conftest import ROOT, run_cli
+
+    text = (ROOT / "README.md").read_text()
+    part = text[text.index("**Your scanner's ASCII export**") :]
+    blocks = re.findall(r"```(?:bash)?\n(.*?)```", part, re.S)[:2]
+    commands = [ln for ln in blocks[0].splitlines() if ln.startswith("tlsnoise ")]
+    shown = [ln for ln in blocks[1].rstrip("\n").splitlines() if ln.strip() != "..."]
+    assert [c.split()[1] for c in commands] == ["simulate", "info"]
+    for c in commands:
+        r = run_cli(*shlex.split(c)[1:], cwd=tmp_path)
+        assert r.returncode == 0, r.stderr
+    printed = r.stdout.rstrip("\n").splitlines()
+    number = re.compile(r"[-+]?\d+(?:\.\d+)?")
+    for b in shown:
+        match = [a for a in printed if number.sub("#", a) == number.sub("#", b)]
+        assert match, (b, printed)
+        for x, y in zip(number.findall(match[0]), number.findall(b), strict=True):
+            assert abs(float(x) - float(y)) <= 1e-3 * abs(float(y)) + 1e-9, (match[0], b)

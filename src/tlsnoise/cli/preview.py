@@ -144,7 +144,9 @@ def run(args: argparse.Namespace) -> int:
     print(f"{out}: {scan.n_cols} columns x {scan.n_rows} rows, {len(cands)} {kind}")
     for c in cands:
         short = (
-            " (lines shorter than the default --min-length 128)" if c["median_points_per_line"] < 128 else ""
+            " (lines shorter than 32 points: too short for the source model's series)"
+            if c["median_points_per_line"] < 32
+            else ""
         )
         print(
             f"  {c['index']}: {c['n_points']} points on {c['n_lines']} lines, median "
