@@ -117,6 +117,20 @@ def _targets_origin(path: str, given: Any) -> Any:
     return recorded
 
 
+def _print_systematics(targets: list[dict]) -> None:
+    """One line per black/white target: its dark fields' range offset (taken out before the fit)."""
+    for t in targets:
+        off = (t.get("systematics") or {}).get("intensity_offset")
+        if off is None:
+            continue
+        ratio = f"; dark range noise {off['noise_ratio']:.2f}x bright" if off.get("noise_ratio") else ""
+        print(
+            f"  {t['name']}: dark and bright fields: the dark ones {1e3 * off['value']:+.3f} ± "
+            f"{1e3 * off['se']:.3f} mm in range ({off['n_dark']} dark, {off['n_bright']} bright, "
+            f"{off['n_boundary']} boundary points left out){ratio}; taken out before the noise fit"
+        )
+
+
 def _print_sources(res: Any) -> None:
     """The noise of the observations: the verdict per source first, numbers only where identified."""
     fit = res.sources
@@ -347,6 +361,7 @@ def _print_run(args: argparse.Namespace, res: Any, paths: dict[str, Path], specs
     if scene is not None:
         _print_scene(scene)
     _print_sources(res)
+    _print_systematics(tg)
     # the planes, one line each; the series of the target whose statistics are shown below
     for i, t in enumerate(tg):
         pl = t["plane"]

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -187,10 +188,22 @@ def misclosures(
     polar: NDArray[np.float64] | None = None,
 ) -> Misclosures:
     """The :class:`Misclosures` of the region's points at the plane ``(normal, d)`` (``cut=None``: all;
-    ``polar``: the points' polar coordinates ``(m, 3)`` where already computed)."""
+    ``polar``: the points' polar coordinates ``(m, 3)`` where already computed).  On a target of dark
+    and bright fields (:func:`tlsnoise.extraction.intensity.intensity_classes`) each class is cut
+    about its own centre at its own robust scale: the noisier, offset dark fields are not truncated
+    at the bright fields' scale."""
     w = points.xyz @ normal - d
     scale = 1.4826 * float(np.median(np.abs(w))) if w.size else 0.0
     keep = np.abs(w) <= cut * scale if cut is not None else np.ones(w.size, bool)
+    if cut is not None and points.intensity is not None:
+        from .intensity import intensity_classes
+
+        cls = intensity_classes(points.intensity, points.cols, points.rows)
+        if cls is not None:  # dark and bright fields: each cut about its own centre at its own scale
+            for c in (cls[0], ~cls[0]):
+                med = float(np.median(w[c]))
+                sc_c = 1.4826 * float(np.median(np.abs(w[c] - med)))
+                keep[c] = np.abs(w[c] - med) <= cut * sc_c
     l = polar[keep] if polar is not None else np.stack(cartesian_to_polar(points.xyz[keep]), axis=1)
     _, B = condition_rows("polar", l, normal)
     inten = None if points.intensity is None else points.intensity[keep]
@@ -228,6 +241,10 @@ class PlaneAnalysis:
         (``None`` for a streamed file).
     misclosures
         The input of the source model (:class:`Misclosures`).
+    systematics
+        ``{"intensity_offset": ...}`` on a target of dark and bright fields
+        (:func:`~tlsnoise.extraction.intensity.intensity_offset`; already taken out of
+        ``misclosures``), else ``None``.
     """
 
     shape: tuple[int, int]
@@ -243,6 +260,9 @@ class PlaneAnalysis:
     roi: NDArray[np.bool_] | None = None
     misclosures: Misclosures | None = None
     tilt_condition: float = float("nan")  # of the normal equations of the tilts (tilt_condition)
+    # what the plane leaves systematic: the dark fields' range offset of a black/white target
+    # (tlsnoise.extraction.intensity.intensity_offset), taken out of ``misclosures``; None: none
+    systematics: dict[str, Any] | None = None
 
     @property
     def inliers(self) -> NDArray[np.bool_]:
@@ -468,6 +488,14 @@ def fit_points(
         else None
     )
     del l_all
+    systematics = None
+    if mc is not None and mc.intensity is not None:
+        from .intensity import correct_misclosures, intensity_offset
+
+        off = intensity_offset(mc)
+        if off is not None:
+            systematics = {"intensity_offset": off}
+            mc = correct_misclosures(mc, off)
     sel = keep if reject_outliers else None
     return PlaneAnalysis(
         points.shape,
@@ -483,6 +511,7 @@ def fit_points(
         roi,
         mc,
         tilt_condition=tilt_condition(points.xyz, fit.normal, sel, chunk),
+        systematics=systematics,
     )
 
 

@@ -299,6 +299,7 @@ class AnalysisResult:
                 "n_points": self.plane.n_points,
                 "n_outliers": self.plane.n_outliers,
             },
+            "systematics": self.plane.systematics,
             "n_series": (self.options.get("series_sample") or {}).get("n_series", len(self.series.segments)),
             # the residual statistics below: the means over a systematic sample of the series where
             # the target had more than analyze_targets characterises (SUMMARY_SERIES)
@@ -426,6 +427,7 @@ class AnalysisResult:
                 "prior": self.plane.prior.to_dict(),
             },
             "identifiability": self.plane.identifiability.to_dict(),
+            "systematics": self.plane.systematics,
             "across_lines": self.across_lines(),
             "time": self.timing,
             "sources": self.sources.to_dict() if self.sources is not None else {"error": self.source_error},

@@ -67,6 +67,9 @@ TIME_MODELS = ("lines_independent", "continuous")
 CONTINUOUS_BYTES_PER_SAMPLE = 100  # the Davies-Harte embedding of the whole time axis (complex, 2n)
 
 
+DARK_SHARE = 0.15  # the dark fields' intensity over the bright ones' (a checkerboard target)
+
+
 def _default_noise() -> dict[str, ChannelNoise]:
     arcsec = math.pi / 180 / 3600
     return {
@@ -110,6 +113,12 @@ class PanelScenario:
     surface_seed: int = 0
     # a free-form target (a cylinder section) and its deformations (a bump, a step): tlsnoise change
     freeform: FreeForm | None = None
+    # a black/white checkerboard of square fields of this size [m] (0: a uniform grey target): the
+    # dark fields reflect DARK_SHARE of the bright ones' intensity, lie dark_range_offset [m]
+    # farther along the range and have dark_noise_factor times the range noise
+    checker: float = 0.0
+    dark_range_offset: float = 0.0
+    dark_noise_factor: float = 1.0
 
     def resolved_f_laser(self) -> float:
         """The laser measuring frequency [Hz]: given, or the preset's."""
@@ -171,6 +180,24 @@ class PanelScenario:
             )
         if self.freeform is not None:
             self.freeform.validate(self.width, self.height)
+        if not (math.isfinite(self.checker) and 0 <= self.checker <= max(self.width, self.height)):
+            raise TlsnoiseError(
+                f"must lie in [0, the panel's size] m (0: no checkerboard), got {self.checker}",
+                field="checker",
+            )
+        if not (math.isfinite(self.dark_range_offset) and abs(self.dark_range_offset) < 0.01):
+            raise TlsnoiseError(
+                f"must lie within +-10 mm, got {self.dark_range_offset} m", field="dark_range_offset"
+            )
+        if not (math.isfinite(self.dark_noise_factor) and 0 < self.dark_noise_factor <= 10):
+            raise TlsnoiseError(
+                f"must lie in (0, 10], got {self.dark_noise_factor}", field="dark_noise_factor"
+            )
+        if self.checker == 0 and (self.dark_range_offset != 0 or self.dark_noise_factor != 1):
+            raise TlsnoiseError(
+                "a dark fields' offset or noise needs dark fields: give a checkerboard (checker > 0)",
+                field="checker",
+            )
         if self.outlier_radius < 0:
             raise TlsnoiseError("must be >= 0", field="outlier_radius")
         lo, hi = self.outlier_offset
@@ -367,6 +394,15 @@ def simulate_panel(sc: PanelScenario) -> SimulatedScan:
         if sc.range_intensity_b:
             g = g * (intensity / 0.43) ** sc.range_intensity_b
         noise["r"] = noise["r"] * np.where(inside, g, 1.0)
+    offset = 0.0
+    dark = np.zeros_like(inside)
+    if sc.checker > 0:
+        fa = np.floor((a + sc.width / 2) / sc.checker)
+        fb = np.floor((b + sc.height / 2) / sc.checker)
+        dark = inside & ((fa + fb) % 2 == 1)
+        intensity = np.where(dark, DARK_SHARE * intensity, intensity)
+        noise["r"] = np.where(dark, sc.dark_noise_factor * noise["r"], noise["r"])
+        offset = np.where(dark, sc.dark_range_offset, 0.0)
     outlier = np.zeros_like(inside)
     if sc.outlier_radius > 0:
         outlier = inside & (a * a + b * b <= sc.outlier_radius**2)
@@ -376,7 +412,7 @@ def simulate_panel(sc: PanelScenario) -> SimulatedScan:
         noise["r"] = noise["r"].copy()
         noise["r"][outlier] += off
 
-    r = r_t + noise["r"]
+    r = r_t + noise["r"] + offset  # the dark fields' offset: a systematic, not in the noise
     phi = phi_t + noise["phi"]
     lam = lam_t + noise["lam"]
     xyz = polar_to_cartesian(r, phi, lam)
@@ -412,6 +448,15 @@ def simulate_panel(sc: PanelScenario) -> SimulatedScan:
         if sc.surface_sigma > 0
         else None,
         "freeform": None if sc.freeform is None else asdict(sc.freeform),
+        "checker": {
+            "field_m": sc.checker,
+            "dark_range_offset_m": sc.dark_range_offset,
+            "dark_noise_factor": sc.dark_noise_factor,
+            "dark_intensity_share": DARK_SHARE,
+            "n_dark": int(dark.sum()),
+        }
+        if sc.checker > 0
+        else None,
         "n_valid": int(inside.sum()),
         "n_outliers": int(outlier.sum()),
         "f_laser_hz": f_laser,
