@@ -75,6 +75,14 @@ def add_simulation_options(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument("--surface-seed", type=int_at_least(0), default=0, help="seed of the surface (default 0)")
     g.add_argument(
+        "--checker",
+        default=None,
+        metavar="FIELD_MM[,OFFSET_MM[,FACTOR]]",
+        help="a black/white checkerboard of square fields of FIELD_MM: the dark fields reflect 15 %% of "
+        "the bright ones' intensity, lie OFFSET_MM farther in range (default 0) and have FACTOR times "
+        "the range noise (default 1)",
+    )
+    g.add_argument(
         "--cylinder",
         type=finite_float,
         default=None,
@@ -298,7 +306,22 @@ def scenario_from_args(args: argparse.Namespace) -> Any:
         time_model=getattr(args, "time", "lines_independent"),
         freeform=freeform_option(args),
         **surface_option(getattr(args, "surface", None), getattr(args, "surface_seed", 0)),
+        **checker_option(getattr(args, "checker", None)),
     )
+
+
+def checker_option(text: str | None) -> dict[str, Any]:
+    """``--checker FIELD_MM[,OFFSET_MM[,FACTOR]]`` as the scenario's ``checker``,
+    ``dark_range_offset`` [m] and ``dark_noise_factor``."""
+    if text is None:
+        return {}
+    v = _numbers(text, "checker", (1, 2, 3), "FIELD_MM[,OFFSET_MM[,FACTOR]]")
+    out: dict[str, Any] = {"checker": v[0] * MM}
+    if len(v) > 1:
+        out["dark_range_offset"] = v[1] * MM
+    if len(v) > 2:
+        out["dark_noise_factor"] = v[2]
+    return out
 
 
 def _pair(text: str, name: str, cast=float) -> tuple:
