@@ -117,6 +117,30 @@ def _targets_origin(path: str, given: Any) -> Any:
     return recorded
 
 
+def _print_repeats(doc: dict | None) -> None:
+    """Each repeat's own sigmas, their consistency and the pooled value (pipeline/repeats.py)."""
+    if doc is None:
+        return
+    print(f"  {doc['verdict']}")
+    from ..noise.sources.results import UNIT_SCALE
+
+    for s, label in (("r", "range"), ("phi", "phi"), ("lam", "lam")):
+        t = doc["tests"].get(s, {}).get("sigma")
+        if t is None:
+            continue
+        f, u = UNIT_SCALE[s]
+        each = ", ".join(
+            f"{p['sources'][s]['value']['sigma'] * f:.4g} ± {p['sources'][s]['se']['sigma'] * f:.2g}"
+            for p in doc["repeats"]
+        )
+        inflated = "" if t["agree"] else f", SE x {t['birge']:.2g} (Birge ratio)"
+        print(
+            f"    {label:6} sigma per repeat {each}{u}: chi-square {t['chi2']:.3g} "
+            f"({t['dof']} dof, p {t['p']:.2g}); pooled {t['pooled'] * f:.4g} ± "
+            f"{t['pooled_se'] * f:.2g}{u}{inflated}"
+        )
+
+
 def _print_systematics(targets: list[dict]) -> None:
     """One line per black/white target: its dark fields' range offset (taken out before the fit)."""
     for t in targets:
@@ -143,6 +167,7 @@ def _print_sources(res: Any) -> None:
     if fit.surface is not None:
         print(f"  repeated scans: {fit.surface['note']}")
         print(f"  {fit.surface['attribution']['verdict']}")
+        _print_repeats(fit.surface.get("repeats"))
     print(
         f"  noise of the observations (source model, {fit.n_points} points of {n_t} target(s), "
         f"{fit.n_segments} segments):"

@@ -446,6 +446,7 @@ def repeat_source_fit(
     from ..noise.sources import combine, fit_sources
     from ..noise.sources.data import source_data
     from ..noise.surface import attribution, common_cells, fit_surface, helmert
+    from .repeats import repeat_estimates
 
     try:
         rep = common_cells([p.misclosures for p in planes], tuple(names))
@@ -474,13 +475,21 @@ def repeat_source_fit(
             )
             surface = fit_surface(rep)
         att = attribution(rep, fit.across)
+        # each repeat's own fit, as analyze of that scan alone: the referee of the contrasts' answer
+        own = [
+            source_fit([p], prior, range_model, [nm], max_gap, samples_per_line, time_model)[0]
+            for p, nm in zip(planes, names, strict=True)
+        ]
+        referee = repeat_estimates(own, names)
         notes = [
             f"repeated scans: the noise fitted to the {Z.shape[0]} Helmert contrast(s) of {rep.K} repeats on "
             f"their {rep.cols.size} shared cells (a repeatable surface cancels in them)",
             surface.note,
             att["verdict"],
+            referee["verdict"],
         ]
-        return replace(fit, surface={**surface.to_dict(), "attribution": att}, notes=notes + fit.notes), None
+        doc = {**surface.to_dict(), "attribution": att, "repeats": referee}
+        return replace(fit, surface=doc, notes=notes + fit.notes), None
     except TlsnoiseError as exc:
         return None, str(exc)
 
