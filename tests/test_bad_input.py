@@ -108,7 +108,7 @@ def test_lines_too_short(tmp_path):
     sim = simulate_panel(PanelScenario(preset="H", width=0.3, height=0.05, seed=2))
     p = write_simulation(sim, tmp_path / "short")["ptx"]
     res, out = analyze(tmp_path, p)
-    expect_error(res, "no residual series of at least 128 samples", "--min-length")
+    expect_error(res, "no residual series of at least 32 samples", "--min-length")
     assert not out.exists()
 
 

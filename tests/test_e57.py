@@ -113,10 +113,18 @@ def test_preview_and_info_help_choose_the_floor(tmp_path):
     assert series["n_lines_used"] >= 90 and "warning: only" not in out.stdout
     split = run_cli(
         "analyze", str(path), "--out", str(tmp_path / "s"), *floor["flags"].split(), "--sigma-range", "1",
-        "--gaps", "split", "--quiet", "--no-report",
+        "--gaps", "split", "--min-length", "128", "--quiet", "--no-report",
     )  # fmt: skip
     assert split.returncode == 0, split.stderr
     assert "warning: only 57 of the 143 lines" in split.stdout
+    # the shortest series chosen from the data (the default): shorter series keep the lines
+    auto = run_cli(
+        "analyze", str(path), "--out", str(tmp_path / "a"), *floor["flags"].split(), "--sigma-range", "1",
+        "--gaps", "split", "--quiet", "--no-report",
+    )  # fmt: skip
+    assert auto.returncode == 0, auto.stderr
+    ser = json.loads((tmp_path / "a" / "result.json").read_text())["series"]
+    assert ser["min_length"] in (32, 64) and ser["n_lines_used"] > 57, ser
     info = run_cli("info", str(path))
     assert "extent: x -2.904 .. 1.722" in info.stdout and "angles: phi 62.441 .. 134.979" in info.stdout
     # the region is outlined when region options are given; a wrong suffix is refused before work

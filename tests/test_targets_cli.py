@@ -198,7 +198,8 @@ def test_calibrate_fits_source_lines(tmp_path):
 
 def test_a_target_with_short_lines_feeds_the_source_model_and_is_named(tmp_path):
     """The issue's UH case: facing, yawed 70 and pitched 60 panels at 15 m; the pitched panel's
-    lines hold 125 samples, fewer than the default --min-length of 128.  The run does not stop: the
+    lines hold 125 samples, fewer than --min-length 128 (given: the default would choose 64 from
+    the data).  The run does not stop: the
     pitched target's misclosures feed the source model (phi is identified through them), a warning
     names the target whose residual statistics are left out, and its entry in result.json says so.
     At one distance the angles are confounded with incidence-dependent range noise unless the range
@@ -225,6 +226,8 @@ def test_a_target_with_short_lines_feeds_the_source_model_and_is_named(tmp_path)
         "--no-report",
         "--range-model",
         "constant",
+        "--min-length",
+        "128",
     )
     assert res.returncode == 0, res.stderr
     assert "target 'pitched.ptx#2'" in res.stderr and "residual statistics are left out" in res.stderr
