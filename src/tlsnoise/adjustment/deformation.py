@@ -22,6 +22,7 @@ from ..geometry.ghm import PlaneFit
 from ..model.stochastic import StochasticModel
 from ..scan import Scan
 from ..units import ARCSEC
+from .agreement import ModelsDiffer
 from .weighted import inlier_observations, weighted_plane_fit
 
 __all__ = ["EpochComparison", "compare_epochs", "congruence_test", "normal_offset"]
@@ -112,8 +113,9 @@ def normal_offset(f1: PlaneFit, cov1: NDArray, f2: PlaneFit, cov2: NDArray, at: 
 class EpochComparison:
     """The deformation test of two epochs: ``full`` and ``diagonal`` results of
     :func:`congruence_test`, the parameter difference ``delta``, the offset along the normal at the
-    first epoch's centroid under both models, the models and the fits, the model-uncertainty record and
-    the notes (what the models hold at their priors)."""
+    first epoch's centroid under both models, the models and the fits, the model-uncertainty record,
+    the notes (what the models hold at their priors) and, when the epochs' models differ, what differs
+    and which model the conservative test used (:class:`~tlsnoise.adjustment.agreement.ModelsDiffer`)."""
 
     full: dict[str, Any]
     diagonal: dict[str, Any]
@@ -124,10 +126,12 @@ class EpochComparison:
     fits: list[dict[str, Any]]
     model_uncertainty: dict[str, Any] | None = None
     notes: list[str] = field(default_factory=list)
+    models_differ: ModelsDiffer | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        """The comparison as ``deform --json`` prints it."""
-        return {
+        """The comparison as ``deform --json`` prints it (``models_differ`` only when the epochs'
+        models differ: the reasons, the model the test used, both candidates)."""
+        out = {
             "notes": list(self.notes),
             "model_uncertainty": self.model_uncertainty,
             "full": self.full,
@@ -138,6 +142,9 @@ class EpochComparison:
             "models": self.models,
             "fits": self.fits,
         }
+        if self.models_differ is not None:
+            out["models_differ"] = self.models_differ.to_dict()
+        return out
 
 
 def _check_same_target(p1: np.ndarray, p2: np.ndarray, n: np.ndarray) -> None:
@@ -174,51 +181,50 @@ def _check_same_setting(scan1: Scan, scan2: Scan) -> None:
         )
 
 
-def compare_epochs(
-    scan1: Scan,
-    scan2: Scan,
-    model: StochasticModel | list[StochasticModel],
-    region: Region | None = None,
-    alpha: float = 0.05,
-    seed: int = 0,
-    model_uncertainty: bool = True,
-    draws: int = 2000,
-) -> EpochComparison:
-    """Fit both epochs with the full and the diagonal covariance and test for deformation.
+@dataclass
+class _EpochFit:
+    """One epoch fitted with one model: the full and diagonal fits, the inlier points, and the
+    sensitivity of the fit to the model's parameters with their distribution (or ``None``)."""
 
-    ``model`` is one model for both epochs or one per epoch.  With ``model_uncertainty`` the
-    fully populated test's critical value carries the estimation uncertainty of the model(s)
-    (``draws`` models drawn from each model's estimation distribution, the same draws for both
-    epochs when they share one model; :func:`congruence_test`); a model without any (every
-    parameter a prior) is held fixed.  The diagonal test is the known-model chi-square test.
-    """
+    full: PlaneFit
+    diag: PlaneFit
+    pts: NDArray[np.float64]
+    sens: Any
+    dist: Any
+
+
+def _fit_epoch(
+    scan: Scan, m: StochasticModel, region: Region | None, seed: int, model_uncertainty: bool
+) -> _EpochFit:
+    """The one weighted fit (adjust's) of ``scan`` with ``m``; a repeatable surface is common to both
+    epochs: out of it."""
     from ..model.propagation import FitSensitivity, parameter_distribution
 
-    _check_same_setting(scan1, scan2)
-    models = model if isinstance(model, list) else [model, model]
-    shared = models[0] is models[1]
-    fits = []
-    pts = []
-    sens: list[FitSensitivity | None] = []
-    dists = []
-    for scan, m in zip((scan1, scan2), models, strict=True):
-        # the one weighted fit (adjust's); a repeatable surface is common to both epochs: out of it
-        wf = weighted_plane_fit(scan, m, region, seed=seed, surface=False)
-        plane, full, diag = wf.plane, wf.full, wf.diagonal
-        fits.append((full, diag))
-        pts.append(scan.xyz[plane.inliers])
-        dist = parameter_distribution(m) if model_uncertainty else None
-        dists.append(dist)
-        if dist is not None:
-            cols, rows, obs = inlier_observations(plane, scan)
-            with threadpool_limits(1):
-                sens.append(FitSensitivity(full, obs, cols, rows, m, dist))
-        else:
-            sens.append(None)
-    _check_same_target(pts[0], pts[1], fits[0][0].normal)
-    notes = prior_notes(models) + time_notes(models)
-    (f1, d1), (f2, d2) = fits
-    c = pts[0].mean(axis=0)
+    wf = weighted_plane_fit(scan, m, region, seed=seed, surface=False)
+    plane = wf.plane
+    dist = parameter_distribution(m) if model_uncertainty else None
+    sens = None
+    if dist is not None:
+        cols, rows, obs = inlier_observations(plane, scan)
+        with threadpool_limits(1):
+            sens = FitSensitivity(wf.full, obs, cols, rows, m, dist)
+    return _EpochFit(wf.full, wf.diagonal, scan.xyz[plane.inliers], sens, dist)
+
+
+def _pair_test(
+    e1: _EpochFit,
+    e2: _EpochFit,
+    shared: bool,
+    c: NDArray[np.float64],
+    alpha: float,
+    seed: int,
+    model_uncertainty: bool,
+    draws: int,
+) -> tuple[dict[str, Any], dict[str, Any], dict[str, float], dict[str, float], dict[str, Any] | None]:
+    """The full and diagonal tests of two fitted epochs, the normal offsets at ``c`` under both, and
+    the model-uncertainty record (``shared``: the same model drawn for both epochs)."""
+    sens = (e1.sens, e2.sens)
+    f1, f2 = e1.full, e2.full
     S_draws = None
     mu = None
     if any(x is not None for x in sens):
@@ -232,6 +238,7 @@ def compare_epochs(
             field="draws",
         )
         rng = np.random.default_rng(seed + 7919)
+        dists = (e1.dist, e2.dist)
         theta = [d.sample(draws, rng) if d is not None else None for d in dists]
         if shared and theta[0] is not None:
             theta[1] = theta[0]
@@ -249,29 +256,118 @@ def compare_epochs(
     elif model_uncertainty:
         mu = {"method": "none: the model(s) carry no estimation uncertainty (every parameter a prior)"}
     full = congruence_test(f1.params, f1.cov_apriori, f2.params, f2.cov_apriori, alpha, S_draws, seed=seed)
+    d1, d2 = e1.diag, e2.diag
     diag = congruence_test(d1.params, d1.cov_apriori, d2.params, d2.cov_apriori, alpha)
     off = normal_offset(f1, f1.cov_apriori, f2, f2.cov_apriori, c)
     if S_draws is not None:
         g = np.concatenate([-c, [1.0]])
         sd = np.sqrt(np.einsum("a,nab,b->n", g, S_draws, g))
         off["sd_predictive"] = float(np.sqrt(np.mean(sd**2)))
+    return full, diag, off, normal_offset(d1, d1.cov_apriori, d2, d2.cov_apriori, c), mu
+
+
+def _summary(full: dict[str, Any], off: dict[str, float]) -> dict[str, Any]:
+    """A candidate's test in brief (``models_differ``)."""
+    out = {k: full[k] for k in ("T", "k", "p", "reject")}
+    out["offset"] = off["value"]
+    out["offset_sd"] = off.get("sd_predictive", off["sd"])
+    return out
+
+
+def compare_epochs(
+    scan1: Scan,
+    scan2: Scan,
+    model: StochasticModel | list[StochasticModel],
+    region: Region | None = None,
+    alpha: float = 0.05,
+    seed: int = 0,
+    model_uncertainty: bool = True,
+    draws: int = 2000,
+) -> EpochComparison:
+    """Fit both epochs with the full and the diagonal covariance and test for deformation.
+
+    ``model`` is one model for both epochs or one per epoch.  With ``model_uncertainty`` the
+    fully populated test's critical value carries the estimation uncertainty of the model(s)
+    (``draws`` models drawn from each model's estimation distribution, the same draws for both
+    epochs when they share one model; :func:`congruence_test`); a model without any (every
+    parameter a prior) is held fixed.  The diagonal test is the known-model chi-square test.
+
+    When the two epochs' models differ (:func:`~tlsnoise.adjustment.agreement.model_differences`:
+    the time model, the range model, or a channel's sigma beyond 3 joint standard errors), each
+    model is applied to both epochs and the test with the larger p-value decides (H0 rejected only
+    if rejected under both; the false-alarm rate stays at most alpha when either model is right,
+    :mod:`tlsnoise.adjustment.agreement`); ``models_differ`` of the result records the reasons, the
+    model used, both candidates and the test with each epoch's own model.  Models that agree give
+    the test with each epoch's own model, as before.
+
+    Parameters
+    ----------
+    scan1, scan2
+        The two epochs (the same scanner setting and region of the target).
+    model
+        One model for both epochs, or ``[model_1, model_2]``.
+    region
+        The region of interest of the target (both epochs), or ``None``.
+    alpha
+        The significance level.
+    seed
+        Seeds the fits and the predictive critical value.
+    model_uncertainty
+        Carry the models' estimation uncertainty into the critical value.
+    draws
+        Models drawn from each estimation distribution.
+
+    Returns
+    -------
+    EpochComparison
+    """
+    from .agreement import ModelsDiffer, choose_conservative, model_differences
+
+    _check_same_setting(scan1, scan2)
+    models = model if isinstance(model, list) else [model, model]
+    shared = models[0] is models[1]
+    scans = (scan1, scan2)
+
+    def fit(e: int, k: int) -> _EpochFit:
+        return _fit_epoch(scans[e], models[k], region, seed, model_uncertainty)
+
+    own = (fit(0, 0), fit(1, 1))
+    _check_same_target(own[0].pts, own[1].pts, own[0].full.normal)
+    c = own[0].pts.mean(axis=0)
+    args = (c, alpha, seed, model_uncertainty, draws)
+    reasons = [] if shared else model_differences(models[0], models[1])
+    used = own
+    full, diag, off, off_diag, mu = _pair_test(*own, shared, *args)
+    notes = prior_notes(models) + time_notes(models)
+    differ = None
+    if reasons:
+        pairs = ((own[0], fit(1, 0)), (fit(0, 1), own[1]))  # epoch 1's model, epoch 2's model
+        tests = [_pair_test(a, b, True, *args) for a, b in pairs]
+        summaries = [_summary(t[0], t[2]) for t in tests]
+        k = choose_conservative(summaries)
+        differ = ModelsDiffer(reasons, k + 1, summaries, _summary(full, off))
+        used = pairs[k]
+        full, diag, off, off_diag, mu = tests[k]
+        notes = [*prior_notes(models), differ.message()]
+    f1, f2 = used[0].full, used[1].full
     return EpochComparison(
         full,
         diag,
         (f2.params - f1.params).tolist(),
         off,
-        normal_offset(d1, d1.cov_apriori, d2, d2.cov_apriori, c),
+        off_diag,
         [m.to_dict() for m in models],
         [
             {
-                "full": {"normal": f.normal.tolist(), "d": f.d},
-                "diagonal": {"normal": d.normal.tolist(), "d": d.d},
-                "n_points": int(p.shape[0]),
+                "full": {"normal": e.full.normal.tolist(), "d": e.full.d},
+                "diagonal": {"normal": e.diag.normal.tolist(), "d": e.diag.d},
+                "n_points": int(e.pts.shape[0]),
             }
-            for (f, d), p in zip(fits, pts, strict=True)
+            for e in used
         ],
         mu,
         notes,
+        differ,
     )
 
 

@@ -195,6 +195,7 @@ class StochasticModel:
         meta = {k: doc.get(k) for k in ("f_laser_hz", "preset", "source", "schema", "estimation")}
         meta["se"] = {c: ch.get("se") for c, ch in doc["sources" if two else "channels"].items()}
         meta["origin"] = {c: ch.get("origin") for c, ch in doc["sources" if two else "channels"].items()}
+        meta["range_model"] = doc.get("range_model")  # kind, kappa, b (schema 2, 3; compared by deform)
         t = doc.get("time") or {}
         time = TimeModel(t.get("model", "lines_independent"), t.get("samples_per_line"), t.get("T_line_s"))
         sf = doc.get("surface") or {}
