@@ -338,7 +338,7 @@ def compare_epochs(
     reasons = [] if shared else model_differences(models[0], models[1])
     used = own
     full, diag, off, off_diag, mu = _pair_test(*own, shared, *args)
-    notes = prior_notes(models) + time_notes(models)
+    notes = prior_notes(models) + few_lines_notes(models) + time_notes(models)
     differ = None
     if reasons:
         pairs = ((own[0], fit(1, 0)), (fit(0, 1), own[1]))  # epoch 1's model, epoch 2's model
@@ -348,7 +348,7 @@ def compare_epochs(
         differ = ModelsDiffer(reasons, k + 1, summaries, _summary(full, off))
         used = pairs[k]
         full, diag, off, off_diag, mu = tests[k]
-        notes = [*prior_notes(models), differ.message()]
+        notes = [*prior_notes(models), *few_lines_notes(models), differ.message()]
     f1, f2 = used[0].full, used[1].full
     return EpochComparison(
         full,
@@ -386,6 +386,25 @@ def time_notes(models: list[StochasticModel]) -> list[str]:
     if models[0] is models[-1] or kinds[0] == kinds[1]:
         return [f"time model: {say[kinds[0]]}"]
     return [f"time model: epoch 1 {say[kinds[0]]}, epoch 2 {say[kinds[1]]}"]
+
+
+def few_lines_notes(models: list[StochasticModel]) -> list[str]:
+    """A caution for each model whose standard errors rest on few lines (``estimation.small_sample``
+    of the model file, :data:`tlsnoise.noise.sources.results.FEW_CLUSTERS`): its estimation
+    distribution is drawn as multivariate t with ``G - 1`` degrees of freedom
+    (:class:`~tlsnoise.model.propagation.ParameterDistribution`)."""
+    out = []
+    for k, m in enumerate(models, start=1):
+        if k == 2 and m is models[0]:
+            break
+        small = (m.meta.get("estimation") or {}).get("small_sample")
+        if small:
+            who = "the model" if models[0] is models[-1] else f"epoch {k}'s model"
+            out.append(
+                f"{who}: {small['caution']}; the predictive critical value draws it as multivariate t "
+                f"with {int(small['n_clusters']) - 1} degrees of freedom"
+            )
+    return out
 
 
 def prior_notes(models: list[StochasticModel]) -> list[str]:

@@ -142,6 +142,9 @@ def _print_sources(res: Any) -> None:
         print(f"    {label:6} sigma {c['sigma']:<20} R {c['R']:<18} H {c['H']}")
     if fit.cross is not None and fit.cross["identified"]["rho"]:
         print(f"    rho (phi, lam flicker) = {fit.cross['rho']:.3f} +- {fit.cross['se']['rho']:.3f}")
+    few = fit.few_lines
+    if few is not None:
+        print(f"    caution: {few['caution']}; the ± carry the correction G/(G-1), intervals t with G-1 dof")
     rm = fit.range_model
     if rm["kind"] != "constant":
         print(

@@ -169,13 +169,17 @@ class ParameterDistribution:
 
     ``names`` like ``"r.sigma"``, ``"r.R"``, ``"r.H"``; ``mean`` the model's values; ``cov`` their
     covariance; ``origin`` "estimation covariance" (the joint covariance in the model file) or
-    "standard errors" (independent parameters, for files without it).
+    "standard errors" (independent parameters, for files without it).  ``df``: a model estimated
+    from few lines (``estimation.small_sample``, fewer than 10): multivariate t with ``df = G - 1``
+    degrees of freedom instead of the normal, the small-sample analogue of the cluster-robust
+    covariance.
     """
 
     names: tuple[str, ...]
     mean: NDArray[np.float64]
     cov: NDArray[np.float64]
     origin: str
+    df: int | None = None
 
     def se(self, name: str) -> float:
         """The standard error of parameter ``name``."""
@@ -187,7 +191,10 @@ class ParameterDistribution:
         ``H_MIN <= H <= H_MAX``)."""
         ev, V = np.linalg.eigh(0.5 * (self.cov + self.cov.T))
         root = V * np.sqrt(np.clip(ev, 0.0, None))
-        x = self.mean + rng.standard_normal((size, self.mean.size)) @ root.T
+        z = rng.standard_normal((size, self.mean.size))
+        if self.df is not None:  # multivariate t: z scaled by sqrt(df / chi2_df) per draw
+            z *= np.sqrt(self.df / rng.chisquare(self.df, size))[:, None]
+        x = self.mean + z @ root.T
         for i, n in enumerate(self.names):
             par = n.split(".")[1]
             if par == "sigma":
@@ -204,10 +211,15 @@ def parameter_distribution(model: StochasticModel) -> ParameterDistribution | No
     parameter is a prior, or the file predates the estimation covariance and gives no standard
     errors)."""
     est = model.meta.get("estimation")
+    df = None
     if est and est.get("names"):
         names = tuple(est["names"])
         cov = np.asarray(est["cov"], float).reshape(len(names), len(names))
         origin = "estimation covariance"
+        G = (est.get("small_sample") or {}).get("n_clusters")
+        if G is not None and int(G) > 1:
+            df = int(G) - 1
+            origin = f"estimation covariance, multivariate t with {df} degrees of freedom (few lines)"
     else:
         se = model.meta.get("se") or {}
         names, var = [], []
@@ -223,7 +235,7 @@ def parameter_distribution(model: StochasticModel) -> ParameterDistribution | No
     mean = np.array([_value(model, n) for n in names])
     if not np.all(np.isfinite(cov)) or not np.all(np.isfinite(mean)):
         return None
-    return ParameterDistribution(names, mean, cov, origin)
+    return ParameterDistribution(names, mean, cov, origin, df)
 
 
 def _value(model: StochasticModel, name: str) -> float:

@@ -32,6 +32,14 @@ from .params import (
 
 # ---------------------------------------------------------------- results
 
+# Below this many lines (the clusters of the cluster-robust covariance) its standard errors are
+# small-sample ones: the sandwich's meat is scaled by G / (G - 1) (CR1; Cameron & Miller 2015,
+# Sec. VI) and the intervals use t with G - 1 degrees of freedom instead of the normal quantile.
+# With G < 10 the meat, a sum of G outer products, estimates the variance with fewer than 9 degrees
+# of freedom (relative SE of a variance above sqrt(2 / 9) = 47 %) and the normal quantile is more
+# than 15 % short of t's (t_8 = 2.31 against 1.96); above, the existing normal intervals are kept.
+FEW_CLUSTERS = 10
+
 
 class Origin(StrEnum):
     """Where a value of the model comes from."""
@@ -166,6 +174,12 @@ class SourceFit:
         return bool(self.params[source]["identified"][name])
 
     @property
+    def few_lines(self) -> dict[str, Any] | None:
+        """The small-sample flag of the standard errors (fewer than :data:`FEW_CLUSTERS` lines: the
+        correction G / (G - 1), t quantiles with G - 1 degrees of freedom, a caution), or ``None``."""
+        return next((dict(p["small_sample"]) for p in self.params.values() if "small_sample" in p), None)
+
+    @property
     def multimodal(self) -> bool:
         """Whether another start reached an optimum within a few likelihood units whose identified
         parameters differ from the best by more than one standard error."""
@@ -193,6 +207,7 @@ class SourceFit:
             "surface": jsonable(self.surface),
             "optima": jsonable(self.optima),
             "multimodal": self.multimodal,
+            **({"few_lines": self.few_lines} if self.few_lines is not None else {}),
             "notes": list(self.notes),
             "rule": {
                 "sigma": f"identified when SE / sigma <= {REL_SE_SIGMA}",
@@ -288,11 +303,41 @@ class Covariance:
     model: NDArray[np.float64]
     robust: NDArray[np.float64]
     interior: NDArray[np.bool_]
+    n_clusters: int | None = None  # the lines, the units of the sandwich (None: not known)
 
     @property
     def reported(self) -> NDArray[np.float64]:
         """The covariance the standard errors come from: the cluster-robust one."""
         return self.robust
+
+    @property
+    def few_clusters(self) -> bool:
+        """Whether the cluster-robust covariance rests on fewer than :data:`FEW_CLUSTERS` lines."""
+        return self.n_clusters is not None and 1 < self.n_clusters < FEW_CLUSTERS
+
+    @property
+    def quantile(self) -> float:
+        """The 97.5 % quantile of the intervals: t with ``G - 1`` degrees of freedom for few lines
+        (:data:`FEW_CLUSTERS`), else the normal one, 1.96."""
+        if not self.few_clusters:
+            return 1.96
+        from scipy.special import stdtrit
+
+        return float(stdtrit(self.n_clusters - 1, 0.975))
+
+    def small_sample(self) -> dict[str, Any] | None:
+        """The flag of a small-sample covariance (``None`` with :data:`FEW_CLUSTERS` or more lines)."""
+        if not self.few_clusters:
+            return None
+        G = int(self.n_clusters)
+        return {
+            "n_clusters": G,
+            "threshold": FEW_CLUSTERS,
+            "correction": f"cluster-robust meat scaled by G / (G - 1) = {G / (G - 1):.3f}",
+            "quantile": f"t with G - 1 = {G - 1} degrees of freedom: {self.quantile:.3f} (not 1.96)",
+            "caution": f"standard errors from only {G} lines (cluster-robust, lines the units): "
+            f"small-sample, uncertain themselves; {FEW_CLUSTERS} or more lines make them reliable",
+        }
 
 
 def covariance_at(
@@ -313,7 +358,9 @@ def covariance_at(
         prec = np.diag(12.0 / model.plausible[act] ** 2)
         F = model.information(E, Da) + prec
         g = model.cluster_scores(E, Da)
-        meat = g.T @ g + prec
+        G = g.shape[0]
+        # few lines: the small-sample correction G / (G - 1) of the sandwich (CR1; FEW_CLUSTERS)
+        meat = g.T @ g * (G / (G - 1) if 1 < G < FEW_CLUSTERS else 1.0) + prec
         # the line sums' exact likelihood of a time model: its information enters bread and meat
         # alike (its lines are not independent units)
         x_info = model.extra(theta, E, D)[2] if hasattr(model, "extra") else None
@@ -323,7 +370,8 @@ def covariance_at(
         Finv = inverse_information(F)
         Fm[np.ix_(act, act)] = Finv
         Rb[np.ix_(act, act)] = Finv @ meat @ Finv
-    return Covariance(Fm, Rb, m)
+    G_lines = getattr(model, "n_clusters", None)
+    return Covariance(Fm, Rb, m, int(G_lines) if G_lines is not None else None)
 
 
 def _se(grad: NDArray[np.float64], C: NDArray[np.float64]) -> float:
@@ -365,6 +413,8 @@ def derived_parameters(
     sources' covariance carries)."""
     th = Theta(theta)
     C = cov.reported
+    q = cov.quantile  # 1.96, or t's with G - 1 degrees of freedom for few lines
+    small = cov.small_sample()
     params: dict[str, dict[str, Any]] = {}
     for s in SOURCES:
         grads = th.gradients(s)
@@ -431,15 +481,17 @@ def derived_parameters(
             "unit": UNITS[s],
             "confounded": False,
         }
-        lo, hi = log_interval(sigma, se["sigma"])
+        if small is not None:
+            ent["small_sample"] = dict(small)
+        lo, hi = log_interval(sigma, se["sigma"], q)
         ent["ci95"] = {"sigma": [lo, hi]}
         if no_flicker:
             ent["flicker"] = "not detected (the flicker variance is at 0)"
             ent["se"]["R"] = None
         elif R_id:
-            ent["ci95"]["R"] = [max(0.0, R - 1.96 * se["R"]), min(1.0, R + 1.96 * se["R"])]
+            ent["ci95"]["R"] = [max(0.0, R - q * se["R"]), min(1.0, R + q * se["R"])]
         if H_id:
-            ent["ci95"]["H"] = [max(0.0, H - 1.96 * se["H"]), min(1.0, H + 1.96 * se["H"])]
+            ent["ci95"]["H"] = [max(0.0, H - q * se["H"]), min(1.0, H + q * se["H"])]
         elif R_id and H >= H_HI - 1e-6:
             ent["origin"]["H"] = "bound"
             ent["H"] = H_HI
@@ -476,11 +528,12 @@ def derived_parameters(
     return params, cross, rm
 
 
-def log_interval(x: float, se: float) -> tuple[float, float]:
-    """95 % interval of a positive quantity, symmetric on the log scale."""
+def log_interval(x: float, se: float, q: float = 1.96) -> tuple[float, float]:
+    """95 % interval of a positive quantity, symmetric on the log scale (``q`` the 97.5 % quantile:
+    the normal one, or t's for few lines, :attr:`Covariance.quantile`)."""
     if not (x > 0 and math.isfinite(se)):
         return (0.0, math.inf)
-    f = math.exp(1.96 * se / x)
+    f = math.exp(q * se / x)
     return (x / f, x * f)
 
 
@@ -516,7 +569,11 @@ def estimation_covariance(theta: NDArray[np.float64], C: NDArray[np.float64], pa
     cov = 0.5 * (cov + cov.T)
     for i, nm in enumerate(names):  # the systematic part of the SE, as in the reported SEs
         cov[i, i] += SYSTEMATIC_SE.get(nm.split(".")[1], 0.0) ** 2
-    return {"names": names, "cov": cov.tolist()}
+    out: dict[str, Any] = {"names": names, "cov": cov.tolist()}
+    small = next((params[s]["small_sample"] for s in SOURCES if "small_sample" in params[s]), None)
+    if small is not None:  # few lines: the deformation test says so (FEW_CLUSTERS)
+        out["small_sample"] = dict(small)
+    return out
 
 
 __all__ = [
