@@ -98,7 +98,9 @@ def run(pairs: int, power_pairs: int, seed0: int) -> list[dict]:
                 "time_differs": ma.time.kind != mb.time.kind,
                 "before": bool(before["reject"]),
                 "after": bool(r.full["reject"]),
-                "sd_before": before["offset_sd"] if d is not None else r.normal_offset.get("sd_predictive"),
+                "sd_before": before.get("offset_sd_predictive", before["offset_sd"])
+                if d is not None
+                else r.normal_offset.get("sd_predictive", r.normal_offset["sd"]),
                 "sd_after": r.normal_offset.get("sd_predictive", r.normal_offset["sd"]),
                 "offset": r.normal_offset["value"],
             }

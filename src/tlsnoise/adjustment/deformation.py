@@ -267,10 +267,13 @@ def _pair_test(
 
 
 def _summary(full: dict[str, Any], off: dict[str, float]) -> dict[str, Any]:
-    """A candidate's test in brief (``models_differ``)."""
+    """A candidate's test in brief (``models_differ``): the offset's sd under the candidate model
+    (``offset_sd``, as ``normal_offset["sd"]``) and, with the model's uncertainty, the predictive one."""
     out = {k: full[k] for k in ("T", "k", "p", "reject")}
     out["offset"] = off["value"]
-    out["offset_sd"] = off.get("sd_predictive", off["sd"])
+    out["offset_sd"] = off["sd"]
+    if "sd_predictive" in off:
+        out["offset_sd_predictive"] = off["sd_predictive"]
     return out
 
 
