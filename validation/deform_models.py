@@ -131,6 +131,11 @@ def table(rows: list[dict]) -> list[str]:
             ("agree", [r for r in sel if not r["differ"]]),
             ("differ", [r for r in sel if r["differ"]]),
             ("time model differs", [r for r in sel if r["time_differs"]]),
+            ("both continuous", [r for r in sel if r["kinds"] == ("continuous", "continuous")]),
+            (
+                "both lines independent",
+                [r for r in sel if r["kinds"] == ("lines_independent", "lines_independent")],
+            ),
         ):
             n = len(sub)
             lines.append(
