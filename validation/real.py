@@ -229,8 +229,14 @@ def floor() -> str:
             "The real floor of `tests/data/e57/pumpAVisualReferenceImage.e57` (the guide's region:",
             "`--cols 0:128 --box=-10:10,-10:10,-1.95:-1.75 --sigma-range 1`):",
             "",
-            f"- sigma_r {1e3 * e.sigma:.3f} +- {1e3 * (e.se['sigma'] or math.nan):.3f} mm, R {100 * e.R:.1f} %, "
-            f"H {e.H:.3f} ({e.origin['H'].value}); the misclosures' rms about the plane {1e3 * rms:.3f} mm",
+            (
+                f"- the range's H at its bound {e.H:.3f}: sigma_r {1e3 * e.sigma:.3f} mm and R {100 * e.R:.1f} % are "
+                "conditional on the bound, not a result (no SE given)"
+                if e.origin["H"].value == "bound"
+                else f"- sigma_r {1e3 * e.sigma:.3f} +- {1e3 * (e.se['sigma'] or math.nan):.3f} mm, R {100 * e.R:.1f} %, "
+                f"H {e.H:.3f}"
+            ),
+            f"- the misclosures' rms about the plane {1e3 * rms:.3f} mm",
             f"- intensity classes: {'none (one class)' if sysm is None else sysm}",
             "- The floor is uneven (its across-line verdict: the line means correlated), and the one-scan",
             "  model has no surface term yet: the unevenness enters the range noise as flicker with H at",
@@ -243,6 +249,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seeds", type=int, default=12)
     ap.add_argument("--out")
+    ap.add_argument("--only", help="run the one section whose heading contains this text")
     a = ap.parse_args()
     tmp = Path(tempfile.mkdtemp())
     head = (
@@ -256,6 +263,8 @@ def main() -> int:
         ("## Uneven surfaces, one scan", lambda: uneven(max(4, a.seeds // 2), tmp)),
         ("## The real pump floor", floor),
     ):
+        if a.only and a.only.lower() not in heading.lower():
+            continue
         t0 = time.perf_counter()
         text = fn()
         body = f"{head} {time.perf_counter() - t0:.0f} s.\n\n{text}"
