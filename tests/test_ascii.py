@@ -272,3 +272,22 @@ def test_the_readme_ascii_example_prints_what_the_readme_shows(tmp_path):
         assert match, (b, printed)
         for x, y in zip(number.findall(match[0]), number.findall(b), strict=True):
             assert abs(float(x) - float(y)) <= 1e-3 * abs(float(y)) + 1e-9, (match[0], b)
+
+
+def test_errors_name_the_line_past_blank_and_comment_lines(tmp_path):
+    p = tmp_path / "gaps.xyz"
+    p.write_text("//X Y Z\n1 2 3\n\n# a comment\n4 5 6\n7 8\n")
+    with pytest.raises(TlsnoiseError, match="malformed record: expected 3 numbers, got '7 8'") as ei:
+        read_scans(p)
+    assert ei.value.line == 6
+    p.write_text("1 2 3\n4 nan 6\n7 8 9\n")
+    with pytest.raises(TlsnoiseError, match="non-finite value in field 2") as ei:
+        read_scans(p)
+    assert ei.value.line == 2
+    p.write_text("1,2,,3\n4,5,6\n")  # an empty field: no silent shift of the columns
+    with pytest.raises(TlsnoiseError, match="malformed record") as ei:
+        read_scans(p)
+    assert ei.value.line == 1
+    p.write_text("x,y,z,\n5,0.1,0.2,\n5,0.1,0.201,\n5,0.1,0.202,\n")  # one trailing separator: allowed
+    (scan,) = read_scans(p)
+    assert scan.n_valid == 3

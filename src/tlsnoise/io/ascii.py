@@ -22,7 +22,6 @@ named in the notes, with its variance ``q^2 / 12``.
 
 from __future__ import annotations
 
-import io
 import re
 from pathlib import Path
 
@@ -118,7 +117,21 @@ def _is_number(s: str) -> bool:
 
 
 def _tokens(line: str) -> list[str]:
+    """The words of a header line (any separators)."""
     return [t for t in _SEPARATORS.split(line.strip()) if t]
+
+
+def _separator(record: str) -> str | None:
+    """The records' separator from the first: comma, semicolon or tab, else blanks (``None``)."""
+    return next((c for c in (",", ";", "\t") if c in record), None)
+
+
+def _fields(record: str, sep: str | None) -> list[str]:
+    """The fields of a record: between separators (an empty field stays, and is malformed)."""
+    if sep is None:
+        return record.split()
+    r = record.rstrip()
+    return [t.strip() for t in (r[:-1] if r.endswith(sep) else r).split(sep)]  # one trailing sep ok
 
 
 def rounding_step(values: NDArray[np.float64]) -> float | None:
@@ -164,36 +177,42 @@ def read_ascii(
     lines = text.splitlines()
     header: list[str] | None = None
     header_line = None
-    blocks: list[tuple[int, list[str]]] = []  # (first line number, records)
-    current: list[str] = []
-    start = 0
-    for i, ln in enumerate(lines):
-        s = ln.strip()
-        if not s:
-            continue
-        if s.startswith("//") or s.startswith("#"):
-            body = s.lstrip("/#").strip()
-            toks = _tokens(body)
-            if header is None and not blocks and not current and toks and not all(map(_is_number, toks)):
-                header, header_line = toks, i + 1
-            continue
-        toks = _tokens(s)
-        if header is None and not blocks and not current and not all(map(_is_number, toks)):
+    i = 0
+    while i < len(lines):  # the leading lines: blank, comments, the header
+        s = lines[i].strip()
+        if s and not s.startswith(("//", "#")):
+            toks = _tokens(s)
+            if header is not None or all(map(_is_number, toks)):
+                break
             header, header_line = toks, i + 1
+        elif s.startswith(("//", "#")) and header is None:
+            toks = _tokens(s.lstrip("/#").strip())
+            if toks and not all(map(_is_number, toks)):
+                header, header_line = toks, i + 1
+        i += 1
+    # the records, split into blocks at PTS count lines (one integer alone); blank and comment lines
+    # skipped; each record with its line number (1-based) for the errors
+    stripped = [ln.strip() for ln in lines[i:]]
+    blocks: list[tuple[list[int], list[str]]] = []
+    nums: list[int] = []
+    recs: list[str] = []
+    for j, s in enumerate(stripped):
+        if not s or s[0] in "#/":
             continue
-        if len(toks) == 1 and _is_number(toks[0]) and float(toks[0]).is_integer():  # a PTS count line
-            if current:
-                blocks.append((start, current))
-            current, start = [], i + 2
+        if s.isdigit():
+            if recs:
+                blocks.append((nums, recs))
+            nums, recs = [], []
             continue
-        if not current:
-            start = i + 1
-        current.append(s)
-    if current:
-        blocks.append((start, current))
+        nums.append(i + j + 1)
+        recs.append(s)
+    if recs:
+        blocks.append((nums, recs))
     if not blocks:
         raise TlsnoiseError("no point records in the file", path=path, line=(header_line or 0) + 1)
-    n_fields = len(_tokens(blocks[0][1][0]))
+    sep = _separator(blocks[0][1][0])
+    n_fields = len(_fields(blocks[0][1][0], sep))
+    first_line = blocks[0][0][0]
     if given is not None:
         names = given
     elif header is not None:
@@ -219,42 +238,56 @@ def read_ascii(
             f"{n_fields} columns without a header: name them with --columns (e.g. --columns "
             f"x,y,z{',_' * max(0, n_fields - 3)}), or add a header line",
             path=path,
-            line=blocks[0][0],
+            line=first_line,
             field="columns",
         )
     if len(names) != n_fields:
         raise TlsnoiseError(
             f"{len(names)} column names ({','.join(names)}) for records of {n_fields} fields",
             path=path,
-            line=header_line or blocks[0][0],
+            line=header_line or first_line,
             field="columns",
         )
     scans = []
-    for k, (first, records) in enumerate(blocks):
-        data = _parse(records, n_fields, path, first)
+    for k, (numbers, records) in enumerate(blocks):
+        data = _parse(records, n_fields, path, numbers, sep)
         cols = {nm: data[:, j] for j, nm in enumerate(names) if nm != "_"}
         scans.append(_scan(cols, path, origin, k, len(blocks)))
     return scans
 
 
-def _parse(records: list[str], n_fields: int, path: str, first: int) -> NDArray[np.float64]:
-    body = "\n".join(_SEPARATORS.sub(" ", r) for r in records)
-    try:
-        data = np.loadtxt(io.StringIO(body), ndmin=2)
-    except ValueError as exc:
-        for j, r in enumerate(records):  # name the record
-            toks = _tokens(r)
+_TO_BLANK = str.maketrans({",": " ", ";": " ", "\t": " "})
+
+
+def _parse(
+    records: list[str], n_fields: int, path: str, numbers: list[int], sep: str | None
+) -> NDArray[np.float64]:
+    """The records as an ``(n, n_fields)`` array: NumPy's parser on the whole block, and record by
+    record (to name the line) only where the count of numbers does not fit."""
+    import warnings
+
+    raw = "\n".join(records)
+    body = raw.translate(_TO_BLANK)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # a malformed record: counted below and named
+        flat = np.fromstring(body, sep=" ")  # the text mode (not the deprecated binary one)
+    # an empty field between two separators (or before the first) would shift the columns silently
+    doubled = sep is not None and re.search(rf"(^[ ]*{sep})|({sep}[ ]*{sep})", raw, re.MULTILINE) is not None
+    if flat.size != len(records) * n_fields or doubled:
+        for r, ln in zip(records, numbers, strict=True):  # name the record
+            toks = _fields(r, sep)
             if len(toks) != n_fields or not all(map(_is_number, toks)):
                 raise TlsnoiseError(
-                    f"malformed record: expected {n_fields} numbers, got {r[:80]!r}",
-                    path=path,
-                    line=first + j,
-                ) from None
-        raise TlsnoiseError(f"malformed records ({exc})", path=path, line=first) from None
+                    f"malformed record: expected {n_fields} numbers, got {r[:80]!r}", path=path, line=ln
+                )
+        raise TlsnoiseError(
+            f"malformed records (expected {n_fields} numbers each)", path=path, line=numbers[0]
+        )
+    data = flat.reshape(len(records), n_fields)
     bad = ~np.isfinite(data)
     if bad.any():
         rec, c = np.argwhere(bad)[0]
-        raise TlsnoiseError(f"non-finite value in field {c + 1}", path=path, line=first + int(rec))
+        raise TlsnoiseError(f"non-finite value in field {c + 1}", path=path, line=numbers[int(rec)])
     return data
 
 
