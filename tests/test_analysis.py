@@ -130,8 +130,8 @@ def test_a_target_characterised_for_its_summary_only_reports_the_same_means():
     a, b = light.target_summary("t"), sampled.target_summary("t")
     assert a["n_series"] == n and a["n_series_characterised"] == k
     assert a["residual_statistics"] == b["residual_statistics"] and a["residual_r_c"] == b["residual_r_c"]
-    # the means the summary reports are those of summary() (the same aggregates)
-    s = sampled.summary()
+    # the means the summary reports are those of residual_summary() (the same aggregates)
+    s = sampled.residual_summary()
     for c in ("r", "phi", "lam"):
         for q in ("R_fn_tot", "fc_hz", "H", "R_joint", "sigma"):
             assert b["residual_statistics"][c][q] == s[c][q]["mean"]

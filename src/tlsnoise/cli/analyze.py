@@ -328,7 +328,7 @@ def _print_run(args: argparse.Namespace, res: Any, paths: dict[str, Path], specs
     if args.json:
         sys.stdout.write(paths["result"].read_text())
         return 0
-    doc = res.summary()
+    doc = res.residual_summary()
     ser = res.series.summary()
     tg = res.to_targets(doc)
     n_pts = sum(t["plane"]["n_points"] for t in tg)

@@ -332,7 +332,7 @@ def build_model(result: Any, source_file: str = "", command: list[str] | None = 
     """The model document of an :class:`~tlsnoise.pipeline.analysis.AnalysisResult`."""
     from ..noise.estimators.results import finite_or_none
 
-    summ = result.summary()
+    summ = result.residual_summary()
     # estimated by the analysis (tlsnoise.pipeline.analysis.pooled_fits): writing a model estimates
     # nothing
     pooled = result.pooled

@@ -23,26 +23,57 @@ def analyze(
     origin: Any = None,
     **overrides: Any,
 ) -> AnalysisResult:
-    """Analyse one or several targets: one plane each, one source model for all (``tlsnoise analyze``).
+    """Analyse one or several planar targets: one plane each, one noise model for all.
+
+    What ``tlsnoise analyze`` does (docs/method.md): per target a Gauss-Helmert plane fit (Eq. 1)
+    with LMedS outlier rejection, the residual series along the scanning lines, and from the
+    misclosures of every target's inliers the noise of each observation, range ``r``, vertical
+    angle ``phi`` and horizontal angle ``lam``: white noise plus fractional Gaussian noise, standard
+    deviation ``sigma``, flicker share ``R``, Hurst exponent ``H`` (the corrected Eq. 7, step 9).
 
     Parameters
     ----------
-    *scans
-        Scan files (PTX, E57, LAS/LAZ, CSV, NPZ), each one target with ``region``, or
-        :class:`~tlsnoise.pipeline.analysis.TargetSpec` for a region of their own.
-    options
-        The analysis options (:class:`~tlsnoise.pipeline.options.AnalysisOptions`, SI units).
-    region, origin
-        The region of interest of the scans given as paths; the scanner position of georeferenced files.
+    *scans : str, os.PathLike or TargetSpec
+        Scan files (PTX, E57, LAS/LAZ, CSV/TXT/XYZ, NPZ), each one target cut out by ``region``, or
+        :class:`~tlsnoise.pipeline.spec.TargetSpec` (a file with a region, scan index and name of
+        its own).  Several targets share one source model: tilted ones identify the angles.
+    options : AnalysisOptions, dict or None
+        The analysis options (:class:`~tlsnoise.pipeline.options.AnalysisOptions`, SI units; a dict
+        goes through :meth:`~tlsnoise.pipeline.options.AnalysisOptions.from_dict`); ``None``: the
+        defaults, those of the command line.
+    region : Region or None
+        The region of interest of the scans given as paths
+        (:class:`~tlsnoise.extraction.roi.Region`: index windows, angle windows [rad], a box [m]);
+        ``None``: the whole scan.
+    origin : array_like of 3 floats or None
+        The scanner position ``X, Y, Z`` [m] in the coordinates of a georeferenced file, subtracted
+        from every point (:func:`~tlsnoise.io.read_scans`); ``None``: the points as stored.
     **overrides
-        Options by name on top of ``options`` (e.g. ``preset="SH"``, ``min_length=64``); an unknown or
-        invalid one fails here, before any file is read, naming it.
+        Fields of :class:`~tlsnoise.pipeline.options.AnalysisOptions` on top of ``options``, in SI
+        units, e.g. ``preset="SH"`` (the laser frequency and mirror speed of a preset),
+        ``f_laser=1.016e6`` [Hz], ``min_length=64`` [samples: the shortest residual series],
+        ``max_gap=3`` [samples], ``line_period=0.02`` [s], ``prior=PolarPrior(range_a=3e-4,
+        phi=9.7e-6, lam=9.7e-6)`` [m, rad], ``range_model="constant"``, ``time_model="auto"``,
+        ``seed=0``, ``allow_partial=True``.  An unknown or invalid one fails here, before any
+        file is read, naming it (:class:`~tlsnoise.errors.TlsnoiseError` with its ``field``).
 
     Returns
     -------
     AnalysisResult
-        ``result.sources["r"]`` is a :class:`~tlsnoise.noise.sources.SourceEstimate`, ``result.model``
-        the stochastic model, ``result.save(dir)`` writes what the command writes.
+        :class:`~tlsnoise.pipeline.result.AnalysisResult`: ``print(result.summary())`` the answer
+        table; ``result.sources`` the source fit
+        (:class:`~tlsnoise.noise.sources.results.SourceFit`) with ``params`` (``params.r.sigma``
+        [m]), ``bse`` (standard errors, same names), ``cov_params()`` (their labelled covariance),
+        ``conf_int()`` (Wald intervals, NaN where not identified) and ``result.sources["r"]`` (a
+        :class:`~tlsnoise.noise.sources.results.SourceEstimate`); ``result.model`` the stochastic
+        model; ``result.save(dir)`` writes what the command writes.
+
+    Raises
+    ------
+    TlsnoiseError
+        A bad argument or option, or an unreadable scan; its subclass
+        :class:`~tlsnoise.pipeline.partial.SourceFitError` when the source fit cannot run (unless
+        ``allow_partial``).
 
     Examples
     --------
@@ -52,10 +83,16 @@ def analyze(
     >>> tmp = pathlib.Path(tempfile.mkdtemp())
     >>> ptx = write_simulation(simulate_panel(PanelScenario(seed=1)), tmp / "panel")["ptx"]
     >>> res = tlsnoise.analyze(ptx, preset="SH")
+    >>> res  # doctest: +ELLIPSIS
+    <AnalysisResult: 1 target, ... points; sigma_r ...±... mm, sigma_phi not identified, ...>
     >>> res.sources["r"].identified["sigma"], res.sources["phi"].identified["sigma"]
     (True, False)
-    >>> round(res.sources["r"].sigma * 1e3, 1)  # the range noise [mm], simulated 0.3
+    >>> round(res.sources.params.r.sigma * 1e3, 1)  # the range noise [mm], simulated 0.3
     0.3
+    >>> bool(res.sources.bse.r.sigma < 0.1 * res.sources.params.r.sigma)
+    True
+    >>> res.sources.cov_params().names[0]
+    'r.sigma'
     """
     from ..errors import TlsnoiseError
 

@@ -17,6 +17,7 @@ from ..extraction.residuals import CHANNELS, LineSeries
 from ..extraction.target import PlaneAnalysis
 from ..noise.adequacy import channel_adequacy
 from ..noise.characterize import Characterization
+from .summary import AnalysisSummary, one_line, target_rows
 
 __all__ = ["AnalysisResult", "aggregate", "aggregate_bounded"]
 
@@ -146,7 +147,13 @@ def _flag_counts(ch: Any) -> dict[str, dict[str, int]]:
 
 @dataclass(frozen=True)
 class AnalysisResult:
-    """Everything ``analyze`` computes for one scan."""
+    """Everything ``analyze`` computes for one scan (or for the first target of several).
+
+    ``print(result)`` is one line (the targets and the sigmas), ``print(result.summary())`` the answer
+    table (:class:`~tlsnoise.pipeline.summary.AnalysisSummary`); ``result.sources`` the source fit
+    (:class:`~tlsnoise.noise.sources.results.SourceFit`: ``params``, ``bse``, ``cov_params()``,
+    ``conf_int()``); ``result.residual_summary()`` the per-line residual statistics of ``result.json``.
+    """
 
     scan_info: dict[str, Any]
     plane: PlaneAnalysis
@@ -203,9 +210,22 @@ class AnalysisResult:
             out.append(row)
         return out
 
-    def summary(self) -> dict[str, Any]:
+    def __repr__(self) -> str:
+        return one_line(self)
+
+    def summary(self) -> AnalysisSummary:
+        """The answer as a table: ``print(result.summary())`` shows per target its points and plane,
+        and the source model (per observation sigma with its SE in mm or arcseconds, R, H, what is not
+        identified and why; :meth:`~tlsnoise.noise.sources.results.SourceFit.summary`).  The per-line
+        residual statistics are :meth:`residual_summary`."""
+        tg = target_rows(self.to_targets())
+        src = self.sources.summary() if self.sources is not None else None
+        return AnalysisSummary(tuple(tg), src, self.f_laser, self.source_error)
+
+    def residual_summary(self) -> dict[str, Any]:
         """Per channel the aggregates over the lines (:func:`aggregate`, :func:`aggregate_bounded` for H),
-        the flag counts, the adequacy verdict and the line-bias record; the phi/lam cross terms."""
+        the flag counts, the adequacy verdict and the line-bias record; the phi/lam cross terms
+        (``result.json``'s ``summary``)."""
         lens = self.series.lengths
         out: dict[str, Any] = self.residual_means()
         for c in CHANNELS:
@@ -253,11 +273,11 @@ class AnalysisResult:
 
     def to_targets(self, summary: dict[str, Any] | None = None) -> list[dict[str, Any]]:
         """Every target of the source fit (:meth:`target_summary` of this one alone; ``summary``:
-        this target's :meth:`summary` when already computed)."""
+        this target's :meth:`residual_summary` when already computed)."""
         return list(self.targets) or [self.target_summary(summary=summary)]
 
     def residual_means(self) -> dict[str, Any]:
-        """The aggregates of :meth:`summary` that :meth:`target_summary` reports (the same numbers),
+        """The aggregates of :meth:`residual_summary` that :meth:`target_summary` reports (the same numbers),
         from the paper's method, the joint WN + fGn fit and r_c alone (what a target characterised
         with ``summary_only`` holds)."""
         lens = self.series.lengths
@@ -402,7 +422,7 @@ class AnalysisResult:
         """The ``result.json`` document; ``per_line=False`` leaves the per-line records out (they
         are in ``lines.csv``: for scans of very many lines)."""
         f = self.plane.fit
-        summ = self.summary()
+        summ = self.residual_summary()
         return {
             "schema": "tlsnoise.result/1",
             "tlsnoise_version": __version__,

@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from enum import StrEnum
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -29,6 +30,7 @@ from .params import (
     UNITS,
     Theta,
 )
+from .view import Named, SourceResults
 
 # ---------------------------------------------------------------- results
 
@@ -116,8 +118,8 @@ class SourceEstimate:
         return f"sigma {c['sigma']}, R {c['R']}, H {c['H']}"
 
 
-@dataclass(frozen=True)
-class SourceFit:
+@dataclass(frozen=True, repr=False)
+class SourceFit(SourceResults):
     """The instrument's noise per observation, estimated from the misclosures.
 
     ``params[s]`` holds ``sigma`` [m or rad], ``R`` (flicker share of the model variance) and ``H``
@@ -128,6 +130,13 @@ class SourceFit:
     noise's dependence on incidence and intensity; ``across`` the test of independent lines
     (:class:`~tlsnoise.noise.sources.across.AcrossLines`); ``optima`` every local optimum the starts
     reached within :data:`~tlsnoise.noise.sources.params.MULTIMODAL_DL` of the best.
+
+    As a statistical result (statsmodels' pattern, :mod:`~tlsnoise.noise.sources.view`; built once,
+    on first use): ``params.r.sigma`` (also ``params["r"]["sigma"]``, ``params["r.sigma"]``) the
+    values, :attr:`bse` their standard errors, :attr:`parameters` typed
+    :class:`~tlsnoise.noise.sources.view.Parameter` records, :meth:`cov_params` the labelled
+    covariance of the estimated ``sigma, R, H`` (``estimation["cov"]``), :attr:`theta_cov` that of
+    the internal ``theta``, :meth:`conf_int` Wald intervals and :meth:`summary` the printable table.
     """
 
     params: dict[str, dict[str, Any]]
@@ -151,19 +160,23 @@ class SourceFit:
     cov_model: NDArray[np.float64] | None = None
     surface: dict[str, Any] | None = None  # repeated scans: the surface term (tlsnoise.noise.surface)
 
+    def __post_init__(self) -> None:
+        # named access (params.r.sigma) to the same entries, which stay dicts
+        object.__setattr__(self, "params", Named({s: Named(v) for s, v in self.params.items()}))
+
     def value(self, source: str, name: str) -> float:
         """``params[source][name]`` as a float."""
         return float(self.params[source][name])
 
+    @cached_property
+    def _estimates(self) -> dict[str, SourceEstimate]:
+        return {s: SourceEstimate.from_params(s, p) for s, p in self.params.items()}
+
     def __getitem__(self, source: str) -> SourceEstimate:
-        """The typed estimate of ``source`` ("r", "phi", "lam")."""
+        """The typed estimate of ``source`` ("r", "phi", "lam"), built once."""
         if source not in self.params:
             raise KeyError(f"unknown source {source!r} (expected r, phi, lam)")
-        return SourceEstimate.from_params(source, self.params[source])
-
-    def identified(self, source: str, name: str = "sigma") -> bool:
-        """Whether the geometry identifies ``name`` of ``source`` (the rule of the package docstring)."""
-        return bool(self.params[source]["identified"][name])
+        return self._estimates[source]
 
     @property
     def multimodal(self) -> bool:
