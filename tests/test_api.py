@@ -98,6 +98,7 @@ def test_options_from_toml(tmp_path):
 # the modules whose public functions carry numpydoc Examples
 DOCTEST_MODULES = [
     "tlsnoise.pipeline.api",
+    "tlsnoise.noise.sources.view",
     "tlsnoise.pipeline.options",
     "tlsnoise.simulation.plan",
     "tlsnoise.model.stochastic",

@@ -251,7 +251,7 @@ class LabelledMatrix:
         return self.values.shape
 
     def index(self, name: str) -> int:
-        """The row of ``name`` (a :class:`KeyError` naming the known ones if absent)."""
+        """The row of ``name`` (a ``KeyError`` naming the known ones if absent)."""
         try:
             return self.names.index(name)
         except ValueError:
