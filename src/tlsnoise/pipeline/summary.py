@@ -75,7 +75,7 @@ class AnalysisSummary:
                     str(t["name"]),
                     str(t["n_points"]),
                     str(t["n_outliers"]),
-                    f"{s0:.3g}" if isinstance(s0, float) and math.isfinite(s0) else "–",
+                    f"{s0:.3f}" if isinstance(s0, float) and math.isfinite(s0) else "–",
                     str(t["n_series"]),
                 )
             )
