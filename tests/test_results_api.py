@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import math
@@ -130,6 +131,17 @@ def test_a_parameter_at_a_bound_gets_no_interval(res):
     assert "0 (no flicker)" in str(no_fl.summary())
 
 
+def test_the_summary_reports_the_cross_term_and_the_range_model(res):
+    fit = dataclasses.replace(
+        res.sources,
+        cross={"rho": 0.3, "se": {"rho": 0.05}, "identified": {"rho": True}},
+        range_model={"kind": "incidence", "kappa": 1.0, "b": 0.0, "se": {"kappa": 0.1, "b": None}},
+    )
+    text = str(fit.summary())
+    assert "rho: 0.300 ± 0.050" in text and "range model: incidence (kappa 1 ± 0.1)" in text
+    assert "rho" not in str(res.summary()).split("-----")[0]  # no cross term fitted: no line for it
+
+
 def test_the_existing_access_still_works_and_is_cached(res):
     fit = res.sources
     assert isinstance(fit.params, dict) and isinstance(fit.params["r"], dict)
@@ -142,6 +154,7 @@ def test_the_existing_access_still_works_and_is_cached(res):
         fit["x"]
     doc = json.loads(json.dumps(fit.to_dict()))
     assert doc["sources"]["r"]["sigma"] == fit.params.r.sigma
+    assert copy.deepcopy(fit).params.r.sigma == fit.params.r.sigma
     back = pickle.loads(pickle.dumps(fit))
     assert isinstance(back.params, Named) and back.params.r.sigma == fit.params.r.sigma
     assert back.bse.r.sigma == fit.bse.r.sigma

@@ -56,6 +56,7 @@ from .exact import exact_neg2loglik, source_information
 from .fit import fit_sources, moment_variances
 from .params import GEOMETRY_HINT, H_HI, H_LO, NAMES, RANGE_MODELS, SOURCES, Theta
 from .results import Origin, SourceEstimate, SourceFit, estimation_covariance  # noqa: F401
+from .view import LabelledMatrix, Parameter, SourceSummary
 
 __all__ = [
     "GEOMETRY_HINT",
@@ -65,10 +66,13 @@ __all__ = [
     "RANGE_MODELS",
     "SOURCES",
     "AcrossLines",
+    "LabelledMatrix",
     "Origin",
+    "Parameter",
     "SourceData",
     "SourceEstimate",
     "SourceFit",
+    "SourceSummary",
     "Theta",
     "across_line_test",
     "exact_neg2loglik",
