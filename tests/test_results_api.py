@@ -109,6 +109,23 @@ def test_conf_int_is_wald_and_nan_where_not_identified(res):
         fit.conf_int(alpha=1.5)
 
 
+def test_few_lines_give_t_intervals(res):
+    """Fewer than 10 lines: the fit's rule (t with G - 1 degrees of freedom) holds for conf_int too."""
+    from scipy.special import stdtrit
+
+    fit = res.sources
+    few = dataclasses.replace(
+        fit, params={**fit.params, "r": {**fit.params["r"], "small_sample": {"n_clusters": 8}}}
+    )
+    v, se = few.params.r.sigma, few.bse.r.sigma
+    q = float(stdtrit(7, 0.975))
+    assert q > Z95 + 0.4
+    assert few.conf_int().r.sigma == pytest.approx((v - q * se, v + q * se), rel=1e-12)
+    assert few.parameters.r.sigma.ci95 == few.conf_int().r.sigma
+    assert "t, 7 degrees of freedom" in str(few.summary())
+    assert fit.conf_int().r.sigma == pytest.approx((v - Z95 * se, v + Z95 * se), rel=1e-12)
+
+
 def test_a_parameter_at_a_bound_gets_no_interval(res):
     """H at the upper bound of its box and R without flicker: flagged, no Wald interval, the table
     says so."""

@@ -117,6 +117,44 @@ def _targets_origin(path: str, given: Any) -> Any:
     return recorded
 
 
+def _print_repeats(doc: dict | None) -> None:
+    """Each repeat's own sigmas, their consistency and the pooled value (pipeline/repeats.py)."""
+    if doc is None:
+        return
+    print(f"  {doc['verdict']}")
+    from ..noise.sources.results import UNIT_SCALE
+
+    for s, label in (("r", "range"), ("phi", "phi"), ("lam", "lam")):
+        t = doc["tests"].get(s, {}).get("sigma")
+        if t is None:
+            continue
+        f, u = UNIT_SCALE[s]
+        each = ", ".join(
+            f"{p['sources'][s]['value']['sigma'] * f:.4g} ± {p['sources'][s]['se']['sigma'] * f:.2g}"
+            for p in doc["repeats"]
+        )
+        inflated = "" if t["agree"] else f", SE x {t['birge']:.2g} (Birge ratio)"
+        print(
+            f"    {label:6} sigma per repeat {each}{u}: chi-square {t['chi2']:.3g} "
+            f"({t['dof']} dof, p {t['p']:.2g}); pooled {t['pooled'] * f:.4g} ± "
+            f"{t['pooled_se'] * f:.2g}{u}{inflated}"
+        )
+
+
+def _print_systematics(targets: list[dict]) -> None:
+    """One line per black/white target: its dark fields' range offset (taken out before the fit)."""
+    for t in targets:
+        off = (t.get("systematics") or {}).get("intensity_offset")
+        if off is None:
+            continue
+        ratio = f"; dark range noise {off['noise_ratio']:.2f}x bright" if off.get("noise_ratio") else ""
+        print(
+            f"  {t['name']}: dark and bright fields: the dark ones {1e3 * off['value']:+.3f} ± "
+            f"{1e3 * off['se']:.3f} mm in range ({off['n_dark']} dark, {off['n_bright']} bright, "
+            f"{off['n_boundary']} boundary points left out){ratio}; taken out before the noise fit"
+        )
+
+
 def _print_sources(res: Any) -> None:
     """The noise of the observations: the verdict per source first, numbers only where identified."""
     fit = res.sources
@@ -129,6 +167,7 @@ def _print_sources(res: Any) -> None:
     if fit.surface is not None:
         print(f"  repeated scans: {fit.surface['note']}")
         print(f"  {fit.surface['attribution']['verdict']}")
+        _print_repeats(fit.surface.get("repeats"))
     print(
         f"  noise of the observations (source model, {fit.n_points} points of {n_t} target(s), "
         f"{fit.n_segments} segments):"
@@ -142,6 +181,9 @@ def _print_sources(res: Any) -> None:
         print(f"    {label:6} sigma {c['sigma']:<20} R {c['R']:<18} H {c['H']}")
     if fit.cross is not None and fit.cross["identified"]["rho"]:
         print(f"    rho (phi, lam flicker) = {fit.cross['rho']:.3f} +- {fit.cross['se']['rho']:.3f}")
+    few = fit.few_lines
+    if few is not None:
+        print(f"    caution: {few['caution']}; the ± carry the correction G/(G-1), intervals t with G-1 dof")
     rm = fit.range_model
     if rm["kind"] != "constant":
         print(
@@ -232,7 +274,13 @@ def run(args: argparse.Namespace) -> int:
         # checked before any work
         folder = output_folder(args.out, args.force, list(args.scan), namespace=SCENE_OUTPUTS)
         specs, scene, pictures, scans = scene_targets(
-            list(args.scan), args.scan_index, args.max_patches, kw["origin"], patches, kw.get("prior")
+            list(args.scan),
+            args.scan_index,
+            args.max_patches,
+            kw["origin"],
+            patches,
+            kw.get("prior"),
+            kw.get("columns"),
         )
         if not args.no_report:  # the scan's picture drawn beside the analysis (a forked process)
             from ..pipeline.executors import SideJob
@@ -341,6 +389,7 @@ def _print_run(args: argparse.Namespace, res: Any, paths: dict[str, Path], specs
     if scene is not None:
         _print_scene(scene)
     _print_sources(res)
+    _print_systematics(tg)
     # the planes, one line each; the series of the target whose statistics are shown below
     for i, t in enumerate(tg):
         pl = t["plane"]

@@ -13,6 +13,7 @@ from ..units import ARCSEC, DEG, MM
 from .types import (
     finite_float,
     int_at_least,
+    int_or_auto,
     laser_frequency,
     nonneg_float,
     open_fraction,
@@ -73,6 +74,14 @@ def add_simulation_options(p: argparse.ArgumentParser) -> None:
         "scan with the same --surface-seed",
     )
     g.add_argument("--surface-seed", type=int_at_least(0), default=0, help="seed of the surface (default 0)")
+    g.add_argument(
+        "--checker",
+        default=None,
+        metavar="FIELD_MM[,OFFSET_MM[,FACTOR]]",
+        help="a black/white checkerboard of square fields of FIELD_MM: the dark fields reflect 15 %% of "
+        "the bright ones' intensity, lie OFFSET_MM farther in range (default 0) and have FACTOR times "
+        "the range noise (default 1)",
+    )
     g.add_argument(
         "--cylinder",
         type=finite_float,
@@ -297,7 +306,22 @@ def scenario_from_args(args: argparse.Namespace) -> Any:
         time_model=getattr(args, "time", "lines_independent"),
         freeform=freeform_option(args),
         **surface_option(getattr(args, "surface", None), getattr(args, "surface_seed", 0)),
+        **checker_option(getattr(args, "checker", None)),
     )
+
+
+def checker_option(text: str | None) -> dict[str, Any]:
+    """``--checker FIELD_MM[,OFFSET_MM[,FACTOR]]`` as the scenario's ``checker``,
+    ``dark_range_offset`` [m] and ``dark_noise_factor``."""
+    if text is None:
+        return {}
+    v = _numbers(text, "checker", (1, 2, 3), "FIELD_MM[,OFFSET_MM[,FACTOR]]")
+    out: dict[str, Any] = {"checker": v[0] * MM}
+    if len(v) > 1:
+        out["dark_range_offset"] = v[1] * MM
+    if len(v) > 2:
+        out["dark_noise_factor"] = v[2]
+    return out
 
 
 def _pair(text: str, name: str, cast=float) -> tuple:
@@ -366,6 +390,21 @@ def add_analysis_options(p: argparse.ArgumentParser) -> None:
     add_estimation_options(p)
 
 
+COLUMNS_HELP = (
+    "names of an ASCII export's columns, in order, _ to skip one (e.g. x,y,z,_,_,_,intensity); "
+    "default: the header (also //X Y Z ...) or, without one, x,y,z[,intensity[,red,green,blue]]"
+)
+
+
+def _columns(text: str) -> list[str]:
+    from ..io.ascii import parse_columns
+
+    try:
+        return parse_columns(text)
+    except TlsnoiseError as exc:
+        raise argparse.ArgumentTypeError(exc.message) from None
+
+
 def add_region_options(p: argparse.ArgumentParser) -> None:
     """Where the target is: the options every command that fits a plane takes."""
     r = p.add_argument_group("region of interest (all given criteria must hold)")
@@ -381,6 +420,7 @@ def add_region_options(p: argparse.ArgumentParser) -> None:
         type=_origin,
         help="scanner position X,Y,Z [m] in the file's coordinates (for georeferenced LAS/CSV)",
     )
+    r.add_argument("--columns", type=_columns, help=COLUMNS_HELP)
     r.add_argument(
         "--auto-threshold", type=positive_float, default=5.0, help="RANSAC distance threshold [mm]"
     )
@@ -441,7 +481,13 @@ def add_estimation_options(p: argparse.ArgumentParser) -> None:
         default=3,
         help="longest run of missing samples kept inside a series with --gaps keep (default 3)",
     )
-    a.add_argument("--min-length", type=int_at_least(8), default=128, help="shortest series (default 128)")
+    a.add_argument(
+        "--min-length",
+        type=int_or_auto(8),
+        default="auto",
+        help="shortest residual series [samples]: an integer >= 8, or auto (default: the largest of "
+        "128, 64, 32 that keeps 80%% of the points)",
+    )
     a.add_argument(
         "--detrend",
         choices=["constant", "linear"],
@@ -539,7 +585,12 @@ def analysis_kwargs(args: argparse.Namespace) -> dict[str, Any]:
             "allow_partial": getattr(args, "allow_partial", False),
         }
     )
-    return {"region": region, "origin": args.origin, **opts.pipeline_kwargs()}
+    return {
+        "region": region,
+        "origin": args.origin,
+        "columns": getattr(args, "columns", None),
+        **opts.pipeline_kwargs(),
+    }
 
 
 def progress_reporter(quiet: bool) -> Any:

@@ -21,6 +21,7 @@ def analyze(
     options: AnalysisOptions | None = None,
     region: Region | None = None,
     origin: Any = None,
+    columns: Any = None,
     **overrides: Any,
 ) -> AnalysisResult:
     """Analyse one or several planar targets: one plane each, one noise model for all.
@@ -34,9 +35,10 @@ def analyze(
     Parameters
     ----------
     *scans : str, os.PathLike or TargetSpec
-        Scan files (PTX, E57, LAS/LAZ, CSV/TXT/XYZ, NPZ), each one target cut out by ``region``, or
-        :class:`~tlsnoise.pipeline.spec.TargetSpec` (a file with a region, scan index and name of
-        its own).  Several targets share one source model: tilted ones identify the angles.
+        Scan files (PTX, E57, LAS/LAZ, ASCII exports .txt/.asc/.xyz/.pts/.csv, NPZ), each one target
+        cut out by ``region``, or :class:`~tlsnoise.pipeline.spec.TargetSpec` (a file with a region,
+        scan index and name of its own).  Several targets share one source model: tilted ones
+        identify the angles.
     options : AnalysisOptions, dict or None
         The analysis options (:class:`~tlsnoise.pipeline.options.AnalysisOptions`, SI units; a dict
         goes through :meth:`~tlsnoise.pipeline.options.AnalysisOptions.from_dict`); ``None``: the
@@ -48,10 +50,14 @@ def analyze(
     origin : array_like of 3 floats or None
         The scanner position ``X, Y, Z`` [m] in the coordinates of a georeferenced file, subtracted
         from every point (:func:`~tlsnoise.io.read_scans`); ``None``: the points as stored.
+    columns : str or None
+        The names of an ASCII export's columns (``"x,y,z,_,intensity"``; :mod:`tlsnoise.io.ascii`);
+        ``None``: from its header, or its number of columns.
     **overrides
         Fields of :class:`~tlsnoise.pipeline.options.AnalysisOptions` on top of ``options``, in SI
         units, e.g. ``preset="SH"`` (the laser frequency and mirror speed of a preset),
-        ``f_laser=1.016e6`` [Hz], ``min_length=64`` [samples: the shortest residual series],
+        ``f_laser=1.016e6`` [Hz], ``min_length=64`` [samples: the shortest residual series;
+        ``"auto"`` the default],
         ``max_gap=3`` [samples], ``line_period=0.02`` [s], ``prior=PolarPrior(range_a=3e-4,
         phi=9.7e-6, lam=9.7e-6)`` [m, rad], ``range_model="constant"``, ``time_model="auto"``,
         ``seed=0``, ``allow_partial=True``.  An unknown or invalid one fails here, before any
@@ -117,7 +123,7 @@ def analyze(
     kw = opts.pipeline_kwargs()
     if len(specs) == 1:
         t = specs[0]
-        res = analyze_file(t.path, t.scan_index, region=t.region, origin=origin, **kw)
+        res = analyze_file(t.path, t.scan_index, region=t.region, origin=origin, columns=columns, **kw)
     else:
-        res = analyze_targets(specs, origin=origin, **kw)
+        res = analyze_targets(specs, origin=origin, columns=columns, **kw)
     return require_sources(res, opts.allow_partial)

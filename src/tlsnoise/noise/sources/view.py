@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.special import ndtri
+from scipy.special import ndtri, stdtrit
 
 from ...units import ARCSEC, MM
 from .params import H_HI, H_LO, NAMES, SE_SHAPE, SOURCES
@@ -76,8 +76,9 @@ class Named(dict):
         return [*super().__dir__(), *(k for k in self if isinstance(k, str) and k.isidentifier())]
 
 
-def wald(value: float, se: float, alpha: float = 0.05) -> tuple[float, float]:
-    """The Wald interval ``value -/+ z_(1 - alpha/2) se`` (NaN when ``se`` is not finite).
+def wald(value: float, se: float, alpha: float = 0.05, dof: int | None = None) -> tuple[float, float]:
+    """The Wald interval ``value -/+ q se``, ``q = z_(1 - alpha/2)`` (Student's ``t`` with ``dof``
+    degrees of freedom when given: the fit's few-lines rule); NaN when ``se`` is not finite.
 
     Parameters
     ----------
@@ -85,6 +86,9 @@ def wald(value: float, se: float, alpha: float = 0.05) -> tuple[float, float]:
         The estimate and its standard error (the same unit).
     alpha
         One minus the confidence level, in (0, 1).
+    dof
+        ``None`` (normal quantile) or the degrees of freedom of a ``t`` quantile (``G - 1`` for a
+        cluster-robust SE from ``G`` lines).
 
     Returns
     -------
@@ -95,13 +99,15 @@ def wald(value: float, se: float, alpha: float = 0.05) -> tuple[float, float]:
     --------
     >>> [round(x, 3) for x in wald(1.0, 0.1)]
     [0.804, 1.196]
+    >>> [round(x, 3) for x in wald(1.0, 0.1, dof=7)]
+    [0.764, 1.236]
     """
     if not 0 < alpha < 1:
         raise ValueError(f"alpha must be in (0, 1), got {alpha!r}")
     if not (math.isfinite(value) and math.isfinite(se)):
         return NAN2
-    z = float(ndtri(1 - alpha / 2))
-    return (value - z * se, value + z * se)
+    q = float(ndtri(1 - alpha / 2)) if dof is None else float(stdtrit(dof, 1 - alpha / 2))
+    return (value - q * se, value + q * se)
 
 
 @dataclass(frozen=True)
@@ -180,13 +186,15 @@ def _reason(p: Mapping[str, Any], k: str) -> str | None:
     return f"not identified: SE {se:.2g} above {SE_SHAPE}" if se is not None else "not identified"
 
 
-def parameter_table(params: Mapping[str, Mapping[str, Any]]) -> Named:
+def parameter_table(params: Mapping[str, Mapping[str, Any]], dof: int | None = None) -> Named:
     """:class:`Parameter` records of every source's ``sigma``, ``R``, ``H``.
 
     Parameters
     ----------
     params
         ``SourceFit.params`` (per source ``sigma``, ``R``, ``H``, ``se``, ``identified``, ``origin``).
+    dof
+        The intervals' ``t`` degrees of freedom (few lines), or ``None`` (normal quantile).
 
     Returns
     -------
@@ -207,7 +215,7 @@ def parameter_table(params: Mapping[str, Mapping[str, Any]]) -> Named:
                 se,
                 ident,
                 _reason(p, k),
-                wald(value, se) if ident else NAN2,
+                wald(value, se, 0.05, dof) if ident else NAN2,
                 f"{s}.{k}",
                 p.get("unit", "") if k == "sigma" else "1",
                 str(p["origin"].get(k, "estimate")),
@@ -373,7 +381,8 @@ class SourceSummary:
                     f, u = {"sigma": TABLE_UNITS[s], "R": (100.0, " %"), "H": (1.0, "")}[k]
                     ci.append(f"{p.name} [{_fmt(p.ci95[0], f)}, {_fmt(p.ci95[1], f)}]{u}")
         if ci:
-            out += textwrap.wrap("95 % Wald intervals: " + "; ".join(ci), tw, subsequent_indent="  ")
+            kind = "Wald" if i.get("dof") is None else f"Wald (t, {i['dof']} degrees of freedom: few lines)"
+            out += textwrap.wrap(f"95 % {kind} intervals: " + "; ".join(ci), tw, subsequent_indent="  ")
         foot = self.footnotes()
         for f in foot:
             out += textwrap.wrap(f, tw, subsequent_indent="  ")
@@ -449,6 +458,13 @@ class SourceResults:
     neg2loglik: float
     converged: bool
     likelihood: str
+    few_lines: dict[str, Any] | None
+
+    @property
+    def _dof(self) -> int | None:
+        """The intervals' degrees of freedom: ``G - 1`` with few lines, else ``None`` (normal)."""
+        few = self.few_lines
+        return int(few["n_clusters"]) - 1 if few else None
 
     def __repr__(self) -> str:
         return (
@@ -459,7 +475,7 @@ class SourceResults:
     def parameters(self) -> Named:
         """Per source its ``sigma``, ``R``, ``H`` as :class:`~tlsnoise.noise.sources.view.Parameter`
         (value, SE, identified, the reason when not, the 95 % Wald interval): ``parameters.r.sigma``."""
-        return parameter_table(self.params)
+        return parameter_table(self.params, self._dof)
 
     @cached_property
     def bse(self) -> Named:
@@ -486,7 +502,8 @@ class SourceResults:
         return None if self.cov is None else LabelledMatrix(NAMES, self.cov)
 
     def conf_int(self, alpha: float = 0.05) -> Named:
-        """Wald intervals ``value -/+ z_(1 - alpha/2) SE`` of ``sigma``, ``R``, ``H`` per source.
+        """Wald intervals ``value -/+ z_(1 - alpha/2) SE`` of ``sigma``, ``R``, ``H`` per source (with
+        fewer than 10 lines Student's ``t`` with ``G - 1`` degrees of freedom, as the fit's ``ci95``).
 
         Parameters
         ----------
@@ -501,7 +518,12 @@ class SourceResults:
         """
         return Named(
             {
-                s: Named({k: wald(p.value, p.se, alpha) if p.identified else NAN2 for k, p in ps.items()})
+                s: Named(
+                    {
+                        k: wald(p.value, p.se, alpha, self._dof) if p.identified else NAN2
+                        for k, p in ps.items()
+                    }
+                )
                 for s, ps in self.parameters.items()
             }
         )
@@ -518,6 +540,7 @@ class SourceResults:
             "likelihood": self.likelihood,
             "range_model": range_model_text(self.range_model),
             "rho": cross_text(self.cross),
+            "dof": self._dof,
         }
         return SourceSummary(self.parameters, info, tuple(self.notes))
 
