@@ -179,6 +179,18 @@ def _print_sources(res: Any) -> None:
             continue
         c = est.cells()
         print(f"    {label:6} sigma {c['sigma']:<20} R {c['R']:<18} H {c['H']}")
+        cb = fit.params[s].get("conditional_on_bound")
+        if cb is not None:  # what the data identify instead (noise/sources/bound.py)
+            from ..noise.sources.results import UNIT_SCALE
+
+            f, u = UNIT_SCALE[s]
+            by = cb["sigma_by_bound"]
+            print(
+                "           not a result: the data identify the sd within the lines, "
+                f"{cb['within_line_sd'] * f:.4g}{u} "
+                f"(series of {cb['mean_length']:.0f} samples); sigma at the bounds {' / '.join(by)} of H: "
+                f"{' / '.join(f'{v * f:.3g}' for v in by.values())}{u}"
+            )
     if fit.cross is not None and fit.cross["identified"]["rho"]:
         print(f"    rho (phi, lam flicker) = {fit.cross['rho']:.3f} +- {fit.cross['se']['rho']:.3f}")
     few = fit.few_lines

@@ -32,6 +32,7 @@ from numpy.typing import NDArray
 
 from ...errors import TlsnoiseError
 from .across import across_line_test
+from .bound import annotate_bounds
 from .continuous import MIN_LINES as CONTINUOUS_MIN_LINES
 from .continuous import MeansTerm, TimeChoice
 from .data import SourceData, normalise_intensity, thin
@@ -354,6 +355,7 @@ def fit_sources(
         choice = fit_range_models(lik, prior, kinds, criterion)
         state = judge_at_optimum(lik.model, choice, prior, cross)
         test = _time_verdict(lik, state.opt)
+    annotate_bounds(state.params, data.lengths)  # an H at its bound: what the data identify
     notes = _notes(state.params, test, lik.use_means, across, choice.chosen, state.opt) + state.notes
     C = state.cov.reported
     optima = _optima(choice.chosen, state.params, C)

@@ -103,6 +103,9 @@ class SourceEstimate:
             return {"sigma": "not identified", "R": "–", "H": "–"}
         f, u = UNIT_SCALE[self.source]
         se = self.se
+        if self.origin["H"] == Origin.BOUND:  # sigma and R follow the bound: no SEs (noise/sources/bound.py)
+            return {"sigma": f"{self.sigma * f:.4g}{u} at the H bound", "R": f"{100 * self.R:.1f} % at it",
+                    "H": f"at the bound {self.H:.2f} (sigma, R conditional on it)"}  # fmt: skip
         out = {"sigma": f"{self.sigma * f:.4g} ± {se['sigma'] * f:.2g}{u}"}
         if self.flicker:
             out["R"] = "0: no flicker detected"
@@ -110,9 +113,7 @@ class SourceEstimate:
             out["R"] = f"{100 * self.R:.1f} ± {100 * se['R']:.1f} %"
         else:
             out["R"] = "not identified"
-        if self.origin["H"] == Origin.BOUND:
-            out["H"] = f"at the bound {self.H:.2f} (sigma, R conditional on it)"
-        elif self.identified["H"] and se.get("H") is not None:
+        if self.identified["H"] and se.get("H") is not None:
             out["H"] = f"{self.H:.3f} ± {se['H']:.3f}"
         else:
             out["H"] = "not identified"
