@@ -7,11 +7,12 @@ from pathlib import Path
 from typing import Any
 
 from ..extraction.roi import Region
-from .analysis import TargetSpec, analyze_file, analyze_targets
+from .multi import analyze_targets
 from .options import AnalysisOptions
 from .partial import require_sources
 from .result import AnalysisResult
-from .spec import scan_path
+from .single import analyze_file
+from .spec import TargetSpec, scan_path
 
 __all__ = ["analyze"]
 

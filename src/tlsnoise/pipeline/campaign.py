@@ -153,7 +153,7 @@ def _options(doc: Any, path: Path, where: str) -> dict[str, Any]:
 def read_campaign(path: str | Path) -> Campaign:
     """Read and check a campaign file (see the module docstring); every scan must exist."""
     from ..presets import get_preset
-    from .analysis import TargetSpec
+    from .spec import TargetSpec
     from .targets import check_table, parse_targets, read_toml
 
     p = Path(path)
@@ -278,7 +278,8 @@ def _analyze_into(
 ) -> str:
     from ..io.atomic import write_json
     from ..report.outputs import output_folder, write_output_files
-    from .analysis import analyze_file, analyze_targets
+    from .multi import analyze_targets
+    from .single import analyze_file
 
     kw = setting_kwargs(setting)
     specs = list(setting.targets)

@@ -22,8 +22,9 @@ from ..report.outputs import ANALYZE_OUTPUTS, output_folder, write_output_files
 from ..report.residuals import residual_channels_view
 from ..simulation import PanelScenario, simulate_panel, write_simulation
 from ..units import ARCSEC
-from .analysis import TargetSpec, analyze_targets
+from .multi import analyze_targets
 from .options import AnalysisOptions
+from .spec import TargetSpec
 
 DEG = math.pi / 180
 

@@ -85,7 +85,7 @@ def estimate_model(scan: Any, source: str = "", allow_partial: bool = False, **k
     ``deform`` uses for the models of its epochs."""
     from ..model.schema import build_model
     from ..model.stochastic import StochasticModel
-    from .analysis import analyze_scan
+    from .single import analyze_scan
 
     doc = build_model(require_sources(analyze_scan(scan, **kw), allow_partial), source)
     warn_if_priors(doc, source or "the scan's model")

@@ -129,7 +129,7 @@ def parse_targets(items: list[Any], path: Path, prefix: str = "") -> list[Any]:
     """The :class:`~tlsnoise.pipeline.analysis.TargetSpec` of ``[[target]]`` tables read from ``path`` (scan
     paths relative to its folder); ``prefix`` names the tables' place in the file for errors."""
     from ..extraction.roi import Region
-    from .analysis import TargetSpec
+    from .spec import TargetSpec
 
     p = Path(path)
     out = []
@@ -245,8 +245,9 @@ def scene_patches(
     from ..io import read_scan
     from ..noise.sources.choice import choose_patches
     from ..scan import summarize
-    from .analysis import HeldScan, same_content, scan_key
     from .executors import SideJob
+    from .multi import HeldScan, scan_key
+    from .sameness import same_content
 
     for i, a in enumerate(paths):  # the same points twice would enter the source model twice
         for b in paths[:i]:
@@ -326,7 +327,7 @@ def scene_targets(
     pictures of the scans' patches; and the scans read (for ``analyze_targets(scans=...)``)."""
     from ..extraction.roi import Region
     from ..noise.sources.choice import ASSUMED_SHAPE
-    from .analysis import TargetSpec
+    from .spec import TargetSpec
 
     found, choice, records, pictures, scans = scene_patches(
         paths, scan_index, max_patches, origin, options, prior, columns
