@@ -1,4 +1,4 @@
-"""PTX reader and writer (Leica / Z+F ASCII point grids), docs/method.md, step 1.
+"""PTX reader (Leica / Z+F ASCII point grids; the writer in :mod:`tlsnoise.io.ptx_write`), method step 1.
 
 Per scan a 10-line header: number of columns, number of rows, scanner position (3 values), scanner
 axes X, Y, Z (3 lines of 3), and a 4x4 transform (4 lines of 4, translation in the last line).  Then
@@ -27,8 +27,8 @@ from numpy.typing import NDArray
 
 from ..errors import TlsnoiseError
 from ..scan import Scan, ScanMeta
-from .atomic import atomic_write
 from .checks import MAX_COORD
+from .ptx_write import write_ptx
 
 __all__ = ["PtxHeader", "iter_ptx_columns", "read_ptx", "write_ptx"]
 
@@ -569,42 +569,3 @@ def iter_ptx_columns(path: str | Path, chunk: int = 256) -> Iterator[tuple[int, 
         raise TlsnoiseError(f"cannot read: {exc.strerror}", path=path) from None
     with fh:
         yield from _scans(fh, path, chunk)
-
-
-def _format_header(scan: Scan) -> str:
-    m = scan.meta
-    lines = [str(scan.n_cols), str(scan.n_rows)]
-    lines.append(" ".join(f"{v:.10g}" for v in m.scanner_position))
-    lines.extend(" ".join(f"{v:.10g}" for v in row) for row in m.scanner_axes)
-    lines.extend(" ".join(f"{v:.10g}" for v in row) for row in m.transform.T)
-    return "\n".join(lines) + "\n"
-
-
-def write_ptx(
-    path: str | Path, scans: Scan | list[Scan], precision: int = 6, chunk_points: int = 200_000
-) -> None:
-    """Write one or several scans to a PTX file, atomically.
-
-    Invalid cells are written as ``0 0 0 intensity``.  Coordinates and intensity are written with
-    ``precision`` decimals (6 = micrometres); colours when the scan has them.
-    """
-    if isinstance(scans, Scan):
-        scans = [scans]
-    p = int(precision)
-    with atomic_write(path, "w", encoding="ascii", newline="\n") as fh:
-        for scan in scans:
-            fh.write(_format_header(scan))
-            xyz = np.where(scan.valid[..., None], scan.xyz, 0.0).reshape(-1, 3)
-            inten = np.nan_to_num(scan.intensity.reshape(-1), nan=0.0)
-            cols = [xyz, inten[:, None]]
-            fmt = f"%.{p}f %.{p}f %.{p}f %.{p}f"
-            if scan.rgb is not None:
-                cols.append(scan.rgb.reshape(-1, 3).astype(float))
-                fmt += " %d %d %d"
-            table = np.hstack(cols)
-            # -0.000000 and 0.000000 must read back alike; write positive zeros.
-            table = np.where(np.round(table, p) == 0.0, 0.0, table)
-            line = fmt + "\n"
-            for s in range(0, table.shape[0], chunk_points):
-                part = table[s : s + chunk_points]
-                fh.write((line * part.shape[0]) % tuple(part.ravel()))

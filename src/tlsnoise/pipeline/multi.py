@@ -56,10 +56,11 @@ def analyze_targets(
     same region in each): the noise is fitted to their contrasts and a repeatable surface term is
     estimated beside it (:mod:`tlsnoise.noise.surface`).
 
-    Each target is analysed as by :func:`~tlsnoise.pipeline.single.analyze_file` (its residual statistics are kept in
-    ``targets``); the source model is fitted to the misclosures of all targets jointly.  The
-    targets must share the laser measuring frequency (``f_laser`` given, or the same in every
-    file).  The result is the first target's analysis with ``sources`` and ``targets`` of all.
+    Each target is analysed as by :func:`~tlsnoise.pipeline.single.analyze_file` (its residual
+    statistics are kept in ``targets``); the source model is fitted to the misclosures of all
+    targets jointly.  The targets must share the laser measuring frequency (``f_laser`` given, or
+    the same in every file).  The result is the first target's analysis with ``sources`` and
+    ``targets`` of all.
     """
     if not targets:
         raise TlsnoiseError("no target given", field="targets")
