@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 import math
 
-from .options import add_simulation_options, print_json, scenario_from_args
+from .options import print_json
+from .sim_options import add_simulation_options, scenario_from_args
 from .types import int_at_least, positive_float
 
 HELP = "write a simulated scan of a planar panel (PTX + NPZ + truth JSON)"
