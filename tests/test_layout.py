@@ -125,3 +125,18 @@ def test_every_import_resolves():
         f"{here}:{line} {mod}" for here, line, mod, _ in IMPORTS if importlib.util.find_spec(mod) is None
     ]
     assert missing == []
+
+
+# modules still over the limit, with the ceiling they may not grow past (issue: results with a face and
+# a house to live in, the source fit's split is pending)
+OVER_LIMIT = {"tlsnoise/noise/sources/fit.py": 965}
+
+
+def test_no_module_is_over_600_lines():
+    big = {}
+    for p in sorted((SRC / "tlsnoise").rglob("*.py")):
+        n = len(p.read_text().splitlines())
+        rel = p.relative_to(SRC).as_posix()
+        if n > OVER_LIMIT.get(rel, 600):
+            big[rel] = n
+    assert not big, big
