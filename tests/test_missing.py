@@ -246,7 +246,7 @@ def test_a_scan_with_dropouts_keeps_its_lines_and_recovers_the_noise():
     """A simulated facing panel (range noise 0.3 mm, R 0.5, H 0.95) with 2 % of its points lost at
     random: with --gaps keep every line stays one series and the source model of the range agrees
     with the truth (3 SE) and with the same scan before the drop-outs (1 SE); split at every gap, 44
-    of the 249 series are left for the residual statistics."""
+    of the 249 series of 128 samples are left for the residual statistics."""
     import dataclasses
 
     from tlsnoise.pipeline.analysis import analyze_scan
@@ -259,7 +259,7 @@ def test_a_scan_with_dropouts_keeps_its_lines_and_recovers_the_noise():
     drop = np.random.default_rng(4).random(scan.valid.shape) < 0.02
     gapped = dataclasses.replace(scan, valid=scan.valid & ~drop)
     full, keep = analyze_scan(scan), analyze_scan(gapped)
-    split = analyze_scan(gapped, gaps="split", sources=False)
+    split = analyze_scan(gapped, gaps="split", sources=False, min_length=128)
     ks = keep.series.summary()
     assert ks["n_segments"] == full.series.summary()["n_segments"] and ks["n_segments_with_gaps"] > 200
     assert len(split.series.segments) < ks["n_segments"] / 4
