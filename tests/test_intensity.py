@@ -86,3 +86,23 @@ def test_a_checkerboard_written_as_an_ascii_export_gives_its_offset(tmp_path):
     rng = doc["sources"]["sources"]["r"]
     assert rng["identified"]["sigma"]
     assert abs(rng["sigma"] - 3e-4) < 3 * rng["se"]["sigma"], rng
+
+
+def test_a_disc_of_outliers_of_another_intensity_is_not_a_field():
+    """The simulator's outliers (a disc 5-30 mm off the plane, intensity 1.0 against 0.43) form an
+    intensity class of 8 % of the points: not a field of the target (their scale 60x the panel's),
+    so they are cut as outliers and no offset is fitted (as without intensities)."""
+    from tlsnoise.extraction.target import Points
+
+    sim = simulate_panel(PanelScenario(preset="SH", width=0.2, height=0.3, outlier_radius=0.04, seed=7))
+    with_i = extract_plane(sim.scan)
+    assert with_i.systematics is None
+    s = sim.scan
+    col, row = np.nonzero(s.valid)
+    n_out = int(sim.outlier[col, row].sum())
+    mc = with_i.misclosures
+    assert mc.cols.size <= col.size - 0.9 * n_out  # the disc's points are not kept for the noise
+    bare = Points(s.shape, col.astype(np.int32), row.astype(np.int32), s.xyz[col, row])
+    from tlsnoise.extraction.target import fit_points
+
+    np.testing.assert_array_equal(fit_points(bare).misclosures.w, mc.w)

@@ -124,6 +124,10 @@ def intensity_offset(mc: Any) -> dict[str, Any] | None:
     if cls is None:
         return None
     dark, boundary, thr = cls
+    from .target import fields_of_one_target
+
+    if not fields_of_one_target(mc.w, dark):
+        return None  # one of the classes is not a field of the target (outliers): no offset
     use = ~boundary
     if use.sum() < 50 or dark[use].sum() < 20 or (~dark[use]).sum() < 20:
         return None

@@ -180,6 +180,42 @@ def _readmitted(
     return np.abs(u) <= READMIT * scale
 
 
+MAX_CLASS_SCALE_RATIO = 5.0  # two intensity classes are fields of one target only within this
+# ratio of their robust scales and this many (larger) scales apart: else one class is the outliers
+MAX_CLASS_OFFSET = 4.0
+
+
+def _class_centres(w: NDArray[np.float64], dark: NDArray[np.bool_]) -> list[tuple[float, float]]:
+    out = []
+    for c in (dark, ~dark):
+        m = float(np.median(w[c]))
+        out.append((m, 1.4826 * float(np.median(np.abs(w[c] - m)))))
+    return out
+
+
+def fields_of_one_target(w: NDArray[np.float64], dark: NDArray[np.bool_]) -> bool:
+    """Whether two intensity classes of misclosures ``w`` are fields of one target: their robust
+    scales within :data:`MAX_CLASS_SCALE_RATIO` of each other and their centres within
+    :data:`MAX_CLASS_OFFSET` of the larger scale (not, e.g., a disc of outliers of another
+    intensity)."""
+    (m0, s0), (m1, s1) = _class_centres(w, dark)
+    lo, hi = min(s0, s1), max(s0, s1)
+    return lo > 0 and hi / lo <= MAX_CLASS_SCALE_RATIO and abs(m0 - m1) <= MAX_CLASS_OFFSET * hi
+
+
+def class_cut(
+    w: NDArray[np.float64], dark: NDArray[np.bool_], cut: float, keep: NDArray[np.bool_]
+) -> NDArray:
+    """The points kept of two intensity classes, each within ``cut`` robust scales of its own
+    centre, where they are :func:`fields_of_one_target`; ``keep`` (the one-class cut) otherwise."""
+    if not fields_of_one_target(w, dark):
+        return keep
+    out = keep.copy()
+    for c, (m, s_c) in zip((dark, ~dark), _class_centres(w, dark), strict=True):
+        out[c] = np.abs(w[c] - m) <= cut * s_c
+    return out
+
+
 def misclosures(
     points: Points,
     normal: NDArray[np.float64],
@@ -200,10 +236,7 @@ def misclosures(
 
         cls = intensity_classes(points.intensity, points.cols, points.rows)
         if cls is not None:  # dark and bright fields: each cut about its own centre at its own scale
-            for c in (cls[0], ~cls[0]):
-                med = float(np.median(w[c]))
-                sc_c = 1.4826 * float(np.median(np.abs(w[c] - med)))
-                keep[c] = np.abs(w[c] - med) <= cut * sc_c
+            keep = class_cut(w, cls[0], cut, keep)
     l = polar[keep] if polar is not None else np.stack(cartesian_to_polar(points.xyz[keep]), axis=1)
     _, B = condition_rows("polar", l, normal)
     inten = None if points.intensity is None else points.intensity[keep]
