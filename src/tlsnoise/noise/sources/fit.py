@@ -35,6 +35,7 @@ from .across import across_line_test
 from .continuous import MIN_LINES as CONTINUOUS_MIN_LINES
 from .continuous import MeansTerm, TimeChoice
 from .data import SourceData, normalise_intensity, thin
+from .intervals import profile_intervals
 from .modulation import Design
 from .params import (
     GEOMETRY_HINT,
@@ -354,6 +355,8 @@ def fit_sources(
         choice = fit_range_models(lik, prior, kinds, criterion)
         state = judge_at_optimum(lik.model, choice, prior, cross)
         test = _time_verdict(lik, state.opt)
+        o, fr = state.opt, state.free  # the intervals: profile likelihood (intervals.py)
+        profile_intervals(lik.model, o.theta, o.neg2loglik, fr, state.params, state.cov.quantile)
     notes = _notes(state.params, test, lik.use_means, across, choice.chosen, state.opt) + state.notes
     C = state.cov.reported
     optima = _optima(choice.chosen, state.params, C)
