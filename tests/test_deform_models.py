@@ -212,8 +212,11 @@ def test_analyze_four_lines_cautions_and_uses_t(tmp_path):
     assert few["n_clusters"] == 4 and "3.182" in few["quantile"] and "1.333" in few["correction"]
     r = src["sources"]["r"]
     q = student_t.ppf(0.975, 3)
-    assert r["ci95"]["R"] == pytest.approx([r["R"] - q * r["se"]["R"], r["R"] + q * r["se"]["R"]], rel=1e-12)
+    wald = r["ci95_wald"]  # the delta method's (ci95: the profile likelihood's, at the same quantile)
+    assert wald["R"] == pytest.approx([r["R"] - q * r["se"]["R"], r["R"] + q * r["se"]["R"]], rel=1e-12)
     f = math.exp(q * r["se"]["sigma"] / r["sigma"])
-    assert r["ci95"]["sigma"] == pytest.approx([r["sigma"] / f, r["sigma"] * f], rel=1e-12)
+    assert wald["sigma"] == pytest.approx([r["sigma"] / f, r["sigma"] * f], rel=1e-12)
+    lo, hi = r["ci95"]["sigma"]
+    assert "profile likelihood" in r["ci95_method"] and lo < r["sigma"] < hi
     model = json.loads((tmp_path / "a" / "model.json").read_text())
     assert model["estimation"]["small_sample"]["n_clusters"] == 4
