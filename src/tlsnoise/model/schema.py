@@ -484,6 +484,7 @@ def model_sources(fit: Any, prior: Any) -> dict[str, Any]:
         ent["unit"] = "m" if s == "r" else "rad"
         if p is not None and "ci95" in p:
             ent["ci95"] = p["ci95"]
+            ent["ci95_method"] = p.get("ci95_method")  # profile likelihood or delta method
         if not idf["sigma"]:
             from ..noise.sources import GEOMETRY_HINT
 

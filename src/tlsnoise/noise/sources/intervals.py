@@ -209,18 +209,28 @@ def profile_end(
     psi_hat = 0.5 * math.log(u_hat[held]) if name == "sigma" else float(u_hat[held])
     lo_b, hi_b = (-math.inf, math.inf) if name == "sigma" else BOX[name]
     pts = [(psi_hat, 0.0)]  # (psi, signed root), the optimum first
-    warm = u_hat
+    us = [u_hat]  # where each point's profile fit ended
+    slope = _ridge_slope(model, u_hat, free, s, held)
     psi = math.log(start) if name == "sigma" else start
     n = 0
     for n in range(1, MAX_EVALS + 1):
         psi = min(max(psi, lo_b), hi_b)
-        u0 = warm.copy()
-        u0[held] = _held_value(name, psi)
-        prof = profile_fit(model, u0, free, s, held)
+        # the start: the nearest point's optimum, or the ridge extrapolated to psi (from the
+        # information at the optimum the first time, then through the two nearest points)
+        near = sorted(range(len(pts)), key=lambda i: abs(pts[i][0] - psi))
+        u0 = us[near[0]].copy()
+        if len(pts) == 1:
+            u1 = u_hat + slope * (_held_value(name, psi) - u_hat[held])
+        else:
+            (pa, _), (pb, _) = pts[near[0]], pts[near[1]]
+            ua, ub = us[near[0]], us[near[1]]
+            u1 = ua + (ub - ua) * ((psi - pa) / (pb - pa)) if pb != pa else u0.copy()
+        u0[held] = u1[held] = _held_value(name, psi)
+        prof = profile_fit(model, _better_start(model, u0, u1, s, held), free, s, held)
         if not math.isfinite(prof.neg2loglik):
             return (psi if name != "sigma" else math.exp(psi)), n, "the spectrum is not positive there"
+        us.append(prof.u)
         r = math.sqrt(max(scale * (prof.neg2loglik - L_hat), 0.0))
-        warm = prof.u
         pts.append((psi, r))
         if abs(r - q) <= ROOT_TOL:
             break
@@ -236,6 +246,40 @@ def profile_end(
         if side * (psi - psi_hat) <= 0:  # the secant turned back past the optimum: go out further
             psi = psi_hat + 2.0 * (pts[-1][0] - psi_hat)
     return (math.exp(psi) if name == "sigma" else psi), n, None
+
+
+def _ridge_slope(
+    model: Any, u: NDArray[np.float64], free: NDArray[np.bool_], s: str, held: int
+) -> NDArray[np.float64]:
+    """``d u / d u_held`` along the ridge of the quadratic approximation at the optimum ``u``:
+    ``-F_oo^+ F_oh`` over the other free coordinates (the predictor of Venzon & Moolgavkar 1988)."""
+    act = np.flatnonzero(free & (np.arange(free.size) != held))
+    t = from_coords(u, s)
+    model._range_free = tuple(n for n in ("kappa", "b") if free[IDX[n]])
+    E, D = model.evaluate(t)
+    cols = np.append(act, held)
+    J = _jacobian(u, s)[:, cols]
+    F = model.information(E, D @ J)
+    x_info = model.extra(t, E, D)[2]
+    if x_info is not None:
+        F = F + J.T @ x_info @ J
+    slope = np.zeros(u.size)
+    slope[act] = -np.linalg.pinv(F[:-1, :-1], rcond=1e-10) @ F[:-1, -1]
+    slope[held] = 1.0
+    return slope
+
+
+def _better_start(
+    model: Any, u0: NDArray[np.float64], u1: NDArray[np.float64], s: str, held: int
+) -> NDArray[np.float64]:
+    """Of two starts, the one with the smaller ``-2 log L`` (``u0`` where ``u1`` gives none)."""
+    out = []
+    for u in (u0, _project(u1, s, held)):
+        t = from_coords(u, s)
+        E, _ = model.evaluate(t, deriv=False)
+        L = model.neg2loglik(E) + model.extra(t, E)[0] if np.all(E > 0) else math.inf
+        out.append((L, u))
+    return out[1][1] if out[1][0] < out[0][0] else out[0][1]
 
 
 def profile_intervals(
