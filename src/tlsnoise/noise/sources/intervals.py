@@ -315,12 +315,16 @@ def profile_intervals(
                 box = BOX[name]
                 if not box[0] < start < box[1]:  # a Wald end clipped to the box: from the estimate
                     start = est + side * q * se_stat
-                end, n, why = profile_end(model, theta, neg2loglik, free, s, name, start, side, q, scale)
+                try:
+                    end, n, why = profile_end(model, theta, neg2loglik, free, s, name, start, side, q, scale)
+                    if sys_se:
+                        end = est + side * math.hypot(end - est, q * sys_se)
+                except (np.linalg.LinAlgError, FloatingPointError, ValueError) as e:
+                    # no profile there: the Wald end (its SE holds the systematic part), said so
+                    end, n, why = (lo, hi)[side > 0], 0, f"the profile failed ({e}): the Wald end"
                 fits += n
                 if why:
                     notes.append(f"{name}: {why}")
-                if sys_se:
-                    end = est + side * math.hypot(end - est, q * sys_se)
                 ends.append(end)
             if name == "H":
                 ends = [max(ends[0], H_LO), min(ends[1], 1.0)]
