@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
@@ -14,8 +15,15 @@ from tlsnoise.extraction.target import extract_plane
 from tlsnoise.noise.sources import fit as F
 from tlsnoise.noise.sources import fit_sources, plane_source_data
 from tlsnoise.noise.sources.data import normalise_intensity, thin
-from tlsnoise.noise.sources.intervals import METHOD, ROOT_TOL, profile_end, profile_fit, to_coords
-from tlsnoise.noise.sources.params import IDX, NAMES, with_values
+from tlsnoise.noise.sources.intervals import (
+    METHOD,
+    ROOT_TOL,
+    profile_end,
+    profile_fit,
+    profile_intervals,
+    to_coords,
+)
+from tlsnoise.noise.sources.params import IDX, NAMES, SYSTEMATIC_SE, with_values
 from tlsnoise.noise.sources.spectral import fisher_scoring
 from tlsnoise.simulation import PanelScenario, simulate_panel
 
@@ -136,3 +144,30 @@ def test_profile_scoring_with_h_held_is_fisher_scoring_with_h_fixed(skewed):
     dev = ref.neg2loglik - st.opt.neg2loglik
     assert dev > 1.0  # H = 0.95 is well off this seed's optimum: the check is not at the optimum
     assert got.neg2loglik == pytest.approx(ref.neg2loglik, abs=0.01)
+
+
+def test_each_profile_end_is_where_the_scaled_deviance_reaches_the_quantile(skewed):
+    """At both ends of sigma's and R's profile interval (seed 2) the profile's deviance, scaled by
+    min(1, se_model^2 / se_robust^2), is q^2 to the root's tolerance; H's ends hold its systematic
+    SE too, and without it are such ends as well."""
+    sc, data = skewed
+    d = normalise_intensity(thin(data, F.MAX_POINTS))
+    with threadpool_limits(1):
+        lik = F.build_likelihood(d, F.DEFAULT_PRIOR, "auto", sc.resolved_f_laser() / sc.mirror_rev_per_s)
+        ch = F.fit_range_models(lik, F.DEFAULT_PRIOR, F.range_candidates(d, "auto"), "bic")
+        st = F.judge_at_optimum(lik.model, ch, F.DEFAULT_PRIOR, True)
+        params = copy.deepcopy(st.params)
+        q = st.cov.quantile
+        profile_intervals(lik.model, st.opt.theta, st.opt.neg2loglik, st.free, params, q)
+        p = params["r"]
+        for name, held in (("sigma", "a_r"), ("R", "c_r"), ("H", "H_r")):
+            se_stat = math.sqrt(p["se"][name] ** 2 - SYSTEMATIC_SE.get(name, 0.0) ** 2)
+            scale = min(1.0, (p["se_model"][name] / se_stat) ** 2)
+            for side, end in zip((-1, 1), p["ci95"][name], strict=True):
+                if name == "H":  # the systematic part out again
+                    end = p["H"] + side * math.sqrt((end - p["H"]) ** 2 - (q * SYSTEMATIC_SE["H"]) ** 2)
+                u = to_coords(st.opt.theta, "r")
+                u[IDX[held]] = end**2 if name == "sigma" else end
+                prof = profile_fit(lik.model, u, st.free, "r", IDX[held])
+                r = math.sqrt(scale * max(prof.neg2loglik - st.opt.neg2loglik, 0.0))
+                assert r == pytest.approx(q, abs=2 * ROOT_TOL), (name, side)
