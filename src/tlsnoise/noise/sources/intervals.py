@@ -59,7 +59,6 @@ METHOD = (
     "profile likelihood: D(psi) <= q^2 (q the Wald interval's quantile), the deviance scaled by "
     "min(1, se_model^2 / se_robust^2), H's systematic SE added in quadrature"
 )
-WALD = "delta method on the cluster-robust covariance (ci95_wald)"
 ROOT_TOL = 0.02  # |signed root - q| at which an end is accepted
 BOX = {"sigma": (0.0, math.inf), "R": (0.0, 1.0), "H": (H_LO, H_HI)}  # where each can be held
 MAX_EVALS = 5  # profile fits per end at most
@@ -115,9 +114,30 @@ def _project(u: NDArray[np.float64], s: str, held: int) -> NDArray[np.float64]:
 
 
 def profile_fit(model: Any, u0: NDArray[np.float64], free: NDArray[np.bool_], s: str, held: int) -> Profile:
-    """Maximise ``log L`` over the ``free`` coordinates (:func:`to_coords` of source ``s``) but
-    ``held``, from ``u0``: the damped Fisher scoring of
-    :func:`~tlsnoise.noise.sources.spectral.fisher_scoring` with the chain rule ``D J``."""
+    """Maximise ``log L`` with one coordinate held: the damped Fisher scoring of
+    :func:`~tlsnoise.noise.sources.spectral.fisher_scoring` with the chain rule ``D J``.
+
+    Parameters
+    ----------
+    model
+        The likelihood (:class:`~tlsnoise.noise.sources.spectral.SpectralModel`, or anything with its
+        ``evaluate``, ``neg2loglik``, ``score``, ``information`` and ``extra``).
+    u0
+        The start in the coordinates of :func:`to_coords` of source ``s``, the held one at its value.
+    free
+        The fit's free parameters (:data:`~tlsnoise.noise.sources.params.NAMES` order; ``a_s`` and
+        ``c_s`` stand for ``v`` and ``R`` of ``s``).
+    s
+        The profiled source.
+    held
+        The index of the held coordinate (``a_s``: ``v = sigma^2``, ``c_s``: ``R``, ``H_s``: ``H``).
+
+    Returns
+    -------
+    Profile
+        ``-2 log L`` at the constrained maximum, where it is, and the steps it took (at most
+        :data:`FIT_ITER`; stops when a step gains less than :data:`FIT_TOL`).
+    """
     model._range_free = tuple(n for n in ("kappa", "b") if free[IDX[n]])
     ia, ic = IDX[f"a_{s}"], IDX[f"c_{s}"]
     act = np.flatnonzero(free & (np.arange(free.size) != held))
@@ -200,10 +220,35 @@ def profile_end(
     q: float,
     scale: float = 1.0,
 ) -> tuple[float, int, str | None]:
-    """One end (``side`` -1 or +1) of the profile interval of ``name`` of ``s``: where
-    ``sqrt(scale D) = q``, by a secant on the signed root from the Wald end ``start``.  Returns the
-    end, the profile fits it took and, where the profile does not reach ``q`` within the box (R or
-    H at its bound), why (the end is then the bound)."""
+    """One end of the profile interval of ``name`` of ``s``: where ``sqrt(scale D) = q``.
+
+    A secant on the signed root ``sign(psi - psi_hat) sqrt(scale D(psi))`` (``psi`` = ``log sigma``,
+    ``R`` or ``H``) from the Wald end, at most :data:`MAX_EVALS` profile fits, each started from the
+    better of the nearest point's optimum and the ridge extrapolated to ``psi``.
+
+    Parameters
+    ----------
+    model, free, s
+        As in :func:`profile_fit`.
+    theta, L_hat
+        The fit's optimum and its ``-2 log L``.
+    name
+        ``"sigma"``, ``"R"`` or ``"H"``.
+    start
+        The first point tried (the Wald end).
+    side
+        -1 for the lower end, +1 for the upper.
+    q
+        The quantile (1.96, or t's for few lines).
+    scale
+        The deviance's factor (``min(1, se_model^2 / se_robust^2)``).
+
+    Returns
+    -------
+    tuple
+        The end, the profile fits it took, and ``None`` or why the end is not a root (the profile
+        stays below ``q`` up to the bound of the box, which is then the end).
+    """
     held = IDX[{"sigma": f"a_{s}", "R": f"c_{s}", "H": f"H_{s}"}[name]]
     u_hat = to_coords(theta, s)
     psi_hat = 0.5 * math.log(u_hat[held]) if name == "sigma" else float(u_hat[held])
@@ -290,9 +335,27 @@ def profile_intervals(
     params: dict[str, dict[str, Any]],
     q: float = 1.96,
 ) -> int:
-    """Replace ``params[s]["ci95"]`` of every estimated ``sigma``, ``R``, ``H`` by its profile
-    interval (the Wald one kept as ``ci95_wald``, the method as ``ci95_method``; ``ci95_note`` where
-    an end is a bound of the box).  Returns the profile fits it took."""
+    """The profile intervals of every estimated ``sigma``, ``R``, ``H`` in place of the Wald ones.
+
+    Parameters
+    ----------
+    model, free
+        As in :func:`profile_fit`.
+    theta, neg2loglik
+        The fit's optimum and its ``-2 log L``.
+    params
+        The fit's ``params`` (:func:`~tlsnoise.noise.sources.results.derived_parameters`), changed
+        in place: for every source with an estimated ``sigma``, ``ci95`` holds the profile intervals
+        of the parameters it held Wald intervals of, ``ci95_wald`` those, ``ci95_method``
+        :data:`METHOD`, and ``ci95_note`` why an end is a bound of the box (or the Wald end).
+    q
+        The intervals' quantile (:attr:`~tlsnoise.noise.sources.results.Covariance.quantile`).
+
+    Returns
+    -------
+    int
+        The profile fits it took.
+    """
     fits = 0
     for s in SOURCES:
         p = params[s]
