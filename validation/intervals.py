@@ -139,6 +139,20 @@ def summary(rows: list[dict[str, Any]], label: str) -> str:
             f"{kw}/{m} = {kw / m:.2f} [{lw:.2f}, {hw:.2f}] | {kp}/{m} = {kp / m:.2f} [{lp:.2f}, {hp:.2f}] | "
             f"{ww:.4f} | {wp:.4f} |"
         )
+    short = {"within-line spectra and line means": "means", "within-line spectra": "within"}
+    out.append("")
+    for name, tru in TRUTH.items():
+        miss = [
+            f"{r['seed']} ({short.get(r['likelihood'], 'continuous')})"
+            for r in rows
+            if name in r["p"].get("ci95", {})
+            and not r["p"]["ci95"][name][0] <= tru <= r["p"]["ci95"][name][1]
+        ]
+        out.append(f"- profile interval of {name} misses in seeds: {', '.join(miss) or 'none'}")
+    out.append(
+        "  (the likelihood of each: means = within-line spectra and line means, within = without "
+        "the means, continuous = with the exact likelihood of the line sums)"
+    )
     fit_s = np.array([r["fit_s"] for r in rows])
     prof_s = np.array([r["profile_s"] for r in rows])
     out += [
