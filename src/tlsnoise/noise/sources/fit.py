@@ -35,7 +35,7 @@ from .across import across_line_test
 from .continuous import MIN_LINES as CONTINUOUS_MIN_LINES
 from .continuous import MeansTerm, TimeChoice
 from .data import SourceData, normalise_intensity, thin
-from .intervals import profile_intervals
+from .intervals import profile_judgement
 from .modulation import Design
 from .params import (
     GEOMETRY_HINT,
@@ -354,9 +354,8 @@ def fit_sources(
         lik = build_likelihood(data, prior, across, samples_per_line, time_model)
         choice = fit_range_models(lik, prior, kinds, criterion)
         state = judge_at_optimum(lik.model, choice, prior, cross)
+        profile_judgement(lik.model, state)  # the intervals: profile likelihood (intervals.py)
         test = _time_verdict(lik, state.opt)
-        o, fr = state.opt, state.free  # the intervals: profile likelihood (intervals.py)
-        profile_intervals(lik.model, o.theta, o.neg2loglik, fr, state.params, state.cov.quantile)
     notes = _notes(state.params, test, lik.use_means, across, choice.chosen, state.opt) + state.notes
     C = state.cov.reported
     optima = _optima(choice.chosen, state.params, C)

@@ -402,4 +402,34 @@ def profile_intervals(
     return fits
 
 
-__all__ = ["METHOD", "Profile", "from_coords", "profile_end", "profile_fit", "profile_intervals", "to_coords"]
+def profile_judgement(model: Any, st: Any) -> int:
+    """:func:`profile_intervals` at the fit's optimum: the hook of
+    :func:`~tlsnoise.noise.sources.fit.fit_sources`.
+
+    Parameters
+    ----------
+    model
+        The likelihood the fit maximised.
+    st
+        Its :class:`~tlsnoise.noise.sources.fit.Judgement` (``opt``, ``free``, ``cov``, ``params``;
+        ``params`` changed in place).
+
+    Returns
+    -------
+    int
+        The profile fits it took.
+    """
+    o = st.opt
+    return profile_intervals(model, o.theta, o.neg2loglik, st.free, st.params, st.cov.quantile)
+
+
+__all__ = [
+    "METHOD",
+    "Profile",
+    "from_coords",
+    "profile_end",
+    "profile_fit",
+    "profile_intervals",
+    "profile_judgement",
+    "to_coords",
+]
