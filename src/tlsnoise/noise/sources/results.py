@@ -484,8 +484,7 @@ def derived_parameters(
         if small is not None:
             ent["small_sample"] = dict(small)
         lo, hi = log_interval(sigma, se["sigma"], q)
-        ent["ci95"] = {"sigma": [lo, hi]}
-        ent["ci95_method"] = "delta method on the cluster-robust covariance"  # or intervals.METHOD
+        ent["ci95"], ent["ci95_method"] = {"sigma": [lo, hi]}, "delta method, cluster-robust SE"
         if no_flicker:
             ent["flicker"] = "not detected (the flicker variance is at 0)"
             ent["se"]["R"] = None
