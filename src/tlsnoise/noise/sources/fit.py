@@ -36,6 +36,7 @@ from .bound import annotate_bounds
 from .continuous import MIN_LINES as CONTINUOUS_MIN_LINES
 from .continuous import MeansTerm, TimeChoice
 from .data import SourceData, normalise_intensity, thin
+from .intervals import profile_judgement
 from .modulation import Design
 from .params import (
     GEOMETRY_HINT,
@@ -354,6 +355,7 @@ def fit_sources(
         lik = build_likelihood(data, prior, across, samples_per_line, time_model)
         choice = fit_range_models(lik, prior, kinds, criterion)
         state = judge_at_optimum(lik.model, choice, prior, cross)
+        profile_judgement(lik.model, state)  # the intervals: profile likelihood (intervals.py)
         test = _time_verdict(lik, state.opt)
     annotate_bounds(state.params, data.lengths)  # an H at its bound: what the data identify
     notes = _notes(state.params, test, lik.use_means, across, choice.chosen, state.opt) + state.notes
