@@ -9,8 +9,10 @@ What is recognised (``.txt``, ``.asc``, ``.xyz``, ``.pts``, ``.csv``):
   time (``time``, ``t``, ``gps_time``, ``timestamp``), and ``line``, ``row`` indices;
 * no header: 3 columns ``x y z``, 4 ``x y z intensity``, 6 ``x y z red green blue``, 7 ``x y z
   intensity red green blue`` (Leica PTS); other counts need ``columns``;
-* Leica PTS count lines (a line holding one integer before each scan's points): one scan per block;
-* separators: comma, semicolon, tab or blanks;
+* Leica PTS count lines (a line holding one integer before each scan's points): one scan per block,
+  each count checked against its block; PTS's intensities ``-2048 .. 2047`` (integers, negatives among
+  them) shifted by ``+2048`` (the dark/bright classes and the intensity range model need them > 0);
+* separators: comma, semicolon, tab or blanks; a number in double quotes is the number;
 * ``columns``: one name per column, ``_`` for a column to skip (as CloudCompare's ASCII import lets
   the user assign columns), overriding the header.
 
@@ -129,9 +131,10 @@ def _separator(record: str) -> str | None:
 def _fields(record: str, sep: str | None) -> list[str]:
     """The fields of a record: between separators (an empty field stays, and is malformed)."""
     if sep is None:
-        return record.split()
+        return [t.strip('"') for t in record.split()]
     r = record.rstrip()
-    return [t.strip() for t in (r[:-1] if r.endswith(sep) else r).split(sep)]  # one trailing sep ok
+    fields = (r[:-1] if r.endswith(sep) else r).split(sep)  # one trailing separator allowed
+    return [t.strip().strip('"') for t in fields]  # a quoted number ("1.5") is the number
 
 
 def rounding_step(values: NDArray[np.float64]) -> float | None:
@@ -196,18 +199,25 @@ def read_ascii(
     blocks: list[tuple[list[int], list[str]]] = []
     nums: list[int] = []
     recs: list[str] = []
-    for j, s in enumerate(stripped):
+    count: tuple[int, int] | None = None  # the block's PTS count and its line
+    for j, s in enumerate([*stripped, "0"]):  # a last count line closes the last block
         if not s or s[0] in "#/":
             continue
         if s.isdigit():
+            if count is not None and count[0] != len(recs):
+                raise TlsnoiseError(
+                    f"the PTS count line says {count[0]} points, but {len(recs)} records follow"
+                    + (f" (lines {nums[0]} to {nums[-1]})" if recs else "")
+                    + "; expected the count of the records up to the next count line or the end",
+                    path=path,
+                    line=count[1],
+                )
             if recs:
                 blocks.append((nums, recs))
-            nums, recs = [], []
+            nums, recs, count = [], [], (int(s), i + j + 1)
             continue
         nums.append(i + j + 1)
         recs.append(s)
-    if recs:
-        blocks.append((nums, recs))
     if not blocks:
         raise TlsnoiseError("no point records in the file", path=path, line=(header_line or 0) + 1)
     sep = _separator(blocks[0][1][0])
@@ -248,15 +258,34 @@ def read_ascii(
             line=header_line or first_line,
             field="columns",
         )
+    datas = [_parse(records, n_fields, path, numbers, sep) for numbers, records in blocks]
+    shift = _pts_intensity_shift(
+        [d[:, names.index("intensity")] for d in datas] if "intensity" in names else []
+    )
     scans = []
-    for k, (numbers, records) in enumerate(blocks):
-        data = _parse(records, n_fields, path, numbers, sep)
+    for k, data in enumerate(datas):
         cols = {nm: data[:, j] for j, nm in enumerate(names) if nm != "_"}
+        if shift:
+            cols["intensity"] = cols["intensity"] + shift
         scans.append(_scan(cols, path, origin, k, len(blocks)))
+        if shift:
+            scans[-1].meta.notes.append(
+                "intensities are Leica PTS's -2048 .. 2047: shifted by +2048 to 0 .. 4095 (the dark and "
+                "bright fields and the range's intensity model need positive intensities)"
+            )
     return scans
 
 
-_TO_BLANK = str.maketrans({",": " ", ";": " ", "\t": " "})
+def _pts_intensity_shift(values: list[NDArray[np.float64]]) -> float:
+    """2048 where the intensities are Leica PTS's integers -2048 .. 2047 with negatives among them
+    (otherwise the dark fields, all negative, would be left out of the intensity classes), else 0."""
+    v = np.concatenate(values) if values else np.zeros(0)
+    if v.size == 0 or not (v.min() < 0 and v.min() >= -2048 and v.max() <= 2047):
+        return 0.0
+    return 2048.0 if np.array_equal(v, np.rint(v)) else 0.0
+
+
+_TO_BLANK = str.maketrans({",": " ", ";": " ", "\t": " ", '"': " "})  # quoted numbers too
 
 
 def _parse(
@@ -270,7 +299,10 @@ def _parse(
     body = raw.translate(_TO_BLANK)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # a malformed record: counted below and named
-        flat = np.fromstring(body, sep=" ")  # the text mode (not the deprecated binary one)
+        try:
+            flat = np.fromstring(body, sep=" ")  # the text mode (not the deprecated binary one)
+        except ValueError:  # NumPy >= 2.3 raises on a word that is no number: named below
+            flat = np.zeros(0)
     # an empty field between two separators (or before the first) would shift the columns silently
     doubled = sep is not None and re.search(rf"(^[ ]*{sep})|({sep}[ ]*{sep})", raw, re.MULTILINE) is not None
     if flat.size != len(records) * n_fields or doubled:

@@ -19,6 +19,8 @@ are recovered here from that order and the angles alone:
 Each point then takes the row nearest its own angle after its line's phase (so a miscounted step
 moves no other point).  A point on a cell already taken (a doubled point, or noise of more than half
 a step) is not placed; how many, and the steps found, go into the scan's notes (``tlsnoise info``).
+Where more than :data:`MAX_UNPLACED` of the points would not be placed, the points are not in scan
+order (shuffled, sorted by coordinate, or several scans merged): refused, not rebuilt.
 """
 
 from __future__ import annotations
@@ -30,7 +32,9 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..errors import TlsnoiseError
 
-__all__ = ["RebuiltGrid", "rebuild_grid"]
+__all__ = ["MAX_UNPLACED", "RebuiltGrid", "rebuild_grid"]
+
+MAX_UNPLACED = 0.1  # more points than this share on cells already taken: not in scan order (refused)
 
 
 @dataclass(frozen=True)
@@ -85,16 +89,28 @@ def _lam_jumps(lam: NDArray[np.float64], tol: float, k: int = 5) -> NDArray[np.b
 
     u = np.unwrap(lam)
     n = u.size
-    pad = np.concatenate([np.full(k - 1, u[0]), u, np.full(k - 1, u[-1])])
-    med = np.median(sliding_window_view(pad, k), axis=-1)  # med[j] = median of pad[j:j+k]
-    before = med[: n - 1]  # u[i-k+1 .. i]
-    after = med[k : k + n - 1]  # u[i+1 .. i+k]
+    if n > 2 * k:  # reflected about the ends, so that a drift goes on into the padding
+        pad = np.concatenate([2 * u[0] - u[2 * k : 0 : -1], u, 2 * u[-1] - u[-2 : -2 * k - 2 : -1]])
+    else:
+        pad = np.concatenate([np.full(2 * k, u[0]), u, np.full(2 * k, u[-1])])
+    med = np.median(sliding_window_view(pad, k), axis=-1)  # med[a + 2k] = median of u[a .. a+k-1]
+    before2 = med[1:n]  # u[i-2k+1 .. i-k]
+    before = med[k + 1 : k + n]  # u[i-k+1 .. i]
+    after = med[2 * k + 1 : 2 * k + n]  # u[i+1 .. i+k]
+    after2 = med[3 * k + 1 : 3 * k + n]  # u[i+k+1 .. i+2k]
+    # a tilted scanner's lines drift in lam along the line (by up to a good part of a step per k
+    # points): the jump also has to stand out of the drift over k points shown by the windows before
+    # and by those after (each: the other may straddle a line's end)
+    jump = after - before
+    out_of_drift = np.minimum(np.abs(jump - (before - before2)), np.abs(jump - (after2 - after))) > tol
     d = np.abs(np.diff(u))
-    flag = (np.abs(after - before) > tol) | (d > 5 * tol)
-    idx = np.flatnonzero(flag)
-    if idx.size == 0:
+    raw = (np.abs(jump) > tol) | (d > 5 * tol)
+    flag = raw & (out_of_drift | (d > 5 * tol))
+    if not flag.any():
         return flag
     # the windows of one jump overlap: of flags closer than k points, the largest single step wins
+    # (among those within k - 1 of a jump standing out of the drift: its own step may not, by noise)
+    idx = np.flatnonzero(raw & (np.convolve(flag, np.ones(2 * k - 1), mode="same") > 0))
     run = np.concatenate([[0], np.cumsum(np.diff(idx) > k - 1)])
     order = np.lexsort((-d[idx], run))
     first = np.concatenate([[True], np.diff(run[order]) > 0])
@@ -198,6 +214,14 @@ def rebuild_grid(
     keep = np.zeros(n, bool)
     keep[first] = True
     unplaced = int(n - keep.sum())
+    if unplaced > MAX_UNPLACED * n:  # not a scan's order: the cells taken twice would drop the points
+        raise TlsnoiseError(
+            f"{unplaced} of {n} points ({100 * unplaced / n:.0f} %) fall on grid cells already taken "
+            f"({n_lines} lines of {n / n_lines:.1f} points on average): expected the points in scan order "
+            "(line after line, as the scanner measured them; sorted by a time column where there is one), "
+            "or row and column indices (columns row, line)",
+            path=path,
+        )
     row_out = np.where(keep, row, -1)
     line_out = np.where(keep, line, -1)
     empty = n_cols - n_lines

@@ -1,0 +1,117 @@
+"""Red-team round 6: ASCII exports, the rebuilt grid, dark/bright targets and repeats as a user (or
+an awkward file) meets them; each test fails without its fix."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tlsnoise.errors import TlsnoiseError
+from tlsnoise.geometry.polar import cartesian_to_polar
+from tlsnoise.io import read_scans
+from tlsnoise.io.grid import rebuild_grid
+from tlsnoise.simulation import PanelScenario, simulate_panel
+
+
+def _stream(width: float = 0.2, height: float = 0.2, distance: float = 5.0, seed: int = 3, q: float = 1e-4):
+    """A simulated scan's valid points in scan order, rounded to ``q``: (points, line, intensity)."""
+    s = simulate_panel(PanelScenario(width=width, height=height, distance=distance, seed=seed)).scan
+    col, row = np.nonzero(s.valid)
+    return np.round(s.xyz[col, row] / q) * q, col, s.intensity[col, row]
+
+
+def _write(path, header, rows):
+    with open(path, "w", encoding="ascii") as fh:
+        if header is not None:
+            fh.write(header + "\n")
+        fh.writelines(r + "\n" for r in rows)
+
+
+def test_a_word_that_is_no_number_is_named_by_its_line_not_a_numpy_traceback(tmp_path):
+    """NumPy >= 2.3's parser raises ValueError on a word it cannot read: the record is named."""
+    p = tmp_path / "bad.txt"
+    _write(p, "X Y Z", ["5 0.1 0.2", "5 0.1 abc", "5 0.1 0.3"])
+    with pytest.raises(TlsnoiseError, match=r"malformed record: expected 3 numbers, got '5 0\.1 abc'") as ei:
+        read_scans(p)
+    assert ei.value.line == 3
+
+
+def test_quoted_numbers_are_the_numbers(tmp_path):
+    xyz, _, inten = _stream()
+    p = tmp_path / "quoted.csv"
+    rows = [",".join(f'"{v:.4f}"' for v in (*x, i)) for x, i in zip(xyz, inten, strict=True)]
+    _write(p, '"X","Y","Z","Intensity"', rows)
+    (scan,) = read_scans(p)
+    assert scan.n_valid == xyz.shape[0]
+    np.testing.assert_allclose(np.sort(scan.intensity[scan.valid]), np.sort(np.round(inten, 4)))
+    _write(p, '"X","Y","Z"', ['"5","0.1",""', '"5","0.1","0.2"'])  # a quoted empty field: malformed
+    with pytest.raises(TlsnoiseError, match="malformed record") as ei:
+        read_scans(p)
+    assert ei.value.line == 2
+
+
+def test_pts_intensities_of_minus_2048_to_2047_are_shifted_to_positive(tmp_path):
+    """Leica PTS writes intensities -2048 .. 2047: left negative, a dark field (all negative) fell out
+    of the dark/bright classes and the intensity range model (both need log intensity) silently; on a
+    0.5 mm checkerboard sigma_r went 0.30 -> 0.95 mm."""
+    xyz, col, _inten = _stream()
+    code = np.where(col % 20 < 10, -1800, -300)  # two fields, both negative in PTS's scale
+    p = tmp_path / "scan.pts"
+    _write(
+        p,
+        None,
+        [f"{xyz.shape[0]}"]
+        + [f"{x:.4f} {y:.4f} {z:.4f} {c} 1 2 3" for (x, y, z), c in zip(xyz, code, strict=True)],
+    )
+    (scan,) = read_scans(p)
+    got = scan.intensity[scan.valid]
+    assert set(np.unique(got)) == {248.0, 1748.0}
+    assert any("shifted by +2048" in n for n in scan.meta.notes)
+    # intensities that are not PTS's integers are left as they are
+    _write(p, None, [f"{x:.4f} {y:.4f} {z:.4f} -0.5 1 2 3" for x, y, z in xyz])
+    (scan,) = read_scans(p)
+    assert np.all(scan.intensity[scan.valid] == -0.5)
+
+
+def test_a_pts_count_line_that_does_not_fit_its_block_is_refused(tmp_path):
+    """The count lines were not checked: a wrong count passed, and a stray integer line split one
+    scan into two silently."""
+    xyz, _, _ = _stream()
+    rows = [f"{x:.4f} {y:.4f} {z:.4f} 100 1 2 3" for x, y, z in xyz]
+    p = tmp_path / "scan.pts"
+    _write(p, None, [str(len(rows) - 5), *rows])
+    with pytest.raises(TlsnoiseError, match=f"count line says {len(rows) - 5} points, but {len(rows)}") as ei:
+        read_scans(p)
+    assert ei.value.line == 1
+    _write(p, None, [str(len(rows)), *rows[:100], "7", *rows[100:]])  # a stray integer
+    with pytest.raises(TlsnoiseError, match=f"says {len(rows)} points, but 100 records follow") as ei:
+        read_scans(p)
+    _write(p, None, [str(len(rows)), *rows])
+    (scan,) = read_scans(p)
+    assert scan.n_valid == len(rows)
+
+
+def test_points_not_in_scan_order_are_refused_not_rebuilt_into_a_grid_that_drops_most(tmp_path):
+    """A shuffled export made a 'grid' of thousands of lines of a few rows, 78 % of the points left
+    out, said in a note only."""
+    xyz, _, _ = _stream()
+    p = tmp_path / "shuffled.xyz"
+    perm = np.random.default_rng(0).permutation(xyz.shape[0])
+    _write(p, None, [f"{x:.4f} {y:.4f} {z:.4f}" for x, y, z in xyz[perm]])
+    with pytest.raises(
+        TlsnoiseError, match=r"fall on grid cells already taken.*expected the points in scan order"
+    ):
+        read_scans(p)
+
+
+@pytest.mark.parametrize("roll", [5.0, 10.0])
+def test_a_tilted_scanners_lines_are_its_lines(roll):
+    """A scanner rolled by a few degrees: the horizontal angle drifts along each line by a part of a
+    step per point; taken for line jumps, the 0.2 m panel was cut into thousands of pieces."""
+    xyz, col, _ = _stream()
+    a = np.radians(roll)
+    rot = np.array([[1, 0, 0], [0, np.cos(a), np.sin(a)], [0, -np.sin(a), np.cos(a)]])
+    _, phi, lam = cartesian_to_polar(np.round(xyz @ rot.T, 4))
+    g = rebuild_grid(phi, lam)
+    assert g.n_lines == col.max() - col.min() + 1 and g.unplaced == 0
+    assert np.unique(g.line - col).size == 1  # each point on its own line
