@@ -115,3 +115,32 @@ def test_a_tilted_scanners_lines_are_its_lines(roll):
     g = rebuild_grid(phi, lam)
     assert g.n_lines == col.max() - col.min() + 1 and g.unplaced == 0
     assert np.unique(g.line - col).size == 1  # each point on its own line
+
+
+@pytest.mark.parametrize("sky", [0, 40])
+def test_a_panorama_whose_lines_pass_the_zenith_keeps_one_line_per_revolution(sky):
+    """A full-circle profile passes the zenith, where lam turns by 180 deg: each half was taken for a
+    line of its own, the columns alternating front and back and the horizontal step printed as
+    180 deg.  Now one line per revolution, rows in time order (with ``sky`` rows about the zenith
+    that returned no point, too)."""
+    from tlsnoise.geometry.polar import polar_to_cartesian
+
+    st = np.radians(0.5)
+    k = np.arange(-300, 300) + 0.5  # the signed index through the zenith: the far side for k > 0
+    k = k[np.abs(k) > sky / 2]
+    rng = np.random.default_rng(1)
+    lines = [
+        polar_to_cartesian(
+            10 + rng.normal(0, 3e-4, k.size), np.abs(k) * st, np.where(k < 0, j * st, j * st + np.pi)
+        )
+        for j in range(60)
+    ]
+    _, phi, lam = cartesian_to_polar(np.round(np.concatenate(lines), 4))
+    g = rebuild_grid(phi, lam)
+    assert g.n_lines == 60 and g.unplaced == 0
+    assert np.degrees(g.line_step) == pytest.approx(0.5, abs=1e-3)
+    line = np.repeat(np.arange(60), k.size)
+    assert np.unique(g.line - line).size == 1
+    rows = g.row.reshape(60, k.size)
+    assert np.all(np.diff(rows, axis=1) * np.sign(rows[0, -1] - rows[0, 0]) > 0)  # time order kept
+    assert "60 line(s) pass the zenith" in g.notes[0]

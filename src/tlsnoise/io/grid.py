@@ -19,8 +19,9 @@ are recovered here from that order and the angles alone:
 Each point then takes the row nearest its own angle after its line's phase (so a miscounted step
 moves no other point).  A point on a cell already taken (a doubled point, or noise of more than half
 a step) is not placed; how many, and the steps found, go into the scan's notes (``tlsnoise info``).
-Where more than :data:`MAX_UNPLACED` of the points would not be placed, the points are not in scan
-order (shuffled, sorted by coordinate, or several scans merged): refused, not rebuilt.
+Lines of a full-circle profile that pass the zenith stay one line each (their far side unfolded, see
+:func:`_unfold_zenith`).  Where more than :data:`MAX_UNPLACED` of the points would not be placed, the
+points are not in scan order (shuffled, sorted by coordinate, or several scans merged): refused.
 """
 
 from __future__ import annotations
@@ -119,6 +120,24 @@ def _lam_jumps(lam: NDArray[np.float64], tol: float, k: int = 5) -> NDArray[np.b
     return out
 
 
+def _unfold_zenith(
+    phi: NDArray[np.float64], lam: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64], int]:
+    """A full-circle profile passes the zenith: there the horizontal angle turns by 180 deg and the
+    vertical one, from the zenith, goes back up.  Where the points do so (a half-turn of ``lam``
+    between two points above the horizon: the sky about the zenith may have left no points), the
+    far side of every line (after
+    each half-turn of ``lam``, up to the next) is unfolded: ``phi -> -phi``, ``lam -> lam - pi``, so
+    that each revolution stays one line with its rows in time order; returns the count of crossings."""
+    dl = np.mod(np.diff(lam) + np.pi, 2 * np.pi) - np.pi
+    half = np.abs(dl) > 0.5 * np.pi
+    zenith = half & (phi[:-1] + phi[1:] < np.pi)
+    if not zenith.any():
+        return phi, lam, 0
+    far = np.concatenate([[0], np.cumsum(half)]) % 2 == 1
+    return np.where(far, -phi, phi), np.where(far, lam - np.pi, lam), int(zenith.sum())
+
+
 def rebuild_grid(
     phi: ArrayLike,
     lam: ArrayLike,
@@ -153,6 +172,7 @@ def rebuild_grid(
     n = phi.size
     if n < 3:
         raise TlsnoiseError(f"only {n} point(s); expected a scan of lines to rebuild the grid", path=path)
+    phi, lam, n_zenith = _unfold_zenith(phi, lam)
     dphi = np.diff(phi)
     direction = float(np.sign(np.median(dphi))) or 1.0
     fwd = dphi * direction
@@ -232,5 +252,11 @@ def rebuild_grid(
         f"{np.degrees(line_step):.6f} deg"
         + (f", {empty} empty column(s) where lines are missing" if empty else "")
         + f"; {unplaced} point(s) could not be placed"
+        + (
+            f"; {n_zenith} line(s) pass the zenith: each one line, its far side's vertical angle counted "
+            "on past the zenith (the horizontal angle 180 deg on)"
+            if n_zenith
+            else ""
+        )
     ]
     return RebuiltGrid(line_out, row_out, step, line_step, n_cols, n_rows, unplaced, notes)
