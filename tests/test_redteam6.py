@@ -144,3 +144,41 @@ def test_a_panorama_whose_lines_pass_the_zenith_keeps_one_line_per_revolution(sk
     rows = g.row.reshape(60, k.size)
     assert np.all(np.diff(rows, axis=1) * np.sign(rows[0, -1] - rows[0, 0]) > 0)  # time order kept
     assert "60 line(s) pass the zenith" in g.notes[0]
+
+
+def _fake_fit(sigma_r: float):
+    from types import SimpleNamespace
+
+    def src(sig):
+        return SimpleNamespace(
+            sigma=sig,
+            R=0.5,
+            H=0.9,
+            se={"sigma": 0.01, "R": 0.02, "H": 0.01},
+            identified={"sigma": True, "R": True, "H": True},
+            origin={"H": SimpleNamespace(value="fit")},
+        )
+
+    return {"r": src(sigma_r), "phi": src(1e-5), "lam": src(1e-5)}
+
+
+def test_a_repeat_whose_own_fit_fails_is_named_and_the_others_still_tested(capsys):
+    """One of three repeats failing its own fit made the verdict 'no parameter identified in every
+    repeat' (the failure and its reason dropped) and no test ran over the two that fitted."""
+    from tlsnoise.cli.analyze import _print_repeats
+    from tlsnoise.pipeline.repeats import repeat_estimates
+
+    fits = [
+        (_fake_fit(1.0), None),
+        (None, "no run of at least 32 samples along a line"),
+        (_fake_fit(1.01), None),
+    ]
+    doc = repeat_estimates(fits, ["a#0", "b#1", "c#2"])
+    assert doc["tests"]["r"]["sigma"]["dof"] == 1 and doc["tests"]["r"]["sigma"]["agree"]
+    assert "b#1's failed: no run of at least 32 samples" in doc["verdict"]
+    assert doc["repeats"][1]["error"].startswith("no run of at least 32")
+    _print_repeats(doc)  # the failed repeat has no sigma to print
+    out = capsys.readouterr().out
+    assert "sigma per repeat 1000 ± 10, 1010 ± 10 mm" in out.replace("1e+03", "1000")
+    doc = repeat_estimates([(_fake_fit(1.0), None), (None, "too few points")], ["a#0", "b#1"])
+    assert not doc["tests"] and "own fit of b#1 failed (too few points)" in doc["verdict"]

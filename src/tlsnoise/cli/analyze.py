@@ -132,6 +132,7 @@ def _print_repeats(doc: dict | None) -> None:
         each = ", ".join(
             f"{p['sources'][s]['value']['sigma'] * f:.4g} ± {p['sources'][s]['se']['sigma'] * f:.2g}"
             for p in doc["repeats"]
+            if p["sources"] is not None  # a repeat whose own fit failed: named in the verdict
         )
         inflated = "" if t["agree"] else f", SE x {t['birge']:.2g} (Birge ratio)"
         print(

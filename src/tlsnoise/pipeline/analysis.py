@@ -477,7 +477,7 @@ def repeat_source_fit(
         att = attribution(rep, fit.across)
         # each repeat's own fit, as analyze of that scan alone: the referee of the contrasts' answer
         own = [
-            source_fit([p], prior, range_model, [nm], max_gap, samples_per_line, time_model)[0]
+            source_fit([p], prior, range_model, [nm], max_gap, samples_per_line, time_model)
             for p, nm in zip(planes, names, strict=True)
         ]
         referee = repeat_estimates(own, names)

@@ -3,7 +3,7 @@
 Repeated scans of one unmoved target from one position measure the same instrument noise: their
 estimates must agree within their standard errors.  ``analyze --repeat`` fits the source model to
 each repeat alone (as ``analyze`` of that scan would), and for every parameter identified in all
-of them tests that they agree:
+of them tests that they agree (a repeat whose own fit fails is named and left out of the test):
 
 ``chi2 = sum_i (x_i - x_w)^2 / se_i^2`` with ``x_w = sum_i x_i / se_i^2 / sum_i 1 / se_i^2``,
 ``K - 1`` degrees of freedom (``K`` repeats).  The pooled value is ``x_w`` with
@@ -56,12 +56,14 @@ def consistency(values: list[float], ses: list[float], alpha: float = ALPHA) -> 
 
 
 def repeat_estimates(fits: list[Any], names: list[str]) -> dict[str, Any]:
-    """Each repeat's estimates (its own source fit, ``None`` where it failed) and, per source and
-    parameter identified in every repeat, :func:`consistency`; ``verdict`` in one line."""
+    """Each repeat's estimates (its own source fit, or ``(fit, why)`` as ``source_fit`` returns it;
+    ``None`` where it failed) and, per source and parameter identified in every repeat whose own fit
+    ran (two or more), :func:`consistency`; ``verdict`` in one line, naming a repeat whose fit failed."""
     per = []
     for f, nm in zip(fits, names, strict=True):
+        f, why = f if isinstance(f, tuple) else (f, None)
         if f is None:
-            per.append({"name": nm, "sources": None})
+            per.append({"name": nm, "sources": None, "error": why or "its own source fit failed"})
             continue
         per.append(
             {
@@ -81,7 +83,7 @@ def repeat_estimates(fits: list[Any], names: list[str]) -> dict[str, Any]:
     for s in ("r", "phi", "lam"):
         for k in PARAMETERS:
             rows = [p["sources"][s] for p in per if p["sources"] is not None]
-            if len(rows) < 2 or len(rows) < len(per):
+            if len(rows) < 2:
                 continue
             if not all(r["identified"][k] and not r["at_bound"] and r["se"][k] for r in rows):
                 continue
@@ -89,7 +91,14 @@ def repeat_estimates(fits: list[Any], names: list[str]) -> dict[str, Any]:
                 [r["value"][k] for r in rows], [r["se"][k] for r in rows]
             )
     bad = [f"{s} {k}" for s, d in tests.items() for k, t in d.items() if not t["agree"]]
-    if not tests:
+    failed = [p for p in per if p["sources"] is None]
+    if failed and len(per) - len(failed) < 2:
+        verdict = (
+            "repeats: the own fit of "
+            + "; ".join(f"{p['name']} failed ({p['error']})" for p in failed)
+            + ", so their consistency cannot be tested"
+        )
+    elif not tests:
         verdict = "repeats: no parameter identified in every repeat, so their consistency cannot be tested"
     elif bad:
         verdict = (
@@ -98,4 +107,10 @@ def repeat_estimates(fits: list[Any], names: list[str]) -> dict[str, Any]:
         )
     else:
         verdict = f"repeats agree within their standard errors in every tested parameter (p >= {ALPHA:g})"
+    if failed and len(per) - len(failed) >= 2:
+        verdict += (
+            f" (tested over the {len(per) - len(failed)} repeats whose own fit ran; "
+            + "; ".join(f"{p['name']}'s failed: {p['error']}" for p in failed)
+            + ")"
+        )
     return {"repeats": per, "tests": tests, "verdict": verdict}
