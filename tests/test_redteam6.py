@@ -182,3 +182,26 @@ def test_a_repeat_whose_own_fit_fails_is_named_and_the_others_still_tested(capsy
     assert "sigma per repeat 1000 ± 10, 1010 ± 10 mm" in out.replace("1e+03", "1000")
     doc = repeat_estimates([(_fake_fit(1.0), None), (None, "too few points")], ["a#0", "b#1"])
     assert not doc["tests"] and "own fit of b#1 failed (too few points)" in doc["verdict"]
+
+
+@pytest.mark.parametrize(
+    "lines",
+    [
+        ["# Exported by CloudCompare v2.13", "//X Y Z Intensity"],
+        ["// Z+F LaserControl export, 2 scans", "//X Y Z Intensity"],
+        ["# Exported by CloudCompare v2.13", "X Y Z Intensity"],
+        ["//X Y Z Intensity", "# units: metres"],
+    ],
+)
+def test_a_comment_line_before_the_header_is_not_taken_for_it(tmp_path, lines):
+    """'# Exported by ...' above the header was read as the header: 'header column 1 is
+    'Exported', which tlsnoise does not know'."""
+    xyz, _, inten = _stream()
+    p = tmp_path / "scan.txt"
+    _write(
+        p,
+        "\n".join(lines),
+        [f"{x:.4f} {y:.4f} {z:.4f} {i:.4f}" for (x, y, z), i in zip(xyz, inten, strict=True)],
+    )
+    (scan,) = read_scans(p)
+    assert scan.n_valid == xyz.shape[0] and np.isfinite(scan.intensity[scan.valid]).all()

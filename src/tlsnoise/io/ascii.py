@@ -110,6 +110,12 @@ def _check_names(
         )
 
 
+def _known_share(toks: list[str]) -> float:
+    """The share of ``toks`` that are column names tlsnoise knows."""
+    has_xyz = {"x", "y", "z"} <= {t.strip().strip("'\"").lower() for t in toks}
+    return sum(_name(t, has_xyz) is not None for t in toks) / len(toks)
+
+
 def _is_number(s: str) -> bool:
     try:
         float(s)
@@ -180,6 +186,7 @@ def read_ascii(
     lines = text.splitlines()
     header: list[str] | None = None
     header_line = None
+    comments: list[tuple[list[str], int]] = []  # comment lines that may name the columns
     i = 0
     while i < len(lines):  # the leading lines: blank, comments, the header
         s = lines[i].strip()
@@ -187,12 +194,14 @@ def read_ascii(
             toks = _tokens(s)
             if header is not None or all(map(_is_number, toks)):
                 break
-            header, header_line = toks, i + 1
-        elif s.startswith(("//", "#")) and header is None:
+            header, header_line = toks, i + 1  # a plain header line
+        elif s.startswith(("//", "#")):
             toks = _tokens(s.lstrip("/#").strip())
             if toks and not all(map(_is_number, toks)):
-                header, header_line = toks, i + 1
+                comments.append((toks, i + 1))
         i += 1
+    if header is None and comments:  # the comment that names most columns ("// exported by ..." not)
+        header, header_line = max(reversed(comments), key=lambda c: _known_share(c[0]))
     # the records, split into blocks at PTS count lines (one integer alone); blank and comment lines
     # skipped; each record with its line number (1-based) for the errors
     stripped = [ln.strip() for ln in lines[i:]]
