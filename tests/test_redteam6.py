@@ -205,3 +205,21 @@ def test_a_comment_line_before_the_header_is_not_taken_for_it(tmp_path, lines):
     )
     (scan,) = read_scans(p)
     assert scan.n_valid == xyz.shape[0] and np.isfinite(scan.intensity[scan.valid]).all()
+
+
+@pytest.mark.parametrize(
+    ("header", "sep"), [("X;Y;Z;Intensity", ";"), ("X\tY\tZ\tIntensity", "\t"), (None, " ")]
+)
+def test_decimal_commas_as_european_locales_write_them(tmp_path, header, sep):
+    """'4,9997;-0,2496;0,2496;0,4300' (Excel in a German locale, as a Z+F user's CSV) was refused as
+    '4 column names for records of 5 fields'; now read as the numbers."""
+    xyz, _, inten = _stream()
+    p = tmp_path / "scan.csv"
+    rows = [sep.join(f"{v:.4f}".replace(".", ",") for v in (*x, i)) for x, i in zip(xyz, inten, strict=True)]
+    _write(p, header, rows)
+    (scan,) = read_scans(p)
+    assert scan.n_valid == xyz.shape[0]
+    c, r = np.nonzero(scan.valid)
+    order = np.lexsort((r, c))
+    np.testing.assert_allclose(scan.xyz[c[order], r[order]], xyz, atol=1e-9)
+    np.testing.assert_allclose(scan.intensity[c[order], r[order]], np.round(inten, 4), atol=1e-9)

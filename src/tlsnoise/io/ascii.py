@@ -12,7 +12,8 @@ What is recognised (``.txt``, ``.asc``, ``.xyz``, ``.pts``, ``.csv``):
 * Leica PTS count lines (a line holding one integer before each scan's points): one scan per block,
   each count checked against its block; PTS's intensities ``-2048 .. 2047`` (integers, negatives among
   them) shifted by ``+2048`` (the dark/bright classes and the intensity range model need them > 0);
-* separators: comma, semicolon, tab or blanks; a number in double quotes is the number;
+* separators: comma, semicolon, tab or blanks; a number in double quotes is the number; decimal
+  commas beside semicolons, tabs or blanks (``4,9997;-0,2496;0,2496``, as European locales write);
 * ``columns``: one name per column, ``_`` for a column to skip (as CloudCompare's ASCII import lets
   the user assign columns), overriding the header.
 
@@ -134,6 +135,25 @@ def _separator(record: str) -> str | None:
     return next((c for c in (",", ";", "\t") if c in record), None)
 
 
+_DECIMAL_COMMA = re.compile(r"[-+]?\d*,\d+(?:[eE][-+]?\d+)?|[-+]?\d+")
+
+
+def _decimal_comma(record: str, sep: str | None) -> tuple[str | None, bool]:
+    """The separator and whether the numbers have decimal commas (a record without a point): beside
+    semicolons or tabs (a comma between two digits), or between blanks (every blank-separated word a
+    number with at most one comma, three or more of them)."""
+    if "." in record:  # decimal points: the commas separate
+        return sep, False
+    if sep == ",":  # commas beside semicolons or tabs are decimal commas, or no separator at all
+        sep = next((c for c in (";", "\t") if c in record), sep)
+    if sep in (";", "\t"):
+        return sep, re.search(r"\d,\d", record) is not None
+    words = record.split()
+    if sep == "," and len(words) >= 3 and all(_DECIMAL_COMMA.fullmatch(w) for w in words):
+        return None, True
+    return sep, False
+
+
 def _fields(record: str, sep: str | None) -> list[str]:
     """The fields of a record: between separators (an empty field stays, and is malformed)."""
     if sep is None:
@@ -230,6 +250,9 @@ def read_ascii(
     if not blocks:
         raise TlsnoiseError("no point records in the file", path=path, line=(header_line or 0) + 1)
     sep = _separator(blocks[0][1][0])
+    sep, decimal_comma = _decimal_comma(blocks[0][1][0], sep)
+    if decimal_comma:  # "4,9997;-0,2496" (European CSV) or "4,9997 -0,2496": the commas are points
+        blocks = [(nums, [r.replace(",", ".") for r in recs]) for nums, recs in blocks]
     n_fields = len(_fields(blocks[0][1][0], sep))
     first_line = blocks[0][0][0]
     if given is not None:
