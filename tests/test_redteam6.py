@@ -223,3 +223,23 @@ def test_decimal_commas_as_european_locales_write_them(tmp_path, header, sep):
     order = np.lexsort((r, c))
     np.testing.assert_allclose(scan.xyz[c[order], r[order]], xyz, atol=1e-9)
     np.testing.assert_allclose(scan.intensity[c[order], r[order]], np.round(inten, 4), atol=1e-9)
+
+
+@pytest.mark.parametrize("flip", ["alternate", "all"])
+def test_lines_scanned_the_other_way_keep_every_point(flip):
+    """A swinging mirror scans its lines alternately up and down: the refined vertical step came out
+    as the first-difference median (0.5 % off at 0.1 mm rounding), and over 150 rows that put ~1 %
+    of the points on cells already taken (left out, in a note only).  Lines all scanned bottom-up
+    are the same as top-down."""
+    xyz, col, _ = _stream(width=0.25, height=0.25)
+    parts = []
+    for k, c in enumerate(np.unique(col)):
+        sel = np.flatnonzero(col == c)
+        parts.append(sel[::-1] if (flip == "all" or k % 2) else sel)
+    o = np.concatenate(parts)
+    _, phi, lam = cartesian_to_polar(xyz[o])
+    g = rebuild_grid(phi, lam)
+    assert g.unplaced == 0 and g.n_lines == col.max() - col.min() + 1
+    s = simulate_panel(PanelScenario(width=0.25, height=0.25, distance=5.0, seed=3)).scan
+    rows = np.nonzero(s.valid)[1][o]
+    assert np.unique(g.row - rows).size == 1 or np.unique(g.row + rows).size == 1

@@ -13,6 +13,9 @@ are recovered here from that order and the angles alone:
    ``sum(phi_last - phi_first) / sum(row_last - row_first)`` over the lines, and each line is placed
    on the common row axis by the median of ``phi - step row`` (robust to the coordinates' rounding,
    the encoder's noise and outliers).
+   A line scanned the other way (a mirror that swings, lines alternately up and down) counts its
+   steps the other way: its rows then run against time (which leaves the noise's autocovariance
+   as it is).
 3. **Columns** count the horizontal steps between the lines' median ``lam`` (at least one), so a
    line that was not exported leaves an empty column: columns stay one mirror revolution apart.
 
@@ -196,13 +199,15 @@ def rebuild_grid(
     n_lines = starts.size
     seg = np.repeat(np.arange(n_lines), np.diff(np.concatenate([starts, [n]])))
     key = direction * phi
-    inc = np.maximum(1, np.rint(fwd / step0)).astype(np.int64)
+    inc = np.maximum(1, np.rint(np.abs(fwd) / step0)).astype(np.int64)
     inc = np.where(brk, 0, inc)
     cum = np.concatenate([[0], np.cumsum(inc)])
     local = cum - cum[starts][seg]  # steps counted from the first point of each line
     ends = np.concatenate([starts[1:], [n]]) - 1
+    # each line's own direction: a scanner whose mirror swings (lines alternately up and down)
+    sgn = np.where(key[ends] < key[starts], -1.0, 1.0)
     span_rows = local[ends].sum()
-    step = float((key[ends] - key[starts]).sum() / span_rows) if span_rows > 0 else step0
+    step = float((sgn * (key[ends] - key[starts])).sum() / span_rows) if span_rows > 0 else step0
     if not (step > 0 and 0.5 * step0 < step < 2.0 * step0):
         step = step0
     ref = float(key.min())
@@ -210,7 +215,7 @@ def rebuild_grid(
     # step of the lines' circular mean (the encoders' noise moves whole lines by a sizeable part of
     # a step on fine resolutions: wrapped about zero, a line near half a step would flip by a row);
     # then every point takes the row nearest its own angle: one miscounted step moves no other point
-    phase = _median_by_group(key - ref - step * local, seg, n_lines)
+    phase = _median_by_group(key - ref - sgn[seg] * step * local, seg, n_lines)
     mean = _circular_mean(phase, step)
     phase = mean + (phase - mean) - step * np.rint((phase - mean) / step)
     row = np.rint((key - ref - phase[seg]) / step).astype(np.int64)
