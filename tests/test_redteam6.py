@@ -243,3 +243,18 @@ def test_lines_scanned_the_other_way_keep_every_point(flip):
     s = simulate_panel(PanelScenario(width=0.25, height=0.25, distance=5.0, seed=3)).scan
     rows = np.nonzero(s.valid)[1][o]
     assert np.unique(g.row - rows).size == 1 or np.unique(g.row + rows).size == 1
+
+
+def test_utf16_is_read_and_a_binary_file_is_named_as_one(tmp_path):
+    """PowerShell's '>' writes UTF-16 (its NUL bytes made every line garbage); a binary file with a
+    text extension was read as text and refused for a 'PTS count line' of its bytes."""
+    xyz, _, _ = _stream()
+    text = "//X Y Z\r\n" + "".join(f"{x:.4f} {y:.4f} {z:.4f}\r\n" for x, y, z in xyz)
+    p = tmp_path / "ps.txt"
+    p.write_bytes(text.encode("utf-16"))
+    (scan,) = read_scans(p)
+    assert scan.n_valid == xyz.shape[0]
+    q = tmp_path / "renamed.txt"
+    q.write_bytes(b"PK\x03\x04\x00\x00" + b"12\n1 2 3\n" * 10)
+    with pytest.raises(TlsnoiseError, match=r"holds binary data .*expected an ASCII point export"):
+        read_scans(q)

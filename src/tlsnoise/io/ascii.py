@@ -12,6 +12,7 @@ What is recognised (``.txt``, ``.asc``, ``.xyz``, ``.pts``, ``.csv``):
 * Leica PTS count lines (a line holding one integer before each scan's points): one scan per block,
   each count checked against its block; PTS's intensities ``-2048 .. 2047`` (integers, negatives among
   them) shifted by ``+2048`` (the dark/bright classes and the intensity range model need them > 0);
+* UTF-8 (with or without a byte-order mark) or UTF-16 with its byte-order mark; a binary file refused;
 * separators: comma, semicolon, tab or blanks; a number in double quotes is the number; decimal
   commas beside semicolons, tabs or blanks (``4,9997;-0,2496;0,2496``, as European locales write);
 * ``columns``: one name per column, ``_`` for a column to skip (as CloudCompare's ASCII import lets
@@ -200,9 +201,19 @@ def read_ascii(
     path = str(path)
     given = parse_columns(columns) if columns is not None else None
     try:
-        text = Path(path).read_bytes().decode("utf-8-sig", errors="replace")
+        raw = Path(path).read_bytes()
     except OSError as exc:
         raise TlsnoiseError(f"cannot read: {exc.strerror}", path=path) from None
+    utf16 = raw[:2] in (b"\xff\xfe", b"\xfe\xff")  # Windows' "Unicode" (PowerShell's > writes it)
+    nul = -1 if utf16 else raw.find(b"\x00", 0, 1 << 16)
+    if nul >= 0:  # not text (a zip, LAS or E57 renamed): no PTS count line or header to look for
+        raise TlsnoiseError(
+            f"holds binary data (a NUL byte at offset {nul}); expected an ASCII point export (text): "
+            "is it a binary file (LAS, E57, NPZ) with a text file's extension?",
+            path=path,
+        )
+    text = raw.decode("utf-16" if utf16 else "utf-8-sig", errors="replace")
+    del raw
     lines = text.splitlines()
     header: list[str] | None = None
     header_line = None
