@@ -258,3 +258,14 @@ def test_utf16_is_read_and_a_binary_file_is_named_as_one(tmp_path):
     q.write_bytes(b"PK\x03\x04\x00\x00" + b"12\n1 2 3\n" * 10)
     with pytest.raises(TlsnoiseError, match=r"holds binary data .*expected an ASCII point export"):
         read_scans(q)
+
+
+def test_a_single_row_is_refused_not_reduced_to_a_few_points():
+    """One row of a scan (a horizontal profile: every line one point) kept 9 of 311 points, the rest
+    'could not be placed' in a note."""
+    s = simulate_panel(PanelScenario(width=0.2, height=0.2, distance=5.0, seed=3)).scan
+    c, r = np.nonzero(s.valid)
+    sel = r == r.min() + 50
+    _, phi, lam = cartesian_to_polar(np.round(s.xyz[c[sel], r[sel]], 4))
+    with pytest.raises(TlsnoiseError, match="a single row, a horizontal profile, shows no vertical step"):
+        rebuild_grid(phi, lam)

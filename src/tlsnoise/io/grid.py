@@ -244,6 +244,7 @@ def rebuild_grid(
             f"{unplaced} of {n} points ({100 * unplaced / n:.0f} %) fall on grid cells already taken "
             f"({n_lines} lines of {n / n_lines:.1f} points on average): expected the points in scan order "
             "(line after line, as the scanner measured them; sorted by a time column where there is one), "
+            "each line of several points (a single row, a horizontal profile, shows no vertical step), "
             "or row and column indices (columns row, line)",
             path=path,
         )
