@@ -269,3 +269,14 @@ def test_a_single_row_is_refused_not_reduced_to_a_few_points():
     _, phi, lam = cartesian_to_polar(np.round(s.xyz[c[sel], r[sel]], 4))
     with pytest.raises(TlsnoiseError, match="a single row, a horizontal profile, shows no vertical step"):
         rebuild_grid(phi, lam)
+
+
+def test_origin_given_for_polar_columns_is_refused_not_ignored(tmp_path):
+    xyz, _, _ = _stream()
+    r, phi, lam = cartesian_to_polar(xyz)
+    p = tmp_path / "polar.txt"
+    _write(p, "range phi lam", [f"{a:.5f} {b:.8f} {c:.8f}" for a, b, c in zip(r, phi, lam, strict=True)])
+    assert read_scans(p)[0].n_valid == xyz.shape[0]
+    with pytest.raises(TlsnoiseError, match="columns are polar") as ei:
+        read_scans(p, origin=[1.0, 2.0, 3.0])
+    assert ei.value.field == "origin"

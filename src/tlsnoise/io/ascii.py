@@ -386,6 +386,13 @@ def _scan(
             raise TlsnoiseError(
                 f"expected columns x,y,z or r,phi,lam, found {sorted(cols)}", path=path, field="columns"
             )
+        if origin is not None:  # it would be ignored: the angles are the scanner's own
+            raise TlsnoiseError(
+                "--origin is the scanner position in a file's x, y, z; this file's columns are polar "
+                "(r, phi, lam), already measured from the scanner: leave --origin out",
+                path=path,
+                field="origin",
+            )
         xyz = polar_to_cartesian(cols["r"], phi, lam)
         q = None
     xyz = check_coordinates(xyz, path, origin if cartesian else None, what="record")
