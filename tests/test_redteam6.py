@@ -280,3 +280,17 @@ def test_origin_given_for_polar_columns_is_refused_not_ignored(tmp_path):
     with pytest.raises(TlsnoiseError, match="columns are polar") as ei:
         read_scans(p, origin=[1.0, 2.0, 3.0])
     assert ei.value.field == "origin"
+
+
+def test_simulate_ascii_at_a_quarter_millimetre_writes_a_quarter_millimetre(tmp_path):
+    """'simulate --ascii 0.25' wrote 4 decimals: the 0.25 mm multiples rounded again to 0.1 mm, and
+    the reader named (and its noise floor took) a 0.1 mm rounding."""
+    from tlsnoise.io.ascii import write_ascii
+
+    scan = simulate_panel(PanelScenario(width=0.1, height=0.1, distance=5.0, seed=1)).scan
+    p = tmp_path / "q.txt"
+    write_ascii(p, scan, 2.5e-4)
+    (back,) = read_scans(p)
+    v = back.xyz[back.valid] / 2.5e-4
+    np.testing.assert_allclose(v, np.rint(v), atol=1e-6)
+    assert any("coordinates rounded to 0.25 mm" in n for n in back.meta.notes)

@@ -457,7 +457,8 @@ def write_ascii(path: str | Path, scan: Scan, step: float = 1e-4) -> None:
     inten = scan.intensity[col, row]
     inten = np.where(np.isfinite(inten), inten, 0.0)
     grey = np.clip(np.rint(255 * inten / max(float(inten.max(initial=0.0)), 1e-12)), 0, 255).astype(int)
-    decimals = max(0, int(np.ceil(-np.log10(step) - 1e-9)))
+    # the decimals that write a multiple of the step exactly (0.25 mm: 5, not 4, which rounded again)
+    decimals = next(d for d in range(12) if abs(step * 10**d - round(step * 10**d)) < 1e-6 or d == 11)
     table = np.column_stack([xyz, grey, grey, grey, inten])
     with atomic_write(path, "w", encoding="ascii", newline="\n") as fh:
         fh.write("//X Y Z R G B Intensity\n")
