@@ -129,9 +129,9 @@ def _unfold_zenith(
     """A full-circle profile passes the zenith: there the horizontal angle turns by 180 deg and the
     vertical one, from the zenith, goes back up.  Where the points do so (a half-turn of ``lam``
     between two points above the horizon: the sky about the zenith may have left no points), the
-    far side of every line (after
-    each half-turn of ``lam``, up to the next) is unfolded: ``phi -> -phi``, ``lam -> lam - pi``, so
-    that each revolution stays one line with its rows in time order; returns the count of crossings."""
+    far side of every line (after each half-turn of ``lam``, up to the next) is unfolded: ``phi ->
+    -phi``, ``lam -> lam - pi``, so that each revolution stays one line with its rows in time order;
+    returns the count of crossings."""
     dl = np.mod(np.diff(lam) + np.pi, 2 * np.pi) - np.pi
     half = np.abs(dl) > 0.5 * np.pi
     zenith = half & (phi[:-1] + phi[1:] < np.pi)
