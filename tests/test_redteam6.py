@@ -294,3 +294,52 @@ def test_simulate_ascii_at_a_quarter_millimetre_writes_a_quarter_millimetre(tmp_
     v = back.xyz[back.valid] / 2.5e-4
     np.testing.assert_allclose(v, np.rint(v), atol=1e-6)
     assert any("coordinates rounded to 0.25 mm" in n for n in back.meta.notes)
+
+
+@pytest.mark.parametrize(("pitch", "roll"), [(45.0, 8.0), (70.0, 2.0), (20.0, 15.0)])
+def test_a_scanner_tilted_by_tens_of_degrees_has_its_lines_and_rows(pitch, roll):
+    """A scan registered into a frame whose z is not the scanner's axis (a target high up, the
+    scanner tilted): its lines no longer lie at one lam, nor its rows at one phi; 1327 points were
+    left out (45/8 deg), or the lines cut into 955 pieces (70/2 deg).  Now the axis that all the
+    lines' planes hold is found and the angles taken about it."""
+    xyz, col, _ = _stream()
+    a, b = np.radians(pitch), np.radians(roll)
+    ry = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    rx = np.array([[1, 0, 0], [0, np.cos(b), np.sin(b)], [0, -np.sin(b), np.cos(b)]])
+    _, phi, lam = cartesian_to_polar(np.round(xyz @ (ry @ rx).T, 4))
+    g = rebuild_grid(phi, lam)
+    assert g.unplaced == 0 and g.n_lines == col.max() - col.min() + 1
+    assert np.unique(g.line - col).size == 1
+    assert "vertical axis is tilted by" in g.notes[0]
+
+
+def test_a_narrow_target_far_away_is_not_levelled_by_the_noise_of_its_planes():
+    """0.3 m at 19.6 m: its 47 lines' planes fan out by 0.9 deg only, and their axis is known to
+    ~0.8 deg: no tilt is claimed (the README's example prints no levelling)."""
+    xyz, _, _ = _stream(width=0.3, height=0.3, distance=19.6, seed=1)
+    _, phi, lam = cartesian_to_polar(xyz)
+    g = rebuild_grid(phi, lam)
+    assert "tilted" not in g.notes[0] and g.unplaced == 0
+
+
+def test_a_large_file_with_line_and_row_columns_is_read_whole(tmp_path):
+    """The header is looked for in the file's first MiB: a file with line and row columns past it is
+    still read to its end."""
+    n_l, n_r = 200, 300
+    c, r = np.meshgrid(np.arange(n_l), np.arange(n_r), indexing="ij")
+    phi, lam = np.radians(60 + 0.01 * r.ravel()), np.radians(0.01 * c.ravel())
+    from tlsnoise.geometry.polar import polar_to_cartesian
+
+    xyz = polar_to_cartesian(10.0 + 0 * phi, phi, lam)
+    p = tmp_path / "grid.csv"
+    _write(
+        p,
+        "line,row,x,y,z",
+        [
+            f"{a},{b},{x:.6f},{y:.6f},{z:.6f}"
+            for a, b, (x, y, z) in zip(c.ravel(), r.ravel(), xyz, strict=True)
+        ],
+    )
+    assert p.stat().st_size > 1 << 20
+    (scan,) = read_scans(p)
+    assert scan.shape == (n_l, n_r) and scan.n_valid == n_l * n_r

@@ -22,9 +22,11 @@ are recovered here from that order and the angles alone:
 Each point then takes the row nearest its own angle after its line's phase (so a miscounted step
 moves no other point).  A point on a cell already taken (a doubled point, or noise of more than half
 a step) is not placed; how many, and the steps found, go into the scan's notes (``tlsnoise info``).
-Lines of a full-circle profile that pass the zenith stay one line each (their far side unfolded, see
-:func:`_unfold_zenith`).  Where more than :data:`MAX_UNPLACED` of the points would not be placed, the
-points are not in scan order (shuffled, sorted by coordinate, or several scans merged): refused.
+A scanner whose vertical axis is tilted from the file's z has its angles taken about that axis
+(:func:`_level`).  Lines of a full-circle profile that pass the zenith stay one line each (their
+far side unfolded, see :func:`_unfold_zenith`).  Where more than :data:`MAX_UNPLACED` of the points
+would not be placed, the points are not in scan order (shuffled, sorted by coordinate, or several
+scans merged): refused.
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ from ..errors import TlsnoiseError
 __all__ = ["MAX_UNPLACED", "RebuiltGrid", "rebuild_grid"]
 
 MAX_UNPLACED = 0.1  # more points than this share on cells already taken: not in scan order (refused)
+LEVEL_TILT = np.radians(0.5)  # a scanner's axis tilted by more than this (and 5 SE): angles about it
 
 
 @dataclass(frozen=True)
@@ -123,6 +126,60 @@ def _lam_jumps(lam: NDArray[np.float64], tol: float, k: int = 5) -> NDArray[np.b
     return out
 
 
+def _level(
+    phi: NDArray[np.float64], lam: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+    """The angles about the scanner's own vertical axis, where it is tilted by more than
+    :data:`LEVEL_TILT` from the file's z (a scanner not levelled, a registered scan): every scanning
+    line lies in a plane through the scanner that holds that axis, so the axis is the direction
+    normal to all the lines' planes (the smallest eigenvector of the sum of their normals' outer
+    products; lines split where ``phi`` falls back, at least 8 points, planar to 1 % of their extent).
+    Returns ``(phi, lam, tilt)``, unchanged with ``tilt = 0`` where the axis is not tilted by more
+    than 5 of its standard errors, or not determined (fewer than two planar lines, or all of them in
+    nearly one plane)."""
+    n = phi.size
+    dphi = np.diff(phi)
+    fwd = dphi * (float(np.sign(np.median(dphi))) or 1.0)
+    moving = fwd[fwd > 0]
+    if moving.size == 0:
+        return phi, lam, 0.0
+    starts = _segment_starts(fwd < -2.5 * float(np.median(moving)), n)
+    every = np.arange(0, n, n // 200_000 + 1)  # the planes from at most ~200,000 of the points
+    seg = np.repeat(np.arange(starts.size), np.diff(np.concatenate([starts, [n]])))[every]
+    counts = np.bincount(seg, minlength=starts.size)
+    sp = np.sin(phi[every])
+    u = np.stack([sp * np.cos(lam[every]), sp * np.sin(lam[every]), np.cos(phi[every])], axis=-1)
+    S = np.empty((starts.size, 3, 3))
+    for i in range(3):
+        for j in range(i, 3):
+            S[:, i, j] = S[:, j, i] = np.bincount(seg, weights=u[:, i] * u[:, j], minlength=starts.size)
+    S = S[counts >= 8]
+    if S.shape[0] < 2:
+        return phi, lam, 0.0
+    w, v = np.linalg.eigh(S)
+    planar = w[:, 0] < 1e-4 * w[:, 1]  # off-plane rms below 1 % of the line's extent across it
+    normals = v[planar][:, :, 0]
+    if normals.shape[0] < 2:
+        return phi, lam, 0.0
+    wa, va = np.linalg.eigh(normals.T @ normals)
+    if not wa[0] < 1e-2 * wa[1]:  # the lines' planes do not fan out about one axis
+        return phi, lam, 0.0
+    a = va[:, 0] if va[2, 0] >= 0 else -va[:, 0]
+    tilt = float(np.arccos(np.clip(a[2], -1.0, 1.0)))
+    # the axis' standard error across the fan of the planes: their normals' scatter off it over the
+    # fan's spread (a narrow target's lines, their angles' flicker tilting each plane, leave it large)
+    se = float(np.sqrt(max(wa[0], 0.0) / (wa[1] * normals.shape[0])))
+    if tilt < max(LEVEL_TILT, 5 * se):
+        return phi, lam, 0.0
+    k = np.cross(a, [0.0, 0.0, 1.0])
+    k /= np.linalg.norm(k)
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    R = np.eye(3) + np.sin(tilt) * K + (1 - np.cos(tilt)) * (K @ K)  # Rodrigues: a onto z
+    sp = np.sin(phi)
+    u = np.stack([sp * np.cos(lam), sp * np.sin(lam), np.cos(phi)], axis=-1) @ R.T
+    return np.arctan2(np.hypot(u[:, 0], u[:, 1]), u[:, 2]), np.arctan2(u[:, 1], u[:, 0]), tilt
+
+
 def _unfold_zenith(
     phi: NDArray[np.float64], lam: NDArray[np.float64]
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], int]:
@@ -175,6 +232,7 @@ def rebuild_grid(
     n = phi.size
     if n < 3:
         raise TlsnoiseError(f"only {n} point(s); expected a scan of lines to rebuild the grid", path=path)
+    phi, lam, tilt = _level(phi, lam)
     phi, lam, n_zenith = _unfold_zenith(phi, lam)
     dphi = np.diff(phi)
     direction = float(np.sign(np.median(dphi))) or 1.0
@@ -258,6 +316,12 @@ def rebuild_grid(
         f"{np.degrees(line_step):.6f} deg"
         + (f", {empty} empty column(s) where lines are missing" if empty else "")
         + f"; {unplaced} point(s) could not be placed"
+        + (
+            f"; the scanner's vertical axis is tilted by {np.degrees(tilt):.3f} deg from the file's z "
+            "(the axis all the lines' planes hold): the angles taken about it"
+            if tilt
+            else ""
+        )
         + (
             f"; {n_zenith} line(s) pass the zenith: each one line, its far side's vertical angle counted "
             "on past the zenith (the horizontal angle 180 deg on)"

@@ -24,6 +24,8 @@ from .checks import check_coordinates
 
 __all__ = ["read_npz", "read_text", "scan_from_columns", "write_text"]
 
+HEAD_BYTES = 1 << 20  # the head of a text file read to find its header line
+
 
 def scan_from_columns(
     cols: dict[str, NDArray[np.float64]], path: str, fmt: str, origin: ArrayLike | None = None
@@ -128,12 +130,19 @@ def read_text(
     :func:`tlsnoise.io.ascii.read_ascii`, which rebuilds the grid from the point order."""
     path = str(path)
     try:
-        raw = Path(path).read_bytes()
+        with open(path, "rb") as fh:  # the head decides (an ASCII export is not read twice)
+            raw = fh.read(HEAD_BYTES)
+            whole = len(raw) < HEAD_BYTES
+            lines = raw.decode("utf-8-sig", errors="replace").splitlines()[: None if whole else -1]
+            hdr_i = next((i for i, ln in enumerate(lines) if ln.strip() and not ln.startswith("#")), None)
+            if not whole and hdr_i is None:
+                raw += fh.read()
+                whole = True
     except OSError as exc:
         raise TlsnoiseError(f"cannot read: {exc.strerror}", path=path) from None
-    text = raw.decode("utf-8-sig", errors="replace")
-    lines = text.splitlines()
-    hdr_i = next((i for i, ln in enumerate(lines) if ln.strip() and not ln.startswith("#")), None)
+    if whole:
+        lines = raw.decode("utf-8-sig", errors="replace").splitlines()
+        hdr_i = next((i for i, ln in enumerate(lines) if ln.strip() and not ln.startswith("#")), None)
     if hdr_i is None:
         raise TlsnoiseError("empty file; expected a header line naming the columns", path=path, line=1)
     first = lines[hdr_i].strip().strip("\ufeff")
@@ -144,6 +153,12 @@ def read_text(
         from .ascii import read_ascii
 
         return read_ascii(path, origin, columns)
+    if not whole:  # a file with line and row columns: all of it
+        try:
+            raw = Path(path).read_bytes()
+        except OSError as exc:
+            raise TlsnoiseError(f"cannot read: {exc.strerror}", path=path) from None
+        lines = raw.decode("utf-8-sig", errors="replace").splitlines()
     header = lines[hdr_i]
     delim = "," if "," in header else None
     names = _header_names(header, delim, path, hdr_i + 1)
