@@ -343,3 +343,18 @@ def test_a_large_file_with_line_and_row_columns_is_read_whole(tmp_path):
     assert p.stat().st_size > 1 << 20
     (scan,) = read_scans(p)
     assert scan.shape == (n_l, n_r) and scan.n_valid == n_l * n_r
+
+
+@pytest.mark.parametrize("keep", [0.5, 0.3, 0.1])
+def test_a_random_subsample_in_scan_order_keeps_its_grid(keep):
+    """A random subsample kept in scan order (points missing at random): the moves' median lay
+    between one and two steps or at a multiple of the step, so rows were counted wrong: 763 points
+    left out at 50 %, 21 % at 20 % (refused)."""
+    s = simulate_panel(PanelScenario(width=0.3, height=0.3, distance=5.0, seed=3)).scan
+    col, row = np.nonzero(s.valid)
+    k = np.random.default_rng(0).random(col.size) < keep
+    col, row = col[k], row[k]
+    _, phi, lam = cartesian_to_polar(np.round(s.xyz[col, row], 4))
+    g = rebuild_grid(phi, lam)
+    assert g.unplaced == 0
+    assert np.unique(g.line - col).size == 1 and np.unique(g.row - row).size == 1

@@ -25,8 +25,8 @@ a step) is not placed; how many, and the steps found, go into the scan's notes (
 A scanner whose vertical axis is tilted from the file's z has its angles taken about that axis
 (:func:`_level`).  Lines of a full-circle profile that pass the zenith stay one line each (their
 far side unfolded, see :func:`_unfold_zenith`).  Where more than :data:`MAX_UNPLACED` of the points
-would not be placed, the points are not in scan order (shuffled, sorted by coordinate, or several
-scans merged): refused.
+would not be placed, or the lines hold fewer than :data:`MIN_PER_LINE` points on average, the
+points are not in scan order (shuffled, sorted by coordinate, or several scans merged): refused.
 """
 
 from __future__ import annotations
@@ -38,9 +38,10 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..errors import TlsnoiseError
 
-__all__ = ["MAX_UNPLACED", "RebuiltGrid", "rebuild_grid"]
+__all__ = ["MAX_UNPLACED", "MIN_PER_LINE", "RebuiltGrid", "rebuild_grid"]
 
 MAX_UNPLACED = 0.1  # more points than this share on cells already taken: not in scan order (refused)
+MIN_PER_LINE = 4  # fewer points than this per line on average: not in scan order (refused)
 LEVEL_TILT = np.radians(0.5)  # a scanner's axis tilted by more than this (and 5 SE): angles about it
 
 
@@ -180,6 +181,19 @@ def _level(
     return np.arctan2(np.hypot(u[:, 0], u[:, 1]), u[:, 2]), np.arctan2(u[:, 1], u[:, 0]), tilt
 
 
+def _base_step(moving: NDArray[np.float64], share: float = 0.03, most: int = 8) -> float:
+    """The vertical step from the forward moves between consecutive points: their median, unless
+    that is a multiple of the step (most points missing, as in a random subsample: one move in two
+    or more spans several steps); then the smallest step ``median / m`` (``m <= most``) about which
+    at least ``share`` of the moves cluster (within a quarter of it), refined as their median."""
+    s = float(np.median(moving))
+    for m in range(most, 1, -1):
+        near = np.abs(moving - s / m) < 0.25 * s / m
+        if near.mean() >= share:
+            return float(np.median(moving[near]))
+    return s
+
+
 def _unfold_zenith(
     phi: NDArray[np.float64], lam: NDArray[np.float64]
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], int]:
@@ -244,7 +258,7 @@ def rebuild_grid(
             "scan order (line after line, as the scanner measured them)",
             path=path,
         )
-    step0 = float(np.median(moving))
+    step0 = _base_step(moving)
     tol = 0.5 * step0 if lam_tol is None else float(lam_tol)
     brk = fwd < -2.5 * step0
     brk |= _lam_jumps(lam, tol)
@@ -257,17 +271,24 @@ def rebuild_grid(
     n_lines = starts.size
     seg = np.repeat(np.arange(n_lines), np.diff(np.concatenate([starts, [n]])))
     key = direction * phi
-    inc = np.maximum(1, np.rint(np.abs(fwd) / step0)).astype(np.int64)
-    inc = np.where(brk, 0, inc)
-    cum = np.concatenate([[0], np.cumsum(inc)])
-    local = cum - cum[starts][seg]  # steps counted from the first point of each line
     ends = np.concatenate([starts[1:], [n]]) - 1
     # each line's own direction: a scanner whose mirror swings (lines alternately up and down)
     sgn = np.where(key[ends] < key[starts], -1.0, 1.0)
-    span_rows = local[ends].sum()
-    step = float((sgn * (key[ends] - key[starts])).sum() / span_rows) if span_rows > 0 else step0
-    if not (step > 0 and 0.5 * step0 < step < 2.0 * step0):
-        step = step0
+    step = step0
+    for _ in range(4):  # steps counted with the step, the step refined from them: a first step some
+        # % off (points missing at random: the moves' median between one and two steps) would count
+        # long gaps wrong
+        inc = np.maximum(1, np.rint(np.abs(fwd) / step)).astype(np.int64)
+        inc = np.where(brk, 0, inc)
+        cum = np.concatenate([[0], np.cumsum(inc)])
+        local = cum - cum[starts][seg]  # steps counted from the first point of each line
+        span_rows = local[ends].sum()
+        new = float((sgn * (key[ends] - key[starts])).sum() / span_rows) if span_rows > 0 else step0
+        if not (new > 0 and 0.5 * step0 < new < 2.0 * step0):
+            new = step0
+        if new == step:
+            break
+        step = new
     ref = float(key.min())
     # each line's phase on the common row axis, robustly from its counted rows, taken within half a
     # step of the lines' circular mean (the encoders' noise moves whole lines by a sizeable part of
@@ -297,10 +318,11 @@ def rebuild_grid(
     keep = np.zeros(n, bool)
     keep[first] = True
     unplaced = int(n - keep.sum())
-    if unplaced > MAX_UNPLACED * n:  # not a scan's order: the cells taken twice would drop the points
+    # not a scan's order: the cells taken twice would drop the points, or the lines are mere pieces
+    if unplaced > MAX_UNPLACED * n or (n_lines > 1 and n < MIN_PER_LINE * n_lines):
         raise TlsnoiseError(
-            f"{unplaced} of {n} points ({100 * unplaced / n:.0f} %) fall on grid cells already taken "
-            f"({n_lines} lines of {n / n_lines:.1f} points on average): expected the points in scan order "
+            f"{unplaced} of {n} points ({100 * unplaced / n:.0f} %) fall on grid cells already taken, "
+            f"on {n_lines} lines of {n / n_lines:.1f} points on average: expected the points in scan order "
             "(line after line, as the scanner measured them; sorted by a time column where there is one), "
             "each line of several points (a single row, a horizontal profile, shows no vertical step), "
             "or row and column indices (columns row, line)",
