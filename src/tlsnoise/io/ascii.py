@@ -9,8 +9,12 @@ What is recognised (``.txt``, ``.asc``, ``.xyz``, ``.pts``, ``.csv``):
   time (``time``, ``t``, ``gps_time``, ``timestamp``), and ``line``, ``row`` indices;
 * no header: 3 columns ``x y z``, 4 ``x y z intensity``, 6 ``x y z red green blue``, 7 ``x y z
   intensity red green blue`` (Leica PTS); other counts need ``columns``;
-* Leica PTS count lines (a line holding one integer before each scan's points): one scan per block;
-* separators: comma, semicolon, tab or blanks;
+* Leica PTS count lines (a line holding one integer before each scan's points): one scan per block,
+  each count checked against its block; PTS's intensities ``-2048 .. 2047`` (integers, negatives among
+  them) shifted by ``+2048`` (the dark/bright classes and the intensity range model need them > 0);
+* UTF-8 (with or without a byte-order mark) or UTF-16 with its byte-order mark; a binary file refused;
+* separators: comma, semicolon, tab or blanks; a number in double quotes is the number; decimal
+  commas beside semicolons, tabs or blanks (``4,9997;-0,2496;0,2496``, as European locales write);
 * ``columns``: one name per column, ``_`` for a column to skip (as CloudCompare's ASCII import lets
   the user assign columns), overriding the header.
 
@@ -108,6 +112,12 @@ def _check_names(
         )
 
 
+def _known_share(toks: list[str]) -> float:
+    """The share of ``toks`` that are column names tlsnoise knows."""
+    has_xyz = {"x", "y", "z"} <= {t.strip().strip("'\"").lower() for t in toks}
+    return sum(_name(t, has_xyz) is not None for t in toks) / len(toks)
+
+
 def _is_number(s: str) -> bool:
     try:
         float(s)
@@ -126,12 +136,32 @@ def _separator(record: str) -> str | None:
     return next((c for c in (",", ";", "\t") if c in record), None)
 
 
+_DECIMAL_COMMA = re.compile(r"[-+]?\d*,\d+(?:[eE][-+]?\d+)?|[-+]?\d+")
+
+
+def _decimal_comma(record: str, sep: str | None) -> tuple[str | None, bool]:
+    """The separator and whether the numbers have decimal commas (a record without a point): beside
+    semicolons or tabs (a comma between two digits), or between blanks (every blank-separated word a
+    number with at most one comma, three or more of them)."""
+    if "." in record:  # decimal points: the commas separate
+        return sep, False
+    if sep == ",":  # commas beside semicolons or tabs are decimal commas, or no separator at all
+        sep = next((c for c in (";", "\t") if c in record), sep)
+    if sep in (";", "\t"):
+        return sep, re.search(r"\d,\d", record) is not None
+    words = record.split()
+    if sep == "," and len(words) >= 3 and all(_DECIMAL_COMMA.fullmatch(w) for w in words):
+        return None, True
+    return sep, False
+
+
 def _fields(record: str, sep: str | None) -> list[str]:
     """The fields of a record: between separators (an empty field stays, and is malformed)."""
     if sep is None:
-        return record.split()
+        return [t.strip('"') for t in record.split()]
     r = record.rstrip()
-    return [t.strip() for t in (r[:-1] if r.endswith(sep) else r).split(sep)]  # one trailing sep ok
+    fields = (r[:-1] if r.endswith(sep) else r).split(sep)  # one trailing separator allowed
+    return [t.strip().strip('"') for t in fields]  # a quoted number ("1.5") is the number
 
 
 def rounding_step(values: NDArray[np.float64]) -> float | None:
@@ -171,12 +201,23 @@ def read_ascii(
     path = str(path)
     given = parse_columns(columns) if columns is not None else None
     try:
-        text = Path(path).read_bytes().decode("utf-8-sig", errors="replace")
+        raw = Path(path).read_bytes()
     except OSError as exc:
         raise TlsnoiseError(f"cannot read: {exc.strerror}", path=path) from None
+    utf16 = raw[:2] in (b"\xff\xfe", b"\xfe\xff")  # Windows' "Unicode" (PowerShell's > writes it)
+    nul = -1 if utf16 else raw.find(b"\x00", 0, 1 << 16)
+    if nul >= 0:  # not text (a zip, LAS or E57 renamed): no PTS count line or header to look for
+        raise TlsnoiseError(
+            f"holds binary data (a NUL byte at offset {nul}); expected an ASCII point export (text): "
+            "is it a binary file (LAS, E57, NPZ) with a text file's extension?",
+            path=path,
+        )
+    text = raw.decode("utf-16" if utf16 else "utf-8-sig", errors="replace")
+    del raw
     lines = text.splitlines()
     header: list[str] | None = None
     header_line = None
+    comments: list[tuple[list[str], int]] = []  # comment lines that may name the columns
     i = 0
     while i < len(lines):  # the leading lines: blank, comments, the header
         s = lines[i].strip()
@@ -184,33 +225,45 @@ def read_ascii(
             toks = _tokens(s)
             if header is not None or all(map(_is_number, toks)):
                 break
-            header, header_line = toks, i + 1
-        elif s.startswith(("//", "#")) and header is None:
+            header, header_line = toks, i + 1  # a plain header line
+        elif s.startswith(("//", "#")):
             toks = _tokens(s.lstrip("/#").strip())
             if toks and not all(map(_is_number, toks)):
-                header, header_line = toks, i + 1
+                comments.append((toks, i + 1))
         i += 1
+    if header is None and comments:  # the comment that names most columns ("// exported by ..." not)
+        header, header_line = max(reversed(comments), key=lambda c: _known_share(c[0]))
     # the records, split into blocks at PTS count lines (one integer alone); blank and comment lines
     # skipped; each record with its line number (1-based) for the errors
     stripped = [ln.strip() for ln in lines[i:]]
     blocks: list[tuple[list[int], list[str]]] = []
     nums: list[int] = []
     recs: list[str] = []
-    for j, s in enumerate(stripped):
+    count: tuple[int, int] | None = None  # the block's PTS count and its line
+    for j, s in enumerate([*stripped, "0"]):  # a last count line closes the last block
         if not s or s[0] in "#/":
             continue
         if s.isdigit():
+            if count is not None and count[0] != len(recs):
+                raise TlsnoiseError(
+                    f"the PTS count line says {count[0]} points, but {len(recs)} records follow"
+                    + (f" (lines {nums[0]} to {nums[-1]})" if recs else "")
+                    + "; expected the count of the records up to the next count line or the end",
+                    path=path,
+                    line=count[1],
+                )
             if recs:
                 blocks.append((nums, recs))
-            nums, recs = [], []
+            nums, recs, count = [], [], (int(s), i + j + 1)
             continue
         nums.append(i + j + 1)
         recs.append(s)
-    if recs:
-        blocks.append((nums, recs))
     if not blocks:
         raise TlsnoiseError("no point records in the file", path=path, line=(header_line or 0) + 1)
     sep = _separator(blocks[0][1][0])
+    sep, decimal_comma = _decimal_comma(blocks[0][1][0], sep)
+    if decimal_comma:  # "4,9997;-0,2496" (European CSV) or "4,9997 -0,2496": the commas are points
+        blocks = [(nums, [r.replace(",", ".") for r in recs]) for nums, recs in blocks]
     n_fields = len(_fields(blocks[0][1][0], sep))
     first_line = blocks[0][0][0]
     if given is not None:
@@ -248,15 +301,34 @@ def read_ascii(
             line=header_line or first_line,
             field="columns",
         )
+    datas = [_parse(records, n_fields, path, numbers, sep) for numbers, records in blocks]
+    shift = _pts_intensity_shift(
+        [d[:, names.index("intensity")] for d in datas] if "intensity" in names else []
+    )
     scans = []
-    for k, (numbers, records) in enumerate(blocks):
-        data = _parse(records, n_fields, path, numbers, sep)
+    for k, data in enumerate(datas):
         cols = {nm: data[:, j] for j, nm in enumerate(names) if nm != "_"}
+        if shift:
+            cols["intensity"] = cols["intensity"] + shift
         scans.append(_scan(cols, path, origin, k, len(blocks)))
+        if shift:
+            scans[-1].meta.notes.append(
+                "intensities are Leica PTS's -2048 .. 2047: shifted by +2048 to 0 .. 4095 (the dark and "
+                "bright fields and the range's intensity model need positive intensities)"
+            )
     return scans
 
 
-_TO_BLANK = str.maketrans({",": " ", ";": " ", "\t": " "})
+def _pts_intensity_shift(values: list[NDArray[np.float64]]) -> float:
+    """2048 where the intensities are Leica PTS's integers -2048 .. 2047 with negatives among them
+    (otherwise the dark fields, all negative, would be left out of the intensity classes), else 0."""
+    v = np.concatenate(values) if values else np.zeros(0)
+    if v.size == 0 or not (v.min() < 0 and v.min() >= -2048 and v.max() <= 2047):
+        return 0.0
+    return 2048.0 if np.array_equal(v, np.rint(v)) else 0.0
+
+
+_TO_BLANK = str.maketrans({",": " ", ";": " ", "\t": " ", '"': " "})  # quoted numbers too
 
 
 def _parse(
@@ -270,7 +342,10 @@ def _parse(
     body = raw.translate(_TO_BLANK)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # a malformed record: counted below and named
-        flat = np.fromstring(body, sep=" ")  # the text mode (not the deprecated binary one)
+        try:
+            flat = np.fromstring(body, sep=" ")  # the text mode (not the deprecated binary one)
+        except ValueError:  # NumPy >= 2.3 raises on a word that is no number: named below
+            flat = np.zeros(0)
     # an empty field between two separators (or before the first) would shift the columns silently
     doubled = sep is not None and re.search(rf"(^[ ]*{sep})|({sep}[ ]*{sep})", raw, re.MULTILINE) is not None
     if flat.size != len(records) * n_fields or doubled:
@@ -310,6 +385,13 @@ def _scan(
         if "r" not in cols or phi is None or lam is None:
             raise TlsnoiseError(
                 f"expected columns x,y,z or r,phi,lam, found {sorted(cols)}", path=path, field="columns"
+            )
+        if origin is not None:  # it would be ignored: the angles are the scanner's own
+            raise TlsnoiseError(
+                "--origin is the scanner position in a file's x, y, z; this file's columns are polar "
+                "(r, phi, lam), already measured from the scanner: leave --origin out",
+                path=path,
+                field="origin",
             )
         xyz = polar_to_cartesian(cols["r"], phi, lam)
         q = None
@@ -375,7 +457,8 @@ def write_ascii(path: str | Path, scan: Scan, step: float = 1e-4) -> None:
     inten = scan.intensity[col, row]
     inten = np.where(np.isfinite(inten), inten, 0.0)
     grey = np.clip(np.rint(255 * inten / max(float(inten.max(initial=0.0)), 1e-12)), 0, 255).astype(int)
-    decimals = max(0, int(np.ceil(-np.log10(step) - 1e-9)))
+    # the decimals that write a multiple of the step exactly (0.25 mm: 5, not 4, which rounded again)
+    decimals = next(d for d in range(12) if abs(step * 10**d - round(step * 10**d)) < 1e-6 or d == 11)
     table = np.column_stack([xyz, grey, grey, grey, inten])
     with atomic_write(path, "w", encoding="ascii", newline="\n") as fh:
         fh.write("//X Y Z R G B Intensity\n")
