@@ -118,7 +118,11 @@ def _lam_jumps(lam: NDArray[np.float64], tol: float, k: int = 5) -> NDArray[np.b
         return flag
     # the windows of one jump overlap: of flags closer than k points, the largest single step wins
     # (among those within k - 1 of a jump standing out of the drift: its own step may not, by noise)
-    idx = np.flatnonzero(raw & (np.convolve(flag, np.ones(2 * k - 1), mode="same") > 0))
+    m = flag.size  # flag dilated by k - 1 on each side (a convolution would outgrow short inputs)
+    c = np.concatenate([[0], np.cumsum(flag)])
+    at = np.arange(m)
+    near = (c[np.minimum(at + k, m)] - c[np.maximum(at - (k - 1), 0)]) > 0
+    idx = np.flatnonzero(raw & near)
     run = np.concatenate([[0], np.cumsum(np.diff(idx) > k - 1)])
     order = np.lexsort((-d[idx], run))
     first = np.concatenate([[True], np.diff(run[order]) > 0])
