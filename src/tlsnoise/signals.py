@@ -44,8 +44,28 @@ def _block_for_fork() -> None:
 
 
 def _unblock_after_fork() -> None:
-    if _masks:
-        signal.pthread_sigmask(signal.SIG_SETMASK, _masks.pop())
+    """Restore the mask after a fork.  A signal that arrived during the fork is taken off the
+    pending set first and sent again from a helper thread once this hook has returned: unblocked
+    here, its handler's ``KeyboardInterrupt`` would be raised inside the hook, where Python prints
+    "Exception ignored ... Traceback" and drops it."""
+    if not _masks:
+        return
+    mask = _masks.pop()
+    pending = [s for s in _SIGNALS if s in signal.sigpending() and s not in mask]
+    for s in pending:
+        with contextlib.suppress(OSError):
+            signal.sigtimedwait([s], 0)
+    signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+    if pending:
+        threading.Thread(target=_send_again, args=(pending,), daemon=True).start()
+
+
+def _send_again(signals: list[int]) -> None:
+    import time
+
+    time.sleep(0.005)  # the fork hook has returned by then
+    for s in signals:
+        os.kill(os.getpid(), s)
 
 
 def ignore_sigint() -> None:
