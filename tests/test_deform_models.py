@@ -143,9 +143,16 @@ def test_agreeing_models_give_the_test_as_before(pair):
     assert out["normal_offset"] == normal_offset(
         f[0], f[0].cov_apriori, f[1], f[1].cov_apriori, c.mean(axis=0)
     )
-    # byte-identical to the shared model's result (one model, no comparison)
+    # the shared model's result (one model, no comparison): the same keys and numbers (to 1e-9: the
+    # two paths may round the last bits differently on another NumPy's BLAS)
     shared = compare_epochs(*pair, INDEPENDENT, model_uncertainty=False).to_dict()
-    assert json.dumps(shared["full"]) == json.dumps(out["full"])
+    assert set(shared["full"]) == set(out["full"])
+    for k, v in shared["full"].items():
+        assert (
+            v == pytest.approx(out["full"][k], rel=1e-9, abs=1e-300)
+            if isinstance(v, float)
+            else v == out["full"][k]
+        ), k
 
 
 class _Stub:
