@@ -197,3 +197,30 @@ def test_workers_die_with_a_killed_campaign(files):
     _, err = proc.communicate()
     assert not left, left
     assert b"Traceback" not in err
+
+
+def test_an_exception_after_a_signal_is_the_interruption(monkeypatch, capsys):
+    """A SIGTERM that breaks an extension module's initialisation surfaces as ``ImportError:
+    initialization failed``, and one that cuts a write short as an ``OSError``: after a signal, the
+    run ends as interrupted (130), not as a bug (3) or bad input (2); without a signal the same
+    exceptions keep their codes; a later in-process run does not inherit the earlier signal."""
+    from tlsnoise import signals
+    from tlsnoise.cli import commands
+    from tlsnoise.cli.main import EXIT_INTERNAL, main
+
+    def broken(exc):
+        def run(args):
+            if exc is not None:
+                signals._started.set()  # what the handler does when the signal arrives
+            raise exc or ImportError("initialization failed")
+
+        return run
+
+    info = commands.COMMANDS["info"]
+    for exc, code in ((ImportError("initialization failed"), 130), (OSError(5, "Input/output error"), 130)):
+        monkeypatch.setitem(commands.COMMANDS, "info", (info[0], broken(exc)))
+        assert main(["info", "x.ptx"]) == code
+        assert "tlsnoise: interrupted" in capsys.readouterr().err
+    monkeypatch.setitem(commands.COMMANDS, "info", (info[0], broken(None)))
+    assert main(["info", "x.ptx"]) == EXIT_INTERNAL  # no signal in this run: a bug
+    assert "internal error" in capsys.readouterr().err

@@ -25,6 +25,7 @@ __all__ = [
     "children",
     "ignore_sigint",
     "install_termination_handler",
+    "interrupted",
     "kill_children",
     "restore_handlers",
 ]
@@ -66,6 +67,13 @@ def _send_again(signals: list[int]) -> None:
     time.sleep(0.005)  # the fork hook has returned by then
     for s in signals:
         os.kill(os.getpid(), s)
+
+
+def interrupted() -> bool:
+    """Whether a termination signal has arrived (the handler of :func:`install_termination_handler`
+    ran): an exception that then ends a run is the interruption's, e.g. an extension module whose
+    initialisation the ``KeyboardInterrupt`` broke (``ImportError: initialization failed``)."""
+    return _started.is_set()
 
 
 def ignore_sigint() -> None:
@@ -143,6 +151,9 @@ def install_termination_handler(cleanup: Callable[[], None], grace: float = GRAC
             threading.Thread(target=_watchdog, args=(grace, cleanup), daemon=True).start()
         raise KeyboardInterrupt(f"signal {signum}")
 
+    # a new run: a signal of an earlier in-process run (handled, its watchdog cancelled) is not this one's
+    _started.clear()
+    _cancelled.clear()
     global _fork_hooks
     if not _fork_hooks and hasattr(os, "register_at_fork"):
         # no KeyboardInterrupt inside the fork hooks of other modules (logging's lock release printed

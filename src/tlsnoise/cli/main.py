@@ -143,6 +143,18 @@ def main(argv: Sequence[str] | None = None) -> int:
             restore_handlers(old)
 
 
+def _broken_by_signal() -> bool:
+    """After a termination signal, an exception is the interruption's (a ``KeyboardInterrupt`` that
+    broke an extension module's initialisation is an ``ImportError``; a write it cut short an
+    ``OSError``): said as interrupted, exit 130."""
+    from ..signals import interrupted
+
+    if interrupted():
+        print("tlsnoise: interrupted", file=sys.stderr)
+        return True
+    return False
+
+
 def _run(args: argparse.Namespace, run) -> int:
     error = None
     with warnings.catch_warnings(record=True) as caught:
@@ -159,10 +171,14 @@ def _run(args: argparse.Namespace, run) -> int:
             print("tlsnoise: interrupted", file=sys.stderr)
             return 130
         except (TlsnoiseError, OSError, MemoryError, RecursionError) as exc:
+            if _broken_by_signal():
+                return 130
             if args.debug:
                 traceback.print_exc()
             error = _describe(exc, args.command)
         except Exception as exc:
+            if _broken_by_signal():
+                return 130
             # a bug, not bad input: its own exit code, never 1 (which deform and change use for
             # "moved" and "changed")
             if args.debug:
