@@ -228,3 +228,18 @@ def test_demo_refuses_a_folder_with_foreign_outputs(tmp_path):
     expect_error(res, "--force", "result.json")
     assert (d / "result.json").read_text() == "an earlier analysis of mine"
     assert not (d / "scan").exists()
+
+
+def test_a_mistyped_option_or_choice_gets_a_did_you_mean(tmp_path):
+    from conftest import run_cli
+
+    for args, hint in (
+        (["analyze", "s.ptx", "--out", "o", "--preest", "SH"], "did you mean --preset for --preest?"),
+        (["analyze", "s.ptx", "--out=o", "--min-lenght=64"], "did you mean --min-length for --min-lenght?"),
+        (["analyse", "s.ptx"], "did you mean 'analyze'?"),
+        (["analyze", "s.ptx", "--out", "o", "--gaps", "kep"], "did you mean 'keep'?"),
+    ):
+        r = run_cli(*args, cwd=tmp_path)
+        assert r.returncode == 2 and hint in r.stderr and r.stderr.count("\n") == 1, r.stderr
+    r = run_cli("analyze", "s.ptx", "--out", "o", "--zzzzzz", cwd=tmp_path)  # nothing close: no guess
+    assert r.returncode == 2 and "did you mean" not in r.stderr

@@ -29,7 +29,42 @@ EXIT_INTERNAL = 3  # an unexpected exception: a bug (1 means 'moved' / 'changed'
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # argparse's own errors: exit 2 with one line
-        self.exit(EXIT_USAGE, f"tlsnoise: error: {one_line(message)} (see '{self.prog} --help')\n")
+        hint = _did_you_mean(self, message)
+        self.exit(EXIT_USAGE, f"tlsnoise: error: {one_line(message)}{hint} (see '{self.prog} --help')\n")
+
+
+def _option_strings(parser: argparse.ArgumentParser, command: str | None) -> list[str]:
+    """The options of ``parser`` and of its subcommand ``command`` (all subcommands' if ``None``)."""
+    out = list(parser._option_string_actions)
+    for a in parser._actions:
+        if isinstance(a, argparse._SubParsersAction):
+            for name, sub in a.choices.items():
+                if command is None or name == command:
+                    out += list(sub._option_string_actions)
+    return out
+
+
+def _did_you_mean(parser: argparse.ArgumentParser, message: str) -> str:
+    """``"; did you mean --preset?"`` for an unknown option or an invalid choice close to a known one."""
+    import difflib
+    import re
+
+    m = re.search(r"invalid choice: '([^']*)' \(choose from (.*)\)", message)
+    if m:
+        close = difflib.get_close_matches(m.group(1), re.findall(r"'([^']*)'", m.group(2)), n=1, cutoff=0.6)
+        return f"; did you mean {close[0]!r}?" if close else ""
+    m = re.match(r"unrecognized arguments: (.*)", message)
+    if not m:
+        return ""
+    command = next((a for a in sys.argv[1:] if a in commands.COMMANDS), None)
+    known = _option_strings(parser, command)
+    hints = []
+    for tok in m.group(1).split():
+        if tok.startswith("--"):
+            close = difflib.get_close_matches(tok.split("=")[0], known, n=1, cutoff=0.75)
+            if close:
+                hints.append(f"{close[0]} for {tok.split('=')[0]}")
+    return f"; did you mean {', '.join(hints)}?" if hints else ""
 
 
 def build_parser() -> argparse.ArgumentParser:
