@@ -92,14 +92,6 @@ def scan_from_columns(
     )
 
 
-def _is_number(s: str) -> bool:
-    try:
-        float(s)
-    except ValueError:
-        return False
-    return True
-
-
 COLUMNS = ("line", "row", "x", "y", "z", "r", "phi", "lam", "phi_deg", "lam_deg", "intensity")
 
 
