@@ -127,9 +127,9 @@ def test_every_import_resolves():
     assert missing == []
 
 
-# modules still over the limit, with the ceiling they may not grow past (issue: results with a face and
-# a house to live in, the source fit's split is pending)
-OVER_LIMIT = {"tlsnoise/noise/sources/fit.py": 965}
+# modules still over the limit, with the ceiling they may not grow past (none since the source fit's
+# judgement moved to noise/sources/judgement.py)
+OVER_LIMIT: dict[str, int] = {}
 
 
 def test_no_module_is_over_600_lines():

@@ -8,7 +8,7 @@ import copy
 
 import pytest
 
-import tlsnoise.noise.sources.fit as F
+import tlsnoise.noise.sources.judgement as F  # where the fit calls the presence test
 import tlsnoise.noise.sources.presence as P
 import tlsnoise.noise.sources.spectral as S
 from conftest import shared_file

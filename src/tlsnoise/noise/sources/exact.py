@@ -33,7 +33,7 @@ def source_information(
     range noise asserted not to depend on the incidence, no such check)."""
     from dataclasses import replace
 
-    from .fit import CONFOUND_SE_RATIO
+    from .judgement import CONFOUND_SE_RATIO
     from .params import INCIDENCE_SPREAD_MIN
     from .spectral import plausible_widths
 

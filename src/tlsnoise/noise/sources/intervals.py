@@ -411,7 +411,7 @@ def profile_judgement(model: Any, st: Any) -> int:
     model
         The likelihood the fit maximised.
     st
-        Its :class:`~tlsnoise.noise.sources.fit.Judgement` (``opt``, ``free``, ``cov``, ``params``;
+        Its :class:`~tlsnoise.noise.sources.judgement.Judgement` (``opt``, ``free``, ``cov``, ``params``;
         ``params`` changed in place).
 
     Returns

@@ -1,4 +1,4 @@
-"""The likelihood-ratio test of a source's presence (stage 6 of :func:`~.fit.judge_at_optimum`):
+"""The likelihood-ratio test of a source's presence (stage 6 of :func:`~.judgement.judge_at_optimum`):
 near the identification rule's limit the Wald standard error of a variance near 0 is not reliable,
 so a source called identified with a relative SE above :data:`PRESENCE_SE` must also beat its
 absence (the model refitted without it) by :data:`LR_PRESENT`."""
